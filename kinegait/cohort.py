@@ -1,0 +1,113 @@
+"""Trial inputs: stores, folders, globs and cohort manifests (YAML or CSV)."""
+
+from __future__ import annotations
+
+import csv
+import glob
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from kinegait.store import TMP_DIRNAME, TrialStore
+
+MANIFEST_SUFFIXES = (".csv", ".yaml", ".yml")
+
+
+class CohortError(Exception):
+    """A trial input or manifest is unusable."""
+
+
+@dataclass(frozen=True)
+class TrialInput:
+    """One trial to process: where its data are and what the manifest says about it."""
+
+    src: str
+    trial_id: str | None = None
+    subject_id: str | None = None
+    manifest: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def is_store(self) -> bool:
+        return TrialStore.is_store(self.src)
+
+
+def safe_id(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("._") or "trial"
+
+
+def read_manifest(path: Path) -> list[TrialInput]:
+    """Read a cohort manifest: columns ``trial`` (path), ``subject``, ``condition``, ``visit``, any others."""
+    rows: list[dict[str, str]]
+    if path.suffix == ".csv":
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            if not reader.fieldnames or "trial" not in reader.fieldnames:
+                raise CohortError(f"{path}:1: manifest needs a 'trial' column (got {reader.fieldnames})")
+            rows = []
+            for i, row in enumerate(reader, start=2):
+                if not (row.get("trial") or "").strip():
+                    raise CohortError(f"{path}:{i}: empty 'trial' value")
+                rows.append({k: (v or "").strip() for k, v in row.items() if k is not None})
+    else:
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise CohortError(f"{path}: invalid YAML manifest: {exc}") from None
+        items = data.get("trials") if isinstance(data, dict) else data
+        if not isinstance(items, list):
+            raise CohortError(f"{path}: expected a list of trials (or a mapping with 'trials:')")
+        rows = []
+        for i, item in enumerate(items):
+            if not isinstance(item, dict) or "trial" not in item:
+                raise CohortError(f"{path}: trials[{i}]: expected a mapping with a 'trial' key")
+            rows.append({str(k): str(v) for k, v in item.items()})
+    out: list[TrialInput] = []
+    for row in rows:
+        src = row.pop("trial")
+        p = Path(src)
+        if not p.is_absolute() and "://" not in src:
+            p = path.parent / p
+        tid = row.pop("trial_id", None) or None
+        subject = row.pop("subject", None) or None
+        out.append(TrialInput(str(p), tid, subject, row))
+    return out
+
+
+def is_manifest(p: Path) -> bool:
+    """CSV files with a ``trial`` column, or YAML files with a ``trials:`` list."""
+    if not p.is_file() or p.suffix not in MANIFEST_SUFFIXES:
+        return False
+    if p.suffix == ".csv":
+        with p.open(newline="") as f:
+            header = f.readline()
+        return "trial" in [h.strip() for h in header.split(",")]
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError:
+        return False
+    return isinstance(data, dict) and isinstance(data.get("trials"), list)
+
+
+def resolve_trials(args: list[str]) -> list[TrialInput]:
+    """Expand CLI trial arguments: stores, manifests, globs, and folders of stores."""
+    out: list[TrialInput] = []
+    for arg in args:
+        matches = sorted(glob.glob(arg)) if any(c in arg for c in "*?[") else [arg]
+        if not matches:
+            raise CohortError(f"{arg}: no files match")
+        for m in matches:
+            p = Path(m)
+            if is_manifest(p):
+                out.extend(read_manifest(p))
+            elif TrialStore.is_store(p):
+                out.append(TrialInput(str(p)))
+            elif p.is_dir() and (children := sorted(c for c in p.iterdir()
+                                                    if c.name != TMP_DIRNAME and TrialStore.is_store(c))):
+                out.extend(TrialInput(str(c)) for c in children)
+            elif p.exists() or "://" in m or m.startswith("sim:"):
+                out.append(TrialInput(str(p) if p.exists() else m))
+            else:
+                raise CohortError(f"{m}: no such trial store, recording or manifest")
+    return out

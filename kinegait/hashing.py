@@ -1,0 +1,69 @@
+"""Canonical hashes for cache keys and provenance (Hamilton-style keys: code version + config + inputs)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def canonical_json(value: Any) -> str:
+    """JSON with sorted keys and no whitespace: equal values give equal strings."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=_default)
+
+
+def _default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot hash a {type(value).__name__} in a config")
+
+
+def hash_json(value: Any, n: int = 16) -> str:
+    return hashlib.blake2b(canonical_json(value).encode(), digest_size=n).hexdigest()
+
+
+def node_key(plugin: str, version: str, config: dict[str, Any], inputs: dict[str, str]) -> str:
+    """Cache key of a node's product: plugin, plugin version, config and the inputs' keys."""
+    return hash_json({"plugin": plugin, "version": version, "config": config, "inputs": inputs})
+
+
+class ArrayHasher:
+    """Incremental content hash of arrays written chunk by chunk."""
+
+    def __init__(self) -> None:
+        self._h = hashlib.blake2b(digest_size=16)
+
+    def update(self, name: str, arr: np.ndarray) -> None:
+        a = np.ascontiguousarray(arr)
+        self._h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
+        self._h.update(a.tobytes())
+
+    def hexdigest(self) -> str:
+        return self._h.hexdigest()
+
+
+def path_fingerprint(src: str | os.PathLike[str]) -> str:
+    """Identity of a file or folder from names, sizes and modification times (cheap, no reads)."""
+    p = Path(src)
+    if not p.exists():
+        return hash_json({"id": str(src)})
+    items: list[tuple[str, int, int]] = []
+    if p.is_file():
+        st = p.stat()
+        items.append((p.name, st.st_size, st.st_mtime_ns))
+    else:
+        for root, dirs, files in os.walk(p):
+            dirs.sort()
+            for f in sorted(files):
+                fp = Path(root, f)
+                st = fp.stat()
+                items.append((str(fp.relative_to(p)), st.st_size, st.st_mtime_ns))
+    return hash_json(items)

@@ -1,0 +1,665 @@
+"""Planning and running pipelines over cohorts with dask.
+
+Two phases per run:
+
+1. **materialise**: each trial input becomes a trial store (the pipeline's source imports,
+   simulates or just opens it); skipped when the store already holds the same input.
+2. **nodes**: one dask task per (trial, trial-wise node), and per (trial, frame chunk) for
+   frame-wise nodes, plus a publish task. Tasks receive store paths and small configs, never
+   frame arrays, and return small status dicts. Each task checks the cache itself: the key of
+   a node is a hash of plugin, version, config and the keys of its inputs (Hamilton-style), so
+   an unchanged node is reused even when an upstream node was recomputed to the same result.
+
+One trial's failure never stops the cohort: the failing task returns a ``failed`` status,
+downstream tasks of that trial are ``skipped``, and the run report lists the failure.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import socket
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from kinegait import __version__
+from kinegait.artifacts import Artifact, DispatchReceipt
+from kinegait.cohort import TrialInput, safe_id
+from kinegait.hashing import hash_json, node_key
+from kinegait.registry import registry
+from kinegait.spec import Pipeline
+from kinegait.stage import SourceStage, Stage, StageContext
+from kinegait.store import StoreError, TrialStore, clean_tmp
+from kinegait.trial import TrialInfo
+
+DEFAULT_CHUNK_FRAMES = 256
+
+
+# ------------------------------------------------------------------------------ task specs
+@dataclass(frozen=True)
+class NodeTask:
+    """Everything a worker needs for one node of one trial (small, picklable)."""
+
+    store: str
+    trial_id: str
+    node: str
+    plugin: str
+    config: dict[str, Any]
+    inputs: dict[str, tuple[str, str]]
+    source_node: str
+    source_plugin: str
+    source_config: dict[str, Any]
+    framewise: bool
+    out_dir: str
+    run_id: str
+    force: bool = False
+    chunk_frames: int = DEFAULT_CHUNK_FRAMES
+
+
+@dataclass(frozen=True)
+class SourceTask:
+    src: str
+    store: str
+    trial_id: str
+    subject_id: str | None
+    manifest: dict[str, str]
+    node: str
+    plugin: str
+    config: dict[str, Any]
+    out_dir: str
+    force: bool = False
+
+
+_setup_done = False
+
+
+def _worker_setup() -> None:
+    """Per-process thread limits: one BLAS / OpenCV thread per task (no oversubscription)."""
+    global _setup_done
+    if _setup_done:
+        return
+    _setup_done = True
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:  # OpenCV is a core dependency; tolerate its absence in minimal envs
+        pass
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:
+        pass
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
+
+
+def _save_traceback(out_dir: str, trial_id: str, node: str) -> str:
+    d = Path(out_dir) / "logs" / safe_id(trial_id)
+    d.mkdir(parents=True, exist_ok=True)
+    f = d / f"{node}.txt"
+    f.write_text(traceback.format_exc())
+    return str(f)
+
+
+def _failed(task: NodeTask | SourceTask, exc: BaseException, where: str = "") -> dict[str, Any]:
+    tb = _save_traceback(task.out_dir, task.trial_id, task.node)
+    msg = f"{type(exc).__name__}: {exc}"
+    if where:
+        msg = f"{where}: {msg}"
+    return {"trial": task.trial_id, "node": task.node, "status": "failed", "error": msg,
+            "traceback": tb, "seconds": 0.0, "store": task.store}
+
+
+# ------------------------------------------------------------------------------ source phase
+def source_key(store: TrialStore) -> str:
+    return store.frames_key or hash_json(store.info.source)
+
+
+def execute_source(task: SourceTask) -> dict[str, Any]:
+    """Materialise one trial input into its store (or reuse the store), return its key."""
+    _worker_setup()
+    t0 = time.perf_counter()
+    try:
+        cls = registry.get(task.plugin)
+        stage: SourceStage = cls(cls.Config(**task.config))  # type: ignore[assignment]
+        if TrialStore.is_store(task.src) and Path(task.src).resolve() == Path(task.store).resolve():
+            store = TrialStore.open(task.store, mode="r+")
+            return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(store),
+                    "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": store.n_frames,
+                    "reason": "trial store given"}
+        fp = stage.fingerprint(task.src)
+        want = {"plugin": cls.name, "version": cls.version, "config": task.config, "input": task.src,
+                "fingerprint": fp}
+        old: TrialStore | None = None
+        if TrialStore.is_store(task.store):
+            old = TrialStore.open(task.store, mode="r")
+            if not task.force and old.info.source == want:
+                return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(old),
+                        "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": old.n_frames,
+                        "reason": "same input already imported"}
+        manifest = dict(task.manifest)
+        info = TrialInfo(trial_id=task.trial_id, subject_id=task.subject_id or "unknown", manifest=manifest,
+                         source=want)
+        ctx = StageContext(trial=info, node=task.node, out_dir=Path(task.out_dir), store_path=Path(task.store))
+        with TrialStore.create(task.store, info, overwrite=True, keep_products_of=old) as store:
+            stage.materialize(ctx, task.src, store)
+            # The source may have learned facts (intrinsics, rate); keep ids from the manifest.
+            fixed: dict[str, Any] = {"trial_id": task.trial_id, "source": want}
+            if task.subject_id:
+                fixed["subject_id"] = task.subject_id
+            if manifest:
+                fixed["manifest"] = {**store.info.manifest, **manifest}
+            store.update_info(**fixed)
+        store = TrialStore.open(task.store, mode="r")
+        return {"trial": task.trial_id, "node": task.node, "status": "ran", "key": source_key(store),
+                "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": store.n_frames,
+                "reason": "missing" if old is None else "input changed"}
+    except Exception as exc:  # reported per trial; the cohort goes on
+        return _failed(task, exc, f"reading {task.src}")
+
+
+# ------------------------------------------------------------------------------ node phase
+def _load_inputs(task: NodeTask, stage_cls: type[Stage], store: TrialStore,
+                 frames: range | None) -> dict[str, Artifact]:
+    loaded: dict[str, Artifact] = {}
+    source_outputs: dict[str, Artifact] | None = None
+    for port, (src, sport) in task.inputs.items():
+        want = stage_cls.inputs[port].type
+        if src == task.source_node:
+            if source_outputs is None:
+                scls = registry.get(task.source_plugin)
+                source_outputs = scls(scls.Config(**task.source_config)).load(store)  # type: ignore[attr-defined]
+            art = source_outputs[sport]
+            loaded[port] = slice_artifact(art, frames) if frames is not None else art
+        else:
+            loaded[port] = store.read_product(src, sport, want, frames=frames, lazy=True)
+    return loaded
+
+
+def slice_artifact(art: Artifact, frames: range) -> Artifact:
+    """The frame range ``frames`` of a frame-wise artifact (arrays read into memory)."""
+    import numpy as np
+
+    values: dict[str, Any] = {}
+    for name in type(art).model_fields:
+        values[name] = getattr(art, name)
+    for name, spec in art.array_specs().items():
+        if spec.framewise:
+            values[name] = np.asarray(values[name][frames.start:frames.stop])
+    return type(art)(**values)
+
+
+def expected_key(task: NodeTask, stage_cls: type[Stage], upstream: dict[str, str]) -> tuple[str, dict[str, Any]]:
+    inputs = {port: upstream[src] for port, (src, _sp) in sorted(task.inputs.items())}
+    key = node_key(stage_cls.name, stage_cls.version, task.config, inputs)
+    return key, inputs
+
+
+def explain(prov: dict[str, Any] | None, plugin: str, version: str, config: dict[str, Any],
+            inputs: dict[str, str], force: bool) -> str | None:
+    """Why a node must run, or None when its stored product is up to date."""
+    if force:
+        return "forced"
+    if prov is None:
+        return "missing"
+    if prov.get("plugin") != plugin:
+        return f"plugin changed ({prov.get('plugin')} -> {plugin})"
+    if prov.get("version") != version:
+        return f"plugin version changed ({prov.get('version')} -> {version})"
+    old = prov.get("config", {})
+    if old != config:
+        diffs = [f"{k}: {old.get(k)!r} -> {config.get(k)!r}" for k in sorted(set(old) | set(config))
+                 if old.get(k) != config.get(k)]
+        return "config changed (" + ", ".join(diffs) + ")"
+    old_in = prov.get("input_keys", {})
+    changed = [p for p in sorted(set(old_in) | set(inputs)) if old_in.get(p) != inputs.get(p)]
+    if changed:
+        return "input changed (" + ", ".join(changed) + ")"
+    return None
+
+
+def _upstream_keys(task: NodeTask, deps: list[dict[str, Any]]) -> dict[str, str] | dict[str, Any]:
+    keys: dict[str, str] = {}
+    for d in deps:
+        if d.get("status") in ("failed", "skipped"):
+            return {"__blocked__": d}
+        keys[d["node"]] = d["key"]
+    return keys
+
+
+def prepare_node(task: NodeTask, deps: list[dict[str, Any]]) -> dict[str, Any]:
+    """Decide whether a node runs: returns its key and status ``todo`` or ``cached``."""
+    _worker_setup()
+    base = {"trial": task.trial_id, "node": task.node, "store": task.store, "seconds": 0.0}
+    keys = _upstream_keys(task, deps)
+    if "__blocked__" in keys:
+        b = keys["__blocked__"]
+        return {**base, "status": "skipped", "reason": f"upstream {b['node']} {b['status']}"}
+    try:
+        cls = registry.get(task.plugin)
+        key, inputs = expected_key(task, cls, keys)
+        store = TrialStore.open(task.store, mode="r")
+        prov = store.provenance(task.node)
+        reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force)
+        if reason is None and prov is not None and prov.get("key") == key:
+            return {**base, "status": "cached", "key": key, "n_frames": store.n_frames}
+        return {**base, "status": "todo", "key": key, "reason": reason or "key changed", "input_keys": inputs,
+                "n_frames": store.n_frames, "started": _now(), "t0": time.time()}
+    except Exception as exc:  # reported per trial
+        return _failed(task, exc, "planning")
+
+
+def _check_outputs(stage_cls: type[Stage], out: Any, n: int | None) -> dict[str, Artifact]:
+    if not isinstance(out, dict):
+        raise TypeError(f"{stage_cls.name}.run returned {type(out).__name__}, expected a dict of outputs")
+    missing = set(stage_cls.outputs) - set(out)
+    extra = set(out) - set(stage_cls.outputs)
+    if missing or extra:
+        raise TypeError(f"{stage_cls.name}.run returned ports {sorted(out)}, declared {sorted(stage_cls.outputs)}")
+    for port, art in out.items():
+        want = stage_cls.outputs[port].type
+        if not isinstance(art, want):
+            raise TypeError(f"{stage_cls.name}.run: output {port!r} is {type(art).__name__}, expected {want.__name__}")
+        if n is not None and art.is_framewise() and art.n_frames() != n:
+            raise ValueError(f"{stage_cls.name}.run: output {port!r} has {art.n_frames()} frames for a {n}-frame chunk")
+    return out
+
+
+def run_chunk(task: NodeTask, prep: dict[str, Any], frames: tuple[int, int], first: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run a frame-wise node on one frame chunk, writing into the node's temporary product."""
+    if prep.get("status") != "todo":
+        return prep
+    if first is not None and first.get("status") == "failed":
+        return {**first, "status": "skipped", "reason": "first chunk failed"}
+    t0 = time.perf_counter()
+    rng = range(*frames)
+    try:
+        cls = registry.get(task.plugin)
+        stage = cls(cls.Config(**task.config))
+        store = TrialStore.open(task.store, mode="r")
+        ctx = StageContext(trial=store.info, node=task.node, frames=rng, out_dir=Path(task.out_dir),
+                           store_path=Path(task.store))
+        inputs = _load_inputs(task, cls, store, rng)
+        out = _check_outputs(cls, stage.run(ctx, **inputs), len(rng))
+        writer = store.product_writer(task.node, f"{task.run_id}-{prep['key'][:12]}")
+        writer.write(out, region=rng, n_frames=prep["n_frames"], frame_chunk=task.chunk_frames)
+        return {**prep, "status": "chunk", "seconds": time.perf_counter() - t0}
+    except Exception as exc:  # reported per trial
+        return _failed(task, exc, f"frames {frames[0]}-{frames[1]}")
+
+
+def finish_node(task: NodeTask, prep: dict[str, Any], chunks: list[dict[str, Any]]) -> dict[str, Any]:
+    """Run a trial-wise node (no chunks) or publish a frame-wise node's chunks."""
+    if prep.get("status") != "todo":
+        return prep
+    for c in chunks:
+        if c.get("status") in ("failed", "skipped"):
+            return c if c.get("status") == "failed" else {**prep, "status": "skipped", "reason": c.get("reason")}
+    t0 = time.perf_counter()
+    try:
+        cls = registry.get(task.plugin)
+        store = TrialStore.open(task.store, mode="r")
+        writer = store.product_writer(task.node, f"{task.run_id}-{prep['key'][:12]}")
+        if not task.framewise:
+            stage = cls(cls.Config(**task.config))
+            ctx = StageContext(trial=store.info, node=task.node, out_dir=Path(task.out_dir),
+                               store_path=Path(task.store))
+            inputs = _load_inputs(task, cls, store, None)
+            out = _check_outputs(cls, stage.run(ctx, **inputs), None)
+            writer.write(out, frame_chunk=task.chunk_frames)
+        else:
+            if not chunks:
+                raise RuntimeError("frame-wise node without chunks")
+        seconds = time.perf_counter() - t0 + sum(c.get("seconds", 0.0) for c in chunks)
+        prov = {
+            "plugin": cls.name, "version": cls.version, "dist": registry.dist_of(cls.name),
+            "config": task.config, "config_hash": hash_json(task.config), "key": prep["key"],
+            "input_keys": prep["input_keys"],
+            "inputs": {p: {"node": s, "port": sp} for p, (s, sp) in task.inputs.items()},
+            "kinegait_version": __version__, "trial_id": task.trial_id, "started": prep["started"],
+            "finished": _now(), "seconds": seconds, "host": socket.gethostname(), "run_id": task.run_id,
+            "reason": prep.get("reason"),
+        }
+        writer.publish(prov)
+        return {**prep, "status": "ran", "seconds": seconds}
+    except Exception as exc:  # reported per trial
+        return _failed(task, exc)
+
+
+# ------------------------------------------------------------------------------ graph building
+@dataclass
+class RunOptions:
+    out_dir: Path = Path("kinegait-out")
+    force: bool = False
+    from_node: str | None = None
+    scheduler: str = "sync"
+    workers: int | None = None
+    chunk_frames: int = DEFAULT_CHUNK_FRAMES
+    retries: int = 2
+
+
+@dataclass
+class TrialPlan:
+    trial: TrialInput
+    trial_id: str
+    store: str
+
+
+def plan_trials(pipeline: Pipeline, trials: list[TrialInput], out_dir: Path) -> list[TrialPlan]:
+    src_cls: type[SourceStage] = pipeline.nodes[pipeline.source].plugin  # type: ignore[assignment]
+    src_stage = src_cls(pipeline.nodes[pipeline.source].config)
+    plans: list[TrialPlan] = []
+    seen: dict[str, str] = {}
+    for t in trials:
+        if t.is_store:
+            store = t.src
+            tid = t.trial_id or TrialStore.open(t.src).info.trial_id
+        else:
+            tid = safe_id(t.trial_id or src_stage.trial_id(t.src))
+            store = str(out_dir / f"{tid}.zarr")
+        if store in seen:
+            raise ValueError(f"two trial inputs map to the same store {store}: {seen[store]} and {t.src} "
+                             "(give trial ids in a manifest)")
+        seen[store] = t.src
+        plans.append(TrialPlan(t, tid, store))
+    return plans
+
+
+def _node_tasks(pipeline: Pipeline, plan: TrialPlan, opts: RunOptions, run_id: str) -> list[NodeTask]:
+    forced: set[str] = set()
+    if opts.force:
+        forced = set(pipeline.order)
+    elif opts.from_node:
+        forced = pipeline.downstream(opts.from_node)
+    out = []
+    for nid in pipeline.order:
+        if nid == pipeline.source:
+            continue
+        n = pipeline.nodes[nid]
+        out.append(NodeTask(store=plan.store, trial_id=plan.trial_id, node=nid, plugin=n.plugin.name,
+                            config=n.config_dict(), inputs=dict(n.inputs), source_node=pipeline.source,
+                            source_plugin=pipeline.nodes[pipeline.source].plugin.name,
+                            source_config=pipeline.nodes[pipeline.source].config_dict(),
+                            framewise=n.plugin.framewise, out_dir=str(opts.out_dir), run_id=run_id,
+                            force=nid in forced, chunk_frames=opts.chunk_frames))
+    return out
+
+
+def _chunks(n_frames: int, size: int) -> list[tuple[int, int]]:
+    if n_frames <= 0:
+        return [(0, 0)]
+    return [(a, min(a + size, n_frames)) for a in range(0, n_frames, size)]
+
+
+@dataclass
+class RunResult:
+    run_id: str
+    pipeline: str
+    results: list[dict[str, Any]] = field(default_factory=list)
+    report_path: Path | None = None
+    interrupted: bool = False
+
+    @property
+    def failures(self) -> list[dict[str, Any]]:
+        return [r for r in self.results if r.get("status") == "failed"]
+
+    def by_trial(self) -> dict[str, dict[str, dict[str, Any]]]:
+        out: dict[str, dict[str, dict[str, Any]]] = {}
+        for r in self.results:
+            out.setdefault(r["trial"], {})[r["node"]] = r
+        return out
+
+
+# ------------------------------------------------------------------------------ executing
+ProgressFn = Callable[[dict[str, Any]], None]
+
+
+class Executor:
+    """Runs a dask graph of small tasks on the chosen scheduler, reporting each finished key."""
+
+    def __init__(self, scheduler: str, workers: int | None, retries: int = 2) -> None:
+        self.scheduler = scheduler
+        self.workers = workers
+        self.retries = retries
+        self._client = None
+
+    def __enter__(self) -> Executor:
+        if self.scheduler.startswith("tcp://"):
+            from distributed import Client
+
+            self._client = Client(self.scheduler, set_as_default=False)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._client is not None:
+            self._client.close()
+
+    def compute(self, dsk: dict[str, Any], keys: list[str], on_done: Callable[[str, Any], None]) -> dict[str, Any]:
+        if not keys:
+            return {}
+        if self._client is not None:
+            from distributed import as_completed
+
+            futures = self._client.get(dsk, keys, sync=False, retries=self.retries)
+            fut_by_key = dict(zip(keys, futures, strict=True))
+            results: dict[str, Any] = {}
+            key_of = {f.key: k for k, f in fut_by_key.items()}
+            for fut in as_completed(list(fut_by_key.values())):
+                k = key_of[fut.key]
+                results[k] = fut.result()
+                on_done(k, results[k])
+            return results
+        import dask
+        from dask.callbacks import Callback
+
+        class _CB(Callback):
+            def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, worker_id: Any) -> None:
+                on_done(key, result)
+
+        get: Callable[..., Any]
+        kwargs: dict[str, Any] = {}
+        if self.scheduler == "sync":
+            from dask.local import get_sync as get
+        elif self.scheduler == "threads":
+            from dask.threaded import get
+
+            kwargs["num_workers"] = self.workers or os.cpu_count()
+        elif self.scheduler == "processes":
+            from dask.multiprocessing import get
+
+            kwargs["num_workers"] = self.workers or os.cpu_count()
+        else:
+            raise ValueError(f"unknown scheduler {self.scheduler!r}; use sync, threads, processes or tcp://HOST:PORT")
+        with dask.config.set({"multiprocessing.context": "spawn"}), _CB():
+            values = get(dsk, keys, **kwargs)
+        return dict(zip(keys, values, strict=True))
+
+
+def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
+                 progress: ProgressFn | None = None) -> RunResult:
+    """Run ``pipeline`` over ``trials``; write the run report; never raise for a trial's failure."""
+    opts.out_dir.mkdir(parents=True, exist_ok=True)
+    run_id = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
+    plans = plan_trials(pipeline, trials, opts.out_dir)
+    result = RunResult(run_id, pipeline.name)
+    started = _now()
+    note = progress or (lambda r: None)
+    src_node = pipeline.nodes[pipeline.source]
+    try:
+        with Executor(opts.scheduler, opts.workers, opts.retries) as ex:
+            # phase 1: materialise
+            for p in plans:
+                clean_tmp(Path(p.store))
+            dsk: dict[str, Any] = {}
+            keys = []
+            for i, p in enumerate(plans):
+                st = SourceTask(src=p.trial.src, store=p.store, trial_id=p.trial_id, subject_id=p.trial.subject_id,
+                                manifest=dict(p.trial.manifest), node=src_node.id, plugin=src_node.plugin.name,
+                                config=src_node.config_dict(), out_dir=str(opts.out_dir),
+                                force=opts.force or opts.from_node == src_node.id)
+                k = f"source-{i}"
+                dsk[k] = (execute_source, st)
+                keys.append(k)
+            src_results = ex.compute(dsk, keys, lambda k, r: note(r))
+            result.results.extend(src_results[k] for k in keys)
+            # phase 2: nodes
+            dsk = {}
+            final_keys: list[str] = []
+            for i, p in enumerate(plans):
+                sres = src_results[f"source-{i}"]
+                dsk[f"t{i}/{src_node.id}"] = sres  # a literal: already computed
+                n_frames = int(sres.get("n_frames") or 0)
+                for task in _node_tasks(pipeline, p, opts, run_id):
+                    deps = [f"t{i}/{s}" for s in sorted({s for s, _ in task.inputs.values()})]
+                    prep = f"t{i}/{task.node}/prep"
+                    dsk[prep] = (prepare_node, task, deps)
+                    chunk_keys: list[str] = []
+                    if task.framewise:
+                        for j, (a, b) in enumerate(_chunks(n_frames, opts.chunk_frames)):
+                            ck = f"t{i}/{task.node}/c{j}"
+                            first = chunk_keys[0] if chunk_keys else None
+                            dsk[ck] = (run_chunk, task, prep, (a, b), first)
+                            chunk_keys.append(ck)
+                    dsk[f"t{i}/{task.node}"] = (finish_node, task, prep, chunk_keys)
+                    final_keys.append(f"t{i}/{task.node}")
+
+            def on_done(k: str, r: Any) -> None:
+                if isinstance(r, dict) and k in dsk and k.count("/") == 1 and r.get("status") in (
+                        "ran", "cached", "failed", "skipped"):
+                    note(r)
+
+            node_results = ex.compute(dsk, final_keys, on_done)
+            result.results.extend(node_results[k] for k in final_keys)
+            _finalize_dispatch(pipeline, plans, result, opts)
+    except KeyboardInterrupt:
+        result.interrupted = True
+    result.report_path = write_run_report(pipeline, plans, result, opts, started)
+    return result
+
+
+def _finalize_dispatch(pipeline: Pipeline, plans: list[TrialPlan], result: RunResult, opts: RunOptions) -> None:
+    by_trial = result.by_trial()
+    for nid in pipeline.order:
+        node = pipeline.nodes[nid]
+        if node.plugin.kind != "dispatch":
+            continue
+        receipts: list[tuple[TrialInfo, DispatchReceipt]] = []
+        for p in plans:
+            r = by_trial.get(p.trial_id, {}).get(nid)
+            if not r or r.get("status") not in ("ran", "cached"):
+                continue
+            store = TrialStore.open(p.store)
+            port = next(iter(node.plugin.outputs))
+            rec = store.read_product(nid, port)
+            if isinstance(rec, DispatchReceipt):
+                receipts.append((store.info, rec))
+        try:
+            node.stage.finalize_cohort(opts.out_dir, receipts)  # type: ignore[attr-defined]
+        except Exception as exc:  # reported like a trial failure, under the pseudo-trial "cohort"
+            tb = opts.out_dir / "logs" / f"cohort-{nid}.txt"
+            tb.parent.mkdir(parents=True, exist_ok=True)
+            tb.write_text(traceback.format_exc())
+            result.results.append({"trial": "(cohort)", "node": nid, "status": "failed",
+                                   "error": f"{type(exc).__name__}: {exc}", "traceback": str(tb), "seconds": 0.0})
+
+
+def write_run_report(pipeline: Pipeline, plans: list[TrialPlan], result: RunResult, opts: RunOptions,
+                     started: str) -> Path:
+    by_trial = result.by_trial()
+    trials = []
+    for p in plans:
+        nodes = {n: {k: v for k, v in r.items() if k not in ("trial", "node", "t0", "input_keys")}
+                 for n, r in by_trial.get(p.trial_id, {}).items()}
+        trials.append({"trial": p.trial_id, "input": p.trial.src, "store": p.store,
+                       "manifest": p.trial.manifest, "nodes": nodes})
+    report = {
+        "run_id": result.run_id, "pipeline": pipeline.name, "spec": pipeline.file, "started": started,
+        "finished": _now(), "kinegait_version": __version__, "options": {
+            k: str(v) for k, v in asdict(opts).items()},
+        "interrupted": result.interrupted,
+        "summary": summarize(result.results),
+        "failures": [{k: r.get(k) for k in ("trial", "node", "error", "traceback")} for r in result.failures],
+        "trials": trials,
+    }
+    out = opts.out_dir / "run-report.json"
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=2, default=str))
+    os.replace(tmp, out)
+    return out
+
+
+def summarize(results: Iterable[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per node: how many trials ran, were cached, failed or skipped, and the time spent (s)."""
+    table: dict[str, dict[str, float]] = {}
+    for r in results:
+        row = table.setdefault(r["node"], {"ran": 0, "cached": 0, "failed": 0, "skipped": 0, "seconds": 0.0})
+        st = r.get("status", "failed")
+        if st in row:
+            row[st] += 1
+        row["seconds"] += float(r.get("seconds") or 0.0)
+    return table
+
+
+# ------------------------------------------------------------------------------ dry planning
+def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions) -> list[dict[str, Any]]:
+    """What a run would do, per trial and node, with the reason (no computation, no writes)."""
+    rows: list[dict[str, Any]] = []
+    src_node = pipeline.nodes[pipeline.source]
+    src_cls = src_node.plugin
+    for p in plan_trials(pipeline, trials, opts.out_dir):
+        keys: dict[str, str | None] = {}
+        store: TrialStore | None = None
+        if TrialStore.is_store(p.store):
+            store = TrialStore.open(p.store)
+        if p.trial.is_store:
+            status, reason = "cached", "trial store given"
+        elif store is None:
+            status, reason = "run", "missing"
+        else:
+            want = {"plugin": src_cls.name, "version": src_cls.version, "config": src_node.config_dict(),
+                    "input": p.trial.src, "fingerprint": src_cls(src_node.config).fingerprint(p.trial.src)}
+            if opts.force or opts.from_node == src_node.id:
+                status, reason = "run", "forced"
+            elif store.info.source != want:
+                status, reason = "run", "input changed"
+            else:
+                status, reason = "cached", "same input already imported"
+        keys[src_node.id] = source_key(store) if (store is not None and status == "cached") else None
+        rows.append({"trial": p.trial_id, "node": src_node.id, "status": status, "reason": reason})
+        for task in _node_tasks(pipeline, p, opts, "plan"):
+            cls = pipeline.nodes[task.node].plugin
+            up = {s: keys.get(s) for s, _ in task.inputs.values()}
+            if any(v is None for v in up.values()) or store is None:
+                keys[task.node] = None
+                prov = store.provenance(task.node) if store is not None else None
+                reason = explain(prov, cls.name, cls.version, task.config, {}, task.force)
+                if reason is None or reason.startswith("input changed"):
+                    reason = "upstream will run"
+                rows.append({"trial": p.trial_id, "node": task.node, "status": "run", "reason": reason})
+                continue
+            key, inputs = expected_key(task, cls, up)  # type: ignore[arg-type]
+            prov = store.provenance(task.node)
+            reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force)
+            if reason is None and prov is not None and prov.get("key") == key:
+                keys[task.node] = key
+                rows.append({"trial": p.trial_id, "node": task.node, "status": "cached", "reason": "up to date"})
+            else:
+                # Its product may come out identical; downstream is decided when the run gets there.
+                keys[task.node] = None
+                rows.append({"trial": p.trial_id, "node": task.node, "status": "run", "reason": reason or "key changed"})
+    return rows
+
+
+__all__ = ["RunOptions", "RunResult", "StoreError", "plan_pipeline", "run_pipeline"]

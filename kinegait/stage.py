@@ -1,0 +1,256 @@
+"""The stage contract: one base class per stage kind, a frozen Config, typed ports.
+
+A plugin is a thin class over plain numpy functions::
+
+    class Bezier(FillStage):
+        '''Cubic Bezier gap filling (paper, Section II-C).'''
+        name = "bezier"
+        version = "1.0"
+
+        class Config(StageConfig):
+            max_gap_s: float = Field(0.3, description="longest gap that is filled, s")
+
+        def fill(self, ctx, markers):
+            return markers.model_copy(update=...)
+
+Rules (checked by :mod:`kinegait.testing`): parameters live only in the frozen ``Config``;
+per-trial facts arrive in ``ctx.trial``; inputs are never mutated (their arrays are read-only);
+``run`` returns new artifacts for every declared output port.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, model_validator
+
+from kinegait.artifacts import (
+    Artifact,
+    Blobs,
+    DispatchReceipt,
+    Frames,
+    GaitEvents,
+    GaitResult,
+    Markers,
+    Scene,
+)
+from kinegait.trial import TrialInfo
+from kinegait.units import convert_quantity, unit_of_field
+
+if TYPE_CHECKING:
+    from kinegait.store import TrialStore
+
+StageKind = Literal["source", "clean", "detect", "identify", "fill", "analyze", "dispatch"]
+STAGE_KINDS: tuple[str, ...] = ("source", "clean", "detect", "identify", "fill", "analyze", "dispatch")
+
+
+class StageConfig(BaseModel):
+    """Base of every plugin Config: frozen, unknown keys forbidden, unit strings converted."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _convert_units(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for key, value in data.items():
+            unit = unit_of_field(key) if key in cls.model_fields else None
+            if unit and isinstance(value, str):
+                out[key] = convert_quantity(value, unit)
+        return out
+
+
+class EmptyConfig(StageConfig):
+    """A stage without parameters."""
+
+
+@dataclass(frozen=True)
+class Port:
+    """A typed input or output of a stage."""
+
+    type: type[Artifact]
+    description: str = ""
+    optional: bool = False
+
+
+@dataclass
+class StageContext:
+    """What a stage may know when it runs: the trial's facts and where it runs.
+
+    ``frames`` is the frame range of the chunk for frame-wise stages (``None`` for trial-wise
+    stages). ``out_dir`` is the run's output folder (dispatchers write there).
+    """
+
+    trial: TrialInfo
+    node: str = ""
+    frames: range | None = None
+    out_dir: Path | None = None
+    store_path: Path | None = None
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("kinegait.stage"))
+
+
+class Stage:
+    """Base of all stages. Subclass one of the kind bases, not this class."""
+
+    kind: ClassVar[str] = ""
+    name: ClassVar[str] = ""
+    version: ClassVar[str] = "0"
+    Config: ClassVar[type[StageConfig]] = EmptyConfig
+    inputs: ClassVar[dict[str, Port]] = {}
+    outputs: ClassVar[dict[str, Port]] = {}
+    #: Frame-wise stages are run over frame chunks; trial-wise stages see whole trials.
+    framewise: ClassVar[bool] = False
+
+    def __init__(self, config: StageConfig | dict[str, Any] | None = None) -> None:
+        if config is None:
+            config = self.Config()
+        elif isinstance(config, dict):
+            config = self.Config(**config)
+        elif not isinstance(config, self.Config):
+            raise TypeError(f"{self.name}: expected {self.Config.__name__}, got {type(config).__name__}")
+        self.config = config
+
+    @classmethod
+    def summary(cls) -> str:
+        doc = inspect.getdoc(cls) or ""
+        return doc.strip().splitlines()[0] if doc.strip() else ""
+
+    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"<{self.kind} {self.name}@{self.version} {self.config!r}>"
+
+
+class SourceStage(Stage):
+    """Brings raw data into a trial store.
+
+    ``materialize`` turns one trial input (a path or identifier the source understands) into
+    the store's raw groups (``frames/``, ``truth/``, ``mocap/`` ...) and root attributes;
+    ``load`` reads the output ports back from a store. The runner calls ``materialize`` only
+    when the store does not already hold the same raw data (see ``fingerprint``).
+    """
+
+    kind: ClassVar[str] = "source"
+    outputs: ClassVar[dict[str, Port]] = {"frames": Port(Frames, "IR + depth frames")}
+
+    @classmethod
+    def accepts(cls, src: str) -> bool:
+        """Whether this source can read the trial input ``src``."""
+        return False
+
+    def fingerprint(self, src: str) -> str:
+        """A cheap identity of the input ``src`` (file sizes and mtimes by default)."""
+        from kinegait.hashing import path_fingerprint
+
+        return path_fingerprint(src)
+
+    def trial_id(self, src: str) -> str:
+        """The trial id to use for ``src`` when no manifest gives one."""
+        p = Path(src)
+        return p.name.split(".")[0] if p.name else "trial"
+
+    def materialize(self, ctx: StageContext, src: str, store: TrialStore) -> None:
+        raise NotImplementedError
+
+    def load(self, store: TrialStore) -> dict[str, Artifact]:
+        return {"frames": store.read_frames()}
+
+
+class CleanStage(Stage):
+    """Removes what is not the subject walking: builds the walkway region of interest."""
+
+    kind: ClassVar[str] = "clean"
+    inputs: ClassVar[dict[str, Port]] = {"frames": Port(Frames)}
+    outputs: ClassVar[dict[str, Port]] = {"scene": Port(Scene)}
+
+
+class DetectStage(Stage):
+    """Finds marker candidates in IR/depth frames (frame-wise)."""
+
+    kind: ClassVar[str] = "detect"
+    framewise: ClassVar[bool] = True
+    inputs: ClassVar[dict[str, Port]] = {"frames": Port(Frames), "scene": Port(Scene, optional=True)}
+    outputs: ClassVar[dict[str, Port]] = {"blobs": Port(Blobs)}
+
+
+class IdentifyStage(Stage):
+    """Restores marker depth and labels candidates with a subject model."""
+
+    kind: ClassVar[str] = "identify"
+    inputs: ClassVar[dict[str, Port]] = {
+        "frames": Port(Frames),
+        "blobs": Port(Blobs),
+        "scene": Port(Scene, optional=True),
+    }
+    outputs: ClassVar[dict[str, Port]] = {"markers": Port(Markers)}
+
+
+class FillStage(Stage):
+    """Fills gaps in labelled marker trajectories; flags every filled sample."""
+
+    kind: ClassVar[str] = "fill"
+    inputs: ClassVar[dict[str, Port]] = {"markers": Port(Markers)}
+    outputs: ClassVar[dict[str, Port]] = {"markers": Port(Markers)}
+
+    def fill(self, ctx: StageContext, markers: Markers) -> Markers:
+        raise NotImplementedError
+
+    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
+        return {"markers": self.fill(ctx, inputs["markers"])}  # type: ignore[arg-type]
+
+
+class AnalyzeStage(Stage):
+    """Turns trajectories into gait measures (events, spatio-temporal, kinematics)."""
+
+    kind: ClassVar[str] = "analyze"
+    inputs: ClassVar[dict[str, Port]] = {"markers": Port(Markers)}
+    outputs: ClassVar[dict[str, Port]] = {"gait": Port(GaitResult)}
+
+
+class DispatchStage(Stage):
+    """Delivers results (report folder, tele-rehabilitation server).
+
+    ``finalize_cohort`` runs once after all trials, with every trial's receipt.
+    """
+
+    kind: ClassVar[str] = "dispatch"
+    inputs: ClassVar[dict[str, Port]] = {"gait": Port(GaitResult)}
+    outputs: ClassVar[dict[str, Port]] = {"receipt": Port(DispatchReceipt)}
+
+    def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:
+        """Cohort-level work (summaries); default: nothing."""
+
+
+KIND_BASES: dict[str, type[Stage]] = {
+    "source": SourceStage,
+    "clean": CleanStage,
+    "detect": DetectStage,
+    "identify": IdentifyStage,
+    "fill": FillStage,
+    "analyze": AnalyzeStage,
+    "dispatch": DispatchStage,
+}
+
+__all__ = [
+    "STAGE_KINDS",
+    "AnalyzeStage",
+    "CleanStage",
+    "DetectStage",
+    "DispatchStage",
+    "EmptyConfig",
+    "FillStage",
+    "GaitEvents",
+    "IdentifyStage",
+    "Port",
+    "SourceStage",
+    "Stage",
+    "StageConfig",
+    "StageContext",
+]

@@ -1,0 +1,382 @@
+"""Trial stores: one trial = one zarr v3 group on disk (layout: ``data_schema/trial_store.md``).
+
+Crash safety: every product (and every freshly created store) is written under a temporary
+directory beside the store and moved into place only when complete, with its provenance
+written last. A product directory without provenance is never taken for complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+import zarr.codecs
+
+from kinegait.artifacts import Artifact, Frames, artifact_types
+from kinegait.hashing import ArrayHasher
+from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo
+
+#: Frames per zarr chunk of the raw frame arrays (see benchmarks/store_codec.py).
+FRAME_CHUNK = 32
+#: Lossless codec of frame arrays, chosen by benchmarks/store_codec.py.
+FRAME_CODEC = {"cname": "zstd", "clevel": 1, "shuffle": "bitshuffle"}
+TMP_DIRNAME = ".kinegait-tmp"
+
+
+class StoreError(Exception):
+    """A trial store is missing, malformed, or does not hold what was asked for."""
+
+
+def frame_compressor() -> zarr.codecs.BloscCodec:
+    return zarr.codecs.BloscCodec(**FRAME_CODEC)  # type: ignore[arg-type]
+
+
+def _tmp_root(path: Path) -> Path:
+    # Beside the store, not inside it: zarr would list a foreign folder as a broken child.
+    return path.parent / TMP_DIRNAME
+
+
+def _replace_dir(tmp: Path, final: Path) -> None:
+    """Move ``tmp`` to ``final``; an existing ``final`` is removed only after ``tmp`` is complete."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    trash = None
+    if final.exists():
+        trash = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(final, trash)
+    os.replace(tmp, final)
+    if trash is not None:
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+def write_artifact(group: zarr.Group, port: str, art: Artifact, *, frame_chunk: int = 256,
+                   n_frames: int | None = None, region: range | None = None) -> None:
+    """Write ``art`` as subgroup ``port`` of ``group``.
+
+    With ``region`` (a frame range), only that slice of the frame-wise arrays is written, into
+    arrays created with ``n_frames`` frames if they do not exist yet (chunk tasks of one node).
+    """
+    sub = group.require_group(port)
+    if region is None or region.start == 0:
+        sub.attrs.update({"artifact": art.type_name, "fields": art.attrs_json()})
+    for name, spec in art.array_specs().items():
+        arr = np.asarray(getattr(art, name))
+        if spec.framewise and region is not None:
+            total = n_frames if n_frames is not None else arr.shape[0]
+            if name in sub:
+                target = sub[name]
+            else:
+                chunks = (max(1, frame_chunk),) + tuple(max(1, s) for s in arr.shape[1:])
+                target = sub.create_array(name, shape=(total,) + arr.shape[1:], dtype=arr.dtype,
+                                          chunks=chunks, dimension_names=spec.dims,
+                                          compressors=frame_compressor(), fill_value=_fill(arr.dtype))
+            if arr.shape[1:] != target.shape[1:]:
+                raise StoreError(f"{port}.{name}: chunk shape {arr.shape[1:]} differs from {target.shape[1:]}")
+            if len(region):
+                target[region.start:region.stop] = arr
+        elif region is None or region.start == 0:
+            if spec.framewise:
+                chunks = (max(1, min(frame_chunk, arr.shape[0] or 1)),) + tuple(max(1, s) for s in arr.shape[1:])
+            else:
+                chunks = tuple(max(1, s) for s in arr.shape) or None
+            a = sub.create_array(name, shape=arr.shape, dtype=arr.dtype, chunks=chunks,
+                                 dimension_names=spec.dims, fill_value=_fill(arr.dtype), overwrite=True)
+            if arr.size:
+                a[...] = arr
+
+
+def _fill(dtype: np.dtype) -> Any:
+    if np.issubdtype(dtype, np.floating):
+        return float("nan")
+    if dtype == np.bool_:
+        return False
+    return 0
+
+
+def read_artifact(group: zarr.Group, port: str, expected: type[Artifact] | None = None,
+                  frames: range | None = None, lazy: bool = False) -> Artifact:
+    """Read subgroup ``port`` of ``group`` as its artifact type (optionally a frame slice)."""
+    if port not in group:
+        raise StoreError(f"{group.store_path}: no port {port!r}")
+    sub = group[port]
+    type_name = sub.attrs.get("artifact")
+    cls = artifact_types().get(type_name)  # type: ignore[arg-type]
+    if cls is None:
+        raise StoreError(f"{sub.store_path}: unknown artifact type {type_name!r}")
+    if expected is not None and not issubclass(cls, expected):
+        raise StoreError(f"{sub.store_path}: holds {type_name}, expected {expected.type_name}")
+    values: dict[str, Any] = dict(sub.attrs.get("fields", {}))
+    for name, spec in cls.array_specs().items():
+        arr = sub[name]
+        if spec.framewise and frames is not None:
+            values[name] = arr[frames.start:frames.stop]
+        elif spec.framewise and lazy and spec.lazy_ok:
+            values[name] = arr
+        else:
+            values[name] = arr[...]
+    return cls(**values)
+
+
+class TrialStore:
+    """A trial's zarr group: raw ``frames/``, ``truth/``, per-node ``products/``."""
+
+    def __init__(self, path: str | os.PathLike[str], root: zarr.Group, info: TrialInfo) -> None:
+        self.path = Path(path)
+        self.root = root
+        self.info = info
+
+    # ---------------------------------------------------------------- opening and creating
+    @staticmethod
+    def is_store(path: str | os.PathLike[str]) -> bool:
+        p = Path(path) / "zarr.json"
+        if not p.is_file():
+            return False
+        try:
+            meta = json.loads(p.read_text())
+        except (OSError, ValueError):
+            return False
+        return meta.get("attributes", {}).get("kinegait", {}).get("format") == STORE_FORMAT
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str], mode: str = "r") -> TrialStore:
+        p = Path(path)
+        meta_file = p / "zarr.json"
+        if not meta_file.is_file():
+            raise StoreError(f"{p}: not a trial store (no zarr.json)")
+        try:
+            root = zarr.open_group(str(p), mode=mode, use_consolidated=False)
+        except Exception as exc:  # zarr raises several types for a corrupt group
+            raise StoreError(f"{meta_file}: cannot open zarr group: {exc}") from exc
+        attrs = root.attrs.get("kinegait")
+        if not isinstance(attrs, dict) or attrs.get("format") != STORE_FORMAT:
+            raise StoreError(f"{meta_file}: not a kinegait trial store (attribute 'kinegait.format' missing)")
+        if int(attrs.get("format_version", 0)) > STORE_VERSION:
+            raise StoreError(f"{meta_file}: store format {attrs.get('format_version')} is newer than {STORE_VERSION}")
+        try:
+            info = TrialInfo.model_validate(attrs)
+        except Exception as exc:
+            raise StoreError(f"{meta_file}: invalid trial attributes: {exc}") from exc
+        return cls(p, root, info)
+
+    @classmethod
+    @contextmanager
+    def create(cls, path: str | os.PathLike[str], info: TrialInfo, *, overwrite: bool = False,
+               keep_products_of: TrialStore | None = None) -> Iterator[TrialStore]:
+        """Create a store under a temporary name; publish it at ``path`` when the block ends.
+
+        If the block raises, nothing is published and an existing store at ``path`` is untouched.
+        """
+        final = Path(path)
+        if final.exists() and not overwrite:
+            raise StoreError(f"{final}: already exists (use overwrite)")
+        tmp_root = _tmp_root(final)
+        tmp_root.mkdir(parents=True, exist_ok=True)
+        tmp = tmp_root / f"{final.name}.new-{uuid.uuid4().hex[:8]}"
+        root = zarr.open_group(str(tmp), mode="w", zarr_format=3)
+        root.attrs["kinegait"] = info.model_dump(mode="json")
+        store = cls(tmp, root, info)
+        try:
+            yield store
+            store._finish_frames()
+            old = keep_products_of
+            if old is not None and old.frames_key and old.frames_key == store.frames_key:
+                # Same raw data: the products stay valid, carry them over.
+                if (old.path / "products").exists():
+                    shutil.copytree(old.path / "products", tmp / "products", dirs_exist_ok=True)
+            _replace_dir(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        store.path = final
+        store.root = zarr.open_group(str(final), mode="r+", use_consolidated=False)
+
+    def update_info(self, **changes: Any) -> None:
+        self.info = self.info.model_copy(update=changes)
+        self.root.attrs["kinegait"] = self.info.model_dump(mode="json")
+
+    # ---------------------------------------------------------------- raw frames
+    def frames_writer(self, height: int | None = None, width: int | None = None) -> FramesWriter:
+        return FramesWriter(self, height or self.info.height, width or self.info.width)
+
+    def _finish_frames(self) -> None:
+        w = getattr(self, "_writer", None)
+        if w is not None:
+            w.close()
+
+    @property
+    def frames_key(self) -> str | None:
+        if "frames" not in self.root:
+            return None
+        return self.root["frames"].attrs.get("content_key")
+
+    @property
+    def n_frames(self) -> int:
+        if "frames" not in self.root:
+            return 0
+        return int(self.root["frames"]["timestamp_us"].shape[0])
+
+    def read_frames(self, frames: range | None = None, lazy: bool = True) -> Frames:
+        if "frames" not in self.root:
+            raise StoreError(f"{self.path}: no frames/ group (was the trial imported?)")
+        g = self.root["frames"]
+        if frames is not None:
+            return Frames(ir=g["ir"][frames.start:frames.stop], depth=g["depth"][frames.start:frames.stop],
+                          timestamp_us=g["timestamp_us"][frames.start:frames.stop])
+        if lazy:
+            return Frames(ir=g["ir"], depth=g["depth"], timestamp_us=g["timestamp_us"][...])
+        return Frames(ir=g["ir"][...], depth=g["depth"][...], timestamp_us=g["timestamp_us"][...])
+
+    def group(self, name: str) -> zarr.Group:
+        return self.root.require_group(name)
+
+    # ---------------------------------------------------------------- products
+    def _products_dir(self) -> Path:
+        return self.path / "products"
+
+    def provenance(self, node: str) -> dict[str, Any] | None:
+        """The provenance of a complete product, or None when absent or incomplete."""
+        f = self._products_dir() / node / "zarr.json"
+        if not f.is_file():
+            return None
+        try:
+            meta = json.loads(f.read_text())
+        except (OSError, ValueError):
+            return None
+        prov = meta.get("attributes", {}).get("provenance")
+        return prov if isinstance(prov, dict) and prov.get("complete") else None
+
+    def read_product(self, node: str, port: str, expected: type[Artifact] | None = None,
+                     frames: range | None = None, lazy: bool = False) -> Artifact:
+        if self.provenance(node) is None:
+            raise StoreError(f"{self.path}: product {node!r} is missing or incomplete")
+        g = zarr.open_group(str(self._products_dir() / node), mode="r", use_consolidated=False)
+        return read_artifact(g, port, expected, frames, lazy)
+
+    def product_writer(self, node: str, token: str) -> ProductWriter:
+        return ProductWriter(self, node, token)
+
+    def nodes(self) -> list[str]:
+        d = self._products_dir()
+        return sorted(p.name for p in d.iterdir() if p.is_dir()) if d.is_dir() else []
+
+
+class FramesWriter:
+    """Streams frames into ``frames/`` in chunks and hashes their content as it goes."""
+
+    def __init__(self, store: TrialStore, height: int, width: int) -> None:
+        self.store = store
+        g = store.root.require_group("frames")
+        comp = frame_compressor()
+        self.ir = g.create_array("ir", shape=(0, height, width), dtype="uint16", chunks=(FRAME_CHUNK, height, width),
+                                 compressors=comp, dimension_names=("frame", "y", "x"), overwrite=True)
+        self.depth = g.create_array("depth", shape=(0, height, width), dtype="uint16",
+                                    chunks=(FRAME_CHUNK, height, width), compressors=comp,
+                                    dimension_names=("frame", "y", "x"), overwrite=True)
+        self.ts = g.create_array("timestamp_us", shape=(0,), dtype="int64", chunks=(4096,),
+                                 dimension_names=("frame",), overwrite=True)
+        self.group = g
+        self.hasher = ArrayHasher()
+        self.n = 0
+        self._buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._buffered = 0
+        store._writer = self  # type: ignore[attr-defined]
+
+    def append(self, ir: np.ndarray, depth: np.ndarray, timestamp_us: np.ndarray) -> None:
+        """Append a block of frames (T x H x W uint16 each, T timestamps)."""
+        ir = np.asarray(ir, dtype=np.uint16)
+        depth = np.asarray(depth, dtype=np.uint16)
+        ts = np.asarray(timestamp_us, dtype=np.int64).reshape(-1)
+        if ir.ndim == 2:
+            ir, depth = ir[None], depth[None]
+        if not (ir.shape == depth.shape and ir.shape[0] == ts.shape[0]):
+            raise StoreError(f"frame block shapes differ: ir {ir.shape}, depth {depth.shape}, timestamps {ts.shape}")
+        if ir.shape[1:] != self.ir.shape[1:]:
+            raise StoreError(f"frame size {ir.shape[1:]} differs from the store's {self.ir.shape[1:]}")
+        self._buf.append((ir, depth, ts))
+        self._buffered += ir.shape[0]
+        if self._buffered >= FRAME_CHUNK:
+            self._flush(whole_chunks_only=True)
+
+    def _flush(self, whole_chunks_only: bool) -> None:
+        if not self._buf:
+            return
+        ir = np.concatenate([b[0] for b in self._buf])
+        depth = np.concatenate([b[1] for b in self._buf])
+        ts = np.concatenate([b[2] for b in self._buf])
+        n = (ir.shape[0] // FRAME_CHUNK) * FRAME_CHUNK if whole_chunks_only else ir.shape[0]
+        if n:
+            # Writes are whole chunks except the last: no read-modify-write of shared chunks.
+            new = self.n + n
+            for arr in (self.ir, self.depth):
+                arr.resize((new,) + arr.shape[1:])
+            self.ts.resize((new,))
+            self.ir[self.n:new] = ir[:n]
+            self.depth[self.n:new] = depth[:n]
+            self.ts[self.n:new] = ts[:n]
+            self.hasher.update("ir", ir[:n])
+            self.hasher.update("depth", depth[:n])
+            self.hasher.update("ts", ts[:n])
+            self.n = new
+        rest = ir.shape[0] - n
+        self._buf = [(ir[n:], depth[n:], ts[n:])] if rest else []
+        self._buffered = rest
+
+    def close(self) -> None:
+        self._flush(whole_chunks_only=False)
+        self.group.attrs.update({"content_key": self.hasher.hexdigest(), "n_frames": self.n})
+        self.store._writer = None  # type: ignore[attr-defined]
+
+
+class ProductWriter:
+    """Writes one node's product under a temporary directory, then publishes it.
+
+    Chunk tasks of a frame-wise node share a writer token, so they write disjoint frame
+    ranges of the same temporary arrays (each range aligned to the arrays' frame chunks).
+    """
+
+    def __init__(self, store: TrialStore, node: str, token: str) -> None:
+        self.store = store
+        self.node = node
+        self.tmp = _tmp_root(store.path) / f"{store.path.name}.{node}.{token}"
+        self.final = store.path / "products" / node
+
+    def _group(self) -> zarr.Group:
+        return zarr.open_group(str(self.tmp), mode="a", zarr_format=3)
+
+    def write(self, outputs: Mapping[str, Artifact], *, region: range | None = None, n_frames: int | None = None,
+              frame_chunk: int = 256) -> None:
+        g = self._group()
+        for port, art in outputs.items():
+            write_artifact(g, port, art, frame_chunk=frame_chunk, n_frames=n_frames, region=region)
+
+    def publish(self, provenance: dict[str, Any]) -> None:
+        """Write the provenance (last) and move the product into place."""
+        g = self._group()
+        g.attrs["provenance"] = {**provenance, "complete": True}
+        _replace_dir(self.tmp, self.final)
+
+    def discard(self) -> None:
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def clean_tmp(store_path: Path, older_than_s: float = 0.0) -> int:
+    """Remove leftovers of interrupted writes for ``store_path``; returns how many were removed."""
+    import time
+
+    root = _tmp_root(store_path)
+    if not root.is_dir():
+        return 0
+    n = 0
+    now = time.time()
+    for p in root.glob(f"{store_path.name}.*"):
+        if now - p.stat().st_mtime >= older_than_s:
+            shutil.rmtree(p, ignore_errors=True)
+            n += 1
+    return n

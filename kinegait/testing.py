@@ -1,0 +1,140 @@
+"""Reusable stage contract tests (tpcp's TestAlgorithmMixin idea), for built-in and third-party plugins.
+
+Use as a mixin::
+
+    class TestMyStage(StageContractTests):
+        stage_class = MyStage
+
+or call :func:`check_stage_contract` directly. A stage may provide
+``contract_inputs(n_frames) -> dict[str, Artifact]`` (classmethod) with realistic inputs;
+otherwise degenerate inputs are generated from the port types (zero frames, no markers).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import yaml
+
+from kinegait.artifacts import Artifact, Blobs, Frames, GaitEvents, GaitResult, Markers, Scene
+from kinegait.stage import SourceStage, Stage, StageContext
+from kinegait.trial import TrialInfo
+
+
+def empty_artifact(cls: type[Artifact], n_frames: int = 0) -> Artifact:
+    """A valid artifact of type ``cls`` with ``n_frames`` frames and nothing found in them."""
+    if cls is Frames or issubclass(cls, Frames):
+        return cls(ir=np.zeros((n_frames, 424, 512), np.uint16), depth=np.zeros((n_frames, 424, 512), np.uint16),
+                   timestamp_us=np.arange(n_frames, dtype=np.int64) * 33333)
+    if issubclass(cls, Blobs):
+        return cls(centroid_px=np.full((n_frames, 0, 2), np.nan, np.float32), radius_px=np.zeros((n_frames, 0), np.float32),
+                   score=np.zeros((n_frames, 0), np.float32), n_contours=np.zeros((n_frames, 0), np.int16),
+                   threshold=np.zeros(n_frames, np.float32))
+    if issubclass(cls, Markers):
+        labels: list[str] = []
+        return cls(labels=labels, time_s=np.arange(n_frames) / 30.0, position_m=np.zeros((n_frames, 0, 3)),
+                   centroid_px=np.zeros((n_frames, 0, 2), np.float32), confidence=np.zeros((n_frames, 0), np.float32),
+                   filled=np.zeros((n_frames, 0), bool), valid=np.zeros(n_frames, bool))
+    if issubclass(cls, Scene):
+        return cls(floor_corners_m=np.array([[-1.0, 0.9, 2.0], [1.0, 0.9, 2.0], [1.0, 0.9, 4.0], [-1.0, 0.9, 4.0]]),
+                   floor_normal=[0.0, -1.0, 0.0], floor_offset_m=0.9)
+    if issubclass(cls, GaitEvents):
+        return cls(events=[])
+    if issubclass(cls, GaitResult):
+        return cls(report={"trial": "t", "subject": "s"}, cycle_knee_deg=np.zeros((2, 0, 101)))
+    raise NotImplementedError(f"no degenerate example for {cls.__name__}; give the stage contract_inputs()")
+
+
+def artifact_digest(art: Artifact) -> str:
+    h = hashlib.sha256()
+    for name in type(art).model_fields:
+        v = getattr(art, name)
+        if hasattr(v, "shape") and hasattr(v, "dtype"):
+            a = np.ascontiguousarray(np.asarray(v))
+            h.update(name.encode() + a.tobytes() + str(a.shape).encode())
+        else:
+            h.update(name.encode() + repr(v).encode())
+    return h.hexdigest()
+
+
+def _inputs_for(cls: type[Stage], n_frames: int) -> dict[str, Artifact] | None:
+    provider = getattr(cls, "contract_inputs", None)
+    if provider is not None:
+        got = provider(n_frames)
+        if got is not None:
+            return got
+    try:
+        return {p: empty_artifact(port.type, n_frames) for p, port in cls.inputs.items() if not port.optional}
+    except NotImplementedError:
+        return None
+
+
+def check_config_contract(cls: type[Stage]) -> None:
+    """Config is frozen, forbids unknown keys, documents every field and round-trips through YAML."""
+    cfg_cls = cls.Config
+    assert cfg_cls.model_config.get("frozen"), f"{cls.name}: Config must be frozen"
+    assert cfg_cls.model_config.get("extra") == "forbid", f"{cls.name}: Config must forbid unknown keys"
+    for fname, f in cfg_cls.model_fields.items():
+        assert f.description, f"{cls.name}: Config field {fname!r} has no description (unit, meaning)"
+    cfg = cfg_cls()
+    text = yaml.safe_dump(cfg.model_dump(mode="json"))
+    again = cfg_cls(**(yaml.safe_load(text) or {}))
+    assert again == cfg, f"{cls.name}: Config does not round-trip through YAML"
+    assert cls.name and cls.version, f"{cls.__name__}: name and version are required"
+    assert cls.summary(), f"{cls.name}: the class needs a docstring (its first line is the summary)"
+    for port in (*cls.inputs.values(), *cls.outputs.values()):
+        assert isinstance(port.type, type) and issubclass(port.type, Artifact)
+
+
+def check_run_contract(cls: type[Stage], tmp_path: Path | None = None) -> list[str]:
+    """Run the stage on degenerate inputs; check it returns its outputs and mutates nothing.
+
+    Returns notes (e.g. that a clear error was raised for empty input).
+    """
+    notes: list[str] = []
+    if issubclass(cls, SourceStage):
+        return ["source: covered by its own tests"]
+    stage = cls()
+    for n in (0, 3):
+        inputs = _inputs_for(cls, n)
+        if inputs is None:
+            notes.append(f"no example inputs for {n} frames")
+            continue
+        before = {k: artifact_digest(v) for k, v in inputs.items()}
+        ctx = StageContext(trial=TrialInfo(trial_id="contract"), node="n", out_dir=tmp_path,
+                           frames=range(n) if cls.framewise else None)
+        try:
+            out = stage.run(ctx, **inputs)
+        except (ValueError, RuntimeError) as exc:
+            # A clear error is a defined result for degenerate input, provided it says something.
+            assert str(exc).strip(), f"{cls.name}: empty error message for {n}-frame input"
+            notes.append(f"{n} frames: {type(exc).__name__}: {exc}")
+            continue
+        after = {k: artifact_digest(v) for k, v in inputs.items()}
+        assert before == after, f"{cls.name}: run mutated its inputs"
+        assert isinstance(out, dict) and set(out) == set(cls.outputs), (
+            f"{cls.name}: returned ports {sorted(out) if isinstance(out, dict) else out!r}, declared {sorted(cls.outputs)}")
+        for port, art in out.items():
+            assert isinstance(art, cls.outputs[port].type), f"{cls.name}: output {port} has the wrong type"
+            if cls.framewise and art.is_framewise():
+                assert art.n_frames() == n, f"{cls.name}: output {port} has {art.n_frames()} frames for {n}"
+    return notes
+
+
+class StageContractTests:
+    """pytest mixin: set ``stage_class``."""
+
+    stage_class: ClassVar[type[Stage]]
+
+    def test_config_contract(self) -> None:
+        check_config_contract(self.stage_class)
+
+    def test_run_contract(self, tmp_path: Path) -> None:
+        check_run_contract(self.stage_class, tmp_path)
+
+
+__all__ = ["StageContractTests", "check_config_contract", "check_run_contract", "empty_artifact"]
+

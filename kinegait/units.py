@@ -1,0 +1,52 @@
+"""Units carried in config field names (``max_gap_s``, ``radius_px``, ``beta_deg`` ...).
+
+A config value may be given as a plain number (in the field's unit) or as a quantity string
+such as ``"300 ms"``; a quantity of the wrong dimension (``"3 mm"`` for a ``_s`` field) is a
+validation error that says which unit was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+# unit -> (dimension, factor to the dimension's base unit)
+UNITS: dict[str, tuple[str, float]] = {
+    "s": ("time", 1.0),
+    "ms": ("time", 1e-3),
+    "us": ("time", 1e-6),
+    "min": ("time", 60.0),
+    "m": ("length", 1.0),
+    "cm": ("length", 1e-2),
+    "mm": ("length", 1e-3),
+    "px": ("pixels", 1.0),
+    "deg": ("angle", math.pi / 180.0),
+    "rad": ("angle", 1.0),
+    "hz": ("frequency", 1.0),
+    "pct": ("fraction", 1e-2),
+    "%": ("fraction", 1e-2),
+    "counts": ("intensity", 1.0),
+}
+
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z%]+)\s*$")
+
+
+def unit_of_field(name: str) -> str | None:
+    """The unit encoded in a field name's suffix, or None."""
+    suffix = name.rsplit("_", 1)[-1].lower() if "_" in name else ""
+    return suffix if suffix in UNITS else None
+
+
+def convert_quantity(value: str, target_unit: str) -> float:
+    """Convert ``"300 ms"`` to ``target_unit``; raise ValueError with the expected unit."""
+    m = _QUANTITY.match(value)
+    if not m:
+        raise ValueError(f"expected a number in {target_unit} or a quantity like '1.5 {target_unit}', got {value!r}")
+    number, unit = float(m.group(1)), m.group(2).lower()
+    if unit not in UNITS:
+        raise ValueError(f"unknown unit {m.group(2)!r}; expected {target_unit}")
+    dim, factor = UNITS[unit]
+    tdim, tfactor = UNITS[target_unit]
+    if dim != tdim:
+        raise ValueError(f"expected a {tdim} in {target_unit}, got a {dim} ({value!r})")
+    return number * factor / tfactor

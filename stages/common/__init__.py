@@ -1,0 +1,1 @@
+"""Numpy helpers shared by several built-in plugins (no plugin classes here)."""

@@ -1,0 +1,1 @@
+"""Built-in `fill` stage plugins."""

@@ -1,0 +1,1 @@
+"""A tiny third-party plugin package for kinegait tests (discovered through entry points)."""
