@@ -1,0 +1,1 @@
+"""CLI command plugins (entry-point group ``kinegait.commands``): each module has ``register(app)``."""
