@@ -190,3 +190,15 @@ class Summary(AnalyzeStage):
         return {"gait": GaitResult(report={"trial": ctx.trial.trial_id, "subject": ctx.trial.subject_id,
                                            "mean_position_m": means},
                                    cycle_knee_deg=np.zeros((2, 0, 101)))}
+
+
+class Orphan(AnalyzeStage):
+    """Summarises markers when some node provides them (optional input; spec-validation tests)."""
+
+    name = "kg-orphan"
+    version = "1"
+    inputs: ClassVar = {"markers": Port(Markers, optional=True)}
+
+    def run(self, ctx: StageContext, **inputs):
+        return {"gait": GaitResult(report={"trial": ctx.trial.trial_id, "subject": ctx.trial.subject_id},
+                                   cycle_knee_deg=np.zeros((2, 0, 101)))}

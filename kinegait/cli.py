@@ -1,0 +1,248 @@
+"""The ``kinegait`` command line. Exit codes: 0 success, 1 run failures, 2 spec or usage errors."""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from kinegait import __version__
+from kinegait.cohort import CohortError, resolve_trials
+from kinegait.registry import COMMANDS_GROUP, registry
+from kinegait.spec import Pipeline, SpecErrors, load_pipeline
+from kinegait.stage import STAGE_KINDS
+
+app = typer.Typer(help="kinegait: marker-based Kinect gait analysis pipelines.", no_args_is_help=True,
+                  add_completion=False, pretty_exceptions_enable=False)
+stages_app = typer.Typer(help="List and describe stage plugins.", no_args_is_help=True)
+schema_app = typer.Typer(help="JSON Schemas of specs, stores and reports.", no_args_is_help=True)
+app.add_typer(stages_app, name="stages")
+app.add_typer(schema_app, name="schema")
+
+# Wide tables when piped: a narrow default would wrap every row of the summary.
+out = Console(width=None if sys.stdout.isatty() else 160)
+err = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
+
+SetOpt = Annotated[list[str] | None, typer.Option("--set", help="override NODE.with.KEY=VALUE (repeatable)")]
+
+
+def _load(pipeline: Path, sets: list[str] | None) -> Pipeline:
+    try:
+        return load_pipeline(pipeline, sets or [])
+    except SpecErrors as exc:
+        n = len(exc.errors)
+        for e in exc.errors:
+            err.print(str(e), markup=False, highlight=False)
+        err.print(f"{n} problem{'s' if n != 1 else ''} in {pipeline}", markup=False)
+        raise typer.Exit(2) from None
+
+
+@app.command()
+def version() -> None:
+    """Print the kinegait version."""
+    out.print(__version__)
+
+
+@app.command()
+def validate(pipeline: Path, set_: SetOpt = None,
+             print_: Annotated[bool, typer.Option("--print", help="print the resolved spec")] = False) -> None:
+    """Validate a pipeline spec completely (exit 2 with every problem listed)."""
+    p = _load(pipeline, set_)
+    if print_:
+        out.print(p.to_yaml(), markup=False, highlight=False, end="")
+    else:
+        out.print(f"{pipeline}: ok ({len(p.order)} nodes: {' -> '.join(p.order)})", markup=False)
+
+
+def _trials(trials: list[str]) -> list[Any]:
+    try:
+        got = resolve_trials(trials)
+    except CohortError as exc:
+        err.print(f"error: {exc}", markup=False)
+        raise typer.Exit(2) from None
+    if not got:
+        err.print("error: no trials given", markup=False)
+        raise typer.Exit(2)
+    return got
+
+
+@app.command()
+def plan(pipeline: Path, trials: list[str],
+         out_dir: Annotated[Path, typer.Option("--out", help="output folder")] = Path("kinegait-out"),
+         set_: SetOpt = None, force: bool = False,
+         from_node: Annotated[str | None, typer.Option("--from", help="rerun this node and downstream")] = None,
+         ) -> None:
+    """Print, per trial and node, whether a run would compute it or reuse it, and why."""
+    from kinegait.runner import RunOptions, plan_pipeline
+
+    p = _load(pipeline, set_)
+    _check_from(p, from_node)
+    rows = plan_pipeline(p, _trials(trials), RunOptions(out_dir=out_dir, force=force, from_node=from_node))
+    t = Table("trial", "node", "action", "why")
+    for r in rows:
+        t.add_row(r["trial"], r["node"], r["status"], r["reason"])
+    out.print(t)
+
+
+def _check_from(p: Pipeline, from_node: str | None) -> None:
+    if from_node and from_node not in p.nodes:
+        from kinegait.spec import did_you_mean
+
+        err.print(f"error: --from {from_node}: no such node. {did_you_mean(from_node, list(p.nodes))}", markup=False)
+        raise typer.Exit(2)
+
+
+@app.command()
+def run(
+    pipeline: Path,
+    trials: list[str],
+    out_dir: Annotated[Path, typer.Option("--out", help="output folder (stores of imported trials, reports)")] = Path(
+        "kinegait-out"),
+    set_: SetOpt = None,
+    force: Annotated[bool, typer.Option(help="recompute every node")] = False,
+    from_node: Annotated[str | None, typer.Option("--from", help="recompute this node and downstream")] = None,
+    scheduler: Annotated[str, typer.Option(help="sync | threads | processes | tcp://HOST:PORT")] = "sync",
+    workers: Annotated[int | None, typer.Option(help="worker threads/processes")] = None,
+    chunk_frames: Annotated[int, typer.Option(help="frames per chunk of frame-wise stages")] = 256,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Run a pipeline over trials (stores, recordings, folders, globs or a cohort manifest)."""
+    from kinegait.progress import Progress
+    from kinegait.runner import RunOptions, run_pipeline
+
+    p = _load(pipeline, set_)
+    _check_from(p, from_node)
+    if not (scheduler in ("sync", "threads", "processes") or scheduler.startswith("tcp://")):
+        err.print(f"error: --scheduler {scheduler}: expected sync, threads, processes or tcp://HOST:PORT", markup=False)
+        raise typer.Exit(2)
+    if chunk_frames < 1:
+        err.print("error: --chunk-frames must be >= 1", markup=False)
+        raise typer.Exit(2)
+    tr = _trials(trials)
+    opts = RunOptions(out_dir=out_dir, force=force, from_node=from_node, scheduler=scheduler, workers=workers,
+                      chunk_frames=chunk_frames)
+    with Progress(total=len(tr) * len(p.order), quiet=quiet, verbose=verbose, console=err) as prog:
+        result = run_pipeline(p, tr, opts, progress=prog.update)
+    if not quiet:
+        print_summary(result)
+    if result.interrupted:
+        err.print("interrupted: finished products are kept; rerun to resume", markup=False)
+        raise typer.Exit(130)
+    if result.failures:
+        err.print(f"{len(result.failures)} task(s) failed; see {result.report_path}", markup=False)
+        for f in result.failures:
+            err.print(f"  {f['trial']} / {f['node']}: {f.get('error')} (traceback: {f.get('traceback')})",
+                      markup=False, highlight=False)
+        raise typer.Exit(1)
+
+
+def print_summary(result: Any) -> None:
+    from kinegait.runner import summarize
+
+    t = Table("node", "ran", "cached", "failed", "skipped", "time s", title=f"{result.pipeline} ({result.run_id})")
+    for node, row in summarize(result.results).items():
+        t.add_row(node, *(str(int(row[k])) for k in ("ran", "cached", "failed", "skipped")), f"{row['seconds']:.2f}")
+    out.print(t)
+    out.print(f"run report: {result.report_path}", markup=False, highlight=False)
+
+
+# ------------------------------------------------------------------------------ stages
+@stages_app.command("list")
+def stages_list(kind: Annotated[str | None, typer.Option(help="only this stage kind")] = None) -> None:
+    """List plugins: kind, name, version, summary (broken plugins are flagged, not fatal)."""
+    t = Table("kind", "name", "version", "summary", "from")
+    rows = []
+    for name in registry.names():
+        cls, problem = registry.try_get(name)
+        if cls is None:
+            rows.append(("?", name, "-", f"BROKEN: {problem}", registry.dist_of(name)))
+        else:
+            rows.append((cls.kind, name, cls.version, cls.summary(), registry.dist_of(name) or "(registered)"))
+    order = {k: i for i, k in enumerate(STAGE_KINDS)}
+    for r in sorted(rows, key=lambda r: (order.get(r[0], 99), r[1])):
+        if kind and r[0] != kind:
+            continue
+        t.add_row(*r)
+    out.print(t)
+
+
+@stages_app.command("show")
+def stages_show(name: str) -> None:
+    """Describe a plugin: config fields (type, unit, default, doc) and ports."""
+    from kinegait.spec import did_you_mean
+    from kinegait.units import unit_of_field
+
+    if name not in registry.names():
+        err.print(f"error: unknown plugin {name!r}. {did_you_mean(name, registry.names())}", markup=False)
+        raise typer.Exit(2)
+    cls, problem = registry.try_get(name)
+    if cls is None:
+        err.print(f"error: {problem}", markup=False)
+        raise typer.Exit(1)
+    import inspect
+
+    out.print(f"[bold]{cls.name}[/bold] {cls.version} ({cls.kind}{', frame-wise' if cls.framewise else ''})")
+    out.print(inspect.getdoc(cls) or "", markup=False)
+    t = Table("config key", "type", "unit", "default", "description", title="config (with:)")
+    for fname, f in cls.Config.model_fields.items():
+        ann = getattr(f.annotation, "__name__", str(f.annotation)).replace("typing.", "")
+        t.add_row(fname, ann, unit_of_field(fname) or "", repr(f.default), f.description or "")
+    out.print(t)
+    pt = Table("direction", "port", "type", "optional", "description", title="ports")
+    for direction, ports in (("in", cls.inputs), ("out", cls.outputs)):
+        for pn, port in ports.items():
+            pt.add_row(direction, pn, port.type.type_name, "yes" if port.optional else "", port.description)
+    out.print(pt)
+
+
+# ------------------------------------------------------------------------------ schema
+@schema_app.command("export")
+def schema_export(out_dir: Annotated[Path, typer.Option("--out")] = Path("data_schema")) -> None:
+    """Write the JSON Schemas and the store layout to data_schema/."""
+    from kinegait.schema import export_all
+
+    for p in export_all(out_dir):
+        out.print(f"wrote {p}", markup=False, highlight=False)
+
+
+# ------------------------------------------------------------------------------ plugin commands
+_commands_loaded = False
+
+
+def _load_command_plugins() -> None:
+    global _commands_loaded
+    if _commands_loaded:
+        return
+    _commands_loaded = True
+    for ep in md.entry_points(group=COMMANDS_GROUP):
+        try:
+            ep.load()(app)
+        except Exception as exc:  # a broken command plugin must not take the CLI down
+            logging.getLogger("kinegait").warning("command plugin %s (%s) failed to load: %s", ep.name, ep.value, exc)
+
+
+def get_app() -> typer.Typer:
+    """The CLI app with the command plugins mounted (for tests: typer.testing.CliRunner)."""
+    _load_command_plugins()
+    return app
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    _load_command_plugins()
+    try:
+        app()
+    except KeyboardInterrupt:
+        err.print("interrupted", markup=False)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()
