@@ -1,0 +1,450 @@
+"""Motion-capture input: C3D (ezc3d), OpenSim TRC and the shared ``realgait`` npz layout.
+
+``load_motion(path)`` returns a :class:`Motion` (marker trajectories in the file's lab frame, metres,
+NaN = missing), ``map_to_model(motion)`` renames/derives the 14 markers of kinegait's sagittal
+model (:data:`MODEL_MARKERS`) with a YAML marker map from ``marker_maps/``.
+
+Marker map format (``marker_maps/<name>.yaml``)::
+
+    name: plug-in-gait
+    description: ...
+    markers:                 # model name -> candidates, in order of preference
+      R_HIP: [RTRC, RASI]    # a string = one source marker
+      R_FEM: [[RTHI], ...]   # a list = the mean of several source markers (e.g. a thigh cluster)
+    notes:                   # why a candidate stands in for the model's landmark
+      R_HIP: "ASIS stands in for the greater trochanter"
+
+For each model marker the first candidate whose source markers are all present in the file (and
+not entirely NaN) is used for the whole trial; per-frame switching would put jumps into the
+trajectories. Source names are matched exactly, then case-insensitively, then with any
+``Subject:`` prefix removed (Vicon Nexus style).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+__all__ = [
+    "MODEL_MARKERS",
+    "MarkerMap",
+    "Motion",
+    "MotionFileError",
+    "available_marker_maps",
+    "load_marker_map",
+    "load_motion",
+    "map_to_model",
+]
+
+#: The sagittal model's 14 markers, in array order (shoulder, greater trochanter, mid-thigh,
+#: lateral epicondyle, lateral malleolus, heel, 5th metatarsal head; right then left).
+MODEL_MARKERS: tuple[str, ...] = (
+    "R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
+    "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE",
+)
+
+MAPS_DIR = Path(__file__).with_name("marker_maps")
+_AXES = ("X", "Y", "Z")
+
+
+class MotionFileError(ValueError):
+    """A motion file or marker map is unreadable or not what was expected (names the file)."""
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Marker trajectories of one capture.
+
+    ``positions_m`` is (T, M, 3) float64 in the lab frame of the source file, metres, NaN = missing;
+    frame i is at ``i / rate_hz`` seconds from the first stored frame. ``events`` are dicts
+    ``{side: "L"|"R", kind: "heel_strike"|"toe_off", time_s}`` on the same time base.
+    ``vertical_axis`` / ``progression_axis`` are signed lab axes ("+Z", "-X" ...).
+    ``knee_ref`` is (time_s (N,), flexion deg (N, 2) columns L, R) where the file has a reference.
+    """
+
+    names: list[str]
+    positions_m: np.ndarray
+    rate_hz: float
+    events: list[dict[str, Any]] = field(default_factory=list)
+    vertical_axis: str = "+Z"
+    progression_axis: str = "+X"
+    knee_ref: tuple[np.ndarray, np.ndarray] | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions_m.shape[0])
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """Sample times from the first stored frame, s."""
+        return np.arange(self.n_frames) / self.rate_hz
+
+    def marker(self, name: str) -> np.ndarray:
+        """(T, 3) trajectory of marker ``name``."""
+        try:
+            return self.positions_m[:, self.names.index(name)]
+        except ValueError:
+            raise KeyError(f"marker {name!r} not in motion (have {', '.join(self.names)})") from None
+
+
+# ------------------------------------------------------------------------------------ helpers
+def normalize_axis(axis: str) -> str:
+    """'X-', '-x', '+Y', 'Z' -> canonical signed form '-X', '+Y', '+Z'."""
+    a = axis.strip().upper()
+    sign = "-" if "-" in a else "+"
+    letters = [c for c in a if c in _AXES]
+    if len(letters) != 1:
+        raise ValueError(f"not a signed axis: {axis!r} (expected e.g. '+Z' or 'X-')")
+    return sign + letters[0]
+
+
+def guess_axes(positions_m: np.ndarray) -> tuple[str, str]:
+    """Guess (vertical, progression) signed axes from the data.
+
+    Progression = the axis with the largest net displacement of the marker centroid (sign of the
+    displacement); vertical = of the two others, the one with the larger spread between markers
+    within a frame (a standing body is ~1-1.7 m tall but ~0.3-0.5 m wide), signed so that the
+    markers' median height is positive (lab origins are on the floor).
+    """
+    pos = np.asarray(positions_m, dtype=np.float64)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            cen = np.nanmean(pos, axis=1)  # (T, 3)
+            ok = np.all(np.isfinite(cen), axis=1)
+            if ok.sum() < 2:
+                return "+Z", "+X"
+            c = cen[ok]
+            disp = c[-1] - c[0]
+            prog = int(np.argmax(np.abs(disp)))
+            spread = np.nanmedian(np.nanmax(pos, axis=1) - np.nanmin(pos, axis=1), axis=0)
+    others = [i for i in range(3) if i != prog]
+    vert = max(others, key=lambda i: spread[i] if np.isfinite(spread[i]) else -1.0)
+    vsign = "+" if np.nanmedian(pos[..., vert]) >= 0 else "-"
+    psign = "+" if disp[prog] >= 0 else "-"
+    return vsign + _AXES[vert], psign + _AXES[prog]
+
+
+def _events_from_array(arr: np.ndarray) -> list[dict[str, Any]]:
+    out = []
+    for e in arr:
+        out.append({"side": str(e["side"]), "kind": str(e["kind"]), "time_s": float(e["time_s"])})
+    return sorted(out, key=lambda e: e["time_s"])
+
+
+# ------------------------------------------------------------------------------------ readers
+def _load_npz(path: Path) -> Motion:
+    try:
+        d = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise MotionFileError(f"{path}: cannot read npz: {exc}") from exc
+    with d:
+        for key in ("markers", "marker_names", "rate_hz"):
+            if key not in d:
+                raise MotionFileError(f"{path}: npz has no {key!r} array (expected the realgait layout: "
+                                      "markers, marker_names, rate_hz, events, meta_json)")
+        pos = np.asarray(d["markers"], dtype=np.float64)
+        names = [str(n) for n in d["marker_names"]]
+        if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(names):
+            raise MotionFileError(f"{path}: markers has shape {pos.shape}, expected (T, {len(names)}, 3)")
+        rate = float(d["rate_hz"])
+        meta: dict[str, Any] = {}
+        if "meta_json" in d:
+            try:
+                meta = json.loads(str(d["meta_json"]))
+            except ValueError as exc:
+                raise MotionFileError(f"{path}: meta_json is not JSON: {exc}") from exc
+        events = _events_from_array(d["events"]) if "events" in d else []
+        knee = None
+        if "ref_knee_flexion_deg" in d and "ref_knee_time_s" in d:
+            knee = (np.asarray(d["ref_knee_time_s"], np.float64), np.asarray(d["ref_knee_flexion_deg"], np.float64))
+            if "ref_knee_source" in d:
+                meta.setdefault("ref_knee_source", str(d["ref_knee_source"]))
+    gv, gp = guess_axes(pos)
+    vert = normalize_axis(meta["vertical_axis"]) if meta.get("vertical_axis") else gv
+    prog = normalize_axis(meta["progression_axis"]) if meta.get("progression_axis") else gp
+    meta = {**meta, "format": "npz", "path": str(path)}
+    return Motion(names, pos, rate, events, vert, prog, knee, meta)
+
+
+def _c3d_labels(params: dict[str, Any]) -> list[str]:
+    point = params["POINT"]
+    labels = list(point["LABELS"]["value"])
+    i = 2
+    while f"LABELS{i}" in point:
+        labels += list(point[f"LABELS{i}"]["value"])
+        i += 1
+    return [str(s).strip() for s in labels]
+
+
+def _load_c3d(path: Path) -> Motion:
+    import ezc3d
+
+    try:
+        c = ezc3d.c3d(str(path))
+    except Exception as exc:
+        raise MotionFileError(f"{path}: cannot read C3D with ezc3d: {exc}") from exc
+    params = c["parameters"]
+    pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, M, T)
+    labels = _c3d_labels(params)[: pts.shape[1]]
+    rate = float(np.asarray(params["POINT"]["RATE"]["value"]).ravel()[0])
+    if not rate > 0:
+        raise MotionFileError(f"{path}: POINT:RATE is {rate}, expected a positive rate in Hz")
+    unit = str(params["POINT"].get("UNITS", {}).get("value", ["mm"])[0]).strip().lower() or "mm"
+    scale = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(unit)
+    if scale is None:
+        raise MotionFileError(f"{path}: POINT:UNITS is {unit!r}, expected mm, cm or m")
+    xyz = np.transpose(pts[:3], (2, 1, 0)) * scale  # (T, M, 3)
+    res = c["data"]["meta_points"].get("residuals")
+    if res is not None and np.size(res):
+        bad = np.transpose(np.asarray(res)[0], (1, 0)) < 0
+        xyz[bad] = np.nan
+    xyz[np.all(xyz == 0.0, axis=2)] = np.nan  # (0,0,0) is the C3D convention for "not seen"
+    # Model outputs stored as points (Plug-in-Gait angles, forces ...) are not markers.
+    model_outputs: set[str] = set()
+    for grp in ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS"):
+        if grp in params["POINT"]:
+            model_outputs |= {str(s).strip() for s in params["POINT"][grp]["value"]}
+    keep = [i for i, n in enumerate(labels) if n not in model_outputs]
+    names = [labels[i] for i in keep]
+    t0 = 0.0
+    trial = params.get("TRIAL", {})
+    if "ACTUAL_START_FIELD" in trial:
+        v = np.asarray(trial["ACTUAL_START_FIELD"]["value"]).ravel()
+        # Two 16-bit words (low, high) for long captures; 1-based frame number.
+        start = int(v[0]) + (int(v[1]) * 65536 if v.size > 1 else 0)
+        t0 = (start - 1) / rate
+    events: list[dict[str, Any]] = []
+    ev = params.get("EVENT", {})
+    if "TIMES" in ev and "LABELS" in ev and "CONTEXTS" in ev:
+        times = np.asarray(ev["TIMES"]["value"], dtype=np.float64).reshape(2, -1)
+        for lab, ctx, mins, secs in zip(ev["LABELS"]["value"], ev["CONTEXTS"]["value"], times[0], times[1], strict=False):
+            kind = {"foot strike": "heel_strike", "foot off": "toe_off"}.get(str(lab).strip().lower())
+            side = {"right": "R", "left": "L"}.get(str(ctx).strip().lower())
+            if kind and side:
+                events.append({"side": side, "kind": kind, "time_s": float(mins * 60.0 + secs - t0)})
+    events.sort(key=lambda e: e["time_s"])
+    knee = None
+    if "LKneeAngles" in labels and "RKneeAngles" in labels:
+        raw = np.transpose(pts[:3], (2, 1, 0))
+        kl, kr = raw[:, labels.index("LKneeAngles"), 0], raw[:, labels.index("RKneeAngles"), 0]
+        deg = np.stack([kl, kr], axis=1)
+        deg[deg == 0.0] = np.nan
+        knee = (np.arange(len(deg)) / rate, deg)
+    pos = xyz[:, keep]
+    gv, gp = guess_axes(pos)
+    meta = {"format": "c3d", "path": str(path), "original_units": unit, "time_of_first_frame_in_file_s": t0,
+            "axes_guessed": True}
+    if knee is not None:
+        meta["ref_knee_source"] = "C3D PiG model output LKneeAngles/RKneeAngles, X component (flexion +)"
+    return Motion(names, pos, rate, events, gv, gp, knee, meta)
+
+
+def _load_trc(path: Path) -> Motion:
+    try:
+        lines = path.read_text(errors="strict").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MotionFileError(f"{path}: cannot read TRC: {exc}") from exc
+    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+        raise MotionFileError(f"{path}: line 1: expected a TRC header starting with 'PathFileType'")
+    keys = lines[1].split("\t")
+    vals = lines[2].split("\t")
+    if len(keys) != len(vals):
+        raise MotionFileError(f"{path}: line 3: {len(vals)} values for {len(keys)} header keys")
+    hdr = {k.strip(): v.strip() for k, v in zip(keys, vals, strict=True)}
+    try:
+        rate = float(hdr["DataRate"])
+        n_markers = int(hdr["NumMarkers"])
+    except (KeyError, ValueError) as exc:
+        raise MotionFileError(f"{path}: line 2-3: need numeric DataRate and NumMarkers ({exc})") from exc
+    unit = hdr.get("Units", "mm").lower()
+    scale = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(unit)
+    if scale is None:
+        raise MotionFileError(f"{path}: line 3: Units {unit!r}, expected mm, cm or m")
+    name_cells = lines[3].split("\t")
+    if len(name_cells) < 2 or name_cells[0].strip() != "Frame#":
+        raise MotionFileError(f"{path}: line 4: expected 'Frame#<TAB>Time<TAB>names...'")
+    names = [c.strip() for c in name_cells[2:] if c.strip()]
+    if len(names) != n_markers:
+        raise MotionFileError(f"{path}: line 4: {len(names)} marker names but NumMarkers = {n_markers}")
+    rows: list[list[float]] = []
+    times: list[float] = []
+    ncol = 2 + 3 * n_markers
+    for lineno, line in enumerate(lines[5:], start=6):
+        if not line.strip():
+            continue
+        cells = line.split("\t")
+        if len(cells) < 2:
+            raise MotionFileError(f"{path}: line {lineno}: expected tab-separated Frame#, Time, X1, Y1, Z1 ...")
+        cells = cells[:ncol] + [""] * max(0, ncol - len(cells))
+        try:
+            times.append(float(cells[1]))
+            rows.append([float(x) if x.strip() else math.nan for x in cells[2:]])
+        except ValueError as exc:
+            raise MotionFileError(f"{path}: line {lineno}: not a number ({exc})") from exc
+    if not rows:
+        raise MotionFileError(f"{path}: no data rows after line 5")
+    pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3) * scale
+    # OpenSim TRC files are Y-up by convention; progression is guessed from the data.
+    _, gp = guess_axes(pos)
+    meta = {"format": "trc", "path": str(path), "original_units": unit, "time_of_first_frame_in_file_s": times[0]}
+    return Motion(names, pos, rate, [], "+Y", gp, None, meta)
+
+
+def load_motion(path: str | Path) -> Motion:
+    """Read a motion file (.npz realgait layout, .c3d, .trc) into a :class:`Motion`."""
+    p = Path(path)
+    if not p.is_file():
+        raise MotionFileError(f"{p}: no such motion file")
+    suffix = p.suffix.lower()
+    if suffix == ".npz":
+        return _load_npz(p)
+    if suffix == ".c3d":
+        return _load_c3d(p)
+    if suffix == ".trc":
+        return _load_trc(p)
+    raise MotionFileError(f"{p}: unknown motion format {suffix!r} (expected .npz, .c3d or .trc)")
+
+
+# ------------------------------------------------------------------------------------ marker maps
+@dataclass(frozen=True)
+class MarkerMap:
+    """A YAML marker map: model marker -> candidate source markers (see module docstring)."""
+
+    name: str
+    path: Path
+    markers: dict[str, list[list[str]]]
+    notes: dict[str, str]
+    description: str = ""
+
+
+def load_marker_map(path: str | Path) -> MarkerMap:
+    p = Path(path)
+    if not p.is_file():
+        named = MAPS_DIR / f"{p.name}.yaml" if not p.suffix else MAPS_DIR / p.name
+        if named.is_file():
+            p = named
+        else:
+            raise MotionFileError(f"{path}: no such marker map (shipped: {', '.join(available_marker_maps())})")
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise MotionFileError(f"{p}: invalid YAML: {exc}") from exc
+    if not isinstance(doc, dict) or not isinstance(doc.get("markers"), dict):
+        raise MotionFileError(f"{p}: expected a mapping with a 'markers' mapping")
+    markers: dict[str, list[list[str]]] = {}
+    for model, cands in doc["markers"].items():
+        if model not in MODEL_MARKERS:
+            raise MotionFileError(f"{p}: markers.{model}: not a model marker (expected one of {', '.join(MODEL_MARKERS)})")
+        if cands is None:
+            markers[model] = []
+            continue
+        if isinstance(cands, str):
+            cands = [cands]
+        if not isinstance(cands, list):
+            raise MotionFileError(f"{p}: markers.{model}: expected a list of candidates")
+        out = []
+        for c in cands:
+            if isinstance(c, str):
+                out.append([c])
+            elif isinstance(c, list) and c and all(isinstance(x, str) for x in c):
+                out.append(list(c))
+            else:
+                raise MotionFileError(f"{p}: markers.{model}: candidate {c!r} is neither a name nor a list of names")
+        markers[model] = out
+    notes = {str(k): str(v) for k, v in (doc.get("notes") or {}).items()}
+    return MarkerMap(str(doc.get("name", p.stem)), p, markers, notes, str(doc.get("description", "")))
+
+
+def available_marker_maps() -> list[str]:
+    return sorted(p.stem for p in MAPS_DIR.glob("*.yaml"))
+
+
+def _lookup(names: list[str]) -> dict[str, int]:
+    """Name -> index with exact, case-folded and prefix-stripped ('Subject:RKNE') keys."""
+    idx: dict[str, int] = {}
+    for i, n in enumerate(names):
+        idx.setdefault(n, i)
+    for i, n in enumerate(names):
+        idx.setdefault(n.lower(), i)
+        if ":" in n:
+            short = n.split(":", 1)[1]
+            idx.setdefault(short, i)
+            idx.setdefault(short.lower(), i)
+    return idx
+
+
+def _find(idx: dict[str, int], name: str) -> int | None:
+    return idx.get(name, idx.get(name.lower()))
+
+
+def _resolve(mm: MarkerMap, motion: Motion) -> dict[str, tuple[list[int], list[str], int]]:
+    """model marker -> (source indices, source names, candidate rank) for the first usable candidate."""
+    idx = _lookup(motion.names)
+    out: dict[str, tuple[list[int], list[str], int]] = {}
+    for model, cands in mm.markers.items():
+        for rank, cand in enumerate(cands):
+            ii = [_find(idx, n) for n in cand]
+            if any(i is None for i in ii):
+                continue
+            ids = [int(i) for i in ii if i is not None]
+            if not np.any(np.isfinite(motion.positions_m[:, ids, 0])):
+                continue
+            out[model] = (ids, [motion.names[i] for i in ids], rank)
+            break
+    return out
+
+
+def _score(mm: MarkerMap, motion: Motion) -> tuple[int, int]:
+    res = _resolve(mm, motion)
+    return len(res), -sum(r[2] for r in res.values())
+
+
+def map_to_model(motion: Motion, marker_map: str | Path | None = None) -> Motion:
+    """A Motion with the 14 model markers (:data:`MODEL_MARKERS`), NaN where the map has no source.
+
+    ``marker_map`` is a YAML path or a shipped map's name; ``None`` picks the shipped map that
+    resolves the most model markers (ties: the one using more first-choice candidates). The
+    result's ``meta`` records ``marker_map``, ``marker_sources`` (model -> source names) and
+    ``marker_notes`` (the map's notes for the candidates used).
+    """
+    if marker_map is None:
+        maps = [load_marker_map(MAPS_DIR / f"{n}.yaml") for n in available_marker_maps()]
+        if not maps:
+            raise MotionFileError(f"{MAPS_DIR}: no marker maps shipped")
+        scored = sorted(maps, key=lambda m: _score(m, motion), reverse=True)
+        mm = scored[0]
+        if _score(mm, motion)[0] == 0:
+            raise MotionFileError(f"{motion.meta.get('path', 'motion')}: no shipped marker map matches its markers "
+                                  f"({', '.join(motion.names[:12])} ...); write one (see {MAPS_DIR})")
+    else:
+        mm = load_marker_map(marker_map)
+    res = _resolve(mm, motion)
+    T = motion.n_frames
+    out = np.full((T, len(MODEL_MARKERS), 3), np.nan)
+    sources: dict[str, list[str]] = {}
+    notes: dict[str, str] = {}
+    for j, model in enumerate(MODEL_MARKERS):
+        if model not in res:
+            continue
+        ids, srcs, _rank = res[model]
+        # Mean of a cluster: NaN where any member is missing, so gaps stay gaps.
+        out[:, j] = np.mean(motion.positions_m[:, ids], axis=1)
+        sources[model] = srcs
+        # Notes may be keyed by the source marker used ("RASI") or by the model marker ("R_HIP").
+        for key in ("+".join(srcs), *srcs, model):
+            if key in mm.notes:
+                notes[model] = mm.notes[key]
+                break
+    meta = {**motion.meta, "marker_map": mm.name, "marker_map_path": str(mm.path), "marker_sources": sources,
+            "marker_notes": notes, "source_names": list(motion.names)}
+    return replace(motion, names=list(MODEL_MARKERS), positions_m=out, meta=meta)
