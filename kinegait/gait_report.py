@@ -32,6 +32,8 @@ class Step(_M):
     start_s: float
     end_s: float
     length_m: float | None = None
+    duration_s: float | None = Field(None, description="end_s - start_s, s")
+    length_hs_m: float | None = Field(None, description="alternative: heel distance at the leading heel strike, m")
 
 
 class Stride(_M):
@@ -44,6 +46,21 @@ class Stride(_M):
     swing_s: float | None = None
     stance_pct: float | None = None
     swing_pct: float | None = None
+    length_hs_m: float | None = Field(None, description="alternative: heel displacement between heel strikes, m")
+    double_support_s: float | None = Field(None, description="initial + terminal double support, s")
+    double_support_pct: float | None = Field(None, description="double support, % of the stride")
+    phases_pct: dict[str, float] | None = Field(
+        None, description="start of each gait phase (initial_contact, loading_response, mid_stance, terminal_stance, "
+        "pre_swing, initial_swing, mid_swing, terminal_swing), % of the stride")
+    knee_peak_flexion_deg: float | None = Field(None, description="maximum knee flexion in the stride, degrees")
+
+
+class CycleCurve(_M):
+    """A curve normalised to the gait cycle: 101 samples at 0, 1, ..., 100 %."""
+
+    n: int = 0
+    mean: list[float | None] = Field(default_factory=list, description="degrees, null where unknown")
+    sd: list[float | None] = Field(default_factory=list, description="degrees, null where unknown")
 
 
 class KneeAngle(_M):
@@ -102,6 +119,8 @@ class GaitReport(_M):
     steps: list[Step] = Field(default_factory=list)
     strides: list[Stride] = Field(default_factory=list)
     knee_angle: KneeAngle = KneeAngle()
+    knee_cycle: dict[str, CycleCurve] = Field(
+        default_factory=dict, description="knee angle over the normalised gait cycle per side (L, R): mean and SD")
     summary: Summary = Summary()
     quality: Quality = Quality()
     provenance: dict[str, Any] = Field(default_factory=dict, description="pipeline, plugins and versions")

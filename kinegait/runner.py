@@ -7,8 +7,9 @@ Two phases per run:
 2. **nodes**: one dask task per (trial, trial-wise node), and per (trial, frame chunk) for
    frame-wise nodes, plus a publish task. Tasks receive store paths and small configs, never
    frame arrays, and return small status dicts. Each task checks the cache itself: the key of
-   a node is a hash of plugin, version, config and the keys of its inputs (Hamilton-style), so
-   an unchanged node is reused even when an upstream node was recomputed to the same result.
+   a node is a hash of plugin, version, config and the keys of its inputs (Hamilton-style
+   Merkle keys), so a change anywhere invalidates exactly the nodes downstream of it, and a
+   forced recomputation of an upstream node (same key) leaves its dependants cached.
 
 One trial's failure never stops the cohort: the failing task returns a ``failed`` status,
 downstream tasks of that trial are ``skipped``, and the run report lists the failure.
@@ -439,7 +440,7 @@ class Executor:
         if self.scheduler.startswith("tcp://"):
             from distributed import Client
 
-            self._client = Client(self.scheduler, set_as_default=False)
+            self._client = Client(self.scheduler)
         return self
 
     def __exit__(self, *exc: Any) -> None:

@@ -11,6 +11,10 @@ did-you-mean. Format (``kinegait: 1``)::
       src:    {use: trial-store}
       detect: {use: kernel-cluster, with: {min_radius_px: 1.5}}
       ident:  {use: subject-model, inputs: {blobs: detect.blobs}}   # others auto-wired
+
+Wiring: an input port that is not listed is connected to the one node whose output has the
+required type; several candidates are an error (name one). Optional ports are auto-wired the
+same way unless the node lists ``inputs:`` explicitly.
 """
 
 from __future__ import annotations
@@ -302,7 +306,10 @@ def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_,
                 got = e.get("input")
                 msg = str(e["msg"]).removeprefix("Value error, ")
                 exp = _expected_for(e, cls.Config, key)
-                detail = f"{msg}" + (f" ({exp}, got {got!r})" if exp and "expected" not in msg else f" (got {got!r})")
+                if "expected" in msg:
+                    detail = msg
+                else:
+                    detail = f"{msg} ({exp}, got {got!r})" if exp else f"{msg} (got {got!r})"
                 errors.append(SpecError(vloc, _fmt_path(path), detail))
         return None
 
@@ -418,6 +425,8 @@ def validate(data: dict[str, Any], locs: dict[Path_, Loc], file: str,
                 if port in ins and port not in wiring[nid]:
                     bad_wiring.add(nid)
                 continue
+            if pdef.optional and "inputs" in stages_raw[nid]:
+                continue  # an explicit inputs mapping leaves unlisted optional ports unconnected
             cands = [(o, op) for o, ocls in plugins.items() if o != nid
                      for op, odef in ocls.outputs.items() if issubclass(odef.type, pdef.type)]
             if len(cands) == 1:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, model_validator
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from kinegait.artifacts import (
     Artifact,
@@ -39,7 +39,7 @@ from kinegait.artifacts import (
     Scene,
 )
 from kinegait.trial import TrialInfo
-from kinegait.units import convert_quantity, unit_of_field
+from kinegait.units import convert_quantity, looks_like_quantity, unit_of_field
 
 if TYPE_CHECKING:
     from kinegait.store import TrialStore
@@ -59,10 +59,16 @@ class StageConfig(BaseModel):
         if not isinstance(data, dict):
             return data
         out = dict(data)
+        problems = []
         for key, value in data.items():
             unit = unit_of_field(key) if key in cls.model_fields else None
-            if unit and isinstance(value, str):
-                out[key] = convert_quantity(value, unit)
+            if unit and isinstance(value, str) and looks_like_quantity(value):
+                try:
+                    out[key] = convert_quantity(value, unit)
+                except ValueError as exc:
+                    problems.append({"type": "value_error", "loc": (key,), "input": value, "ctx": {"error": exc}})
+        if problems:
+            raise ValidationError.from_exception_data(cls.__name__, problems)
         return out
 
 

@@ -50,3 +50,8 @@ def convert_quantity(value: str, target_unit: str) -> float:
     if dim != tdim:
         raise ValueError(f"expected a {tdim} in {target_unit}, got a {dim} ({value!r})")
     return number * factor / tfactor
+
+
+def looks_like_quantity(value: str) -> bool:
+    """True for strings of the form ``<number> <unit>``."""
+    return _QUANTITY.match(value) is not None
