@@ -1,0 +1,149 @@
+"""Clean stage of the method: the trapezoidal cylindrical walkway ROI (paper, Section II-A)."""
+
+from __future__ import annotations
+
+import numpy as np
+from kinegait.stages.common.camera import depth_to_points
+from kinegait.stages.common.walkway import ransac_plane, scene_params
+from pydantic import Field
+
+from kinegait.artifacts import Frames, Scene
+from kinegait.stage import CleanStage, StageConfig, StageContext
+
+__all__ = ["WalkwayRoi", "estimate_floor_square"]
+
+
+def estimate_floor_square(depth_frames: np.ndarray, points_fn, *, ransac_threshold_m: float = 0.02,
+                          motion_threshold_m: float = 0.15, stride_px: int = 4,
+                          seed: int = 0) -> tuple[np.ndarray, dict]:
+    """Floor square corners (4, 3) m estimated from a few depth frames (F, H, W) in mm.
+
+    1. RANSAC plane among the lower-half depth points of the per-pixel median frame (the floor);
+    2. the walking lane: points that move (|depth - median| > ``motion_threshold_m``) above the
+       floor give the lane's extent along the walking and lateral axes (5th-95th percentiles);
+       without motion the visible floor's extent is used.
+
+    ``points_fn(depth_mm) -> (..., H, W, 3)`` is the depth-to-camera projection.
+    Returns the corners and diagnostics (inlier count, moving points).
+    """
+    d = np.asarray(depth_frames)
+    if d.ndim != 3 or d.shape[0] == 0:
+        raise ValueError(f"floor estimation needs at least one depth frame, got shape {d.shape}")
+    dd = d.astype(np.float64)
+    dd[dd == 0] = np.nan
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(dd, axis=0)
+    med_mm = np.nan_to_num(med, nan=0.0)
+    pts = points_fn(med_mm)
+    h_img = pts.shape[0]
+    lower = pts[h_img // 2::stride_px, ::stride_px].reshape(-1, 3)
+    n, off, _ = ransac_plane(lower, threshold_m=ransac_threshold_m, seed=seed)
+    allp = pts[::stride_px, ::stride_px].reshape(-1, 3)
+    finite = np.isfinite(allp).all(axis=1)
+    floor_pts = allp[finite & (np.abs(allp @ n + off) < ransac_threshold_m)]
+    # provisional frame: origin at the floor points' centroid
+    c0 = floor_pts.mean(axis=0)
+    ex = np.array([1.0, 0.0, 0.0])
+    a = ex - (ex @ n) * n
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    if b @ c0 < 0:
+        b = -b
+    moving = []
+    for f in range(d.shape[0]):
+        with np.errstate(invalid="ignore"):
+            mv = np.abs(dd[f] - med) > motion_threshold_m * 1000.0
+        mv = mv[::stride_px, ::stride_px]
+        if mv.any():
+            p = points_fn(np.where(mv, d[f, ::stride_px, ::stride_px], 0).astype(np.float64))
+            p = p[np.isfinite(p).all(axis=-1)]
+            moving.append(p[(p @ n + off) > 0.05])
+    mov = np.concatenate(moving) if moving else np.zeros((0, 3))
+    src = mov if len(mov) >= 30 else floor_pts
+    s = (src - c0) @ a
+    w = (src - c0) @ b
+    s0, s1 = np.percentile(s, [5, 95])
+    w0, w1 = np.percentile(w, [5, 95])
+    corners2 = [(s0, w0), (s1, w0), (s1, w1), (s0, w1)]
+    corners = np.array([c0 + si * a + wi * b for si, wi in corners2])
+    corners -= np.outer(corners @ n + off, n)  # exactly on the plane
+    return corners, {"floor_inliers": len(floor_pts), "moving_points": len(mov),
+                     "lane_from": "motion" if src is mov else "visible-floor"}
+
+
+class WalkwayRoi(CleanStage):
+    """Trapezoidal cylindrical walkway ROI from the floor square (given, or found by RANSAC).
+
+    Paper, Section II-A: L = distance from the sensor to the floor square's centroid; walking
+    start/end points at -/+ L tan(beta / 2) along the walking axis (view angle beta = 70 deg);
+    valid region limited to the sensor's reliable depth range. The Scene's ``params`` hold the
+    model (see :mod:`kinegait.stages.common.walkway`) that detect/identify use to discard blobs
+    outside the ROI (background clutter, reflective distractors).
+    """
+
+    name = "walkway-roi"
+    version = "1.0"
+
+    class Config(StageConfig):
+        beta_deg: float = Field(70.0, description="view angle beta of the walkway model, deg")
+        lateral_margin_m: float = Field(0.35, description="ROI margin beyond the floor square's lateral edges, m")
+        height_min_m: float = Field(-0.05, description="lowest ROI height above the floor, m")
+        height_max_m: float = Field(2.2, description="highest ROI height above the floor, m")
+        z_min_m: float = Field(0.5, description="reliable depth range: nearest Z, m")
+        z_max_m: float = Field(4.5, description="reliable depth range: farthest Z, m")
+        auto_floor: bool = Field(True, description="estimate the floor square by RANSAC when the trial has no corners")
+        auto_frames: int = Field(9, description="frames sampled (evenly) for the automatic floor estimate")
+        ransac_threshold_m: float = Field(0.025, description="RANSAC inlier distance to the floor plane, m")
+        motion_threshold_m: float = Field(0.15, description="depth change marking moving (subject) pixels, m")
+        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+
+    @classmethod
+    def contract_inputs(cls, n_frames: int) -> dict[str, Frames] | None:
+        """Realistic contract-test inputs: a short synthetic walk (no floor corners: RANSAC path)."""
+        if n_frames == 0:
+            return None
+        from kinegait.stages.common.synthetic_markers import WalkerSpec, synth_trial
+
+        tr = synth_trial(WalkerSpec(n_frames=n_frames, seed=3))
+        return {"frames": Frames(ir=tr.ir, depth=tr.depth, timestamp_us=tr.timestamp_us)}
+
+    def run(self, ctx: StageContext, **inputs) -> dict[str, Scene]:
+        frames: Frames = inputs["frames"]
+        cfg = self.config
+        k = ctx.trial.intrinsics
+        given = ctx.trial.scene.floor_corners_camera_m
+        diag: dict = {}
+        if given is not None:
+            corners = np.asarray(given, np.float64)
+            if corners.shape != (4, 3):
+                raise ValueError(f"trial {ctx.trial.trial_id}: scene.floor_corners_camera_m must be 4 x 3 (m), "
+                                 f"got shape {corners.shape}")
+            source = "calibration"
+        else:
+            if not cfg.auto_floor:
+                raise ValueError(f"trial {ctx.trial.trial_id}: no scene.floor_corners_camera_m and auto_floor is off")
+            n = frames.depth.shape[0]
+            if n == 0:
+                raise ValueError(f"trial {ctx.trial.trial_id}: no frames to estimate the floor from")
+            idx = np.unique(np.linspace(0, n - 1, min(cfg.auto_frames, n)).round().astype(int))
+            depth = np.stack([np.asarray(frames.depth[int(i)]) for i in idx]) * ctx.trial.depth_unit_mm
+
+            def points_fn(dmm: np.ndarray) -> np.ndarray:
+                return depth_to_points(dmm, k, 1.0, cfg.pixel_offset_px)
+
+            corners, diag = estimate_floor_square(depth, points_fn, ransac_threshold_m=cfg.ransac_threshold_m,
+                                                  motion_threshold_m=cfg.motion_threshold_m)
+            source = "ransac"
+        params = scene_params(corners, beta_deg=cfg.beta_deg, lateral_margin_m=cfg.lateral_margin_m,
+                              height_min_m=cfg.height_min_m, height_max_m=cfg.height_max_m,
+                              z_min_m=cfg.z_min_m, z_max_m=cfg.z_max_m)
+        params["corners_source"] = source
+        params["pixel_offset_px"] = cfg.pixel_offset_px
+        params.update(diag)
+        return {"scene": Scene(floor_corners_m=corners, floor_normal=params["normal"],
+                               floor_offset_m=params["offset_m"], params=params)}
+
