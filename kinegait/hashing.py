@@ -36,18 +36,26 @@ def node_key(plugin: str, version: str, config: dict[str, Any], inputs: dict[str
 
 
 class ArrayHasher:
-    """Incremental content hash of arrays written chunk by chunk."""
+    """Incremental content hash of named arrays appended block by block along axis 0.
+
+    The digest depends only on the concatenated contents (dtype, trailing shape, bytes), not on
+    how they were split into blocks.
+    """
 
     def __init__(self) -> None:
-        self._h = hashlib.blake2b(digest_size=16)
+        self._h: dict[str, hashlib.blake2b] = {}
+        self._meta: dict[str, tuple[str, tuple[int, ...], int]] = {}
 
     def update(self, name: str, arr: np.ndarray) -> None:
         a = np.ascontiguousarray(arr)
-        self._h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
-        self._h.update(a.tobytes())
+        h = self._h.setdefault(name, hashlib.blake2b(digest_size=16))
+        h.update(a.tobytes())
+        _dt, _shape, n = self._meta.get(name, (a.dtype.str, a.shape[1:], 0))
+        self._meta[name] = (a.dtype.str, a.shape[1:], n + (a.shape[0] if a.ndim else 1))
 
     def hexdigest(self) -> str:
-        return self._h.hexdigest()
+        parts = {name: [h.hexdigest(), *map(str, self._meta[name])] for name, h in sorted(self._h.items())}
+        return hash_json(parts)
 
 
 def path_fingerprint(src: str | os.PathLike[str]) -> str:

@@ -1,0 +1,219 @@
+"""Stores, registry and plugin discovery, spec composition, CLI, schemas, cohorts, contracts."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from kinegait.artifacts import Markers
+from kinegait.cli import get_app
+from kinegait.cohort import CohortError, resolve_trials
+from kinegait.registry import PluginError, Registry, registry
+from kinegait.spec import SpecErrors, load_pipeline
+from kinegait.store import StoreError, TrialStore
+from kinegait.testing import check_config_contract, check_run_contract
+from kinegait.trial import TrialInfo
+
+REPO = Path(__file__).resolve().parents[2]
+runner = CliRunner()
+
+
+# ------------------------------------------------------------------ stores
+def test_store_create_is_atomic(tmp_path: Path) -> None:
+    path = tmp_path / "a.zarr"
+    with pytest.raises(RuntimeError), TrialStore.create(path, TrialInfo(trial_id="a")) as s:
+        s.frames_writer().append(np.zeros((5, 424, 512)), np.zeros((5, 424, 512)), np.arange(5))
+        raise RuntimeError("import failed half-way")
+    assert not path.exists()
+    assert not list((tmp_path / ".kinegait-tmp").iterdir())
+
+
+def test_frames_writer_streams_blocks_and_hashes_content(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    ir = rng.integers(0, 65535, (70, 424, 512), dtype=np.uint16)
+    depth = rng.integers(0, 4500, (70, 424, 512), dtype=np.uint16)
+    ts = np.arange(70, dtype=np.int64) * 33333
+    keys = []
+    for block in (7, 70):
+        path = tmp_path / f"b{block}.zarr"
+        with TrialStore.create(path, TrialInfo(trial_id="b")) as s:
+            w = s.frames_writer()
+            for a in range(0, 70, block):
+                w.append(ir[a:a + block], depth[a:a + block], ts[a:a + block])
+        s = TrialStore.open(path)
+        f = s.read_frames(lazy=False)
+        assert np.array_equal(f.ir, ir) and np.array_equal(f.depth, depth) and np.array_equal(f.timestamp_us, ts)
+        assert s.n_frames == 70
+        keys.append(s.frames_key)
+    assert keys[0] == keys[1], "the content key must not depend on how frames were blocked"
+
+
+def test_frames_are_read_only(tmp_path: Path) -> None:
+    path = tmp_path / "c.zarr"
+    with TrialStore.create(path, TrialInfo(trial_id="c")) as s:
+        s.frames_writer().append(np.zeros((2, 424, 512)), np.zeros((2, 424, 512)), np.arange(2))
+    f = TrialStore.open(path).read_frames(range(0, 2))
+    with pytest.raises(ValueError, match="read-only"):
+        f.ir[0, 0, 0] = 1
+
+
+def test_opening_a_non_store_names_the_file(tmp_path: Path) -> None:
+    with pytest.raises(StoreError, match=r"nothing\.zarr: not a trial store"):
+        TrialStore.open(tmp_path / "nothing.zarr")
+    d = tmp_path / "other.zarr"
+    d.mkdir()
+    (d / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {}}))
+    with pytest.raises(StoreError, match=r"other\.zarr/zarr\.json: not a kinegait trial store"):
+        TrialStore.open(d)
+
+
+def test_artifact_validation_names_the_problem() -> None:
+    with pytest.raises(ValueError, match=r"expected 3 dims \('frame', 'marker', 'xyz'\)"):
+        Markers(labels=[], time_s=np.zeros(2), position_m=np.zeros((2, 3)), centroid_px=np.zeros((2, 0, 2)),
+                confidence=np.zeros((2, 0)), filled=np.zeros((2, 0), bool), valid=np.zeros(2, bool))
+
+
+# ------------------------------------------------------------------ registry / discovery
+def test_third_party_plugin_package_is_discovered_through_entry_points() -> None:
+    names = registry.names()
+    assert {"kg-synth", "kg-bright", "trial-store"} <= set(names)
+    assert registry.dist_of("kg-bright") == "kgtest"
+    assert registry.get("kg-bright").__module__ == "kgtest.plugins"
+
+
+def test_broken_plugin_fails_only_when_used() -> None:
+    reg = Registry()
+    assert "kg-broken" in reg.names()
+    with pytest.raises(PluginError, match="kg-broken.*failed to load.*kgtest_missing_dependency"):
+        reg.get("kg-broken")
+    assert reg.get("kg-synth").name == "kg-synth"
+
+
+def test_stages_list_flags_broken_plugins_and_still_works() -> None:
+    res = runner.invoke(get_app(), ["stages", "list"])
+    assert res.exit_code == 0, res.output
+    assert "BROKEN" in res.output and "kg-broken" in res.output
+    assert "kg-bright" in res.output and "trial-store" in res.output
+
+
+def test_stages_show_describes_config_and_ports() -> None:
+    res = runner.invoke(get_app(), ["stages", "show", "kg-shift"])
+    assert res.exit_code == 0, res.output
+    assert "offset_m" in res.output and "offset added to X, m" in res.output and "markers" in res.output
+    res = runner.invoke(get_app(), ["stages", "show", "kg-shfit"])
+    assert res.exit_code == 2 and "did you mean 'kg-shift'" in res.output
+
+
+def test_plugin_from_yaml_in_a_fresh_process(tmp_path: Path) -> None:
+    """The CLI, as a user runs it, finds the separately installed plugin package."""
+    (tmp_path / "t.synth.yaml").write_text("n_frames: 8\n")
+    spec = tmp_path / "p.yaml"
+    spec.write_text("kinegait: 1\nname: x\nstages:\n  s: {use: kg-synth}\n  d: {use: kg-bright}\n")
+    env = {**os.environ, "PYTHONPATH": str(REPO / "tests" / "plugins")}
+    r = subprocess.run([sys.executable, "-m", "kinegait.cli", "run", str(spec), str(tmp_path / "t.synth.yaml"),
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert TrialStore.open(tmp_path / "o" / "t.zarr").provenance("d")["dist"] == "kgtest"
+
+
+# ------------------------------------------------------------------ spec composition
+def test_extends_deep_merges_and_can_remove_nodes(tmp_path: Path) -> None:
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({"kinegait": 1, "name": "base", "stages": {
+        "src": {"use": "kg-synth"}, "det": {"use": "kg-bright", "with": {"threshold_counts": 100, "max_blobs": 4}},
+        "ident": {"use": "kg-collect"}, "fill": {"use": "kg-shift"}}}))
+    (tmp_path / "child.yaml").write_text("extends: base.yaml\nname: child\nstages:\n"
+                                         "  det:\n    with:\n      max_blobs: 6\n  fill: null\n")
+    p = load_pipeline(tmp_path / "child.yaml", ["det.with.threshold_counts=200"])
+    assert p.name == "child" and "fill" not in p.nodes
+    assert p.nodes["det"].config.max_blobs == 6 and p.nodes["det"].config.threshold_counts == 200
+    # errors in the child point at the child file, errors in the base at the base file
+    (tmp_path / "child.yaml").write_text("extends: base.yaml\nname: child\nstages:\n  det:\n    with:\n      max_blob: 6\n")
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(tmp_path / "child.yaml")
+    assert f"{tmp_path / 'child.yaml'}:6:7: stages.det.with.max_blob" in str(info.value)
+
+
+def test_quantity_strings_are_converted_to_the_field_unit(tmp_path: Path) -> None:
+    f = tmp_path / "p.yaml"
+    f.write_text("kinegait: 1\nname: u\nstages:\n  s: {use: kg-synth}\n  d: {use: kg-bright}\n  i: {use: kg-collect}\n"
+                 "  f: {use: kg-shift, with: {offset_m: 25 mm}}\n")
+    assert load_pipeline(f).nodes["f"].config.offset_m == pytest.approx(0.025)
+
+
+def test_validate_print_shows_the_resolved_spec(tmp_path: Path) -> None:
+    f = tmp_path / "p.yaml"
+    f.write_text("kinegait: 1\nname: u\nstages:\n  s: {use: kg-synth}\n  d: {use: kg-bright}\n")
+    res = runner.invoke(get_app(), ["validate", str(f), "--print", "--set", "d.with.max_blobs=3"])
+    assert res.exit_code == 0, res.output
+    resolved = yaml.safe_load(res.output)
+    assert resolved["stages"]["d"]["with"] == {"threshold_counts": 60000, "max_blobs": 3, "sleep_s": 0.0}
+    assert resolved["stages"]["d"]["inputs"] == {"frames": "s.frames"}
+
+
+def test_validate_exit_codes(tmp_path: Path) -> None:
+    f = tmp_path / "p.yaml"
+    f.write_text("kinegait: 1\nname: u\nstages:\n  s: {use: kg-synth}\n  d: {use: kg-brigt}\n")
+    res = runner.invoke(get_app(), ["validate", str(f)])
+    assert res.exit_code == 2
+    assert "did you mean 'kg-bright'" in res.output and "1 problem in" in res.output
+
+
+# ------------------------------------------------------------------ cohorts
+def test_manifest_columns_reach_the_trial(tmp_path: Path) -> None:
+    from kinegait.runner import RunOptions, run_pipeline
+    from kinegait.spec import pipeline_from_dict
+
+    (tmp_path / "a.synth.yaml").write_text("n_frames: 4\n")
+    (tmp_path / "m.csv").write_text("trial,trial_id,subject,condition,visit\na.synth.yaml,p01_v1,p01,post-stroke,1\n")
+    trials = resolve_trials([str(tmp_path / "m.csv")])
+    assert trials[0].manifest == {"condition": "post-stroke", "visit": "1"}
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "kg-synth"}, "d": {"use": "kg-bright"}}})
+    run_pipeline(p, trials, RunOptions(out_dir=tmp_path / "o"))
+    info = TrialStore.open(tmp_path / "o" / "p01_v1.zarr").info
+    assert info.subject_id == "p01" and info.manifest["condition"] == "post-stroke"
+    report = json.loads((tmp_path / "o" / "run-report.json").read_text())
+    assert report["trials"][0]["manifest"]["visit"] == "1"
+
+
+def test_bad_manifest_names_file_and_line(tmp_path: Path) -> None:
+    (tmp_path / "m.csv").write_text("trial,subject\nx.zarr,p1\n,p2\n")
+    with pytest.raises(CohortError, match=r"m\.csv:3: empty 'trial' value"):
+        resolve_trials([str(tmp_path / "m.csv")])
+    with pytest.raises(CohortError, match="no such trial store"):
+        resolve_trials([str(tmp_path / "missing.zarr")])
+
+
+# ------------------------------------------------------------------ schemas
+def test_committed_schemas_are_up_to_date(tmp_path: Path) -> None:
+    from kinegait.schema import export_all
+
+    written = export_all(tmp_path)
+    for p in written:
+        committed = REPO / "data_schema" / p.name
+        assert committed.is_file(), f"{committed} missing: run 'kinegait schema export'"
+        assert committed.read_text() == p.read_text(), f"{committed} is stale: run 'kinegait schema export'"
+
+
+def test_pipeline_schema_checks_plugin_configs() -> None:
+    from kinegait.schema import pipeline_schema
+
+    sch = pipeline_schema()
+    conds = sch["$defs"]["stage"]["allOf"]
+    uses = [c["if"]["properties"]["use"]["const"] for c in conds]
+    assert "trial-store" in uses and "kg-bright" not in uses  # only kinegait's own plugins
+
+
+# ------------------------------------------------------------------ contracts of every registered stage
+@pytest.mark.parametrize("name", [n for n in registry.names() if n != "kg-broken"])
+def test_every_registered_stage_meets_the_contract(name: str, tmp_path: Path) -> None:
+    cls = registry.get(name)
+    check_config_contract(cls)
+    check_run_contract(cls, tmp_path)
