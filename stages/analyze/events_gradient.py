@@ -1,0 +1,130 @@
+"""The paper's gait-event method: global gradient filtering of the foot trajectories (Section II-D).
+
+Reading of the method (the paper gives it in prose; these are the choices made here):
+
+1. The heel's forward (horizontal) trajectory h(t), resampled to 100 frames/s, is a staircase:
+   flat while the foot is on the ground, rising during swing. Its gradient g = dh/dt is taken
+   *without* an averaging filter.
+2. *Global* gradient filtering: instead of smoothing, g is normalised between its global
+   minimum and maximum over the trial (robust 2nd / 98th percentiles) and thresholded at
+   ``threshold_ratio`` of that range: above = moving (swing), below = stationary (stance).
+3. *Regrouping iteratively*: stationary runs shorter than ``min_stance_s`` inside a swing and
+   moving runs shorter than ``min_swing_s`` (or moving less than ``min_swing_m``) are merged
+   into their neighbours, repeatedly, until the grouping no longer changes.
+4. Each swing contains one inflection point of h (the gradient's maximum, mid-swing). The
+   search runs from that inflection point towards the stance plateau (the gradient's global
+   minimum level): heel strike is where the heel's gradient falls through the threshold after
+   the inflection point; toe off is where the toe's gradient (the heel's when there is no toe
+   marker) rises through it before the inflection point.
+5. With ``hs_signal = "vertical"`` the heel strike is instead the heel's lowest vertical
+   position between the inflection point and the plateau (a local extremum of v(t)).
+6. Sub-frame location: threshold crossings are interpolated linearly between samples,
+   extrema by a 3-point parabola.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal
+
+import numpy as np
+from kinegait.stages.common.events import as_events, make
+from kinegait.stages.common.gaitprep import SagittalTrial, prepare
+from kinegait.stages.common.sagittal import crossing, fill_short_nans, index_to_time, parabolic_vertex, runs
+from pydantic import Field
+
+from kinegait.artifacts import Artifact, GaitEvents, Markers
+from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
+
+
+def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0.1, min_stance_s: float = 0.08,
+                   min_swing_s: float = 0.15, min_swing_m: float = 0.1,
+                   max_iter: int = 20) -> tuple[np.ndarray, float, list[tuple[int, int]]]:
+    """Gradient, threshold (m/s) and swing runs [a, b) of a foot marker's forward position ``h``."""
+    n = len(time_s)
+    if n < 3 or np.isfinite(h).sum() < 3:
+        return np.full(n, np.nan), float("nan"), []
+    rate = 1.0 / float(np.median(np.diff(time_s)))
+    hh = fill_short_nans(h, max(1, int(0.05 * rate)))
+    g = np.gradient(hh, time_s)
+    lo, hi = np.nanpercentile(g, 2), np.nanpercentile(g, 98)
+    thr = float(lo + threshold_ratio * (hi - lo))
+    moving = np.where(np.isfinite(g), g > thr, False)
+    finite = np.isfinite(g)
+    for _ in range(max_iter):
+        before = moving.copy()
+        for a, b in runs(~moving & finite):
+            if a > 0 and b < n and moving[a - 1] and moving[b] and (time_s[b - 1] - time_s[a]) < min_stance_s:
+                moving[a:b] = True
+        for a, b in runs(moving):
+            dist = np.nanmax(hh[a:b]) - np.nanmin(hh[a:b]) if b > a else 0.0
+            if (time_s[b - 1] - time_s[a]) < min_swing_s or dist < min_swing_m:
+                moving[a:b] = False
+        if np.array_equal(before, moving):
+            break
+    return g, thr, runs(moving)
+
+
+def gradient_events(trial: SagittalTrial, threshold_ratio: float = 0.1, min_stance_s: float = 0.08,
+                    min_swing_s: float = 0.15, min_swing_m: float = 0.1,
+                    hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True) -> list[dict]:
+    """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc)."""
+    t = trial.time_s
+    n = len(t)
+    out: list[dict] = []
+    for side in ("L", "R"):
+        _, heel_h, heel_v = trial.first_available(side, ("HEE", "ANK"))
+        _, toe_h, _ = trial.first_available(side, ("TOE", "HEE", "ANK"))
+        g, thr, segs = swing_segments(t, heel_h, threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
+        hs = []
+        for a, b in segs:
+            if b >= n or not np.isfinite(g[b]):
+                continue  # the swing runs into the trial's end or a data gap: no landing seen
+            infl = a + int(np.nanargmax(g[a:b]))
+            if hs_signal == "vertical":
+                stop = b
+                while stop < n and np.isfinite(g[stop]) and g[stop] <= thr:
+                    stop += 1
+                seg = heel_v[infl:stop]
+                if np.isfinite(seg).sum() >= 3:
+                    i = infl + int(np.nanargmin(seg))
+                    hs.append(index_to_time(t, parabolic_vertex(heel_v, i) if refine else i))
+                    continue
+            hs.append(index_to_time(t, crossing(g, b - 1, thr) if refine else b))
+        gt, thr_t, segs_t = swing_segments(t, toe_h, threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
+        to = []
+        for a, _b in segs_t:
+            if a == 0 or not np.isfinite(gt[a - 1]):
+                continue  # already moving at the trial's start or after a gap: take-off not seen
+            to.append(index_to_time(t, crossing(gt, a - 1, thr_t) if refine else a))
+        out += make(side, "heel_strike", hs) + make(side, "toe_off", to)
+    return sorted(out, key=lambda e: e["time_s"])
+
+
+class GradientConfig(StageConfig):
+    rate_hz: float = Field(100.0, description="resampling rate before detection (paper: 100 frames/s), Hz")
+    threshold_ratio: float = Field(0.1, description="gradient threshold as a fraction of the global gradient range (ratio)")
+    min_stance_s: float = Field(0.08, description="shorter stationary runs inside a swing are regrouped into it, s")
+    min_swing_s: float = Field(0.15, description="shorter moving runs are regrouped into the stance, s")
+    min_swing_m: float = Field(0.1, description="moving runs that advance the foot less than this are not swings, m")
+    hs_signal: Literal["horizontal", "vertical"] = Field(
+        "horizontal", description="heel strike from the horizontal gradient or the vertical minimum (trajectory)")
+    subframe: bool = Field(True, description="locate events below sample resolution (interpolated crossings)")
+
+
+def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
+    tr = prepare(markers, c.rate_hz)
+    return gradient_events(tr, c.threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
+                           c.subframe)
+
+
+class GradientEvents(AnalyzeStage):
+    """Gait events by the paper's global gradient filtering of heel/toe trajectories (II-D)."""
+
+    name = "events-gradient"
+    version = "1"
+    outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
+    Config = GradientConfig
+
+    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
+        m: Markers = inputs["markers"]  # type: ignore[assignment]
+        return {"events": as_events(run_gradient(m, self.config), self.name)}  # type: ignore[arg-type]

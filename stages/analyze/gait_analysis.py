@@ -1,0 +1,52 @@
+"""The default analysis node: events by a chosen detector, then spatio-temporal parameters (II-D)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from kinegait.stages.analyze.events_desailly import desailly_events
+from kinegait.stages.analyze.events_gradient import gradient_events
+from kinegait.stages.analyze.events_oconnor import oconnor_events
+from kinegait.stages.analyze.events_zeni import zeni_events
+from kinegait.stages.analyze.spatiotemporal import SpatioTemporal, SpatioTemporalConfig, gait_result
+from kinegait.stages.common.gaitprep import prepare
+from pydantic import Field
+
+from kinegait.artifacts import Artifact, Markers
+from kinegait.stage import AnalyzeStage, StageContext
+
+EventMethod = Literal["gradient", "zeni", "desailly", "oconnor"]
+
+
+def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0) -> list[dict]:
+    """Events of ``markers`` by ``method`` with each detector's default parameters."""
+    tr = prepare(markers, rate_hz)
+    fn = {"gradient": gradient_events, "zeni": zeni_events, "desailly": desailly_events,
+          "oconnor": oconnor_events}[method]
+    return fn(tr)
+
+
+class GaitAnalysisConfig(SpatioTemporalConfig):
+    event_method: EventMethod = Field(
+        "gradient", description="event detector: the paper's global gradient method, zeni, desailly or oconnor")
+
+
+class GaitAnalysis(AnalyzeStage):
+    """Gait events, knee angle, steps/strides, stance/swing and symmetry from marker trajectories."""
+
+    name = "gait-analysis"
+    version = "1"
+    Config = GaitAnalysisConfig
+
+    @classmethod
+    def contract_inputs(cls, n_frames: int) -> dict[str, Artifact] | None:
+        got = SpatioTemporal.contract_inputs(n_frames)
+        return {"markers": got["markers"]} if got else None
+
+    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
+        m: Markers = inputs["markers"]  # type: ignore[assignment]
+        c: GaitAnalysisConfig = self.config  # type: ignore[assignment]
+        events = detect_events(m, c.event_method, c.rate_hz)
+        prov = {"analyze": self.name, "version": self.version, "events_method": c.event_method,
+                "config": c.model_dump(mode="json")}
+        return {"gait": gait_result(ctx, m, events, c, prov)}

@@ -1,0 +1,68 @@
+"""Trajectories prepared for gait analysis: resampled to a uniform rate, projected on the
+sagittal plane (``h`` forward along the walking direction, ``v`` up; metres)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from kinegait.stages.common.sagittal import resample_uniform, sagittal
+
+from kinegait.artifacts import Markers
+
+
+@dataclass(frozen=True)
+class SagittalTrial:
+    """One trial's sagittal trajectories on a uniform grid (``time_s`` seconds from the first frame)."""
+
+    time_s: np.ndarray  # (N,)
+    h: np.ndarray  # (N, M) m, forward
+    v: np.ndarray  # (N, M) m, up
+    filled: np.ndarray  # (N, M) bool
+    valid: np.ndarray  # (N,) bool
+    labels: tuple[str, ...]
+    rate_hz: float
+
+    def has(self, name: str) -> bool:
+        return name in self.labels and bool(np.isfinite(self.h[:, self.labels.index(name)]).any())
+
+    def hv(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(h, v) of marker ``name``; all-NaN when the marker is absent."""
+        if name not in self.labels:
+            nan = np.full(self.time_s.shape, np.nan)
+            return nan, nan.copy()
+        j = self.labels.index(name)
+        return self.h[:, j], self.v[:, j]
+
+    def first_available(self, side: str, parts: tuple[str, ...]) -> tuple[str | None, np.ndarray, np.ndarray]:
+        """The first of ``parts`` (e.g. ("HEE", "ANK")) seen for ``side``; (None, NaN, NaN) if none."""
+        for p in parts:
+            name = f"{side}_{p}"
+            if self.has(name):
+                h, v = self.hv(name)
+                return name, h, v
+        nan = np.full(self.time_s.shape, np.nan)
+        return None, nan, nan.copy()
+
+    def pelvis_h(self) -> np.ndarray:
+        """Horizontal pelvis proxy: the better-seen hip marker, its gaps bridged by the other hip
+        shifted by their median offset (the far hip is often hidden from the camera)."""
+        names = [n for n in ("R_HIP", "L_HIP") if self.has(n)]
+        if not names:
+            return np.full(self.time_s.shape, np.nan)
+        cols = [self.hv(n)[0] for n in names]
+        cols.sort(key=lambda c: -int(np.isfinite(c).sum()))
+        out = cols[0].copy()
+        if len(cols) == 2:
+            both = np.isfinite(cols[0]) & np.isfinite(cols[1])
+            off = float(np.median(cols[0][both] - cols[1][both])) if both.any() else 0.0
+            miss = ~np.isfinite(out) & np.isfinite(cols[1])
+            out[miss] = cols[1][miss] + off
+        return out
+
+
+def prepare(markers: Markers, rate_hz: float = 100.0, max_gap_s: float = 0.3) -> SagittalTrial:
+    """Resample ``markers`` to ``rate_hz`` on their real timestamps and project them sagittally."""
+    r = resample_uniform(markers.time_s, markers.position_m, markers.filled, markers.valid, rate_hz, max_gap_s)
+    h, v = sagittal(r.position_m, markers.vertical_axis, markers.progression_axis)
+    return SagittalTrial(r.time_s, h, v, r.filled, r.valid, tuple(markers.labels), rate_hz)

@@ -1,0 +1,30 @@
+"""Linear gap filling (ablation baseline)."""
+
+from __future__ import annotations
+
+import numpy as np
+from kinegait.stages.common.gaps import Gap, apply_fill
+from pydantic import Field
+
+from kinegait.artifacts import Markers
+from kinegait.stage import FillStage, StageConfig, StageContext
+
+
+def linear_gap(t: np.ndarray, pos: np.ndarray, gap: Gap) -> np.ndarray:
+    """Positions (gap frames, 3) on the straight line between the two bracketing valid samples."""
+    a, b, j = gap.start - 1, gap.stop, gap.marker
+    u = ((t[gap.start:gap.stop] - t[a]) / (t[b] - t[a]))[:, None]
+    return (1.0 - u) * pos[a, j] + u * pos[b, j]
+
+
+class LinearFill(FillStage):
+    """Linear interpolation across gaps (ablation baseline); long gaps stay gaps."""
+
+    name = "linear"
+    version = "1"
+
+    class Config(StageConfig):
+        max_gap_s: float = Field(0.3, description="longest gap that is filled (time between the bracketing samples), s")
+
+    def fill(self, ctx: StageContext, markers: Markers) -> Markers:
+        return apply_fill(markers, linear_gap, self.config.max_gap_s)
