@@ -92,7 +92,7 @@ def test_third_party_plugin_package_is_discovered_through_entry_points() -> None
 def test_broken_plugin_fails_only_when_used() -> None:
     reg = Registry()
     assert "kg-broken" in reg.names()
-    with pytest.raises(PluginError, match="kg-broken.*failed to load.*kgtest_missing_dependency"):
+    with pytest.raises(PluginError, match=r"kg-broken.*failed to load.*kgtest_missing_dependency"):
         reg.get("kg-broken")
     assert reg.get("kg-synth").name == "kg-synth"
 

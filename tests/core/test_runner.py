@@ -269,7 +269,7 @@ def test_killed_mid_write_then_rerun_recomputes_only_unfinished(tmp_path: Path) 
     # Rerun (fast): the source is reused, det is recomputed, the leftovers are cleaned.
     f = _write_spec(tmp_path, SPEC)
     proc = _cli("run", str(f), *trials, "--out", str(tmp_path / "out"), "--chunk-frames", "16", "-v", cwd=tmp_path)
-    stdout, stderr = proc.communicate(timeout=120)
+    _stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr
     assert "t0 src" not in stderr.replace("t0 src: cached", "")  # src not recomputed
     assert "t0 det: ran" in stderr
