@@ -1,0 +1,576 @@
+"""Server logic independent of HTTP: settings, identities, permissions, records and uploads.
+
+Permission model (who may see a patient's records):
+
+* ``admin``: every patient;
+* ``clinician``: patients of their own clinic and patients assigned to them;
+* ``patient``: only the patient record linked to their account;
+* ``researcher``: no patient record; only de-identified aggregates and pseudonymous exports;
+* ``dispatcher`` (an API key with the ``upload`` scope, bound to a clinic): uploads only.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import hmac
+import json
+import re
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from argon2 import PasswordHasher
+from argon2.exceptions import InvalidHashError, VerificationError
+from kinegait.server import crypto, metrics
+from kinegait.server.db import DEFAULT_DB_URL, make_engine, migrate, session_factory
+from kinegait.server.models import (
+    ROLES,
+    ApiKey,
+    ArtifactFile,
+    Assignment,
+    AuditLog,
+    Clinic,
+    Patient,
+    ServerSecret,
+    Token,
+    User,
+    Visit,
+    utcnow,
+)
+from sqlalchemy import Engine, func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+
+from kinegait.gait_report import GaitReport
+
+PERSONAL_FIELDS = ("name", "date_of_birth", "mrn", "notes")
+_PERSONAL_LIMITS = {"name": 200, "date_of_birth": 10, "mrn": 64, "notes": 5000}
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
+_DATE_RE = re.compile(r"^\d{4}-\d{2}-\d{2}$")
+API_KEY_PREFIX = "kgk_"
+TRANSPORT_SECRET = "transport-x25519"
+
+
+class ServiceError(Exception):
+    """A request that cannot be honoured; ``status`` is the HTTP status to answer."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+def bad(message: str) -> ServiceError:
+    return ServiceError(400, message)
+
+
+@dataclass
+class Settings:
+    """Server settings (command-line options of ``kinegait serve``)."""
+
+    db_url: str = DEFAULT_DB_URL
+    key_file: Path | None = Path("kinegait-server.key")
+    token_ttl_s: float = 8 * 3600.0
+    max_upload_bytes: int = 25 * 1024 * 1024
+    max_artifact_bytes: int = 20 * 1024 * 1024
+    research_min_group: int = 3
+    secure_cookies: bool = False
+    create_key: bool = True
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling: a person (bearer token / cookie) or a dispatcher (API key)."""
+
+    kind: str
+    role: str
+    name: str
+    user_id: int | None = None
+    clinic_id: int | None = None
+    patient_id: int | None = None
+    scopes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def actor(self) -> str:
+        return f"{self.kind}:{self.name}"
+
+
+# ------------------------------------------------------------------------------ passwords & tokens
+_hasher = PasswordHasher()
+
+
+def hash_password(password: str) -> str:
+    if len(password) < 8:
+        raise bad("password must have at least 8 characters")
+    return _hasher.hash(password)
+
+
+def verify_password(stored: str, password: str) -> bool:
+    try:
+        return _hasher.verify(stored, password)
+    except (VerificationError, InvalidHashError):
+        return False
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class Service:
+    """The server's state: database sessions, the master keyring and the transport key."""
+
+    def __init__(self, settings: Settings, engine: Engine | None = None) -> None:
+        self.settings = settings
+        self.engine = engine or make_engine(settings.db_url)
+        migrate(self.engine)
+        self.sessions: sessionmaker[Session] = session_factory(self.engine)
+        self.keyring = crypto.Keyring.load(settings.key_file, create=settings.create_key)
+        self._transport_priv, self.transport_public = self._load_transport_key()
+
+    # -- keys
+    def _load_transport_key(self) -> tuple[bytes, str]:
+        with self.sessions() as s:
+            row = s.get(ServerSecret, TRANSPORT_SECRET)
+            if row is None:
+                priv, pub = crypto.transport_keypair()
+                env = crypto.seal_record(self.keyring, {"key": crypto.b64e(priv)}, TRANSPORT_SECRET)
+                row = ServerSecret(name=TRANSPORT_SECRET, ciphertext=env.ciphertext, wrapped_key=env.wrapped_key,
+                                   key_version=env.key_version, public=crypto.b64e(pub))
+                s.add(row)
+                try:
+                    s.commit()
+                except IntegrityError:  # another worker created it first
+                    s.rollback()
+                    row = s.get(ServerSecret, TRANSPORT_SECRET)
+                    assert row is not None
+            fields = crypto.open_record(self.keyring, crypto.Envelope(row.ciphertext, row.wrapped_key,
+                                                                      row.key_version), TRANSPORT_SECRET)
+            return crypto.b64d(fields["key"]), row.public
+
+    def rotate_master_key(self, *, save: bool = True) -> dict[str, int]:
+        """Add a master key version and re-wrap every data key with it (then save the key file)."""
+        old_versions = set(self.keyring.keys)
+        new = self.keyring.add_version()
+        n = 0
+        with self.sessions() as s:
+            for p in s.scalars(select(Patient)):
+                env = crypto.rewrap(self.keyring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version),
+                                    p.pseudo_id)
+                p.wrapped_key, p.key_version = env.wrapped_key, env.key_version
+                n += 1
+            for sec in s.scalars(select(ServerSecret)):
+                env = crypto.rewrap(self.keyring, crypto.Envelope(sec.ciphertext, sec.wrapped_key, sec.key_version),
+                                    sec.name)
+                sec.wrapped_key, sec.key_version = env.wrapped_key, env.key_version
+            if save and self.keyring.path is not None:
+                # The key file gains the new version before the rewrapped rows are committed, so a
+                # crash in between leaves rows that the (still listed) old version opens.
+                self.keyring.save()
+            s.commit()
+        return {"active": new, "records": n, "previous_versions": len(old_versions)}
+
+    def retire_old_keys(self) -> list[int]:
+        """Drop master key versions no record uses any more; returns the dropped versions."""
+        with self.sessions() as s:
+            used = set(s.scalars(select(Patient.key_version).distinct())) | set(
+                s.scalars(select(ServerSecret.key_version).distinct()))
+        drop = [v for v in self.keyring.keys if v not in used and v != self.keyring.active]
+        for v in drop:
+            del self.keyring.keys[v]
+        if drop and self.keyring.path is not None:
+            self.keyring.save()
+        return drop
+
+    # -- audit
+    @staticmethod
+    def audit(s: Session, who: Principal | None, action: str, *, patient_id: int | None = None,
+              visit_id: int | None = None, detail: str = "", client: str = "") -> None:
+        s.add(AuditLog(actor=who.actor if who else "system", role=who.role if who else "system", action=action,
+                       patient_id=patient_id, visit_id=visit_id, detail=detail[:500], client=client[:100]))
+
+    # -- identities
+    def create_clinic(self, name: str) -> Clinic:
+        name = name.strip()
+        if not name or len(name) > 200:
+            raise bad("clinic name must have 1..200 characters")
+        with self.sessions() as s:
+            if s.scalar(select(Clinic).where(Clinic.name == name)):
+                raise ServiceError(409, f"clinic {name!r} already exists")
+            c = Clinic(name=name)
+            s.add(c)
+            s.commit()
+            return c
+
+    def clinic_by_name(self, s: Session, name: str) -> Clinic:
+        c = s.scalar(select(Clinic).where(Clinic.name == name))
+        if c is None:
+            raise ServiceError(404, f"no clinic named {name!r}")
+        return c
+
+    def create_user(self, username: str, password: str, role: str, *, clinic: str | None = None,
+                    patient_id: int | None = None) -> User:
+        if not _NAME_RE.match(username or ""):
+            raise bad("username: 1..200 characters of letters, digits, '.', '_' or '-'")
+        if role not in ROLES:
+            raise bad(f"role must be one of {', '.join(ROLES)} (dispatchers use API keys)")
+        if role == "clinician" and not clinic:
+            raise bad("a clinician needs a clinic")
+        if role == "patient" and patient_id is None:
+            raise bad("a patient account needs the patient id it may see")
+        pw = hash_password(password)
+        with self.sessions() as s:
+            if s.scalar(select(User).where(User.username == username)):
+                raise ServiceError(409, f"user {username!r} already exists")
+            clinic_id = self.clinic_by_name(s, clinic).id if clinic else None
+            if patient_id is not None and s.get(Patient, patient_id) is None:
+                raise ServiceError(404, f"no patient with id {patient_id}")
+            u = User(username=username, password_hash=pw, role=role, clinic_id=clinic_id, patient_id=patient_id)
+            s.add(u)
+            s.commit()
+            return u
+
+    def create_api_key(self, clinic: str, name: str = "dispatcher") -> tuple[ApiKey, str]:
+        """A new upload-scoped key for ``clinic``; returns (row, the key text shown once)."""
+        key_id, secret = secrets.token_hex(8), secrets.token_urlsafe(32)
+        with self.sessions() as s:
+            c = self.clinic_by_name(s, clinic)
+            # The secret has 256 bits of entropy, so a fast hash suffices (unlike passwords).
+            row = ApiKey(key_id=key_id, secret_hash=_sha256(secret), name=name[:200], clinic_id=c.id,
+                         scopes=["upload"])
+            s.add(row)
+            s.commit()
+            return row, f"{API_KEY_PREFIX}{key_id}_{secret}"
+
+    def assign(self, username: str, patient_id: int) -> None:
+        with self.sessions() as s:
+            u = s.scalar(select(User).where(User.username == username))
+            if u is None or u.role != "clinician":
+                raise ServiceError(404, f"no clinician named {username!r}")
+            if s.get(Patient, patient_id) is None:
+                raise ServiceError(404, f"no patient with id {patient_id}")
+            if s.get(Assignment, (u.id, patient_id)) is None:
+                s.add(Assignment(user_id=u.id, patient_id=patient_id))
+                s.commit()
+
+    def login(self, username: str, password: str) -> tuple[str, dt.datetime, User]:
+        with self.sessions() as s:
+            u = s.scalar(select(User).where(User.username == username))
+            ok = u is not None and u.active and verify_password(u.password_hash, password)
+            if not ok or u is None:
+                raise ServiceError(401, "wrong username or password")
+            token = secrets.token_urlsafe(32)
+            expires = utcnow() + dt.timedelta(seconds=self.settings.token_ttl_s)
+            s.add(Token(token_hash=_sha256(token), user_id=u.id, expires_at=expires))
+            s.commit()
+            return token, expires, u
+
+    def logout(self, token: str) -> None:
+        with self.sessions() as s:
+            t = s.scalar(select(Token).where(Token.token_hash == _sha256(token)))
+            if t is not None:
+                s.delete(t)
+                s.commit()
+
+    def authenticate(self, credential: str) -> Principal:
+        """A principal from a bearer token or an API key; raises 401 with the reason."""
+        if credential.startswith(API_KEY_PREFIX):
+            parts = credential[len(API_KEY_PREFIX):].split("_", 1)
+            if len(parts) != 2:
+                raise ServiceError(401, "malformed API key")
+            with self.sessions() as s:
+                k = s.scalar(select(ApiKey).where(ApiKey.key_id == parts[0]))
+                if k is None or k.revoked or not hmac.compare_digest(k.secret_hash, _sha256(parts[1])):
+                    raise ServiceError(401, "unknown or revoked API key")
+                return Principal(kind="apikey", role="dispatcher", name=f"{k.key_id}:{k.name}",
+                                 clinic_id=k.clinic_id, scopes=tuple(k.scopes or ()))
+        with self.sessions() as s:
+            t = s.scalar(select(Token).where(Token.token_hash == _sha256(credential)))
+            if t is None:
+                raise ServiceError(401, "invalid token (log in again)")
+            if t.expires_at <= utcnow():
+                raise ServiceError(401, "token expired (log in again)")
+            u = s.get(User, t.user_id)
+            if u is None or not u.active:
+                raise ServiceError(401, "account disabled")
+            return Principal(kind="user", role=u.role, name=u.username, user_id=u.id, clinic_id=u.clinic_id,
+                             patient_id=u.patient_id)
+
+    # -- visibility
+    def visible_patients_query(self, who: Principal):  # type: ignore[no-untyped-def]
+        q = select(Patient)
+        if who.role == "admin":
+            return q
+        if who.role == "clinician":
+            assigned = select(Assignment.patient_id).where(Assignment.user_id == who.user_id)
+            return q.where((Patient.clinic_id == who.clinic_id) | Patient.id.in_(assigned))
+        if who.role == "patient":
+            return q.where(Patient.id == (who.patient_id if who.patient_id is not None else -1))
+        raise ServiceError(403, f"role {who.role} may not read patient records")
+
+    def get_patient(self, s: Session, who: Principal, patient_id: int) -> Patient:
+        p = s.scalar(self.visible_patients_query(who).where(Patient.id == patient_id))
+        if p is None:
+            # The same answer whether the record exists or not: ids of other clinics are not revealed.
+            raise ServiceError(404, f"patient {patient_id} not found")
+        return p
+
+    def get_visit(self, s: Session, who: Principal, visit_id: int) -> Visit:
+        v = s.get(Visit, visit_id)
+        if who.role not in ("admin", "clinician", "patient"):
+            raise ServiceError(403, f"role {who.role} may not read visits")
+        if v is None or s.scalar(self.visible_patients_query(who).where(Patient.id == v.patient_id)) is None:
+            raise ServiceError(404, f"visit {visit_id} not found")
+        return v
+
+    def personal(self, p: Patient) -> dict[str, Any]:
+        return crypto.open_record(self.keyring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version),
+                                  p.pseudo_id)
+
+    def set_personal(self, p: Patient, fields: dict[str, Any]) -> None:
+        env = crypto.seal_record(self.keyring, fields, p.pseudo_id)
+        p.personal, p.wrapped_key, p.key_version = env.ciphertext, env.wrapped_key, env.key_version
+
+    # -- uploads
+    def open_personal(self, patient: dict[str, Any]) -> dict[str, str] | None:
+        sealed, plain = patient.get("sealed"), patient.get("personal")
+        if sealed is not None and plain is not None:
+            raise bad("patient: give either 'sealed' or 'personal', not both")
+        if sealed is not None:
+            try:
+                fields = crypto.open_sealed(self._transport_priv, sealed)
+            except crypto.CryptoError as exc:
+                raise bad(f"patient.sealed: {exc}") from None
+        elif plain is not None:
+            fields = plain
+        else:
+            return None
+        return check_personal(fields)
+
+    def upload_visit(self, who: Principal, meta: dict[str, Any], files: list[tuple[str, str, bytes]],
+                     idempotency_key: str | None = None, client: str = "") -> tuple[dict[str, Any], bool]:
+        """Store a visit; returns (summary, created). The same report twice is stored once."""
+        if who.role != "dispatcher" or "upload" not in who.scopes or who.clinic_id is None:
+            raise ServiceError(403, "only a dispatcher API key with the 'upload' scope may upload visits")
+        upload = parse_upload(meta)
+        key = idempotency_key or upload["idempotency_key"]
+        if key is not None and (not isinstance(key, str) or not 1 <= len(key) <= 100):
+            raise bad("idempotency key must be a string of 1..100 characters")
+        personal = self.open_personal(upload["patient"])
+        code = upload["patient"]["code"]
+        report = upload["report"]
+        content_hash = hashlib.sha256(json.dumps(report, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+        arts = check_files(files, self.settings.max_artifact_bytes)
+        for attempt in range(3):
+            try:
+                return self._store_visit(who, upload, personal, code, content_hash, key, arts, client)
+            except IntegrityError:
+                # A concurrent identical upload won the race; the retry finds its rows.
+                if attempt == 2:
+                    raise
+        raise AssertionError("unreachable")
+
+    def _store_visit(self, who: Principal, upload: dict[str, Any], personal: dict[str, str] | None, code: str,
+                     content_hash: str, key: str | None, arts: list[tuple[str, str, bytes]],
+                     client: str) -> tuple[dict[str, Any], bool]:
+        with self.sessions() as s:
+            p = s.scalar(select(Patient).where(Patient.clinic_id == who.clinic_id, Patient.code == code))
+            if p is None:
+                p = Patient(clinic_id=who.clinic_id, code=code, pseudo_id=secrets.token_hex(8))
+                self.set_personal(p, personal or {})
+                s.add(p)
+                s.flush()
+                self.audit(s, who, "patient.create", patient_id=p.id, client=client)
+            elif personal is not None and personal != self.personal(p):
+                self.set_personal(p, personal)
+                self.audit(s, who, "patient.update", patient_id=p.id, detail="personal fields", client=client)
+            v = None
+            if key is not None:
+                v = s.scalar(select(Visit).join(Patient).where(Visit.idempotency_key == key,
+                                                               Patient.clinic_id == who.clinic_id))
+            if v is None:
+                v = s.scalar(select(Visit).where(Visit.patient_id == p.id, Visit.content_hash == content_hash))
+            created = v is None
+            if v is None:
+                report = upload["report"]
+                cycle = upload["cycle_knee"] or metrics.cycle_knee_from_report(report)
+                vis = upload["visit"]
+                manifest = report.get("manifest") or {}
+                v = Visit(patient_id=p.id, content_hash=content_hash, idempotency_key=key,
+                          trial=str(report.get("trial", ""))[:200],
+                          label=str(vis.get("label") or manifest.get("visit") or "")[:100],
+                          condition=str(vis.get("condition") or manifest.get("condition") or "")[:100],
+                          visit_date=str(vis.get("date") or manifest.get("visit_date") or utcnow().date().isoformat()),
+                          report=report, cycle_knee=cycle, spec=upload["spec"], provenance=upload["provenance"],
+                          **metrics.visit_measures(report, cycle))
+                s.add(v)
+                s.flush()
+            have = {a.name: a for a in s.scalars(select(ArtifactFile).where(ArtifactFile.visit_id == v.id))}
+            added = 0
+            for name, media, data in arts:
+                digest = hashlib.sha256(data).hexdigest()
+                old = have.get(name)
+                if old is not None:
+                    if old.sha256 != digest:
+                        raise ServiceError(409, f"artifact {name!r} of visit {v.id} already stored with other content")
+                    continue
+                s.add(ArtifactFile(visit_id=v.id, name=name, media_type=media, size=len(data), sha256=digest,
+                                   data=data))
+                added += 1
+            self.audit(s, who, "visit.upload" if created else "visit.upload-duplicate", patient_id=p.id,
+                       visit_id=v.id, detail=f"artifacts added: {added}", client=client)
+            s.commit()
+            return {"visit_id": v.id, "patient_id": p.id, "created": created, "artifacts_added": added,
+                    "content_hash": content_hash}, created
+
+    # -- research
+    def cohort_aggregates(self, who: Principal) -> list[dict[str, Any]]:
+        """Mean/SD/n of the visit measures by condition and visit label, small groups suppressed."""
+        require_research(who)
+        import numpy as np
+
+        with self.sessions() as s:
+            rows = s.execute(select(Visit.condition, Visit.label, Visit.patient_id, Visit.speed_m_per_s,
+                                    Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
+                                    Visit.peak_swing_knee_R_deg)).all()
+        groups: dict[tuple[str, str], list[Any]] = {}
+        for r in rows:
+            groups.setdefault((r[0], r[1]), []).append(r)
+        out = []
+        names = ("speed_m_per_s", "step_length_si_pct", "peak_swing_knee_L_deg", "peak_swing_knee_R_deg")
+        for (cond, label), rs in sorted(groups.items()):
+            n_pat = len({r[2] for r in rs})
+            item: dict[str, Any] = {"condition": cond, "visit": label, "patients": n_pat, "visits": len(rs)}
+            if n_pat < self.settings.research_min_group:
+                item["suppressed"] = f"fewer than {self.settings.research_min_group} patients"
+                out.append(item)
+                continue
+            for i, name in enumerate(names, start=3):
+                vals = np.array([r[i] for r in rs if r[i] is not None], float)
+                item[name] = {"mean": float(vals.mean()) if vals.size else None,
+                              "sd": float(vals.std(ddof=1)) if vals.size > 1 else None, "n": int(vals.size)}
+            out.append(item)
+        return out
+
+    def research_export(self, who: Principal) -> list[dict[str, Any]]:
+        """One row per visit with the patient's pseudonymous id, days since their first visit and measures."""
+        require_research(who)
+        with self.sessions() as s:
+            rows = s.execute(select(Patient.pseudo_id, Visit.visit_date, Visit.condition, Visit.label,
+                                    Visit.speed_m_per_s, Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
+                                    Visit.peak_swing_knee_R_deg).join(Patient).order_by(Patient.pseudo_id,
+                                                                                         Visit.visit_date)).all()
+        first: dict[str, dt.date] = {}
+        out = []
+        for r in rows:
+            d = _parse_date(r[1])
+            if d is not None:
+                first.setdefault(r[0], d)
+            out.append({"pseudo_id": r[0], "day": (d - first[r[0]]).days if d is not None else None,
+                        "condition": r[2], "visit": r[3], "speed_m_per_s": r[4], "step_length_si_pct": r[5],
+                        "peak_swing_knee_L_deg": r[6], "peak_swing_knee_R_deg": r[7]})
+        return out
+
+    def counts(self) -> dict[str, int]:
+        with self.sessions() as s:
+            return {"patients": s.scalar(select(func.count(Patient.id))) or 0,
+                    "visits": s.scalar(select(func.count(Visit.id))) or 0}
+
+
+def require_research(who: Principal) -> None:
+    if who.role not in ("researcher", "admin"):
+        raise ServiceError(403, f"role {who.role} may not use research endpoints")
+
+
+def _parse_date(text: str) -> dt.date | None:
+    try:
+        return dt.date.fromisoformat(text[:10])
+    except (ValueError, TypeError):
+        return None
+
+
+def check_personal(fields: Any) -> dict[str, str]:
+    if not isinstance(fields, dict):
+        raise bad("patient personal fields must be an object")
+    unknown = set(fields) - set(PERSONAL_FIELDS)
+    if unknown:
+        raise bad(f"patient personal fields: unknown {sorted(unknown)} (allowed: {', '.join(PERSONAL_FIELDS)})")
+    out: dict[str, str] = {}
+    for k, v in fields.items():
+        if v is None:
+            continue
+        if not isinstance(v, str) or len(v) > _PERSONAL_LIMITS[k]:
+            raise bad(f"patient.{k} must be a string of at most {_PERSONAL_LIMITS[k]} characters")
+        if k == "date_of_birth" and v and (not _DATE_RE.match(v) or _parse_date(v) is None):
+            raise bad(f"patient.date_of_birth must be an ISO date YYYY-MM-DD, got {v!r}")
+        out[k] = v
+    return out
+
+
+def parse_upload(meta: Any) -> dict[str, Any]:
+    """Validate an upload's metadata document; raise ServiceError(400/422) naming the field."""
+    if not isinstance(meta, dict):
+        raise bad("metadata must be a JSON object")
+    allowed = {"schema", "idempotency_key", "patient", "visit", "report", "cycle_knee", "spec", "provenance",
+               "artifacts"}
+    unknown = set(meta) - allowed
+    if unknown:
+        raise bad(f"metadata: unknown keys {sorted(unknown)}")
+    patient = meta.get("patient")
+    if not isinstance(patient, dict) or not isinstance(patient.get("code"), str) or not patient["code"].strip():
+        raise bad("metadata.patient.code (the clinic's subject code) is required")
+    if len(patient["code"]) > 100 or set(patient) - {"code", "sealed", "personal"}:
+        raise bad("metadata.patient: 'code' (<= 100 characters) plus 'sealed' or 'personal' only")
+    if "report" not in meta:
+        raise bad("metadata.report (the gait report) is required")
+    try:
+        report = GaitReport.model_validate(meta["report"]).model_dump(mode="json")
+    except ValueError as exc:
+        errs = getattr(exc, "errors", lambda: [])()
+        where = "; ".join(f"{'.'.join(str(x) for x in e.get('loc', ()))}: {e.get('msg')}" for e in errs[:5])
+        raise ServiceError(422, f"metadata.report does not match the gait report schema: {where or exc}") from None
+    visit = meta.get("visit") or {}
+    if not isinstance(visit, dict) or set(visit) - {"label", "date", "condition"}:
+        raise bad("metadata.visit must be an object with label, date, condition")
+    for k, v in visit.items():
+        if v is not None and (not isinstance(v, str) or len(v) > 100):
+            raise bad(f"metadata.visit.{k} must be a string of at most 100 characters")
+    if visit.get("date") and _parse_date(visit["date"]) is None:
+        raise bad(f"metadata.visit.date must be an ISO date, got {visit['date']!r}")
+    try:
+        cycle = metrics.validate_cycle(meta.get("cycle_knee"))
+    except ValueError as exc:
+        raise bad(f"metadata.{exc}") from None
+    spec = meta.get("spec", "")
+    if spec is None:
+        spec = ""
+    if not isinstance(spec, str) or len(spec) > 200_000:
+        raise bad("metadata.spec must be the pipeline spec text (at most 200000 characters)")
+    prov = meta.get("provenance") or {}
+    if not isinstance(prov, dict):
+        raise bad("metadata.provenance must be an object")
+    key = meta.get("idempotency_key")
+    return {"patient": patient, "report": report, "visit": {k: v for k, v in visit.items() if v},
+            "cycle_knee": cycle, "spec": spec, "provenance": prov, "idempotency_key": key}
+
+
+_ART_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
+
+
+def check_files(files: list[tuple[str, str, bytes]], limit: int) -> list[tuple[str, str, bytes]]:
+    import mimetypes
+
+    out, seen = [], set()
+    for name, media, data in files:
+        base = Path(name or "").name
+        if not _ART_RE.match(base):
+            raise bad(f"artifact file name {name!r}: use letters, digits, '.', '_' or '-' (no folders)")
+        if base in seen:
+            raise bad(f"artifact {base!r} given twice")
+        if len(data) > limit:
+            raise ServiceError(413, f"artifact {base!r} has {len(data)} bytes; the limit is {limit}")
+        seen.add(base)
+        media = mimetypes.guess_type(base)[0] or (media if media and "/" in media else "application/octet-stream")
+        out.append((base, media, data))
+    return out
