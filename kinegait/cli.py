@@ -153,6 +153,36 @@ def print_summary(result: Any) -> None:
     out.print(f"run report: {result.report_path}", markup=False, highlight=False)
 
 
+@app.command()
+def provenance(store: Path, node: Annotated[str | None, typer.Argument(help="one node (default: all)")] = None,
+               as_json: Annotated[bool, typer.Option("--json", help="print the raw provenance")] = False) -> None:
+    """Show which plugin, version, config and inputs made each product of a trial store."""
+    import json
+
+    from kinegait.store import StoreError, TrialStore
+
+    try:
+        s = TrialStore.open(store)
+    except StoreError as exc:
+        err.print(f"error: {exc}", markup=False)
+        raise typer.Exit(2) from None
+    nodes = [node] if node else s.nodes()
+    provs = {n: s.provenance(n) for n in nodes}
+    if as_json:
+        out.print(json.dumps(provs, indent=2), markup=False, highlight=False)
+        return
+    t = Table("node", "plugin", "version", "config", "inputs", "finished", "why it ran",
+              title=f"{s.info.trial_id} ({store})")
+    for n, p in provs.items():
+        if p is None:
+            t.add_row(n, "-", "-", "-", "-", "-", "incomplete or missing")
+            continue
+        cfg = ", ".join(f"{k}={v}" for k, v in p.get("config", {}).items())
+        ins = ", ".join(f"{k}<-{v['node']}.{v['port']}" for k, v in p.get("inputs", {}).items())
+        t.add_row(n, p["plugin"], p["version"], cfg, ins, p.get("finished", ""), p.get("reason") or "")
+    out.print(t)
+
+
 # ------------------------------------------------------------------------------ stages
 @stages_app.command("list")
 def stages_list(kind: Annotated[str | None, typer.Option(help="only this stage kind")] = None) -> None:

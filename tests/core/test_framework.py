@@ -217,3 +217,18 @@ def test_every_registered_stage_meets_the_contract(name: str, tmp_path: Path) ->
     cls = registry.get(name)
     check_config_contract(cls)
     check_run_contract(cls, tmp_path)
+
+
+def test_provenance_command_explains_products(tmp_path: Path) -> None:
+    from kinegait.runner import RunOptions, run_pipeline
+    from kinegait.spec import pipeline_from_dict
+
+    (tmp_path / "a.synth.yaml").write_text("n_frames: 4\n")
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "kg-synth"},
+                                                                   "d": {"use": "kg-bright", "with": {"max_blobs": 2}}}})
+    run_pipeline(p, resolve_trials([str(tmp_path / "a.synth.yaml")]), RunOptions(out_dir=tmp_path / "o"))
+    res = runner.invoke(get_app(), ["provenance", str(tmp_path / "o" / "a.zarr"), "d", "--json"])
+    assert res.exit_code == 0, res.output
+    prov = json.loads(res.output)["d"]
+    assert prov["plugin"] == "kg-bright" and prov["config"]["max_blobs"] == 2 and prov["reason"] == "missing"
+    assert prov["inputs"] == {"frames": {"node": "s", "port": "frames"}}
