@@ -14,14 +14,15 @@ __all__ = ["WalkwayRoi", "estimate_floor_square"]
 
 
 def estimate_floor_square(depth_frames: np.ndarray, points_fn, *, ransac_threshold_m: float = 0.02,
-                          motion_threshold_m: float = 0.15, stride_px: int = 4,
+                          motion_threshold_m: float = 0.15, stride_px: int = 4, beta_deg: float = 70.0,
                           seed: int = 0) -> tuple[np.ndarray, dict]:
     """Floor square corners (4, 3) m estimated from a few depth frames (F, H, W) in mm.
 
     1. RANSAC plane among the lower-half depth points of the per-pixel median frame (the floor);
     2. the walking lane: points that move (|depth - median| > ``motion_threshold_m``) above the
-       floor give the lane's extent along the walking and lateral axes (5th-95th percentiles);
-       without motion the visible floor's extent is used.
+       floor give the lane's lateral extent (5th-95th percentiles; without motion, the visible
+       floor's); along the walk the square spans the view wedge of angle ``beta_deg`` centred on
+       the sensor's foot point.
 
     ``points_fn(depth_mm) -> (..., H, W, 3)`` is the depth-to-camera projection.
     Returns the corners and diagnostics (inlier count, moving points).
@@ -64,10 +65,12 @@ def estimate_floor_square(depth_frames: np.ndarray, points_fn, *, ransac_thresho
             moving.append(p[(p @ n + off) > 0.05])
     mov = np.concatenate(moving) if moving else np.zeros((0, 3))
     src = mov if len(mov) >= 30 else floor_pts
-    s = (src - c0) @ a
-    w = (src - c0) @ b
-    s0, s1 = np.percentile(s, [5, 95])
-    w0, w1 = np.percentile(w, [5, 95])
+    w0, w1 = np.percentile((src - c0) @ b, [5, 95])
+    # along the walk: symmetric about the sensor's foot point over the view wedge (the start and
+    # end points of the beta model), not the motion extent, which depends on where the subject was
+    cam_s, cam_w = float(a @ -c0), float(b @ -c0)
+    half = (0.5 * (w0 + w1) - cam_w) * np.tan(np.radians(beta_deg) / 2)
+    s0, s1 = cam_s - half, cam_s + half
     corners2 = [(s0, w0), (s1, w0), (s1, w1), (s0, w1)]
     corners = np.array([c0 + si * a + wi * b for si, wi in corners2])
     corners -= np.outer(corners @ n + off, n)  # exactly on the plane
@@ -136,7 +139,7 @@ class WalkwayRoi(CleanStage):
                 return depth_to_points(dmm, k, 1.0, cfg.pixel_offset_px)
 
             corners, diag = estimate_floor_square(depth, points_fn, ransac_threshold_m=cfg.ransac_threshold_m,
-                                                  motion_threshold_m=cfg.motion_threshold_m)
+                                                  motion_threshold_m=cfg.motion_threshold_m, beta_deg=cfg.beta_deg)
             source = "ransac"
         params = scene_params(corners, beta_deg=cfg.beta_deg, lateral_margin_m=cfg.lateral_margin_m,
                               height_min_m=cfg.height_min_m, height_max_m=cfg.height_max_m,

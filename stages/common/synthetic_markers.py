@@ -172,7 +172,7 @@ def synth_trial(spec: WalkerSpec = WalkerSpec()) -> SynthTrial:
                     continue  # left torso drawn as part of the right torso
                 za = max(pos[f, b + a, 2], pos[f, b + c, 2]) + radius_m + (0.04 if a == 0 else 0.0)
                 thick_m = {0: 0.30, 1: 0.13, 3: 0.07, 4: 0.07}.get(a, 0.09)
-                thick = max(2, int(round(k.fx * thick_m / za)))
+                thick = max(2, int(np.rint(k.fx * thick_m / za)))
                 mask = np.zeros((hgt, wid), np.uint8)
                 p0 = np.round(px[f, b + a] * 4).astype(int)
                 p1 = np.round(px[f, b + c] * 4).astype(int)
@@ -193,14 +193,16 @@ def synth_trial(spec: WalkerSpec = WalkerSpec()) -> SynthTrial:
             if not (0 <= cu < wid and 0 <= cv < hgt):
                 vis[f, m] = 2
                 continue
-            iu, iv = int(round(cu)), int(round(cv))
+            iu, iv = int(np.rint(cu)), int(np.rint(cv))
             # hidden when a nearer body surface covers the centre (left shoulder/hip: the trunk)
             if zbuf[iv, iu] < pos[f, m, 2] - 0.02 or m in (7, 8):
                 vis[f, m] = 1
                 continue
             _stamp(irf, dep_mm, cu, cv, r)
         for d in range(len(dis_pos)):
-            _stamp(irf, dep_mm, dis_px[d, 0], dis_px[d, 1], k.fx * 0.02 / dis_pos[d, 2])
+            iu, iv = int(np.rint(dis_px[d, 0])), int(np.rint(dis_px[d, 1]))
+            if 0 <= iu < wid and 0 <= iv < hgt and zbuf[iv, iu] >= dis_pos[d, 2] - 0.05:  # not behind the walker
+                _stamp(irf, dep_mm, dis_px[d, 0], dis_px[d, 1], k.fx * 0.02 / dis_pos[d, 2])
         for _ in range(spec.hot_pixels):
             hv, hu = rng.integers(5, hgt - 5), rng.integers(5, wid - 5)
             irf[hv, hu] = 65535.0

@@ -126,7 +126,8 @@ def to_floor_coords(params: dict[str, Any], points_m: np.ndarray) -> np.ndarray:
 def roi_contains(params: dict[str, Any], points_m: np.ndarray) -> np.ndarray:
     """True where camera-space points (..., 3) lie inside the walkway ROI (NaN points: False)."""
     p = np.asarray(points_m, np.float64)
-    s, w, h = np.moveaxis(to_floor_coords(params, p), -1, 0)
+    f = to_floor_coords(params, p)
+    s, w, h = f[..., 0], f[..., 1], f[..., 2]
     tan = np.tan(np.radians(params["beta_deg"]) / 2)
     with np.errstate(invalid="ignore"):
         inside = ((w >= params["w_min_m"]) & (w <= params["w_max_m"])

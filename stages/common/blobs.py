@@ -1,0 +1,163 @@
+"""Helpers shared by the marker detectors: grown windows, FitDepth (Eq. 2-3), ROI tests, packing.
+
+Pixel frame: (u, v) = (column, row); windows are half-open integer boxes ``(u0, v0, u1, v1)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from kinegait.stages.common.camera import camera_to_pixel, pixel_to_camera, ray_table
+from kinegait.stages.common.walkway import roi_contains
+
+from kinegait.artifacts import Blobs, Scene
+from kinegait.trial import Intrinsics
+
+__all__ = [
+    "blob_surface_depth_mm",
+    "fit_depth",
+    "grow",
+    "pack_blobs",
+    "roi_image_box",
+    "scene_roi_params",
+    "surface_depth_many",
+]
+
+
+def grow(box: tuple[int, int, int, int], delta: int, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """Eq. 2, Grow: the bounding box (u0, v0, u1, v1) expanded by ``delta`` px, clipped to the image."""
+    u0, v0, u1, v1 = box
+    h, w = shape
+    return max(u0 - delta, 0), max(v0 - delta, 0), min(u1 + delta, w), min(v1 + delta, h)
+
+
+def fit_depth(depth_mm: np.ndarray, box: tuple[int, int, int, int], lo_mm: float = 500.0, hi_mm: float = 4500.0,
+              tau: int = 0) -> int:
+    """Eq. 3, FitDepth: 1 when more than ``tau`` pixels of the window have depth in (lo, hi] mm, else 0."""
+    u0, v0, u1, v1 = box
+    win = depth_mm[v0:v1, u0:u1]
+    return int(np.count_nonzero((win > lo_mm) & (win <= hi_mm)) > tau)
+
+
+def blob_surface_depth_mm(depth_mm: np.ndarray, box: tuple[int, int, int, int], lo_mm: float = 500.0,
+                          hi_mm: float = 4500.0) -> float:
+    """Nearest-surface depth around a blob: the 25th percentile of valid depth in the window, mm (NaN if none).
+
+    The lower quartile rather than the median: a marker near a silhouette edge has background
+    pixels in its window, and the marker lies on the nearer surface.
+    """
+    u0, v0, u1, v1 = box
+    win = depth_mm[v0:v1, u0:u1]
+    vals = win[(win > lo_mm) & (win <= hi_mm)]
+    if vals.size == 0:
+        return float("nan")
+    return float(np.percentile(vals, 25))
+
+
+def surface_depth_many(depth_mm: np.ndarray, centres_uv: np.ndarray, half_px: np.ndarray | int,
+                       lo_mm: float = 500.0, hi_mm: float = 4500.0, quantile: float = 0.25,
+                       frame_idx: np.ndarray | None = None) -> np.ndarray:
+    """Vectorised :func:`blob_surface_depth_mm` for N centres (N, 2) px in square windows of half size ``half_px``.
+
+    ``depth_mm`` is one image (H, W) or a stack (F, H, W) with ``frame_idx`` (N,) naming each
+    centre's frame. Windows are sampled on a fixed grid of the largest half size and masked to
+    each blob's own size, so a whole chunk costs a handful of numpy calls. Returns mm, NaN where
+    no valid depth.
+    """
+    c = np.rint(np.asarray(centres_uv, np.float64)).astype(np.int64).reshape(-1, 2)
+    n = len(c)
+    if n == 0:
+        return np.zeros(0)
+    half = np.broadcast_to(np.asarray(half_px, np.int64), (n,))
+    hm = int(half.max())
+    off = np.arange(-hm, hm + 1)
+    h, w = depth_mm.shape[-2:]
+    vv = c[:, 1, None, None] + off[None, :, None]
+    uu = c[:, 0, None, None] + off[None, None, :]
+    inside = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
+    inside &= (np.abs(off)[None, :, None] <= half[:, None, None]) & (np.abs(off)[None, None, :] <= half[:, None, None])
+    if depth_mm.ndim == 3:
+        fi = np.zeros(n, np.int64) if frame_idx is None else np.asarray(frame_idx, np.int64)
+        vals = depth_mm[fi[:, None, None], np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)].astype(np.float64)
+    else:
+        vals = depth_mm[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)].astype(np.float64)
+    ok = inside & (vals > lo_mm) & (vals <= hi_mm)
+    vals = np.where(ok, vals, np.inf).reshape(n, -1)
+    vals.sort(axis=1)
+    cnt = ok.reshape(n, -1).sum(axis=1)
+    idx = np.clip(np.floor(quantile * (cnt - 1)).astype(np.int64), 0, vals.shape[1] - 1)
+    out = vals[np.arange(n), idx]
+    return np.where(cnt > 0, out, np.nan)
+
+
+def blob_points_fast(uv: np.ndarray, z_m: np.ndarray, k: Intrinsics, pixel_offset_px: float,
+                     shape: tuple[int, int]) -> np.ndarray:
+    """Camera points (N, 3) m of blobs from the per-pixel ray table (nearest pixel; for ROI tests)."""
+    table = ray_table(k, shape[1], shape[0], pixel_offset_px)
+    iu = np.clip(np.rint(uv[:, 0]).astype(np.int64), 0, shape[1] - 1)
+    iv = np.clip(np.rint(uv[:, 1]).astype(np.int64), 0, shape[0] - 1)
+    r = table[iv, iu]
+    z = np.asarray(z_m, np.float64)
+    return np.stack([r[:, 0] * z, r[:, 1] * z, z], axis=1)
+
+
+def scene_roi_params(scene: Scene | None) -> dict[str, Any] | None:
+    """The walkway model of a Scene (None when the Scene has none, e.g. another clean plugin)."""
+    if scene is None or "walk_axis" not in scene.params:
+        return None
+    return scene.params
+
+
+def roi_image_box(params: dict[str, Any], k: Intrinsics, shape: tuple[int, int], pixel_offset_px: float,
+                  margin_px: int = 8) -> tuple[int, int, int, int]:
+    """Image bounding box (u0, v0, u1, v1) of the walkway prism (its 8 corners, plus points along edges)."""
+    c = np.asarray(params["centroid_m"])
+    a, b, n = (np.asarray(params[x]) for x in ("walk_axis", "lateral_axis", "normal"))
+    pts = []
+    for s in np.linspace(params["s_min_m"], params["s_max_m"], 5):
+        for w in (params["w_min_m"], params["w_max_m"]):
+            for h in (params["h_min_m"], params["h_max_m"]):
+                # point with floor coordinates (s, w, h): c + s a + w b + h n (c lies on the floor)
+                pts.append(c + s * a + w * b + h * n)
+    p = np.array(pts)
+    p[:, 2] = np.clip(p[:, 2], max(params["z_min_m"], 0.05), params["z_max_m"])
+    uv = camera_to_pixel(p, k, pixel_offset_px)
+    h_img, w_img = shape
+    uv = uv[np.isfinite(uv).all(axis=1)]
+    if len(uv) == 0:
+        return 0, 0, w_img, h_img
+    u0 = int(np.clip(np.floor(uv[:, 0].min()) - margin_px, 0, w_img))
+    u1 = int(np.clip(np.ceil(uv[:, 0].max()) + margin_px + 1, 0, w_img))
+    v0 = int(np.clip(np.floor(uv[:, 1].min()) - margin_px, 0, h_img))
+    v1 = int(np.clip(np.ceil(uv[:, 1].max()) + margin_px + 1, 0, h_img))
+    return u0, v0, u1, v1
+
+
+def blob_in_roi(params: dict[str, Any] | None, uv: np.ndarray, z_m: np.ndarray, k: Intrinsics,
+                pixel_offset_px: float) -> np.ndarray:
+    """True for blobs (uv (N, 2) px, surface depth z (N,) m) inside the walkway ROI; all True without a model."""
+    if params is None:
+        return np.ones(len(uv), bool)
+    p = pixel_to_camera(uv[:, 0], uv[:, 1], z_m, k, pixel_offset_px)
+    return roi_contains(params, p)
+
+
+def pack_blobs(per_frame: list[list[tuple[float, float, float, float, int]]], thresholds: np.ndarray,
+               max_blobs: int) -> Blobs:
+    """Blobs artifact from per-frame lists of (u, v, radius_px, score, n_contours), best scores kept."""
+    n = len(per_frame)
+    cen = np.full((n, max_blobs, 2), np.nan, np.float32)
+    rad = np.full((n, max_blobs), np.nan, np.float32)
+    score = np.zeros((n, max_blobs), np.float32)
+    ncont = np.zeros((n, max_blobs), np.int16)
+    for t, lst in enumerate(per_frame):
+        if len(lst) > max_blobs:
+            lst = sorted(lst, key=lambda b: -b[3])[:max_blobs]
+        for j, (u, v, r, s, c) in enumerate(lst):
+            cen[t, j] = (u, v)
+            rad[t, j] = r
+            score[t, j] = s
+            ncont[t, j] = c
+    return Blobs(centroid_px=cen, radius_px=rad, score=score, n_contours=ncont,
+                 threshold=np.asarray(thresholds, np.float32).reshape(n))

@@ -1,0 +1,358 @@
+"""Detect stage of the method: blob filter, contours, ellipse/rectangle fits, kernel cluster filter.
+
+Paper, Section II-B, in four parts:
+
+1. **Blob filter** with the adaptive threshold T: seeds are the components of ``IR >= seed``;
+   around each seed centre the concentric circles C(R_n), n = 1..R_marker, are sampled; a
+   histogram filter gives each circle's significant value kappa_n (the mean of the most
+   populated histogram bin); kappa_m is the mean of the kappa_n; i_m is the smallest i with
+   kappa_i / kappa_{i+1} > 2 (the marker's edge) and A_m = sum_{j <= i_m} R_j; T is the mean of
+   the kappa_m weighted by A_m / sum_l A_l over the seeds inside the walkway (floor square) ROI.
+2. **Contours** of ``IR >= T`` (Suzuki-Abe, ``cv2.findContours``, outer contours only, so a
+   dark-core / bright-rim marker gives one blob).
+3. **Centroid, Eq. 1**, by the number n of contour points: n > 5 FitEllipse; 3 <= n <= 5
+   FitMinRect; n = 2 the mean of the two points when FitDepth(Grow(delta = 3)) = 1; n = 1 the
+   point itself when FitDepth(Grow(delta = 2)) = 0 (Eq. 2 Grow, Eq. 3 FitDepth, tau = 0).
+4. **Kernel cluster filter**: candidates closer than ``kernel_radius_px`` are one marker
+   (fragments of a partly occluded disc) and are merged (area-weighted); clusters whose
+   equivalent radius disagrees with a marker of ``marker_diameter_m`` at the surface depth, or
+   which lie outside the walkway ROI, are rejected.
+
+Readings of ambiguous text (each alternative is a Config option):
+
+* "contours" in Eq. 1 is read as the number of *contour points* (OpenCV's FitEllipse needs at
+  least 5 points, FitMinRect 3; the thresholds match those limits), ``ellipse_min_points``;
+  the paper says "> 5", OpenCV would allow 5.
+* kappa_m: the mean over all circles n = 1..R_marker (``kappa_mean="all"``; it lies between the
+  marker and background levels, as a threshold should) or only over the circles inside the
+  marker edge, n <= i_m (``"inner"``).
+* The single-point rule literally requires FitDepth = 0 (no valid depth next to the pixel: a
+  reflector whose depth hole is wider than its IR blob; a hot pixel on a surface is rejected);
+  ``single_point_fitdepth=1`` accepts single points on a valid surface instead.
+* A seed without a sharp edge (no ratio > 2) gets A_m = 0 and does not weight T.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Literal
+
+import cv2
+import numpy as np
+from kinegait.stages.common.blobs import (
+    blob_points_fast,
+    fit_depth,
+    grow,
+    pack_blobs,
+    roi_image_box,
+    scene_roi_params,
+    surface_depth_many,
+)
+from kinegait.stages.common.walkway import roi_contains
+from pydantic import Field
+
+from kinegait.artifacts import Blobs, Frames, Scene
+from kinegait.stage import DetectStage, StageConfig, StageContext
+from kinegait.trial import Intrinsics
+
+__all__ = ["KernelCluster", "adaptive_threshold", "circle_offsets", "circle_significant_values", "eq1_centroid",
+           "kernel_cluster_merge"]
+
+
+@lru_cache(maxsize=16)
+def circle_offsets(r_max: int) -> tuple[np.ndarray, ...]:
+    """Integer pixel offsets (dv, du) of the circles C(R_n), n = 1..r_max (ring |d| rounded to n)."""
+    rng = np.arange(-r_max - 1, r_max + 2)
+    dv, du = np.meshgrid(rng, rng, indexing="ij")
+    dist = np.rint(np.hypot(dv, du)).astype(int)
+    return tuple(np.stack([dv[dist == n], du[dist == n]], axis=1) for n in range(1, r_max + 1))
+
+
+def circle_significant_values(ir: np.ndarray, centres_vu: np.ndarray, r_max: int, n_bins: int = 16,
+                              frame_idx: np.ndarray | None = None) -> np.ndarray:
+    """kappa_n (n_seeds, r_max): per seed and circle, the mean of the most populated histogram bin, counts.
+
+    The "histogram filter": values on the circle are binned over 0..65535 in ``n_bins`` bins; the
+    significant value is the mean of the values in the fullest bin (robust to a few outliers).
+    ``ir`` is one image (H, W) or a stack (F, H, W) with ``frame_idx`` (n_seeds,).
+    """
+    h, w = ir.shape[-2:]
+    if ir.ndim == 2:
+        ir = ir[None]
+        frame_idx = None
+    fi = np.zeros(len(centres_vu), np.int64) if frame_idx is None else np.asarray(frame_idx, np.int64)
+    c = np.asarray(centres_vu, np.int64).reshape(-1, 2)
+    out = np.zeros((len(c), r_max), np.float64)
+    if len(c) == 0:
+        return out
+    bin_w = 65536.0 / n_bins
+    for n, off in enumerate(circle_offsets(r_max)):
+        vv = np.clip(c[:, 0:1] + off[None, :, 0], 0, h - 1)
+        uu = np.clip(c[:, 1:2] + off[None, :, 1], 0, w - 1)
+        vals = ir[fi[:, None], vv, uu].astype(np.float64)  # (seeds, points)
+        bins = np.minimum((vals / bin_w).astype(np.int64), n_bins - 1)
+        onehot = bins[..., None] == np.arange(n_bins)  # (seeds, points, bins)
+        counts = onehot.sum(axis=1)
+        best = counts.argmax(axis=1)
+        sel = bins == best[:, None]
+        out[:, n] = (vals * sel).sum(axis=1) / np.maximum(sel.sum(axis=1), 1)
+    return out
+
+
+def adaptive_threshold(kappa: np.ndarray, radii: np.ndarray | None = None, kappa_mean: str = "all",
+                       ratio: float = 2.0) -> tuple[float, np.ndarray, np.ndarray]:
+    """The adaptive threshold T from kappa_n (seeds, R): returns (T, kappa_m, A_m); T NaN without edges.
+
+    i_m = smallest i with kappa_i / kappa_{i+1} > ``ratio``; A_m = sum_{j<=i_m} R_j; T = sum_m
+    kappa_m A_m / sum_l A_l.
+    """
+    k = np.asarray(kappa, np.float64)
+    m, r = k.shape if k.ndim == 2 else (0, 0)
+    if m == 0 or r < 2:
+        return float("nan"), np.zeros(m), np.zeros(m)
+    radii = np.arange(1, r + 1, dtype=np.float64) if radii is None else np.asarray(radii, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        edge = k[:, :-1] / np.maximum(k[:, 1:], 1.0) > ratio  # (m, r-1): edge between circle i and i+1
+    has = edge.any(axis=1)
+    i_m = np.where(has, edge.argmax(axis=1) + 1, 0)  # 1-based index of the last inner circle
+    cum = np.concatenate([[0.0], np.cumsum(radii)])
+    a_m = cum[i_m]
+    if kappa_mean == "inner":
+        mask = np.arange(1, r + 1)[None, :] <= np.maximum(i_m, 1)[:, None]
+        kappa_m = (k * mask).sum(axis=1) / mask.sum(axis=1)
+    else:
+        kappa_m = k.mean(axis=1)
+    if a_m.sum() <= 0:
+        return float("nan"), kappa_m, a_m
+    return float((kappa_m * a_m).sum() / a_m.sum()), kappa_m, a_m
+
+
+def eq1_centroid(contour: np.ndarray, depth_mm: np.ndarray, *, ellipse_min_points: int = 6,
+                 single_point_fitdepth: int = 0, depth_lo_mm: float = 500.0,
+                 depth_hi_mm: float = 4500.0) -> tuple[float, float] | None:
+    """Eq. 1: the centroid (u, v) of one outer contour (N, 1, 2) by its number of points; None = rejected."""
+    pts = contour.reshape(-1, 2).astype(np.float32)
+    n = len(pts)
+    if n >= ellipse_min_points and n >= 5:
+        (cu, cv), _, _ = cv2.fitEllipse(pts)
+        return float(cu), float(cv)
+    if n >= 3:
+        (cu, cv), _, _ = cv2.minAreaRect(pts)
+        return float(cu), float(cv)
+    x, y, w, h = cv2.boundingRect(pts)
+    box = (x, y, x + w, y + h)
+    if n == 2:
+        if fit_depth(depth_mm, grow(box, 3, depth_mm.shape), depth_lo_mm, depth_hi_mm) == 1:
+            m = pts.mean(axis=0)
+            return float(m[0]), float(m[1])
+        return None
+    if n == 1:
+        if fit_depth(depth_mm, grow(box, 2, depth_mm.shape), depth_lo_mm, depth_hi_mm) == single_point_fitdepth:
+            return float(pts[0, 0]), float(pts[0, 1])
+        return None
+    return None
+
+
+def kernel_cluster_merge(uv: np.ndarray, area: np.ndarray, kernel_radius_px: float,
+                         n_points: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge candidates within ``kernel_radius_px`` (single linkage).
+
+    Returns area-weighted centres, summed areas and summed contour point counts.
+    """
+    n = len(uv)
+    n_points = np.ones(n, np.int64) if n_points is None else np.asarray(n_points)
+    if n <= 1:
+        return uv.copy(), area.copy(), n_points.copy()
+    d = np.hypot(*(uv[:, None, :] - uv[None, :, :]).transpose(2, 0, 1))
+    lab = np.arange(n)
+    close = d < kernel_radius_px
+    changed = True
+    while changed:  # label propagation = connected components of the proximity graph
+        new = np.where(close, lab[None, :], n).min(axis=1)
+        changed = bool((new != lab).any())
+        lab = new
+    if (lab == np.arange(n)).all():
+        return uv.copy(), area.copy(), n_points.copy()
+    _groups, inv = np.unique(lab, return_inverse=True)
+    wgt = np.maximum(area, 1e-6)
+    sw = np.bincount(inv, wgt)
+    out_uv = np.stack([np.bincount(inv, wgt * uv[:, 0]) / sw, np.bincount(inv, wgt * uv[:, 1]) / sw], axis=1)
+    return out_uv, np.bincount(inv, area), np.bincount(inv, n_points).astype(np.int64)
+
+
+def intensity_centroid(ir: np.ndarray, box: tuple[int, int, int, int], floor_counts: float) -> tuple[float, float]:
+    """Sub-pixel centroid weighted by IR above ``floor_counts`` within a box (optional refinement)."""
+    u0, v0, u1, v1 = box
+    win = ir[v0:v1, u0:u1].astype(np.float64) - floor_counts
+    win[win < 0] = 0
+    s = win.sum()
+    if s <= 0:
+        return (u0 + u1 - 1) / 2, (v0 + v1 - 1) / 2
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    return float((uu * win).sum() / s), float((vv * win).sum() / s)
+
+
+def roi_filter(dc: np.ndarray, uv_crop: np.ndarray, half_px: np.ndarray, roi: dict | None, k: Intrinsics,
+               offset_uv: tuple[int, int], pixel_offset_px: float, full_shape: tuple[int, int],
+               frame_idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Surface depth (mm) of candidates and whether they lie in the walkway ROI (vectorised)."""
+    z_mm = surface_depth_many(dc, uv_crop, half_px, frame_idx=frame_idx)
+    if roi is None:
+        return z_mm, np.ones(len(uv_crop), bool)
+    uv = uv_crop + np.asarray(offset_uv, np.float64)
+    pts = blob_points_fast(uv, z_mm / 1000.0, k, pixel_offset_px, full_shape)
+    return z_mm, roi_contains(roi, pts)
+
+
+def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config, k: Intrinsics,
+                 roi: dict | None, crop: tuple[int, int, int, int]) -> tuple[list[list], np.ndarray]:
+    """All four parts on a chunk of frames (F, H, W): per frame [(u, v, r_px, score, n_points)], and T (F,).
+
+    Per-frame OpenCV work (thresholds, contours, fits) is looped; the numpy work (depth windows,
+    ROI tests, circle histograms) is batched over the chunk.
+    """
+    u0, v0, u1, v1 = crop
+    irc = ir[:, v0:v1, u0:u1]
+    dc = depth_mm[:, v0:v1, u0:u1]
+    n = ir.shape[0]
+    full = ir.shape[1:]
+    # (1) seeds and the adaptive threshold T
+    seeds_f, seeds_b = [], []
+    for t in range(n):
+        seed = (irc[t] >= cfg.seed_threshold_counts).view(np.uint8)
+        cs, _ = cv2.findContours(seed, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        for c in cs:
+            seeds_b.append(cv2.boundingRect(c))
+            seeds_f.append(t)
+    thr = np.full(n, np.nan)
+    if seeds_b:
+        boxes = np.asarray(seeds_b)
+        fi = np.asarray(seeds_f)
+        cen_vu = np.stack([boxes[:, 1] + boxes[:, 3] // 2, boxes[:, 0] + boxes[:, 2] // 2], axis=1)
+        half = np.minimum(np.maximum(boxes[:, 2], boxes[:, 3]) // 2, cfg.max_window_half_px) + cfg.roi_window_px
+        _, inside = roi_filter(dc, cen_vu[:, ::-1].astype(np.float64), half, roi, k, (u0, v0),
+                               cfg.pixel_offset_px, full, fi)
+        kappa = circle_significant_values(irc, cen_vu[inside], cfg.circle_count, cfg.histogram_bins, fi[inside])
+        _, kappa_m, a_m = adaptive_threshold(kappa, kappa_mean=cfg.kappa_mean, ratio=cfg.edge_ratio)
+        fin = fi[inside]
+        wsum = np.bincount(fin, a_m, minlength=n)
+        ksum = np.bincount(fin, a_m * kappa_m, minlength=n)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            thr = np.where(wsum > 0, ksum / wsum, np.nan)
+    thr = np.where(np.isfinite(thr), thr, float(cfg.fallback_threshold_counts))
+    thr = np.clip(thr, cfg.min_threshold_counts, 65535).astype(np.float64)
+    # (2) contours of the blob filter's binary image, (3) Eq. 1 centroids
+    approx = cv2.CHAIN_APPROX_NONE if cfg.contour_approx == "none" else cv2.CHAIN_APPROX_SIMPLE
+    uvs, areas, npts, frm = [], [], [], []
+    for t in range(n):
+        binary = (irc[t] >= thr[t]).view(np.uint8)
+        contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, approx)
+        for c in contours:
+            x, y, w, h = cv2.boundingRect(c)
+            if w * h > cfg.max_area_px:
+                continue
+            got = eq1_centroid(c, dc[t], ellipse_min_points=cfg.ellipse_min_points,
+                               single_point_fitdepth=cfg.single_point_fitdepth)
+            if got is None:
+                continue
+            if cfg.centroid_refine == "intensity":
+                got = intensity_centroid(irc[t], grow((x, y, x + w, y + h), 1, binary.shape), thr[t] / 2)
+            uvs.append(got)
+            # pixel count by Pick's theorem (interior + boundary / 2 + 1), exact for CHAIN_APPROX_NONE
+            areas.append(float(cv2.contourArea(c)) + len(c) / 2.0 + 1.0)
+            npts.append(len(c))
+            frm.append(t)
+    out: list[list] = [[] for _ in range(n)]
+    if not uvs:
+        return out, thr
+    uv = np.asarray(uvs, np.float64)
+    area = np.asarray(areas)
+    n_points = np.asarray(npts)
+    frm_a = np.asarray(frm)
+    # (4) kernel cluster filter, per frame
+    if cfg.kernel_radius_px > 0:
+        parts = []
+        for t in np.unique(frm_a):
+            sel = frm_a == t
+            m_uv, m_a, m_p = kernel_cluster_merge(uv[sel], area[sel], cfg.kernel_radius_px, n_points[sel])
+            parts.append((m_uv, m_a, m_p, np.full(len(m_a), t)))
+        uv = np.concatenate([p[0] for p in parts])
+        area = np.concatenate([p[1] for p in parts])
+        n_points = np.concatenate([p[2] for p in parts])
+        frm_a = np.concatenate([p[3] for p in parts])
+    r_eq = np.sqrt(area / np.pi)
+    half = np.minimum(np.ceil(r_eq).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
+    z_mm, inside = roi_filter(dc, uv, half, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a)
+    has_z = np.isfinite(z_mm)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r_exp = k.fx * cfg.marker_diameter_m / 2 / (z_mm / 1000.0)
+        ratio = (r_eq + 0.5) / (r_exp + 0.5)  # +0.5 px: pixel quantisation of tiny discs
+        size_ok = (ratio >= cfg.min_radius_ratio) & (ratio <= cfg.max_radius_ratio)
+        score = np.where(has_z, np.exp(-np.abs(np.log(ratio))), 0.5)
+    keep = np.where(has_z, inside & size_ok, not cfg.require_depth)
+    for i in np.flatnonzero(keep):
+        out[frm_a[i]].append((float(uv[i, 0] + u0), float(uv[i, 1] + v0), float(r_eq[i]), float(score[i]),
+                              int(n_points[i])))
+    return out, thr
+
+
+class KernelCluster(DetectStage):
+    """The method's marker detector: adaptive-threshold blob filter, contours, Eq. 1 fits, kernel cluster filter."""
+
+    name = "kernel-cluster"
+    version = "1.0"
+
+    class Config(StageConfig):
+        max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
+        seed_threshold_counts: int = Field(30000, description="IR level of the seeds of the adaptive threshold, counts")
+        circle_count: int = Field(5, description="R_marker: concentric circles C(R_n), n = 1..R around a seed, px")
+        histogram_bins: int = Field(16, description="bins of the circles' histogram filter over 0..65535")
+        edge_ratio: float = Field(2.0, description="kappa_i / kappa_(i+1) ratio marking the marker edge")
+        kappa_mean: Literal["all", "inner"] = Field("all", description="kappa_m = mean over all circles or n <= i_m")
+        fallback_threshold_counts: int = Field(32768, description="T when no seed has an edge, counts")
+        min_threshold_counts: int = Field(8000, description="lower bound of T, counts")
+        contour_approx: Literal["none", "simple"] = Field("none", description="findContours chain approximation")
+        ellipse_min_points: int = Field(6, description="contour points needed for FitEllipse (paper: > 5)")
+        single_point_fitdepth: int = Field(0, description="FitDepth value accepting a 1-point contour (paper: 0)")
+        centroid_refine: Literal["none", "intensity"] = Field(
+            "none", description="optional sub-pixel refinement of the Eq. 1 centroid by IR weighting")
+        kernel_radius_px: float = Field(2.5, description="kernel cluster filter: candidates closer are merged, px")
+        max_area_px: int = Field(1500, description="largest blob area kept, px")
+        marker_diameter_m: float = Field(0.025, description="marker diameter (radius check against depth), m")
+        min_radius_ratio: float = Field(0.45, description="smallest blob/expected radius ratio kept")
+        max_radius_ratio: float = Field(2.2, description="largest blob/expected radius ratio kept")
+        roi_window_px: int = Field(4, description="window growth for the surface depth of a blob, px")
+        max_window_half_px: int = Field(8, description="largest half size of a blob's depth window, px")
+        require_depth: bool = Field(True, description="reject blobs without valid depth around them")
+        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+
+    def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
+        frames: Frames = inputs["frames"]
+        scene: Scene | None = inputs.get("scene")
+        return {"blobs": run_detector(frames, scene, ctx, self.config, detect_chunk)}
+
+
+def run_detector(frames: Frames, scene: Scene | None, ctx: StageContext, cfg, chunk_fn,
+                 block_frames: int = 32) -> Blobs:
+    """Run a chunk detector over the frames in blocks of ``block_frames`` (shared by the detect plugins).
+
+    ``chunk_fn(ir (F, H, W), depth_mm (F, H, W), cfg, intrinsics, roi_params | None, crop)`` returns
+    per-frame blob lists and the per-frame thresholds.
+    """
+    k = ctx.trial.intrinsics
+    roi = scene_roi_params(scene)
+    n = frames.ir.shape[0]
+    h, w = frames.ir.shape[1:]
+    crop = roi_image_box(roi, k, (h, w), cfg.pixel_offset_px) if roi is not None else (0, 0, w, h)
+    per: list[list] = []
+    thr = np.zeros(n, np.float32)
+    unit = ctx.trial.depth_unit_mm
+    for a in range(0, n, block_frames):
+        b = min(n, a + block_frames)
+        ir = np.asarray(frames.ir[a:b])
+        d = np.asarray(frames.depth[a:b])
+        if unit != 1.0:
+            d = np.clip(np.rint(d.astype(np.float64) * unit), 0, 65535).astype(np.uint16)
+        blobs, thr[a:b] = chunk_fn(ir, d, cfg, k, roi, crop)
+        per.extend(blobs)
+    return pack_blobs(per, thr, cfg.max_blobs)
