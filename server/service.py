@@ -78,6 +78,9 @@ class Settings:
     research_min_group: int = 3
     secure_cookies: bool = False
     create_key: bool = True
+    #: argon2id cost (RFC 9106); the defaults are argon2-cffi's. Tests lower them for speed.
+    argon2_time_cost: int = 3
+    argon2_memory_kib: int = 65536
 
 
 @dataclass(frozen=True)
@@ -98,18 +101,15 @@ class Principal:
 
 
 # ------------------------------------------------------------------------------ passwords & tokens
-_hasher = PasswordHasher()
-
-
-def hash_password(password: str) -> str:
+def hash_password(hasher: PasswordHasher, password: str) -> str:
     if len(password) < 8:
         raise bad("password must have at least 8 characters")
-    return _hasher.hash(password)
+    return hasher.hash(password)
 
 
-def verify_password(stored: str, password: str) -> bool:
+def verify_password(hasher: PasswordHasher, stored: str, password: str) -> bool:
     try:
-        return _hasher.verify(stored, password)
+        return hasher.verify(stored, password)
     except (VerificationError, InvalidHashError):
         return False
 
@@ -123,6 +123,7 @@ class Service:
 
     def __init__(self, settings: Settings, engine: Engine | None = None) -> None:
         self.settings = settings
+        self.hasher = PasswordHasher(time_cost=settings.argon2_time_cost, memory_cost=settings.argon2_memory_kib)
         self.engine = engine or make_engine(settings.db_url)
         migrate(self.engine)
         self.sessions: sessionmaker[Session] = session_factory(self.engine)
@@ -219,7 +220,7 @@ class Service:
             raise bad("a clinician needs a clinic")
         if role == "patient" and patient_id is None:
             raise bad("a patient account needs the patient id it may see")
-        pw = hash_password(password)
+        pw = hash_password(self.hasher, password)
         with self.sessions() as s:
             if s.scalar(select(User).where(User.username == username)):
                 raise ServiceError(409, f"user {username!r} already exists")
@@ -257,7 +258,7 @@ class Service:
     def login(self, username: str, password: str) -> tuple[str, dt.datetime, User]:
         with self.sessions() as s:
             u = s.scalar(select(User).where(User.username == username))
-            ok = u is not None and u.active and verify_password(u.password_hash, password)
+            ok = u is not None and u.active and verify_password(self.hasher, u.password_hash, password)
             if not ok or u is None:
                 raise ServiceError(401, "wrong username or password")
             token = secrets.token_urlsafe(32)

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import json
-import os
-import socket
-import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+# Helper modules of this folder (kg_server_helpers) are imported by the tests.
+if str(Path(__file__).parent) not in sys.path:
+    sys.path.insert(0, str(Path(__file__).parent))
 
 pytest.importorskip("fastapi")
 from fastapi.testclient import TestClient
@@ -55,7 +55,8 @@ class World:
 
 def make_world(tmp: Path, db_url: str | None = None) -> World:
     settings = Settings(db_url=db_url or f"sqlite:///{tmp / 'server.db'}", key_file=tmp / "master.key",
-                        max_upload_bytes=2_000_000, max_artifact_bytes=1_000_000, research_min_group=1)
+                        max_upload_bytes=2_000_000, max_artifact_bytes=1_000_000, research_min_group=1,
+                        argon2_time_cost=1, argon2_memory_kib=1024)
     svc = Service(settings)
     w = World(svc=svc, client=TestClient(create_app(service=svc)), tmp=tmp)
     svc.create_clinic("Clinic A")
@@ -95,60 +96,3 @@ def world(tmp_path: Path) -> World:
 def mworld(tmp_path_factory: pytest.TempPathFactory) -> World:
     """A world shared by a module's read-mostly tests."""
     return make_world(tmp_path_factory.mktemp("world"))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class ServerProcess:
-    """A real ``python -m kinegait.server`` (uvicorn) on 127.0.0.1, stoppable and restartable."""
-
-    def __init__(self, db: str, key_file: Path, port: int | None = None, extra: list[str] | None = None) -> None:
-        self.db, self.key_file, self.port = db, key_file, port or free_port()
-        self.extra = extra or []
-        self.proc: subprocess.Popen[bytes] | None = None
-        self.scheme = "https" if "--tls-cert" in self.extra else "http"
-
-    @property
-    def url(self) -> str:
-        return f"{self.scheme}://127.0.0.1:{self.port}"
-
-    def start(self, verify: Any = True, timeout_s: float = 30.0) -> None:
-        import httpx
-
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        env.pop("KINEGAIT_MASTER_KEY", None)
-        self.log = open(self.key_file.parent / f"server-{self.port}.log", "ab")
-        self.proc = subprocess.Popen([sys.executable, "-m", "kinegait.server", "--db", self.db, "--key-file",
-                                      str(self.key_file), "--host", "127.0.0.1", "--port", str(self.port),
-                                      *self.extra], stdout=self.log, stderr=subprocess.STDOUT, env=env)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout_s:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited with {self.proc.returncode}; see {self.log.name}")
-            try:
-                if httpx.get(self.url + "/api/v1/health", timeout=1.0, verify=verify).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        raise RuntimeError(f"server did not start in {timeout_s} s; see {self.log.name}")
-
-    def kill(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(10)
-        self.proc = None
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self.proc = None
