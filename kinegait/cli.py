@@ -203,6 +203,28 @@ def stages_list(kind: Annotated[str | None, typer.Option(help="only this stage k
     out.print(t)
 
 
+@stages_app.command("check")
+def stages_check() -> None:
+    """Load every plugin and check its config contract (exit 1 when one is broken)."""
+    from kinegait.testing import check_config_contract
+
+    problems = []
+    for name in registry.names():
+        cls, problem = registry.try_get(name)
+        if cls is None:
+            problems.append(problem)
+            continue
+        try:
+            check_config_contract(cls)
+        except AssertionError as exc:
+            problems.append(f"{name}: {exc}")
+    for p in problems:
+        err.print(f"BROKEN {p}", markup=False, highlight=False)
+    out.print(f"{len(registry.names()) - len(problems)} plugins ok, {len(problems)} broken", markup=False)
+    if problems:
+        raise typer.Exit(1)
+
+
 @stages_app.command("show")
 def stages_show(name: str) -> None:
     """Describe a plugin: config fields (type, unit, default, doc) and ports."""

@@ -231,35 +231,38 @@ def explain(prov: dict[str, Any] | None, plugin: str, version: str, config: dict
     return None
 
 
-def _upstream_keys(task: NodeTask, deps: list[dict[str, Any]]) -> dict[str, str] | dict[str, Any]:
-    keys: dict[str, str] = {}
-    for d in deps:
-        if d.get("status") in ("failed", "skipped"):
-            return {"__blocked__": d}
-        keys[d["node"]] = d["key"]
-    return keys
+def decide_trial(pipeline: Pipeline, plan: TrialPlan, source_key_: str, n_frames: int, opts: RunOptions,
+                 run_id: str) -> dict[str, dict[str, Any]]:
+    """Decide in the coordinator, for one trial, which nodes run and why (Merkle keys, no computation).
 
-
-def prepare_node(task: NodeTask, deps: list[dict[str, Any]]) -> dict[str, Any]:
-    """Decide whether a node runs: returns its key and status ``todo`` or ``cached``."""
-    _worker_setup()
-    base = {"trial": task.trial_id, "node": task.node, "store": task.store, "seconds": 0.0}
-    keys = _upstream_keys(task, deps)
-    if "__blocked__" in keys:
-        b = keys["__blocked__"]
-        return {**base, "status": "skipped", "reason": f"upstream {b['node']} {b['status']}"}
-    try:
-        cls = registry.get(task.plugin)
+    Returns per node a small dict with ``status`` ``todo`` or ``cached``, its ``key`` and ``reason``.
+    """
+    store = TrialStore.open(plan.store, mode="r")
+    keys = {pipeline.source: source_key_}
+    out: dict[str, dict[str, Any]] = {}
+    for task in _node_tasks(pipeline, plan, opts, run_id):
+        cls = pipeline.nodes[task.node].plugin
         key, inputs = expected_key(task, cls, keys)
-        store = TrialStore.open(task.store, mode="r")
+        keys[task.node] = key
         prov = store.provenance(task.node)
         reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force)
+        base = {"trial": task.trial_id, "node": task.node, "store": task.store, "seconds": 0.0, "key": key,
+                "n_frames": n_frames}
         if reason is None and prov is not None and prov.get("key") == key:
-            return {**base, "status": "cached", "key": key, "n_frames": store.n_frames}
-        return {**base, "status": "todo", "key": key, "reason": reason or "key changed", "input_keys": inputs,
-                "n_frames": store.n_frames, "started": _now(), "t0": time.time()}
-    except Exception as exc:  # reported per trial
-        return _failed(task, exc, "planning")
+            out[task.node] = {**base, "status": "cached", "reason": "up to date"}
+        else:
+            out[task.node] = {**base, "status": "todo", "reason": reason or "key changed", "input_keys": inputs}
+    return out
+
+
+def gate(prep: dict[str, Any], deps: list[dict[str, Any]]) -> dict[str, Any]:
+    """Pass a node's decision on once its upstream nodes are done; skip it when one of them failed."""
+    for d in deps:
+        if d.get("status") in ("failed", "skipped"):
+            return {k: prep[k] for k in ("trial", "node", "store", "seconds")} | {
+                "status": "skipped", "reason": f"upstream {d['node']} {d['status']}"}
+    _worker_setup()
+    return {**prep, "started": _now()}
 
 
 def _check_outputs(stage_cls: type[Stage], out: Any, n: int | None) -> dict[str, Artifact]:
@@ -278,8 +281,10 @@ def _check_outputs(stage_cls: type[Stage], out: Any, n: int | None) -> dict[str,
     return out
 
 
-def run_chunk(task: NodeTask, prep: dict[str, Any], frames: tuple[int, int], first: dict[str, Any] | None = None) -> dict[str, Any]:
+def run_chunk(task: NodeTask, prep: dict[str, Any], frames: tuple[int, int],
+              first: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run a frame-wise node on one frame chunk, writing into the node's temporary product."""
+    _worker_setup()
     if prep.get("status") != "todo":
         return prep
     if first is not None and first.get("status") == "failed":
@@ -515,17 +520,33 @@ def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
                 keys.append(k)
             src_results = ex.compute(dsk, keys, lambda k, r: note(r))
             result.results.extend(src_results[k] for k in keys)
-            # phase 2: nodes
+            # phase 2: nodes (decided here, in the coordinator; workers only execute)
             dsk = {}
             final_keys: list[str] = []
             for i, p in enumerate(plans):
                 sres = src_results[f"source-{i}"]
-                dsk[f"t{i}/{src_node.id}"] = sres  # a literal: already computed
+                tasks = _node_tasks(pipeline, p, opts, run_id)
+                if sres.get("status") == "failed":
+                    for task in tasks:
+                        r = {"trial": p.trial_id, "node": task.node, "store": p.store, "seconds": 0.0,
+                             "status": "skipped", "reason": f"source {src_node.id} failed"}
+                        result.results.append(r)
+                        note(r)
+                    continue
                 n_frames = int(sres.get("n_frames") or 0)
-                for task in _node_tasks(pipeline, p, opts, run_id):
+                decisions = decide_trial(pipeline, p, sres["key"], n_frames, opts, run_id)
+                dsk[f"t{i}/{src_node.id}"] = sres  # a literal: already computed
+                for task in tasks:
+                    dec = decisions[task.node]
+                    final = f"t{i}/{task.node}"
+                    final_keys.append(final)
+                    if dec["status"] == "cached":
+                        dsk[final] = dec
+                        note(dec)
+                        continue
                     deps = [f"t{i}/{s}" for s in sorted({s for s, _ in task.inputs.values()})]
                     prep = f"t{i}/{task.node}/prep"
-                    dsk[prep] = (prepare_node, task, deps)
+                    dsk[prep] = (gate, dec, deps)
                     chunk_keys: list[str] = []
                     if task.framewise:
                         for j, (a, b) in enumerate(_chunks(n_frames, opts.chunk_frames)):
@@ -533,12 +554,11 @@ def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
                             first = chunk_keys[0] if chunk_keys else None
                             dsk[ck] = (run_chunk, task, prep, (a, b), first)
                             chunk_keys.append(ck)
-                    dsk[f"t{i}/{task.node}"] = (finish_node, task, prep, chunk_keys)
-                    final_keys.append(f"t{i}/{task.node}")
+                    dsk[final] = (finish_node, task, prep, chunk_keys)
 
             def on_done(k: str, r: Any) -> None:
                 if isinstance(r, dict) and k in dsk and k.count("/") == 1 and r.get("status") in (
-                        "ran", "cached", "failed", "skipped"):
+                        "ran", "failed", "skipped"):
                     note(r)
 
             node_results = ex.compute(dsk, final_keys, on_done)
@@ -615,15 +635,16 @@ def summarize(results: Iterable[dict[str, Any]]) -> dict[str, dict[str, float]]:
 
 # ------------------------------------------------------------------------------ dry planning
 def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions) -> list[dict[str, Any]]:
-    """What a run would do, per trial and node, with the reason (no computation, no writes)."""
+    """What a run would do, per trial and node, with the reason (no computation, no writes).
+
+    Uses the same decision as the run (:func:`decide_trial`); only a source that must import
+    its input first leaves the downstream keys unknown ("upstream will run").
+    """
     rows: list[dict[str, Any]] = []
     src_node = pipeline.nodes[pipeline.source]
     src_cls = src_node.plugin
     for p in plan_trials(pipeline, trials, opts.out_dir):
-        keys: dict[str, str | None] = {}
-        store: TrialStore | None = None
-        if TrialStore.is_store(p.store):
-            store = TrialStore.open(p.store)
+        store = TrialStore.open(p.store) if TrialStore.is_store(p.store) else None
         if p.trial.is_store:
             status, reason = "cached", "trial store given"
         elif store is None:
@@ -637,29 +658,15 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
                 status, reason = "run", "input changed"
             else:
                 status, reason = "cached", "same input already imported"
-        keys[src_node.id] = source_key(store) if (store is not None and status == "cached") else None
         rows.append({"trial": p.trial_id, "node": src_node.id, "status": status, "reason": reason})
-        for task in _node_tasks(pipeline, p, opts, "plan"):
-            cls = pipeline.nodes[task.node].plugin
-            up = {s: keys.get(s) for s, _ in task.inputs.values()}
-            if any(v is None for v in up.values()) or store is None:
-                keys[task.node] = None
-                prov = store.provenance(task.node) if store is not None else None
-                reason = explain(prov, cls.name, cls.version, task.config, {}, task.force)
-                if reason is None or reason.startswith("input changed"):
-                    reason = "upstream will run"
-                rows.append({"trial": p.trial_id, "node": task.node, "status": "run", "reason": reason})
-                continue
-            key, inputs = expected_key(task, cls, up)  # type: ignore[arg-type]
-            prov = store.provenance(task.node)
-            reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force)
-            if reason is None and prov is not None and prov.get("key") == key:
-                keys[task.node] = key
-                rows.append({"trial": p.trial_id, "node": task.node, "status": "cached", "reason": "up to date"})
-            else:
-                # Its product may come out identical; downstream is decided when the run gets there.
-                keys[task.node] = None
-                rows.append({"trial": p.trial_id, "node": task.node, "status": "run", "reason": reason or "key changed"})
+        if status == "cached" and store is not None:
+            for nid, d in decide_trial(pipeline, p, source_key(store), store.n_frames, opts, "plan").items():
+                rows.append({"trial": p.trial_id, "node": nid, "status": "cached" if d["status"] == "cached" else "run",
+                             "reason": d["reason"]})
+        else:
+            for task in _node_tasks(pipeline, p, opts, "plan"):
+                rows.append({"trial": p.trial_id, "node": task.node, "status": "run",
+                             "reason": "forced" if task.force else "upstream will run"})
     return rows
 
 

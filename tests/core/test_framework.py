@@ -232,3 +232,9 @@ def test_provenance_command_explains_products(tmp_path: Path) -> None:
     prov = json.loads(res.output)["d"]
     assert prov["plugin"] == "kg-bright" and prov["config"]["max_blobs"] == 2 and prov["reason"] == "missing"
     assert prov["inputs"] == {"frames": {"node": "s", "port": "frames"}}
+
+
+def test_stages_check_flags_the_broken_plugin() -> None:
+    res = runner.invoke(get_app(), ["stages", "check"])
+    assert res.exit_code == 1
+    assert "BROKEN plugin 'kg-broken'" in res.output and "1 broken" in res.output

@@ -89,7 +89,7 @@ def test_changing_detect_reruns_detect_and_downstream_only(cohort) -> None:
     plan = {(r["trial"], r["node"]): (r["status"], r["reason"]) for r in rows}
     assert plan[("t0", "src")][0] == "cached"
     assert plan[("t0", "det")] == ("run", "config changed (threshold_counts: 60000 -> 50000)")
-    assert plan[("t0", "ident")] == ("run", "upstream will run")
+    assert plan[("t0", "ident")] == ("run", "input changed (blobs)")
     res = run_pipeline(p2, resolve_trials(trials), opts)
     st = statuses(res)
     assert st[("t0", "src")] == "cached"
