@@ -6,11 +6,15 @@ Reading of the method (the paper gives it in prose; these are the choices made h
    flat while the foot is on the ground, rising during swing. Its gradient g = dh/dt is taken
    *without* an averaging filter.
 2. *Global* gradient filtering: instead of smoothing, g is normalised between its global
-   minimum and maximum over the trial (robust 2nd / 98th percentiles) and thresholded at
-   ``threshold_ratio`` of that range: above = moving (swing), below = stationary (stance).
+   minimum and maximum over the trial (robust 2nd / 98th percentiles) and thresholded at a
+   fraction of that range: above = moving (swing), below = stationary (stance). The fraction is
+   ``hs_threshold_ratio`` for the heel (landing) and ``to_threshold_ratio`` for the toe (take-off);
+   the defaults (0.12, 0.3) were calibrated against force-plate events of the realgait trials
+   at 30 Hz (benchmarks/accuracy.py), where they remove the timing bias.
 3. *Regrouping iteratively*: stationary runs shorter than ``min_stance_s`` inside a swing and
    moving runs shorter than ``min_swing_s`` (or moving less than ``min_swing_m``) are merged
-   into their neighbours, repeatedly, until the grouping no longer changes.
+   into their neighbours, repeatedly, until the grouping no longer changes. Runs cut by the
+   trial's start or end only need to advance the foot by ``min_swing_m / 4``.
 4. Each swing contains one inflection point of h (the gradient's maximum, mid-swing). The
    search runs from that inflection point towards the stance plateau (the gradient's global
    minimum level): heel strike is where the heel's gradient falls through the threshold after
@@ -57,15 +61,19 @@ def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0
                 moving[a:b] = True
         for a, b in runs(moving):
             dist = np.nanmax(hh[a:b]) - np.nanmin(hh[a:b]) if b > a else 0.0
-            if (time_s[b - 1] - time_s[a]) < min_swing_s or dist < min_swing_m:
+            cut = a == 0 or b == n or not (finite[a - 1] and finite[b])
+            if cut:
+                if b - a < 2 or dist < 0.25 * min_swing_m:
+                    moving[a:b] = False
+            elif (time_s[b - 1] - time_s[a]) < min_swing_s or dist < min_swing_m:
                 moving[a:b] = False
         if np.array_equal(before, moving):
             break
     return g, thr, runs(moving)
 
 
-def gradient_events(trial: SagittalTrial, threshold_ratio: float = 0.1, min_stance_s: float = 0.08,
-                    min_swing_s: float = 0.15, min_swing_m: float = 0.1,
+def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.12, to_threshold_ratio: float = 0.3,
+                    min_stance_s: float = 0.08, min_swing_s: float = 0.15, min_swing_m: float = 0.1,
                     hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True) -> list[dict]:
     """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc)."""
     t = trial.time_s
@@ -74,7 +82,7 @@ def gradient_events(trial: SagittalTrial, threshold_ratio: float = 0.1, min_stan
     for side in ("L", "R"):
         _, heel_h, heel_v = trial.first_available(side, ("HEE", "ANK"))
         _, toe_h, _ = trial.first_available(side, ("TOE", "HEE", "ANK"))
-        g, thr, segs = swing_segments(t, heel_h, threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
+        g, thr, segs = swing_segments(t, heel_h, hs_threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
         hs = []
         for a, b in segs:
             if b >= n or not np.isfinite(g[b]):
@@ -90,7 +98,7 @@ def gradient_events(trial: SagittalTrial, threshold_ratio: float = 0.1, min_stan
                     hs.append(index_to_time(t, parabolic_vertex(heel_v, i) if refine else i))
                     continue
             hs.append(index_to_time(t, crossing(g, b - 1, thr) if refine else b))
-        gt, thr_t, segs_t = swing_segments(t, toe_h, threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
+        gt, thr_t, segs_t = swing_segments(t, toe_h, to_threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
         to = []
         for a, _b in segs_t:
             if a == 0 or not np.isfinite(gt[a - 1]):
@@ -102,7 +110,8 @@ def gradient_events(trial: SagittalTrial, threshold_ratio: float = 0.1, min_stan
 
 class GradientConfig(StageConfig):
     rate_hz: float = Field(100.0, description="resampling rate before detection (paper: 100 frames/s), Hz")
-    threshold_ratio: float = Field(0.1, description="gradient threshold as a fraction of the global gradient range (ratio)")
+    hs_threshold_ratio: float = Field(0.12, description="heel gradient threshold (landing), fraction of the global gradient range (ratio)")
+    to_threshold_ratio: float = Field(0.3, description="toe gradient threshold (take-off), fraction of the global gradient range (ratio)")
     min_stance_s: float = Field(0.08, description="shorter stationary runs inside a swing are regrouped into it, s")
     min_swing_s: float = Field(0.15, description="shorter moving runs are regrouped into the stance, s")
     min_swing_m: float = Field(0.1, description="moving runs that advance the foot less than this are not swings, m")
@@ -113,7 +122,7 @@ class GradientConfig(StageConfig):
 
 def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
     tr = prepare(markers, c.rate_hz)
-    return gradient_events(tr, c.threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
+    return gradient_events(tr, c.hs_threshold_ratio, c.to_threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
                            c.subframe)
 
 

@@ -25,6 +25,7 @@ Definitions (times in seconds from the first frame, lengths metres along the wal
 from __future__ import annotations
 
 import itertools
+import warnings
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -257,9 +258,12 @@ def build_report(ctx_trial_id: str, subject: str, manifest: dict[str, str], mark
     present = np.all(np.isfinite(pos), axis=-1) if n else seen
     filled_frac = float(filled[present].mean()) if present.any() else 0.0
     notes: list[str] = []
+    edge = sorted({g["marker"] for g in markers.gaps if g.get("reason") == "at the trial's start or end"})
     for g in markers.gaps:
-        if g.get("reason") != "never found":
+        if g.get("reason") not in ("never found", "at the trial's start or end"):
             notes.append(f"unfilled gap in {g['marker']}: {g['start_s']:.2f}-{g['end_s']:.2f} s ({g.get('reason', '')})")
+    if edge:
+        notes.append("missing at the trial's start or end (not filled): " + ", ".join(edge))
     never = [g["marker"] for g in markers.gaps if g.get("reason") == "never found"]
     if never:
         notes.append("markers never found: " + ", ".join(never))
@@ -272,7 +276,8 @@ def build_report(ctx_trial_id: str, subject: str, manifest: dict[str, str], mark
     for s in SIDES:
         c = res["cycles"][s]
         if c.shape[0]:
-            with np.errstate(all="ignore"):
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns where a marker was missing
                 m = np.nanmean(c, axis=0)
                 sd = np.nanstd(c, axis=0, ddof=1) if c.shape[0] > 1 else np.zeros(c.shape[1])
             cyc[s] = {"n": int(c.shape[0]), "mean": [_none(x) for x in m], "sd": [_none(x) for x in sd]}

@@ -6,7 +6,7 @@ installed. Not a simulator of images (see ``kinegait.stages.source.simulated`` f
 Model (sagittal plane, lab frame: +X walking direction, +Z up, Y lateral, metres): each foot
 is a rigid triangle (heel, ankle, 5th metatarsal) whose pose is the heel position and a pitch.
 Heel strike starts a loading response rotating about the heel (toe up -> flat), the foot stays
-flat until heel rise, then rotates about the toe until toe off; in swing the heel moves to the
+flat until heel rise, then rolls over the toe tip until toe off; in swing the heel moves to the
 next flat-foot position along a minimum-jerk path cut off before rest (the heel still moves
 when it lands, as in real gait) with a clearance bump. The hip moves forward at the mean
 speed; the knee follows from two-link inverse kinematics (it flexes forward).
@@ -79,15 +79,16 @@ def _foot(t: np.ndarray, p: WalkerParams, side: int, t_hs0: float, x0: float) ->
         pc = np.where(rise, to_pitch * _mj(np.clip((tau - heel_off) / (st - heel_off), 0, 1)), pc)
         hh = np.full(tau.size, xk)
         hv = np.zeros(tau.size)
-        toe0 = np.array([xk + L, 0.0])
-        hh = np.where(rise, toe0[0] - L * np.cos(pc), hh)
-        hv = np.where(rise, toe0[1] + L * np.sin(pc), hv)
+        # the foot rolls over the toe tip, ahead of the metatarsal marker: that marker moves before toe off
+        lp = L + 0.06
+        hh = np.where(rise, xk + lp - lp * np.cos(pc), hh)
+        hv = np.where(rise, lp * np.sin(pc), hv)
         heel[sel] = np.stack([hh, hv], -1)
         pitch[sel] = pc
         # swing to the next flat position
         sel = (t >= tto) & (t < ths + T)
         u = (t[sel] - tto) / (T - st)
-        start = np.array([xk + L - L * np.cos(to_pitch), L * np.sin(to_pitch)])
+        start = np.array([xk + (L + 0.06) * (1 - np.cos(to_pitch)), (L + 0.06) * np.sin(to_pitch)])
         end = np.array([xk + S, 0.0])
         c0, c1 = 0.08, 0.88  # neither take-off nor landing happens at rest
         m0, m1 = _mj(np.array(c0)), _mj(np.array(c1))

@@ -1,0 +1,439 @@
+"""Accuracy of the trajectory stages against ground truth (issue 5: Table I and beyond).
+
+(a) ``realgait``: every usable real trial in ../shared/data/realgait (force-plate or C3D events,
+    marker-derived lengths, knee references) read by the ``mocap`` source, resampled to 30 Hz to
+    mimic the Kinect (and at the native rate for the error budget), then fill (bezier) and
+    analyze alone. Truth lengths are footprint distances: each heel's (the ankle's when there is
+    no heel marker) forward position at its own true heel strike, on the native-rate
+    trajectories (step = leading heel at its strike - trailing heel at its previous strike).
+(b) ``walker``: generated gait (stages/common/walker.py) at 30 Hz with 2 mm noise, complete truth
+    (so event F1 is meaningful), healthy and asymmetric ("hemiparetic-like") cohorts.
+(c) ``simulated``: end to end from rendered frames, when the simulator and image stages exist.
+
+Usage: ``python benchmarks/accuracy.py [--quick] [--out benchmarks/results/accuracy.json]``.
+Prints the tables, writes JSON and figures under benchmarks/results/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from kinegait.stages.analyze.gait_analysis import detect_events
+from kinegait.stages.analyze.spatiotemporal import SpatioTemporalConfig, gait_result
+from kinegait.stages.common.sagittal import sagittal
+from kinegait.stages.fill.bezier import BezierFill
+
+from kinegait.artifacts import Markers
+from kinegait.stage import StageContext
+from kinegait.store import TrialStore
+from kinegait.trial import TrialInfo
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data" / "realgait"
+METHODS = ("gradient", "zeni", "desailly", "oconnor")
+#: Trials whose step/stride lengths are not valid truth (treadmill-like, see the data README).
+NO_LENGTHS = {"gait2354_subject01_walk1"}
+#: Trials not usable at all (no events / not a straight pass).
+SKIP = {"walkingOptiTrack"}
+#: Knee reference sides known to be bad (data README: s09 right knee reads 38-82 deg).
+BAD_KNEE = {("s09_PlugInC3D", "R")}
+MATCH_TOL_S = 0.15
+
+
+# ------------------------------------------------------------------------------ matching
+def match_events(det: list[dict], truth: list[dict], tol_s: float = MATCH_TOL_S) -> list[tuple[dict, dict | None]]:
+    """Each truth event with the nearest detection of the same side and kind within ``tol_s`` (or None)."""
+    out = []
+    used: set[int] = set()
+    for t in truth:
+        best, bi = None, None
+        for i, d in enumerate(det):
+            if i in used or d["side"] != t["side"] or d["kind"] != t["kind"]:
+                continue
+            dt = abs(d["time_s"] - t["time_s"])
+            if dt <= tol_s and (best is None or dt < abs(best["time_s"] - t["time_s"])):
+                best, bi = d, i
+        if bi is not None:
+            used.add(bi)
+        out.append((t, best))
+    return out
+
+
+def truth_strides(events: list[dict]) -> list[dict]:
+    """Strides HS-TO-HS of one side from truth events (only where all three exist)."""
+    out = []
+    for s in "LR":
+        hs = sorted(e["time_s"] for e in events if e["side"] == s and e["kind"] == "heel_strike")
+        to = sorted(e["time_s"] for e in events if e["side"] == s and e["kind"] == "toe_off")
+        for a, b in itertools.pairwise(hs):
+            offs = [x for x in to if a < x < b]
+            if len(offs) == 1 and 0.5 < b - a < 3.0:
+                out.append({"side": s, "start_s": a, "end_s": b, "duration_s": b - a, "stance_s": offs[0] - a,
+                            "swing_s": b - offs[0]})
+    return out
+
+
+def truth_steps(events: list[dict]) -> list[dict]:
+    hs = sorted((e["time_s"], e["side"]) for e in events if e["kind"] == "heel_strike")
+    return [{"side": sb, "start_s": ta, "end_s": tb, "duration_s": tb - ta}
+            for (ta, sa), (tb, sb) in itertools.pairwise(hs) if sa != sb and 0.2 < tb - ta < 1.5]
+
+
+def heel_at(time_s: np.ndarray, h: np.ndarray, t: float) -> float | None:
+    v = float(np.interp(t, time_s, h, left=np.nan, right=np.nan))
+    return v if np.isfinite(v) else None
+
+
+def nearest(rows: list[dict], t0: float, side: str, tol: float = MATCH_TOL_S) -> dict | None:
+    c = [r for r in rows if r["side"] == side and abs(r["start_s"] - t0) <= tol]
+    return min(c, key=lambda r: abs(r["start_s"] - t0)) if c else None
+
+
+# ------------------------------------------------------------------------------ one trial
+def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any], knee_ref: Any,
+             trial: str, method: str, lengths_ok: bool = True, complete_truth: bool = False) -> dict[str, Any]:
+    """All comparisons for one trial and one event method."""
+    ctx = StageContext(trial=TrialInfo(trial_id=trial))
+    filled = BezierFill().fill(ctx, markers)
+    t0 = time.perf_counter()
+    det = detect_events(filled, method)  # type: ignore[arg-type]
+    res = gait_result(ctx, filled, det, SpatioTemporalConfig(), {"events_method": method})
+    seconds = time.perf_counter() - t0
+    rep = res.report
+    out: dict[str, Any] = {"trial": trial, "method": method, "seconds": seconds, "n_frames": int(markers.time_s.size)}
+    # events
+    pairs = match_events(det, truth_ev)
+    ev_err = {"heel_strike": [], "toe_off": []}
+    for t, d in pairs:
+        if d is not None:
+            ev_err[t["kind"]].append(d["time_s"] - t["time_s"])
+    out["event_errors_s"] = ev_err
+    out["n_truth_events"] = len(truth_ev)
+    out["n_matched"] = sum(1 for _, d in pairs if d is not None)
+    if complete_truth:
+        out["n_detected"] = sum(1 for d in det if truth_native["t_first"] + 0.05 <= d["time_s"] <= truth_native["t_last"] - 0.05)
+    # strides / steps (temporal from truth events; lengths from native heel positions at true HS)
+    th = truth_native["heel_h"]
+    tt = truth_native["time_s"]
+    stride_rows, step_rows = [], []
+    for ts in truth_strides(truth_ev):
+        est = nearest(rep["strides"], ts["start_s"], ts["side"])
+        if est is None:
+            continue
+        row = {"side": ts["side"], "truth": dict(ts), "est": est}
+        if lengths_ok:
+            a, b = heel_at(tt, th[ts["side"]], ts["start_s"]), heel_at(tt, th[ts["side"]], ts["end_s"])
+            row["truth"]["length_m"] = None if a is None or b is None else b - a
+        stride_rows.append(row)
+    for st in truth_steps(truth_ev):
+        est = next((s for s in rep["steps"] if s["side"] == st["side"] and abs(s["end_s"] - st["end_s"]) <= MATCH_TOL_S), None)
+        if est is None:
+            continue
+        row = {"side": st["side"], "truth": dict(st), "est": est}
+        if lengths_ok:
+            other = "L" if st["side"] == "R" else "R"
+            # footprint distance: each heel where it landed (its own heel strike)
+            a, b = heel_at(tt, th[other], st["start_s"]), heel_at(tt, th[st["side"]], st["end_s"])
+            row["truth"]["length_m"] = None if a is None or b is None else b - a
+        step_rows.append(row)
+    out["strides"] = stride_rows
+    out["steps"] = step_rows
+    # knee
+    if knee_ref is not None:
+        kt, kd = knee_ref
+        kn = rep["knee_angle"]
+        et = np.asarray(kn["time_s"])
+        errs, offs = [], []
+        for k, s in enumerate("LR"):
+            if (trial, s) in BAD_KNEE:
+                continue
+            est = np.array([np.nan if v is None else v for v in kn[s]], dtype=float)
+            ref = np.interp(et, kt, kd[:, k], left=np.nan, right=np.nan)
+            ok = np.isfinite(est) & np.isfinite(ref)
+            if ok.sum() > 20:
+                d = est[ok] - ref[ok]
+                errs.append(d)
+                offs.append(float(np.mean(d)))
+        if errs:
+            d = np.concatenate(errs)
+            out["knee_rmse_deg"] = float(np.sqrt(np.mean(d**2)))
+            out["knee_rmse_offset_removed_deg"] = float(np.sqrt(np.mean(np.concatenate([e - e.mean() for e in errs]) ** 2)))
+            out["knee_offsets_deg"] = offs
+    return out
+
+
+# ------------------------------------------------------------------------------ realgait
+def load_realgait(path: Path, rate_hz: float) -> tuple[Markers, list[dict], dict[str, Any], Any]:
+    from kinegait.stages.source.mocap import MocapSource
+
+    src = MocapSource({"target_rate_hz": rate_hz})
+    with tempfile.TemporaryDirectory() as d:
+        info = TrialInfo(trial_id=path.stem)
+        with TrialStore.create(Path(d) / "t.zarr", info) as st:
+            src.materialize(StageContext(trial=info), str(path), st)
+        store = TrialStore.open(Path(d) / "t.zarr")
+        markers: Markers = src.load(store)["markers"]  # type: ignore[assignment]
+        truth = store.root["truth"]
+        events = list(truth.attrs["events"])
+        knee = (truth["knee_ref_time_s"][...], truth["knee_ref_deg"][...]) if "knee_ref_deg" in truth else None
+    native = MocapSource().__class__  # noqa: F841 (documentation: native trajectories come from mocap_io below)
+    from kinegait.stages.common.mocap_io import load_motion, map_to_model
+
+    mo = map_to_model(load_motion(path))
+    h, _v = sagittal(mo.positions_m, mo.vertical_axis, mo.progression_axis)
+    heel = {}
+    for s in "LR":
+        j = mo.names.index(f"{s}_HEE")
+        if not np.isfinite(h[:, j]).any():
+            j = mo.names.index(f"{s}_ANK")
+        heel[s] = h[:, j]
+    return markers, events, {"time_s": mo.time_s, "heel_h": heel}, knee
+
+
+def realgait_trials() -> list[Path]:
+    if not SHARED.is_dir():
+        return []
+    return sorted(p for p in SHARED.glob("*/*.npz") if p.stem not in SKIP)
+
+
+# ------------------------------------------------------------------------------ walker
+def walker_trials(n_subjects: int, n_trials: int, hemiparetic: bool, seed: int = 0) -> list[dict[str, Any]]:
+    from kinegait.stages.common.walker import WalkerParams, walk
+
+    rng = np.random.default_rng(seed + (100 if hemiparetic else 0))
+    out = []
+    for s in range(n_subjects):
+        T = rng.uniform(1.0, 1.25) * (1.25 if hemiparetic else 1.0)
+        S = rng.uniform(1.15, 1.45) * (0.75 if hemiparetic else 1.0)
+        for k in range(n_trials):
+            if hemiparetic:
+                stance = (0.58 + rng.uniform(-0.01, 0.01), 0.68 + rng.uniform(-0.02, 0.02))
+                ratio = 0.44 + rng.uniform(-0.02, 0.02)
+            else:
+                stance = (0.6 + rng.uniform(-0.01, 0.01),) * 2
+                ratio = 0.5 + rng.uniform(-0.01, 0.01)
+            p = WalkerParams(stride_time_s=T * rng.uniform(0.97, 1.03), stride_length_m=S * rng.uniform(0.97, 1.03),
+                             stance_frac=stance, step_ratio_l=ratio, rate_hz=30.0, duration_s=5.0, noise_m=0.002,
+                             seed=int(rng.integers(1 << 30)), start_phase_s=float(rng.uniform(0.1, 0.6)))
+            w = walk(p)
+            out.append({"trial": f"{'hemi' if hemiparetic else 'healthy'}-s{s}-t{k}", "walk": w})
+    return out
+
+
+def walker_markers_of(w: dict[str, Any]) -> Markers:
+    from kinegait.stages.common.sagittal import MODEL_LABELS
+
+    n = w["time_s"].size
+    return Markers(labels=list(MODEL_LABELS), time_s=w["time_s"], position_m=w["position_m"],
+                   centroid_px=np.full((n, 14, 2), np.nan, np.float32), confidence=np.ones((n, 14), np.float32),
+                   filled=np.zeros((n, 14), bool), valid=np.ones(n, bool), frame="lab", vertical_axis="+Z",
+                   progression_axis="+X")
+
+
+# ------------------------------------------------------------------------------ aggregation
+def aggregate(rows: list[dict[str, Any]], frame_s: float = 1 / 30) -> dict[str, Any]:
+    def pct(key: str, kind: str) -> list[float]:
+        vals = []
+        for r in rows:
+            for x in r[kind]:
+                tv, ev = x["truth"].get(key), x["est"].get(key)
+                if tv and ev is not None:
+                    vals.append(100.0 * (ev - tv) / tv)
+        return vals
+
+    def absdiff(key: str, kind: str, scale: float = 1.0) -> list[float]:
+        vals = []
+        for r in rows:
+            for x in r[kind]:
+                tv, ev = x["truth"].get(key), x["est"].get(key)
+                if tv is not None and ev is not None:
+                    vals.append(scale * (ev - tv))
+        return vals
+
+    def ms(v: list[float]) -> dict[str, Any]:
+        a = np.asarray(v, float)
+        if a.size == 0:
+            return {"n": 0}
+        return {"n": int(a.size), "mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0,
+                "mae": float(np.abs(a).mean())}
+
+    stance_pp = []
+    for r in rows:
+        for x in r["strides"]:
+            t, e = x["truth"], x["est"]
+            if e.get("stance_pct") is not None:
+                stance_pp.append(e["stance_pct"] - 100 * t["stance_s"] / t["duration_s"])
+    hs = [e for r in rows for e in r["event_errors_s"]["heel_strike"]]
+    to = [e for r in rows for e in r["event_errors_s"]["toe_off"]]
+    n_truth = sum(r["n_truth_events"] for r in rows)
+    n_match = sum(r["n_matched"] for r in rows)
+    out: dict[str, Any] = {
+        "trials": len(rows),
+        "table_I_pct_error": {"step": ms(pct("length_m", "steps")), "stride": ms(pct("length_m", "strides")),
+                              "stance": ms(pct("stance_s", "strides")), "swing": ms(pct("swing_s", "strides"))},
+        "step_length_cm": ms(absdiff("length_m", "steps", 100)),
+        "step_length_hs_cm": ms([100 * (x["est"]["length_hs_m"] - x["truth"]["length_m"]) for r in rows
+                                 for x in r["steps"] if x["truth"].get("length_m") is not None
+                                 and x["est"].get("length_hs_m") is not None]),
+        "stride_length_cm": ms(absdiff("length_m", "strides", 100)),
+        "stride_length_hs_cm": ms([100 * (x["est"]["length_hs_m"] - x["truth"]["length_m"]) for r in rows
+                                   for x in r["strides"] if x["truth"].get("length_m") is not None
+                                   and x["est"].get("length_hs_m") is not None]),
+        "heel_strike_ms": ms([1000 * e for e in hs]), "toe_off_ms": ms([1000 * e for e in to]),
+        "hs_within_one_frame_pct": float(100 * np.mean(np.abs(hs) <= frame_s)) if hs else None,
+        "to_within_one_frame_pct": float(100 * np.mean(np.abs(to) <= frame_s)) if to else None,
+        "stance_ms": ms(absdiff("stance_s", "strides", 1000)), "swing_ms": ms(absdiff("swing_s", "strides", 1000)),
+        "stance_pp": ms(stance_pp),
+        "event_recall_pct": 100.0 * n_match / n_truth if n_truth else None,
+    }
+    if all("n_detected" in r for r in rows) and rows:
+        n_det = sum(r["n_detected"] for r in rows)
+        prec = n_match / n_det if n_det else 0.0
+        rec = n_match / n_truth if n_truth else 0.0
+        out["event_precision_pct"] = 100 * prec
+        out["event_f1_pct"] = 100 * (2 * prec * rec / (prec + rec)) if prec + rec else 0.0
+    knee = [r["knee_rmse_deg"] for r in rows if "knee_rmse_deg" in r]
+    knee0 = [r["knee_rmse_offset_removed_deg"] for r in rows if "knee_rmse_offset_removed_deg" in r]
+    out["knee_rmse_deg"] = ms(knee)
+    out["knee_rmse_offset_removed_deg"] = ms(knee0)
+    out["analyze_frames_per_s"] = float(sum(r["n_frames"] for r in rows) / max(1e-9, sum(r["seconds"] for r in rows)))
+    return out
+
+
+def fmt_table(name: str, agg: dict[str, Any]) -> str:
+    t = agg["table_I_pct_error"]
+
+    def c(d: dict[str, Any], key: str = "mean", nd: int = 2) -> str:
+        return "n/a" if not d.get("n") else f"{d[key]:.{nd}f}"
+
+    lines = [f"== {name} ({agg['trials']} trials)",
+             "  Table I, % error mean (SD) [n]:  " + "  ".join(
+                 f"{k} {c(t[k])} ({c(t[k], 'sd')}) [{t[k].get('n', 0)}]" for k in ("step", "stride", "stance", "swing")),
+             f"  step length MAE {c(agg['step_length_cm'], 'mae')} cm (at-HS alternative {c(agg['step_length_hs_cm'], 'mae')}),"
+             f" stride length MAE {c(agg['stride_length_cm'], 'mae')} cm (at-HS {c(agg['stride_length_hs_cm'], 'mae')})",
+             f"  HS MAE {c(agg['heel_strike_ms'], 'mae', 1)} ms (bias {c(agg['heel_strike_ms'], 'mean', 1)}),"
+             f" TO MAE {c(agg['toe_off_ms'], 'mae', 1)} ms (bias {c(agg['toe_off_ms'], 'mean', 1)}),"
+             f" within one 30 Hz frame: HS {agg['hs_within_one_frame_pct'] or 0:.0f} %, TO {agg['to_within_one_frame_pct'] or 0:.0f} %",
+             f"  stance MAE {c(agg['stance_ms'], 'mae', 1)} ms ({c(agg['stance_pp'], 'mae', 2)} pp), swing MAE "
+             f"{c(agg['swing_ms'], 'mae', 1)} ms; knee RMSE {c(agg['knee_rmse_deg'], 'mean', 1)} deg "
+             f"(offset removed {c(agg['knee_rmse_offset_removed_deg'], 'mean', 1)})",
+             f"  event recall {agg['event_recall_pct'] or 0:.1f} %" + (
+                 f", precision {agg['event_precision_pct']:.1f} %, F1 {agg['event_f1_pct']:.1f} %"
+                 if "event_f1_pct" in agg else " (F1 needs complete truth; force plates see only some contacts)"),
+             f"  analyze speed {agg['analyze_frames_per_s']:.0f} frames/s (events + spatio-temporal, one core)"]
+    return "\n".join(lines)
+
+
+def run_realgait(rate_hz: float, methods: tuple[str, ...]) -> dict[str, Any]:
+    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    for p in realgait_trials():
+        try:
+            markers, ev, native, knee = load_realgait(p, rate_hz)
+        except Exception as exc:  # a trial the mapping cannot use is reported, not hidden
+            print(f"  skip {p.parent.name}/{p.stem}: {type(exc).__name__}: {exc}", file=sys.stderr)
+            continue
+        if not ev:
+            continue
+        for m in methods:
+            rows[m].append(evaluate(markers, ev, native, knee, p.stem, m, lengths_ok=p.stem not in NO_LENGTHS))
+    return {m: {"aggregate": aggregate(r), "per_trial": r} for m, r in rows.items()}
+
+
+def run_walker(n_subjects: int, n_trials: int, hemiparetic: bool, methods: tuple[str, ...]) -> dict[str, Any]:
+    trials = walker_trials(n_subjects, n_trials, hemiparetic)
+    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    for tr in trials:
+        w = tr["walk"]
+        h = {s: w["position_m"][:, (5 if s == "R" else 12), 0] for s in "LR"}
+        native = {"time_s": w["time_s"], "heel_h": h, "t_first": 0.0, "t_last": float(w["time_s"][-1])}
+        ref = (w["time_s"], w["knee_angle_deg"])
+        markers = walker_markers_of(w)
+        for m in methods:
+            rows[m].append(evaluate(markers, w["events"], native, ref, tr["trial"], m, complete_truth=True))
+    return {m: {"aggregate": aggregate(r), "per_trial": r} for m, r in rows.items()}
+
+
+def figures(results: dict[str, Any], out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    rg = results.get("realgait_30hz", {})
+    if rg:
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+        for ax, kind in zip(axes, ("heel_strike", "toe_off"), strict=True):
+            data = [[1000 * e for r in rg[m]["per_trial"] for e in r["event_errors_s"][kind]] for m in rg]
+            ax.boxplot(data, labels=list(rg), showfliers=True)
+            ax.axhline(0, color="0.5", lw=0.8)
+            ax.axhspan(-33.3, 33.3, color="0.9", zorder=0)
+            ax.set_title(f"{kind.replace('_', ' ')} timing error, real trials at 30 Hz")
+            ax.set_ylabel("detected - truth (ms)")
+        p = out_dir / "accuracy_events.png"
+        fig.savefig(p, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(str(p))
+        m0 = "gradient" if "gradient" in rg else next(iter(rg))
+        fig, ax = plt.subplots(figsize=(5, 4))
+        for kind, mk in (("steps", "o"), ("strides", "s")):
+            tv = [x["truth"]["length_m"] for r in rg[m0]["per_trial"] for x in r[kind]
+                  if x["truth"].get("length_m") is not None and x["est"].get("length_m") is not None]
+            ev = [x["est"]["length_m"] for r in rg[m0]["per_trial"] for x in r[kind]
+                  if x["truth"].get("length_m") is not None and x["est"].get("length_m") is not None]
+            ax.plot(tv, ev, mk, label=kind, alpha=0.7)
+        ax.plot([0.3, 1.6], [0.3, 1.6], color="0.5", lw=0.8)
+        ax.set_xlabel("truth length (m)")
+        ax.set_ylabel(f"estimated length (m), {m0}")
+        ax.legend()
+        ax.set_title("Step and stride length, real trials at 30 Hz")
+        p = out_dir / "accuracy_lengths.png"
+        fig.savefig(p, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(str(p))
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer walker trials")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "accuracy.json")
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore", RuntimeWarning)
+    results: dict[str, Any] = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    t0 = time.perf_counter()
+    if realgait_trials():
+        results["realgait_30hz"] = run_realgait(30.0, METHODS)
+        results["realgait_native"] = run_realgait(0.0, ("gradient", "zeni"))
+    else:
+        print(f"realgait data not found at {SHARED}: skipped", file=sys.stderr)
+    n_s, n_t = (2, 2) if args.quick else (5, 8)
+    results["walker_healthy_30hz"] = run_walker(n_s, n_t, False, METHODS)
+    results["walker_hemiparetic_30hz"] = run_walker(n_s, n_t, True, METHODS)
+    results["seconds"] = time.perf_counter() - t0
+    for key, res in results.items():
+        if isinstance(res, dict):
+            for m, r in res.items():
+                print(fmt_table(f"{key} / {m}", r["aggregate"]))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    slim = {k: ({m: {"aggregate": r["aggregate"], "per_trial": [
+        {kk: vv for kk, vv in t.items() if kk not in ("strides", "steps")} for t in r["per_trial"]]}
+        for m, r in v.items()} if isinstance(v, dict) else v) for k, v in results.items()}
+    args.out.write_text(json.dumps(slim, indent=1, default=float))
+    for p in figures(results, args.out.parent):
+        print("figure:", p)
+    print(f"wrote {args.out} in {results['seconds']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

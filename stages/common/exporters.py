@@ -1,0 +1,105 @@
+"""Writers for the report folder: atomic files, C3D (ezc3d) and TRC trajectories, CSV tables.
+
+Every writer writes under a temporary name beside the target and moves it into place with
+``os.replace``, so a reader never sees a half-written file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import uuid
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+
+
+def write_atomic(path: Path, data: bytes | str) -> Path:
+    """Write ``data`` to ``path`` atomically (temp name + os.replace)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp(path)
+    try:
+        if isinstance(data, str):
+            tmp.write_text(data, encoding="utf-8")
+        else:
+            tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def csv_text(rows: Iterable[dict[str, Any]], columns: list[str] | None = None) -> str:
+    rows = list(rows)
+    cols = columns or sorted({k for r in rows for k in r})
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
+    return buf.getvalue()
+
+
+def write_c3d(path: Path, labels: list[str], time_s: np.ndarray, position_m: np.ndarray,
+              events: list[dict[str, Any]], rate_hz: float | None = None) -> Path:
+    """C3D file (ezc3d) of trajectories in millimetres with EVENT Foot Strike / Foot Off parameters.
+
+    ``position_m`` (T, M, 3) must be uniformly sampled (``rate_hz``, else taken from ``time_s``);
+    missing samples are written as NaN. Event contexts are ``Left`` / ``Right``, times in seconds
+    from the first frame.
+    """
+    import ezc3d
+
+    pos = np.asarray(position_m, dtype=np.float64)
+    t = np.asarray(time_s, dtype=np.float64)
+    if rate_hz is None:
+        rate_hz = float(1.0 / np.median(np.diff(t))) if t.size > 1 else 100.0
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [float(rate_hz)]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(labels)
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    pts = np.ones((4, pos.shape[1], pos.shape[0]))
+    pts[:3] = np.transpose(pos, (2, 1, 0)) * 1000.0
+    c["data"]["points"] = pts
+    if events:
+        names = {"heel_strike": "Foot Strike", "toe_off": "Foot Off"}
+        ctx = {"L": "Left", "R": "Right"}
+        times = np.zeros((2, len(events)))
+        times[1] = [float(e["time_s"]) for e in events]
+        c.add_parameter("EVENT", "USED", [len(events)])
+        c.add_parameter("EVENT", "LABELS", [names[e["kind"]] for e in events])
+        c.add_parameter("EVENT", "CONTEXTS", [ctx[e["side"]] for e in events])
+        c.add_parameter("EVENT", "TIMES", times)
+        c.add_parameter("EVENT", "ICON_IDS", [1 if e["kind"] == "heel_strike" else 2 for e in events])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp(path).with_suffix(".c3d")
+    try:
+        c.write(str(tmp))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def trc_text(labels: list[str], time_s: np.ndarray, position_m: np.ndarray, rate_hz: float, name: str) -> str:
+    """OpenSim TRC text (millimetres, tab separated); missing samples are empty fields."""
+    pos = np.asarray(position_m) * 1000.0
+    n, m = pos.shape[0], pos.shape[1]
+    lines = [f"PathFileType\t4\t(X/Y/Z)\t{name}",
+             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+             f"{rate_hz:g}\t{rate_hz:g}\t{n}\t{m}\tmm\t{rate_hz:g}\t1\t{n}",
+             "Frame#\tTime\t" + "\t\t\t".join(labels) + "\t\t",
+             "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(m))]
+    for f in range(n):
+        vals = ["" if not np.isfinite(x) else f"{x:.3f}" for x in pos[f].reshape(-1)]
+        lines.append(f"{f + 1}\t{time_s[f]:.5f}\t" + "\t".join(vals))
+    return "\n".join(lines) + "\n"
