@@ -1,0 +1,158 @@
+"""Source: any recorded trial, format detected from the input (frame directory, ROS bag, Azure MKV).
+
+One pipeline spec then reads every recording a clinic has::
+
+    source: {use: recording}
+
+Detection asks each reader's ``accepts`` (names and magic bytes only, nothing decoded), in
+the order of :data:`FORMATS`. A kinegait trial store given as input is copied frame by frame
+(the runner uses a store in place when the store itself is the trial's store).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from kinegait.stages.common.recording import (
+    RECORDING_GROUP,
+    RawFrame,
+    RecordingError,
+    RecordingMeta,
+    RecordingReader,
+    meta_from_store_info,
+    write_recording,
+)
+from kinegait.stages.source.azure_mkv import AzureMkvReader
+from kinegait.stages.source.frame_dir import FrameDirReader
+from kinegait.stages.source.rosbag import RosbagReader
+from pydantic import Field
+
+from kinegait.stage import SourceStage, StageConfig, StageContext
+from kinegait.store import StoreError, TrialStore
+
+FormatName = Literal["auto", "frame-dir", "rosbag", "azure-mkv", "trial-store"]
+
+
+class TrialStoreReader(RecordingReader):
+    """The raw frames of a kinegait trial store, as a recording (replay, copies)."""
+
+    format = "trial-store"
+
+    def __init__(self, path: str | Path, block_frames: int = 32) -> None:
+        super().__init__(path)
+        try:
+            self.store = TrialStore.open(self.path)
+        except StoreError as exc:
+            raise RecordingError(str(exc)) from exc
+        if "frames" not in self.store.root:
+            raise RecordingError(f"{self.path}: trial store has no frames/ group")
+        self.block = max(1, block_frames)
+
+    @classmethod
+    def accepts(cls, path: str | Path) -> bool:
+        return TrialStore.is_store(path)
+
+    @cached_property
+    def meta(self) -> RecordingMeta:
+        return meta_from_store_info(self.store.info, self.format, str(self.path))
+
+    def frames(self) -> Iterator[RawFrame]:
+        g = self.store.root["frames"]
+        n = self.store.n_frames
+        numbers: np.ndarray
+        if RECORDING_GROUP in self.store.root and "frame_number" in self.store.root[RECORDING_GROUP]:
+            numbers = np.asarray(self.store.root[RECORDING_GROUP]["frame_number"][...])
+        else:
+            numbers = np.arange(n)
+        if numbers.shape != (n,):
+            raise RecordingError(f"{self.path}: recording/frame_number has {numbers.size} entries for {n} frames")
+        for a in range(0, n, self.block):
+            b = min(n, a + self.block)
+            ir, depth, ts = g["ir"][a:b], g["depth"][a:b], g["timestamp_us"][a:b]
+            for i in range(b - a):
+                yield RawFrame(number=int(numbers[a + i]), ir=ir[i], depth=depth[i], timestamp_us=int(ts[i]))
+
+
+#: Readers tried by auto-detection, in order.
+FORMATS: dict[str, type[RecordingReader]] = {
+    "trial-store": TrialStoreReader,
+    "frame-dir": FrameDirReader,
+    "rosbag": RosbagReader,
+    "azure-mkv": AzureMkvReader,
+}
+
+
+def detect_format(src: str | Path) -> str | None:
+    """The format name of recording ``src``, or None when no reader accepts it."""
+    for name, reader in FORMATS.items():
+        if reader.accepts(src):
+            return name
+    return None
+
+
+def open_recording(src: str | Path, fmt: FormatName = "auto", **options: Any) -> RecordingReader:
+    """A reader for ``src`` (format detected unless given); ``options`` go to that reader.
+
+    Options a reader does not take are ignored, so one option set serves every format.
+    """
+    p = Path(src)
+    if fmt == "auto":
+        found = detect_format(p)
+        if found is None:
+            if not p.exists():
+                raise RecordingError(f"{p}: no such file or directory")
+            raise RecordingError(f"{p}: not a recognised recording (expected a frame directory with meta.json or "
+                                 "calib_ir.yaml, a ROS .bag or ROS 2 bag folder, an Azure Kinect .mkv, or a trial "
+                                 "store)")
+        fmt = found  # type: ignore[assignment]
+    if fmt not in FORMATS:
+        raise RecordingError(f"unknown recording format {fmt!r}; expected one of {sorted(FORMATS)}")
+    cls = FORMATS[fmt]
+    if cls is RosbagReader:
+        keys = ("base_topic", "depth_topic", "frame_rate_hz", "pair_tolerance_s", "mirrored", "camera_info_cx")
+    elif cls is AzureMkvReader:
+        keys = ("calibration",)
+    else:
+        keys = ()
+    kw = {k: v for k, v in options.items() if k in keys and v is not None}
+    return cls(p, **kw)
+
+
+class RecordingSource(SourceStage):
+    """Any recorded trial (frame directory, ROS 1/2 bag, Azure Kinect MKV, trial store), format auto-detected."""
+
+    name = "recording"
+    version = "1"
+
+    class Config(StageConfig):
+        format: FormatName = Field("auto", description="recording format; auto = detected from the input")
+        unmirror: bool = Field(False, description="flip mirrored recordings back (cx -> W-1-cx); bool")
+        base_topic: str = Field("/kinect2/sd", description="ROS bags: kinect2_bridge topic prefix")
+        depth_topic: Literal["auto", "image_depth", "image_depth_rect"] = Field(
+            "auto", description="ROS bags: depth topic; auto = image_depth, else image_depth_rect")
+        camera_info_cx: Literal["as-published", "flip"] = Field(
+            "as-published", description="ROS bags: 'flip' maps camera_info cx -> W-1-cx (device cx, flipped images)")
+        calibration: str = Field("", description="Azure MKV: calibration.json path; empty = the attachment")
+
+    @classmethod
+    def accepts(cls, src: str) -> bool:
+        return detect_format(src) is not None
+
+    def reader(self, src: str) -> RecordingReader:
+        c = self.config
+        return open_recording(src, c.format, base_topic=c.base_topic, depth_topic=c.depth_topic,
+                              camera_info_cx=c.camera_info_cx, calibration=c.calibration or None)
+
+    def materialize(self, ctx: StageContext, src: str, store: TrialStore) -> None:
+        with self.reader(src) as r:
+            write_recording(r, store, unmirror=self.config.unmirror)
+            extra = {k: getattr(r, k) for k in ("unpaired",) if hasattr(r, k)}
+            if extra:
+                store.group(RECORDING_GROUP).attrs.update({"unpaired_messages": extra["unpaired"]})
+
+
+__all__ = ["FORMATS", "RecordingSource", "TrialStoreReader", "detect_format", "open_recording"]
