@@ -88,3 +88,20 @@ def neighbour_slope(t: np.ndarray, y: np.ndarray, i: int, step: int) -> np.ndarr
     if j < 0 or j >= len(t) or not np.all(np.isfinite(y[j])):
         return None
     return (y[i] - y[j]) / (t[i] - t[j])
+
+
+def neighbour_tangent(t: np.ndarray, y: np.ndarray, i: int, step: int) -> np.ndarray | None:
+    """Tangent at valid sample ``i`` from the samples on the side away from the gap.
+
+    Second-order one-sided difference (derivative at ``i`` of the parabola through ``i``,
+    ``i + step``, ``i + 2 step``) when both neighbours are valid, else the first-order quotient.
+    """
+    j, k = i + step, i + 2 * step
+    if j < 0 or j >= len(t) or not np.all(np.isfinite(y[j])):
+        return None
+    if k < 0 or k >= len(t) or not np.all(np.isfinite(y[k])):
+        return (y[i] - y[j]) / (t[i] - t[j])
+    # Lagrange derivative at t_i through (t_i, t_j, t_k), valid for uneven spacing
+    ti, tj, tk = t[i], t[j], t[k]
+    return (y[i] * (2 * ti - tj - tk) / ((ti - tj) * (ti - tk)) + y[j] * (ti - tk) / ((tj - ti) * (tj - tk))
+            + y[k] * (ti - tj) / ((tk - ti) * (tk - tj)))

@@ -100,8 +100,9 @@ def _foot(t: np.ndarray, p: WalkerParams, side: int, t_hs0: float, x0: float) ->
     c, s = np.cos(pitch), np.sin(pitch)
     toe = heel + L * np.stack([c, -s], -1)
     ankle = heel + np.stack([ah * c + av * s, -ah * s + av * c], -1)
-    heel = heel + np.array([0.0, 0.02])  # marker centre above the floor
-    toe = toe + np.array([0.0, 0.02])
+    lift = 0.02 * np.stack([s, c], -1)  # marker centres 2 cm above the sole, fixed in the foot
+    heel = heel + lift
+    toe = toe + lift
     return {"heel": heel, "ankle": ankle, "toe": toe, "hs": np.array(hs_times), "to": np.array(to_times)}
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from kinegait.stages.common.gaps import Gap, apply_fill, neighbour_slope
+from kinegait.stages.common.gaps import Gap, apply_fill, neighbour_tangent
 from pydantic import Field
 
 from kinegait.artifacts import Markers
@@ -14,8 +14,8 @@ def bezier_gap(t: np.ndarray, pos: np.ndarray, gap: Gap) -> np.ndarray:
     """Positions (gap frames, 3) of a cubic Bezier curve bridging one interior gap.
 
     End points P0 = x(t_a), P3 = x(t_b) are the valid samples bracketing the gap; the control
-    points follow the neighbouring samples' tangents m_a, m_b (one-sided difference quotients
-    outside the gap, the chord slope when a neighbour is missing):
+    points follow the neighbouring samples' tangents m_a, m_b (second-order one-sided differences
+    of the two samples outside the gap, the chord slope when no neighbour is valid):
     P1 = P0 + m_a T / 3, P2 = P3 - m_b T / 3, T = t_b - t_a. The curve parameter is
     u = (t - t_a) / T, so the curve equals the cubic Hermite interpolant of (x, m) at both ends.
     """
@@ -23,8 +23,8 @@ def bezier_gap(t: np.ndarray, pos: np.ndarray, gap: Gap) -> np.ndarray:
     p0, p3 = pos[a, j], pos[b, j]
     span = t[b] - t[a]
     chord = (p3 - p0) / span
-    ma = neighbour_slope(t, pos[:, j], a, -1)
-    mb = neighbour_slope(t, pos[:, j], b, +1)
+    ma = neighbour_tangent(t, pos[:, j], a, -1)
+    mb = neighbour_tangent(t, pos[:, j], b, +1)
     ma = chord if ma is None else ma
     mb = chord if mb is None else mb
     p1 = p0 + ma * span / 3.0
