@@ -1,0 +1,287 @@
+"""Dispatch to the kinegait tele-rehabilitation server, through a durable outbox.
+
+Per trial: the gait report, the knee cycle summary, the artifacts written by the ``report-folder``
+dispatcher (its receipt on the optional ``files`` input) and the patient record go into one
+upload. The patient's personal fields (name, date of birth, medical record number, notes; taken
+from the cohort manifest columns) are removed from the report's manifest and sealed for the
+server (X25519 + HKDF-SHA256 + AES-256-GCM, :func:`kinegait.server.crypto.seal_for`) before
+they leave the machine. The upload is written to an SQLite outbox next to the results
+(:mod:`kinegait.stages.common.outbox`) and sent with retries and exponential backoff; the
+idempotency key (SHA-256 of the report and the files) makes repeated sends harmless.
+
+The server URL and API key come from the environment (``KINEGAIT_TELEREHAB_URL``,
+``KINEGAIT_TELEREHAB_API_KEY``), never from the pipeline spec; ``kinegait dispatch flush``
+sends what is still queued.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import mimetypes
+import os
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+from kinegait.stages.common.outbox import Item, Outbox, SendResult
+from pydantic import Field
+
+from kinegait.artifacts import Artifact, DispatchReceipt, GaitResult
+from kinegait.stage import DispatchStage, Port, StageConfig, StageContext
+from kinegait.trial import TrialInfo
+
+URL_ENV = "KINEGAIT_TELEREHAB_URL"
+API_KEY_ENV = "KINEGAIT_TELEREHAB_API_KEY"
+CA_ENV = "KINEGAIT_TELEREHAB_CA"
+PUBKEY_ENV = "KINEGAIT_TELEREHAB_PUBLIC_KEY"
+OUTBOX_NAME = "telerehab-outbox.sqlite"
+PERSONAL_FIELDS = ("name", "date_of_birth", "mrn", "notes")
+
+
+class TelerehabError(RuntimeError):
+    """The dispatcher cannot be used as configured."""
+
+
+# ------------------------------------------------------------------------------ upload documents
+def idempotency_key(report: dict[str, Any], files: list[tuple[str, str, bytes]]) -> str:
+    """``kg-`` + the first 40 hex digits of SHA-256 over the canonical report and the files."""
+    h = hashlib.sha256(json.dumps(report, sort_keys=True, separators=(",", ":")).encode())
+    for name, _media, data in sorted(files):
+        h.update(b"\0" + name.encode() + b"\0" + hashlib.sha256(data).digest())
+    return "kg-" + h.hexdigest()[:40]
+
+
+def split_personal(manifest: dict[str, str], columns: dict[str, str]) -> tuple[dict[str, str], dict[str, str]]:
+    """(personal fields by name, the manifest without the personal columns)."""
+    personal, rest = {}, dict(manifest)
+    for fieldname, col in columns.items():
+        if col in rest:
+            value = rest.pop(col)
+            if value:
+                personal[fieldname] = value
+    return personal, rest
+
+
+def build_upload(report: dict[str, Any], trial: TrialInfo, cycle_knee: dict[str, Any] | None,
+                 columns: dict[str, str], code_column: str) -> tuple[dict[str, Any], dict[str, str]]:
+    """The upload document without personal data, and the personal fields to seal."""
+    manifest = {**trial.manifest, **(report.get("manifest") or {})}
+    personal, clean_manifest = split_personal(manifest, columns)
+    code = (manifest.get(code_column) if code_column else None) or report.get("subject") or trial.subject_id
+    rep = {**report, "manifest": clean_manifest}
+    if rep.get("subject") != code:
+        rep["subject"] = code
+    meta: dict[str, Any] = {
+        "schema": "kinegait-visit-upload/1",
+        "patient": {"code": str(code)},
+        "visit": {k: v for k, v in (("label", clean_manifest.get("visit")), ("date", clean_manifest.get("visit_date")),
+                                    ("condition", clean_manifest.get("condition"))) if v},
+        "report": rep,
+        "provenance": report.get("provenance") or {},
+    }
+    if cycle_knee is not None:
+        meta["cycle_knee"] = cycle_knee
+    return meta, personal
+
+
+# ------------------------------------------------------------------------------ HTTP delivery
+class Sender:
+    """Sends outbox rows to the server (httpx); also fetches and caches its transport key."""
+
+    def __init__(self, url: str, api_key: str, *, ca_file: str | None = None, timeout_s: float = 30.0,
+                 public_key: str | None = None, outbox: Outbox | None = None) -> None:
+        import httpx
+
+        self.url = url.rstrip("/")
+        self.api_key = api_key
+        self.public_key = public_key
+        self.outbox = outbox
+        self.client = httpx.Client(timeout=timeout_s, verify=ca_file if ca_file else True)
+
+    def close(self) -> None:
+        self.client.close()
+
+    def transport_key(self) -> str:
+        if self.public_key is None:
+            r = self.client.get(self.url + "/api/v1/transport-key")
+            r.raise_for_status()
+            self.public_key = str(r.json()["public_key"])
+        return self.public_key
+
+    def __call__(self, item: Item) -> SendResult:
+        import httpx
+        from kinegait.server.crypto import seal_for
+
+        if not self.url:
+            return SendResult(ok=False, error=f"no server URL (set ${URL_ENV} or server_url)")
+        if not self.api_key:
+            return SendResult(ok=False, error=f"no API key (set ${API_KEY_ENV})")
+        meta = dict(item.metadata)
+        try:
+            if item.personal is not None:
+                sealed = item.personal if item.personal_sealed else seal_for(self.transport_key(), item.personal)
+                if not item.personal_sealed and self.outbox is not None:
+                    # The plain copy is replaced by the sealed one as soon as the key is known.
+                    self.outbox.set_personal(item.key, sealed, sealed=True)
+                meta["patient"] = {**meta["patient"], "sealed": sealed}
+            files = [("files", (n, d, m)) for n, m, d in (self.outbox.files(item.key) if self.outbox else [])]
+            r = self.client.post(self.url + "/api/v1/visits", data={"metadata": json.dumps(meta)},
+                                 files=files or None, headers={"Authorization": f"Bearer {self.api_key}",
+                                                               "Idempotency-Key": item.key})
+        except httpx.HTTPError as exc:
+            return SendResult(ok=False, error=f"{type(exc).__name__}: {exc}")
+        if r.status_code in (200, 201):
+            return SendResult(ok=True, response=r.json())
+        detail = _detail(r)
+        # 4xx other than auth/rate problems: the content itself is refused; retrying cannot help.
+        permanent = 400 <= r.status_code < 500 and r.status_code not in (401, 403, 408, 409, 425, 429)
+        return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail}", permanent=permanent)
+
+
+def _detail(r: Any) -> str:
+    try:
+        return str(r.json().get("detail"))[:500]
+    except ValueError:
+        return r.text[:500]
+
+
+def settings_from_env(url: str = "", ca_file: str = "") -> tuple[str, str, str | None, str | None]:
+    """(server URL, API key, CA file, pinned transport key) from arguments and the environment."""
+    return (url or os.environ.get(URL_ENV, ""), os.environ.get(API_KEY_ENV, ""),
+            ca_file or os.environ.get(CA_ENV) or None, os.environ.get(PUBKEY_ENV) or None)
+
+
+# ------------------------------------------------------------------------------ the stage
+class Telerehab(DispatchStage):
+    """Upload each trial's report, artifacts and sealed patient record to the tele-rehabilitation server."""
+
+    name = "telerehab"
+    version = "1.0"
+    inputs: ClassVar = {"gait": Port(GaitResult),
+                        "files": Port(DispatchReceipt, "receipt of report-folder: artifacts to upload", optional=True)}
+
+    class Config(StageConfig):
+        server_url: str = Field("", description=f"server base URL, e.g. https://host:8765; empty = ${URL_ENV}")
+        outbox_file: str = Field(OUTBOX_NAME, description="outbox SQLite file, relative to the run's output folder")
+        personal_columns: dict[str, str] = Field(
+            default_factory=lambda: {f: f for f in PERSONAL_FIELDS},
+            description="personal field (name, date_of_birth, mrn, notes) -> manifest column; sealed, never sent in clear")
+        code_column: str = Field("subject", description="manifest column with the clinic's patient code "
+                                                        "(falls back to the trial's subject id)")
+        skip_kinds: list[str] = Field(default_factory=lambda: ["gait.json"],
+                                      description="receipt item kinds not uploaded as files")
+        max_file_mb: float = Field(20.0, description="largest artifact uploaded, MB (larger ones are listed, not sent)")
+        attempts: int = Field(3, description="delivery attempts per trial during the run (then it stays queued)")
+        backoff_base_s: float = Field(0.5, description="first retry delay, s (doubles per attempt, with jitter)")
+        backoff_max_s: float = Field(30.0, description="longest retry delay, s")
+        max_wait_s: float = Field(20.0, description="longest time a trial waits for the server during a run, s")
+        timeout_s: float = Field(30.0, description="HTTP timeout per request, s")
+
+    @classmethod
+    def outbox_path(cls, out_dir: Path, config: StageConfig | None = None) -> Path:
+        name = getattr(config, "outbox_file", OUTBOX_NAME) if config is not None else OUTBOX_NAME
+        return (Path(out_dir) / name).resolve()
+
+    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
+        from kinegait.server.metrics import cycle_knee_from_array
+
+        cfg = self.config
+        gait: GaitResult = inputs["gait"]  # type: ignore[assignment]
+        receipt: DispatchReceipt | None = inputs.get("files")  # type: ignore[assignment]
+        if ctx.out_dir is None:
+            raise ValueError("telerehab: the run has no output folder for the outbox")
+        files, skipped = self._collect_files(receipt)
+        cycle = cycle_knee_from_array(gait.cycle_knee_deg) if gait.cycle_knee_deg.size else None
+        meta, personal = build_upload(dict(gait.report), ctx.trial, cycle, dict(cfg.personal_columns),
+                                      cfg.code_column)
+        key = idempotency_key(meta["report"], files)
+        meta["idempotency_key"] = key
+        url, api_key, ca, pub = settings_from_env(cfg.server_url)
+        outbox = Outbox(self.outbox_path(ctx.out_dir, cfg))
+        sender = None
+        sealed = False
+        stored: dict[str, Any] | None = personal or None
+        if personal and pub:
+            from kinegait.server.crypto import seal_for
+
+            stored, sealed = seal_for(pub, personal), True
+        outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files)
+        try:
+            if url:
+                sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, public_key=pub, outbox=outbox)
+                item = outbox.deliver(key, sender, attempts=cfg.attempts, base_s=cfg.backoff_base_s,
+                                      cap_s=cfg.backoff_max_s, deadline=time.time() + cfg.max_wait_s)
+            else:
+                item = outbox.get(key)
+                assert item is not None
+                ctx.log.warning("telerehab: no server URL (set $%s); %s stays queued in %s", URL_ENV, key,
+                                outbox.path)
+        finally:
+            if sender is not None:
+                sender.close()
+        counts = outbox.counts()
+        record = {"kind": "upload", "key": key, "state": item.state, "attempts": item.attempts,
+                  "error": item.last_error, "outbox": str(outbox.path), "files": [f[0] for f in files],
+                  "outbox_pending": counts["pending"], "outbox_rejected": counts["rejected"]}
+        if item.response:
+            record.update({k: item.response.get(k) for k in ("visit_id", "patient_id", "created")})
+        items = [record] + [{"kind": "skipped-file", "name": n, "reason": r} for n, r in skipped]
+        return {"receipt": DispatchReceipt(destination=url or "(no server URL: queued)", items=items,
+                                           queued=int(item.state == "pending"))}
+
+    def _collect_files(self, receipt: DispatchReceipt | None) -> tuple[list[tuple[str, str, bytes]],
+                                                                        list[tuple[str, str]]]:
+        files: list[tuple[str, str, bytes]] = []
+        skipped: list[tuple[str, str]] = []
+        if receipt is None:
+            return files, skipped
+        limit = self.config.max_file_mb * 1024 * 1024
+        seen = set()
+        for it in receipt.items:
+            path = it.get("path")
+            if not path or it.get("kind") in self.config.skip_kinds:
+                continue
+            p = Path(str(path))
+            if not p.is_file():
+                skipped.append((p.name, f"not found: {p}"))
+                continue
+            if p.stat().st_size > limit:
+                skipped.append((p.name, f"{p.stat().st_size} bytes > max_file_mb"))
+                continue
+            if p.name in seen:
+                skipped.append((p.name, "another file has the same name"))
+                continue
+            seen.add(p.name)
+            files.append((p.name, mimetypes.guess_type(p.name)[0] or "application/octet-stream", p.read_bytes()))
+        return files, skipped
+
+    def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:
+        """One more delivery pass over everything queued, then ``telerehab-status.json`` next to the outbox."""
+        cfg = self.config
+        path = self.outbox_path(out_dir, cfg)
+        if not path.exists():
+            return
+        outbox = Outbox(path)
+        url, api_key, ca, pub = settings_from_env(cfg.server_url)
+        if url and outbox.counts()["pending"]:
+            sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, public_key=pub, outbox=outbox)
+            try:
+                outbox.flush(sender, attempts=cfg.attempts, base_s=cfg.backoff_base_s, cap_s=cfg.backoff_max_s,
+                             deadline=time.time() + cfg.max_wait_s)
+            finally:
+                sender.close()
+        write_status(outbox)
+
+
+def write_status(outbox: Outbox) -> Path:
+    """``telerehab-status.json``: counts and the rows still queued or rejected (with their errors)."""
+    status = {"outbox": str(outbox.path), "counts": outbox.counts(),
+              "queued": [{"key": i.key, "trial": i.trial, "attempts": i.attempts, "error": i.last_error}
+                         for i in outbox.items("pending")],
+              "rejected": [{"key": i.key, "trial": i.trial, "error": i.last_error} for i in outbox.items("rejected")]}
+    out = outbox.path.with_name("telerehab-status.json")
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(status, indent=2))
+    os.replace(tmp, out)
+    return out
