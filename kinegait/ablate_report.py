@@ -1,0 +1,232 @@
+"""Ablation outputs: tidy tables (Parquet via pyarrow, and CSV), a JSON record and a
+self-contained HTML summary with embedded matplotlib plots (no network access needed).
+
+Files (in the ablation's output folder, each written under a temporary name and renamed):
+``results.parquet|csv`` (one row per trial x variant x metric), ``summary.parquet|csv``
+(per variant and metric: n, mean, SD, 95 % CI), ``comparisons.parquet|csv`` (paired tests
+against the base variant), ``ablation.json`` (variants, factors, union pipeline, failures) and
+``report.html``.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from kinegait.ablate import Ablation, AblationResult
+
+
+def _atomic(path: Path, write: Any) -> Path:
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def _columns(rows: list[dict[str, Any]]) -> list[str]:
+    return list(dict.fromkeys(k for r in rows for k in r))
+
+
+def write_table(rows: list[dict[str, Any]], stem: Path, columns: list[str]) -> dict[str, Path]:
+    """``stem``.parquet and ``stem``.csv of ``rows`` (missing values empty / null)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = columns + [c for c in _columns(rows) if c not in columns]
+    data = {c: [r.get(c) for r in rows] for c in cols}
+    table = pa.table({c: pa.array(v, type=_arrow_type(v)) for c, v in data.items()})
+    out = {"parquet": _atomic(stem.with_suffix(".parquet"), lambda p: pq.write_table(table, p))}
+
+    def write_csv(p: Path) -> None:
+        with p.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            for r in rows:
+                w.writerow(["" if r.get(c) is None else r.get(c) for c in cols])
+
+    out["csv"] = _atomic(stem.with_suffix(".csv"), write_csv)
+    return out
+
+
+def _arrow_type(values: list[Any]) -> Any:
+    import pyarrow as pa
+
+    kinds = {type(v) for v in values if v is not None}
+    if kinds <= {bool} and kinds:
+        return pa.bool_()
+    if kinds <= {int} and kinds:
+        return pa.int64()
+    if kinds <= {int, float} and kinds:
+        return pa.float64()
+    return pa.string()
+
+
+RESULT_COLUMNS = ["trial", "subject", "variant", "variant_label", "metric", "value", "reference", "unit",
+                  "measured", "expected"]
+SUMMARY_COLUMNS = ["variant", "variant_label", "metric", "reference", "unit", "n", "mean", "sd", "ci_low", "ci_high"]
+COMPARISON_COLUMNS = ["variant", "variant_label", "metric", "reference", "unit", "compared_to", "n_pairs",
+                      "mean_diff", "sd_diff", "ci_low", "ci_high", "wilcoxon_w", "p", "p_holm", "significant",
+                      "rank_biserial", "cohens_dz"]
+
+
+def write_outputs(abl: Ablation, res: AblationResult) -> dict[str, Path]:
+    out = Path(res.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {}
+    for name, rows, cols in (("results", res.rows, RESULT_COLUMNS), ("summary", res.summary, SUMMARY_COLUMNS),
+                             ("comparisons", res.comparisons, COMPARISON_COLUMNS)):
+        for fmt, p in write_table(rows, out / name, cols).items():
+            files[f"{name}.{fmt}"] = p
+    record = {
+        "ablation": abl.name, "spec": abl.file, "base": abl.base_file, "design": abl.design,
+        "metrics": {"set": abl.metrics.set, "nodes": abl.metrics.nodes, "with": abl.metrics.params},
+        "factors": [{"key": f.key, "node": f.node, "param": f.param, "levels": list(f.levels)} for f in abl.factors],
+        "variants": [{"id": v.id, "label": v.label, "choices": v.choices, "nodes": v.nodes, "roles": abl.roles(v)}
+                     for v in abl.variants],
+        "left_out": abl.dropped, "union": abl.union.resolved, "trials": len(abl.trials),
+        "seconds": res.seconds, "run_id": res.run.run_id, "run_report": str(res.run.report_path),
+        "task_failures": [{k: f.get(k) for k in ("trial", "node", "error", "traceback")} for f in res.run.failures],
+        "unmeasured": res.failures,
+    }
+    files["ablation.json"] = _atomic(out / "ablation.json",
+                                     lambda p: p.write_text(json.dumps(record, indent=2, default=str)))
+    files["report.html"] = _atomic(out / "report.html", lambda p: p.write_text(render_html(abl, res)))
+    return files
+
+
+# ------------------------------------------------------------------------------ HTML
+def _png(fig: Any) -> str:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def distribution_plot(rows: list[dict[str, Any]], metric: str, variants: list[str]) -> str | None:
+    """Box plot with the individual trials per variant of one metric (PNG data URI)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = [[r["value"] for r in rows if r["metric"] == metric and r["variant"] == v and r["value"] is not None]
+            for v in variants]
+    if not any(data):
+        return None
+    keep = [(v, d) for v, d in zip(variants, data, strict=True) if d]
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.7 * len(keep) + 2), 3.2))
+    ax.boxplot([d for _, d in keep], showfliers=False)
+    rng = np.random.default_rng(0)
+    for i, (_, d) in enumerate(keep, start=1):
+        ax.plot(i + rng.uniform(-0.15, 0.15, len(d)), d, ".", alpha=0.5, color="C0")
+    ax.set_xticks(range(1, len(keep) + 1), [v for v, _ in keep], rotation=45 if len(keep) > 6 else 0)
+    unit = next((r["unit"] for r in rows if r["metric"] == metric and r.get("unit")), "")
+    ax.set_ylabel(f"{metric}" + (f" ({unit})" if unit else ""))
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[str]) -> str | None:
+    """Bland-Altman plots (measured - truth against their mean; bias and 95 % limits of agreement)
+    of one metric, one panel per variant (PNG data URI); None without measured/expected pairs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = []
+    for v in variants:
+        pts = [(r["measured"], r["expected"]) for r in rows if r["metric"] == metric and r["variant"] == v
+               and r.get("measured") is not None and r.get("expected") is not None]
+        if pts:
+            panels.append((v, np.array(pts, float)))
+    if not panels:
+        return None
+    ncol = min(4, len(panels))
+    nrow = (len(panels) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.8 * nrow), squeeze=False, sharey=True)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, (v, pts) in zip(axes.flat, panels, strict=False):
+        mean = pts.mean(axis=1)
+        diff = pts[:, 0] - pts[:, 1]
+        bias = float(diff.mean())
+        sd = float(diff.std(ddof=1)) if diff.size > 1 else 0.0
+        ax.plot(mean, diff, "o", ms=3, alpha=0.7)
+        ax.axhline(bias, color="k", lw=1)
+        for s in (-1.96, 1.96):
+            ax.axhline(bias + s * sd, color="k", ls="--", lw=0.8)
+        ax.set_title(f"{v}: bias {bias:.3g}, LoA +/-{1.96 * sd:.3g}", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("measured - truth")
+    fig.supxlabel(f"mean of measured and truth ({metric})", fontsize=9)
+    return _png(fig)
+
+
+def _num(x: Any) -> str:
+    if x is None:
+        return ""
+    if isinstance(x, bool):
+        return "yes" if x else ""
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return html.escape(str(x))
+
+
+def _table(rows: list[dict[str, Any]], cols: list[str]) -> str:
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+    body = "".join("<tr>" + "".join(f"<td>{_num(r.get(c))}</td>" for c in cols) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+CSS = """body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;font-size:12px;
+margin:1em 0}td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}th{background:#eee}
+td:first-child,td:nth-child(2){text-align:left}img{max-width:100%}h2{border-bottom:1px solid #ccc}"""
+
+
+def render_html(abl: Ablation, res: AblationResult) -> str:
+    variants = [v.id for v in abl.variants]
+    metrics = list(dict.fromkeys(r["metric"] for r in res.rows))
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>Ablation {html.escape(abl.name)}</title>"
+             f"<style>{CSS}</style></head><body>",
+             f"<h1>Ablation {html.escape(abl.name)}</h1>",
+             f"<p>{html.escape(abl.description)}</p>" if abl.description else "",
+             f"<p>Base pipeline <code>{html.escape(abl.base_file)}</code>, design {abl.design}, "
+             f"{len(abl.variants)} variants, {len(abl.trials)} trials, metric set <code>{html.escape(abl.metrics.set)}"
+             f"</code>; run {res.run.run_id} took {res.seconds:.1f} s.</p>",
+             "<h2>Variants</h2>",
+             _table([{"variant": v.id, "factors": v.label, "own nodes": ", ".join(v.own_nodes()) or "-"}
+                     for v in abl.variants], ["variant", "factors", "own nodes"]),
+             "<h2>Summary (mean, SD, 95 % CI per variant)</h2>", _table(res.summary, SUMMARY_COLUMNS),
+             "<h2>Paired comparisons with the base variant</h2>",
+             "<p>Differences variant - base over the trials both measured; Wilcoxon signed-rank test, "
+             "rank-biserial correlation, Cohen's d<sub>z</sub>; p-values Holm-corrected over all comparisons.</p>",
+             _table(res.comparisons, COMPARISON_COLUMNS)]
+    parts.append("<h2>Distributions per variant</h2>")
+    for m in metrics:
+        img = distribution_plot(res.rows, m, variants)
+        if img:
+            parts.append(f"<h3>{html.escape(m)}</h3><img alt='{html.escape(m)}' src='{img}'>")
+    ba = [(m, bland_altman_plot(res.rows, m, variants)) for m in metrics]
+    if any(img for _, img in ba):
+        parts.append("<h2>Bland-Altman against the truth</h2>")
+        for m, img in ba:
+            if img:
+                parts.append(f"<h3>{html.escape(m)}</h3><img alt='Bland-Altman {html.escape(m)}' src='{img}'>")
+    if res.failures or res.run.failures:
+        parts.append("<h2>Not measured</h2>")
+        parts.append(_table(res.failures, ["trial", "variant", "reason"]))
+        parts.append(_table(res.run.failures, ["trial", "node", "error"]))
+    parts.append("</body></html>")
+    return "\n".join(parts)
