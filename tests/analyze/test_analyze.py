@@ -1,0 +1,284 @@
+"""Analyze: resampling, knee angle geometry, event detectors, spatio-temporal analysis, contracts, real data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from kinegait.stages.analyze.events_desailly import DesaillyEvents, desailly_events
+from kinegait.stages.analyze.events_gradient import GradientEvents, gradient_events
+from kinegait.stages.analyze.events_oconnor import OConnorEvents
+from kinegait.stages.analyze.events_zeni import ZeniEvents, zeni_events
+from kinegait.stages.analyze.gait_analysis import GaitAnalysis, detect_events
+from kinegait.stages.analyze.spatiotemporal import SpatioTemporal, flat_foot_position, symmetry_index
+from kinegait.stages.common.gaitprep import prepare
+from kinegait.stages.common.sagittal import knee_angle_deg, parabolic_vertex, resample_uniform
+from kinegait.stages.common.walker import WalkerParams, to_camera, walk, walker_markers
+
+from kinegait.artifacts import GaitEvents, Markers
+from kinegait.gait_report import GaitReport
+from kinegait.stage import StageContext
+from kinegait.testing import StageContractTests
+from kinegait.trial import TrialInfo
+
+CTX = StageContext(trial=TrialInfo(trial_id="t", subject_id="s"))
+
+
+def _markers_of(w: dict, camera: bool = False, direction: int = 1) -> Markers:
+    n = w["time_s"].size
+    pos = to_camera(w["position_m"], direction=direction) if camera else w["position_m"]
+    return Markers(labels=list(walker_markers(1.0)[0].labels), time_s=w["time_s"], position_m=pos,
+                   centroid_px=np.full((n, 14, 2), np.nan, np.float32), confidence=np.ones((n, 14), np.float32),
+                   filled=np.zeros((n, 14), bool), valid=np.ones(n, bool), frame="camera" if camera else "lab",
+                   vertical_axis="-Y" if camera else "+Z",
+                   progression_axis=("+X" if direction > 0 else "-X") if camera else "+X")
+
+
+def _event_errors(det: list[dict], truth: list[dict], tol: float = 0.15) -> tuple[dict[str, list[float]], int]:
+    errs: dict[str, list[float]] = {"heel_strike": [], "toe_off": []}
+    for t in truth:
+        c = [d["time_s"] - t["time_s"] for d in det if d["side"] == t["side"] and d["kind"] == t["kind"]
+             and abs(d["time_s"] - t["time_s"]) <= tol]
+        if c:
+            errs[t["kind"]].append(min(c, key=abs))
+    return errs, sum(len(v) for v in errs.values())
+
+
+# --------------------------------------------------------------------------- numpy functions
+def test_knee_angle_geometry() -> None:
+    hip = np.array([[0.0, 0.0, 1.0]] * 4)
+    knee = np.array([[0.0, 0.0, 0.5]] * 4)
+    # straight, 90 deg flexion (shank pointing backward), 30 deg flexion, 10 deg hyper-extension
+    ang = np.radians([0.0, 90.0, 30.0, -10.0])
+    ankle = knee + 0.5 * np.stack([-np.sin(ang), np.zeros(4), -np.cos(ang)], -1)
+    got = knee_angle_deg(hip, knee, ankle, "+Z", "+X")
+    np.testing.assert_allclose(got, [0.0, 90.0, 30.0, -10.0], atol=1e-9)
+    # same leg seen walking the other way (progression -X) and in camera axes (Y down)
+    mirrored = knee_angle_deg(hip * [-1, 1, 1], knee * [-1, 1, 1], ankle * [-1, 1, 1], "+Z", "-X")
+    np.testing.assert_allclose(mirrored, got, atol=1e-9)
+    cam = lambda p: np.stack([p[:, 0], -p[:, 2], p[:, 1] + 3], -1)  # noqa: E731
+    np.testing.assert_allclose(knee_angle_deg(cam(hip), cam(knee), cam(ankle), "-Y", "+X"), got, atol=1e-9)
+
+
+def test_knee_angle_matches_walker_truth() -> None:
+    w = walk(WalkerParams(rate_hz=100.0))
+    m = _markers_of(w)
+    got = GaitAnalysis().run(CTX, markers=m)["gait"].report["knee_angle"]
+    est = np.array([np.nan if x is None else x for x in got["R"]])
+    ref = np.interp(got["time_s"], w["time_s"], w["knee_angle_deg"][:, 1])
+    ok = np.isfinite(est)
+    assert ok.mean() > 0.95
+    assert np.sqrt(np.mean((est[ok] - ref[ok]) ** 2)) < 0.1
+
+
+def test_resample_on_real_timestamps() -> None:
+    t = np.r_[np.arange(10) / 30.0, (np.arange(10) + 14) / 30.0]  # 4 frames dropped
+    pos = np.zeros((t.size, 1, 3))
+    pos[:, 0, 0] = 2.0 * t  # 2 m/s
+    r = resample_uniform(t, pos, np.zeros((t.size, 1), bool), np.ones(t.size, bool), 100.0, max_gap_s=0.3)
+    assert r.time_s[1] - r.time_s[0] == pytest.approx(0.01)
+    assert r.time_s[-1] == pytest.approx(t[-1], abs=0.01)
+    np.testing.assert_allclose(r.position_m[:, 0, 0], 2.0 * r.time_s, atol=1e-9)
+    # a time gap longer than max_gap_s is not bridged
+    r2 = resample_uniform(t, pos, np.zeros((t.size, 1), bool), np.ones(t.size, bool), 100.0, max_gap_s=0.1)
+    inside = (r2.time_s > t[9] + 0.01) & (r2.time_s < t[10] - 0.01)
+    assert np.isnan(r2.position_m[inside, 0, 0]).all()
+    with pytest.raises(ValueError, match="frame 3"):
+        resample_uniform(np.array([0, 0.1, 0.2, 0.2]), np.zeros((4, 1, 3)), np.zeros((4, 1), bool),
+                         np.ones(4, bool))
+
+
+def test_parabolic_vertex_subsample() -> None:
+    x = np.arange(10.0)
+    y = -((x - 4.3) ** 2)
+    assert parabolic_vertex(y, 4) == pytest.approx(4.3)
+
+
+def test_symmetry_index_and_flat_foot() -> None:
+    assert symmetry_index(1.1, 0.9) == pytest.approx(20.0)
+    assert symmetry_index(None, 1.0) is None
+    t = np.arange(100) / 100.0
+    h = np.where(t < 0.3, 0.5 * t, 0.15) + np.where(t > 0.7, 0.8 * (t - 0.7), 0)
+    assert flat_foot_position(t, h, 0.0, 1.0, 0.1) == pytest.approx(0.15)
+
+
+# --------------------------------------------------------------------------- event detectors
+@pytest.mark.parametrize(("method", "hs_mae_ms", "to_mae_ms"), [
+    ("gradient", 10.0, 50.0), ("zeni", 30.0, 50.0), ("desailly", 30.0, 50.0)])
+def test_events_on_generated_gait(method: str, hs_mae_ms: float, to_mae_ms: float) -> None:
+    """30 Hz, 2 mm noise; the walker's toe accelerates slowly, hence the looser TO bounds."""
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0, noise_m=0.002, seed=3))
+    det = detect_events(_markers_of(w), method)  # type: ignore[arg-type]
+    errs, n = _event_errors(det, w["events"])
+    assert n >= len(w["events"]) - 2  # an event at the very edge may be unobservable
+    assert np.mean(np.abs(errs["heel_strike"])) * 1000 < hs_mae_ms
+    assert np.mean(np.abs(errs["toe_off"])) * 1000 < to_mae_ms
+    assert len(det) <= len(w["events"])  # no spurious detections
+
+
+def test_events_independent_of_frame_and_direction() -> None:
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=4.0))
+    lab = gradient_events(prepare(_markers_of(w)))
+    for direction in (1, -1):
+        cam = gradient_events(prepare(_markers_of(w, camera=True, direction=direction)))
+        assert [(e["side"], e["kind"]) for e in cam] == [(e["side"], e["kind"]) for e in lab]
+        np.testing.assert_allclose([e["time_s"] for e in cam], [e["time_s"] for e in lab], atol=1e-6)
+
+
+def test_subframe_refinement_helps_zeni() -> None:
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0))
+    tr = prepare(_markers_of(w), rate_hz=30.0)  # no upsampling: only the parabola can help
+    e_ref, _ = _event_errors(zeni_events(tr, refine=True), w["events"])
+    e_raw, _ = _event_errors(zeni_events(tr, refine=False), w["events"])
+    assert np.mean(np.abs(e_ref["heel_strike"])) < np.mean(np.abs(e_raw["heel_strike"]))
+
+
+def test_desailly_needs_no_pelvis() -> None:
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0))
+    m = _markers_of(w)
+    pos = np.array(m.position_m)
+    pos[:, [1, 8]] = np.nan  # no hip markers
+    m = m.replace(position_m=pos)
+    assert zeni_events(prepare(m)) == []
+    errs, n = _event_errors(desailly_events(prepare(m)), w["events"])
+    assert n >= len(w["events"]) - 2
+
+
+# --------------------------------------------------------------------------- spatio-temporal
+def test_spatiotemporal_asymmetric_gait() -> None:
+    p = WalkerParams(rate_hz=30.0, duration_s=6.0, stance_frac=(0.58, 0.68), step_ratio_l=0.44, noise_m=0.001)
+    w = walk(p)
+    res = GaitAnalysis().run(CTX, markers=_markers_of(w))["gait"]
+    rep = GaitReport.model_validate(res.report)
+    s = rep.summary
+    true_l, true_r = 0.44 * p.stride_length_m, 0.56 * p.stride_length_m
+    assert s.per_side["step_length_m"]["L"].mean == pytest.approx(true_l, abs=0.01)
+    assert s.per_side["step_length_m"]["R"].mean == pytest.approx(true_r, abs=0.01)
+    assert s.symmetry_index_pct["step_length_m"] == pytest.approx((true_r - true_l) / (0.5 * (true_r + true_l)) * 100, abs=2.0)
+    assert s.stride_length_m.mean == pytest.approx(p.stride_length_m, abs=0.01)
+    assert s.stride_time_s.mean == pytest.approx(p.stride_time_s, abs=0.02)
+    assert s.per_side["stance_pct"]["R"].mean > s.per_side["stance_pct"]["L"].mean + 5
+    assert s.cadence_steps_per_min == pytest.approx(120 / p.stride_time_s, rel=0.03)
+    assert s.speed_m_per_s == pytest.approx(p.stride_length_m / p.stride_time_s, rel=0.03)
+    st = rep.strides[0]
+    assert st.double_support_pct is not None and 10 < st.double_support_pct < 50
+    assert st.phases_pct is not None and st.phases_pct["initial_swing"] == pytest.approx(st.stance_pct)
+    # normalised knee curves: (side, stride, 101), consistent with the report
+    cyc = np.asarray(res.cycle_knee_deg)
+    assert cyc.shape[0] == 2 and cyc.shape[2] == 101
+    assert rep.knee_cycle["R"].n == int(np.isfinite(cyc[1, :, 0]).sum())
+    assert max(x for x in rep.knee_cycle["R"].mean if x is not None) == pytest.approx(
+        w["knee_angle_deg"][:, 1].max(), abs=3.0)
+    # the last heel strike of each side cannot start a stride: excluded, with a reason
+    assert any("no following heel strike" in e.reason for e in rep.quality.excluded_strides)
+
+
+def test_strides_on_filled_or_invalid_data_are_excluded() -> None:
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=6.0))
+    m = _markers_of(w)
+    filled = np.array(m.filled)
+    valid = np.array(m.valid)
+    t = np.asarray(m.time_s)
+    filled[(t > 1.5) & (t < 2.5), :7] = True  # right leg filled for a second
+    valid[t > 4.5] = False  # subject leaves the scene region
+    res = GaitAnalysis().run(CTX, markers=m.replace(filled=filled, valid=valid))["gait"].report
+    reasons = [e["reason"] for e in res["quality"]["excluded_strides"]]
+    assert any("filled samples" in r for r in reasons)
+    assert any("valid scene region" in r for r in reasons)
+    for s in res["strides"]:
+        if s["side"] == "R":  # kept right strides rest on filled samples for at most 30 % of their time
+            overlap = max(0.0, min(s["end_s"], 2.5) - max(s["start_s"], 1.5))
+            assert overlap / s["duration_s"] <= 0.3
+
+
+def test_spatiotemporal_node_uses_given_events() -> None:
+    m, ev = walker_markers(5.0, rate_hz=30.0)
+    got = SpatioTemporal().run(CTX, markers=m, events=GaitEvents(events=ev, method="truth"))["gait"].report
+    assert got["provenance"]["events_method"] == "truth"
+    assert [e["time_s"] for e in got["events"]] == pytest.approx([e.time_s for e in ev], abs=1e-4)
+
+
+def test_gradient_vertical_variant_runs() -> None:
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0))
+    out = GradientEvents({"hs_signal": "vertical"}).run(CTX, markers=_markers_of(w))["events"]
+    errs, _ = _event_errors([e.model_dump() for e in out.events], w["events"])
+    assert len(errs["heel_strike"]) >= 6
+
+
+# --------------------------------------------------------------------------- real data
+def _load(path, tmp_path, rate_hz: float):
+    from kinegait.stages.source.mocap import MocapSource
+
+    from kinegait.store import TrialStore
+
+    src = MocapSource({"target_rate_hz": rate_hz})
+    info = TrialInfo(trial_id=path.stem)
+    with TrialStore.create(tmp_path / f"{path.stem}.zarr", info) as st:
+        src.materialize(StageContext(trial=info), str(path), st)
+    store = TrialStore.open(tmp_path / f"{path.stem}.zarr")
+    return src.load(store)["markers"], list(store.root["truth"].attrs["events"])
+
+
+@pytest.mark.parametrize("subset", ["opencap", "c3dorg"])
+def test_events_against_real_truth(realgait_dir, tmp_path, subset: str) -> None:
+    """Gradient events at 30 Hz vs force-plate / C3D events (bounds the implementation meets)."""
+    from kinegait.stages.fill.bezier import BezierFill
+
+    hs, to, n_truth, n_found = [], [], 0, 0
+    for p in sorted((realgait_dir / subset).glob("*.npz")):
+        m, truth = _load(p, tmp_path, 30.0)
+        m = BezierFill().fill(CTX, m)
+        t_end = float(m.time_s[-1])
+        truth = [e for e in truth if 0.05 < e["time_s"] < t_end - 0.05]  # landings at the edges are unobservable
+        errs, n = _event_errors(detect_events(m, "gradient"), truth)
+        hs += errs["heel_strike"]
+        to += errs["toe_off"]
+        n_truth += len(truth)
+        n_found += n
+    assert n_found / n_truth > 0.95
+    assert np.mean(np.abs(hs)) * 1000 < 30.0
+    assert np.mean(np.abs(to)) * 1000 < 20.0
+
+
+def test_knee_against_real_reference(realgait_dir, tmp_path) -> None:
+    from kinegait.stages.common.mocap_io import load_motion
+
+    p = realgait_dir / "opencap" / "subject4_walkingTS1.npz"
+    m, _ = _load(p, tmp_path, 30.0)
+    rep = GaitAnalysis().run(CTX, markers=m)["gait"].report
+    kt, kd = load_motion(p).knee_ref
+    for k, s in enumerate("LR"):
+        est = np.array([np.nan if x is None else x for x in rep["knee_angle"][s]])
+        ref = np.interp(rep["knee_angle"]["time_s"], kt, kd[:, k])
+        ok = np.isfinite(est)
+        assert np.corrcoef(est[ok], ref[ok])[0, 1] > 0.99
+        assert np.sqrt(np.mean((est[ok] - ref[ok]) ** 2)) < 5.0
+
+
+# --------------------------------------------------------------------------- contracts
+def _walker_inputs(n_frames: int) -> dict:
+    m, _ = walker_markers(max(n_frames, 3) / 30.0 + 3.0, rate_hz=30.0)
+    return {"markers": m}
+
+
+class TestGaitAnalysisContract(StageContractTests):
+    stage_class = GaitAnalysis
+
+
+class TestSpatioTemporalContract(StageContractTests):
+    stage_class = SpatioTemporal
+
+
+class TestGradientContract(StageContractTests):
+    stage_class = GradientEvents
+
+
+class TestZeniContract(StageContractTests):
+    stage_class = ZeniEvents
+
+
+class TestDesaillyContract(StageContractTests):
+    stage_class = DesaillyEvents
+
+
+class TestOConnorContract(StageContractTests):
+    stage_class = OConnorEvents
