@@ -139,7 +139,7 @@ def test_desailly_needs_no_pelvis() -> None:
     pos[:, [1, 8]] = np.nan  # no hip markers
     m = m.replace(position_m=pos)
     assert zeni_events(prepare(m)) == []
-    errs, n = _event_errors(desailly_events(prepare(m)), w["events"])
+    _errs, n = _event_errors(desailly_events(prepare(m)), w["events"])
     assert n >= len(w["events"]) - 2
 
 
@@ -255,11 +255,6 @@ def test_knee_against_real_reference(realgait_dir, tmp_path) -> None:
 
 
 # --------------------------------------------------------------------------- contracts
-def _walker_inputs(n_frames: int) -> dict:
-    m, _ = walker_markers(max(n_frames, 3) / 30.0 + 3.0, rate_hz=30.0)
-    return {"markers": m}
-
-
 class TestGaitAnalysisContract(StageContractTests):
     stage_class = GaitAnalysis
 
