@@ -66,7 +66,7 @@ def page(title: str, body: str, who: Principal | None = None, status: int = 200)
 def line_chart(points: list[tuple[str, float | None]], title: str, unit: str, chart_id: str,
                ref: float | None = None) -> str:
     """A small responsive line chart of one measure per visit (x = visit order)."""
-    w, h, ml, mr, mt, mb = 320, 160, 40, 10, 22, 30
+    w, h, ml, mr, mt, mb = 320, 160, 40, 24, 22, 30
     vals = [v for _, v in points if v is not None]
     if not vals:
         return f'<figure class="chart" id="{chart_id}"><figcaption>{esc(title)}</figcaption><p>no data</p></figure>'
@@ -105,7 +105,7 @@ def line_chart(points: list[tuple[str, float | None]], title: str, unit: str, ch
 
 def knee_chart(cycle: dict[str, Any] | None, toe_off: dict[str, float]) -> str:
     """Knee flexion over the gait cycle: normative mean ± 1 SD band, L (red) and R (green) means."""
-    w, h, ml, mr, mt, mb = 340, 220, 36, 10, 12, 30
+    w, h, ml, mr, mt, mb = 340, 220, 36, 16, 12, 30
     lo, hi = -10.0, 80.0
     norm = metrics.normative_knee_band()
 
@@ -351,7 +351,7 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
             s.commit()
         toe = {side: metrics.stance_pct(report, side) for side in ("L", "R")}
         downloads = "".join(f'<li><a class="download" href="/api/v1/visits/{visit_id}/artifacts/{quote(n)}" download>'
-                            f'{esc(n)}</a> <small>{sz / 1024:.1f} kB</small></li>' for n, sz in arts)
+                            f'{esc(n)}</a> <small>{_size(sz)}</small></li>' for n, sz in arts)
         q = report.get("quality") or {}
         notes = "".join(f"<li>{esc(n)}</li>" for n in q.get("notes") or [])
         body = (f'<p><a href="/app/patients/{head[4]}">← {esc(name)}</a></p>'
@@ -362,6 +362,10 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
                 f'<h2>Downloads</h2><ul id="downloads">{downloads or "<li>No files.</li>"}</ul>'
                 + (f"<h2>Quality notes</h2><ul>{notes}</ul>" if notes else ""))
         return page(f"Visit {head[0]}", body, who)
+
+
+def _size(n: int) -> str:
+    return f"{n} B" if n < 1024 else f"{n / 1024:.1f} kB" if n < 1024**2 else f"{n / 1024**2:.1f} MB"
 
 
 def _mean2(a: float | None, b: float | None) -> float | None:
