@@ -1,0 +1,213 @@
+"""Storage benchmark: codecs and chunk sizes of the zarr frame arrays vs raw .npy and 16-bit PNGs.
+
+Frames: the Kinect v2 simulator (``kinegait.stages.source.simulator``: a generated walk with
+sensor noise, flying pixels, saturated markers) when it is importable, else
+:func:`kinegait.stages.common.recording.kinect_like_frames`. For each candidate the IR and
+depth stacks are written to a zarr v3 array pair exactly like the store's FramesWriter
+(chunks of C frames x 424 x 512) and read back; reported:
+
+* compression ratio = raw bytes / bytes on disk (IR + depth together),
+* write and read speed in frame pairs per second (best of ``--repeat`` runs; wall time,
+  including the filesystem; Blosc's own threads as configured by numcodecs),
+* the same for raw ``.npy`` files and for the PNG frame directory (``write_frame_dir`` /
+  ``FrameDirReader``, OpenCV PNG level 3), the formats a store competes with.
+
+Choice rule: among candidates that read at >= 10x the live rate (300 frame pairs/s) and
+write at >= 2x the live rate (60 frame pairs/s), those within 2 % of the best compression
+ratio; of these the fastest reader (a store is written once and read by every run).
+
+    python benchmarks/store_codec.py [--frames 96] [--repeat 2]
+
+Writes benchmarks/results/store_codec.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+import zarr.codecs
+from kinegait.stages.source.frame_dir import FrameDirReader, write_frame_dir
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results" / "store_codec.json"
+LIVE_HZ = 30.0
+MIN_READ = 10 * LIVE_HZ
+MIN_WRITE = 2 * LIVE_HZ
+
+
+def realistic_frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
+    try:
+        from kinegait.stages.source.simulator.engine import SimParams, prepare, render_frames
+        from kinegait.stages.source.simulator.gaitgen import generate_gait
+
+        params = SimParams()
+        prep = prepare(generate_gait(seed=seed), params, seed)
+        irs, depths, got = [], [], 0
+        for ir, depth, _ts in render_frames(prep, params, seed):
+            irs.append(ir)
+            depths.append(depth)
+            got += ir.shape[0]
+            if got >= n:
+                break
+        ir, depth = np.concatenate(irs)[:n], np.concatenate(depths)[:n]
+        if ir.shape[0] == n:
+            return ir, depth, "kinegait simulator (generated healthy walk, seed 0)"
+    except Exception as exc:  # the simulator is optional here; say why it was not used
+        print(f"simulator not used ({type(exc).__name__}: {exc}); using kinect_like_frames")
+    from kinegait.stages.common.recording import kinect_like_frames
+
+    ir, depth, _ = kinect_like_frames(n, seed=seed)
+    return ir, depth, "kinect_like_frames (synthetic)"
+
+
+def dir_bytes(p: Path) -> int:
+    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+
+
+def codec_candidates() -> dict[str, Any]:
+    out: dict[str, Any] = {"none": None, "zarr-default-zstd": "default"}
+    for cname, levels in (("zstd", (1, 3, 5)), ("lz4", (1, 5)), ("lz4hc", (3,))):
+        for shuffle in ("bitshuffle", "shuffle"):
+            for lv in levels:
+                out[f"blosc-{cname}{lv}-{shuffle}"] = {"cname": cname, "clevel": lv, "shuffle": shuffle}
+    return out
+
+
+def compressors(spec: Any) -> Any:
+    if spec is None:
+        return None
+    if spec == "default":
+        return "auto"
+    return zarr.codecs.BloscCodec(**spec)
+
+
+def bench_zarr(ir: np.ndarray, depth: np.ndarray, spec: Any, chunk: int, root: Path, repeat: int) -> dict[str, Any]:
+    n, h, w = ir.shape
+    best_w = best_r = float("inf")
+    size = 0
+    for _ in range(repeat):
+        d = root / "z"
+        shutil.rmtree(d, ignore_errors=True)
+        t0 = time.perf_counter()
+        g = zarr.open_group(str(d), mode="w", zarr_format=3)
+        for name, data in (("ir", ir), ("depth", depth)):
+            a = g.create_array(name, shape=(n, h, w), dtype="uint16", chunks=(chunk, h, w),
+                               compressors=compressors(spec))
+            for s in range(0, n, chunk):  # chunk-aligned appends, like FramesWriter
+                a[s:s + chunk] = data[s:s + chunk]
+        best_w = min(best_w, time.perf_counter() - t0)
+        size = dir_bytes(d)
+        t0 = time.perf_counter()
+        g = zarr.open_group(str(d), mode="r")
+        back_ir, back_d = g["ir"][...], g["depth"][...]
+        best_r = min(best_r, time.perf_counter() - t0)
+        if not (np.array_equal(back_ir, ir) and np.array_equal(back_d, depth)):
+            raise AssertionError(f"{spec} chunk {chunk}: not lossless")
+    raw = ir.nbytes + depth.nbytes
+    return {"bytes": size, "ratio": raw / size, "write_fps": n / best_w, "read_fps": n / best_r}
+
+
+def bench_npy(ir: np.ndarray, depth: np.ndarray, root: Path, repeat: int) -> dict[str, Any]:
+    n = ir.shape[0]
+    best_w = best_r = float("inf")
+    for _ in range(repeat):
+        d = root / "npy"
+        shutil.rmtree(d, ignore_errors=True)
+        d.mkdir()
+        t0 = time.perf_counter()
+        np.save(d / "ir.npy", ir)
+        np.save(d / "depth.npy", depth)
+        best_w = min(best_w, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        a, b = np.load(d / "ir.npy"), np.load(d / "depth.npy")
+        best_r = min(best_r, time.perf_counter() - t0)
+        assert np.array_equal(a, ir) and np.array_equal(b, depth)
+    size = dir_bytes(root / "npy")
+    return {"bytes": size, "ratio": (ir.nbytes + depth.nbytes) / size, "write_fps": n / best_w, "read_fps": n / best_r}
+
+
+def bench_png(ir: np.ndarray, depth: np.ndarray, root: Path, repeat: int, level: int) -> dict[str, Any]:
+    n = ir.shape[0]
+    best_w = best_r = float("inf")
+    ts = np.arange(n, dtype=np.int64) * 33_333
+    for _ in range(repeat):
+        d = root / "png"
+        shutil.rmtree(d, ignore_errors=True)
+        t0 = time.perf_counter()
+        write_frame_dir(d, ir, depth, ts, png_compression=level)
+        best_w = min(best_w, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        frames = list(FrameDirReader(d).frames())
+        best_r = min(best_r, time.perf_counter() - t0)
+        assert np.array_equal(frames[-1].depth, depth[-1])
+    size = sum(p.stat().st_size for p in (root / "png").glob("*.png"))
+    return {"bytes": size, "ratio": (ir.nbytes + depth.nbytes) / size, "write_fps": n / best_w, "read_fps": n / best_r}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=96)
+    ap.add_argument("--repeat", type=int, default=2)
+    args = ap.parse_args()
+    ir, depth, origin = realistic_frames(args.frames)
+    print(f"{ir.shape[0]} frame pairs of {ir.shape[2]}x{ir.shape[1]} from {origin}; "
+          f"raw {(ir.nbytes + depth.nbytes) / 1e6:.1f} MB")
+    rows: list[dict[str, Any]] = []
+    root = Path(tempfile.mkdtemp(prefix="kg-codec-", dir=os.environ.get("TMPDIR")))
+    try:
+        rows.append({"name": "raw .npy", "chunk": None, **bench_npy(ir, depth, root, args.repeat)})
+        for level in (1, 3):
+            rows.append({"name": f"PNG frame dir (level {level})", "chunk": None,
+                         **bench_png(ir, depth, root, args.repeat, level)})
+        cands = codec_candidates()
+        for name, spec in cands.items():
+            rows.append({"name": name, "chunk": 32, "codec": spec, **bench_zarr(ir, depth, spec, 32, root,
+                                                                               args.repeat)})
+        zarr_rows = [r for r in rows if r["chunk"] == 32 and r["name"] != "none"]
+        ok = [r for r in zarr_rows if r["read_fps"] >= MIN_READ and r["write_fps"] >= MIN_WRITE]
+        top = sorted(ok or zarr_rows, key=lambda r: -r["ratio"])[:3]
+        for r in top:
+            for chunk in (8, 16, 64):
+                rows.append({"name": r["name"], "chunk": chunk, "codec": r["codec"],
+                             **bench_zarr(ir, depth, r["codec"], chunk, root, args.repeat)})
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    print(f"\n{'storage':36s} {'chunk':>5s} {'ratio':>6s} {'MB':>7s} {'write/s':>8s} {'read/s':>8s}")
+    for r in rows:
+        print(f"{r['name']:36s} {r['chunk'] or '-':>5} {r['ratio']:6.2f} {r['bytes'] / 1e6:7.1f} "
+              f"{r['write_fps']:8.0f} {r['read_fps']:8.0f}")
+    zr = [r for r in rows if r["chunk"] is not None and r["name"] != "none"]
+    good = [r for r in zr if r["read_fps"] >= MIN_READ and r["write_fps"] >= MIN_WRITE]
+    pool = good or zr
+    top_ratio = max(r["ratio"] for r in pool)
+    best = max((r for r in pool if r["ratio"] >= 0.98 * top_ratio), key=lambda r: r["read_fps"])
+    print(f"\nbest (read >= {MIN_READ:.0f}/s, write >= {MIN_WRITE:.0f}/s, ratio within 2 % of {top_ratio:.2f}, "
+          f"fastest read): {best['name']} "
+          f"chunk {best['chunk']}: ratio {best['ratio']:.2f}, write {best['write_fps']:.0f}, "
+          f"read {best['read_fps']:.0f} frame pairs/s")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps({
+        "benchmark": "store_codec", "frames": int(ir.shape[0]), "frame_source": origin,
+        "raw_bytes": int(ir.nbytes + depth.nbytes), "repeat": args.repeat,
+        "rule": {"min_read_fps": MIN_READ, "min_write_fps": MIN_WRITE},
+        "best": {k: best[k] for k in ("name", "chunk", "codec", "ratio", "write_fps", "read_fps")},
+        "rows": rows,
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+                    "zarr": zarr.__version__},
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }, indent=2))
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
