@@ -1,0 +1,76 @@
+"""report-folder: per-trial files (JSON, HTML, C3D, TRC, CSV), cohort summary, contract."""
+
+from __future__ import annotations
+
+import json
+
+import ezc3d
+import numpy as np
+from kinegait.stages.analyze.gait_analysis import GaitAnalysis
+from kinegait.stages.common.walker import walker_markers
+from kinegait.stages.dispatch.report_folder import ReportFolder, normative_knee
+
+from kinegait.artifacts import DispatchReceipt
+from kinegait.gait_report import GaitReport
+from kinegait.stage import StageContext
+from kinegait.testing import StageContractTests
+from kinegait.trial import TrialInfo
+
+
+def _run(tmp_path, trial_id: str, **walker):
+    info = TrialInfo(trial_id=trial_id, subject_id="S1", manifest={"condition": "baseline"})
+    ctx = StageContext(trial=info, out_dir=tmp_path)
+    m, _ = walker_markers(5.0, rate_hz=30.0, **walker)
+    gait = GaitAnalysis().run(ctx, markers=m)["gait"]
+    rc = ReportFolder().run(ctx, gait=gait, markers=m)["receipt"]
+    return info, rc, gait, m
+
+
+def test_trial_folder(tmp_path) -> None:
+    _info, rc, gait, m = _run(tmp_path, "trial-1")
+    folder = tmp_path / "trial-1"
+    assert isinstance(rc, DispatchReceipt) and rc.destination == str(folder)
+    assert {i["kind"] for i in rc.items} == {"gait.json", "csv", "html", "c3d", "trc"}
+    rep = GaitReport.model_validate_json((folder / "gait.json").read_text())
+    assert rep.trial == "trial-1" and rep.subject == "S1" and rep.manifest == {"condition": "baseline"}
+    assert len(rep.events) == len(gait.report["events"]) > 4
+    page = (folder / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 2  # knee cycle + heel trajectories, embedded
+    assert "http://" not in page and "https://" not in page  # viewable offline
+    assert "Symmetry" in page or "SI (%)" in page
+    # C3D: mm, labels, events as Foot Strike / Foot Off with Left/Right contexts
+    c = ezc3d.c3d(str(folder / "trajectories.c3d"))
+    assert c["parameters"]["POINT"]["LABELS"]["value"] == list(m.labels)
+    pts = c["data"]["points"]
+    np.testing.assert_allclose(pts[:3, 5, 10] / 1000.0, m.position_m[10, 5], atol=1e-4)
+    labels = c["parameters"]["EVENT"]["LABELS"]["value"]
+    assert set(labels) == {"Foot Strike", "Foot Off"} and len(labels) == len(rep.events)
+    times = np.asarray(c["parameters"]["EVENT"]["TIMES"]["value"])[1]
+    np.testing.assert_allclose(sorted(times), sorted(e.time_s for e in rep.events), atol=1e-4)
+    trc = (folder / "trajectories.trc").read_text().splitlines()
+    assert trc[2].split("\t")[2] == str(m.time_s.size) and "R_HEE" in trc[3]
+    csv_lines = (folder / "spatiotemporal.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("kind,side,start_s")
+    assert len(csv_lines) == 1 + len(rep.steps) + len(rep.strides)
+    assert not list(folder.glob(".*tmp*"))  # no temporary files left behind
+
+
+def test_cohort_summary(tmp_path) -> None:
+    receipts = [_run(tmp_path, "a")[:2], _run(tmp_path, "b", stride_length_m=1.1)[:2]]
+    ReportFolder().finalize_cohort(tmp_path, receipts)
+    rows = json.loads((tmp_path / "cohort_summary.json").read_text())["trials"]
+    assert [r["trial"] for r in rows] == ["a", "b"]
+    assert rows[0]["stride_length_m"] > rows[1]["stride_length_m"]
+    csv = (tmp_path / "cohort_summary.csv").read_text().splitlines()
+    assert csv[0].startswith("trial,subject,condition") and len(csv) == 3
+    assert 'href="a/report.html"' in (tmp_path / "cohort.html").read_text()
+
+
+def test_normative_band_shape() -> None:
+    mean, sd = normative_knee()
+    assert mean.shape == (101,) and 55 < mean.max() < 70 and 60 < np.argmax(mean) < 80
+    assert (sd > 0).all()
+
+
+class TestReportFolderContract(StageContractTests):
+    stage_class = ReportFolder
