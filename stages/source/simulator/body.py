@@ -1,0 +1,149 @@
+"""The subject's body as capsules and boxes around the skeleton (lab frame, metres).
+
+For generated gait the skeleton comes from :mod:`gaitgen`. For real motion capture it is derived
+from the 14 model markers (:func:`body_from_markers`): joint centres are the markers moved
+medially by the marker radius plus a segment half-width, gaps are interpolated for the body only
+(the markers' truth keeps its gaps), and arms swing opposite to the ipsilateral leg.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from kinegait.stages.common.mocap_io import MODEL_MARKERS
+from kinegait.stages.source.simulator.gaitgen import Body
+
+#: Relative IR reflectance of skin/clothing (assumed; dark trousers reflect less near-IR than skin).
+ALBEDO = {"trunk": 0.55, "thigh": 0.40, "shank": 0.40, "foot": 0.30, "upper_arm": 0.55, "forearm": 0.60,
+          "hand": 0.65, "head": 0.60, "neck": 0.60}
+
+
+@dataclass
+class Primitives:
+    """Per-frame body primitives in the lab frame.
+
+    ``capsules``: list of (name, A (T, 3), B (T, 3), radius m, albedo);
+    ``boxes``: list of (name, centre (T, 3), axes (T, 3, 3) rows = unit box axes, half sizes (3,), albedo).
+    """
+
+    capsules: list[tuple[str, np.ndarray, np.ndarray, float, float]]
+    boxes: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float]]
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def body_primitives(body: Body) -> Primitives:
+    """Capsules for limbs/head/neck and two oriented boxes (pelvis, thorax) for the trunk."""
+    j, r = body.joints, body.radii
+    caps: list[tuple[str, np.ndarray, np.ndarray, float, float]] = []
+    for s in "RL":
+        caps += [
+            (f"{s}_thigh", j[f"{s}_hip"], j[f"{s}_knee"], r["thigh"], ALBEDO["thigh"]),
+            (f"{s}_shank", j[f"{s}_knee"], j[f"{s}_ankle"], r["shank"], ALBEDO["shank"]),
+            (f"{s}_foot", j[f"{s}_heel"], j[f"{s}_toe"], r["foot"], ALBEDO["foot"]),
+            (f"{s}_upper_arm", j[f"{s}_shoulder"], j[f"{s}_elbow"], r["upper_arm"], ALBEDO["upper_arm"]),
+            (f"{s}_forearm", j[f"{s}_elbow"], j[f"{s}_wrist"], r["forearm"], ALBEDO["forearm"]),
+            (f"{s}_hand", j[f"{s}_wrist"], j[f"{s}_hand"], r["hand"], ALBEDO["hand"]),
+        ]
+    caps.append(("neck", j["neck"], j["head"] - 0.6 * r["head"] * _unit(j["head"] - j["neck"]), r["neck"], ALBEDO["neck"]))
+    caps.append(("head", j["head"], j["head"] + 1e-4, r["head"], ALBEDO["head"]))
+    # Trunk boxes: axis 0 forward, axis 1 left, axis 2 along the trunk (pelvis -> neck).
+    up = _unit(j["neck"] - j["pelvis"])
+    lat = _unit(j["L_hip"] - j["R_hip"])
+    lat = _unit(lat - np.sum(lat * up, axis=-1, keepdims=True) * up)
+    fwd = np.cross(lat, up)
+    axes = np.stack([fwd, lat, up], axis=1)
+    trunk = np.linalg.norm(j["neck"] - j["pelvis"], axis=-1).mean()
+    hd = r["trunk_half_depth"]
+    pel_h = 0.5 * (0.35 * trunk + 0.08)
+    pel_c = j["pelvis"] + up * (0.35 * trunk - pel_h - 0.0)
+    tho_h = 0.5 * (0.68 * trunk)
+    tho_c = j["pelvis"] + up * (0.30 * trunk + tho_h)
+    boxes = [
+        ("pelvis", pel_c, axes, np.array([0.85 * hd, r["pelvis_half_width"], pel_h]), ALBEDO["trunk"]),
+        ("thorax", tho_c, axes, np.array([hd, r["chest_half_width"], tho_h]), ALBEDO["trunk"]),
+    ]
+    return Primitives(caps, boxes)
+
+
+def _fill_gaps(x: np.ndarray) -> np.ndarray:
+    """Linear interpolation over NaN samples of a (T, 3) trajectory; edges held; all-NaN stays NaN."""
+    out = x.copy()
+    ok = np.isfinite(x[:, 0])
+    if ok.sum() == 0:
+        return out
+    t = np.arange(len(x))
+    for k in range(3):
+        out[:, k] = np.interp(t, t[ok], x[ok, k])
+    return out
+
+
+def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: float) -> Body:
+    """Approximate body of a real capture from the 14 model markers (gait-lab frame: X forward,
+    Y left, Z up). Missing markers are synthesised from the others with Winter (2009) proportions."""
+    M = {n: _fill_gaps(markers_lab[:, i]) for i, n in enumerate(MODEL_MARKERS)}
+    T = markers_lab.shape[0]
+    fwd = np.array([1.0, 0.0, 0.0])
+    upv = np.array([0.0, 0.0, 1.0])
+    R = marker_radius_m
+    # Leg length from the mapped markers (hip marker to ankle), else a 1.75 m adult.
+    legs = []
+    for s in "RL":
+        h, a = M[f"{s}_HIP"], M[f"{s}_ANK"]
+        if np.isfinite(h).all() and np.isfinite(a).all():
+            legs.append(np.nanmedian(h[:, 2] - a[:, 2]))
+    height = float(np.clip((np.mean(legs) + 0.039 * 1.75) / 0.53, 1.2, 2.1)) if legs else 1.75
+    sc = height / 1.75
+    j: dict[str, np.ndarray] = {}
+    for s in "RL":
+        lat = np.array([0.0, -1.0 if s == "R" else 1.0, 0.0])
+        hipm = M[f"{s}_HIP"]
+        ank = M[f"{s}_ANK"]
+        kne = M[f"{s}_KNE"]
+        hee, toe = M[f"{s}_HEE"], M[f"{s}_TOE"]
+        if not np.isfinite(ank).all():
+            ank = (hee + np.array([0.06, 0.0, 0.04]) * sc) if np.isfinite(hee).all() else toe - np.array([0.14, 0.0, -0.05]) * sc
+        if not np.isfinite(hee).all():
+            hee = ank - np.array([0.06, 0.0, 0.04]) * sc
+        if not np.isfinite(toe).all():
+            toe = ank + np.array([0.14, 0.0, -0.05]) * sc
+        if not np.isfinite(hipm).all():
+            other = M["L_HIP" if s == "R" else "R_HIP"]
+            hipm = other + (lat * 0.2 * sc if np.isfinite(other).all() else ank + upv * 0.85 * sc)
+        if not np.isfinite(kne).all():
+            kne = 0.5 * (hipm + ank) + fwd * 0.04 * sc
+        j[f"{s}_hip"] = hipm - lat * (0.08 * sc + R)
+        j[f"{s}_knee"] = kne - lat * (0.045 * sc + R)
+        j[f"{s}_ankle"] = ank - lat * (0.035 * sc + R)
+        j[f"{s}_heel"] = hee + fwd * (R + 0.03 * sc)
+        j[f"{s}_toe"] = toe - lat * (0.04 * sc + R) + upv * 0.01
+    pelvis = 0.5 * (j["R_hip"] + j["L_hip"])
+    trunk = 0.29 * height
+    sho = {s: M[f"{s}_SHO"] for s in "RL"}
+    for s in "RL":
+        lat = np.array([0.0, -1.0 if s == "R" else 1.0, 0.0])
+        if np.isfinite(sho[s]).all():
+            j[f"{s}_shoulder"] = sho[s] - lat * (0.01 * sc + R) - upv * 0.03 * sc
+        else:
+            j[f"{s}_shoulder"] = pelvis + upv * (trunk - 0.035 * sc) + lat * 0.1 * height
+    neck = 0.5 * (j["R_shoulder"] + j["L_shoulder"]) + upv * 0.035 * sc
+    j["pelvis"], j["neck"], j["head"] = pelvis, neck, neck + upv * 0.10 * height
+    for s in "RL":
+        lat = np.array([0.0, -1.0 if s == "R" else 1.0, 0.0])
+        # Arm swing opposite to the ipsilateral leg: forward when the ankle is behind the pelvis.
+        rel = (j[f"{s}_ankle"][:, 0] - pelvis[:, 0]) / (0.35 * sc)
+        alpha = -np.radians(18.0) * np.clip(rel, -1.0, 1.0)
+        elbow = np.radians(20.0)
+        ua, fa, hd = 0.186 * height, 0.146 * height, 0.108 * height
+        el = j[f"{s}_shoulder"] + np.stack([ua * np.sin(alpha), np.full(T, lat[1] * 0.035 * sc), -ua * np.cos(alpha)], 1)
+        wr = el + np.stack([fa * np.sin(alpha + elbow), np.zeros(T), -fa * np.cos(alpha + elbow)], 1)
+        j[f"{s}_elbow"], j[f"{s}_wrist"] = el, wr
+        j[f"{s}_hand"] = wr + np.stack([hd * np.sin(alpha + elbow), np.zeros(T), -hd * np.cos(alpha + elbow)], 1)
+    radii = {"thigh": 0.07 * sc, "shank": 0.048 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
+             "forearm": 0.035 * sc, "hand": 0.028 * sc, "head": 0.10 * sc, "neck": 0.055 * sc,
+             "pelvis_half_width": 0.5 * 0.191 * height - 0.005 * sc, "trunk_half_depth": 0.06 * height,
+             "chest_half_width": 0.1 * height - 0.035 * sc}
+    return Body(j, radii, {"height_m": height, "estimated_from_markers": 1.0})
