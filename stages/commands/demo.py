@@ -1,9 +1,192 @@
-"""``kinegait demo`` (work in progress)."""
+"""``kinegait demo``: simulate a small cohort, run the paper's pipeline on it, compare with truth.
+
+With the simulator source and the image stages installed, the cohort is rendered to Kinect
+frames and ``pipelines/paper.yaml`` runs end to end. Otherwise the demo says so and falls back
+to ``pipelines/mocap.yaml`` on generated marker trajectories (stages/common/walker.py) written
+in the shared realgait npz layout.
+"""
 
 from __future__ import annotations
 
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
 import typer
+
+REPO = Path(__file__).resolve().parents[2]
+PIPELINES = REPO / "pipelines"
+IMAGE_STAGES = ("recording", "walkway-roi", "kernel-cluster", "subject-model")
+
+
+def _registry_has(names: tuple[str, ...]) -> list[str]:
+    from kinegait.registry import registry
+
+    missing = []
+    for n in names:
+        try:
+            registry.get(n)
+        except Exception:
+            missing.append(n)
+    return missing
+
+
+def simulate_image_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Any] | None:
+    """Rendered trial stores from the simulator source, or None when it is not available."""
+    try:
+        from kinegait.stages.source import simulated  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    make = getattr(simulated, "simulate_cohort", None)
+    if make is None:
+        return None
+    return make(out, subjects=subjects, trials=trials, duration_s=duration_s, seed=seed)
+
+
+def write_walker_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Path]:
+    """Generated trajectories (kinegait model names, lab frame Z up) as realgait-layout npz files."""
+    from kinegait.stages.common.sagittal import MODEL_LABELS
+    from kinegait.stages.common.walker import WalkerParams, walk
+
+    rng = np.random.default_rng(seed)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    ev_dtype = np.dtype([("side", "U1"), ("kind", "U11"), ("time_s", "f8"), ("source", "U8")])
+    for s in range(subjects):
+        stride_t, stride_l = rng.uniform(1.0, 1.2), rng.uniform(1.2, 1.45)
+        hemi = s % 2 == 1  # every other subject walks asymmetrically (hemiparetic-like)
+        for k in range(trials):
+            p = WalkerParams(stride_time_s=stride_t * rng.uniform(0.97, 1.03), stride_length_m=stride_l * rng.uniform(0.97, 1.03),
+                             stance_frac=(0.6, 0.67) if hemi else (0.6, 0.6), step_ratio_l=0.45 if hemi else 0.5,
+                             rate_hz=100.0, duration_s=duration_s, noise_m=0.001, seed=int(rng.integers(1 << 30)),
+                             start_phase_s=float(rng.uniform(0.1, 0.5)))
+            w = walk(p)
+            ev = np.array([(e["side"], e["kind"], e["time_s"], "walker") for e in w["events"]], dtype=ev_dtype)
+            meta = {"vertical_axis": "+Z", "progression_axis": "+X", "generator": "kinegait walker",
+                    "subject": f"S{s + 1}", "strides": w["strides"], "steps": w["steps"]}
+            path = out / f"S{s + 1}_T{k + 1}.npz"
+            np.savez(path, markers=w["position_m"], marker_names=np.array(MODEL_LABELS), rate_hz=np.float64(100.0),
+                     events=ev, meta_json=json.dumps(meta), ref_knee_flexion_deg=w["knee_angle_deg"],
+                     ref_knee_time_s=w["time_s"], ref_knee_source="walker geometry")
+            paths.append(path)
+    return paths
+
+
+def _truth_summary(store_path: Path) -> dict[str, Any]:
+    from kinegait.store import TrialStore
+
+    st = TrialStore.open(store_path)
+    if "truth" not in st.root:
+        return {}
+    tg = st.root["truth"]
+    attrs = dict(tg.attrs)
+    strides = attrs.get("strides") or attrs.get("meta", {}).get("strides") or []
+    steps = attrs.get("steps") or attrs.get("meta", {}).get("steps") or []
+    out: dict[str, Any] = {"steps": len(steps) if steps else None}
+    if strides:
+        out["stride_length_m"] = float(np.mean([s["length_m"] for s in strides if s.get("length_m") is not None]))
+        out["stance_pct"] = float(np.mean([s["stance_pct"] for s in strides if s.get("stance_pct") is not None]))
+    knee = None
+    if "knee_angle_deg" in tg:
+        knee = np.asarray(tg["knee_angle_deg"][...])
+    elif "knee_ref_deg" in tg:
+        knee = np.asarray(tg["knee_ref_deg"][...])
+    if knee is not None and np.isfinite(knee).any():
+        out["knee_peak_deg"] = float(np.nanmax(knee))
+    return out
+
+
+def _fmt(est: Any, truth: Any, nd: int) -> str:
+    e = "-" if est is None else f"{est:.{nd}f}"
+    return e if truth is None else f"{e} ({truth:.{nd}f})"
+
+
+def results_table(out: Path, trial_ids: list[str], stores: dict[str, str]) -> list[dict[str, Any]]:
+    rows = []
+    for tid in trial_ids:
+        gj = out / tid / "gait.json"
+        if not gj.is_file():
+            rows.append({"trial": tid, "error": "no gait.json (see run-report.json)"})
+            continue
+        rep = json.loads(gj.read_text())
+        s = rep["summary"]
+        ps = s.get("per_side", {}).get("knee_peak_flexion_deg", {})
+        peaks = [ps.get(k, {}).get("mean") for k in "LR"]
+        peaks = [p for p in peaks if p is not None]
+        rows.append({"trial": tid, "steps": len(rep["steps"]), "stride_length_m": s["stride_length_m"]["mean"],
+                     "stance_pct": s["stance_pct"]["mean"], "knee_peak_deg": max(peaks) if peaks else None,
+                     "truth": _truth_summary(Path(stores[tid])) if tid in stores else {}})
+    return rows
+
+
+def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 4.0, seed: int = 0,
+             force_mocap: bool = False, echo: Any = print) -> int:
+    from kinegait.cohort import TrialInput
+    from kinegait.runner import RunOptions, run_pipeline
+    from kinegait.spec import load_pipeline
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    inputs: list[TrialInput] = []
+    pipeline_file = PIPELINES / "paper.yaml"
+    missing = _registry_has(IMAGE_STAGES)
+    used_images = False
+    if not force_mocap and not missing:
+        made = simulate_image_cohort(out / "sim", subjects, trials, duration_s, seed)
+        if made:
+            inputs = [TrialInput(str(p)) if not isinstance(p, TrialInput) else p for p in made]
+            used_images = True
+    if not used_images:
+        why = ("--mocap given" if force_mocap else
+               f"image stages not installed: {', '.join(missing)}" if missing else
+               "the simulator source (kinegait.stages.source.simulated.simulate_cohort) is not available")
+        echo(f"NOTE: running pipelines/mocap.yaml on generated marker trajectories ({why}); "
+             "no images are rendered, so detect/identify are not exercised.")
+        pipeline_file = PIPELINES / "mocap.yaml"
+        inputs = [TrialInput(str(p)) for p in write_walker_cohort(out / "generated", subjects, trials, duration_s, seed)]
+    if not pipeline_file.is_file():
+        echo(f"error: {pipeline_file} not found (the demo runs from a source checkout)")
+        return 1
+    pipe = load_pipeline(pipeline_file)
+    echo(f"running {pipeline_file.name} on {len(inputs)} trials -> {out}")
+    res = run_pipeline(pipe, inputs, RunOptions(out_dir=out))
+    stores = {}
+    for tr in json.loads(res.report_path.read_text())["trials"] if res.report_path else []:
+        stores[tr["trial"]] = tr["store"]
+    rows = results_table(out, list(stores), stores)
+    echo("")
+    echo(f"{'trial':<12} {'steps':>9} {'stride m':>15} {'stance %':>15} {'knee peak deg':>15}   (truth in brackets)")
+    for r in rows:
+        if "error" in r:
+            echo(f"{r['trial']:<12} {r['error']}")
+            continue
+        t = r["truth"]
+        echo(f"{r['trial']:<12} {_fmt(r['steps'], t.get('steps'), 0):>9} {_fmt(r['stride_length_m'], t.get('stride_length_m'), 3):>15} "
+             f"{_fmt(r['stance_pct'], t.get('stance_pct'), 1):>15} {_fmt(r['knee_peak_deg'], t.get('knee_peak_deg'), 1):>15}")
+    echo("")
+    for f in res.failures:
+        echo(f"FAILED {f.get('trial')} {f.get('node')}: {f.get('error')}")
+    echo(f"reports: {out}/<trial>/report.html, cohort: {out}/cohort.html ({time.perf_counter() - t0:.1f} s)")
+    return 1 if res.failures else 0
 
 
 def register(app: typer.Typer) -> None:
     """Add ``kinegait demo`` to the main app."""
+
+    @app.command("demo")
+    def demo(out: Path = typer.Option(Path("kinegait-demo"), "--out", help="output folder (replaced)"),
+             subjects: int = typer.Option(2, min=1, max=10, help="simulated subjects"),
+             trials: int = typer.Option(2, min=1, max=10, help="trials per subject"),
+             duration_s: float = typer.Option(4.0, min=2.0, max=20.0, help="length of each trial, s"),
+             seed: int = typer.Option(0, help="random seed of the simulated cohort"),
+             mocap: bool = typer.Option(False, "--mocap", help="skip images: run pipelines/mocap.yaml on generated trajectories")) -> None:
+        """Simulate a small cohort, run the paper's pipeline on it and print results against truth."""
+        if out.exists():
+            if not (out / "run-report.json").exists() and any(out.iterdir()):
+                typer.echo(f"error: {out} exists and is not a kinegait demo folder; choose another --out", err=True)
+                raise typer.Exit(2)
+            shutil.rmtree(out)
+        raise typer.Exit(run_demo(out, subjects, trials, duration_s, seed, mocap, typer.echo))

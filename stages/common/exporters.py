@@ -90,6 +90,20 @@ def write_c3d(path: Path, labels: list[str], time_s: np.ndarray, position_m: np.
     return path
 
 
+def to_opensim_frame(position_m: np.ndarray, vertical_axis: str, progression_axis: str) -> np.ndarray:
+    """Positions rotated to OpenSim's convention: X walking direction, Y up, Z = X x Y (metres)."""
+    from kinegait.stages.common.sagittal import parse_axis
+
+    iv, sv = parse_axis(vertical_axis)
+    ip, sp = parse_axis(progression_axis)
+    ex = np.zeros(3)
+    ex[ip] = sp
+    ey = np.zeros(3)
+    ey[iv] = sv
+    rot = np.stack([ex, ey, np.cross(ex, ey)])
+    return np.asarray(position_m) @ rot.T
+
+
 def trc_text(labels: list[str], time_s: np.ndarray, position_m: np.ndarray, rate_hz: float, name: str) -> str:
     """OpenSim TRC text (millimetres, tab separated); missing samples are empty fields."""
     pos = np.asarray(position_m) * 1000.0

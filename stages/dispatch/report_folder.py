@@ -3,7 +3,8 @@
 Per trial, under ``<out>/<trial-id>/``: ``gait.json`` (the GaitReport), a self-contained
 ``report.html`` (figures embedded as base64 PNG or inline SVG, no network needed),
 ``spatiotemporal.csv`` (steps and strides), ``trajectories.c3d`` (labelled filled trajectories
-in mm, EVENT Foot Strike / Foot Off, via ezc3d) and ``trajectories.trc`` (OpenSim). After all
+in mm, EVENT Foot Strike / Foot Off, via ezc3d, in the trajectories' own frame) and
+``trajectories.trc`` (OpenSim: mm, X walking direction, Y up). After all
 trials, ``finalize_cohort`` writes ``cohort_summary.csv``, ``cohort_summary.json`` and
 ``cohort.html`` in ``<out>/``.
 """
@@ -19,7 +20,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from kinegait.stages.common.exporters import csv_text, trc_text, write_atomic, write_c3d
+from kinegait.stages.common.exporters import csv_text, to_opensim_frame, trc_text, write_atomic, write_c3d
 from kinegait.stages.common.sagittal import sagittal
 from pydantic import Field
 from scipy.interpolate import PchipInterpolator
@@ -245,8 +246,9 @@ class ReportFolder(DispatchStage):
                 rec(write_c3d(folder / "trajectories.c3d", list(markers.labels), t, markers.position_m,
                               report["events"], rate), "c3d")
             if self.config.export_trc:
-                rec(write_atomic(folder / "trajectories.trc", trc_text(list(markers.labels), t, markers.position_m,
-                                                                       rate, "trajectories.trc")), "trc")
+                pos_os = to_opensim_frame(markers.position_m, markers.vertical_axis, markers.progression_axis)
+                rec(write_atomic(folder / "trajectories.trc", trc_text(list(markers.labels), t, pos_os, rate,
+                                                                       "trajectories.trc")), "trc")
         return {"receipt": DispatchReceipt(destination=str(folder), items=items)}
 
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:
