@@ -190,7 +190,7 @@ def synth_trial(spec: WalkerSpec = WalkerSpec()) -> SynthTrial:
         for m in order:
             cu, cv = px[f, m]
             r = k.fx * radius_m / pos[f, m, 2]
-            if not (0 <= cu < wid and 0 <= cv < hgt):
+            if not (0 <= cu < wid - 0.5 and 0 <= cv < hgt - 0.5):
                 vis[f, m] = 2
                 continue
             iu, iv = int(np.rint(cu)), int(np.rint(cv))
@@ -198,6 +198,15 @@ def synth_trial(spec: WalkerSpec = WalkerSpec()) -> SynthTrial:
             if zbuf[iv, iu] < pos[f, m, 2] - 0.02 or m in (7, 8):
                 vis[f, m] = 1
                 continue
+            # the limb's skin around the marker (segments are drawn flat; markers sit on the skin)
+            z_skin = pos[f, m, 2] + radius_m
+            rp = int(np.ceil(3.0 * r))
+            v0p, v1p, u0p, u1p = max(iv - rp, 0), min(iv + rp + 1, hgt), max(iu - rp, 0), min(iu + rp + 1, wid)
+            vv, uu = np.mgrid[v0p:v1p, u0p:u1p]
+            patch = ((vv - cv) ** 2 + (uu - cu) ** 2 <= (3.0 * r) ** 2) & (zbuf[v0p:v1p, u0p:u1p] > z_skin - 0.03)
+            zbuf[v0p:v1p, u0p:u1p][patch] = z_skin
+            skin = z_skin + (rng.standard_normal(patch.sum()) * fankhauser_sigma_mm(z_skin) / 1000.0 if spec.noise else 0)
+            dep_mm[v0p:v1p, u0p:u1p][patch] = np.round(skin * 1000.0)
             _stamp(irf, dep_mm, cu, cv, r)
         for d in range(len(dis_pos)):
             iu, iv = int(np.rint(dis_px[d, 0])), int(np.rint(dis_px[d, 1]))

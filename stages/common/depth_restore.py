@@ -1,0 +1,133 @@
+"""Marker depth restoration: a retro-reflector's own depth pixels are 0, so take the surface around it.
+
+Three estimators, all vectorised over many blobs of a block of frames:
+
+* ``histogram`` (paper, Section II-C): grow the marker region by delta = 3, cluster the valid
+  depths around it (a 1-D histogram clustering: sorted depths split where consecutive values are
+  more than ``gap_mm`` apart, i.e. empty histogram bins of that width), weight each cluster by
+  the mean closeness of its pixels to the centroid (1 - r / r_max, "significant mean relative
+  distance"), keep clusters holding at least ``min_weight_frac`` of the weight, and choose by the
+  marker-dependent rule:
+
+  - ``near`` (knee, ankle, heel, toe; shoulder when topmost): T0 = Min(D), the nearest significant
+    cluster;
+  - ``far_window`` (hip, femur, which the swinging arm may cover): T1 = Max(D1), the far edge of
+    the farthest significant cluster still on the body (within ``body_span_mm`` of the nearest),
+    T0 = T1 - W; the depth is the weighted mean of the pixels in [T0, T1].
+
+* ``ring-median``: the median of the valid ring (no clustering).
+* ``sphere-centre`` is applied on top of a surface depth by :func:`along_ray`: the surface point
+  is pushed along the viewing ray by the marker radius (towards the camera for a marker sitting
+  on the surface seen behind it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["along_ray", "gather_windows", "histogram_depths", "ring_median_depth"]
+
+
+def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, half_px: np.ndarray,
+                   lo_mm: float = 500.0, hi_mm: float = 4500.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Square windows around N blobs of a depth stack (F, H, W) mm.
+
+    Returns (values (N, S) float64 mm with NaN for invalid / outside, relative distance to the
+    centroid r / r_max (N, S), valid mask (N, S)).
+    """
+    n = len(uv)
+    if n == 0:
+        return np.zeros((0, 1)), np.zeros((0, 1)), np.zeros((0, 1), bool)
+    half = np.asarray(half_px, np.int64)
+    hm = int(half.max())
+    off = np.arange(-hm, hm + 1)
+    h, w = depth.shape[-2:]
+    cu = np.rint(uv[:, 0]).astype(np.int64)
+    cv = np.rint(uv[:, 1]).astype(np.int64)
+    vv = cv[:, None, None] + off[None, :, None]
+    uu = cu[:, None, None] + off[None, None, :]
+    ok = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
+    ok &= (np.abs(off)[None, :, None] <= half[:, None, None]) & (np.abs(off)[None, None, :] <= half[:, None, None])
+    vals = depth[np.asarray(frame_idx, np.int64)[:, None, None], np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)]
+    vals = vals.astype(np.float64)
+    ok &= (vals > lo_mm) & (vals <= hi_mm)
+    du = uu - uv[:, 0, None, None]
+    dv = vv - uv[:, 1, None, None]
+    r = np.hypot(du, dv)
+    rmax = np.maximum(half[:, None, None] * np.sqrt(2.0), 1.0)
+    rel = r / rmax
+    vals = np.where(ok, vals, np.nan)
+    return vals.reshape(n, -1), rel.reshape(n, -1), ok.reshape(n, -1)
+
+
+def ring_median_depth(vals: np.ndarray) -> np.ndarray:
+    """Median of the valid window depths per blob, mm (NaN when none)."""
+    out = np.full(len(vals), np.nan)
+    has = np.isfinite(vals).any(axis=1) if len(vals) else np.zeros(0, bool)
+    if has.any():
+        out[has] = np.nanmedian(vals[has], axis=1)
+    return out
+
+
+def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0, min_weight_frac: float = 0.15,
+                     body_span_mm: float = 350.0, window_mm: float = 80.0
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Histogram-clustering depths per blob, mm (NaN without valid depth).
+
+    Returns (near rule, far-window rule, dominant cluster): the dominant cluster is the one of
+    largest closeness weight, i.e. the surface the marker most likely sits on, used when the
+    marker's label is not known yet.
+    """
+    n, s = vals.shape
+    near = np.full(n, np.nan)
+    far = np.full(n, np.nan)
+    dom = np.full(n, np.nan)
+    if n == 0 or s == 0:
+        return near, far, dom
+    ok = np.isfinite(vals)
+    order = np.argsort(np.where(ok, vals, np.inf), axis=1)
+    sv = np.take_along_axis(np.where(ok, vals, np.inf), order, axis=1)
+    sw = np.take_along_axis(np.where(ok, 1.0 - np.clip(rel, 0, 1) + 1e-3, 0.0), order, axis=1)
+    sok = np.isfinite(sv)
+    jump = np.zeros_like(sok)
+    with np.errstate(invalid="ignore"):  # inf - inf past the valid pixels
+        jump[:, 1:] = (sv[:, 1:] - sv[:, :-1]) > gap_mm
+    cid = np.cumsum(jump, axis=1)  # cluster id per sorted pixel, ascending depth
+    key = (np.arange(n)[:, None] * s + cid)[sok]
+    wts = sw[sok]
+    dep = sv[sok]
+    nk = n * s
+    wsum = np.bincount(key, wts, minlength=nk).reshape(n, s)
+    dsum = np.bincount(key, wts * dep, minlength=nk).reshape(n, s)
+    dmax = np.full(nk, -np.inf)
+    np.maximum.at(dmax, key, dep)
+    dmax = dmax.reshape(n, s)
+    total = wsum.sum(axis=1, keepdims=True)
+    sig = (wsum >= min_weight_frac * total) & (wsum > 0)
+    has = sig.any(axis=1)
+    if not has.any():
+        return near, far, dom
+    first = np.argmax(sig, axis=1)  # nearest significant cluster
+    rows = np.arange(n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = dsum / wsum
+    near = np.where(has, mean[rows, first], np.nan)
+    dom = np.where(has, mean[rows, np.argmax(wsum, axis=1)], np.nan)
+    # far window: the farthest significant cluster within body_span of the nearest one
+    within = sig & (mean <= near[:, None] + body_span_mm)
+    last = s - 1 - np.argmax(within[:, ::-1], axis=1)
+    t1 = dmax[rows, last]
+    t0 = t1 - window_mm
+    inwin = sok & (sv >= t0[:, None]) & (sv <= t1[:, None])
+    wwin = np.where(inwin, sw, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        far = np.where(has, (wwin * np.where(inwin, sv, 0.0)).sum(axis=1) / wwin.sum(axis=1), np.nan)
+    return near, far, dom
+
+
+def along_ray(points_m: np.ndarray, offset_m: float) -> np.ndarray:
+    """Move camera points (..., 3) along their viewing rays by ``offset_m`` (positive = away from the camera)."""
+    p = np.asarray(points_m, np.float64)
+    norm = np.linalg.norm(p, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return p * (norm + offset_m) / norm

@@ -1,0 +1,539 @@
+"""Identify stage of the method: depth restoration and subject-model labelling (paper, Section II-C).
+
+Steps (each a plain numpy function below):
+
+1. **Static reflectors**: candidates that stay on the same pixel (within ``static_tol_px``) for
+   longer than ``static_max_s`` in total are scene objects, not markers (a walking subject's
+   markers rest at most for one stance phase); they are dropped.
+2. **Depth restoration** (:mod:`kinegait.stages.common.depth_restore`): histogram clustering of
+   the valid depth in the marker region grown by delta = 3, with the marker-dependent rules
+   T0 = Min(D) (knee, ankle, heel, toe, shoulder) and T1 = Max(D1), T0 = T1 - W (hip, femur);
+   alternatives ``ring-median`` and ``sphere-centre`` (Config ``depth_method``).
+3. **Subject model**: floor coordinates (s along the walk, w lateral from the camera, h up) from
+   the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
+   w_mid by 2-means of the lateral coordinates (the camera sees the RIGHT side, nearer).
+   Dimensions (marker heights above the floor, foot triangle, D0 = shoulder-hip, D1 = hip-femur,
+   D2 = femur-knee) are estimated robustly from the trial itself (medians over frames where
+   the simple ordering is unambiguous); D0, D1, D2 in ``ctx.trial.subject_model`` (m) override
+   the estimates.
+4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
+   and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
+   with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
+   The (up to) 6 lowest markers are the feet: *all* groupings into a right and a left foot
+   triangle and all label orders are tested against the foot triangle model (pairwise
+   distances ankle-heel, ankle-toe, heel-toe, heel behind toe, model heights), and the left
+   foot is placed by its lateral position relative to the right knee / foot (must be farther).
+5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
+   (four control points, least-squares fitted to the last ``bezier_history`` samples and
+   evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
+   whose position jumps more than ``jump_gate_m`` from the prediction are re-assigned among the
+   free candidates by the Hungarian method, and left as gaps when nothing fits.
+"""
+
+from __future__ import annotations
+
+import itertools
+from functools import lru_cache
+from typing import Any, Literal
+
+import numpy as np
+from kinegait.stages.common.blobs import scene_roi_params
+from kinegait.stages.common.camera import pixel_rays
+from kinegait.stages.common.depth_restore import along_ray, gather_windows, histogram_depths, ring_median_depth
+from kinegait.stages.common.walkway import roi_contains, to_floor_coords
+from pydantic import Field
+from scipy.optimize import linear_sum_assignment
+
+from kinegait.artifacts import Blobs, Frames, Markers, Scene
+from kinegait.stage import IdentifyStage, StageConfig, StageContext
+
+__all__ = [
+    "LABELS",
+    "SubjectModel",
+    "bezier_predict",
+    "estimate_model",
+    "label_feet",
+    "label_upper",
+    "static_candidates",
+]
+
+LABELS: list[str] = ["R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
+                     "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE"]
+UPPER = (0, 1, 2, 3)  # SHO, HIP, FEM, KNE within a side
+FOOT = (4, 5, 6)  # ANK, HEE, TOE within a side
+FAR_RULE = {1, 2, 8, 9}  # hip and femur: T1 = Max(D1), T0 = T1 - W
+
+
+# ------------------------------------------------------------------------------------------------
+# 1. static reflectors
+
+def static_candidates(cen: np.ndarray, ok: np.ndarray, max_frames: int, tol_px: float = 1.0) -> np.ndarray:
+    """True for candidates (T, B) whose pixel is occupied in more than ``max_frames`` frames (within tol)."""
+    if not ok.any():
+        return np.zeros_like(ok)
+    iu = np.rint(cen[..., 0][ok]).astype(np.int64)
+    iv = np.rint(cen[..., 1][ok]).astype(np.int64)
+    r = max(1, int(np.ceil(tol_px)))
+    u0, v0 = iu.min() - r, iv.min() - r
+    grid = np.zeros((iv.max() - v0 + r + 1, iu.max() - u0 + r + 1), np.int32)
+    # count each frame once per pixel
+    fr = np.nonzero(ok)[0]
+    keys = np.unique(np.stack([fr, iv - v0, iu - u0], axis=1), axis=0)
+    np.add.at(grid, (keys[:, 1], keys[:, 2]), 1)
+    # box sum over the tolerance neighbourhood
+    pad = np.pad(grid, r)
+    acc = np.zeros_like(grid)
+    for dv in range(-r, r + 1):
+        for du in range(-r, r + 1):
+            acc += pad[r + dv:r + dv + grid.shape[0], r + du:r + du + grid.shape[1]]
+    out = np.zeros_like(ok)
+    out[ok] = acc[iv - v0, iu - u0] > max_frames
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# 3. the subject model
+
+DEFAULT_HEIGHT_FRACTIONS = {0: 1.0, 1: 0.64, 2: 0.49, 3: 0.35, 4: 0.055, 5: 0.035, 6: 0.03}
+DEFAULT_FOOT_M = {"AH": 0.07, "AT": 0.15, "HT": 0.21}
+
+
+def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.ndarray,
+                   given: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Robust subject model from the trial: marker heights, foot triangle, D0-D2 (m).
+
+    ``fc`` (T, B, 3) floor coordinates (forward, w, h); ``right`` (T, B) side mask; ``pos``
+    (T, B, 3) camera points. Uses frames where the right side shows exactly 4 upper and 3 foot
+    candidates (ordering then unambiguous); falls back to anthropometric fractions of the
+    95th-percentile candidate height.
+    """
+    h = fc[..., 2]
+    hv = h[ok]
+    top = float(np.percentile(hv, 95)) if hv.size else 1.4
+    heights = {j: DEFAULT_HEIGHT_FRACTIONS[j] * top for j in range(7)}
+    foot_max = 0.5 * (heights[3] + heights[4])
+    samples_h: dict[int, list[float]] = {j: [] for j in range(7)}
+    samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT")}
+    for t in range(ok.shape[0]):
+        sel = np.flatnonzero(ok[t] & right[t])
+        if len(sel) != 7:
+            continue
+        up = sel[h[t, sel] >= foot_max]
+        ft = sel[h[t, sel] < foot_max]
+        if len(up) != 4 or len(ft) != 3:
+            continue
+        up = up[np.argsort(-h[t, up])]
+        ft = ft[np.argsort(fc[t, ft, 0])]  # heel (back), ankle, toe (front)
+        heel, ank, toe = ft
+        for j, b in zip(UPPER, up, strict=True):
+            samples_h[j].append(float(h[t, b]))
+        for j, b in zip((5, 4, 6), (heel, ank, toe), strict=True):
+            samples_h[j].append(float(h[t, b]))
+        p = pos[t]
+        samples_d["D0"].append(float(np.linalg.norm(p[up[0]] - p[up[1]])))
+        samples_d["D1"].append(float(np.linalg.norm(p[up[1]] - p[up[2]])))
+        samples_d["D2"].append(float(np.linalg.norm(p[up[2]] - p[up[3]])))
+        samples_d["AH"].append(float(np.linalg.norm(p[ank] - p[heel])))
+        samples_d["AT"].append(float(np.linalg.norm(p[ank] - p[toe])))
+        samples_d["HT"].append(float(np.linalg.norm(p[heel] - p[toe])))
+    n_good = len(samples_h[0])
+    if n_good >= 3:
+        heights = {j: float(np.median(v)) for j, v in samples_h.items()}
+    dims = {k: (float(np.median(v)) if len(v) >= 3 else None) for k, v in samples_d.items()}
+    scale = top / 1.44
+    for k, dflt in DEFAULT_FOOT_M.items():
+        if dims[k] is None:
+            dims[k] = dflt * scale
+    for k, frac in (("D0", 0.36), ("D1", 0.15), ("D2", 0.15)):
+        if dims[k] is None:
+            dims[k] = frac * top
+    for k in ("D0", "D1", "D2"):
+        if given and isinstance(given.get(k), int | float):
+            dims[k] = float(given[k])
+    foot_max = 0.5 * (heights[3] + max(heights[4], heights[5], heights[6]))
+    return {"heights_m": heights, "foot_max_m": foot_max, "frames_used": n_good, **dims}
+
+
+# ------------------------------------------------------------------------------------------------
+# 4. labelling
+
+def label_upper(h: np.ndarray, heights: dict[int, float], gate_m: float) -> list[int]:
+    """Assign candidates (heights h (k,)) of one side to SHO, HIP, FEM, KNE: label per candidate (-1 = none)."""
+    k = len(h)
+    if k == 0:
+        return []
+    exp = np.array([heights[j] for j in UPPER])
+    cost = np.abs(h[:, None] - exp[None, :])
+    big = np.concatenate([cost, np.full((k, k), gate_m)], axis=1)  # "none" columns
+    rows, cols = linear_sum_assignment(big)
+    out = [-1] * k
+    for r, c in zip(rows, cols, strict=True):
+        if c < len(UPPER):
+            out[r] = UPPER[c]
+    return out
+
+
+@lru_cache(maxsize=8)
+def _foot_maps(k: int) -> np.ndarray:
+    """All injective maps of k candidates into the 6 foot labels (0-2 right A/H/T, 3-5 left)."""
+    return np.array(list(itertools.permutations(range(6), k)), np.int64).reshape(-1, k)
+
+
+def label_feet(fc: np.ndarray, pos: np.ndarray, model: dict[str, Any], w_mid: float,
+               w_right_ref: float | None = None) -> tuple[np.ndarray, float]:
+    """Foot labels of up to 6 candidates (floor coords fc (k, 3), camera pos (k, 3)).
+
+    Tests every grouping and label order against the foot triangle model. Returns per candidate
+    an index into (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE) and the best cost.
+    """
+    k = len(fc)
+    if k == 0:
+        return np.zeros(0, np.int64), 0.0
+    maps = _foot_maps(k)  # (M, k)
+    hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
+    side_of = np.array([0, 0, 0, 1, 1, 1])
+    f, w, h = fc[:, 0], fc[:, 1], fc[:, 2]
+    # per-candidate terms: height prior (soft: the foot rotates) and lateral side
+    cost = (np.abs(h[None, :] - hexp[maps]) / 0.08).sum(axis=1)
+    side = side_of[maps]
+    lat = np.where(side == 0, np.maximum(w[None, :] - w_mid, 0), np.maximum(w_mid - w[None, :], 0))
+    cost += (lat / 0.03).sum(axis=1)
+    if w_right_ref is not None:  # the left foot lies beyond the right knee / foot
+        cost += (np.where(side == 1, np.maximum(w_right_ref + 0.04 - w[None, :], 0), 0) / 0.03).sum(axis=1)
+    # pairwise triangle terms
+    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
+    inv = np.full((len(maps), 6), -1)
+    np.put_along_axis(inv, maps, np.arange(k)[None, :].repeat(len(maps), 0), axis=1)
+    for s0 in (0, 3):
+        for (a, b), dm in pair_model.items():
+            ia, ib = inv[:, s0 + a], inv[:, s0 + b]
+            both = (ia >= 0) & (ib >= 0)
+            dd = d[np.maximum(ia, 0), np.maximum(ib, 0)]
+            cost += np.where(both, np.abs(dd - dm) / (0.25 * dm), 0.0)
+        ih, it = inv[:, s0 + 1], inv[:, s0 + 2]
+        both = (ih >= 0) & (it >= 0)
+        cost += np.where(both & (f[np.maximum(ih, 0)] > f[np.maximum(it, 0)]), 5.0, 0.0)  # heel behind toe
+        ia = inv[:, s0]
+        both = (ih >= 0) & (ia >= 0)
+        cost += np.where(both & (f[np.maximum(ih, 0)] > f[np.maximum(ia, 0)]), 3.0, 0.0)  # heel behind ankle
+    best = int(np.argmin(cost))
+    return maps[best], float(cost[best])
+
+
+def _two_means(x: np.ndarray, iters: int = 20) -> float:
+    """Threshold between the two modes of x (1-D 2-means)."""
+    if x.size < 2:
+        return float(x.mean()) if x.size else 0.0
+    lo, hi = np.percentile(x, [20, 80])
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        a, b = x[x < mid], x[x >= mid]
+        if a.size == 0 or b.size == 0:
+            break
+        lo, hi = a.mean(), b.mean()
+    return float(0.5 * (lo + hi))
+
+
+# ------------------------------------------------------------------------------------------------
+# 5. Bezier prediction
+
+@lru_cache(maxsize=32)
+def _bezier_weights(n: int) -> np.ndarray:
+    """Weights (n,) predicting sample n from n consecutive samples by a least-squares cubic Bezier."""
+    tau = np.arange(n) / (n - 1)
+    def basis(x: np.ndarray) -> np.ndarray:
+        return np.stack([(1 - x) ** 3, 3 * x * (1 - x) ** 2, 3 * x ** 2 * (1 - x), x ** 3], axis=-1)
+    b = basis(tau)
+    nxt = basis(np.array([n / (n - 1)]))
+    return (nxt @ np.linalg.pinv(b))[0]
+
+
+def bezier_predict(history: np.ndarray) -> np.ndarray:
+    """Next sample (..., 3) after ``history`` (n, ..., 3) of consecutive samples (n >= 4): cubic Bezier LS fit."""
+    n = history.shape[0]
+    if n < 4:
+        raise ValueError(f"Bezier prediction needs at least 4 samples, got {n}")
+    return np.tensordot(_bezier_weights(n), history, axes=(0, 0))
+
+
+# ------------------------------------------------------------------------------------------------
+
+def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg: SubjectModel.Config,
+                   unit_mm: float, block: int = 64) -> dict[str, np.ndarray]:
+    """Near-rule, far-window and ring-median depths (T, B) mm, reading the depth stack block by block."""
+    t_n, b_n = ok.shape
+    out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant")}
+    for a in range(0, t_n, block):
+        b = min(t_n, a + block)
+        sel = ok[a:b]
+        if not sel.any():
+            continue
+        fi, bi = np.nonzero(sel)
+        uv = cen[a:b][fi, bi].astype(np.float64)
+        r = np.nan_to_num(rad[a:b][fi, bi], nan=1.0)
+        half = np.minimum(np.ceil(r).astype(np.int64), cfg.max_window_half_px) + cfg.grow_delta_px
+        # read only the rows/columns spanned by the blobs of this block
+        hm = int(half.max())
+        u0 = max(int(np.floor(uv[:, 0].min())) - hm - 1, 0)
+        v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
+        u1 = int(np.ceil(uv[:, 0].max())) + hm + 2
+        v1 = int(np.ceil(uv[:, 1].max())) + hm + 2
+        d = np.asarray(depth[a:b, v0:v1, u0:u1])
+        if unit_mm != 1.0:
+            d = d.astype(np.float64) * unit_mm
+        vals, rel, _ = gather_windows(d, fi, uv - np.array([u0, v0]), half)
+        near, far, dom = histogram_depths(vals, rel, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
+                                     body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm)
+        out["near"][a + fi, bi] = near
+        out["far"][a + fi, bi] = far
+        out["dominant"][a + fi, bi] = dom
+        out["ring"][a + fi, bi] = ring_median_depth(vals)
+    return out
+
+
+class SubjectModel(IdentifyStage):
+    """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
+
+    name = "subject-model"
+    version = "1.0"
+
+    class Config(StageConfig):
+        depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
+            "sphere-centre", description="depth restoration: histogram clusters, ring median, or histogram "
+                                         "+ marker-radius push along the ray")
+        marker_diameter_m: float = Field(0.025, description="marker diameter (sphere-centre correction), m")
+        sphere_direction: float = Field(-1.0, description="sphere-centre push: -1 towards the camera, +1 away")
+        grow_delta_px: int = Field(3, description="delta: growth of the marker region for depth restoration, px")
+        max_window_half_px: int = Field(8, description="largest marker half size used for the window, px")
+        cluster_gap_mm: float = Field(30.0, description="histogram clustering: empty-bin width separating clusters, mm")
+        min_cluster_weight: float = Field(0.15, description="fraction of the window weight a cluster needs")
+        body_span_mm: float = Field(350.0, description="far-window rule: clusters within this span of the nearest, mm")
+        hip_window_mm: float = Field(80.0, description="W of the far-window rule T0 = T1 - W (hip, femur), mm")
+        labelling_depth: Literal["dominant", "ring-median", "near"] = Field(
+            "dominant", description="depth seen by the labelling: the dominant (closeness-weighted) cluster, "
+                                    "the ring median, or the near-cluster rule")
+        static_max_s: float = Field(1.2, description="candidates on one pixel longer than this are scene objects, s")
+        static_tol_px: float = Field(1.0, description="pixel tolerance of the static-reflector test, px")
+        upper_gate_m: float = Field(0.15, description="largest height error of an upper-body label, m")
+        distance_tol: float = Field(0.25, description="relative tolerance of the D0-D2 validation")
+        bezier_history: int = Field(6, description="samples of the cubic Bezier prediction (>= 4)")
+        jump_gate_m: float = Field(0.06, description="largest distance from the Bezier prediction, m")
+        jump_gate_rel: float = Field(0.5, description="gate growth per metre of predicted displacement")
+        relabel: bool = Field(True, description="gap detection and Bezier-guided relabelling")
+        min_valid_markers: int = Field(5, description="right-side markers needed for a valid frame")
+        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+
+    def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
+        frames: Frames = inputs["frames"]
+        blobs: Blobs = inputs["blobs"]
+        scene: Scene | None = inputs.get("scene")
+        return {"markers": identify(frames, blobs, scene, ctx, self.config, tracker=None)}
+
+
+def camera_points(cen: np.ndarray, z_mm: np.ndarray, ctx: StageContext, offset_px: float) -> np.ndarray:
+    """Camera points (T, B, 3) m of centroids at depth z (mm; NaN -> NaN)."""
+    xu, yu = pixel_rays(np.nan_to_num(cen[..., 0]), np.nan_to_num(cen[..., 1]), ctx.trial.intrinsics, offset_px)
+    z = z_mm / 1000.0
+    return np.stack([xu * z, yu * z, z], axis=-1)
+
+
+def floor_frame(pos: np.ndarray, roi: dict | None) -> np.ndarray:
+    """(s, w, h) floor coordinates; without a walkway model: s = X, w = Z, h = height above the lowest point."""
+    if roi is not None:
+        return to_floor_coords(roi, pos)
+    y = pos[..., 1]
+    low = np.nanpercentile(y, 99) if np.isfinite(y).any() else 0.0
+    return np.stack([pos[..., 0], pos[..., 2], low - y], axis=-1)
+
+
+def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContext, cfg, tracker=None) -> Markers:
+    """The whole identify pipeline (steps 1-5); ``tracker`` replaces steps 4-5 for frames after seeding."""
+    cen = np.asarray(blobs.centroid_px, np.float64)
+    t_n = cen.shape[0]
+    if frames.depth.shape[0] != t_n:
+        raise ValueError(f"trial {ctx.trial.trial_id}: blobs have {t_n} frames but the frames have "
+                         f"{frames.depth.shape[0]}")
+    rad = np.asarray(blobs.radius_px, np.float64)
+    score = np.asarray(blobs.score, np.float64)
+    if cen.shape[1] == 0:  # no blob slots at all: one empty slot keeps the indexing uniform
+        cen = np.full((t_n, 1, 2), np.nan)
+        rad = np.full((t_n, 1), np.nan)
+        score = np.zeros((t_n, 1))
+    ok = np.isfinite(cen[..., 0])
+    rate = ctx.trial.frame_rate_hz
+    ok &= ~static_candidates(cen, ok, int(cfg.static_max_s * rate), cfg.static_tol_px)
+    depths = restore_depths(frames.depth, cen, rad, ok, cfg, ctx.trial.depth_unit_mm)
+    near = depths["ring"] if cfg.depth_method == "ring-median" else depths["near"]
+    ok &= np.isfinite(near)
+    pos_near = camera_points(cen, near, ctx, cfg.pixel_offset_px)
+    # labelling sees the dominant cluster: the near cluster of a marker half hidden behind the other
+    # leg is the occluding limb, the ring median of a marker at the silhouette is the background
+    # (the marker-dependent rules apply to the final positions, once the label is known)
+    lab_key = {"near": "near", "ring-median": "ring", "dominant": "dominant"}[cfg.labelling_depth]
+    pos_lab = pos_near if lab_key == "near" else camera_points(cen, depths[lab_key], ctx, cfg.pixel_offset_px)
+    roi = scene_roi_params(scene)
+    if roi is not None:
+        ok &= roi_contains(roi, pos_near) | roi_contains(roi, pos_lab)
+    fc = floor_frame(pos_lab, roi)
+    # walking direction: drift of the candidates along s
+    tt = np.broadcast_to(np.arange(t_n)[:, None], ok.shape)
+    direction = 1.0
+    if ok.sum() > 10:
+        slope = np.polyfit(tt[ok], fc[..., 0][ok], 1)[0]
+        direction = 1.0 if slope >= 0 else -1.0
+    fwd = fc.copy()
+    fwd[..., 0] *= direction
+    w_mid = _two_means(fc[..., 1][ok & (fc[..., 2] > 0.25)]) if ok.any() else 0.0
+    right = fc[..., 1] < w_mid
+    model = estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model) if ok.any() else None
+    lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
+    conf = np.zeros((t_n, 14))
+    if model is not None:
+        for t in range(t_n):
+            label_frame(t, ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score)
+        if tracker is not None:
+            tracker(lab, conf, ok, pos_lab, score)
+        elif cfg.relabel:
+            relabel_with_bezier(lab, conf, ok, pos_lab, cfg)
+    # final positions with the marker-dependent depth rules
+    far = depths["ring"] if cfg.depth_method == "ring-median" else depths["far"]
+    pos_far = camera_points(cen, far, ctx, cfg.pixel_offset_px)
+    position = np.full((t_n, 14, 3), np.nan)
+    centroid = np.full((t_n, 14, 2), np.nan, np.float32)
+    for j in range(14):
+        has = lab[:, j] >= 0
+        idx = np.maximum(lab[:, j], 0)
+        src = pos_far if j in FAR_RULE else pos_near
+        p = src[np.arange(t_n), idx]
+        if j in FAR_RULE:  # fall back to the near rule where the far window found nothing
+            p = np.where(np.isfinite(p), p, pos_near[np.arange(t_n), idx])
+        position[has, j] = p[has]
+        centroid[has, j] = cen[np.arange(t_n), idx][has]
+    if cfg.depth_method == "sphere-centre":
+        position = along_ray(position, cfg.sphere_direction * cfg.marker_diameter_m / 2)
+    found = np.isfinite(position[..., 0])
+    conf = np.where(found, conf, 0.0)
+    valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers
+    ts = np.asarray(frames.timestamp_us, np.int64)
+    time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
+    gaps = find_gaps(found, time_s)
+    cam_dir = _camera_direction(roi, direction)
+    return Markers(labels=list(LABELS), time_s=time_s, position_m=position, centroid_px=centroid,
+                   confidence=conf.astype(np.float32), filled=np.zeros((t_n, 14), bool), valid=valid,
+                   frame="camera", vertical_axis="-Y", progression_axis=cam_dir, gaps=gaps)
+
+
+def _camera_direction(roi: dict | None, direction: float) -> str:
+    ax = np.asarray(roi["walk_axis"]) if roi is not None else np.array([1.0, 0.0, 0.0])
+    return "+X" if ax[0] * direction >= 0 else "-X"
+
+
+def label_frame(t: int, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> None:
+    """Subject-model labelling of frame t (writes ``lab`` / ``conf`` rows)."""
+    sel = np.flatnonzero(ok[t])
+    if len(sel) == 0:
+        return
+    h = fwd[t, sel, 2]
+    feet = sel[h < model["foot_max_m"]]
+    upper = sel[h >= model["foot_max_m"]]
+    # upper body per side
+    for side, base in ((True, 0), (False, 7)):
+        cand = upper[right[t, upper] == side]
+        for b, j in zip(cand, label_upper(fwd[t, cand, 2], model["heights_m"], cfg.upper_gate_m), strict=True):
+            if j >= 0 and lab[t, base + j] < 0:
+                lab[t, base + j] = b
+                conf[t, base + j] = score[t, b]
+        _validate_distances(t, base, lab, conf, pos, model, cfg.distance_tol)
+    # feet: the 6 lowest
+    if len(feet):
+        feet = feet[np.argsort(fwd[t, feet, 2])][:6]
+        ref = None
+        if lab[t, 3] >= 0:
+            ref = float(fwd[t, lab[t, 3], 1])
+        labels, _ = label_feet(fwd[t, feet], pos[t, feet], model, w_mid, ref)
+        for b, j in zip(feet, labels, strict=True):
+            k = 4 + j if j < 3 else 11 + (j - 3)
+            lab[t, k] = b
+            conf[t, k] = score[t, b]
+
+
+def _validate_distances(t: int, base: int, lab, conf, pos, model, tol: float) -> None:
+    for (a, b), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
+        ia, ib = lab[t, base + a], lab[t, base + b]
+        if ia >= 0 and ib >= 0:
+            d = float(np.linalg.norm(pos[t, ia] - pos[t, ib]))
+            if abs(d - model[key]) > tol * model[key]:
+                conf[t, base + a] *= 0.5
+                conf[t, base + b] *= 0.5
+
+
+def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndarray, cfg) -> None:
+    """Step 5: Bezier-predicted gap detection and Hungarian relabelling (in place).
+
+    A label "jumps" when its position is farther than ``jump_gate_m + jump_gate_rel * |step|``
+    from the Bezier prediction (|step| = predicted displacement since the last frame: fast swing
+    feet get a wider gate), or when it is missing while predicted. Jumped labels are assigned
+    among the candidates not held by steady labels (Hungarian, gated); a jumped label with no
+    candidate in its gate keeps its model label with halved confidence (a gap in the track, not
+    in the data).
+    """
+    t_n = lab.shape[0]
+    n_h = max(4, cfg.bezier_history)
+    track = np.full((t_n, 14, 3), np.nan)
+    for t in range(t_n):
+        cur = lab[t].copy()
+        p_cur = np.where((cur >= 0)[:, None], pos[t, np.maximum(cur, 0)], np.nan)
+        if t >= n_h:
+            hist = track[t - n_h:t]
+            full = np.isfinite(hist[..., 0]).all(axis=0)
+            if full.any():
+                pred = np.full((14, 3), np.nan)
+                pred[full] = bezier_predict(hist[:, full])
+                step = np.linalg.norm(pred - track[t - 1], axis=1)
+                gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.nan_to_num(step)
+                dev = np.linalg.norm(p_cur - pred, axis=1)
+                jumped = full & ((cur < 0) | ~(dev <= gate))
+                if jumped.any():
+                    keep = (~jumped) & (cur >= 0)
+                    taken = set(cur[keep].tolist())
+                    free = [b for b in np.flatnonzero(ok[t]) if b not in taken]
+                    js = np.flatnonzero(jumped)
+                    if free:
+                        cost = np.linalg.norm(pred[js][:, None, :] - pos[t, free][None, :, :], axis=-1)
+                        cost = np.where(cost <= gate[js][:, None], cost, 1e3)
+                        rows, cols = linear_sum_assignment(cost)
+                        got = {js[r]: free[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e3}
+                    else:
+                        got = {}
+                    used = set(got.values())
+                    for j in js:
+                        if j in got:
+                            if got[j] != cur[j]:
+                                conf[t, j] = 0.8 * conf[t, j] if cur[j] >= 0 else 0.5
+                            lab[t, j] = got[j]
+                        elif cur[j] >= 0 and cur[j] not in used:
+                            conf[t, j] *= 0.5
+                        else:
+                            lab[t, j] = -1
+                            conf[t, j] = 0.0
+                    cur = lab[t]
+                    p_cur = np.where((cur >= 0)[:, None], pos[t, np.maximum(cur, 0)], np.nan)
+        track[t] = p_cur
+
+
+def find_gaps(found: np.ndarray, time_s: np.ndarray) -> list[dict[str, Any]]:
+    """Unfilled gaps (runs of missing samples inside each marker's observed span): marker, start_s, end_s."""
+    gaps: list[dict[str, Any]] = []
+    for j, name in enumerate(LABELS):
+        f = found[:, j]
+        idx = np.flatnonzero(f)
+        if len(idx) < 2:
+            continue
+        inner = ~f[idx[0]:idx[-1] + 1]
+        if not inner.any():
+            continue
+        d = np.diff(np.concatenate([[0], inner.astype(np.int8), [0]]))
+        for s, e in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+            gaps.append({"marker": name, "start_s": float(time_s[idx[0] + s]), "end_s": float(time_s[idx[0] + e - 1])})
+    return gaps

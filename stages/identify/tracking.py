@@ -1,0 +1,114 @@
+"""Tracking labeller: constant-velocity prediction + Hungarian assignment, seeded by the subject model.
+
+An alternative to the subject model's per-frame labelling (shared reference gait_methods.md,
+section 4.2): the model-based labelling of the first good frames (``seed_frames`` consecutive
+frames with at least ``seed_min_labels`` labels) seeds 14 tracks; every later frame predicts
+each track by constant velocity from its last two positions, and assigns candidates to tracks
+with ``scipy.optimize.linear_sum_assignment`` on the 3-D distance, gated by ``gate_m``. A track
+lost for more than ``max_coast_frames`` is re-seeded from that frame's model label. Frames before
+the seed keep the model labels. Depth restoration and the final marker-dependent depth rules
+are the subject model's (:mod:`kinegait.stages.identify.subject_model`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from kinegait.stages.identify.subject_model import SubjectModel, identify
+from pydantic import Field
+from scipy.optimize import linear_sum_assignment
+
+from kinegait.artifacts import Blobs, Frames, Markers, Scene
+from kinegait.stage import IdentifyStage, StageContext
+
+__all__ = ["Tracking", "find_seed", "track_labels"]
+
+
+def find_seed(lab: np.ndarray, n_frames: int, min_labels: int) -> int | None:
+    """Last frame index of the first run of ``n_frames`` frames with >= ``min_labels`` labels (None if none)."""
+    good = (lab >= 0).sum(axis=1) >= min_labels
+    run = 0
+    for t, g in enumerate(good):
+        run = run + 1 if g else 0
+        if run >= n_frames:
+            return t
+    return None
+
+
+def track_labels(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndarray, score: np.ndarray, *,
+                 seed_frames: int, seed_min_labels: int, gate_m: float, max_coast_frames: int) -> dict:
+    """Overwrite ``lab`` / ``conf`` (T, 14) after the seed with tracked labels; returns diagnostics."""
+    t_n = lab.shape[0]
+    seed = find_seed(lab, seed_frames, seed_min_labels)
+    if seed is None:
+        return {"seed_frame": None}
+    last = np.full((14, 3), np.nan)
+    prev = np.full((14, 3), np.nan)
+    last_t = np.full(14, -10**9)
+    prev_t = np.full(14, -10**9)
+    for t in range(seed + 1):
+        for j in range(14):
+            b = lab[t, j]
+            if b >= 0:
+                prev[j], prev_t[j] = last[j], last_t[j]
+                last[j], last_t[j] = pos[t, b], t
+    reseeded = 0
+    for t in range(seed + 1, t_n):
+        model_lab = lab[t].copy()
+        cand = np.flatnonzero(ok[t])
+        alive = (t - last_t) <= max_coast_frames
+        dt_prev = np.maximum(last_t - prev_t, 1)
+        vel = np.where(((t - prev_t) <= 2 * max_coast_frames + 2)[:, None], (last - prev) / dt_prev[:, None], 0.0)
+        vel = np.nan_to_num(vel)
+        pred = last + vel * (t - last_t)[:, None]
+        lab[t] = -1
+        conf[t] = 0.0
+        js = np.flatnonzero(alive & np.isfinite(pred[:, 0]))
+        taken: set[int] = set()
+        if len(js) and len(cand):
+            cost = np.linalg.norm(pred[js][:, None, :] - pos[t, cand][None, :, :], axis=-1)
+            cost = np.where(cost <= gate_m, cost, 1e3)
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows, cols, strict=True):
+                if cost[r, c] < 1e3:
+                    lab[t, js[r]] = cand[c]
+                    conf[t, js[r]] = score[t, cand[c]] * float(np.exp(-cost[r, c] / gate_m))
+                    taken.add(int(cand[c]))
+        # lost tracks: re-seed from the model label of this frame
+        for j in np.flatnonzero(~alive):
+            b = model_lab[j]
+            if b >= 0 and b not in taken:
+                lab[t, j] = b
+                conf[t, j] = 0.5 * score[t, b]
+                taken.add(int(b))
+                reseeded += 1
+        for j in range(14):
+            b = lab[t, j]
+            if b >= 0:
+                prev[j], prev_t[j] = last[j], last_t[j]
+                last[j], last_t[j] = pos[t, b], t
+    return {"seed_frame": int(seed), "reseeded": reseeded}
+
+
+class Tracking(IdentifyStage):
+    """Constant-velocity + Hungarian tracking labeller seeded by the subject model's first good frames."""
+
+    name = "tracking"
+    version = "1.0"
+
+    class Config(SubjectModel.Config):
+        seed_frames: int = Field(3, description="consecutive well-labelled frames that seed the tracks")
+        seed_min_labels: int = Field(10, description="labels a seed frame needs")
+        gate_m: float = Field(0.15, description="largest distance between prediction and candidate, m")
+        max_coast_frames: int = Field(4, description="frames a track may coast without a candidate")
+
+    def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
+        frames: Frames = inputs["frames"]
+        blobs: Blobs = inputs["blobs"]
+        scene: Scene | None = inputs.get("scene")
+        cfg = self.config
+
+        def tracker(lab, conf, ok, pos, score) -> None:
+            track_labels(lab, conf, ok, pos, score, seed_frames=cfg.seed_frames, seed_min_labels=cfg.seed_min_labels,
+                         gate_m=cfg.gate_m, max_coast_frames=cfg.max_coast_frames)
+
+        return {"markers": identify(frames, blobs, scene, ctx, cfg, tracker=tracker)}
