@@ -565,6 +565,11 @@ def _build_variants(base: Pipeline, base_raw: dict[str, Any], factors: list[Fact
                 fkey = next((f.key for f in factors if len(parts) > 3 and f.node == parts[1] and f.param == parts[3]),
                             None) or next((f.key for f in factors if len(parts) > 1 and f.node == parts[1]), None)
                 floc = locs.get(("factors", fkey)) if fkey else locs.get(("factors",))
+                fac = next((f for f in factors if f.key == fkey), None)
+                if fac is not None:
+                    levels = [canonical_json(x) for x in fac.levels]
+                    if canonical_json(choice[fkey]) in levels:  # point at the offending level itself
+                        floc = locs.get(("factors", fkey, levels.index(canonical_json(choice[fkey])))) or floc
                 if i == 0 and fkey in overrides:
                     floc = locs.get(("base_variant", fkey)) or floc
                 errors.append(SpecError(floc, f"factors.{fkey}" if fkey else "factors",
@@ -754,7 +759,7 @@ def register(app: typer.Typer) -> None:
             abl = load_ablation(spec, trials or None)
         except SpecErrors as exc:
             for e in exc.errors:
-                err.print(str(e), markup=False, highlight=False)
+                err.print(str(e), markup=False, highlight=False, soft_wrap=True)
             n = len(exc.errors)
             err.print(f"{n} problem{'s' if n != 1 else ''} in {spec}", markup=False)
             raise typer.Exit(2) from None
@@ -812,9 +817,10 @@ def register(app: typer.Typer) -> None:
         n_failed = len(res.run.failures) + len(res.failures)
         if n_failed:
             for f in res.run.failures:
-                err.print(f"  {f['trial']} / {f['node']}: {f.get('error')}", markup=False, highlight=False)
+                err.print(f"  {f['trial']} / {f['node']}: {f.get('error')}", markup=False, highlight=False, soft_wrap=True)
             for f in res.failures:
-                err.print(f"  {f['trial']} / variant {f['variant']}: {f['reason']}", markup=False, highlight=False)
+                err.print(f"  {f['trial']} / variant {f['variant']}: {f['reason']}", markup=False, highlight=False,
+                          soft_wrap=True)
             err.print(f"{n_failed} failure(s); see {res.run.report_path}", markup=False)
             raise typer.Exit(1)
 
