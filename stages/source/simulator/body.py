@@ -116,8 +116,8 @@ def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: 
         if not np.isfinite(kne).all():
             kne = 0.5 * (hipm + ank) + fwd * 0.04 * sc
         j[f"{s}_hip"] = hipm - lat * (0.08 * sc + R)
-        j[f"{s}_knee"] = kne - lat * (0.045 * sc + R)
-        j[f"{s}_ankle"] = ank - lat * (0.035 * sc + R)
+        j[f"{s}_knee"] = kne - lat * (0.060 * sc + R)
+        j[f"{s}_ankle"] = ank - lat * (0.047 * sc + R)
         j[f"{s}_heel"] = hee + fwd * (R + 0.03 * sc)
         j[f"{s}_toe"] = toe - lat * (0.04 * sc + R) + upv * 0.01
     pelvis = 0.5 * (j["R_hip"] + j["L_hip"])
@@ -142,7 +142,7 @@ def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: 
         wr = el + np.stack([fa * np.sin(alpha + elbow), np.zeros(T), -fa * np.cos(alpha + elbow)], 1)
         j[f"{s}_elbow"], j[f"{s}_wrist"] = el, wr
         j[f"{s}_hand"] = wr + np.stack([hd * np.sin(alpha + elbow), np.zeros(T), -hd * np.cos(alpha + elbow)], 1)
-    radii = {"thigh": 0.07 * sc, "shank": 0.048 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
+    radii = {"thigh": 0.058 * sc, "shank": 0.045 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
              "forearm": 0.035 * sc, "hand": 0.028 * sc, "head": 0.10 * sc, "neck": 0.055 * sc,
              "pelvis_half_width": 0.5 * 0.191 * height - 0.005 * sc, "trunk_half_depth": 0.06 * height,
              "chest_half_width": 0.1 * height - 0.035 * sc}

@@ -474,7 +474,7 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
         hn = wr + np.stack([hd * np.sin(alpha + elbow), np.zeros(N), -hd * np.cos(alpha + elbow)], 1)
         joints[f"{s}_shoulder"], joints[f"{s}_elbow"], joints[f"{s}_wrist"], joints[f"{s}_hand"] = sho, el, wr, hn
 
-    radii = {"thigh": 0.07 * sc, "shank": 0.048 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
+    radii = {"thigh": 0.058 * sc, "shank": 0.045 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
              "forearm": 0.035 * sc, "hand": 0.028 * sc, "head": 0.10 * sc, "neck": 0.055 * sc,
              "pelvis_half_width": 0.5 * float(A.pelvis_width_m) - 0.005 * sc,  # type: ignore[arg-type]
              "trunk_half_depth": 0.5 * float(A.trunk_depth_m),  # type: ignore[arg-type]
@@ -574,7 +574,7 @@ def generate_static(anthro: Anthropometry | None = None, duration_s: float = 3.0
         wr = el + np.array([0.03 * sc, abd * 0.5, -float(A.forearm_m)])  # type: ignore[arg-type]
         joints[f"{s}_shoulder"], joints[f"{s}_elbow"], joints[f"{s}_wrist"] = sho, el, wr
         joints[f"{s}_hand"] = wr + np.array([0.01 * sc, 0.0, -float(A.hand_m)])  # type: ignore[arg-type]
-    radii = {"thigh": 0.07 * sc, "shank": 0.048 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
+    radii = {"thigh": 0.058 * sc, "shank": 0.045 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
              "forearm": 0.035 * sc, "hand": 0.028 * sc, "head": 0.10 * sc, "neck": 0.055 * sc,
              "pelvis_half_width": 0.5 * float(A.pelvis_width_m) - 0.005 * sc,  # type: ignore[arg-type]
              "trunk_half_depth": 0.5 * float(A.trunk_depth_m),  # type: ignore[arg-type]
@@ -592,8 +592,9 @@ def markers_from_joints(joints: dict[str, np.ndarray], radii: dict[str, float], 
     """The 14 model marker centres (T, 14, 3) on the body surface around the skeleton.
 
     Lateral offsets (marker radius + segment half-width): greater trochanter at the pelvis width,
-    mid-thigh on the thigh capsule, lateral epicondyle 4.5 cm and malleolus 3.5 cm lateral of the
-    joint centres (scaled with height), heel on the posterior heel, 5th metatarsal head 4 cm lateral.
+    mid-thigh on the thigh capsule, lateral epicondyle and malleolus just outside the thigh/shank
+    capsules (~6 and ~4.7 cm from the joint centres at 1.75 m), heel on the posterior heel, 5th
+    metatarsal head 4 cm lateral.
     """
     sc = A.scale
     R = marker_radius_m
@@ -607,8 +608,8 @@ def markers_from_joints(joints: dict[str, np.ndarray], radii: dict[str, float], 
             "HIP": hipj + lat * (radii["pelvis_half_width"] - 0.5 * float(A.hip_separation_m) + 0.005 * sc + R)  # type: ignore[arg-type]
             + np.array([0.0, 0.0, -0.01 * sc]),
             "FEM": 0.5 * (hipj + kn) + lat * (radii["thigh"] + R),
-            "KNE": kn + lat * (0.045 * sc + R),
-            "ANK": an + lat * (0.035 * sc + R),
+            "KNE": kn + lat * (max(radii["thigh"], radii["shank"]) + 0.002 * sc + R),
+            "ANK": an + lat * (radii["shank"] + 0.002 * sc + R),
             "HEE": joints[f"{s}_HEE"],
             "TOE": joints[f"{s}_TOE"] + lat * (0.04 * sc + R),
         }

@@ -1,0 +1,114 @@
+"""``kinegait simulate trial|cohort``: simulated Kinect v2 trial stores with exact ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+PATTERN_HELP = "healthy | hemiparetic | stiff-knee | slow"
+
+sim_app = typer.Typer(help="Simulate Kinect v2 recordings of walking (or standing) subjects with exact truth.",
+                      no_args_is_help=True)
+
+
+def _fail(msg: str, code: int) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _config(distance_m: float, height_m: float, marker_diameter_m: float, hollow: bool, no_noise: bool, drop_prob: float):
+    from kinegait.stages.source.simulated import SimulatedConfig
+
+    return SimulatedConfig(distance_m=distance_m, height_m=height_m, marker_diameter_m=marker_diameter_m,
+                           hollow_markers=hollow, drop_prob=drop_prob,
+                           **({"axial_noise": False, "lateral_noise": False, "flying_pixels": False, "ir_noise": False,
+                               "jitter_us": 0.0} if no_noise else {}))
+
+
+@sim_app.command("trial")
+def trial(
+    out: Annotated[Path, typer.Argument(help="trial store to write (OUT.zarr)")],
+    pattern: Annotated[str, typer.Option(help=PATTERN_HELP)] = "healthy",
+    seed: Annotated[int, typer.Option(help="random seed (gait variability, noise, dropped frames)")] = 0,
+    motion: Annotated[Path | None, typer.Option(help="render this motion file (.c3d/.trc/.npz) instead")] = None,
+    static: Annotated[bool, typer.Option("--static", help="a standing trial for subject modelling")] = False,
+    n_strides: Annotated[int, typer.Option(help="full strides of the generated walk")] = 4,
+    height: Annotated[float, typer.Option("--subject-height", help="subject height, m")] = 1.75,
+    subject: Annotated[str, typer.Option(help="subject id")] = "S01",
+    marker_map: Annotated[str | None, typer.Option(help="marker map for --motion (name or YAML); default auto")] = None,
+    distance_m: Annotated[float, typer.Option("--distance", help="camera distance from the walkway, m")] = 2.75,
+    height_m: Annotated[float, typer.Option("--camera-height", help="camera height, m")] = 0.9,
+    marker_diameter_m: Annotated[float, typer.Option("--marker-diameter", help="marker diameter, m")] = 0.025,
+    hollow: Annotated[bool, typer.Option("--hollow", help="dark-centre markers at close range")] = False,
+    no_noise: Annotated[bool, typer.Option("--no-noise", help="switch the sensor noise off")] = False,
+    drop_prob: Annotated[float, typer.Option(help="probability of a dropped frame")] = 0.01,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an existing store")] = False,
+) -> None:
+    """Simulate one trial into OUT.zarr."""
+    from kinegait.stages.common.mocap_io import MotionFileError
+    from kinegait.stages.source.simulated import SimSpecError, simulate_trial
+    from kinegait.stages.source.simulator.gaitgen import PATTERNS
+
+    if out.suffix != ".zarr":
+        _fail(f"{out}: a trial store path must end in .zarr", 2)
+    if out.exists() and not overwrite:
+        _fail(f"{out}: already exists (use --overwrite)", 2)
+    if pattern not in PATTERNS:
+        _fail(f"--pattern {pattern!r}: expected one of {', '.join(PATTERNS)}", 2)
+    if motion is not None and not motion.is_file():
+        _fail(f"--motion {motion}: no such file", 2)
+    spec: dict = {"pattern": "static" if static else pattern, "seed": seed, "subject": subject,
+                  "anthropometry": {"height_m": height}, "n_strides": n_strides}
+    if motion is not None:
+        spec = {"motion": str(motion), "seed": seed, "subject": subject}
+        if marker_map:
+            spec["marker_map"] = marker_map
+    try:
+        cfg = _config(distance_m, height_m, marker_diameter_m, hollow, no_noise, drop_prob)
+        path = simulate_trial(out, spec, config=cfg, subject_id=subject, overwrite=overwrite)
+    except (SimSpecError, MotionFileError, ValueError) as exc:
+        _fail(str(exc), 2)
+    except Exception as exc:
+        _fail(f"simulation failed: {type(exc).__name__}: {exc}", 1)
+    from kinegait.store import TrialStore
+
+    st = TrialStore.open(path)
+    g = st.root["truth"]
+    typer.echo(f"wrote {path}: {st.n_frames} frames, {len(g.attrs.get('events', []))} events, "
+               f"{len(g.attrs.get('strides', []))} strides, {g.attrs.get('n_dropped_frames', 0)} dropped frames")
+
+
+@sim_app.command("cohort")
+def cohort(
+    out_dir: Annotated[Path, typer.Argument(help="output folder (stores + manifest.csv)")],
+    subjects: Annotated[int, typer.Option(min=1, help="number of subjects")] = 5,
+    trials: Annotated[int, typer.Option(min=1, help="walking trials per subject")] = 8,
+    pattern: Annotated[str | None, typer.Option(help=f"{PATTERN_HELP}; default: subjects cycle through them")] = None,
+    seed: Annotated[int, typer.Option(help="cohort seed")] = 0,
+    n_strides: Annotated[int, typer.Option(help="full strides per trial")] = 3,
+    static: Annotated[bool, typer.Option("--static/--no-static", help="a static trial per subject (static/)")] = True,
+    distance_m: Annotated[float, typer.Option("--distance", help="camera distance from the walkway, m")] = 2.75,
+    marker_diameter_m: Annotated[float, typer.Option("--marker-diameter", help="marker diameter, m")] = 0.025,
+) -> None:
+    """Simulate a cohort (default 5 subjects x 8 trials, like the method's validation study)."""
+    from kinegait.stages.source.simulated import simulate_cohort
+    from kinegait.stages.source.simulator.gaitgen import PATTERNS
+
+    if pattern is not None and pattern not in PATTERNS:
+        _fail(f"--pattern {pattern!r}: expected one of {', '.join(PATTERNS)}", 2)
+    if out_dir.exists() and not out_dir.is_dir():
+        _fail(f"{out_dir}: exists and is not a folder", 2)
+    try:
+        cfg = _config(distance_m, 0.9, marker_diameter_m, False, False, 0.01)
+        made = simulate_cohort(out_dir, subjects, trials, pattern=pattern, seed=seed, n_strides=n_strides,
+                               static=static, config=cfg, echo=typer.echo)
+    except Exception as exc:
+        _fail(f"simulation failed: {type(exc).__name__}: {exc}", 1)
+    typer.echo(f"wrote {len(made)} trials and {out_dir / 'manifest.csv'}")
+
+
+def register(app: typer.Typer) -> None:
+    """Mount ``kinegait simulate``."""
+    app.add_typer(sim_app, name="simulate")

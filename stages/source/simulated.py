@@ -1,0 +1,297 @@
+"""Source: a simulated Kinect v2 recording (IR + depth + exact truth) of generated or real gait.
+
+Trial inputs:
+
+* a motion file (``.c3d``, ``.trc`` or the realgait ``.npz``): rendered with its own motion, marker
+  map chosen automatically (or ``marker_map`` in the Config);
+* a small YAML trial description ``*.sim.yaml``::
+
+      pattern: hemiparetic        # healthy | hemiparetic | stiff-knee | slow | static
+      seed: 3
+      subject: S01
+      anthropometry: {height_m: 1.68}
+      speed_m_s: 0.6              # optional; pattern default otherwise
+      cadence_steps_min: 84       # optional
+      n_strides: 4
+      affected_side: R
+      duration_s: 3.0             # static trials only
+      motion: ../walk.c3d         # optional: render this motion file instead (relative to the YAML)
+      camera: {distance_m: 2.6, height_m: 0.95}   # optional overrides of the Config
+
+Writes ``frames/`` (through ``store.frames_writer()``, in blocks), ``truth/`` (the agreed layout) and
+the store attributes intrinsics, frame rate, scene floor corners and subject model.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import yaml
+from kinegait.stages.common.mocap_io import load_motion, map_to_model
+from kinegait.stages.source.simulator.engine import PreparedTrial, SimParams, prepare, render_frames
+from kinegait.stages.source.simulator.gaitgen import (
+    PATTERNS,
+    Anthropometry,
+    GaitParams,
+    GeneratedGait,
+    generate_gait,
+    generate_static,
+)
+from kinegait.stages.source.simulator.sensor import SensorParams
+from pydantic import Field
+
+from kinegait.stage import SourceStage, StageConfig, StageContext
+from kinegait.store import TrialStore
+from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS, SceneCalibration
+
+MOTION_SUFFIXES = (".c3d", ".trc", ".npz")
+SIM_SUFFIX = ".sim.yaml"
+_SPEC_KEYS = {"pattern", "seed", "subject", "anthropometry", "speed_m_s", "cadence_steps_min", "n_strides",
+              "affected_side", "duration_s", "motion", "marker_map", "camera", "stride_time_cv", "knee_swing_deg",
+              "condition", "visit"}
+
+
+class SimSpecError(ValueError):
+    """A ``*.sim.yaml`` trial description is invalid (the message names the file and key)."""
+
+
+class SimulatedConfig(StageConfig):
+    distance_m: float = Field(2.75, description="camera distance from the line of progression, m (2.5-3 m)")
+    height_m: float = Field(0.90, description="camera height above the floor (about hip height), m")
+    marker_diameter_m: float = Field(0.025, description="retro-reflective marker diameter, m")
+    frame_rate_hz: float = Field(30.0, description="nominal frame rate, Hz")
+    jitter_us: float = Field(500.0, description="timestamp jitter (Gaussian SD), us")
+    drop_prob: float = Field(0.01, description="probability that a frame is dropped, 0..1")
+    axial_noise: bool = Field(True, description="Fankhauser 2015 axial depth noise on/off")
+    lateral_noise: bool = Field(True, description="lateral edge jitter on/off")
+    flying_pixels: bool = Field(True, description="mixed depth at depth edges on/off")
+    edge_filter: bool = Field(False, description="zero flying pixels like libfreenect2's edge-aware filter")
+    ir_noise: bool = Field(True, description="IR shot and read noise on/off")
+    hollow_markers: bool = Field(False, description="dark-centre markers when their radius >= 3 px")
+    seed_offset: int = Field(0, description="added to every trial's seed (independent replicates), count")
+    marker_map: str | None = Field(None, description="marker map for motion files (name or YAML path); None = auto")
+    block_frames: int = Field(32, description="frames rendered and written per block, frames")
+
+
+def sim_params(cfg: SimulatedConfig, camera: dict[str, Any] | None = None) -> SimParams:
+    cam = camera or {}
+    sensor = SensorParams(axial_noise=cfg.axial_noise, lateral_noise=cfg.lateral_noise,
+                          flying_pixels=cfg.flying_pixels, edge_filter=cfg.edge_filter, ir_noise=cfg.ir_noise,
+                          hollow_markers=cfg.hollow_markers)
+    return SimParams(distance_m=float(cam.get("distance_m", cfg.distance_m)), height_m=float(cam.get("height_m", cfg.height_m)),
+                     marker_diameter_m=cfg.marker_diameter_m, rate_hz=cfg.frame_rate_hz, jitter_us=cfg.jitter_us,
+                     drop_prob=cfg.drop_prob, intrinsics=KINECT_V2_DEFAULT_INTRINSICS, sensor=sensor,
+                     block_frames=cfg.block_frames)
+
+
+def read_sim_spec(path: str | Path) -> dict[str, Any]:
+    """Parse and check a ``*.sim.yaml`` trial description."""
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise SimSpecError(f"{p}: cannot read trial description: {exc}") from exc
+    if doc is None:
+        doc = {}
+    if not isinstance(doc, dict):
+        raise SimSpecError(f"{p}: expected a mapping (pattern, seed, ...), got {type(doc).__name__}")
+    unknown = sorted(set(doc) - _SPEC_KEYS)
+    if unknown:
+        raise SimSpecError(f"{p}: unknown key(s) {', '.join(unknown)}; expected some of {', '.join(sorted(_SPEC_KEYS))}")
+    pat = doc.get("pattern", "healthy")
+    if pat not in (*PATTERNS, "static"):
+        raise SimSpecError(f"{p}: pattern: {pat!r} is not one of {', '.join((*PATTERNS, 'static'))}")
+    if "motion" in doc:
+        m = Path(str(doc["motion"]))
+        doc["motion"] = str(m if m.is_absolute() else (p.parent / m))
+    return doc
+
+
+def build_motion(spec: dict[str, Any], seed: int, marker_radius_m: float, marker_map: str | None = None
+                 ) -> GeneratedGait | Any:
+    """The motion of a trial description: a generated gait, a static trial, or a mapped motion file."""
+    if spec.get("motion"):
+        return map_to_model(load_motion(spec["motion"]), spec.get("marker_map", marker_map))
+    anthro_d = dict(spec.get("anthropometry") or {})
+    try:
+        anthro = Anthropometry(**anthro_d)
+    except TypeError as exc:
+        raise SimSpecError(f"anthropometry: {exc}") from exc
+    if spec.get("pattern", "healthy") == "static":
+        return generate_static(anthro, float(spec.get("duration_s", 3.0)), seed, marker_radius_m)
+    gp = GaitParams(pattern=spec.get("pattern", "healthy"), speed_m_s=spec.get("speed_m_s"),
+                    cadence_steps_min=spec.get("cadence_steps_min"), stride_time_cv=spec.get("stride_time_cv"),
+                    affected_side=spec.get("affected_side", "R"), n_strides=int(spec.get("n_strides", 4)),
+                    knee_swing_deg=spec.get("knee_swing_deg"))
+    return generate_gait(gp, anthro, seed, marker_radius_m)
+
+
+def write_simulation(store: TrialStore, prep: PreparedTrial, params: SimParams, seed: int,
+                     subject_id: str | None = None, extra_attrs: dict[str, Any] | None = None) -> None:
+    """Render ``prep`` into ``store``: frames in blocks, then ``truth/`` and the trial attributes."""
+    w = store.frames_writer(params.height, params.width)
+    for ir, depth, ts in render_frames(prep, params, seed):
+        w.append(ir, depth, ts)
+    tr = prep.truth
+    g = store.group("truth")
+    arrays = {"marker_position_m": (tr.marker_position_m.astype(np.float64), ("frame", "marker", "xyz")),
+              "marker_px": (tr.marker_px.astype(np.float32), ("frame", "marker", "uv")),
+              "visibility": (tr.visibility.astype(np.int8), ("frame", "marker")),
+              "knee_angle_deg": (tr.knee_angle_deg.astype(np.float64), ("frame", "side")),
+              "distractor_px": (tr.distractor_px.astype(np.float32), ("distractor", "uv")),
+              "distractor_position_m": (tr.distractor_position_m.astype(np.float64), ("distractor", "xyz")),
+              "time_s": (prep.time_s.astype(np.float64), ("frame",))}
+    for name, (arr, dims) in arrays.items():
+        a = g.create_array(name, shape=arr.shape, dtype=arr.dtype, dimension_names=dims, overwrite=True,
+                           chunks=tuple(max(1, s) for s in arr.shape),
+                           fill_value=np.nan if arr.dtype.kind == "f" else 0)
+        if arr.size:
+            a[...] = arr
+    attrs = {**tr.attrs, "seed": seed, "knee_angle_columns": ["L", "R"], **(extra_attrs or {})}
+    g.attrs.update(_jsonable(attrs))
+    subject = {k: float(v) for k, v in tr.attrs["subject_model"].items() if isinstance(v, int | float)}
+    changes: dict[str, Any] = {"intrinsics": params.intrinsics, "frame_rate_hz": params.rate_hz,
+                               "width": params.width, "height": params.height, "mirrored": False,
+                               "scene": SceneCalibration(floor_corners_camera_m=prep.scene.floor_corners_camera_m()),
+                               "subject_model": subject}
+    if subject_id:
+        changes["subject_id"] = subject_id
+    store.update_info(**changes)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+class SimulatedSource(SourceStage):
+    """Simulated Kinect v2 IR + depth of generated or motion-captured gait, with exact truth."""
+
+    name = "simulated"
+    version = "1"
+    Config: ClassVar[type[StageConfig]] = SimulatedConfig
+
+    @classmethod
+    def accepts(cls, src: str) -> bool:
+        s = str(src).lower()
+        return s.endswith(SIM_SUFFIX) or s.endswith(MOTION_SUFFIXES)
+
+    def trial_id(self, src: str) -> str:
+        name = Path(src).name
+        return name[: -len(SIM_SUFFIX)] if name.lower().endswith(SIM_SUFFIX) else name.split(".")[0]
+
+    def materialize(self, ctx: StageContext, src: str, store: TrialStore) -> None:
+        cfg: SimulatedConfig = self.config  # type: ignore[assignment]
+        if str(src).lower().endswith(SIM_SUFFIX):
+            spec = read_sim_spec(src)
+        elif str(src).lower().endswith(MOTION_SUFFIXES):
+            spec = {"motion": str(src)}
+        else:
+            raise SimSpecError(f"{src}: expected a {SIM_SUFFIX} trial description or a motion file ({', '.join(MOTION_SUFFIXES)})")
+        seed = int(spec.get("seed", 0)) + cfg.seed_offset
+        params = sim_params(cfg, spec.get("camera"))
+        try:
+            motion = build_motion(spec, seed, cfg.marker_diameter_m / 2, cfg.marker_map)
+        except SimSpecError as exc:
+            raise SimSpecError(f"{src}: {exc}") from exc
+        prep = prepare(motion, params, seed)
+        write_simulation(store, prep, params, seed, subject_id=spec.get("subject"),
+                         extra_attrs={"trial_description": _jsonable(spec)})
+
+
+# ------------------------------------------------------------------------------------ trials and cohorts
+COHORT_PATTERNS: tuple[str, ...] = ("healthy", "hemiparetic", "stiff-knee", "slow", "healthy")
+
+
+def simulate_trial(out: str | Path, spec: dict[str, Any], *, config: SimulatedConfig | None = None,
+                   trial_id: str | None = None, subject_id: str | None = None, overwrite: bool = False,
+                   manifest: dict[str, str] | None = None) -> Path:
+    """Render one trial description (see the module docstring) into a new trial store ``out``.
+
+    Written under a temporary name and published when complete (``TrialStore.create``).
+    """
+    from kinegait.hashing import hash_json
+    from kinegait.trial import TrialInfo
+
+    cfg = config or SimulatedConfig()
+    outp = Path(out)
+    seed = int(spec.get("seed", 0)) + cfg.seed_offset
+    params = sim_params(cfg, spec.get("camera"))
+    motion = build_motion(spec, seed, cfg.marker_diameter_m / 2, cfg.marker_map)
+    prep = prepare(motion, params, seed)
+    source = {"plugin": SimulatedSource.name, "version": SimulatedSource.version, "config": cfg.model_dump(mode="json"),
+              "input": _jsonable(spec), "fingerprint": hash_json(_jsonable(spec))}
+    info = TrialInfo(trial_id=trial_id or outp.name.split(".")[0], subject_id=subject_id or spec.get("subject") or "unknown",
+                     manifest=dict(manifest or {}), source=source)
+    with TrialStore.create(outp, info, overwrite=overwrite) as store:
+        write_simulation(store, prep, params, seed, subject_id=subject_id or spec.get("subject"),
+                         extra_attrs={"trial_description": _jsonable(spec)})
+    return outp
+
+
+def simulate_cohort(out: str | Path, subjects: int = 5, trials: int = 8, *, pattern: str | None = None,
+                    seed: int = 0, n_strides: int | None = None, duration_s: float | None = None,
+                    static: bool = True, config: SimulatedConfig | None = None, overwrite: bool = True,
+                    echo: Any = None) -> list[Any]:
+    """A cohort like the method's validation study: ``subjects`` x ``trials`` walking trials
+    (visits 1 and 2 split the trials in halves), a static standing trial per subject under
+    ``static/``, and ``manifest.csv`` (columns trial, subject, condition, visit).
+
+    Without ``pattern`` the subjects cycle through :data:`COHORT_PATTERNS`. Subject heights are
+    drawn from N(1.72, 0.08) m (adult stature spread) deterministically from ``seed``.
+    Returns the walking trials as :class:`kinegait.cohort.TrialInput`.
+    """
+    import csv
+
+    from kinegait.cohort import TrialInput
+
+    outd = Path(out)
+    outd.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    rows: list[dict[str, str]] = []
+    made: list[Any] = []
+    for s in range(subjects):
+        sid = f"S{s + 1:02d}"
+        pat = pattern or COHORT_PATTERNS[s % len(COHORT_PATTERNS)]
+        height = float(np.clip(rng.normal(1.72, 0.08), 1.5, 1.95))
+        side = "R" if rng.random() < 0.5 else "L"
+        if static:
+            spec_s = {"pattern": "static", "seed": seed * 1000 + s * 100 + 99, "subject": sid,
+                      "anthropometry": {"height_m": height}, "duration_s": 2.0}
+            simulate_trial(outd / "static" / f"{sid}_static.zarr", spec_s, config=config, subject_id=sid,
+                           overwrite=overwrite, manifest={"condition": "static", "visit": "1"})
+        for k in range(trials):
+            visit = "1" if k < (trials + 1) // 2 else "2"
+            spec: dict[str, Any] = {"pattern": pat, "seed": seed * 1000 + s * 100 + k, "subject": sid,
+                                    "anthropometry": {"height_m": height}, "affected_side": side}
+            if n_strides is not None:
+                spec["n_strides"] = n_strides
+            elif duration_s is not None:
+                from kinegait.stages.source.simulator.gaitgen import PATTERN_DEFAULTS
+
+                stride_t = 120.0 / PATTERN_DEFAULTS[pat]["cadence"]
+                spec["n_strides"] = max(2, round(duration_s / stride_t))
+            tid = f"{sid}_T{k + 1:02d}"
+            path = outd / f"{tid}.zarr"
+            simulate_trial(path, spec, config=config, trial_id=tid, subject_id=sid, overwrite=overwrite,
+                           manifest={"condition": pat, "visit": visit})
+            rows.append({"trial": path.name, "subject": sid, "condition": pat, "visit": visit})
+            made.append(TrialInput(str(path), tid, sid, {"condition": pat, "visit": visit}))
+            if echo:
+                echo(f"wrote {path}")
+    tmp = outd / "manifest.csv.tmp"
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["trial", "subject", "condition", "visit"])
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(outd / "manifest.csv")
+    return made
