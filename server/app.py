@@ -218,7 +218,9 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         for e in exc.errors()[:5]:
             loc = ".".join(str(x) for x in e.get("loc", ()))
             parts.append(f"{loc}: {e.get('msg')}")
-        return JSONResponse({"detail": "invalid request: " + "; ".join(parts)}, status_code=422)
+        errors = [{"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg")), "type": str(e.get("type"))}
+                  for e in exc.errors()[:20]]
+        return JSONResponse({"detail": "invalid request: " + "; ".join(parts), "errors": errors}, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -454,6 +456,20 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
             return [{"at": a.at.isoformat(), "actor": a.actor, "role": a.role, "action": a.action,
                      "patient_id": a.patient_id, "visit_id": a.visit_id, "detail": a.detail}
                     for a in s.scalars(q)]
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            from fastapi.openapi.utils import get_openapi
+
+            spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+            # Our 422 answers carry a readable message plus the structured errors (see _validation).
+            spec.setdefault("components", {}).setdefault("schemas", {})["HTTPValidationError"] = {
+                "title": "HTTPValidationError", "type": "object", "required": ["detail"],
+                "properties": {"detail": {"type": "string"}, "errors": {"type": "array", "items": {"type": "object"}}}}
+            app.openapi_schema = spec
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
     from kinegait.server.viewer import add_viewer
 
