@@ -9,7 +9,7 @@ Reading of the method (the paper gives it in prose; these are the choices made h
    minimum and maximum over the trial (robust 2nd / 98th percentiles) and thresholded at a
    fraction of that range: above = moving (swing), below = stationary (stance). The fraction is
    ``hs_threshold_ratio`` for the heel (landing) and ``to_threshold_ratio`` for the toe (take-off);
-   the defaults (0.12, 0.3) were calibrated against force-plate events of the realgait trials
+   the defaults (0.11, 0.28) were calibrated against force-plate events of the realgait trials
    at 30 Hz (benchmarks/accuracy.py), where they remove the timing bias.
 3. *Regrouping iteratively*: stationary runs shorter than ``min_stance_s`` inside a swing and
    moving runs shorter than ``min_swing_s`` (or moving less than ``min_swing_m``) are merged
@@ -41,8 +41,8 @@ from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
 
 
 def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0.1, min_stance_s: float = 0.08,
-                   min_swing_s: float = 0.15, min_swing_m: float = 0.1,
-                   max_iter: int = 20) -> tuple[np.ndarray, float, list[tuple[int, int]]]:
+                   min_swing_s: float = 0.15, min_swing_m: float = 0.1, max_iter: int = 20, lo_pct: float = 25.0,
+                   hi_pct: float = 95.0) -> tuple[np.ndarray, float, list[tuple[int, int]]]:
     """Gradient, threshold (m/s) and swing runs [a, b) of a foot marker's forward position ``h``."""
     n = len(time_s)
     if n < 3 or np.isfinite(h).sum() < 3:
@@ -50,7 +50,7 @@ def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0
     rate = 1.0 / float(np.median(np.diff(time_s)))
     hh = fill_short_nans(h, max(1, int(0.05 * rate)))
     g = np.gradient(hh, time_s)
-    lo, hi = np.nanpercentile(g, 2), np.nanpercentile(g, 98)
+    lo, hi = np.nanpercentile(g, lo_pct), np.nanpercentile(g, hi_pct)
     thr = float(lo + threshold_ratio * (hi - lo))
     moving = np.where(np.isfinite(g), g > thr, False)
     finite = np.isfinite(g)
@@ -72,7 +72,7 @@ def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0
     return g, thr, runs(moving)
 
 
-def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.12, to_threshold_ratio: float = 0.3,
+def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_threshold_ratio: float = 0.28,
                     min_stance_s: float = 0.08, min_swing_s: float = 0.15, min_swing_m: float = 0.1,
                     hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True) -> list[dict]:
     """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc)."""
@@ -110,8 +110,8 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.12, to_t
 
 class GradientConfig(StageConfig):
     rate_hz: float = Field(100.0, description="resampling rate before detection (paper: 100 frames/s), Hz")
-    hs_threshold_ratio: float = Field(0.12, description="heel gradient threshold (landing), fraction of the global gradient range (ratio)")
-    to_threshold_ratio: float = Field(0.3, description="toe gradient threshold (take-off), fraction of the global gradient range (ratio)")
+    hs_threshold_ratio: float = Field(0.11, description="heel gradient threshold (landing), fraction of the global gradient range (ratio)")
+    to_threshold_ratio: float = Field(0.28, description="toe gradient threshold (take-off), fraction of the global gradient range (ratio)")
     min_stance_s: float = Field(0.08, description="shorter stationary runs inside a swing are regrouped into it, s")
     min_swing_s: float = Field(0.15, description="shorter moving runs are regrouped into the stance, s")
     min_swing_m: float = Field(0.1, description="moving runs that advance the foot less than this are not swings, m")

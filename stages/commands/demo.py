@@ -1,9 +1,12 @@
 """``kinegait demo``: simulate a small cohort, run the paper's pipeline on it, compare with truth.
 
-With the simulator source and the image stages installed, the cohort is rendered to Kinect
-frames and ``pipelines/paper.yaml`` runs end to end. Otherwise the demo says so and falls back
-to ``pipelines/mocap.yaml`` on generated marker trajectories (stages/common/walker.py) written
-in the shared realgait npz layout.
+With the image stages installed, the cohort is rendered to Kinect IR + depth frames (by the
+simulator source when it offers ``simulate_cohort``, else by the compact synthetic walker of
+stages/common/synthetic_markers.py) and ``pipelines/paper.yaml`` runs end to end; truth values
+come from the truth/ group (the truth marker trajectories analysed the same way, and the
+generator's stride length). Without the image stages the demo says so and falls back to
+``pipelines/mocap.yaml`` on generated marker trajectories (stages/common/walker.py) written in
+the shared realgait npz layout.
 """
 
 from __future__ import annotations
@@ -46,6 +49,64 @@ def simulate_image_cohort(out: Path, subjects: int, trials: int, duration_s: flo
     return make(out, subjects=subjects, trials=trials, duration_s=duration_s, seed=seed)
 
 
+def write_synthetic_image_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Path]:
+    """Trial stores of rendered IR + depth frames from the compact synthetic walker
+    (stages/common/synthetic_markers.py), with its truth/ group and the floor calibration."""
+    from kinegait.stages.common.synthetic_markers import WalkerSpec, synth_trial
+
+    from kinegait.store import TrialStore
+    from kinegait.trial import SceneCalibration, TrialInfo
+
+    rng = np.random.default_rng(seed)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for s in range(subjects):
+        speed, cadence = rng.uniform(0.95, 1.25), rng.uniform(0.85, 0.95)
+        knee = (rng.uniform(55, 65), rng.uniform(55, 65)) if s % 2 == 0 else (rng.uniform(55, 62), rng.uniform(35, 45))
+        for k in range(trials):
+            spec = WalkerSpec(n_frames=int(duration_s * 30), speed_m_s=speed, cadence_hz=cadence, knee_peak_deg=knee,
+                              direction=1 if k % 2 == 0 else -1, start_x_m=-1.2, seed=int(rng.integers(1 << 30)))
+            tr = synth_trial(spec)
+            tid = f"S{s + 1}_T{k + 1}"
+            info = TrialInfo(trial_id=tid, subject_id=f"S{s + 1}", subject_model=tr.attrs["subject_model"],
+                             scene=SceneCalibration(floor_corners_camera_m=tr.floor_corners_m.tolist()),
+                             source={"generator": "synthetic_markers", "seed": spec.seed})
+            path = out / f"{tid}.zarr"
+            with TrialStore.create(path, info, overwrite=True) as st:
+                st.frames_writer().append(tr.ir, tr.depth, tr.timestamp_us)
+                g = st.group("truth")
+                g.attrs.update({**tr.attrs, "stride_length_m": speed / cadence})
+                for name, arr in tr.truth.items():
+                    a = g.create_array(name, shape=arr.shape, dtype=arr.dtype, overwrite=True)
+                    if arr.size:
+                        a[...] = arr
+            paths.append(path)
+    return paths
+
+
+def truth_trajectory_summary(tg: Any) -> dict[str, Any]:
+    """Analyse the truth/ marker trajectories (camera frame) with the same analysis as the pipeline."""
+    from kinegait.stages.analyze.gait_analysis import GaitAnalysis
+
+    from kinegait.artifacts import Markers
+    from kinegait.stage import StageContext
+    from kinegait.trial import TrialInfo
+
+    pos = np.asarray(tg["marker_position_m"][...], dtype=np.float64)
+    n, m = pos.shape[:2]
+    rate = 30.0
+    markers = Markers(labels=list(tg.attrs["labels"]), time_s=np.arange(n) / rate, position_m=pos,
+                      centroid_px=np.full((n, m, 2), np.nan, np.float32), confidence=np.ones((n, m), np.float32),
+                      filled=np.zeros((n, m), bool), valid=np.ones(n, bool), frame="camera", vertical_axis="-Y",
+                      progression_axis=str(tg.attrs.get("walking_direction", "+X")))
+    rep = GaitAnalysis().run(StageContext(trial=TrialInfo(trial_id="truth")), markers=markers)["gait"].report
+    ps = rep["summary"]["per_side"]["knee_peak_flexion_deg"]
+    peaks = [ps[k]["mean"] for k in "LR" if ps[k]["mean"] is not None]
+    return {"steps": len(rep["steps"]), "stride_length_m": tg.attrs.get("stride_length_m") or
+            rep["summary"]["stride_length_m"]["mean"], "stance_pct": rep["summary"]["stance_pct"]["mean"],
+            "knee_peak_deg": max(peaks) if peaks else None}
+
+
 def write_walker_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Path]:
     """Generated trajectories (kinegait model names, lab frame Z up) as realgait-layout npz files."""
     from kinegait.stages.common.sagittal import MODEL_LABELS
@@ -83,6 +144,8 @@ def _truth_summary(store_path: Path) -> dict[str, Any]:
         return {}
     tg = st.root["truth"]
     attrs = dict(tg.attrs)
+    if "marker_position_m" in tg and not attrs.get("strides"):
+        return truth_trajectory_summary(tg)
     strides = attrs.get("strides") or attrs.get("meta", {}).get("strides") or []
     steps = attrs.get("steps") or attrs.get("meta", {}).get("steps") or []
     out: dict[str, Any] = {"steps": len(steps) if steps else None}
@@ -137,12 +200,15 @@ def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 
     if not force_mocap and not missing:
         made = simulate_image_cohort(out / "sim", subjects, trials, duration_s, seed)
         if made:
-            inputs = [TrialInput(str(p)) if not isinstance(p, TrialInput) else p for p in made]
-            used_images = True
+            echo("simulating the cohort with the simulator source (kinegait.stages.source.simulated)")
+        else:
+            echo("NOTE: the simulator source is not available; rendering the cohort with the compact synthetic "
+                 "walker (stages/common/synthetic_markers.py) instead")
+            made = write_synthetic_image_cohort(out / "stores", subjects, trials, duration_s, seed)
+        inputs = [TrialInput(str(p)) if not isinstance(p, TrialInput) else p for p in made]
+        used_images = True
     if not used_images:
-        why = ("--mocap given" if force_mocap else
-               f"image stages not installed: {', '.join(missing)}" if missing else
-               "the simulator source (kinegait.stages.source.simulated.simulate_cohort) is not available")
+        why = "--mocap given" if force_mocap else f"image stages not installed: {', '.join(missing)}"
         echo(f"NOTE: running pipelines/mocap.yaml on generated marker trajectories ({why}); "
              "no images are rendered, so detect/identify are not exercised.")
         pipeline_file = PIPELINES / "mocap.yaml"
