@@ -362,6 +362,63 @@ def run_walker(n_subjects: int, n_trials: int, hemiparetic: bool, methods: tuple
     return {m: {"aggregate": aggregate(r), "per_trial": r} for m, r in rows.items()}
 
 
+def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: float = 6.0) -> dict[str, Any] | None:
+    """End to end from rendered frames (simulator source + pipelines/paper.yaml), and the same
+    truth trajectories through analyze alone (error budget). None when the simulator is absent."""
+    try:
+        from kinegait.stages.source.simulated import simulate_cohort
+    except ImportError:
+        return None
+    from kinegait.runner import RunOptions, run_pipeline
+    from kinegait.spec import load_pipeline
+
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d)
+        t0 = time.perf_counter()
+        inputs = simulate_cohort(out / "sim", n_subjects, n_trials, pattern=pattern, seed=7, duration_s=duration_s,
+                                 static=False)
+        render_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = run_pipeline(load_pipeline(REPO / "pipelines" / "paper.yaml"), inputs, RunOptions(out_dir=out / "run"))
+        run_s = time.perf_counter() - t0
+        per_node: dict[str, float] = {}
+        for r in res.results:
+            per_node[r.get("node", "?")] = per_node.get(r.get("node", "?"), 0.0) + float(r.get("seconds") or 0.0)
+        e2e, budget = [], []
+        n_frames = 0
+        for inp in inputs:
+            st = TrialStore.open(inp.src)
+            n_frames += st.n_frames
+            tg = st.root["truth"]
+            ev = list(tg.attrs["events"])
+            pos = np.asarray(tg["marker_position_m"][...])
+            t = (np.asarray(st.root["frames"]["timestamp_us"][...]) - int(st.root["frames"]["timestamp_us"][0])) / 1e6
+            axis = str(tg.attrs.get("walking_direction", "+X"))
+            j = {s: list(tg.attrs["labels"]).index(f"{s}_HEE") for s in "LR"}
+            h = {s: (1 if axis.startswith("+") else -1) * pos[:, j[s], 0] for s in "LR"}
+            native = {"time_s": t, "heel_h": h, "t_first": 0.0, "t_last": float(t[-1])}
+            knee = (t, np.asarray(tg["knee_angle_deg"][...])) if "knee_angle_deg" in tg else None
+            tid = inp.trial_id or Path(inp.src).stem
+            try:
+                mk = st.read_product("fill", "markers", Markers)
+            except Exception as exc:  # a failed trial is counted, not hidden
+                print(f"  {tid}: no fill product ({exc})", file=sys.stderr)
+                continue
+            e2e.append(evaluate(mk, ev, native, knee, tid, "gradient", complete_truth=True))
+            n = pos.shape[0]
+            truth_m = Markers(labels=list(tg.attrs["labels"]), time_s=t, position_m=pos,
+                              centroid_px=np.full((n, 14, 2), np.nan, np.float32), confidence=np.ones((n, 14), np.float32),
+                              filled=np.zeros((n, 14), bool), valid=np.ones(n, bool), frame="camera",
+                              vertical_axis="-Y", progression_axis=axis)
+            budget.append(evaluate(truth_m, ev, native, knee, tid, "gradient", complete_truth=True))
+    return {"pattern": pattern, "trials": len(inputs), "frames": n_frames, "render_s": render_s, "run_s": run_s,
+            "pipeline_frames_per_s": n_frames / run_s if run_s else None,
+            "node_frames_per_s": {k: (n_frames / v if v else None) for k, v in per_node.items()},
+            "failures": [{k: f.get(k) for k in ("trial", "node", "error")} for f in res.failures],
+            "end_to_end": {"aggregate": aggregate(e2e), "per_trial": e2e},
+            "truth_trajectories": {"aggregate": aggregate(budget), "per_trial": budget}}
+
+
 def figures(results: dict[str, Any], out_dir: Path) -> list[str]:
     import matplotlib
 
@@ -419,15 +476,39 @@ def main(argv: list[str] | None = None) -> int:
     n_s, n_t = (2, 2) if args.quick else (5, 8)
     results["walker_healthy_30hz"] = run_walker(n_s, n_t, False, METHODS)
     results["walker_hemiparetic_30hz"] = run_walker(n_s, n_t, True, METHODS)
+    n_sim = (1, 2) if args.quick else (2, 3)
+    for pattern in ("healthy", "hemiparetic"):
+        sim = run_simulated(*n_sim, pattern)
+        if sim is None:
+            print("simulator source not installed: end-to-end part skipped", file=sys.stderr)
+            break
+        results[f"simulated_{pattern}"] = sim
     results["seconds"] = time.perf_counter() - t0
     for key, res in results.items():
-        if isinstance(res, dict):
+        if isinstance(res, dict) and key.startswith("simulated_"):
+            for part in ("truth_trajectories", "end_to_end"):
+                print(fmt_table(f"{key} / {part}", res[part]["aggregate"]))
+            print(f"  end to end: {res['frames']} frames in {res['run_s']:.1f} s = {res['pipeline_frames_per_s']:.0f} "
+                  f"frames/s (all nodes, 2 cores); per node frames/s: "
+                  + ", ".join(f"{k} {v:.0f}" for k, v in res["node_frames_per_s"].items() if v) +
+                  (f"; FAILURES {res['failures']}" if res["failures"] else ""))
+        elif isinstance(res, dict):
             for m, r in res.items():
                 print(fmt_table(f"{key} / {m}", r["aggregate"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    slim = {k: ({m: {"aggregate": r["aggregate"], "per_trial": [
-        {kk: vv for kk, vv in t.items() if kk not in ("strides", "steps")} for t in r["per_trial"]]}
-        for m, r in v.items()} if isinstance(v, dict) else v) for k, v in results.items()}
+    def slim_part(r: dict[str, Any]) -> dict[str, Any]:
+        return {"aggregate": r["aggregate"], "per_trial": [
+            {kk: vv for kk, vv in t.items() if kk not in ("strides", "steps")} for t in r["per_trial"]]}
+
+    slim: dict[str, Any] = {}
+    for k, v in results.items():
+        if isinstance(v, dict) and k.startswith("simulated_"):
+            slim[k] = {**{kk: vv for kk, vv in v.items() if kk not in ("end_to_end", "truth_trajectories")},
+                       "end_to_end": slim_part(v["end_to_end"]), "truth_trajectories": slim_part(v["truth_trajectories"])}
+        elif isinstance(v, dict):
+            slim[k] = {m: slim_part(r) for m, r in v.items()}
+        else:
+            slim[k] = v
     args.out.write_text(json.dumps(slim, indent=1, default=float))
     for p in figures(results, args.out.parent):
         print("figure:", p)

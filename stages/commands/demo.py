@@ -46,7 +46,12 @@ def simulate_image_cohort(out: Path, subjects: int, trials: int, duration_s: flo
     make = getattr(simulated, "simulate_cohort", None)
     if make is None:
         return None
-    return make(out, subjects=subjects, trials=trials, duration_s=duration_s, seed=seed)
+    import inspect
+
+    kw: dict[str, Any] = {"subjects": subjects, "trials": trials, "duration_s": duration_s, "seed": seed}
+    if "static" in inspect.signature(make).parameters:
+        kw["static"] = False  # standing calibration trials are not needed by the demo
+    return make(out, **kw)
 
 
 def write_synthetic_image_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Path]:
