@@ -30,6 +30,8 @@ def make_engine(url: str) -> Engine:
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA foreign_keys=ON")
             cur.execute("PRAGMA busy_timeout=30000")
+            # WAL + NORMAL: a crashed server process loses nothing (power loss may drop the last commits).
+            cur.execute("PRAGMA synchronous=NORMAL")
             cur.close()
 
         return engine
