@@ -143,6 +143,8 @@ def write_simulation(store: TrialStore, prep: PreparedTrial, params: SimParams, 
               "distractor_px": (tr.distractor_px.astype(np.float32), ("distractor", "uv")),
               "distractor_position_m": (tr.distractor_position_m.astype(np.float64), ("distractor", "xyz")),
               "time_s": (prep.time_s.astype(np.float64), ("frame",))}
+    if tr.visible_fraction is not None:
+        arrays["visible_fraction"] = (tr.visible_fraction.astype(np.float32), ("frame", "marker"))
     for name, (arr, dims) in arrays.items():
         a = g.create_array(name, shape=arr.shape, dtype=arr.dtype, dimension_names=dims, overwrite=True,
                            chunks=tuple(max(1, s) for s in arr.shape),

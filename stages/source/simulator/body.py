@@ -81,9 +81,23 @@ def _fill_gaps(x: np.ndarray) -> np.ndarray:
     return out
 
 
-def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: float) -> Body:
+def mirror_far_leg_markers(markers_lab: np.ndarray, marker_radius_m: float, height_m: float = 1.75) -> np.ndarray:
+    """Move the left leg's lateral markers (FEM, KNE, ANK, TOE) to the medial side (reflection through
+    the joint centre along the lab Y axis), so that they face a camera on the subject's right, as the
+    generated markers do. Gait-lab frame (X forward, Y left, Z up); returns a copy."""
+    out = markers_lab.copy()
+    sc = height_m / 1.75
+    off = {"L_FEM": 0.058, "L_KNE": 0.060, "L_ANK": 0.047, "L_TOE": 0.04}
+    for n, o in off.items():
+        out[:, MODEL_MARKERS.index(n), 1] -= 2.0 * (o * sc + marker_radius_m)
+    return out
+
+
+def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: float,
+                      mirrored_left_leg: bool = True) -> Body:
     """Approximate body of a real capture from the 14 model markers (gait-lab frame: X forward,
-    Y left, Z up). Missing markers are synthesised from the others with Winter (2009) proportions."""
+    Y left, Z up). Missing markers are synthesised from the others with Winter (2009) proportions.
+    ``mirrored_left_leg``: the left leg markers were moved medially (:func:`mirror_far_leg_markers`)."""
     M = {n: _fill_gaps(markers_lab[:, i]) for i, n in enumerate(MODEL_MARKERS)}
     T = markers_lab.shape[0]
     fwd = np.array([1.0, 0.0, 0.0])
@@ -100,6 +114,7 @@ def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: 
     j: dict[str, np.ndarray] = {}
     for s in "RL":
         lat = np.array([0.0, -1.0 if s == "R" else 1.0, 0.0])
+        leg = np.array([0.0, -1.0, 0.0]) if mirrored_left_leg else lat
         hipm = M[f"{s}_HIP"]
         ank = M[f"{s}_ANK"]
         kne = M[f"{s}_KNE"]
@@ -116,17 +131,17 @@ def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: 
         if not np.isfinite(kne).all():
             kne = 0.5 * (hipm + ank) + fwd * 0.04 * sc
         j[f"{s}_hip"] = hipm - lat * (0.08 * sc + R)
-        j[f"{s}_knee"] = kne - lat * (0.060 * sc + R)
-        j[f"{s}_ankle"] = ank - lat * (0.047 * sc + R)
-        j[f"{s}_heel"] = hee + fwd * (R + 0.03 * sc)
-        j[f"{s}_toe"] = toe - lat * (0.04 * sc + R) + upv * 0.01
+        j[f"{s}_knee"] = kne - leg * (0.060 * sc + R)
+        j[f"{s}_ankle"] = ank - leg * (0.047 * sc + R)
+        j[f"{s}_heel"] = hee + fwd * (R + 0.04 * sc)
+        j[f"{s}_toe"] = toe - leg * (0.04 * sc + R) + upv * 0.01
     pelvis = 0.5 * (j["R_hip"] + j["L_hip"])
     trunk = 0.29 * height
     sho = {s: M[f"{s}_SHO"] for s in "RL"}
     for s in "RL":
         lat = np.array([0.0, -1.0 if s == "R" else 1.0, 0.0])
         if np.isfinite(sho[s]).all():
-            j[f"{s}_shoulder"] = sho[s] - lat * (0.01 * sc + R) - upv * 0.03 * sc
+            j[f"{s}_shoulder"] = sho[s] - lat * (0.01 * sc + R) - upv * 0.055 * sc
         else:
             j[f"{s}_shoulder"] = pelvis + upv * (trunk - 0.035 * sc) + lat * 0.1 * height
     neck = 0.5 * (j["R_shoulder"] + j["L_shoulder"]) + upv * 0.035 * sc

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from kinegait.stages.common.camera import camera_to_pixel
 from kinegait.stages.common.mocap_io import MODEL_MARKERS, Motion
-from kinegait.stages.source.simulator.body import Primitives, body_from_markers, body_primitives
+from kinegait.stages.source.simulator.body import Primitives, body_from_markers, body_primitives, mirror_far_leg_markers
 from kinegait.stages.source.simulator.gaitgen import Body, GeneratedGait, knee_flexion_deg
 from kinegait.stages.source.simulator.render import (
     RayGrid,
@@ -68,6 +68,7 @@ class SimTruth:
     distractor_px: np.ndarray
     distractor_position_m: np.ndarray
     attrs: dict[str, Any]
+    visible_fraction: np.ndarray | None = None  # (frame, marker) visible share of the marker's disc, 0..1
 
 
 @dataclass
@@ -176,6 +177,8 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
         if list(motion.names) != list(MODEL_MARKERS):
             raise ValueError("motion must hold the 14 model markers (use mocap_io.map_to_model first)")
         pos_lab, _ = motion_to_gait_lab(motion)
+        # The model's far-leg markers face the camera (see gaitgen.markers_from_joints).
+        pos_lab = mirror_far_leg_markers(pos_lab, R)
         body = body_from_markers(pos_lab, motion.rate_hz, R)
         idx = {n: MODEL_MARKERS.index(n) for n in MODEL_MARKERS}
         knee_src = np.stack([knee_flexion_deg(pos_lab[:, idx[f"{s}_HIP"]], pos_lab[:, idx[f"{s}_KNE"]],
@@ -230,12 +233,13 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
     sd = [dict(s) for s in strides if s["start_s"] >= 0.0 and s["end_s"] <= t_end]
     attrs = {"labels": list(MODEL_MARKERS), "events": ev, "steps": st, "strides": sd,
              "marker_diameter_m": params.marker_diameter_m, "motion_source": motion_source,
-             "walking_direction": "+X", "subject_model": subject, "n_dropped_frames": n_dropped,
+             "walking_direction": "+X", "subject_model": subject, "far_leg_markers": "medial (facing the camera)", "far_leg_markers": "medial (facing the camera)", "n_dropped_frames": n_dropped,
              "camera_distance_m": params.distance_m, "camera_height_m": params.height_m,
              "camera_position_lab_m": cam.position_lab_m.tolist(), "lab_to_camera": cam.rotation.tolist(),
              "visibility_codes": {"0": "visible", "1": "occluded", "2": "outside view / out of range",
                                   "3": "missing in the motion capture"}}
-    truth = SimTruth(markers_cam, px, vis, knee, dist_px, dist_cam, attrs)
+    truth = SimTruth(markers_cam, px, vis, knee, dist_px, dist_cam, attrs,
+                     np.zeros(markers_cam.shape[:2], np.float32))
     return PreparedTrial(ts, t, markers_cam, complete, prims_cam, scene, truth, n_dropped)
 
 
@@ -271,6 +275,8 @@ def render_frames(prep: PreparedTrial, params: SimParams, seed: int) -> Iterator
             spheres = [fp for fp in fps if fp is not None]
             for m in range(M):
                 fp = fps[m]
+                if fp is not None and prep.truth.visible_fraction is not None:
+                    prep.truth.visible_fraction[i, m] = fp.visible_fraction
                 if vis[i, m] == VIS_VISIBLE and (fp is None or fp.visible_fraction < 0.5):
                     vis[i, m] = VIS_OCCLUDED
             d16, i16 = sensor.frame(Z, C, A, window, spheres)

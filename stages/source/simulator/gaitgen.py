@@ -248,7 +248,7 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
     ankle_fx = 0.20 * FL          # ankle joint ahead of the heel contact
     mt_fx = 0.72 * FL             # metatarsal heads (forefoot rocker pivot, MT5 marker)
     foot_pts = {  # x, z (foot frame); lateral offsets handled separately
-        "ankle": (ankle_fx, ha), "heel": (heel_back + 0.025 * sc, 0.03 * sc), "toe": (mt_fx, 0.03 * sc),
+        "ankle": (ankle_fx, ha), "heel": (heel_back + 0.035 * sc, 0.035 * sc), "toe": (mt_fx, 0.03 * sc),
         "heel_c": (0.0, 0.0), "mt_c": (mt_fx, 0.0),
         "HEE": (heel_back - 0.005 * sc - marker_radius_m, 0.035 * sc), "TOE": (mt_fx, 0.012 * sc + marker_radius_m),
     }
@@ -554,10 +554,10 @@ def generate_static(anthro: Anthropometry | None = None, duration_s: float = 3.0
     for s in "RL":
         y = (-1 if s == "R" else 1) * 0.5 * float(A.hip_separation_m)  # type: ignore[arg-type]
         ank = np.tile([x_m, y, ha], (N, 1))
-        hip = ank + np.array([0.0, 0.0, L1 + L2 - 0.002]) + sway
+        hip = ank + np.array([0.0, 0.0, L1 + L2 - 0.0004]) + sway
         kn, _ = two_link_knee(hip, ank, L1, L2)
         joints[f"{s}_hip"], joints[f"{s}_knee"], joints[f"{s}_ankle"] = hip, kn, ank
-        joints[f"{s}_heel"] = ank + np.array([-ankle_fx + 0.025 * sc, 0.0, 0.03 * sc - ha])
+        joints[f"{s}_heel"] = ank + np.array([-ankle_fx + 0.035 * sc, 0.0, 0.035 * sc - ha])
         joints[f"{s}_toe"] = ank + np.array([0.72 * FL - ankle_fx, 0.0, 0.03 * sc - ha])
         joints[f"{s}_HEE"] = ank + np.array([-ankle_fx - 0.005 * sc - marker_radius_m, 0.0, 0.035 * sc - ha])
         joints[f"{s}_TOE"] = ank + np.array([0.72 * FL - ankle_fx, 0.0, 0.012 * sc + marker_radius_m - ha])
@@ -591,7 +591,10 @@ def markers_from_joints(joints: dict[str, np.ndarray], radii: dict[str, float], 
                         up: np.ndarray, marker_radius_m: float) -> np.ndarray:
     """The 14 model marker centres (T, 14, 3) on the body surface around the skeleton.
 
-    Lateral offsets (marker radius + segment half-width): greater trochanter at the pelvis width,
+    The camera is on the subject's right, so the leg markers sit on the surface facing it: lateral on
+    the right leg, medial on the left leg (medial epicondyle, medial malleolus, 1st metatarsal head;
+    the names keep the model's). Shoulder and hip markers are lateral on both sides (the left ones
+    are hidden behind the trunk). Offsets (marker radius + segment half-width): greater trochanter at the pelvis width,
     mid-thigh on the thigh capsule, lateral epicondyle and malleolus just outside the thigh/shank
     capsules (~6 and ~4.7 cm from the joint centres at 1.75 m), heel on the posterior heel, 5th
     metatarsal head 4 cm lateral.
@@ -602,16 +605,19 @@ def markers_from_joints(joints: dict[str, np.ndarray], radii: dict[str, float], 
     mk = np.full((T, len(MODEL_MARKERS), 3), np.nan)
     for s in "RL":
         lat = np.array([0.0, -1.0 if s == "R" else 1.0, 0.0])
+        # Leg markers face the camera (on the subject's right): lateral on the right leg, medial on
+        # the left leg, so that the far leg's markers are hidden only when the near leg passes.
+        leg = np.array([0.0, -1.0, 0.0])
         hipj, kn, an = joints[f"{s}_hip"], joints[f"{s}_knee"], joints[f"{s}_ankle"]
         vals = {
-            "SHO": joints[f"{s}_shoulder"] + (0.03 * sc) * up + lat * (0.01 * sc + R),
+            "SHO": joints[f"{s}_shoulder"] + (0.055 * sc) * up + lat * (0.01 * sc + R),
             "HIP": hipj + lat * (radii["pelvis_half_width"] - 0.5 * float(A.hip_separation_m) + 0.005 * sc + R)  # type: ignore[arg-type]
             + np.array([0.0, 0.0, -0.01 * sc]),
-            "FEM": 0.5 * (hipj + kn) + lat * (radii["thigh"] + R),
-            "KNE": kn + lat * (max(radii["thigh"], radii["shank"]) + 0.002 * sc + R),
-            "ANK": an + lat * (radii["shank"] + 0.002 * sc + R),
+            "FEM": 0.5 * (hipj + kn) + leg * (radii["thigh"] + R),
+            "KNE": kn + leg * (max(radii["thigh"], radii["shank"]) + 0.002 * sc + R),
+            "ANK": an + leg * (radii["shank"] + 0.002 * sc + R),
             "HEE": joints[f"{s}_HEE"],
-            "TOE": joints[f"{s}_TOE"] + lat * (0.04 * sc + R),
+            "TOE": joints[f"{s}_TOE"] + leg * (0.04 * sc + R),
         }
         for key, v in vals.items():
             mk[:, MODEL_MARKERS.index(f"{s}_{key}")] = v

@@ -113,7 +113,8 @@ def frame_times(n_frames: int, rate_hz: float, rng: np.random.Generator, jitter_
     nominal = start_us + np.arange(n_frames) * 1e6 / rate_hz
     ts = nominal + (rng.normal(0.0, jitter_us, n_frames) if jitter_us > 0 else 0.0)
     ts = np.round(ts / TICK_US) * TICK_US
-    ts = np.maximum.accumulate(ts + np.arange(n_frames) * 1e-3).round(0)
+    for i in np.flatnonzero(np.diff(ts) <= 0):  # only with jitter comparable to the period
+        ts[i + 1] = max(ts[i + 1], ts[i] + TICK_US)
     keep = rng.random(n_frames) >= drop_prob if drop_prob > 0 else np.ones(n_frames, bool)
     keep[0] = True
     return ts.astype(np.int64), keep
