@@ -27,6 +27,7 @@ from kinegait.server.service import (
 )
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import func, select
+from sqlalchemy.orm import defer, selectinload
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from kinegait import __version__
@@ -309,10 +310,18 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         return UploadOut(**out)
 
     # -- patients & visits
-    def patient_out(s: Any, p: Patient, detail: bool = False) -> dict[str, Any]:
+    def visit_stats(s: Any, ids: list[int]) -> dict[int, tuple[int, str | None]]:
+        """(number of visits, last visit date) per patient id, in one query."""
+        if not ids:
+            return {}
+        rows = s.execute(select(Visit.patient_id, func.count(Visit.id), func.max(Visit.visit_date))
+                         .where(Visit.patient_id.in_(ids)).group_by(Visit.patient_id)).all()
+        return {r[0]: (r[1], r[2]) for r in rows}
+
+    def patient_out(s: Any, p: Patient, detail: bool = False,
+                    stats: dict[int, tuple[int, str | None]] | None = None) -> dict[str, Any]:
         personal = svc.personal(p)
-        n, last = s.execute(select(func.count(Visit.id), func.max(Visit.visit_date))
-                            .where(Visit.patient_id == p.id)).one()
+        n, last = (stats if stats is not None else visit_stats(s, [p.id])).get(p.id, (0, None))
         out = {"id": p.id, "code": p.code, "clinic_id": p.clinic_id, "name": personal.get("name"),
                "visits": n, "last_visit": last}
         if detail:
@@ -323,7 +332,8 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     def list_patients(request: Request, who: Principal = Depends(people)) -> list[dict[str, Any]]:
         with svc.sessions() as s:
             ps = list(s.scalars(svc.visible_patients_query(who).order_by(Patient.id)))
-            out = [patient_out(s, p) for p in ps]
+            stats = visit_stats(s, [p.id for p in ps])
+            out = [patient_out(s, p, stats=stats) for p in ps]
             svc.audit(s, who, "patient.list", detail=f"{len(ps)} patients", client=client_of(request))
             s.commit()
         return sorted(out, key=lambda r: ((r["name"] or "").lower(), r["id"]))
@@ -367,7 +377,10 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     def list_visits(request: Request, patient_id: int = id_path(), who: Principal = Depends(people)) -> list[dict]:
         with svc.sessions() as s:
             p = svc.get_patient(s, who, patient_id)
-            vs = list(s.scalars(select(Visit).where(Visit.patient_id == p.id).order_by(Visit.visit_date, Visit.id)))
+            # The list needs neither the reports nor the artifact bytes.
+            vs = list(s.scalars(select(Visit).where(Visit.patient_id == p.id).order_by(Visit.visit_date, Visit.id)
+                                .options(defer(Visit.report), defer(Visit.cycle_knee), defer(Visit.spec),
+                                         defer(Visit.provenance), selectinload(Visit.artifacts))))
             out = [visit_out(v) for v in vs]
             svc.audit(s, who, "visit.list", patient_id=p.id, client=client_of(request))
             s.commit()

@@ -107,15 +107,20 @@ def _mean_sd(curves: np.ndarray) -> dict[str, Any]:
     curves = curves[np.isfinite(curves).any(axis=1)] if curves.size else curves.reshape(0, CYCLE_SAMPLES)
     if curves.shape[0] == 0:
         return {"mean": [None] * CYCLE_SAMPLES, "sd": [None] * CYCLE_SAMPLES, "n": 0}
-    with np.errstate(all="ignore"):
-        import warnings
+    ok = np.isfinite(curves)
+    n = ok.sum(axis=0)
+    filled = np.where(ok, curves, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = filled.sum(axis=0) / n
+        sd = np.sqrt((np.where(ok, curves - mean, 0.0) ** 2).sum(axis=0) / n)
+    if curves.shape[0] == 1:
+        sd = np.where(n > 0, 0.0, np.nan)
+    return {"mean": _json_list(mean), "sd": _json_list(sd), "n": int(curves.shape[0])}
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            mean = np.nanmean(curves, axis=0)
-            sd = np.nanstd(curves, axis=0) if curves.shape[0] > 1 else np.zeros(CYCLE_SAMPLES)
-    return {"mean": [None if not np.isfinite(v) else round(float(v), 3) for v in mean],
-            "sd": [None if not np.isfinite(v) else round(float(v), 3) for v in sd], "n": int(curves.shape[0])}
+
+def _json_list(a: np.ndarray) -> list[float | None]:
+    """Rounded to 0.001 deg; NaN becomes None (JSON null)."""
+    return [x if x == x else None for x in np.round(a, 3).tolist()]
 
 
 def stance_pct(report: dict[str, Any], side: str) -> float:

@@ -137,7 +137,8 @@ class ArtifactFile(Base):
     media_type: Mapped[str] = mapped_column(String(100))
     size: Mapped[int] = mapped_column(Integer)
     sha256: Mapped[str] = mapped_column(String(64))
-    data: Mapped[bytes] = mapped_column(LargeBinary)
+    # Deferred: listing a visit's artifacts must not read their bytes.
+    data: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
     visit: Mapped[Visit] = relationship(back_populates="artifacts")
 
 

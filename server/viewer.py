@@ -21,6 +21,7 @@ from kinegait.server import metrics
 from kinegait.server.models import Visit
 from kinegait.server.service import Principal, Service, ServiceError
 from sqlalchemy import func, select
+from sqlalchemy.orm import defer
 
 STATIC = FsPath(__file__).resolve().parent / "static"
 COOKIE = "kg_session"
@@ -279,11 +280,10 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
             return forbidden(who)
         with svc.sessions() as s:
             ps = list(s.scalars(svc.visible_patients_query(who)))
-            rows = []
-            for p in ps:
-                n, last = s.execute(select(func.count(Visit.id), func.max(Visit.visit_date))
-                                    .where(Visit.patient_id == p.id)).one()
-                rows.append((svc.personal(p).get("name") or p.code, p, n, last))
+            stats = {r[0]: (r[1], r[2]) for r in s.execute(
+                select(Visit.patient_id, func.count(Visit.id), func.max(Visit.visit_date))
+                .where(Visit.patient_id.in_([p.id for p in ps])).group_by(Visit.patient_id))} if ps else {}
+            rows = [(svc.personal(p).get("name") or p.code, p, *stats.get(p.id, (0, None))) for p in ps]
             svc.audit(s, who, "patient.list", detail=f"viewer, {len(ps)} patients",
                       client=request.client.host if request.client else "")
             s.commit()
@@ -307,7 +307,9 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
             except ServiceError:
                 return not_found(who, f"Patient {patient_id}")
             info = svc.personal(p)
-            visits = list(s.scalars(select(Visit).where(Visit.patient_id == p.id).order_by(Visit.visit_date, Visit.id)))
+            visits = list(s.scalars(select(Visit).where(Visit.patient_id == p.id).order_by(Visit.visit_date, Visit.id)
+                                    .options(defer(Visit.report), defer(Visit.cycle_knee), defer(Visit.spec),
+                                             defer(Visit.provenance))))
             svc.audit(s, who, "patient.read", patient_id=p.id, detail="viewer",
                       client=request.client.host if request.client else "")
             s.commit()
