@@ -30,9 +30,9 @@ class WalkerParams:
     stride_length_m: float = 1.3
     stance_frac: tuple[float, float] = (0.6, 0.6)  # L, R
     step_ratio_l: float = 0.5  # fraction of the stride covered by the step onto the left foot
-    thigh_m: float = 0.46
-    shank_m: float = 0.45
-    hip_height_m: float = 0.86
+    thigh_m: float = 0.47
+    shank_m: float = 0.46
+    hip_height_m: float = 0.91
     foot_length_m: float = 0.20
     ankle_in_foot_m: tuple[float, float] = (0.05, 0.07)  # ankle from heel: forward, up
     hs_pitch_deg: float = 15.0  # toe-up angle at heel strike
@@ -86,8 +86,9 @@ def _foot(t: np.ndarray, p: WalkerParams, side: int, t_hs0: float, x0: float) ->
         heel[sel] = np.stack([hh, hv], -1)
         pitch[sel] = pc
         # swing to the next flat position
-        sel = (t >= tto) & (t < ths + T)
-        u = (t[sel] - tto) / (T - st)
+        t_next = t_hs0 + (k + 1) * T  # the next stance's start, computed the same way (no sample left out)
+        sel = (t >= tto) & (t < t_next)
+        u = (t[sel] - tto) / (t_next - tto)
         start = np.array([xk + (L + 0.06) * (1 - np.cos(to_pitch)), (L + 0.06) * np.sin(to_pitch)])
         end = np.array([xk + S, 0.0])
         c0, c1 = 0.08, 0.88  # neither take-off nor landing happens at rest

@@ -49,7 +49,8 @@ def _figure_html(fig: Any, fmt: str, dpi: int) -> str:
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
-    fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight")
+    fig.tight_layout()
+    fig.savefig(buf, format=fmt, dpi=dpi)
     plt.close(fig)
     if fmt == "svg":
         return buf.getvalue().decode("utf-8").split("?>", 1)[-1]
@@ -70,8 +71,8 @@ def knee_cycle_figure(report: dict[str, Any], cycles: np.ndarray) -> Any:
         ax.fill_between(pct, mean_n - sd_n, mean_n + sd_n, color="0.85", label="healthy (approx.) ±1 SD")
         c = cycles[k] if cycles.size else np.zeros((0, 101))
         c = c[np.isfinite(c).any(axis=1)] if c.size else c
-        for row in c:
-            ax.plot(pct, row, color=SIDE_COLOURS[side], alpha=0.25, lw=0.8)
+        if c.shape[0]:
+            ax.plot(pct, c.T, color=SIDE_COLOURS[side], alpha=0.25, lw=0.8)
         if c.shape[0]:
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
@@ -112,10 +113,12 @@ def heel_figure(report: dict[str, Any], markers: Markers | None) -> Any | None:
                         ax.plot(t[filled[:, j]], y[filled[:, j]], "o", ms=2.5, color="orange",
                                 label="filled" if side == "L" else None)
                 break
-    for e in report.get("events", []):
-        for ax in axes:
-            ax.axvline(e["time_s"], color=SIDE_COLOURS[e["side"]], lw=0.8,
-                       ls="-" if e["kind"] == "heel_strike" else ":")
+    for side in "LR":
+        for kind, ls in (("heel_strike", "-"), ("toe_off", ":")):
+            ts = [e["time_s"] for e in report.get("events", []) if e["side"] == side and e["kind"] == kind]
+            for ax in axes:  # one line collection per side and kind: fast to draw
+                ax.vlines(ts, 0, 1, transform=ax.get_xaxis_transform(), colors=SIDE_COLOURS[side], lw=0.8,
+                          linestyles=ls)
     axes[0].set_ylabel("forward (m)")
     axes[1].set_ylabel("up (m)")
     axes[1].set_xlabel("time (s) (heel strike: solid line, toe off: dotted)")

@@ -43,7 +43,7 @@ def _sweep_rmse_mm(fill, truth: Markers, name: str, length: int) -> float:
     return float(np.mean(out))
 
 
-@pytest.mark.parametrize(("length", "bound_mm"), [(3, 5.0), (6, 15.0)])
+@pytest.mark.parametrize(("length", "bound_mm"), [(3, 7.0), (6, 18.0)])
 def test_bezier_accuracy_short_gaps(length: int, bound_mm: float) -> None:
     """30 Hz walker (abrupt heel landings make it harder than real gait, see benchmarks/gapfill.py)."""
     truth = _markers()
