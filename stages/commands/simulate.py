@@ -35,6 +35,7 @@ def trial(
     motion: Annotated[Path | None, typer.Option(help="render this motion file (.c3d/.trc/.npz) instead")] = None,
     static: Annotated[bool, typer.Option("--static", help="a standing trial for subject modelling")] = False,
     n_strides: Annotated[int, typer.Option(help="full strides of the generated walk")] = 4,
+    duration: Annotated[float, typer.Option(help="length of a --static trial, s")] = 3.0,
     height: Annotated[float, typer.Option("--subject-height", help="subject height, m")] = 1.75,
     subject: Annotated[str, typer.Option(help="subject id")] = "S01",
     marker_map: Annotated[str | None, typer.Option(help="marker map for --motion (name or YAML); default auto")] = None,
@@ -61,6 +62,8 @@ def trial(
         _fail(f"--motion {motion}: no such file", 2)
     spec: dict = {"pattern": "static" if static else pattern, "seed": seed, "subject": subject,
                   "anthropometry": {"height_m": height}, "n_strides": n_strides}
+    if static:
+        spec["duration_s"] = duration
     if motion is not None:
         spec = {"motion": str(motion), "seed": seed, "subject": subject}
         if marker_map:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from kinegait.stages.common.mocap_io import MODEL_MARKERS
 from kinegait.stages.source.simulator.gaitgen import (
     PATTERNS,

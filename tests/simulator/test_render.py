@@ -6,8 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import ndimage
-
 from kinegait.stages.common.mocap_io import MODEL_MARKERS
 from kinegait.stages.source.simulator.engine import VIS_OCCLUDED, VIS_VISIBLE, SimParams, prepare, render_frames
 from kinegait.stages.source.simulator.gaitgen import GaitParams, generate_gait
@@ -19,6 +17,8 @@ from kinegait.stages.source.simulator.sensor import (
     fankhauser_sigma_mm,
     frame_times,
 )
+from scipy import ndimage
+
 from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS
 
 
@@ -107,7 +107,7 @@ def _flat_wall(z_m: float, n_frames: int, p: SensorParams) -> np.ndarray:
 
 @pytest.mark.parametrize("z_m", [2.0, 3.0])
 def test_axial_noise_matches_fankhauser(z_m: float) -> None:
-    depth, ir = _flat_wall(z_m, 120, SensorParams())
+    depth, _ir = _flat_wall(z_m, 120, SensorParams())
     centre = depth[:, 192:232, 236:276].astype(np.float64)  # near the optical axis, theta < 4 deg
     sd = centre.std(axis=0, ddof=1).mean()
     expected = float(fankhauser_sigma_mm(z_m, 0.0))  # 1.70 mm at 2 m, 2.70 mm at 3 m

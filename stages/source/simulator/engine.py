@@ -233,7 +233,7 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
     sd = [dict(s) for s in strides if s["start_s"] >= 0.0 and s["end_s"] <= t_end]
     attrs = {"labels": list(MODEL_MARKERS), "events": ev, "steps": st, "strides": sd,
              "marker_diameter_m": params.marker_diameter_m, "motion_source": motion_source,
-             "walking_direction": "+X", "subject_model": subject, "far_leg_markers": "medial (facing the camera)", "far_leg_markers": "medial (facing the camera)", "n_dropped_frames": n_dropped,
+             "walking_direction": "+X", "subject_model": subject, "far_leg_markers": "medial (facing the camera)", "n_dropped_frames": n_dropped,
              "camera_distance_m": params.distance_m, "camera_height_m": params.height_m,
              "camera_position_lab_m": cam.position_lab_m.tolist(), "lab_to_camera": cam.rotation.tolist(),
              "visibility_codes": {"0": "visible", "1": "occluded", "2": "outside view / out of range",
