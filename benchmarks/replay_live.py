@@ -5,7 +5,8 @@ stored as a trial store and replayed through the live capture interface
 (:class:`ReplayDevice` -> device thread -> bounded queue -> chunked store writes), exactly the
 path a Kinect v2 takes, in three runs:
 
-1. ``speed 0``: as fast as possible, storage only: the capture path's capacity (frames/s);
+1. ``speed 0``: as fast as possible, storage only (lossless: the replay waits for the writer):
+   the capture path's capacity (frames/s);
 2. ``speed 1`` (30 frames/s), storage only: frames lost in the queue (should be 0);
 3. ``speed 1`` with a detector called on every frame in the writer thread (the registered
    ``--detect`` plugin, default ``kernel-cluster``; falls back to a threshold +
@@ -116,13 +117,14 @@ def main() -> None:
         src = Path(tmp) / "rec.zarr"
         origin = make_recording(src, args.frames)
         store = TrialStore.open(src)
+        n_frames = store.n_frames
         det_name, det = detector(args.detect, store)
         runs = {
             "speed0_store_only": one_run(src, Path(tmp) / "a.zarr", 0.0, None),
             "speed1_store_only": one_run(src, Path(tmp) / "b.zarr", 1.0, None),
             "speed1_with_detector": one_run(src, Path(tmp) / "c.zarr", 1.0, det),
         }
-    print(f"{store.n_frames} frames from {origin}; detector: {det_name}")
+    print(f"{n_frames} frames from {origin}; detector: {det_name}")
     print(f"{'run':24s} {'frames/s':>9s} {'lost(queue)':>11s} {'queue max':>9s} {'proc p50 ms':>11s} "
           f"{'p95 ms':>7s}")
     for k, r in runs.items():

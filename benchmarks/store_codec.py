@@ -14,7 +14,8 @@ depth stacks are written to a zarr v3 array pair exactly like the store's Frames
 
 Choice rule: among candidates that read at >= 10x the live rate (300 frame pairs/s) and
 write at >= 2x the live rate (60 frame pairs/s), those within 2 % of the best compression
-ratio; of these the fastest reader (a store is written once and read by every run).
+ratio; of these the one whose slower direction (min of write and read speed) is fastest, so
+that neither live recording nor analysis runs is held up.
 
     python benchmarks/store_codec.py [--frames 96] [--repeat 2]
 
@@ -59,9 +60,13 @@ def realistic_frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, str
             got += ir.shape[0]
             if got >= n:
                 break
-        ir, depth = np.concatenate(irs)[:n], np.concatenate(depths)[:n]
-        if ir.shape[0] == n:
-            return ir, depth, "kinegait simulator (generated healthy walk, seed 0)"
+        ir, depth = np.concatenate(irs), np.concatenate(depths)
+        origin = f"kinegait simulator (generated healthy walk, seed {seed}, {ir.shape[0]} frames"
+        if ir.shape[0] < n:  # a walk is a few seconds: loop it for long benchmarks
+            reps = -(-n // ir.shape[0])
+            ir, depth = np.concatenate([ir] * reps), np.concatenate([depth] * reps)
+            origin += ", looped"
+        return ir[:n], depth[:n], origin + ")"
     except Exception as exc:  # the simulator is optional here; say why it was not used
         print(f"simulator not used ({type(exc).__name__}: {exc}); using kinect_like_frames")
     from kinegait.stages.common.recording import kinect_like_frames
@@ -154,6 +159,13 @@ def bench_png(ir: np.ndarray, depth: np.ndarray, root: Path, repeat: int, level:
     return {"bytes": size, "ratio": (ir.nbytes + depth.nbytes) / size, "write_fps": n / best_w, "read_fps": n / best_r}
 
 
+def ranked(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows within 2 % of the best ratio, fastest slower direction first (the choice rule)."""
+    top = max(r["ratio"] for r in rows)
+    near = [r for r in rows if r["ratio"] >= 0.98 * top]
+    return sorted(near, key=lambda r: -min(r["write_fps"], r["read_fps"]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=96)
@@ -175,7 +187,7 @@ def main() -> None:
                                                                                args.repeat)})
         zarr_rows = [r for r in rows if r["chunk"] == 32 and r["name"] != "none"]
         ok = [r for r in zarr_rows if r["read_fps"] >= MIN_READ and r["write_fps"] >= MIN_WRITE]
-        top = sorted(ok or zarr_rows, key=lambda r: -r["ratio"])[:3]
+        top = ranked(ok or zarr_rows)[:3]
         for r in top:
             for chunk in (8, 16, 64):
                 rows.append({"name": r["name"], "chunk": chunk, "codec": r["codec"],
@@ -190,9 +202,9 @@ def main() -> None:
     good = [r for r in zr if r["read_fps"] >= MIN_READ and r["write_fps"] >= MIN_WRITE]
     pool = good or zr
     top_ratio = max(r["ratio"] for r in pool)
-    best = max((r for r in pool if r["ratio"] >= 0.98 * top_ratio), key=lambda r: r["read_fps"])
+    best = ranked(pool)[0]
     print(f"\nbest (read >= {MIN_READ:.0f}/s, write >= {MIN_WRITE:.0f}/s, ratio within 2 % of {top_ratio:.2f}, "
-          f"fastest read): {best['name']} "
+          f"fastest slower direction): {best['name']} "
           f"chunk {best['chunk']}: ratio {best['ratio']:.2f}, write {best['write_fps']:.0f}, "
           f"read {best['read_fps']:.0f} frame pairs/s")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

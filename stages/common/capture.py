@@ -67,12 +67,17 @@ class CaptureDevice(Protocol):
 
 
 class FrameQueue:
-    """A bounded FIFO that drops its oldest item when full (thread-safe)."""
+    """A bounded FIFO that drops its oldest item when full, or blocks with ``block=True`` (thread-safe).
 
-    def __init__(self, maxsize: int) -> None:
+    Live devices cannot wait (the driver drops frames itself), so they use drop-oldest; a
+    lossless source (a replay as fast as possible) blocks instead, so nothing is lost.
+    """
+
+    def __init__(self, maxsize: int, block: bool = False) -> None:
         if maxsize < 1:
             raise ValueError("queue size must be >= 1")
         self.maxsize = maxsize
+        self.block = block
         self._items: collections.deque[Any] = collections.deque()
         self._cv = threading.Condition()
         self.dropped = 0
@@ -83,6 +88,10 @@ class FrameQueue:
         """Append ``item``; returns the dropped oldest item when the queue was full."""
         with self._cv:
             dropped = None
+            while self.block and len(self._items) >= self.maxsize and not self.closed:
+                self._cv.wait(0.1)
+            if self.closed:
+                return None  # capture is over: the frame is not wanted, and not a loss
             if len(self._items) >= self.maxsize:
                 dropped = self._items.popleft()
                 self.dropped += 1
@@ -96,7 +105,11 @@ class FrameQueue:
         with self._cv:
             if not self._items and not self.closed:
                 self._cv.wait(timeout_s)
-            return self._items.popleft() if self._items else None
+            if not self._items:
+                return None
+            item = self._items.popleft()
+            self._cv.notify_all()  # a blocked producer may go on
+            return item
 
     def close(self) -> None:
         with self._cv:
@@ -113,7 +126,8 @@ class CaptureSession:
 
     def __init__(self, device: CaptureDevice, *, queue_size: int = 64, read_timeout_s: float = 0.5) -> None:
         self.device = device
-        self.queue = FrameQueue(queue_size)
+        # Devices that can wait (replay as fast as possible) say so with ``lossless = True``.
+        self.queue = FrameQueue(queue_size, block=bool(getattr(device, "lossless", False)))
         self.read_timeout_s = read_timeout_s
         self.meta: RecordingMeta | None = None
         self.received = 0
@@ -124,8 +138,16 @@ class CaptureSession:
         self._thread: threading.Thread | None = None
         self._last_seq: int | None = None
 
-    def start(self) -> RecordingMeta:
+    def open(self) -> RecordingMeta:
+        """Start the device (not yet the thread); returns its recording facts."""
         self.meta = self.device.start()
+        return self.meta
+
+    def start(self) -> RecordingMeta:
+        """Start the device (unless :meth:`open` did) and the device thread."""
+        if self.meta is None:
+            self.open()
+        assert self.meta is not None
         self._thread = threading.Thread(target=self._run, name="kinegait-capture", daemon=True)
         self._thread.start()
         return self.meta
@@ -168,6 +190,7 @@ class CaptureSession:
 
     def stop(self) -> None:
         self._stop.set()
+        self.queue.close()  # releases a producer blocked on a full lossless queue
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         try:
@@ -186,8 +209,14 @@ def capture_to_store(device: CaptureDevice, store: TrialStore, *, max_frames: in
     ``n_dropped_queue``). Returns the ``recording/`` attributes, including throughput figures.
     """
     session = CaptureSession(device, queue_size=queue_size)
-    meta = session.start()
-    sink = RecordingSink(store, meta, block_frames=block_frames)
+    meta = session.open()
+    try:
+        # Arrays first, then frames: store set-up must not cost the first frames.
+        sink = RecordingSink(store, meta, block_frames=block_frames)
+    except BaseException:
+        device.stop()
+        raise
+    session.start()
     t0 = time.perf_counter()
     stopped_by = "end of stream"
     n = 0

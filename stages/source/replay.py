@@ -45,6 +45,11 @@ class ReplayDevice:
     def exhausted(self) -> bool:
         return self._done
 
+    @property
+    def lossless(self) -> bool:
+        """As fast as possible = wait for the writer (nothing lost); paced replay behaves like a live device."""
+        return self.speed == 0
+
     def read(self, timeout_s: float) -> DeviceFrame | None:
         if self._it is None:
             raise RuntimeError("ReplayDevice.read before start")

@@ -131,11 +131,38 @@ def test_slow_processing_overflows_queue_and_is_counted(tmp_path: Path) -> None:
         attrs = capture_to_store(dev, store, queue_size=4, on_frame=slow)
     assert attrs["n_dropped_queue"] > 0
     assert attrs["n_dropped_device"] == 0
-    assert attrs["n_dropped"] == attrs["n_dropped_queue"]
+    s = TrialStore.open(tmp_path / "c.zarr")
+    first = int(s.root["recording"]["frame_number"][0])
+    # every queue loss is a gap in the stored sequence, or lies before the first stored frame
+    assert attrs["n_dropped"] + first == attrs["n_dropped_queue"]
     assert attrs["queue_high_water"] == 4
     s = TrialStore.open(tmp_path / "c.zarr")
     assert s.n_frames == len(seen) == 40 - attrs["n_dropped_queue"]
     np.testing.assert_array_equal(s.root["recording"]["frame_number"][...], seen)
+
+
+def test_lossless_replay_blocks_instead_of_dropping(tmp_path: Path, frames6) -> None:
+    ir, depth, ts = frames6
+    src = write_frame_dir(tmp_path / "rec", ir, depth, ts)
+    from kinegait.stages.source.frame_dir import FrameDirReader
+
+    dev = ReplayDevice(FrameDirReader(src), speed=0)
+    assert dev.lossless and not ReplayDevice(FrameDirReader(src), speed=1).lossless
+    with new_store(tmp_path, "r.zarr") as store:
+        attrs = capture_to_store(dev, store, queue_size=1, on_frame=lambda f: time.sleep(0.02))
+    assert attrs["n_dropped_queue"] == 0 and attrs["n_frames"] == 6
+
+
+def test_blocking_queue_waits_for_consumer() -> None:
+    q = FrameQueue(1, block=True)
+    q.put(1)
+    done = threading.Event()
+    threading.Thread(target=lambda: (q.put(2), done.set()), daemon=True).start()
+    assert not done.wait(0.1)  # full: the producer waits
+    assert q.get(0.1) == 1
+    assert done.wait(1.0) and q.get(0.1) == 2 and q.dropped == 0
+    q.close()
+    assert q.put(3) is None and len(q) == 0  # closed: nothing more is taken
 
 
 def test_frame_limit_and_device_error(tmp_path: Path) -> None:
