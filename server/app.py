@@ -77,6 +77,8 @@ class UploadOut(_Out):
     patient_id: int
     created: bool
     artifacts_added: int
+    artifacts_kept: list[str] = Field(default_factory=list, description="names already stored with other content "
+                                                                         "(the first copy is kept)")
     content_hash: str
 
 

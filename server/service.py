@@ -408,22 +408,24 @@ class Service:
                 s.add(v)
                 s.flush()
             have = {a.name: a for a in s.scalars(select(ArtifactFile).where(ArtifactFile.visit_id == v.id))}
-            added = 0
+            added, kept = 0, []
             for name, media, data in arts:
                 digest = hashlib.sha256(data).hexdigest()
                 old = have.get(name)
                 if old is not None:
                     if old.sha256 != digest:
-                        raise ServiceError(409, f"artifact {name!r} of visit {v.id} already stored with other content")
+                        # The same report re-rendered (e.g. a new time stamp in report.html): the
+                        # visit's first copy stays; the answer names the files that were not replaced.
+                        kept.append(name)
                     continue
                 s.add(ArtifactFile(visit_id=v.id, name=name, media_type=media, size=len(data), sha256=digest,
                                    data=data))
                 added += 1
             self.audit(s, who, "visit.upload" if created else "visit.upload-duplicate", patient_id=p.id,
-                       visit_id=v.id, detail=f"artifacts added: {added}", client=client)
+                       visit_id=v.id, detail=f"artifacts added: {added}, kept: {len(kept)}", client=client)
             s.commit()
             return {"visit_id": v.id, "patient_id": p.id, "created": created, "artifacts_added": added,
-                    "content_hash": content_hash}, created
+                    "artifacts_kept": kept, "content_hash": content_hash}, created
 
     # -- research
     def cohort_aggregates(self, who: Principal) -> list[dict[str, Any]]:

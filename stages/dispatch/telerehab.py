@@ -63,6 +63,28 @@ def split_personal(manifest: dict[str, str], columns: dict[str, str]) -> tuple[d
     return personal, rest
 
 
+def store_provenance(store_path: Path | None) -> tuple[dict[str, Any], str]:
+    """The provenance of every complete product in the trial store, and the pipeline they imply
+    (as spec-like YAML: node -> use, version, with, inputs)."""
+    if store_path is None or not (Path(store_path) / "products").is_dir():
+        return {}, ""
+    import yaml
+
+    from kinegait.store import TrialStore
+
+    store = TrialStore.open(store_path)
+    prov: dict[str, Any] = {}
+    for d in sorted((Path(store_path) / "products").iterdir()):
+        p = store.provenance(d.name) if d.is_dir() else None
+        if p is not None:
+            prov[d.name] = {k: p.get(k) for k in ("plugin", "version", "dist", "config", "inputs",
+                                                  "kinegait_version", "run_id", "finished") if k in p}
+    spec = {"stages": {n: {"use": p.get("plugin"), "version": p.get("version"), "with": p.get("config") or {},
+                           "inputs": {k: f"{v.get('node')}.{v.get('port')}" for k, v in (p.get("inputs") or {}).items()
+                                      if isinstance(v, dict)}} for n, p in prov.items()}}
+    return prov, yaml.safe_dump(spec, sort_keys=False) if prov else ""
+
+
 def build_upload(report: dict[str, Any], trial: TrialInfo, cycle_knee: dict[str, Any] | None,
                  columns: dict[str, str], code_column: str) -> tuple[dict[str, Any], dict[str, str]]:
     """The upload document without personal data, and the personal fields to seal."""
@@ -195,6 +217,11 @@ class Telerehab(DispatchStage):
         cycle = cycle_knee_from_array(gait.cycle_knee_deg) if gait.cycle_knee_deg.size else None
         meta, personal = build_upload(dict(gait.report), ctx.trial, cycle, dict(cfg.personal_columns),
                                       cfg.code_column)
+        products, spec = store_provenance(ctx.store_path)
+        if products:
+            meta["provenance"] = {**meta["provenance"], "products": products}
+            meta["spec"] = spec
+        # The key covers the report and files only: re-running the same analysis is the same visit.
         key = idempotency_key(meta["report"], files)
         meta["idempotency_key"] = key
         url, api_key, ca, pub = settings_from_env(cfg.server_url)

@@ -36,9 +36,12 @@ def test_same_report_twice_is_stored_once(world) -> None:  # type: ignore[no-unt
     # The same report from another clinic is another patient's visit, not a duplicate.
     r4 = world.upload("dispB", "A001", rep)
     assert r4.status_code == 201 and r4.json()["patient_id"] != r1.json()["patient_id"]
-    # Different artifact content under an existing name is refused, not silently replaced.
-    r5 = world.upload("dispA", "A001", rep, files=[("report.html", b"<html>changed</html>")])
-    assert r5.status_code == 409 and "report.html" in r5.json()["detail"]
+    # A re-rendered artifact of the same report does not replace the stored one, and says so.
+    r5 = world.upload("dispA", "A001", rep, files=[("report.html", b"<html>re-rendered</html>")])
+    assert r5.status_code == 200 and r5.json()["artifacts_kept"] == ["report.html"]
+    vid = r1.json()["visit_id"]
+    assert world.client.get(f"/api/v1/visits/{vid}/artifacts/report.html", headers=world.h("docA")).content == \
+        b"<html>v2</html>"
 
 
 def test_upload_creates_patient_with_sealed_personal_fields(world) -> None:  # type: ignore[no-untyped-def]

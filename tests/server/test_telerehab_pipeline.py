@@ -82,6 +82,9 @@ def test_pipeline_queues_while_down_then_flush_delivers(tmp_path: Path, monkeypa
         visits = s.query(Visit).order_by(Visit.visit_date).all()
         assert [v.label for v in visits] == ["week0", "week1", "week2"]
         assert all("name" not in v.report["manifest"] and "mrn" not in v.report["manifest"] for v in visits)
+        # The pipeline that produced each visit travels with it (spec and per-product provenance).
+        assert "kg-summary" in visits[0].spec and "kg-bright" in visits[0].spec
+        assert visits[0].provenance["products"]["an"]["plugin"] == "kg-summary"
     assert people == {"S1": {"name": "Mary Seacole", "mrn": "MRN-S1"},
                       "S2": {"name": "Florence Nightingale", "mrn": "MRN-S2"}}
     svc.engine.dispose()
