@@ -658,6 +658,7 @@ class AblationResult:
     failures: list[dict[str, Any]]
     files: dict[str, Path]
     seconds: float
+    timings: dict[str, float] = field(default_factory=dict)  # run_s, metrics_s, report_s
 
 
 def _trial_meta(store: TrialStore, manifest: dict[str, str]) -> dict[str, str]:
@@ -720,22 +721,28 @@ def run_ablation(abl: Ablation, opts: RunOptions, progress: ProgressFn | None = 
 
     t0 = time.perf_counter()
     run = run_pipeline(abl.union, abl.trials, opts, progress)
+    t1 = time.perf_counter()
     rows, failures = ([], []) if run.interrupted else collect_metrics(abl, run, opts)
     summary = summarize_rows(rows)
     comparisons = compare_to_base(rows, BASE_ID)
-    seconds = time.perf_counter() - t0
-    result = AblationResult(abl.name, opts.out_dir, run, rows, summary, comparisons, failures, {}, seconds)
+    t2 = time.perf_counter()
+    result = AblationResult(abl.name, opts.out_dir, run, rows, summary, comparisons, failures, {}, t2 - t0,
+                            {"run_s": t1 - t0, "metrics_s": t2 - t1})
     if not run.interrupted:
         result.files = write_outputs(abl, result)
+        result.timings["report_s"] = time.perf_counter() - t2
+        result.seconds = time.perf_counter() - t0
     return result
 
 
 # ------------------------------------------------------------------------------ CLI
 def _local_cluster(workers: int | None) -> Any:
+    import logging
+
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=workers or max(1, (os.cpu_count() or 2)), threads_per_worker=1, processes=True,
-                        dashboard_address=None)
+                        dashboard_address=None, silence_logs=logging.WARNING)
 
 
 def register(app: typer.Typer) -> None:

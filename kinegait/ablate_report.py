@@ -93,7 +93,7 @@ def write_outputs(abl: Ablation, res: AblationResult) -> dict[str, Path]:
         "variants": [{"id": v.id, "label": v.label, "choices": v.choices, "nodes": v.nodes, "roles": abl.roles(v)}
                      for v in abl.variants],
         "left_out": abl.dropped, "union": abl.union.resolved, "trials": len(abl.trials),
-        "seconds": res.seconds, "run_id": res.run.run_id, "run_report": str(res.run.report_path),
+        "seconds": res.seconds, "timings": res.timings, "run_id": res.run.run_id, "run_report": str(res.run.report_path),
         "task_failures": [{k: f.get(k) for k in ("trial", "node", "error", "traceback")} for f in res.run.failures],
         "unmeasured": res.failures,
     }
