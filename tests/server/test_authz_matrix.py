@@ -158,3 +158,34 @@ def test_audit_log_records_personal_data_access(mworld) -> None:  # type: ignore
     assert ("user:docA", "patient.read") in actions
     assert any(a == "patient.create" for _, a in actions)
     assert any(a == "visit.upload" for _, a in actions)
+
+
+# ------------------------------------------------------------------------------ viewer pages (cookie)
+def _page_rule(actor: str, target: str | None) -> int:
+    if actor in ("anon", "dispA", "dispB"):
+        return 303  # to the log-in form (API keys are not viewer sessions)
+    if actor == "research":
+        return 403
+    if target is None:
+        return 200
+    return 200 if target in VISIBLE[actor] else 404
+
+
+PAGE_CASES = [(path, actor, target) for path in ("/app/patients/{pid}", "/app/visits/{vid}") for actor in ACTORS
+              for target in TARGETS] + [("/app/patients", actor, None) for actor in ACTORS]
+
+
+@pytest.mark.parametrize(("path", "actor", "target"), PAGE_CASES,
+                         ids=[f"{p} {a}{'/' + t if t else ''}" for p, a, t in PAGE_CASES])
+def test_viewer_matrix(mworld, path, actor, target) -> None:  # type: ignore[no-untyped-def]
+    if target is not None:
+        path = path.format(pid=mworld.patients[target], vid=mworld.visits[target])
+    headers = {"Cookie": f"kg_session={mworld.tokens[actor]}"} if actor != "anon" else {}
+    r = mworld.client.get(path, headers=headers, follow_redirects=False)
+    expected = _page_rule(actor, target)
+    assert r.status_code == expected, f"{path} as {actor}: {r.status_code}"
+    if expected == 303:
+        assert r.headers["location"].startswith("/app/login")
+    if expected == 404:
+        # Nothing of the other clinic's patient leaks into the page.
+        assert "Bertha" not in r.text and "Alice" not in r.text and "Arthur" not in r.text
