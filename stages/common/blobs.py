@@ -20,6 +20,7 @@ __all__ = [
     "grow",
     "pack_blobs",
     "roi_image_box",
+    "on_static_reflector",
     "scene_roi_params",
     "surface_depth_many",
 ]
@@ -100,6 +101,15 @@ def blob_points_fast(uv: np.ndarray, z_m: np.ndarray, k: Intrinsics, pixel_offse
     r = table[iv, iu]
     z = np.asarray(z_m, np.float64)
     return np.stack([r[:, 0] * z, r[:, 1] * z, z], axis=1)
+
+
+def on_static_reflector(params: dict[str, Any] | None, uv: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
+    """True for blobs (N, 2) px lying on a static reflector listed by the clean stage (u, v, radius_px)."""
+    refl = np.asarray((params or {}).get("static_reflectors_px", []), np.float64).reshape(-1, 3)
+    if len(refl) == 0 or len(uv) == 0:
+        return np.zeros(len(uv), bool)
+    d = np.linalg.norm(np.asarray(uv, np.float64)[:, None, :] - refl[None, :, :2], axis=-1)
+    return (d <= refl[None, :, 2] + margin_px).any(axis=1)
 
 
 def scene_roi_params(scene: Scene | None) -> dict[str, Any] | None:

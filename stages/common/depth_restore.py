@@ -70,11 +70,13 @@ def ring_median_depth(vals: np.ndarray) -> np.ndarray:
 
 
 def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0, min_weight_frac: float = 0.15,
-                     body_span_mm: float = 350.0, window_mm: float = 80.0
+                     body_span_mm: float = 150.0, window_mm: float = 80.0, near_quantile: float | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Histogram-clustering depths per blob, mm (NaN without valid depth).
 
-    Returns (near rule, far-window rule, dominant cluster): the dominant cluster is the one of
+    The near rule gives the cluster's closeness-weighted mean, or with ``near_quantile`` that
+    quantile of its depths (the near edge). Returns (near rule, far-window rule, dominant
+    cluster): the dominant cluster is the one of
     largest closeness weight, i.e. the surface the marker most likely sits on, used when the
     marker's label is not known yet.
     """
@@ -111,7 +113,15 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     rows = np.arange(n)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = dsum / wsum
-    near = np.where(has, mean[rows, first], np.nan)
+    if near_quantile is None:
+        near = np.where(has, mean[rows, first], np.nan)
+    else:
+        # the near edge of the cluster: on a convex limb the marker's base is the surface point
+        # nearest the camera, the surrounding pixels curve away from it
+        cnt = np.bincount(key, minlength=nk).reshape(n, s)
+        start = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(cnt, axis=1)[:, :-1]], axis=1)
+        pos_q = start[rows, first] + np.floor(near_quantile * np.maximum(cnt[rows, first] - 1, 0)).astype(np.int64)
+        near = np.where(has, sv[rows, np.clip(pos_q, 0, s - 1)], np.nan)
     dom = np.where(has, mean[rows, np.argmax(wsum, axis=1)], np.nan)
     # far window: the farthest significant cluster within body_span of the nearest one
     within = sig & (mean <= near[:, None] + body_span_mm)

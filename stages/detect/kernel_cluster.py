@@ -43,6 +43,7 @@ from kinegait.stages.common.blobs import (
     blob_points_fast,
     fit_depth,
     grow,
+    on_static_reflector,
     pack_blobs,
     roi_image_box,
     scene_roi_params,
@@ -195,13 +196,13 @@ def intensity_centroid(ir: np.ndarray, box: tuple[int, int, int, int], floor_cou
 def roi_filter(dc: np.ndarray, uv_crop: np.ndarray, half_px: np.ndarray, roi: dict | None, k: Intrinsics,
                offset_uv: tuple[int, int], pixel_offset_px: float, full_shape: tuple[int, int],
                frame_idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Surface depth (mm) of candidates and whether they lie in the walkway ROI (vectorised)."""
+    """Surface depth (mm) of candidates and whether they lie in the walkway ROI, off static reflectors (vectorised)."""
     z_mm = surface_depth_many(dc, uv_crop, half_px, frame_idx=frame_idx)
     if roi is None:
         return z_mm, np.ones(len(uv_crop), bool)
     uv = uv_crop + np.asarray(offset_uv, np.float64)
     pts = blob_points_fast(uv, z_mm / 1000.0, k, pixel_offset_px, full_shape)
-    return z_mm, roi_contains(roi, pts)
+    return z_mm, roi_contains(roi, pts) & ~on_static_reflector(roi, uv)
 
 
 def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config, k: Intrinsics,

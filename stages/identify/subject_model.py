@@ -113,7 +113,7 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     heights = {j: DEFAULT_HEIGHT_FRACTIONS[j] * top for j in range(7)}
     foot_max = 0.5 * (heights[3] + heights[4])
     samples_h: dict[int, list[float]] = {j: [] for j in range(7)}
-    samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT")}
+    samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT", "KW", "KA")}
     for t in range(ok.shape[0]):
         sel = np.flatnonzero(ok[t] & right[t])
         if len(sel) != 7:
@@ -130,28 +130,33 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
         for j, b in zip((5, 4, 6), (heel, ank, toe), strict=True):
             samples_h[j].append(float(h[t, b]))
         p = pos[t]
+        samples_d["KW"].append(float(fc[t, up[3], 1]))
         samples_d["D0"].append(float(np.linalg.norm(p[up[0]] - p[up[1]])))
         samples_d["D1"].append(float(np.linalg.norm(p[up[1]] - p[up[2]])))
         samples_d["D2"].append(float(np.linalg.norm(p[up[2]] - p[up[3]])))
-        samples_d["AH"].append(float(np.linalg.norm(p[ank] - p[heel])))
-        samples_d["AT"].append(float(np.linalg.norm(p[ank] - p[toe])))
-        samples_d["HT"].append(float(np.linalg.norm(p[heel] - p[toe])))
+        sg = fc[t][:, [0, 2]]  # sagittal plane: independent of the restored depth
+        samples_d["AH"].append(float(np.linalg.norm(sg[ank] - sg[heel])))
+        samples_d["AT"].append(float(np.linalg.norm(sg[ank] - sg[toe])))
+        samples_d["HT"].append(float(np.linalg.norm(sg[heel] - sg[toe])))
+        samples_d["KA"].append(float(np.linalg.norm(sg[up[3]] - sg[ank])))
     n_good = len(samples_h[0])
     if n_good >= 3:
-        heights = {j: float(np.median(v)) for j, v in samples_h.items()}
+        # upper markers: median; foot markers: 10th percentile (foot flat; swing lifts them)
+        heights = {j: float(np.median(v) if j < 4 else np.percentile(v, 10)) for j, v in samples_h.items()}
     dims = {k: (float(np.median(v)) if len(v) >= 3 else None) for k, v in samples_d.items()}
     scale = top / 1.44
     for k, dflt in DEFAULT_FOOT_M.items():
         if dims[k] is None:
             dims[k] = dflt * scale
-    for k, frac in (("D0", 0.36), ("D1", 0.15), ("D2", 0.15)):
+    for k, frac in (("D0", 0.36), ("D1", 0.15), ("D2", 0.15), ("KA", 0.29)):
         if dims[k] is None:
             dims[k] = frac * top
     for k in ("D0", "D1", "D2"):
         if given and isinstance(given.get(k), int | float):
             dims[k] = float(given[k])
     foot_max = 0.5 * (heights[3] + max(heights[4], heights[5], heights[6]))
-    return {"heights_m": heights, "foot_max_m": foot_max, "frames_used": n_good, **dims}
+    knee_w = dims.pop("KW")
+    return {"heights_m": heights, "foot_max_m": foot_max, "frames_used": n_good, "knee_w_m": knee_w, **dims}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -179,12 +184,22 @@ def _foot_maps(k: int) -> np.ndarray:
     return np.array(list(itertools.permutations(range(6), k)), np.int64).reshape(-1, k)
 
 
-def label_feet(fc: np.ndarray, pos: np.ndarray, model: dict[str, Any], w_mid: float,
-               w_right_ref: float | None = None) -> tuple[np.ndarray, float]:
-    """Foot labels of up to 6 candidates (floor coords fc (k, 3), camera pos (k, 3)).
+def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple[np.ndarray | None, np.ndarray | None]
+               = (None, None), lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0) -> tuple[np.ndarray, float]:
+    """Foot labels of up to 6 candidates (floor coords fc (k, 3) = forward, w, h).
 
-    Tests every grouping and label order against the foot triangle model. Returns per candidate
-    an index into (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE) and the best cost.
+    Tests every grouping and label order against the foot triangle model, in the sagittal
+    plane (forward, h), where the foot moves and which does not depend on the restored depth:
+    pairwise distances ankle-heel, ankle-toe, heel-toe, knee-ankle (shank) when the knee of that
+    side is known (``knees`` = (right, left) sagittal positions or None), heel behind ankle and
+    toe, and the model heights. The lateral side enters through the lateral markers (ankle and
+    5th metatarsal; the posterior heel marker sits near the midline and its surface depth is
+    unreliable): ``w_mid`` is the boundary between the feet (the caller places it beyond the
+    right knee: the left foot lies farther from the camera). Returns per candidate an index
+    into (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE) and the best cost.
+
+    ``far_lateral_cost`` is a visibility prior: the lateral markers of the far (left) foot face
+    away from the camera, so a lone far-foot marker is most likely the posterior heel marker.
     """
     k = len(fc)
     if k == 0:
@@ -192,33 +207,53 @@ def label_feet(fc: np.ndarray, pos: np.ndarray, model: dict[str, Any], w_mid: fl
     maps = _foot_maps(k)  # (M, k)
     hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
     side_of = np.array([0, 0, 0, 1, 1, 1])
+    lateral_label = np.array([True, False, True, True, False, True])
     f, w, h = fc[:, 0], fc[:, 1], fc[:, 2]
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
     cost = (np.abs(h[None, :] - hexp[maps]) / 0.08).sum(axis=1)
     side = side_of[maps]
     lat = np.where(side == 0, np.maximum(w[None, :] - w_mid, 0), np.maximum(w_mid - w[None, :], 0))
-    cost += (lat / 0.03).sum(axis=1)
-    if w_right_ref is not None:  # the left foot lies beyond the right knee / foot
-        cost += (np.where(side == 1, np.maximum(w_right_ref + 0.04 - w[None, :], 0), 0) / 0.03).sum(axis=1)
-    # pairwise triangle terms
-    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    cost += (np.where(lateral_label[maps], lat, 0.0) / lateral_scale_m).sum(axis=1)
+    cost += far_lateral_cost * ((maps == 3) | (maps == 5)).sum(axis=1)
+    # pairwise sagittal triangle terms
+    sag = fc[:, [0, 2]]
+    d = np.linalg.norm(sag[:, None, :] - sag[None, :, :], axis=-1)
     pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
     inv = np.full((len(maps), 6), -1)
     np.put_along_axis(inv, maps, np.arange(k)[None, :].repeat(len(maps), 0), axis=1)
-    for s0 in (0, 3):
+    for s0, knee in ((0, knees[0]), (3, knees[1])):
         for (a, b), dm in pair_model.items():
             ia, ib = inv[:, s0 + a], inv[:, s0 + b]
             both = (ia >= 0) & (ib >= 0)
             dd = d[np.maximum(ia, 0), np.maximum(ib, 0)]
-            cost += np.where(both, np.abs(dd - dm) / (0.25 * dm), 0.0)
-        ih, it = inv[:, s0 + 1], inv[:, s0 + 2]
+            # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
+            cost += np.where(both, np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0, 0.0)
+        ih, it, ia = inv[:, s0 + 1], inv[:, s0 + 2], inv[:, s0]
         both = (ih >= 0) & (it >= 0)
         cost += np.where(both & (f[np.maximum(ih, 0)] > f[np.maximum(it, 0)]), 5.0, 0.0)  # heel behind toe
-        ia = inv[:, s0]
         both = (ih >= 0) & (ia >= 0)
         cost += np.where(both & (f[np.maximum(ih, 0)] > f[np.maximum(ia, 0)]), 3.0, 0.0)  # heel behind ankle
+        if knee is not None and model.get("KA"):
+            dk = np.linalg.norm(sag - np.asarray(knee)[None, :], axis=1)
+            cost += np.where(ia >= 0, np.abs(dk[np.maximum(ia, 0)] - model["KA"]) / (0.1 * model["KA"]), 0.0)
     best = int(np.argmin(cost))
     return maps[best], float(cost[best])
+
+
+def body_midline(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: float) -> float:
+    """Lateral coordinate w of the sagittal midplane, m.
+
+    The camera sees the subject's right side, whose markers are the nearest group of the upper
+    body (h > 0.25 m): w_mid = median w of the candidates within ``near_group_m`` of the 10th
+    percentile, plus ``offset_m`` (about half the pelvis width minus the marker offsets). Works
+    whether or not left-side markers are visible (a two-cluster split would not).
+    """
+    w = fc[..., 1][ok & (fc[..., 2] > 0.25)]
+    w = w[np.isfinite(w)]
+    if w.size == 0:
+        return 0.0
+    p10 = np.percentile(w, 10)
+    return float(np.median(w[w <= p10 + near_group_m]) + offset_m)
 
 
 def _two_means(x: np.ndarray, iters: int = 20) -> float:
@@ -284,7 +319,8 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
             d = d.astype(np.float64) * unit_mm
         vals, rel, _ = gather_windows(d, fi, uv - np.array([u0, v0]), half)
         near, far, dom = histogram_depths(vals, rel, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
-                                     body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm)
+                                     body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm,
+                                     near_quantile=None if cfg.near_quantile < 0 else cfg.near_quantile)
         out["near"][a + fi, bi] = near
         out["far"][a + fi, bi] = far
         out["dominant"][a + fi, bi] = dom
@@ -308,11 +344,20 @@ class SubjectModel(IdentifyStage):
         max_window_half_px: int = Field(8, description="largest marker half size used for the window, px")
         cluster_gap_mm: float = Field(30.0, description="histogram clustering: empty-bin width separating clusters, mm")
         min_cluster_weight: float = Field(0.15, description="fraction of the window weight a cluster needs")
-        body_span_mm: float = Field(350.0, description="far-window rule: clusters within this span of the nearest, mm")
+        shoulder_rule: Literal["near", "far"] = Field(
+            "near", description="shoulder depth: T0 = Min(D1) as published (near), or the hip/femur far window")
+        near_quantile: float = Field(0.1, description="near rule: depth quantile of the near cluster (its near "
+                                                       "edge); negative = the closeness-weighted mean")
+        body_span_mm: float = Field(150.0, description="far-window rule: clusters within this span of the nearest, mm")
         hip_window_mm: float = Field(80.0, description="W of the far-window rule T0 = T1 - W (hip, femur), mm")
-        labelling_depth: Literal["dominant", "ring-median", "near"] = Field(
-            "dominant", description="depth seen by the labelling: the dominant (closeness-weighted) cluster, "
-                                    "the ring median, or the near-cluster rule")
+        labelling_depth: Literal["rules", "dominant", "ring-median", "near"] = Field(
+            "rules", description="depth seen by the labelling: the marker rules by height zone (far window at "
+                                 "hip/femur height, near elsewhere), the dominant cluster, the ring median, or near")
+        near_group_m: float = Field(0.12, description="midline: lateral spread of the near (right-side) group, m")
+        midline_offset_m: float = Field(0.10, description="midline: offset beyond the right-side markers, m")
+        far_lateral_cost: float = Field(1.0, description="feet: prior cost of labelling a far-foot lateral marker "
+                                                         "(they face away from the camera)")
+        foot_midline_offset_m: float = Field(0.10, description="feet: left foot lies beyond the right knee + this, m")
         static_max_s: float = Field(1.2, description="candidates on one pixel longer than this are scene objects, s")
         static_tol_px: float = Field(1.0, description="pixel tolerance of the static-reflector test, px")
         upper_gate_m: float = Field(0.15, description="largest height error of an upper-body label, m")
@@ -367,24 +412,35 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     near = depths["ring"] if cfg.depth_method == "ring-median" else depths["near"]
     ok &= np.isfinite(near)
     pos_near = camera_points(cen, near, ctx, cfg.pixel_offset_px)
-    # labelling sees the dominant cluster: the near cluster of a marker half hidden behind the other
-    # leg is the occluding limb, the ring median of a marker at the silhouette is the background
-    # (the marker-dependent rules apply to the final positions, once the label is known)
-    lab_key = {"near": "near", "ring-median": "ring", "dominant": "dominant"}[cfg.labelling_depth]
-    pos_lab = pos_near if lab_key == "near" else camera_points(cen, depths[lab_key], ctx, cfg.pixel_offset_px)
+    ring = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
+    pos_ring = camera_points(cen, ring, ctx, cfg.pixel_offset_px)
     roi = scene_roi_params(scene)
     if roi is not None:
-        ok &= roi_contains(roi, pos_near) | roi_contains(roi, pos_lab)
-    fc = floor_frame(pos_lab, roi)
+        ok &= roi_contains(roi, pos_near) | roi_contains(roi, pos_ring)
+    fc_ring = floor_frame(pos_ring, roi)
     # walking direction: drift of the candidates along s
     tt = np.broadcast_to(np.arange(t_n)[:, None], ok.shape)
     direction = 1.0
     if ok.sum() > 10:
-        slope = np.polyfit(tt[ok], fc[..., 0][ok], 1)[0]
+        slope = np.polyfit(tt[ok], fc_ring[..., 0][ok], 1)[0]
         direction = 1.0 if slope >= 0 else -1.0
-    fwd = fc.copy()
-    fwd[..., 0] *= direction
-    w_mid = _two_means(fc[..., 1][ok & (fc[..., 2] > 0.25)]) if ok.any() else 0.0
+    sign = np.array([direction, 1.0, 1.0])
+    if cfg.labelling_depth == "rules" and ok.any():
+        # pass 1: marker heights hardly depend on the depth estimate, so a first model from the
+        # ring median tells which candidates sit at hip / femur height (far-window rule); all
+        # others take the near rule (the right side faces the camera: nothing lies in front)
+        w0 = body_midline(fc_ring, ok, cfg.near_group_m, cfg.midline_offset_m)
+        model0 = estimate_model(fc_ring * sign, ok, fc_ring[..., 1] < w0, pos_ring, ctx.trial.subject_model)
+        hexp = np.array([model0["heights_m"][j] for j in range(7)])
+        zone = np.abs(fc_ring[..., 2][..., None] - hexp).argmin(axis=-1)
+        far_zone = np.isin(zone, (1, 2)) & np.isfinite(depths["far"])
+        pos_lab = camera_points(cen, np.where(far_zone, depths["far"], near), ctx, cfg.pixel_offset_px)
+    else:
+        key = {"rules": "near", "near": "near", "ring-median": "ring", "dominant": "dominant"}[cfg.labelling_depth]
+        pos_lab = pos_near if key == "near" else camera_points(cen, depths[key], ctx, cfg.pixel_offset_px)
+    fc = floor_frame(pos_lab, roi)
+    fwd = fc * sign
+    w_mid = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
     right = fc[..., 1] < w_mid
     model = estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model) if ok.any() else None
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
@@ -404,9 +460,10 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     for j in range(14):
         has = lab[:, j] >= 0
         idx = np.maximum(lab[:, j], 0)
-        src = pos_far if j in FAR_RULE else pos_near
+        far_rule = j in FAR_RULE or (cfg.shoulder_rule == "far" and j in (0, 7))
+        src = pos_far if far_rule else pos_near
         p = src[np.arange(t_n), idx]
-        if j in FAR_RULE:  # fall back to the near rule where the far window found nothing
+        if far_rule:  # fall back to the near rule where the far window found nothing
             p = np.where(np.isfinite(p), p, pos_near[np.arange(t_n), idx])
         position[has, j] = p[has]
         centroid[has, j] = cen[np.arange(t_n), idx][has]
@@ -448,10 +505,11 @@ def label_frame(t: int, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score
     # feet: the 6 lowest
     if len(feet):
         feet = feet[np.argsort(fwd[t, feet, 2])][:6]
-        ref = None
-        if lab[t, 3] >= 0:
-            ref = float(fwd[t, lab[t, 3], 1])
-        labels, _ = label_feet(fwd[t, feet], pos[t, feet], model, w_mid, ref)
+        # left foot placement: beyond the right knee (this frame's, else the trial's)
+        knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
+        w_feet = w_mid if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
+        knees = tuple(fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else None for j in (3, 10))
+        labels, _ = label_feet(fwd[t, feet], model, w_feet, knees, far_lateral_cost=cfg.far_lateral_cost)
         for b, j in zip(feet, labels, strict=True):
             k = 4 + j if j < 3 else 11 + (j - 3)
             lab[t, k] = b
