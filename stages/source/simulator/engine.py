@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
+from functools import lru_cache
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -244,14 +245,25 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
 
 
 # ------------------------------------------------------------------------------------ rendering
+@lru_cache(maxsize=4)
+def _static_setup(intr: Intrinsics, width: int, height: int, distance_m: float, height_m: float,
+                  sensor_params: SensorParams) -> tuple[RayGrid, Any, Sensor]:
+    """Ray tables, the static background image and its sensor terms. The default scene is laid
+    out relative to the camera, so its camera-frame image depends only on these arguments."""
+    rays = RayGrid.create(intr, width, height)
+    scene = default_scene(0.0, distance_m, height_m)
+    static = render_static(scene, rays)
+    sensor = Sensor(static.z, static.cos, static.albedo, sensor_params, None, intr.fx)  # type: ignore[arg-type]
+    return rays, static, sensor
+
+
 def render_frames(prep: PreparedTrial, params: SimParams, seed: int) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Yield (ir, depth, timestamp_us) blocks of ``params.block_frames`` frames; fills the truth's
     occlusion codes (visible / occluded) as it goes."""
-    rays = RayGrid.create(params.intrinsics, params.width, params.height)
-    static = render_static(prep.scene, rays)
+    rays, static, sensor0 = _static_setup(params.intrinsics, params.width, params.height, params.distance_m,
+                                          params.height_m, params.sensor)
     rng = np.random.default_rng(seed + 7919)
-    bank = NoiseBank(rng, params.width * params.height)
-    sensor = Sensor(static.z, static.cos, static.albedo, params.sensor, bank, params.intrinsics.fx)
+    sensor = sensor0.with_bank(NoiseBank(rng, params.width * params.height))
     R = params.marker_diameter_m / 2
     F = len(prep.timestamps_us)
     vis = prep.truth.visibility
@@ -262,14 +274,18 @@ def render_frames(prep: PreparedTrial, params: SimParams, seed: int) -> Iterator
     d_radii = np.full(len(dist), prep.scene.distractor_radius_m)
     all_radii = np.concatenate([radii, d_radii])
     windows = primitive_windows(prep.prims_cam, params.intrinsics, W, H)
+    Z = np.empty_like(static.z)
+    C = np.empty_like(static.cos)
+    A = np.empty_like(static.albedo)
     for a in range(0, F, params.block_frames):
         b = min(a + params.block_frames, F)
         ir_blk = np.empty((b - a, H, W), np.uint16)
         d_blk = np.empty((b - a, H, W), np.uint16)
         for i in range(a, b):
-            Z = static.z.copy()
-            C = static.cos.copy()
-            A = static.albedo.copy()
+            # Reused buffers: no allocation (and page faults) of full frames per frame.
+            np.copyto(Z, static.z)
+            np.copyto(C, static.cos)
+            np.copyto(A, static.albedo)
             window = render_body(prep.prims_cam, i, rays, Z, C, A, windows)
             fps = render_spheres(np.concatenate([prep.markers_cam[i], dist]), all_radii, rays, Z)
             spheres = [fp for fp in fps if fp is not None]
@@ -279,7 +295,5 @@ def render_frames(prep: PreparedTrial, params: SimParams, seed: int) -> Iterator
                     prep.truth.visible_fraction[i, m] = fp.visible_fraction
                 if vis[i, m] == VIS_VISIBLE and (fp is None or fp.visible_fraction < 0.5):
                     vis[i, m] = VIS_OCCLUDED
-            d16, i16 = sensor.frame(Z, C, A, window, spheres)
-            ir_blk[i - a] = i16
-            d_blk[i - a] = d16
+            sensor.frame(Z, C, A, window, spheres, out_depth=d_blk[i - a], out_ir=ir_blk[i - a])
         yield ir_blk, d_blk, prep.timestamps_us[a:b]

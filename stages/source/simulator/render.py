@@ -56,6 +56,7 @@ class RayGrid:
         self.x = np.ascontiguousarray(self.d[..., 0], dtype=np.float32)
         self.y = np.ascontiguousarray(self.d[..., 1], dtype=np.float32)
         self.nrm = np.linalg.norm(self.d, axis=-1).astype(np.float32)
+        self.rdrd = self.nrm * self.nrm
         self._pad_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def padded(self, pad: int, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -122,45 +123,46 @@ def render_static(scene: Scene, rays: RayGrid) -> StaticImage:
         Z = np.where(closer, t, Z)
         C = np.where(closer, c, C)
         A = np.where(closer, box.albedo, A)
-    return StaticImage(Z.astype(np.float64), C, A)
+    return StaticImage(Z.astype(np.float32), C.astype(np.float32), np.asarray(A, np.float32))
 
 
 # ------------------------------------------------------------------------------- body primitives
-def _ray_capsule(x: np.ndarray, y: np.ndarray, nrm: np.ndarray, A: np.ndarray, B: np.ndarray, r: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def _ray_capsule(x: np.ndarray, y: np.ndarray, nrm: np.ndarray, A: np.ndarray, B: np.ndarray, r: float,
+                 rdrd: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Nearest hit t (= Z) and cos(incidence) of rays d = (x, y, 1) from the origin with capsule A-B, radius r.
 
     Inigo Quilez, "Capsule - ray intersection" (iquilezles.org/articles/intersectors), generalised to
-    unnormalised rays; computed densely (cylinder part and both end spheres, nearest wins).
+    unnormalised rays; computed densely (cylinder part and both end spheres, nearest wins). Scalars
+    are Python floats so that float32 ray arrays stay float32 (NEP 50).
     """
-    ba = B - A
-    baba = float(ba @ ba)
-    bard = x * ba[0] + y * ba[1] + ba[2]
-    baoa = -float(ba @ A)
-    rdoa = -(x * A[0] + y * A[1] + A[2])
-    oaoa = float(A @ A)
-    rdrd = nrm * nrm
+    ax, ay, az = (float(v) for v in A)
+    bx, by, bz = (float(v) for v in B)
+    r = float(r)
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    baba = dx * dx + dy * dy + dz * dz
+    baoa = -(dx * ax + dy * ay + dz * az)
+    oaoa = ax * ax + ay * ay + az * az
+    if rdrd is None:
+        rdrd = nrm * nrm
+    inf = np.float32(np.inf)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        bard = x * dx + y * dy + dz
+        rdoa = -(x * ax + y * ay + az)
         a = baba * rdrd - bard * bard
         b = baba * rdoa - baoa * bard
         c = baba * oaoa - baoa * baoa - r * r * baba
-        h = b * b - a * c
-        tc = (-b - np.sqrt(h)) / a
+        tc = (-b - np.sqrt(b * b - a * c)) / a
         yy = baoa + tc * bard
-        t = np.where((yy > 0) & (yy < baba) & (tc > 0), tc, np.inf)
-        for P in (A, B):
-            bc = -(x * P[0] + y * P[1] + P[2])
-            cc = float(P @ P) - r * r
-            hc = bc * bc - rdrd * cc
-            ts = (-bc - np.sqrt(hc)) / rdrd
-            t = np.fmin(t, np.where(ts > 0, ts, np.inf))
+        t = np.where((yy > 0) & (yy < baba) & (tc > 0), tc, inf)
+        for px_, py_, pz_ in ((ax, ay, az), (bx, by, bz)):
+            bc = -(x * px_ + y * py_ + pz_)
+            cc = px_ * px_ + py_ * py_ + pz_ * pz_ - r * r
+            ts = (-bc - np.sqrt(bc * bc - rdrd * cc)) / rdrd
+            np.fmin(t, np.where(ts > 0, ts, inf), out=t)
         # normal at the hit: p - closest point on the axis (|n| = r)
-        px, py, pz = x * t, y * t, t
-        sp = np.clip(((px - A[0]) * ba[0] + (py - A[1]) * ba[1] + (pz - A[2]) * ba[2]) / baba, 0.0, 1.0)
-        nx = px - A[0] - sp * ba[0]
-        ny = py - A[1] - sp * ba[1]
-        nz = pz - A[2] - sp * ba[2]
-        cos = np.abs(nx * x + ny * y + nz) / (r * nrm)
+        px, py = x * t, y * t
+        sp = np.clip(((px - ax) * dx + (py - ay) * dy + (t - az) * dz) * (1.0 / baba), 0.0, 1.0)
+        cos = np.abs((px - ax - sp * dx) * x + (py - ay - sp * dy) * y + (t - az - sp * dz)) / (r * nrm)
     return t, cos
 
 
@@ -168,17 +170,18 @@ def _ray_obb(x: np.ndarray, y: np.ndarray, nrm: np.ndarray, c: np.ndarray, axes:
              ) -> tuple[np.ndarray, np.ndarray]:
     """Rays d = (x, y, 1) from the origin against an oriented box (rows of ``axes`` = unit box axes):
     slab method in the box frame."""
-    t_in = np.full(x.shape, -np.inf)
-    t_out = np.full(x.shape, np.inf)
-    comp_in = np.zeros(x.shape)
+    t_in = np.full(x.shape, -np.inf, np.float32)
+    t_out = np.full(x.shape, np.inf, np.float32)
+    comp_in = np.zeros(x.shape, np.float32)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for k in range(3):
-            ak = axes[k]
-            dk = x * ak[0] + y * ak[1] + ak[2]
-            ok = -float(c @ ak)
+            a0, a1, a2 = (float(v) for v in axes[k])
+            dk = x * a0 + y * a1 + a2
+            ok = -float(c @ axes[k])
+            hk = float(half[k])
             inv = 1.0 / dk
-            t1 = (-half[k] - ok) * inv
-            t2 = (half[k] - ok) * inv
+            t1 = (-hk - ok) * inv
+            t2 = (hk - ok) * inv
             lo = np.fmin(t1, t2)
             hi = np.fmax(t1, t2)
             better = lo > t_in
@@ -186,7 +189,7 @@ def _ray_obb(x: np.ndarray, y: np.ndarray, nrm: np.ndarray, c: np.ndarray, axes:
             comp_in = np.where(better, np.abs(dk), comp_in)
             t_out = np.fmin(t_out, hi)
     hit = (t_in <= t_out) & (t_in > 0)
-    return np.where(hit, t_in, np.inf), comp_in / nrm
+    return np.where(hit, t_in, np.float32(np.inf)), comp_in / nrm
 
 
 _CUBE = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64)
@@ -241,7 +244,7 @@ def render_body(prims_cam: Primitives, i: int, rays: RayGrid, Z: np.ndarray, C: 
             a, b = p1[i], p2[i]
             if not (np.isfinite(a).all() and np.isfinite(b).all()):
                 continue
-            t, cos = _ray_capsule(x, y, nrm, a, b, p3)
+            t, cos = _ray_capsule(x, y, nrm, a, b, p3, rays.rdrd[v0:v1, u0:u1])
         else:
             c, ax = p1[i], p2[i]
             if not (np.isfinite(c).all() and np.isfinite(ax).all()):

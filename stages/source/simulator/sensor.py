@@ -8,7 +8,8 @@ Every number below is sourced (``../shared/reference/kinect_v2.md`` section numb
 * **Lateral noise**: sigma_L = 1.6 (Fankhauser et al. 2015, as implemented in several codebases;
   unit ambiguous [2.1]; taken here as mm on the surface, i.e. ``1.6 fx / z_mm`` px): an edge pixel
   takes its far neighbour's value with probability P(|N(0, sigma_L px)| > 0.5) [2.3 item 2].
-* **Flying (mixed) pixels** at depth edges (> 50 mm, libfreenect2 ``edge_close_delta``) take a value
+* **Flying (mixed) pixels** at depth discontinuities (jump and second difference > 50 mm,
+  libfreenect2 ``edge_close_delta``; slanted surfaces such as the floor are not edges) take a value
   between foreground and background (Sarbolandi et al. 2015, CVIU 139:1; Lachat et al. 2015)
   [2.2, 2.3 item 5]; with ``edge_filter`` they are zeroed instead, like libfreenect2's edge-aware
   filter [1.4].
@@ -120,22 +121,27 @@ def frame_times(n_frames: int, rate_hz: float, rng: np.random.Generator, jitter_
     return ts.astype(np.int64), keep
 
 
-def _far_neighbour(zmm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Largest 4-neighbour depth and its direction code (1: +u, 2: -u, 3: +v, 4: -v) per pixel."""
+def _far_neighbour(zmm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Largest 4-neighbour depth, its direction code (1: +u, 2: -u, 3: +v, 4: -v), and the larger
+    absolute second difference along u or v (a discontinuity, not a slanted surface such as the
+    floor at a grazing angle, has a large second difference) per pixel."""
     H, W = zmm.shape
     far = np.full_like(zmm, -np.inf)
     far_dir = np.zeros(zmm.shape, np.int8)
+    nbs = []
     for k, (dy, dx) in enumerate(((0, 1), (0, -1), (1, 0), (-1, 0)), start=1):
-        nb = np.full_like(zmm, -np.inf)
+        nb = zmm.copy()  # edge-replicated borders: no discontinuity at the image border
         ys = slice(max(dy, 0), H + min(dy, 0))
         yd = slice(max(-dy, 0), H + min(-dy, 0))
         xs = slice(max(dx, 0), W + min(dx, 0))
         xd = slice(max(-dx, 0), W + min(-dx, 0))
         nb[yd, xd] = zmm[ys, xs]
+        nbs.append(nb)
         better = nb > far
         far = np.where(better, nb, far)
         far_dir = np.where(better, k, far_dir).astype(np.int8)
-    return far, far_dir
+    sd = np.maximum(np.abs(nbs[0] + nbs[1] - 2 * zmm), np.abs(nbs[2] + nbs[3] - 2 * zmm))
+    return far, far_dir, sd
 
 
 _DY = np.array([0, 0, 0, 1, -1])
@@ -151,8 +157,17 @@ class Sensor:
         self.p, self.bank, self.fx = p, bank, fx
         self.H, self.W = static_z.shape
         self.zmm_s, self.sig_s, self.ir_s, self.irsd_s, self.valid_s = self._terms(static_z, static_cos, static_albedo)
-        far, fdir = _far_neighbour(self.zmm_s)
-        self.edges_s = self._edges(self.zmm_s, far, fdir, 0, 0)
+        far, fdir, sd = _far_neighbour(self.zmm_s)
+        self.edges_s = self._edges(self.zmm_s, far, fdir, sd, 0, 0)
+
+    def with_bank(self, bank: NoiseBank) -> Sensor:
+        """A copy sharing the static terms, drawing its noise from ``bank``."""
+        import copy
+
+        other = copy.copy(self)
+        other.bank = bank
+        other.__dict__.pop("_buf", None)
+        return other
 
     def _terms(self, Z: np.ndarray, cos: np.ndarray, albedo: np.ndarray):
         p = self.p
@@ -168,20 +183,28 @@ class Sensor:
         valid &= ir >= IR_INVALID_BELOW  # low amplitude (libfreenect2 ab_threshold)
         return zmm, sig, ir.astype(np.float32), irsd.astype(np.float32), valid
 
-    def _edges(self, zmm: np.ndarray, far: np.ndarray, fdir: np.ndarray, v0: int, u0: int):
-        e = (far - zmm) > self.p.edge_delta_mm
+    def _edges(self, zmm: np.ndarray, far: np.ndarray, fdir: np.ndarray, sd: np.ndarray, v0: int, u0: int):
+        e = ((far - zmm) > self.p.edge_delta_mm) & (sd > self.p.edge_delta_mm)
         ey, ex = np.nonzero(e)
         return ey + v0, ex + u0, far[ey, ex], fdir[ey, ex], zmm[ey, ex]
 
     def frame(self, Z: np.ndarray, cos: np.ndarray, albedo: np.ndarray, window: tuple[int, int, int, int] | None,
-              spheres: list[SphereFootprint]) -> tuple[np.ndarray, np.ndarray]:
-        """Depth (uint16 mm) and IR (uint16 counts) of one frame; ``window`` = where the body was drawn."""
+              spheres: list[SphereFootprint], out_depth: np.ndarray | None = None,
+              out_ir: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Depth (uint16 mm) and IR (uint16 counts) of one frame; ``window`` = where the body was drawn.
+
+        ``out_depth`` / ``out_ir``: (H, W) uint16 arrays to write into (avoids allocations)."""
         p, H, W = self.p, self.H, self.W
+        if not hasattr(self, "_buf"):
+            self._buf = (np.empty((H, W), np.float32), np.empty((H, W), np.float32), np.empty((H, W), bool))
+        depth, ir, valid = self._buf
         nz = self.bank.normal_field().reshape(H, W)
         ni = self.bank.normal_field().reshape(H, W)
-        depth = self.zmm_s + self.sig_s * nz
-        ir = self.ir_s + self.irsd_s * ni
-        valid = self.valid_s.copy()
+        np.multiply(self.sig_s, nz, out=depth)
+        depth += self.zmm_s
+        np.multiply(self.irsd_s, ni, out=ir)
+        ir += self.ir_s
+        np.copyto(valid, self.valid_s)
         ey, ex, far, fdir, zfg = self.edges_s
         if window is not None:
             v0, v1, u0, u1 = window
@@ -193,8 +216,8 @@ class Sensor:
             out = ~((ey >= v0) & (ey < v1) & (ex >= u0) & (ex < u1))
             a0, a1, b0, b1 = max(v0 - 1, 0), min(v1 + 1, H), max(u0 - 1, 0), min(u1 + 1, W)
             zc = np.where(np.isfinite(Z[a0:a1, b0:b1]), Z[a0:a1, b0:b1], 10.0).astype(np.float32) * 1000.0
-            farw, fdw = _far_neighbour(zc)
-            wy, wx, wf, wd, wz = self._edges(zc, farw, fdw, a0, b0)
+            farw, fdw, sdw = _far_neighbour(zc)
+            wy, wx, wf, wd, wz = self._edges(zc, farw, fdw, sdw, a0, b0)
             inside = (wy >= v0) & (wy < v1) & (wx >= u0) & (wx < u1)
             ey = np.concatenate([ey[out], wy[inside]])
             ex = np.concatenate([ex[out], wx[inside]])
@@ -242,8 +265,14 @@ class Sensor:
             ir[v0:v1, u0:u1] = val
             ring = (cov > 0) | (fp.rho_px <= fp.radius_px + p.ring_px)
             valid[v0:v1, u0:u1] &= ~ring
-        valid &= (depth > MIN_DEPTH_MM) & (depth <= MAX_DEPTH_MM)
-        d16 = np.where(valid, depth + 0.5, 0.0).astype(np.uint16)
+        valid &= depth > MIN_DEPTH_MM
+        valid &= depth <= MAX_DEPTH_MM
+        depth += 0.5
+        depth *= valid
+        d16 = np.empty((H, W), np.uint16) if out_depth is None else out_depth
+        np.copyto(d16, depth, casting="unsafe")
         np.clip(ir, 0, SATURATED, out=ir)
-        i16 = (ir + 0.5).astype(np.uint16)
+        ir += 0.5
+        i16 = np.empty((H, W), np.uint16) if out_ir is None else out_ir
+        np.copyto(i16, np.minimum(ir, SATURATED, out=ir), casting="unsafe")
         return d16, i16
