@@ -120,7 +120,7 @@ def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any
     out["n_truth_events"] = len(truth_ev)
     out["n_matched"] = sum(1 for _, d in pairs if d is not None)
     if complete_truth:
-        out["n_detected"] = sum(1 for d in det if truth_native["t_first"] + 0.05 <= d["time_s"] <= truth_native["t_last"] - 0.05)
+        out["n_detected"] = len(det)
     # strides / steps (temporal from truth events; lengths from native heel positions at true HS)
     th = truth_native["heel_h"]
     tt = truth_native["time_s"]
@@ -431,7 +431,7 @@ def figures(results: dict[str, Any], out_dir: Path) -> list[str]:
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
         for ax, kind in zip(axes, ("heel_strike", "toe_off"), strict=True):
             data = [[1000 * e for r in rg[m]["per_trial"] for e in r["event_errors_s"][kind]] for m in rg]
-            ax.boxplot(data, labels=list(rg), showfliers=True)
+            ax.boxplot(data, tick_labels=list(rg), showfliers=True)
             ax.axhline(0, color="0.5", lw=0.8)
             ax.axhspan(-33.3, 33.3, color="0.9", zorder=0)
             ax.set_title(f"{kind.replace('_', ' ')} timing error, real trials at 30 Hz")

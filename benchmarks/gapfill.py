@@ -48,6 +48,7 @@ def sweep(m: Markers, stride: int = 4) -> dict[str, dict[str, dict[str, float]]]
     out: dict[str, dict[str, dict[str, float]]] = {}
     truth = np.asarray(m.position_m)
     k_true = knee_r(m, truth)
+    legs = [m.labels.index(f"R_{n}") for n in ("HIP", "KNE", "ANK", "HEE", "TOE")]
     for f in fills():
         res: dict[str, dict[str, float]] = {}
         for g in GAPS:
@@ -55,8 +56,8 @@ def sweep(m: Markers, stride: int = 4) -> dict[str, dict[str, dict[str, float]]]
             for name in MARKERS:
                 j = m.labels.index(name)
                 for a in range(6, truth.shape[0] - g - 6, stride):
-                    if not np.isfinite(truth[a - 3:a + g + 3]).all():
-                        continue  # all markers seen around the gap: a clean reference
+                    if not np.isfinite(truth[a - 3:a + g + 3, legs]).all():
+                        continue  # the right leg seen around the gap: a clean reference
                     pos = truth.copy()
                     pos[a:a + g, j] = np.nan
                     got = np.asarray(f.fill(CTX, m.replace(position_m=pos)).position_m)

@@ -70,7 +70,7 @@ def rigid_gap(t: np.ndarray, pos: np.ndarray, gap: Gap, partners: tuple[int, int
 
 
 class RigidSegmentFill(FillStage):
-    """Rebuild missing markers from their segment (thigh, foot triangle); Bezier fallback, shank length kept."""
+    """Rebuild missing markers from their segment (thigh, foot triangle); Bezier for short gaps and as fallback."""
 
     name = "rigid-segment"
     version = "1"
@@ -78,8 +78,9 @@ class RigidSegmentFill(FillStage):
     class Config(StageConfig):
         max_gap_s: float = Field(1.0, description="longest gap rebuilt from the segment's other markers, s")
         fallback_max_gap_s: float = Field(0.3, description="longest gap bridged by the cubic Bezier fallback, s")
+        rigid_min_gap_s: float = Field(0.15, description="shorter gaps are bridged by cubic Bezier, which is more accurate there (benchmarks/gapfill.py), s")
         ref_samples: int = Field(5, ge=1, description="frames on each side of a gap used to learn the marker's local position, samples")
-        keep_shank_length: bool = Field(True, description="rescale a fallback-filled knee or ankle to the median shank length")
+        keep_shank_length: bool = Field(False, description="rescale a Bezier-filled knee or ankle to the median shank length (off: skin motion makes it worse on real data)")
 
     def fill(self, ctx: StageContext, markers: Markers) -> Markers:
         cfg = self.config
@@ -97,7 +98,7 @@ class RigidSegmentFill(FillStage):
         used_fallback: list[Gap] = []
 
         def kernel(t: np.ndarray, pos: np.ndarray, gap: Gap) -> np.ndarray | None:
-            if gap.marker in partners:
+            if gap.marker in partners and gap.duration_s >= cfg.rigid_min_gap_s:
                 got = rigid_gap(t, pos, gap, partners[gap.marker], lat, cfg.ref_samples)
                 if got is not None:
                     return got
