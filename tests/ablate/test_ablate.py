@@ -287,3 +287,25 @@ def test_trial_failure_is_reported_and_the_rest_measured(synth_dir: Path, tmp_pa
     assert {f["trial"] for f in res.failures} == {"t9bad"}
     assert {r["trial"] for r in res.rows} == {"t0", "t1", "t2"}
     assert TrialStore.is_store(tmp_path / "out" / "t0.zarr")
+
+
+def test_provided_paper_vs_alternatives_spec_validates(tmp_path: Path) -> None:
+    from kinegait.registry import registry
+    from kinegait.trial import TrialInfo
+
+    needed = ["kernel-cluster", "fixed-threshold", "simple-blob", "subject-model", "tracking", "linear",
+              "cubic-spline", "rigid-segment", "events-zeni", "events-desailly", "events-oconnor", "walkway-roi"]
+    missing = [n for n in needed if registry.try_get(n)[0] is None]
+    if missing:
+        pytest.skip(f"plugins not installed: {missing}")
+    store = tmp_path / "s.zarr"
+    with TrialStore.create(store, TrialInfo(trial_id="s")):
+        pass
+    spec = Path(__file__).resolve().parents[2] / "pipelines" / "ablations" / "paper-vs-alternatives.yaml"
+    abl = load_ablation(spec, trials=[str(store)])
+    assert abl.design == "one-at-a-time" and len(abl.variants) == 12 and abl.metrics.set == "gait"
+    assert abl.base_variant.choices == {"detect": "kernel-cluster", "identify.with.depth_method": "sphere-centre",
+                                        "identify": "subject-model", "fill": "bezier", "events": "events-gradient"}
+    ev = next(v for v in abl.variants if v.changed == {"events": "events-zeni"})
+    assert [n for n in ev.own_nodes()] == ["events~" + ev.id, "analyze~" + ev.id]
+    assert abl.dropped == ["report"]
