@@ -179,9 +179,14 @@ def label_upper(h: np.ndarray, heights: dict[int, float], gate_m: float) -> list
 
 
 @lru_cache(maxsize=8)
-def _foot_maps(k: int) -> np.ndarray:
-    """All injective maps of k candidates into the 6 foot labels (0-2 right A/H/T, 3-5 left)."""
-    return np.array(list(itertools.permutations(range(6), k)), np.int64).reshape(-1, k)
+def _foot_maps(k: int) -> dict[str, np.ndarray]:
+    """All injective maps of k candidates into the 6 foot labels (0-2 right A/H/T, 3-5 left), with
+    the per-map index tables the cost needs (label -> candidate, -1 = unused)."""
+    maps = np.array(list(itertools.permutations(range(6), k)), np.int64).reshape(-1, k)
+    inv = np.full((len(maps), 6), -1)
+    np.put_along_axis(inv, maps, np.arange(k)[None, :].repeat(len(maps), 0), axis=1)
+    return {"maps": maps, "inv": inv, "side": maps >= 3, "lateral": np.isin(maps, (0, 2, 3, 5)),
+            "far_lateral": ((maps == 3) | (maps == 5)).sum(axis=1)}
 
 
 def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple[np.ndarray | None, np.ndarray | None]
@@ -204,38 +209,36 @@ def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple
     k = len(fc)
     if k == 0:
         return np.zeros(0, np.int64), 0.0
-    maps = _foot_maps(k)  # (M, k)
+    tab = _foot_maps(k)
+    maps, inv = tab["maps"], tab["inv"]
     hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
-    side_of = np.array([0, 0, 0, 1, 1, 1])
-    lateral_label = np.array([True, False, True, True, False, True])
     f, w, h = fc[:, 0], fc[:, 1], fc[:, 2]
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
     cost = (np.abs(h[None, :] - hexp[maps]) / 0.08).sum(axis=1)
-    side = side_of[maps]
-    lat = np.where(side == 0, np.maximum(w[None, :] - w_mid, 0), np.maximum(w_mid - w[None, :], 0))
-    cost += (np.where(lateral_label[maps], lat, 0.0) / lateral_scale_m).sum(axis=1)
-    cost += far_lateral_cost * ((maps == 3) | (maps == 5)).sum(axis=1)
-    # pairwise sagittal triangle terms
+    lat_r = np.maximum(w - w_mid, 0) / lateral_scale_m
+    lat_l = np.maximum(w_mid - w, 0) / lateral_scale_m
+    cost += (np.where(tab["side"], lat_l[None, :], lat_r[None, :]) * tab["lateral"]).sum(axis=1)
+    cost += far_lateral_cost * tab["far_lateral"]
+    # pairwise sagittal triangle terms (a padded candidate k stands for "unused")
     sag = fc[:, [0, 2]]
-    d = np.linalg.norm(sag[:, None, :] - sag[None, :, :], axis=-1)
+    d = np.zeros((k + 1, k + 1))
+    d[:k, :k] = np.linalg.norm(sag[:, None, :] - sag[None, :, :], axis=-1)
+    fpad = np.append(f, 0.0)
+    inv_p = np.where(inv >= 0, inv, k)
+    used = inv >= 0
     pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
-    inv = np.full((len(maps), 6), -1)
-    np.put_along_axis(inv, maps, np.arange(k)[None, :].repeat(len(maps), 0), axis=1)
     for s0, knee in ((0, knees[0]), (3, knees[1])):
         for (a, b), dm in pair_model.items():
-            ia, ib = inv[:, s0 + a], inv[:, s0 + b]
-            both = (ia >= 0) & (ib >= 0)
-            dd = d[np.maximum(ia, 0), np.maximum(ib, 0)]
+            both = used[:, s0 + a] & used[:, s0 + b]
+            dd = d[inv_p[:, s0 + a], inv_p[:, s0 + b]]
             # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
-            cost += np.where(both, np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0, 0.0)
-        ih, it, ia = inv[:, s0 + 1], inv[:, s0 + 2], inv[:, s0]
-        both = (ih >= 0) & (it >= 0)
-        cost += np.where(both & (f[np.maximum(ih, 0)] > f[np.maximum(it, 0)]), 5.0, 0.0)  # heel behind toe
-        both = (ih >= 0) & (ia >= 0)
-        cost += np.where(both & (f[np.maximum(ih, 0)] > f[np.maximum(ia, 0)]), 3.0, 0.0)  # heel behind ankle
+            cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
+        ia, ih, it = inv_p[:, s0], inv_p[:, s0 + 1], inv_p[:, s0 + 2]
+        cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fpad[ih] > fpad[it]))  # heel behind toe
+        cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fpad[ih] > fpad[ia]))  # heel behind ankle
         if knee is not None and model.get("KA"):
-            dk = np.linalg.norm(sag - np.asarray(knee)[None, :], axis=1)
-            cost += np.where(ia >= 0, np.abs(dk[np.maximum(ia, 0)] - model["KA"]) / (0.1 * model["KA"]), 0.0)
+            dk = np.append(np.linalg.norm(sag - np.asarray(knee)[None, :], axis=1), model["KA"])
+            cost += used[:, s0] * np.abs(dk[ia] - model["KA"]) / (0.1 * model["KA"])
     best = int(np.argmin(cost))
     return maps[best], float(cost[best])
 
