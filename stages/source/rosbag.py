@@ -9,8 +9,9 @@ Topics (base ``/kinect2/sd``, see kinect_v2.md section 3.2): ``image_ir``, ``ima
 * ROS ``compressed_depth_image_transport`` (``"16UC1; compressedDepth png"``): a 12-byte
   ConfigHeader (int32 format, float32 depthQuantA, depthQuantB) before the PNG; for 16UC1 the
   PNG holds mm, for 32FC1 quantised inverse depth, ``z = depthQuantA / (q - depthQuantB)`` m
-  (image_transport_plugins, compressed_depth_image_transport/src/codec.cpp). RVL payloads
-  are not supported (clear error).
+  (image_transport_plugins, compressed_depth_image_transport/src/codec.cpp); with
+  ``"16UC1; compressedDepth rvl"`` the header is followed by uint32 width, height and an RVL
+  stream (Wilson 2017), decoded by :func:`rvl_decode`.
 
 IR and depth of one frame share their header stamp (kinect2_bridge createHeader; its README
 recommends the ExactTime policy), so frames are paired by exact stamp (or within
@@ -103,6 +104,104 @@ def metres_to_mm(z_m: np.ndarray) -> np.ndarray:
     return out
 
 
+def rvl_decode(data: bytes | np.ndarray, n_pixels: int, where: str = "RVL") -> np.ndarray:
+    """Decode RVL (Wilson 2017, "Fast lossless depth image compression"; ROS rvl_codec.cpp) to uint16.
+
+    RVL stores alternating runs ``zeros, nonzeros, zigzag(delta_1) .. zigzag(delta_n)`` as
+    variable-length integers of 4-bit nibbles (3 data bits, low bits first, high bit = more
+    follows), packed most-significant nibble first into little-endian 32-bit words; deltas are
+    to the previous non-zero pixel. Vectorised except for one Python step per run.
+    """
+    raw = np.frombuffer(bytes(data), dtype=np.uint8)
+    if n_pixels == 0:
+        return np.zeros(0, np.uint16)
+    raw = np.concatenate([raw, np.zeros((-raw.size) % 4, np.uint8)])
+    words = raw.view("<u4").astype(np.int64)
+    nib = ((words[:, None] >> np.arange(28, -4, -4)) & 0xF).reshape(-1)
+    last = (nib & 8) == 0  # a value ends at a nibble without the continuation bit
+    ends = np.nonzero(last)[0]
+    nib, last = nib[: ends[-1] + 1 if ends.size else 0], last[: ends[-1] + 1 if ends.size else 0]  # cut value
+    starts = np.concatenate([[0], np.nonzero(last)[0][:-1] + 1])
+    vid = np.concatenate([[0], np.cumsum(last)[:-1]])
+    shift = 3 * (np.arange(nib.size) - starts[vid])
+    if shift.size and shift.max() > 45:
+        raise RecordingError(f"{where}: RVL data is damaged (a value longer than 16 nibbles)")
+    values = np.add.reduceat((nib & 7) << shift, starts) if nib.size else np.zeros(0, np.int64)
+    runs_pix, runs_val, runs_len = [], [], []
+    i = pix = 0
+    nv = values.size
+    while pix < n_pixels:
+        if i + 1 >= nv:
+            raise RecordingError(f"{where}: RVL data ends after {pix} of {n_pixels} pixels (truncated)")
+        pix += int(values[i])
+        k = int(values[i + 1])
+        i += 2
+        if i + k > nv:
+            raise RecordingError(f"{where}: RVL data ends after {pix} of {n_pixels} pixels (truncated)")
+        if pix + k > n_pixels:
+            raise RecordingError(f"{where}: RVL run of {k} pixels at pixel {pix} exceeds the {n_pixels}-pixel image")
+        if k:
+            runs_pix.append(pix)
+            runs_val.append(i)
+            runs_len.append(k)
+        i += k
+        pix += k
+    out = np.zeros(n_pixels, np.uint16)
+    if runs_len:
+        lens = np.asarray(runs_len)
+        total = int(lens.sum())
+        step = np.arange(total) - np.repeat(np.cumsum(lens) - lens, lens)
+        vidx = np.repeat(np.asarray(runs_val), lens) + step
+        pidx = np.repeat(np.asarray(runs_pix), lens) + step
+        zz = values[vidx]
+        deltas = (zz >> 1) ^ -(zz & 1)
+        current = np.cumsum(deltas)
+        if current.min() < 1 or current.max() > 65535:
+            raise RecordingError(f"{where}: RVL data is damaged (decoded depth outside 1..65535)")
+        out[pidx] = current.astype(np.uint16)
+    return out
+
+
+def rvl_encode(image: np.ndarray) -> bytes:
+    """RVL-encode a uint16 image (row-major); pure Python, for tests and small fixtures."""
+    flat = [int(v) for v in np.asarray(image, dtype=np.uint16).reshape(-1)]
+    words: list[int] = []
+    state = {"word": 0, "n": 0}
+
+    def put(value: int) -> None:
+        while True:
+            nibble = value & 7
+            value >>= 3
+            if value:
+                nibble |= 8
+            state["word"] = ((state["word"] << 4) | nibble) & 0xFFFFFFFF
+            state["n"] += 1
+            if state["n"] == 8:
+                words.append(state["word"])
+                state["word"], state["n"] = 0, 0
+            if not value:
+                return
+
+    i, n, previous = 0, len(flat), 0
+    while i < n:
+        j = i
+        while j < n and flat[j] == 0:
+            j += 1
+        put(j - i)
+        k = j
+        while k < n and flat[k] != 0:
+            k += 1
+        put(k - j)
+        for v in flat[j:k]:
+            d = v - previous
+            put((d << 1) ^ (d >> 31))
+            previous = v
+        i = k
+    if state["n"]:
+        words.append((state["word"] << (4 * (8 - state["n"]))) & 0xFFFFFFFF)
+    return np.asarray(words, dtype="<u4").tobytes()
+
+
 def _imdecode16(payload: bytes | np.ndarray, where: str) -> np.ndarray:
     buf = np.frombuffer(payload, dtype=np.uint8) if isinstance(payload, bytes | bytearray | memoryview) else payload
     img = cv2.imdecode(np.asarray(buf, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if len(buf) else None
@@ -120,14 +219,19 @@ def decode_compressed(msg: Any, where: str) -> np.ndarray:
     data = np.asarray(msg.data, dtype=np.uint8)
     low = fmt.lower()
     if "compresseddepth" in low:
-        if "rvl" in low:
-            raise RecordingError(f"{where}: compressedDepth RVL payloads are not supported (format {fmt!r}); "
-                                 "re-record with png or convert the bag")
         if data.size < CDEPTH_HEADER.size:
             raise RecordingError(f"{where}: compressedDepth payload shorter than its 12-byte header")
         _fmt, quant_a, quant_b = CDEPTH_HEADER.unpack(data[: CDEPTH_HEADER.size].tobytes())
-        img = _imdecode16(data[CDEPTH_HEADER.size:], where)
         enc = low.split(";")[0].strip()
+        if "rvl" in low:
+            # After the ConfigHeader: uint32 width, uint32 height, then the RVL stream.
+            body = data[CDEPTH_HEADER.size:]
+            if body.size < 8:
+                raise RecordingError(f"{where}: compressedDepth RVL payload has no width/height")
+            w, h = struct.unpack("<II", body[:8].tobytes())
+            img = rvl_decode(body[8:], w * h, where).reshape(h, w)
+        else:
+            img = _imdecode16(data[CDEPTH_HEADER.size:], where)
         if enc == "32fc1":
             q = img.astype(np.float64)
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -343,13 +447,14 @@ class RosbagReader(RecordingReader):
 
 def write_kinect2_bag(path: str | Path, ir: np.ndarray, depth: np.ndarray, timestamp_us: Sequence[int] | np.ndarray,
                       *, intrinsics: Intrinsics = KINECT_V2_DEFAULT_INTRINSICS, ros: Literal[1, 2] = 1,
-                      transport: Literal["raw", "png", "tiff", "compressedDepth"] = "raw",
+                      transport: Literal["raw", "png", "tiff", "compressedDepth", "compressedDepthRvl"] = "raw",
                       depth_topic: str = "image_depth", base_topic: str = "/kinect2/sd",
                       seq: Sequence[int] | None = None, skip_depth: Sequence[int] = ()) -> Path:
     """Write a kinect2_bridge-like bag (tests, benchmarks): IR, depth and camera_info per frame.
 
     ``transport`` picks raw 16UC1 images, the bridge's PNG or TIFF ``/compressed`` topics, or
-    ROS ``/compressedDepth`` (PNG, for depth; IR then uses the bridge's PNG). ``skip_depth``
+    ROS ``/compressedDepth`` (PNG, or RVL with ``compressedDepthRvl``; for depth, IR then uses the
+    bridge's PNG). ``skip_depth``
     lists frame indices whose depth message is left out (unpaired IR).
     """
     from rosbags.rosbag1 import Writer as Writer1
@@ -375,7 +480,11 @@ def write_kinect2_bag(path: str | Path, ir: np.ndarray, depth: np.ndarray, times
                         step=a.shape[1] * 2, data=a.view(np.uint8).reshape(-1))
 
     def compressed(i: int, arr: np.ndarray, kind: str) -> Any:
-        if kind == "compressedDepth":
+        if kind == "compressedDepthRvl":
+            ok = True
+            data = CDEPTH_HEADER.pack(0, 0.0, 0.0) + struct.pack("<II", arr.shape[1], arr.shape[0]) + rvl_encode(arr)
+            fmt = "16UC1; compressedDepth rvl"
+        elif kind == "compressedDepth":
             ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
             data = CDEPTH_HEADER.pack(0, 0.0, 0.0) + buf.tobytes()
             fmt = "16UC1; compressedDepth png"
@@ -400,7 +509,7 @@ def write_kinect2_bag(path: str | Path, ir: np.ndarray, depth: np.ndarray, times
 
     if transport == "raw":
         ir_t, depth_t, ir_kind, depth_kind = "image_ir", depth_topic, None, None
-    elif transport == "compressedDepth":
+    elif transport in ("compressedDepth", "compressedDepthRvl"):
         ir_t, depth_t, ir_kind, depth_kind = "image_ir/compressed", f"{depth_topic}/compressedDepth", "png", transport
     else:
         ir_t, depth_t, ir_kind, depth_kind = "image_ir/compressed", f"{depth_topic}/compressed", transport, transport
@@ -457,4 +566,4 @@ class RosbagSource(SourceStage):
 
 
 __all__ = ["RosbagReader", "RosbagSource", "decode_compressed", "decode_image", "intrinsics_from_camera_info",
-           "write_kinect2_bag"]
+           "rvl_decode", "rvl_encode", "write_kinect2_bag"]

@@ -15,6 +15,8 @@ from kinegait.stages.source.rosbag import (
     RosbagSource,
     decode_compressed,
     decode_image,
+    rvl_decode,
+    rvl_encode,
     write_kinect2_bag,
 )
 
@@ -177,11 +179,33 @@ def test_decode_compressed_depth_32f_and_rvl() -> None:
                           data=np.frombuffer(struct.pack("<iff", 0, qa, qb) + png.tobytes(), np.uint8))
     np.testing.assert_allclose(decode_compressed(msg, "w"), [[500, 1000], [2500, 0]], atol=3)
     msg.format = "16UC1; compressedDepth rvl"
-    with pytest.raises(RecordingError, match="where: compressedDepth RVL"):
-        decode_compressed(msg, "where")
+    with pytest.raises(RecordingError, match="where: RVL"):
+        decode_compressed(msg, "where")  # a PNG is no RVL stream
     jpg = SimpleNamespace(format="mono8; jpeg compressed", data=np.frombuffer(b"\xff\xd8\xff\xe0junk", np.uint8))
     with pytest.raises(RecordingError, match="where: compressed format 'mono8; jpeg compressed' is not PNG or TIFF"):
         decode_compressed(jpg, "where")
     broken = SimpleNamespace(format="16UC1; png compressed", data=np.frombuffer(b"\x89PNG\r\n\x1a\nxx", np.uint8))
     with pytest.raises(RecordingError, match="where: compressed payload is not a readable"):
         decode_compressed(broken, "where")
+
+
+def test_rvl_codec_round_trip_and_damage() -> None:
+    rng = np.random.default_rng(1)
+    img = (rng.integers(0, 2, (30, 41)) * rng.integers(1, 65535, (30, 41))).astype(np.uint16)
+    img[:5] = 0  # a long zero run
+    img[7, :] = 65535
+    data = rvl_encode(img)
+    np.testing.assert_array_equal(rvl_decode(data, img.size).reshape(img.shape), img)
+    np.testing.assert_array_equal(rvl_decode(rvl_encode(np.zeros(9, np.uint16)), 9), np.zeros(9))
+    with pytest.raises(RecordingError, match=r"where: RVL data ends after \d+ of 1230 pixels"):
+        rvl_decode(data[: len(data) // 2], img.size, "where")
+
+
+def test_compressed_depth_rvl_bag(tmp_path: Path, frames6) -> None:
+    ir, depth, ts = frames6
+    src = write_kinect2_bag(tmp_path / "rvl.bag", ir[:2], depth[:2], ts[:2], ros=1, transport="compressedDepthRvl")
+    store = materialize(src, tmp_path / "t.zarr")
+    f = store.read_frames(lazy=False)
+    np.testing.assert_array_equal(f.depth, depth[:2])
+    np.testing.assert_array_equal(f.ir, ir[:2])
+    assert store.root["recording"].attrs["details"]["depth_topic"] == "/kinect2/sd/image_depth/compressedDepth"
