@@ -18,13 +18,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import threadpool_limits
-
 from kinegait.stages.source.simulated import SimulatedConfig, simulate_trial
 from kinegait.stages.source.simulator.engine import SimParams, prepare, render_frames
 from kinegait.stages.source.simulator.gaitgen import GaitParams, generate_gait
 from kinegait.stages.source.simulator.render import RayGrid
 from kinegait.stages.source.simulator.sensor import NoiseBank, Sensor, SensorParams, fankhauser_sigma_mm
+from threadpoolctl import threadpool_limits
+
 from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS
 
 
@@ -35,7 +35,7 @@ def render_speed(pattern: str, n_strides: int, seed: int) -> dict:
     prep = prepare(g, params, seed)
     it = render_frames(prep, params, seed)
     first = next(it)  # includes the static scene, ray tables and noise bank
-    c1, w1 = time.process_time(), time.perf_counter()
+    c1 = time.process_time()
     n = len(first[2])
     for blk in it:
         n += len(blk[2])

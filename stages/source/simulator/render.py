@@ -233,27 +233,79 @@ def render_body(prims_cam: Primitives, i: int, rays: RayGrid, Z: np.ndarray, C: 
     """
     H, W = rays.shape
     union = [H, 0, W, 0]
-    items = [(a, b, r, alb, None) for _n, a, b, r, alb in prims_cam.capsules]
-    items += [(c, ax, half, alb, "box") for _n, c, ax, half, alb in prims_cam.boxes]
-    for q, (p1, p2, p3, alb, kind) in enumerate(items):
+    nc = len(prims_cam.capsules)
+    # All capsules in one vectorised pass over the concatenated rays of their windows (per-call
+    # numpy overhead, not pixel count, dominates: ~19 k rays per frame for a subject at 2.75 m).
+    pix_l, q_l = [], []
+    for q, (_n, Aa, Bb, _r, _al) in enumerate(prims_cam.capsules):
+        u0, u1, v0, v1 = (int(x) for x in windows[q, i])
+        if u0 < 0 or not (np.isfinite(Aa[i]).all() and np.isfinite(Bb[i]).all()):
+            continue
+        pix_l.append((np.arange(v0, v1)[:, None] * W + np.arange(u0, u1)[None, :]).ravel())
+        q_l.append(q)
+        union[0], union[1] = min(union[0], v0), max(union[1], v1)
+        union[2], union[3] = min(union[2], u0), max(union[3], u1)
+    if pix_l:
+        counts = np.array([len(x) for x in pix_l])
+        pix = np.concatenate(pix_l)
+        qi = np.repeat(np.arange(len(q_l)), counts)
+        sel_q = np.array(q_l)
+        Aq = np.array([prims_cam.capsules[q][1][i] for q in sel_q], np.float32)[qi]
+        Bq = np.array([prims_cam.capsules[q][2][i] for q in sel_q], np.float32)[qi]
+        rq = np.array([prims_cam.capsules[q][3] for q in sel_q], np.float32)[qi]
+        albq = np.array([prims_cam.capsules[q][4] for q in sel_q], np.float32)[qi]
+        t, cos = _ray_capsules(rays.x.ravel()[pix], rays.y.ravel()[pix], rays.nrm.ravel()[pix],
+                               rays.rdrd.ravel()[pix], Aq, Bq, rq)
+        # Nearest capsule per pixel: scatter-min into the z-buffer itself (ties: any of the equals).
+        Zf, Cf, Af = Z.reshape(-1), C.reshape(-1), A.reshape(-1)
+        np.minimum.at(Zf, pix, t.astype(Zf.dtype, copy=False))
+        won = t == Zf[pix]
+        pw = pix[won]
+        Cf[pw] = cos[won]
+        Af[pw] = albq[won]
+    for q, (_n, cc, axes, half, alb) in enumerate(prims_cam.boxes, start=nc):
         u0, u1, v0, v1 = (int(x) for x in windows[q, i])
         if u0 < 0:
             continue
-        x, y, nrm = rays.x[v0:v1, u0:u1], rays.y[v0:v1, u0:u1], rays.nrm[v0:v1, u0:u1]
-        if kind is None:
-            a, b = p1[i], p2[i]
-            if not (np.isfinite(a).all() and np.isfinite(b).all()):
-                continue
-            t, cos = _ray_capsule(x, y, nrm, a, b, p3, rays.rdrd[v0:v1, u0:u1])
-        else:
-            c, ax = p1[i], p2[i]
-            if not (np.isfinite(c).all() and np.isfinite(ax).all()):
-                continue
-            t, cos = _ray_obb(x, y, nrm, c, ax, p3)
+        c, ax = cc[i], axes[i]
+        if not (np.isfinite(c).all() and np.isfinite(ax).all()):
+            continue
+        t, cos = _ray_obb(rays.x[v0:v1, u0:u1], rays.y[v0:v1, u0:u1], rays.nrm[v0:v1, u0:u1], c, ax, half)
         _zmerge(Z, C, A, (v0, v1, u0, u1), t, cos, alb)
         union[0], union[1] = min(union[0], v0), max(union[1], v1)
         union[2], union[3] = min(union[2], u0), max(union[3], u1)
     return (union[0], union[1], union[2], union[3]) if union[0] < union[1] else None
+
+
+def _ray_capsules(x: np.ndarray, y: np.ndarray, nrm: np.ndarray, rdrd: np.ndarray, A: np.ndarray, B: np.ndarray,
+                  r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_ray_capsule` with one capsule (A (N, 3), B (N, 3), r (N,)) per ray."""
+    inf = np.float32(np.inf)
+    ax, ay, az = A[:, 0], A[:, 1], A[:, 2]
+    bx, by, bz = B[:, 0], B[:, 1], B[:, 2]
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    baba = dx * dx + dy * dy + dz * dz
+    baoa = -(dx * ax + dy * ay + dz * az)
+    oaoa = ax * ax + ay * ay + az * az
+    r2 = r * r
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        bard = x * dx + y * dy + dz
+        rdoa = -(x * ax + y * ay + az)
+        a = baba * rdrd - bard * bard
+        b = baba * rdoa - baoa * bard
+        c = baba * oaoa - baoa * baoa - r2 * baba
+        tc = (-b - np.sqrt(b * b - a * c)) / a
+        yy = baoa + tc * bard
+        t = np.where((yy > 0) & (yy < baba) & (tc > 0), tc, inf)
+        for px_, py_, pz_ in ((ax, ay, az), (bx, by, bz)):
+            bc = -(x * px_ + y * py_ + pz_)
+            cc = px_ * px_ + py_ * py_ + pz_ * pz_ - r2
+            ts = (-bc - np.sqrt(bc * bc - rdrd * cc)) / rdrd
+            np.fmin(t, np.where(ts > 0, ts, inf), out=t)
+        px, py = x * t, y * t
+        sp = np.clip(((px - ax) * dx + (py - ay) * dy + (t - az) * dz) / baba, 0.0, 1.0)
+        cos = np.abs((px - ax - sp * dx) * x + (py - ay - sp * dy) * y + (t - az - sp * dz)) / (r * nrm)
+    return t, cos
 
 
 def _zmerge(Z: np.ndarray, C: np.ndarray, A: np.ndarray, win: tuple[int, int, int, int], t: np.ndarray,
