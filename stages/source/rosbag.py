@@ -334,6 +334,21 @@ class RosbagReader(RecordingReader):
     def _connections(self, *topics: str) -> list[Any]:
         return [c for c in self._open().connections if c.topic in topics]
 
+    def _messages(self, *topics: str) -> Iterator[tuple[Any, int, bytes]]:
+        """(connection, bag time, raw bytes) of ``topics``; damaged bag data becomes a RecordingError."""
+        it = self._open().messages(connections=self._connections(*topics))
+        n = 0
+        while True:
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:  # rosbags' reader errors for damaged chunks / databases
+                raise RecordingError(f"{self.bag}: damaged bag data after {n} messages of {', '.join(topics)}: "
+                                     f"{type(exc).__name__}: {exc}") from exc
+            n += 1
+            yield item
+
     def _deserialize(self, raw: bytes, conn: Any, where: str) -> Any:
         try:
             return self._open().deserialize(raw, conn.msgtype)
@@ -343,11 +358,10 @@ class RosbagReader(RecordingReader):
     @cached_property
     def meta(self) -> RecordingMeta:
         topics = self.topics
-        r = self._open()
         info_topic = topics["info"][0]
         k: Intrinsics | None = None
         width = height = 0
-        for conn, _t, raw in r.messages(connections=self._connections(info_topic)):
+        for conn, _t, raw in self._messages(info_topic):
             msg = self._deserialize(raw, conn, f"{self.bag}: {info_topic}")
             k = intrinsics_from_camera_info(msg, f"{self.bag}: {info_topic}")
             width, height = int(msg.width), int(msg.height)
@@ -358,7 +372,7 @@ class RosbagReader(RecordingReader):
             k = unmirror_intrinsics(k, width)
         rate = self.rate_override
         # Bag receive times need no deserialisation: a cheap rate estimate.
-        times = [t for _c, t, _r in r.messages(connections=self._connections(topics["ir"][0]))]
+        times = [t for _c, t, _r in self._messages(topics["ir"][0])]
         measured = float(1e9 / np.median(np.diff(times))) if len(times) > 1 and np.median(np.diff(times)) > 0 else 0.0
         if rate <= 0:
             rate = round(measured, 3) if measured > 0 else 30.0
@@ -374,8 +388,7 @@ class RosbagReader(RecordingReader):
         topics = self.topics
         kinds = {topics["ir"][0]: "ir", topics["depth"][0]: "depth"}
         counts = {"ir": 0, "depth": 0}
-        r = self._open()
-        for conn, _t, raw in r.messages(connections=self._connections(*kinds)):
+        for conn, _t, raw in self._messages(*kinds):
             kind = kinds[conn.topic]
             where = f"{self.bag}: {conn.topic} message {counts[kind]}"
             counts[kind] += 1

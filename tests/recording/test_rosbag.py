@@ -149,6 +149,17 @@ def test_truncated_bag_never_publishes_store(tmp_path: Path, frames6) -> None:
     assert not (tmp_path / "t.zarr").exists()
 
 
+def test_damaged_ros2_bag_never_publishes_store(tmp_path: Path, frames6) -> None:
+    ir, depth, ts = frames6
+    src = write_kinect2_bag(tmp_path / "b2", ir, depth, ts, ros=2)
+    db = next(src.glob("*.db3"))
+    data = db.read_bytes()
+    db.write_bytes(data[: len(data) // 2])
+    with pytest.raises(RecordingError, match=r"b2"):
+        materialize(src, tmp_path / "t.zarr")
+    assert not (tmp_path / "t.zarr").exists()
+
+
 def _img(data: np.ndarray, enc: str, bigendian: int = 0, h: int = 2, w: int = 3, step: int | None = None):
     return SimpleNamespace(height=h, width=w, encoding=enc, is_bigendian=bigendian, step=step or data.size // h,
                            data=data)
