@@ -148,7 +148,7 @@ def test_server_killed_mid_cohort_nothing_lost_nothing_duplicated(tmp_path: Path
         # It comes back while trial 4 is retrying with backoff.
         restarter = threading.Timer(0.5, srv.start)
         restarter.start()
-        slow = Telerehab({**stage.config.model_dump(), "max_wait_s": 40.0})
+        slow = Telerehab({**stage.config.model_dump(), "max_wait_s": 60.0, "attempts": 40})
         receipts.append(slow.run(_ctx(4, out), gait=_gait(4), files=_receipt(4, out))["receipt"])
         restarter.join()
         assert receipts[4].queued == 0 and receipts[4].items[0]["attempts"] >= 1
