@@ -237,8 +237,10 @@ def main() -> None:
                     help="PostgreSQL URL (tables are dropped!); default $KINEGAIT_TEST_PG_URL")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
+    # The load average says how much other work shared the CPUs (the figures scale with it).
     results: dict[str, Any] = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                                           "platform": platform.platform()}, "runs": {}}
+                                           "platform": platform.platform(), "loadavg_start": os.getloadavg()},
+                               "runs": {}}
     with tempfile.TemporaryDirectory(prefix="kg-server-bench-") as d:
         tmp = Path(d)
         results["runs"]["sqlite"] = run_db("sqlite", f"sqlite:///{tmp / 'bench.db'}", tmp, args)
@@ -246,6 +248,7 @@ def main() -> None:
             results["runs"]["postgresql"] = run_db("postgresql", args.pg_url, tmp, args)
         else:
             print("[postgresql] skipped: no --pg-url / KINEGAIT_TEST_PG_URL", flush=True)
+    results["machine"]["loadavg_end"] = os.getloadavg()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))
     print(f"wrote {args.out}")

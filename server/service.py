@@ -244,6 +244,14 @@ class Service:
             s.commit()
             return row, f"{API_KEY_PREFIX}{key_id}_{secret}"
 
+    def revoke_api_key(self, key_id: str) -> None:
+        with self.sessions() as s:
+            k = s.scalar(select(ApiKey).where(ApiKey.key_id == key_id))
+            if k is None:
+                raise ServiceError(404, f"no API key {key_id!r}")
+            k.revoked = True
+            s.commit()
+
     def assign(self, username: str, patient_id: int) -> None:
         with self.sessions() as s:
             u = s.scalar(select(User).where(User.username == username))

@@ -127,6 +127,14 @@ def create_api_key(clinic: str = typer.Option(..., help="clinic whose dispatcher
     typer.echo(key)
 
 
+@server_app.command("revoke-api-key")
+def revoke_api_key(key_id: str = typer.Argument(..., help="the key id (the part after kgk_, before the next _)"),
+                   db: str = DbOpt, key_file: Path = KeyOpt) -> None:
+    """Revoke a dispatcher's API key (its uploads are refused from now on)."""
+    _run(_service(db, key_file).revoke_api_key, key_id)
+    typer.echo(f"API key {key_id} revoked")
+
+
 @server_app.command("assign")
 def assign(username: str = typer.Argument(..., help="clinician"), patient_id: int = typer.Argument(...),
            db: str = DbOpt, key_file: Path = KeyOpt) -> None:

@@ -119,7 +119,9 @@ class Sender:
         self.api_key = api_key
         self.public_key = public_key
         self.outbox = outbox
-        self.client = httpx.Client(timeout=timeout_s, verify=ca_file if ca_file else True)
+        # A short connect timeout: an unreachable server is detected quickly and the row stays queued.
+        self.client = httpx.Client(timeout=httpx.Timeout(timeout_s, connect=min(5.0, timeout_s)),
+                                   verify=ca_file if ca_file else True)
 
     def close(self) -> None:
         self.client.close()

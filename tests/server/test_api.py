@@ -223,3 +223,14 @@ def test_tls_with_self_signed_certificate(tmp_path: Path) -> None:
             httpx.get(srv.url + "/api/v1/health", timeout=5)
     finally:
         srv.stop()
+
+
+def test_revoked_api_key_is_refused(world) -> None:  # type: ignore[no-untyped-def]
+    key = world.tokens["dispB"]
+    assert world.client.get("/api/v1/me", headers=world.h("dispB")).json()["role"] == "dispatcher"
+    world.svc.revoke_api_key(key.split("_")[1])
+    r = world.upload("dispB", "B001", synthetic_report("B001-x", "B001"))
+    assert r.status_code == 401 and "revoked" in r.json()["detail"]
+    forged = key[:-2] + ("AA" if not key.endswith("AA") else "BB")
+    r = world.client.get("/api/v1/me", headers={"Authorization": f"Bearer {forged}"})
+    assert r.status_code == 401
