@@ -17,6 +17,8 @@ import hmac
 import json
 import re
 import secrets
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -81,6 +83,9 @@ class Settings:
     #: argon2id cost (RFC 9106); the defaults are argon2-cffi's. Tests lower them for speed.
     argon2_time_cost: int = 3
     argon2_memory_kib: int = 65536
+    #: Log-in throttling: this many failures of one username within the window lock it for the window.
+    login_max_failures: int = 5
+    login_window_s: float = 300.0
 
 
 @dataclass(frozen=True)
@@ -129,6 +134,8 @@ class Service:
         self.sessions: sessionmaker[Session] = session_factory(self.engine)
         self.keyring = crypto.Keyring.load(settings.key_file, create=settings.create_key)
         self._transport_priv, self.transport_public = self._load_transport_key()
+        self._failures: dict[str, list[float]] = {}
+        self._failures_lock = threading.Lock()
 
     # -- keys
     def _load_transport_key(self) -> tuple[bytes, str]:
@@ -263,11 +270,28 @@ class Service:
                 s.add(Assignment(user_id=u.id, patient_id=patient_id))
                 s.commit()
 
+    def _throttled(self, username: str, failed: bool = False) -> bool:
+        """Record a failure (when ``failed``) and say whether the username is locked (in-process)."""
+        now = time.monotonic()
+        with self._failures_lock:
+            recent = [t for t in self._failures.get(username, []) if now - t < self.settings.login_window_s]
+            if failed:
+                recent.append(now)
+            if recent:
+                self._failures[username] = recent
+            else:
+                self._failures.pop(username, None)
+            return len(recent) >= self.settings.login_max_failures
+
     def login(self, username: str, password: str) -> tuple[str, dt.datetime, User]:
+        if self._throttled(username):
+            raise ServiceError(429, f"too many failed log-ins for {username!r}; try again in "
+                                    f"{self.settings.login_window_s / 60:.0f} minutes")
         with self.sessions() as s:
             u = s.scalar(select(User).where(User.username == username))
             ok = u is not None and u.active and verify_password(self.hasher, u.password_hash, password)
             if not ok or u is None:
+                self._throttled(username, failed=True)
                 raise ServiceError(401, "wrong username or password")
             token = secrets.token_urlsafe(32)
             expires = utcnow() + dt.timedelta(seconds=self.settings.token_ttl_s)

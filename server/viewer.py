@@ -254,8 +254,8 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
     def login_submit(username: str = Form(""), password: str = Form(""), next: str = Form("/app/patients")) -> Response:
         try:
             token, _exp, _u = svc.login(username, password)
-        except ServiceError:
-            return login_form(next=next, error="Wrong username or password.")
+        except ServiceError as exc:
+            return login_form(next=next, error="Wrong username or password." if exc.status == 401 else exc.message)
         target = next if next.startswith("/app/") else "/app/patients"
         resp = RedirectResponse(target, status_code=303)
         resp.set_cookie(COOKIE, token, httponly=True, samesite="strict", secure=svc.settings.secure_cookies,

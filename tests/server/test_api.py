@@ -234,3 +234,15 @@ def test_revoked_api_key_is_refused(world) -> None:  # type: ignore[no-untyped-d
     forged = key[:-2] + ("AA" if not key.endswith("AA") else "BB")
     r = world.client.get("/api/v1/me", headers={"Authorization": f"Bearer {forged}"})
     assert r.status_code == 401
+
+
+def test_repeated_failed_logins_lock_the_username(world) -> None:  # type: ignore[no-untyped-def]
+    from kg_server_helpers import PASSWORD  # type: ignore[import-not-found]
+
+    bad = {"username": "docB", "password": "guess guess"}
+    codes = [world.client.post("/api/v1/auth/token", json=bad).status_code for _ in range(6)]
+    assert codes == [401] * 5 + [429]
+    r = world.client.post("/api/v1/auth/token", json={"username": "docB", "password": PASSWORD})
+    assert r.status_code == 429 and "too many" in r.json()["detail"]
+    ok = world.client.post("/api/v1/auth/token", json={"username": "docA", "password": PASSWORD})
+    assert ok.status_code == 200  # other accounts are not affected
