@@ -54,6 +54,7 @@ __all__ = [
     "estimate_model",
     "label_feet",
     "label_upper",
+    "label_upper_joint",
     "static_candidates",
 ]
 
@@ -129,11 +130,11 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
             samples_h[j].append(float(h[t, b]))
         for j, b in zip((5, 4, 6), (heel, ank, toe), strict=True):
             samples_h[j].append(float(h[t, b]))
-        p = pos[t]
         samples_d["KW"].append(float(fc[t, up[3], 1]))
-        samples_d["D0"].append(float(np.linalg.norm(p[up[0]] - p[up[1]])))
-        samples_d["D1"].append(float(np.linalg.norm(p[up[1]] - p[up[2]])))
-        samples_d["D2"].append(float(np.linalg.norm(p[up[2]] - p[up[3]])))
+        sgu = fc[t][:, [0, 2]]  # segment lengths in the sagittal plane (robust to depth errors)
+        samples_d["D0"].append(float(np.linalg.norm(sgu[up[0]] - sgu[up[1]])))
+        samples_d["D1"].append(float(np.linalg.norm(sgu[up[1]] - sgu[up[2]])))
+        samples_d["D2"].append(float(np.linalg.norm(sgu[up[2]] - sgu[up[3]])))
         sg = fc[t][:, [0, 2]]  # sagittal plane: independent of the restored depth
         samples_d["AH"].append(float(np.linalg.norm(sg[ank] - sg[heel])))
         samples_d["AT"].append(float(np.linalg.norm(sg[ank] - sg[toe])))
@@ -176,6 +177,51 @@ def label_upper(h: np.ndarray, heights: dict[int, float], gate_m: float) -> list
         if c < len(UPPER):
             out[r] = UPPER[c]
     return out
+
+
+def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
+                      lateral_scale_m: float = 0.06, none_cost: float = 1.5) -> np.ndarray:
+    """Joint labelling of the upper-body candidates of both sides (fc (k, 3) = forward, w, h).
+
+    Labels 0-3 = R_SHO, R_HIP, R_FEM, R_KNE and 4-7 = L_SHO ... L_KNE. Each candidate may take a
+    label whose model height is within ``gate_m``, or none; every injective combination is scored
+    by the height error, a soft lateral side term (a marker seen through a gap takes the depth of
+    the occluding limb, so the side is not decided by depth alone), and the sagittal segment
+    lengths D0 (shoulder-hip), D1 (hip-femur), D2 (femur-knee) between labels of one side
+    (fitting pairs earn up to -1). Returns the label per candidate (-1 = none).
+    """
+    k = len(fc)
+    if k == 0:
+        return np.zeros(0, np.int64)
+    hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
+    h, w = fc[:, 2], fc[:, 1]
+    options = []
+    for i in range(k):
+        ok_l = np.flatnonzero(np.abs(h[i] - hexp) <= gate_m).tolist()
+        options.append([-1, *ok_l])
+    combos = np.array([c for c in itertools.product(*options)
+                       if len({x for x in c if x >= 0}) == sum(1 for x in c if x >= 0)], np.int64)
+    used = combos >= 0
+    lab = np.maximum(combos, 0)
+    cost = np.where(used, np.abs(h[None, :] - hexp[lab]) / 0.05, none_cost).sum(axis=1)
+    is_left = lab >= 4
+    lat = np.where(is_left, np.maximum(w_mid - w[None, :], 0), np.maximum(w[None, :] - w_mid, 0))
+    cost += (used * lat / lateral_scale_m).sum(axis=1)
+    inv = np.full((len(combos), 8), k)
+    rows = np.repeat(np.arange(len(combos)), k)
+    flat = combos.reshape(-1)
+    sel = flat >= 0
+    inv[rows[sel], flat[sel]] = np.tile(np.arange(k), len(combos))[sel]
+    sag = fc[:, [0, 2]]
+    d = np.zeros((k + 1, k + 1))
+    d[:k, :k] = np.linalg.norm(sag[:, None, :] - sag[None, :, :], axis=-1)
+    for base in (0, 4):
+        for (a, b), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
+            dm = model[key]
+            both = (inv[:, base + a] < k) & (inv[:, base + b] < k)
+            dd = d[inv[:, base + a], inv[:, base + b]]
+            cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
+    return combos[int(np.argmin(cost))]
 
 
 @lru_cache(maxsize=8)
@@ -358,11 +404,13 @@ class SubjectModel(IdentifyStage):
                                  "hip/femur height, near elsewhere), the dominant cluster, the ring median, or near")
         near_group_m: float = Field(0.12, description="midline: lateral spread of the near (right-side) group, m")
         midline_offset_m: float = Field(0.10, description="midline: offset beyond the right-side markers, m")
-        far_lateral_cost: float = Field(1.0, description="feet: prior cost of labelling a far-foot lateral marker "
+        far_lateral_cost: float = Field(0.5, description="feet: prior cost of labelling a far-foot lateral marker "
                                                          "(they face away from the camera)")
         foot_midline_offset_m: float = Field(0.10, description="feet: left foot lies beyond the right knee + this, m")
         static_max_s: float = Field(1.2, description="candidates on one pixel longer than this are scene objects, s")
         static_tol_px: float = Field(1.0, description="pixel tolerance of the static-reflector test, px")
+        upper_labelling: Literal["joint", "per-side"] = Field(
+            "joint", description="upper body: both sides jointly with segment lengths, or each side by height")
         upper_gate_m: float = Field(0.15, description="largest height error of an upper-body label, m")
         distance_tol: float = Field(0.25, description="relative tolerance of the D0-D2 validation")
         bezier_history: int = Field(6, description="samples of the cubic Bezier prediction (>= 4)")
@@ -497,13 +545,21 @@ def label_frame(t: int, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score
     h = fwd[t, sel, 2]
     feet = sel[h < model["foot_max_m"]]
     upper = sel[h >= model["foot_max_m"]]
-    # upper body per side
-    for side, base in ((True, 0), (False, 7)):
-        cand = upper[right[t, upper] == side]
-        for b, j in zip(cand, label_upper(fwd[t, cand, 2], model["heights_m"], cfg.upper_gate_m), strict=True):
-            if j >= 0 and lab[t, base + j] < 0:
-                lab[t, base + j] = b
-                conf[t, base + j] = score[t, b]
+    # upper body: both sides jointly (height, side, segment lengths), or each side by height
+    if cfg.upper_labelling == "joint" and len(upper) <= 8:
+        for b, j in zip(upper, label_upper_joint(fwd[t, upper], model, w_mid, cfg.upper_gate_m), strict=True):
+            if j >= 0:
+                k = j if j < 4 else 7 + (j - 4)
+                lab[t, k] = b
+                conf[t, k] = score[t, b]
+    else:
+        for side, base in ((True, 0), (False, 7)):
+            cand = upper[right[t, upper] == side]
+            for b, j in zip(cand, label_upper(fwd[t, cand, 2], model["heights_m"], cfg.upper_gate_m), strict=True):
+                if j >= 0 and lab[t, base + j] < 0:
+                    lab[t, base + j] = b
+                    conf[t, base + j] = score[t, b]
+    for base in (0, 7):
         _validate_distances(t, base, lab, conf, pos, model, cfg.distance_tol)
     # feet: the 6 lowest
     if len(feet):

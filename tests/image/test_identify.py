@@ -15,6 +15,7 @@ from kinegait.stages.identify.subject_model import (
     find_gaps,
     label_feet,
     label_upper,
+    label_upper_joint,
     static_candidates,
 )
 from kinegait.stages.identify.tracking import Tracking, find_seed, track_labels
@@ -85,6 +86,20 @@ def test_label_upper_by_height_with_missing() -> None:
     heights = {0: 1.42, 1: 0.9, 2: 0.7, 3: 0.49, 4: 0.08, 5: 0.04, 6: 0.03}
     assert label_upper(np.array([0.69, 1.40, 0.50]), heights, 0.15) == [2, 0, 3]
     assert label_upper(np.array([1.1]), heights, 0.15) == [-1]
+
+
+def test_label_upper_joint_uses_segment_lengths() -> None:
+    model = {"heights_m": {0: 1.42, 1: 0.9, 2: 0.7, 3: 0.49, 4: 0.06, 5: 0.04, 6: 0.03}, "D0": 0.52, "D1": 0.2,
+             "D2": 0.21}
+    # (forward, w, h): right hip/femur/knee and the left femur seen through a gap (right thigh's depth)
+    fc = np.array([[0.00, -0.16, 0.90],   # R_HIP
+                   [0.04, -0.12, 0.70],   # R_FEM
+                   [0.08, -0.12, 0.49],   # R_KNE
+                   [-0.10, -0.12, 0.71],  # L_FEM, same depth as the right thigh
+                   [-0.17, 0.01, 0.50]])  # L_KNE
+    labels = label_upper_joint(fc, model, w_mid=-0.05, gate_m=0.15)
+    assert labels.tolist() == [1, 2, 3, 6, 7]
+    assert label_upper_joint(fc[:0], model, -0.05, 0.15).tolist() == []
 
 
 def test_label_feet_groups_two_triangles() -> None:
