@@ -179,6 +179,19 @@ def label_upper(h: np.ndarray, heights: dict[int, float], gate_m: float) -> list
     return out
 
 
+@lru_cache(maxsize=512)
+def _injective_combos(options: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """All label combinations (M, k) picking one option per candidate, no label twice (-1 = none)."""
+    grid = np.stack(np.meshgrid(*[np.asarray(o) for o in options], indexing="ij"), axis=-1).reshape(-1, len(options))
+    keep = np.ones(len(grid), bool)
+    for i in range(len(options)):
+        for j in range(i + 1, len(options)):
+            keep &= (grid[:, i] != grid[:, j]) | (grid[:, i] < 0)
+    out = grid[keep]
+    out.flags.writeable = False
+    return out
+
+
 def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
                       lateral_scale_m: float = 0.06, none_cost: float = 1.5) -> np.ndarray:
     """Joint labelling of the upper-body candidates of both sides (fc (k, 3) = forward, w, h).
@@ -195,12 +208,8 @@ def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_
         return np.zeros(0, np.int64)
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
     h, w = fc[:, 2], fc[:, 1]
-    options = []
-    for i in range(k):
-        ok_l = np.flatnonzero(np.abs(h[i] - hexp) <= gate_m).tolist()
-        options.append([-1, *ok_l])
-    combos = np.array([c for c in itertools.product(*options)
-                       if len({x for x in c if x >= 0}) == sum(1 for x in c if x >= 0)], np.int64)
+    options = tuple((-1, *np.flatnonzero(np.abs(h[i] - hexp) <= gate_m).tolist()) for i in range(k))
+    combos = _injective_combos(options)
     used = combos >= 0
     lab = np.maximum(combos, 0)
     cost = np.where(used, np.abs(h[None, :] - hexp[lab]) / 0.05, none_cost).sum(axis=1)
