@@ -82,22 +82,41 @@ def _fill_gaps(x: np.ndarray) -> np.ndarray:
 
 
 def mirror_far_leg_markers(markers_lab: np.ndarray, marker_radius_m: float, height_m: float = 1.75) -> np.ndarray:
-    """Move the left leg's lateral markers (FEM, KNE, ANK, TOE) to the medial side (reflection through
-    the joint centre along the lab Y axis), so that they face a camera on the subject's right, as the
-    generated markers do. Gait-lab frame (X forward, Y left, Z up); returns a copy."""
+    """Put the left leg's lateral markers (FEM, KNE, ANK, TOE) on the medial surface of the left leg,
+    facing a camera on the subject's right, as the generated markers are. Gait-lab frame (X forward,
+    Y left, Z up); returns a copy.
+
+    The left leg's axis is taken at the hip-joint half-separation (0.05 H) left of the pelvis
+    midline (mean of the hip markers), because lateral markers on wands or clusters say little
+    about where the skin is; X and Z (the sagittal motion) are kept.
+    """
     out = markers_lab.copy()
     sc = height_m / 1.75
+    hips = markers_lab[:, [MODEL_MARKERS.index("R_HIP"), MODEL_MARKERS.index("L_HIP")], 1]
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mid = np.nanmean(hips, axis=1)
+    mid = np.where(np.isfinite(mid), mid, np.nanmedian(mid) if np.isfinite(mid).any() else 0.0)
+    axis_y = mid + 0.05 * height_m
     off = {"L_FEM": 0.058, "L_KNE": 0.060, "L_ANK": 0.047, "L_TOE": 0.04}
     for n, o in off.items():
-        out[:, MODEL_MARKERS.index(n), 1] -= 2.0 * (o * sc + marker_radius_m)
+        j = MODEL_MARKERS.index(n)
+        ok = np.isfinite(out[:, j, 1])
+        out[ok, j, 1] = axis_y[ok] - (o * sc + marker_radius_m)
     return out
 
 
 def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: float,
-                      mirrored_left_leg: bool = True) -> Body:
+                      mirrored_left_leg: bool = True, hip_marker: str = "trochanter") -> Body:
     """Approximate body of a real capture from the 14 model markers (gait-lab frame: X forward,
     Y left, Z up). Missing markers are synthesised from the others with Winter (2009) proportions.
-    ``mirrored_left_leg``: the left leg markers were moved medially (:func:`mirror_far_leg_markers`)."""
+    ``mirrored_left_leg``: the left leg markers were moved medially (:func:`mirror_far_leg_markers`).
+    ``hip_marker``: what the hip marker is ("trochanter", "asis" or "joint_centre"): the hip joint
+    centres and the pelvis box are placed so that the marker sits on the body surface (ASIS taken
+    ~5 cm anterior and ~8 cm above the joint centre, an approximation of Bell et al. 1990)."""
     M = {n: _fill_gaps(markers_lab[:, i]) for i, n in enumerate(MODEL_MARKERS)}
     T = markers_lab.shape[0]
     fwd = np.array([1.0, 0.0, 0.0])
@@ -130,7 +149,12 @@ def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: 
             hipm = other + (lat * 0.2 * sc if np.isfinite(other).all() else ank + upv * 0.85 * sc)
         if not np.isfinite(kne).all():
             kne = 0.5 * (hipm + ank) + fwd * 0.04 * sc
-        j[f"{s}_hip"] = hipm - lat * (0.08 * sc + R)
+        if hip_marker == "asis":
+            j[f"{s}_hip"] = hipm - lat * (0.035 * sc + R) - fwd * 0.05 * sc - upv * 0.08 * sc
+        elif hip_marker == "joint_centre":
+            j[f"{s}_hip"] = hipm.copy()
+        else:
+            j[f"{s}_hip"] = hipm - lat * (0.08 * sc + R)
         j[f"{s}_knee"] = kne - leg * (0.060 * sc + R)
         j[f"{s}_ankle"] = ank - leg * (0.047 * sc + R)
         j[f"{s}_heel"] = hee + fwd * (R + 0.04 * sc)
@@ -157,8 +181,16 @@ def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: 
         wr = el + np.stack([fa * np.sin(alpha + elbow), np.zeros(T), -fa * np.cos(alpha + elbow)], 1)
         j[f"{s}_elbow"], j[f"{s}_wrist"] = el, wr
         j[f"{s}_hand"] = wr + np.stack([hd * np.sin(alpha + elbow), np.zeros(T), -hd * np.cos(alpha + elbow)], 1)
-    radii = {"thigh": 0.058 * sc, "shank": 0.045 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
+    # Keep the hip markers outside the pelvis box: half width from the markers' own separation.
+    sep = np.linalg.norm(M["R_HIP"] - M["L_HIP"], axis=1)
+    sep_m = float(np.nanmedian(sep)) if np.isfinite(sep).any() else 0.191 * height
+    pelvis_hw = float(min(0.5 * 0.191 * height - 0.005 * sc, 0.5 * sep_m - R - 0.004))
+    if hip_marker == "joint_centre":
+        pelvis_hw = 0.5 * 0.191 * height - 0.005 * sc
+    # A slimmer shank than the generator's: real heel markers sit near the ankle joint's lateral
+    # position and must not be swallowed by the shank's ankle cap when seen from the side.
+    radii = {"thigh": 0.058 * sc, "shank": 0.036 * sc, "foot": 0.035 * sc, "upper_arm": 0.043 * sc,
              "forearm": 0.035 * sc, "hand": 0.028 * sc, "head": 0.10 * sc, "neck": 0.055 * sc,
-             "pelvis_half_width": 0.5 * 0.191 * height - 0.005 * sc, "trunk_half_depth": 0.06 * height,
+             "pelvis_half_width": pelvis_hw, "trunk_half_depth": 0.06 * height,
              "chest_half_width": 0.1 * height - 0.035 * sc}
     return Body(j, radii, {"height_m": height, "estimated_from_markers": 1.0})

@@ -180,7 +180,9 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
         pos_lab, _ = motion_to_gait_lab(motion)
         # The model's far-leg markers face the camera (see gaitgen.markers_from_joints).
         pos_lab = mirror_far_leg_markers(pos_lab, R)
-        body = body_from_markers(pos_lab, motion.rate_hz, R)
+        hip_src = " ".join(motion.meta.get("marker_sources", {}).get("R_HIP", [])).upper()
+        hip_kind = "asis" if "ASI" in hip_src else "joint_centre" if "HJC" in hip_src else "trochanter"
+        body = body_from_markers(pos_lab, motion.rate_hz, R, hip_marker=hip_kind)
         idx = {n: MODEL_MARKERS.index(n) for n in MODEL_MARKERS}
         knee_src = np.stack([knee_flexion_deg(pos_lab[:, idx[f"{s}_HIP"]], pos_lab[:, idx[f"{s}_KNE"]],
                                               pos_lab[:, idx[f"{s}_ANK"]]) for s in "LR"], axis=1)
