@@ -119,6 +119,11 @@ def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any
     out["event_errors_s"] = ev_err
     out["n_truth_events"] = len(truth_ev)
     out["n_matched"] = sum(1 for _, d in pairs if d is not None)
+    # a contact at the very first or last 50 ms cannot be seen by any kinematic detector
+    t_end = float(markers.time_s[-1])
+    obs = [(t, d) for t, d in pairs if 0.05 < t["time_s"] < t_end - 0.05]
+    out["n_truth_observable"] = len(obs)
+    out["n_matched_observable"] = sum(1 for _, d in obs if d is not None)
     if complete_truth:
         out["n_detected"] = len(det)
     # strides / steps (temporal from truth events; lengths from native heel positions at true HS)
@@ -240,6 +245,21 @@ def walker_markers_of(w: dict[str, Any]) -> Markers:
 
 
 # ------------------------------------------------------------------------------ aggregation
+def icc_2_1(truth: list[float], est: list[float]) -> float | None:
+    """ICC(2,1), two-way random effects, absolute agreement, single measurement (Shrout & Fleiss)."""
+    y = np.column_stack([truth, est]).astype(float)
+    n, k = y.shape
+    if n < 5:
+        return None
+    grand = y.mean()
+    msr = k * np.sum((y.mean(axis=1) - grand) ** 2) / (n - 1)
+    msc = n * np.sum((y.mean(axis=0) - grand) ** 2) / (k - 1)
+    sse = np.sum((y - y.mean(axis=1, keepdims=True) - y.mean(axis=0, keepdims=True) + grand) ** 2)
+    mse = sse / ((n - 1) * (k - 1))
+    den = msr + (k - 1) * mse + k * (msc - mse) / n
+    return float((msr - mse) / den) if den > 0 else None
+
+
 def aggregate(rows: list[dict[str, Any]], frame_s: float = 1 / 30) -> dict[str, Any]:
     def pct(key: str, kind: str) -> list[float]:
         vals = []
@@ -301,6 +321,15 @@ def aggregate(rows: list[dict[str, Any]], frame_s: float = 1 / 30) -> dict[str, 
         rec = n_match / n_truth if n_truth else 0.0
         out["event_precision_pct"] = 100 * prec
         out["event_f1_pct"] = 100 * (2 * prec * rec / (prec + rec)) if prec + rec else 0.0
+    icc = {}
+    for key, kind in (("length_m", "steps"), ("length_m", "strides"), ("stance_s", "strides"), ("swing_s", "strides")):
+        pairs = [(x["truth"][key], x["est"][key]) for r in rows for x in r[kind]
+                 if x["truth"].get(key) is not None and x["est"].get(key) is not None]
+        icc[f"{kind[:-1]}_{key}"] = icc_2_1([a for a, _ in pairs], [b for _, b in pairs]) if pairs else None
+    out["icc_2_1"] = icc
+    n_obs = sum(r.get("n_truth_observable", 0) for r in rows)
+    m_obs = sum(r.get("n_matched_observable", 0) for r in rows)
+    out["event_recall_observable_pct"] = 100.0 * m_obs / n_obs if n_obs else None
     knee = [r["knee_rmse_deg"] for r in rows if "knee_rmse_deg" in r]
     knee0 = [r["knee_rmse_offset_removed_deg"] for r in rows if "knee_rmse_offset_removed_deg" in r]
     out["knee_rmse_deg"] = ms(knee)
@@ -326,7 +355,9 @@ def fmt_table(name: str, agg: dict[str, Any]) -> str:
              f"  stance MAE {c(agg['stance_ms'], 'mae', 1)} ms ({c(agg['stance_pp'], 'mae', 2)} pp), swing MAE "
              f"{c(agg['swing_ms'], 'mae', 1)} ms; knee RMSE {c(agg['knee_rmse_deg'], 'mean', 1)} deg "
              f"(offset removed {c(agg['knee_rmse_offset_removed_deg'], 'mean', 1)})",
-             f"  event recall {agg['event_recall_pct'] or 0:.1f} %" + (
+             "  ICC(2,1): " + ", ".join(f"{k} {v:.3f}" for k, v in agg["icc_2_1"].items() if v is not None),
+             f"  event recall {agg['event_recall_pct'] or 0:.1f} % (observable, not in the first/last 50 ms: "
+             f"{agg['event_recall_observable_pct'] or 0:.1f} %)" + (
                  f", precision {agg['event_precision_pct']:.1f} %, F1 {agg['event_f1_pct']:.1f} %"
                  if "event_f1_pct" in agg else " (F1 needs complete truth; force plates see only some contacts)"),
              f"  analyze speed {agg['analyze_frames_per_s']:.0f} frames/s (events + spatio-temporal, one core)"]
