@@ -182,3 +182,17 @@ def test_real_motion_renders(realgait_dir: Path) -> None:
     assert (ir == 65535).any() and (depth > 0).mean() > 0.5
     # knee truth from markers agrees with the walking range
     assert 40 < np.nanmax(prep.truth.knee_angle_deg) < 90
+
+
+@pytest.mark.shared
+def test_treadmill_like_capture_becomes_overground(realgait_dir: Path) -> None:
+    from kinegait.stages.common.mocap_io import load_motion, map_to_model
+
+    motion = map_to_model(load_motion(realgait_dir / "opensim" / "gait2354_subject01_walk1.npz"))
+    prep = prepare(motion, SimParams(drop_prob=0.0), 0)
+    assert "treadmill" in prep.truth.attrs["motion_source"]
+    strides = [s for s in prep.truth.attrs["strides"] if s["length_m"] is not None]
+    assert strides and all(1.0 < s["length_m"] < 1.7 for s in strides)  # ~1.1 m/s x 1.24 s
+    # the subject walks to the right in the image (camera +X)
+    px = prep.truth.marker_px[:, MODEL_MARKERS.index("R_HEE"), 0]
+    assert np.nanmean(np.diff(px)) > 0

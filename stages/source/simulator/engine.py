@@ -119,6 +119,42 @@ def motion_to_gait_lab(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     return p, Rm
 
 
+def overground_from_treadmill(pos: np.ndarray, rate_hz: float) -> tuple[np.ndarray, float]:
+    """Turn a treadmill-like capture (pelvis nearly still, e.g. OpenSim gait2354) into overground
+    walking in the gait-lab frame: re-pick the walking axis (the horizontal axis along which the heels
+    move most, signed so that toes are ahead of heels) and add the belt speed (median backward
+    speed of the lowest foot marker) to every marker. Returns (positions, belt speed m/s); speed 0
+    when the capture is already overground (pelvis travels >= 0.5 m)."""
+    hips = [MODEL_MARKERS.index(n) for n in ("R_HIP", "L_HIP")]
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            pel = np.nanmean(pos[:, hips], axis=1)
+            ok = np.isfinite(pel[:, 0])
+            if ok.sum() < 2 or np.ptp(pel[ok, :2], axis=0).max() >= 0.5:
+                return pos, 0.0
+            heels = pos[:, [MODEL_MARKERS.index("R_HEE"), MODEL_MARKERS.index("L_HEE")]]
+            toes = pos[:, [MODEL_MARKERS.index("R_TOE"), MODEL_MARKERS.index("L_TOE")]]
+            spread = np.nanstd(heels[..., :2].reshape(-1, 2), axis=0)
+            ax = int(np.nanargmax(spread))
+            sign = 1.0 if np.nanmean(toes[..., ax] - heels[..., ax]) >= 0 else -1.0
+    out = pos.copy()
+    if ax == 1:  # walking along Y: rotate +-90 deg about Z so it runs along X
+        out[..., 0], out[..., 1] = pos[..., 1], -pos[..., 0]
+    out[..., 0] *= sign
+    if sign < 0:
+        out[..., 1] *= -1.0  # keep a right-handed frame with Z up
+    out[..., 1] -= np.nanmedian(np.nanmean(out[:, hips, 1], axis=1))
+    feet = out[:, [MODEL_MARKERS.index(n) for n in ("R_HEE", "L_HEE", "R_TOE", "L_TOE")]]
+    v = np.diff(feet[..., 0], axis=0) * rate_hz
+    low = feet[1:, :, 2] <= np.nanpercentile(feet[..., 2], 30)
+    belt = float(-np.nanmedian(v[low])) if np.isfinite(v[low]).any() else 0.0
+    out[..., 0] += belt * (np.arange(len(out)) / rate_hz)[:, None]
+    return out, belt
+
+
 def _interp(t_src: np.ndarray, x: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Linear interpolation of (T, ...) samples at times t; NaN propagates (gaps stay gaps)."""
     flat = x.reshape(len(t_src), -1)
@@ -178,6 +214,7 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
         if list(motion.names) != list(MODEL_MARKERS):
             raise ValueError("motion must hold the 14 model markers (use mocap_io.map_to_model first)")
         pos_lab, _ = motion_to_gait_lab(motion)
+        pos_lab, belt = overground_from_treadmill(pos_lab, motion.rate_hz)
         # The model's far-leg markers face the camera (see gaitgen.markers_from_joints).
         pos_lab = mirror_far_leg_markers(pos_lab, R)
         hip_src = " ".join(motion.meta.get("marker_sources", {}).get("R_HIP", [])).upper()
@@ -191,6 +228,8 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
                     else pos_lab[:, idx[f"{s}_ANK"], 0]) for s in "LR"}
         steps, strides = _steps_strides_from_events(events, heel, motion.time_s)
         motion_source = f"{motion.meta.get('format', 'motion')}:{motion.meta.get('path', '')}"
+        if belt:
+            motion_source += f" (treadmill-like; belt speed {belt:.2f} m/s added)"
         subject = dict(body.dims)
     t_src = np.arange(pos_lab.shape[0]) / motion.rate_hz
     duration = float(t_src[-1])
