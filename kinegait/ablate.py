@@ -11,7 +11,7 @@ vary::
     factors:
       fill: [bezier, linear, cubic-spline]        # alternative plugins for a node
       fill.with.max_gap_s: [0.1, 0.3]             # parameter values ...
-      events.with.min_distance_s: {from: 0.2, to: 0.4, step: 0.1}   # ... or a range
+      events.with.min_stance_s: {from: 0.2, to: 0.4, step: 0.1}   # ... or a range
     metrics: gait                       # a metric set (entry-point group kinegait.metrics)
     base_variant: {fill: bezier}        # optional; defaults to the base pipeline's own choices
 
@@ -736,11 +736,13 @@ def run_ablation(abl: Ablation, opts: RunOptions, progress: ProgressFn | None = 
 
 
 # ------------------------------------------------------------------------------ CLI
-def _local_cluster(workers: int | None) -> Any:
+def local_cluster(workers: int | None) -> Any:
+    """A dask.distributed LocalCluster of ``workers`` single-threaded worker processes (default: one per CPU)."""
     import logging
 
     from distributed import LocalCluster
 
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # start-up chatter of the in-process scheduler
     return LocalCluster(n_workers=workers or max(1, (os.cpu_count() or 2)), threads_per_worker=1, processes=True,
                         dashboard_address=None, silence_logs=logging.WARNING)
 
@@ -802,7 +804,7 @@ def register(app: typer.Typer) -> None:
 
         cluster = None
         if scheduler == "local":
-            cluster = _local_cluster(workers)
+            cluster = local_cluster(workers)
             opts.scheduler = cluster.scheduler_address
         try:
             with Progress(total=len(abl.trials) * len(abl.union.order), quiet=quiet, console=err) as prog:
