@@ -1,19 +1,20 @@
 """Storage benchmark: codecs and chunk sizes of the zarr frame arrays vs raw .npy and 16-bit PNGs.
 
-Frames: the Kinect v2 simulator (``kinegait.stages.source.simulator``: a generated walk with
-sensor noise, flying pixels, saturated markers) when it is importable, else
+Frames: the project's Kinect v2 simulator (``kinegait.stages.source.simulated``: a generated
+walk with sensor noise, flying pixels, saturated markers) when it is importable, else
 :func:`kinegait.stages.common.recording.kinect_like_frames`. For each candidate the IR and
 depth stacks are written to a zarr v3 array pair exactly like the store's FramesWriter
 (chunks of C frames x 424 x 512) and read back; reported:
 
 * compression ratio = raw bytes / bytes on disk (IR + depth together),
-* write and read speed in frame pairs per second (best of ``--repeat`` runs; wall time,
-  including the filesystem; Blosc's own threads as configured by numcodecs),
+* write and read speed in frame pairs per second, best of ``--repeat`` runs, both per wall
+  second and per CPU second of the process (Blosc limited to one thread; CPU time is what
+  the choice uses, since wall time on a shared machine mostly measures the other jobs),
 * the same for raw ``.npy`` files and for the PNG frame directory (``write_frame_dir`` /
   ``FrameDirReader``, OpenCV PNG level 3), the formats a store competes with.
 
-Choice rule: among candidates that read at >= 10x the live rate (300 frame pairs/s) and
-write at >= 2x the live rate (60 frame pairs/s), those within 2 % of the best compression
+Choice rule: among candidates that read at >= 10x the live rate (300 frame pairs per CPU
+second) and write at >= 2x the live rate (60), those within 2 % of the best compression
 ratio; of these the one whose slower direction (min of write and read speed) is fastest, so
 that neither live recording nor analysis runs is held up.
 
@@ -47,21 +48,17 @@ MIN_WRITE = 2 * LIVE_HZ
 
 
 def realistic_frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
+    """``n`` IR/depth frame pairs from the project's Kinect v2 simulator (looped when the walk is shorter)."""
     try:
-        from kinegait.stages.source.simulator.engine import SimParams, prepare, render_frames
-        from kinegait.stages.source.simulator.gaitgen import generate_gait
+        from kinegait.stages.source.simulated import simulate_trial
 
-        params = SimParams()
-        prep = prepare(generate_gait(seed=seed), params, seed)
-        irs, depths, got = [], [], 0
-        for ir, depth, _ts in render_frames(prep, params, seed):
-            irs.append(ir)
-            depths.append(depth)
-            got += ir.shape[0]
-            if got >= n:
-                break
-        ir, depth = np.concatenate(irs), np.concatenate(depths)
-        origin = f"kinegait simulator (generated healthy walk, seed {seed}, {ir.shape[0]} frames"
+        from kinegait.store import TrialStore
+
+        with tempfile.TemporaryDirectory(prefix="kg-sim-") as tmp:
+            out = simulate_trial(Path(tmp) / "sim.zarr", {"pattern": "healthy", "seed": seed, "n_strides": 4})
+            f = TrialStore.open(out).read_frames(lazy=False)
+            ir, depth = np.array(f.ir), np.array(f.depth)
+        origin = f"kinegait simulator (simulated source, healthy walk, seed {seed}, {ir.shape[0]} frames"
         if ir.shape[0] < n:  # a walk is a few seconds: loop it for long benchmarks
             reps = -(-n // ir.shape[0])
             ir, depth = np.concatenate([ir] * reps), np.concatenate([depth] * reps)
@@ -73,6 +70,24 @@ def realistic_frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, str
 
     ir, depth, _ = kinect_like_frames(n, seed=seed)
     return ir, depth, "kinect_like_frames (synthetic)"
+
+
+class Timer:
+    """Wall and process CPU time of a block (CPU time is robust to other jobs on a shared machine)."""
+
+    def __enter__(self) -> Timer:
+        self.w0, self.c0 = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall = time.perf_counter() - self.w0
+        self.cpu = max(time.process_time() - self.c0, 1e-9)
+
+
+def speeds(n: int, w: list[Timer], r: list[Timer]) -> dict[str, float]:
+    """Frame pairs per second: wall (best run) and per CPU second (best run)."""
+    return {"write_fps": n / min(t.wall for t in w), "read_fps": n / min(t.wall for t in r),
+            "write_fps_cpu": n / min(t.cpu for t in w), "read_fps_cpu": n / min(t.cpu for t in r)}
 
 
 def dir_bytes(p: Path) -> int:
@@ -98,72 +113,75 @@ def compressors(spec: Any) -> Any:
 
 def bench_zarr(ir: np.ndarray, depth: np.ndarray, spec: Any, chunk: int, root: Path, repeat: int) -> dict[str, Any]:
     n, h, w = ir.shape
-    best_w = best_r = float("inf")
+    tw: list[Timer] = []
+    tr: list[Timer] = []
     size = 0
     for _ in range(repeat):
         d = root / "z"
         shutil.rmtree(d, ignore_errors=True)
-        t0 = time.perf_counter()
-        g = zarr.open_group(str(d), mode="w", zarr_format=3)
-        for name, data in (("ir", ir), ("depth", depth)):
-            a = g.create_array(name, shape=(n, h, w), dtype="uint16", chunks=(chunk, h, w),
-                               compressors=compressors(spec))
-            for s in range(0, n, chunk):  # chunk-aligned appends, like FramesWriter
-                a[s:s + chunk] = data[s:s + chunk]
-        best_w = min(best_w, time.perf_counter() - t0)
+        with Timer() as t:
+            g = zarr.open_group(str(d), mode="w", zarr_format=3)
+            for name, data in (("ir", ir), ("depth", depth)):
+                a = g.create_array(name, shape=(n, h, w), dtype="uint16", chunks=(chunk, h, w),
+                                   compressors=compressors(spec))
+                for s in range(0, n, chunk):  # chunk-aligned appends, like FramesWriter
+                    a[s:s + chunk] = data[s:s + chunk]
+        tw.append(t)
         size = dir_bytes(d)
-        t0 = time.perf_counter()
-        g = zarr.open_group(str(d), mode="r")
-        back_ir, back_d = g["ir"][...], g["depth"][...]
-        best_r = min(best_r, time.perf_counter() - t0)
+        with Timer() as t:
+            g = zarr.open_group(str(d), mode="r")
+            back_ir, back_d = g["ir"][...], g["depth"][...]
+        tr.append(t)
         if not (np.array_equal(back_ir, ir) and np.array_equal(back_d, depth)):
             raise AssertionError(f"{spec} chunk {chunk}: not lossless")
     raw = ir.nbytes + depth.nbytes
-    return {"bytes": size, "ratio": raw / size, "write_fps": n / best_w, "read_fps": n / best_r}
+    return {"bytes": size, "ratio": raw / size, **speeds(n, tw, tr)}
 
 
 def bench_npy(ir: np.ndarray, depth: np.ndarray, root: Path, repeat: int) -> dict[str, Any]:
     n = ir.shape[0]
-    best_w = best_r = float("inf")
+    tw: list[Timer] = []
+    tr: list[Timer] = []
     for _ in range(repeat):
         d = root / "npy"
         shutil.rmtree(d, ignore_errors=True)
         d.mkdir()
-        t0 = time.perf_counter()
-        np.save(d / "ir.npy", ir)
-        np.save(d / "depth.npy", depth)
-        best_w = min(best_w, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        a, b = np.load(d / "ir.npy"), np.load(d / "depth.npy")
-        best_r = min(best_r, time.perf_counter() - t0)
+        with Timer() as t:
+            np.save(d / "ir.npy", ir)
+            np.save(d / "depth.npy", depth)
+        tw.append(t)
+        with Timer() as t:
+            a, b = np.load(d / "ir.npy"), np.load(d / "depth.npy")
+        tr.append(t)
         assert np.array_equal(a, ir) and np.array_equal(b, depth)
     size = dir_bytes(root / "npy")
-    return {"bytes": size, "ratio": (ir.nbytes + depth.nbytes) / size, "write_fps": n / best_w, "read_fps": n / best_r}
+    return {"bytes": size, "ratio": (ir.nbytes + depth.nbytes) / size, **speeds(n, tw, tr)}
 
 
 def bench_png(ir: np.ndarray, depth: np.ndarray, root: Path, repeat: int, level: int) -> dict[str, Any]:
     n = ir.shape[0]
-    best_w = best_r = float("inf")
+    tw: list[Timer] = []
+    tr: list[Timer] = []
     ts = np.arange(n, dtype=np.int64) * 33_333
     for _ in range(repeat):
         d = root / "png"
         shutil.rmtree(d, ignore_errors=True)
-        t0 = time.perf_counter()
-        write_frame_dir(d, ir, depth, ts, png_compression=level)
-        best_w = min(best_w, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        frames = list(FrameDirReader(d).frames())
-        best_r = min(best_r, time.perf_counter() - t0)
+        with Timer() as t:
+            write_frame_dir(d, ir, depth, ts, png_compression=level)
+        tw.append(t)
+        with Timer() as t:
+            frames = list(FrameDirReader(d).frames())
+        tr.append(t)
         assert np.array_equal(frames[-1].depth, depth[-1])
     size = sum(p.stat().st_size for p in (root / "png").glob("*.png"))
-    return {"bytes": size, "ratio": (ir.nbytes + depth.nbytes) / size, "write_fps": n / best_w, "read_fps": n / best_r}
+    return {"bytes": size, "ratio": (ir.nbytes + depth.nbytes) / size, **speeds(n, tw, tr)}
 
 
 def ranked(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Rows within 2 % of the best ratio, fastest slower direction first (the choice rule)."""
     top = max(r["ratio"] for r in rows)
     near = [r for r in rows if r["ratio"] >= 0.98 * top]
-    return sorted(near, key=lambda r: -min(r["write_fps"], r["read_fps"]))
+    return sorted(near, key=lambda r: -min(r["write_fps_cpu"], r["read_fps_cpu"]))
 
 
 def main() -> None:
@@ -171,6 +189,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=96)
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
+    import numcodecs.blosc
+
+    numcodecs.blosc.set_nthreads(1)  # one core: figures that do not depend on what else runs
     ir, depth, origin = realistic_frames(args.frames)
     print(f"{ir.shape[0]} frame pairs of {ir.shape[2]}x{ir.shape[1]} from {origin}; "
           f"raw {(ir.nbytes + depth.nbytes) / 1e6:.1f} MB")
@@ -186,7 +207,7 @@ def main() -> None:
             rows.append({"name": name, "chunk": 32, "codec": spec, **bench_zarr(ir, depth, spec, 32, root,
                                                                                args.repeat)})
         zarr_rows = [r for r in rows if r["chunk"] == 32 and r["name"] != "none"]
-        ok = [r for r in zarr_rows if r["read_fps"] >= MIN_READ and r["write_fps"] >= MIN_WRITE]
+        ok = [r for r in zarr_rows if r["read_fps_cpu"] >= MIN_READ and r["write_fps_cpu"] >= MIN_WRITE]
         top = ranked(ok or zarr_rows)[:3]
         for r in top:
             for chunk in (8, 16, 64):
@@ -194,25 +215,29 @@ def main() -> None:
                              **bench_zarr(ir, depth, r["codec"], chunk, root, args.repeat)})
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    print(f"\n{'storage':36s} {'chunk':>5s} {'ratio':>6s} {'MB':>7s} {'write/s':>8s} {'read/s':>8s}")
+    print(f"\n{'storage':32s} {'chunk':>5s} {'ratio':>6s} {'MB':>6s} {'write/s':>8s} {'read/s':>7s} "
+          f"{'write/cpu-s':>11s} {'read/cpu-s':>10s}")
     for r in rows:
-        print(f"{r['name']:36s} {r['chunk'] or '-':>5} {r['ratio']:6.2f} {r['bytes'] / 1e6:7.1f} "
-              f"{r['write_fps']:8.0f} {r['read_fps']:8.0f}")
+        print(f"{r['name']:32s} {r['chunk'] or '-':>5} {r['ratio']:6.2f} {r['bytes'] / 1e6:6.1f} "
+              f"{r['write_fps']:8.0f} {r['read_fps']:7.0f} {r['write_fps_cpu']:11.0f} {r['read_fps_cpu']:10.0f}")
     zr = [r for r in rows if r["chunk"] is not None and r["name"] != "none"]
-    good = [r for r in zr if r["read_fps"] >= MIN_READ and r["write_fps"] >= MIN_WRITE]
+    good = [r for r in zr if r["read_fps_cpu"] >= MIN_READ and r["write_fps_cpu"] >= MIN_WRITE]
     pool = good or zr
     top_ratio = max(r["ratio"] for r in pool)
     best = ranked(pool)[0]
     print(f"\nbest (read >= {MIN_READ:.0f}/s, write >= {MIN_WRITE:.0f}/s, ratio within 2 % of {top_ratio:.2f}, "
           f"fastest slower direction): {best['name']} "
-          f"chunk {best['chunk']}: ratio {best['ratio']:.2f}, write {best['write_fps']:.0f}, "
-          f"read {best['read_fps']:.0f} frame pairs/s")
+          f"chunk {best['chunk']}: ratio {best['ratio']:.2f}, write {best['write_fps_cpu']:.0f}, "
+          f"read {best['read_fps_cpu']:.0f} frame pairs per CPU second (wall {best['write_fps']:.0f} / "
+          f"{best['read_fps']:.0f})")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({
         "benchmark": "store_codec", "frames": int(ir.shape[0]), "frame_source": origin,
         "raw_bytes": int(ir.nbytes + depth.nbytes), "repeat": args.repeat,
         "rule": {"min_read_fps": MIN_READ, "min_write_fps": MIN_WRITE},
-        "best": {k: best[k] for k in ("name", "chunk", "codec", "ratio", "write_fps", "read_fps")},
+        "best": {k: best[k] for k in ("name", "chunk", "codec", "ratio", "write_fps", "read_fps", "write_fps_cpu",
+                                      "read_fps_cpu")},
+        "blosc_threads": 1,
         "rows": rows,
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "zarr": zarr.__version__},
