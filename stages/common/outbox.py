@@ -13,6 +13,7 @@ Row states: ``pending`` (to be sent), ``sent`` (server confirmed; personal data 
 from __future__ import annotations
 
 import json
+import os
 import random
 import sqlite3
 import time
@@ -86,6 +87,9 @@ class Outbox:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not self.path.exists():
+            # Owner-only: until the server's transport key is known, rows may hold personal fields.
+            os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o600))
         with self._db() as db:
             db.executescript(SCHEMA)
 

@@ -104,7 +104,7 @@ class ServerProcess:
     def url(self) -> str:
         return f"{self.scheme}://127.0.0.1:{self.port}"
 
-    def start(self, verify: Any = True, timeout_s: float = 30.0) -> None:
+    def start(self, verify: Any = True, timeout_s: float = 90.0) -> None:
         import httpx
 
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}

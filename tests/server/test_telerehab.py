@@ -39,6 +39,7 @@ def test_backoff_grows_exponentially_with_jitter_and_cap() -> None:
 
 def test_outbox_retries_until_delivered_and_never_duplicates(tmp_path: Path) -> None:
     box = Outbox(tmp_path / "o.sqlite")
+    assert (tmp_path / "o.sqlite").stat().st_mode & 0o077 == 0
     assert box.enqueue("k1", "t1", "http://x", {"a": 1}, {"name": "N"}, False, [("f.bin", "x/y", b"123")])
     assert not box.enqueue("k1", "t1", "http://x", {"a": 2}, None, False, [])  # same key: ignored
     calls: list[str] = []
