@@ -52,6 +52,7 @@ __all__ = [
     "SubjectModel",
     "bezier_predict",
     "estimate_model",
+    "fit_stature",
     "label_feet",
     "label_upper",
     "label_upper_joint",
@@ -95,69 +96,141 @@ def static_candidates(cen: np.ndarray, ok: np.ndarray, max_frames: int, tol_px: 
 # ------------------------------------------------------------------------------------------------
 # 3. the subject model
 
-DEFAULT_HEIGHT_FRACTIONS = {0: 1.0, 1: 0.64, 2: 0.49, 3: 0.35, 4: 0.055, 5: 0.035, 6: 0.03}
-DEFAULT_FOOT_M = {"AH": 0.07, "AT": 0.15, "HT": 0.21}
+#: Marker heights as fractions of stature (Winter's anthropometry: acromion 0.818, greater
+#: trochanter 0.52, mid-thigh 0.40, lateral epicondyle 0.285, lateral malleolus 0.039; heel and
+#: 5th metatarsal markers near the floor).
+STATURE_FRACTIONS = {0: 0.818, 1: 0.52, 2: 0.40, 3: 0.285, 4: 0.039, 5: 0.025, 6: 0.015}
+DEFAULT_FOOT_M = {"AH": 0.07, "AT": 0.15, "HT": 0.21}  # at 1.75 m stature
 
 
-def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.ndarray,
-                   given: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Robust subject model from the trial: marker heights, foot triangle, D0-D2 (m).
+def fit_stature(h_upper: np.ndarray, lo_m: float = 1.3, hi_m: float = 2.1, cap_m: float = 0.08) -> float:
+    """Stature (m) whose marker-height template best explains upper-body candidate heights (m).
 
-    ``fc`` (T, B, 3) floor coordinates (forward, w, h); ``right`` (T, B) side mask; ``pos``
-    (T, B, 3) camera points. Uses frames where the right side shows exactly 4 upper and 3 foot
-    candidates (ordering then unambiguous); falls back to anthropometric fractions of the
-    95th-percentile candidate height.
+    Each height is charged its distance to the nearest template height (SHO, HIP, FEM, KNE),
+    capped at ``cap_m``; marker types missing from the trial simply do not contribute, so the
+    fit works when e.g. no shoulder marker is worn.
     """
+    h = np.asarray(h_upper, np.float64)
+    h = h[np.isfinite(h)]
+    if h.size == 0:
+        return 1.7
+    grid = np.arange(lo_m, hi_m + 1e-9, 0.005)
+    frac = np.array([STATURE_FRACTIONS[j] for j in UPPER])
+    exp = grid[:, None] * frac[None, :]  # (G, 4)
+    sample = h if h.size <= 4000 else np.random.default_rng(0).choice(h, 4000, replace=False)
+    cost = np.minimum(np.abs(sample[None, :, None] - exp[:, None, :]).min(axis=2), cap_m).sum(axis=1)
+    return float(grid[int(np.argmin(cost))])
+
+
+def height_modes_to_labels(h: np.ndarray, template: list[float], bin_m: float = 0.01, sigma_m: float = 0.02,
+                           min_mass: float = 0.04) -> dict[int, float]:
+    """Modes of the upper-body candidate heights (m), matched in order to SHO, HIP, FEM, KNE.
+
+    Markers sit at protocol-dependent heights (a thigh marker may be mid-thigh or low), so the
+    heights are taken from the data: the peaks of a smoothed height histogram holding at least
+    ``min_mass`` of the candidates, assigned top-down to labels (order kept: the femur marker is
+    always between hip and knee) minimising the distance to the stature ``template``.
+    """
+    h = np.asarray(h, np.float64)
+    h = h[np.isfinite(h)]
+    if h.size < 10:
+        return {}
+    edges = np.arange(h.min() - 3 * sigma_m, h.max() + 3 * sigma_m + bin_m, bin_m)
+    hist, _ = np.histogram(h, edges)
+    x = np.arange(-3 * sigma_m, 3 * sigma_m + 1e-9, bin_m)
+    kern = np.exp(-0.5 * (x / sigma_m) ** 2)
+    dens = np.convolve(hist, kern / kern.sum(), mode="same")
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    peak = (dens[1:-1] > dens[:-2]) & (dens[1:-1] >= dens[2:])
+    idx = np.flatnonzero(peak) + 1
+    modes = []
+    for i in idx:
+        near = np.abs(h - centres[i]) < 2 * sigma_m
+        if near.mean() >= min_mass:
+            modes.append((float(np.median(h[near])), float(near.mean())))
+    if not modes:
+        return {}
+    modes = sorted(sorted(modes, key=lambda m: -m[1])[:4], key=lambda m: -m[0])  # heaviest 4, top-down
+    best, best_cost = None, np.inf
+    for combo in itertools.combinations(range(4), len(modes)):
+        cost = sum(abs(m[0] - template[j]) for m, j in zip(modes, combo, strict=True))
+        if cost < best_cost:
+            best, best_cost = combo, cost
+    return {UPPER[j]: m[0] for m, j in zip(modes, best, strict=True)} if best is not None else {}
+
+
+def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.ndarray | None = None,
+                   given: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Robust subject model from the trial: marker heights, foot triangle, D0-D2, shank (m).
+
+    ``fc`` (T, B, 3) floor coordinates (forward, w, h); ``right`` (T, B) side mask. The stature
+    comes from ``given["height_m"]`` or from :func:`fit_stature` on the upper-body candidate
+    heights; the marker heights from the modes of the candidate heights
+    (:func:`height_modes_to_labels`), the template filling in labels never seen; given
+    ``shoulder_height_m``, ``hip_height_m``, ``ankle_height_m`` override. Segment lengths and
+    the foot triangle are medians over frames where the right side's assignment is unambiguous
+    (sagittal plane, independent of the restored depth); D0, D1, D2 in ``given`` override.
+    """
+    given = given or {}
     h = fc[..., 2]
-    hv = h[ok]
-    top = float(np.percentile(hv, 95)) if hv.size else 1.4
-    heights = {j: DEFAULT_HEIGHT_FRACTIONS[j] * top for j in range(7)}
+    up_ok = ok & (h > 0.25)
+    stature = float(given["height_m"]) if isinstance(given.get("height_m"), int | float) else fit_stature(h[up_ok])
+    heights = {j: STATURE_FRACTIONS[j] * stature for j in range(7)}
+    for j, m in height_modes_to_labels(h[up_ok & right], [heights[j] for j in UPPER]).items():
+        heights[j] = m
+    for key, j in (("shoulder_height_m", 0), ("hip_height_m", 1), ("ankle_height_m", 4)):
+        if isinstance(given.get(key), int | float):
+            heights[j] = float(given[key])
     foot_max = 0.5 * (heights[3] + heights[4])
-    samples_h: dict[int, list[float]] = {j: [] for j in range(7)}
+    samples_h: dict[int, list[float]] = {j: [] for j in (4, 5, 6)}
     samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT", "KW", "KA")}
+    exp_up = np.array([heights[j] for j in UPPER])
+    n_good = 0
     for t in range(ok.shape[0]):
         sel = np.flatnonzero(ok[t] & right[t])
-        if len(sel) != 7:
-            continue
         up = sel[h[t, sel] >= foot_max]
         ft = sel[h[t, sel] < foot_max]
-        if len(up) != 4 or len(ft) != 3:
+        lab_up: dict[int, int] = {}
+        for b in up:
+            j = int(np.abs(h[t, b] - exp_up).argmin())
+            if abs(h[t, b] - exp_up[j]) < 0.08:
+                lab_up[j] = -1 if j in lab_up else int(b)  # two candidates for one label: ambiguous
+        lab_up = {j: b for j, b in lab_up.items() if b >= 0}
+        sg = fc[t][:, [0, 2]]  # sagittal plane: independent of the restored depth
+        for (a, c), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
+            if a in lab_up and c in lab_up:
+                samples_d[key].append(float(np.linalg.norm(sg[lab_up[a]] - sg[lab_up[c]])))
+        if 3 in lab_up:
+            samples_d["KW"].append(float(fc[t, lab_up[3], 1]))
+        if len(ft) != 3:
             continue
-        up = up[np.argsort(-h[t, up])]
-        ft = ft[np.argsort(fc[t, ft, 0])]  # heel (back), ankle, toe (front)
-        heel, ank, toe = ft
-        for j, b in zip(UPPER, up, strict=True):
-            samples_h[j].append(float(h[t, b]))
+        n_good += 1
+        heel, ank, toe = ft[np.argsort(fc[t, ft, 0])]  # heel (back), ankle, toe (front)
         for j, b in zip((5, 4, 6), (heel, ank, toe), strict=True):
             samples_h[j].append(float(h[t, b]))
-        samples_d["KW"].append(float(fc[t, up[3], 1]))
-        sgu = fc[t][:, [0, 2]]  # segment lengths in the sagittal plane (robust to depth errors)
-        samples_d["D0"].append(float(np.linalg.norm(sgu[up[0]] - sgu[up[1]])))
-        samples_d["D1"].append(float(np.linalg.norm(sgu[up[1]] - sgu[up[2]])))
-        samples_d["D2"].append(float(np.linalg.norm(sgu[up[2]] - sgu[up[3]])))
-        sg = fc[t][:, [0, 2]]  # sagittal plane: independent of the restored depth
         samples_d["AH"].append(float(np.linalg.norm(sg[ank] - sg[heel])))
         samples_d["AT"].append(float(np.linalg.norm(sg[ank] - sg[toe])))
         samples_d["HT"].append(float(np.linalg.norm(sg[heel] - sg[toe])))
-        samples_d["KA"].append(float(np.linalg.norm(sg[up[3]] - sg[ank])))
-    n_good = len(samples_h[0])
-    if n_good >= 3:
-        # upper markers: median; foot markers: 10th percentile (foot flat; swing lifts them)
-        heights = {j: float(np.median(v) if j < 4 else np.percentile(v, 10)) for j, v in samples_h.items()}
+        if 3 in lab_up:
+            samples_d["KA"].append(float(np.linalg.norm(sg[lab_up[3]] - sg[ank])))
+    for j, v in samples_h.items():
+        if len(v) >= 3:  # 10th percentile: foot flat (swing lifts the markers)
+            heights[j] = float(np.percentile(v, 10))
     dims = {k: (float(np.median(v)) if len(v) >= 3 else None) for k, v in samples_d.items()}
-    scale = top / 1.44
+    scale = stature / 1.75
     for k, dflt in DEFAULT_FOOT_M.items():
         if dims[k] is None:
             dims[k] = dflt * scale
-    for k, frac in (("D0", 0.36), ("D1", 0.15), ("D2", 0.15), ("KA", 0.29)):
-        if dims[k] is None:
-            dims[k] = frac * top
+    for key, (a, c) in (("D0", (0, 1)), ("D1", (1, 2)), ("D2", (2, 3)), ("KA", (3, 4))):
+        if dims[key] is None:
+            dims[key] = abs(heights[a] - heights[c])
     for k in ("D0", "D1", "D2"):
-        if given and isinstance(given.get(k), int | float):
+        if isinstance(given.get(k), int | float):
             dims[k] = float(given[k])
     foot_max = 0.5 * (heights[3] + max(heights[4], heights[5], heights[6]))
     knee_w = dims.pop("KW")
-    return {"heights_m": heights, "foot_max_m": foot_max, "frames_used": n_good, "knee_w_m": knee_w, **dims}
+    return {"heights_m": heights, "foot_max_m": foot_max, "frames_used": n_good, "stature_m": stature,
+            "knee_w_m": knee_w, **dims}
 
 
 # ------------------------------------------------------------------------------------------------

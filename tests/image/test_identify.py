@@ -13,6 +13,8 @@ from kinegait.stages.identify.subject_model import (
     SubjectModel,
     bezier_predict,
     find_gaps,
+    fit_stature,
+    height_modes_to_labels,
     label_feet,
     label_upper,
     label_upper_joint,
@@ -100,6 +102,20 @@ def test_label_upper_joint_uses_segment_lengths() -> None:
     labels = label_upper_joint(fc, model, w_mid=-0.05, gate_m=0.15)
     assert labels.tolist() == [1, 2, 3, 6, 7]
     assert label_upper_joint(fc[:0], model, -0.05, 0.15).tolist() == []
+
+
+def test_stature_and_height_modes_without_shoulder_markers() -> None:
+    rng = np.random.default_rng(3)
+    # a 1.60 m subject wearing hip, low thigh and knee markers only (no shoulder marker)
+    h = np.concatenate([rng.normal(0.83, 0.01, 300), rng.normal(0.50, 0.01, 300), rng.normal(0.45, 0.008, 300)])
+    stature = fit_stature(h)
+    assert 1.5 < stature < 1.7
+    template = [0.818 * stature, 0.52 * stature, 0.40 * stature, 0.285 * stature]
+    modes = height_modes_to_labels(h, template)
+    assert set(modes) == {1, 2, 3}  # HIP, FEM, KNE; no SHO
+    assert modes[1] == pytest.approx(0.83, abs=0.01) and modes[2] == pytest.approx(0.50, abs=0.01)
+    assert modes[3] == pytest.approx(0.45, abs=0.01)
+    assert height_modes_to_labels(h[:5], template) == {}
 
 
 def test_label_feet_groups_two_triangles() -> None:
