@@ -150,6 +150,9 @@ def print_summary(result: Any) -> None:
     for node, row in summarize(result.results).items():
         t.add_row(node, *(str(int(row[k])) for k in ("ran", "cached", "failed", "skipped")), f"{row['seconds']:.2f}")
     out.print(t)
+    queued = sum(r["queued"] for r in result.receipts)
+    if queued:
+        out.print(f"dispatch: {queued} item(s) still queued for delivery (see the run report)", markup=False)
     out.print(f"run report: {result.report_path}", markup=False, highlight=False)
 
 

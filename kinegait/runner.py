@@ -61,6 +61,8 @@ class NodeTask:
     run_id: str
     force: bool = False
     chunk_frames: int = DEFAULT_CHUNK_FRAMES
+    #: The resolved spec, for dispatch nodes only (they record or upload it); not part of the key.
+    pipeline_spec: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -321,7 +323,7 @@ def finish_node(task: NodeTask, prep: dict[str, Any], chunks: list[dict[str, Any
         if not task.framewise:
             stage = cls(cls.Config(**task.config))
             ctx = StageContext(trial=store.info, node=task.node, out_dir=Path(task.out_dir),
-                               store_path=Path(task.store))
+                               store_path=Path(task.store), pipeline=task.pipeline_spec)
             inputs = _load_inputs(task, cls, store, None)
             out = _check_outputs(cls, stage.run(ctx, **inputs), None)
             writer.write(out, frame_chunk=task.chunk_frames)
@@ -399,7 +401,9 @@ def _node_tasks(pipeline: Pipeline, plan: TrialPlan, opts: RunOptions, run_id: s
                             source_plugin=pipeline.nodes[pipeline.source].plugin.name,
                             source_config=pipeline.nodes[pipeline.source].config_dict(),
                             framewise=n.plugin.framewise, out_dir=str(opts.out_dir), run_id=run_id,
-                            force=nid in forced, chunk_frames=opts.chunk_frames))
+                            force=nid in forced, chunk_frames=opts.chunk_frames,
+                            pipeline_spec={**pipeline.resolved, "file": pipeline.file}
+                            if n.plugin.kind == "dispatch" else None))
     return out
 
 
@@ -416,6 +420,7 @@ class RunResult:
     results: list[dict[str, Any]] = field(default_factory=list)
     report_path: Path | None = None
     interrupted: bool = False
+    receipts: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def failures(self) -> list[dict[str, Any]]:
@@ -586,6 +591,8 @@ def _finalize_dispatch(pipeline: Pipeline, plans: list[TrialPlan], result: RunRe
             rec = store.read_product(nid, port)
             if isinstance(rec, DispatchReceipt):
                 receipts.append((store.info, rec))
+                result.receipts.append({"trial": p.trial_id, "node": nid, "destination": rec.destination,
+                                        "items": len(rec.items), "queued": rec.queued})
         try:
             node.stage.finalize_cohort(opts.out_dir, receipts)  # type: ignore[attr-defined]
         except Exception as exc:  # reported like a trial failure, under the pseudo-trial "cohort"
@@ -612,6 +619,7 @@ def write_run_report(pipeline: Pipeline, plans: list[TrialPlan], result: RunResu
         "interrupted": result.interrupted,
         "summary": summarize(result.results),
         "failures": [{k: r.get(k) for k in ("trial", "node", "error", "traceback")} for r in result.failures],
+        "dispatch": {"receipts": result.receipts, "queued": sum(r["queued"] for r in result.receipts)},
         "trials": trials,
     }
     out = opts.out_dir / "run-report.json"

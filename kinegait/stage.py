@@ -90,7 +90,8 @@ class StageContext:
     """What a stage may know when it runs: the trial's facts and where it runs.
 
     ``frames`` is the frame range of the chunk for frame-wise stages (``None`` for trial-wise
-    stages). ``out_dir`` is the run's output folder (dispatchers write there).
+    stages). ``out_dir`` is the run's output folder (dispatchers write there). ``pipeline`` is
+    the resolved pipeline spec (given to dispatchers only, so that they can record or upload it).
     """
 
     trial: TrialInfo
@@ -98,6 +99,7 @@ class StageContext:
     frames: range | None = None
     out_dir: Path | None = None
     store_path: Path | None = None
+    pipeline: dict[str, Any] | None = None
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("kinegait.stage"))
 
 

@@ -73,8 +73,8 @@ def write_artifact(group: zarr.Group, port: str, art: Artifact, *, frame_chunk: 
             if name in sub:
                 target = sub[name]
             else:
-                chunks = (max(1, frame_chunk),) + tuple(max(1, s) for s in arr.shape[1:])
-                target = sub.create_array(name, shape=(total,) + arr.shape[1:], dtype=arr.dtype,
+                chunks = (max(1, frame_chunk), *tuple(max(1, s) for s in arr.shape[1:]))
+                target = sub.create_array(name, shape=(total, *arr.shape[1:]), dtype=arr.dtype,
                                           chunks=chunks, dimension_names=spec.dims,
                                           compressors=frame_compressor(), fill_value=_fill(arr.dtype))
             if arr.shape[1:] != target.shape[1:]:
@@ -83,7 +83,7 @@ def write_artifact(group: zarr.Group, port: str, art: Artifact, *, frame_chunk: 
                 target[region.start:region.stop] = arr
         elif region is None or region.start == 0:
             if spec.framewise:
-                chunks = (max(1, min(frame_chunk, arr.shape[0] or 1)),) + tuple(max(1, s) for s in arr.shape[1:])
+                chunks = (max(1, min(frame_chunk, arr.shape[0] or 1)), *tuple(max(1, s) for s in arr.shape[1:]))
             else:
                 chunks = tuple(max(1, s) for s in arr.shape) or None
             a = sub.create_array(name, shape=arr.shape, dtype=arr.dtype, chunks=chunks,
@@ -315,7 +315,7 @@ class FramesWriter:
             # Writes are whole chunks except the last: no read-modify-write of shared chunks.
             new = self.n + n
             for arr in (self.ir, self.depth):
-                arr.resize((new,) + arr.shape[1:])
+                arr.resize((new, *arr.shape[1:]))
             self.ts.resize((new,))
             self.ir[self.n:new] = ir[:n]
             self.depth[self.n:new] = depth[:n]

@@ -298,3 +298,15 @@ def test_ctrl_c_stops_cleanly_and_rerun_resumes(tmp_path: Path) -> None:
     _out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "t0 det: cached" in err and "t0 fill: ran" in err
+
+
+def test_dispatch_gets_the_spec_and_its_receipts_reach_the_run_report(cohort) -> None:
+    trials, opts = cohort
+    s = spec(note={"use": "kg-note"})
+    res = run_pipeline(pipeline_from_dict(s), resolve_trials(trials), opts)
+    assert not res.failures, res.failures
+    note = json.loads((opts.out_dir / "t0.note.json").read_text())
+    assert note["pipeline"] == "t" and note["report"]["trial"] == "t0"
+    assert (opts.out_dir / "notes-summary.txt").read_text().split() == ["t0", "t1"]
+    report = json.loads(res.report_path.read_text())
+    assert report["dispatch"]["queued"] == 2 and len(report["dispatch"]["receipts"]) == 2

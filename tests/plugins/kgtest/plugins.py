@@ -11,10 +11,11 @@ import numpy as np
 import yaml
 from pydantic import Field
 
-from kinegait.artifacts import Blobs, GaitResult, Markers
+from kinegait.artifacts import Blobs, DispatchReceipt, GaitResult, Markers
 from kinegait.stage import (
     AnalyzeStage,
     DetectStage,
+    DispatchStage,
     FillStage,
     IdentifyStage,
     Port,
@@ -202,3 +203,21 @@ class Orphan(AnalyzeStage):
     def run(self, ctx: StageContext, **inputs):
         return {"gait": GaitResult(report={"trial": ctx.trial.trial_id, "subject": ctx.trial.subject_id},
                                    cycle_knee_deg=np.zeros((2, 0, 101)))}
+
+
+class NoteDispatch(DispatchStage):
+    """Writes the pipeline name and the report to a file; pretends one upload is still queued."""
+
+    name = "kg-note"
+    version = "1"
+
+    def run(self, ctx: StageContext, **inputs):
+        import json
+
+        assert ctx.out_dir is not None and ctx.pipeline is not None
+        f = ctx.out_dir / f"{ctx.trial.trial_id}.note.json"
+        f.write_text(json.dumps({"pipeline": ctx.pipeline["name"], "report": inputs["gait"].report}))
+        return {"receipt": DispatchReceipt(destination=str(ctx.out_dir), items=[{"file": str(f)}], queued=1)}
+
+    def finalize_cohort(self, out_dir: Path, receipts) -> None:
+        (out_dir / "notes-summary.txt").write_text("\n".join(sorted(i.trial_id for i, _r in receipts)))
