@@ -134,7 +134,13 @@ def store_layout_md() -> str:
         "| `frames/depth` | T x 424 x 512 uint16, depth in mm, 0 = invalid; same chunks and codec |",
         "| `frames/timestamp_us` | T int64, device clock, microseconds |",
         "| `frames/zarr.json` attributes | `content_key` (hash of the frame data), `n_frames` |",
-        "| `truth/...` | simulated ground truth (simulator only) |",
+        "| `truth/...` | simulated ground truth (simulator only): `marker_position_m` (frame x marker x 3, camera frame, m), "
+        "`marker_px` (frame x marker x 2), `visibility` (frame x marker int8: 0 visible, 1 occluded, 2 outside view, "
+        "3 missing in the capture), `visible_fraction`, `knee_angle_deg` (frame x 2, L R), `time_s`, `distractor_px`, "
+        "`distractor_position_m`; attributes `labels`, `events`, `steps`, `strides`, `marker_diameter_m`, "
+        "`motion_source`, `walking_direction`, `subject_model` |",
+        "| `recording/...` | what a recording reader learned: `frame_number` (device sequence), optional "
+        "`host_time_us`; attributes format, dropped frame ranges, capture statistics |",
         "| `mocap/...` | marker trajectories imported from motion capture (mocap source only) |",
         "| `products/<node>/` | one group per pipeline node; attribute `provenance` (`provenance.schema.json`) is written last |",
         "| `products/<node>/<port>/` | one artifact: attributes `artifact` (type name) and `fields`; one zarr array per array field |",

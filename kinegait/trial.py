@@ -30,6 +30,9 @@ class Intrinsics(BaseModel):
     k3: float = 0.0
     p1: float = 0.0
     p2: float = 0.0
+    k4: float = Field(0.0, description="rational-model numerator term (Azure Kinect); 0 for Kinect v2")
+    k5: float = Field(0.0, description="rational-model numerator term (Azure Kinect); 0 for Kinect v2")
+    k6: float = Field(0.0, description="rational-model numerator term (Azure Kinect); 0 for Kinect v2")
 
 
 #: Factory-like Kinect v2 intrinsics (see shared reference kinect_v2.md, section 1.3).
