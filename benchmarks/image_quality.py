@@ -9,7 +9,8 @@ saves (``benchmarks/results/image_quality.json``):
 * 3-D error (mm; median and 95th percentile; in-plane XY and depth Z) of correctly labelled markers;
 * labelling accuracy (visible marker-frames whose label sits within 2 px of that marker's truth)
   and label swaps per trial (onsets of a label sitting on another marker's truth);
-* frames per second of each stage on one core (frames held in memory; threadpoolctl limits BLAS).
+* frames per second of each stage on one core (frames held in memory; threadpoolctl limits BLAS;
+  best of three runs, since the development machine is shared).
 
 Trials: the project's simulator (``kinegait.stages.source.simulated``): healthy and hemiparetic
 gait at two camera distances with the simulator's distractors, and, unless ``--quick``, trials
@@ -199,10 +200,18 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
+REPEATS = 3
+
+
 def _timed(fn, *a, **kw):
-    t0 = time.perf_counter()
-    out = fn(*a, **kw)
-    return out, time.perf_counter() - t0
+    """Result and the best of ``REPEATS`` wall times: the machine is shared, the minimum is the
+    least disturbed run (stages are pure, so repeating them changes nothing else)."""
+    best = np.inf
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        out = fn(*a, **kw)
+        best = min(best, time.perf_counter() - t0)
+    return out, best
 
 
 def run_variant(trial: Trial, spec: dict[str, Any], cache: dict) -> tuple[dict[str, Any], Markers, Blobs]:
