@@ -75,7 +75,7 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     """Histogram-clustering depths per blob, mm (NaN without valid depth).
 
     The near rule gives the cluster's closeness-weighted mean, or with ``near_quantile`` that
-    quantile of its depths (the near edge). Returns (near rule, far-window rule, dominant
+    quantile of its depths (the near edge); likewise the far-window rule for its window. Returns (near rule, far-window rule, dominant
     cluster): the dominant cluster is the one of
     largest closeness weight, i.e. the surface the marker most likely sits on, used when the
     marker's label is not known yet.
@@ -130,8 +130,14 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     t0 = t1 - window_mm
     inwin = sok & (sv >= t0[:, None]) & (sv <= t1[:, None])
     wwin = np.where(inwin, sw, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        far = np.where(has, (wwin * np.where(inwin, sv, 0.0)).sum(axis=1) / wwin.sum(axis=1), np.nan)
+    if near_quantile is None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            far = np.where(has, (wwin * np.where(inwin, sv, 0.0)).sum(axis=1) / wwin.sum(axis=1), np.nan)
+    else:  # the same quantile of the window's depths (sorted, so the window is a contiguous run)
+        n_in = inwin.sum(axis=1)
+        first_in = np.argmax(inwin, axis=1)
+        q_idx = first_in + np.floor(near_quantile * np.maximum(n_in - 1, 0)).astype(np.int64)
+        far = np.where(has & (n_in > 0), sv[rows, np.clip(q_idx, 0, s - 1)], np.nan)
     return near, far, dom
 
 

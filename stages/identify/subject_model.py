@@ -475,6 +475,10 @@ class SubjectModel(IdentifyStage):
         max_window_half_px: int = Field(8, description="largest marker half size used for the window, px")
         cluster_gap_mm: float = Field(30.0, description="histogram clustering: empty-bin width separating clusters, mm")
         min_cluster_weight: float = Field(0.15, description="fraction of the window weight a cluster needs")
+        frontal_offsets_m: dict[str, float] = Field(
+            default_factory=lambda: {"HEE": 0.045, "SHO": 0.03},
+            description="frontal model: depth of a marker type (SHO, HIP, ..., TOE) behind the surface seen "
+                        "around it, m; overridden per trial by subject_model keys like heel_offset_m")
         shoulder_rule: Literal["near", "far"] = Field(
             "near", description="shoulder depth: T0 = Min(D1) as published (near), or the hip/femur far window")
         near_quantile: float = Field(0.1, description="near rule: depth quantile of the near cluster (its near "
@@ -602,6 +606,15 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         centroid[has, j] = cen[np.arange(t_n), idx][has]
     if cfg.depth_method == "sphere-centre":
         position = along_ray(position, cfg.sphere_direction * cfg.marker_diameter_m / 2)
+    # frontal model: markers not on the limb's camera-facing surface sit deeper than the surface
+    # around them (posterior heel marker: half a foot width; acromion: medial of the deltoid)
+    offsets = {**cfg.frontal_offsets_m, **{k[:-len("_offset_m")].upper(): float(v)
+                                           for k, v in ctx.trial.subject_model.items()
+                                           if k.endswith("_offset_m") and isinstance(v, int | float)}}
+    for j, name in enumerate(LABELS):
+        off = offsets.get(name[2:], 0.0)
+        if off:
+            position[:, j] = along_ray(position[:, j], off)
     found = np.isfinite(position[..., 0])
     conf = np.where(found, conf, 0.0)
     valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers
