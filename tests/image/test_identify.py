@@ -217,6 +217,24 @@ def test_depth_methods_differ_as_expected(pipeline) -> None:
     assert abs(out["sphere-centre"]) < 0.004
 
 
+def test_frontal_offsets_push_markers_along_the_ray(pipeline) -> None:
+    _tr, frames, ctx, scene, blobs, _ = pipeline
+    base = SubjectModel({"frontal_offsets_m": {}}).run(ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
+    moved = SubjectModel({"frontal_offsets_m": {"KNE": 0.05}}).run(ctx, frames=frames, blobs=blobs,
+                                                                    scene=scene)["markers"]
+    j = LABELS.index("R_KNE")
+    has = np.isfinite(base.position_m[:, j, 0])
+    d = np.linalg.norm(moved.position_m[has, j], axis=1) - np.linalg.norm(base.position_m[has, j], axis=1)
+    assert has.any() and np.allclose(d, 0.05)
+    k = LABELS.index("R_HIP")
+    assert np.array_equal(moved.position_m[:, k], base.position_m[:, k], equal_nan=True)
+    # a per-trial fact (subject model) overrides the Config
+    info = ctx.trial.model_copy(update={"subject_model": {"kne_offset_m": 0.0}})
+    again = SubjectModel({"frontal_offsets_m": {"KNE": 0.05}}).run(StageContext(trial=info), frames=frames,
+                                                                    blobs=blobs, scene=scene)["markers"]
+    assert np.array_equal(again.position_m[:, j], base.position_m[:, j], equal_nan=True)
+
+
 def test_tracking_labeller(pipeline) -> None:
     tr, frames, ctx, scene, blobs, _ = pipeline
     m = Tracking().run(ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
