@@ -159,6 +159,24 @@ def height_modes_to_labels(h: np.ndarray, template: list[float], bin_m: float = 
     return {UPPER[j]: m[0] for m, j in zip(modes, best, strict=True)} if best is not None else {}
 
 
+def estimate_heights(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, given: dict[str, Any] | None = None
+                     ) -> dict[Any, float]:
+    """Marker heights above the floor by label index 0-6 (m), plus ``"stature_m"``: the first half of
+    :func:`estimate_model` (stature fit, height modes, given heights)."""
+    given = given or {}
+    h = fc[..., 2]
+    up_ok = ok & (h > 0.25)
+    stature = float(given["height_m"]) if isinstance(given.get("height_m"), int | float) else fit_stature(h[up_ok])
+    heights: dict[Any, float] = {j: STATURE_FRACTIONS[j] * stature for j in range(7)}
+    for j, m in height_modes_to_labels(h[up_ok & right], [heights[j] for j in UPPER]).items():
+        heights[j] = m
+    for key, j in (("shoulder_height_m", 0), ("hip_height_m", 1), ("ankle_height_m", 4)):
+        if isinstance(given.get(key), int | float):
+            heights[j] = float(given[key])
+    heights["stature_m"] = stature
+    return heights
+
+
 def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.ndarray | None = None,
                    given: dict[str, Any] | None = None) -> dict[str, Any]:
     """Robust subject model from the trial: marker heights, foot triangle, D0-D2, shank (m).
@@ -173,14 +191,8 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     """
     given = given or {}
     h = fc[..., 2]
-    up_ok = ok & (h > 0.25)
-    stature = float(given["height_m"]) if isinstance(given.get("height_m"), int | float) else fit_stature(h[up_ok])
-    heights = {j: STATURE_FRACTIONS[j] * stature for j in range(7)}
-    for j, m in height_modes_to_labels(h[up_ok & right], [heights[j] for j in UPPER]).items():
-        heights[j] = m
-    for key, j in (("shoulder_height_m", 0), ("hip_height_m", 1), ("ankle_height_m", 4)):
-        if isinstance(given.get(key), int | float):
-            heights[j] = float(given[key])
+    heights = estimate_heights(fc, ok, right, given)
+    stature = heights.pop("stature_m")
     foot_max = 0.5 * (heights[3] + heights[4])
     samples_h: dict[int, list[float]] = {j: [] for j in (4, 5, 6)}
     samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT", "KW", "KA")}
@@ -567,8 +579,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         # ring median tells which candidates sit at hip / femur height (far-window rule); all
         # others take the near rule (the right side faces the camera: nothing lies in front)
         w0 = body_midline(fc_ring, ok, cfg.near_group_m, cfg.midline_offset_m)
-        model0 = estimate_model(fc_ring * sign, ok, fc_ring[..., 1] < w0, pos_ring, ctx.trial.subject_model)
-        hexp = np.array([model0["heights_m"][j] for j in range(7)])
+        h0 = estimate_heights(fc_ring, ok, fc_ring[..., 1] < w0, ctx.trial.subject_model)
+        hexp = np.array([h0[j] for j in range(7)])
         zone = np.abs(fc_ring[..., 2][..., None] - hexp).argmin(axis=-1)
         far_zone = np.isin(zone, (1, 2)) & np.isfinite(depths["far"])
         pos_lab = camera_points(cen, np.where(far_zone, depths["far"], near), ctx, cfg.pixel_offset_px)
