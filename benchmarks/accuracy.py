@@ -100,7 +100,8 @@ def nearest(rows: list[dict], t0: float, side: str, tol: float = MATCH_TOL_S) ->
 
 # ------------------------------------------------------------------------------ one trial
 def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any], knee_ref: Any,
-             trial: str, method: str, lengths_ok: bool = True, complete_truth: bool = False) -> dict[str, Any]:
+             trial: str, method: str, lengths_ok: bool = True, complete_truth: bool = False,
+             observable: Any = None) -> dict[str, Any]:
     """All comparisons for one trial and one event method."""
     ctx = StageContext(trial=TrialInfo(trial_id=trial))
     filled = BezierFill().fill(ctx, markers)
@@ -125,7 +126,10 @@ def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any
     out["n_truth_observable"] = len(obs)
     out["n_matched_observable"] = sum(1 for _, d in obs if d is not None)
     if complete_truth:
-        out["n_detected"] = len(det)
+        used = {id(d) for _, d in pairs if d is not None}
+        # precision: unmatched detections count as false only where the camera could see the event
+        out["n_detected"] = out["n_matched"] + sum(1 for d in det if id(d) not in used
+                                                   and (observable is None or observable(d)))
     # strides / steps (temporal from truth events; lengths from native heel positions at true HS)
     th = truth_native["heel_h"]
     tt = truth_native["time_s"]
@@ -393,21 +397,45 @@ def run_walker(n_subjects: int, n_trials: int, hemiparetic: bool, methods: tuple
     return {m: {"aggregate": aggregate(r), "per_trial": r} for m, r in rows.items()}
 
 
-def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: float = 6.0) -> dict[str, Any] | None:
+#: Real trials with heel markers and straight overground passes, rendered by the simulator (part d).
+REAL_FOR_SIMULATION = ("opencap/subject4_walkingTS1", "opencap/subject4_walking4", "opencap/subject4_walkingTI1",
+                       "opensim/rajagopal_motion_capture_walk", "c3dorg/s09_PlugInC3D", "c3dorg/s26_Capture0002",
+                       "c3dorg/s06_newwalk", "ktk/c3d_sample_BTS")
+
+
+def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: float = 6.0,
+                  motions: tuple[str, ...] = ()) -> dict[str, Any] | None:
     """End to end from rendered frames (simulator source + pipelines/paper.yaml), and the same
-    truth trajectories through analyze alone (error budget). None when the simulator is absent."""
+    truth trajectories through analyze alone (error budget). ``motions``: render these realgait
+    trials instead of a generated cohort. None when the simulator is absent."""
     try:
-        from kinegait.stages.source.simulated import simulate_cohort
+        from kinegait.stages.source.simulated import simulate_cohort, simulate_trial
     except ImportError:
         return None
+    from kinegait.cohort import TrialInput
     from kinegait.runner import RunOptions, run_pipeline
     from kinegait.spec import load_pipeline
 
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
         t0 = time.perf_counter()
-        inputs = simulate_cohort(out / "sim", n_subjects, n_trials, pattern=pattern, seed=7, duration_s=duration_s,
-                                 static=False)
+        if motions:
+            inputs = []
+            for name in motions:
+                src = SHARED / f"{name}.npz"
+                if not src.is_file():
+                    continue
+                tid = Path(name).name
+                try:
+                    simulate_trial(out / "sim" / f"{tid}.zarr", {"motion": str(src), "seed": 3}, trial_id=tid,
+                                   overwrite=True)
+                except Exception as exc:  # reported, not hidden
+                    print(f"  cannot simulate {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
+                    continue
+                inputs.append(TrialInput(str(out / "sim" / f"{tid}.zarr"), tid))
+        else:
+            inputs = simulate_cohort(out / "sim", n_subjects, n_trials, pattern=pattern, seed=7,
+                                     duration_s=duration_s, static=False)
         render_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         res = run_pipeline(load_pipeline(REPO / "pipelines" / "paper.yaml"), inputs, RunOptions(out_dir=out / "run"))
@@ -417,13 +445,22 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
             per_node[r.get("node", "?")] = per_node.get(r.get("node", "?"), 0.0) + float(r.get("seconds") or 0.0)
         e2e, budget = [], []
         n_frames = 0
+        n_truth_all = 0
         for inp in inputs:
             st = TrialStore.open(inp.src)
             n_frames += st.n_frames
             tg = st.root["truth"]
-            ev = list(tg.attrs["events"])
+            ev_all = list(tg.attrs["events"])
             pos = np.asarray(tg["marker_position_m"][...])
             t = (np.asarray(st.root["frames"]["timestamp_us"][...]) - int(st.root["frames"]["timestamp_us"][0])) / 1e6
+            # only events the camera can see: the foot's heel inside the view for +-0.15 s around it
+            vis = np.asarray(tg["visibility"][...])
+            labels = list(tg.attrs["labels"])
+            def in_view(e: dict, vis: np.ndarray = vis, t: np.ndarray = t, labels: list = labels) -> bool:
+                return bool(np.all(vis[np.abs(t - e["time_s"]) <= 0.15, labels.index(f"{e['side']}_HEE")] != 2))
+
+            ev = [e for e in ev_all if in_view(e)]
+            n_truth_all += len(ev_all)
             axis = str(tg.attrs.get("walking_direction", "+X"))
             j = {s: list(tg.attrs["labels"]).index(f"{s}_HEE") for s in "LR"}
             h = {s: (1 if axis.startswith("+") else -1) * pos[:, j[s], 0] for s in "LR"}
@@ -435,14 +472,16 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
             except Exception as exc:  # a failed trial is counted, not hidden
                 print(f"  {tid}: no fill product ({exc})", file=sys.stderr)
                 continue
-            e2e.append(evaluate(mk, ev, native, knee, tid, "gradient", complete_truth=True))
+            e2e.append(evaluate(mk, ev, native, knee, tid, "gradient", complete_truth=not motions, observable=in_view))
             n = pos.shape[0]
             truth_m = Markers(labels=list(tg.attrs["labels"]), time_s=t, position_m=pos,
                               centroid_px=np.full((n, 14, 2), np.nan, np.float32), confidence=np.ones((n, 14), np.float32),
                               filled=np.zeros((n, 14), bool), valid=np.ones(n, bool), frame="camera",
                               vertical_axis="-Y", progression_axis=axis)
-            budget.append(evaluate(truth_m, ev, native, knee, tid, "gradient", complete_truth=True))
+            budget.append(evaluate(truth_m, ev, native, knee, tid, "gradient", complete_truth=not motions,
+                                   observable=in_view))
     return {"pattern": pattern, "trials": len(inputs), "frames": n_frames, "render_s": render_s, "run_s": run_s,
+            "truth_events_all": n_truth_all, "truth_events_in_view": sum(r["n_truth_events"] for r in e2e),
             "pipeline_frames_per_s": n_frames / run_s if run_s else None,
             "node_frames_per_s": {k: (n_frames / v if v else None) for k, v in per_node.items()},
             "failures": [{k: f.get(k) for k in ("trial", "node", "error")} for f in res.failures],
@@ -495,18 +534,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer walker trials")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "accuracy.json")
+    ap.add_argument("--only-simulated", action="store_true", help="re-run only the end-to-end part, keep the rest of --out")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)
     results: dict[str, Any] = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     t0 = time.perf_counter()
-    if realgait_trials():
+    if args.only_simulated:
+        pass
+    elif realgait_trials():
         results["realgait_30hz"] = run_realgait(30.0, METHODS)
         results["realgait_native"] = run_realgait(0.0, ("gradient", "zeni"))
     else:
         print(f"realgait data not found at {SHARED}: skipped", file=sys.stderr)
     n_s, n_t = (2, 2) if args.quick else (5, 8)
-    results["walker_healthy_30hz"] = run_walker(n_s, n_t, False, METHODS)
-    results["walker_hemiparetic_30hz"] = run_walker(n_s, n_t, True, METHODS)
+    if not args.only_simulated:
+        results["walker_healthy_30hz"] = run_walker(n_s, n_t, False, METHODS)
+        results["walker_hemiparetic_30hz"] = run_walker(n_s, n_t, True, METHODS)
     n_sim = (1, 2) if args.quick else (2, 3)
     for pattern in ("healthy", "hemiparetic"):
         sim = run_simulated(*n_sim, pattern)
@@ -514,6 +557,10 @@ def main(argv: list[str] | None = None) -> int:
             print("simulator source not installed: end-to-end part skipped", file=sys.stderr)
             break
         results[f"simulated_{pattern}"] = sim
+    if realgait_trials():
+        sim = run_simulated(0, 0, "real", motions=REAL_FOR_SIMULATION[:4] if args.quick else REAL_FOR_SIMULATION)
+        if sim is not None:
+            results["simulated_realgait"] = sim
     results["seconds"] = time.perf_counter() - t0
     for key, res in results.items():
         if isinstance(res, dict) and key.startswith("simulated_"):
@@ -540,6 +587,8 @@ def main(argv: list[str] | None = None) -> int:
             slim[k] = {m: slim_part(r) for m, r in v.items()}
         else:
             slim[k] = v
+    if args.only_simulated and args.out.is_file():
+        slim = {**json.loads(args.out.read_text()), **slim}
     args.out.write_text(json.dumps(slim, indent=1, default=float))
     for p in figures(results, args.out.parent):
         print("figure:", p)
