@@ -9,6 +9,8 @@ saves (``benchmarks/results/image_quality.json``):
 * 3-D error (mm; median and 95th percentile; in-plane XY and depth Z) of correctly labelled markers;
 * labelling accuracy (visible marker-frames whose label sits within 2 px of that marker's truth)
   and label swaps per trial (onsets of a label sitting on another marker's truth);
+* recall and labelling accuracy also restricted to the markers inside the walkway ROI (between the
+  start and end points of the beta model: the subject entering or leaving the image is outside);
 * frames per second of each stage on one core (frames held in memory; threadpoolctl limits BLAS;
   best of three runs, since the development machine is shared).
 
@@ -35,6 +37,7 @@ from typing import Any
 
 import numpy as np
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
+from kinegait.stages.common.walkway import roi_contains
 from kinegait.stages.detect.fixed_threshold import FixedThreshold
 from kinegait.stages.detect.kernel_cluster import KernelCluster
 from kinegait.stages.detect.simple_blob import SimpleBlob
@@ -119,7 +122,7 @@ def _nearest(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(d), np.inf, d).min(axis=2)
 
 
-def detection_metrics(blobs: Blobs, truth: dict[str, np.ndarray]) -> dict[str, Any]:
+def detection_metrics(blobs: Blobs, truth: dict[str, np.ndarray], in_roi: np.ndarray) -> dict[str, Any]:
     cen = np.asarray(blobs.centroid_px, np.float64)
     tp = truth["marker_px"].astype(np.float64)
     vis = truth["visibility"] == 0
@@ -137,7 +140,9 @@ def detection_metrics(blobs: Blobs, truth: dict[str, np.ndarray]) -> dict[str, A
     per_marker = {lab: (float((d_truth[:, j][vis[:, j]] < MATCH_PX).mean()) if vis[:, j].any() else None)
                   for j, lab in enumerate(LABELS)}
     err = d_truth[vis & (d_truth < MATCH_PX)]
+    vr = vis & in_roi
     return {"recall": float((d_truth[vis] < MATCH_PX).mean()) if vis.any() else None,
+            "recall_in_roi": float((d_truth[vr] < MATCH_PX).mean()) if vr.any() else None,
             "precision": float(matched_blob.sum() / max(found.sum(), 1)),
             "recall_per_marker": per_marker,
             "centroid_err_px_median": float(np.median(err)) if err.size else None,
@@ -146,7 +151,7 @@ def detection_metrics(blobs: Blobs, truth: dict[str, np.ndarray]) -> dict[str, A
             "n_blobs": int(found.sum()), "n_visible": int(vis.sum())}
 
 
-def labelling_metrics(m: Markers, truth: dict[str, np.ndarray]) -> dict[str, Any]:
+def labelling_metrics(m: Markers, truth: dict[str, np.ndarray], in_roi: np.ndarray) -> dict[str, Any]:
     tp = truth["marker_px"].astype(np.float64)
     vis = truth["visibility"] == 0
     c = np.asarray(m.centroid_px, np.float64)
@@ -168,6 +173,7 @@ def labelling_metrics(m: Markers, truth: dict[str, np.ndarray]) -> dict[str, Any
     e = e[np.isfinite(e).all(axis=1)]
     out: dict[str, Any] = {
         "labelling_accuracy": float(correct.sum() / max(vis.sum(), 1)),
+        "labelling_accuracy_in_roi": float((correct & in_roi).sum() / max((vis & in_roi).sum(), 1)),
         "labelled_precision": float(correct.sum() / max(labelled.sum(), 1)),
         "label_swaps": swaps, "labelled_distractor_instances": lab_dist,
         "accuracy_per_marker": {lab: (float(correct[:, j].sum() / vis[:, j].sum()) if vis[:, j].any() else None)
@@ -235,7 +241,10 @@ def run_variant(trial: Trial, spec: dict[str, Any], cache: dict) -> tuple[dict[s
     id_cls, id_cfg = spec.get("identify", (SubjectModel, {}))
     id_out, t_id = _timed(id_cls(id_cfg).run, ctx, frames=trial.frames, blobs=blobs, scene=scene)
     markers: Markers = id_out["markers"]
-    res = {"detection": detection_metrics(blobs, trial.truth), "labelling": labelling_metrics(markers, trial.truth),
+    # visible markers inside the walkway ROI (between the start and end points of the beta model)
+    in_roi = roi_contains(scene.params, trial.truth["marker_position_m"])
+    res = {"detection": detection_metrics(blobs, trial.truth, in_roi),
+           "labelling": labelling_metrics(markers, trial.truth, in_roi),
            "fps": {"clean": n / t_clean, "detect": n / t_det, "identify": n / t_id,
                    "detect+identify": n / (t_det + t_id)},
            "scene_source": scene.params.get("corners_source"), "n_frames": n}
@@ -282,8 +291,8 @@ def _mean(vals: list[float | None]) -> float | None:
 
 
 def summarise(per_trial: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    keys_det = ("recall", "precision", "centroid_err_px_median", "centroid_err_px_p95")
-    keys_lab = ("labelling_accuracy", "labelled_precision", "err3d_mm_median", "err3d_mm_p95", "inplane_mm_median",
+    keys_det = ("recall", "recall_in_roi", "precision", "centroid_err_px_median", "centroid_err_px_p95")
+    keys_lab = ("labelling_accuracy", "labelling_accuracy_in_roi", "labelled_precision", "err3d_mm_median", "err3d_mm_p95", "inplane_mm_median",
                 "inplane_mm_p95", "depth_mm_median", "depth_mm_p95", "depth_bias_mm")
     out: dict[str, Any] = {}
     for k in keys_det:
@@ -364,7 +373,8 @@ def _print(results: dict[str, Any]) -> None:
     print("\nmethod, per trial:")
     for tname, r in m.items():
         d, lab = r["detection"], r["labelling"]
-        print(f"  {tname:28s} recall {_fmt(d['recall'], '.4f')}  label {_fmt(lab['labelling_accuracy'], '.4f')}  "
+        print(f"  {tname:28s} recall {_fmt(d['recall'], '.4f')} (in ROI {_fmt(d['recall_in_roi'], '.4f')})  "
+              f"label {_fmt(lab['labelling_accuracy'], '.4f')} (in ROI {_fmt(lab['labelling_accuracy_in_roi'], '.4f')})  "
               f"3D med {_fmt(lab.get('err3d_mm_median'), '.2f')} mm  swaps {lab['label_swaps']}  "
               f"distractors kept {d['distractor_instances_surviving_detect']}")
         low = {k: round(v, 3) for k, v in lab["accuracy_per_marker"].items() if v is not None and v < 0.99}
