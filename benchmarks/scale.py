@@ -42,7 +42,7 @@ os.environ["PYTHONPATH"] = os.pathsep.join([str(PLUGINS), os.environ.get("PYTHON
 
 from kinegait.ablate import load_ablation, run_ablation  # noqa: E402
 from kinegait.cohort import TrialInput  # noqa: E402
-from kinegait.runner import RunOptions, run_pipeline  # noqa: E402
+from kinegait.runner import RunOptions, run_pipeline, summarize  # noqa: E402
 from kinegait.spec import Pipeline, pipeline_from_dict  # noqa: E402
 from kinegait.store import TrialStore  # noqa: E402
 from kinegait.trial import TrialInfo  # noqa: E402
@@ -158,6 +158,53 @@ def check(res: Any) -> None:
         raise SystemExit(f"benchmark run failed: {fails[:3]}")
 
 
+PAPER_GRID = """kinegait: 1
+ablation: paper-trajectory-grid
+base: {base}
+design: grid
+factors:
+  fill: [bezier, linear, cubic-spline, rigid-segment]
+  fill.with.max_gap_s: [0.3, 0.5]
+metrics: gait
+"""
+
+
+def paper_grid(manifest: Path, d: Path) -> dict[str, Any]:
+    """The real pipeline (pipelines/paper.yaml) on a simulated cohort: one run against an 8-variant
+    grid varying only trajectory stages (fill plugin x max_gap_s; events and analyze follow)."""
+    from kinegait.cohort import resolve_trials
+
+    spec = d / "paper-grid.yaml"
+    spec.write_text(PAPER_GRID.format(base=REPO / "pipelines" / "paper.yaml"))
+    abl = load_ablation(spec, trials=[str(manifest)])
+    assert len(abl.variants) == 8, len(abl.variants)
+    base = abl.base_variant.pipeline
+    assert base is not None
+    trials = resolve_trials([str(manifest)])
+
+    def single(addr: str) -> Any:
+        return run_pipeline(base, trials, RunOptions(out_dir=d / "paper-out", force=True, scheduler=addr))
+
+    def shared(addr: str) -> Any:
+        return run_ablation(abl, RunOptions(out_dir=d / "paper-abl", force=True, scheduler=addr))
+
+    dt_single, peak1, res = cluster_run(2, single)
+    check(res)
+    dt_shared, peak2, res = cluster_run(2, shared)
+    check(res)
+    mib = 2**20
+    per_node = {n: row["seconds"] for n, row in summarize(res.run.results).items()}
+    out = {"trials": len(trials), "variants": 8, "workers": 2, "single_run_s": dt_single,
+           "with_sharing_s": dt_shared, "with_sharing_timings_s": res.timings,
+           "with_sharing_vs_single": dt_shared / dt_single,
+           "with_sharing_compute_vs_single": res.timings["run_s"] / dt_single,
+           "node_seconds": per_node, "peak_rss_mib_per_worker": [v / mib for v in {**peak1, **peak2}.values()]}
+    print(f"paper.yaml, {len(trials)} simulated trials, 8-variant fill grid, 2 workers: single {dt_single:.1f} s, "
+          f"with sharing {dt_shared:.1f} s ({dt_shared / dt_single:.2f}x; compute {res.timings['run_s'] / dt_single:.2f}x)",
+          flush=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=40)
@@ -165,7 +212,11 @@ def main() -> None:
     ap.add_argument("--chunk-frames", type=int, default=64)
     ap.add_argument("--long-frames", type=int, default=18000)
     ap.add_argument("--long-chunk-frames", type=int, default=256)
-    ap.add_argument("--skip-long", action="store_true")
+    ap.add_argument("--parts", default="scaling,grid,long",
+                    help="comma list of scaling, grid, long (results of other parts in --out are kept)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per scaling figure; the fastest counts")
+    ap.add_argument("--sim", type=Path, default=None,
+                    help="manifest.csv of a simulated cohort (kinegait simulate cohort): also time paper.yaml's grid")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "scale.json")
     args = ap.parse_args()
     mib = 2**20
@@ -186,19 +237,24 @@ def main() -> None:
             return run_pipeline(base, trials, RunOptions(out_dir=d / "out", force=True, scheduler=addr,
                                                          chunk_frames=args.chunk_frames))
 
+        parts = set(args.parts.split(","))
         # ---- scaling: 1 vs 2 worker processes
         scaling = {}
-        for w in (1, 2):
-            dt, peak, res = cluster_run(w, single)
-            check(res)
+        for w in (1, 2) if "scaling" in parts else ():
+            runs = [cluster_run(w, single) for _ in range(args.repeat)]
+            for _, _, res in runs:
+                check(res)
+            dt, peak, res = min(runs, key=lambda r: r[0])
             scaling[w] = {"seconds": dt, "tasks": n_tasks, "tasks_per_s": n_tasks / dt,
                           "trials_per_s": args.trials / dt, "peak_rss_mib_per_worker": [v / mib for v in peak.values()]}
             print(f"{w} worker(s): {dt:.2f} s, {n_tasks / dt:.1f} tasks/s, peak RSS per worker "
                   f"{', '.join(f'{v / mib:.0f}' for v in peak.values())} MiB", flush=True)
-        speedup = scaling[1]["seconds"] / scaling[2]["seconds"]
-        results["scaling"] = {"1": scaling[1], "2": scaling[2], "speedup_2_vs_1": speedup,
-                              "efficiency_2": speedup / 2, "goal_speedup": 1.8}
-        print(f"speed-up 2 vs 1 workers: {speedup:.2f}x (efficiency {speedup / 2:.0%}; goal >= 1.8x)", flush=True)
+        if scaling:
+            speedup = scaling[1]["seconds"] / scaling[2]["seconds"]
+            results["scaling"] = {"1": scaling[1], "2": scaling[2], "speedup_2_vs_1": speedup,
+                                  "efficiency_2": speedup / 2, "goal_speedup": 1.8, "repeat": args.repeat,
+                                  "load_avg": os.getloadavg()}
+            print(f"speed-up 2 vs 1 workers: {speedup:.2f}x (efficiency {speedup / 2:.0%}; goal >= 1.8x)", flush=True)
 
         # ---- ablation grid: 8 variants varying identify x fill, with and without sharing
         import yaml
@@ -207,67 +263,79 @@ def main() -> None:
         (d / "grid.yaml").write_text(ABLATION)
         abl = load_ablation(d / "grid.yaml", trials=stores)
         assert len(abl.variants) == 8, len(abl.variants)
+        if "grid" in parts:
+            results["ablation_grid"] = ablation_grid(abl, d, trials, single, args.chunk_frames)
+        if "long" in parts:
+            results["long_recording"] = long_recording(d, base, args.long_frames, args.long_chunk_frames)
+        if args.sim:
+            results["paper_grid"] = paper_grid(args.sim, d)
+    results["machine"]["load_avg_at_end"] = os.getloadavg()
+    old = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    old.update(results)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(old, indent=2))
+    print(f"wrote {args.out}")
 
-        def shared(addr: str) -> Any:
-            return run_ablation(abl, RunOptions(out_dir=d / "abl", force=True, scheduler=addr,
-                                                chunk_frames=args.chunk_frames))
 
-        def unshared(addr: str) -> Any:
-            out = []
-            for v in abl.variants:  # each variant as its own pipeline: detect runs 8 times per trial
-                assert v.pipeline is not None
-                out.append(run_pipeline(v.pipeline, trials, RunOptions(out_dir=d / f"solo-{v.id}", force=True,
-                                                                       scheduler=addr, chunk_frames=args.chunk_frames)))
-            return out
+def ablation_grid(abl: Any, d: Path, trials: list[TrialInput], single: Any, chunk_frames: int) -> dict[str, Any]:
+    """8 variants with the union pipeline (shared prefixes) and as 8 separate pipelines, against one run."""
+    mib = 2**20
 
-        dt_single, _, res = cluster_run(2, single)
-        check(res)
-        dt_shared, peak_shared, res = cluster_run(2, shared)
-        check(res)
-        dt_unshared, _, res_list = cluster_run(2, unshared)
-        for r in res_list:
-            check(r)
-        results["ablation_grid"] = {
-            "variants": len(abl.variants), "workers": 2, "single_run_s": dt_single,
+    def shared(addr: str) -> Any:
+        return run_ablation(abl, RunOptions(out_dir=d / "abl", force=True, scheduler=addr, chunk_frames=chunk_frames))
+
+    def unshared(addr: str) -> Any:
+        out = []
+        for v in abl.variants:  # each variant as its own pipeline: detect runs 8 times per trial
+            assert v.pipeline is not None
+            out.append(run_pipeline(v.pipeline, trials, RunOptions(out_dir=d / f"solo-{v.id}", force=True,
+                                                                   scheduler=addr, chunk_frames=chunk_frames)))
+        return out
+
+    dt_single, _, res = cluster_run(2, single)
+    check(res)
+    dt_shared, peak_shared, res = cluster_run(2, shared)
+    check(res)
+    dt_unshared, _, res_list = cluster_run(2, unshared)
+    for r in res_list:
+        check(r)
+    print(f"8-variant grid (identify x fill), 2 workers: single run {dt_single:.2f} s, with sharing "
+          f"{dt_shared:.2f} s ({dt_shared / dt_single:.2f}x; goal < 1.5x), without sharing {dt_unshared:.2f} s "
+          f"({dt_unshared / dt_single:.2f}x); of the shared run: compute {res.timings['run_s']:.2f} s "
+          f"({res.timings['run_s'] / dt_single:.2f}x), metrics {res.timings['metrics_s']:.2f} s, "
+          f"report {res.timings['report_s']:.2f} s", flush=True)
+    return {"variants": len(abl.variants), "workers": 2, "single_run_s": dt_single,
             "with_sharing_s": dt_shared, "with_sharing_timings_s": res.timings, "without_sharing_s": dt_unshared,
             "with_sharing_compute_vs_single": res.timings["run_s"] / dt_single,
             "with_sharing_vs_single": dt_shared / dt_single, "without_sharing_vs_single": dt_unshared / dt_single,
             "goal_with_sharing_vs_single": 1.5, "union_nodes": len(abl.union.order),
-            "peak_rss_mib_per_worker": [v / mib for v in peak_shared.values()],
-            "metric_rows": len(res.rows)}
-        print(f"8-variant grid (identify x fill), 2 workers: single run {dt_single:.2f} s, with sharing "
-              f"{dt_shared:.2f} s ({dt_shared / dt_single:.2f}x; goal < 1.5x), without sharing {dt_unshared:.2f} s "
-              f"({dt_unshared / dt_single:.2f}x); of the shared run: compute {res.timings['run_s']:.2f} s "
-              f"({res.timings['run_s'] / dt_single:.2f}x), metrics {res.timings['metrics_s']:.2f} s, "
-              f"report {res.timings['report_s']:.2f} s", flush=True)
+            "peak_rss_mib_per_worker": [v / mib for v in peak_shared.values()], "metric_rows": len(res.rows),
+            "load_avg": os.getloadavg()}
 
-        # ---- memory: one long recording in frame chunks
-        if not args.skip_long:
-            t0 = time.perf_counter()
-            long_store = make_store(d / "long.zarr", args.long_frames, 7)
-            gen_s = time.perf_counter() - t0
-            raw_gib = args.long_frames * 424 * 512 * 2 * 2 / 2**30
-            disk_mib = sum(f.stat().st_size for f in (d / "long.zarr").rglob("*") if f.is_file()) / mib
 
-            def long_run(addr: str) -> Any:
-                return run_pipeline(base, [TrialInput(long_store)], RunOptions(
-                    out_dir=d / "out-long", force=True, scheduler=addr, chunk_frames=args.long_chunk_frames))
+def long_recording(d: Path, base: Pipeline, n_frames: int, chunk_frames: int) -> dict[str, Any]:
+    """One long recording (streamed into its store) processed in frame chunks: peak RSS per worker."""
+    mib = 2**20
+    t0 = time.perf_counter()
+    long_store = make_store(d / "long.zarr", n_frames, 7)
+    gen_s = time.perf_counter() - t0
+    raw_gib = n_frames * 424 * 512 * 2 * 2 / 2**30
+    disk_mib = sum(f.stat().st_size for f in (d / "long.zarr").rglob("*") if f.is_file()) / mib
 
-            dt, peak, res = cluster_run(2, long_run)
-            check(res)
-            peaks = [v / mib for v in peak.values()]
-            results["long_recording"] = {
-                "frames": args.long_frames, "duration_min": args.long_frames / 30 / 60, "raw_gib": raw_gib,
-                "store_mib": disk_mib, "generate_s": gen_s, "chunk_frames": args.long_chunk_frames, "workers": 2,
-                "seconds": dt, "frames_per_s": args.long_frames / dt, "peak_rss_mib_per_worker": peaks,
-                "goal_peak_mib": 1024, "under_goal": max(peaks) < 1024}
-            print(f"long recording {args.long_frames} frames ({raw_gib:.1f} GiB raw, {disk_mib:.0f} MiB stored): "
-                  f"{dt:.1f} s ({args.long_frames / dt:.0f} frames/s), peak RSS per worker "
-                  f"{', '.join(f'{v:.0f}' for v in peaks)} MiB (goal < 1024)", flush=True)
-    results["machine"]["load_avg_at_end"] = os.getloadavg()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2))
-    print(f"wrote {args.out}")
+    def long_run(addr: str) -> Any:
+        return run_pipeline(base, [TrialInput(long_store)], RunOptions(
+            out_dir=d / "out-long", force=True, scheduler=addr, chunk_frames=chunk_frames))
+
+    dt, peak, res = cluster_run(2, long_run)
+    check(res)
+    peaks = [v / mib for v in peak.values()]
+    print(f"long recording {n_frames} frames ({raw_gib:.1f} GiB raw, {disk_mib:.0f} MiB stored): "
+          f"{dt:.1f} s ({n_frames / dt:.0f} frames/s), peak RSS per worker "
+          f"{', '.join(f'{v:.0f}' for v in peaks)} MiB (goal < 1024)", flush=True)
+    return {"frames": n_frames, "duration_min": n_frames / 30 / 60, "raw_gib": raw_gib, "store_mib": disk_mib,
+            "generate_s": gen_s, "chunk_frames": chunk_frames, "workers": 2, "seconds": dt,
+            "frames_per_s": n_frames / dt, "peak_rss_mib_per_worker": peaks, "goal_peak_mib": 1024,
+            "under_goal": max(peaks) < 1024}
 
 
 if __name__ == "__main__":
