@@ -50,6 +50,25 @@ def markdown(summary: list[dict[str, Any]], comparisons: list[dict[str, Any]], l
     return "\n".join(lines)
 
 
+def save_figures(rows: list[dict[str, Any]], variants: list[str], out: Path) -> list[Path]:
+    """PNG copies of the report's plots for the README: event F1 and knee RMSE per variant, and the
+    Bland-Altman plots of step length."""
+    import base64
+
+    from kinegait.ablate_report import bland_altman_plot, distribution_plot
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for name, uri in (("event_f1", distribution_plot(rows, "event_f1", variants)),
+                      ("knee_rmse", distribution_plot(rows, "knee_rmse_deg", variants)),
+                      ("bland_altman_step_length", bland_altman_plot(rows, "step_length_abs_error_m", variants))):
+        if uri:
+            f = out / f"paper_vs_alternatives_{name}.png"
+            f.write_bytes(base64.b64decode(uri.split(",", 1)[1]))
+            files.append(f)
+    return files
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--subjects", type=int, default=5)
@@ -90,6 +109,8 @@ def main() -> None:
                   "task_failures": [{k: f.get(k) for k in ("trial", "node", "error")} for f in res.run.failures],
                   "unmeasured": res.failures, "labels": labels, "summary": res.summary,
                   "comparisons": res.comparisons, "markdown": table}
+        figures = save_figures(res.rows, [v.id for v in abl.variants], args.json.parent)
+        record["figures"] = [str(f.relative_to(REPO)) if f.is_relative_to(REPO) else str(f) for f in figures]
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(record, indent=2, default=str))
         print(f"{len(abl.trials)} trials x {len(abl.variants)} variants in {dt:.0f} s ({ran} tasks ran); "

@@ -170,7 +170,8 @@ def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[st
         ax.set_title(f"{v}: bias {bias:.3g}, LoA +/-{1.96 * sd:.3g}", fontsize=8)
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("measured - truth")
-    fig.supxlabel(f"mean of measured and truth ({metric})", fontsize=9)
+    quantity = metric.replace("_abs_error", "").replace("_abs_diff", "")  # step_length_abs_error_m -> step_length_m
+    fig.supxlabel(f"mean of measured and truth ({quantity})", fontsize=9)
     return _png(fig)
 
 
