@@ -278,7 +278,7 @@ def _injective_combos(options: tuple[tuple[int, ...], ...]) -> np.ndarray:
 
 
 def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
-                      lateral_scale_m: float = 0.06, none_cost: float = 1.5) -> np.ndarray:
+                      lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0) -> np.ndarray:
     """Joint labelling of the upper-body candidates of both sides (fc (k, 3) = forward, w, h).
 
     Labels 0-3 = R_SHO, R_HIP, R_FEM, R_KNE and 4-7 = L_SHO ... L_KNE. Each candidate may take a
@@ -300,7 +300,8 @@ def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_
     cost = np.where(used, np.abs(h[None, :] - hexp[lab]) / 0.05, none_cost).sum(axis=1)
     is_left = lab >= 4
     lat = np.where(is_left, np.maximum(w_mid - w[None, :], 0), np.maximum(w[None, :] - w_mid, 0))
-    cost += (used * lat / lateral_scale_m).sum(axis=1)
+    # capped: a marker seen through a gap between the legs carries the nearer leg's depth
+    cost += (used * np.minimum(lat / lateral_scale_m, lateral_cap)).sum(axis=1)
     inv = np.full((len(combos), 8), k)
     rows = np.repeat(np.arange(len(combos)), k)
     flat = combos.reshape(-1)
@@ -330,7 +331,8 @@ def _foot_maps(k: int) -> dict[str, np.ndarray]:
 
 
 def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple[np.ndarray | None, np.ndarray | None]
-               = (None, None), lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0) -> tuple[np.ndarray, float]:
+               = (None, None), lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
+               lateral_cap: float = float("inf")) -> tuple[np.ndarray, float]:
     """Foot labels of up to 6 candidates (floor coords fc (k, 3) = forward, w, h).
 
     Tests every grouping and label order against the foot triangle model, in the sagittal
@@ -355,8 +357,8 @@ def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple
     f, w, h = fc[:, 0], fc[:, 1], fc[:, 2]
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
     cost = (np.abs(h[None, :] - hexp[maps]) / 0.08).sum(axis=1)
-    lat_r = np.maximum(w - w_mid, 0) / lateral_scale_m
-    lat_l = np.maximum(w_mid - w, 0) / lateral_scale_m
+    lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
+    lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
     cost += (np.where(tab["side"], lat_l[None, :], lat_r[None, :]) * tab["lateral"]).sum(axis=1)
     cost += far_lateral_cost * tab["far_lateral"]
     # pairwise sagittal triangle terms (a padded candidate k stands for "unused")
