@@ -53,8 +53,8 @@ class FixedThreshold(DetectStage):
 
     class Config(StageConfig):
         threshold_counts: int = Field(32768, description="IR threshold, counts")
-        min_area_px: int = Field(1, description="smallest component kept, px")
-        max_area_px: int = Field(400, description="largest component kept, px")
+        min_area_px: int = Field(1, description="smallest component kept, pixels (px^2)")
+        max_area_px: int = Field(400, description="largest component kept, pixels (px^2)")
         max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
         use_roi: bool = Field(True, description="reject components outside the scene's walkway ROI")
         window_px: int = Field(4, description="window growth for the surface depth of a blob, px")

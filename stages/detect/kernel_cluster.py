@@ -318,7 +318,7 @@ class KernelCluster(DetectStage):
         centroid_refine: Literal["none", "intensity"] = Field(
             "none", description="optional sub-pixel refinement of the Eq. 1 centroid by IR weighting")
         kernel_radius_px: float = Field(2.5, description="kernel cluster filter: candidates closer are merged, px")
-        max_area_px: int = Field(1500, description="largest blob area kept, px")
+        max_area_px: int = Field(1500, description="largest blob area kept, pixels (px^2)")
         marker_diameter_m: float = Field(0.025, description="marker diameter (radius check against depth), m")
         min_radius_ratio: float = Field(0.45, description="smallest blob/expected radius ratio kept")
         max_radius_ratio: float = Field(2.2, description="largest blob/expected radius ratio kept")

@@ -71,8 +71,8 @@ class SimpleBlob(DetectStage):
     class Config(StageConfig):
         min_threshold_8bit: float = Field(40.0, description="lowest threshold on IR / 256")
         threshold_step_8bit: float = Field(40.0, description="threshold step on IR / 256")
-        min_area_px: float = Field(2.0, description="smallest blob area, px")
-        max_area_px: float = Field(400.0, description="largest blob area, px")
+        min_area_px: float = Field(2.0, description="smallest blob area, pixels (px^2)")
+        max_area_px: float = Field(400.0, description="largest blob area, pixels (px^2)")
         min_circularity: float = Field(0.5, description="smallest circularity 4 pi A / P^2 (0 = off)")
         min_dist_px: float = Field(2.0, description="smallest distance between blobs, px")
         max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
