@@ -225,10 +225,14 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
         samples_d["HT"].append(float(np.linalg.norm(sg[heel] - sg[toe])))
         if 3 in lab_up:
             samples_d["KA"].append(float(np.linalg.norm(sg[lab_up[3]] - sg[ank])))
+    # the foot triangle needs enough frames with three right-foot markers (a marker set without
+    # heel markers never has them; a few chance triples would give a wrong triangle)
+    min_foot = 10
     for j, v in samples_h.items():
-        if len(v) >= 3:  # 10th percentile: foot flat (swing lifts the markers)
+        if len(v) >= min_foot:  # 10th percentile: foot flat (swing lifts the markers)
             heights[j] = float(np.percentile(v, 10))
-    dims = {k: (float(np.median(v)) if len(v) >= 3 else None) for k, v in samples_d.items()}
+    dims = {k: (float(np.median(v)) if len(v) >= (min_foot if k in DEFAULT_FOOT_M else 3) else None)
+            for k, v in samples_d.items()}
     scale = stature / 1.75
     for k, dflt in DEFAULT_FOOT_M.items():
         if dims[k] is None:
