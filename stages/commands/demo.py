@@ -106,10 +106,9 @@ def truth_trajectory_summary(tg: Any) -> dict[str, Any]:
                       progression_axis=str(tg.attrs.get("walking_direction", "+X")))
     rep = GaitAnalysis().run(StageContext(trial=TrialInfo(trial_id="truth")), markers=markers)["gait"].report
     ps = rep["summary"]["per_side"]["knee_peak_flexion_deg"]
-    peaks = [ps[k]["mean"] for k in "LR" if ps[k]["mean"] is not None]
     return {"steps": len(rep["steps"]), "stride_length_m": tg.attrs.get("stride_length_m") or
             rep["summary"]["stride_length_m"]["mean"], "stance_pct": rep["summary"]["stance_pct"]["mean"],
-            "knee_peak_deg": max(peaks) if peaks else None}
+            "knee_peak_L_deg": ps["L"]["mean"], "knee_peak_R_deg": ps["R"]["mean"]}
 
 
 def write_walker_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Path]:
@@ -162,8 +161,10 @@ def _truth_summary(store_path: Path) -> dict[str, Any]:
         knee = np.asarray(tg["knee_angle_deg"][...])
     elif "knee_ref_deg" in tg:
         knee = np.asarray(tg["knee_ref_deg"][...])
-    if knee is not None and np.isfinite(knee).any():
-        out["knee_peak_deg"] = float(np.nanmax(knee))
+    if knee is not None:
+        for k, side in enumerate("LR"):  # columns L, R (agreed truth layout)
+            if np.isfinite(knee[:, k]).any():
+                out[f"knee_peak_{side}_deg"] = float(np.nanmax(knee[:, k]))
     return out
 
 
@@ -182,10 +183,9 @@ def results_table(out: Path, trial_ids: list[str], stores: dict[str, str]) -> li
         rep = json.loads(gj.read_text())
         s = rep["summary"]
         ps = s.get("per_side", {}).get("knee_peak_flexion_deg", {})
-        peaks = [ps.get(k, {}).get("mean") for k in "LR"]
-        peaks = [p for p in peaks if p is not None]
         rows.append({"trial": tid, "steps": len(rep["steps"]), "stride_length_m": s["stride_length_m"]["mean"],
-                     "stance_pct": s["stance_pct"]["mean"], "knee_peak_deg": max(peaks) if peaks else None,
+                     "stance_pct": s["stance_pct"]["mean"], "knee_peak_L_deg": ps.get("L", {}).get("mean"),
+                     "knee_peak_R_deg": ps.get("R", {}).get("mean"),
                      "truth": _truth_summary(Path(stores[tid])) if tid in stores else {}})
     return rows
 
@@ -229,14 +229,16 @@ def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 
         stores[tr["trial"]] = tr["store"]
     rows = results_table(out, list(stores), stores)
     echo("")
-    echo(f"{'trial':<12} {'steps':>9} {'stride m':>15} {'stance %':>15} {'knee peak deg':>15}   (truth in brackets)")
+    echo(f"{'trial':<12} {'steps':>9} {'stride m':>15} {'stance %':>15} {'knee peak L deg':>15} {'knee peak R deg':>15}")
     for r in rows:
         if "error" in r:
             echo(f"{r['trial']:<12} {r['error']}")
             continue
         t = r["truth"]
         echo(f"{r['trial']:<12} {_fmt(r['steps'], t.get('steps'), 0):>9} {_fmt(r['stride_length_m'], t.get('stride_length_m'), 3):>15} "
-             f"{_fmt(r['stance_pct'], t.get('stance_pct'), 1):>15} {_fmt(r['knee_peak_deg'], t.get('knee_peak_deg'), 1):>15}")
+             f"{_fmt(r['stance_pct'], t.get('stance_pct'), 1):>15} "
+             f"{_fmt(r['knee_peak_L_deg'], t.get('knee_peak_L_deg'), 1):>15} {_fmt(r['knee_peak_R_deg'], t.get('knee_peak_R_deg'), 1):>15}")
+    echo("(truth in brackets; truth steps count the whole trial, also where the subject is outside the camera view)")
     echo("")
     for f in res.failures:
         echo(f"FAILED {f.get('trial')} {f.get('node')}: {f.get('error')}")
