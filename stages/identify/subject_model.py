@@ -268,17 +268,29 @@ def label_upper(h: np.ndarray, heights: dict[int, float], gate_m: float) -> list
     return out
 
 
-@lru_cache(maxsize=512)
-def _injective_combos(options: tuple[tuple[int, ...], ...]) -> np.ndarray:
-    """All label combinations (M, k) picking one option per candidate, no label twice (-1 = none)."""
-    grid = np.stack(np.meshgrid(*[np.asarray(o) for o in options], indexing="ij"), axis=-1).reshape(-1, len(options))
+@lru_cache(maxsize=1024)
+def _injective_combos(options: tuple[tuple[int, ...], ...]) -> dict[str, np.ndarray]:
+    """All label combinations (M, k) picking one option per candidate, no label twice (-1 = none),
+    with the index tables the cost needs (label -> candidate, k = unused)."""
+    k = len(options)
+    grid = np.stack(np.meshgrid(*[np.asarray(o) for o in options], indexing="ij"), axis=-1).reshape(-1, k)
     keep = np.ones(len(grid), bool)
-    for i in range(len(options)):
-        for j in range(i + 1, len(options)):
+    for i in range(k):
+        for j in range(i + 1, k):
             keep &= (grid[:, i] != grid[:, j]) | (grid[:, i] < 0)
-    out = grid[keep]
-    out.flags.writeable = False
-    return out
+    combos = grid[keep]
+    inv = np.full((len(combos), 8), k)
+    rows = np.repeat(np.arange(len(combos)), k)
+    flat = combos.reshape(-1)
+    sel = flat >= 0
+    inv[rows[sel], flat[sel]] = np.tile(np.arange(k), len(combos))[sel]
+    pairs = []
+    for base in (0, 4):
+        for a, b, key in ((0, 1, "D0"), (1, 2, "D1"), (2, 3, "D2")):
+            ia, ib = inv[:, base + a], inv[:, base + b]
+            pairs.append((key, ia, ib, (ia < k) & (ib < k)))
+    return {"combos": combos, "used": combos >= 0, "lab": np.maximum(combos, 0), "left": combos >= 4,
+            "pairs": pairs}
 
 
 def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
@@ -297,30 +309,21 @@ def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_
         return np.zeros(0, np.int64)
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
     h, w = fc[:, 2], fc[:, 1]
-    options = tuple((-1, *np.flatnonzero(np.abs(h[i] - hexp) <= gate_m).tolist()) for i in range(k))
-    combos = _injective_combos(options)
-    used = combos >= 0
-    lab = np.maximum(combos, 0)
-    cost = np.where(used, np.abs(h[None, :] - hexp[lab]) / 0.05, none_cost).sum(axis=1)
-    is_left = lab >= 4
-    lat = np.where(is_left, np.maximum(w_mid - w[None, :], 0), np.maximum(w[None, :] - w_mid, 0))
+    near = np.abs(h[:, None] - hexp[None, :]) <= gate_m
+    tab = _injective_combos(tuple((-1, *np.flatnonzero(row).tolist()) for row in near))
+    used = tab["used"]
+    cost = np.where(used, np.abs(h[None, :] - hexp[tab["lab"]]) / 0.05, none_cost).sum(axis=1)
+    lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
+    lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
     # capped: a marker seen through a gap between the legs carries the nearer leg's depth
-    cost += (used * np.minimum(lat / lateral_scale_m, lateral_cap)).sum(axis=1)
-    inv = np.full((len(combos), 8), k)
-    rows = np.repeat(np.arange(len(combos)), k)
-    flat = combos.reshape(-1)
-    sel = flat >= 0
-    inv[rows[sel], flat[sel]] = np.tile(np.arange(k), len(combos))[sel]
+    cost += (used * np.where(tab["left"], lat_l[None, :], lat_r[None, :])).sum(axis=1)
     sag = fc[:, [0, 2]]
     d = np.zeros((k + 1, k + 1))
     d[:k, :k] = np.linalg.norm(sag[:, None, :] - sag[None, :, :], axis=-1)
-    for base in (0, 4):
-        for (a, b), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
-            dm = model[key]
-            both = (inv[:, base + a] < k) & (inv[:, base + b] < k)
-            dd = d[inv[:, base + a], inv[:, base + b]]
-            cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
-    return combos[int(np.argmin(cost))]
+    for key, ia, ib, both in tab["pairs"]:
+        dm = model[key]
+        cost += both * (np.minimum(np.abs(d[ia, ib] - dm) / (0.25 * dm), 2.0) - 1.0)
+    return tab["combos"][int(np.argmin(cost))]
 
 
 @lru_cache(maxsize=8)
