@@ -16,10 +16,12 @@ vary::
     base_variant: {fill: bezier}        # optional; defaults to the base pipeline's own choices
 
 **Shared prefixes.** All variants run as ONE union pipeline: for each variant, the nodes whose
-plugin or config differ from the base variant -- and every node downstream of them -- get a
-variant suffix (``fill~v3``); unchanged upstream nodes keep their ids, and a node that two
-variants define identically is created once (named after the first). ``run_pipeline`` then runs
-shared nodes once per trial and the Merkle cache keys make reruns incremental.
+plugin or config differ from the base pipeline -- and every node downstream of them -- get a
+suffix (``fill~1a2b3c4d``, a hash of the node's definition and its inputs); unchanged upstream
+nodes keep their ids. Equal definitions get equal ids, so a node that two variants define
+identically runs once, adding or reordering levels renames nothing, and two ablations over the
+same trial stores never overwrite each other's products. ``run_pipeline`` then runs shared
+nodes once per trial and the Merkle cache keys make reruns incremental.
 
 **Results.** A metric set (``name = "module:function"`` in the ``kinegait.metrics`` group)
 turns one trial's products into rows ``{metric, value, reference, unit, measured, expected}``
@@ -50,7 +52,7 @@ from rich.console import Console
 from rich.table import Table
 
 from kinegait.cohort import CohortError, TrialInput, resolve_trials
-from kinegait.hashing import canonical_json
+from kinegait.hashing import canonical_json, hash_json
 from kinegait.registry import PluginError, Registry, registry
 from kinegait.runner import ProgressFn, RunOptions, RunResult, plan_pipeline, plan_trials, run_pipeline
 from kinegait.spec import (
@@ -580,20 +582,23 @@ def _build_variants(base: Pipeline, base_raw: dict[str, Any], factors: list[Fact
         variants.append(v)
     if errors:
         return variants
-    # ---- union ids: unchanged nodes keep the base variant's id; equal definitions share one id
-    ref = variants[0].pipeline
-    assert ref is not None
-    by_sig: dict[str, str] = {}
+    # ---- union ids: a node defined exactly as in the base pipeline keeps its id; any other gets its
+    # definition's hash as suffix (fill~1a2b3c4d), so equal definitions share one node, ids do not
+    # change when levels are added or reordered, and two ablations on the same stores never collide
+    def signature(plugin: str, config: dict[str, Any], ins: dict[str, str]) -> str:
+        return canonical_json({"plugin": plugin, "config": config, "inputs": ins})
+
+    base_sig = {nid: signature(n.plugin.name, n.config_dict(),
+                               {port: f"{src}.{sp}" for port, (src, sp) in sorted(n.inputs.items())})
+                for nid, n in base.nodes.items() if nid not in dropped}
     for v in variants:
         pl = v.pipeline
         assert pl is not None
         for nid in pl.order:
             n = pl.nodes[nid]
-            ins = {port: f"{v.nodes.get(src, src)}.{sp}" for port, (src, sp) in sorted(n.inputs.items())}
-            sig = canonical_json({"plugin": n.plugin.name, "config": n.config_dict(), "inputs": ins})
-            if sig not in by_sig:
-                by_sig[sig] = nid if v is variants[0] else f"{nid}~{v.id}"
-            v.nodes[nid] = by_sig[sig]
+            sig = signature(n.plugin.name, n.config_dict(),
+                            {port: f"{v.nodes[src]}.{sp}" for port, (src, sp) in sorted(n.inputs.items())})
+            v.nodes[nid] = nid if base_sig.get(nid) == sig else f"{nid}~{hash_json(sig, 4)}"
     return variants
 
 

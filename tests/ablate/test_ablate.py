@@ -83,14 +83,21 @@ def test_only_the_varied_node_and_its_downstream_get_suffixes(synth_dir: Path) -
     abl = load_ablation(write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1, 0.2]\nmetrics: markers\n"))
     assert [v.id for v in abl.variants] == ["base", "v1", "v2"]
     assert abl.base_variant.choices == {"fill.with.offset_m": 0.1}  # the base pipeline's own choice
-    v1 = abl.variant("v1")
-    assert v1.nodes == {"src": "src", "det": "det", "ident": "ident", "fill": "fill~v1", "an": "an~v1"}
+    v1, v2 = abl.variant("v1"), abl.variant("v2")
+    assert {k: v for k, v in v1.nodes.items() if k not in ("fill", "an")} == {"src": "src", "det": "det", "ident": "ident"}
+    assert re.fullmatch(r"fill~[0-9a-f]{8}", v1.nodes["fill"]) and re.fullmatch(r"an~[0-9a-f]{8}", v1.nodes["an"])
     assert v1.label == "fill.with.offset_m=0.0"
     u = abl.union
-    assert set(u.order) == {"src", "det", "ident", "fill", "an", "fill~v1", "an~v1", "fill~v2", "an~v2"}
-    assert u.nodes["an~v2"].inputs == {"markers": ("fill~v2", "markers")}
-    assert u.nodes["fill~v2"].inputs == {"markers": ("ident", "markers")}
-    assert u.nodes["fill~v2"].config.offset_m == 0.2
+    assert set(u.order) == {"src", "det", "ident", "fill", "an", *v1.own_nodes(), *v2.own_nodes()}
+    assert len(u.order) == 9
+    assert u.nodes[v2.nodes["an"]].inputs == {"markers": (v2.nodes["fill"], "markers")}
+    assert u.nodes[v2.nodes["fill"]].inputs == {"markers": ("ident", "markers")}
+    assert u.nodes[v2.nodes["fill"]].config.offset_m == 0.2
+    # ids depend on the definition only: adding and reordering levels renames nothing
+    again = load_ablation(write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.2, 0.3, 0.1, 0.0]\n"
+                                "metrics: markers\n"))
+    ids = {v.choices["fill.with.offset_m"]: v.nodes["an"] for v in again.variants}
+    assert ids[0.0] == v1.nodes["an"] and ids[0.2] == v2.nodes["an"] and ids[0.1] == "an"
 
 
 def test_identical_nodes_of_different_variants_are_created_once(synth_dir: Path) -> None:
@@ -122,8 +129,9 @@ def test_plugin_swap_keeps_only_settings_the_new_plugin_knows(walker_dir: Path) 
     lin = abl.variant("v1")
     node = abl.union.nodes[lin.nodes["fill"]]
     assert node.plugin.name == "linear" and node.config.max_gap_s == 0.3  # carried from the base's with:
-    assert lin.nodes["events"] == "events~v1" and lin.nodes["analyze"] == "analyze~v1"
-    assert abl.union.nodes["analyze~v1"].inputs == {"markers": ("fill~v1", "markers"), "events": ("events~v1", "events")}
+    assert lin.own_nodes() == [lin.nodes["fill"], lin.nodes["events"], lin.nodes["analyze"]]
+    assert abl.union.nodes[lin.nodes["analyze"]].inputs == {"markers": (lin.nodes["fill"], "markers"),
+                                                            "events": (lin.nodes["events"], "events")}
 
 
 # ------------------------------------------------------------------------------ running
@@ -134,14 +142,13 @@ def test_run_shares_prefix_measures_against_base_and_reruns_cached(synth_dir: Pa
     tot = pl["total"]
     assert tot["union_tasks"] == 3 * 8 and tot["tasks_without_sharing"] == 3 * 3 * 4
     v1 = next(r for r in pl["variants"] if r["variant"] == "v1")
-    assert v1["shared_nodes"] == ["det", "ident"] and v1["new_nodes"] == ["fill~v1", "an~v1"]
+    assert v1["shared_nodes"] == ["det", "ident"] and v1["new_nodes"] == abl.variant("v1").own_nodes()
     assert v1["tasks_shared"] == 6 and v1["tasks_new"] == 6
 
     res = run_ablation(abl, opts)
     assert res.run.failures == [] and res.failures == []
     ran = [(r["trial"], r["node"]) for r in res.run.results if r["status"] == "ran"]
-    assert sorted(n for t, n in ran if t == "t0") == sorted(["src", "det", "ident", "fill", "an", "fill~v1", "an~v1",
-                                                             "fill~v2", "an~v2"])
+    assert sorted(n for t, n in ran if t == "t0") == sorted(abl.union.order)
     rows = {(r["trial"], r["variant"], r["metric"]): r for r in res.rows}
     assert len(res.rows) == 3 * 2 * 2  # trials x non-base variants x metrics
     for t in ("t0", "t1", "t2"):
@@ -268,7 +275,8 @@ def test_cli_plan_run_and_spec_errors(synth_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "o"
     r = runner.invoke(_app(), ["ablate", str(p), "--plan", "--out", str(out)])
     assert r.exit_code == 0, r.output
-    assert "fill~v1, an~v1" in r.output and "without sharing: 24 tasks" in r.output
+    assert ", ".join(load_ablation(p).variant("v1").own_nodes()) in r.output
+    assert "without sharing: 24 tasks" in r.output
     r = runner.invoke(_app(), ["ablate", str(p), "--out", str(out), "-q"])
     assert r.exit_code == 0, r.output
     assert (out / "results.parquet").is_file() and (out / "report.html").is_file()
@@ -307,5 +315,5 @@ def test_provided_paper_vs_alternatives_spec_validates(tmp_path: Path) -> None:
     assert abl.base_variant.choices == {"detect": "kernel-cluster", "identify.with.depth_method": "sphere-centre",
                                         "identify": "subject-model", "fill": "bezier", "events": "events-gradient"}
     ev = next(v for v in abl.variants if v.changed == {"events": "events-zeni"})
-    assert [n for n in ev.own_nodes()] == ["events~" + ev.id, "analyze~" + ev.id]
+    assert [n.split("~")[0] for n in ev.own_nodes()] == ["events", "analyze"]
     assert abl.dropped == ["report"]
