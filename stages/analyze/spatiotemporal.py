@@ -52,6 +52,7 @@ class SpatioTemporalConfig(StageConfig):
     max_filled_fraction: float = Field(0.3, description="strides whose key markers are filled in more than this fraction are excluded (ratio)")
     max_invalid_fraction: float = Field(0.1, description="strides with more invalid (outside the scene region) frames are excluded (ratio)")
     cycle_points: int = Field(101, description="samples of the normalised gait cycle 0..100 %, samples")
+    knee_hip_fallback: bool = Field(True, description="use the other side's hip marker for the knee angle where this side's is missing")
 
 
 def _stat(values: list[float | None]) -> dict[str, Any]:
@@ -272,6 +273,7 @@ def build_report(ctx_trial_id: str, subject: str, manifest: dict[str, str], mark
             notes.append(f"{s}: no heel marker, the ankle marker stands in for it")
     if not res["strides"]:
         notes.append("no complete stride: stride, stance and swing values are unavailable")
+    notes.extend(res.get("notes", []))
     cyc = {}
     for s in SIDES:
         c = res["cycles"][s]
@@ -297,13 +299,28 @@ def build_report(ctx_trial_id: str, subject: str, manifest: dict[str, str], mark
     return GaitReport.model_validate(report).model_dump(mode="json")
 
 
-def knee_angles(markers: Markers, trial: SagittalTrial) -> dict[str, np.ndarray]:
-    """Knee angle per side (deg) on the resampled grid; NaN where hip, knee or ankle is missing."""
+def knee_angles(markers: Markers, trial: SagittalTrial, hip_fallback: bool = True,
+                notes: list[str] | None = None) -> dict[str, np.ndarray]:
+    """Knee angle per side (deg) on the resampled grid; NaN where hip, knee or ankle is missing.
+
+    With ``hip_fallback`` a frame without this side's hip marker uses the other side's: the two
+    greater trochanters differ mainly laterally, which the sagittal projection removes (the far
+    hip is usually hidden from the camera by the trunk). Such use is added to ``notes``.
+    """
     out = {}
     for s in SIDES:
-        hip, knee, ank = (trial.hv(f"{s}_{p}") for p in ("HIP", "KNE", "ANK"))
+        o = "R" if s == "L" else "L"
+        hip_h, hip_v = (np.array(a, copy=True) for a in trial.hv(f"{s}_HIP"))
+        if hip_fallback:
+            oh, ov = trial.hv(f"{o}_HIP")
+            use = ~np.isfinite(hip_h) & np.isfinite(oh)
+            hip_h[use], hip_v[use] = oh[use], ov[use]
+            if use.any() and notes is not None:
+                notes.append(f"{s} knee angle: the {o}_HIP marker stands in for {s}_HIP in {100 * use.mean():.0f} % "
+                             "of the samples (sagittal projection)")
+        knee, ank = (trial.hv(f"{s}_{p}") for p in ("KNE", "ANK"))
         # the sagittal (h, v) pairs are already projected: use them as a (forward, up) plane
-        pts = [np.stack([h, v, np.zeros_like(h)], -1) for h, v in (hip, knee, ank)]
+        pts = [np.stack([h, v, np.zeros_like(h)], -1) for h, v in ((hip_h, hip_v), knee, ank)]
         out[s] = knee_angle_deg(pts[0], pts[1], pts[2], "+Y", "+X")
     return out
 
@@ -313,8 +330,10 @@ def gait_result(ctx: StageContext, markers: Markers, events: list[dict], cfg: Sp
     trial = prepare(markers, cfg.rate_hz, cfg.max_gap_s)
     if trial.time_s.size < 2:
         raise ValueError(f"trial {ctx.trial.trial_id}: {trial.time_s.size} frame(s); gait analysis needs a walking trial")
-    knee = knee_angles(markers, trial)
+    knee_notes: list[str] = []
+    knee = knee_angles(markers, trial, cfg.knee_hip_fallback, knee_notes)
     res = analyze_trial(trial, events, cfg, knee)
+    res["notes"] = knee_notes
     report = build_report(ctx.trial.trial_id, ctx.trial.subject_id, dict(ctx.trial.manifest), markers, trial, events,
                           knee, res, provenance)
     n = max([res["cycles"][s].shape[0] for s in SIDES] + [0])

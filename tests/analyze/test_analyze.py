@@ -277,3 +277,19 @@ class TestDesaillyContract(StageContractTests):
 
 class TestOConnorContract(StageContractTests):
     stage_class = OConnorEvents
+
+
+def test_far_knee_uses_the_near_hip_when_hidden() -> None:
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0))
+    m = _markers_of(w)
+    pos = np.array(m.position_m)
+    pos[:, m.labels.index("L_HIP")] = np.nan  # the far hip is hidden by the trunk
+    m = m.replace(position_m=pos)
+    rep = GaitAnalysis().run(CTX, markers=m)["gait"].report
+    est = np.array([np.nan if x is None else x for x in rep["knee_angle"]["L"]])
+    ref = np.interp(rep["knee_angle"]["time_s"], w["time_s"], w["knee_angle_deg"][:, 0])
+    ok = np.isfinite(est)
+    assert ok.mean() > 0.95 and np.sqrt(np.mean((est[ok] - ref[ok]) ** 2)) < 1.0
+    assert any("R_HIP marker stands in for L_HIP" in n for n in rep["quality"]["notes"])
+    off = GaitAnalysis({"knee_hip_fallback": False}).run(CTX, markers=m)["gait"].report
+    assert all(x is None for x in off["knee_angle"]["L"])
