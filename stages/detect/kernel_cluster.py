@@ -195,9 +195,14 @@ def intensity_centroid(ir: np.ndarray, box: tuple[int, int, int, int], floor_cou
 
 def roi_filter(dc: np.ndarray, uv_crop: np.ndarray, half_px: np.ndarray, roi: dict | None, k: Intrinsics,
                offset_uv: tuple[int, int], pixel_offset_px: float, full_shape: tuple[int, int],
-               frame_idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Surface depth (mm) of candidates and whether they lie in the walkway ROI, off static reflectors (vectorised)."""
-    z_mm = surface_depth_many(dc, uv_crop, half_px, frame_idx=frame_idx)
+               frame_idx: np.ndarray | None = None, quantile: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Surface depth (mm) of candidates and whether they lie in the walkway ROI, off static reflectors (vectorised).
+
+    The surface is the ``quantile`` of the valid depth around the blob (the nearest surface): a
+    marker at the silhouette (posterior heel, shoulder) protrudes beyond the body outline and
+    has mostly background around it.
+    """
+    z_mm = surface_depth_many(dc, uv_crop, half_px, frame_idx=frame_idx, quantile=quantile)
     if roi is None:
         return z_mm, np.ones(len(uv_crop), bool)
     uv = uv_crop + np.asarray(offset_uv, np.float64)
