@@ -33,6 +33,7 @@ Steps (each a plain numpy function below):
 from __future__ import annotations
 
 import itertools
+import warnings
 from functools import lru_cache
 from typing import Any, Literal
 
@@ -448,9 +449,10 @@ def bezier_predict(history: np.ndarray) -> np.ndarray:
 
 def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg: SubjectModel.Config,
                    unit_mm: float, block: int = 64) -> dict[str, np.ndarray]:
-    """Near-rule, far-window and ring-median depths (T, B) mm, reading the depth stack block by block."""
+    """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
+    (T, B) mm, reading the depth stack block by block (only the rows and columns the blobs span)."""
     t_n, b_n = ok.shape
-    out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant")}
+    out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant", "nearest")}
     for a in range(0, t_n, block):
         b = min(t_n, a + block)
         sel = ok[a:b]
@@ -477,6 +479,9 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         out["far"][a + fi, bi] = far
         out["dominant"][a + fi, bi] = dom
         out["ring"][a + fi, bi] = ring_median_depth(vals)
+        with warnings.catch_warnings():  # all-NaN windows give NaN, as intended
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out["nearest"][a + fi, bi] = np.nanpercentile(vals, 10, axis=1)
     return out
 
 
@@ -570,9 +575,16 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     near = depths["ring"] if cfg.depth_method == "ring-median" else depths["near"]
     ok &= np.isfinite(near)
     pos_near = camera_points(cen, near, ctx, cfg.pixel_offset_px)
+    roi = scene_roi_params(scene)
+    if roi is not None:
+        # a marker at the silhouette has mostly background around it: where the near cluster lies
+        # outside the walkway, the nearest surface (10th percentile of the window) stands in
+        pos_nearest = camera_points(cen, depths["nearest"], ctx, cfg.pixel_offset_px)
+        swap = ~roi_contains(roi, pos_near) & roi_contains(roi, pos_nearest)
+        near = np.where(swap, depths["nearest"], near)
+        pos_near = np.where(swap[..., None], pos_nearest, pos_near)
     ring = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
     pos_ring = camera_points(cen, ring, ctx, cfg.pixel_offset_px)
-    roi = scene_roi_params(scene)
     if roi is not None:
         ok &= roi_contains(roi, pos_near) | roi_contains(roi, pos_ring)
     fc_ring = floor_frame(pos_ring, roi)
