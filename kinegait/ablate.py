@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-import yaml
 from rich.console import Console
 from rich.table import Table
 
@@ -843,11 +842,6 @@ def register(app: typer.Typer) -> None:
 
 def _g(x: float | None) -> str:
     return "-" if x is None else f"{x:.4g}"
-
-
-def dump_plan(pl: dict[str, Any]) -> str:
-    """The plan as YAML (without the per-task rows)."""
-    return yaml.safe_dump({k: v for k, v in pl.items() if k != "rows"}, sort_keys=False)
 
 
 __all__ = ["Ablation", "AblationResult", "Factor", "MetricSpec", "Variant", "collect_metrics", "load_ablation",
