@@ -672,21 +672,23 @@ def _trial_meta(store: TrialStore, manifest: dict[str, str]) -> dict[str, str]:
     return meta
 
 
-def collect_metrics(abl: Ablation, run: RunResult, opts: RunOptions) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def collect_metrics(abl: Ablation, run: RunResult, opts: RunOptions,
+                    threads: int = 4) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Metric rows of every (trial, variant) whose role nodes finished, and the (trial, variant) pairs
-    that could not be measured (with the reason)."""
+    that could not be measured (with the reason). Reads run in ``threads`` threads (they wait on
+    zarr I/O and decompression); the rows keep trial x variant order."""
+    from concurrent.futures import ThreadPoolExecutor
+
     fn = load_metric_set(abl.metrics.set)
     by_trial = run.by_trial()
-    rows: list[dict[str, Any]] = []
-    failures: list[dict[str, Any]] = []
     base_roles = abl.roles(abl.base_variant)
+    jobs: list[tuple[Any, dict[str, str], Variant]] = []
+    failures: list[dict[str, Any]] = []
     for plan in plan_trials(abl.union, abl.trials, opts.out_dir):
         res = by_trial.get(plan.trial_id, {})
         if not TrialStore.is_store(plan.store):
             failures.append({"trial": plan.trial_id, "variant": "*", "reason": "trial store missing (source failed)"})
             continue
-        store = TrialStore.open(plan.store)
-        meta = _trial_meta(store, dict(plan.trial.manifest))
         for v in abl.variants:
             roles = abl.roles(v)
             need = set(roles.values()) | (set(base_roles.values()) if v.id != BASE_ID else set())
@@ -697,17 +699,28 @@ def collect_metrics(abl: Ablation, run: RunResult, opts: RunOptions) -> tuple[li
                                                      f"{res.get(n, {}).get('error') or res.get(n, {}).get('reason') or ''}".strip()
                                                      for n in sorted(bad))})
                 continue
-            try:
-                got = fn(store, roles, reference_nodes=None if v.id == BASE_ID else base_roles, **abl.metrics.params)
-            except Exception as exc:  # one trial's metric failure is reported, the table goes on
-                failures.append({"trial": plan.trial_id, "variant": v.id,
-                                 "reason": f"metric set {abl.metrics.set}: {type(exc).__name__}: {exc}"})
-                continue
-            for r in got:
-                rows.append({**meta, "variant": v.id, "variant_label": v.label, "metric": str(r["metric"]),
-                             "value": _f(r.get("value")), "reference": str(r.get("reference", "truth")),
-                             "unit": str(r.get("unit", "")), "measured": _f(r.get("measured")),
-                             "expected": _f(r.get("expected"))})
+            jobs.append((plan, roles, v))
+
+    def measure(job: tuple[Any, dict[str, str], Variant]) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+        plan, roles, v = job
+        store = TrialStore.open(plan.store)
+        meta = _trial_meta(store, dict(plan.trial.manifest))
+        try:
+            got = fn(store, roles, reference_nodes=None if v.id == BASE_ID else base_roles, **abl.metrics.params)
+        except Exception as exc:  # one trial's metric failure is reported, the table goes on
+            return [], {"trial": plan.trial_id, "variant": v.id,
+                        "reason": f"metric set {abl.metrics.set}: {type(exc).__name__}: {exc}"}
+        return [{**meta, "variant": v.id, "variant_label": v.label, "metric": str(r["metric"]),
+                 "value": _f(r.get("value")), "reference": str(r.get("reference", "truth")),
+                 "unit": str(r.get("unit", "")), "measured": _f(r.get("measured")),
+                 "expected": _f(r.get("expected"))} for r in got], None
+
+    rows: list[dict[str, Any]] = []
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        for got, failure in pool.map(measure, jobs):
+            rows.extend(got)
+            if failure is not None:
+                failures.append(failure)
     return rows, failures
 
 
