@@ -317,3 +317,45 @@ def test_provided_paper_vs_alternatives_spec_validates(tmp_path: Path) -> None:
     ev = next(v for v in abl.variants if v.changed == {"events": "events-zeni"})
     assert [n.split("~")[0] for n in ev.own_nodes()] == ["events", "analyze"]
     assert abl.dropped == ["report"]
+
+
+def test_markers_against_truth_when_the_trial_has_it(synth_dir: Path, tmp_path: Path) -> None:
+    import numpy as np
+
+    abl = load_ablation(write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.1, 0.4]\nmetrics: markers\n"))
+    opts = RunOptions(out_dir=tmp_path / "out")
+    run_ablation(abl, opts)
+    for t in ("t0", "t1", "t2"):  # truth = the base variant's markers shifted by 0.1 m in X
+        s = TrialStore.open(tmp_path / "out" / f"{t}.zarr", mode="r+")
+        m = s.read_product("fill", "markers")
+        pos = np.array(m.position_m)
+        pos[..., 0] += 0.1
+        g = s.group("truth")
+        g.create_array("marker_position_m", data=pos, overwrite=True)
+        g.attrs["labels"] = list(m.labels)
+    res = run_ablation(abl, opts)
+    assert {r["status"] for r in res.run.results} == {"cached"}
+    rmse = {(r["trial"], r["variant"]): r["value"] for r in res.rows if r["metric"] == "marker_rmse_m"}
+    assert all(r["reference"] == "truth" for r in res.rows)
+    for t in ("t0", "t1", "t2"):
+        assert rmse[(t, "base")] == pytest.approx(0.1) and rmse[(t, "v1")] == pytest.approx(0.2)
+    (c,) = [c for c in res.comparisons if c["metric"] == "marker_rmse_m"]
+    assert c["compared_to"] == "base" and c["mean_diff"] == pytest.approx(0.1) and c["n_pairs"] == 3
+
+
+def test_gait_reports_compared_with_the_base_variant() -> None:
+    from kinegait.stages.common.gait_metrics import compare_reports
+
+    ev = [{"side": s, "kind": k, "time_s": t + (0.55 if s == "L" else 0.0)}
+          for s in "LR" for k, t in (("heel_strike", 0.2), ("toe_off", 0.86), ("heel_strike", 1.3))]
+    base = {"events": ev, "steps": [{"side": "L", "start_s": 0.2, "end_s": 0.75, "length_m": 0.6}],
+            "strides": [{"side": "R", "start_s": 0.2, "end_s": 1.3, "length_m": 1.2, "duration_s": 1.1,
+                         "stance_pct": 60.0}]}
+    mine = {**base, "events": [{**e, "time_s": e["time_s"] + 0.02} for e in ev],
+            "steps": [{"side": "L", "start_s": 0.2, "end_s": 0.75, "length_m": 0.65}]}
+    rows = {r["metric"]: r for r in compare_reports(mine, base["events"], base["steps"], base["strides"], None, "base")}
+    assert all(r["reference"] == "base" for r in rows.values())
+    assert rows["event_agreement_f1"]["value"] == 1.0
+    assert rows["hs_timing_abs_diff_s"]["value"] == pytest.approx(0.02)
+    assert rows["step_length_abs_diff_m"]["value"] == pytest.approx(0.05)
+    assert rows["stride_length_abs_diff_m"]["value"] == 0.0 and "knee_rms_diff_deg" not in rows
