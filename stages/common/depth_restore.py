@@ -62,11 +62,16 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
 
 def ring_median_depth(vals: np.ndarray) -> np.ndarray:
     """Median of the valid window depths per blob, mm (NaN when none)."""
-    out = np.full(len(vals), np.nan)
-    has = np.isfinite(vals).any(axis=1) if len(vals) else np.zeros(0, bool)
-    if has.any():
-        out[has] = np.nanmedian(vals[has], axis=1)
-    return out
+    if vals.size == 0:
+        return np.full(len(vals), np.nan)
+    # sort-based (np.nanmedian is slow on many short rows); mean of the two middle values
+    fin = np.isfinite(vals)
+    srt = np.sort(np.where(fin, vals, np.inf), axis=1)
+    cnt = fin.sum(axis=1)
+    rows = np.arange(len(vals))
+    lo = srt[rows, np.clip((cnt - 1) // 2, 0, vals.shape[1] - 1)]
+    hi = srt[rows, np.clip(cnt // 2, 0, vals.shape[1] - 1)]
+    return np.where(cnt > 0, 0.5 * (lo + hi), np.nan)
 
 
 def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0, min_weight_frac: float = 0.15,

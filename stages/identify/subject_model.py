@@ -33,7 +33,6 @@ Steps (each a plain numpy function below):
 from __future__ import annotations
 
 import itertools
-import warnings
 from functools import lru_cache
 from typing import Any, Literal
 
@@ -447,6 +446,16 @@ def bezier_predict(history: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------------
 
+def nearest_surface(vals: np.ndarray, quantile: float) -> np.ndarray:
+    """Per row, the ``quantile`` of the finite values (N, S) (sort-based; NaN where none)."""
+    if vals.size == 0:
+        return np.zeros(len(vals))
+    srt = np.sort(np.where(np.isfinite(vals), vals, np.inf), axis=1)
+    cnt = np.isfinite(vals).sum(axis=1)
+    idx = np.clip(np.floor(quantile * np.maximum(cnt - 1, 0)).astype(np.int64), 0, vals.shape[1] - 1)
+    return np.where(cnt > 0, srt[np.arange(len(vals)), idx], np.nan)
+
+
 def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg: SubjectModel.Config,
                    unit_mm: float, block: int = 64) -> dict[str, np.ndarray]:
     """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
@@ -479,9 +488,7 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         out["far"][a + fi, bi] = far
         out["dominant"][a + fi, bi] = dom
         out["ring"][a + fi, bi] = ring_median_depth(vals)
-        with warnings.catch_warnings():  # all-NaN windows give NaN, as intended
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out["nearest"][a + fi, bi] = np.nanpercentile(vals, 10, axis=1)
+        out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1)
     return out
 
 
