@@ -126,8 +126,8 @@ def _failed(task: NodeTask | SourceTask, exc: BaseException, where: str = "") ->
 
 
 # ------------------------------------------------------------------------------ source phase
-def source_key(store: TrialStore) -> str:
-    return store.frames_key or hash_json(store.info.source)
+def source_key(store: TrialStore, stage: SourceStage | None = None) -> str:
+    return stage.content_key(store) if stage is not None else (store.frames_key or hash_json(store.info.source))
 
 
 def execute_source(task: SourceTask) -> dict[str, Any]:
@@ -139,8 +139,8 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
         stage: SourceStage = cls(cls.Config(**task.config))  # type: ignore[assignment]
         if TrialStore.is_store(task.src) and Path(task.src).resolve() == Path(task.store).resolve():
             store = TrialStore.open(task.store, mode="r+")
-            return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(store),
-                    "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": store.n_frames,
+            return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(store, stage),
+                    "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(store),
                     "reason": "trial store given"}
         fp = stage.fingerprint(task.src)
         want = {"plugin": cls.name, "version": cls.version, "config": task.config, "input": task.src,
@@ -149,8 +149,8 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
         if TrialStore.is_store(task.store):
             old = TrialStore.open(task.store, mode="r")
             if not task.force and old.info.source == want:
-                return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(old),
-                        "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": old.n_frames,
+                return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(old, stage),
+                        "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(old),
                         "reason": "same input already imported"}
         manifest = dict(task.manifest)
         info = TrialInfo(trial_id=task.trial_id, subject_id=task.subject_id or "unknown", manifest=manifest,
@@ -166,8 +166,8 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
                 fixed["manifest"] = {**store.info.manifest, **manifest}
             store.update_info(**fixed)
         store = TrialStore.open(task.store, mode="r")
-        return {"trial": task.trial_id, "node": task.node, "status": "ran", "key": source_key(store),
-                "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": store.n_frames,
+        return {"trial": task.trial_id, "node": task.node, "status": "ran", "key": source_key(store, stage),
+                "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(store),
                 "reason": "missing" if old is None else "input changed"}
     except Exception as exc:  # reported per trial; the cohort goes on
         return _failed(task, exc, f"reading {task.src}")
@@ -668,7 +668,9 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
                 status, reason = "cached", "same input already imported"
         rows.append({"trial": p.trial_id, "node": src_node.id, "status": status, "reason": reason})
         if status == "cached" and store is not None:
-            for nid, d in decide_trial(pipeline, p, source_key(store), store.n_frames, opts, "plan").items():
+            sstage = src_cls(src_node.config)
+            for nid, d in decide_trial(pipeline, p, source_key(store, sstage), sstage.frame_count(store), opts,
+                                       "plan").items():
                 rows.append({"trial": p.trial_id, "node": nid, "status": "cached" if d["status"] == "cached" else "run",
                              "reason": d["reason"]})
         else:

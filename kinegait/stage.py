@@ -170,6 +170,16 @@ class SourceStage(Stage):
     def load(self, store: TrialStore) -> dict[str, Artifact]:
         return {"frames": store.read_frames()}
 
+    def frame_count(self, store: TrialStore) -> int:
+        """Frames of the raw data (frame-wise nodes are chunked over them)."""
+        return store.n_frames
+
+    def content_key(self, store: TrialStore) -> str:
+        """Identity of the raw data in ``store``: the root of every downstream cache key."""
+        from kinegait.hashing import hash_json
+
+        return store.frames_key or hash_json(store.info.source)
+
 
 class CleanStage(Stage):
     """Removes what is not the subject walking: builds the walkway region of interest."""

@@ -89,6 +89,9 @@ class MocapSource(SourceStage):
             _write(tg, "knee_ref_deg", np.asarray(kd, np.float64), ("sample", "side"))
         store.update_info(sensor="mocap", frame_rate_hz=rate)
 
+    def frame_count(self, store: TrialStore) -> int:
+        return int(store.root["mocap"]["time_s"].shape[0]) if "mocap" in store.root else 0
+
     def load(self, store: TrialStore) -> dict[str, Artifact]:
         if "mocap" not in store.root:
             raise StoreError(f"{store.path}: no mocap/ group (was the trial read by the 'mocap' source?)")
