@@ -238,3 +238,16 @@ def test_stages_check_flags_the_broken_plugin() -> None:
     res = runner.invoke(get_app(), ["stages", "check"])
     assert res.exit_code == 1
     assert "BROKEN plugin 'kg-broken'" in res.output and "1 broken" in res.output
+
+
+def test_editor_schema_accepts_the_shipped_pipelines_and_rejects_a_typo() -> None:
+    import jsonschema
+
+    schema = json.loads((REPO / "data_schema" / "pipeline.schema.json").read_text())
+    for spec_file in sorted((REPO / "pipelines").glob("*.yaml")):
+        jsonschema.validate(yaml.safe_load(spec_file.read_text()), schema)
+    bad = yaml.safe_load((REPO / "pipelines" / "paper.yaml").read_text())
+    node = next(n for n, b in bad["stages"].items() if b["use"] == "bezier")
+    bad["stages"][node]["with"] = {"max_gap_ms": 300}
+    with pytest.raises(jsonschema.ValidationError, match="max_gap_ms"):
+        jsonschema.validate(bad, schema)
