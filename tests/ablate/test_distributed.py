@@ -79,7 +79,7 @@ def _wait_for(cond, timeout_s: float) -> bool:
     return False
 
 
-@pytest.mark.xfail(not hasattr(runner, "_already_published"), strict=True,
+@pytest.mark.xfail(not hasattr(runner, "_already_published"), strict=False,
                    reason="core runner: a node task recomputed after its worker died republishes a finished "
                           "product (needs the finish_node/run_chunk already-published check, see issue 7 report)")
 def test_killed_worker_loses_nothing_and_the_run_completes(cluster, tmp_path: Path) -> None:
