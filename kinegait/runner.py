@@ -283,6 +283,19 @@ def _check_outputs(stage_cls: type[Stage], out: Any, n: int | None) -> dict[str,
     return out
 
 
+def _already_published(task: NodeTask, key: str) -> dict[str, Any] | None:
+    """The provenance of this node's product when it is already published with ``key``.
+
+    A task may run twice: dask recomputes a finished task whose (small) result was held by a
+    worker that died. The product on disk is then complete and must not be written again.
+    """
+    try:
+        prov = TrialStore.open(task.store, mode="r").provenance(task.node)
+    except StoreError:
+        return None
+    return prov if prov is not None and prov.get("key") == key else None
+
+
 def run_chunk(task: NodeTask, prep: dict[str, Any], frames: tuple[int, int],
               first: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run a frame-wise node on one frame chunk, writing into the node's temporary product."""
@@ -291,6 +304,8 @@ def run_chunk(task: NodeTask, prep: dict[str, Any], frames: tuple[int, int],
         return prep
     if first is not None and first.get("status") == "failed":
         return {**first, "status": "skipped", "reason": "first chunk failed"}
+    if _already_published(task, prep["key"]) is not None:
+        return {**prep, "status": "chunk", "seconds": 0.0}
     t0 = time.perf_counter()
     rng = range(*frames)
     try:
@@ -315,6 +330,9 @@ def finish_node(task: NodeTask, prep: dict[str, Any], chunks: list[dict[str, Any
     for c in chunks:
         if c.get("status") in ("failed", "skipped"):
             return c if c.get("status") == "failed" else {**prep, "status": "skipped", "reason": c.get("reason")}
+    done = _already_published(task, prep["key"])
+    if done is not None:
+        return {**prep, "status": "ran", "seconds": float(done.get("seconds", 0.0)), "republished": False}
     t0 = time.perf_counter()
     try:
         cls = registry.get(task.plugin)

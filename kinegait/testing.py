@@ -105,7 +105,8 @@ def check_run_contract(cls: type[Stage], tmp_path: Path | None = None) -> list[s
             continue
         before = {k: artifact_digest(v) for k, v in inputs.items()}
         ctx = StageContext(trial=TrialInfo(trial_id="contract"), node="n", out_dir=tmp_path,
-                           frames=range(n) if cls.framewise else None)
+                           frames=range(n) if cls.framewise else None,
+                           pipeline={"kinegait": 1, "name": "contract", "stages": {}} if cls.kind == "dispatch" else None)
         try:
             out = stage.run(ctx, **inputs)
         except (ValueError, RuntimeError) as exc:
