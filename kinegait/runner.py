@@ -284,16 +284,19 @@ def _check_outputs(stage_cls: type[Stage], out: Any, n: int | None) -> dict[str,
 
 
 def _already_published(task: NodeTask, key: str) -> dict[str, Any] | None:
-    """The provenance of this node's product when it is already published with ``key``.
+    """The provenance of this node's product when *this run* already published it with ``key``.
 
     A task may run twice: dask recomputes a finished task whose (small) result was held by a
-    worker that died. The product on disk is then complete and must not be written again.
+    worker that died. The product on disk is then complete and must not be written again. A
+    product of an earlier run with the same key is not matched, so ``--force`` still recomputes.
     """
     try:
         prov = TrialStore.open(task.store, mode="r").provenance(task.node)
     except StoreError:
         return None
-    return prov if prov is not None and prov.get("key") == key else None
+    if prov is not None and prov.get("key") == key and prov.get("run_id") == task.run_id:
+        return prov
+    return None
 
 
 def run_chunk(task: NodeTask, prep: dict[str, Any], frames: tuple[int, int],
