@@ -78,8 +78,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="ablation output folder (default: temporary)")
     ap.add_argument("--json", type=Path, default=REPO / "benchmarks" / "results" / "paper_vs_alternatives.json")
     args = ap.parse_args()
-    from kinegait.ablate import load_ablation, local_cluster, run_ablation
-    from kinegait.runner import RunOptions
+    from kinegait.ablate import load_ablation, run_ablation
+    from kinegait.runner import RunOptions, local_cluster
 
     with tempfile.TemporaryDirectory(prefix="kg-pva-") as tmp:
         manifest = args.cohort

@@ -753,17 +753,6 @@ def run_ablation(abl: Ablation, opts: RunOptions, progress: ProgressFn | None = 
 
 
 # ------------------------------------------------------------------------------ CLI
-def local_cluster(workers: int | None) -> Any:
-    """A dask.distributed LocalCluster of ``workers`` single-threaded worker processes (default: one per CPU)."""
-    import logging
-
-    from distributed import LocalCluster
-
-    logging.getLogger("distributed").setLevel(logging.WARNING)  # start-up chatter of the in-process scheduler
-    return LocalCluster(n_workers=workers or max(1, (os.cpu_count() or 2)), threads_per_worker=1, processes=True,
-                        dashboard_address=None, silence_logs=logging.WARNING)
-
-
 def register(app: typer.Typer) -> None:
     """Add ``kinegait ablate`` to the main typer app."""
     def ablate(
@@ -819,16 +808,8 @@ def register(app: typer.Typer) -> None:
             return
         from kinegait.progress import Progress
 
-        cluster = None
-        if scheduler == "local":
-            cluster = local_cluster(workers)
-            opts.scheduler = cluster.scheduler_address
-        try:
-            with Progress(total=len(abl.trials) * len(abl.union.order), quiet=quiet, console=err) as prog:
-                res = run_ablation(abl, opts, progress=prog.update)
-        finally:
-            if cluster is not None:
-                cluster.close()
+        with Progress(total=len(abl.trials) * len(abl.union.order), quiet=quiet, console=err) as prog:
+            res = run_ablation(abl, opts, progress=prog.update)
         if res.run.interrupted:
             err.print("interrupted: finished products are kept; rerun to resume", markup=False)
             raise typer.Exit(130)

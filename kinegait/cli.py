@@ -107,7 +107,8 @@ def run(
     set_: SetOpt = None,
     force: Annotated[bool, typer.Option(help="recompute every node")] = False,
     from_node: Annotated[str | None, typer.Option("--from", help="recompute this node and downstream")] = None,
-    scheduler: Annotated[str, typer.Option(help="sync | threads | processes | tcp://HOST:PORT")] = "sync",
+    scheduler: Annotated[str, typer.Option(
+        help="sync | threads | processes | local (a LocalCluster for this run) | tcp://HOST:PORT")] = "sync",
     workers: Annotated[int | None, typer.Option(help="worker threads/processes")] = None,
     chunk_frames: Annotated[int, typer.Option(help="frames per chunk of frame-wise stages")] = 256,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
@@ -119,8 +120,9 @@ def run(
 
     p = _load(pipeline, set_)
     _check_from(p, from_node)
-    if not (scheduler in ("sync", "threads", "processes") or scheduler.startswith("tcp://")):
-        err.print(f"error: --scheduler {scheduler}: expected sync, threads, processes or tcp://HOST:PORT", markup=False)
+    if not (scheduler in ("sync", "threads", "processes", "local") or scheduler.startswith("tcp://")):
+        err.print(f"error: --scheduler {scheduler}: expected sync, threads, processes, local or tcp://HOST:PORT",
+                  markup=False)
         raise typer.Exit(2)
     if chunk_frames < 1:
         err.print("error: --chunk-frames must be >= 1", markup=False)

@@ -456,6 +456,18 @@ class RunResult:
 
 # ------------------------------------------------------------------------------ executing
 ProgressFn = Callable[[dict[str, Any]], None]
+SCHEDULERS = ("sync", "threads", "processes", "local")
+
+
+def local_cluster(workers: int | None) -> Any:
+    """A dask.distributed LocalCluster of ``workers`` single-threaded worker processes (default: one per CPU)."""
+    import logging
+
+    from distributed import LocalCluster
+
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # start-up chatter of the in-process scheduler
+    return LocalCluster(n_workers=workers or max(1, (os.cpu_count() or 2)), threads_per_worker=1, processes=True,
+                        dashboard_address=None, silence_logs=logging.WARNING)
 
 
 class Executor:
@@ -465,10 +477,16 @@ class Executor:
         self.scheduler = scheduler
         self.workers = workers
         self.retries = retries
-        self._client = None
+        self._client: Any = None
+        self._cluster: Any = None
 
     def __enter__(self) -> Executor:
-        if self.scheduler.startswith("tcp://"):
+        if self.scheduler == "local":
+            self._cluster = local_cluster(self.workers)
+            from distributed import Client
+
+            self._client = Client(self._cluster)
+        elif self.scheduler.startswith("tcp://"):
             from distributed import Client
 
             self._client = Client(self.scheduler)
@@ -477,6 +495,8 @@ class Executor:
     def __exit__(self, *exc: Any) -> None:
         if self._client is not None:
             self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
 
     def compute(self, dsk: dict[str, Any], keys: list[str], on_done: Callable[[str, Any], None]) -> dict[str, Any]:
         if not keys:
@@ -513,7 +533,7 @@ class Executor:
 
             kwargs["num_workers"] = self.workers or os.cpu_count()
         else:
-            raise ValueError(f"unknown scheduler {self.scheduler!r}; use sync, threads, processes or tcp://HOST:PORT")
+            raise ValueError(f"unknown scheduler {self.scheduler!r}; use sync, threads, processes, local or tcp://HOST:PORT")
         with dask.config.set({"multiprocessing.context": "spawn"}), _CB():
             values = get(dsk, keys, **kwargs)
         return dict(zip(keys, values, strict=True))

@@ -310,3 +310,11 @@ def test_dispatch_gets_the_spec_and_its_receipts_reach_the_run_report(cohort) ->
     assert (opts.out_dir / "notes-summary.txt").read_text().split() == ["t0", "t1"]
     report = json.loads(res.report_path.read_text())
     assert report["dispatch"]["queued"] == 2 and len(report["dispatch"]["receipts"]) == 2
+
+
+@pytest.mark.slow
+def test_local_scheduler_starts_a_cluster_for_the_run(cohort) -> None:
+    trials, opts = cohort
+    opts.scheduler, opts.workers = "local", 2
+    res = run_pipeline(pipeline_from_dict(SPEC), resolve_trials(trials), opts)
+    assert set(statuses(res).values()) == {"ran"}, res.failures
