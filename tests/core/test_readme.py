@@ -39,3 +39,14 @@ def test_readme_plugin_example_runs_in_a_pipeline(tmp_path: Path) -> None:
         assert p.nodes["fill"].config.max_gap_s == 0.05
     finally:
         registry.unregister("hold-last")
+
+
+def test_readme_spec_example_validates(tmp_path: Path) -> None:
+    from kinegait.spec import load_pipeline
+
+    m = re.search(r"```yaml\n(kinegait: 1 .*?)```", README.read_text(), re.S)
+    assert m, "the README lost its annotated spec example"
+    (tmp_path / "base.yaml").write_text("kinegait: 1\nname: base\nstages:\n  source: {use: recording}\n")
+    (tmp_path / "paper.yaml").write_text(m.group(1))
+    p = load_pipeline(tmp_path / "paper.yaml")
+    assert p.nodes["fill"].config.max_gap_s == 0.3 and p.nodes["detect"].inputs["frames"] == ("source", "frames")
