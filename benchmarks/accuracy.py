@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from kinegait.stages.analyze.gait_analysis import detect_events
 from kinegait.stages.analyze.spatiotemporal import SpatioTemporalConfig, gait_result
+from kinegait.stages.common.gait_metrics import MATCH_TOL_S, match_events, strides_from_events
 from kinegait.stages.common.sagittal import sagittal
 from kinegait.stages.fill.bezier import BezierFill
 
@@ -46,40 +47,11 @@ NO_LENGTHS = {"gait2354_subject01_walk1"}
 SKIP = {"walkingOptiTrack"}
 #: Knee reference sides known to be bad (data README: s09 right knee reads 38-82 deg).
 BAD_KNEE = {("s09_PlugInC3D", "R")}
-MATCH_TOL_S = 0.15
 
 
 # ------------------------------------------------------------------------------ matching
-def match_events(det: list[dict], truth: list[dict], tol_s: float = MATCH_TOL_S) -> list[tuple[dict, dict | None]]:
-    """Each truth event with the nearest detection of the same side and kind within ``tol_s`` (or None)."""
-    out = []
-    used: set[int] = set()
-    for t in truth:
-        best, bi = None, None
-        for i, d in enumerate(det):
-            if i in used or d["side"] != t["side"] or d["kind"] != t["kind"]:
-                continue
-            dt = abs(d["time_s"] - t["time_s"])
-            if dt <= tol_s and (best is None or dt < abs(best["time_s"] - t["time_s"])):
-                best, bi = d, i
-        if bi is not None:
-            used.add(bi)
-        out.append((t, best))
-    return out
-
-
-def truth_strides(events: list[dict]) -> list[dict]:
-    """Strides HS-TO-HS of one side from truth events (only where all three exist)."""
-    out = []
-    for s in "LR":
-        hs = sorted(e["time_s"] for e in events if e["side"] == s and e["kind"] == "heel_strike")
-        to = sorted(e["time_s"] for e in events if e["side"] == s and e["kind"] == "toe_off")
-        for a, b in itertools.pairwise(hs):
-            offs = [x for x in to if a < x < b]
-            if len(offs) == 1 and 0.5 < b - a < 3.0:
-                out.append({"side": s, "start_s": a, "end_s": b, "duration_s": b - a, "stance_s": offs[0] - a,
-                            "swing_s": b - offs[0]})
-    return out
+# Event matching and stride segmentation are shared with the ablation metrics.
+truth_strides = strides_from_events
 
 
 def truth_steps(events: list[dict]) -> list[dict]:
