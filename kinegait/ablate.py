@@ -778,13 +778,9 @@ def register(app: typer.Typer) -> None:
             n = len(exc.errors)
             err.print(f"{n} problem{'s' if n != 1 else ''} in {spec}", markup=False)
             raise typer.Exit(2) from None
-        if not (scheduler in ("sync", "threads", "processes", "local") or scheduler.startswith("tcp://")):
-            err.print(f"error: --scheduler {scheduler}: expected sync, threads, processes, local or tcp://HOST:PORT",
-                      markup=False)
-            raise typer.Exit(2)
-        if chunk_frames < 1:
-            err.print("error: --chunk-frames must be >= 1", markup=False)
-            raise typer.Exit(2)
+        from kinegait.cli import check_run_options
+
+        check_run_options(scheduler, chunk_frames)
         odir = out_dir or Path("kinegait-ablate") / abl.name
         opts = RunOptions(out_dir=odir, force=force, scheduler=scheduler, workers=workers, chunk_frames=chunk_frames)
         if print_union:

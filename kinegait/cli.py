@@ -120,13 +120,7 @@ def run(
 
     p = _load(pipeline, set_)
     _check_from(p, from_node)
-    if not (scheduler in ("sync", "threads", "processes", "local") or scheduler.startswith("tcp://")):
-        err.print(f"error: --scheduler {scheduler}: expected sync, threads, processes, local or tcp://HOST:PORT",
-                  markup=False)
-        raise typer.Exit(2)
-    if chunk_frames < 1:
-        err.print("error: --chunk-frames must be >= 1", markup=False)
-        raise typer.Exit(2)
+    check_run_options(scheduler, chunk_frames)
     tr = _trials(trials)
     opts = RunOptions(out_dir=out_dir, force=force, from_node=from_node, scheduler=scheduler, workers=workers,
                       chunk_frames=chunk_frames)
@@ -143,6 +137,18 @@ def run(
             err.print(f"  {f['trial']} / {f['node']}: {f.get('error')} (traceback: {f.get('traceback')})",
                       markup=False, highlight=False)
         raise typer.Exit(1)
+
+
+def check_run_options(scheduler: str, chunk_frames: int) -> None:
+    """Exit 2 with a clear message for a bad --scheduler or --chunk-frames (shared by run and ablate)."""
+    from kinegait.runner import SCHEDULERS
+
+    if not (scheduler in SCHEDULERS or scheduler.startswith("tcp://")):
+        err.print(f"error: --scheduler {scheduler}: expected {', '.join(SCHEDULERS)} or tcp://HOST:PORT", markup=False)
+        raise typer.Exit(2)
+    if chunk_frames < 1:
+        err.print("error: --chunk-frames must be >= 1", markup=False)
+        raise typer.Exit(2)
 
 
 def print_summary(result: Any) -> None:
