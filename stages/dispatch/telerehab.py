@@ -220,8 +220,13 @@ class Telerehab(DispatchStage):
         meta, personal = build_upload(dict(gait.report), ctx.trial, cycle, dict(cfg.personal_columns),
                                       cfg.code_column)
         products, spec = store_provenance(ctx.store_path)
+        if ctx.pipeline is not None:
+            import yaml
+
+            spec = yaml.safe_dump(ctx.pipeline, sort_keys=False)  # the spec as run, not one rebuilt from products
         if products:
             meta["provenance"] = {**meta["provenance"], "products": products}
+        if spec:
             meta["spec"] = spec
         # The key covers the report and files only: re-running the same analysis is the same visit.
         key = idempotency_key(meta["report"], files)
