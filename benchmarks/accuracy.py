@@ -507,6 +507,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer walker trials")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "accuracy.json")
     ap.add_argument("--only-simulated", action="store_true", help="re-run only the end-to-end part, keep the rest of --out")
+    ap.add_argument("--cohort", default=None, metavar="SxT",
+                    help="simulated cohort size per pattern, subjects x trials (the method's design: 5x8; default 2x3)")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)
     results: dict[str, Any] = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -523,6 +525,8 @@ def main(argv: list[str] | None = None) -> int:
         results["walker_healthy_30hz"] = run_walker(n_s, n_t, False, METHODS)
         results["walker_hemiparetic_30hz"] = run_walker(n_s, n_t, True, METHODS)
     n_sim = (1, 2) if args.quick else (2, 3)
+    if args.cohort:
+        n_sim = tuple(int(x) for x in args.cohort.lower().split("x"))  # type: ignore[assignment]
     for pattern in ("healthy", "hemiparetic"):
         sim = run_simulated(*n_sim, pattern)
         if sim is None:
