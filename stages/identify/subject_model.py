@@ -54,6 +54,8 @@ __all__ = [
     "estimate_model",
     "fit_stature",
     "label_feet",
+    "label_feet_batch",
+    "label_frames",
     "label_upper",
     "label_upper_joint",
     "static_candidates",
@@ -354,42 +356,64 @@ def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple
 
     ``far_lateral_cost`` is a visibility prior: the lateral markers of the far (left) foot face
     away from the camera, so a lone far-foot marker is most likely the posterior heel marker.
+    One frame of :func:`label_feet_batch`.
     """
     k = len(fc)
     if k == 0:
         return np.zeros(0, np.int64), 0.0
+    nan2 = np.full((1, 2), np.nan)
+    kr, kl = (nan2 if kn is None else np.asarray(kn, np.float64).reshape(1, 2) for kn in knees)
+    labels, cost = label_feet_batch(np.asarray(fc)[None], model, np.array([w_mid], np.float64), kr, kl,
+                                    lateral_scale_m, far_lateral_cost, lateral_cap)
+    return labels[0], float(cost[0])
+
+
+def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, knee_r: np.ndarray,
+                     knee_l: np.ndarray, lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
+                     lateral_cap: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
+
+    ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
+    positions (NaN row = knee not known). Every frame is scored exactly as :func:`label_feet`
+    scores it alone (the same operations per element, so the same labels bit for bit); batching
+    only removes the per-frame numpy overhead. Returns labels (F, k) and best costs (F,).
+    """
+    n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
     maps, inv = tab["maps"], tab["inv"]
     hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
-    f, w, h = fc[:, 0], fc[:, 1], fc[:, 2]
+    f, w, h = fc[..., 0], fc[..., 1], fc[..., 2]
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
-    cost = (np.abs(h[None, :] - hexp[maps]) / 0.08).sum(axis=1)
-    lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
-    lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
-    cost += (np.where(tab["side"], lat_l[None, :], lat_r[None, :]) * tab["lateral"]).sum(axis=1)
+    cost = (np.abs(h[:, None, :] - hexp[maps][None]) / 0.08).sum(axis=2)
+    lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
+    lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
+    cost += (np.where(tab["side"][None], lat_l[:, None, :], lat_r[:, None, :]) * tab["lateral"][None]).sum(axis=2)
     cost += far_lateral_cost * tab["far_lateral"]
     # pairwise sagittal triangle terms (a padded candidate k stands for "unused")
-    sag = fc[:, [0, 2]]
-    d = np.zeros((k + 1, k + 1))
-    d[:k, :k] = np.linalg.norm(sag[:, None, :] - sag[None, :, :], axis=-1)
-    fpad = np.append(f, 0.0)
+    sag = fc[..., [0, 2]]
+    d = np.zeros((n_f, k + 1, k + 1))
+    d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
+    fpad = np.concatenate([f, np.zeros((n_f, 1))], axis=1)
     inv_p = np.where(inv >= 0, inv, k)
     used = inv >= 0
+    rows = np.arange(n_f)[:, None]
     pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
-    for s0, knee in ((0, knees[0]), (3, knees[1])):
+    for s0, knee in ((0, knee_r), (3, knee_l)):
         for (a, b), dm in pair_model.items():
             both = used[:, s0 + a] & used[:, s0 + b]
-            dd = d[inv_p[:, s0 + a], inv_p[:, s0 + b]]
+            dd = d[rows, inv_p[None, :, s0 + a], inv_p[None, :, s0 + b]]
             # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
             cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
         ia, ih, it = inv_p[:, s0], inv_p[:, s0 + 1], inv_p[:, s0 + 2]
-        cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fpad[ih] > fpad[it]))  # heel behind toe
-        cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fpad[ih] > fpad[ia]))  # heel behind ankle
-        if knee is not None and model.get("KA"):
-            dk = np.append(np.linalg.norm(sag - np.asarray(knee)[None, :], axis=1), model["KA"])
-            cost += used[:, s0] * np.abs(dk[ia] - model["KA"]) / (0.1 * model["KA"])
-    best = int(np.argmin(cost))
-    return maps[best], float(cost[best])
+        cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fpad[:, ih] > fpad[:, it]))  # heel behind toe
+        cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fpad[:, ih] > fpad[:, ia]))  # heel behind ankle
+        has = np.isfinite(knee).all(axis=1)
+        if has.any() and model.get("KA"):
+            dk = np.concatenate([np.linalg.norm(sag[has] - knee[has][:, None, :], axis=-1),
+                                 np.full((int(has.sum()), 1), model["KA"])], axis=1)
+            cost[has] += used[:, s0] * np.abs(dk[:, ia] - model["KA"]) / (0.1 * model["KA"])
+    best = np.argmin(cost, axis=1)
+    return maps[best], cost[np.arange(n_f), best]
 
 
 def body_midline(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: float) -> float:
@@ -623,8 +647,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
     conf = np.zeros((t_n, 14))
     if model is not None:
-        for t in range(t_n):
-            label_frame(t, ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score)
+        label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score)
         if tracker is not None:
             tracker(lab, conf, ok, pos_lab, score)
         elif cfg.relabel:
@@ -672,11 +695,44 @@ def _camera_direction(roi: dict | None, direction: float) -> str:
     return "+X" if ax[0] * direction >= 0 else "-X"
 
 
-def label_frame(t: int, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> None:
-    """Subject-model labelling of frame t (writes ``lab`` / ``conf`` rows)."""
+def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> None:
+    """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
+
+    The upper body is labelled frame by frame (:func:`label_upper_joint` / :func:`label_upper`,
+    then the D0-D2 validation); the feet of all frames with the same number of foot candidates
+    are labelled together by :func:`label_feet_batch` (frames are independent in this step, and
+    the batch scores each frame exactly as :func:`label_feet` would).
+    """
+    nan2 = np.full(2, np.nan)
+    jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
+    for t in range(ok.shape[0]):
+        feet = _label_upper_frame(t, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score)
+        if feet is None:
+            continue
+        # left foot placement: beyond the right knee (this frame's, else the trial's)
+        knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
+        w_feet = w_mid if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
+        # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
+        # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
+        kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
+        jobs.setdefault(len(feet), []).append((t, feet, w_feet, kr, kl))
+    for batch in jobs.values():
+        ts = np.array([job[0] for job in batch])[:, None]
+        feet = np.stack([job[1] for job in batch])
+        labels, _ = label_feet_batch(fwd[ts, feet], model, np.array([job[2] for job in batch], np.float64),
+                                     np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
+                                     far_lateral_cost=cfg.far_lateral_cost)
+        col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
+        lab[ts, col] = feet
+        conf[ts, col] = score[ts, feet]
+
+
+def _label_upper_frame(t: int, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> np.ndarray | None:
+    """Upper-body labelling of frame t (writes ``lab`` / ``conf`` rows); returns the (up to) 6
+    lowest foot candidates sorted by height, or None when the frame has none."""
     sel = np.flatnonzero(ok[t])
     if len(sel) == 0:
-        return
+        return None
     h = fwd[t, sel, 2]
     feet = sel[h < model["foot_max_m"]]
     upper = sel[h >= model["foot_max_m"]]
@@ -696,18 +752,9 @@ def label_frame(t: int, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score
                     conf[t, base + j] = score[t, b]
     for base in (0, 7):
         _validate_distances(t, base, lab, conf, pos, model, cfg.distance_tol)
-    # feet: the 6 lowest
-    if len(feet):
-        feet = feet[np.argsort(fwd[t, feet, 2])][:6]
-        # left foot placement: beyond the right knee (this frame's, else the trial's)
-        knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
-        w_feet = w_mid if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
-        knees = tuple(fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else None for j in (3, 10))
-        labels, _ = label_feet(fwd[t, feet], model, w_feet, knees, far_lateral_cost=cfg.far_lateral_cost)
-        for b, j in zip(feet, labels, strict=True):
-            k = 4 + j if j < 3 else 11 + (j - 3)
-            lab[t, k] = b
-            conf[t, k] = score[t, b]
+    if not len(feet):
+        return None
+    return feet[np.argsort(fwd[t, feet, 2])][:6]
 
 
 def _validate_distances(t: int, base: int, lab, conf, pos, model, tol: float) -> None:
