@@ -58,6 +58,7 @@ __all__ = [
     "label_frames",
     "label_upper",
     "label_upper_joint",
+    "label_upper_joint_batch",
     "static_candidates",
 ]
 
@@ -309,23 +310,46 @@ def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_
     k = len(fc)
     if k == 0:
         return np.zeros(0, np.int64)
+    return label_upper_joint_batch(np.asarray(fc)[None], model, w_mid, gate_m, lateral_scale_m, none_cost,
+                                   lateral_cap)[0]
+
+
+def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
+                            lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0
+                            ) -> np.ndarray:
+    """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
+
+    Frames whose candidates have the same gated label options share one table of combinations
+    and are scored together, each exactly as :func:`label_upper_joint` scores it alone (the same
+    operations per element); batching only removes the per-frame numpy overhead. Returns the
+    labels (F, k) (-1 = none).
+    """
+    n_f, k = fc.shape[:2]
+    out = np.empty((n_f, k), np.int64)
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
-    h, w = fc[:, 2], fc[:, 1]
-    near = np.abs(h[:, None] - hexp[None, :]) <= gate_m
-    tab = _injective_combos(tuple((-1, *np.flatnonzero(row).tolist()) for row in near))
-    used = tab["used"]
-    cost = np.where(used, np.abs(h[None, :] - hexp[tab["lab"]]) / 0.05, none_cost).sum(axis=1)
-    lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
-    lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
-    # capped: a marker seen through a gap between the legs carries the nearer leg's depth
-    cost += (used * np.where(tab["left"], lat_l[None, :], lat_r[None, :])).sum(axis=1)
-    sag = fc[:, [0, 2]]
-    d = np.zeros((k + 1, k + 1))
-    d[:k, :k] = np.linalg.norm(sag[:, None, :] - sag[None, :, :], axis=-1)
-    for key, ia, ib, both in tab["pairs"]:
-        dm = model[key]
-        cost += both * (np.minimum(np.abs(d[ia, ib] - dm) / (0.25 * dm), 2.0) - 1.0)
-    return tab["combos"][int(np.argmin(cost))]
+    near = np.abs(fc[..., 2][..., None] - hexp) <= gate_m  # (F, k, 8) labels within the gate
+    groups: dict[tuple[tuple[int, ...], ...], list[int]] = {}
+    for i in range(n_f):
+        groups.setdefault(tuple((-1, *np.flatnonzero(row).tolist()) for row in near[i]), []).append(i)
+    for options, members in groups.items():
+        idx = np.array(members)
+        tab = _injective_combos(options)
+        used = tab["used"]
+        h, w = fc[idx, :, 2], fc[idx, :, 1]
+        cost = np.where(used[None], np.abs(h[:, None, :] - hexp[tab["lab"]][None]) / 0.05, none_cost).sum(axis=2)
+        lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
+        lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
+        # capped: a marker seen through a gap between the legs carries the nearer leg's depth
+        cost += (used[None] * np.where(tab["left"][None], lat_l[:, None, :], lat_r[:, None, :])).sum(axis=2)
+        sag = fc[idx][..., [0, 2]]
+        d = np.zeros((len(idx), k + 1, k + 1))
+        d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
+        rows = np.arange(len(idx))[:, None]
+        for key, ia, ib, both in tab["pairs"]:
+            dm = model[key]
+            cost += both * (np.minimum(np.abs(d[rows, ia[None], ib[None]] - dm) / (0.25 * dm), 2.0) - 1.0)
+        out[idx] = tab["combos"][np.argmin(cost, axis=1)]
+    return out
 
 
 @lru_cache(maxsize=8)
@@ -698,15 +722,51 @@ def _camera_direction(roi: dict | None, direction: float) -> str:
 def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> None:
     """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
 
-    The upper body is labelled frame by frame (:func:`label_upper_joint` / :func:`label_upper`,
-    then the D0-D2 validation); the feet of all frames with the same number of foot candidates
-    are labelled together by :func:`label_feet_batch` (frames are independent in this step, and
-    the batch scores each frame exactly as :func:`label_feet` would).
+    Frames are independent in this step, so it runs in three passes over the trial: the upper
+    body (:func:`label_upper_joint_batch` for all frames at once, or :func:`label_upper` per side),
+    the D0-D2 validation per frame, then the feet of all frames with the same number of foot
+    candidates together (:func:`label_feet_batch`). Each frame gets exactly the labels the
+    frame-by-frame functions give it.
     """
+    t_n = ok.shape[0]
+    feet_of: list[np.ndarray | None] = [None] * t_n
+    joint: dict[int, list[tuple[int, np.ndarray]]] = {}  # upper candidate count -> (frame, candidates)
+    for t in range(t_n):
+        sel = np.flatnonzero(ok[t])
+        if len(sel) == 0:
+            continue
+        h = fwd[t, sel, 2]
+        feet = sel[h < model["foot_max_m"]]
+        upper = sel[h >= model["foot_max_m"]]
+        feet_of[t] = feet[np.argsort(fwd[t, feet, 2])][:6] if len(feet) else None  # feet: the 6 lowest
+        # upper body: both sides jointly (height, side, segment lengths), or each side by height
+        if cfg.upper_labelling == "joint" and len(upper) <= 8:
+            if len(upper):
+                joint.setdefault(len(upper), []).append((t, upper))
+            continue
+        for side, base in ((True, 0), (False, 7)):
+            cand = upper[right[t, upper] == side]
+            for b, j in zip(cand, label_upper(fwd[t, cand, 2], model["heights_m"], cfg.upper_gate_m), strict=True):
+                if j >= 0 and lab[t, base + j] < 0:
+                    lab[t, base + j] = b
+                    conf[t, base + j] = score[t, b]
+    for batch in joint.values():
+        ts = np.array([job[0] for job in batch])[:, None]
+        upper = np.stack([job[1] for job in batch])
+        labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid, cfg.upper_gate_m)
+        r, c = np.nonzero(labels >= 0)
+        j = labels[r, c]
+        col = np.where(j < 4, j, 7 + (j - 4))  # joint label -> marker column
+        lab[ts[r, 0], col] = upper[r, c]
+        conf[ts[r, 0], col] = score[ts[r, 0], upper[r, c]]
     nan2 = np.full(2, np.nan)
     jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
-    for t in range(ok.shape[0]):
-        feet = _label_upper_frame(t, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score)
+    for t in range(t_n):
+        if not ok[t].any():
+            continue
+        for base in (0, 7):
+            _validate_distances(t, base, lab, conf, pos, model, cfg.distance_tol)
+        feet = feet_of[t]
         if feet is None:
             continue
         # left foot placement: beyond the right knee (this frame's, else the trial's)
@@ -725,36 +785,6 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> No
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
         lab[ts, col] = feet
         conf[ts, col] = score[ts, feet]
-
-
-def _label_upper_frame(t: int, ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> np.ndarray | None:
-    """Upper-body labelling of frame t (writes ``lab`` / ``conf`` rows); returns the (up to) 6
-    lowest foot candidates sorted by height, or None when the frame has none."""
-    sel = np.flatnonzero(ok[t])
-    if len(sel) == 0:
-        return None
-    h = fwd[t, sel, 2]
-    feet = sel[h < model["foot_max_m"]]
-    upper = sel[h >= model["foot_max_m"]]
-    # upper body: both sides jointly (height, side, segment lengths), or each side by height
-    if cfg.upper_labelling == "joint" and len(upper) <= 8:
-        for b, j in zip(upper, label_upper_joint(fwd[t, upper], model, w_mid, cfg.upper_gate_m), strict=True):
-            if j >= 0:
-                k = j if j < 4 else 7 + (j - 4)
-                lab[t, k] = b
-                conf[t, k] = score[t, b]
-    else:
-        for side, base in ((True, 0), (False, 7)):
-            cand = upper[right[t, upper] == side]
-            for b, j in zip(cand, label_upper(fwd[t, cand, 2], model["heights_m"], cfg.upper_gate_m), strict=True):
-                if j >= 0 and lab[t, base + j] < 0:
-                    lab[t, base + j] = b
-                    conf[t, base + j] = score[t, b]
-    for base in (0, 7):
-        _validate_distances(t, base, lab, conf, pos, model, cfg.distance_tol)
-    if not len(feet):
-        return None
-    return feet[np.argsort(fwd[t, feet, 2])][:6]
 
 
 def _validate_distances(t: int, base: int, lab, conf, pos, model, tol: float) -> None:
