@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["along_ray", "gather_windows", "histogram_depths", "ring_median_depth"]
+__all__ = ["along_ray", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid"]
 
 
 def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, half_px: np.ndarray,
@@ -60,14 +60,20 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     return vals.reshape(n, -1), rel.reshape(n, -1), ok.reshape(n, -1)
 
 
-def ring_median_depth(vals: np.ndarray) -> np.ndarray:
-    """Median of the valid window depths per blob, mm (NaN when none)."""
+def sorted_valid(vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Window depths (N, S) mm sorted per row with invalid (NaN) pixels last as +inf, and the
+    valid count per row: computed once, shared by the sort-based depth estimates."""
+    fin = np.isfinite(vals)
+    return np.sort(np.where(fin, vals, np.inf), axis=1), fin.sum(axis=1)
+
+
+def ring_median_depth(vals: np.ndarray, presorted: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Median of the valid window depths per blob, mm (NaN when none); ``presorted`` =
+    :func:`sorted_valid` of ``vals`` when the caller has it already."""
     if vals.size == 0:
         return np.full(len(vals), np.nan)
     # sort-based (np.nanmedian is slow on many short rows); mean of the two middle values
-    fin = np.isfinite(vals)
-    srt = np.sort(np.where(fin, vals, np.inf), axis=1)
-    cnt = fin.sum(axis=1)
+    srt, cnt = sorted_valid(vals) if presorted is None else presorted
     rows = np.arange(len(vals))
     lo = srt[rows, np.clip((cnt - 1) // 2, 0, vals.shape[1] - 1)]
     hi = srt[rows, np.clip(cnt // 2, 0, vals.shape[1] - 1)]

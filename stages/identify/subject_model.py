@@ -39,7 +39,13 @@ from typing import Any, Literal
 import numpy as np
 from kinegait.stages.common.blobs import scene_roi_params
 from kinegait.stages.common.camera import pixel_rays
-from kinegait.stages.common.depth_restore import along_ray, gather_windows, histogram_depths, ring_median_depth
+from kinegait.stages.common.depth_restore import (
+    along_ray,
+    gather_windows,
+    histogram_depths,
+    ring_median_depth,
+    sorted_valid,
+)
 from kinegait.stages.common.walkway import roi_contains, to_floor_coords
 from pydantic import Field
 from scipy.optimize import linear_sum_assignment
@@ -494,12 +500,13 @@ def bezier_predict(history: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------------
 
-def nearest_surface(vals: np.ndarray, quantile: float) -> np.ndarray:
-    """Per row, the ``quantile`` of the finite values (N, S) (sort-based; NaN where none)."""
+def nearest_surface(vals: np.ndarray, quantile: float,
+                    presorted: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Per row, the ``quantile`` of the finite values (N, S) (sort-based; NaN where none);
+    ``presorted`` = :func:`sorted_valid` of ``vals`` when the caller has it already."""
     if vals.size == 0:
         return np.zeros(len(vals))
-    srt = np.sort(np.where(np.isfinite(vals), vals, np.inf), axis=1)
-    cnt = np.isfinite(vals).sum(axis=1)
+    srt, cnt = sorted_valid(vals) if presorted is None else presorted
     idx = np.clip(np.floor(quantile * np.maximum(cnt - 1, 0)).astype(np.int64), 0, vals.shape[1] - 1)
     return np.where(cnt > 0, srt[np.arange(len(vals)), idx], np.nan)
 
@@ -535,8 +542,9 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         out["near"][a + fi, bi] = near
         out["far"][a + fi, bi] = far
         out["dominant"][a + fi, bi] = dom
-        out["ring"][a + fi, bi] = ring_median_depth(vals)
-        out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1)
+        srt = sorted_valid(vals)  # one sort for both sort-based estimates
+        out["ring"][a + fi, bi] = ring_median_depth(vals, srt)
+        out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1, srt)
     return out
 
 
