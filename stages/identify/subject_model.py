@@ -495,7 +495,8 @@ def bezier_predict(history: np.ndarray) -> np.ndarray:
     n = history.shape[0]
     if n < 4:
         raise ValueError(f"Bezier prediction needs at least 4 samples, got {n}")
-    return np.tensordot(_bezier_weights(n), history, axes=(0, 0))
+    # the product np.tensordot(w, history, axes=(0, 0)) forms, without its per-call overhead
+    return np.dot(_bezier_weights(n)[None, :], history.reshape(n, -1)).reshape(history.shape[1:])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -828,7 +829,8 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
                 pred = np.full((14, 3), np.nan)
                 pred[full] = bezier_predict(hist[:, full])
                 step = np.linalg.norm(pred - track[t - 1], axis=1)
-                gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.nan_to_num(step)
+                # labels without a prediction: no widening (step is NaN there, never infinite)
+                gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step), 0.0, step)
                 dev = np.linalg.norm(p_cur - pred, axis=1)
                 jumped = full & ((cur < 0) | ~(dev <= gate))
                 if jumped.any():
