@@ -10,8 +10,10 @@ from typing import Any
 import numpy as np
 from kinegait.stages.common.camera import camera_to_pixel, pixel_to_camera, ray_table
 from kinegait.stages.common.walkway import roi_contains
+from pydantic import Field
 
 from kinegait.artifacts import Blobs, Scene
+from kinegait.stage import StageConfig
 from kinegait.trial import Intrinsics
 
 __all__ = [
@@ -24,6 +26,15 @@ __all__ = [
     "scene_roi_params",
     "surface_depth_many",
 ]
+
+
+class BaselineDetectorConfig(StageConfig):
+    """Parameters shared by the baseline detectors (blob slots, walkway ROI test, projection)."""
+
+    max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
+    use_roi: bool = Field(True, description="reject blobs outside the scene's walkway ROI")
+    window_px: int = Field(4, description="window growth for the surface depth of a blob, px")
+    pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
 
 def grow(box: tuple[int, int, int, int], delta: int, shape: tuple[int, int]) -> tuple[int, int, int, int]:

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from kinegait.stages.common.blobs import BaselineDetectorConfig
 from kinegait.stages.detect.kernel_cluster import roi_filter, run_detector
 from pydantic import Field
 
 from kinegait.artifacts import Blobs, Frames, Scene
-from kinegait.stage import DetectStage, StageConfig, StageContext
+from kinegait.stage import DetectStage, StageContext
 from kinegait.trial import Intrinsics
 
 __all__ = ["FixedThreshold", "fixed_threshold_chunk"]
@@ -51,14 +52,10 @@ class FixedThreshold(DetectStage):
     name = "fixed-threshold"
     version = "1.0"
 
-    class Config(StageConfig):
+    class Config(BaselineDetectorConfig):
         threshold_counts: int = Field(32768, description="IR threshold, counts")
         min_area_px: int = Field(1, description="smallest component kept, pixels (px^2)")
         max_area_px: int = Field(400, description="largest component kept, pixels (px^2)")
-        max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
-        use_roi: bool = Field(True, description="reject components outside the scene's walkway ROI")
-        window_px: int = Field(4, description="window growth for the surface depth of a blob, px")
-        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
         frames: Frames = inputs["frames"]

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from kinegait.stages.common.blobs import BaselineDetectorConfig
 from kinegait.stages.detect.kernel_cluster import roi_filter, run_detector
 from pydantic import Field
 
 from kinegait.artifacts import Blobs, Frames, Scene
-from kinegait.stage import DetectStage, StageConfig, StageContext
+from kinegait.stage import DetectStage, StageContext
 from kinegait.trial import Intrinsics
 
 __all__ = ["SimpleBlob", "make_detector", "simple_blob_chunk"]
@@ -68,17 +69,13 @@ class SimpleBlob(DetectStage):
     name = "simple-blob"
     version = "1.0"
 
-    class Config(StageConfig):
+    class Config(BaselineDetectorConfig):
         min_threshold_8bit: float = Field(40.0, description="lowest threshold on IR / 256")
         threshold_step_8bit: float = Field(40.0, description="threshold step on IR / 256")
         min_area_px: float = Field(2.0, description="smallest blob area, pixels (px^2)")
         max_area_px: float = Field(400.0, description="largest blob area, pixels (px^2)")
         min_circularity: float = Field(0.5, description="smallest circularity 4 pi A / P^2 (0 = off)")
         min_dist_px: float = Field(2.0, description="smallest distance between blobs, px")
-        max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
-        use_roi: bool = Field(True, description="reject blobs outside the scene's walkway ROI")
-        window_px: int = Field(4, description="window growth for the surface depth of a blob, px")
-        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
         frames: Frames = inputs["frames"]
