@@ -20,6 +20,7 @@ import numpy as np
 import zarr
 import zarr.codecs
 
+from kinegait import smallzarr
 from kinegait.artifacts import Artifact, Frames, artifact_types
 from kinegait.hashing import ArrayHasher
 from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo
@@ -56,40 +57,61 @@ def _replace_dir(tmp: Path, final: Path) -> None:
         shutil.rmtree(trash, ignore_errors=True)
 
 
-def write_artifact(group: zarr.Group, port: str, art: Artifact, *, frame_chunk: int = 256,
+#: Frame-wise product arrays above this many bytes per frame (image stacks) go through
+#: zarr-python with the frame codec; smaller ones through :mod:`kinegait.smallzarr`.
+BIG_FRAME_BYTES = 64 * 1024
+
+
+def _is_big(arr: np.ndarray, framewise: bool) -> bool:
+    return framewise and arr.ndim >= 1 and arr.dtype.itemsize * int(np.prod(arr.shape[1:])) > BIG_FRAME_BYTES
+
+
+def write_artifact(path: Path, port: str, art: Artifact, *, frame_chunk: int = 256,
                    n_frames: int | None = None, region: range | None = None) -> None:
-    """Write ``art`` as subgroup ``port`` of ``group``.
+    """Write ``art`` as the zarr v3 group ``path/port``, one array per array field.
 
     With ``region`` (a frame range), only that slice of the frame-wise arrays is written, into
-    arrays created with ``n_frames`` frames if they do not exist yet (chunk tasks of one node).
+    arrays of ``n_frames`` frames (chunk tasks of one node write disjoint, chunk-aligned ranges).
+    ``path`` is a product's private temporary directory (:class:`ProductWriter`), published
+    whole, so files inside it are written in place.
     """
-    sub = group.require_group(port)
+    sub = path / port
     if region is None or region.start == 0:
-        sub.attrs.update({"artifact": art.type_name, "fields": art.attrs_json()})
+        smallzarr.write_group(sub, {"artifact": art.type_name, "fields": art.attrs_json()}, atomic=False)
+    else:
+        sub.mkdir(parents=True, exist_ok=True)
     for name, spec in art.array_specs().items():
         arr = np.asarray(getattr(art, name))
         if spec.framewise and region is not None:
             total = n_frames if n_frames is not None else arr.shape[0]
-            if name in sub:
-                target = sub[name]
-            else:
-                chunks = (max(1, frame_chunk), *tuple(max(1, s) for s in arr.shape[1:]))
-                target = sub.create_array(name, shape=(total, *arr.shape[1:]), dtype=arr.dtype,
-                                          chunks=chunks, dimension_names=spec.dims,
-                                          compressors=frame_compressor(), fill_value=_fill(arr.dtype))
-            if arr.shape[1:] != target.shape[1:]:
-                raise StoreError(f"{port}.{name}: chunk shape {arr.shape[1:]} differs from {target.shape[1:]}")
-            if len(region):
-                target[region.start:region.stop] = arr
+            shape, offset = (total, *arr.shape[1:]), region.start
         elif region is None or region.start == 0:
-            if spec.framewise:
-                chunks = (max(1, min(frame_chunk, arr.shape[0] or 1)), *tuple(max(1, s) for s in arr.shape[1:]))
-            else:
-                chunks = tuple(max(1, s) for s in arr.shape) or None
-            a = sub.create_array(name, shape=arr.shape, dtype=arr.dtype, chunks=chunks,
-                                 dimension_names=spec.dims, fill_value=_fill(arr.dtype), overwrite=True)
-            if arr.size:
-                a[...] = arr
+            shape, offset = arr.shape, 0
+        else:
+            continue  # trial-wise arrays of a frame-wise node: written by its first chunk
+        if spec.framewise:
+            chunks = (max(1, min(frame_chunk, shape[0] or 1) if region is None else frame_chunk),
+                      *(max(1, s) for s in shape[1:]))
+        else:
+            chunks = tuple(max(1, s) for s in shape)
+        if _is_big(arr, spec.framewise):
+            _write_big(sub, name, arr, shape, chunks, spec.dims, offset)
+        else:
+            smallzarr.write_array(sub / name, arr, chunks, spec.dims, shape=shape, frame_offset=offset)
+
+
+def _write_big(sub: Path, name: str, arr: np.ndarray, shape: tuple[int, ...], chunks: tuple[int, ...],
+               dims: tuple[str, ...], offset: int) -> None:
+    g = zarr.open_group(str(sub), mode="a", zarr_format=3)
+    if name in g:
+        target = g[name]
+        if target.shape != shape:
+            raise StoreError(f"{sub / name}: shape {target.shape} differs from {shape}")
+    else:
+        target = g.create_array(name, shape=shape, dtype=arr.dtype, chunks=chunks, dimension_names=dims,
+                                compressors=frame_compressor(), fill_value=_fill(arr.dtype))
+    if arr.size:
+        target[offset:offset + arr.shape[0]] = arr
 
 
 def _fill(dtype: np.dtype) -> Any:
@@ -100,27 +122,42 @@ def _fill(dtype: np.dtype) -> Any:
     return 0
 
 
-def read_artifact(group: zarr.Group, port: str, expected: type[Artifact] | None = None,
+def read_artifact(path: Path, port: str, expected: type[Artifact] | None = None,
                   frames: range | None = None, lazy: bool = False) -> Artifact:
-    """Read subgroup ``port`` of ``group`` as its artifact type (optionally a frame slice)."""
-    if port not in group:
-        raise StoreError(f"{group.store_path}: no port {port!r}")
-    sub = group[port]
-    type_name = sub.attrs.get("artifact")
+    """Read group ``path/port`` as its artifact type (optionally a frame slice).
+
+    With ``lazy``, big frame-wise arrays that allow it stay zarr arrays (read when sliced).
+    """
+    sub = path / port
+    if not (sub / "zarr.json").is_file():
+        raise StoreError(f"{path}: no port {port!r}")
+    try:
+        attrs = smallzarr.read_group_attrs(sub)
+    except (OSError, ValueError) as exc:
+        raise StoreError(f"{sub / 'zarr.json'}: unreadable group metadata: {exc}") from exc
+    type_name = attrs.get("artifact")
     cls = artifact_types().get(type_name)  # type: ignore[arg-type]
     if cls is None:
-        raise StoreError(f"{sub.store_path}: unknown artifact type {type_name!r}")
+        raise StoreError(f"{sub}: unknown artifact type {type_name!r}")
     if expected is not None and not issubclass(cls, expected):
-        raise StoreError(f"{sub.store_path}: holds {type_name}, expected {expected.type_name}")
-    values: dict[str, Any] = dict(sub.attrs.get("fields", {}))
+        raise StoreError(f"{sub}: holds {type_name}, expected {expected.type_name}")
+    values: dict[str, Any] = dict(attrs.get("fields", {}))
     for name, spec in cls.array_specs().items():
-        arr = sub[name]
-        if spec.framewise and frames is not None:
-            values[name] = arr[frames.start:frames.stop]
-        elif spec.framewise and lazy and spec.lazy_ok:
-            values[name] = arr
-        else:
-            values[name] = arr[...]
+        apath = sub / name
+        if not (apath / "zarr.json").is_file():
+            raise StoreError(f"{sub}: array {name!r} of {type_name} is missing")
+        want = frames if spec.framewise else None
+        arr = None if (spec.framewise and lazy and spec.lazy_ok and frames is None) else \
+            smallzarr.read_array(apath, want)
+        if arr is None:
+            z = zarr.open_array(str(apath), mode="r")
+            if want is not None:
+                arr = z[want.start:want.stop]
+            elif spec.framewise and lazy and spec.lazy_ok:
+                arr = z
+            else:
+                arr = z[...]
+        values[name] = arr
     return cls(**values)
 
 
@@ -256,8 +293,7 @@ class TrialStore:
                      frames: range | None = None, lazy: bool = False) -> Artifact:
         if self.provenance(node) is None:
             raise StoreError(f"{self.path}: product {node!r} is missing or incomplete")
-        g = zarr.open_group(str(self._products_dir() / node), mode="r", use_consolidated=False)
-        return read_artifact(g, port, expected, frames, lazy)
+        return read_artifact(self._products_dir() / node, port, expected, frames, lazy)
 
     def product_writer(self, node: str, token: str) -> ProductWriter:
         return ProductWriter(self, node, token)
@@ -347,19 +383,20 @@ class ProductWriter:
         self.tmp = _tmp_root(store.path) / f"{store.path.name}.{node}.{token}"
         self.final = store.path / "products" / node
 
-    def _group(self) -> zarr.Group:
-        return zarr.open_group(str(self.tmp), mode="a", zarr_format=3)
-
     def write(self, outputs: Mapping[str, Artifact], *, region: range | None = None, n_frames: int | None = None,
               frame_chunk: int = 256) -> None:
-        g = self._group()
+        if not (self.tmp / "zarr.json").is_file():
+            smallzarr.write_group(self.tmp, {}, atomic=False)
         for port, art in outputs.items():
-            write_artifact(g, port, art, frame_chunk=frame_chunk, n_frames=n_frames, region=region)
+            write_artifact(self.tmp, port, art, frame_chunk=frame_chunk, n_frames=n_frames, region=region)
 
     def publish(self, provenance: dict[str, Any]) -> None:
         """Write the provenance (last) and move the product into place."""
-        g = self._group()
-        g.attrs["provenance"] = {**provenance, "complete": True}
+        smallzarr.write_group(self.tmp, {"provenance": {**provenance, "complete": True}})
+        products = self.final.parent
+        if not (products / "zarr.json").is_file():  # a plain zarr group, so zarr tools can walk the store
+            products.mkdir(parents=True, exist_ok=True)
+            smallzarr.write_group(products, {})
         _replace_dir(self.tmp, self.final)
 
     def discard(self) -> None:
