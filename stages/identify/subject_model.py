@@ -23,6 +23,11 @@ Steps (each a plain numpy function below):
    triangle and all label orders are tested against the foot triangle model (pairwise
    distances ankle-heel, ankle-toe, heel-toe, heel behind toe, model heights), and the left
    foot is placed by its lateral position relative to the right knee / foot (must be farther).
+4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
+   candidates are linked into image tracklets only where the link is unambiguous
+   (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
+   candidate takes the label most of its tracklet's frames were given (per-frame Hungarian
+   assignment keeps labels distinct). Config ``tracklet_voting``.
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -46,6 +51,7 @@ from kinegait.stages.common.depth_restore import (
     ring_median_depth,
     sorted_valid,
 )
+from kinegait.stages.common.tracklets import link_tracklets, vote_labels
 from kinegait.stages.common.walkway import roi_contains, to_floor_coords
 from pydantic import Field
 from scipy.optimize import linear_sum_assignment
@@ -593,6 +599,14 @@ class SubjectModel(IdentifyStage):
         jump_gate_m: float = Field(0.06, description="largest distance from the Bezier prediction, m")
         jump_gate_rel: float = Field(0.5, description="gate growth per metre of predicted displacement")
         relabel: bool = Field(True, description="gap detection and Bezier-guided relabelling")
+        tracklet_voting: bool = Field(True, description="temporal consistency: each image tracklet of a candidate "
+                                                        "takes the label most of its frames were given")
+        tracklet_gate_px: float = Field(8.0, description="tracklets: largest distance from the constant-velocity "
+                                                         "prediction, px")
+        tracklet_gate_still_px: float = Field(3.5, description="tracklets: gate of a one-sample tracklet without "
+                                                               "a velocity guess (still, or moving with the body), px")
+        tracklet_own_weight: float = Field(0.5, description="tracklets: weight of a frame's own label against its "
+                                                            "tracklet's vote fraction (0-1)")
         min_valid_markers: int = Field(5, description="right-side markers needed for a valid frame")
         pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
@@ -679,8 +693,12 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     model = estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model) if ok.any() else None
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
     conf = np.zeros((t_n, 14))
+    ts = np.asarray(frames.timestamp_us, np.int64)
+    time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
     if model is not None:
         label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score)
+        if cfg.tracklet_voting and tracker is None:
+            lab, conf = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
         if tracker is not None:
             tracker(lab, conf, ok, pos_lab, score)
         elif cfg.relabel:
@@ -714,13 +732,38 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     found = np.isfinite(position[..., 0])
     conf = np.where(found, conf, 0.0)
     valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers
-    ts = np.asarray(frames.timestamp_us, np.int64)
-    time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
     gaps = find_gaps(found, time_s)
     cam_dir = _camera_direction(roi, direction)
     return Markers(labels=list(LABELS), time_s=time_s, position_m=position, centroid_px=centroid,
                    confidence=conf.astype(np.float32), filled=np.zeros((t_n, 14), bool), valid=valid,
                    frame="camera", vertical_axis="-Y", progression_axis=cam_dir, gaps=gaps)
+
+
+def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) -> np.ndarray:
+    """Image velocity guess (T, B, 2) px/s per candidate: its displacement from the candidate that
+    had the same label in the previous frame (NaN where the label is new or absent)."""
+    t_n, b_n = cen.shape[:2]
+    hint = np.full((t_n, b_n, 2), np.nan)
+    if t_n < 2:
+        return hint
+    both = (lab[1:] >= 0) & (lab[:-1] >= 0)
+    tt, jj = np.nonzero(both)
+    b1, b0 = lab[tt + 1, jj], lab[tt, jj]
+    dt = np.diff(time_s)[tt]
+    good = dt > 0
+    hint[tt[good] + 1, b1[good]] = (cen[tt[good] + 1, b1[good]] - cen[tt[good], b0[good]]) / dt[good, None]
+    return hint
+
+
+def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.ndarray, score: np.ndarray,
+                  time_s: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Temporal consistency of the per-frame labels (step 4b): link the candidates into image
+    tracklets (:func:`kinegait.stages.common.tracklets.link_tracklets`, velocity guesses from
+    the labels) and give each tracklet its majority label
+    (:func:`kinegait.stages.common.tracklets.vote_labels`)."""
+    tid = link_tracklets(cen, ok, time_s, gate_px=cfg.tracklet_gate_px, gate_still_px=cfg.tracklet_gate_still_px,
+                         hint_vel=label_velocity_hint(lab, cen, time_s))
+    return vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight)
 
 
 def _camera_direction(roi: dict | None, direction: float) -> str:

@@ -1,0 +1,150 @@
+"""Tracklets: conservative frame-to-frame linking of marker candidates in the image, and label voting.
+
+A labeller that decides every frame on its own (the subject model of the paper) makes isolated
+mistakes: a foot marker labelled as the other foot's for one frame, a knee left out for one
+frame. A marker's image track, however, is unambiguous over most of the trial: consecutive
+positions at 30 Hz are a few pixels from a constant-velocity prediction, while two markers are
+rarely closer than 5 px. :func:`link_tracklets` joins candidates into tracklets only where the
+link is unambiguous (mutual nearest neighbour of the prediction, inside a gate, clearly nearer
+than the runner-up), so a tracklet follows one marker; :func:`vote_labels` then gives every
+candidate of a tracklet the label most of the tracklet's frames were given (a per-frame
+Hungarian assignment keeps the labels of a frame distinct).
+
+Pixel frame: (u, v) = (column, row), px; times in seconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+__all__ = ["link_tracklets", "vote_labels"]
+
+
+def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
+                   gate_still_px: float = 3.5, ratio: float = 2.0, margin_px: float = 2.0,
+                   max_dt_s: float = 0.1, hint_vel: np.ndarray | None = None) -> np.ndarray:
+    """Tracklet id per candidate (T, B) (-1 where ``ok`` is False), ids 0..N-1.
+
+    Candidate k of frame t+1 continues the tracklet of candidate i of frame t when each is the
+    other's nearest (distance from the tracklet's constant-velocity prediction, velocity from its
+    last two samples and the real time steps), the distance is below ``gate_px`` (``gate_still_px``
+    for a tracklet of one sample, predicted to move with the subject, the median velocity of the
+    tracklets linked in the previous frame, or to stand still, whichever is nearer), and the runner-up of both the row and
+    the column is farther than ``ratio`` times the distance plus ``margin_px``. Frames more than
+    ``max_dt_s`` apart (dropped frames) are not linked. ``hint_vel`` (T, B, 2) px/s, NaN where
+    unknown, is a velocity guess for a candidate that starts a tracklet (e.g. from the per-frame
+    labels: the displacement from the candidate of the same label in the previous frame); such a
+    tracklet is linked like one with a known velocity.
+    """
+    cen = np.asarray(cen, np.float64)
+    ok = np.asarray(ok, bool)
+    t_n, b_n = ok.shape
+    tid = np.full((t_n, b_n), -1, np.int64)
+    if t_n == 0:
+        return tid
+    nxt = 0
+    prev_idx = np.flatnonzero(ok[0])
+    tid[0, prev_idx] = np.arange(len(prev_idx))
+    nxt = len(prev_idx)
+    vel = np.zeros((b_n, 2))  # per slot of the previous frame: velocity of its tracklet, px/s
+    has_v = np.zeros(b_n, bool)
+    body_v = np.zeros(2)  # the subject's image velocity: median of the linked tracklets', px/s
+    for t in range(1, t_n):
+        cur_idx = np.flatnonzero(ok[t])
+        new_vel = np.zeros((b_n, 2))
+        new_has = np.zeros(b_n, bool)
+        if hint_vel is not None:  # tracklets of one sample with a velocity guess
+            hint = np.isfinite(hint_vel[t - 1, :, 0]) & ~has_v
+            vel = np.where(hint[:, None], hint_vel[t - 1], vel)
+            has_v = has_v | hint
+        dt = float(time_s[t] - time_s[t - 1])
+        linked = np.zeros(len(cur_idx), bool)
+        if len(prev_idx) and len(cur_idx) and 0 < dt <= max_dt_s:
+            p = cen[t - 1, prev_idx]
+            c = cen[t, cur_idx]
+            q = p + np.where(has_v[prev_idx, None], vel[prev_idx], body_v[None, :]) * dt
+            d = np.hypot(q[:, None, 0] - c[None, :, 0], q[:, None, 1] - c[None, :, 1])
+            # a tracklet of one sample moves with the subject or stands still (a stance foot)
+            d_still = np.hypot(p[:, None, 0] - c[None, :, 0], p[:, None, 1] - c[None, :, 1])
+            d = np.where(has_v[prev_idx, None], d, np.minimum(d, d_still))
+            gate = np.where(has_v[prev_idx], gate_px, gate_still_px)
+            n_p, n_c = d.shape
+            rows = np.arange(n_p)
+            k = d.argmin(axis=1)
+            mutual = d.argmin(axis=0)[k] == rows
+            dik = d[rows, k]
+            # runners-up: the second smallest of the row and of the column (the best is the pair)
+            r2 = np.partition(d, 1, axis=1)[:, 1] if n_c > 1 else np.full(n_p, np.inf)
+            c2 = np.partition(d, 1, axis=0)[1][k] if n_p > 1 else np.full(n_p, np.inf)
+            lim = ratio * dik + margin_px
+            acc = mutual & (dik < gate) & (r2 > lim) & (c2 > lim)
+            bi, bk = prev_idx[acc], cur_idx[k[acc]]
+            tid[t, bk] = tid[t - 1, bi]
+            new_vel[bk] = (cen[t, bk] - cen[t - 1, bi]) / dt
+            new_has[bk] = True
+            linked[k[acc]] = True
+            if acc.sum() < 2:  # bootstrap: the subject's motion as the median nearest displacement
+                nn = d_still.argmin(axis=1)
+                disp = (c[nn] - p) / dt
+                body_v = np.sort(disp, axis=0)[len(disp) // 2]
+        n_lk = int(linked.sum())
+        if n_lk >= 2:  # upper median (np.median costs more than the rest of the step)
+            body_v = np.sort(new_vel[new_has], axis=0)[n_lk // 2]
+        fresh = cur_idx[~linked]
+        tid[t, fresh] = nxt + np.arange(len(fresh))
+        nxt += len(fresh)
+        vel, has_v, prev_idx = new_vel, new_has, cur_idx
+    return tid
+
+
+def vote_labels(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
+                own_weight: float = 0.5, min_support: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Labels (T, L) made consistent along tracklets: returns new (lab, conf).
+
+    ``lab`` (T, L) is the candidate index per label (-1 = none) from a per-frame labeller, ``tid``
+    (T, B) the tracklet per candidate. Each tracklet's votes are the fractions of its frames given
+    each label (or none); in every frame the candidates are assigned to labels by the Hungarian
+    method maximising vote fraction + ``own_weight`` x (the frame's own label), and a label is
+    kept only when that sum reaches ``min_support`` (a tracklet mostly left unlabelled gives
+    none). Confidence: the candidate's detection score times its tracklet's vote fraction.
+    """
+    t_n, l_n = lab.shape
+    b_n = tid.shape[1]
+    out_lab = np.full_like(lab, -1)
+    out_conf = np.zeros_like(conf)
+    n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
+    if n_tr == 0:
+        return out_lab, out_conf
+    # label per candidate (T, B), L = none
+    cand_lab = np.full((t_n, b_n), l_n, np.int64)
+    rr, jj = np.nonzero(lab >= 0)
+    cand_lab[rr, lab[rr, jj]] = jj
+    valid = tid >= 0
+    votes = np.zeros((n_tr, l_n + 1))
+    np.add.at(votes, (tid[valid], cand_lab[valid]), 1.0)
+    frac = votes[:, :l_n] / votes.sum(axis=1, keepdims=True)
+    gain = np.where(valid[..., None], frac[np.maximum(tid, 0)], -1.0)  # (T, B, L)
+    tt, bb = np.nonzero(cand_lab < l_n)
+    gain[tt, bb, cand_lab[tt, bb]] += own_weight
+    best = gain.argmax(axis=2)
+    best_gain = np.take_along_axis(gain, best[..., None], axis=2)[..., 0]
+    take = valid & (best_gain > -1.0)
+    # a frame whose candidates' best labels are all distinct has that as its optimal assignment;
+    # only frames with a conflict need the Hungarian method
+    key = np.where(take, best, l_n + np.arange(b_n)[None, :])
+    srt = np.sort(key, axis=1)
+    conflict = (srt[:, 1:] == srt[:, :-1]).any(axis=1)
+    rows_t, cols_b = np.nonzero(take & ~conflict[:, None])
+    j = best[rows_t, cols_b]
+    keep = best_gain[rows_t, cols_b] >= min_support
+    out_lab[rows_t[keep], j[keep]] = cols_b[keep]
+    out_conf[rows_t[keep], j[keep]] = score[rows_t[keep], cols_b[keep]] * frac[tid[rows_t[keep], cols_b[keep]], j[keep]]
+    for t in np.flatnonzero(conflict):
+        idx = np.flatnonzero(valid[t])
+        g = gain[t, idx]
+        rows, cols = linear_sum_assignment(-g)
+        ok = g[rows, cols] >= min_support
+        out_lab[t, cols[ok]] = idx[rows[ok]]
+        out_conf[t, cols[ok]] = score[t, idx[rows[ok]]] * frac[tid[t, idx[rows[ok]]], cols[ok]]
+    return out_lab, out_conf

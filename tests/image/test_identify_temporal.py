@@ -1,0 +1,95 @@
+"""Temporal consistency of the subject-model labels: image tracklets and label voting (identify)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kinegait.stages.clean.walkway_roi import WalkwayRoi
+from kinegait.stages.common.tracklets import link_tracklets, vote_labels
+from kinegait.stages.detect.kernel_cluster import KernelCluster
+from kinegait.stages.identify.subject_model import SubjectModel
+
+from kinegait.artifacts import Frames
+from kinegait.stage import StageContext
+from kinegait.store import TrialStore
+
+
+def test_link_tracklets_follows_markers_and_breaks_when_ambiguous() -> None:
+    t_n = 20
+    time_s = np.arange(t_n) / 30.0
+    cen = np.full((t_n, 3, 2), np.nan)
+    cen[:, 0] = np.column_stack([100 + 6.0 * np.arange(t_n), np.full(t_n, 200.0)])   # walking body marker
+    cen[:, 1] = np.column_stack([np.full(t_n, 150.0), np.full(t_n, 330.0)])          # a stance foot
+    # a swing foot passing the stance foot: 1 px from it at frame 10
+    cen[:, 2] = np.column_stack([150.0 + 12.0 * (np.arange(t_n) - 10), np.full(t_n, 331.0)])
+    ok = np.isfinite(cen[..., 0])
+    # candidate slots are shuffled per frame (a detector's order means nothing)
+    rng = np.random.default_rng(0)
+    perm = np.array([rng.permutation(3) for _ in range(t_n)])
+    cen_p = np.take_along_axis(cen, perm[..., None], axis=1)
+    tid = link_tracklets(cen_p, ok, time_s)
+    who = perm  # true marker of each slot
+    for k in np.unique(tid):
+        sel = tid == k
+        assert len(np.unique(who[sel])) == 1, "a tracklet switched markers"
+    body = tid[1:][who[1:] == 0]
+    # the walking marker is one tracklet once the subject's motion is known (after frame 0)
+    assert len(np.unique(body)) == 1
+    # the foot markers are split where they meet, but not linked across each other
+    assert len(np.unique(tid[who == 1])) >= 2
+    # a dropped frame (time gap) breaks the links
+    gap = time_s.copy()
+    gap[10:] += 0.5
+    tg = link_tracklets(cen, ok, gap)[:, 0]
+    assert tg[9] != tg[10] and len(np.unique(tg[1:10])) == 1
+
+
+def test_vote_labels_corrects_a_one_frame_mislabel() -> None:
+    t_n = 10
+    tid = np.tile(np.array([[0, 1, 2]]), (t_n, 1))
+    lab = np.tile(np.array([[0, 1, 2, -1]]), (t_n, 1))  # labels 0..3 -> candidate
+    lab[4] = [1, 0, -1, -1]        # frame 4: candidates 0 and 1 swapped, candidate 2 left out
+    lab[7] = [0, 1, -1, 2]         # frame 7: candidate 2 given label 3
+    conf = np.ones(lab.shape)
+    score = np.ones((t_n, 3))
+    out, oconf = vote_labels(lab, conf, tid, score)
+    assert (out == np.array([0, 1, 2, -1])).all()
+    assert oconf[4, 0] == pytest.approx(0.9) and oconf[0, 3] == 0.0
+
+
+@pytest.fixture(scope="module")
+def healthy_trial(tmp_path_factory) -> dict:
+    """A simulated healthy walk (seed and distance unlike the benchmark's), cleaned and detected."""
+    from kinegait.stages.source.simulated import simulate_trial
+
+    path = Path(tmp_path_factory.mktemp("temporal")) / "walk.kgtrial"
+    simulate_trial(path, {"pattern": "healthy", "seed": 3, "n_strides": 2, "camera": {"distance_m": 2.6}})
+    st = TrialStore.open(path)
+    fr = st.read_frames()
+    frames = Frames(ir=np.asarray(fr.ir), depth=np.asarray(fr.depth), timestamp_us=fr.timestamp_us)
+    ctx = StageContext(trial=st.info, node="t", frames=range(frames.ir.shape[0]))
+    scene = WalkwayRoi().run(ctx, frames=frames)["scene"]
+    blobs = KernelCluster().run(ctx, frames=frames, scene=scene)["blobs"]
+    g = st.group("truth")
+    return {"ctx": ctx, "frames": frames, "scene": scene, "blobs": blobs,
+            "px": np.asarray(g["marker_px"], np.float64), "vis": np.asarray(g["visibility"]) == 0}
+
+
+def _accuracy_and_swaps(tr: dict, **cfg) -> tuple[float, int]:
+    m = SubjectModel(cfg).run(tr["ctx"], frames=tr["frames"], blobs=tr["blobs"], scene=tr["scene"])["markers"]
+    c = np.asarray(m.centroid_px, np.float64)
+    correct = tr["vis"] & (np.linalg.norm(c - tr["px"], axis=-1) < 2.0)
+    d = np.linalg.norm(c[:, :, None] - tr["px"][:, None], axis=-1)
+    d = np.where(np.isnan(d), np.inf, d)
+    on = np.where(d.min(axis=2) < 2.0, d.argmin(axis=2), -1)
+    wrong = (on >= 0) & (on != np.arange(14))
+    return float(correct.sum() / tr["vis"].sum()), int(wrong.sum())
+
+
+def test_tracklet_voting_improves_labelling_on_a_simulated_walk(healthy_trial) -> None:
+    acc_off, wrong_off = _accuracy_and_swaps(healthy_trial, tracklet_voting=False)
+    acc_on, wrong_on = _accuracy_and_swaps(healthy_trial, tracklet_voting=True)
+    assert acc_on >= acc_off + 0.01
+    assert wrong_on < 0.7 * wrong_off
