@@ -113,7 +113,10 @@ def trc_text(labels: list[str], time_s: np.ndarray, position_m: np.ndarray, rate
              f"{rate_hz:g}\t{rate_hz:g}\t{n}\t{m}\tmm\t{rate_hz:g}\t1\t{n}",
              "Frame#\tTime\t" + "\t\t\t".join(labels) + "\t\t",
              "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(m))]
-    for f in range(n):
-        vals = ["" if not np.isfinite(x) else f"{x:.3f}" for x in pos[f].reshape(-1)]
-        lines.append(f"{f + 1}\t{time_s[f]:.5f}\t" + "\t".join(vals))
-    return "\n".join(lines) + "\n"
+    # one %-format per row (not per value): NaN stands for every missing sample and prints as
+    # "nan", which becomes the empty field
+    rows = np.where(np.isfinite(pos), pos, np.nan).reshape(n, 3 * m)
+    fmt = "%d\t%.5f\t" + "\t".join(["%.3f"] * (3 * m))
+    t = np.asarray(time_s, dtype=np.float64)
+    body = "\n".join(fmt % (f + 1, t[f], *rows[f].tolist()) for f in range(n)).replace("nan", "")
+    return "\n".join(lines) + "\n" + (body + "\n" if n else "")

@@ -15,6 +15,7 @@ import base64
 import html
 import io
 import json
+import threading
 import warnings
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -45,88 +46,254 @@ def normative_knee(points: int = 101) -> tuple[np.ndarray, np.ndarray]:
     return PchipInterpolator(x, y)(pct), np.full(points, NORMATIVE_KNEE_SD_DEG)
 
 
-def _figure_html(fig: Any, fmt: str, dpi: int) -> str:
-    import matplotlib.pyplot as plt
+def _new_figure(width_in: float, height_in: float, dpi: int) -> Any:
+    """A matplotlib Figure on an Agg canvas, without pyplot (no global figure manager, no GUI backend)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    buf = io.BytesIO()
-    fig.tight_layout()
-    fig.savefig(buf, format=fmt, dpi=dpi)
-    plt.close(fig)
-    if fmt == "svg":
+    fig = Figure(figsize=(width_in, height_in), dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _fixed_layout(ax: Any, title: str, xlabel: str | None, ylabel: str | None, *, xlabel_y: float,
+                  ylabel_x: float) -> None:
+    """Title and axis labels at fixed positions (axes fraction).
+
+    Matplotlib otherwise measures every tick label at draw time to place them (and tight_layout
+    measures the whole figure once more): most of a small figure's drawing time.
+    """
+    ax.set_title(title, y=1.0, pad=4, fontsize=10)  # an explicit y turns off the automatic title placement
+    if xlabel is not None:
+        ax.set_xlabel(xlabel)
+        ax.xaxis.set_label_coords(0.5, xlabel_y)  # fixed coordinates turn off the automatic label placement
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+        ax.yaxis.set_label_coords(ylabel_x, 0.5)
+
+
+def _padded(lo: float, hi: float, margin: float = 0.05) -> tuple[float, float]:
+    """Axis limits ``margin`` (fraction of the range) beyond the data, like matplotlib's autoscale."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return 0.0, 1.0
+    span = hi - lo if hi > lo else max(abs(hi), 1.0)
+    return lo - margin * span, hi + margin * span
+
+
+class ReportFigure:
+    """A report figure whose axes and fixed decorations are built once and reused per trial.
+
+    Building axes and ticks costs about as much as drawing them, so a figure is built once per
+    thread (matplotlib figures are not thread-safe) and only the trial's artists (``add``) are
+    replaced. With ``blit``, the fixed part (axes, ticks, labels, static artists) is also drawn
+    only once, into a background image onto which each trial's artists are drawn; that needs
+    limits fixed at build time, so such figures are cached per limits. Every limit is set from
+    the trial's data, so nothing of an earlier trial carries over: tests compare a reused
+    figure's output with a fresh one's, byte for byte.
+    """
+
+    def __init__(self, fig: Any, axes: list[Any], blit: bool = False) -> None:
+        self.fig, self.axes, self.blit = fig, axes, blit
+        self._dynamic: list[Any] = []
+        self._background: Any = None
+        if blit:
+            fig.canvas.draw()
+            self._background = fig.canvas.copy_from_bbox(fig.bbox)
+
+    def add(self, artist: Any) -> Any:
+        """Register a per-trial artist (removed before the next trial)."""
+        self._dynamic.append(artist)
+        return artist
+
+    def legend(self, ax: Any, **kw: Any) -> None:
+        self.add(ax.legend(**kw))
+
+    def reset(self) -> None:
+        for a in self._dynamic:
+            a.remove()
+        self._dynamic.clear()
+
+    def draw(self) -> None:
+        """Render into the Agg canvas: everything, or the trial's artists over the cached background."""
+        if not self.blit:
+            self.fig.canvas.draw()
+            return
+        self.fig.canvas.restore_region(self._background)
+        # the order of a full draw: by zorder, then insertion order (sorted is stable)
+        for a in sorted(self._dynamic, key=lambda a: a.get_zorder()):
+            a.axes.draw_artist(a)
+
+    def png(self) -> bytes:
+        """PNG bytes: a 256-colour palette image (plots have few colours: ~4 x smaller than RGB)."""
+        from PIL import Image
+
+        self.draw()
+        w, h = self.fig.canvas.get_width_height()
+        rgb = Image.frombuffer("RGBA", (w, h), self.fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
+        buf = io.BytesIO()
+        rgb.quantize(256, method=Image.Quantize.FASTOCTREE).save(buf, format="png", compress_level=6)
+        return buf.getvalue()
+
+    def svg(self) -> str:
+        """An inline ``<svg>`` element (text as text: smaller and faster than glyph outlines)."""
+        import matplotlib
+
+        buf = io.BytesIO()
+        with matplotlib.rc_context({"svg.fonttype": "none"}):
+            self.fig.savefig(buf, format="svg")
         return buf.getvalue().decode("utf-8").split("?>", 1)[-1]
-    return f'<img alt="figure" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
+
+    def html(self, fmt: str) -> str:
+        """The figure as an embedded ``<img>`` (PNG, base64 data URI) or inline ``<svg>`` element."""
+        if fmt == "svg":
+            return self.svg()
+        return f'<img alt="figure" src="data:image/png;base64,{base64.b64encode(self.png()).decode()}">'
 
 
-def knee_cycle_figure(report: dict[str, Any], cycles: np.ndarray) -> Any:
-    import matplotlib
+_FIGURES = threading.local()
+_MAX_CACHED_FIGURES = 16  # per thread; blitted figures are cached per limits
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
-    mean_n, sd_n = normative_knee(cycles.shape[-1] if cycles.size else 101)
-    pct = np.linspace(0, 100, mean_n.size)
+def _cached_figure(key: tuple[Any, ...], build: Any) -> ReportFigure:
+    """The thread's figure for ``key`` (built by ``build()`` when missing), cleared of the last trial."""
+    cache: dict[tuple[Any, ...], ReportFigure] | None = getattr(_FIGURES, "cache", None)
+    if cache is None:
+        cache = _FIGURES.cache = {}
+    if key in cache:
+        rf = cache.pop(key)  # re-inserted below: the dict's order is the least-recently-used order
+    else:
+        if len(cache) >= _MAX_CACHED_FIGURES:
+            cache.pop(next(iter(cache)))
+        rf = build()
+    cache[key] = rf
+    rf.reset()
+    return rf
+
+
+def clear_figure_cache() -> None:
+    """Forget this thread's cached figures (tests: a fresh figure must draw the same as a reused one)."""
+    _FIGURES.cache = {}
+
+
+def _build_knee(dpi: int, n_points: int, ylim: tuple[float, float]) -> ReportFigure:
+    from matplotlib.ticker import FixedLocator
+
+    fig = _new_figure(9.0, 3.2, dpi)
+    axes = list(fig.subplots(1, 2, sharey=True))
+    fig.subplots_adjust(left=0.075, right=0.985, bottom=0.15, top=0.91, wspace=0.06)
+    mean_n, sd_n = normative_knee(n_points)
+    pct = np.linspace(0, 100, n_points)
+    for ax, side in zip(axes, "LR", strict=True):
+        _fixed_layout(ax, f"{'Left' if side == 'L' else 'Right'} knee", "gait cycle (%)",
+                      "knee flexion (deg)" if side == "L" else None, xlabel_y=-0.14, ylabel_x=-0.075)
+        ax.fill_between(pct, mean_n - sd_n, mean_n + sd_n, color="0.85", lw=0, label="healthy (approx.) ±1 SD")
+        ax.set_xlim(0, 100)
+        ax.xaxis.set_major_locator(FixedLocator([0, 20, 40, 60, 80, 100]))
+    y0, y1 = ylim
+    axes[0].set_ylim(y0, y1)
+    step = 20.0 if y1 - y0 > 60 else 10.0
+    axes[0].yaxis.set_major_locator(FixedLocator(np.arange(np.ceil(y0 / step) * step, y1 + 1e-9, step)))
+    return ReportFigure(fig, axes, blit=True)
+
+
+def knee_cycle_figure(report: dict[str, Any], cycles: np.ndarray, dpi: int = 100) -> ReportFigure:
+    """Knee flexion over the normalised gait cycle, one panel per side, over the normative band.
+
+    ``cycles`` (side L/R, stride, cycle sample) degrees, NaN padded. Each panel: the healthy band
+    (±1 SD), every stride (one line collection), the side's mean ±1 SD and the mean toe off.
+    The y limits are the data's and the band's, rounded out to 10 degrees.
+    """
+    from matplotlib.collections import LineCollection
+
+    n_points = cycles.shape[-1] if cycles.size else 101
+    mean_n, sd_n = normative_knee(n_points)
+    pct = np.linspace(0, 100, n_points)
     toe_off = {s: report["summary"].get("per_side", {}).get("stance_pct", {}).get(s, {}).get("mean") for s in "LR"}
-    for ax, (k, side) in zip(axes, enumerate("LR"), strict=True):
-        ax.fill_between(pct, mean_n - sd_n, mean_n + sd_n, color="0.85", label="healthy (approx.) ±1 SD")
-        c = cycles[k] if cycles.size else np.zeros((0, 101))
+    per_side = []
+    lo, hi = float((mean_n - sd_n).min()), float((mean_n + sd_n).max())
+    for k in range(2):
+        c = cycles[k] if cycles.size else np.zeros((0, n_points))
         c = c[np.isfinite(c).any(axis=1)] if c.size else c
         if c.shape[0]:
-            ax.plot(pct, c.T, color=SIDE_COLOURS[side], alpha=0.25, lw=0.8)
+            lo, hi = min(lo, float(np.nanmin(c))), max(hi, float(np.nanmax(c)))
+        per_side.append(c)
+    ylim = (float(np.floor((lo - 2.0) / 10.0) * 10.0), float(np.ceil((hi + 2.0) / 10.0) * 10.0))
+    rf = _cached_figure(("knee", dpi, n_points, ylim), lambda: _build_knee(dpi, n_points, ylim))
+    for ax, side, c in zip(rf.axes, "LR", per_side, strict=True):
+        colour = SIDE_COLOURS[side]
         if c.shape[0]:
+            # one collection for all strides: one artist to draw instead of one line each
+            segs = np.stack([np.broadcast_to(pct, c.shape), c], axis=-1)
+            rf.add(ax.add_collection(LineCollection(list(segs), colors=colour, alpha=0.25, lw=0.8), autolim=False))
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 m = np.nanmean(c, axis=0)
                 sd = np.nanstd(c, axis=0)
-            ax.fill_between(pct, m - sd, m + sd, color=SIDE_COLOURS[side], alpha=0.2)
-            ax.plot(pct, m, color=SIDE_COLOURS[side], lw=2, label=f"{side} mean ({c.shape[0]} strides)")
+            rf.add(ax.fill_between(pct, m - sd, m + sd, color=colour, alpha=0.2, lw=0))
+            rf.add(ax.plot(pct, m, color=colour, lw=2, label=f"{side} mean ({c.shape[0]} strides)")[0])
         if toe_off[side] is not None:
-            ax.axvline(toe_off[side], color=SIDE_COLOURS[side], ls="--", lw=1, label="toe off")
-        ax.set_title(f"{'Left' if side == 'L' else 'Right'} knee")
-        ax.set_xlabel("gait cycle (%)")
-        ax.set_xlim(0, 100)
-        ax.legend(fontsize=7, loc="upper left")
-    axes[0].set_ylabel("knee flexion (deg)")
-    return fig
+            rf.add(ax.axvline(toe_off[side], color=colour, ls="--", lw=1, label="toe off"))
+        rf.legend(ax, fontsize=7, loc="upper left")
+    return rf
 
 
-def heel_figure(report: dict[str, Any], markers: Markers | None) -> Any | None:
-    import matplotlib
+def _build_heel(dpi: int) -> ReportFigure:
+    from matplotlib.ticker import MaxNLocator
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    fig = _new_figure(9.0, 4.4, dpi)
+    axes = list(fig.subplots(2, 1, sharex=True))
+    fig.subplots_adjust(left=0.075, right=0.985, bottom=0.125, top=0.93, hspace=0.08)
+    _fixed_layout(axes[0], "Heel trajectories and detected events", None, "forward (m)", xlabel_y=0.0,
+                  ylabel_x=-0.06)
+    _fixed_layout(axes[1], "", "time (s) (heel strike: solid line, toe off: dotted)", "up (m)", xlabel_y=-0.2,
+                  ylabel_x=-0.06)
+    for ax in axes:
+        ax.yaxis.set_major_locator(MaxNLocator(4))
+    axes[1].xaxis.set_major_locator(MaxNLocator(8))
+    return ReportFigure(fig, axes)
 
+
+def heel_figure(report: dict[str, Any], markers: Markers | None, dpi: int = 100) -> ReportFigure | None:
+    """Forward and vertical heel trajectories (the ankle where the heel was never seen) with events."""
     if markers is None or markers.position_m.shape[0] == 0:
         return None
-    fig, axes = plt.subplots(2, 1, figsize=(9, 4.6), sharex=True)
+    rf = _cached_figure(("heel", dpi), lambda: _build_heel(dpi))
+    axes = rf.axes
     t = np.asarray(markers.time_s)
     h, v = sagittal(markers.position_m, markers.vertical_axis, markers.progression_axis)
     filled = np.asarray(markers.filled)
+    any_filled = False
+    lims = [[np.inf, -np.inf], [np.inf, -np.inf], [np.inf, -np.inf]]  # forward, up, time
     for side in "LR":
         for part in ("HEE", "ANK"):
             name = f"{side}_{part}"
             if name in markers.labels and np.isfinite(h[:, markers.labels.index(name)]).any():
                 j = markers.labels.index(name)
-                for ax, y in ((axes[0], h[:, j]), (axes[1], v[:, j])):
-                    ax.plot(t, y, color=SIDE_COLOURS[side], lw=1.2, label=f"{name}")
+                for ax, y, lim in ((axes[0], h[:, j], lims[0]), (axes[1], v[:, j], lims[1])):
+                    rf.add(ax.plot(t, y, color=SIDE_COLOURS[side], lw=1.2, label=name)[0])
+                    ok = np.isfinite(y)
+                    lim[:] = [min(lim[0], float(y[ok].min())), max(lim[1], float(y[ok].max()))]
+                    lims[2][:] = [min(lims[2][0], float(t[ok].min())), max(lims[2][1], float(t[ok].max()))]
                     if filled[:, j].any():
-                        ax.plot(t[filled[:, j]], y[filled[:, j]], "o", ms=2.5, color="orange",
-                                label="filled" if side == "L" else None)
+                        rf.add(ax.plot(t[filled[:, j]], y[filled[:, j]], "o", ms=2.5, color="orange",
+                                       label=None if any_filled else "filled")[0])
+                any_filled = any_filled or bool(filled[:, j].any())
                 break
     for side in "LR":
         for kind, ls in (("heel_strike", "-"), ("toe_off", ":")):
             ts = [e["time_s"] for e in report.get("events", []) if e["side"] == side and e["kind"] == kind]
-            for ax in axes:  # one line collection per side and kind: fast to draw
-                ax.vlines(ts, 0, 1, transform=ax.get_xaxis_transform(), colors=SIDE_COLOURS[side], lw=0.8,
-                          linestyles=ls)
-    axes[0].set_ylabel("forward (m)")
-    axes[1].set_ylabel("up (m)")
-    axes[1].set_xlabel("time (s) (heel strike: solid line, toe off: dotted)")
-    handles, labels = axes[0].get_legend_handles_labels()
-    uniq = dict(zip(labels, handles, strict=True))
-    axes[0].legend(uniq.values(), uniq.keys(), fontsize=7, loc="upper left")
-    axes[0].set_title("Heel trajectories and detected events")
-    return fig
+            for ax in axes:  # one line collection per side and kind
+                rf.add(ax.vlines(ts, 0, 1, transform=ax.get_xaxis_transform(), colors=SIDE_COLOURS[side], lw=0.8,
+                                 linestyles=ls))
+    # explicit limits, as matplotlib's autoscale would set them: nothing depends on earlier trials
+    if np.isfinite(lims[2]).all():
+        axes[0].set_xlim(*_padded(*lims[2]))
+    else:
+        axes[0].set_xlim(*_padded(float(t[0]), float(t[-1])))
+    for ax, lim in zip(axes, lims[:2], strict=True):
+        ax.set_ylim(*_padded(*lim))
+    rf.legend(axes[0], fontsize=7, loc="upper left")
+    return rf
 
 
 def _fmt(x: Any, nd: int = 2) -> str:
@@ -181,12 +348,12 @@ img,svg{max-width:100%;height:auto}.meta{color:#666;font-size:.9em}"""
 
 
 def render_html(report: dict[str, Any], cycles: np.ndarray, markers: Markers | None, fmt: str = "png",
-                dpi: int = 110) -> str:
+                dpi: int = 100) -> str:
     """The self-contained report page of one trial."""
-    figs = [_figure_html(knee_cycle_figure(report, cycles), fmt, dpi)]
-    hf = heel_figure(report, markers)
+    figs = [knee_cycle_figure(report, cycles, dpi).html(fmt)]
+    hf = heel_figure(report, markers, dpi)
     if hf is not None:
-        figs.append(_figure_html(hf, fmt, dpi))
+        figs.append(hf.html(fmt))
     man = ", ".join(f"{k}: {v}" for k, v in report.get("manifest", {}).items())
     prov = report.get("provenance", {})
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>Gait report {html.escape(report['trial'])}</title>
@@ -217,7 +384,7 @@ class ReportFolder(DispatchStage):
     class Config(StageConfig):
         subdir: str = Field("", description="folder under the run's output folder for the reports ('' = the output folder)")
         figure_format: Literal["png", "svg"] = Field("png", description="embedded figure format")
-        dpi: int = Field(110, description="resolution of PNG figures, dots per inch")
+        dpi: int = Field(100, description="resolution of PNG figures, dots per inch")
         export_c3d: bool = Field(True, description="write trajectories.c3d with EVENT parameters")
         export_trc: bool = Field(True, description="write trajectories.trc")
 
