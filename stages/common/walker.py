@@ -10,6 +10,18 @@ flat until heel rise, then rolls over the toe tip until toe off; in swing the he
 next flat-foot position along a minimum-jerk path cut off before rest (the heel still moves
 when it lands, as in real gait) with a clearance bump. The hip moves forward at the mean
 speed; the knee follows from two-link inverse kinematics (it flexes forward).
+
+Toe off (``take_off="moving"``, the default): the foot leaves the ground *moving*, as real feet
+do. The swing's minimum-jerk path starts at ``swing_take_off_phase`` (0.27), where the heel moves
+at 62 % of its peak swing speed, and the heel rise accelerates (pitch ~ u^k, k chosen so the
+heel's forward speed is continuous at toe off); the pitch keeps rising briefly into the swing so
+the toe marker's speed is continuous too. Reference: on the realgait trials at their native
+rates, the heel moves at a median 2.4 m/s (62 % of the range between its 25th and 95th speed
+percentiles) and the toe marker at 1.2 m/s (27 %) at the force-plate toe off
+(benchmarks/accuracy.py, ``walker_take_off``). ``take_off="rest"`` is version 1 of this
+walker: the heel rise ends at rest and the swing starts at 8 % of its path, so at toe off the
+heel and toe move at only ~5 % of their speed range - a toe take-off no real foot shows, which
+made every kinematic detector ~30-40 ms late on generated gait.
 """
 
 from __future__ import annotations
@@ -36,8 +48,10 @@ class WalkerParams:
     foot_length_m: float = 0.20
     ankle_in_foot_m: tuple[float, float] = (0.05, 0.07)  # ankle from heel: forward, up
     hs_pitch_deg: float = 15.0  # toe-up angle at heel strike
-    to_pitch_deg: float = 35.0  # heel-up angle at toe off
+    to_pitch_deg: float = 50.0  # heel-up angle at toe off (version 1: 35)
     clearance_m: float = 0.06
+    take_off: str = "moving"  # "moving" (real feet) or "rest" (version 1), see the module doc
+    swing_take_off_phase: float = 0.27  # minimum-jerk phase at which the swing starts ("moving")
     rate_hz: float = 100.0
     duration_s: float = 4.0
     start_phase_s: float = 0.3  # time of the first right heel strike
@@ -62,6 +76,20 @@ def _foot(t: np.ndarray, p: WalkerParams, side: int, t_hs0: float, x0: float) ->
     heel = np.zeros((n, 2))
     pitch = np.zeros(n)
     hs_pitch, to_pitch = np.radians(p.hs_pitch_deg), np.radians(p.to_pitch_deg)
+    moving = p.take_off == "moving"
+    if p.take_off not in ("moving", "rest"):
+        raise ValueError(f"WalkerParams.take_off is {p.take_off!r}; expected 'moving' or 'rest'")
+    c0, c1 = (p.swing_take_off_phase if moving else 0.08), 0.88  # neither take-off nor landing happens at rest
+    m0, m1 = _mj(np.array(c0)), _mj(np.array(c1))
+    lp = L + 0.06  # the foot rolls over the toe tip, ahead of the metatarsal marker
+    k_rise = 2.0  # exponent of the heel-rise pitch profile (pitch ~ u^k)
+    pitch_rate_to = 0.0  # pitch rate at toe off, rad/s
+    if moving:
+        # heel forward speed at the swing's start; the heel rise must end with the same speed
+        dx = S - lp * (1 - np.cos(to_pitch))
+        v0 = dx * 30 * c0**2 * (1 - c0) ** 2 * (c1 - c0) / float(m1 - m0) / (T - st)
+        pitch_rate_to = v0 / (lp * np.sin(to_pitch))
+        k_rise = max(2.0, pitch_rate_to * (st - heel_off) / to_pitch)
     k_first = int(np.floor((t[0] - t_hs0) / T)) - 1
     k_last = int(np.ceil((t[-1] - t_hs0) / T)) + 1
     hs_times, to_times = [], []
@@ -76,11 +104,11 @@ def _foot(t: np.ndarray, p: WalkerParams, side: int, t_hs0: float, x0: float) ->
         tau = t[sel] - ths
         pc = np.where(tau < lr, -hs_pitch * (1 - _mj(np.clip(tau / lr, 0, 1))), 0.0)
         rise = tau >= heel_off
-        pc = np.where(rise, to_pitch * _mj(np.clip((tau - heel_off) / (st - heel_off), 0, 1)), pc)
+        ur = np.clip((tau - heel_off) / (st - heel_off), 0, 1)
+        pc = np.where(rise, to_pitch * (ur**k_rise if moving else _mj(ur)), pc)
         hh = np.full(tau.size, xk)
         hv = np.zeros(tau.size)
-        # the foot rolls over the toe tip, ahead of the metatarsal marker: that marker moves before toe off
-        lp = L + 0.06
+        # rolling over the toe tip, ahead of the metatarsal marker: that marker moves before toe off
         hh = np.where(rise, xk + lp - lp * np.cos(pc), hh)
         hv = np.where(rise, lp * np.sin(pc), hv)
         heel[sel] = np.stack([hh, hv], -1)
@@ -89,15 +117,17 @@ def _foot(t: np.ndarray, p: WalkerParams, side: int, t_hs0: float, x0: float) ->
         t_next = t_hs0 + (k + 1) * T  # the next stance's start, computed the same way (no sample left out)
         sel = (t >= tto) & (t < t_next)
         u = (t[sel] - tto) / (t_next - tto)
-        start = np.array([xk + (L + 0.06) * (1 - np.cos(to_pitch)), (L + 0.06) * np.sin(to_pitch)])
+        start = np.array([xk + lp * (1 - np.cos(to_pitch)), lp * np.sin(to_pitch)])
         end = np.array([xk + S, 0.0])
-        c0, c1 = 0.08, 0.88  # neither take-off nor landing happens at rest
-        m0, m1 = _mj(np.array(c0)), _mj(np.array(c1))
         prog = (_mj(c0 + u * (c1 - c0)) - m0) / (m1 - m0)
         hh = start[0] + (end[0] - start[0]) * prog
         hv = start[1] * (1 - u) ** 2 + p.clearance_m * np.sin(np.pi * u) ** 1.5
         heel[sel] = np.stack([hh, hv], -1)
-        pitch[sel] = to_pitch + (-hs_pitch - to_pitch) * _mj(np.clip(u * 1.15, 0, 1))
+        pc = to_pitch + (-hs_pitch - to_pitch) * _mj(np.clip(u * 1.15, 0, 1))
+        if moving:
+            # the pitch keeps rising briefly after toe off (continuous pitch rate, decays within ~10 %)
+            pc = pc + pitch_rate_to * (t_next - tto) * u * (1 - u) ** 10
+        pitch[sel] = pc
     c, s = np.cos(pitch), np.sin(pitch)
     toe = heel + L * np.stack([c, -s], -1)
     ankle = heel + np.stack([ah * c + av * s, -ah * s + av * c], -1)

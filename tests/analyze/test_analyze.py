@@ -103,9 +103,10 @@ def test_symmetry_index_and_flat_foot() -> None:
 
 # --------------------------------------------------------------------------- event detectors
 @pytest.mark.parametrize(("method", "hs_mae_ms", "to_mae_ms"), [
-    ("gradient", 10.0, 50.0), ("zeni", 30.0, 50.0), ("desailly", 30.0, 50.0)])
+    ("gradient", 10.0, 15.0), ("zeni", 45.0, 15.0), ("desailly", 45.0, 20.0)])
 def test_events_on_generated_gait(method: str, hs_mae_ms: float, to_mae_ms: float) -> None:
-    """30 Hz, 2 mm noise; the walker's toe accelerates slowly, hence the looser TO bounds."""
+    """30 Hz, 2 mm noise. Zeni and Desailly find heel strikes early (at the heel's forward
+    extreme, before the landing), about 35-40 ms here and on the real trials alike."""
     w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0, noise_m=0.002, seed=3))
     det = detect_events(_markers_of(w), method)  # type: ignore[arg-type]
     errs, n = _event_errors(det, w["events"])
@@ -113,6 +114,23 @@ def test_events_on_generated_gait(method: str, hs_mae_ms: float, to_mae_ms: floa
     assert np.mean(np.abs(errs["heel_strike"])) * 1000 < hs_mae_ms
     assert np.mean(np.abs(errs["toe_off"])) * 1000 < to_mae_ms
     assert len(det) <= len(w["events"])  # no spurious detections
+
+
+def test_walker_feet_leave_the_ground_moving() -> None:
+    """At toe off real heels move at ~62 % and toe markers at ~27 % of their forward-speed range
+    (25th-95th percentile; realgait trials at native rates); version 1 of the walker had ~5 %."""
+    def ratio_at_toe_off(w: dict, j: int) -> float:
+        t = w["time_s"]
+        g = np.gradient(w["position_m"][:, j, 0], t)
+        lo, hi = np.percentile(g, 25), np.percentile(g, 95)
+        to = [e["time_s"] for e in w["events"] if e["side"] == "R" and e["kind"] == "toe_off"]
+        return float(np.median([(np.interp(x, t, g) - lo) / (hi - lo) for x in to]))
+
+    w = walk(WalkerParams(rate_hz=200.0, duration_s=5.0))
+    heel, toe = ratio_at_toe_off(w, 5), ratio_at_toe_off(w, 6)
+    assert 0.45 < heel < 0.8 and 0.15 < toe < 0.4
+    old = walk(WalkerParams(rate_hz=200.0, duration_s=5.0, take_off="rest", to_pitch_deg=35.0))
+    assert ratio_at_toe_off(old, 5) < 0.1
 
 
 def test_events_independent_of_frame_and_direction() -> None:
