@@ -164,10 +164,35 @@ def read_artifact(path: Path, port: str, expected: type[Artifact] | None = None,
 class TrialStore:
     """A trial's zarr group: raw ``frames/``, ``truth/``, per-node ``products/``."""
 
-    def __init__(self, path: str | os.PathLike[str], root: zarr.Group, info: TrialInfo) -> None:
+    def __init__(self, path: str | os.PathLike[str], root: zarr.Group | None, info: TrialInfo,
+                 mode: str = "r") -> None:
         self.path = Path(path)
-        self.root = root
+        self._root = root
+        self._mode = mode
         self.info = info
+
+    @property
+    def root(self) -> zarr.Group:
+        """The store's zarr root group, opened on first use (most tasks never need it)."""
+        if self._root is None:
+            try:
+                self._root = zarr.open_group(str(self.path), mode=self._mode, use_consolidated=False)
+            except Exception as exc:  # zarr raises several types for a corrupt group
+                raise StoreError(f"{self.path / 'zarr.json'}: cannot open zarr group: {exc}") from exc
+        return self._root
+
+    @root.setter
+    def root(self, value: zarr.Group) -> None:
+        self._root = value
+
+    def _json(self, *parts: str) -> dict[str, Any] | None:
+        f = self.path.joinpath(*parts, "zarr.json")
+        try:
+            return json.loads(f.read_text())
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{f}: unreadable zarr metadata: {exc}") from exc
 
     # ---------------------------------------------------------------- opening and creating
     @staticmethod
@@ -188,10 +213,12 @@ class TrialStore:
         if not meta_file.is_file():
             raise StoreError(f"{p}: not a trial store (no zarr.json)")
         try:
-            root = zarr.open_group(str(p), mode=mode, use_consolidated=False)
-        except Exception as exc:  # zarr raises several types for a corrupt group
+            meta = json.loads(meta_file.read_text())
+        except (OSError, ValueError) as exc:
             raise StoreError(f"{meta_file}: cannot open zarr group: {exc}") from exc
-        attrs = root.attrs.get("kinegait")
+        if not isinstance(meta, dict) or meta.get("zarr_format") != 3 or meta.get("node_type") != "group":
+            raise StoreError(f"{meta_file}: cannot open zarr group: not zarr v3 group metadata")
+        attrs = (meta.get("attributes") or {}).get("kinegait")
         if not isinstance(attrs, dict) or attrs.get("format") != STORE_FORMAT:
             raise StoreError(f"{meta_file}: not a kinegait trial store (attribute 'kinegait.format' missing)")
         if int(attrs.get("format_version", 0)) > STORE_VERSION:
@@ -200,7 +227,10 @@ class TrialStore:
             info = TrialInfo.model_validate(attrs)
         except Exception as exc:
             raise StoreError(f"{meta_file}: invalid trial attributes: {exc}") from exc
-        return cls(p, root, info)
+        store = cls(p, None, info, mode)
+        if mode != "r":
+            store.root  # noqa: B018 - writers open (and check) the group now
+        return store
 
     @classmethod
     @contextmanager
@@ -218,7 +248,7 @@ class TrialStore:
         tmp = tmp_root / f"{final.name}.new-{uuid.uuid4().hex[:8]}"
         root = zarr.open_group(str(tmp), mode="w", zarr_format=3)
         root.attrs["kinegait"] = info.model_dump(mode="json")
-        store = cls(tmp, root, info)
+        store = cls(tmp, root, info, "r+")
         try:
             yield store
             store._finish_frames()
@@ -249,15 +279,13 @@ class TrialStore:
 
     @property
     def frames_key(self) -> str | None:
-        if "frames" not in self.root:
-            return None
-        return self.root["frames"].attrs.get("content_key")
+        meta = self._json("frames")
+        return None if meta is None else (meta.get("attributes") or {}).get("content_key")
 
     @property
     def n_frames(self) -> int:
-        if "frames" not in self.root:
-            return 0
-        return int(self.root["frames"]["timestamp_us"].shape[0])
+        meta = self._json("frames", "timestamp_us")
+        return 0 if meta is None else int(meta["shape"][0])
 
     def read_frames(self, frames: range | None = None, lazy: bool = True) -> Frames:
         if "frames" not in self.root:
