@@ -47,6 +47,11 @@ NO_LENGTHS = {"gait2354_subject01_walk1"}
 SKIP = {"walkingOptiTrack"}
 #: Knee reference sides known to be bad (data README: s09 right knee reads 38-82 deg).
 BAD_KNEE = {("s09_PlugInC3D", "R")}
+#: Progression axes the stored metadata gets wrong (data README caveat: gait2354 is treadmill-like,
+#: its stored "Z-" comes from the pelvis' near-zero drift; the subject faces and the feet step along +X).
+AXIS_OVERRIDE = {"gait2354_subject01_walk1": "+X"}
+#: An event is observable when its foot marker is seen within this time on both sides of it.
+OBSERVABLE_S = 0.1
 
 
 # ------------------------------------------------------------------------------ matching
@@ -58,6 +63,23 @@ def truth_steps(events: list[dict]) -> list[dict]:
     hs = sorted((e["time_s"], e["side"]) for e in events if e["kind"] == "heel_strike")
     return [{"side": sb, "start_s": ta, "end_s": tb, "duration_s": tb - ta}
             for (ta, sa), (tb, sb) in itertools.pairwise(hs) if sa != sb and 0.2 < tb - ta < 1.5]
+
+
+def marker_seen(markers: Markers, event: dict, window_s: float = OBSERVABLE_S) -> bool:
+    """Whether the event's foot marker (heel or ankle for a heel strike; toe, heel or ankle for a
+    toe off: the detectors' choice) has samples within ``window_s`` before and after it."""
+    parts = ("HEE", "ANK") if event["kind"] == "heel_strike" else ("TOE", "HEE", "ANK")
+    t = np.asarray(markers.time_s)
+    for p in parts:
+        name = f"{event['side']}_{p}"
+        if name not in markers.labels:
+            continue
+        ok = np.all(np.isfinite(np.asarray(markers.position_m)[:, markers.labels.index(name)]), axis=-1)
+        if not ok.any():
+            continue  # the detector falls back to the next marker
+        dt = t[ok] - event["time_s"]
+        return bool(((dt <= 0) & (dt >= -window_s)).any() and ((dt >= 0) & (dt <= window_s)).any())
+    return False
 
 
 def heel_at(time_s: np.ndarray, h: np.ndarray, t: float) -> float | None:
@@ -92,9 +114,10 @@ def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any
     out["event_errors_s"] = ev_err
     out["n_truth_events"] = len(truth_ev)
     out["n_matched"] = sum(1 for _, d in pairs if d is not None)
-    # a contact at the very first or last 50 ms cannot be seen by any kinematic detector
+    # a contact at the very first or last 50 ms, or while its foot's markers are missing, cannot
+    # be seen by any kinematic detector
     t_end = float(markers.time_s[-1])
-    obs = [(t, d) for t, d in pairs if 0.05 < t["time_s"] < t_end - 0.05]
+    obs = [(t, d) for t, d in pairs if 0.05 < t["time_s"] < t_end - 0.05 and marker_seen(filled, t)]
     out["n_truth_observable"] = len(obs)
     out["n_matched_observable"] = sum(1 for _, d in obs if d is not None)
     if complete_truth:
@@ -163,6 +186,8 @@ def load_realgait(path: Path, rate_hz: float) -> tuple[Markers, list[dict], dict
             src.materialize(StageContext(trial=info), str(path), st)
         store = TrialStore.open(Path(d) / "t.zarr")
         markers: Markers = src.load(store)["markers"]  # type: ignore[assignment]
+        if path.stem in AXIS_OVERRIDE:
+            markers = markers.replace(progression_axis=AXIS_OVERRIDE[path.stem])
         truth = store.root["truth"]
         events = list(truth.attrs["events"])
         knee = (truth["knee_ref_time_s"][...], truth["knee_ref_deg"][...]) if "knee_ref_deg" in truth else None
@@ -170,7 +195,7 @@ def load_realgait(path: Path, rate_hz: float) -> tuple[Markers, list[dict], dict
     from kinegait.stages.common.mocap_io import load_motion, map_to_model
 
     mo = map_to_model(load_motion(path))
-    h, _v = sagittal(mo.positions_m, mo.vertical_axis, mo.progression_axis)
+    h, _v = sagittal(mo.positions_m, mo.vertical_axis, AXIS_OVERRIDE.get(path.stem, mo.progression_axis))
     heel = {}
     for s in "LR":
         j = mo.names.index(f"{s}_HEE")
@@ -507,6 +532,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer walker trials")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "accuracy.json")
     ap.add_argument("--only-simulated", action="store_true", help="re-run only the end-to-end part, keep the rest of --out")
+    ap.add_argument("--no-simulated", action="store_true",
+                    help="re-run the real-motion and walker parts only (analyze alone), keep the end-to-end part of --out")
     ap.add_argument("--cohort", default=None, metavar="SxT",
                     help="simulated cohort size per pattern, subjects x trials (the method's design: 5x8; default 2x3)")
     args = ap.parse_args(argv)
@@ -527,13 +554,13 @@ def main(argv: list[str] | None = None) -> int:
     n_sim = (1, 2) if args.quick else (2, 3)
     if args.cohort:
         n_sim = tuple(int(x) for x in args.cohort.lower().split("x"))  # type: ignore[assignment]
-    for pattern in ("healthy", "hemiparetic"):
+    for pattern in () if args.no_simulated else ("healthy", "hemiparetic"):
         sim = run_simulated(*n_sim, pattern)
         if sim is None:
             print("simulator source not installed: end-to-end part skipped", file=sys.stderr)
             break
         results[f"simulated_{pattern}"] = sim
-    if realgait_trials():
+    if realgait_trials() and not args.no_simulated:
         sim = run_simulated(0, 0, "real", motions=REAL_FOR_SIMULATION[:4] if args.quick else REAL_FOR_SIMULATION)
         if sim is not None:
             results["simulated_realgait"] = sim
@@ -563,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
             slim[k] = {m: slim_part(r) for m, r in v.items()}
         else:
             slim[k] = v
-    if args.only_simulated and args.out.is_file():
+    if (args.only_simulated or args.no_simulated) and args.out.is_file():
         slim = {**json.loads(args.out.read_text()), **slim}
     args.out.write_text(json.dumps(slim, indent=1, default=float))
     for p in figures(results, args.out.parent):
