@@ -13,8 +13,14 @@ Reading of the method (the paper gives it in prose; these are the choices made h
    at 30 Hz (benchmarks/accuracy.py), where they remove the timing bias.
 3. *Regrouping iteratively*: stationary runs shorter than ``min_stance_s`` inside a swing and
    moving runs shorter than ``min_swing_s`` (or moving less than ``min_swing_m``) are merged
-   into their neighbours, repeatedly, until the grouping no longer changes. Runs cut by the
-   trial's start or end only need to advance the foot by ``min_swing_m / 4``.
+   into their neighbours, repeatedly, until the grouping no longer changes. The paper does not
+   give the order within a pass; ``regroup_order = "swing-first"`` (default since version 2)
+   first drops moving runs that cannot be swings, then merges short stationary runs; version 1
+   (``"stance-first"``) merged first, so a noise blip just after a landing (two or three
+   samples above the threshold) could pull the landing onto itself (+30-70 ms outliers).
+   Runs cut by the trial's start or end (or a data gap) only need to advance the foot by
+   ``edge_swing_m`` (default 1 cm, five times the 2 mm marker noise; version 1: min_swing_m / 4
+   = 2.5 cm), so a landing that the recording catches in its first samples is still seen.
 4. Each swing contains one inflection point of h (the gradient's maximum, mid-swing). The
    search runs from that inflection point towards the stance plateau (the gradient's global
    minimum level): heel strike is where the heel's gradient falls through the threshold after
@@ -42,8 +48,17 @@ from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
 
 def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0.1, min_stance_s: float = 0.08,
                    min_swing_s: float = 0.15, min_swing_m: float = 0.1, max_iter: int = 20, lo_pct: float = 25.0,
-                   hi_pct: float = 95.0) -> tuple[np.ndarray, float, list[tuple[int, int]]]:
-    """Gradient, threshold (m/s) and swing runs [a, b) of a foot marker's forward position ``h``."""
+                   hi_pct: float = 95.0, swing_first: bool = False,
+                   edge_swing_m: float | None = None) -> tuple[np.ndarray, float, list[tuple[int, int]]]:
+    """Gradient, threshold (m/s) and swing runs [a, b) of a foot marker's forward position ``h``.
+
+    Each regrouping pass merges short stationary runs into the swing around them, then drops
+    moving runs that are too short or too small to be swings; ``swing_first`` drops first
+    (so a noise blip just after a landing cannot pull the landing onto itself). Runs cut by the
+    trial's start or end (or a data gap) need to advance the foot by ``edge_swing_m`` only
+    (default ``min_swing_m / 4``).
+    """
+    edge_m = 0.25 * min_swing_m if edge_swing_m is None else edge_swing_m
     n = len(time_s)
     if n < 3 or np.isfinite(h).sum() < 3:
         return np.full(n, np.nan), float("nan"), []
@@ -54,19 +69,25 @@ def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0
     thr = float(lo + threshold_ratio * (hi - lo))
     moving = np.where(np.isfinite(g), g > thr, False)
     finite = np.isfinite(g)
-    for _ in range(max_iter):
-        before = moving.copy()
+    def merge_stances() -> None:
         for a, b in runs(~moving & finite):
             if a > 0 and b < n and moving[a - 1] and moving[b] and (time_s[b - 1] - time_s[a]) < min_stance_s:
                 moving[a:b] = True
+
+    def drop_non_swings() -> None:
         for a, b in runs(moving):
             dist = np.nanmax(hh[a:b]) - np.nanmin(hh[a:b]) if b > a else 0.0
             cut = a == 0 or b == n or not (finite[a - 1] and finite[b])
             if cut:
-                if b - a < 2 or dist < 0.25 * min_swing_m:
+                if b - a < 2 or dist < edge_m:
                     moving[a:b] = False
             elif (time_s[b - 1] - time_s[a]) < min_swing_s or dist < min_swing_m:
                 moving[a:b] = False
+
+    for _ in range(max_iter):
+        before = moving.copy()
+        for step in ((drop_non_swings, merge_stances) if swing_first else (merge_stances, drop_non_swings)):
+            step()
         if np.array_equal(before, moving):
             break
     return g, thr, runs(moving)
@@ -74,15 +95,19 @@ def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0
 
 def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_threshold_ratio: float = 0.28,
                     min_stance_s: float = 0.08, min_swing_s: float = 0.15, min_swing_m: float = 0.1,
-                    hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True) -> list[dict]:
-    """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc)."""
+                    hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True,
+                    swing_first: bool = True, edge_swing_m: float | None = 0.01) -> list[dict]:
+    """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc).
+
+    ``swing_first=False, edge_swing_m=None`` reproduce version 1 (see ``swing_segments``)."""
     t = trial.time_s
     n = len(t)
     out: list[dict] = []
     for side in ("L", "R"):
         _, heel_h, heel_v = trial.first_available(side, ("HEE", "ANK"))
         _, toe_h, _ = trial.first_available(side, ("TOE", "HEE", "ANK"))
-        g, thr, segs = swing_segments(t, heel_h, hs_threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
+        g, thr, segs = swing_segments(t, heel_h, hs_threshold_ratio, min_stance_s, min_swing_s, min_swing_m,
+                                      swing_first=swing_first, edge_swing_m=edge_swing_m)
         hs = []
         for a, b in segs:
             if b >= n or not np.isfinite(g[b]):
@@ -98,7 +123,8 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
                     hs.append(index_to_time(t, parabolic_vertex(heel_v, i) if refine else i))
                     continue
             hs.append(index_to_time(t, crossing(g, b - 1, thr) if refine else b))
-        gt, thr_t, segs_t = swing_segments(t, toe_h, to_threshold_ratio, min_stance_s, min_swing_s, min_swing_m)
+        gt, thr_t, segs_t = swing_segments(t, toe_h, to_threshold_ratio, min_stance_s, min_swing_s, min_swing_m,
+                                           swing_first=swing_first, edge_swing_m=edge_swing_m)
         to = []
         for a, _b in segs_t:
             if a == 0 or not np.isfinite(gt[a - 1]):
@@ -117,20 +143,26 @@ class GradientConfig(StageConfig):
     min_swing_m: float = Field(0.1, description="moving runs that advance the foot less than this are not swings, m")
     hs_signal: Literal["horizontal", "vertical"] = Field(
         "horizontal", description="heel strike from the horizontal gradient or the vertical minimum (trajectory)")
+    regroup_order: Literal["swing-first", "stance-first"] = Field(
+        "swing-first", description="order within a regrouping pass: drop non-swings first, or merge short stances "
+                                   "first (version 1) (choice)")
+    edge_swing_m: float = Field(
+        0.01, ge=0.0, description="a moving run cut by the trial's edge or a gap must advance the foot this far "
+                                  "(version 1: 0.025 = min_swing_m / 4), m")
     subframe: bool = Field(True, description="locate events below sample resolution (interpolated crossings)")
 
 
 def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
     tr = prepare(markers, c.rate_hz)
     return gradient_events(tr, c.hs_threshold_ratio, c.to_threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
-                           c.subframe)
+                           c.subframe, c.regroup_order == "swing-first", c.edge_swing_m)
 
 
 class GradientEvents(AnalyzeStage):
     """Gait events by the paper's global gradient filtering of heel/toe trajectories (II-D)."""
 
     name = "events-gradient"
-    version = "1"
+    version = "2"
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = GradientConfig
 

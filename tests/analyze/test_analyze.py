@@ -133,6 +133,29 @@ def test_walker_feet_leave_the_ground_moving() -> None:
     assert ratio_at_toe_off(old, 5) < 0.1
 
 
+def test_gradient_regrouping_drops_a_blip_after_the_landing() -> None:
+    """A 1.2 cm marker jump 50 ms after a landing (above the threshold for 3 samples) must not
+    move the landing onto itself: swing-first regrouping (version 1, stance-first, did)."""
+    from kinegait.stages.analyze.events_gradient import swing_segments
+
+    t = np.arange(0, 2, 0.01)
+    h = np.where(t < 0.5, 0, np.where(t < 0.9, (t - 0.5) / 0.4, 1.0)) + 0.012 * np.clip((t - 0.95) / 0.03, 0, 1)
+    h = np.where(t > 1.5, h + (t - 1.5) / 0.4, h)
+    assert swing_segments(t, h, 0.11, swing_first=True)[2][0] == (50, 91)
+    assert swing_segments(t, h, 0.11, swing_first=False)[2][0] == (50, 98)
+
+
+def test_gradient_sees_a_landing_in_the_first_samples() -> None:
+    """The recording starts 30 ms before a heel strike (as in the OpenCap trials)."""
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=3.0, start_phase_s=0.03))
+    tr = prepare(_markers_of(w))
+    hs = [e["time_s"] for e in gradient_events(tr) if e["side"] == "R" and e["kind"] == "heel_strike"]
+    assert abs(hs[0] - 0.03) < 1 / 30
+    v1 = gradient_events(tr, swing_first=False, edge_swing_m=None)
+    assert min(e["time_s"] for e in v1 if e["side"] == "R" and e["kind"] == "heel_strike") > 1.0
+    assert GradientEvents({"edge_swing_m": 0.025, "regroup_order": "stance-first"}).config.edge_swing_m == 0.025
+
+
 def test_events_independent_of_frame_and_direction() -> None:
     w = walk(WalkerParams(rate_hz=30.0, duration_s=4.0))
     lab = gradient_events(prepare(_markers_of(w)))
