@@ -96,12 +96,14 @@ def nearest(rows: list[dict], t0: float, side: str, tol: float = MATCH_TOL_S) ->
 def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any], knee_ref: Any,
              trial: str, method: str, lengths_ok: bool = True, complete_truth: bool = False,
              observable: Any = None) -> dict[str, Any]:
-    """All comparisons for one trial and one event method."""
+    """All comparisons for one trial and one event method (``truth_native["hip_marker"]``: what the
+    trial's HIP markers are, see SpatioTemporalConfig.hip_marker)."""
     ctx = StageContext(trial=TrialInfo(trial_id=trial))
     filled = BezierFill().fill(ctx, markers)
     t0 = time.perf_counter()
     det = detect_events(filled, method)  # type: ignore[arg-type]
-    res = gait_result(ctx, filled, det, SpatioTemporalConfig(), {"events_method": method})
+    cfg = SpatioTemporalConfig(hip_marker=truth_native.get("hip_marker", "trochanter"))
+    res = gait_result(ctx, filled, det, cfg, {"events_method": method})
     seconds = time.perf_counter() - t0
     rep = res.report
     out: dict[str, Any] = {"trial": trial, "method": method, "seconds": seconds, "n_frames": int(markers.time_s.size)}
@@ -190,6 +192,7 @@ def load_realgait(path: Path, rate_hz: float) -> tuple[Markers, list[dict], dict
             markers = markers.replace(progression_axis=AXIS_OVERRIDE[path.stem])
         truth = store.root["truth"]
         events = list(truth.attrs["events"])
+        hip_marker = hip_marker_kind(dict(store.root["mocap"].attrs).get("marker_sources") or {})
         knee = (truth["knee_ref_time_s"][...], truth["knee_ref_deg"][...]) if "knee_ref_deg" in truth else None
     native = MocapSource().__class__  # noqa: F841 (documentation: native trajectories come from mocap_io below)
     from kinegait.stages.common.mocap_io import load_motion, map_to_model
@@ -202,7 +205,17 @@ def load_realgait(path: Path, rate_hz: float) -> tuple[Markers, list[dict], dict
         if not np.isfinite(h[:, j]).any():
             j = mo.names.index(f"{s}_ANK")
         heel[s] = h[:, j]
-    return markers, events, {"time_s": mo.time_s, "heel_h": heel}, knee
+    return markers, events, {"time_s": mo.time_s, "heel_h": heel, "hip_marker": hip_marker}, knee
+
+
+def hip_marker_kind(marker_sources: dict[str, Any]) -> str:
+    """'asis', 'joint-centre' or 'trochanter' from the file markers mapped to R_HIP (e.g. RASI, R_HJC)."""
+    src = " ".join(str(x) for x in (marker_sources.get("R_HIP") or [])).upper()
+    if "ASI" in src:
+        return "asis"
+    if "HJC" in src:
+        return "joint-centre"
+    return "trochanter"
 
 
 def realgait_trials() -> list[Path]:

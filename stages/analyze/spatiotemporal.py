@@ -53,6 +53,13 @@ class SpatioTemporalConfig(StageConfig):
     max_invalid_fraction: float = Field(0.1, description="strides with more invalid (outside the scene region) frames are excluded (ratio)")
     cycle_points: int = Field(101, description="samples of the normalised gait cycle 0..100 %, samples")
     knee_hip_fallback: bool = Field(True, description="use the other side's hip marker for the knee angle where this side's is missing")
+    hip_marker: Literal["trochanter", "asis", "joint-centre"] = Field(
+        "trochanter", description="what the HIP markers are: the model's greater trochanter, or (motion-capture files) "
+                                  "the ASIS, shifted to the hip joint centre for the knee angle (Bell et al. 1989), or "
+                                  "a hip joint centre (choice)")
+    asis_distance_m: float = Field(
+        0.0, ge=0.0, description="inter-ASIS distance for hip_marker 'asis'; 0 = measured between the two hip markers "
+                                 "(3-D median), 0.24 m when one is never seen, m")
 
 
 def _stat(values: list[float | None]) -> dict[str, Any]:
@@ -299,14 +306,47 @@ def build_report(ctx_trial_id: str, subject: str, manifest: dict[str, str], mark
     return GaitReport.model_validate(report).model_dump(mode="json")
 
 
+#: Hip joint centre from the ASIS in adults, fractions of the inter-ASIS distance: 22 % posterior
+#: and 30 % distal (Bell, Brand & Pedersen 1989, Hum Mov Sci 8:3-16, Tylkowski's approach).
+HJC_FROM_ASIS = (0.22, 0.30)
+DEFAULT_ASIS_DISTANCE_M = 0.24  # typical adult inter-ASIS distance, used when it cannot be measured
+
+
+def asis_distance(markers: Markers) -> float | None:
+    """Median 3-D distance between the two HIP markers (m), or None when never both seen."""
+    if "L_HIP" not in markers.labels or "R_HIP" not in markers.labels:
+        return None
+    pos = np.asarray(markers.position_m)
+    d = np.linalg.norm(pos[:, markers.labels.index("L_HIP")] - pos[:, markers.labels.index("R_HIP")], axis=-1)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else None
+
+
+def hjc_from_asis(hip_h: np.ndarray, hip_v: np.ndarray, width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sagittal hip joint centre (h forward, v up; m) from ASIS trajectories: posterior and distal
+    shifts of :data:`HJC_FROM_ASIS` x ``width_m`` along the walking direction and the vertical
+    (the pelvis' tilt, ~10 deg in gait, is neglected)."""
+    back, down = HJC_FROM_ASIS
+    return hip_h - back * width_m, hip_v - down * width_m
+
+
 def knee_angles(markers: Markers, trial: SagittalTrial, hip_fallback: bool = True,
-                notes: list[str] | None = None) -> dict[str, np.ndarray]:
+                notes: list[str] | None = None, hip_marker: str = "trochanter",
+                asis_distance_m: float = 0.0) -> dict[str, np.ndarray]:
     """Knee angle per side (deg) on the resampled grid; NaN where hip, knee or ankle is missing.
 
     With ``hip_fallback`` a frame without this side's hip marker uses the other side's: the two
     greater trochanters differ mainly laterally, which the sagittal projection removes (the far
     hip is usually hidden from the camera by the trunk). Such use is added to ``notes``.
+    ``hip_marker = "asis"``: the hip markers are anterior superior iliac spines (most motion-capture
+    marker sets); the thigh then starts at the hip joint centre estimated from them
+    (:func:`hjc_from_asis`); an ASIS ~5 cm anterior of the joint centre tilts the thigh forward
+    and reads ~5 deg less flexion.
     """
+    width = asis_distance_m or asis_distance(markers) or DEFAULT_ASIS_DISTANCE_M
+    if hip_marker == "asis" and notes is not None:
+        notes.append(f"knee angle: hip joint centre estimated from the ASIS markers (Bell 1989, inter-ASIS "
+                     f"distance {width:.3f} m)")
     out = {}
     for s in SIDES:
         o = "R" if s == "L" else "L"
@@ -318,6 +358,8 @@ def knee_angles(markers: Markers, trial: SagittalTrial, hip_fallback: bool = Tru
             if use.any() and notes is not None:
                 notes.append(f"{s} knee angle: the {o}_HIP marker stands in for {s}_HIP in {100 * use.mean():.0f} % "
                              "of the samples (sagittal projection)")
+        if hip_marker == "asis":
+            hip_h, hip_v = hjc_from_asis(hip_h, hip_v, width)
         knee, ank = (trial.hv(f"{s}_{p}") for p in ("KNE", "ANK"))
         # the sagittal (h, v) pairs are already projected: use them as a (forward, up) plane
         pts = [np.stack([h, v, np.zeros_like(h)], -1) for h, v in ((hip_h, hip_v), knee, ank)]
@@ -331,7 +373,7 @@ def gait_result(ctx: StageContext, markers: Markers, events: list[dict], cfg: Sp
     if trial.time_s.size < 2:
         raise ValueError(f"trial {ctx.trial.trial_id}: {trial.time_s.size} frame(s); gait analysis needs a walking trial")
     knee_notes: list[str] = []
-    knee = knee_angles(markers, trial, cfg.knee_hip_fallback, knee_notes)
+    knee = knee_angles(markers, trial, cfg.knee_hip_fallback, knee_notes, cfg.hip_marker, cfg.asis_distance_m)
     res = analyze_trial(trial, events, cfg, knee)
     res["notes"] = knee_notes
     report = build_report(ctx.trial.trial_id, ctx.trial.subject_id, dict(ctx.trial.manifest), markers, trial, events,

@@ -334,3 +334,29 @@ def test_far_knee_uses_the_near_hip_when_hidden() -> None:
     assert any("R_HIP marker stands in for L_HIP" in n for n in rep["quality"]["notes"])
     off = GaitAnalysis({"knee_hip_fallback": False}).run(CTX, markers=m)["gait"].report
     assert all(x is None for x in off["knee_angle"]["L"])
+
+
+def test_knee_from_asis_markers_uses_the_estimated_hip_joint_centre() -> None:
+    """Hip markers on the ASIS (most mocap marker sets): ~5 cm anterior and 7 cm above the joint
+    centre. hip_marker='asis' shifts them back (Bell 1989) and recovers the joint-centre angle."""
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0))
+    m = _markers_of(w)
+    pos = np.array(m.position_m)
+    for s in ("L", "R"):
+        j = m.labels.index(f"{s}_HIP")
+        pos[:, j, 0] += 0.22 * 0.24  # the walker's hips are 0.24 m apart laterally
+        pos[:, j, 2] += 0.30 * 0.24
+    m = m.replace(position_m=pos)
+
+    def rmse(cfg: dict) -> float:
+        rep = GaitAnalysis(cfg).run(CTX, markers=m)["gait"].report
+        d = []
+        for k, s in enumerate("LR"):
+            est = np.array([np.nan if x is None else x for x in rep["knee_angle"][s]])
+            ref = np.interp(rep["knee_angle"]["time_s"], w["time_s"], w["knee_angle_deg"][:, k])
+            d.append((est - ref)[np.isfinite(est)])
+        return float(np.sqrt(np.mean(np.concatenate(d) ** 2)))
+
+    assert rmse({"hip_marker": "asis"}) < 1.0
+    assert rmse({}) > 3.0  # taken as trochanters, the ASIS read less flexion
+    assert rmse({"hip_marker": "asis", "asis_distance_m": 0.24}) < 1.0
