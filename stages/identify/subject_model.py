@@ -212,34 +212,40 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     samples_h: dict[int, list[float]] = {j: [] for j in (4, 5, 6)}
     samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT", "KW", "KA")}
     exp_up = np.array([heights[j] for j in UPPER])
-    n_good = 0
-    for t in range(ok.shape[0]):
-        sel = np.flatnonzero(ok[t] & right[t])
-        up = sel[h[t, sel] >= foot_max]
-        ft = sel[h[t, sel] < foot_max]
-        lab_up: dict[int, int] = {}
-        for b in up:
-            j = int(np.abs(h[t, b] - exp_up).argmin())
-            if abs(h[t, b] - exp_up[j]) < 0.08:
-                lab_up[j] = -1 if j in lab_up else int(b)  # two candidates for one label: ambiguous
-        lab_up = {j: b for j, b in lab_up.items() if b >= 0}
-        sg = fc[t][:, [0, 2]]  # sagittal plane: independent of the restored depth
-        for (a, c), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
-            if a in lab_up and c in lab_up:
-                samples_d[key].append(float(np.linalg.norm(sg[lab_up[a]] - sg[lab_up[c]])))
-        if 3 in lab_up:
-            samples_d["KW"].append(float(fc[t, lab_up[3], 1]))
-        if len(ft) != 3:
-            continue
-        n_good += 1
-        heel, ank, toe = ft[np.argsort(fc[t, ft, 0])]  # heel (back), ankle, toe (front)
+    # all frames at once: a label is assigned where exactly one upper candidate is within 8 cm
+    # of its model height (two candidates for one label: ambiguous, skipped)
+    t_n = ok.shape[0]
+    rows = np.arange(t_n)
+    sel = ok & right
+    hh = np.where(sel, h, np.nan)
+    up = sel & (hh >= foot_max)
+    ft = sel & (hh < foot_max)
+    err = np.abs(np.nan_to_num(hh, nan=1e6)[..., None] - exp_up)  # (T, B, 4)
+    jbest = err.argmin(axis=-1)
+    within = up & (np.take_along_axis(err, jbest[..., None], axis=-1)[..., 0] < 0.08)
+    hit = within[..., None] & (jbest[..., None] == np.arange(4))  # (T, B, 4)
+    unique = hit.sum(axis=1) == 1  # (T, 4)
+    idx_up = hit.argmax(axis=1)  # (T, 4) candidate of each label where unique
+    sg = fc[..., [0, 2]]  # sagittal plane: independent of the restored depth
+    for (a, c), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
+        both = unique[:, a] & unique[:, c]
+        dd = np.linalg.norm(sg[rows, idx_up[:, a]] - sg[rows, idx_up[:, c]], axis=-1)
+        samples_d[key].extend(dd[both].tolist())
+    samples_d["KW"].extend(fc[rows, idx_up[:, 3], 1][unique[:, 3]].tolist())
+    good = ft.sum(axis=1) == 3
+    n_good = int(good.sum())
+    if n_good:
+        tg = rows[good]
+        order = np.argsort(np.where(ft[good], fc[good][..., 0], np.inf), axis=1)[:, :3]
+        heel, ank, toe = order[:, 0], order[:, 1], order[:, 2]  # back, middle, front
         for j, b in zip((5, 4, 6), (heel, ank, toe), strict=True):
-            samples_h[j].append(float(h[t, b]))
-        samples_d["AH"].append(float(np.linalg.norm(sg[ank] - sg[heel])))
-        samples_d["AT"].append(float(np.linalg.norm(sg[ank] - sg[toe])))
-        samples_d["HT"].append(float(np.linalg.norm(sg[heel] - sg[toe])))
-        if 3 in lab_up:
-            samples_d["KA"].append(float(np.linalg.norm(sg[lab_up[3]] - sg[ank])))
+            samples_h[j].extend(h[tg, b].tolist())
+        sa, shl, st = sg[tg, ank], sg[tg, heel], sg[tg, toe]
+        samples_d["AH"].extend(np.linalg.norm(sa - shl, axis=-1).tolist())
+        samples_d["AT"].extend(np.linalg.norm(sa - st, axis=-1).tolist())
+        samples_d["HT"].extend(np.linalg.norm(shl - st, axis=-1).tolist())
+        kn = unique[tg, 3]
+        samples_d["KA"].extend(np.linalg.norm(sg[tg, idx_up[tg, 3]] - sa, axis=-1)[kn].tolist())
     # the foot triangle needs enough frames with three right-foot markers (a marker set without
     # heel markers never has them; a few chance triples would give a wrong triangle)
     min_foot = 10
@@ -813,11 +819,10 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> No
         conf[ts[r, 0], col] = score[ts[r, 0], upper[r, c]]
     nan2 = np.full(2, np.nan)
     jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
+    _validate_distances(lab, conf, pos, model, cfg.distance_tol)
     for t in range(t_n):
         if not ok[t].any():
             continue
-        for base in (0, 7):
-            _validate_distances(t, base, lab, conf, pos, model, cfg.distance_tol)
         feet = feet_of[t]
         if feet is None:
             continue
@@ -839,14 +844,19 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> No
         conf[ts, col] = score[ts, feet]
 
 
-def _validate_distances(t: int, base: int, lab, conf, pos, model, tol: float) -> None:
-    for (a, b), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
-        ia, ib = lab[t, base + a], lab[t, base + b]
-        if ia >= 0 and ib >= 0:
-            d = float(np.linalg.norm(pos[t, ia] - pos[t, ib]))
-            if abs(d - model[key]) > tol * model[key]:
-                conf[t, base + a] *= 0.5
-                conf[t, base + b] *= 0.5
+def _validate_distances(lab: np.ndarray, conf: np.ndarray, pos: np.ndarray, model: dict[str, Any],
+                        tol: float) -> None:
+    """D0-D2 validation of the upper-body labels of all frames (in place): both labels of a pair
+    whose 3-D distance is off the model by more than ``tol`` (relative) get half confidence."""
+    rows = np.arange(lab.shape[0])
+    for base in (0, 7):
+        for (a, b), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
+            ia, ib = lab[:, base + a], lab[:, base + b]
+            both = (ia >= 0) & (ib >= 0)
+            d = np.linalg.norm(pos[rows, np.maximum(ia, 0)] - pos[rows, np.maximum(ib, 0)], axis=-1)
+            bad = both & (np.abs(d - model[key]) > tol * model[key])
+            conf[bad, base + a] *= 0.5
+            conf[bad, base + b] *= 0.5
 
 
 def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndarray, cfg) -> None:
