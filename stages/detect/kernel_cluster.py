@@ -13,6 +13,9 @@ Paper, Section II-B, in four parts:
 3. **Centroid, Eq. 1**, by the number n of contour points: n > 5 FitEllipse; 3 <= n <= 5
    FitMinRect; n = 2 the mean of the two points when FitDepth(Grow(delta = 3)) = 1; n = 1 the
    point itself when FitDepth(Grow(delta = 2)) = 0 (Eq. 2 Grow, Eq. 3 FitDepth, tau = 0).
+3b. **Touching markers** (ours): two markers whose image discs touch (the far foot's ankle and
+   heel, knees crossing) give one contour; a blob elongated beyond ``split_elongation`` is split
+   into two candidates by its pixel moments (:func:`split_touching`).
 4. **Kernel cluster filter**: candidates closer than ``kernel_radius_px`` are one marker
    (fragments of a partly occluded disc) and are merged (area-weighted); clusters whose
    equivalent radius disagrees with a marker of ``marker_diameter_m`` at the surface depth, or
@@ -57,7 +60,7 @@ from kinegait.stage import DetectStage, StageConfig, StageContext
 from kinegait.trial import Intrinsics
 
 __all__ = ["KernelCluster", "adaptive_threshold", "circle_offsets", "circle_significant_values", "eq1_centroid",
-           "kernel_cluster_merge"]
+           "kernel_cluster_merge", "split_touching"]
 
 
 @lru_cache(maxsize=16)
@@ -130,12 +133,17 @@ def adaptive_threshold(kappa: np.ndarray, radii: np.ndarray | None = None, kappa
 
 def eq1_centroid(contour: np.ndarray, depth_mm: np.ndarray, *, ellipse_min_points: int = 6,
                  single_point_fitdepth: int = 0, depth_lo_mm: float = 500.0,
-                 depth_hi_mm: float = 4500.0) -> tuple[float, float] | None:
-    """Eq. 1: the centroid (u, v) of one outer contour (N, 1, 2) by its number of points; None = rejected."""
+                 depth_hi_mm: float = 4500.0, axes_out: list | None = None) -> tuple[float, float] | None:
+    """Eq. 1: the centroid (u, v) of one outer contour (N, 1, 2) by its number of points; None = rejected.
+
+    ``axes_out``, when given, receives the fitted ellipse's axis lengths (FitEllipse case only).
+    """
     pts = contour.reshape(-1, 2).astype(np.float32)
     n = len(pts)
     if n >= ellipse_min_points and n >= 5:
-        (cu, cv), _, _ = cv2.fitEllipse(pts)
+        (cu, cv), axes, _ = cv2.fitEllipse(pts)
+        if axes_out is not None:
+            axes_out.extend(axes)
         return float(cu), float(cv)
     if n >= 3:
         (cu, cv), _, _ = cv2.minAreaRect(pts)
@@ -152,6 +160,31 @@ def eq1_centroid(contour: np.ndarray, depth_mm: np.ndarray, *, ellipse_min_point
             return float(pts[0, 0]), float(pts[0, 1])
         return None
     return None
+
+
+def split_touching(binary_box: np.ndarray, min_elongation: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Two centres (u, v) in box pixels of a blob that is two touching marker discs, else None.
+
+    From the pixel moments of the blob (binary box (h, w)): two equal discs of radius r whose
+    centres are D apart have the variances lambda_1 = r^2 / 4 + D^2 / 4 along the line of
+    centres and lambda_2 = r^2 / 4 across it, so a blob with elongation sqrt(lambda_1 / lambda_2)
+    >= ``min_elongation`` is split into the centres mean +- sqrt(lambda_1 - lambda_2) e_1.
+    (A single disc has elongation 1; a partly occluded one stays well below 1.7.)
+    """
+    m = cv2.moments(binary_box, True)
+    if m["m00"] < 4:
+        return None
+    cu, cv = m["m10"] / m["m00"], m["m01"] / m["m00"]
+    a, b, c = m["mu20"] / m["m00"], m["mu11"] / m["m00"], m["mu02"] / m["m00"]
+    half_tr, det = 0.5 * (a + c), a * c - b * b
+    disc = np.sqrt(max(half_tr * half_tr - det, 0.0))
+    l1, l2 = half_tr + disc, max(half_tr - disc, 1e-6)
+    if np.sqrt(l1 / max(l2, 1.0 / 12.0)) < min_elongation:  # 1/12: variance of one pixel row
+        return None
+    ang = 0.5 * np.arctan2(2 * b, a - c)
+    off = np.sqrt(max(l1 - l2, 0.0)) * np.array([np.cos(ang), np.sin(ang)])
+    centre = np.array([cu, cv])
+    return centre - off, centre + off
 
 
 def kernel_cluster_merge(uv: np.ndarray, area: np.ndarray, kernel_radius_px: float,
@@ -249,7 +282,7 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     thr = np.clip(thr, cfg.min_threshold_counts, 65535).astype(np.float64)
     # (2) contours of the blob filter's binary image, (3) Eq. 1 centroids
     approx = cv2.CHAIN_APPROX_NONE if cfg.contour_approx == "none" else cv2.CHAIN_APPROX_SIMPLE
-    uvs, areas, npts, frm = [], [], [], []
+    uvs, areas, npts, frm, split = [], [], [], [], []
     for t in range(n):
         binary = (irc[t] >= thr[t]).view(np.uint8)
         contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, approx)
@@ -257,17 +290,31 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
             x, y, w, h = cv2.boundingRect(c)
             if w * h > cfg.max_area_px:
                 continue
+            axes: list[float] = []
             got = eq1_centroid(c, dc[t], ellipse_min_points=cfg.ellipse_min_points,
-                               single_point_fitdepth=cfg.single_point_fitdepth)
+                               single_point_fitdepth=cfg.single_point_fitdepth, axes_out=axes)
             if got is None:
+                continue
+            # pixel count by Pick's theorem (interior + boundary / 2 + 1), exact for CHAIN_APPROX_NONE
+            area = float(cv2.contourArea(c)) + len(c) / 2.0 + 1.0
+            # the fitted ellipse pre-selects elongated blobs (cheap); the pixel moments decide
+            two = (split_touching(binary[y:y + h, x:x + w], cfg.split_elongation)
+                   if cfg.split_elongation > 0 and axes and max(axes) >= 1.45 * max(min(axes), 1e-6) else None)
+            if two is not None:  # two touching markers: two candidates the kernel filter keeps apart
+                for q in two:
+                    uvs.append((float(q[0] + x), float(q[1] + y)))
+                    areas.append(area / 2)
+                    npts.append(len(c))
+                    frm.append(t)
+                    split.append(True)
                 continue
             if cfg.centroid_refine == "intensity":
                 got = intensity_centroid(irc[t], grow((x, y, x + w, y + h), 1, binary.shape), thr[t] / 2)
             uvs.append(got)
-            # pixel count by Pick's theorem (interior + boundary / 2 + 1), exact for CHAIN_APPROX_NONE
-            areas.append(float(cv2.contourArea(c)) + len(c) / 2.0 + 1.0)
+            areas.append(area)
             npts.append(len(c))
             frm.append(t)
+            split.append(False)
     out: list[list] = [[] for _ in range(n)]
     if not uvs:
         return out, thr
@@ -275,13 +322,18 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     area = np.asarray(areas)
     n_points = np.asarray(npts)
     frm_a = np.asarray(frm)
-    # (4) kernel cluster filter, per frame
+    split_a = np.asarray(split, bool)
+    # (4) kernel cluster filter, per frame (the halves of a split blob are not merged again)
     if cfg.kernel_radius_px > 0:
         parts = []
         for t in np.unique(frm_a):
-            sel = frm_a == t
+            sel = (frm_a == t) & ~split_a
             m_uv, m_a, m_p = kernel_cluster_merge(uv[sel], area[sel], cfg.kernel_radius_px, n_points[sel])
-            parts.append((m_uv, m_a, m_p, np.full(len(m_a), t)))
+            parts.append((m_uv, m_a, m_p, np.full(len(m_a), t), np.zeros(len(m_a), bool)))
+            sp = (frm_a == t) & split_a
+            if sp.any():  # the halves stay in order: pairs are adjacent
+                parts.append((uv[sp], area[sp], n_points[sp], np.full(int(sp.sum()), t), np.ones(int(sp.sum()), bool)))
+        split_a = np.concatenate([p[4] for p in parts])
         uv = np.concatenate([p[0] for p in parts])
         area = np.concatenate([p[1] for p in parts])
         n_points = np.concatenate([p[2] for p in parts])
@@ -296,6 +348,23 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
         size_ok = (ratio >= cfg.min_radius_ratio) & (ratio <= cfg.max_radius_ratio)
         score = np.where(has_z, np.exp(-np.abs(np.log(ratio))), 0.5)
     keep = np.where(has_z, inside & size_ok, not cfg.require_depth)
+    # a split whose halves are too small for a marker at their depth was one partly covered
+    # marker (a half disc is elongated too): the two halves become one candidate again
+    halves = np.flatnonzero(split_a)
+    first, second = halves[0::2], halves[1::2]
+    with np.errstate(invalid="ignore"):
+        undo = (ratio[first] < cfg.split_min_radius_ratio) | (ratio[second] < cfg.split_min_radius_ratio)
+    if undo.any():
+        a_i, b_i = first[undo], second[undo]
+        wa, wb = area[a_i], area[b_i]
+        uv[a_i] = (uv[a_i] * wa[:, None] + uv[b_i] * wb[:, None]) / (wa + wb)[:, None]
+        r_eq[a_i] = np.sqrt((wa + wb) / np.pi)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ra = (r_eq[a_i] + 0.5) / (r_exp[a_i] + 0.5)
+            score[a_i] = np.where(has_z[a_i], np.exp(-np.abs(np.log(ra))), 0.5)
+            keep[a_i] = np.where(has_z[a_i], inside[a_i] & (ra >= cfg.min_radius_ratio) & (ra <= cfg.max_radius_ratio),
+                                 not cfg.require_depth)
+        keep[b_i] = False
     for i in np.flatnonzero(keep):
         out[frm_a[i]].append((float(uv[i, 0] + u0), float(uv[i, 1] + v0), float(r_eq[i]), float(score[i]),
                               int(n_points[i])))
@@ -323,6 +392,12 @@ class KernelCluster(DetectStage):
         centroid_refine: Literal["none", "intensity"] = Field(
             "none", description="optional sub-pixel refinement of the Eq. 1 centroid by IR weighting")
         kernel_radius_px: float = Field(2.5, description="kernel cluster filter: candidates closer are merged, px")
+        split_elongation: float = Field(
+            1.7, description="a blob whose pixel moments are this elongated (sqrt of the eigenvalue ratio) is two "
+                             "touching markers and is split in two; 0 = never split")
+        split_min_radius_ratio: float = Field(
+            0.75, description="each half of a split blob needs this blob/expected radius ratio, else the split "
+                              "is undone (a partly covered marker)")
         max_area_px: int = Field(1500, description="largest blob area kept, pixels (px^2)")
         marker_diameter_m: float = Field(0.025, description="marker diameter (radius check against depth), m")
         min_radius_ratio: float = Field(0.45, description="smallest blob/expected radius ratio kept")
