@@ -2,49 +2,89 @@
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any
+
 import numpy as np
-from kinegait.stages.common.camera import depth_to_points
-from kinegait.stages.common.walkway import ransac_plane, scene_params
+from kinegait.stages.common.camera import depth_to_points, ray_table
+from kinegait.stages.common.walkway import ransac_plane, scene_params, to_floor_coords
 from pydantic import Field
 
 from kinegait.artifacts import Frames, Scene
 from kinegait.stage import CleanStage, StageConfig, StageContext
 
-__all__ = ["WalkwayRoi", "estimate_floor_square"]
+__all__ = ["WalkwayRoi", "estimate_floor_square", "lane_width_from_motion", "read_frames_at", "static_reflectors"]
 
 
-def estimate_floor_square(depth_frames: np.ndarray, points_fn, *, ransac_threshold_m: float = 0.02,
-                          motion_threshold_m: float = 0.15, stride_px: int = 4, beta_deg: float = 70.0,
-                          lane_margin_m: float = 0.3,
-                          seed: int = 0) -> tuple[np.ndarray, dict]:
+
+def read_frames_at(arr: Any, indices: Sequence[int]) -> np.ndarray:
+    """Frames ``arr[i]`` for the given indices, stacked (K, ...), as plain indexing would give them.
+
+    Through zarr each index costs a whole chunk (32 frames) to decode; an orthogonal selection
+    decodes each chunk once however many of the frames it holds. (Decoding only the blosc blocks
+    of the frames needs c-blosc's ``blosc_getitem``, which numcodecs 0.16 no longer exposes: not
+    worth a ctypes call into a private symbol for ~0.2 s per trial.)
+    """
+    idx = [int(i) for i in indices]
+    n = arr.shape[0]
+    bad = [i for i in idx if not 0 <= i < n]
+    if bad:
+        raise IndexError(f"frame indices {bad} outside 0..{n - 1}")
+    if not idx:
+        return np.zeros((0, *arr.shape[1:]), np.dtype(arr.dtype))
+    if isinstance(arr, np.ndarray):
+        return arr[idx]
+    uniq, inv = np.unique(idx, return_inverse=True)
+    if hasattr(arr, "get_orthogonal_selection"):
+        got = np.asarray(arr.get_orthogonal_selection((uniq,)))
+    else:
+        got = np.stack([np.asarray(arr[int(i)]) for i in uniq])
+    return got[inv]
+
+
+def _nanmedian_frames(d: np.ndarray) -> np.ndarray:
+    """Per-pixel median over frames (axis 0) ignoring NaN; NaN where a pixel has no valid frame."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(d, axis=0)
+
+
+def estimate_floor_square(depth_frames: np.ndarray, points_fn: Callable[[np.ndarray], np.ndarray], *,
+                          ransac_threshold_m: float = 0.02, motion_threshold_m: float = 0.15, stride_px: int = 4,
+                          beta_deg: float = 70.0, lane_margin_m: float = 0.3, seed: int = 0,
+                          grid_fn: GridFn | None = None) -> tuple[np.ndarray, dict]:
     """Floor square corners (4, 3) m estimated from a few depth frames (F, H, W) in mm.
 
     1. RANSAC plane among the lower-half depth points of the per-pixel median frame (the floor);
     2. the walking lane: points that move (|depth - median| > ``motion_threshold_m``) above the
        floor give the lane's lateral extent (5th-95th percentiles, plus ``lane_margin_m``;
-       without motion, the visible floor's); along the walk the square spans the view wedge of angle ``beta_deg`` centred on
-       the sensor's foot point.
+       without motion, the visible floor's); along the walk the square spans the view wedge of
+       angle ``beta_deg`` centred on the sensor's foot point.
 
-    ``points_fn(depth_mm) -> (..., H, W, 3)`` is the depth-to-camera projection.
+    ``points_fn(depth_mm) -> (..., H, W, 3)`` is the depth-to-camera projection; ``grid_fn``
+    (optional, see :func:`grid_projection`) the same for the pixels of a grid only. Only the
+    pixels of the ``stride_px`` grid are used, so only they are computed (median, projection).
     Returns the corners and diagnostics (inlier count, moving points).
     """
     d = np.asarray(depth_frames)
     if d.ndim != 3 or d.shape[0] == 0:
         raise ValueError(f"floor estimation needs at least one depth frame, got shape {d.shape}")
-    dd = d.astype(np.float64)
-    dd[dd == 0] = np.nan
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(dd, axis=0)
-    med_mm = np.nan_to_num(med, nan=0.0)
-    pts = points_fn(med_mm)
-    h_img = pts.shape[0]
-    lower = pts[h_img // 2::stride_px, ::stride_px].reshape(-1, 3)
+    h_img, s = d.shape[1], stride_px
+    rows = np.arange(0, h_img, s)
+    lower_rows = np.arange(h_img // 2, h_img, s)
+    need = np.union1d(rows, lower_rows)  # the grid rows and the lower half's (the same when h/2 is on the grid)
+    dg = d[:, need, ::s].astype(np.float64)
+    dg[dg == 0] = np.nan
+    med = _nanmedian_frames(dg)
+    # the projection of the full median image, sampled on the grid: the ray table's grid pixels
+    grid_fn = grid_fn or _grid_via_image(points_fn, (d.shape[1], d.shape[2]))
+    pts = grid_fn(np.nan_to_num(med, nan=0.0), need, s)
+    pos = {int(r): k for k, r in enumerate(need)}
+    lower = pts[[pos[int(r)] for r in lower_rows]].reshape(-1, 3)
     n, off, _ = ransac_plane(lower, threshold_m=ransac_threshold_m, seed=seed)
-    allp = pts[::stride_px, ::stride_px].reshape(-1, 3)
+    grid = [pos[int(r)] for r in rows]
+    allp = pts[grid].reshape(-1, 3)
     finite = np.isfinite(allp).all(axis=1)
     floor_pts = allp[finite & (np.abs(allp @ n + off) < ransac_threshold_m)]
     # provisional frame: origin at the floor points' centroid
@@ -55,15 +95,16 @@ def estimate_floor_square(depth_frames: np.ndarray, points_fn, *, ransac_thresho
     b = np.cross(n, a)
     if b @ c0 < 0:
         b = -b
+    dgrid, mgrid = dg[:, grid], med[grid]
+    with np.errstate(invalid="ignore"):
+        mv = np.abs(dgrid - mgrid) > motion_threshold_m * 1000.0
     moving = []
-    for f in range(d.shape[0]):
-        with np.errstate(invalid="ignore"):
-            mv = np.abs(dd[f] - med) > motion_threshold_m * 1000.0
-        mv = mv[::stride_px, ::stride_px]
-        if mv.any():
-            p = points_fn(np.where(mv, d[f, ::stride_px, ::stride_px], 0).astype(np.float64))
-            p = p[np.isfinite(p).all(axis=-1)]
-            moving.append(p[(p @ n + off) > 0.05])
+    for f in np.flatnonzero(mv.any(axis=(1, 2))):
+        # the grid samples projected as an image of the grid's size (as since version 1.0; this
+        # only selects the moving points whose lateral spread sets the lane, mostly from Z)
+        p = points_fn(np.where(mv[f], d[f, ::s, ::s], 0).astype(np.float64))
+        p = p[np.isfinite(p).all(axis=-1)]
+        moving.append(p[(p @ n + off) > 0.05])
     mov = np.concatenate(moving) if moving else np.zeros((0, 3))
     src = mov if len(mov) >= 30 else floor_pts
     w0, w1 = np.percentile((src - c0) @ b, [5, 95])
@@ -78,6 +119,37 @@ def estimate_floor_square(depth_frames: np.ndarray, points_fn, *, ransac_thresho
     corners -= np.outer(corners @ n + off, n)  # exactly on the plane
     return corners, {"floor_inliers": len(floor_pts), "moving_points": len(mov),
                      "lane_from": "motion" if src is mov else "visible-floor"}
+
+
+#: ``grid_fn(depth_mm_on_grid, rows, stride_px) -> (..., len(rows), W / stride, 3)`` m: the camera
+#: points of the grid pixels (``rows``, every ``stride_px`` column) of a full-size depth image.
+GridFn = Callable[[np.ndarray, np.ndarray, int], np.ndarray]
+
+
+def grid_projection(k: Any, width: int, height: int, pixel_offset_px: float) -> GridFn:
+    """``grid_fn`` of :func:`~kinegait.stages.common.camera.depth_to_points` (depth unit 1 mm).
+
+    The same operations on the grid's rays only: the values are those of projecting the full
+    image and sampling the grid, at a fraction of the cost.
+    """
+    def grid_fn(depth_mm: np.ndarray, rows: np.ndarray, stride_px: int) -> np.ndarray:
+        table = ray_table(k, width, height, pixel_offset_px)[rows, ::stride_px]
+        z = np.asarray(depth_mm).astype(np.float64) * (1.0 / 1000.0)
+        z = np.where(z > 0.001, z, np.nan)
+        return np.stack([table[..., 0] * z, table[..., 1] * z, z], axis=-1)
+
+    return grid_fn
+
+
+def _grid_via_image(points_fn: Callable[[np.ndarray], np.ndarray], shape: tuple[int, int]) -> GridFn:
+    """``grid_fn`` from a full-image projection: the grid values in a full image, projected, sampled."""
+    def grid_fn(depth_mm: np.ndarray, rows: np.ndarray, stride_px: int) -> np.ndarray:
+        depth_mm = np.asarray(depth_mm)
+        full = np.zeros((*depth_mm.shape[:-2], *shape))
+        full[..., rows, ::stride_px] = depth_mm
+        return points_fn(full)[..., rows, ::stride_px, :]
+
+    return grid_fn
 
 
 def static_reflectors(ir_frames: np.ndarray, threshold_counts: float, min_fraction: float = 0.5,
@@ -96,19 +168,18 @@ def static_reflectors(ir_frames: np.ndarray, threshold_counts: float, min_fracti
     for f in range(k):
         mask = (np.asarray(ir_frames[f]) >= threshold_counts).astype(np.uint8)
         num, _lab, stats, cen = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        for c in range(1, num):
-            cents.append(cen[c])
-            radii.append(np.sqrt(stats[c, cv2.CC_STAT_AREA] / np.pi))
-            frame.append(f)
-    if not cents or k == 0:
+        cents.append(cen[1:num])
+        radii.append(np.sqrt(stats[1:num, cv2.CC_STAT_AREA] / np.pi))
+        frame.append(np.full(num - 1, f))
+    if k == 0 or not sum(len(c) for c in cents):
         return np.zeros((0, 3))
-    cen_a = np.asarray(cents)
-    rad_a = np.asarray(radii)
-    fr_a = np.asarray(frame)
+    cen_a = np.concatenate(cents)
+    rad_a = np.concatenate(radii)
+    fr_a = np.concatenate(frame)
     d = np.linalg.norm(cen_a[:, None] - cen_a[None], axis=-1)
     close = d <= tol_px
     # number of distinct frames with a blob close to each blob
-    counts = np.array([len(np.unique(fr_a[close[i]])) for i in range(len(cen_a))])
+    counts = (close.astype(np.int32) @ (fr_a[:, None] == np.arange(k)[None]).astype(np.int32) > 0).sum(axis=1)
     static = counts >= max(2, int(np.ceil(min_fraction * k)))
     out: list[list[float]] = []
     taken = np.zeros(len(cen_a), bool)
@@ -121,31 +192,28 @@ def static_reflectors(ir_frames: np.ndarray, threshold_counts: float, min_fracti
     return np.asarray(out).reshape(-1, 3)
 
 
-def lane_width_from_motion(depth_frames: np.ndarray, points_fn, params: dict, motion_threshold_m: float,
-                           stride_px: int = 4) -> tuple[float, float] | None:
-    """Lateral (w) extent of the moving pixels above the floor (5th-95th percentiles), m; None without motion."""
-    import warnings
+def lane_width_from_motion(depth_frames: np.ndarray, points_fn: Callable[[np.ndarray], np.ndarray], params: dict,
+                           motion_threshold_m: float, stride_px: int = 4,
+                           grid_fn: GridFn | None = None) -> tuple[float, float] | None:
+    """Lateral (w) extent of the moving pixels above the floor (5th-95th percentiles), m; None without motion.
 
-    from kinegait.stages.common.walkway import to_floor_coords
-
+    Moving pixels of the ``stride_px`` grid: depth more than ``motion_threshold_m`` from the
+    per-pixel median of the frames (F, H, W) mm; they are projected as pixels of the full image.
+    """
     d = np.asarray(depth_frames, np.float64)[:, ::stride_px, ::stride_px]
     d[d == 0] = np.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        med = np.nanmedian(d, axis=0)
-    ws = []
-    for f in range(d.shape[0]):
-        with np.errstate(invalid="ignore"):
-            mv = np.abs(d[f] - med) > motion_threshold_m * 1000.0
-        if not mv.any():
-            continue
-        full = np.zeros((depth_frames.shape[1], depth_frames.shape[2]))
-        full[::stride_px, ::stride_px] = np.where(mv, d[f], 0.0)
-        p = points_fn(full)[::stride_px, ::stride_px][mv]
-        p = p[np.isfinite(p).all(axis=1)]
-        fc = to_floor_coords(params, p)
-        ws.append(fc[fc[:, 2] > 0.05, 1])
-    w = np.concatenate(ws) if ws else np.zeros(0)
+    med = _nanmedian_frames(d)
+    with np.errstate(invalid="ignore"):
+        mv = np.abs(d - med) > motion_threshold_m * 1000.0
+    frames = np.flatnonzero(mv.any(axis=(1, 2)))
+    if frames.size == 0:
+        return None
+    grid_fn = grid_fn or _grid_via_image(points_fn, (depth_frames.shape[1], depth_frames.shape[2]))
+    rows = np.arange(0, depth_frames.shape[1], stride_px)
+    p = grid_fn(np.where(mv[frames], d[frames], 0.0), rows, stride_px)[mv[frames]]
+    p = p[np.isfinite(p).all(axis=1)]
+    fc = to_floor_coords(params, p)
+    w = fc[fc[:, 2] > 0.05, 1]
     if w.size < 30:
         return None
     lo, hi = np.percentile(w, [5, 95])
@@ -204,12 +272,14 @@ class WalkwayRoi(CleanStage):
         diag: dict = {}
         n = frames.depth.shape[0]
         idx = np.unique(np.linspace(0, n - 1, min(cfg.auto_frames, n)).round().astype(int)) if n else np.zeros(0, int)
-        # a few frames spread over the trial (lazy stores: only these are read)
-        depth = (np.stack([np.asarray(frames.depth[int(i)]) for i in idx]) * ctx.trial.depth_unit_mm
+        # a few frames spread over the trial (lazy stores: only these are read, each chunk decoded once)
+        depth = (read_frames_at(frames.depth, idx) * ctx.trial.depth_unit_mm
                  if n else np.zeros((0, frames.depth.shape[1], frames.depth.shape[2])))
 
         def points_fn(dmm: np.ndarray) -> np.ndarray:
             return depth_to_points(dmm, k, 1.0, cfg.pixel_offset_px)
+
+        grid_fn = grid_projection(k, frames.depth.shape[2], frames.depth.shape[1], cfg.pixel_offset_px)
 
         if given is not None:
             corners = np.asarray(given, np.float64)
@@ -224,21 +294,21 @@ class WalkwayRoi(CleanStage):
                 raise ValueError(f"trial {ctx.trial.trial_id}: no frames to estimate the floor from")
             corners, diag = estimate_floor_square(depth, points_fn, ransac_threshold_m=cfg.ransac_threshold_m,
                                                   motion_threshold_m=cfg.motion_threshold_m, beta_deg=cfg.beta_deg,
-                                                  lane_margin_m=cfg.lane_margin_m)
+                                                  lane_margin_m=cfg.lane_margin_m, grid_fn=grid_fn)
             source = "ransac"
         params = scene_params(corners, beta_deg=cfg.beta_deg, lateral_margin_m=cfg.lateral_margin_m,
                               height_min_m=cfg.height_min_m, height_max_m=cfg.height_max_m,
                               z_min_m=cfg.z_min_m, z_max_m=cfg.z_max_m)
         params["corners_source"] = source
         if cfg.lane_from_motion and n >= 2:
-            lane = lane_width_from_motion(depth, points_fn, params, cfg.motion_threshold_m)
+            lane = lane_width_from_motion(depth, points_fn, params, cfg.motion_threshold_m, grid_fn=grid_fn)
             if lane is not None:
                 params["w_min_m"] = max(params["w_min_m"], lane[0] - cfg.lane_margin_m)
                 params["w_max_m"] = min(params["w_max_m"], lane[1] + cfg.lane_margin_m)
                 params["lane_from_motion_m"] = [lane[0], lane[1]]
         reflectors = np.zeros((0, 3))
         if cfg.static_reflectors and n >= 4:
-            ir = np.stack([np.asarray(frames.ir[int(i)]) for i in idx])
+            ir = read_frames_at(frames.ir, idx)
             reflectors = static_reflectors(ir, cfg.static_threshold_counts, cfg.static_min_fraction)
         params["static_reflectors_px"] = reflectors.tolist()
         params["pixel_offset_px"] = cfg.pixel_offset_px

@@ -51,31 +51,38 @@ def ransac_plane(points: np.ndarray, threshold_m: float = 0.02, iterations: int 
 
     Returns (n, d, inlier mask), refined by least squares on the inliers. Raises ``ValueError``
     when no plane of that orientation is supported by at least 10 % of the points.
+
+    The ``iterations`` minimal samples are drawn one by one as before (same random stream), but
+    their inliers are counted together in blocks (one matrix product instead of a pass over the
+    points per hypothesis); the first hypothesis with the most inliers wins, as in the loop.
     """
     p = np.asarray(points, np.float64)
     p = p[np.isfinite(p).all(axis=1)]
     if len(p) < 50:
         raise ValueError(f"floor RANSAC: only {len(p)} valid depth points")
     rng = np.random.default_rng(seed)
+    samples = np.stack([p[rng.choice(len(p), 3, replace=False)] for _ in range(iterations)]) if iterations \
+        else np.zeros((0, 3, 3))
     up = np.array([0.0, -1.0, 0.0])
     cos_tilt = np.cos(np.radians(max_tilt_deg))
-    best = np.zeros(len(p), bool)
-    for _ in range(iterations):
-        s = p[rng.choice(len(p), 3, replace=False)]
-        n = np.cross(s[1] - s[0], s[2] - s[0])
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        n /= norm
-        if n @ up < 0:
-            n = -n
-        if n @ up < cos_tilt:
-            continue
-        inl = np.abs(p @ n - n @ s[0]) < threshold_m
-        if inl.sum() > best.sum():
-            best = inl
-    if best.sum() < 0.1 * len(p):
-        raise ValueError(f"floor RANSAC: no near-horizontal plane found ({best.sum()} of {len(p)} points)")
+    normals = np.cross(samples[:, 1] - samples[:, 0], samples[:, 2] - samples[:, 0])
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms >= 1e-9
+    normals[ok] /= norms[ok, None]
+    normals[normals @ up < 0] *= -1.0
+    ok &= normals @ up >= cos_tilt
+    cand = np.flatnonzero(ok)
+    n_c, off_c = normals[cand], np.einsum("ij,ij->i", normals[cand], samples[cand, 0])
+    best_count, best_k = 0, -1
+    block = max(1, int(4e6 // max(len(p), 1)))  # bounded memory: points x hypotheses booleans
+    for b0 in range(0, len(cand), block):
+        counts = (np.abs(p @ n_c[b0:b0 + block].T - off_c[b0:b0 + block]) < threshold_m).sum(axis=0)
+        k = int(np.argmax(counts)) if counts.size else 0
+        if counts.size and counts[k] > best_count:
+            best_count, best_k = int(counts[k]), b0 + k
+    if best_count < 0.1 * len(p):
+        raise ValueError(f"floor RANSAC: no near-horizontal plane found ({best_count} of {len(p)} points)")
+    best = np.abs(p @ n_c[best_k] - off_c[best_k]) < threshold_m
     n, d = fit_plane(p[best])
     inl = np.abs(p @ n + d) < threshold_m
     return n, d, inl
