@@ -871,47 +871,64 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
     """
     t_n = lab.shape[0]
     n_h = max(4, cfg.bezier_history)
-    track = np.full((t_n, 14, 3), np.nan)
-    for t in range(t_n):
+    rows = np.arange(t_n)
+    track0 = np.where((lab >= 0)[..., None], pos[rows[:, None], np.maximum(lab, 0)], np.nan)
+    track = track0.copy()
+    # frames where some label jumps, judged on the labels as they come in (all frames at once);
+    # the sequential pass below needs to visit only those, and the frames whose history it changed
+    may_jump = np.zeros(t_n, bool)
+    if t_n > n_h:
+        win = np.lib.stride_tricks.sliding_window_view(track0, n_h, axis=0)[:t_n - n_h]  # (T-n, 14, 3, n)
+        full_all = np.isfinite(win[:, :, 0, :]).all(axis=-1)
+        pred_all = win @ _bezier_weights(n_h)
+        step_all = np.linalg.norm(pred_all - track0[n_h - 1:t_n - 1], axis=-1)
+        gate_all = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step_all), 0.0, step_all)
+        dev_all = np.linalg.norm(track0[n_h:] - pred_all, axis=-1)
+        may_jump[n_h:] = (full_all & ((lab[n_h:] < 0) | ~(dev_all <= gate_all))).any(axis=1)
+    last_mod = -n_h - 1  # last frame whose track differs from track0
+    for t in range(n_h, t_n):
+        if not may_jump[t] and t - last_mod > n_h:
+            continue  # same history, same labels: nothing jumps (track[t] is track0[t])
         cur = lab[t].copy()
         p_cur = np.where((cur >= 0)[:, None], pos[t, np.maximum(cur, 0)], np.nan)
-        if t >= n_h:
-            hist = track[t - n_h:t]
-            full = np.isfinite(hist[..., 0]).all(axis=0)
-            if full.any():
-                pred = np.full((14, 3), np.nan)
-                pred[full] = bezier_predict(hist[:, full])
-                step = np.linalg.norm(pred - track[t - 1], axis=1)
-                # labels without a prediction: no widening (step is NaN there, never infinite)
-                gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step), 0.0, step)
-                dev = np.linalg.norm(p_cur - pred, axis=1)
-                jumped = full & ((cur < 0) | ~(dev <= gate))
-                if jumped.any():
-                    keep = (~jumped) & (cur >= 0)
-                    taken = set(cur[keep].tolist())
-                    free = [b for b in np.flatnonzero(ok[t]) if b not in taken]
-                    js = np.flatnonzero(jumped)
-                    if free:
-                        cost = np.linalg.norm(pred[js][:, None, :] - pos[t, free][None, :, :], axis=-1)
-                        cost = np.where(cost <= gate[js][:, None], cost, 1e3)
-                        rows, cols = linear_sum_assignment(cost)
-                        got = {js[r]: free[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e3}
+        hist = track[t - n_h:t]
+        full = np.isfinite(hist[..., 0]).all(axis=0)
+        if full.any():
+            pred = np.full((14, 3), np.nan)
+            pred[full] = bezier_predict(hist[:, full])
+            step = np.linalg.norm(pred - track[t - 1], axis=1)
+            # labels without a prediction: no widening (step is NaN there, never infinite)
+            gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step), 0.0, step)
+            dev = np.linalg.norm(p_cur - pred, axis=1)
+            jumped = full & ((cur < 0) | ~(dev <= gate))
+            if jumped.any():
+                keep = (~jumped) & (cur >= 0)
+                taken = set(cur[keep].tolist())
+                free = [b for b in np.flatnonzero(ok[t]) if b not in taken]
+                js = np.flatnonzero(jumped)
+                if free:
+                    cost = np.linalg.norm(pred[js][:, None, :] - pos[t, free][None, :, :], axis=-1)
+                    cost = np.where(cost <= gate[js][:, None], cost, 1e3)
+                    rows, cols = linear_sum_assignment(cost)
+                    got = {js[r]: free[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e3}
+                else:
+                    got = {}
+                used = set(got.values())
+                for j in js:
+                    if j in got:
+                        if got[j] != cur[j]:
+                            conf[t, j] = 0.8 * conf[t, j] if cur[j] >= 0 else 0.5
+                        lab[t, j] = got[j]
+                    elif cur[j] >= 0 and cur[j] not in used:
+                        conf[t, j] *= 0.5
                     else:
-                        got = {}
-                    used = set(got.values())
-                    for j in js:
-                        if j in got:
-                            if got[j] != cur[j]:
-                                conf[t, j] = 0.8 * conf[t, j] if cur[j] >= 0 else 0.5
-                            lab[t, j] = got[j]
-                        elif cur[j] >= 0 and cur[j] not in used:
-                            conf[t, j] *= 0.5
-                        else:
-                            lab[t, j] = -1
-                            conf[t, j] = 0.0
-                    cur = lab[t]
-                    p_cur = np.where((cur >= 0)[:, None], pos[t, np.maximum(cur, 0)], np.nan)
+                        lab[t, j] = -1
+                        conf[t, j] = 0.0
+                cur = lab[t]
+                p_cur = np.where((cur >= 0)[:, None], pos[t, np.maximum(cur, 0)], np.nan)
         track[t] = p_cur
+        if not np.array_equal(p_cur, track0[t], equal_nan=True):
+            last_mod = t
 
 
 def find_gaps(found: np.ndarray, time_s: np.ndarray) -> list[dict[str, Any]]:
