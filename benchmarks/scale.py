@@ -169,9 +169,11 @@ metrics: gait
 """
 
 
-def paper_grid(manifest: Path, d: Path) -> dict[str, Any]:
-    """The real pipeline (pipelines/paper.yaml) on a simulated cohort: one run against an 8-variant
-    grid varying only trajectory stages (fill plugin x max_gap_s; events and analyze follow)."""
+def paper_grid(manifest: Path, d: Path, repeat: int = 1) -> dict[str, Any]:
+    """The real pipeline (pipelines/paper.yaml) on a simulated cohort: one run of the base
+    variant (dispatch left out, as in the ablation) against an 8-variant grid varying only
+    trajectory stages (fill plugin x max_gap_s; events and analyze follow). With ``repeat``
+    the two alternate and the fastest of each counts (the machine is shared)."""
     from kinegait.cohort import resolve_trials
 
     spec = d / "paper-grid.yaml"
@@ -188,20 +190,28 @@ def paper_grid(manifest: Path, d: Path) -> dict[str, Any]:
     def shared(addr: str) -> Any:
         return run_ablation(abl, RunOptions(out_dir=d / "paper-abl", force=True, scheduler=addr))
 
-    dt_single, peak1, res = cluster_run(2, single)
-    check(res)
-    dt_shared, peak2, res = cluster_run(2, shared)
-    check(res)
+    singles, grids = [], []
+    for _ in range(max(1, repeat)):
+        singles.append(cluster_run(2, single))
+        check(singles[-1][2])
+        grids.append(cluster_run(2, shared))
+        check(grids[-1][2])
+    dt_single, peak1, res1 = min(singles, key=lambda r: r[0])
+    dt_shared, peak2, res = min(grids, key=lambda r: r[0])
     mib = 2**20
     per_node = {n: row["seconds"] for n, row in summarize(res.run.results).items()}
-    out = {"trials": len(trials), "variants": 8, "workers": 2, "single_run_s": dt_single,
+    per_node_single = {n: row["seconds"] for n, row in summarize(res1.results).items()}
+    out = {"trials": len(trials), "variants": 8, "workers": 2, "repeat": repeat, "single_run_s": dt_single,
            "with_sharing_s": dt_shared, "with_sharing_timings_s": res.timings,
            "with_sharing_vs_single": dt_shared / dt_single,
            "with_sharing_compute_vs_single": res.timings["run_s"] / dt_single,
-           "node_seconds": per_node, "peak_rss_mib_per_worker": [v / mib for v in {**peak1, **peak2}.values()]}
+           "single_node_seconds": per_node_single, "node_seconds": per_node,
+           "peak_rss_mib_per_worker": [v / mib for v in {**peak1, **peak2}.values()], "load_avg": os.getloadavg()}
     print(f"paper.yaml, {len(trials)} simulated trials, 8-variant fill grid, 2 workers: single {dt_single:.1f} s, "
-          f"with sharing {dt_shared:.1f} s ({dt_shared / dt_single:.2f}x; compute {res.timings['run_s'] / dt_single:.2f}x)",
-          flush=True)
+          f"with sharing {dt_shared:.1f} s ({dt_shared / dt_single:.2f}x; compute {res.timings['run_s'] / dt_single:.2f}x, "
+          f"metrics {res.timings['metrics_s']:.1f} s, HTML report {res.timings['report_s']:.1f} s)", flush=True)
+    print("  node seconds, single run: " + ", ".join(f"{k} {v:.1f}" for k, v in per_node_single.items()))
+    print("  node seconds, grid:       " + ", ".join(f"{k} {v:.1f}" for k, v in per_node.items()))
     return out
 
 
@@ -268,7 +278,7 @@ def main() -> None:
         if "long" in parts:
             results["long_recording"] = long_recording(d, base, args.long_frames, args.long_chunk_frames)
         if args.sim:
-            results["paper_grid"] = paper_grid(args.sim, d)
+            results["paper_grid"] = paper_grid(args.sim, d, args.repeat)
     results["machine"]["load_avg_at_end"] = os.getloadavg()
     old = json.loads(args.out.read_text()) if args.out.is_file() else {}
     old.update(results)
