@@ -13,10 +13,14 @@ depth stacks are written to a zarr v3 array pair exactly like the store's Frames
 * the same for raw ``.npy`` files and for the PNG frame directory (``write_frame_dir`` /
   ``FrameDirReader``, OpenCV PNG level 3), the formats a store competes with.
 
-Choice rule: among candidates that read at >= 10x the live rate (300 frame pairs per CPU
-second) and write at >= 2x the live rate (60), those within 2 % of the best compression
-ratio; of these the one whose slower direction (min of write and read speed) is fastest, so
-that neither live recording nor analysis runs is held up.
+Choice rule: among candidates that read and write at >= 10x the live rate (300 frame pairs
+per CPU second each), those within 2 % of the best compression ratio; of these the one whose
+slower direction (min of write and read speed) is fastest, so that neither live recording
+nor analysis runs is held up. Why 10x both ways: the whole pipeline is to run at 10x the live
+rate on one core (issue 5), and every stage that reads frames pays the decoding, so the store
+must be far faster than that; recording writes while detection runs beside it. (The rule was
+read >= 300, write >= 60 until the pipeline's per-stage budget was measured: it chose
+Blosc zstd-1, whose decoding then took ~1.5 ms of the 3.3 ms a frame may cost end to end.)
 
     python benchmarks/store_codec.py [--frames 96] [--repeat 2]
 
@@ -44,7 +48,7 @@ REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "store_codec.json"
 LIVE_HZ = 30.0
 MIN_READ = 10 * LIVE_HZ
-MIN_WRITE = 2 * LIVE_HZ
+MIN_WRITE = 10 * LIVE_HZ
 
 
 def realistic_frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
