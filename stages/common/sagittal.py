@@ -107,23 +107,31 @@ def resample_uniform(time_s: np.ndarray, position_m: np.ndarray, filled: np.ndar
     dt = 1.0 / rate_hz
     grid = t[0] + np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1) * dt
     out = np.full((grid.size, m, 3), np.nan)
+    # markers sharing a run (usually all of them, once filled) are interpolated together: one
+    # spline of (samples, markers, 3) instead of one per marker, the same values
+    by_run: dict[tuple[int, int], list[int]] = {}
     for j in range(m):
         ok = np.all(np.isfinite(pos[:, j]), axis=1)
         for a, b in runs(ok):
             # split the run where the time step is too long to bridge
             cuts = np.flatnonzero(np.diff(t[a:b]) > max_gap_s) + a + 1
             for a2, b2 in zip(np.r_[a, cuts], np.r_[cuts, b], strict=True):
-                tt = t[a2:b2]
-                sel = (grid >= tt[0] - 1e-9) & (grid <= tt[-1] + 1e-9)
-                if not sel.any():
-                    continue
-                if b2 - a2 >= 4:
-                    out[sel, j] = CubicSpline(tt, pos[a2:b2, j], axis=0)(grid[sel])
-                elif b2 - a2 >= 2:
-                    for k in range(3):
-                        out[sel, j, k] = np.interp(grid[sel], tt, pos[a2:b2, j, k])
-                else:
-                    out[sel, j] = pos[a2, j]
+                by_run.setdefault((int(a2), int(b2)), []).append(j)
+    for (a2, b2), js in by_run.items():
+        tt = t[a2:b2]
+        sel = np.flatnonzero((grid >= tt[0] - 1e-9) & (grid <= tt[-1] + 1e-9))
+        if not sel.size:
+            continue
+        y = pos[a2:b2][:, js]
+        if b2 - a2 >= 4:
+            out[sel[:, None], js] = CubicSpline(tt, y, axis=0)(grid[sel])
+        elif b2 - a2 >= 2:
+            w = np.interp(grid[sel], tt, np.arange(tt.size, dtype=np.float64))  # fractional sample index
+            i0 = np.minimum(np.floor(w).astype(int), tt.size - 2)
+            f = (w - i0)[:, None, None]
+            out[sel[:, None], js] = y[i0] * (1.0 - f) + y[i0 + 1] * f
+        else:
+            out[sel[:, None], js] = y[0]
     near = np.clip(np.searchsorted(t, grid), 0, n - 1)
     prev = np.clip(near - 1, 0, n - 1)
     near = np.where(np.abs(t[prev] - grid) < np.abs(t[near] - grid), prev, near)
