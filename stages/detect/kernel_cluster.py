@@ -20,6 +20,9 @@ Paper, Section II-B, in four parts:
    (fragments of a partly occluded disc) and are merged (area-weighted); clusters whose
    equivalent radius disagrees with a marker of ``marker_diameter_m`` at the surface depth, or
    which lie outside the walkway ROI, are rejected.
+4b. **Floating markers** (ours, version 1.1): a candidate whose surface lies outside the ROI is
+   retried with a window ``float_window_px`` wider (a wand marker sees only background around
+   it; its limb is a few pixels away) before it is rejected (:func:`float_marker_surface`).
 
 Readings of ambiguous text (each alternative is a Config option):
 
@@ -243,6 +246,27 @@ def roi_filter(dc: np.ndarray, uv_crop: np.ndarray, half_px: np.ndarray, roi: di
     return z_mm, roi_contains(roi, pts) & ~on_static_reflector(roi, uv)
 
 
+def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm: np.ndarray, inside: np.ndarray,
+                         roi: dict, k: Intrinsics, offset_uv: tuple[int, int], cfg, full: tuple[int, int],
+                         frame_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Step 4b (version 1.1): surface depth (mm) and ROI test of the candidates outside the walkway ROI
+    retried in windows ``cfg.float_window_px`` wider; returns updated copies of ``z_mm`` and ``inside``.
+
+    A marker on a thigh wand, or one protruding from the silhouette, has background (outside the
+    ROI) all around its own window, though its limb is a few pixels away. Only candidates whose
+    wider window reaches a surface inside the ROI (and off the clean stage's static reflectors)
+    are taken back; the size check against that depth follows as for every candidate.
+    """
+    z_mm, inside = z_mm.copy(), inside.copy()
+    retry = np.flatnonzero(~inside)
+    z2, in2 = roi_filter(dc, uv[retry], half[retry] + cfg.float_window_px, roi, k, offset_uv, cfg.pixel_offset_px,
+                         full, frame_idx[retry])
+    take = retry[in2]
+    z_mm[take] = z2[in2]
+    inside[take] = True
+    return z_mm, inside
+
+
 def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config, k: Intrinsics,
                  roi: dict | None, crop: tuple[int, int, int, int]) -> tuple[list[list], np.ndarray]:
     """All four parts on a chunk of frames (F, H, W): per frame [(u, v, r_px, score, n_points)], and T (F,).
@@ -341,6 +365,10 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     r_eq = np.sqrt(area / np.pi)
     half = np.minimum(np.ceil(r_eq).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
     z_mm, inside = roi_filter(dc, uv, half, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a)
+    if roi is not None and cfg.float_window_px > 0 and not inside.all():
+        # (4b) a marker on a wand or at the silhouette can have only background around it: the
+        # nearest surface of a wider window (the limb it is fixed to) stands in
+        z_mm, inside = float_marker_surface(dc, uv, half, z_mm, inside, roi, k, (u0, v0), cfg, full, frm_a)
     has_z = np.isfinite(z_mm)
     with np.errstate(invalid="ignore", divide="ignore"):
         r_exp = k.fx * cfg.marker_diameter_m / 2 / (z_mm / 1000.0)
@@ -375,7 +403,7 @@ class KernelCluster(DetectStage):
     """The method's marker detector: adaptive-threshold blob filter, contours, Eq. 1 fits, kernel cluster filter."""
 
     name = "kernel-cluster"
-    version = "1.0"
+    version = "1.1"
 
     class Config(StageConfig):
         max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
@@ -405,6 +433,10 @@ class KernelCluster(DetectStage):
         roi_window_px: int = Field(4, description="window growth for the surface depth of a blob, px")
         max_window_half_px: int = Field(8, description="largest half size of a blob's depth window, px")
         require_depth: bool = Field(True, description="reject blobs without valid depth around them")
+        float_window_px: int = Field(
+            8, description="version 1.1: a candidate whose surface lies outside the walkway ROI is retried with its "
+                           "depth window this much wider (a wand marker off the limb's silhouette), px; 0 = "
+                           "version 1.0 (rejected)")
         pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:

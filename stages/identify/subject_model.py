@@ -9,6 +9,10 @@ Steps (each a plain numpy function below):
    the valid depth in the marker region grown by delta = 3, with the marker-dependent rules
    T0 = Min(D) (knee, ankle, heel, toe, shoulder) and T1 = Max(D1), T0 = T1 - W (hip, femur);
    alternatives ``ring-median`` and ``sphere-centre`` (Config ``depth_method``).
+2b. **Floating markers** (ours, version 1.1): a candidate whose restored depths all lie outside
+   the walkway ROI (a wand marker off the limb's silhouette sees only background in its window)
+   takes the nearest surface of a window ``float_window_px`` wider (its limb), instead of being
+   dropped.
 3. **Subject model**: floor coordinates (s along the walk, w lateral from the camera, h up) from
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
    w_mid by 2-means of the lateral coordinates (the camera sees the RIGHT side, nearer).
@@ -19,7 +23,8 @@ Steps (each a plain numpy function below):
 4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
-   The (up to) 6 lowest markers are the feet: *all* groupings into a right and a left foot
+   The (up to) 6 lowest markers below ``foot_max_m`` (``foot_knee_frac`` of the way from the foot
+   markers to the knee; version 1.0: half way, which cut off a swing heel) are the feet: *all* groupings into a right and a left foot
    triangle and all label orders are tested against the foot triangle model (pairwise
    distances ankle-heel, ankle-toe, heel-toe, heel behind toe, model heights), and the left
    foot is placed by its lateral position relative to the right knee / foot (must be farther).
@@ -193,7 +198,7 @@ def estimate_heights(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, given: d
 
 
 def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.ndarray | None = None,
-                   given: dict[str, Any] | None = None) -> dict[str, Any]:
+                   given: dict[str, Any] | None = None, foot_knee_frac: float = 0.6) -> dict[str, Any]:
     """Robust subject model from the trial: marker heights, foot triangle, D0-D2, shank (m).
 
     ``fc`` (T, B, 3) floor coordinates (forward, w, h); ``right`` (T, B) side mask. The stature
@@ -203,6 +208,8 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     ``shoulder_height_m``, ``hip_height_m``, ``ankle_height_m`` override. Segment lengths and
     the foot triangle are medians over frames where the right side's assignment is unambiguous
     (sagittal plane, independent of the restored depth); D0, D1, D2 in ``given`` override.
+    ``foot_max_m``, the height below which candidates are foot markers, lies ``foot_knee_frac``
+    of the way from the highest foot marker to the knee.
     """
     given = given or {}
     h = fc[..., 2]
@@ -264,7 +271,8 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     for k in ("D0", "D1", "D2"):
         if isinstance(given.get(k), int | float):
             dims[k] = float(given[k])
-    foot_max = 0.5 * (heights[3] + max(heights[4], heights[5], heights[6]))
+    # the feet / upper split: a swing foot's heel lifts to about half the knee height
+    foot_max = foot_knee_frac * heights[3] + (1 - foot_knee_frac) * max(heights[4], heights[5], heights[6])
     knee_w = dims.pop("KW")
     return {"heights_m": heights, "foot_max_m": foot_max, "frames_used": n_good, "stature_m": stature,
             "knee_w_m": knee_w, **dims}
@@ -561,11 +569,33 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
     return out
 
 
+def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray, cfg: SubjectModel.Config,
+                       unit_mm: float) -> np.ndarray:
+    """Step 2b: nearest surface (10th percentile, mm; NaN elsewhere) of the candidates ``sel`` (T, B) in
+    depth windows ``cfg.float_window_px`` wider than the restoration window (frames read one by one:
+    few candidates need it)."""
+    out = np.full(sel.shape, np.nan)
+    for t in np.flatnonzero(sel.any(axis=1)):
+        bi = np.flatnonzero(sel[t])
+        uv = cen[t, bi].astype(np.float64)
+        r = np.nan_to_num(rad[t, bi], nan=1.0)
+        half = np.minimum(np.ceil(r).astype(np.int64), cfg.max_window_half_px) + cfg.grow_delta_px + cfg.float_window_px
+        hm = int(half.max())
+        u0 = max(int(np.floor(uv[:, 0].min())) - hm - 1, 0)
+        v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
+        d = np.asarray(depth[t:t + 1, v0:int(np.ceil(uv[:, 1].max())) + hm + 2, u0:int(np.ceil(uv[:, 0].max())) + hm + 2])
+        if unit_mm != 1.0:
+            d = d.astype(np.float64) * unit_mm
+        vals, _, _ = gather_windows(d, np.zeros(len(bi), np.int64), uv - np.array([u0, v0]), half)
+        out[t, bi] = nearest_surface(vals, 0.1)
+    return out
+
+
 class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.0"
+    version = "1.1"
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -614,6 +644,14 @@ class SubjectModel(IdentifyStage):
         tracklet_own_weight: float = Field(0.5, description="tracklets: weight of a frame's own label against its "
                                                             "tracklet's vote fraction (0-1)")
         min_valid_markers: int = Field(5, description="right-side markers needed for a valid frame")
+        foot_knee_frac: float = Field(
+            0.6, description="feet: candidates lower than this fraction of the way from the foot markers' height "
+                             "to the knee's are foot markers (version 1.1: 0.6, a swing heel lifts high; "
+                             "version 1.0: 0.5)")
+        float_window_px: int = Field(
+            8, description="version 1.1 (step 2b): a candidate whose restored depths all lie outside the walkway "
+                           "ROI takes the nearest surface of a window this much wider (a wand marker off the "
+                           "limb's silhouette), px; 0 = version 1.0 (dropped)")
         pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
@@ -667,6 +705,19 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         swap = ~roi_contains(roi, pos_near) & roi_contains(roi, pos_nearest)
         near = np.where(swap, depths["nearest"], near)
         pos_near = np.where(swap[..., None], pos_nearest, pos_near)
+        if cfg.float_window_px > 0:
+            # step 2b: a wand marker has only background in its window; its limb's surface, found
+            # in a wider window, stands in for every depth rule
+            ring0 = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
+            lost = ok & ~roi_contains(roi, pos_near) & ~roi_contains(roi, camera_points(cen, ring0, ctx,
+                                                                                        cfg.pixel_offset_px))
+            if lost.any():
+                z_f = wide_nearest_depth(frames.depth, cen, rad, lost, cfg, ctx.trial.depth_unit_mm)
+                pos_f = camera_points(cen, z_f, ctx, cfg.pixel_offset_px)
+                take = lost & roi_contains(roi, pos_f)
+                depths = {key: np.where(take, z_f, v) for key, v in depths.items()}
+                near = np.where(take, z_f, near)
+                pos_near = np.where(take[..., None], pos_f, pos_near)
     ring = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
     pos_ring = camera_points(cen, ring, ctx, cfg.pixel_offset_px)
     if roi is not None:
@@ -696,7 +747,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     fwd = fc * sign
     w_mid = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
     right = fc[..., 1] < w_mid
-    model = estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model) if ok.any() else None
+    model = (estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model, cfg.foot_knee_frac)
+             if ok.any() else None)
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
     conf = np.zeros((t_n, 14))
     ts = np.asarray(frames.timestamp_us, np.int64)

@@ -93,7 +93,7 @@ class Tracking(IdentifyStage):
     """Constant-velocity + Hungarian tracking labeller seeded by the subject model's first good frames."""
 
     name = "tracking"
-    version = "1.0"
+    version = "1.1"  # 1.1: the subject model 1.1 (floating markers, foot split) seeds it
 
     class Config(SubjectModel.Config):
         seed_frames: int = Field(3, description="consecutive well-labelled frames that seed the tracks")
