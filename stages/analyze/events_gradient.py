@@ -10,7 +10,11 @@ Reading of the method (the paper gives it in prose; these are the choices made h
    fraction of that range: above = moving (swing), below = stationary (stance). The fraction is
    ``hs_threshold_ratio`` for the heel (landing) and ``to_threshold_ratio`` for the toe (take-off);
    the defaults (0.11, 0.28) were calibrated against force-plate events of the realgait trials
-   at 30 Hz (benchmarks/accuracy.py), where they remove the timing bias.
+   at 30 Hz (benchmarks/accuracy.py), where they remove the timing bias. When the ankle stands in
+   for a missing heel marker, the landing uses ``hs_ankle_threshold_ratio`` (default 0.17 since
+   version 3): the ankle still moves forward while the foot rolls flat after the heel's contact,
+   so the heel's threshold lands it ~20 ms late (benchmarks/event_calibration.py checks the
+   value leave-one-subject-out).
 3. *Regrouping iteratively*: stationary runs shorter than ``min_stance_s`` inside a swing and
    moving runs shorter than ``min_swing_s`` (or moving less than ``min_swing_m``) are merged
    into their neighbours, repeatedly, until the grouping no longer changes. The paper does not
@@ -44,6 +48,9 @@ from pydantic import Field
 
 from kinegait.artifacts import Artifact, GaitEvents, Markers
 from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
+
+#: Landing threshold when the ankle stands in for the heel (see module doc, point 2).
+HS_ANKLE_THRESHOLD_RATIO: float | None = 0.17
 
 
 def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0.1, min_stance_s: float = 0.08,
@@ -96,17 +103,24 @@ def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0
 def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_threshold_ratio: float = 0.28,
                     min_stance_s: float = 0.08, min_swing_s: float = 0.15, min_swing_m: float = 0.1,
                     hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True,
-                    swing_first: bool = True, edge_swing_m: float | None = 0.01) -> list[dict]:
+                    swing_first: bool = True, edge_swing_m: float | None = 0.01,
+                    hs_ankle_threshold_ratio: float | None = HS_ANKLE_THRESHOLD_RATIO) -> list[dict]:
     """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc).
 
-    ``swing_first=False, edge_swing_m=None`` reproduce version 1 (see ``swing_segments``)."""
+    ``hs_ankle_threshold_ratio``: the landing threshold when the ankle marker stands in for a
+    missing heel marker (None: ``hs_threshold_ratio``, version 2).
+    ``swing_first=False, edge_swing_m=None, hs_ankle_threshold_ratio=None`` reproduce version 1
+    (see ``swing_segments``); the last alone, version 2."""
     t = trial.time_s
     n = len(t)
     out: list[dict] = []
     for side in ("L", "R"):
-        _, heel_h, heel_v = trial.first_available(side, ("HEE", "ANK"))
+        heel_name, heel_h, heel_v = trial.first_available(side, ("HEE", "ANK"))
         _, toe_h, _ = trial.first_available(side, ("TOE", "HEE", "ANK"))
-        g, thr, segs = swing_segments(t, heel_h, hs_threshold_ratio, min_stance_s, min_swing_s, min_swing_m,
+        ratio = hs_threshold_ratio
+        if heel_name is not None and heel_name.endswith("_ANK") and hs_ankle_threshold_ratio is not None:
+            ratio = hs_ankle_threshold_ratio
+        g, thr, segs = swing_segments(t, heel_h, ratio, min_stance_s, min_swing_s, min_swing_m,
                                       swing_first=swing_first, edge_swing_m=edge_swing_m)
         hs = []
         for a, b in segs:
@@ -150,19 +164,23 @@ class GradientConfig(StageConfig):
         0.01, ge=0.0, description="a moving run cut by the trial's edge or a gap must advance the foot this far "
                                   "(version 1: 0.025 = min_swing_m / 4), m")
     subframe: bool = Field(True, description="locate events below sample resolution (interpolated crossings)")
+    hs_ankle_threshold_ratio: float | None = Field(
+        HS_ANKLE_THRESHOLD_RATIO, gt=0.0, lt=1.0,
+        description="landing threshold when the ankle stands in for a missing heel marker, fraction of the global "
+                    "gradient range; None = hs_threshold_ratio (version 2) (ratio)")
 
 
 def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
     tr = prepare(markers, c.rate_hz)
     return gradient_events(tr, c.hs_threshold_ratio, c.to_threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
-                           c.subframe, c.regroup_order == "swing-first", c.edge_swing_m)
+                           c.subframe, c.regroup_order == "swing-first", c.edge_swing_m, c.hs_ankle_threshold_ratio)
 
 
 class GradientEvents(AnalyzeStage):
     """Gait events by the paper's global gradient filtering of heel/toe trajectories (II-D)."""
 
     name = "events-gradient"
-    version = "2"
+    version = "3"
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = GradientConfig
 

@@ -18,9 +18,13 @@ from kinegait.stage import AnalyzeStage, StageContext
 EventMethod = Literal["gradient", "zeni", "desailly", "oconnor"]
 
 
-def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0) -> list[dict]:
-    """Events of ``markers`` by ``method`` with each detector's default parameters."""
+def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0,
+                  gradient_version: Literal["3", "2"] = "3") -> list[dict]:
+    """Events of ``markers`` by ``method`` with each detector's default parameters
+    (``gradient_version = "2"``: the gradient method without its version-3 additions)."""
     tr = prepare(markers, rate_hz)
+    if method == "gradient" and gradient_version == "2":
+        return gradient_events(tr, hs_ankle_threshold_ratio=None)
     fn = {"gradient": gradient_events, "zeni": zeni_events, "desailly": desailly_events,
           "oconnor": oconnor_events}[method]
     return fn(tr)
@@ -29,13 +33,16 @@ def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0)
 class GaitAnalysisConfig(SpatioTemporalConfig):
     event_method: EventMethod = Field(
         "gradient", description="event detector: the paper's global gradient method, zeni, desailly or oconnor")
+    gradient_version: Literal["3", "2"] = Field(
+        "3", description="defaults of the events-gradient version used when event_method is gradient (2: the heel "
+                         "threshold also when the ankle stands in for the heel; gait-analysis version 1) (choice)")
 
 
 class GaitAnalysis(AnalyzeStage):
     """Gait events, knee angle, steps/strides, stance/swing and symmetry from marker trajectories."""
 
     name = "gait-analysis"
-    version = "1"
+    version = "2"
     Config = GaitAnalysisConfig
 
     @classmethod
@@ -46,7 +53,7 @@ class GaitAnalysis(AnalyzeStage):
     def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
         m: Markers = inputs["markers"]  # type: ignore[assignment]
         c: GaitAnalysisConfig = self.config  # type: ignore[assignment]
-        events = detect_events(m, c.event_method, c.rate_hz)
+        events = detect_events(m, c.event_method, c.rate_hz, c.gradient_version)
         prov = {"analyze": self.name, "version": self.version, "events_method": c.event_method,
                 "config": c.model_dump(mode="json")}
         return {"gait": gait_result(ctx, m, events, c, prov)}

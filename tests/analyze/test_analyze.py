@@ -156,6 +156,29 @@ def test_gradient_sees_a_landing_in_the_first_samples() -> None:
     assert GradientEvents({"edge_swing_m": 0.025, "regroup_order": "stance-first"}).config.edge_swing_m == 0.025
 
 
+def _hs(events: list[dict], side: str = "R") -> list[float]:
+    return [e["time_s"] for e in events if e["side"] == side and e["kind"] == "heel_strike"]
+
+
+def test_gradient_ankle_standing_in_for_the_heel_lands_earlier() -> None:
+    """Without heel markers the ankle gives the landing; version 3 uses its own, higher threshold
+    (the ankle still moves while the foot rolls flat), version 2 the heel's (later landings)."""
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0, seed=5))
+    m = _markers_of(w)
+    pos = np.array(m.position_m, copy=True)
+    pos[:, [m.labels.index("R_HEE"), m.labels.index("L_HEE")]] = np.nan
+    tr = prepare(m.replace(position_m=pos))
+    v3, v2 = _hs(gradient_events(tr)), _hs(gradient_events(tr, hs_ankle_threshold_ratio=None))
+    same = gradient_events(tr, hs_ankle_threshold_ratio=0.11)
+    assert len(v3) == len(v2) >= 3
+    assert all(a < b for a, b in zip(v3, v2, strict=True))
+    np.testing.assert_allclose(_hs(same), v2)
+    # with heel markers the ankle threshold is not used
+    full = prepare(m)
+    assert gradient_events(full) == gradient_events(full, hs_ankle_threshold_ratio=None)
+    assert GradientEvents({"hs_ankle_threshold_ratio": None}).config.hs_ankle_threshold_ratio is None
+
+
 def test_events_independent_of_frame_and_direction() -> None:
     w = walk(WalkerParams(rate_hz=30.0, duration_s=4.0))
     lab = gradient_events(prepare(_markers_of(w)))
