@@ -104,28 +104,33 @@ def write_outputs(abl: Ablation, res: AblationResult) -> dict[str, Path]:
 
 
 # ------------------------------------------------------------------------------ HTML
-def _png(fig: Any) -> str:
-    import matplotlib.pyplot as plt
+def _figure(width_in: float, height_in: float) -> Any:
+    """A matplotlib Figure on an Agg canvas, without pyplot (no figure manager, nothing to close)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
+    fig = Figure(figsize=(width_in, height_in))
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _png(fig: Any) -> str:
+    # fixed margins (set by the callers) instead of bbox_inches="tight", which draws twice
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    plt.close(fig)
+    fig.savefig(buf, format="png", dpi=90)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
 def distribution_plot(rows: list[dict[str, Any]], metric: str, variants: list[str]) -> str | None:
     """Box plot with the individual trials per variant of one metric (PNG data URI)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     data = [[r["value"] for r in rows if r["metric"] == metric and r["variant"] == v and r["value"] is not None]
             for v in variants]
     if not any(data):
         return None
     keep = [(v, d) for v, d in zip(variants, data, strict=True) if d]
-    fig, ax = plt.subplots(figsize=(max(4.0, 0.7 * len(keep) + 2), 3.2))
+    fig = _figure(max(4.0, 0.7 * len(keep) + 2), 3.2)
+    ax = fig.subplots()
+    fig.subplots_adjust(left=0.16, right=0.97, top=0.95, bottom=0.22 if len(keep) > 6 else 0.12)
     ax.boxplot([d for _, d in keep], showfliers=False)
     rng = np.random.default_rng(0)
     for i, (_, d) in enumerate(keep, start=1):
@@ -140,10 +145,7 @@ def distribution_plot(rows: list[dict[str, Any]], metric: str, variants: list[st
 def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[str]) -> str | None:
     """Bland-Altman plots (measured - truth against their mean; bias and 95 % limits of agreement)
     of one metric, one panel per variant (PNG data URI); None without measured/expected pairs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     panels = []
     for v in variants:
@@ -155,7 +157,10 @@ def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[st
         return None
     ncol = min(4, len(panels))
     nrow = (len(panels) + ncol - 1) // ncol
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.8 * nrow), squeeze=False, sharey=True)
+    fig = _figure(3.2 * ncol, 2.8 * nrow)
+    axes = fig.subplots(nrow, ncol, squeeze=False, sharey=True)
+    fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.1 / (2.8 * nrow), bottom=0.55 / (2.8 * nrow),
+                        wspace=0.12, hspace=0.3)
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
     for ax, (v, pts) in zip(axes.flat, panels, strict=False):
@@ -167,7 +172,12 @@ def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[st
         ax.axhline(bias, color="k", lw=1)
         for s in (-1.96, 1.96):
             ax.axhline(bias + s * sd, color="k", ls="--", lw=0.8)
-        ax.set_title(f"{v}: bias {bias:.3g}, LoA +/-{1.96 * sd:.3g}", fontsize=8)
+        # a text inside the panel, not a title: title placement measures every tick label again
+        ax.text(0.02, 0.98, f"{v}: bias {bias:.3g}, LoA +/-{1.96 * sd:.3g}", transform=ax.transAxes,
+                fontsize=7, va="top", ha="left", bbox={"facecolor": "white", "alpha": 0.7, "lw": 0})
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.yaxis.set_major_locator(MaxNLocator(5))
+        ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("measured - truth")
     quantity = metric.replace("_abs_error", "").replace("_abs_diff", "")  # step_length_abs_error_m -> step_length_m
