@@ -641,8 +641,11 @@ class SubjectModel(IdentifyStage):
                                                          "prediction, px")
         tracklet_gate_still_px: float = Field(3.5, description="tracklets: gate of a one-sample tracklet without "
                                                                "a velocity guess (still, or moving with the body), px")
-        tracklet_own_weight: float = Field(0.5, description="tracklets: weight of a frame's own label against its "
-                                                            "tracklet's vote fraction (0-1)")
+        tracklet_own_weight: float = Field(
+            0.0, description="tracklets: weight of a frame's own label against its tracklet's vote fraction (0-1); "
+                             "version 1.1: 0 (the majority decides, as step 4b says; 12 simulated trials: fewer "
+                             "errors in all but one), version 1.0: 0.5 (a frame kept its own label unless its "
+                             "tracklet's majority was more than half the frames ahead)")
         min_valid_markers: int = Field(5, description="right-side markers needed for a valid frame")
         foot_knee_frac: float = Field(
             0.6, description="feet: candidates lower than this fraction of the way from the foot markers' height "

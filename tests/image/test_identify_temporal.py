@@ -93,3 +93,26 @@ def test_tracklet_voting_improves_labelling_on_a_simulated_walk(healthy_trial) -
     acc_on, wrong_on = _accuracy_and_swaps(healthy_trial, tracklet_voting=True)
     assert acc_on >= acc_off + 0.01
     assert wrong_on < 0.7 * wrong_off
+
+
+def test_tracklet_majority_decides_by_default() -> None:
+    """subject-model 1.1: a tracklet labelled A in 6 frames and B in 4 is A throughout (the
+    per-frame labeller's systematic mistakes where a foot leaves the image); version 1.0's own-label
+    weight 0.5 kept the 4 B frames."""
+    t_n = 10
+    tid = np.zeros((t_n, 1), np.int64)
+    lab = np.full((t_n, 2), -1)
+    lab[:6, 0] = 0
+    lab[6:, 1] = 0
+    conf, score = np.ones(lab.shape), np.ones((t_n, 1))
+    own = SubjectModel.Config().tracklet_own_weight
+    new, _ = vote_labels(lab, conf, tid, score, own_weight=own)
+    old, _ = vote_labels(lab, conf, tid, score, own_weight=0.5)
+    assert (new[:, 0] == 0).all() and (new[:, 1] == -1).all()
+    assert (old[6:, 1] == 0).all()
+
+
+def test_majority_vote_is_no_worse_than_own_label_weight(healthy_trial) -> None:
+    acc_new, wrong_new = _accuracy_and_swaps(healthy_trial)
+    acc_old, wrong_old = _accuracy_and_swaps(healthy_trial, tracklet_own_weight=0.5)
+    assert acc_new >= acc_old - 0.002 and wrong_new <= wrong_old
