@@ -122,6 +122,9 @@ def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any
     obs = [(t, d) for t, d in pairs if 0.05 < t["time_s"] < t_end - 0.05 and marker_seen(filled, t)]
     out["n_truth_observable"] = len(obs)
     out["n_matched_observable"] = sum(1 for _, d in obs if d is not None)
+    obs_ids = {id(t) for t, _ in obs}
+    out["missed_events"] = [{"side": t["side"], "kind": t["kind"], "time_s": float(t["time_s"]),
+                             "observable": id(t) in obs_ids} for t, d in pairs if d is None]
     if complete_truth:
         used = {id(d) for _, d in pairs if d is not None}
         # precision: unmatched detections count as false only where the camera could see the event
@@ -300,12 +303,16 @@ def aggregate(rows: list[dict[str, Any]], frame_s: float = 1 / 30) -> dict[str, 
         return {"n": int(a.size), "mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0,
                 "mae": float(np.abs(a).mean())}
 
-    stance_pp = []
+    stance_pp, start_err, off_err = [], [], []
     for r in rows:
         for x in r["strides"]:
             t, e = x["truth"], x["est"]
             if e.get("stance_pct") is not None:
                 stance_pp.append(e["stance_pct"] - 100 * t["stance_s"] / t["duration_s"])
+            if e.get("stance_s") is not None and t.get("stance_s") is not None:
+                # stance error = toe-off error - opening heel-strike error: which end moves it
+                start_err.append(1000 * (e["start_s"] - t["start_s"]))
+                off_err.append(1000 * ((e["start_s"] + e["stance_s"]) - (t["start_s"] + t["stance_s"])))
     hs = [e for r in rows for e in r["event_errors_s"]["heel_strike"]]
     to = [e for r in rows for e in r["event_errors_s"]["toe_off"]]
     n_truth = sum(r["n_truth_events"] for r in rows)
@@ -327,6 +334,7 @@ def aggregate(rows: list[dict[str, Any]], frame_s: float = 1 / 30) -> dict[str, 
         "to_within_one_frame_pct": float(100 * np.mean(np.abs(to) <= frame_s)) if to else None,
         "stance_ms": ms(absdiff("stance_s", "strides", 1000)), "swing_ms": ms(absdiff("swing_s", "strides", 1000)),
         "stance_pp": ms(stance_pp),
+        "stance_budget_ms": {"opening_heel_strike": ms(start_err), "toe_off": ms(off_err)},
         "event_recall_pct": 100.0 * n_match / n_truth if n_truth else None,
     }
     if all("n_detected" in r for r in rows) and rows:
@@ -369,6 +377,8 @@ def fmt_table(name: str, agg: dict[str, Any]) -> str:
              f"  stance MAE {c(agg['stance_ms'], 'mae', 1)} ms ({c(agg['stance_pp'], 'mae', 2)} pp), swing MAE "
              f"{c(agg['swing_ms'], 'mae', 1)} ms; knee RMSE {c(agg['knee_rmse_deg'], 'mean', 1)} deg "
              f"(offset removed {c(agg['knee_rmse_offset_removed_deg'], 'mean', 1)})",
+             f"  stance error budget: opening heel strike {c(agg['stance_budget_ms']['opening_heel_strike'], 'mean', 1)} ms, "
+             f"toe off {c(agg['stance_budget_ms']['toe_off'], 'mean', 1)} ms (mean, detected - truth)",
              "  ICC(2,1): " + ", ".join(f"{k} {v:.3f}" for k, v in agg["icc_2_1"].items() if v is not None),
              f"  event recall {agg['event_recall_pct'] or 0:.1f} % (observable, not in the first/last 50 ms: "
              f"{agg['event_recall_observable_pct'] or 0:.1f} %)" + (
