@@ -177,6 +177,11 @@ def test_gradient_ankle_standing_in_for_the_heel_lands_earlier() -> None:
     full = prepare(m)
     assert gradient_events(full) == gradient_events(full, hs_ankle_threshold_ratio=None)
     assert GradientEvents({"hs_ankle_threshold_ratio": None}).config.hs_ankle_threshold_ratio is None
+    # the default analysis node follows (gait-analysis version 2); version 1 through gradient_version "2"
+    noheel = m.replace(position_m=pos)
+    np.testing.assert_allclose(_hs(detect_events(noheel, "gradient")), v3)
+    np.testing.assert_allclose(_hs(detect_events(noheel, "gradient", gradient_version="2")), v2)
+    assert GaitAnalysis({"gradient_version": "2"}).config.gradient_version == "2"
 
 
 def test_events_independent_of_frame_and_direction() -> None:
