@@ -13,6 +13,10 @@ Steps (each a plain numpy function below):
    the walkway ROI (a wand marker off the limb's silhouette sees only background in its window)
    takes the nearest surface of a window ``float_window_px`` wider (its limb), instead of being
    dropped.
+2c. **Thin surfaces** (ours, version 1.1): where the near cluster lies more than
+   ``near_fallback_mm`` behind the nearest surface of the window (a heel or toe marker at the
+   silhouette, whose surface holds too little of the window to form a cluster), the nearest
+   surface (10th percentile) is the near-rule depth.
 3. **Subject model**: floor coordinates (s along the walk, w lateral from the camera, h up) from
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
    w_mid by 2-means of the lateral coordinates (the camera sees the RIGHT side, nearer).
@@ -651,6 +655,10 @@ class SubjectModel(IdentifyStage):
             0.6, description="feet: candidates lower than this fraction of the way from the foot markers' height "
                              "to the knee's are foot markers (version 1.1: 0.6, a swing heel lifts high; "
                              "version 1.0: 0.5)")
+        near_fallback_mm: float = Field(
+            120.0, description="version 1.1 (step 2c): where the near rule's depth lies more than this behind the "
+                               "nearest surface of the window (its 10th percentile), the nearest surface is taken, "
+                               "mm; 0 = version 1.0 (the near cluster always)")
         float_window_px: int = Field(
             8, description="version 1.1 (step 2b): a candidate whose restored depths all lie outside the walkway "
                            "ROI takes the nearest surface of a window this much wider (a wand marker off the "
@@ -698,6 +706,11 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     ok &= ~static_candidates(cen, ok, int(cfg.static_max_s * rate), cfg.static_tol_px)
     depths = restore_depths(frames.depth, cen, rad, ok, cfg, ctx.trial.depth_unit_mm)
     near = depths["ring"] if cfg.depth_method == "ring-median" else depths["near"]
+    if cfg.near_fallback_mm > 0:
+        # step 2c: the near cluster lies well behind the nearest surface around the marker when
+        # the marker's own surface holds too little of the window to be a cluster (a heel or toe at
+        # the silhouette): the marker is on that nearest surface
+        near = np.where(near - depths["nearest"] > cfg.near_fallback_mm, depths["nearest"], near)
     ok &= np.isfinite(near)
     pos_near = camera_points(cen, near, ctx, cfg.pixel_offset_px)
     roi = scene_roi_params(scene)

@@ -100,6 +100,9 @@ class Tracking(IdentifyStage):
         seed_min_labels: int = Field(10, description="labels a seed frame needs")
         gate_m: float = Field(0.15, description="largest distance between prediction and candidate, m")
         max_coast_frames: int = Field(4, description="frames a track may coast without a candidate")
+        near_fallback_mm: float = Field(
+            0.0, description="subject-model step 2c (thin surfaces), off here: the constant-velocity tracks "
+                             "followed fewer markers with it on the synthetic walk (89.5 vs 90.2 %), mm")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
         frames: Frames = inputs["frames"]

@@ -93,3 +93,37 @@ def test_foot_split_admits_a_lifted_swing_heel() -> None:
     old = estimate_model(fc, ok, right, foot_knee_frac=0.5)
     new = estimate_model(fc, ok, right)
     assert old["foot_max_m"] < 0.22 < new["foot_max_m"] < 0.38
+
+
+def test_near_rule_falls_back_to_a_thin_nearest_surface() -> None:
+    """subject-model 1.1 step 2c: a knee whose own surface is only a thin strip of a window otherwise
+    0.3 m farther (too little weight for a cluster) takes the nearest surface."""
+    tr = synth_trial(WalkerSpec(n_frames=N, seed=4, distance_m=2.6))
+    depth = tr.depth.copy()
+    j = MARKER_LABELS.index("R_KNE")
+    painted = []
+    for t in WAND_FRAMES:
+        if tr.truth["visibility"][t, j] != 0:
+            continue
+        u, v = np.rint(tr.truth["marker_px"][t, j]).astype(int)
+        sl = (t, slice(v - PAINT_HALF_PX, v + PAINT_HALF_PX + 1), slice(u - PAINT_HALF_PX, u + PAINT_HALF_PX + 1))
+        rows = np.arange(v - PAINT_HALF_PX, v + PAINT_HALF_PX + 1)[:, None]
+        far = (rows < v + 5) & (depth[sl] > 0)  # the rows from v + 5 on (inside the window) keep the knee
+        depth[sl] = np.where(far, depth[sl] + 300, depth[sl])
+        painted.append(t)
+    painted = np.array(painted)
+    frames = Frames(ir=tr.ir, depth=depth, timestamp_us=tr.timestamp_us)
+    ctx = StageContext(trial=TrialInfo(trial_id="thin"), frames=range(N))
+    scene = WalkwayRoi().run(ctx, frames=Frames(ir=tr.ir, depth=tr.depth, timestamp_us=tr.timestamp_us))["scene"]
+    blobs = KernelCluster().run(ctx, frames=frames, scene=scene)["blobs"]
+    col = LABELS.index("R_KNE")
+    z_true = tr.truth["marker_position_m"][painted, j, 2]
+
+    def depth_err(cfg: dict) -> np.ndarray:
+        m = SubjectModel(cfg).run(ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
+        ok = np.linalg.norm(m.centroid_px[painted, col] - tr.truth["marker_px"][painted, j], axis=-1) < 2
+        return np.where(ok, np.abs(m.position_m[painted, col, 2] - z_true), np.inf)
+
+    old, new = depth_err({"near_fallback_mm": 0.0}), depth_err({})
+    assert (old > 0.15).mean() > 0.5  # version 1.0: the farther surface (or not labelled)
+    assert (new < 0.05).mean() > 0.7
