@@ -26,20 +26,17 @@ from numcodecs import Zstd
 #: zarr v3 data type names of the dtypes products use (``bool`` is a single byte).
 _DTYPES = {np.dtype(n): n for n in ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32",
                                     "uint64", "float32", "float64")}
-_INDENT_MAX_CHARS = 8192
 _ZSTD = Zstd(level=0)  # zarr v3's default compressor for numeric arrays (ZstdCodec(level=0))
 
 
 def write_json(path: Path, obj: Any, *, atomic: bool = True) -> None:
     """Write JSON; ``atomic``: under a temporary name, then renamed (no reader sees half a file).
 
-    Indented like zarr-python's metadata when short; long documents (a product's attributes can
-    hold a whole gait report) compact, since ``indent`` forces json's pure-Python encoder
-    (~10 times slower).
+    Compact, unlike zarr-python's indented metadata: ``indent`` forces json's pure-Python
+    encoder, ~0.2 ms a document, and a product writes a dozen (``kinegait provenance`` and
+    ``python -m json.tool`` show them indented).
     """
     text = json.dumps(obj, allow_nan=False, separators=(",", ":"))
-    if len(text) < _INDENT_MAX_CHARS:
-        text = json.dumps(obj, indent=2, allow_nan=False)
     if not atomic:
         path.write_text(text)
         return
