@@ -41,7 +41,10 @@ Steps (each a plain numpy function below):
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
    whose position jumps more than ``jump_gate_m`` from the prediction are re-assigned among the
-   free candidates by the Hungarian method, and left as gaps when nothing fits.
+   free candidates by the Hungarian method, and left as gaps when nothing fits. Version 1.1:
+   labels on an image tracklet of at least ``relabel_protect_frames`` frames that carries them in
+   most frames never jump (the 3-D track of a far-side or silhouette marker is noisy; the image
+   track is not).
 """
 
 from __future__ import annotations
@@ -639,6 +642,10 @@ class SubjectModel(IdentifyStage):
         jump_gate_m: float = Field(0.06, description="largest distance from the Bezier prediction, m")
         jump_gate_rel: float = Field(0.5, description="gate growth per metre of predicted displacement")
         relabel: bool = Field(True, description="gap detection and Bezier-guided relabelling")
+        relabel_protect_frames: int = Field(
+            5, description="version 1.1: labels on an image tracklet of at least this many frames that carries "
+                           "them in most frames are kept by the Bezier relabelling (step 5); 0 = version 1.0 "
+                           "(every label may jump)")
         tracklet_voting: bool = Field(True, description="temporal consistency: each image tracklet of a candidate "
                                                         "takes the label most of its frames were given")
         tracklet_gate_px: float = Field(8.0, description="tracklets: largest distance from the constant-velocity "
@@ -771,12 +778,15 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
     if model is not None:
         label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score)
+        steady = None
         if cfg.tracklet_voting and tracker is None:
-            lab, conf = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
+            lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
+            if cfg.relabel_protect_frames > 0:
+                steady = tracklet_steady(lab, tid, cfg.relabel_protect_frames)
         if tracker is not None:
             tracker(lab, conf, ok, pos_lab, score)
         elif cfg.relabel:
-            relabel_with_bezier(lab, conf, ok, pos_lab, cfg)
+            relabel_with_bezier(lab, conf, ok, pos_lab, cfg, steady)
     # final positions with the marker-dependent depth rules
     far = depths["ring"] if cfg.depth_method == "ring-median" else depths["far"]
     pos_far = camera_points(cen, far, ctx, cfg.pixel_offset_px)
@@ -830,14 +840,32 @@ def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) ->
 
 
 def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.ndarray, score: np.ndarray,
-                  time_s: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+                  time_s: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Temporal consistency of the per-frame labels (step 4b): link the candidates into image
     tracklets (:func:`kinegait.stages.common.tracklets.link_tracklets`, velocity guesses from
     the labels) and give each tracklet its majority label
-    (:func:`kinegait.stages.common.tracklets.vote_labels`)."""
+    (:func:`kinegait.stages.common.tracklets.vote_labels`). Returns the new labels, confidences
+    and the tracklet id per candidate (T, B)."""
     tid = link_tracklets(cen, ok, time_s, gate_px=cfg.tracklet_gate_px, gate_still_px=cfg.tracklet_gate_still_px,
                          hint_vel=label_velocity_hint(lab, cen, time_s))
-    return vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight)
+    out_lab, out_conf = vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight)
+    return out_lab, out_conf, tid
+
+
+def tracklet_steady(lab: np.ndarray, tid: np.ndarray, min_frames: int) -> np.ndarray:
+    """Labels (T, 14) held by a tracklet of at least ``min_frames`` frames that carries that label in
+    most of its frames: an image track that long follows one marker, so step 5 leaves them alone."""
+    t_n, l_n = lab.shape
+    tr = np.where(lab >= 0, tid[np.arange(t_n)[:, None], np.maximum(lab, 0)], -1)  # tracklet of each label
+    n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
+    if n_tr == 0:
+        return np.zeros((t_n, l_n), bool)
+    length = np.bincount(tid[tid >= 0], minlength=n_tr)
+    has = tr >= 0
+    count = np.zeros((n_tr, l_n))
+    np.add.at(count, (tr[has], np.nonzero(has)[1]), 1.0)
+    trc = np.maximum(tr, 0)
+    return has & (length[trc] >= min_frames) & (2 * count[trc, np.arange(l_n)[None, :]] > length[trc])
 
 
 def _camera_direction(roi: dict | None, direction: float) -> str:
@@ -927,7 +955,8 @@ def _validate_distances(lab: np.ndarray, conf: np.ndarray, pos: np.ndarray, mode
             conf[bad, base + b] *= 0.5
 
 
-def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndarray, cfg) -> None:
+def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndarray, cfg,
+                        steady: np.ndarray | None = None) -> None:
     """Step 5: Bezier-predicted gap detection and Hungarian relabelling (in place).
 
     A label "jumps" when its position is farther than ``jump_gate_m + jump_gate_rel * |step|``
@@ -935,10 +964,12 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
     feet get a wider gate), or when it is missing while predicted. Jumped labels are assigned
     among the candidates not held by steady labels (Hungarian, gated); a jumped label with no
     candidate in its gate keeps its model label with halved confidence (a gap in the track, not
-    in the data).
+    in the data). Labels marked in ``steady`` (T, 14) (:func:`tracklet_steady`) never jump: their
+    candidates stay taken (version 1.1; a noisy 3-D track made correct labels jump).
     """
     t_n = lab.shape[0]
     n_h = max(4, cfg.bezier_history)
+    free_lab = np.ones(lab.shape, bool) if steady is None else ~steady
     rows = np.arange(t_n)
     track0 = np.where((lab >= 0)[..., None], pos[rows[:, None], np.maximum(lab, 0)], np.nan)
     track = track0.copy()
@@ -952,7 +983,7 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
         step_all = np.linalg.norm(pred_all - track0[n_h - 1:t_n - 1], axis=-1)
         gate_all = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step_all), 0.0, step_all)
         dev_all = np.linalg.norm(track0[n_h:] - pred_all, axis=-1)
-        may_jump[n_h:] = (full_all & ((lab[n_h:] < 0) | ~(dev_all <= gate_all))).any(axis=1)
+        may_jump[n_h:] = (full_all & free_lab[n_h:] & ((lab[n_h:] < 0) | ~(dev_all <= gate_all))).any(axis=1)
     last_mod = -n_h - 1  # last frame whose track differs from track0
     for t in range(n_h, t_n):
         if not may_jump[t] and t - last_mod > n_h:
@@ -968,7 +999,7 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
             # labels without a prediction: no widening (step is NaN there, never infinite)
             gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step), 0.0, step)
             dev = np.linalg.norm(p_cur - pred, axis=1)
-            jumped = full & ((cur < 0) | ~(dev <= gate))
+            jumped = full & free_lab[t] & ((cur < 0) | ~(dev <= gate))
             if jumped.any():
                 keep = (~jumped) & (cur >= 0)
                 taken = set(cur[keep].tolist())

@@ -9,7 +9,7 @@ import pytest
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.common.tracklets import link_tracklets, vote_labels
 from kinegait.stages.detect.kernel_cluster import KernelCluster
-from kinegait.stages.identify.subject_model import SubjectModel
+from kinegait.stages.identify.subject_model import SubjectModel, relabel_with_bezier, tracklet_steady
 
 from kinegait.artifacts import Frames
 from kinegait.stage import StageContext
@@ -116,3 +116,40 @@ def test_majority_vote_is_no_worse_than_own_label_weight(healthy_trial) -> None:
     acc_new, wrong_new = _accuracy_and_swaps(healthy_trial)
     acc_old, wrong_old = _accuracy_and_swaps(healthy_trial, tracklet_own_weight=0.5)
     assert acc_new >= acc_old - 0.002 and wrong_new <= wrong_old
+
+
+def test_tracklet_steady_marks_long_majority_tracks() -> None:
+    t_n = 8
+    tid = np.array([[0, 1]] * 5 + [[0, 2]] * 3)  # candidate 1: tracklet 1 (5 frames), then 2 (3 frames)
+    lab = np.array([[0, 1]] * t_n)  # label 0 -> candidate 0, label 1 -> candidate 1
+    lab[6, 0] = -1
+    steady = tracklet_steady(lab, tid, min_frames=5)
+    assert steady[:, 0].tolist() == [True] * 6 + [False, True]  # tracklet 0: 8 frames, label 0 in 7
+    assert steady[:, 1].tolist() == [True] * 5 + [False] * 3  # tracklet 2 is too short
+
+
+def test_steady_labels_do_not_jump() -> None:
+    """subject-model 1.1: the Bezier relabelling (step 5) leaves tracklet-steady labels alone, where
+    version 1.0 swapped two correct labels whose noisy 3-D positions crossed for a frame."""
+    t_n = 12
+    pos = np.zeros((t_n, 2, 3))
+    pos[:, 1, 0] = 0.1  # candidate 0 at x = 0, candidate 1 at x = 0.1 (m)
+    pos[9, 0, 0], pos[9, 1, 0] = 0.1, 0.0  # depth noise: the two swap places in 3-D for one frame
+    lab = np.tile(np.array([[0, 1] + [-1] * 12]), (t_n, 1))
+    conf = np.ones((t_n, 14))
+    ok = np.ones((t_n, 2), bool)
+    cfg = SubjectModel.Config()
+    old_lab, old_conf = lab.copy(), conf.copy()
+    relabel_with_bezier(old_lab, old_conf, ok, pos, cfg)
+    assert old_lab[9, 0] == 1 and old_lab[9, 1] == 0  # version 1.0: swapped
+    steady = np.zeros((t_n, 14), bool)
+    steady[:, :2] = True
+    new_lab, new_conf = lab.copy(), conf.copy()
+    relabel_with_bezier(new_lab, new_conf, ok, pos, cfg, steady)
+    assert (new_lab == lab).all() and (new_conf == conf).all()
+
+
+def test_relabel_protection_is_no_worse_on_a_simulated_walk(healthy_trial) -> None:
+    acc_new, wrong_new = _accuracy_and_swaps(healthy_trial)
+    acc_old, wrong_old = _accuracy_and_swaps(healthy_trial, relabel_protect_frames=0)
+    assert acc_new >= acc_old and wrong_new <= wrong_old
