@@ -13,8 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from kinegait.stages.common.sagittal import runs
+from pydantic import Field
 
 from kinegait.artifacts import Markers
+from kinegait.stage import StageConfig
 
 
 @dataclass(frozen=True)
@@ -51,14 +53,36 @@ def find_gaps(time_s: np.ndarray, position_m: np.ndarray) -> list[Gap]:
 Kernel = Callable[[np.ndarray, np.ndarray, Gap], "np.ndarray | None"]
 
 
-def apply_fill(markers: Markers, kernel: Kernel, max_gap_s: float) -> Markers:
+class FillConfig(StageConfig):
+    """The settings every fill plugin shares."""
+
+    max_gap_s: float = Field(0.3, gt=0.0, description="longest gap that is filled (time between the bracketing samples), s")
+    min_confidence: float = Field(0.0, ge=0.0, le=1.0,
+                                  description="labelled samples with a lower identification confidence are "
+                                              "treated as gaps and filled like them (0 = keep every sample), ratio")
+
+
+def drop_unconfident(position_m: np.ndarray, confidence: np.ndarray, min_confidence: float) -> np.ndarray:
+    """A copy of ``position_m`` (T, M, 3) with the samples whose ``confidence`` (T, M) is below
+    ``min_confidence`` set to NaN. A label the identifier doubts (a blob of the other foot or a
+    half-occluded marker, typically for a frame or two) makes a worse sample than the filled curve
+    across it; one wrong heel position is enough to move a heel strike by 100 ms or more."""
+    pos = np.array(position_m, dtype=np.float64, copy=True)
+    if min_confidence > 0.0:
+        pos[np.asarray(confidence) < min_confidence] = np.nan
+    return pos
+
+
+def apply_fill(markers: Markers, kernel: Kernel, max_gap_s: float, min_confidence: float = 0.0) -> Markers:
     """Fill every interior gap not longer than ``max_gap_s`` with ``kernel``.
 
-    Returns new Markers: filled samples flagged in ``filled`` (existing flags kept), every
-    gap left open listed in ``gaps`` as ``{marker, start_s, end_s, duration_s, reason}``.
+    Samples less confident than ``min_confidence`` are removed first (:func:`drop_unconfident`)
+    and become part of the gaps. Returns new Markers: filled samples flagged in ``filled``
+    (existing flags kept), every gap left open listed in ``gaps`` as ``{marker, start_s, end_s,
+    duration_s, reason}``.
     """
     t = np.asarray(markers.time_s, dtype=np.float64)
-    pos = np.array(markers.position_m, dtype=np.float64, copy=True)
+    pos = drop_unconfident(markers.position_m, markers.confidence, min_confidence)
     filled = np.array(markers.filled, dtype=bool, copy=True)
     open_gaps: list[dict] = []
     for g in find_gaps(t, pos):

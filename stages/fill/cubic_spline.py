@@ -5,12 +5,12 @@ from __future__ import annotations
 from functools import partial
 
 import numpy as np
-from kinegait.stages.common.gaps import Gap, apply_fill
+from kinegait.stages.common.gaps import FillConfig, Gap, apply_fill
 from pydantic import Field
 from scipy.interpolate import CubicSpline
 
 from kinegait.artifacts import Markers
-from kinegait.stage import FillStage, StageConfig, StageContext
+from kinegait.stage import FillStage, StageContext
 
 
 def spline_gap(t: np.ndarray, pos: np.ndarray, gap: Gap, context: int = 8) -> np.ndarray | None:
@@ -43,9 +43,9 @@ class CubicSplineFill(FillStage):
     name = "cubic-spline"
     version = "1"
 
-    class Config(StageConfig):
-        max_gap_s: float = Field(0.3, description="longest gap that is filled (time between the bracketing samples), s")
+    class Config(FillConfig):
         context_samples: int = Field(8, ge=2, description="valid samples used on each side of a gap, samples")
 
     def fill(self, ctx: StageContext, markers: Markers) -> Markers:
-        return apply_fill(markers, partial(spline_gap, context=self.config.context_samples), self.config.max_gap_s)
+        return apply_fill(markers, partial(spline_gap, context=self.config.context_samples), self.config.max_gap_s,
+                          self.config.min_confidence)

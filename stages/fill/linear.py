@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from kinegait.stages.common.gaps import Gap, apply_fill
-from pydantic import Field
+from kinegait.stages.common.gaps import FillConfig, Gap, apply_fill
 
 from kinegait.artifacts import Markers
-from kinegait.stage import FillStage, StageConfig, StageContext
+from kinegait.stage import FillStage, StageContext
 
 
 def linear_gap(t: np.ndarray, pos: np.ndarray, gap: Gap) -> np.ndarray:
@@ -23,8 +22,8 @@ class LinearFill(FillStage):
     name = "linear"
     version = "1"
 
-    class Config(StageConfig):
-        max_gap_s: float = Field(0.3, description="longest gap that is filled (time between the bracketing samples), s")
+    class Config(FillConfig):
+        """``max_gap_s`` and ``min_confidence`` (:class:`~kinegait.stages.common.gaps.FillConfig`)."""
 
     def fill(self, ctx: StageContext, markers: Markers) -> Markers:
-        return apply_fill(markers, linear_gap, self.config.max_gap_s)
+        return apply_fill(markers, linear_gap, self.config.max_gap_s, self.config.min_confidence)

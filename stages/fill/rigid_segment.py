@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from kinegait.stages.common.gaps import Gap, apply_fill
+from kinegait.stages.common.gaps import FillConfig, Gap, apply_fill
 from kinegait.stages.common.sagittal import lateral_axis
 from kinegait.stages.fill.bezier import bezier_gap
 from pydantic import Field
 
 from kinegait.artifacts import Markers
-from kinegait.stage import FillStage, StageConfig, StageContext
+from kinegait.stage import FillStage, StageContext
 
 #: Near-rigid marker groups of the sagittal model (suffixes after ``R_`` / ``L_``).
 SEGMENTS: dict[str, tuple[str, str, str]] = {
@@ -75,7 +75,7 @@ class RigidSegmentFill(FillStage):
     name = "rigid-segment"
     version = "1"
 
-    class Config(StageConfig):
+    class Config(FillConfig):
         max_gap_s: float = Field(1.0, description="longest gap rebuilt from the segment's other markers, s")
         fallback_max_gap_s: float = Field(0.3, description="longest gap bridged by the cubic Bezier fallback, s")
         rigid_min_gap_s: float = Field(0.15, description="shorter gaps are bridged by cubic Bezier, which is more accurate there (benchmarks/gapfill.py), s")
@@ -107,7 +107,7 @@ class RigidSegmentFill(FillStage):
                 return bezier_gap(t, pos, gap)
             return None
 
-        out = apply_fill(markers, kernel, max(cfg.max_gap_s, cfg.fallback_max_gap_s))
+        out = apply_fill(markers, kernel, max(cfg.max_gap_s, cfg.fallback_max_gap_s), cfg.min_confidence)
         if cfg.keep_shank_length and used_fallback:
             out = _keep_shank_length(out, markers, used_fallback)
         return out

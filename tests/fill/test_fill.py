@@ -168,3 +168,22 @@ class TestSplineContract(StageContractTests):
 
 class TestRigidContract(StageContractTests):
     stage_class = RigidSegmentFill
+
+
+@pytest.mark.parametrize("plugin", [BezierFill, LinearFill, CubicSplineFill, RigidSegmentFill])
+def test_min_confidence_refills_doubted_samples(plugin) -> None:
+    """A wrongly labelled sample (another marker's position, low confidence) is replaced by the
+    filled curve when min_confidence is above its confidence, and flagged; kept at the default."""
+    truth = _markers()
+    j, k = truth.labels.index("R_HEE"), 40
+    pos = np.array(truth.position_m, copy=True)
+    pos[k, j] = pos[k, truth.labels.index("L_ANK")]  # a swap for one frame
+    conf = np.ones_like(truth.confidence)
+    conf[k, j] = 0.37
+    bad = truth.replace(position_m=pos, confidence=conf)
+    kept = plugin().fill(CTX, bad)
+    assert np.array_equal(kept.position_m[k, j], pos[k, j]) and not kept.filled[k, j]
+    out = plugin(plugin.Config(min_confidence=0.5)).fill(CTX, bad)
+    assert out.filled[k, j] and out.filled.sum() == 1
+    assert np.linalg.norm(out.position_m[k, j] - truth.position_m[k, j]) < 0.01
+    assert np.array_equal(bad.position_m[k, j], pos[k, j])  # input untouched
