@@ -258,7 +258,10 @@ def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm:
     are taken back; the size check against that depth follows as for every candidate.
     """
     z_mm, inside = z_mm.copy(), inside.copy()
-    retry = np.flatnonzero(~inside)
+    # the clean stage's static reflectors stay rejected without a second look
+    retry = np.flatnonzero(~inside & ~on_static_reflector(roi, uv + np.asarray(offset_uv, np.float64)))
+    if len(retry) == 0:
+        return z_mm, inside
     z2, in2 = roi_filter(dc, uv[retry], half[retry] + cfg.float_window_px, roi, k, offset_uv, cfg.pixel_offset_px,
                          full, frame_idx[retry])
     take = retry[in2]
