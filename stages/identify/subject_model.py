@@ -657,6 +657,10 @@ class SubjectModel(IdentifyStage):
                              "version 1.1: 0 (the majority decides, as step 4b says; 12 simulated trials: fewer "
                              "errors in all but one), version 1.0: 0.5 (a frame kept its own label unless its "
                              "tracklet's majority was more than half the frames ahead)")
+        tracklet_min_support: float = Field(
+            0.3, description="tracklets: vote fraction (plus own-label weight) a label needs to be kept; version "
+                             "1.1: 0.3 (a tracklet the per-frame labeller often leaves out, e.g. a left shoulder "
+                             "seen at the start, keeps its label), version 1.0: 0.5")
         min_valid_markers: int = Field(5, description="right-side markers needed for a valid frame")
         foot_knee_frac: float = Field(
             0.6, description="feet: candidates lower than this fraction of the way from the foot markers' height "
@@ -848,7 +852,8 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
     and the tracklet id per candidate (T, B)."""
     tid = link_tracklets(cen, ok, time_s, gate_px=cfg.tracklet_gate_px, gate_still_px=cfg.tracklet_gate_still_px,
                          hint_vel=label_velocity_hint(lab, cen, time_s))
-    out_lab, out_conf = vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight)
+    out_lab, out_conf = vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight,
+                                    min_support=cfg.tracklet_min_support)
     return out_lab, out_conf, tid
 
 

@@ -153,3 +153,18 @@ def test_relabel_protection_is_no_worse_on_a_simulated_walk(healthy_trial) -> No
     acc_new, wrong_new = _accuracy_and_swaps(healthy_trial)
     acc_old, wrong_old = _accuracy_and_swaps(healthy_trial, relabel_protect_frames=0)
     assert acc_new >= acc_old and wrong_new <= wrong_old
+
+
+def test_tracklet_label_needs_less_than_half_support_by_default() -> None:
+    """subject-model 1.1: a tracklet the per-frame labeller labels in 4 of 10 frames keeps the label
+    throughout (version 1.0, min_support 0.5: dropped everywhere)."""
+    t_n = 10
+    tid = np.zeros((t_n, 1), np.int64)
+    lab = np.full((t_n, 1), -1)
+    lab[:4, 0] = 0
+    conf, score = np.ones(lab.shape), np.ones((t_n, 1))
+    cfg = SubjectModel.Config()
+    new, _ = vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight,
+                         min_support=cfg.tracklet_min_support)
+    old, _ = vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight, min_support=0.5)
+    assert (new[:, 0] == 0).all() and (old[:, 0] == -1).all()
