@@ -9,7 +9,12 @@ import pytest
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.common.tracklets import link_tracklets, vote_labels
 from kinegait.stages.detect.kernel_cluster import KernelCluster
-from kinegait.stages.identify.subject_model import SubjectModel, relabel_with_bezier, tracklet_steady
+from kinegait.stages.identify.subject_model import (
+    SubjectModel,
+    relabel_with_bezier,
+    tracklet_steady,
+    vote_labels_with_prior,
+)
 
 from kinegait.artifacts import Frames
 from kinegait.stage import StageContext
@@ -168,3 +173,30 @@ def test_tracklet_label_needs_less_than_half_support_by_default() -> None:
                          min_support=cfg.tracklet_min_support)
     old, _ = vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight, min_support=0.5)
     assert (new[:, 0] == 0).all() and (old[:, 0] == -1).all()
+
+
+def test_vote_prior_lets_the_longer_tracklet_win_a_conflict() -> None:
+    """subject-model 1.1: frame 4 has two candidates for label 0 (R_FEM, say): candidate 1 is a
+    one-frame tracklet the per-frame labeller called 0, candidate 0 a five-frame tracklet called 0 in
+    the other four frames. The library vote (prior 0, version 1.0) gives 0 to the one-frame tracklet."""
+    t_n = 5
+    tid = np.array([[0, -1]] * 4 + [[0, 1]])
+    lab = np.full((t_n, 2), -1)
+    lab[:4, 0] = 0
+    lab[4, 0] = 1
+    conf, score = np.ones(lab.shape), np.ones((t_n, 2))
+    cfg = SubjectModel.Config()
+    new, _ = vote_labels_with_prior(lab, conf, tid, score, cfg.tracklet_own_weight, cfg.tracklet_min_support,
+                                    cfg.tracklet_vote_prior)
+    old, _ = vote_labels(lab, conf, tid, score, own_weight=cfg.tracklet_own_weight,
+                         min_support=cfg.tracklet_min_support)
+    assert (new[:, 0] == 0).all()
+    assert old[4, 0] == 1
+    # without conflicts the prior changes nothing
+    tid2 = np.tile(np.array([[0, 1, 2]]), (10, 1))
+    lab2 = np.tile(np.array([[0, 1, 2, -1]]), (10, 1))
+    lab2[4] = [1, 0, -1, -1]
+    c2, s2 = np.ones(lab2.shape), np.ones((10, 3))
+    a, _ = vote_labels_with_prior(lab2, c2, tid2, s2, 0.0, 0.3, 1.0)
+    b, _ = vote_labels(lab2, c2, tid2, s2, own_weight=0.0, min_support=0.3)
+    assert (a == b).all()
