@@ -204,8 +204,24 @@ def slice_artifact(art: Artifact, frames: range) -> Artifact:
     return type(art)(**values)
 
 
-def expected_key(task: NodeTask, stage_cls: type[Stage], upstream: dict[str, str]) -> tuple[str, dict[str, Any]]:
+#: The pseudo-input of every node's key that stands for the trial's facts (:func:`trial_facts_key`).
+TRIAL_FACTS = "@trial"
+
+
+def trial_facts_key(info: TrialInfo) -> str:
+    """Hash of the per-trial facts every stage may read through ``ctx.trial``: intrinsics, frame
+    rate, scene calibration, subject model, manifest columns, ids. Editing one of them (a new
+    floor calibration, a measured subject) must recompute the products that could depend on it,
+    though the frames are the same. ``source`` (how the frames were obtained) is left out: the
+    frames' content key stands for it."""
+    return hash_json(info.model_dump(mode="json", exclude={"source"}))
+
+
+def expected_key(task: NodeTask, stage_cls: type[Stage], upstream: dict[str, str],
+                 facts: str | None = None) -> tuple[str, dict[str, Any]]:
     inputs = {port: upstream[src] for port, (src, _sp) in sorted(task.inputs.items())}
+    if facts is not None:
+        inputs[TRIAL_FACTS] = facts
     key = node_key(stage_cls.name, stage_cls.version, task.config, inputs)
     return key, inputs
 
@@ -228,8 +244,12 @@ def explain(prov: dict[str, Any] | None, plugin: str, version: str, config: dict
         return "config changed (" + ", ".join(diffs) + ")"
     old_in = prov.get("input_keys", {})
     changed = [p for p in sorted(set(old_in) | set(inputs)) if old_in.get(p) != inputs.get(p)]
+    facts = TRIAL_FACTS in changed
+    changed = [p for p in changed if p != TRIAL_FACTS]
     if changed:
-        return "input changed (" + ", ".join(changed) + ")"
+        return "input changed (" + ", ".join(changed) + ")" + (" and trial facts changed" if facts else "")
+    if facts:
+        return "trial facts changed (intrinsics, scene, subject model, manifest or ids)"
     return None
 
 
@@ -240,11 +260,12 @@ def decide_trial(pipeline: Pipeline, plan: TrialPlan, source_key_: str, n_frames
     Returns per node a small dict with ``status`` ``todo`` or ``cached``, its ``key`` and ``reason``.
     """
     store = TrialStore.open(plan.store, mode="r")
+    facts = trial_facts_key(store.info)
     keys = {pipeline.source: source_key_}
     out: dict[str, dict[str, Any]] = {}
     for task in _node_tasks(pipeline, plan, opts, run_id):
         cls = pipeline.nodes[task.node].plugin
-        key, inputs = expected_key(task, cls, keys)
+        key, inputs = expected_key(task, cls, keys, facts)
         keys[task.node] = key
         prov = store.provenance(task.node)
         reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force)

@@ -34,7 +34,7 @@ class Provenance(BaseModel):
     config: dict[str, Any] = Field(description="the plugin's resolved config")
     config_hash: str
     key: str = Field(description="cache key: hash(plugin, version, config, input keys)")
-    input_keys: dict[str, str] = Field(description="per input port, the key of the product read")
+    input_keys: dict[str, str] = Field(description="per input port, the key of the product read; \"@trial\": the hash of the trial facts (TrialInfo without source)")
     inputs: dict[str, dict[str, str]] = Field(description="per input port: {node, port}")
     kinegait_version: str
     trial_id: str

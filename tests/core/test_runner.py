@@ -63,6 +63,7 @@ def test_first_run_computes_everything_and_writes_provenance(cohort) -> None:
     assert prov["plugin"] == "kg-bright" and prov["version"] == "1" and prov["complete"]
     assert prov["config"]["threshold_counts"] == 60000
     assert prov["input_keys"]["frames"] == store.frames_key
+    assert set(prov["input_keys"]) == {"frames", "@trial"}
     assert store.provenance("ident")["input_keys"]["blobs"] == prov["key"]
     blobs = store.read_product("det", "blobs")
     assert blobs.centroid_px.shape == (40, 8, 2)
@@ -139,6 +140,27 @@ def test_input_change_reimports_and_invalidates(cohort) -> None:
     assert st[("t0", "src")] == "ran" and st[("t0", "det")] == "ran" and st[("t0", "an")] == "ran"
     assert st[("t1", "src")] == "cached" and st[("t1", "det")] == "cached"
     assert TrialStore.open(opts.out_dir / "t0.zarr").n_frames == 30
+
+
+def test_changed_trial_facts_recompute_with_the_same_frames(cohort) -> None:
+    """A measured subject or a new floor calibration changes what stages compute from the same
+    frames: every node reruns, and the plan says why; an unchanged trial stays cached."""
+    trials, opts = cohort
+    p = pipeline_from_dict(SPEC)
+    run_pipeline(p, resolve_trials(trials), opts)
+    store = TrialStore.open(opts.out_dir / "t0.zarr", mode="r+")
+    frames_key = store.frames_key
+    store.update_info(subject_model={"height_m": 1.81})
+    assert TrialStore.open(opts.out_dir / "t0.zarr").frames_key == frames_key
+    plan = {(r["trial"], r["node"]): (r["status"], r["reason"]) for r in plan_pipeline(p, resolve_trials(trials), opts)}
+    assert plan[("t0", "src")][0] == "cached"
+    assert plan[("t0", "det")] == ("run", "trial facts changed (intrinsics, scene, subject model, manifest or ids)")
+    assert plan[("t0", "ident")] == ("run", "input changed (blobs) and trial facts changed")
+    assert plan[("t1", "det")] == ("cached", "up to date")
+    st = statuses(run_pipeline(p, resolve_trials(trials), opts))
+    assert [st[("t0", n)] for n in ("det", "ident", "fill", "an")] == ["ran"] * 4
+    assert st[("t1", "an")] == "cached"
+    assert set(statuses(run_pipeline(p, resolve_trials(trials), opts)).values()) == {"cached"}
 
 
 def test_one_trials_failure_does_not_stop_the_cohort(tmp_path: Path) -> None:
