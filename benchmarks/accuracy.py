@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from kinegait.stages.analyze.gait_analysis import detect_events
 from kinegait.stages.analyze.spatiotemporal import SpatioTemporalConfig, gait_result
-from kinegait.stages.common.gait_metrics import MATCH_TOL_S, match_events, strides_from_events
+from kinegait.stages.common.gait_metrics import MATCH_TOL_S, match_events, observable_events, strides_from_events
 from kinegait.stages.common.sagittal import sagittal
 from kinegait.stages.fill.bezier import BezierFill
 
@@ -477,9 +477,9 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
             vis = np.asarray(tg["visibility"][...])
             labels = list(tg.attrs["labels"])
             def in_view(e: dict, vis: np.ndarray = vis, t: np.ndarray = t, labels: list = labels) -> bool:
-                return bool(np.all(vis[np.abs(t - e["time_s"]) <= 0.15, labels.index(f"{e['side']}_HEE")] != 2))
+                return bool(observable_events([e], vis, labels, t))
 
-            ev = [e for e in ev_all if in_view(e)]
+            ev = observable_events(ev_all, vis, labels, t)
             n_truth_all += len(ev_all)
             axis = str(tg.attrs.get("walking_direction", "+X"))
             j = {s: list(tg.attrs["labels"]).index(f"{s}_HEE") for s in "LR"}

@@ -169,25 +169,58 @@ def compare_reports(rep: dict, ref_events: list[dict], ref_steps: list[dict], re
     return rows
 
 
+#: A true event counts when its foot's heel marker is inside the camera view this long on both sides.
+OBSERVABLE_MARGIN_S = 0.15
+
+
+def observable_events(events: list[dict], visibility: np.ndarray, labels: list[str], time_s: np.ndarray,
+                      margin_s: float = OBSERVABLE_MARGIN_S) -> list[dict]:
+    """The true events a side-view camera can see: the event's heel marker (``<side>_HEE``) is not
+    outside the view (visibility code 2) within ``margin_s`` of it. A simulated walk starts and
+    ends outside the image; events there are in the truth but no detector could find them.
+    ``visibility`` (frame, marker) codes, ``time_s`` (frame,) from the first frame."""
+    vis = np.asarray(visibility)
+    t = np.asarray(time_s, float)
+    out = []
+    for e in events:
+        name = f"{e['side']}_HEE"
+        if name not in labels:
+            out.append(e)
+            continue
+        near = np.abs(t - e["time_s"]) <= margin_s
+        if near.any() and np.all(vis[near, labels.index(name)] != 2):
+            out.append(e)
+    return out
+
+
 def truth_of(store: Any) -> dict[str, Any] | None:
-    """The truth of a trial store: events, steps, strides and a knee reference (time_s, deg), or None."""
+    """The truth of a trial store: events, steps, strides and a knee reference (time_s, deg), or None.
+
+    Events are the observable ones (:func:`observable_events`) where the truth has marker
+    visibility (simulated trials); ``events_all`` keeps every one.
+    """
     if "truth" not in store.root:
         return None
     g = store.root["truth"]
     attrs = dict(g.attrs)
-    events = list(attrs.get("events") or [])
-    if not events:
+    events_all = list(attrs.get("events") or [])
+    if not events_all:
         return None
+    events = events_all
+    ts = np.asarray(store.root["frames"]["timestamp_us"][...], np.int64) if "frames" in store.root else None
+    if "visibility" in g and attrs.get("labels") and ts is not None and ts.size:
+        vis = np.asarray(g["visibility"][...])
+        if vis.shape[0] == ts.size:
+            events = observable_events(events_all, vis, list(attrs["labels"]), (ts - ts[0]) / 1e6)
     knee = None
     if "knee_ref_deg" in g and "knee_ref_time_s" in g:
         knee = (np.asarray(g["knee_ref_time_s"][...], float), np.asarray(g["knee_ref_deg"][...], float))
     elif "knee_angle_deg" in g:
-        ts = np.asarray(store.root["frames"]["timestamp_us"][...], np.int64) if "frames" in store.root else None
         kd = np.asarray(g["knee_angle_deg"][...], float)
         if ts is not None and ts.size == kd.shape[0] and ts.size:
             knee = ((ts - ts[0]) / 1e6, kd)
-    return {"events": events, "steps": list(attrs.get("steps") or []), "strides": list(attrs.get("strides") or []),
-            "knee": knee}
+    return {"events": events, "events_all": events_all, "steps": list(attrs.get("steps") or []),
+            "strides": list(attrs.get("strides") or []), "knee": knee}
 
 
 def gait_metrics(store: Any, nodes: dict[str, str], reference_nodes: dict[str, str] | None = None,

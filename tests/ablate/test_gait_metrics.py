@@ -1,0 +1,36 @@
+"""The ablation's gait metrics count only the true events a side-view camera can see."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from kinegait.stages.common.gait_metrics import observable_events, truth_of
+from kinegait.stages.source.simulated import simulate_trial
+
+from kinegait.store import TrialStore
+
+LABELS = ["L_HEE", "R_HEE", "L_TOE"]
+
+
+def test_events_with_the_heel_outside_the_view_are_not_observable() -> None:
+    t = np.arange(100) / 30.0
+    vis = np.full((100, 3), 2, np.int8)
+    vis[20:80, 0] = 0  # the left heel in view from 0.67 s to 2.63 s
+    vis[:, 1] = 1  # the right heel occluded, but in view, throughout
+    events = [{"side": "L", "kind": "heel_strike", "time_s": 0.1},
+              {"side": "L", "kind": "toe_off", "time_s": 1.0},
+              {"side": "L", "kind": "heel_strike", "time_s": 2.55},  # within 0.15 s of leaving
+              {"side": "R", "kind": "heel_strike", "time_s": 2.0},
+              {"side": "R", "kind": "toe_off", "time_s": 9.0}]  # after the recording: no frame near
+    got = observable_events(events, vis, LABELS, t)
+    assert [(e["side"], e["time_s"]) for e in got] == [("L", 1.0), ("R", 2.0)]
+
+
+def test_truth_of_a_simulated_walk_drops_the_events_outside_the_image(tmp_path: Path) -> None:
+    path = tmp_path / "walk.zarr"
+    simulate_trial(path, {"pattern": "healthy", "seed": 3, "n_strides": 3})
+    truth = truth_of(TrialStore.open(path))
+    assert truth is not None
+    assert 0 < len(truth["events"]) < len(truth["events_all"])
+    assert all(e in truth["events_all"] for e in truth["events"])
