@@ -13,6 +13,7 @@ from kinegait.stages.identify.subject_model import (
     SubjectModel,
     relabel_with_bezier,
     tracklet_steady,
+    tracklet_vote,
     vote_labels_with_prior,
 )
 
@@ -200,3 +201,23 @@ def test_vote_prior_lets_the_longer_tracklet_win_a_conflict() -> None:
     a, _ = vote_labels_with_prior(lab2, c2, tid2, s2, 0.0, 0.3, 1.0)
     b, _ = vote_labels(lab2, c2, tid2, s2, own_weight=0.0, min_support=0.3)
     assert (a == b).all()
+
+
+def test_backward_vote_reaches_the_first_frames() -> None:
+    """subject-model 1.1: a marker entering at 15 px/frame has no velocity in frame 0, so the forward
+    tracklet starts in frame 1 and frame 0's wrong per-frame label stays (version 1.0); the tracklet
+    linked backward arrives with the later frames' velocity and fixes frame 0."""
+    t_n = 10
+    time_s = np.arange(t_n) / 30.0
+    cen = np.zeros((t_n, 2, 2))
+    cen[:, 0, 0] = 20.0 + 15.0 * np.arange(t_n)  # candidate 0: fast (swing foot), label 0
+    cen[:, 0, 1] = 300.0
+    cen[:, 1] = [100.0, 200.0]  # candidate 1: still, label 1
+    ok = np.ones((t_n, 2), bool)
+    lab = np.tile(np.array([[0, 1]]), (t_n, 1))
+    lab[0] = [1, 0]  # frame 0: both wrong
+    conf, score = np.ones(lab.shape), np.ones((t_n, 2))
+    new, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config())
+    old, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config(tracklet_backward=False))
+    assert (new == np.array([0, 1])).all()
+    assert old[0, 0] != 0
