@@ -40,8 +40,8 @@ Steps (each a plain numpy function below):
    decides (``tracklet_own_weight`` 0), a label needs ``tracklet_min_support`` = 30 % of the
    tracklet's frames, and where two candidates claim one label the longer tracklet wins
    (:func:`vote_labels_with_prior`, ``tracklet_vote_prior``); the voted labels are voted again
-   on tracklets linked backward in time (``tracklet_backward``: the subject entering the image
-   has no velocity history forward).
+   alternately on tracklets linked backward and forward in time (``tracklet_passes``: the subject
+   entering the image has no velocity history forward).
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -662,10 +662,11 @@ class SubjectModel(IdentifyStage):
                              "version 1.1: 0 (the majority decides, as step 4b says; 12 simulated trials: fewer "
                              "errors in all but one), version 1.0: 0.5 (a frame kept its own label unless its "
                              "tracklet's majority was more than half the frames ahead)")
-        tracklet_backward: bool = Field(
-            True, description="tracklets: vote the labels once more on tracklets linked in reverse time (the first "
-                              "frames' tracklets then carry the later frames' velocity); version 1.1: on, False = "
-                              "version 1.0 (forward only)")
+        tracklet_passes: int = Field(
+            3, ge=1, description="tracklets: votes alternating between tracklets linked forward and backward in "
+                                 "time, each on the previous vote's labels (backward, the first frames' tracklets "
+                                 "carry the later frames' velocity); version 1.1: 3 (forward, backward, forward), "
+                                 "1 = version 1.0 (forward only)")
         tracklet_vote_prior: float = Field(
             1.0, description="tracklets: pseudo-count of frames added to every tracklet when two candidates claim "
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
@@ -862,11 +863,11 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
     tracklets (:func:`kinegait.stages.common.tracklets.link_tracklets`, velocity guesses from
     the labels) and give each tracklet its majority label
     (:func:`kinegait.stages.common.tracklets.vote_labels`, or :func:`vote_labels_with_prior`).
-    With ``cfg.tracklet_backward`` (version 1.1) the voted labels are voted once more on tracklets
-    linked in reverse time: linked forward, the first frames' tracklets start without a velocity
-    (a swing foot moves 15 px a frame) and break or jump to a neighbour; linked backward they
-    arrive with the velocity of the later frames. Returns the new labels, confidences and the
-    forward tracklet id per candidate (T, B)."""
+    With ``cfg.tracklet_passes`` > 1 (version 1.1) the voted labels are voted again, alternately on
+    tracklets linked in reverse time and forward: linked forward, the first frames' tracklets
+    start without a velocity (a swing foot moves 15 px a frame) and break or jump to a neighbour;
+    linked backward they arrive with the velocity of the later frames. Returns the new labels,
+    confidences and the forward tracklet id per candidate (T, B)."""
     def vote(lb: np.ndarray, cf: np.ndarray, tr: np.ndarray, sc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if cfg.tracklet_vote_prior > 0:
             return vote_labels_with_prior(lb, cf, tr, sc, cfg.tracklet_own_weight, cfg.tracklet_min_support,
@@ -876,14 +877,19 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
     tid = link_tracklets(cen, ok, time_s, gate_px=cfg.tracklet_gate_px, gate_still_px=cfg.tracklet_gate_still_px,
                          hint_vel=label_velocity_hint(lab, cen, time_s))
     out_lab, out_conf = vote(lab, conf, tid, score)
-    if cfg.tracklet_backward:
-        rev_s = -time_s[::-1]  # reversed time, increasing
-        rev_lab, rev_cen = out_lab[::-1], cen[::-1]
-        tid_b = link_tracklets(rev_cen, ok[::-1], rev_s, gate_px=cfg.tracklet_gate_px,
-                               gate_still_px=cfg.tracklet_gate_still_px,
-                               hint_vel=label_velocity_hint(rev_lab, rev_cen, rev_s))
-        lab_b, conf_b = vote(rev_lab, out_conf[::-1], tid_b, score[::-1])
-        out_lab, out_conf = lab_b[::-1].copy(), conf_b[::-1].copy()
+    tid_b = None
+    for p in range(1, cfg.tracklet_passes):
+        if p % 2 == 1:  # backward: reversed arrays, reversed time (increasing)
+            rev_s = -time_s[::-1]
+            rev_lab, rev_cen = out_lab[::-1], cen[::-1]
+            if tid_b is None:
+                tid_b = link_tracklets(rev_cen, ok[::-1], rev_s, gate_px=cfg.tracklet_gate_px,
+                                       gate_still_px=cfg.tracklet_gate_still_px,
+                                       hint_vel=label_velocity_hint(rev_lab, rev_cen, rev_s))
+            lab_b, conf_b = vote(rev_lab, out_conf[::-1], tid_b, score[::-1])
+            out_lab, out_conf = lab_b[::-1].copy(), conf_b[::-1].copy()
+        else:
+            out_lab, out_conf = vote(out_lab, out_conf, tid, score)
     return out_lab, out_conf, tid
 
 

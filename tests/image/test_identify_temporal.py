@@ -218,6 +218,6 @@ def test_backward_vote_reaches_the_first_frames() -> None:
     lab[0] = [1, 0]  # frame 0: both wrong
     conf, score = np.ones(lab.shape), np.ones((t_n, 2))
     new, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config())
-    old, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config(tracklet_backward=False))
+    old, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config(tracklet_passes=1))
     assert (new == np.array([0, 1])).all()
     assert old[0, 0] != 0
