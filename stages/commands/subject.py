@@ -1,0 +1,126 @@
+"""``kinegait subject measure|apply|show``: a subject's measured dimensions (H0, H1..H7, W4..W8, D0-D2, W).
+
+* ``measure STATIC.zarr --out subject.yaml``: run the image stages of a pipeline on a static
+  standing trial and write the measured dimensions as a commented YAML file;
+* ``apply subject.yaml TRIAL.zarr...``: validate the file and store it as each trial's
+  ``subject_model`` (the next run recomputes identify and everything downstream);
+* ``show TRIAL.zarr``: print a trial's subject model with the paper's symbols.
+
+Names and the reading of the symbols: :mod:`kinegait.stages.common.subject_dims`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+subject_app = typer.Typer(help="Measured subject dimensions: from a static trial or YAML, into trial stores.",
+                          no_args_is_help=True)
+
+
+def _fail(msg: str, code: int) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+@subject_app.command("measure")
+def measure(
+    static_store: Annotated[Path, typer.Argument(help="static standing trial store (STATIC.zarr)")],
+    out: Annotated[Path, typer.Option("--out", help="subject YAML file to write")] = Path("subject.yaml"),
+    pipeline: Annotated[Path | None, typer.Option("--pipeline", help="pipeline spec whose clean, detect and "
+                                                  "identify stages to run (default pipelines/paper.yaml)")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="override NODE.with.KEY=VALUE (repeatable)")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an existing --out file")] = False,
+) -> None:
+    """Measure the subject's dimensions on a static standing trial; write them as YAML."""
+    from kinegait.stages.common.subject_dims import measure_static, subject_yaml
+
+    from kinegait.spec import SpecErrors
+    from kinegait.store import StoreError, TrialStore
+
+    if out.exists() and not overwrite:
+        _fail(f"{out}: already exists (use --overwrite)", 2)
+    if not TrialStore.is_store(static_store):
+        _fail(f"{static_store}: not a trial store", 2)
+    try:
+        dims, report = measure_static(static_store, pipeline, set_)
+    except SpecErrors as exc:
+        _fail(str(exc), 2)
+    except (StoreError, ValueError, RuntimeError, FileNotFoundError) as exc:
+        _fail(str(exc), 1)
+    info = TrialStore.open(static_store).info
+    missing = [k for k, v in dims.model_dump().items() if v is None]
+    header = (f"Subject dimensions measured by `kinegait subject measure` on {static_store}\n"
+              f"({report['frames']} frames, pipeline {report['pipeline']}, "
+              f"{_dt.datetime.now(_dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}).\n"
+              "Metres. H_k: height above the floor standing, W4-W7: left-right marker separations, "
+              "W8: foot length,\nD0-D2: sagittal marker distances (see kinegait.stages.common.subject_dims). "
+              "Commented-out\nkeys were not measured: the identify stage estimates them from each walking trial.")
+    text = subject_yaml(dims, header, {"subject_id": info.subject_id, "measured_from": str(static_store)})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    typer.echo(f"wrote {out}: {len(dims.to_subject_model())} dimensions"
+               + (f" (not measured: {', '.join(missing)})" if missing else ""))
+
+
+@subject_app.command("apply")
+def apply(
+    subject_file: Annotated[Path, typer.Argument(help="subject YAML file")],
+    trials: Annotated[list[Path], typer.Argument(help="trial stores to update")],
+    replace: Annotated[bool, typer.Option("--replace", help="drop every other subject_model key too (default: "
+                                          "only the known dimensions are replaced, other keys kept)")] = False,
+) -> None:
+    """Store a subject file's dimensions as the subject model of trial stores (validated first)."""
+    from kinegait.stages.common.subject_dims import SubjectDimensions, SubjectFileError, load_subject_file
+
+    from kinegait.store import StoreError, TrialStore
+
+    try:
+        dims = load_subject_file(subject_file)
+    except SubjectFileError as exc:
+        _fail(str(exc), 2)
+    stores = []
+    for t in trials:  # open them all before changing any
+        try:
+            stores.append(TrialStore.open(t, mode="r+"))
+        except StoreError as exc:
+            _fail(str(exc), 2)
+    known = set(SubjectDimensions.model_fields)
+    for st in stores:
+        kept = {} if replace else {k: v for k, v in st.info.subject_model.items() if k not in known}
+        st.update_info(subject_model={**kept, **dims.to_subject_model()})
+        typer.echo(f"{st.path}: subject model set ({len(dims.to_subject_model())} dimensions"
+                   + (f", {len(kept)} other keys kept" if kept else "") + ")")
+
+
+@subject_app.command("show")
+def show(store: Annotated[Path, typer.Argument(help="trial store")]) -> None:
+    """Print a trial's subject model with the paper's symbols."""
+    from kinegait.stages.common.subject_dims import SYMBOLS, SubjectDimensions
+
+    from kinegait.store import StoreError, TrialStore
+
+    try:
+        info = TrialStore.open(store).info
+    except StoreError as exc:
+        _fail(str(exc), 2)
+    model = info.subject_model
+    typer.echo(f"{store}: subject {info.subject_id}, trial {info.trial_id}")
+    if not model:
+        typer.echo("  no measured dimensions: the identify stage estimates all of them from the trial")
+        return
+    fields = SubjectDimensions.model_fields
+    for k in [*(f for f in fields if f in model), *(k for k in model if k not in fields)]:
+        v = model[k]
+        sym = SYMBOLS.get(k, "")
+        val = f"{v:.4f}" if isinstance(v, int | float) else repr(v)
+        note = "" if k in fields else "  (not a SubjectDimensions field)"
+        typer.echo(f"  {sym:>3} {k:<20} {val}{note}")
+
+
+def register(app: typer.Typer) -> None:
+    """Mount ``kinegait subject``."""
+    app.add_typer(subject_app, name="subject")
