@@ -28,10 +28,11 @@ Steps (each a plain numpy function below):
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
    The (up to) 6 lowest markers below ``foot_max_m`` (``foot_knee_frac`` of the way from the foot
-   markers to the knee; version 1.0: half way, which cut off a swing heel) are the feet: *all* groupings into a right and a left foot
-   triangle and all label orders are tested against the foot triangle model (pairwise
-   distances ankle-heel, ankle-toe, heel-toe, heel behind toe, model heights), and the left
-   foot is placed by its lateral position relative to the right knee / foot (must be farther).
+   markers to the knee; version 1.0: half way, which cut off a swing heel) are the feet: *all*
+   groupings into a right and a left foot triangle and all label orders are tested against the
+   foot triangle model (pairwise distances ankle-heel, ankle-toe, heel-toe, heel behind toe,
+   model heights), and the left foot is placed by its lateral position relative to the right
+   knee / foot (must be farther).
 4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
    candidates are linked into image tracklets only where the link is unambiguous
    (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
