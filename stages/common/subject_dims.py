@@ -24,7 +24,7 @@ W4       ``knee_separation_m``        left-right (frontal-plane) distance of the
 W5       ``ankle_separation_m``       left-right distance of the ankle markers
 W6       ``heel_separation_m``        left-right distance of the heel markers
 W7       ``toe_separation_m``         left-right distance of the toe markers
-W8       ``foot_length_m``            heel marker to toe marker, sagittal plane
+W8       ``heel_toe_m``               foot length: heel marker to toe marker, sagittal plane
 D0       ``D0``                       shoulder-hip marker distance, sagittal plane
 D1       ``D1``                       hip-femur marker distance, sagittal plane
 D2       ``D2``                       femur-knee marker distance, sagittal plane
@@ -34,6 +34,8 @@ W        ``depth_window_m``           width W of the depth window T0 = T1 - W (h
 Canonical names are the keys the identify stage already reads (``height_m``,
 ``shoulder_height_m``, ``hip_height_m``, ``ankle_height_m``, ``D0``-``D2``, ``*_offset_m``);
 :meth:`SubjectDimensions.to_subject_model` gives the dict to store in ``TrialInfo.subject_model``.
+W8 is ``heel_toe_m``, not ``foot_length_m``: the simulator's ``subject_model`` uses that name for
+the anatomical foot length (longer than the heel-to-toe marker distance).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ SYMBOLS: dict[str, str] = {
     "height_m": "H0", "shoulder_height_m": "H1", "hip_height_m": "H2", "femur_height_m": "H3",
     "knee_height_m": "H4", "ankle_height_m": "H5", "heel_height_m": "H6", "toe_height_m": "H7",
     "knee_separation_m": "W4", "ankle_separation_m": "W5", "heel_separation_m": "W6", "toe_separation_m": "W7",
-    "foot_length_m": "W8", "D0": "D0", "D1": "D1", "D2": "D2", "depth_window_m": "W",
+    "heel_toe_m": "W8", "D0": "D0", "D1": "D1", "D2": "D2", "depth_window_m": "W",
 }
 
 
@@ -96,7 +98,7 @@ class SubjectDimensions(BaseModel):
     ankle_separation_m: float | None = _dim("W5", "left-right separation of the ankle markers")
     heel_separation_m: float | None = _dim("W6", "left-right separation of the heel markers")
     toe_separation_m: float | None = _dim("W7", "left-right separation of the toe markers")
-    foot_length_m: float | None = _dim("W8", "foot length: heel marker to toe marker in the sagittal plane")
+    heel_toe_m: float | None = _dim("W8", "foot length: heel marker to toe marker in the sagittal plane")
     D0: float | None = _dim(None, "D0: shoulder-hip marker distance in the sagittal plane", "shoulder_hip_m")
     D1: float | None = _dim(None, "D1: hip-femur marker distance in the sagittal plane", "hip_femur_m")
     D2: float | None = _dim(None, "D2: femur-knee marker distance in the sagittal plane", "femur_knee_m")
@@ -367,7 +369,7 @@ def dimensions_from_markers(markers: Any, roi: dict[str, Any], min_frames: int =
         pos, h = (min if below else max)(cands, key=lambda c: c[1])
         level_pos[level], out[name] = pos, h
     for key, (a, b) in (("D0", ("SHO", "HIP")), ("D1", ("HIP", "FEM")), ("D2", ("FEM", "KNE")),
-                        ("foot_length_m", ("HEE", "TOE"))):
+                        ("heel_toe_m", ("HEE", "TOE"))):
         pa, pb = level_pos.get(a), level_pos.get(b)
         out[key] = None if pa is None or pb is None else _median(np.linalg.norm((pa - pb)[:, [0, 2]], axis=1),
                                                                  min_frames)

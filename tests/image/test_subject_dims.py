@@ -44,11 +44,11 @@ def _cli() -> typer.Typer:
 def test_paper_symbols_are_aliases_of_the_canonical_names() -> None:
     d = SubjectDimensions(H0=1.7, H2=0.9, H4=0.5, W8=0.21, W=0.08, D1=0.2)
     assert d.height_m == 1.7 and d.hip_height_m == 0.9 and d.knee_height_m == 0.5
-    assert d.foot_length_m == 0.21 and d.depth_window_m == 0.08 and d.D1 == 0.2
+    assert d.heel_toe_m == 0.21 and d.depth_window_m == 0.08 and d.D1 == 0.2
     assert SubjectDimensions(hip_height_m=0.9) == SubjectDimensions(H2=0.9)
     # the dict identify reads: canonical keys, unmeasured left out
     assert d.to_subject_model() == {"height_m": 1.7, "hip_height_m": 0.9, "knee_height_m": 0.5,
-                                    "foot_length_m": 0.21, "D1": 0.2, "depth_window_m": 0.08}
+                                    "heel_toe_m": 0.21, "D1": 0.2, "depth_window_m": 0.08}
     with pytest.raises(ValidationError):
         SubjectDimensions(hip_hieght_m=0.9)  # extra keys forbidden
     with pytest.raises(ValidationError, match="absurd"):
@@ -156,8 +156,8 @@ def test_measure_static_against_truth(static_trial) -> None:
     # sagittal distances
     sg = {k: v[[0, 2]] for k, v in truth.items()}
     assert dims.D2 is not None and abs(dims.D2 - np.linalg.norm(sg["R_FEM"] - sg["R_KNE"])) < 0.02
-    assert dims.foot_length_m is not None
-    assert abs(dims.foot_length_m - np.linalg.norm(sg["R_HEE"] - sg["R_TOE"])) < 0.02
+    assert dims.heel_toe_m is not None
+    assert abs(dims.heel_toe_m - np.linalg.norm(sg["R_HEE"] - sg["R_TOE"])) < 0.02
     # a left-right separation is either credible or not reported
     for name in ("knee_separation_m", "ankle_separation_m", "heel_separation_m", "toe_separation_m"):
         v = getattr(dims, name)
@@ -259,6 +259,6 @@ def test_dimensions_from_markers_synthetic() -> None:
                      ("TOE", "toe_height_m")):
         assert d[name] == pytest.approx(levels[lv][1], abs=0.003), name
     assert d["D0"] == pytest.approx(0.53, abs=0.003) and d["D2"] == pytest.approx(0.21, abs=0.003)
-    assert d["foot_length_m"] == pytest.approx(np.hypot(0.205, 0.011), abs=0.003)
+    assert d["heel_toe_m"] == pytest.approx(np.hypot(0.205, 0.011), abs=0.003)
     for name in ("knee_separation_m", "ankle_separation_m", "heel_separation_m", "toe_separation_m"):
         assert d[name] == pytest.approx(0.17, abs=0.003), name
