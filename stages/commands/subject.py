@@ -70,11 +70,11 @@ def measure(
 def apply(
     subject_file: Annotated[Path, typer.Argument(help="subject YAML file")],
     trials: Annotated[list[Path], typer.Argument(help="trial stores to update")],
-    replace: Annotated[bool, typer.Option("--replace", help="drop every other subject_model key too (default: "
-                                          "only the known dimensions are replaced, other keys kept)")] = False,
+    replace: Annotated[bool, typer.Option("--replace", help="the subject model becomes exactly the file's "
+                                          "dimensions (default: they override, every other key is kept)")] = False,
 ) -> None:
     """Store a subject file's dimensions as the subject model of trial stores (validated first)."""
-    from kinegait.stages.common.subject_dims import SubjectDimensions, SubjectFileError, load_subject_file
+    from kinegait.stages.common.subject_dims import SubjectFileError, load_subject_file
 
     from kinegait.store import StoreError, TrialStore
 
@@ -88,11 +88,13 @@ def apply(
             stores.append(TrialStore.open(t, mode="r+"))
         except StoreError as exc:
             _fail(str(exc), 2)
-    known = set(SubjectDimensions.model_fields)
+    new = dims.to_subject_model()
     for st in stores:
-        kept = {} if replace else {k: v for k, v in st.info.subject_model.items() if k not in known}
-        st.update_info(subject_model={**kept, **dims.to_subject_model()})
-        typer.echo(f"{st.path}: subject model set ({len(dims.to_subject_model())} dimensions"
+        # merge: a static trial cannot see every dimension (the hip behind the arm), and a value
+        # measured another way (a tape, an earlier file) should survive what the file leaves out
+        kept = {} if replace else {k: v for k, v in st.info.subject_model.items() if k not in new}
+        st.update_info(subject_model={**kept, **new})
+        typer.echo(f"{st.path}: subject model set ({len(new)} dimensions"
                    + (f", {len(kept)} other keys kept" if kept else "") + ")")
 
 

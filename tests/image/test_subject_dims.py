@@ -190,9 +190,9 @@ def test_measure_apply_plan_cli(static_trial, tmp_path) -> None:
     assert res.exit_code == 0, res.output
     model = TrialStore.open(trial).info.subject_model
     measured = load_subject_file(out).to_subject_model()
-    # the file's dimensions replace the known ones (the file did not give hip_height_m: dropped),
-    # foreign keys stay
-    assert model == {"thigh_m": 0.4, **measured}
+    # the file's dimensions override; what it does not give (the hip, hidden in a static trial) stays
+    assert "hip_height_m" not in measured
+    assert model == {"thigh_m": 0.4, "hip_height_m": 0.9, **measured}
     after = runner.invoke(main_app, ["plan", str(spec), str(trial), "--out", str(tmp_path / "o")])
     assert after.exit_code == 0
     ident = [ln for ln in after.output.splitlines() if " identify " in ln]
