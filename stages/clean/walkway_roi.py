@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
 import warnings
 from collections.abc import Callable, Sequence
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -21,10 +23,11 @@ __all__ = ["WalkwayRoi", "estimate_floor_square", "lane_width_from_motion", "rea
 def read_frames_at(arr: Any, indices: Sequence[int]) -> np.ndarray:
     """Frames ``arr[i]`` for the given indices, stacked (K, ...), as plain indexing would give them.
 
-    Through zarr each index costs a whole chunk (32 frames) to decode; an orthogonal selection
-    decodes each chunk once however many of the frames it holds. (Decoding only the blosc blocks
-    of the frames needs c-blosc's ``blosc_getitem``, which numcodecs 0.16 no longer exposes: not
-    worth a ctypes call into a private symbol for ~0.2 s per trial.)
+    Through zarr each index costs a whole chunk (32 frames, ~10 ms per 424 x 512 uint16 chunk)
+    to decode. For the trial store's frame arrays (one Blosc codec, chunks of whole frames) only
+    the Blosc blocks (32 KiB) holding the wanted frames are decompressed (c-blosc's
+    ``blosc_getitem``, :func:`_read_frames_blosc`); any other array goes through an orthogonal
+    selection, which decodes each chunk once however many of the frames it holds.
     """
     idx = [int(i) for i in indices]
     n = arr.shape[0]
@@ -36,11 +39,80 @@ def read_frames_at(arr: Any, indices: Sequence[int]) -> np.ndarray:
     if isinstance(arr, np.ndarray):
         return arr[idx]
     uniq, inv = np.unique(idx, return_inverse=True)
-    if hasattr(arr, "get_orthogonal_selection"):
+    got = _read_frames_blosc(arr, uniq)
+    if got is None and hasattr(arr, "get_orthogonal_selection"):
         got = np.asarray(arr.get_orthogonal_selection((uniq,)))
-    else:
+    elif got is None:
         got = np.stack([np.asarray(arr[int(i)]) for i in uniq])
     return got[inv]
+
+
+@lru_cache(maxsize=1)
+def _blosc_getitem() -> Callable[..., int] | None:
+    """c-blosc's ``int blosc_getitem(src, start, nitems, dest)`` from numcodecs' extension, or None."""
+    try:
+        import numcodecs.blosc as nb
+
+        fn = ctypes.CDLL(nb.__file__).blosc_getitem
+    except (ImportError, OSError, AttributeError):  # no numcodecs Blosc, or the symbol is not exported
+        return None
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
+    """Frames (sorted unique indices) of a zarr v3 array of Blosc-compressed whole-frame chunks.
+
+    Reads the compressed chunks that hold the frames and decompresses only the frames' Blosc
+    blocks. Returns None when the array is not laid out that way (other codecs, filters,
+    sharding, chunks split within a frame, a chunk not written), so the caller decodes normally.
+    """
+    getitem = _blosc_getitem()
+    aa = getattr(arr, "_async_array", None)
+    meta = getattr(aa, "metadata", None)
+    if getitem is None or aa is None or getattr(meta, "zarr_format", None) != 3:
+        return None
+    import zarr
+    from zarr.codecs import BloscCodec, BytesCodec
+    from zarr.core.buffer import default_buffer_prototype
+    from zarr.core.sync import sync
+
+    dtype = np.dtype(arr.dtype)
+    if len(meta.codecs) != 2 or not isinstance(meta.codecs[0], BytesCodec) or not isinstance(
+            meta.codecs[1], BloscCodec) or dtype.byteorder == ">" or not isinstance(
+            meta.chunk_grid, zarr.core.chunk_grids.RegularChunkGrid):
+        return None
+    chunk = tuple(meta.chunk_grid.chunk_shape)
+    if tuple(chunk[1:]) != tuple(arr.shape[1:]):
+        return None
+    c = chunk[0]
+    frame_items = int(np.prod(chunk[1:], dtype=np.int64))
+    chunk_bytes = c * frame_items * dtype.itemsize
+    cids = sorted({int(f) // c for f in frames})
+    keys = [meta.encode_chunk_key((ci,) + (0,) * (len(chunk) - 1)) for ci in cids]
+    sp = aa.store_path
+
+    async def fetch() -> list:
+        import asyncio
+
+        return await asyncio.gather(*[(sp / k).get(prototype=default_buffer_prototype()) for k in keys])
+
+    raw = dict(zip(cids, sync(fetch()), strict=True))
+    out = np.empty((len(frames), *arr.shape[1:]), dtype)
+    for j, f in enumerate(frames):
+        buf = raw[int(f) // c]
+        if buf is None:  # chunk never written (fill value): let zarr handle it
+            return None
+        src = np.ascontiguousarray(buf.as_numpy_array()).view(np.uint8).reshape(-1)
+        # Blosc header: byte 3 typesize, bytes 4..8 uncompressed size (little endian)
+        if len(src) < 16 or src[3] != dtype.itemsize or int(src[4:8].view("<u4")[0]) != chunk_bytes:
+            return None
+        dest = out[j]
+        got = getitem(src.ctypes.data, (int(f) % c) * frame_items, frame_items, dest.ctypes.data)
+        if got != frame_items * dtype.itemsize:
+            raise OSError(f"blosc_getitem failed ({got}) on frame {int(f)} of {sp}")
+    return out
 
 
 def _nanmedian_frames(d: np.ndarray) -> np.ndarray:

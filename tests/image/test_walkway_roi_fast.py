@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from kinegait.stages.clean.walkway_roi import (
     WalkwayRoi,
+    _read_frames_blosc,
     estimate_floor_square,
     grid_projection,
     lane_width_from_motion,
@@ -226,6 +227,26 @@ def test_read_frames_at_matches_plain_indexing(stored_trials) -> None:
         assert np.array_equal(read_frames_at(np.asarray(mem), idx), mem[idx])
     with pytest.raises(IndexError, match=r"outside 0\.\.89"):
         read_frames_at(frames.depth, [90])
+
+
+def test_blosc_block_reads_equal_zarr_decoding(stored_trials) -> None:
+    """The store's frame arrays take the Blosc-block path (not the fallback), bit for bit zarr's frames."""
+    for store, tr in stored_trials:
+        frames = store.read_frames()
+        n = tr.ir.shape[0]
+        idx = np.unique(np.r_[0, 31, 32, n - 1, np.linspace(0, n - 1, 9).round().astype(int)])
+        for lazy, mem in ((frames.depth, tr.depth), (frames.ir, tr.ir)):
+            got = _read_frames_blosc(lazy, idx)
+            assert got is not None, "trial-store frames should be read block-wise"
+            assert got.dtype == mem.dtype and np.array_equal(got, mem[idx])
+            assert np.array_equal(got, np.asarray(lazy.get_orthogonal_selection((idx,))))
+    # arrays laid out otherwise (chunks split within a frame, other codecs) fall back to zarr
+    import zarr
+
+    other = zarr.create_array(store={}, shape=(40, 8, 8), chunks=(32, 4, 8), dtype="uint16")
+    other[...] = np.arange(40 * 64, dtype=np.uint16).reshape(40, 8, 8)
+    assert _read_frames_blosc(other, np.array([3, 35])) is None
+    assert np.array_equal(read_frames_at(other, [35, 3]), other[...][[35, 3]])
 
 
 @pytest.mark.parametrize("calibrated", [False, True])
