@@ -73,34 +73,56 @@ def surface_depth_many(depth_mm: np.ndarray, centres_uv: np.ndarray, half_px: np
     """Vectorised :func:`blob_surface_depth_mm` for N centres (N, 2) px in square windows of half size ``half_px``.
 
     ``depth_mm`` is one image (H, W) or a stack (F, H, W) with ``frame_idx`` (N,) naming each
-    centre's frame. Windows are sampled on a fixed grid of the largest half size and masked to
-    each blob's own size, so a whole chunk costs a handful of numpy calls. Returns mm, NaN where
-    no valid depth.
+    centre's frame. The centres are grouped by half size; each group's windows are sampled on one
+    grid and sorted together, so a whole chunk costs a handful of numpy calls (and one large
+    blob does not widen every window). The value is the ``floor(quantile * (count - 1))``-th
+    smallest valid depth of the window. Returns mm, NaN where no valid depth.
     """
     c = np.rint(np.asarray(centres_uv, np.float64)).astype(np.int64).reshape(-1, 2)
     n = len(c)
     if n == 0:
         return np.zeros(0)
     half = np.broadcast_to(np.asarray(half_px, np.int64), (n,))
-    hm = int(half.max())
-    off = np.arange(-hm, hm + 1)
+    fi = None
+    if depth_mm.ndim == 3:
+        fi = np.zeros(n, np.int64) if frame_idx is None else np.asarray(frame_idx, np.int64)
+    out = np.full(n, np.nan)
+    for hm in np.unique(half):
+        sel = np.flatnonzero(half == hm)
+        out[sel] = _surface_depth_square(depth_mm, c[sel], int(hm), lo_mm, hi_mm, quantile,
+                                         None if fi is None else fi[sel])
+    return out
+
+
+def _surface_depth_square(depth_mm: np.ndarray, c: np.ndarray, hm: int, lo_mm: float, hi_mm: float,
+                          quantile: float, fi: np.ndarray | None) -> np.ndarray:
+    """:func:`surface_depth_many` for centres (N, 2) px of one half size ``hm`` (windows clipped to the image)."""
+    n = len(c)
+    off = np.arange(-max(hm, 0), max(hm, 0) + 1)
     h, w = depth_mm.shape[-2:]
     vv = c[:, 1, None, None] + off[None, :, None]
     uu = c[:, 0, None, None] + off[None, None, :]
     inside = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
-    inside &= (np.abs(off)[None, :, None] <= half[:, None, None]) & (np.abs(off)[None, None, :] <= half[:, None, None])
-    if depth_mm.ndim == 3:
-        fi = np.zeros(n, np.int64) if frame_idx is None else np.asarray(frame_idx, np.int64)
-        vals = depth_mm[fi[:, None, None], np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)].astype(np.float64)
+    if hm < 0:
+        inside &= False
+    if fi is not None:
+        vals = depth_mm[fi[:, None, None], np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)]
     else:
-        vals = depth_mm[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)].astype(np.float64)
+        vals = depth_mm[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)]
+    small_int = np.issubdtype(vals.dtype, np.integer) and vals.dtype.itemsize <= 2
+    if not small_int:
+        vals = vals.astype(np.float64)
     ok = inside & (vals > lo_mm) & (vals <= hi_mm)
-    vals = np.where(ok, vals, np.inf).reshape(n, -1)
-    vals.sort(axis=1)
+    if small_int:
+        # integer depth (uint16 mm): sorted as int32 with an out-of-range sentinel, cheaper than float64
+        srt = np.where(ok, vals.astype(np.int32), np.int32(1 << 30)).reshape(n, -1)
+    else:
+        srt = np.where(ok, vals, np.inf).reshape(n, -1)
+    srt.sort(axis=1)
     cnt = ok.reshape(n, -1).sum(axis=1)
-    idx = np.clip(np.floor(quantile * (cnt - 1)).astype(np.int64), 0, vals.shape[1] - 1)
-    out = vals[np.arange(n), idx]
-    return np.where(cnt > 0, out, np.nan)
+    idx = np.clip(np.floor(quantile * (cnt - 1)).astype(np.int64), 0, srt.shape[1] - 1)
+    got = srt[np.arange(n), idx].astype(np.float64)
+    return np.where(cnt > 0, got, np.nan)
 
 
 def blob_points_fast(uv: np.ndarray, z_m: np.ndarray, k: Intrinsics, pixel_offset_px: float,

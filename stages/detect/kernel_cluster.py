@@ -98,9 +98,9 @@ def circle_significant_values(ir: np.ndarray, centres_vu: np.ndarray, r_max: int
         uu = np.clip(c[:, 1:2] + off[None, :, 1], 0, w - 1)
         vals = ir[fi[:, None], vv, uu].astype(np.float64)  # (seeds, points)
         bins = np.minimum((vals / bin_w).astype(np.int64), n_bins - 1)
-        onehot = bins[..., None] == np.arange(n_bins)  # (seeds, points, bins)
-        counts = onehot.sum(axis=1)
-        best = counts.argmax(axis=1)
+        rows = np.arange(len(c))[:, None] * n_bins
+        counts = np.bincount((rows + bins).ravel(), minlength=len(c) * n_bins).reshape(len(c), n_bins)
+        best = counts.argmax(axis=1)  # the first fullest bin, as before
         sel = bins == best[:, None]
         out[:, n] = (vals * sel).sum(axis=1) / np.maximum(sel.sum(axis=1), 1)
     return out
@@ -282,11 +282,11 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     dc = depth_mm[:, v0:v1, u0:u1]
     n = ir.shape[0]
     full = ir.shape[1:]
-    # (1) seeds and the adaptive threshold T
+    # (1) seeds and the adaptive threshold T (the chunk's seed images in one comparison)
+    seeds = (irc >= cfg.seed_threshold_counts).view(np.uint8)
     seeds_f, seeds_b = [], []
     for t in range(n):
-        seed = (irc[t] >= cfg.seed_threshold_counts).view(np.uint8)
-        cs, _ = cv2.findContours(seed, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cs, _ = cv2.findContours(seeds[t], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         for c in cs:
             seeds_b.append(cv2.boundingRect(c))
             seeds_f.append(t)
@@ -309,47 +309,56 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     thr = np.clip(thr, cfg.min_threshold_counts, 65535).astype(np.float64)
     # (2) contours of the blob filter's binary image, (3) Eq. 1 centroids
     approx = cv2.CHAIN_APPROX_NONE if cfg.contour_approx == "none" else cv2.CHAIN_APPROX_SIMPLE
-    uvs, areas, npts, frm, split = [], [], [], [], []
+    # rows (u, v, area, n_points, frame, split) in box pixels of the crop
+    rows: list[tuple[float, float, float, int, int, bool]] = []
+    binaries = (irc >= thr[:, None, None]).view(np.uint8)
+    max_area, ell_min = cfg.max_area_px, max(cfg.ellipse_min_points, 5)
+    split_on, refine = cfg.split_elongation > 0, cfg.centroid_refine == "intensity"
+    fit_ellipse, min_rect, bounding, contour_area = cv2.fitEllipse, cv2.minAreaRect, cv2.boundingRect, cv2.contourArea
     for t in range(n):
-        binary = (irc[t] >= thr[t]).view(np.uint8)
+        binary = binaries[t]
         contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, approx)
+        # FitEllipse perturbs degenerate contours (a 1-px line) with OpenCV's global RNG: seeded per
+        # frame, a frame's candidates do not depend on what ran before (version 1.2)
+        cv2.setRNGSeed(cfg.rng_seed)
         for c in contours:
-            x, y, w, h = cv2.boundingRect(c)
-            if w * h > cfg.max_area_px:
+            x, y, w, h = bounding(c)
+            if w * h > max_area:
                 continue
-            axes: list[float] = []
-            got = eq1_centroid(c, dc[t], ellipse_min_points=cfg.ellipse_min_points,
-                               single_point_fitdepth=cfg.single_point_fitdepth, axes_out=axes)
-            if got is None:
-                continue
+            m = len(c)
+            # Eq. 1 (eq1_centroid) inlined for the fits; OpenCV converts the int32 points to float exactly
+            elongated = False
+            if m >= ell_min:
+                (cu, cv), axes, _ = fit_ellipse(c)
+                got = (float(cu), float(cv))
+                # the fitted ellipse pre-selects elongated blobs (cheap); the pixel moments decide
+                elongated = split_on and max(axes) >= 1.45 * max(min(axes), 1e-6)
+            elif m >= 3:
+                (cu, cv), _, _ = min_rect(c)
+                got = (float(cu), float(cv))
+            else:
+                got = eq1_centroid(c, dc[t], ellipse_min_points=cfg.ellipse_min_points,
+                                   single_point_fitdepth=cfg.single_point_fitdepth)
+                if got is None:
+                    continue
             # pixel count by Pick's theorem (interior + boundary / 2 + 1), exact for CHAIN_APPROX_NONE
-            area = float(cv2.contourArea(c)) + len(c) / 2.0 + 1.0
-            # the fitted ellipse pre-selects elongated blobs (cheap); the pixel moments decide
-            two = (split_touching(binary[y:y + h, x:x + w], cfg.split_elongation)
-                   if cfg.split_elongation > 0 and axes and max(axes) >= 1.45 * max(min(axes), 1e-6) else None)
+            area = float(contour_area(c)) + m / 2.0 + 1.0
+            two = split_touching(binary[y:y + h, x:x + w], cfg.split_elongation) if elongated else None
             if two is not None:  # two touching markers: two candidates the kernel filter keeps apart
                 for q in two:
-                    uvs.append((float(q[0] + x), float(q[1] + y)))
-                    areas.append(area / 2)
-                    npts.append(len(c))
-                    frm.append(t)
-                    split.append(True)
+                    rows.append((float(q[0] + x), float(q[1] + y), area / 2, m, t, True))
                 continue
-            if cfg.centroid_refine == "intensity":
+            if refine:
                 got = intensity_centroid(irc[t], grow((x, y, x + w, y + h), 1, binary.shape), thr[t] / 2)
-            uvs.append(got)
-            areas.append(area)
-            npts.append(len(c))
-            frm.append(t)
-            split.append(False)
+            rows.append((got[0], got[1], area, m, t, False))
     out: list[list] = [[] for _ in range(n)]
-    if not uvs:
+    if not rows:
         return out, thr
-    uv = np.asarray(uvs, np.float64)
-    area = np.asarray(areas)
-    n_points = np.asarray(npts)
-    frm_a = np.asarray(frm)
-    split_a = np.asarray(split, bool)
+    uv = np.array([r[:2] for r in rows], np.float64)
+    area = np.array([r[2] for r in rows], np.float64)
+    n_points = np.array([r[3] for r in rows], np.int64)
+    frm_a = np.array([r[4] for r in rows], np.int64)
+    split_a = np.array([r[5] for r in rows], bool)
     # (4) kernel cluster filter, per frame (the halves of a split blob are not merged again)
     if cfg.kernel_radius_px > 0:
         parts = []
@@ -406,7 +415,7 @@ class KernelCluster(DetectStage):
     """The method's marker detector: adaptive-threshold blob filter, contours, Eq. 1 fits, kernel cluster filter."""
 
     name = "kernel-cluster"
-    version = "1.1"
+    version = "1.2"
 
     class Config(StageConfig):
         max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
@@ -441,6 +450,9 @@ class KernelCluster(DetectStage):
                            "depth window this much wider (a wand marker off the limb's silhouette), px; 0 = "
                            "version 1.0 (rejected)")
         pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+        rng_seed: int = Field(
+            0, description="version 1.2: OpenCV's RNG is seeded with this before each frame's fits (FitEllipse "
+                           "perturbs degenerate contours randomly; before 1.2 the result depended on earlier calls)")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
         frames: Frames = inputs["frames"]
