@@ -236,10 +236,14 @@ def static_reflectors(ir_frames: np.ndarray, threshold_counts: float, min_fracti
     import cv2
 
     k = ir_frames.shape[0]
+    h, w = ir_frames.shape[1:3]
+    # 16-bit labels when they cannot overflow (at most ceil(h/2) ceil(w/2) 8-connected components):
+    # the same stats and centroids, ~3x faster in OpenCV 5 than 32-bit labels
+    ltype = cv2.CV_16U if ((h + 1) // 2) * ((w + 1) // 2) < 65535 else cv2.CV_32S
     cents, radii, frame = [], [], []
     for f in range(k):
         mask = (np.asarray(ir_frames[f]) >= threshold_counts).astype(np.uint8)
-        num, _lab, stats, cen = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        num, _lab, stats, cen = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=ltype)
         cents.append(cen[1:num])
         radii.append(np.sqrt(stats[1:num, cv2.CC_STAT_AREA] / np.pi))
         frame.append(np.full(num - 1, f))

@@ -304,3 +304,9 @@ def test_functions_equal_reference_on_memory_frames() -> None:
     ir = tr.ir[idx]
     np.testing.assert_array_equal(static_reflectors(ir, 30000, 0.5), ref_static_reflectors(ir, 30000, 0.5))
     assert static_reflectors(np.zeros((4, 20, 20), np.uint16), 30000).shape == (0, 3)
+    # many irregular blobs, the same in every frame (16-bit labels give the 32-bit labels' stats)
+    rng = np.random.default_rng(4)
+    many = np.repeat((rng.random((1, 60, 80)) < 0.3).astype(np.uint16) * 40000, 4, axis=0)
+    want = ref_static_reflectors(many, 30000, 0.5)
+    assert len(want) > 50
+    np.testing.assert_array_equal(static_reflectors(many, 30000, 0.5), want)
