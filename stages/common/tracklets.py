@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["link_tracklets", "vote_labels"]
+__all__ = ["extend_labels", "link_tracklets", "vote_labels"]
 
 
 def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
@@ -148,3 +148,48 @@ def vote_labels(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.nd
         out_lab[t, cols[ok]] = idx[rows[ok]]
         out_conf[t, cols[ok]] = score[t, idx[rows[ok]]] * frac[tid[t, idx[rows[ok]]], cols[ok]]
     return out_lab, out_conf
+
+
+def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
+                  ratio: float = 2.0, margin_px: float = 2.0, max_dt_s: float = 0.1) -> np.ndarray:
+    """Labels (T, L) carried across tracklet breaks in the image, forward then backward in time.
+
+    Where label j is held in frames t-2 and t-1 but in no candidate of frame t, the candidate of
+    frame t nearest the label's constant-velocity prediction (px) takes it when it holds no label,
+    lies within ``gate_px`` and every other candidate of the frame lies farther than ``ratio`` x
+    its distance + ``margin_px`` (the test :func:`link_tracklets` makes, but against the label's
+    own track: a tracklet broken where two markers passed each other, or a marker the per-frame
+    labeller missed for a few frames, keeps its label). Frames more than ``max_dt_s`` apart are
+    not bridged. Returns the new labels; the input is not changed.
+    """
+    out = np.array(lab, np.int64, copy=True)
+    cen = np.asarray(cen, np.float64)
+    ok = np.asarray(ok, bool)
+    for rev in (False, True):
+        lb = out[::-1] if rev else out  # a view: the backward pass writes into ``out``
+        cc = cen[::-1] if rev else cen
+        oo = ok[::-1] if rev else ok
+        ts = -np.asarray(time_s, np.float64)[::-1] if rev else np.asarray(time_s, np.float64)
+        t_n = lb.shape[0]
+        for t in range(2, t_n):
+            miss = np.flatnonzero((lb[t] < 0) & (lb[t - 1] >= 0) & (lb[t - 2] >= 0))
+            if len(miss) == 0:
+                continue
+            dt1, dt0 = ts[t] - ts[t - 1], ts[t - 1] - ts[t - 2]
+            if not (0 < dt1 <= max_dt_s and 0 < dt0 <= max_dt_s):
+                continue
+            cand = np.flatnonzero(oo[t])
+            if len(cand) == 0:
+                continue
+            held = np.isin(cand, lb[t])
+            for j in miss:
+                p1, p0 = cc[t - 1, lb[t - 1, j]], cc[t - 2, lb[t - 2, j]]
+                q = p1 + (p1 - p0) * (dt1 / dt0)
+                d = np.hypot(cc[t, cand, 0] - q[0], cc[t, cand, 1] - q[1])
+                i = int(np.argmin(d))
+                rest = np.delete(d, i)
+                if held[i] or d[i] >= gate_px or (len(rest) and rest.min() <= ratio * d[i] + margin_px):
+                    continue
+                lb[t, j] = cand[i]
+                held[i] = True
+    return out

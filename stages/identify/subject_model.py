@@ -32,7 +32,8 @@ Steps (each a plain numpy function below):
    groupings into a right and a left foot triangle and all label orders are tested against the
    foot triangle model (pairwise distances ankle-heel, ankle-toe, heel-toe, heel behind toe,
    model heights), and the left foot is placed by its lateral position relative to the right
-   knee / foot (must be farther).
+   knee / foot (must be farther; version 1.2: its lateral markers beyond the knee + 0.05 m,
+   ``foot_midline_offset_m``; 1.1: 0.10 m).
 4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
    candidates are linked into image tracklets only where the link is unambiguous
    (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
@@ -42,7 +43,10 @@ Steps (each a plain numpy function below):
    tracklet's frames, and where two candidates claim one label the longer tracklet wins
    (:func:`vote_labels_with_prior`, ``tracklet_vote_prior``); the voted labels are voted again
    alternately on tracklets linked backward and forward in time (``tracklet_passes``: the subject
-   entering the image has no velocity history forward).
+   entering the image has no velocity history forward). Version 1.2: after the vote, foot
+   candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
+   ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
+   (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``).
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -69,7 +73,7 @@ from kinegait.stages.common.depth_restore import (
     ring_median_depth,
     sorted_valid,
 )
-from kinegait.stages.common.tracklets import link_tracklets, vote_labels
+from kinegait.stages.common.tracklets import extend_labels, link_tracklets, vote_labels
 from kinegait.stages.common.walkway import roi_contains, to_floor_coords
 from pydantic import Field
 from scipy.optimize import linear_sum_assignment
@@ -433,13 +437,15 @@ def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple
 
 def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, knee_r: np.ndarray,
                      knee_l: np.ndarray, lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
-                     lateral_cap: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
+                     lateral_cap: float = float("inf"), prior: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
 
     ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
     positions (NaN row = knee not known). Every frame is scored exactly as :func:`label_feet`
     scores it alone (the same operations per element, so the same labels bit for bit); batching
-    only removes the per-frame numpy overhead. Returns labels (F, k) and best costs (F,).
+    only removes the per-frame numpy overhead. ``prior`` (F, k, 6), if given, is added to the cost
+    of giving candidate i foot label l. Returns labels (F, k) and best costs (F,).
     """
     n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
@@ -452,6 +458,8 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
     cost += (np.where(tab["side"][None], lat_l[:, None, :], lat_r[:, None, :]) * tab["lateral"][None]).sum(axis=2)
     cost += far_lateral_cost * tab["far_lateral"]
+    if prior is not None:
+        cost += prior[:, np.arange(k)[None, :], maps].sum(axis=2)
     # pairwise sagittal triangle terms (a padded candidate k stands for "unused")
     sag = fc[..., [0, 2]]
     d = np.zeros((n_f, k + 1, k + 1))
@@ -608,7 +616,7 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.1"
+    version = "1.2"
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -637,7 +645,11 @@ class SubjectModel(IdentifyStage):
         midline_offset_m: float = Field(0.10, description="midline: offset beyond the right-side markers, m")
         far_lateral_cost: float = Field(0.5, description="feet: prior cost of labelling a far-foot lateral marker "
                                                          "(they face away from the camera)")
-        foot_midline_offset_m: float = Field(0.10, description="feet: left foot lies beyond the right knee + this, m")
+        foot_midline_offset_m: float = Field(
+            0.05, description="feet: the left foot's lateral markers lie beyond the right knee + this, m; version "
+                              "1.2: 0.05 (simulated truth: right ankle and toe about 0.035 m beyond the knee, left "
+                              "0.125 m, but the restored depth of a far-foot toe lies 0.03-0.06 m nearer: the "
+                              "observed midpoint; 16 simulated trials: 167 -> 141 errors), version 1.1: 0.10")
         static_max_s: float = Field(1.2, description="candidates on one pixel longer than this are scene objects, s")
         static_tol_px: float = Field(1.0, description="pixel tolerance of the static-reflector test, px")
         upper_labelling: Literal["joint", "per-side"] = Field(
@@ -652,6 +664,15 @@ class SubjectModel(IdentifyStage):
             5, description="version 1.1: labels on an image tracklet of at least this many frames that carries "
                            "them in most frames are kept by the Bezier relabelling (step 5); 0 = version 1.0 "
                            "(every label may jump)")
+        extend_labels: bool = Field(
+            True, description="after the tracklet vote, a label missing in a frame is carried across the "
+                               "break to the unlabelled candidate at its image track's constant-velocity "
+                               "prediction, forward and backward in time (unambiguous matches only; "
+                               "version 1.2), False = version 1.1")
+        fill_feet: bool = Field(
+            True, description="after the tracklet vote, foot candidates left unlabelled take the foot labels "
+                               "still free in their frame (foot model with the voted labels fixed; "
+                               "version 1.2), False = version 1.1")
         tracklet_voting: bool = Field(True, description="temporal consistency: each image tracklet of a candidate "
                                                         "takes the label most of its frames were given")
         tracklet_gate_px: float = Field(8.0, description="tracklets: largest distance from the constant-velocity "
@@ -800,6 +821,13 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         steady = None
         if cfg.tracklet_voting and tracker is None:
             lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
+            if cfg.fill_feet:
+                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score)
+            if cfg.extend_labels:
+                new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px)
+                added = (new >= 0) & (lab < 0)
+                conf = np.where(added, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), conf)
+                lab = new
             if cfg.relabel_protect_frames > 0:
                 steady = tracklet_steady(lab, tid, cfg.relabel_protect_frames)
         if tracker is not None:
@@ -1008,22 +1036,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> No
         col = np.where(j < 4, j, 7 + (j - 4))  # joint label -> marker column
         lab[ts[r, 0], col] = upper[r, c]
         conf[ts[r, 0], col] = score[ts[r, 0], upper[r, c]]
-    nan2 = np.full(2, np.nan)
-    jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
     _validate_distances(lab, conf, pos, model, cfg.distance_tol)
-    for t in range(t_n):
-        if not ok[t].any():
-            continue
-        feet = feet_of[t]
-        if feet is None:
-            continue
-        # left foot placement: beyond the right knee (this frame's, else the trial's)
-        knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
-        w_feet = w_mid if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
-        # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
-        # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
-        kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
-        jobs.setdefault(len(feet), []).append((t, feet, w_feet, kr, kl))
+    jobs = _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of)
     for batch in jobs.values():
         ts = np.array([job[0] for job in batch])[:, None]
         feet = np.stack([job[1] for job in batch])
@@ -1033,6 +1047,72 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> No
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
         lab[ts, col] = feet
         conf[ts, col] = score[ts, feet]
+
+
+def _foot_candidates(ok: np.ndarray, fwd: np.ndarray, model: dict[str, Any], t: int) -> np.ndarray | None:
+    """Foot candidates of frame t: the (up to) 6 lowest below the model's foot height."""
+    sel = np.flatnonzero(ok[t])
+    feet = sel[fwd[t, sel, 2] < model["foot_max_m"]]
+    return feet[np.argsort(fwd[t, feet, 2])][:6] if len(feet) else None
+
+
+def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float, cfg,
+               feet_of: list[np.ndarray | None]) -> dict[int, list[tuple[int, np.ndarray, float, np.ndarray,
+                                                                          np.ndarray]]]:
+    """Foot-labelling jobs per candidate count: (frame, candidates, left-foot boundary w, right and
+    left sagittal knee positions) from the frame's knee labels in ``lab``."""
+    nan2 = np.full(2, np.nan)
+    jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
+    for t, feet in enumerate(feet_of):
+        if feet is None:
+            continue
+        # left foot placement: beyond the right knee (this frame's, else the trial's)
+        knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
+        w_feet = w_mid if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
+        # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
+        # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
+        kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
+        jobs.setdefault(len(feet), []).append((t, feet, w_feet, kr, kl))
+    return jobs
+
+
+def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
+                         model: dict[str, Any], w_mid: float, cfg, score: np.ndarray) -> None:
+    """Version 1.2: foot candidates the tracklet vote left without a label (in place).
+
+    The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
+    frames of a trial, a foot marker reappearing), and the candidate stays unlabelled although a
+    foot label of that frame is free. The foot model labels the frame's foot candidates again
+    with the voted labels fixed (a prior of -100 on each voted label, +100 on giving another
+    candidate a taken label) and the unlabelled candidates take their free labels."""
+    t_n = lab.shape[0]
+    col_of = np.array([4, 5, 6, 11, 12, 13])
+    feet_of: list[np.ndarray | None] = [None] * t_n
+    for t in range(t_n):
+        feet = _foot_candidates(ok, fwd, model, t)
+        if feet is None:
+            continue
+        held = lab[t, col_of]
+        if np.isin(feet, held).all() or (held >= 0).all() or np.isin(feet, lab[t]).all():
+            continue
+        feet_of[t] = feet
+    for batch in _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of).values():
+        ts = np.array([job[0] for job in batch])
+        feet = np.stack([job[1] for job in batch])
+        held = lab[ts][:, col_of]  # (F, 6) candidate per foot label
+        mine = feet[:, :, None] == held[:, None, :]  # (F, k, 6)
+        taken = (held >= 0)[:, None, :] & ~mine
+        elsewhere = np.isin(feet, lab[ts][:, [j for j in range(14) if j not in col_of]].reshape(len(ts), -1))
+        prior = np.where(mine, -100.0, np.where(taken, 100.0, 0.0))
+        labels, _ = label_feet_batch(fwd[ts[:, None], feet], model, np.array([job[2] for job in batch], np.float64),
+                                     np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
+                                     far_lateral_cost=cfg.far_lateral_cost, prior=prior)
+        for f, t in enumerate(ts):
+            for i, b in enumerate(feet[f]):
+                col = int(col_of[labels[f, i]])
+                if not mine[f, i].any() and not elsewhere[f, i] and lab[t, col] < 0:
+                    lab[t, col] = b
+                    conf[t, col] = 0.5 * score[t, b]
 
 
 def _validate_distances(lab: np.ndarray, conf: np.ndarray, pos: np.ndarray, model: dict[str, Any],

@@ -103,6 +103,9 @@ class Tracking(IdentifyStage):
         near_fallback_mm: float = Field(
             0.0, description="subject-model step 2c (thin surfaces), off here: the constant-velocity tracks "
                              "followed fewer markers with it on the synthetic walk (89.5 vs 90.2 %), mm")
+        foot_midline_offset_m: float = Field(
+            0.10, description="feet of the seed labelling: the subject model's 1.1 value (its 1.2 value, 0.05 m, "
+                              "seeded tracks that followed fewer markers: 74.6 vs 75.2 % on image_quality), m")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
         frames: Frames = inputs["frames"]

@@ -221,3 +221,10 @@ def test_backward_vote_reaches_the_first_frames() -> None:
     old, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config(tracklet_passes=1))
     assert (new == np.array([0, 1])).all()
     assert old[0, 0] != 0
+
+
+def test_version_1_2_is_no_worse_than_1_1_on_a_simulated_walk(healthy_trial) -> None:
+    """subject-model 1.2 (foot fill, label extension, foot midline 0.05 m) against 1.1's settings."""
+    acc_old, _ = _accuracy_and_swaps(healthy_trial, fill_feet=False, extend_labels=False, foot_midline_offset_m=0.10)
+    acc_new, _ = _accuracy_and_swaps(healthy_trial)
+    assert acc_new >= acc_old
