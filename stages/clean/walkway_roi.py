@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import ctypes
+import os
 import warnings
 from collections.abc import Callable, Sequence
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,9 +66,10 @@ def _blosc_getitem() -> Callable[..., int] | None:
 def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
     """Frames (sorted unique indices) of a zarr v3 array of Blosc-compressed whole-frame chunks.
 
-    Reads the compressed chunks that hold the frames and decompresses only the frames' Blosc
-    blocks. Returns None when the array is not laid out that way (other codecs, filters,
-    sharding, chunks split within a frame, a chunk not written), so the caller decodes normally.
+    Of each chunk holding some of the frames, reads the Blosc header, the block offsets and the
+    compressed bytes of the frames' blocks only (byte-range reads), and decompresses those blocks.
+    Returns None when the array is not laid out that way (other codecs, filters, sharding, chunks
+    split within a frame, a chunk not written), so the caller decodes normally.
     """
     getitem = _blosc_getitem()
     aa = getattr(arr, "_async_array", None)
@@ -75,8 +78,6 @@ def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
         return None
     import zarr
     from zarr.codecs import BloscCodec, BytesCodec
-    from zarr.core.buffer import default_buffer_prototype
-    from zarr.core.sync import sync
 
     dtype = np.dtype(arr.dtype)
     if len(meta.codecs) != 2 or not isinstance(meta.codecs[0], BytesCodec) or not isinstance(
@@ -88,31 +89,105 @@ def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
         return None
     c = chunk[0]
     frame_items = int(np.prod(chunk[1:], dtype=np.int64))
-    chunk_bytes = c * frame_items * dtype.itemsize
-    cids = sorted({int(f) // c for f in frames})
-    keys = [meta.encode_chunk_key((ci,) + (0,) * (len(chunk) - 1)) for ci in cids]
-    sp = aa.store_path
-
-    async def fetch() -> list:
-        import asyncio
-
-        return await asyncio.gather(*[(sp / k).get(prototype=default_buffer_prototype()) for k in keys])
-
-    raw = dict(zip(cids, sync(fetch()), strict=True))
+    frame_bytes = frame_items * dtype.itemsize
+    by_chunk: dict[int, list[int]] = {}
+    for f in frames:
+        by_chunk.setdefault(int(f) // c, []).append(int(f) % c)
+    tail = (0,) * (len(chunk) - 1)
+    srcs = {}
+    for ci, pos in by_chunk.items():
+        src = _blosc_chunk_blocks(_range_reader(aa.store_path, meta.encode_chunk_key((ci, *tail))), pos,
+                                  c * frame_bytes, frame_bytes, dtype.itemsize)
+        if src is None:
+            return None
+        srcs[ci] = src
     out = np.empty((len(frames), *arr.shape[1:]), dtype)
     for j, f in enumerate(frames):
-        buf = raw[int(f) // c]
-        if buf is None:  # chunk never written (fill value): let zarr handle it
-            return None
-        src = np.ascontiguousarray(buf.as_numpy_array()).view(np.uint8).reshape(-1)
-        # Blosc header: byte 3 typesize, bytes 4..8 uncompressed size (little endian)
-        if len(src) < 16 or src[3] != dtype.itemsize or int(src[4:8].view("<u4")[0]) != chunk_bytes:
-            return None
-        dest = out[j]
-        got = getitem(src.ctypes.data, (int(f) % c) * frame_items, frame_items, dest.ctypes.data)
-        if got != frame_items * dtype.itemsize:
-            raise OSError(f"blosc_getitem failed ({got}) on frame {int(f)} of {sp}")
+        src = srcs[int(f) // c]
+        got = getitem(src.ctypes.data, (int(f) % c) * frame_items, frame_items, out[j].ctypes.data)
+        if got != frame_bytes:
+            raise OSError(f"blosc_getitem failed ({got}) on frame {int(f)} of {aa.store_path}")
     return out
+
+
+def _range_reader(store_path: Any, key: str) -> Callable[[int, int | None], bytes | None]:
+    """``read(start, stop)`` of a stored chunk's bytes (``stop`` None: to the end; None if no chunk).
+
+    A local store's chunk file is read directly (a few ``pread`` calls: zarr's asynchronous
+    range reads cost ~1 ms each here); other stores go through zarr's byte-range requests.
+    """
+    from zarr.storage import LocalStore
+
+    if isinstance(store_path.store, LocalStore):
+        file = Path(store_path.store.root) / store_path.path / key
+
+        def read_local(start: int, stop: int | None) -> bytes | None:
+            try:
+                fd = os.open(file, os.O_RDONLY)
+            except FileNotFoundError:
+                return None
+            try:
+                size = os.fstat(fd).st_size if stop is None else stop
+                return os.pread(fd, max(size - start, 0), start)
+            finally:
+                os.close(fd)
+
+        return read_local
+    from zarr.abc.store import OffsetByteRequest, RangeByteRequest
+    from zarr.core.buffer import default_buffer_prototype
+    from zarr.core.sync import sync
+
+    def read_zarr(start: int, stop: int | None) -> bytes | None:
+        req = OffsetByteRequest(start) if stop is None else RangeByteRequest(start, stop)
+        buf = sync((store_path / key).get(prototype=default_buffer_prototype(), byte_range=req))
+        return None if buf is None else buf.to_bytes()
+
+    return read_zarr
+
+
+def _blosc_chunk_blocks(read: Callable[[int, int | None], bytes | None], positions: list[int], chunk_bytes: int,
+                        frame_bytes: int, itemsize: int) -> np.ndarray | None:
+    """A Blosc chunk's bytes as ``blosc_getitem`` reads them for the frames at ``positions`` in the chunk.
+
+    The header, the block offsets and the frames' compressed blocks are read; the rest of the
+    buffer stays zero and is never read. None when the chunk is missing or not a plain Blosc-1
+    chunk of ``chunk_bytes``.
+    """
+    head_b = read(0, 16)
+    if head_b is None or len(head_b) < 16:
+        return None
+    head = np.frombuffer(head_b, np.uint8)
+    nbytes, blocksize, cbytes = (int(x) for x in head[4:16].view("<u4"))
+    if head[3] != itemsize or nbytes != chunk_bytes:
+        return None
+    nblocks = -(-nbytes // blocksize) if blocksize > 0 else 0
+    if head[2] & 0x02 or nblocks == 0:  # stored uncompressed (memcpyed) or odd: the whole chunk
+        whole = read(0, None)
+        return None if whole is None else np.frombuffer(whole, np.uint8).copy()
+    off_end = 16 + 4 * nblocks
+    bst_b = read(16, off_end)
+    if bst_b is None or len(bst_b) != 4 * nblocks:
+        return None
+    bst = np.frombuffer(bst_b, "<i4").astype(np.int64)
+    if bst[0] < off_end or (np.diff(bst) <= 0).any() or bst[-1] >= cbytes:
+        return None
+    src = np.zeros(cbytes, np.uint8)  # calloc: pages never written are never touched
+    src[:16] = head
+    src[16:off_end] = np.frombuffer(bst_b, np.uint8)
+    ranges: list[tuple[int, int]] = []
+    for p in sorted(positions):
+        b0, b1 = p * frame_bytes // blocksize, ((p + 1) * frame_bytes - 1) // blocksize
+        lo, hi = int(bst[b0]), int(bst[b1 + 1]) if b1 + 1 < nblocks else cbytes
+        if ranges and lo <= ranges[-1][1]:
+            ranges[-1] = (ranges[-1][0], max(hi, ranges[-1][1]))
+        else:
+            ranges.append((lo, hi))
+    for lo, hi in ranges:
+        data = read(lo, hi)
+        if data is None or len(data) != hi - lo:
+            return None
+        src[lo:hi] = np.frombuffer(data, np.uint8)
+    return src
 
 
 def _nanmedian_frames(d: np.ndarray) -> np.ndarray:

@@ -243,6 +243,13 @@ def test_blosc_block_reads_equal_zarr_decoding(stored_trials) -> None:
     # arrays laid out otherwise (chunks split within a frame, other codecs) fall back to zarr
     import zarr
 
+    # a store other than a local folder: zarr's byte-range reads
+    mem = zarr.create_array(store={}, shape=frames.ir.shape, chunks=frames.ir.chunks, dtype=frames.ir.dtype,
+                            compressors=frames.ir.compressors)
+    mem[...] = tr.ir
+    got = _read_frames_blosc(mem, idx)
+    assert got is not None and np.array_equal(got, tr.ir[idx])
+
     other = zarr.create_array(store={}, shape=(40, 8, 8), chunks=(32, 4, 8), dtype="uint16")
     other[...] = np.arange(40 * 64, dtype=np.uint16).reshape(40, 8, 8)
     assert _read_frames_blosc(other, np.array([3, 35])) is None
