@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import warnings
 from collections.abc import Callable, Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -191,10 +190,20 @@ def _blosc_chunk_blocks(read: Callable[[int, int | None], bytes | None], positio
 
 
 def _nanmedian_frames(d: np.ndarray) -> np.ndarray:
-    """Per-pixel median over frames (axis 0) ignoring NaN; NaN where a pixel has no valid frame."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(d, axis=0)
+    """Per-pixel median over frames (axis 0) ignoring NaN; NaN where a pixel has no valid frame.
+
+    ``np.nanmedian``'s values (the mean of the two middle values for an even count) from one
+    sort, without its masked-array path (~5x slower for a few frames).
+    """
+    d = np.asarray(d, np.float64)
+    if d.shape[0] == 0:
+        return np.full(d.shape[1:], np.nan)
+    srt = np.sort(d, axis=0)  # NaN last
+    cnt = np.count_nonzero(~np.isnan(d), axis=0)
+    lo, hi = np.maximum((cnt - 1) // 2, 0), cnt // 2
+    a = np.take_along_axis(srt, lo[None], 0)[0]
+    b = np.take_along_axis(srt, np.minimum(hi, d.shape[0] - 1)[None], 0)[0]
+    return np.where(cnt > 0, np.where(lo == hi, a, (a + b) / 2), np.nan)
 
 
 def estimate_floor_square(depth_frames: np.ndarray, points_fn: Callable[[np.ndarray], np.ndarray], *,

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from kinegait.stages.clean.walkway_roi import (
     WalkwayRoi,
+    _nanmedian_frames,
     _read_frames_blosc,
     estimate_floor_square,
     grid_projection,
@@ -317,3 +318,15 @@ def test_functions_equal_reference_on_memory_frames() -> None:
     want = ref_static_reflectors(many, 30000, 0.5)
     assert len(want) > 50
     np.testing.assert_array_equal(static_reflectors(many, 30000, 0.5), want)
+
+
+def test_nanmedian_frames_equals_numpy() -> None:
+    rng = np.random.default_rng(3)
+    for k in (1, 2, 3, 8, 9):
+        for d in (rng.integers(500, 4500, (k, 30, 40)).astype(np.float64), rng.normal(2000.0, 300.0, (k, 30, 40))):
+            d[rng.random(d.shape) < 0.3] = np.nan
+            d[:, 0, 0] = np.nan  # a pixel without any valid frame
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                want = np.nanmedian(d, axis=0)
+            assert np.array_equal(_nanmedian_frames(d), want, equal_nan=True)
