@@ -15,11 +15,9 @@ import pytest
 from kinegait.stages.clean.walkway_roi import (
     WalkwayRoi,
     _nanmedian_frames,
-    _read_frames_blosc,
     estimate_floor_square,
     grid_projection,
     lane_width_from_motion,
-    read_frames_at,
     static_reflectors,
 )
 from kinegait.stages.common.camera import depth_to_points
@@ -27,6 +25,7 @@ from kinegait.stages.common.synthetic_markers import WalkerSpec, synth_trial
 from kinegait.stages.common.walkway import fit_plane, ransac_plane, scene_params, to_floor_coords
 
 from kinegait.artifacts import Frames
+from kinegait.framereader import _read_frames_blosc, read_frames_at
 from kinegait.stage import StageContext
 from kinegait.store import TrialStore
 from kinegait.trial import SceneCalibration, TrialInfo
