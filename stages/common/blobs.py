@@ -18,6 +18,7 @@ from kinegait.trial import Intrinsics
 
 __all__ = [
     "blob_surface_depth_mm",
+    "border_circle_centre",
     "fit_depth",
     "grow",
     "pack_blobs",
@@ -123,6 +124,51 @@ def _surface_depth_square(depth_mm: np.ndarray, c: np.ndarray, hm: int, lo_mm: f
     idx = np.clip(np.floor(quantile * (cnt - 1)).astype(np.int64), 0, srt.shape[1] - 1)
     got = srt[np.arange(n), idx].astype(np.float64)
     return np.where(cnt > 0, got, np.nan)
+
+
+def border_circle_centre(contour: np.ndarray, box: tuple[int, int, int, int], shape: tuple[int, int],
+                         min_points: int = 6, max_radius_factor: float = 2.0) -> tuple[float, float, float] | None:
+    """Centre (u, v) and radius (px) of a marker disc clipped at the image border, from its free arc; None if unfit.
+
+    ``contour`` (N, 1, 2) is the outer contour of a blob with bounding box ``box`` = (x, y, w, h)
+    in an image of ``shape`` (H, W). The contour points on the border rows / columns are the cut,
+    not the marker's edge, so an algebraic circle (Kasa) is fitted to the others only: they are
+    the centres of the disc's boundary pixels, symmetric about the disc centre. The fit is kept
+    only when well conditioned: at least ``min_points`` free points not on one line, a radius
+    + 0.5 px between 0.8 and ``max_radius_factor`` times half the blob's largest extent (its
+    chord along the border is at most the diameter), and a centre moved from the contour's
+    point mean towards the border it touches, by at most 1.5 radii. None when the blob does
+    not touch the border.
+    """
+    x, y, w, h = box
+    hh, ww = shape
+    pts = contour.reshape(-1, 2).astype(np.float64)
+    on_border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= ww - 1) | (pts[:, 1] >= hh - 1)
+    if not on_border.any():
+        return None
+    free = np.unique(pts[~on_border], axis=0)
+    if len(free) < min_points:
+        return None
+    # outward direction of the border(s) the blob touches (a corner blob touches two)
+    out = np.array([float(x + w >= ww) - float(x <= 0), float(y + h >= hh) - float(y <= 0)])
+    mean = free.mean(axis=0)
+    q = free - mean  # centred: the 3 x 3 system is then well scaled
+    a = np.column_stack([q, np.ones(len(q))])
+    b = -(q * q).sum(axis=1)
+    sol, _, rank, sv = np.linalg.lstsq(a, b, rcond=None)
+    if rank < 3 or sv[-1] < 1e-3 * sv[0]:  # free points (nearly) on one line: no circle
+        return None
+    c = -0.5 * sol[:2]
+    r2 = float(c @ c - sol[2])
+    if r2 <= 0:
+        return None
+    r = float(np.sqrt(r2))
+    half_extent = 0.5 * max(w, h)
+    if not (0.8 * half_extent <= r + 0.5 <= max_radius_factor * half_extent):
+        return None
+    if float(c @ out) < -0.5 or float(np.hypot(*c)) > 1.5 * r + 0.5:  # must move towards the cut, about a radius
+        return None
+    return float(c[0] + mean[0]), float(c[1] + mean[1]), r
 
 
 def blob_points_fast(uv: np.ndarray, z_m: np.ndarray, k: Intrinsics, pixel_offset_px: float,

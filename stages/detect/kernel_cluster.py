@@ -15,7 +15,17 @@ Paper, Section II-B, in four parts:
    point itself when FitDepth(Grow(delta = 2)) = 0 (Eq. 2 Grow, Eq. 3 FitDepth, tau = 0).
 3b. **Touching markers** (ours): two markers whose image discs touch (the far foot's ankle and
    heel, knees crossing) give one contour; a blob elongated beyond ``split_elongation`` is split
-   into two candidates by its pixel moments (:func:`split_touching`).
+   into two candidates by its pixel moments (:func:`split_touching`). A split whose halves are too
+   small for a marker at their depth is undone; since version 1.3 the re-merged candidate is
+   tested (ROI, depth) at its own position, not the first half's (``split_undo_retest``).
+3c. **Markers cut by the border** (ours, version 1.3, a step beyond the paper): the Eq. 1 fit of
+   a disc clipped at the border of the processed image (the image, or the walkway crop) gives the
+   centre of its visible part, shifted inwards by up to a radius. A circle is fitted (algebraic,
+   Kasa) to the contour points that are not on the border, its radius from the arc itself, and
+   its centre is used when the fit is well conditioned (enough points off one line, a radius
+   consistent with the blob's extent, a centre moved towards the cut by at most 1.5 radii:
+   :func:`border_circle_centre`); otherwise, and with ``border_centre="centroid"``, the Eq. 1
+   centroid stays. The blob's area (size check, merging) is the visible part's, as before.
 4. **Kernel cluster filter**: candidates closer than ``kernel_radius_px`` are one marker
    (fragments of a partly occluded disc) and are merged (area-weighted); clusters whose
    equivalent radius disagrees with a marker of ``marker_diameter_m`` at the surface depth, or
@@ -47,6 +57,7 @@ import cv2
 import numpy as np
 from kinegait.stages.common.blobs import (
     blob_points_fast,
+    border_circle_centre,
     fit_depth,
     grow,
     on_static_reflector,
@@ -314,6 +325,7 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     binaries = (irc >= thr[:, None, None]).view(np.uint8)
     max_area, ell_min = cfg.max_area_px, max(cfg.ellipse_min_points, 5)
     split_on, refine = cfg.split_elongation > 0, cfg.centroid_refine == "intensity"
+    border_fit, (bh, bw) = cfg.border_centre == "circle", binaries.shape[1:]
     fit_ellipse, min_rect, bounding, contour_area = cv2.fitEllipse, cv2.minAreaRect, cv2.boundingRect, cv2.contourArea
     for t in range(n):
         binary = binaries[t]
@@ -343,6 +355,13 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
                     continue
             # pixel count by Pick's theorem (interior + boundary / 2 + 1), exact for CHAIN_APPROX_NONE
             area = float(contour_area(c)) + m / 2.0 + 1.0
+            at_edge = border_fit and (x == 0 or y == 0 or x + w == bw or y + h == bh)
+            if at_edge:
+                # (3c) a disc cut by the border: its centre from the free arc, not the visible part's
+                fit = border_circle_centre(c, (x, y, w, h), (bh, bw), cfg.border_fit_min_points)
+                if fit is not None:
+                    rows.append((fit[0], fit[1], area, m, t, False))
+                    continue
             two = split_touching(binary[y:y + h, x:x + w], cfg.split_elongation) if elongated else None
             if two is not None:  # two touching markers: two candidates the kernel filter keeps apart
                 for q in two:
@@ -399,6 +418,17 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
         wa, wb = area[a_i], area[b_i]
         uv[a_i] = (uv[a_i] * wa[:, None] + uv[b_i] * wb[:, None]) / (wa + wb)[:, None]
         r_eq[a_i] = np.sqrt((wa + wb) / np.pi)
+        if cfg.split_undo_retest:
+            # the ROI and depth tests of the re-merged candidate at its own position: the first half
+            # alone can lie outside the ROI (a disc cut by the image border, half of it at u < 1)
+            half_m = np.minimum(np.ceil(r_eq[a_i]).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
+            z_m, in_m = roi_filter(dc, uv[a_i], half_m, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a[a_i])
+            if roi is not None and cfg.float_window_px > 0 and not in_m.all():
+                z_m, in_m = float_marker_surface(dc, uv[a_i], half_m, z_m, in_m, roi, k, (u0, v0), cfg, full,
+                                                 frm_a[a_i])
+            inside[a_i], has_z[a_i] = in_m, np.isfinite(z_m)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                r_exp[a_i] = k.fx * cfg.marker_diameter_m / 2 / (z_m / 1000.0)
         with np.errstate(invalid="ignore", divide="ignore"):
             ra = (r_eq[a_i] + 0.5) / (r_exp[a_i] + 0.5)
             score[a_i] = np.where(has_z[a_i], np.exp(-np.abs(np.log(ra))), 0.5)
@@ -415,7 +445,7 @@ class KernelCluster(DetectStage):
     """The method's marker detector: adaptive-threshold blob filter, contours, Eq. 1 fits, kernel cluster filter."""
 
     name = "kernel-cluster"
-    version = "1.2"
+    version = "1.3"
 
     class Config(StageConfig):
         max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
@@ -453,6 +483,16 @@ class KernelCluster(DetectStage):
         rng_seed: int = Field(
             0, description="version 1.2: OpenCV's RNG is seeded with this before each frame's fits (FitEllipse "
                            "perturbs degenerate contours randomly; before 1.2 the result depended on earlier calls)")
+        border_centre: Literal["circle", "centroid"] = Field(
+            "circle", description="version 1.3: centre of a blob touching the border of the processed image (the "
+                                  "image or the walkway crop): 'circle' = a circle fitted to its contour points off "
+                                  "the border, when well conditioned (else the Eq. 1 centroid); 'centroid' = the "
+                                  "Eq. 1 centroid of the visible part (version 1.2)")
+        split_undo_retest: bool = Field(
+            True, description="version 1.3: a split undone (halves too small) is tested against the ROI and depth at "
+                              "its merged position; False = with the first half's tests (version 1.2)")
+        border_fit_min_points: int = Field(
+            6, description="version 1.3: fewest contour points off the border for the border circle fit")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
         frames: Frames = inputs["frames"]
