@@ -260,7 +260,7 @@ class WalkwayRoi(CleanStage):
         diag: dict = {}
         n = frames.depth.shape[0]
         idx = np.unique(np.linspace(0, n - 1, min(cfg.auto_frames, n)).round().astype(int)) if n else np.zeros(0, int)
-        # a few frames spread over the trial (lazy stores: only these are read, each chunk decoded once)
+        # a few frames spread over the trial (lazy stores: only their Blosc blocks are read)
         depth = (read_frames_at(frames.depth, idx) * ctx.trial.depth_unit_mm
                  if n else np.zeros((0, frames.depth.shape[1], frames.depth.shape[2])))
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["extend_labels", "link_tracklets", "vote_labels"]
+__all__ = ["extend_labels", "link_tracklets", "vote_labels", "vote_labels_with_prior"]
 
 
 def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
@@ -98,6 +98,23 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
     return tid
 
 
+def _label_votes(lab: np.ndarray, tid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The votes of the tracklets: (label per candidate (T, B), L = none; candidate has a
+    tracklet (T, B); frames per tracklet and label (N, L + 1), the last column unlabelled), or
+    None without tracklets."""
+    t_n, l_n = lab.shape
+    n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
+    if n_tr == 0:
+        return None
+    cand_lab = np.full((t_n, tid.shape[1]), l_n, np.int64)
+    rr, jj = np.nonzero(lab >= 0)
+    cand_lab[rr, lab[rr, jj]] = jj
+    valid = tid >= 0
+    votes = np.zeros((n_tr, l_n + 1))
+    np.add.at(votes, (tid[valid], cand_lab[valid]), 1.0)
+    return cand_lab, valid, votes
+
+
 def vote_labels(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
                 own_weight: float = 0.5, min_support: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Labels (T, L) made consistent along tracklets: returns new (lab, conf).
@@ -109,20 +126,14 @@ def vote_labels(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.nd
     kept only when that sum reaches ``min_support`` (a tracklet mostly left unlabelled gives
     none). Confidence: the candidate's detection score times its tracklet's vote fraction.
     """
-    t_n, l_n = lab.shape
+    l_n = lab.shape[1]
     b_n = tid.shape[1]
     out_lab = np.full_like(lab, -1)
     out_conf = np.zeros_like(conf)
-    n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
-    if n_tr == 0:
+    counted = _label_votes(lab, tid)
+    if counted is None:
         return out_lab, out_conf
-    # label per candidate (T, B), L = none
-    cand_lab = np.full((t_n, b_n), l_n, np.int64)
-    rr, jj = np.nonzero(lab >= 0)
-    cand_lab[rr, lab[rr, jj]] = jj
-    valid = tid >= 0
-    votes = np.zeros((n_tr, l_n + 1))
-    np.add.at(votes, (tid[valid], cand_lab[valid]), 1.0)
+    cand_lab, valid, votes = counted
     frac = votes[:, :l_n] / votes.sum(axis=1, keepdims=True)
     gain = np.where(valid[..., None], frac[np.maximum(tid, 0)], -1.0)  # (T, B, L)
     tt, bb = np.nonzero(cand_lab < l_n)
@@ -193,3 +204,51 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
                 lb[t, j] = cand[i]
                 held[i] = True
     return out
+
+
+def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
+                           own_weight: float, min_support: float, prior: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`vote_labels` with the evidence of a tracklet's length (subject-model step 4b):
+    labels (T, L), confidences.
+
+    Each tracklet's vote fraction for a label is its share of the tracklet's frames (plus
+    ``own_weight`` for the frame's own label), and a label is an option of a candidate only when
+    that reaches ``min_support``. The frame's candidates are assigned to labels by the Hungarian
+    method on the *shrunk* fractions count / (frames + ``prior``): where two candidates claim one
+    label (thighs or knees crossing), the longer tracklet wins (a one-frame tracklet's 1/1 no
+    longer beats a four-frame tracklet's 3/4). Confidence: detection score x vote fraction.
+    """
+    l_n = lab.shape[1]
+    b_n = tid.shape[1]
+    out_lab = np.full_like(lab, -1)
+    out_conf = np.zeros_like(conf)
+    counted = _label_votes(lab, tid)
+    if counted is None:
+        return out_lab, out_conf
+    cand_lab, valid, votes = counted
+    n_fr = votes.sum(axis=1, keepdims=True)
+    frac = votes[:, :l_n] / n_fr
+    support = np.where(valid[..., None], frac[np.maximum(tid, 0)], -1.0)  # (T, B, L)
+    gain = np.where(valid[..., None], (votes[:, :l_n] / (n_fr + prior))[np.maximum(tid, 0)], -1.0)
+    tt, bb = np.nonzero(cand_lab < l_n)
+    support[tt, bb, cand_lab[tt, bb]] += own_weight
+    gain[tt, bb, cand_lab[tt, bb]] += own_weight
+    gain = np.where(support >= min_support, gain, -np.inf)  # labels a candidate may take
+    best = gain.argmax(axis=2)
+    has = np.isfinite(np.take_along_axis(gain, best[..., None], axis=2)[..., 0])
+    # frames whose candidates' best labels are distinct take them; the others need the Hungarian method
+    key = np.where(has, best, l_n + np.arange(b_n)[None, :])
+    srt = np.sort(key, axis=1)
+    conflict = (srt[:, 1:] == srt[:, :-1]).any(axis=1)
+    rows_t, cols_b = np.nonzero(has & ~conflict[:, None])
+    j = best[rows_t, cols_b]
+    out_lab[rows_t, j] = cols_b
+    out_conf[rows_t, j] = score[rows_t, cols_b] * frac[tid[rows_t, cols_b], j]
+    for t in np.flatnonzero(conflict):
+        idx = np.flatnonzero(has[t])
+        g = gain[t, idx]
+        rows, cols = linear_sum_assignment(-np.where(np.isfinite(g), g, -1e3))
+        ok = np.isfinite(g[rows, cols])
+        out_lab[t, cols[ok]] = idx[rows[ok]]
+        out_conf[t, cols[ok]] = score[t, idx[rows[ok]]] * frac[tid[t, idx[rows[ok]]], cols[ok]]
+    return out_lab, out_conf

@@ -41,7 +41,7 @@ Steps (each a plain numpy function below):
    assignment keeps labels distinct). Config ``tracklet_voting``. Version 1.1: the majority
    decides (``tracklet_own_weight`` 0), a label needs ``tracklet_min_support`` = 30 % of the
    tracklet's frames, and where two candidates claim one label the longer tracklet wins
-   (:func:`vote_labels_with_prior`, ``tracklet_vote_prior``); the voted labels are voted again
+   (``tracklets.vote_labels_with_prior``, ``tracklet_vote_prior``); the voted labels are voted again
    alternately on tracklets linked backward and forward in time (``tracklet_passes``: the subject
    entering the image has no velocity history forward). Version 1.2: after the vote, foot
    candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
@@ -73,7 +73,7 @@ from kinegait.stages.common.depth_restore import (
     ring_median_depth,
     sorted_valid,
 )
-from kinegait.stages.common.tracklets import extend_labels, link_tracklets, vote_labels
+from kinegait.stages.common.tracklets import extend_labels, link_tracklets, vote_labels, vote_labels_with_prior
 from kinegait.stages.common.walkway import roi_contains, to_floor_coords
 from pydantic import Field
 from scipy.optimize import linear_sum_assignment
@@ -891,7 +891,7 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
     """Temporal consistency of the per-frame labels (step 4b): link the candidates into image
     tracklets (:func:`kinegait.stages.common.tracklets.link_tracklets`, velocity guesses from
     the labels) and give each tracklet its majority label
-    (:func:`kinegait.stages.common.tracklets.vote_labels`, or :func:`vote_labels_with_prior`).
+    (:func:`kinegait.stages.common.tracklets.vote_labels`, or ``vote_labels_with_prior`` there).
     With ``cfg.tracklet_passes`` > 1 (version 1.1) the voted labels are voted again, alternately on
     tracklets linked in reverse time and forward: linked forward, the first frames' tracklets
     start without a velocity (a swing foot moves 15 px a frame) and break or jump to a neighbour;
@@ -920,59 +920,6 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
         else:
             out_lab, out_conf = vote(out_lab, out_conf, tid, score)
     return out_lab, out_conf, tid
-
-
-def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
-                           own_weight: float, min_support: float, prior: float) -> tuple[np.ndarray, np.ndarray]:
-    """Step 4b's vote (:func:`kinegait.stages.common.tracklets.vote_labels`) with the evidence of a
-    tracklet's length: labels (T, L), confidences.
-
-    Each tracklet's vote fraction for a label is its share of the tracklet's frames (plus
-    ``own_weight`` for the frame's own label), and a label is an option of a candidate only when
-    that reaches ``min_support``. The frame's candidates are assigned to labels by the Hungarian
-    method on the *shrunk* fractions count / (frames + ``prior``): where two candidates claim one
-    label (thighs or knees crossing), the longer tracklet wins (a one-frame tracklet's 1/1 no
-    longer beats a four-frame tracklet's 3/4). Confidence: detection score x vote fraction.
-    """
-    t_n, l_n = lab.shape
-    b_n = tid.shape[1]
-    out_lab = np.full_like(lab, -1)
-    out_conf = np.zeros_like(conf)
-    n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
-    if n_tr == 0:
-        return out_lab, out_conf
-    cand_lab = np.full((t_n, b_n), l_n, np.int64)  # label per candidate, L = none
-    rr, jj = np.nonzero(lab >= 0)
-    cand_lab[rr, lab[rr, jj]] = jj
-    valid = tid >= 0
-    votes = np.zeros((n_tr, l_n + 1))
-    np.add.at(votes, (tid[valid], cand_lab[valid]), 1.0)
-    n_fr = votes.sum(axis=1, keepdims=True)
-    frac = votes[:, :l_n] / n_fr
-    support = np.where(valid[..., None], frac[np.maximum(tid, 0)], -1.0)  # (T, B, L)
-    gain = np.where(valid[..., None], (votes[:, :l_n] / (n_fr + prior))[np.maximum(tid, 0)], -1.0)
-    tt, bb = np.nonzero(cand_lab < l_n)
-    support[tt, bb, cand_lab[tt, bb]] += own_weight
-    gain[tt, bb, cand_lab[tt, bb]] += own_weight
-    gain = np.where(support >= min_support, gain, -np.inf)  # labels a candidate may take
-    best = gain.argmax(axis=2)
-    has = np.isfinite(np.take_along_axis(gain, best[..., None], axis=2)[..., 0])
-    # frames whose candidates' best labels are distinct take them; the others need the Hungarian method
-    key = np.where(has, best, l_n + np.arange(b_n)[None, :])
-    srt = np.sort(key, axis=1)
-    conflict = (srt[:, 1:] == srt[:, :-1]).any(axis=1)
-    rows_t, cols_b = np.nonzero(has & ~conflict[:, None])
-    j = best[rows_t, cols_b]
-    out_lab[rows_t, j] = cols_b
-    out_conf[rows_t, j] = score[rows_t, cols_b] * frac[tid[rows_t, cols_b], j]
-    for t in np.flatnonzero(conflict):
-        idx = np.flatnonzero(has[t])
-        g = gain[t, idx]
-        rows, cols = linear_sum_assignment(-np.where(np.isfinite(g), g, -1e3))
-        ok = np.isfinite(g[rows, cols])
-        out_lab[t, cols[ok]] = idx[rows[ok]]
-        out_conf[t, cols[ok]] = score[t, idx[rows[ok]]] * frac[tid[t, idx[rows[ok]]], cols[ok]]
-    return out_lab, out_conf
 
 
 def tracklet_steady(lab: np.ndarray, tid: np.ndarray, min_frames: int) -> np.ndarray:

@@ -7,14 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
-from kinegait.stages.common.tracklets import link_tracklets, vote_labels
+from kinegait.stages.common.tracklets import link_tracklets, vote_labels, vote_labels_with_prior
 from kinegait.stages.detect.kernel_cluster import KernelCluster
 from kinegait.stages.identify.subject_model import (
     SubjectModel,
     relabel_with_bezier,
     tracklet_steady,
     tracklet_vote,
-    vote_labels_with_prior,
 )
 
 from kinegait.artifacts import Frames
