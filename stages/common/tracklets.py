@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["extend_labels", "link_tracklets", "vote_labels", "vote_labels_with_prior"]
+__all__ = ["backtrack_labels", "extend_labels", "link_tracklets", "vote_labels", "vote_labels_with_prior"]
 
 
 def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
@@ -252,3 +252,92 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
         out_lab[t, cols[ok]] = idx[rows[ok]]
         out_conf[t, cols[ok]] = score[t, idx[rows[ok]]] * frac[tid[t, idx[rows[ok]]], cols[ok]]
     return out_lab, out_conf
+
+
+def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, start: int,
+                     hint: np.ndarray | None = None, gate_px: float = 8.0, gate_still_px: float = 3.5,
+                     gate_rel: float = 0.3, sigma_px: float = 2.0, change_cost: float = 1.0,
+                     hint_cost: float = 1.0, max_coast: int = 2, max_dt_s: float = 0.1) -> np.ndarray:
+    """Labels (T, L) of the frames before ``start`` re-assigned by tracking the labels of frame
+    ``start`` back in time in the image; returns the new labels (the input is not changed).
+
+    The first frames of a trial (the subject entering the image) give the per-frame labeller the
+    least to go on (a foot half in view, the knees overlapping) and the tracklets nothing to link
+    (one-frame tracks): their labels are the least reliable of the trial, while the first frames
+    labelled well are reliable. Going from ``start`` - 1 down to frame 0, every label is predicted
+    in the image from its two latest samples in the frames after (constant velocity, px/s; a label
+    with one sample: standing still or moving with the median label velocity, whichever is
+    nearer, within ``gate_still_px``), for up to ``max_coast`` frames without a sample. The frame's
+    candidates are assigned to the predicted labels by the Hungarian method on the cost
+    distance / ``sigma_px`` + ``change_cost`` x (not the label the candidate holds) +
+    ``hint_cost`` x (not its label in ``hint`` (T, L), e.g. the per-frame labels before voting),
+    gated by ``gate_px`` + ``gate_rel`` x the predicted displacement; a label may stay
+    unassigned at the cost of the gate (hidden in this frame). Labels not assigned that way keep
+    their candidate when it is still free (a marker that first appears in this frame).
+    """
+    out = np.array(lab, np.int64, copy=True)
+    cen = np.asarray(cen, np.float64)
+    t_n, l_n = out.shape
+    start = int(min(start, t_n - 1))
+    if start <= 0:
+        return out
+    ts = np.asarray(time_s, np.float64)
+    # per label: the two latest samples (frame index, px) in the frames after the one at hand
+    last_t = np.full(l_n, -1)
+    last_p = np.full((l_n, 2), np.nan)
+    prev_t = np.full(l_n, -1)
+    prev_p = np.full((l_n, 2), np.nan)
+
+    def push(t: int) -> None:
+        has = out[t] >= 0
+        prev_t[has], prev_p[has] = last_t[has], last_p[has]
+        last_t[has] = t
+        last_p[has] = cen[t, out[t, has]]
+
+    if start + 1 < t_n:  # the frame after the anchor gives the labels their velocity
+        push(start + 1)
+    push(start)
+    none_cost = 1e3
+    for t in range(start - 1, -1, -1):
+        cand = np.flatnonzero(ok[t])
+        cur = out[t].copy()
+        alive = (last_t >= 0) & (last_t - t <= max_coast) & (ts[np.maximum(last_t, 0)] - ts[t] <= max_dt_s * max_coast)
+        js = np.flatnonzero(alive)
+        if len(cand) == 0 or len(js) == 0:
+            push(t)
+            continue
+        dt = ts[last_t[js]] - ts[t]  # > 0: back in time
+        has_v = prev_t[js] >= 0
+        span = np.where(has_v, ts[np.maximum(prev_t[js], 0)] - ts[last_t[js]], 1.0)
+        vel = np.where(has_v[:, None], (last_p[js] - prev_p[js]) / np.where(span > 0, span, 1.0)[:, None], 0.0)
+        q = last_p[js] + vel * dt[:, None]
+        c = cen[t, cand]
+        d = np.hypot(q[:, None, 0] - c[None, :, 0], q[:, None, 1] - c[None, :, 1])
+        if (~has_v).any():
+            body_v = np.median(vel[has_v], axis=0) if has_v.any() else np.zeros(2)
+            q_b = last_p[js] + body_v * dt[:, None]
+            d_b = np.hypot(q_b[:, None, 0] - c[None, :, 0], q_b[:, None, 1] - c[None, :, 1])
+            d_s = np.hypot(last_p[js, None, 0] - c[None, :, 0], last_p[js, None, 1] - c[None, :, 1])
+            d = np.where(has_v[:, None], d, np.minimum(d_b, d_s))
+        step = np.hypot(*(vel * dt[:, None]).T)
+        gate = np.where(has_v, gate_px + gate_rel * step, gate_still_px)
+        cost = d / sigma_px + change_cost * (cur[js][:, None] != cand[None, :])
+        if hint is not None:
+            cost += hint_cost * (hint[t, js][:, None] != cand[None, :])
+        cost = np.where(d <= gate[:, None], cost, none_cost)
+        # "unassigned" columns, one per label, at the cost of its gate
+        skip = np.full((len(js), len(js)), none_cost)
+        np.fill_diagonal(skip, gate / sigma_px + change_cost)
+        rows, cols = linear_sum_assignment(np.concatenate([cost, skip], axis=1))
+        new = np.full(l_n, -1)
+        for r, k in zip(rows, cols, strict=True):
+            if k < len(cand) and cost[r, k] < none_cost:
+                new[js[r]] = cand[k]
+        taken = set(new[new >= 0].tolist())
+        for j in np.flatnonzero(new < 0):
+            if cur[j] >= 0 and cur[j] not in taken:
+                new[j] = cur[j]
+                taken.add(int(cur[j]))
+        out[t] = new
+        push(t)
+    return out

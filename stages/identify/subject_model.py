@@ -47,6 +47,17 @@ Steps (each a plain numpy function below):
    candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
    ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
    (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``).
+4c. **Entry back-tracking** (ours, version 1.3): the frames before the first well-labelled frames
+   (:func:`entry_anchor`: the first ``entry_anchor_frames`` consecutive frames that each hold the
+   trial's median number of labels) are the subject entering the image: half a foot in view, the
+   knees overlapping, one-frame tracklets the vote cannot correct (it even spreads a label over a
+   tracklet that jumped between two markers passing each other). Their labels are re-assigned by
+   tracking the anchor's labels back in time in the image
+   (:func:`kinegait.stages.common.tracklets.backtrack_labels`: constant-velocity prediction from
+   the two frames after, Hungarian assignment on distance / ``entry_sigma_px`` plus
+   ``entry_change_cost`` for leaving the voted label and ``entry_hint_cost`` for leaving the
+   per-frame label). Config ``entry_backtrack`` (False = version 1.2). 22 simulated trials (4
+   benchmark + 18 held-out): 120 -> 75 errors, of which about 50 are markers never detected.
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -73,7 +84,13 @@ from kinegait.stages.common.depth_restore import (
     ring_median_depth,
     sorted_valid,
 )
-from kinegait.stages.common.tracklets import extend_labels, link_tracklets, vote_labels, vote_labels_with_prior
+from kinegait.stages.common.tracklets import (
+    backtrack_labels,
+    extend_labels,
+    link_tracklets,
+    vote_labels,
+    vote_labels_with_prior,
+)
 from kinegait.stages.common.walkway import roi_contains, to_floor_coords
 from pydantic import Field
 from scipy.optimize import linear_sum_assignment
@@ -616,7 +633,7 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.2"
+    version = "1.3"
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -673,6 +690,19 @@ class SubjectModel(IdentifyStage):
             True, description="after the tracklet vote, foot candidates left unlabelled take the foot labels "
                                "still free in their frame (foot model with the voted labels fixed; "
                                "version 1.2), False = version 1.1")
+        entry_backtrack: bool = Field(
+            True, description="version 1.3 (step 4c): the labels of the frames before the first well-labelled "
+                              "frames (the subject entering the image) re-assigned by tracking those frames' "
+                              "labels back in the image (Hungarian on the distance to the constant-velocity "
+                              "prediction, the frame's own labels as a tie-break); False = version 1.2")
+        entry_anchor_frames: int = Field(
+            3, ge=1, description="step 4c: the entry ends at the first run of this many frames that each hold at "
+                                 "least the trial's median number of labels")
+        entry_sigma_px: float = Field(2.0, description="step 4c: image distance worth one unit of cost, px")
+        entry_change_cost: float = Field(0.5, description="step 4c: cost of moving a label off the candidate the "
+                                                           "vote gave it")
+        entry_hint_cost: float = Field(1.0, description="step 4c: cost of a label the per-frame labeller did not "
+                                                         "give the candidate")
         tracklet_voting: bool = Field(True, description="temporal consistency: each image tracklet of a candidate "
                                                         "takes the label most of its frames were given")
         tracklet_gate_px: float = Field(8.0, description="tracklets: largest distance from the constant-velocity "
@@ -818,6 +848,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
     if model is not None:
         label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score)
+        lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
         steady = None
         if cfg.tracklet_voting and tracker is None:
             lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
@@ -828,6 +859,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 added = (new >= 0) & (lab < 0)
                 conf = np.where(added, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), conf)
                 lab = new
+            if cfg.entry_backtrack:
+                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg)
             if cfg.relabel_protect_frames > 0:
                 steady = tracklet_steady(lab, tid, cfg.relabel_protect_frames)
         if tracker is not None:
@@ -920,6 +953,36 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
         else:
             out_lab, out_conf = vote(out_lab, out_conf, tid, score)
     return out_lab, out_conf, tid
+
+
+def entry_anchor(lab: np.ndarray, run: int) -> int:
+    """First frame of the first ``run`` consecutive frames that each hold at least the trial's median
+    number of labels (0 when there is none): the subject is in view and labelled well from there."""
+    count = (lab >= 0).sum(axis=1)
+    if not (count > 0).any():
+        return 0
+    full = count >= np.median(count[count > 0])
+    if run > 1 and len(full) >= run:
+        full = np.lib.stride_tricks.sliding_window_view(full, run).all(axis=1)
+    idx = np.flatnonzero(full)
+    return int(idx[0]) if len(idx) else 0
+
+
+def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, cen: np.ndarray, ok: np.ndarray,
+                    score: np.ndarray, time_s: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Step 4c (version 1.3): the labels of the entry frames, before :func:`entry_anchor`, from the
+    anchor's labels tracked back in the image (:func:`kinegait.stages.common.tracklets.backtrack_labels`,
+    the per-frame labels ``lab_frame`` as a hint). Returns new labels and confidences (a label that
+    moved to another candidate: half its detection score)."""
+    start = entry_anchor(lab, cfg.entry_anchor_frames)
+    if start <= 0:
+        return lab, conf
+    new = backtrack_labels(lab, cen, ok, time_s, start, hint=lab_frame, gate_px=cfg.tracklet_gate_px,
+                           gate_still_px=cfg.tracklet_gate_still_px, sigma_px=cfg.entry_sigma_px,
+                           change_cost=cfg.entry_change_cost, hint_cost=cfg.entry_hint_cost)
+    moved = (new != lab) & (new >= 0)
+    conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), np.where(new >= 0, conf, 0.0))
+    return new, conf
 
 
 def tracklet_steady(lab: np.ndarray, tid: np.ndarray, min_frames: int) -> np.ndarray:

@@ -1,0 +1,148 @@
+"""Entry back-tracking of the subject-model labels (identify step 4c, subject-model 1.3)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kinegait.stages.clean.walkway_roi import WalkwayRoi
+from kinegait.stages.common.tracklets import backtrack_labels
+from kinegait.stages.detect.kernel_cluster import KernelCluster
+from kinegait.stages.identify.subject_model import SubjectModel, backtrack_entry, entry_anchor
+
+from kinegait.artifacts import Frames
+from kinegait.stage import StageContext
+from kinegait.store import TrialStore
+
+
+def _entry_case() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A stance foot marker (label 0, still), a swing foot marker passing it at 15 px/frame
+    (label 1) and a body marker (label 2), candidate slots shuffled per frame. The per-frame labels
+    swap the two foot markers in frames 0 and 1 and put the stance label on the swing marker in
+    frame 2 (a tracklet that jumped between the two as they passed); frames 3 on are right."""
+    t_n = 10
+    time_s = np.arange(t_n) / 30.0
+    truth = np.zeros((t_n, 3, 2))
+    truth[:, 0] = [100.0, 300.0]
+    truth[:, 1, 0] = 60.0 + 15.0 * np.arange(t_n)
+    truth[:, 1, 1] = 303.0
+    truth[:, 2, 0] = 50.0 + 8.0 * np.arange(t_n)
+    truth[:, 2, 1] = 200.0
+    rng = np.random.default_rng(1)
+    perm = np.array([rng.permutation(3) for _ in range(t_n)])  # slot -> marker
+    cen = np.take_along_axis(truth, perm[..., None], axis=1)
+    slot = np.argsort(perm, axis=1)  # marker -> slot
+    ok = np.ones((t_n, 3), bool)
+    lab = slot.copy()  # label j = marker j: the right labels
+    lab[:2, 0], lab[:2, 1] = slot[:2, 1], slot[:2, 0]
+    lab[2, 0], lab[2, 1] = slot[2, 1], -1
+    return lab, cen, ok, time_s, slot
+
+
+def test_backtrack_labels_fixes_the_entry_frames() -> None:
+    lab, cen, ok, time_s, slot = _entry_case()
+    before = lab.copy()
+    new = backtrack_labels(lab, cen, ok, time_s, start=3)
+    assert (lab == before).all()  # pure
+    assert (new == slot).all()
+    assert (lab[:3] != slot[:3]).any()  # the case needs fixing (version 1.2 keeps these labels)
+
+
+def test_backtrack_labels_leaves_the_anchor_and_later_frames() -> None:
+    lab, cen, ok, time_s, _slot = _entry_case()
+    lab[6] = -1  # a later frame's labels are not the back-tracking's business
+    new = backtrack_labels(lab, cen, ok, time_s, start=3)
+    assert (new[3:] == lab[3:]).all()
+
+
+def test_backtrack_labels_keeps_a_label_first_seen_in_an_entry_frame() -> None:
+    lab, cen, ok, time_s, slot = _entry_case()
+    lab = np.concatenate([lab, np.full((len(lab), 1), -1)], axis=1)  # label 3, never seen after frame 0
+    cen = np.concatenate([cen, np.full((len(cen), 1, 2), np.nan)], axis=1)
+    cen[0, 3] = [10.0, 150.0]
+    ok = np.isfinite(cen[..., 0])
+    lab[0, 3] = 3
+    new = backtrack_labels(lab, cen, ok, time_s, start=3)
+    assert new[0, 3] == 3 and (new[:, :3] == slot).all()
+
+
+def test_the_per_frame_label_decides_between_two_near_predictions() -> None:
+    """Two knees crossing as the subject enters: in frame 0 one knee sits where both labels are
+    predicted (the other is hidden); the voted label follows a tracklet that jumped from one knee
+    to the other, the per-frame label (side from the lateral position) is right."""
+    t_n = 6
+    time_s = np.arange(t_n) / 30.0
+    cen = np.full((t_n, 2, 2), np.nan)
+    cen[:, 0] = np.column_stack([40.5 + 8.5 * np.arange(t_n), np.full(t_n, 258.0)])  # right knee
+    cen[1:, 1] = np.column_stack([43.5 + 3.6 * np.arange(t_n - 1), np.full(t_n - 1, 259.0)])  # left knee
+    cen[0, 0] = [41.0, 258.5]
+    ok = np.isfinite(cen[..., 0])
+    lab = np.tile(np.array([[0, 1]]), (t_n, 1))
+    lab[0] = [-1, 0]  # voted: the lone knee of frame 0 is the left one
+    hint = lab.copy()
+    hint[0] = [0, -1]  # per-frame: it is the right one
+    new = backtrack_labels(lab, cen, ok, time_s, start=2, hint=hint, change_cost=0.5)
+    assert (new[0] == [0, -1]).all()
+    without = backtrack_labels(lab, cen, ok, time_s, start=2)
+    assert without[0, 1] == 0  # without the hint the nearer prediction wins
+
+
+def test_entry_anchor_is_the_first_run_of_full_frames() -> None:
+    lab = np.full((10, 4), -1)
+    counts = [1, 2, 4, 2, 4, 4, 4, 3, 4, 4]
+    for t, c in enumerate(counts):
+        lab[t, :c] = np.arange(c)
+    assert entry_anchor(lab, 3) == 4
+    assert entry_anchor(lab, 1) == 2
+    assert entry_anchor(np.full((5, 4), -1), 3) == 0
+
+
+def test_backtrack_entry_gives_moved_labels_half_the_score() -> None:
+    lab, cen, ok, time_s, slot = _entry_case()
+    lab[:2, 2] = -1  # frames 0-1 hold fewer labels: the anchor is frame 3
+    conf = np.where(lab >= 0, 0.9, 0.0)
+    score = np.full(ok.shape, 0.8)
+    new, nconf = backtrack_entry(lab, conf, lab, cen, ok, score, time_s, SubjectModel.Config())
+    assert (new[:, :2] == slot[:, :2]).all()
+    moved = (new != lab) & (new >= 0)
+    assert moved.any() and np.allclose(nconf[moved], 0.4)
+    assert np.allclose(nconf[3:], conf[3:])
+
+
+@pytest.fixture(scope="module")
+def entering_walk(tmp_path_factory) -> dict:
+    """A simulated healthy walk at 2.5 m (the subject enters the image in the first frames; seed
+    and distance unlike the benchmark's), cleaned and detected."""
+    from kinegait.stages.source.simulated import simulate_trial
+
+    path = Path(tmp_path_factory.mktemp("entry")) / "walk.kgtrial"
+    simulate_trial(path, {"pattern": "healthy", "seed": 7, "n_strides": 2, "camera": {"distance_m": 2.5}})
+    st = TrialStore.open(path)
+    fr = st.read_frames()
+    frames = Frames(ir=np.asarray(fr.ir), depth=np.asarray(fr.depth), timestamp_us=fr.timestamp_us)
+    ctx = StageContext(trial=st.info, node="t", frames=range(frames.ir.shape[0]))
+    scene = WalkwayRoi().run(ctx, frames=frames)["scene"]
+    blobs = KernelCluster().run(ctx, frames=frames, scene=scene)["blobs"]
+    g = st.group("truth")
+    return {"ctx": ctx, "frames": frames, "scene": scene, "blobs": blobs,
+            "px": np.asarray(g["marker_px"], np.float64), "vis": np.asarray(g["visibility"]) == 0}
+
+
+def _errors(tr: dict, **cfg) -> np.ndarray:
+    m = SubjectModel(cfg).run(tr["ctx"], frames=tr["frames"], blobs=tr["blobs"], scene=tr["scene"])["markers"]
+    c = np.asarray(m.centroid_px, np.float64)
+    return (tr["vis"] & ~(np.linalg.norm(c - tr["px"], axis=-1) < 2.0)).sum(axis=1)
+
+
+def test_entry_backtracking_labels_the_entry_frames_better(entering_walk) -> None:
+    new = _errors(entering_walk)
+    old = _errors(entering_walk, entry_backtrack=False)
+    assert new[:5].sum() < old[:5].sum()
+    assert new.sum() < old.sum()
+
+
+def test_version_1_2_is_reachable() -> None:
+    assert SubjectModel.version == "1.3"
+    assert SubjectModel.Config().entry_backtrack is True
+    assert SubjectModel.Config(entry_backtrack=False).entry_backtrack is False  # version 1.2
