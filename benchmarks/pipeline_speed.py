@@ -1,8 +1,9 @@
 """The paper pipeline's speed on one core, per stage (issue 5: >= 300 frames/s end to end).
 
 Simulates trial stores (``kinegait simulate``'s cohort: healthy walks, 424 x 512 IR + depth),
-then runs ``pipelines/paper.yaml`` on them with the ``sync`` scheduler in this process, BLAS
-and OpenCV limited to one thread, everything recomputed (``force``). The first pass warms the
+then runs ``pipelines/paper.yaml`` on them with the ``sync`` scheduler in this process, pinned
+to one CPU (``sched_setaffinity``: zarr's and Blosc's helper threads would otherwise use a second
+core), BLAS and OpenCV limited to one thread, everything recomputed (``force``). The first pass warms the
 imports and per-process caches (matplotlib, ray tables) and is not counted; the fastest of
 ``--repeat`` timed passes is. Prints and saves (``benchmarks/results/pipeline_speed.json``):
 
@@ -100,6 +101,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
     cv2.setNumThreads(1)
+    pinned = None
+    if hasattr(os, "sched_setaffinity"):
+        pinned = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {pinned})
     runs = []
     with tempfile.TemporaryDirectory() as tmp, threadpool_limits(1):
         d = Path(tmp)
@@ -115,7 +120,7 @@ def main() -> None:
     for node, f in fixed.items():
         print(f"  {node:9s} {f['per_trial_s'] * 1e3:7.1f} ms per trial + {f['per_frame_ms']:.3f} ms per frame")
     out = {"created": time.strftime("%Y-%m-%dT%H:%M:%S"), "goal_frames_per_s_one_core": 300, "runs": runs,
-           "fixed_cost_fit": fixed, "load_avg_at_end": os.getloadavg(),
+           "fixed_cost_fit": fixed, "load_avg_at_end": os.getloadavg(), "pinned_cpu": pinned,
            "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": sys.platform}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))

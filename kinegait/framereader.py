@@ -1,20 +1,32 @@
-"""Reading a few frames of a trial store's frame arrays without decoding whole chunks.
+"""Reading a trial store's frame arrays fast: whole chunks once per process, single frames by block.
 
 The store keeps IR and depth as zarr v3 arrays of Blosc-compressed chunks of whole frames
-(:data:`kinegait.store.FRAME_CODEC`, :data:`~kinegait.store.FRAME_CHUNK` frames a chunk). A
-stage that samples a handful of frames spread over a trial (the walkway estimate reads 9)
-would pay a whole 32-frame chunk decode (~10 ms per 424 x 512 uint16 chunk) for each through
-zarr. :func:`read_frames_at` decompresses only the Blosc blocks (32 KiB) that hold the wanted
-frames, with c-blosc's ``blosc_getitem``, which numcodecs' Blosc extension exports (called
-through ctypes: numcodecs has no Python API for it since 0.16). Anything laid out differently,
-or a numcodecs build without the symbol, falls back to zarr's own decoding; the frames are the
-same bit for bit either way (tests/image/test_walkway_roi_fast.py).
+(:data:`kinegait.store.FRAME_CODEC`, :data:`~kinegait.store.FRAME_CHUNK` frames a chunk).
+
+* :class:`FrameStack` is the lazy frame array the store hands to stages. It decodes a chunk by
+  reading its file and calling Blosc directly (zarr's asynchronous machinery costs about a third
+  on top of decompression for these chunks) and keeps decoded chunks in a per-process LRU cache
+  bounded in bytes (``KINEGAIT_FRAME_CACHE_MB``, default 128; 0 turns it off). The stages of one
+  trial that run one after the other in a process (clean, detect's chunks, identify) then decode
+  each chunk once instead of once per stage. A cached chunk is keyed by its file's path, size
+  and modification time, so an appended or rewritten chunk is never served stale.
+* :func:`read_frames_at` samples a handful of frames spread over a trial (the walkway estimate
+  reads 9) and would pay a whole 32-frame chunk decode (~10 ms per 424 x 512 uint16 chunk) for
+  each through zarr; it decompresses only the Blosc blocks (32 KiB) holding the wanted frames,
+  with c-blosc's ``blosc_getitem``, which numcodecs' Blosc extension exports (called through
+  ctypes: numcodecs has no Python API for it since 0.16).
+
+Anything laid out differently (other codecs, sharding, remote stores), or a numcodecs build
+without the symbols, falls back to zarr's own decoding; the frames are the same bit for bit
+either way (tests/test_framereader.py, tests/image/test_walkway_roi_fast.py).
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
+import threading
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -22,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["read_frames_at"]
+__all__ = ["FrameStack", "frame_cache_clear", "frame_cache_stats", "read_frames_at"]
 
 
 def read_frames_at(arr: Any, indices: Sequence[int]) -> np.ndarray:
@@ -44,12 +56,37 @@ def read_frames_at(arr: Any, indices: Sequence[int]) -> np.ndarray:
     if isinstance(arr, np.ndarray):
         return arr[idx]
     uniq, inv = np.unique(idx, return_inverse=True)
+    if isinstance(arr, FrameStack):
+        got = arr.cached_frames(uniq)
+        if got is not None:
+            return got[inv]
+        arr = arr.zarr_array
     got = _read_frames_blosc(arr, uniq)
     if got is None and hasattr(arr, "get_orthogonal_selection"):
         got = np.asarray(arr.get_orthogonal_selection((uniq,)))
     elif got is None:
         got = np.stack([np.asarray(arr[int(i)]) for i in uniq])
     return got[inv]
+
+
+def _blosc_frame_chunk(arr: Any) -> int | None:
+    """Frames per chunk of a zarr v3 array stored as plain Blosc chunks of whole frames, else None."""
+    aa = getattr(arr, "_async_array", None)
+    meta = getattr(aa, "metadata", None)
+    if aa is None or getattr(meta, "zarr_format", None) != 3:
+        return None
+    import zarr
+    from zarr.codecs import BloscCodec, BytesCodec
+
+    dtype = np.dtype(arr.dtype)
+    if len(meta.codecs) != 2 or not isinstance(meta.codecs[0], BytesCodec) or not isinstance(
+            meta.codecs[1], BloscCodec) or dtype.byteorder == ">" or not isinstance(
+            meta.chunk_grid, zarr.core.chunk_grids.RegularChunkGrid):
+        return None
+    chunk = tuple(meta.chunk_grid.chunk_shape)
+    if tuple(chunk[1:]) != tuple(arr.shape[1:]):
+        return None
+    return int(chunk[0])
 
 
 @lru_cache(maxsize=1)
@@ -75,22 +112,13 @@ def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
     split within a frame, a chunk not written), so the caller decodes normally.
     """
     getitem = _blosc_getitem()
-    aa = getattr(arr, "_async_array", None)
-    meta = getattr(aa, "metadata", None)
-    if getitem is None or aa is None or getattr(meta, "zarr_format", None) != 3:
+    c = _blosc_frame_chunk(arr)
+    if getitem is None or c is None:
         return None
-    import zarr
-    from zarr.codecs import BloscCodec, BytesCodec
-
+    aa = arr._async_array
+    meta = aa.metadata
     dtype = np.dtype(arr.dtype)
-    if len(meta.codecs) != 2 or not isinstance(meta.codecs[0], BytesCodec) or not isinstance(
-            meta.codecs[1], BloscCodec) or dtype.byteorder == ">" or not isinstance(
-            meta.chunk_grid, zarr.core.chunk_grids.RegularChunkGrid):
-        return None
     chunk = tuple(meta.chunk_grid.chunk_shape)
-    if tuple(chunk[1:]) != tuple(arr.shape[1:]):
-        return None
-    c = chunk[0]
     frame_items = int(np.prod(chunk[1:], dtype=np.int64))
     frame_bytes = frame_items * dtype.itemsize
     by_chunk: dict[int, list[int]] = {}
@@ -191,3 +219,208 @@ def _blosc_chunk_blocks(read: Callable[[int, int | None], bytes | None], positio
             return None
         src[lo:hi] = np.frombuffer(data, np.uint8)
     return src
+
+
+# ------------------------------------------------------------------------------ chunk cache
+class _ChunkCache:
+    """Decoded frame chunks, least recently used first out, bounded in bytes (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._items: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._bytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    @staticmethod
+    def limit_bytes() -> int:
+        raw = os.environ.get("KINEGAIT_FRAME_CACHE_MB", "128")
+        try:
+            mb = float(raw)
+        except ValueError:
+            raise ValueError(f"KINEGAIT_FRAME_CACHE_MB={raw!r}: expected a number of MiB (0 = no cache)") from None
+        return max(int(mb * 2**20), 0)
+
+    def get(self, key: tuple) -> np.ndarray | None:
+        with self._lock:
+            got = self._items.get(key)
+            if got is None:
+                self.misses += 1
+                return None
+            self._items.move_to_end(key)
+            self.hits += 1
+            return got
+
+    def put(self, key: tuple, value: np.ndarray) -> None:
+        limit = self.limit_bytes()
+        if value.nbytes > limit:
+            return
+        value.flags.writeable = False  # shared by every later reader of the chunk
+        with self._lock:
+            old = self._items.pop(key, None)
+            if old is not None:
+                self._bytes -= old.nbytes
+            self._items[key] = value
+            self._bytes += value.nbytes
+            while self._bytes > limit and self._items:
+                _k, v = self._items.popitem(last=False)
+                self._bytes -= v.nbytes
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+            self._bytes = 0
+            self.hits = self.misses = 0
+
+    def stats(self) -> dict[str, int]:
+        with self._lock:
+            return {"chunks": len(self._items), "bytes": self._bytes, "hits": self.hits, "misses": self.misses}
+
+
+_CACHE = _ChunkCache()
+
+
+def frame_cache_clear() -> None:
+    """Empty this process's decoded-chunk cache (and zero its counters)."""
+    _CACHE.clear()
+
+
+def frame_cache_stats() -> dict[str, int]:
+    """This process's decoded-chunk cache: chunks and bytes held, hits and misses so far."""
+    return _CACHE.stats()
+
+
+class FrameStack:
+    """A read-only lazy view of a stored frame array (frame, y, x) that reads whole chunks fast.
+
+    Indexing works as on the zarr array (``stack[a:b]``, ``stack[t]``, ``stack[a:b, v0:v1, u0:u1]``,
+    ``np.asarray(stack)``) and returns a new, writable numpy array each time. Frames come from
+    decoded chunks: the cache when a chunk was decoded before in this process, else a direct
+    Blosc decode of the chunk file (plain whole-frame Blosc chunks on a local store) or zarr.
+    """
+
+    def __init__(self, arr: Any) -> None:
+        self.zarr_array = arr
+        self.shape: tuple[int, ...] = tuple(int(x) for x in arr.shape)
+        self.dtype = np.dtype(arr.dtype)
+        self.ndim = len(self.shape)
+        chunks = getattr(arr, "chunks", None)
+        self._chunk = int(chunks[0]) if chunks else max(self.shape[0], 1)
+        self._direct = _blosc_frame_chunk(arr) is not None and _local_chunk_dir(arr) is not None
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getattr__(self, name: str) -> Any:
+        # everything else (chunks, compressors, metadata, store_path ...) is the zarr array's
+        if name.startswith("__") or name == "zarr_array":
+            raise AttributeError(name)
+        return getattr(self.zarr_array, name)
+
+    def __repr__(self) -> str:
+        return f"FrameStack({self.zarr_array.store_path}, shape={self.shape}, dtype={self.dtype})"
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        out = self._frames(0, self.shape[0], ())
+        return out if dtype is None else out.astype(dtype)
+
+    def get_orthogonal_selection(self, selection: tuple) -> np.ndarray:
+        """zarr's orthogonal selection; a first-axis index list is served from decoded chunks."""
+        first, rest = selection[0], tuple(selection[1:])
+        if isinstance(first, slice):
+            return self[(first, *rest)]
+        idx = np.asarray(first, np.int64).reshape(-1)
+        idx = np.where(idx < 0, idx + self.shape[0], idx)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.shape[0]):
+            raise IndexError(f"frame indices outside 0..{self.shape[0] - 1}")
+        parts = [self._frames(int(i), int(i) + 1, ()) for i in idx]
+        out = np.concatenate(parts) if parts else np.zeros((0, *self.shape[1:]), self.dtype)
+        return out[(slice(None), *rest)] if rest else out
+
+    def __getitem__(self, key: Any) -> np.ndarray:
+        key = key if isinstance(key, tuple) else (key,)
+        if key and key[0] is Ellipsis and len(key) == 1:
+            key = (slice(None),)
+        first, rest = (key[0], tuple(key[1:])) if key else (slice(None), ())
+        if isinstance(first, (int, np.integer)):
+            t = int(first) + (self.shape[0] if first < 0 else 0)
+            if not 0 <= t < self.shape[0]:
+                raise IndexError(f"frame {int(first)} outside 0..{self.shape[0] - 1}")
+            return self._frames(t, t + 1, rest)[0]
+        if isinstance(first, slice) and first.step in (None, 1):
+            a, b, _ = first.indices(self.shape[0])
+            return self._frames(a, max(a, b), rest)
+        return np.asarray(self.zarr_array[key])  # fancy or strided first-axis keys: zarr's semantics
+
+    def cached_frames(self, frames: np.ndarray) -> np.ndarray | None:
+        """The given frames when every chunk holding them is in the cache already, else None."""
+        c = self._chunk
+        have = {}
+        for ci in {int(f) // c for f in frames}:
+            got = _CACHE.get(self._key(ci)) if self._direct else None
+            if got is None:
+                return None
+            have[ci] = got
+        return np.stack([have[int(f) // c][int(f) % c] for f in frames])
+
+    # ---------------------------------------------------------------- internals
+    def _frames(self, a: int, b: int, rest: tuple) -> np.ndarray:
+        if b <= a or not self._direct:
+            return np.asarray(self.zarr_array[(slice(a, b), *rest)])
+        parts = []
+        c = self._chunk
+        for ci in range(a // c, (b - 1) // c + 1):
+            chunk = self._decoded(ci)
+            lo, hi = max(a - ci * c, 0), min(b - ci * c, c)
+            parts.append(chunk[(slice(lo, hi), *rest)])
+        out = np.concatenate(parts) if len(parts) > 1 else np.array(parts[0])
+        return out
+
+    def _key(self, ci: int) -> tuple:
+        path = _local_chunk_dir(self.zarr_array) / self.zarr_array.metadata.encode_chunk_key((ci, *(0,) * (self.ndim - 1)))
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            return (str(path), None)
+        # inode and change time too: a rewrite within a coarse mtime tick is still a new chunk
+        return (str(path), st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns)
+
+    def _decoded(self, ci: int) -> np.ndarray:
+        c = self._chunk
+        key = self._key(ci)
+        got = _CACHE.get(key)
+        if got is not None:
+            return got
+        n = min(c, self.shape[0] - ci * c)
+        if key[1] is None:  # never written: zarr's fill value
+            chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
+        else:
+            chunk = _decode_blosc_chunk(Path(key[0]), (c, *self.shape[1:]), self.dtype)
+            if chunk is None:
+                chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
+            else:
+                chunk = chunk[:n]
+        _CACHE.put(key, chunk)
+        return chunk
+
+
+def _local_chunk_dir(arr: Any) -> Path | None:
+    """The directory of a zarr array's chunk files on a local store, else None."""
+    from zarr.storage import LocalStore
+
+    sp = getattr(arr, "store_path", None)
+    if sp is None or not isinstance(sp.store, LocalStore):
+        return None
+    return Path(sp.store.root) / sp.path
+
+
+def _decode_blosc_chunk(file: Path, shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray | None:
+    """A whole Blosc-compressed chunk file decoded into a new array, None if it is not one."""
+    import numcodecs.blosc as nb
+
+    buf = file.read_bytes()
+    out = np.empty(shape, dtype)
+    if len(buf) < 16 or int(np.frombuffer(buf[4:8], "<u4")[0]) != out.nbytes:
+        return None
+    nb.decompress(buf, out)
+    return out

@@ -22,6 +22,7 @@ import zarr.codecs
 
 from kinegait import smallzarr
 from kinegait.artifacts import Artifact, Frames, artifact_types
+from kinegait.framereader import FrameStack
 from kinegait.hashing import ArrayHasher
 from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo
 
@@ -291,12 +292,14 @@ class TrialStore:
         if "frames" not in self.root:
             raise StoreError(f"{self.path}: no frames/ group (was the trial imported?)")
         g = self.root["frames"]
+        # FrameStack: whole chunks decoded once per process and shared by the stages that read them.
+        ir, depth = FrameStack(g["ir"]), FrameStack(g["depth"])
         if frames is not None:
-            return Frames(ir=g["ir"][frames.start:frames.stop], depth=g["depth"][frames.start:frames.stop],
+            return Frames(ir=ir[frames.start:frames.stop], depth=depth[frames.start:frames.stop],
                           timestamp_us=g["timestamp_us"][frames.start:frames.stop])
         if lazy:
-            return Frames(ir=g["ir"], depth=g["depth"], timestamp_us=g["timestamp_us"][...])
-        return Frames(ir=g["ir"][...], depth=g["depth"][...], timestamp_us=g["timestamp_us"][...])
+            return Frames(ir=ir, depth=depth, timestamp_us=g["timestamp_us"][...])
+        return Frames(ir=ir[...], depth=depth[...], timestamp_us=g["timestamp_us"][...])
 
     def group(self, name: str) -> zarr.Group:
         return self.root.require_group(name)
