@@ -176,19 +176,31 @@ def clear_figure_cache() -> None:
 
 
 def _build_knee(dpi: int, n_points: int, ylim: tuple[float, float]) -> ReportFigure:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
     from matplotlib.ticker import FixedLocator
 
-    fig = _new_figure(9.0, 3.2, dpi)
+    fig = _new_figure(9.0, 3.5, dpi)
     axes = list(fig.subplots(1, 2, sharey=True))
-    fig.subplots_adjust(left=0.075, right=0.985, bottom=0.15, top=0.91, wspace=0.06)
+    fig.subplots_adjust(left=0.075, right=0.985, bottom=0.235, top=0.915, wspace=0.06)
     mean_n, sd_n = normative_knee(n_points)
     pct = np.linspace(0, 100, n_points)
     for ax, side in zip(axes, "LR", strict=True):
         _fixed_layout(ax, f"{'Left' if side == 'L' else 'Right'} knee", "gait cycle (%)",
-                      "knee flexion (deg)" if side == "L" else None, xlabel_y=-0.14, ylabel_x=-0.075)
-        ax.fill_between(pct, mean_n - sd_n, mean_n + sd_n, color="0.85", lw=0, label="healthy (approx.) ±1 SD")
+                      "knee flexion (deg)" if side == "L" else None, xlabel_y=-0.13, ylabel_x=-0.075)
+        ax.fill_between(pct, mean_n - sd_n, mean_n + sd_n, color="0.85", lw=0)
         ax.set_xlim(0, 100)
         ax.xaxis.set_major_locator(FixedLocator([0, 20, 40, 60, 80, 100]))
+    # One legend below the panels, in the blitted background: drawing a legend per panel and
+    # trial was a third of the figure's time; the stride counts go into the page's caption.
+    handles = [Patch(color="0.85", label="healthy (approx.) ±1 SD")]
+    for side in "LR":
+        c = SIDE_COLOURS[side]
+        handles += [Line2D([], [], color=c, lw=2, label=f"{side} mean ±1 SD"),
+                    Line2D([], [], color=c, lw=0.8, alpha=0.4, label=f"{side} strides"),
+                    Line2D([], [], color=c, lw=1, ls="--", label=f"{side} mean toe off")]
+    fig.legend(handles=handles, loc="lower center", ncol=7, fontsize=7, frameon=False, bbox_to_anchor=(0.5, 0.0),
+               handlelength=1.8, columnspacing=1.2)
     y0, y1 = ylim
     axes[0].set_ylim(y0, y1)
     step = 20.0 if y1 - y0 > 60 else 10.0
@@ -230,10 +242,9 @@ def knee_cycle_figure(report: dict[str, Any], cycles: np.ndarray, dpi: int = 100
                 m = np.nanmean(c, axis=0)
                 sd = np.nanstd(c, axis=0)
             rf.add(ax.fill_between(pct, m - sd, m + sd, color=colour, alpha=0.2, lw=0))
-            rf.add(ax.plot(pct, m, color=colour, lw=2, label=f"{side} mean ({c.shape[0]} strides)")[0])
+            rf.add(ax.plot(pct, m, color=colour, lw=2)[0])
         if toe_off[side] is not None:
-            rf.add(ax.axvline(toe_off[side], color=colour, ls="--", lw=1, label="toe off"))
-        rf.legend(ax, fontsize=7, loc="upper left")
+            rf.add(ax.axvline(toe_off[side], color=colour, ls="--", lw=1))
     return rf
 
 
@@ -356,13 +367,14 @@ def render_html(report: dict[str, Any], cycles: np.ndarray, markers: Markers | N
         figs.append(hf.html(fmt))
     man = ", ".join(f"{k}: {v}" for k, v in report.get("manifest", {}).items())
     prov = report.get("provenance", {})
+    n_cycles = [int(np.isfinite(cycles[k]).any(axis=-1).sum()) if cycles.size else 0 for k in range(2)]
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>Gait report {html.escape(report['trial'])}</title>
 <style>{CSS}</style></head><body>
 <h1>Gait report &mdash; trial {html.escape(report['trial'])}</h1>
 <p class="meta">Subject {html.escape(str(report['subject']))}{' · ' + html.escape(man) if man else ''} ·
 events: {html.escape(str(prov.get('events_method', '?')))} · analysis {html.escape(str(prov.get('analyze', '?')))}</p>
 <h2>Knee angle over the gait cycle</h2>{figs[0]}
-<p class="meta">Grey band: approximate healthy knee flexion (±1 SD) from published landmarks; not a lab-matched norm.</p>
+<p class="meta">Strides: left {n_cycles[0]}, right {n_cycles[1]}. Grey band: approximate healthy knee flexion (±1 SD) from published landmarks; not a lab-matched norm.</p>
 <h2>Spatio-temporal parameters</h2>{spatiotemporal_table(report)}
 {'<h2>Heel trajectories</h2>' + figs[1] if len(figs) > 1 else ''}
 <h2>Data quality</h2>{quality_html(report)}
@@ -377,7 +389,7 @@ class ReportFolder(DispatchStage):
     """Local report folder: gait.json, report.html, C3D/TRC trajectories, CSV, cohort summary."""
 
     name = "report-folder"
-    version = "1"
+    version = "2"  # 2: one legend below the knee panels (stride counts in the caption)
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True)}
 

@@ -74,3 +74,21 @@ def test_normative_band_shape() -> None:
 
 class TestReportFolderContract(StageContractTests):
     stage_class = ReportFolder
+
+
+def test_reused_figures_draw_what_fresh_ones_draw(tmp_path) -> None:
+    """Figures are built once per thread and reused (the knee panels over a cached background):
+    a trial's page after another trial's is byte for byte the page a fresh process draws."""
+    from kinegait.stages.dispatch.report_folder import clear_figure_cache, render_html
+
+    def page(trial_id: str, **walker) -> str:
+        _info, _rc, gait, m = _run(tmp_path, trial_id, **walker)
+        return render_html(gait.report, np.asarray(gait.cycle_knee_deg), m)
+
+    clear_figure_cache()
+    fresh = page("a")
+    other = page("b", stride_length_m=1.1, stance_frac=(0.55, 0.65), noise_m=0.004, seed=3)
+    assert other != fresh
+    again = page("a")  # the cached figures, after trial b's artists
+    assert again == fresh
+    assert "Strides: left " in fresh
