@@ -33,7 +33,8 @@ Steps (each a plain numpy function below):
    foot triangle model (pairwise distances ankle-heel, ankle-toe, heel-toe, heel behind toe,
    model heights), and the left foot is placed by its lateral position relative to the right
    knee / foot (must be farther; version 1.2: its lateral markers beyond the knee + 0.05 m,
-   ``foot_midline_offset_m``; 1.1: 0.10 m).
+   ``foot_midline_offset_m``; 1.1: 0.10 m). Version 1.3: a toe label behind its foot's ankle
+   costs ``toe_behind_cost`` (a heel left with the ankle when the toe is out of view was the toe).
 4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
    candidates are linked into image tracklets only where the link is unambiguous
    (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
@@ -56,8 +57,9 @@ Steps (each a plain numpy function below):
    (:func:`kinegait.stages.common.tracklets.backtrack_labels`: constant-velocity prediction from
    the two frames after, Hungarian assignment on distance / ``entry_sigma_px`` plus
    ``entry_change_cost`` for leaving the voted label and ``entry_hint_cost`` for leaving the
-   per-frame label). Config ``entry_backtrack`` (False = version 1.2). 22 simulated trials (4
-   benchmark + 18 held-out): 120 -> 75 errors, of which about 50 are markers never detected.
+   per-frame label). Config ``entry_backtrack`` (False = version 1.2). The exit (the subject
+   leaving the image, after the last such run) likewise, its labels tracked forward
+   (``exit_track``).
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -425,7 +427,7 @@ def _foot_maps(k: int) -> dict[str, np.ndarray]:
 
 def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple[np.ndarray | None, np.ndarray | None]
                = (None, None), lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
-               lateral_cap: float = float("inf")) -> tuple[np.ndarray, float]:
+               lateral_cap: float = float("inf"), toe_behind_cost: float = 0.0) -> tuple[np.ndarray, float]:
     """Foot labels of up to 6 candidates (floor coords fc (k, 3) = forward, w, h).
 
     Tests every grouping and label order against the foot triangle model, in the sagittal
@@ -448,21 +450,23 @@ def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple
     nan2 = np.full((1, 2), np.nan)
     kr, kl = (nan2 if kn is None else np.asarray(kn, np.float64).reshape(1, 2) for kn in knees)
     labels, cost = label_feet_batch(np.asarray(fc)[None], model, np.array([w_mid], np.float64), kr, kl,
-                                    lateral_scale_m, far_lateral_cost, lateral_cap)
+                                    lateral_scale_m, far_lateral_cost, lateral_cap, toe_behind_cost=toe_behind_cost)
     return labels[0], float(cost[0])
 
 
 def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, knee_r: np.ndarray,
                      knee_l: np.ndarray, lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
-                     lateral_cap: float = float("inf"), prior: np.ndarray | None = None
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     lateral_cap: float = float("inf"), prior: np.ndarray | None = None,
+                     toe_behind_cost: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
 
     ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
     positions (NaN row = knee not known). Every frame is scored exactly as :func:`label_feet`
     scores it alone (the same operations per element, so the same labels bit for bit); batching
     only removes the per-frame numpy overhead. ``prior`` (F, k, 6), if given, is added to the cost
-    of giving candidate i foot label l. Returns labels (F, k) and best costs (F,).
+    of giving candidate i foot label l. ``toe_behind_cost`` is charged for a toe label behind its
+    foot's ankle label (the 5th metatarsal head lies in front of the malleolus in every phase;
+    subject-model 1.3). Returns labels (F, k) and best costs (F,).
     """
     n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
@@ -495,6 +499,8 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
         ia, ih, it = inv_p[:, s0], inv_p[:, s0 + 1], inv_p[:, s0 + 2]
         cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fpad[:, ih] > fpad[:, it]))  # heel behind toe
         cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fpad[:, ih] > fpad[:, ia]))  # heel behind ankle
+        if toe_behind_cost:
+            cost += toe_behind_cost * (used[:, s0 + 2] & used[:, s0] & (fpad[:, it] < fpad[:, ia]))  # toe ahead
         has = np.isfinite(knee).all(axis=1)
         if has.any() and model.get("KA"):
             dk = np.concatenate([np.linalg.norm(sag[has] - knee[has][:, None, :], axis=-1),
@@ -662,6 +668,11 @@ class SubjectModel(IdentifyStage):
         midline_offset_m: float = Field(0.10, description="midline: offset beyond the right-side markers, m")
         far_lateral_cost: float = Field(0.5, description="feet: prior cost of labelling a far-foot lateral marker "
                                                          "(they face away from the camera)")
+        toe_behind_cost: float = Field(
+            1.0, description="feet: cost of a toe label behind its foot's ankle label in the walking direction "
+                             "(the 5th metatarsal head lies in front of the malleolus; a heel left alone with "
+                             "the ankle after the toe leaves the view was labelled toe; version 1.3), 0 = "
+                             "version 1.2")
         foot_midline_offset_m: float = Field(
             0.05, description="feet: the left foot's lateral markers lie beyond the right knee + this, m; version "
                               "1.2: 0.05 (simulated truth: right ankle and toe about 0.035 m beyond the knee, left "
@@ -695,6 +706,9 @@ class SubjectModel(IdentifyStage):
                               "frames (the subject entering the image) re-assigned by tracking those frames' "
                               "labels back in the image (Hungarian on the distance to the constant-velocity "
                               "prediction, the frame's own labels as a tie-break); False = version 1.2")
+        exit_track: bool = Field(
+            True, description="version 1.3 (step 4c): the same for the frames after the last well-labelled frames "
+                              "(the subject leaving the image), their labels tracked forward; False = version 1.2")
         entry_anchor_frames: int = Field(
             3, ge=1, description="step 4c: the entry ends at the first run of this many frames that each hold at "
                                  "least the trial's median number of labels")
@@ -861,6 +875,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 lab = new
             if cfg.entry_backtrack:
                 lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg)
+            if cfg.exit_track:
+                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True)
             if cfg.relabel_protect_frames > 0:
                 steady = tracklet_steady(lab, tid, cfg.relabel_protect_frames)
         if tracker is not None:
@@ -969,11 +985,17 @@ def entry_anchor(lab: np.ndarray, run: int) -> int:
 
 
 def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, cen: np.ndarray, ok: np.ndarray,
-                    score: np.ndarray, time_s: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+                    score: np.ndarray, time_s: np.ndarray, cfg, exit_: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Step 4c (version 1.3): the labels of the entry frames, before :func:`entry_anchor`, from the
     anchor's labels tracked back in the image (:func:`kinegait.stages.common.tracklets.backtrack_labels`,
-    the per-frame labels ``lab_frame`` as a hint). Returns new labels and confidences (a label that
-    moved to another candidate: half its detection score)."""
+    the per-frame labels ``lab_frame`` as a hint); ``exit_``: the same for the exit frames (the
+    subject leaving the image), after the last run of well-labelled frames, tracked forward.
+    Returns new labels and confidences (a label that moved to another candidate: half its
+    detection score)."""
+    if exit_:  # the exit is the entry of the reversed trial
+        new, nconf = backtrack_entry(lab[::-1], conf[::-1], lab_frame[::-1], cen[::-1], ok[::-1], score[::-1],
+                                     -np.asarray(time_s, np.float64)[::-1], cfg)
+        return new[::-1].copy(), nconf[::-1].copy()
     start = entry_anchor(lab, cfg.entry_anchor_frames)
     if start <= 0:
         return lab, conf
@@ -1053,7 +1075,7 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> No
         feet = np.stack([job[1] for job in batch])
         labels, _ = label_feet_batch(fwd[ts, feet], model, np.array([job[2] for job in batch], np.float64),
                                      np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
-                                     far_lateral_cost=cfg.far_lateral_cost)
+                                     far_lateral_cost=cfg.far_lateral_cost, toe_behind_cost=cfg.toe_behind_cost)
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
         lab[ts, col] = feet
         conf[ts, col] = score[ts, feet]
@@ -1116,7 +1138,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
         prior = np.where(mine, -100.0, np.where(taken, 100.0, 0.0))
         labels, _ = label_feet_batch(fwd[ts[:, None], feet], model, np.array([job[2] for job in batch], np.float64),
                                      np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
-                                     far_lateral_cost=cfg.far_lateral_cost, prior=prior)
+                                     far_lateral_cost=cfg.far_lateral_cost, prior=prior,
+                                     toe_behind_cost=cfg.toe_behind_cost)
         for f, t in enumerate(ts):
             for i, b in enumerate(feet[f]):
                 col = int(col_of[labels[f, i]])

@@ -1,4 +1,5 @@
-"""Entry back-tracking of the subject-model labels (identify step 4c, subject-model 1.3)."""
+"""Entry back-tracking and exit tracking of the subject-model labels (identify step 4c), and the
+toe-ahead-of-ankle foot term (subject-model 1.3)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.common.tracklets import backtrack_labels
 from kinegait.stages.detect.kernel_cluster import KernelCluster
-from kinegait.stages.identify.subject_model import SubjectModel, backtrack_entry, entry_anchor
+from kinegait.stages.identify.subject_model import SubjectModel, backtrack_entry, entry_anchor, label_feet
 
 from kinegait.artifacts import Frames
 from kinegait.stage import StageContext
@@ -110,6 +111,36 @@ def test_backtrack_entry_gives_moved_labels_half_the_score() -> None:
     assert np.allclose(nconf[3:], conf[3:])
 
 
+def test_exit_tracking_fixes_the_exit_frames() -> None:
+    """The entry case played backwards: the subject leaving the image, the last three frames wrong."""
+    lab, cen, ok, time_s, slot = _entry_case()
+    lab, cen, slot = lab[::-1].copy(), cen[::-1].copy(), slot[::-1]
+    lab[-2:, 2] = -1  # the last frames hold fewer labels: the exit starts after frame 6
+    score = np.ones(ok.shape)
+    conf = np.where(lab >= 0, 1.0, 0.0)
+    new, _ = backtrack_entry(lab, conf, lab, cen, ok, score, time_s, SubjectModel.Config(), exit_=True)
+    assert (new[:, :2] == slot[:, :2]).all()
+    entry, _ = backtrack_entry(lab, conf, lab, cen, ok, score, time_s, SubjectModel.Config())
+    assert (entry[-3:, :2] != slot[-3:, :2]).any()  # the entry pass leaves the exit alone
+
+
+_FOOT_MODEL = {"heights_m": {0: 1.43, 1: 0.93, 2: 0.70, 3: 0.49, 4: 0.062, 5: 0.043, 6: 0.034},
+               "AH": 0.076, "AT": 0.146, "HT": 0.206, "KA": 0.433}
+
+
+def test_a_marker_behind_the_ankle_is_not_the_toe() -> None:
+    """The subject leaving the image: the far foot's toe is out of view, its heel (0.10 m behind the
+    ankle, toe height) and ankle remain; version 1.2 called the heel the toe."""
+    fc = np.array([[1.30, -0.14, 0.035],  # near-foot toe
+                   [1.788, 0.014, 0.036],  # far-foot heel
+                   [1.888, 0.009, 0.074]])  # far-foot ankle
+    new, _ = label_feet(fc, _FOOT_MODEL, w_mid=-0.07, far_lateral_cost=0.5,
+                        toe_behind_cost=SubjectModel.Config().toe_behind_cost)
+    old, _ = label_feet(fc, _FOOT_MODEL, w_mid=-0.07, far_lateral_cost=0.5, toe_behind_cost=0.0)
+    assert new.tolist() == [2, 4, 3]  # R_TOE, L_HEE, L_ANK
+    assert old[1] == 5  # L_TOE
+
+
 @pytest.fixture(scope="module")
 def entering_walk(tmp_path_factory) -> dict:
     """A simulated healthy walk at 2.5 m (the subject enters the image in the first frames; seed
@@ -142,7 +173,14 @@ def test_entry_backtracking_labels_the_entry_frames_better(entering_walk) -> Non
     assert new.sum() < old.sum()
 
 
+def test_version_1_3_is_no_worse_than_1_2_on_a_simulated_walk(entering_walk) -> None:
+    new = _errors(entering_walk)
+    old = _errors(entering_walk, entry_backtrack=False, exit_track=False, toe_behind_cost=0.0)
+    assert new.sum() < old.sum()
+
+
 def test_version_1_2_is_reachable() -> None:
     assert SubjectModel.version == "1.3"
-    assert SubjectModel.Config().entry_backtrack is True
-    assert SubjectModel.Config(entry_backtrack=False).entry_backtrack is False  # version 1.2
+    new = SubjectModel.Config()
+    assert (new.entry_backtrack, new.exit_track, new.toe_behind_cost) == (True, True, 1.0)
+    SubjectModel.Config(entry_backtrack=False, exit_track=False, toe_behind_cost=0.0)  # version 1.2
