@@ -93,6 +93,44 @@ def nearest(rows: list[dict], t0: float, side: str, tol: float = MATCH_TOL_S) ->
 
 
 # ------------------------------------------------------------------------------ one trial
+def complete_runs(events: list[dict], max_gap_s: float = 0.8, min_events: int = 3) -> list[tuple[float, float]]:
+    """Time spans (first, last event time, s) over which a truth event list is known complete.
+
+    Walking's events come in a fixed cycle order: heel strike of one foot, toe off of the other,
+    heel strike of that foot, toe off of the first, and so on. Any missing event breaks that
+    order, so a run of consecutive truth events in cycle order, no more than ``max_gap_s`` apart,
+    has every event between its first and last in the truth (force plates record only some
+    contacts, annotators mark a window: elsewhere a detection without truth may be real). Runs of
+    fewer than ``min_events`` events are dropped.
+    """
+    ev = sorted(events, key=lambda e: e["time_s"])
+    runs: list[list[dict]] = []
+    for e in ev:
+        if runs and runs[-1]:
+            last = runs[-1][-1]
+            other = "L" if last["side"] == "R" else "R"
+            want = (other, "toe_off") if last["kind"] == "heel_strike" else (last["side"], "heel_strike")
+            if (e["side"], e["kind"]) == want and e["time_s"] - last["time_s"] <= max_gap_s:
+                runs[-1].append(e)
+                continue
+        runs.append([e])
+    return [(float(r[0]["time_s"]), float(r[-1]["time_s"])) for r in runs if len(r) >= min_events]
+
+
+def run_counts(pairs: list[tuple[dict, dict | None]], det: list[dict], runs: list[tuple[float, float]],
+               edge_s: float = 0.04) -> dict[str, int]:
+    """Truth events, matches and detections inside the complete runs (each widened by ``edge_s``,
+    about a 30 Hz frame: an event just outside a run is at least a double support away)."""
+    def inside(t: float) -> bool:
+        return any(a - edge_s <= t <= b + edge_s for a, b in runs)
+
+    truth_in = [(t, d) for t, d in pairs if inside(t["time_s"])]
+    matched = {id(d) for _, d in truth_in if d is not None}
+    used = {id(d) for _, d in pairs if d is not None}
+    extra = sum(1 for d in det if id(d) not in used and inside(d["time_s"]))
+    return {"n_truth": len(truth_in), "n_matched": len(matched), "n_detected": len(matched) + extra}
+
+
 def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any], knee_ref: Any,
              trial: str, method: str, lengths_ok: bool = True, complete_truth: bool = False,
              observable: Any = None) -> dict[str, Any]:
@@ -125,6 +163,9 @@ def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any
     obs_ids = {id(t) for t, _ in obs}
     out["missed_events"] = [{"side": t["side"], "kind": t["kind"], "time_s": float(t["time_s"]),
                              "observable": id(t) in obs_ids} for t, d in pairs if d is None]
+    runs = complete_runs(truth_ev)
+    if runs and not complete_truth:
+        out["complete_runs"] = {"spans_s": runs, **run_counts(pairs, det, runs)}
     if complete_truth:
         used = {id(d) for _, d in pairs if d is not None}
         # precision: unmatched detections count as false only where the camera could see the event
@@ -343,6 +384,13 @@ def aggregate(rows: list[dict[str, Any]], frame_s: float = 1 / 30) -> dict[str, 
         rec = n_match / n_truth if n_truth else 0.0
         out["event_precision_pct"] = 100 * prec
         out["event_f1_pct"] = 100 * (2 * prec * rec / (prec + rec)) if prec + rec else 0.0
+    cr = [r["complete_runs"] for r in rows if "complete_runs" in r]
+    if cr:
+        nt, nm, nd = (sum(c[k] for c in cr) for k in ("n_truth", "n_matched", "n_detected"))
+        prec, rec = (nm / nd if nd else 0.0), (nm / nt if nt else 0.0)
+        out["complete_runs"] = {"trials": len(cr), "n_truth": nt, "n_matched": nm, "n_detected": nd,
+                                "event_precision_pct": 100 * prec, "event_recall_pct": 100 * rec,
+                                "event_f1_pct": 100 * (2 * prec * rec / (prec + rec)) if prec + rec else 0.0}
     icc = {}
     for key, kind in (("length_m", "steps"), ("length_m", "strides"), ("stance_s", "strides"), ("swing_s", "strides")):
         pairs = [(x["truth"][key], x["est"][key]) for r in rows for x in r[kind]
@@ -383,7 +431,11 @@ def fmt_table(name: str, agg: dict[str, Any]) -> str:
              f"  event recall {agg['event_recall_pct'] or 0:.1f} % (observable, not in the first/last 50 ms: "
              f"{agg['event_recall_observable_pct'] or 0:.1f} %)" + (
                  f", precision {agg['event_precision_pct']:.1f} %, F1 {agg['event_f1_pct']:.1f} %"
-                 if "event_f1_pct" in agg else " (F1 needs complete truth; force plates see only some contacts)"),
+                 if "event_f1_pct" in agg else (
+                     " (force plates see only some contacts; F1 within the truth's complete runs, {trials} trials, "
+                     "{n_truth} events: precision {event_precision_pct:.1f} %, recall {event_recall_pct:.1f} %, "
+                     "F1 {event_f1_pct:.1f} %)".format(**agg["complete_runs"]) if "complete_runs" in agg
+                     else " (F1 needs complete truth; force plates see only some contacts)")),
              f"  analyze speed {agg['analyze_frames_per_s']:.0f} frames/s (events + spatio-temporal, one core)"]
     return "\n".join(lines)
 
