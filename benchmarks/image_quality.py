@@ -169,8 +169,15 @@ def labelling_metrics(m: Markers, truth: dict[str, np.ndarray], in_roi: np.ndarr
     if len(dist):
         dd = np.linalg.norm(c[:, :, None, :] - dist[None, None, :, :], axis=-1)
         lab_dist = int((np.nan_to_num(dd, nan=np.inf) < 3.0).any(axis=2).sum())
-    e = (np.asarray(m.position_m) - truth["marker_position_m"])[correct] * 1000.0
+    e_all = (np.asarray(m.position_m) - truth["marker_position_m"]) * 1000.0  # (T, 14, 3) mm, camera frame
+    e = e_all[correct]
     e = e[np.isfinite(e).all(axis=1)]
+    # signed depth error per marker (restored - true Z, mm): where the restoration rules miss
+    depth_per_marker: dict[str, float | None] = {}
+    for j, lab in enumerate(LABELS):
+        z = e_all[:, j, 2][correct[:, j]]
+        z = z[np.isfinite(z)]
+        depth_per_marker[lab] = float(np.median(z)) if z.size else None
     out: dict[str, Any] = {
         "labelling_accuracy": float(correct.sum() / max(vis.sum(), 1)),
         "labelling_accuracy_in_roi": float((correct & in_roi).sum() / max((vis & in_roi).sum(), 1)),
@@ -179,6 +186,7 @@ def labelling_metrics(m: Markers, truth: dict[str, np.ndarray], in_roi: np.ndarr
         "accuracy_per_marker": {lab: (float(correct[:, j].sum() / vis[:, j].sum()) if vis[:, j].any() else None)
                                 for j, lab in enumerate(LABELS)},
         "valid_frames": float(np.mean(m.valid)) if len(m.valid) else None,
+        "depth_err_mm_median_per_marker": depth_per_marker,
     }
     if len(e):
         e3 = np.linalg.norm(e, axis=1)
