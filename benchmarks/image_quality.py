@@ -21,7 +21,13 @@ self-contained generator ``kinegait.stages.common.synthetic_markers`` is used in
 (``--synthetic`` forces it). The worst frame of every trial (most labelling errors) of the
 default pipeline is drawn to ``benchmarks/results/image_quality_worst_<trial>.png``.
 
-Usage: ``python benchmarks/image_quality.py [--quick] [--synthetic] [--out PATH]``.
+``--extra-cohort MANIFEST`` adds the trials of a simulated cohort (``kinegait simulate cohort``;
+trial stores with ``truth/``) to the simulator trials, e.g. held-out subjects to check that a
+change tuned on the benchmark trials generalises (the summary then averages over them too);
+``--variants method`` runs only the listed variants.
+
+Usage: ``python benchmarks/image_quality.py [--quick] [--synthetic] [--extra-cohort MANIFEST]
+[--variants NAME,...] [--out PATH]``.
 """
 
 from __future__ import annotations
@@ -93,6 +99,27 @@ def simulator_trials(tmp: Path, quick: bool) -> list[Trial]:
         truth = {k: np.asarray(g[k]) for k in ("marker_position_m", "marker_px", "visibility", "distractor_px",
                                                "distractor_position_m")}
         out.append(Trial(name, frames, st.info, truth, "simulator"))
+    return out
+
+
+def cohort_trials(manifest: Path) -> list[Trial]:
+    """The trial stores of a cohort manifest that hold the simulator's truth, named ``cohort_<id>``."""
+    from kinegait.cohort import read_manifest
+    from kinegait.store import TrialStore
+
+    out = []
+    for item in read_manifest(Path(manifest)):
+        st = TrialStore.open(item.src)
+        if "truth" not in st.root:
+            print(f"  skipped {item.src}: no truth", file=sys.stderr)
+            continue
+        fr = st.read_frames()
+        frames = Frames(ir=np.asarray(fr.ir), depth=np.asarray(fr.depth), timestamp_us=fr.timestamp_us)
+        g = st.group("truth")
+        truth = {k: np.asarray(g[k]) for k in ("marker_position_m", "marker_px", "visibility", "distractor_px",
+                                               "distractor_position_m")}
+        name = f"cohort_{item.trial_id or Path(item.src).name.split('.')[0]}"
+        out.append(Trial(name, frames, st.info, truth, "cohort"))
     return out
 
 
@@ -321,8 +348,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer trials (no real-motion trials)")
     ap.add_argument("--synthetic", action="store_true", help="use the self-contained synthetic generator")
+    ap.add_argument("--extra-cohort", type=Path, default=None, metavar="MANIFEST",
+                    help="also run the trials of this simulated cohort (manifest.csv of stores with truth/)")
+    ap.add_argument("--variants", default=None, help="comma-separated variants to run (default: all)")
     ap.add_argument("--out", type=Path, default=RESULTS / "image_quality.json")
     args = ap.parse_args(argv)
+    variants = VARIANTS if args.variants is None else {k: VARIANTS[k] for k in args.variants.split(",")}
     RESULTS.mkdir(parents=True, exist_ok=True)
     with threadpool_limits(1), tempfile.TemporaryDirectory(prefix="kg-imgq-") as tmp:
         t0 = time.time()
@@ -337,16 +368,19 @@ def main(argv: list[str] | None = None) -> int:
         if not trials:
             trials = synthetic_trials(args.quick)
             source = "synthetic_markers"
+        if args.extra_cohort is not None:
+            trials += cohort_trials(args.extra_cohort)
+            source += f" + cohort {args.extra_cohort}"
         print(f"{len(trials)} trials from {source} in {time.time() - t0:.0f} s")
         results: dict[str, Any] = {"source": source, "match_px": MATCH_PX, "trials": [t.name for t in trials],
                                    "variants": {}}
-        for vname, spec in VARIANTS.items():
+        for vname, spec in variants.items():
             per: dict[str, Any] = {}
             for trial in trials:
                 cache = _CACHE.setdefault(trial.name, {})
                 res, markers, blobs = run_variant(trial, spec, cache)
                 correct = res["labelling"].pop("_correct")
-                if vname == "method":
+                if vname == "method" and trial.kind != "cohort":  # no image per cohort trial
                     res["worst_frame"] = save_worst_frame(trial, markers, blobs, correct,
                                                           RESULTS / f"image_quality_worst_{trial.name}.png")
                 per[trial.name] = res
