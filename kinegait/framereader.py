@@ -294,9 +294,11 @@ class FrameStack:
     """A read-only lazy view of a stored frame array (frame, y, x) that reads whole chunks fast.
 
     Indexing works as on the zarr array (``stack[a:b]``, ``stack[t]``, ``stack[a:b, v0:v1, u0:u1]``,
-    ``np.asarray(stack)``) and returns a new, writable numpy array each time. Frames come from
-    decoded chunks: the cache when a chunk was decoded before in this process, else a direct
-    Blosc decode of the chunk file (plain whole-frame Blosc chunks on a local store) or zarr.
+    ``np.asarray(stack)``) and returns **read-only** numpy arrays, like every array a stage gets:
+    they may share memory with the cache (a window inside one chunk is a view of it; frames
+    decoded for a request are the cached chunks). Frames come from decoded chunks: the cache
+    when a chunk was decoded before in this process, else a direct Blosc decode of the chunk
+    file (plain whole-frame Blosc chunks on a local store) or zarr.
     """
 
     def __init__(self, arr: Any) -> None:
@@ -322,7 +324,9 @@ class FrameStack:
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
         out = self._frames(0, self.shape[0], ())
-        return out if dtype is None else out.astype(dtype)
+        if dtype is not None and np.dtype(dtype) != out.dtype:
+            return out.astype(dtype)
+        return out.copy() if copy else out  # np.array(stack) asks for a (writable) copy
 
     def get_orthogonal_selection(self, selection: tuple) -> np.ndarray:
         """zarr's orthogonal selection; a first-axis index list is served from decoded chunks."""
@@ -335,7 +339,7 @@ class FrameStack:
             raise IndexError(f"frame indices outside 0..{self.shape[0] - 1}")
         parts = [self._frames(int(i), int(i) + 1, ()) for i in idx]
         out = np.concatenate(parts) if parts else np.zeros((0, *self.shape[1:]), self.dtype)
-        return out[(slice(None), *rest)] if rest else out
+        return _read_only(out[(slice(None), *rest)] if rest else out)
 
     def __getitem__(self, key: Any) -> np.ndarray:
         key = key if isinstance(key, tuple) else (key,)
@@ -350,7 +354,7 @@ class FrameStack:
         if isinstance(first, slice) and first.step in (None, 1):
             a, b, _ = first.indices(self.shape[0])
             return self._frames(a, max(a, b), rest)
-        return np.asarray(self.zarr_array[key])  # fancy or strided first-axis keys: zarr's semantics
+        return _read_only(np.asarray(self.zarr_array[key]))  # fancy or strided first-axis keys: zarr's semantics
 
     def cached_frames(self, frames: np.ndarray) -> np.ndarray | None:
         """The given frames when every chunk holding them is in the cache already, else None."""
@@ -366,16 +370,23 @@ class FrameStack:
     # ---------------------------------------------------------------- internals
     def _frames(self, a: int, b: int, rest: tuple) -> np.ndarray:
         if b <= a or not self._direct:
-            return np.asarray(self.zarr_array[(slice(a, b), *rest)])
-        parts = []
+            return _read_only(np.asarray(self.zarr_array[(slice(a, b), *rest)]))
         c = self._chunk
-        for ci in range(a // c, (b - 1) // c + 1):
-            chunk = self._decoded(ci)
+        chunks = range(a // c, (b - 1) // c + 1)
+        if rest or len(chunks) == 1:  # inside one chunk: a view of it, no copy; windows: cut out
+            parts = []
+            for ci in chunks:
+                lo, hi = max(a - ci * c, 0), min(b - ci * c, c)
+                parts.append(self._decoded(ci)[(slice(lo, hi), *rest)])
+            return _read_only(np.concatenate(parts)) if len(parts) > 1 else parts[0]
+        out = np.empty((b - a, *self.shape[1:]), self.dtype)
+        for ci in chunks:
             lo, hi = max(a - ci * c, 0), min(b - ci * c, c)
-            parts.append(chunk[(slice(lo, hi), *rest)])
-        out = np.concatenate(parts) if len(parts) > 1 else np.array(parts[0])
-        return out
-
+            dst = out[ci * c + lo - a:ci * c + hi - a]
+            if lo == 0 and hi == c and self._decoded(ci, into=dst) is dst:
+                continue  # decoded straight into the result, which the cache shares (read-only)
+            dst[...] = self._decoded(ci)[lo:hi]
+        return _read_only(out)
     def _key(self, ci: int) -> tuple:
         path = _local_chunk_dir(self.zarr_array) / self.zarr_array.metadata.encode_chunk_key((ci, *(0,) * (self.ndim - 1)))
         try:
@@ -385,23 +396,31 @@ class FrameStack:
         # inode and change time too: a rewrite within a coarse mtime tick is still a new chunk
         return (str(path), st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns)
 
-    def _decoded(self, ci: int) -> np.ndarray:
+    def _decoded(self, ci: int, into: np.ndarray | None = None) -> np.ndarray:
+        """Chunk ``ci`` decoded (its frames only), from the cache or decoded now and cached. ``into``,
+        an array of the chunk's full shape, receives the decoded chunk (returned as is) when the
+        chunk is not cached yet: the caller's result and the cache then share one buffer."""
         c = self._chunk
         key = self._key(ci)
         got = _CACHE.get(key)
         if got is not None:
             return got
         n = min(c, self.shape[0] - ci * c)
-        if key[1] is None:  # never written: zarr's fill value
-            chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
-        else:
-            chunk = _decode_blosc_chunk(Path(key[0]), (c, *self.shape[1:]), self.dtype)
-            if chunk is None:
-                chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
-            else:
+        chunk = None
+        if key[1] is not None:
+            full = into is not None and n == c and into.shape == (c, *self.shape[1:]) and into.flags.c_contiguous
+            chunk = _decode_blosc_chunk(Path(key[0]), (c, *self.shape[1:]), self.dtype, into if full else None)
+            if chunk is not None:
                 chunk = chunk[:n]
+        if chunk is None:  # never written (zarr's fill value) or not a plain Blosc chunk
+            chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
         _CACHE.put(key, chunk)
         return chunk
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def _local_chunk_dir(arr: Any) -> Path | None:
@@ -414,12 +433,14 @@ def _local_chunk_dir(arr: Any) -> Path | None:
     return Path(sp.store.root) / sp.path
 
 
-def _decode_blosc_chunk(file: Path, shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray | None:
-    """A whole Blosc-compressed chunk file decoded into a new array, None if it is not one."""
+def _decode_blosc_chunk(file: Path, shape: tuple[int, ...], dtype: np.dtype,
+                        out: np.ndarray | None = None) -> np.ndarray | None:
+    """A whole Blosc-compressed chunk file decoded into ``out`` (C-contiguous, ``shape``) or a new
+    array; None if the file is not such a chunk."""
     import numcodecs.blosc as nb
 
     buf = file.read_bytes()
-    out = np.empty(shape, dtype)
+    out = np.empty(shape, dtype) if out is None else out
     if len(buf) < 16 or int(np.frombuffer(buf[4:8], "<u4")[0]) != out.nbytes:
         return None
     nb.decompress(buf, out)

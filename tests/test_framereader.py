@@ -39,7 +39,7 @@ KEYS = [np.s_[:], np.s_[...], np.s_[5:70], np.s_[31:33], np.s_[3], np.s_[-1], np
         np.s_[7:7], np.s_[10:80, 2:20, 5:30], np.s_[40, 3], np.s_[0:70:3], np.s_[[1, 50, 7]]]
 
 
-def test_indexing_equals_zarr_and_returns_private_arrays(tmp_path) -> None:
+def test_indexing_equals_zarr_and_returns_read_only_arrays(tmp_path) -> None:
     store, (ir, depth, _ts) = _store(tmp_path / "t.zarr", 70)  # 32 + 32 + a partial chunk of 6
     frames = store.read_frames()
     assert isinstance(frames.depth, FrameStack) and frames.depth.shape == (70, H, W)
@@ -53,9 +53,12 @@ def test_indexing_equals_zarr_and_returns_private_arrays(tmp_path) -> None:
     assert np.array_equal(read_frames_at(frames.depth, [69, 0, 33]), depth[[69, 0, 33]])
     with pytest.raises(IndexError, match=r"outside 0\.\.69"):
         frames.depth[70]
-    # a reader may scribble on what it got: the cached chunk, and so the next reader, is unaffected
-    got = frames.depth[0:10]
-    got[:] = 0
+    # what a reader gets is read-only (it may be the cached chunk itself); np.array makes a copy
+    for got in (frames.depth[0:10], frames.depth[40:70], frames.depth[3, 2:5], np.asarray(frames.ir)):
+        with pytest.raises(ValueError, match="read-only"):
+            got[...] = 0
+    mine = np.array(frames.depth)
+    mine[...] = 0
     assert np.array_equal(frames.depth[0:10], depth[0:10])
     # eager and frame-range reads go the same way
     assert np.array_equal(store.read_frames(range(30, 40)).ir, ir[30:40])
@@ -116,3 +119,15 @@ def test_other_layouts_fall_back_to_zarr() -> None:
         for key in KEYS:
             assert np.array_equal(fs[key], data[key]), (kw, key)
     assert frame_cache_stats()["chunks"] == 0
+
+
+def test_frames_decoded_for_a_request_are_the_cached_chunks(tmp_path) -> None:
+    """A whole-frame read decodes each full chunk straight into the result, which the cache then
+    shares: a later read of those frames costs no decode and no second copy in memory."""
+    store, (_ir, depth, _ts) = _store(tmp_path / "t.zarr", 70)
+    frames = store.read_frames()
+    got = frames.depth[0:70]
+    assert np.array_equal(got, depth)
+    again = frames.depth[32:64]  # chunk 1, served from the cache
+    assert np.shares_memory(again, got)
+    assert frame_cache_stats()["misses"] == 3
