@@ -25,13 +25,17 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["along_ray", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid"]
+__all__ = ["along_ray", "floor_slope", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid"]
 
 
 def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, half_px: np.ndarray,
-                   lo_mm: float = 500.0, hi_mm: float = 4500.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   lo_mm: float = 500.0, hi_mm: float = 4500.0,
+                   floor: tuple[np.ndarray, float, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Square windows around N blobs of a depth stack (F, H, W) mm.
 
+    ``floor`` = (slope (H, W), offset_m, margin_m) drops the floor's pixels: a pixel of depth Z (m)
+    lies ``Z * slope + offset_m`` above the floor plane (slope: the floor normal . the pixel's
+    undistorted ray, :func:`floor_slope`), and pixels less than ``margin_m`` above it are invalid.
     Returns (values (N, S) float64 mm with NaN for invalid / outside, relative distance to the
     centroid r / r_max (N, S), valid mask (N, S)).
     """
@@ -51,6 +55,10 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     vals = depth[np.asarray(frame_idx, np.int64)[:, None, None], np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)]
     vals = vals.astype(np.float64)
     ok &= (vals > lo_mm) & (vals <= hi_mm)
+    if floor is not None:
+        slope, offset_m, margin_m = floor
+        height = vals * 1e-3 * slope[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)] + offset_m
+        ok &= height >= margin_m
     du = uu - uv[:, 0, None, None]
     dv = vv - uv[:, 1, None, None]
     r = np.hypot(du, dv)
@@ -58,6 +66,13 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     rel = r / rmax
     vals = np.where(ok, vals, np.nan)
     return vals.reshape(n, -1), rel.reshape(n, -1), ok.reshape(n, -1)
+
+
+def floor_slope(normal: np.ndarray, rays_x: np.ndarray, rays_y: np.ndarray) -> np.ndarray:
+    """Per pixel, the floor normal (camera frame, pointing up) dotted with the pixel's undistorted
+    ray (X/Z, Y/Z, 1): a pixel of depth Z lies ``Z * slope + d`` above the plane n.p + d = 0."""
+    n = np.asarray(normal, np.float64)
+    return n[0] * rays_x + n[1] * rays_y + n[2]
 
 
 def sorted_valid(vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

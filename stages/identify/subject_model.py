@@ -81,6 +81,7 @@ from kinegait.stages.common.blobs import scene_roi_params
 from kinegait.stages.common.camera import pixel_rays
 from kinegait.stages.common.depth_restore import (
     along_ray,
+    floor_slope,
     gather_windows,
     histogram_depths,
     ring_median_depth,
@@ -577,9 +578,12 @@ def nearest_surface(vals: np.ndarray, quantile: float,
 
 
 def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg: SubjectModel.Config,
-                   unit_mm: float, block: int = 64) -> dict[str, np.ndarray]:
+                   unit_mm: float, block: int = 64, floor: tuple[np.ndarray, float, float] | None = None
+                   ) -> dict[str, np.ndarray]:
     """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
-    (T, B) mm, reading the depth stack block by block (only the rows and columns the blobs span)."""
+    (T, B) mm, reading the depth stack block by block (only the rows and columns the blobs span).
+    ``floor`` = (slope (H, W), offset_m, margin_m): the floor's pixels are left out of the windows
+    (:func:`floor_mask`)."""
     t_n, b_n = ok.shape
     out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant", "nearest")}
     for a in range(0, t_n, block):
@@ -600,7 +604,7 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         d = np.asarray(depth[a:b, v0:v1, u0:u1])
         if unit_mm != 1.0:
             d = d.astype(np.float64) * unit_mm
-        vals, rel, _ = gather_windows(d, fi, uv - np.array([u0, v0]), half)
+        vals, rel, _ = gather_windows(d, fi, uv - np.array([u0, v0]), half, floor=_crop_floor(floor, v0, v1, u0, u1))
         near, far, dom = histogram_depths(vals, rel, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
                                      body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm,
                                      near_quantile=None if cfg.near_quantile < 0 else cfg.near_quantile)
@@ -613,8 +617,41 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
     return out
 
 
+def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, cfg: SubjectModel.Config
+               ) -> tuple[np.ndarray, float, float] | None:
+    """The floor for step 2's windows (version 1.4): (slope (H, W), offset_m, margin_m), or None
+    without a floor plane or with ``cfg.floor_margin_m`` 0.
+
+    Seen from a camera above the floor, the floor just below a foot marker in the image lies
+    nearer the camera than the foot, so the near rule (T0 = Min(D) for ankle, heel and toe) took
+    the floor's depth for a toe marker ~2 cm above it (30-60 mm too near on simulated walks).
+    The walkway ROI keeps the floor (its lower bound is below the floor, for the feet), so the
+    restoration drops the pixels less than ``floor_margin_m`` above the floor plane itself.
+    """
+    if scene is None or cfg.floor_margin_m <= 0:
+        return None
+    xu, yu = _image_rays(ctx.trial.intrinsics.model_dump_json(), int(shape[0]), int(shape[1]), cfg.pixel_offset_px)
+    return floor_slope(np.asarray(scene.floor_normal), xu, yu), float(scene.floor_offset_m), cfg.floor_margin_m
+
+
+@lru_cache(maxsize=4)
+def _image_rays(intrinsics_json: str, h: int, w: int, offset_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted rays (X/Z, Y/Z) of every pixel, (H, W) each: the same for every trial of a camera."""
+    from kinegait.trial import Intrinsics
+
+    vv, uu = np.mgrid[0:h, 0:w]
+    xu, yu = pixel_rays(uu, vv, Intrinsics.model_validate_json(intrinsics_json), offset_px)
+    xu.flags.writeable = yu.flags.writeable = False
+    return xu, yu
+
+
+def _crop_floor(floor: tuple[np.ndarray, float, float] | None, v0: int, v1: int, u0: int, u1: int
+                ) -> tuple[np.ndarray, float, float] | None:
+    return None if floor is None else (floor[0][v0:v1, u0:u1], floor[1], floor[2])
+
+
 def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray, cfg: SubjectModel.Config,
-                       unit_mm: float) -> np.ndarray:
+                       unit_mm: float, floor: tuple[np.ndarray, float, float] | None = None) -> np.ndarray:
     """Step 2b: nearest surface (10th percentile, mm; NaN elsewhere) of the candidates ``sel`` (T, B) in
     depth windows ``cfg.float_window_px`` wider than the restoration window (frames read one by one:
     few candidates need it)."""
@@ -627,10 +664,12 @@ def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray,
         hm = int(half.max())
         u0 = max(int(np.floor(uv[:, 0].min())) - hm - 1, 0)
         v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
-        d = np.asarray(depth[t:t + 1, v0:int(np.ceil(uv[:, 1].max())) + hm + 2, u0:int(np.ceil(uv[:, 0].max())) + hm + 2])
+        v1, u1 = int(np.ceil(uv[:, 1].max())) + hm + 2, int(np.ceil(uv[:, 0].max())) + hm + 2
+        d = np.asarray(depth[t:t + 1, v0:v1, u0:u1])
         if unit_mm != 1.0:
             d = d.astype(np.float64) * unit_mm
-        vals, _, _ = gather_windows(d, np.zeros(len(bi), np.int64), uv - np.array([u0, v0]), half)
+        vals, _, _ = gather_windows(d, np.zeros(len(bi), np.int64), uv - np.array([u0, v0]), half,
+                                    floor=_crop_floor(floor, v0, v1, u0, u1))
         out[t, bi] = nearest_surface(vals, 0.1)
     return out
 
@@ -639,7 +678,7 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.3"
+    version = "1.4"
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -657,6 +696,9 @@ class SubjectModel(IdentifyStage):
                         "around it, m; overridden per trial by subject_model keys like heel_offset_m")
         shoulder_rule: Literal["near", "far"] = Field(
             "near", description="shoulder depth: T0 = Min(D1) as published (near), or the hip/femur far window")
+        floor_margin_m: float = Field(0.01, ge=0.0, description="depth restoration leaves out the pixels less "
+                                      "than this above the scene's floor plane (the floor below a foot marker in "
+                                      "the image is nearer the camera than the foot), m; version 1.4; 0 = 1.3")
         near_quantile: float = Field(0.1, description="near rule: depth quantile of the near cluster (its near "
                                                        "edge); negative = the closeness-weighted mean")
         body_span_mm: float = Field(150.0, description="far-window rule: clusters within this span of the nearest, mm")
@@ -795,7 +837,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     ok = np.isfinite(cen[..., 0])
     rate = ctx.trial.frame_rate_hz
     ok &= ~static_candidates(cen, ok, int(cfg.static_max_s * rate), cfg.static_tol_px)
-    depths = restore_depths(frames.depth, cen, rad, ok, cfg, ctx.trial.depth_unit_mm)
+    floor = floor_mask(scene, frames.depth.shape[1:], ctx, cfg)
+    depths = restore_depths(frames.depth, cen, rad, ok, cfg, ctx.trial.depth_unit_mm, floor=floor)
     near = depths["ring"] if cfg.depth_method == "ring-median" else depths["near"]
     if cfg.near_fallback_mm > 0:
         # step 2c: the near cluster lies well behind the nearest surface around the marker when
@@ -819,7 +862,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             lost = ok & ~roi_contains(roi, pos_near) & ~roi_contains(roi, camera_points(cen, ring0, ctx,
                                                                                         cfg.pixel_offset_px))
             if lost.any():
-                z_f = wide_nearest_depth(frames.depth, cen, rad, lost, cfg, ctx.trial.depth_unit_mm)
+                z_f = wide_nearest_depth(frames.depth, cen, rad, lost, cfg, ctx.trial.depth_unit_mm, floor=floor)
                 pos_f = camera_points(cen, z_f, ctx, cfg.pixel_offset_px)
                 take = lost & roi_contains(roi, pos_f)
                 depths = {key: np.where(take, z_f, v) for key, v in depths.items()}
