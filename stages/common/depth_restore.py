@@ -30,12 +30,13 @@ __all__ = ["along_ray", "floor_slope", "gather_windows", "histogram_depths", "ri
 
 def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, half_px: np.ndarray,
                    lo_mm: float = 500.0, hi_mm: float = 4500.0,
-                   floor: tuple[np.ndarray, float, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   floor: tuple[np.ndarray, float, float, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Square windows around N blobs of a depth stack (F, H, W) mm.
 
-    ``floor`` = (slope (H, W), offset_m, margin_m) drops the floor's pixels: a pixel of depth Z (m)
-    lies ``Z * slope + offset_m`` above the floor plane (slope: the floor normal . the pixel's
-    undistorted ray, :func:`floor_slope`), and pixels less than ``margin_m`` above it are invalid.
+    ``floor`` = (slope (H, W), offset_m, margin_m, min_keep) drops the floor's pixels: a pixel of
+    depth Z (m) lies ``Z * slope + offset_m`` above the floor plane (slope: the floor normal . the
+    pixel's undistorted ray, :func:`floor_slope`), and pixels less than ``margin_m`` above it are
+    invalid, unless fewer than ``min_keep`` valid pixels off the floor would remain in the window.
     Returns (values (N, S) float64 mm with NaN for invalid / outside, relative distance to the
     centroid r / r_max (N, S), valid mask (N, S)).
     """
@@ -56,9 +57,12 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     vals = vals.astype(np.float64)
     ok &= (vals > lo_mm) & (vals <= hi_mm)
     if floor is not None:
-        slope, offset_m, margin_m = floor
+        slope, offset_m, margin_m, min_keep = floor
         height = vals * 1e-3 * slope[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)] + offset_m
-        ok &= height >= margin_m
+        off_floor = ok & (height >= margin_m)
+        # a window with (almost) nothing but floor keeps it: the floor is then the marker's surface
+        keep = off_floor.reshape(n, -1).sum(axis=1) >= min_keep
+        ok = np.where(keep[:, None, None], off_floor, ok)
     du = uu - uv[:, 0, None, None]
     dv = vv - uv[:, 1, None, None]
     r = np.hypot(du, dv)

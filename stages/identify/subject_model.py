@@ -578,7 +578,7 @@ def nearest_surface(vals: np.ndarray, quantile: float,
 
 
 def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg: SubjectModel.Config,
-                   unit_mm: float, block: int = 64, floor: tuple[np.ndarray, float, float] | None = None
+                   unit_mm: float, block: int = 64, floor: tuple[np.ndarray, float, float, int] | None = None
                    ) -> dict[str, np.ndarray]:
     """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
     (T, B) mm, reading the depth stack block by block (only the rows and columns the blobs span).
@@ -618,7 +618,7 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
 
 
 def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, cfg: SubjectModel.Config
-               ) -> tuple[np.ndarray, float, float] | None:
+               ) -> tuple[np.ndarray, float, float, int] | None:
     """The floor for step 2's windows (version 1.4): (slope (H, W), offset_m, margin_m), or None
     without a floor plane or with ``cfg.floor_margin_m`` 0.
 
@@ -631,7 +631,8 @@ def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, c
     if scene is None or cfg.floor_margin_m <= 0:
         return None
     xu, yu = _image_rays(ctx.trial.intrinsics.model_dump_json(), int(shape[0]), int(shape[1]), cfg.pixel_offset_px)
-    return floor_slope(np.asarray(scene.floor_normal), xu, yu), float(scene.floor_offset_m), cfg.floor_margin_m
+    return (floor_slope(np.asarray(scene.floor_normal), xu, yu), float(scene.floor_offset_m), cfg.floor_margin_m,
+            cfg.floor_min_pixels)
 
 
 @lru_cache(maxsize=4)
@@ -645,13 +646,13 @@ def _image_rays(intrinsics_json: str, h: int, w: int, offset_px: float) -> tuple
     return xu, yu
 
 
-def _crop_floor(floor: tuple[np.ndarray, float, float] | None, v0: int, v1: int, u0: int, u1: int
-                ) -> tuple[np.ndarray, float, float] | None:
-    return None if floor is None else (floor[0][v0:v1, u0:u1], floor[1], floor[2])
+def _crop_floor(floor: tuple[np.ndarray, float, float, int] | None, v0: int, v1: int, u0: int, u1: int
+                ) -> tuple[np.ndarray, float, float, int] | None:
+    return None if floor is None else (floor[0][v0:v1, u0:u1], *floor[1:])
 
 
 def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray, cfg: SubjectModel.Config,
-                       unit_mm: float, floor: tuple[np.ndarray, float, float] | None = None) -> np.ndarray:
+                       unit_mm: float, floor: tuple[np.ndarray, float, float, int] | None = None) -> np.ndarray:
     """Step 2b: nearest surface (10th percentile, mm; NaN elsewhere) of the candidates ``sel`` (T, B) in
     depth windows ``cfg.float_window_px`` wider than the restoration window (frames read one by one:
     few candidates need it)."""
@@ -699,6 +700,11 @@ class SubjectModel(IdentifyStage):
         floor_margin_m: float = Field(0.01, ge=0.0, description="depth restoration leaves out the pixels less "
                                       "than this above the scene's floor plane (the floor below a foot marker in "
                                       "the image is nearer the camera than the foot), m; version 1.4; 0 = 1.3")
+        floor_min_pixels: int = Field(50, ge=0, description="floor_margin_m: a window keeps the floor when fewer "
+                                      "than this many valid pixels off it would remain (a posterior heel marker has "
+                                      "little but floor and background around it, and the floor below it lies at "
+                                      "about its depth; 44 simulated trials: 0 -> 874, 50 -> 800 labelling errors, "
+                                      "794 without the floor rule), px")
         near_quantile: float = Field(0.1, description="near rule: depth quantile of the near cluster (its near "
                                                        "edge); negative = the closeness-weighted mean")
         body_span_mm: float = Field(150.0, description="far-window rule: clusters within this span of the nearest, mm")

@@ -38,11 +38,17 @@ def test_the_floor_in_front_of_a_foot_marker_is_not_its_surface() -> None:
     slope = floor_slope(np.array([0.0, -1.0, 0.0]), xu, yu)
     half = np.array([6])
     got = {}
-    for name, floor in (("raw", None), ("no floor", (slope, cam_h, 0.01))):
+    for name, floor in (("raw", None), ("no floor", (slope, cam_h, 0.01, 0))):
         vals, rel, _ = gather_windows(depth_mm, np.zeros(1, np.int64), marker_uv, half, floor=floor)
         got[name] = histogram_depths(vals, rel, near_quantile=0.1)[0][0]
     assert got["raw"] < 2470  # 30+ mm too near: the floor pixels below the marker, nearer than the shoe
     assert got["no floor"] == pytest.approx(2500, abs=5)
+    # a window of nothing but floor (a marker lying on it, away from the shoe) keeps the floor when
+    # fewer than min_keep pixels would remain, else it has no depth at all
+    on_floor = np.array([[w / 2 + 120.0, float(marker_uv[0, 1]) + 40.0]])
+    for min_keep, finite in ((0, False), (50, True)):
+        vals, rel, _ = gather_windows(depth_mm, np.zeros(1, np.int64), on_floor, half, floor=(slope, cam_h, 0.01, min_keep))
+        assert np.isfinite(histogram_depths(vals, rel, near_quantile=0.1)[0][0]) == finite
 
 
 @pytest.fixture(scope="module")
