@@ -387,6 +387,7 @@ class FrameStack:
                 continue  # decoded straight into the result, which the cache shares (read-only)
             dst[...] = self._decoded(ci)[lo:hi]
         return _read_only(out)
+
     def _key(self, ci: int) -> tuple:
         path = _local_chunk_dir(self.zarr_array) / self.zarr_array.metadata.encode_chunk_key((ci, *(0,) * (self.ndim - 1)))
         try:
@@ -410,7 +411,7 @@ class FrameStack:
         if key[1] is not None:
             full = into is not None and n == c and into.shape == (c, *self.shape[1:]) and into.flags.c_contiguous
             chunk = _decode_blosc_chunk(Path(key[0]), (c, *self.shape[1:]), self.dtype, into if full else None)
-            if chunk is not None:
+            if chunk is not None and chunk is not into:  # (decoded into ``into``: a full chunk, n == c)
                 chunk = chunk[:n]
         if chunk is None:  # never written (zarr's fill value) or not a plain Blosc chunk
             chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])

@@ -130,4 +130,4 @@ def test_frames_decoded_for_a_request_are_the_cached_chunks(tmp_path) -> None:
     assert np.array_equal(got, depth)
     again = frames.depth[32:64]  # chunk 1, served from the cache
     assert np.shares_memory(again, got)
-    assert frame_cache_stats()["misses"] == 3
+    assert frame_cache_stats() == {"chunks": 3, "bytes": 70 * H * W * 2, "hits": 1, "misses": 3}
