@@ -8,7 +8,11 @@ Steps (each a plain numpy function below):
 2. **Depth restoration** (:mod:`kinegait.stages.common.depth_restore`): histogram clustering of
    the valid depth in the marker region grown by delta = 3, with the marker-dependent rules
    T0 = Min(D) (knee, ankle, heel, toe, shoulder) and T1 = Max(D1), T0 = T1 - W (hip, femur);
-   alternatives ``ring-median`` and ``sphere-centre`` (Config ``depth_method``).
+   alternatives ``ring-median`` and ``sphere-centre`` (Config ``depth_method``). Version 1.4
+   (ours, :func:`floor_mask`): the pixels less than ``floor_margin_m`` above the scene's floor
+   plane are left out of the windows (seen from above, the floor just below a foot marker is
+   nearer than the foot: the near rule took it for a toe's surface), unless fewer than
+   ``floor_min_pixels`` would remain.
 2b. **Floating markers** (ours, version 1.1): a candidate whose restored depths all lie outside
    the walkway ROI (a wand marker off the limb's silhouette sees only background in its window)
    takes the nearest surface of a window ``float_window_px`` wider (its limb), instead of being
@@ -582,8 +586,8 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
                    ) -> dict[str, np.ndarray]:
     """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
     (T, B) mm, reading the depth stack block by block (only the rows and columns the blobs span).
-    ``floor`` = (slope (H, W), offset_m, margin_m): the floor's pixels are left out of the windows
-    (:func:`floor_mask`)."""
+    ``floor`` = (slope (H, W), offset_m, margin_m, min_keep): the floor's pixels are left out of the
+    windows (:func:`floor_mask`, :func:`~kinegait.stages.common.depth_restore.gather_windows`)."""
     t_n, b_n = ok.shape
     out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant", "nearest")}
     for a in range(0, t_n, block):
@@ -619,8 +623,8 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
 
 def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, cfg: SubjectModel.Config
                ) -> tuple[np.ndarray, float, float, int] | None:
-    """The floor for step 2's windows (version 1.4): (slope (H, W), offset_m, margin_m), or None
-    without a floor plane or with ``cfg.floor_margin_m`` 0.
+    """The floor for step 2's windows (version 1.4): (slope (H, W), offset_m, margin_m, min_keep),
+    or None without a floor plane or with ``cfg.floor_margin_m`` 0.
 
     Seen from a camera above the floor, the floor just below a foot marker in the image lies
     nearer the camera than the foot, so the near rule (T0 = Min(D) for ankle, heel and toe) took
