@@ -82,7 +82,7 @@ from typing import Any, Literal
 
 import numpy as np
 from kinegait.stages.common.blobs import scene_roi_params
-from kinegait.stages.common.camera import pixel_rays
+from kinegait.stages.common.camera import pixel_rays, ray_table
 from kinegait.stages.common.depth_restore import (
     along_ray,
     floor_slope,
@@ -634,20 +634,9 @@ def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, c
     """
     if scene is None or cfg.floor_margin_m <= 0:
         return None
-    xu, yu = _image_rays(ctx.trial.intrinsics.model_dump_json(), int(shape[0]), int(shape[1]), cfg.pixel_offset_px)
-    return (floor_slope(np.asarray(scene.floor_normal), xu, yu), float(scene.floor_offset_m), cfg.floor_margin_m,
-            cfg.floor_min_pixels)
-
-
-@lru_cache(maxsize=4)
-def _image_rays(intrinsics_json: str, h: int, w: int, offset_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Undistorted rays (X/Z, Y/Z) of every pixel, (H, W) each: the same for every trial of a camera."""
-    from kinegait.trial import Intrinsics
-
-    vv, uu = np.mgrid[0:h, 0:w]
-    xu, yu = pixel_rays(uu, vv, Intrinsics.model_validate_json(intrinsics_json), offset_px)
-    xu.flags.writeable = yu.flags.writeable = False
-    return xu, yu
+    rays = ray_table(ctx.trial.intrinsics, shape[1], shape[0], cfg.pixel_offset_px)  # cached per camera
+    return (floor_slope(np.asarray(scene.floor_normal), rays[..., 0], rays[..., 1]), float(scene.floor_offset_m),
+            cfg.floor_margin_m, cfg.floor_min_pixels)
 
 
 def _crop_floor(floor: tuple[np.ndarray, float, float, int] | None, v0: int, v1: int, u0: int, u1: int
