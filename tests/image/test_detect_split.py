@@ -2,17 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
-from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.detect.kernel_cluster import KernelCluster, detect_chunk, split_touching
 
-from kinegait.artifacts import Frames
-from kinegait.stage import StageContext
-from kinegait.store import TrialStore
 from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS
 
 
@@ -63,20 +57,10 @@ def test_detector_splits_touching_markers_but_not_a_covered_one() -> None:
 
 
 @pytest.fixture(scope="module")
-def walk(tmp_path_factory) -> dict:
+def walk(simulated_walk) -> dict:
     """A simulated healthy walk at 2.6 m (seed unlike the benchmark's): the far ankle and heel
     markers touch in the image while the subject enters."""
-    from kinegait.stages.source.simulated import simulate_trial
-
-    path = Path(tmp_path_factory.mktemp("split")) / "walk.kgtrial"
-    simulate_trial(path, {"pattern": "healthy", "seed": 3, "n_strides": 2, "camera": {"distance_m": 2.6}})
-    st = TrialStore.open(path)
-    fr = st.read_frames()
-    frames = Frames(ir=np.asarray(fr.ir), depth=np.asarray(fr.depth), timestamp_us=fr.timestamp_us)
-    ctx = StageContext(trial=st.info, node="t", frames=range(frames.ir.shape[0]))
-    g = st.group("truth")
-    return {"ctx": ctx, "frames": frames, "scene": WalkwayRoi().run(ctx, frames=frames)["scene"],
-            "px": np.asarray(g["marker_px"], np.float64), "vis": np.asarray(g["visibility"]) == 0}
+    return simulated_walk(pattern="healthy", seed=3, n_strides=2, camera={"distance_m": 2.6})
 
 
 def _recall(walk: dict, **cfg) -> float:

@@ -2,19 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.common.camera import pixel_rays
 from kinegait.stages.common.depth_restore import floor_slope, gather_windows, histogram_depths
-from kinegait.stages.detect.kernel_cluster import KernelCluster
 from kinegait.stages.identify.subject_model import LABELS, SubjectModel
 
-from kinegait.artifacts import Frames
-from kinegait.stage import StageContext
-from kinegait.store import TrialStore
 from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS
 
 
@@ -52,20 +45,9 @@ def test_the_floor_in_front_of_a_foot_marker_is_not_its_surface() -> None:
 
 
 @pytest.fixture(scope="module")
-def walk(tmp_path_factory) -> dict:
-    from kinegait.stages.source.simulated import simulate_trial
-
-    path = Path(tmp_path_factory.mktemp("floor")) / "walk.kgtrial"
-    simulate_trial(path, {"pattern": "healthy", "seed": 5, "n_strides": 2, "camera": {"distance_m": 2.7}})
-    st = TrialStore.open(path)
-    fr = st.read_frames()
-    frames = Frames(ir=np.asarray(fr.ir), depth=np.asarray(fr.depth), timestamp_us=fr.timestamp_us)
-    ctx = StageContext(trial=st.info, node="t", frames=range(frames.ir.shape[0]))
-    scene = WalkwayRoi().run(ctx, frames=frames)["scene"]
-    blobs = KernelCluster().run(ctx, frames=frames, scene=scene)["blobs"]
-    g = st.group("truth")
-    return {"ctx": ctx, "frames": frames, "scene": scene, "blobs": blobs,
-            "px": np.asarray(g["marker_px"], np.float64), "pos": np.asarray(g["marker_position_m"], np.float64)}
+def walk(simulated_walk) -> dict:
+    """A simulated healthy walk at 2.7 m, cleaned and detected."""
+    return simulated_walk(pattern="healthy", seed=5, n_strides=2, camera={"distance_m": 2.7})
 
 
 def test_toe_depth_on_a_simulated_walk(walk) -> None:

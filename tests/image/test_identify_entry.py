@@ -3,18 +3,10 @@ toe-ahead-of-ankle foot term (subject-model 1.3)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.common.tracklets import backtrack_labels
-from kinegait.stages.detect.kernel_cluster import KernelCluster
 from kinegait.stages.identify.subject_model import SubjectModel, backtrack_entry, entry_anchor, label_feet
-
-from kinegait.artifacts import Frames
-from kinegait.stage import StageContext
-from kinegait.store import TrialStore
 
 
 def _entry_case() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -142,22 +134,10 @@ def test_a_marker_behind_the_ankle_is_not_the_toe() -> None:
 
 
 @pytest.fixture(scope="module")
-def entering_walk(tmp_path_factory) -> dict:
+def entering_walk(simulated_walk) -> dict:
     """A simulated healthy walk at 2.5 m (the subject enters the image in the first frames; seed
     and distance unlike the benchmark's), cleaned and detected."""
-    from kinegait.stages.source.simulated import simulate_trial
-
-    path = Path(tmp_path_factory.mktemp("entry")) / "walk.kgtrial"
-    simulate_trial(path, {"pattern": "healthy", "seed": 7, "n_strides": 2, "camera": {"distance_m": 2.5}})
-    st = TrialStore.open(path)
-    fr = st.read_frames()
-    frames = Frames(ir=np.asarray(fr.ir), depth=np.asarray(fr.depth), timestamp_us=fr.timestamp_us)
-    ctx = StageContext(trial=st.info, node="t", frames=range(frames.ir.shape[0]))
-    scene = WalkwayRoi().run(ctx, frames=frames)["scene"]
-    blobs = KernelCluster().run(ctx, frames=frames, scene=scene)["blobs"]
-    g = st.group("truth")
-    return {"ctx": ctx, "frames": frames, "scene": scene, "blobs": blobs,
-            "px": np.asarray(g["marker_px"], np.float64), "vis": np.asarray(g["visibility"]) == 0}
+    return simulated_walk(pattern="healthy", seed=7, n_strides=2, camera={"distance_m": 2.5})
 
 
 def _errors(tr: dict, **cfg) -> np.ndarray:

@@ -2,23 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.common.tracklets import link_tracklets, vote_labels, vote_labels_with_prior
-from kinegait.stages.detect.kernel_cluster import KernelCluster
 from kinegait.stages.identify.subject_model import (
     SubjectModel,
     relabel_with_bezier,
     tracklet_steady,
     tracklet_vote,
 )
-
-from kinegait.artifacts import Frames
-from kinegait.stage import StageContext
-from kinegait.store import TrialStore
 
 
 def test_link_tracklets_follows_markers_and_breaks_when_ambiguous() -> None:
@@ -65,21 +57,9 @@ def test_vote_labels_corrects_a_one_frame_mislabel() -> None:
 
 
 @pytest.fixture(scope="module")
-def healthy_trial(tmp_path_factory) -> dict:
+def healthy_trial(simulated_walk) -> dict:
     """A simulated healthy walk (seed and distance unlike the benchmark's), cleaned and detected."""
-    from kinegait.stages.source.simulated import simulate_trial
-
-    path = Path(tmp_path_factory.mktemp("temporal")) / "walk.kgtrial"
-    simulate_trial(path, {"pattern": "healthy", "seed": 3, "n_strides": 2, "camera": {"distance_m": 2.6}})
-    st = TrialStore.open(path)
-    fr = st.read_frames()
-    frames = Frames(ir=np.asarray(fr.ir), depth=np.asarray(fr.depth), timestamp_us=fr.timestamp_us)
-    ctx = StageContext(trial=st.info, node="t", frames=range(frames.ir.shape[0]))
-    scene = WalkwayRoi().run(ctx, frames=frames)["scene"]
-    blobs = KernelCluster().run(ctx, frames=frames, scene=scene)["blobs"]
-    g = st.group("truth")
-    return {"ctx": ctx, "frames": frames, "scene": scene, "blobs": blobs,
-            "px": np.asarray(g["marker_px"], np.float64), "vis": np.asarray(g["visibility"]) == 0}
+    return simulated_walk(pattern="healthy", seed=3, n_strides=2, camera={"distance_m": 2.6})
 
 
 def _accuracy_and_swaps(tr: dict, **cfg) -> tuple[float, int]:
