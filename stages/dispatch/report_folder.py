@@ -72,14 +72,6 @@ def _fixed_layout(ax: Any, title: str, xlabel: str | None, ylabel: str | None, *
         ax.yaxis.set_label_coords(ylabel_x, 0.5)
 
 
-def _padded(lo: float, hi: float, margin: float = 0.05) -> tuple[float, float]:
-    """Axis limits ``margin`` (fraction of the range) beyond the data, like matplotlib's autoscale."""
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        return 0.0, 1.0
-    span = hi - lo if hi > lo else max(abs(hi), 1.0)
-    return lo - margin * span, hi + margin * span
-
-
 class ReportFigure:
     """A report figure whose axes and fixed decorations are built once and reused per trial.
 
@@ -96,6 +88,7 @@ class ReportFigure:
         self.fig, self.axes, self.blit = fig, axes, blit
         self._dynamic: list[Any] = []
         self._background: Any = None
+        self.caption = ""  # per-trial text for the page, set by the figure's function
         if blit:
             fig.canvas.draw()
             self._background = fig.canvas.copy_from_bbox(fig.bbox)
@@ -112,6 +105,7 @@ class ReportFigure:
         for a in self._dynamic:
             a.remove()
         self._dynamic.clear()
+        self.caption = ""
 
     def draw(self) -> None:
         """Render into the Agg canvas: everything, or the trial's artists over the cached background."""
@@ -248,62 +242,116 @@ def knee_cycle_figure(report: dict[str, Any], cycles: np.ndarray, dpi: int = 100
     return rf
 
 
-def _build_heel(dpi: int) -> ReportFigure:
-    from matplotlib.ticker import MaxNLocator
+#: candidate tick steps per decade; limits are rounded out to a multiple of the step
+_NICE_STEPS = (1.0, 2.0, 2.5, 5.0, 10.0)
+
+
+def nice_limits(lo: float, hi: float, max_ticks: int) -> tuple[float, float, float]:
+    """(low, high, step) of an axis: ticks every ``step``, the smallest 1/2/2.5/5 x 10^k step giving
+    at most ``max_ticks`` intervals over the data; the limits are the data range padded by 2 % and
+    rounded out to a fifth of the step.
+
+    Rounded limits repeat from trial to trial of similar walks, so a figure's axes, ticks and
+    labels are drawn once per distinct set of limits and cached (see :class:`ReportFigure`).
+    """
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        lo, hi = 0.0, 1.0
+    if hi <= lo:
+        lo, hi = lo - 0.5, hi + 0.5
+    pad = 0.02 * (hi - lo)
+    lo, hi = lo - pad, hi + pad
+    decade = 10.0 ** np.floor(np.log10((hi - lo) / max_ticks))
+    step = 10.0 * decade
+    for m in _NICE_STEPS:
+        if (hi - lo) / (m * decade) <= max_ticks:
+            step = float(m * decade)
+            break
+    grid = step / 5.0
+    # round() keeps the limits exact decimals (0.30000000000000004 would be a distinct cache key)
+    return round(float(np.floor(lo / grid) * grid), 10), round(float(np.ceil(hi / grid) * grid), 10), step
+
+
+def _ticks(lo: float, hi: float, step: float) -> np.ndarray:
+    """Multiples of ``step`` within [lo, hi]."""
+    return np.arange(np.ceil(lo / step - 1e-9), np.floor(hi / step + 1e-9) + 1) * step
+
+
+def _build_heel(dpi: int, xlim: tuple[float, float, float], ylims: tuple[tuple[float, float, float], ...]
+                ) -> ReportFigure:
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import FixedLocator
 
     fig = _new_figure(9.0, 4.4, dpi)
     axes = list(fig.subplots(2, 1, sharex=True))
     fig.subplots_adjust(left=0.075, right=0.985, bottom=0.125, top=0.93, hspace=0.08)
-    _fixed_layout(axes[0], "Heel trajectories and detected events", None, "forward (m)", xlabel_y=0.0,
-                  ylabel_x=-0.06)
-    _fixed_layout(axes[1], "", "time (s) (heel strike: solid line, toe off: dotted)", "up (m)", xlabel_y=-0.2,
-                  ylabel_x=-0.06)
-    for ax in axes:
-        ax.yaxis.set_major_locator(MaxNLocator(4))
-    axes[1].xaxis.set_major_locator(MaxNLocator(8))
-    return ReportFigure(fig, axes)
+    _fixed_layout(axes[0], "", None, "forward (m)", xlabel_y=0.0, ylabel_x=-0.06)
+    axes[0].set_title("Heel trajectories and detected events", loc="left", y=1.0, pad=4, fontsize=10)
+    _fixed_layout(axes[1], "", "time (s)", "up (m)", xlabel_y=-0.2, ylabel_x=-0.06)
+    # a fixed legend above the panels, in the cached background: per-trial legends were a third
+    # of the figure's drawing time; which marker stood in for a heel goes into the caption
+    handles = [Line2D([], [], color=SIDE_COLOURS["L"], lw=1.2, label="L heel"),
+               Line2D([], [], color=SIDE_COLOURS["R"], lw=1.2, label="R heel"),
+               Line2D([], [], color="orange", ls="", marker="o", ms=2.5, label="filled"),
+               Line2D([], [], color="0.3", lw=0.8, label="heel strike"),
+               Line2D([], [], color="0.3", lw=0.8, ls=":", label="toe off")]
+    fig.legend(handles=handles, loc="upper right", ncol=5, fontsize=7, frameon=False,
+               bbox_to_anchor=(0.985, 0.995), handlelength=1.8, columnspacing=1.2)
+    x0, x1, xs = xlim
+    axes[0].set_xlim(x0, x1)
+    axes[1].xaxis.set_major_locator(FixedLocator(_ticks(x0, x1, xs)))
+    for ax, (y0, y1, ys) in zip(axes, ylims, strict=True):
+        ax.set_ylim(y0, y1)
+        ax.yaxis.set_major_locator(FixedLocator(_ticks(y0, y1, ys)))
+    return ReportFigure(fig, axes, blit=True)
 
 
 def heel_figure(report: dict[str, Any], markers: Markers | None, dpi: int = 100) -> ReportFigure | None:
-    """Forward and vertical heel trajectories (the ankle where the heel was never seen) with events."""
+    """Forward and vertical heel trajectories (the ankle where the heel was never seen) with events.
+
+    The limits are the data's, rounded out (:func:`nice_limits`), so that trials of similar
+    walks share one cached background. ``caption`` says which side's ankle stood in for the heel.
+    """
+    from matplotlib.collections import LineCollection
+
     if markers is None or markers.position_m.shape[0] == 0:
         return None
-    rf = _cached_figure(("heel", dpi), lambda: _build_heel(dpi))
-    axes = rf.axes
     t = np.asarray(markers.time_s)
     h, v = sagittal(markers.position_m, markers.vertical_axis, markers.progression_axis)
     filled = np.asarray(markers.filled)
-    any_filled = False
-    lims = [[np.inf, -np.inf], [np.inf, -np.inf], [np.inf, -np.inf]]  # forward, up, time
+    chosen: list[tuple[str, int]] = []
     for side in "LR":
         for part in ("HEE", "ANK"):
             name = f"{side}_{part}"
             if name in markers.labels and np.isfinite(h[:, markers.labels.index(name)]).any():
-                j = markers.labels.index(name)
-                for ax, y, lim in ((axes[0], h[:, j], lims[0]), (axes[1], v[:, j], lims[1])):
-                    rf.add(ax.plot(t, y, color=SIDE_COLOURS[side], lw=1.2, label=name)[0])
-                    ok = np.isfinite(y)
-                    lim[:] = [min(lim[0], float(y[ok].min())), max(lim[1], float(y[ok].max()))]
-                    lims[2][:] = [min(lims[2][0], float(t[ok].min())), max(lims[2][1], float(t[ok].max()))]
-                    if filled[:, j].any():
-                        rf.add(ax.plot(t[filled[:, j]], y[filled[:, j]], "o", ms=2.5, color="orange",
-                                       label=None if any_filled else "filled")[0])
-                any_filled = any_filled or bool(filled[:, j].any())
+                chosen.append((name, markers.labels.index(name)))
                 break
-    for side in "LR":
-        for kind, ls in (("heel_strike", "-"), ("toe_off", ":")):
-            ts = [e["time_s"] for e in report.get("events", []) if e["side"] == side and e["kind"] == kind]
-            for ax in axes:  # one line collection per side and kind
-                rf.add(ax.vlines(ts, 0, 1, transform=ax.get_xaxis_transform(), colors=SIDE_COLOURS[side], lw=0.8,
-                                 linestyles=ls))
-    # explicit limits, as matplotlib's autoscale would set them: nothing depends on earlier trials
-    if np.isfinite(lims[2]).all():
-        axes[0].set_xlim(*_padded(*lims[2]))
-    else:
-        axes[0].set_xlim(*_padded(float(t[0]), float(t[-1])))
-    for ax, lim in zip(axes, lims[:2], strict=True):
-        ax.set_ylim(*_padded(*lim))
-    rf.legend(axes[0], fontsize=7, loc="upper left")
+    cols = [j for _, j in chosen]
+    seen = np.isfinite(h[:, cols]).any(axis=1) if cols else np.ones(t.size, dtype=bool)
+    lims = [(float(t[seen].min()), float(t[seen].max()))]
+    for a in (h, v):
+        vals = a[:, cols][np.isfinite(a[:, cols])]
+        lims.append((float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0))
+    xlim = nice_limits(*lims[0], 8)
+    ylims = (nice_limits(*lims[1], 4), nice_limits(*lims[2], 4))
+    rf = _cached_figure(("heel", dpi, xlim, ylims), lambda: _build_heel(dpi, xlim, ylims))
+    axes = rf.axes
+    for name, j in chosen:
+        colour = SIDE_COLOURS[name[0]]
+        for ax, y in ((axes[0], h[:, j]), (axes[1], v[:, j])):
+            rf.add(ax.plot(t, y, color=colour, lw=1.2)[0])
+            if filled[:, j].any():
+                rf.add(ax.plot(t[filled[:, j]], y[filled[:, j]], "o", ms=2.5, color="orange")[0])
+    style = {"heel_strike": "-", "toe_off": ":"}
+    ev = [e for e in report.get("events", []) if e["kind"] in style and e["side"] in SIDE_COLOURS]
+    if ev:
+        segs = [[(e["time_s"], 0.0), (e["time_s"], 1.0)] for e in ev]
+        for ax in axes:  # one collection of all events per panel (ax.vlines per side and kind cost more)
+            rf.add(ax.add_collection(LineCollection(
+                segs, colors=[SIDE_COLOURS[e["side"]] for e in ev], linestyles=[style[e["kind"]] for e in ev],
+                linewidths=0.8, transform=ax.get_xaxis_transform()), autolim=False))
+    stand_ins = [name[0] for name, _ in chosen if name.endswith("ANK")]
+    rf.caption = (f"The {' and '.join(stand_ins)} heel was never seen: the ankle marker is drawn instead."
+                  if stand_ins else "")
     return rf
 
 
@@ -364,7 +412,7 @@ def render_html(report: dict[str, Any], cycles: np.ndarray, markers: Markers | N
     figs = [knee_cycle_figure(report, cycles, dpi).html(fmt)]
     hf = heel_figure(report, markers, dpi)
     if hf is not None:
-        figs.append(hf.html(fmt))
+        figs.append(hf.html(fmt) + (f'<p class="meta">{html.escape(hf.caption)}</p>' if hf.caption else ""))
     man = ", ".join(f"{k}: {v}" for k, v in report.get("manifest", {}).items())
     prov = report.get("provenance", {})
     n_cycles = [int(np.isfinite(cycles[k]).any(axis=-1).sum()) if cycles.size else 0 for k in range(2)]
@@ -389,7 +437,8 @@ class ReportFolder(DispatchStage):
     """Local report folder: gait.json, report.html, C3D/TRC trajectories, CSV, cohort summary."""
 
     name = "report-folder"
-    version = "2"  # 2: one legend below the knee panels (stride counts in the caption)
+    version = "3"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
+    # over a cached background (rounded limits, fixed legend above the panels)
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True)}
 

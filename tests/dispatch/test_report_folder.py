@@ -92,3 +92,27 @@ def test_reused_figures_draw_what_fresh_ones_draw(tmp_path) -> None:
     again = page("a")  # the cached figures, after trial b's artists
     assert again == fresh
     assert "Strides: left " in fresh
+
+
+def test_nice_limits_round_out_and_repeat() -> None:
+    from kinegait.stages.dispatch.report_folder import nice_limits
+
+    lo, hi, step = nice_limits(0.03, 3.61, 8)
+    assert lo <= 0.03 and hi >= 3.61 and step == 0.5
+    assert hi - lo < 3.58 * 1.2  # rounded to a fifth of the step, not to whole steps
+    # similar walks share the limits (one cached figure background), different ones do not
+    assert nice_limits(0.05, 3.60, 8) == (lo, hi, step)
+    assert nice_limits(0.0, 7.2, 8) != (lo, hi, step)
+    assert nice_limits(0.018, 0.21, 4)[2] == 0.05
+    assert nice_limits(1.0, 1.0, 4)[0] < 1.0 < nice_limits(1.0, 1.0, 4)[1]  # a flat trace still gets a range
+
+
+def test_heel_figure_names_an_ankle_stand_in(tmp_path) -> None:
+    from kinegait.stages.dispatch.report_folder import render_html
+
+    _info, _rc, gait, m = _run(tmp_path, "no-heel")
+    pos = np.array(m.position_m)
+    pos[:, m.labels.index("L_HEE")] = np.nan
+    page = render_html(gait.report, np.asarray(gait.cycle_knee_deg), m.model_copy(update={"position_m": pos}))
+    assert "The L heel was never seen: the ankle marker is drawn instead." in page
+    assert "heel was never seen" not in render_html(gait.report, np.asarray(gait.cycle_knee_deg), m)
