@@ -17,7 +17,11 @@ compare trial means (measured - truth), so Bland-Altman plots show one point per
 
 from __future__ import annotations
 
+import copy
 import itertools
+import threading
+from collections import OrderedDict
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -193,12 +197,53 @@ def observable_events(events: list[dict], visibility: np.ndarray, labels: list[s
     return out
 
 
+#: truth_of results per process, most recently used last: an ablation measures every variant of
+#: a trial against the same truth, whose zarr reads were most of a measurement's time
+_TRUTH_CACHE: OrderedDict[tuple[Any, ...], dict[str, Any] | None] = OrderedDict()
+_TRUTH_CACHE_SIZE = 64
+_TRUTH_LOCK = threading.Lock()  # collect_metrics measures in threads
+_TRUTH_FILES = (("truth",), ("truth", "visibility"), ("truth", "knee_angle_deg"), ("truth", "knee_ref_deg"),
+                ("frames", "timestamp_us"))
+
+
+def _truth_key(store: Any) -> tuple[Any, ...] | None:
+    """The store's path and the identity (inode, size, modification time) of the metadata of every
+    array :func:`truth_of` reads: a rewritten truth is a new key. None for a store without a path."""
+    root = getattr(store, "path", None)
+    if root is None:
+        return None
+    ids = []
+    for parts in _TRUTH_FILES:
+        try:
+            st = Path(root).joinpath(*parts, "zarr.json").stat()
+        except OSError:
+            ids.append(None)
+            continue
+        ids.append((st.st_ino, st.st_size, st.st_mtime_ns))
+    return (str(Path(root).resolve()), *ids)
+
+
 def truth_of(store: Any) -> dict[str, Any] | None:
     """The truth of a trial store: events, steps, strides and a knee reference (time_s, deg), or None.
 
     Events are the observable ones (:func:`observable_events`) where the truth has marker
-    visibility (simulated trials); ``events_all`` keeps every one.
+    visibility (simulated trials); ``events_all`` keeps every one. Results are cached per process
+    (keyed by :func:`_truth_key`); each call returns its own copy.
     """
+    key = _truth_key(store)
+    if key is None:
+        return _read_truth(store)
+    with _TRUTH_LOCK:
+        if key in _TRUTH_CACHE:
+            _TRUTH_CACHE.move_to_end(key)
+        else:
+            _TRUTH_CACHE[key] = _read_truth(store)
+            while len(_TRUTH_CACHE) > _TRUTH_CACHE_SIZE:
+                _TRUTH_CACHE.popitem(last=False)
+        return copy.deepcopy(_TRUTH_CACHE[key])
+
+
+def _read_truth(store: Any) -> dict[str, Any] | None:
     if "truth" not in store.root:
         return None
     g = store.root["truth"]

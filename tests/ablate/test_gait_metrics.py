@@ -34,3 +34,25 @@ def test_truth_of_a_simulated_walk_drops_the_events_outside_the_image(tmp_path: 
     assert truth is not None
     assert 0 < len(truth["events"]) < len(truth["events_all"])
     assert all(e in truth["events_all"] for e in truth["events"])
+
+
+def test_truth_of_is_read_once_per_trial_and_again_when_rewritten(tmp_path: Path, monkeypatch) -> None:
+    """An ablation measures every variant of a trial against one truth: it is read once (cached
+    per process) and read again when the trial's truth is rewritten; callers get their own copy."""
+    import zarr
+    from kinegait.stages.common import gait_metrics as gm
+
+    path = tmp_path / "walk.zarr"
+    simulate_trial(path, {"pattern": "healthy", "seed": 4, "n_strides": 2})
+    reads = []
+    real = gm._read_truth
+    monkeypatch.setattr(gm, "_read_truth", lambda store: reads.append(store.path) or real(store))
+    first = truth_of(TrialStore.open(path))
+    assert first is not None and len(reads) == 1
+    first["events"].clear()  # the caller's copy, not the cache
+    again = truth_of(TrialStore.open(path))
+    assert len(reads) == 1 and again is not None and len(again["events"]) > 0
+    g = zarr.open_group(str(path / "truth"), mode="r+")
+    g.attrs["events"] = list(g.attrs["events"])[:2]
+    rewritten = truth_of(TrialStore.open(path))
+    assert len(reads) == 2 and rewritten is not None and len(rewritten["events_all"]) == 2
