@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import uuid
 from collections.abc import Iterable
@@ -35,6 +36,23 @@ def write_atomic(path: Path, data: bytes | str) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def json_text(obj: dict[str, Any]) -> str:
+    """``obj`` as JSON a person can read: a line per top-level key, and per item or key of a
+    top-level list or dict; everything below that on its line.
+
+    Each line is written by json's C encoder; ``json.dumps(indent=...)`` uses the pure-Python
+    one, about five times slower (a trial's gait.json took ~10 ms).
+    """
+    def block(v: Any) -> str:
+        if isinstance(v, list) and v:
+            return "[\n" + ",\n".join("  " + json.dumps(x) for x in v) + "\n ]"
+        if isinstance(v, dict) and v:
+            return "{\n" + ",\n".join(f"  {json.dumps(str(k))}: {json.dumps(x)}" for k, x in v.items()) + "\n }"
+        return json.dumps(v)
+
+    return "{\n" + ",\n".join(f" {json.dumps(str(k))}: {block(v)}" for k, v in obj.items()) + "\n}\n"
 
 
 def csv_text(rows: Iterable[dict[str, Any]], columns: list[str] | None = None) -> str:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from kinegait.stages.common.exporters import csv_text, to_opensim_frame, trc_text, write_atomic, write_c3d
+from kinegait.stages.common.exporters import csv_text, json_text, to_opensim_frame, trc_text, write_atomic, write_c3d
 from kinegait.stages.common.sagittal import sagittal
 from pydantic import Field
 from scipy.interpolate import PchipInterpolator
@@ -118,14 +118,15 @@ class ReportFigure:
             a.axes.draw_artist(a)
 
     def png(self) -> bytes:
-        """PNG bytes: a 256-colour palette image (plots have few colours: ~4 x smaller than RGB)."""
+        """PNG bytes: a 256-colour palette image (plots have few colours: ~4 x smaller than RGB); zlib level 3
+        (level 6 took 3 x as long for files ~15 % smaller)."""
         from PIL import Image
 
         self.draw()
         w, h = self.fig.canvas.get_width_height()
         rgb = Image.frombuffer("RGBA", (w, h), self.fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
         buf = io.BytesIO()
-        rgb.quantize(256, method=Image.Quantize.FASTOCTREE).save(buf, format="png", compress_level=6)
+        rgb.quantize(256, method=Image.Quantize.FASTOCTREE).save(buf, format="png", compress_level=3)
         return buf.getvalue()
 
     def svg(self) -> str:
@@ -438,7 +439,8 @@ class ReportFolder(DispatchStage):
 
     name = "report-folder"
     version = "3"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
-    # over a cached background (rounded limits, fixed legend above the panels)
+    # over a cached background (rounded limits, fixed legend above the panels); gait.json one line per
+    # item (json_text); PNG zlib level 3
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True)}
 
@@ -464,7 +466,7 @@ class ReportFolder(DispatchStage):
         def rec(path: Path, kind: str) -> None:
             items.append({"kind": kind, "path": str(path), "bytes": path.stat().st_size})
 
-        rec(write_atomic(folder / "gait.json", json.dumps(report, indent=1)), "gait.json")
+        rec(write_atomic(folder / "gait.json", json_text(report)), "gait.json")
         rows = [{"kind": "step", **s} for s in report["steps"]] + [{"kind": "stride", **s} for s in report["strides"]]
         rec(write_atomic(folder / "spatiotemporal.csv", csv_text(rows, STEP_COLS)), "csv")
         cycles = np.asarray(gait.cycle_knee_deg)
@@ -494,7 +496,7 @@ class ReportFolder(DispatchStage):
         cols = ["trial", "subject", *sorted({k for r in rows for k in r.get("manifest", {})}), *COHORT_COLS]
         flat = [{**r, **r.get("manifest", {})} for r in rows]
         write_atomic(root / "cohort_summary.csv", csv_text(flat, cols))
-        write_atomic(root / "cohort_summary.json", json.dumps({"trials": rows}, indent=1))
+        write_atomic(root / "cohort_summary.json", json_text({"trials": rows}))
         head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
         body = []
         for r in flat:

@@ -116,3 +116,17 @@ def test_heel_figure_names_an_ankle_stand_in(tmp_path) -> None:
     page = render_html(gait.report, np.asarray(gait.cycle_knee_deg), m.model_copy(update={"position_m": pos}))
     assert "The L heel was never seen: the ankle marker is drawn instead." in page
     assert "heel was never seen" not in render_html(gait.report, np.asarray(gait.cycle_knee_deg), m)
+
+
+def test_gait_json_is_readable_json_with_one_event_per_line(tmp_path) -> None:
+    from kinegait.stages.common.exporters import json_text
+
+    _info, _rc, gait, _m = _run(tmp_path, "j")
+    text = (tmp_path / "j" / "gait.json").read_text()
+    rep = json.loads(text)
+    assert text == json_text(rep)
+    lines = text.splitlines()
+    n_events = sum(1 for ln in lines if ln.lstrip().startswith('{"side"') and '"kind"' in ln)
+    assert n_events == len(rep["events"]) == len(gait.report["events"])
+    odd = {"a": [], "b": {}, "c": {"d": [1.5, None]}, "e": [{"f": "g"}], "h": "i"}
+    assert json.loads(json_text(odd)) == odd
