@@ -4,8 +4,12 @@ zarr-python costs 2-4 ms per array operation (metadata objects, codec pipeline, 
 I/O thread), which made writing a 6-array product take ~45 ms and reading it ~20 ms: more
 than the trajectory stages themselves compute (``benchmarks/framework_overhead.py``). Products
 of trajectory stages are a few kB, so this module writes and reads them as plain files in
-exactly the layout zarr-python itself writes (regular chunk grid, default ``/`` chunk keys,
-codecs ``bytes`` + ``zstd``, chunks equal to the fill value not stored). Any zarr v3 reader
+exactly the layout zarr-python itself writes (regular chunk grid, default chunk keys with the
+``.`` separator, codecs ``bytes`` + ``zstd``, chunks equal to the fill value not stored).
+The ``.`` separator (``c.0.0`` rather than ``c/0/0``) keeps a product's chunks in its arrays'
+directories: with ``/`` a Markers product was ~25 directories, and replacing a product
+(a rerun after a change) spent ~0.5 ms per ``rmdir`` on this machine's ext4, more than the
+trajectory stages compute. Arrays written with ``/`` (earlier versions) are read too. Any zarr v3 reader
 opens the result; ``tests/core/test_smallzarr.py`` checks both directions against zarr-python.
 Arrays this module cannot decode (other codecs, e.g. the Blosc-compressed frame stacks) are
 reported by :func:`read_array` returning ``None``, and callers fall back to zarr-python.
@@ -27,6 +31,16 @@ from numcodecs import Zstd
 _DTYPES = {np.dtype(n): n for n in ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32",
                                     "uint64", "float32", "float64")}
 _ZSTD = Zstd(level=0)  # zarr v3's default compressor for numeric arrays (ZstdCodec(level=0))
+CHUNK_SEPARATOR = "."  # of the default chunk key encoding; see the module docstring
+
+
+def _chunk_file(path: Path, ix: tuple[int, ...], sep: str) -> Path:
+    """The file of chunk ``ix`` of the array at ``path`` (default chunk key encoding)."""
+    if not ix:
+        return path / "c"
+    if sep == "/":
+        return path.joinpath("c", *(str(int(i)) for i in ix))
+    return path / sep.join(["c", *(str(int(i)) for i in ix)])
 
 
 def write_json(path: Path, obj: Any, *, atomic: bool = True) -> None:
@@ -90,7 +104,7 @@ def array_metadata(shape: tuple[int, ...], dtype: np.dtype, chunks: tuple[int, .
     meta: dict[str, Any] = {
         "shape": list(shape), "data_type": _DTYPES[dtype],
         "chunk_grid": {"name": "regular", "configuration": {"chunk_shape": list(chunks)}},
-        "chunk_key_encoding": {"name": "default", "configuration": {"separator": "/"}},
+        "chunk_key_encoding": {"name": "default", "configuration": {"separator": CHUNK_SEPARATOR}},
         "fill_value": _json_fill(dtype),
         "codecs": [bytes_codec, {"name": "zstd", "configuration": {"level": 0, "checksum": False}}],
         "attributes": {}, "zarr_format": 3, "node_type": "array", "storage_transformers": [],
@@ -142,7 +156,7 @@ def write_array(path: Path, arr: np.ndarray, chunks: tuple[int, ...], dims: tupl
             padded[tuple(slice(0, s) for s in block.shape)] = block
             block = padded
         gix = (ix[0] + first, *ix[1:]) if arr.ndim else ix
-        f = path.joinpath("c", *(str(i) for i in gix)) if gix else path / "c"
+        f = _chunk_file(path, gix, CHUNK_SEPARATOR)
         if _is_fill(block, arr.dtype):
             f.unlink(missing_ok=True)
             continue
@@ -159,8 +173,9 @@ def write_array(path: Path, arr: np.ndarray, chunks: tuple[int, ...], dims: tupl
 def read_array(path: Path, frames: range | None = None) -> np.ndarray | None:
     """Read the zarr v3 array at ``path`` (optionally frames ``frames`` of axis 0).
 
-    Returns ``None`` when the array uses anything but a regular grid, default ``/`` chunk keys
-    and the ``bytes`` (+ ``zstd``) codecs: the caller reads it with zarr-python instead.
+    Returns ``None`` when the array uses anything but a regular grid, default chunk keys (``.``
+    or ``/`` separator) and the ``bytes`` (+ ``zstd``) codecs: the caller reads it with
+    zarr-python instead.
     """
     meta = json.loads((path / "zarr.json").read_text())
     codecs = meta.get("codecs", [])
@@ -168,9 +183,10 @@ def read_array(path: Path, frames: range | None = None) -> np.ndarray | None:
     key_enc = meta.get("chunk_key_encoding", {})
     if (meta.get("node_type") != "array" or meta.get("chunk_grid", {}).get("name") != "regular"
             or names not in (["bytes"], ["bytes", "zstd"]) or meta.get("data_type") not in _DTYPES.values()
-            or key_enc.get("name") != "default" or key_enc.get("configuration", {}).get("separator", "/") != "/"
+            or key_enc.get("name") != "default" or key_enc.get("configuration", {}).get("separator", "/") not in (".", "/")
             or meta.get("storage_transformers")):
         return None
+    sep = key_enc.get("configuration", {}).get("separator", "/")
     dtype = np.dtype(meta["data_type"])
     endian = codecs[0].get("configuration", {}).get("endian", "little")
     stored = dtype.newbyteorder("<" if endian == "little" else ">")
@@ -190,7 +206,7 @@ def read_array(path: Path, frames: range | None = None) -> np.ndarray | None:
     grid = [math.ceil(s / c) for s, c in zip(shape[1:], chunks[1:], strict=True)]
     for i0 in range(lo // c0, (hi - 1) // c0 + 1):
         for rest in np.ndindex(*grid):
-            f = path.joinpath("c", str(i0), *(str(int(i)) for i in rest))
+            f = _chunk_file(path, (i0, *rest), sep)
             if not f.is_file():
                 continue
             block = _decode(f, names, stored, chunks)

@@ -43,6 +43,7 @@ def test_written_arrays_equal_zarr_pythons(tmp_path: Path, dtype: str, shape: tu
     np.testing.assert_array_equal(z[...], a)
     ref = zarr.create_array(str(tmp_path / "ref"), shape=shape, dtype=dtype, chunks=chunks,
                             dimension_names=("a", "b", "c")[: a.ndim],
+                            chunk_key_encoding={"name": "default", "separator": smallzarr.CHUNK_SEPARATOR},
                             fill_value=float("nan") if np.dtype(dtype).kind == "f" else 0)
     if a.size:
         ref[...] = a
@@ -52,12 +53,17 @@ def test_written_arrays_equal_zarr_pythons(tmp_path: Path, dtype: str, shape: tu
     keys = sorted(p.relative_to(tmp_path / "ours").as_posix() for p in (tmp_path / "ours").rglob("*") if p.is_file())
     ref_keys = sorted(p.relative_to(tmp_path / "ref").as_posix() for p in (tmp_path / "ref").rglob("*") if p.is_file())
     assert keys == ref_keys  # same chunk files: empty chunks skipped alike
+    # the chunks sit in the array's own directory (no c/0/0 tree to create and to delete)
+    assert all("/" not in k for k in keys)
 
 
+@pytest.mark.parametrize("separator", ["/", "."])  # "/": products written by earlier versions
 @pytest.mark.parametrize(("dtype", "shape", "chunks"), CASES)
-def test_reads_zarr_pythons_arrays_whole_and_sliced(tmp_path: Path, dtype: str, shape: tuple, chunks: tuple) -> None:
+def test_reads_zarr_pythons_arrays_whole_and_sliced(tmp_path: Path, dtype: str, shape: tuple, chunks: tuple,
+                                                   separator: str) -> None:
     a = _data(dtype, shape, seed=1)
     ref = zarr.create_array(str(tmp_path / "ref"), shape=shape, dtype=dtype, chunks=chunks,
+                            chunk_key_encoding={"name": "default", "separator": separator},
                             fill_value=float("nan") if np.dtype(dtype).kind == "f" else 0)
     if a.size:
         ref[...] = a
