@@ -27,7 +27,21 @@ Steps (each a plain numpy function below):
    Dimensions (marker heights above the floor, foot triangle, D0 = shoulder-hip, D1 = hip-femur,
    D2 = femur-knee) are estimated robustly from the trial itself (medians over frames where
    the simple ordering is unambiguous); D0, D1, D2 in ``ctx.trial.subject_model`` (m) override
-   the estimates.
+   the estimates. The floor coordinates the labelling sees use the marker rules by height zone
+   (``labelling_depth`` "rules": the near rule, and at hip / femur height the far window).
+   Version 1.5 (ours, ``thigh_labelling_depth``): at hip / femur height the labelling sees the
+   ring median instead of the far window. Where the thighs overlap in the sagittal view the far
+   window of the near (right) thigh's femur marker reaches the far thigh behind it (T1 = Max(D1)
+   is the far thigh's far edge, ~150 mm behind), and the far thigh's marker, seen past the near
+   thigh's silhouette, has the near thigh as its nearest cluster and its own surface just beyond
+   ``body_span_mm``: both took the other thigh's depth and the joint labelling swapped or dropped
+   the femur labels. Most of the window is the marker's own thigh, so its median is right (40
+   simulated trials, detected markers with a depth error over 70 mm, far window / ring median:
+   R_FEM 127 / 0 of 4362, L_FEM 626 / 33 of 2572, R_HIP 0 / 0; the arm in front of the hip that
+   the far window is for makes the near rule wrong, 301 of 4047, not the median). For the same
+   reason the hip and femur *positions* (step 5's far-window rule) take the ring median where the
+   far window lies more than ``far_window_max_dev_mm`` from it (version 1.5; the femur markers
+   now labelled right in those frames were placed on the other thigh, 150 mm too far).
 4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
@@ -672,7 +686,7 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.4"
+    version = "1.5"
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -702,9 +716,23 @@ class SubjectModel(IdentifyStage):
                                                        "edge); negative = the closeness-weighted mean")
         body_span_mm: float = Field(150.0, description="far-window rule: clusters within this span of the nearest, mm")
         hip_window_mm: float = Field(80.0, description="W of the far-window rule T0 = T1 - W (hip, femur), mm")
+        thigh_labelling_depth: Literal["far-window", "ring-median", "dominant"] = Field(
+            "ring-median", description="depth the labelling sees at hip / femur height (labelling_depth rules; for "
+                                       "the positions see far_window_max_dev_mm): version 1.5 the ring median (where the "
+                                       "thighs overlap in the image the far window reaches the other thigh: the "
+                                       "femur labels were swapped; 40 simulated trials: 232 -> 162 labelling errors "
+                                       "inside the walkway ROI), far-window = version 1.4 (with "
+                                       "far_window_max_dev_mm 0)")
+        far_window_max_dev_mm: float = Field(
+            50.0, ge=0.0, description="hip / femur positions: where the far window's depth lies more than this from "
+                                      "the ring median (the far window reached the other thigh), the ring median is "
+                                      "taken, mm; version 1.5 (40 simulated trials, correctly labelled hip and femur "
+                                      "markers more than 50 mm off: 933 -> 47 of 10943), 0 = version 1.4 (the far "
+                                      "window always)")
         labelling_depth: Literal["rules", "dominant", "ring-median", "near"] = Field(
-            "rules", description="depth seen by the labelling: the marker rules by height zone (far window at "
-                                 "hip/femur height, near elsewhere), the dominant cluster, the ring median, or near")
+            "rules", description="depth seen by the labelling: the marker rules by height zone (at hip/femur "
+                                 "height thigh_labelling_depth, near elsewhere), the dominant cluster, the ring "
+                                 "median, or near")
         near_group_m: float = Field(0.12, description="midline: lateral spread of the near (right-side) group, m")
         midline_offset_m: float = Field(0.10, description="midline: offset beyond the right-side markers, m")
         far_lateral_cost: float = Field(0.5, description="feet: prior cost of labelling a far-foot lateral marker "
@@ -888,7 +916,14 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         hexp = np.array([h0[j] for j in range(7)])
         zone = np.abs(fc_ring[..., 2][..., None] - hexp).argmin(axis=-1)
         far_zone = np.isin(zone, (1, 2)) & np.isfinite(depths["far"])
-        pos_lab = camera_points(cen, np.where(far_zone, depths["far"], near), ctx, cfg.pixel_offset_px)
+        z_thigh = depths["far"]
+        if cfg.thigh_labelling_depth != "far-window":
+            # version 1.5: where the thighs overlap in the image the far window reaches the other
+            # thigh (the near thigh's marker took the far thigh's depth, and the far thigh's marker
+            # the near thigh's): the labeller sees the depth of most of the window instead
+            alt = depths["ring" if cfg.thigh_labelling_depth == "ring-median" else "dominant"]
+            z_thigh = np.where(np.isfinite(alt), alt, z_thigh)
+        pos_lab = camera_points(cen, np.where(far_zone, z_thigh, near), ctx, cfg.pixel_offset_px)
     else:
         key = {"rules": "near", "near": "near", "ring-median": "ring", "dominant": "dominant"}[cfg.labelling_depth]
         pos_lab = pos_near if key == "near" else camera_points(cen, depths[key], ctx, cfg.pixel_offset_px)
@@ -927,6 +962,10 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             relabel_with_bezier(lab, conf, ok, pos_lab, cfg, steady)
     # final positions with the marker-dependent depth rules
     far = depths["ring"] if cfg.depth_method == "ring-median" else depths["far"]
+    if cfg.far_window_max_dev_mm > 0:
+        # version 1.5: a far window off the ring median by more than this reached the other thigh
+        off = np.abs(far - depths["ring"]) > cfg.far_window_max_dev_mm
+        far = np.where(off, depths["ring"], far)
     pos_far = camera_points(cen, far, ctx, cfg.pixel_offset_px)
     position = np.full((t_n, 14, 3), np.nan)
     centroid = np.full((t_n, 14, 2), np.nan, np.float32)

@@ -239,7 +239,8 @@ def test_tracking_labeller(pipeline) -> None:
     tr, frames, ctx, scene, blobs, _ = pipeline
     m = Tracking().run(ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
     assert m.labels == LABELS
-    # tracking 1.3 (seeded with subject-model 1.4's floor mask): 88.3 / 95.9 % (+X / -X); 1.2: 90.2 / 91.7 %
+    # tracking 1.4 (seeded with subject-model 1.5's thigh depths): 90.2 / 97.7 % (+X / -X); 1.3 (subject-model
+    # 1.4's floor mask): 88.3 / 95.9 %; 1.2: 90.2 / 91.7 %
     assert _accuracy(m, tr.truth) > 0.85
 
 
