@@ -19,7 +19,8 @@ gait at two camera distances with the simulator's distractors, and, unless ``--q
 driven by real motion from ../shared/data/realgait. When the simulator is not installed, the
 self-contained generator ``kinegait.stages.common.synthetic_markers`` is used instead
 (``--synthetic`` forces it). The worst frame of every trial (most labelling errors) of the
-default pipeline is drawn to ``benchmarks/results/image_quality_worst_<trial>.png``.
+default pipeline is drawn to ``image_quality_worst_<trial>.png`` beside the JSON (``--out``'s folder,
+by default ``benchmarks/results/``).
 
 ``--extra-cohort MANIFEST`` adds the trials of a simulated cohort (``kinegait simulate cohort``;
 trial stores with ``truth/``) to the simulator trials, e.g. held-out subjects to check that a
@@ -354,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS / "image_quality.json")
     args = ap.parse_args(argv)
     variants = VARIANTS if args.variants is None else {k: VARIANTS[k] for k in args.variants.split(",")}
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     with threadpool_limits(1), tempfile.TemporaryDirectory(prefix="kg-imgq-") as tmp:
         t0 = time.time()
         source = "synthetic_markers"
@@ -382,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
                 correct = res["labelling"].pop("_correct")
                 if vname == "method" and trial.kind != "cohort":  # no image per cohort trial
                     res["worst_frame"] = save_worst_frame(trial, markers, blobs, correct,
-                                                          RESULTS / f"image_quality_worst_{trial.name}.png")
+                                                          args.out.parent / f"image_quality_worst_{trial.name}.png")
                 per[trial.name] = res
             results["variants"][vname] = {"summary": summarise(per), "trials": per}
         _print(results)
