@@ -41,7 +41,10 @@ Steps (each a plain numpy function below):
    the far window is for makes the near rule wrong, 301 of 4047, not the median). For the same
    reason the hip and femur *positions* (step 5's far-window rule) take the ring median where the
    far window lies more than ``far_window_max_dev_mm`` from it (version 1.5; the femur markers
-   now labelled right in those frames were placed on the other thigh, 150 mm too far).
+   now labelled right in those frames were placed on the other thigh, 150 mm too far). Version
+   1.6: the ring median stands in for the far window only where it lies inside the walkway ROI
+   (a marker on a thigh wand has mostly background around it: 1.5 put the codamotion trial's
+   femur markers 0.6-1 m behind).
 4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
@@ -686,7 +689,7 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.5"
+    version = "1.6"  # 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands)
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -900,6 +903,13 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     if roi is not None:
         ok &= roi_contains(roi, pos_near) | roi_contains(roi, pos_ring)
     fc_ring = floor_frame(pos_ring, roi)
+
+    def in_walkway(z_mm: np.ndarray) -> np.ndarray:
+        """Whether the candidates placed at depths ``z_mm`` lie in the walkway ROI (True without a scene)."""
+        if roi is None:
+            return np.ones(z_mm.shape, bool)
+        return roi_contains(roi, camera_points(cen, z_mm, ctx, cfg.pixel_offset_px))
+
     # walking direction: drift of the candidates along s
     tt = np.broadcast_to(np.arange(t_n)[:, None], ok.shape)
     direction = 1.0
@@ -922,7 +932,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             # thigh (the near thigh's marker took the far thigh's depth, and the far thigh's marker
             # the near thigh's): the labeller sees the depth of most of the window instead
             alt = depths["ring" if cfg.thigh_labelling_depth == "ring-median" else "dominant"]
-            z_thigh = np.where(np.isfinite(alt), alt, z_thigh)
+            z_thigh = np.where(np.isfinite(alt) & in_walkway(alt), alt, z_thigh)
         pos_lab = camera_points(cen, np.where(far_zone, z_thigh, near), ctx, cfg.pixel_offset_px)
     else:
         key = {"rules": "near", "near": "near", "ring-median": "ring", "dominant": "dominant"}[cfg.labelling_depth]
@@ -963,8 +973,10 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     # final positions with the marker-dependent depth rules
     far = depths["ring"] if cfg.depth_method == "ring-median" else depths["far"]
     if cfg.far_window_max_dev_mm > 0:
-        # version 1.5: a far window off the ring median by more than this reached the other thigh
-        off = np.abs(far - depths["ring"]) > cfg.far_window_max_dev_mm
+        # version 1.5: a far window off the ring median by more than this reached the other thigh;
+        # 1.6: not where the ring median lies outside the walkway (a marker on a thigh wand has
+        # mostly background around it, 0.6-1 m behind)
+        off = (np.abs(far - depths["ring"]) > cfg.far_window_max_dev_mm) & in_walkway(depths["ring"])
         far = np.where(off, depths["ring"], far)
     pos_far = camera_points(cen, far, ctx, cfg.pixel_offset_px)
     position = np.full((t_n, 14, 3), np.nan)

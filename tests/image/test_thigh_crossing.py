@@ -70,7 +70,24 @@ def test_femur_positions_stay_on_their_own_thigh(crossing_walk) -> None:
 
 
 def test_version_1_4_is_reachable() -> None:
-    assert SubjectModel.version == "1.5"
+    assert SubjectModel.version == "1.6"
     new = SubjectModel.Config()
     assert (new.thigh_labelling_depth, new.far_window_max_dev_mm) == ("ring-median", 50.0)
     SubjectModel.Config(thigh_labelling_depth="far-window", far_window_max_dev_mm=0.0)  # version 1.4
+
+
+def test_thigh_wand_markers_keep_the_far_window(simulated_walk, realgait_dir) -> None:
+    """Version 1.6: the ring median replaces the far window only where it lies in the walkway. A
+    marker on a thigh wand (the codamotion trial's) has mostly background around it, 0.6-1 m
+    behind; version 1.5 placed both femur markers there (median depth errors 602 / 1036 mm)."""
+    motion = realgait_dir / "c3dorg" / "s00_codamotion_gaitwands_1997.npz"
+    if not motion.is_file():
+        pytest.skip(f"{motion} not found")
+    tr = simulated_walk(motion=str(motion), seed=3)
+    m = SubjectModel().run(tr["ctx"], frames=tr["frames"], blobs=tr["blobs"], scene=tr["scene"])["markers"]
+    c = np.asarray(m.centroid_px, np.float64)[:, FEMURS]
+    right = np.linalg.norm(c - tr["px"][:, FEMURS], axis=-1) < 2.0
+    err_mm = 1000 * (np.asarray(m.position_m)[:, FEMURS, 2] - tr["pos"][:, FEMURS, 2])
+    for k in range(2):
+        assert right[:, k].sum() > 20
+        assert abs(np.median(err_mm[right[:, k], k])) < 100, LABELS[FEMURS[k]]
