@@ -73,7 +73,8 @@ def write_synthetic_image_cohort(out: Path, subjects: int, trials: int, duration
                               direction=1 if k % 2 == 0 else -1, start_x_m=-1.2, seed=int(rng.integers(1 << 30)))
             tr = synth_trial(spec)
             tid = f"S{s + 1}_T{k + 1}"
-            info = TrialInfo(trial_id=tid, subject_id=f"S{s + 1}", subject_model=tr.attrs["subject_model"],
+            # the true body stays in truth/ (as the simulator does): identify estimates it
+            info = TrialInfo(trial_id=tid, subject_id=f"S{s + 1}",
                              scene=SceneCalibration(floor_corners_camera_m=tr.floor_corners_m.tolist()),
                              source={"generator": "synthetic_markers", "seed": spec.seed})
             path = out / f"{tid}.zarr"

@@ -153,11 +153,13 @@ def write_simulation(store: TrialStore, prep: PreparedTrial, params: SimParams, 
             a[...] = arr
     attrs = {**tr.attrs, "seed": seed, "knee_angle_columns": ["L", "R"], **(extra_attrs or {})}
     g.attrs.update(_jsonable(attrs))
-    subject = {k: float(v) for k, v in tr.attrs["subject_model"].items() if isinstance(v, int | float)}
+    # The body's true dimensions stay in truth/ (attrs "subject_model"), not in the trial's facts:
+    # identify takes facts as measured dimensions, and a recording comes without them unless the
+    # clinic measured them (`kinegait subject apply`); before, every simulated trial handed
+    # identify its true stature and joint heights, which flattered the end-to-end figures.
     changes: dict[str, Any] = {"intrinsics": params.intrinsics, "frame_rate_hz": params.rate_hz,
                                "width": params.width, "height": params.height, "mirrored": False,
-                               "scene": SceneCalibration(floor_corners_camera_m=prep.scene.floor_corners_camera_m()),
-                               "subject_model": subject}
+                               "scene": SceneCalibration(floor_corners_camera_m=prep.scene.floor_corners_camera_m())}
     if subject_id:
         changes["subject_id"] = subject_id
     store.update_info(**changes)

@@ -119,9 +119,9 @@ def static_trial(tmp_path_factory):
     simulate_trial(path, {"pattern": "static", "duration_s": 1.0, "seed": 2, "anthropometry": {"height_m": HEIGHT_M}},
                    subject_id="S01")
     st = TrialStore.open(path, mode="r+")
-    truth_model = dict(st.info.subject_model)
+    truth_model = dict(st.root["truth"].attrs["subject_model"])
     assert truth_model["height_m"] == pytest.approx(HEIGHT_M)
-    st.update_info(subject_model={})  # measure blind: identify must not see the truth anthropometry
+    assert st.info.subject_model == {}  # measured blind: the simulator keeps the truth out of the facts
     dims, report = measure_static(path, PAPER)
     return path, dims, report, truth_model
 

@@ -74,7 +74,7 @@ def test_store_layout(sim_store: TrialStore) -> None:
     corners = np.array(info.scene.floor_corners_camera_m)
     assert np.allclose(corners[:, 1], 0.9) and np.allclose(corners[:, 2].mean(), 2.75)  # floor below a 0.9 m camera
     assert info.intrinsics.fx == pytest.approx(365.456)
-    assert info.subject_model["height_m"] == pytest.approx(1.68)
+    assert info.subject_model == {}  # the true body stays in truth/: identify must estimate it
 
 
 def test_dropped_frames_recorded(sim_store: TrialStore) -> None:
