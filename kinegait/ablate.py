@@ -786,8 +786,11 @@ def register(app: typer.Typer) -> None:
         if print_union:
             out.print(abl.union.to_yaml(), markup=False, highlight=False, end="")
             return
+        from kinegait.cli import cohort_errors
+
         if plan:
-            pl = plan_ablation(abl, opts)
+            with cohort_errors():
+                pl = plan_ablation(abl, opts)
             t = Table("variant", "factors", "shared nodes", "own nodes", "tasks shared", "tasks new", "to run",
                       title=f"ablation {abl.name}: {len(abl.variants)} variants x {pl['total']['trials']} trials "
                             f"({abl.design})")
@@ -804,7 +807,8 @@ def register(app: typer.Typer) -> None:
             return
         from kinegait.progress import Progress
 
-        with Progress(total=len(abl.trials) * len(abl.union.order), quiet=quiet, console=err) as prog:
+        with cohort_errors(), Progress(total=len(abl.trials) * len(abl.union.order), quiet=quiet,
+                                        console=err) as prog:
             res = run_ablation(abl, opts, progress=prog.update)
         if res.run.interrupted:
             err.print("interrupted: finished products are kept; rerun to resume", markup=False)

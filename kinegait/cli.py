@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata as md
 import logging
+import re
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -60,6 +63,19 @@ def validate(pipeline: Path, set_: SetOpt = None,
         out.print(f"{pipeline}: ok ({len(p.order)} nodes: {' -> '.join(p.order)})", markup=False)
 
 
+@contextlib.contextmanager
+def cohort_errors() -> Iterator[None]:
+    """Exit 2 with the message for trials that cannot be planned (two inputs, one store) or an
+    unreachable ``--scheduler tcp://`` address, instead of a traceback."""
+    from kinegait.runner import SchedulerUnreachable
+
+    try:
+        yield
+    except (CohortError, SchedulerUnreachable) as exc:
+        err.print(f"error: {exc}", markup=False, highlight=False)
+        raise typer.Exit(2) from None
+
+
 def _trials(trials: list[str]) -> list[Any]:
     try:
         got = resolve_trials(trials)
@@ -83,7 +99,8 @@ def plan(pipeline: Path, trials: list[str],
 
     p = _load(pipeline, set_)
     _check_from(p, from_node)
-    rows = plan_pipeline(p, _trials(trials), RunOptions(out_dir=out_dir, force=force, from_node=from_node))
+    with cohort_errors():
+        rows = plan_pipeline(p, _trials(trials), RunOptions(out_dir=out_dir, force=force, from_node=from_node))
     t = Table("trial", "node", "action", "why")
     for r in rows:
         t.add_row(r["trial"], r["node"], r["status"], r["reason"])
@@ -124,7 +141,7 @@ def run(
     tr = _trials(trials)
     opts = RunOptions(out_dir=out_dir, force=force, from_node=from_node, scheduler=scheduler, workers=workers,
                       chunk_frames=chunk_frames)
-    with Progress(total=len(tr) * len(p.order), quiet=quiet, verbose=verbose, console=err) as prog:
+    with cohort_errors(), Progress(total=len(tr) * len(p.order), quiet=quiet, verbose=verbose, console=err) as prog:
         result = run_pipeline(p, tr, opts, progress=prog.update)
     if not quiet:
         print_summary(result)
@@ -143,7 +160,7 @@ def check_run_options(scheduler: str, chunk_frames: int) -> None:
     """Exit 2 with a clear message for a bad --scheduler or --chunk-frames (shared by run and ablate)."""
     from kinegait.runner import SCHEDULERS
 
-    if not (scheduler in SCHEDULERS or scheduler.startswith("tcp://")):
+    if not (scheduler in SCHEDULERS or re.fullmatch(r"tcp://[^\s:/]+:\d{1,5}", scheduler)):
         err.print(f"error: --scheduler {scheduler}: expected {', '.join(SCHEDULERS)} or tcp://HOST:PORT", markup=False)
         raise typer.Exit(2)
     if chunk_frames < 1:

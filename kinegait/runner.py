@@ -31,7 +31,7 @@ from typing import Any
 
 from kinegait import __version__
 from kinegait.artifacts import Artifact, DispatchReceipt
-from kinegait.cohort import TrialInput, safe_id
+from kinegait.cohort import CohortError, TrialInput, safe_id
 from kinegait.hashing import hash_json, node_key
 from kinegait.registry import registry
 from kinegait.spec import Pipeline
@@ -130,6 +130,18 @@ def source_key(store: TrialStore, stage: SourceStage | None = None) -> str:
     return stage.content_key(store) if stage is not None else (store.frames_key or hash_json(store.info.source))
 
 
+def manifest_changes(info: TrialInfo, manifest: dict[str, str], subject_id: str | None) -> dict[str, Any]:
+    """The facts a manifest row changes in a given trial store: its columns merged over the store's
+    own manifest, and its subject id; empty when the store already says so."""
+    changes: dict[str, Any] = {}
+    merged = {**info.manifest, **manifest}
+    if merged != info.manifest:
+        changes["manifest"] = merged
+    if subject_id and subject_id != info.subject_id:
+        changes["subject_id"] = subject_id
+    return changes
+
+
 def execute_source(task: SourceTask) -> dict[str, Any]:
     """Materialise one trial input into its store (or reuse the store), return its key."""
     _worker_setup()
@@ -139,9 +151,16 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
         stage: SourceStage = cls(cls.Config(**task.config))  # type: ignore[assignment]
         if TrialStore.is_store(task.src) and Path(task.src).resolve() == Path(task.store).resolve():
             store = TrialStore.open(task.store, mode="r+")
+            reason = "trial store given"
+            changes = manifest_changes(store.info, task.manifest, task.subject_id)
+            if changes:
+                # a manifest's columns describe the trial: they reach its facts, hence the
+                # cache keys and the reports, as they do for an imported recording
+                store.update_info(**changes)
+                reason += f"; manifest applied ({', '.join(sorted(changes))})"
             return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(store, stage),
                     "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(store),
-                    "reason": "trial store given"}
+                    "reason": reason}
         fp = stage.fingerprint(task.src)
         want = {"plugin": cls.name, "version": cls.version, "config": task.config, "input": task.src,
                 "fingerprint": fp}
@@ -420,8 +439,9 @@ def plan_trials(pipeline: Pipeline, trials: list[TrialInput], out_dir: Path) -> 
             tid = safe_id(t.trial_id or src_stage.trial_id(t.src))
             store = str(out_dir / f"{tid}.zarr")
         if store in seen:
-            raise ValueError(f"two trial inputs map to the same store {store}: {seen[store]} and {t.src} "
-                             "(give trial ids in a manifest)")
+            why = ("the same trial is given twice" if os.path.realpath(seen[store]) == os.path.realpath(t.src)
+                   else "their trial ids are the same; give distinct ids in a manifest's trial_id column")
+            raise CohortError(f"two trial inputs map to the same store {store}: {seen[store]} and {t.src} ({why})")
         seen[store] = t.src
         plans.append(TrialPlan(t, tid, store))
     return plans
@@ -478,6 +498,11 @@ class RunResult:
 # ------------------------------------------------------------------------------ executing
 ProgressFn = Callable[[dict[str, Any]], None]
 SCHEDULERS = ("sync", "threads", "processes", "local")
+SCHEDULER_CONNECT_TIMEOUT_S = 10.0
+
+
+class SchedulerUnreachable(RuntimeError):
+    """``--scheduler tcp://...`` names no reachable dask scheduler."""
 
 
 def local_cluster(workers: int | None) -> Any:
@@ -510,7 +535,13 @@ class Executor:
         elif self.scheduler.startswith("tcp://"):
             from distributed import Client
 
-            self._client = Client(self.scheduler)
+            try:
+                self._client = Client(self.scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise SchedulerUnreachable(f"cannot reach the dask scheduler at {self.scheduler} within "
+                                           f"{SCHEDULER_CONNECT_TIMEOUT_S:.0f} s ({type(exc).__name__}: {exc}); "
+                                           "is it running (dask scheduler / dask-scheduler) and is the address "
+                                           "tcp://HOST:PORT?") from exc
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -717,6 +748,15 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
         store = TrialStore.open(p.store) if TrialStore.is_store(p.store) else None
         if p.trial.is_store:
             status, reason = "cached", "trial store given"
+            assert store is not None
+            changes = manifest_changes(store.info, dict(p.trial.manifest), p.trial.subject_id)
+            if changes:
+                rows.append({"trial": p.trial_id, "node": src_node.id, "status": "update",
+                             "reason": f"manifest changes the trial's facts ({', '.join(sorted(changes))})"})
+                for task in _node_tasks(pipeline, p, opts, "plan"):
+                    rows.append({"trial": p.trial_id, "node": task.node, "status": "run",
+                                 "reason": "trial facts changed (manifest)"})
+                continue
         elif store is None:
             status, reason = "run", "missing"
         else:

@@ -251,3 +251,62 @@ def test_editor_schema_accepts_the_shipped_pipelines_and_rejects_a_typo() -> Non
     bad["stages"][node]["with"] = {"max_gap_ms": 300}
     with pytest.raises(jsonschema.ValidationError, match="max_gap_ms"):
         jsonschema.validate(bad, schema)
+
+
+def _tiny_store(path: Path, info: TrialInfo) -> str:
+    ir = np.zeros((2, 424, 512), np.uint16)
+    ir[:, 100:105, 100:105] = 65535
+    with TrialStore.create(path, info) as s:
+        s.frames_writer().append(ir, np.full((2, 424, 512), 2000, np.uint16), np.arange(2, dtype=np.int64) * 33333)
+    return str(path)
+
+
+def test_manifest_columns_reach_a_given_trial_store(tmp_path: Path) -> None:
+    """A manifest listing existing trial stores: its columns and subject reach the store's facts (so
+    the reports and cache keys), and `plan` says so before the run."""
+    from kinegait.runner import RunOptions, plan_pipeline, run_pipeline
+    from kinegait.spec import pipeline_from_dict
+
+    _tiny_store(tmp_path / "t1.zarr", TrialInfo(trial_id="t1", subject_id="old", manifest={"condition": "pre"}))
+    (tmp_path / "m.csv").write_text("trial,subject,condition,visit\nt1.zarr,p07,stroke,7\n")
+    trials = resolve_trials([str(tmp_path / "m.csv")])
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "trial-store"}, "d": {"use": "kg-bright"}}})
+    opts = RunOptions(out_dir=tmp_path / "o")
+    run_pipeline(p, resolve_trials([str(tmp_path / "t1.zarr")]), opts)  # products under the old facts
+    rows = {r["node"]: r for r in plan_pipeline(p, trials, opts)}
+    assert rows["s"]["status"] == "update" and "manifest" in rows["s"]["reason"]
+    assert rows["d"]["status"] == "run" and "trial facts changed" in rows["d"]["reason"]
+    res = run_pipeline(p, trials, opts)
+    info = TrialStore.open(tmp_path / "t1.zarr").info
+    assert info.manifest == {"condition": "stroke", "visit": "7"} and info.subject_id == "p07"
+    assert {r["node"]: r["status"] for r in res.results}["d"] == "ran"
+    assert all(r["status"] == "cached" for r in plan_pipeline(p, trials, opts))  # applied once
+
+
+def _flat(text: str) -> str:
+    return " ".join(text.split())  # the console wraps long lines
+
+
+def test_cli_two_inputs_for_one_store_and_bad_schedulers_exit_2_without_traceback(tmp_path: Path,
+                                                                                monkeypatch) -> None:
+    import socket
+
+    from kinegait import runner as rn
+
+    store = _tiny_store(tmp_path / "t1.zarr", TrialInfo(trial_id="t1"))
+    spec = tmp_path / "p.yaml"
+    spec.write_text("kinegait: 1\nname: p\nstages:\n  s: {use: trial-store}\n  d: {use: kg-bright}\n")
+    app = get_app()
+    res = runner.invoke(app, ["run", str(spec), store, store, "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "the same trial is given twice" in _flat(res.output) and "Traceback" not in _flat(res.output)
+    res = runner.invoke(app, ["plan", str(spec), store, store])
+    assert res.exit_code == 2 and "same store" in _flat(res.output)
+    res = runner.invoke(app, ["run", str(spec), store, "--scheduler", "tcp://"])
+    assert res.exit_code == 2 and "tcp://HOST:PORT" in _flat(res.output)
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setattr(rn, "SCHEDULER_CONNECT_TIMEOUT_S", 1.0)
+    res = runner.invoke(app, ["run", str(spec), store, "--scheduler", f"tcp://127.0.0.1:{port}", "--out",
+                              str(tmp_path / "o")])
+    assert res.exit_code == 2 and "cannot reach the dask scheduler" in _flat(res.output) and "Traceback" not in _flat(res.output)
