@@ -70,28 +70,51 @@ def write_c3d(path: Path, labels: list[str], time_s: np.ndarray, position_m: np.
               events: list[dict[str, Any]], rate_hz: float | None = None) -> Path:
     """C3D file (ezc3d) of trajectories in millimetres with EVENT Foot Strike / Foot Off parameters.
 
-    ``position_m`` (T, M, 3) must be uniformly sampled (``rate_hz``, else taken from ``time_s``);
-    missing samples are written as NaN. Event contexts are ``Left`` / ``Right``, times in seconds
-    from the first frame.
+    C3D frames are uniformly spaced, so each sample goes to the frame of its real time on the
+    grid at ``rate_hz`` (the nominal rate; default ``1 / median(diff(time_s))``):
+    frame = round((t - t0) * rate), see :func:`~kinegait.stages.common.mocap_io.grid_frames`
+    (the rate is refined there when it is too far off to keep every sample within 0.3 frame
+    of its grid point). Frames with no sample (dropped by the camera) and missing samples are
+    invalid points: coordinates 0 and residual -1, the C3D convention ezc3d reads back as NaN.
+    Writing the samples one after the other at the mean rate put every sample after a dropped
+    frame a frame early against the EVENT times (events shifted by up to 65 ms on read-back
+    with 2 dropped frames). Where two samples fall in one frame (times jittered by more than
+    half a frame) the one nearer the frame's time is kept. Event contexts are ``Left`` /
+    ``Right``, times in seconds from the first frame (``time_s[0]``).
     """
     import ezc3d
+    from kinegait.stages.common.mocap_io import grid_frames
 
     pos = np.asarray(position_m, dtype=np.float64)
     t = np.asarray(time_s, dtype=np.float64)
     if rate_hz is None:
         rate_hz = float(1.0 / np.median(np.diff(t))) if t.size > 1 else 100.0
+    t0 = float(t[0]) if t.size else 0.0
+    frame, rate_hz = grid_frames(t, float(rate_hz))
+    frame = frame - (int(frame.min()) if frame.size else 0)
+    n_frames = int(frame.max()) + 1 if frame.size else 0
+    # per frame the sample nearest its grid time (a stable sort keeps file order among ties)
+    err = np.abs((t - t0) * rate_hz - frame)
+    order = np.lexsort((err, frame))
+    first = np.ones(order.size, bool)
+    first[1:] = frame[order][1:] != frame[order][:-1]
+    take = order[first]
+    grid = np.full((n_frames, pos.shape[1], 3), np.nan)
+    grid[frame[take]] = pos[take]
+    seen = np.all(np.isfinite(grid), axis=2)  # (frames, markers)
     c = ezc3d.c3d()
     c["parameters"]["POINT"]["RATE"]["value"] = [float(rate_hz)]
     c["parameters"]["POINT"]["LABELS"]["value"] = list(labels)
     c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
-    pts = np.ones((4, pos.shape[1], pos.shape[0]))
-    pts[:3] = np.transpose(pos, (2, 1, 0)) * 1000.0
+    pts = np.ones((4, pos.shape[1], n_frames))
+    pts[:3] = np.transpose(np.where(seen[..., None], grid, 0.0), (2, 1, 0)) * 1000.0
     c["data"]["points"] = pts
+    c["data"]["meta_points"] = {"residuals": np.where(seen.T, 0.0, -1.0)[None]}
     if events:
         names = {"heel_strike": "Foot Strike", "toe_off": "Foot Off"}
         ctx = {"L": "Left", "R": "Right"}
         times = np.zeros((2, len(events)))
-        times[1] = [float(e["time_s"]) for e in events]
+        times[1] = [float(e["time_s"]) - t0 for e in events]
         c.add_parameter("EVENT", "USED", [len(events)])
         c.add_parameter("EVENT", "LABELS", [names[e["kind"]] for e in events])
         c.add_parameter("EVENT", "CONTEXTS", [ctx[e["side"]] for e in events])

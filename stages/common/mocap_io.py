@@ -37,6 +37,7 @@ __all__ = [
     "Motion",
     "MotionFileError",
     "available_marker_maps",
+    "grid_frames",
     "load_marker_map",
     "load_motion",
     "map_to_model",
@@ -132,6 +133,36 @@ def guess_axes(positions_m: np.ndarray) -> tuple[str, str]:
     vsign = "+" if np.nanmedian(pos[..., vert]) >= 0 else "-"
     psign = "+" if disp[prog] >= 0 else "-"
     return vsign + _AXES[vert], psign + _AXES[prog]
+
+
+def grid_frames(time_s: np.ndarray, rate_hz: float, tol_frames: float = 0.3) -> tuple[np.ndarray, float]:
+    """Frame numbers of samples taken at ``time_s`` on a uniform grid at about ``rate_hz``.
+
+    Returns ``(frame, rate)``: ``frame[i] = round((time_s[i] - time_s[0]) * rate)`` (int64, 0 for
+    the first sample; a dropped frame is a skipped number) and the grid's rate. ``rate`` is
+    ``rate_hz`` when every sample lies within ``tol_frames`` of its grid point. Otherwise (a
+    nominal rate slightly off, e.g. the median of jittered intervals, drifts by frames over a
+    long trial) the frames are counted interval by interval (each interval is a round number of
+    nominal periods, so the rate error does not accumulate) and the rate is the least-squares
+    fit of the times against them. Frame numbers are non-decreasing for sorted times; two
+    samples share a frame only where the times are more irregular than half a frame.
+    """
+    t = np.asarray(time_s, dtype=np.float64).ravel()
+    rate = float(rate_hz)
+    if t.size == 0:
+        return np.zeros(0, np.int64), rate
+    rel = t - t[0]
+    frame = np.rint(rel * rate).astype(np.int64)
+    if t.size < 3 or np.max(np.abs(rel * rate - frame)) <= tol_frames:
+        return frame, rate
+    counted = np.concatenate([[0], np.cumsum(np.rint(np.diff(rel) * rate))])
+    if counted[-1] <= 0:
+        return frame, rate
+    period = float(np.polyfit(counted, rel, 1)[0])
+    if not period > 0:
+        return frame, rate
+    rate = 1.0 / period
+    return np.rint(rel * rate).astype(np.int64), rate
 
 
 def _events_from_array(arr: np.ndarray) -> list[dict[str, Any]]:
@@ -294,9 +325,25 @@ def _load_trc(path: Path) -> Motion:
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")
     pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3) * scale
+    meta: dict[str, Any] = {"format": "trc", "path": str(path), "original_units": unit,
+                            "time_of_first_frame_in_file_s": times[0]}
+    # The Time column places each row: a row missing from the file (a dropped frame) becomes a
+    # frame of NaN, so frame i stays at i / rate_hz. Rows whose times do not fit a uniform grid
+    # (unsorted, or two rows in one frame) are read in file order, as before.
+    frame, grid_rate = grid_frames(np.asarray(times), rate)
+    if len(rows) > 1 and np.all(np.diff(frame) >= 1):
+        if frame[-1] + 1 != len(rows):
+            full = np.full((int(frame[-1]) + 1, n_markers, 3), np.nan)
+            full[frame] = pos
+            pos = full
+            meta["missing_frames"] = int(pos.shape[0] - len(rows))
+        if not math.isclose(grid_rate, rate, rel_tol=1e-9):
+            meta["data_rate_in_file_hz"] = rate
+            rate = grid_rate
+    elif len(rows) > 1:
+        meta["time_column"] = "ignored: the Time values do not fit a uniform grid at DataRate; rows taken in order"
     # OpenSim TRC files are Y-up by convention; progression is guessed from the data.
     _, gp = guess_axes(pos)
-    meta = {"format": "trc", "path": str(path), "original_units": unit, "time_of_first_frame_in_file_s": times[0]}
     return Motion(names, pos, rate, [], "+Y", gp, None, meta)
 
 

@@ -438,9 +438,11 @@ class ReportFolder(DispatchStage):
     """Local report folder: gait.json, report.html, C3D/TRC trajectories, CSV, cohort summary."""
 
     name = "report-folder"
-    version = "3"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
+    version = "4"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
     # over a cached background (rounded limits, fixed legend above the panels); gait.json one line per
-    # item (json_text); PNG zlib level 3
+    # item (json_text); PNG zlib level 3; 4: trajectories.c3d on the frame grid of the samples' real
+    # times (dropped frames are invalid points, residual -1) at the trial's nominal rate, so the
+    # EVENT times line up with the frames (write_c3d)
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True)}
 
@@ -474,7 +476,12 @@ class ReportFolder(DispatchStage):
                                                              self.config.dpi)), "html")
         if markers is not None and markers.position_m.shape[0] > 1:
             t = np.asarray(markers.time_s)
+            # nominal rate for the C3D frame grid / TRC header: the trial's frame rate where the
+            # sample times agree with it (a median of jittered intervals is off by ~0.1 %, a
+            # frame of drift over a 30 s trial), else the median sample interval
             rate = float(1.0 / np.median(np.diff(t)))
+            if abs(ctx.trial.frame_rate_hz / rate - 1.0) < 0.02:
+                rate = float(ctx.trial.frame_rate_hz)
             if self.config.export_c3d:
                 rec(write_c3d(folder / "trajectories.c3d", list(markers.labels), t, markers.position_m,
                               report["events"], rate), "c3d")

@@ -50,7 +50,7 @@ class MocapSource(SourceStage):
     """Marker trajectories from C3D / TRC / realgait npz files (mocap_io), mapped to the 14-marker model."""
 
     name = "mocap"
-    version = "1"
+    version = "2"  # 2: a TRC's Time column places its rows (a dropped frame is a NaN frame; mocap_io)
     outputs: ClassVar = {"markers": Port(Markers, "labelled marker trajectories, lab frame")}
 
     class Config(StageConfig):
