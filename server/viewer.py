@@ -239,6 +239,15 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
     def root() -> Response:
         return RedirectResponse("/app/patients", status_code=303)
 
+    # The viewer's address as `kinegait serve` prints it: the patient list when signed in, else
+    # the log-in form (both were a 404 before).
+    @app.get("/app", include_in_schema=False)
+    @app.get("/app/", include_in_schema=False)
+    def app_home(request: Request) -> Response:
+        if who_or_none(request) is None:
+            return RedirectResponse("/app/login", status_code=303)
+        return RedirectResponse("/app/patients", status_code=303)
+
     @app.get("/app/login", include_in_schema=False)
     def login_form(next: str = "/app/patients", error: str = "") -> HTMLResponse:
         target = next if next.startswith("/app/") else "/app/patients"
