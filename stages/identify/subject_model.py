@@ -44,7 +44,8 @@ Steps (each a plain numpy function below):
    now labelled right in those frames were placed on the other thigh, 150 mm too far). Version
    1.6: the ring median stands in for the far window only where it lies inside the walkway ROI
    (a marker on a thigh wand has mostly background around it: 1.5 put the codamotion trial's
-   femur markers 0.6-1 m behind).
+   femur markers 0.6-1 m behind). Version 1.7: without a given height the stature fit lets the thigh
+   marker sit anywhere between knee and hip (:func:`fit_stature`).
 4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
@@ -181,22 +182,33 @@ STATURE_FRACTIONS = {0: 0.818, 1: 0.52, 2: 0.40, 3: 0.285, 4: 0.039, 5: 0.025, 6
 DEFAULT_FOOT_M = {"AH": 0.07, "AT": 0.15, "HT": 0.21}  # at 1.75 m stature
 
 
-def fit_stature(h_upper: np.ndarray, lo_m: float = 1.3, hi_m: float = 2.1, cap_m: float = 0.08) -> float:
+def fit_stature(h_upper: np.ndarray, lo_m: float = 1.3, hi_m: float = 2.1, cap_m: float = 0.08,
+                thigh_band_cost_m: float | None = 0.02) -> float:
     """Stature (m) whose marker-height template best explains upper-body candidate heights (m).
 
-    Each height is charged its distance to the nearest template height (SHO, HIP, FEM, KNE),
-    capped at ``cap_m``; marker types missing from the trial simply do not contribute, so the
-    fit works when e.g. no shoulder marker is worn.
+    Each height is charged its distance to the nearest template height, capped at ``cap_m``;
+    marker types missing from the trial simply do not contribute, so the fit works when e.g. no
+    shoulder marker is worn. The template is SHO, HIP and KNE (anatomical landmarks: acromion,
+    greater trochanter, lateral epicondyle), and a thigh marker may sit anywhere between knee
+    and hip at the cost ``thigh_band_cost_m`` (version 1.7: protocols put it mid-thigh, low on
+    the thigh or on a wand; on a real Plug-in-Gait render the fixed FEM height of the template
+    pulled the fit to 1.465 m for a 1.749 m subject, and the far ankle lost its label in 27 of 69
+    frames). ``thigh_band_cost_m=None``: the thigh marker at its template height (version 1.6).
     """
     h = np.asarray(h_upper, np.float64)
     h = h[np.isfinite(h)]
     if h.size == 0:
         return 1.7
     grid = np.arange(lo_m, hi_m + 1e-9, 0.005)
-    frac = np.array([STATURE_FRACTIONS[j] for j in UPPER])
-    exp = grid[:, None] * frac[None, :]  # (G, 4)
     sample = h if h.size <= 4000 else np.random.default_rng(0).choice(h, 4000, replace=False)
-    cost = np.minimum(np.abs(sample[None, :, None] - exp[:, None, :]).min(axis=2), cap_m).sum(axis=1)
+    anchors = UPPER if thigh_band_cost_m is None else (0, 1, 3)
+    exp = grid[:, None] * np.array([STATURE_FRACTIONS[j] for j in anchors])[None, :]  # (G, anchors)
+    d = np.abs(sample[None, :, None] - exp[:, None, :]).min(axis=2)  # (G, N)
+    if thigh_band_cost_m is not None:
+        knee, hip = grid[:, None] * STATURE_FRACTIONS[3], grid[:, None] * STATURE_FRACTIONS[1]
+        in_band = (sample[None, :] > knee) & (sample[None, :] < hip)
+        d = np.where(in_band, np.minimum(d, thigh_band_cost_m), d)
+    cost = np.minimum(d, cap_m).sum(axis=1)
     return float(grid[int(np.argmin(cost))])
 
 
@@ -237,14 +249,15 @@ def height_modes_to_labels(h: np.ndarray, template: list[float], bin_m: float = 
     return {UPPER[j]: m[0] for m, j in zip(modes, best, strict=True)} if best is not None else {}
 
 
-def estimate_heights(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, given: dict[str, Any] | None = None
-                     ) -> dict[Any, float]:
+def estimate_heights(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, given: dict[str, Any] | None = None,
+                     thigh_band_cost_m: float | None = 0.02) -> dict[Any, float]:
     """Marker heights above the floor by label index 0-6 (m), plus ``"stature_m"``: the first half of
     :func:`estimate_model` (stature fit, height modes, given heights)."""
     given = given or {}
     h = fc[..., 2]
     up_ok = ok & (h > 0.25)
-    stature = float(given["height_m"]) if isinstance(given.get("height_m"), int | float) else fit_stature(h[up_ok])
+    stature = (float(given["height_m"]) if isinstance(given.get("height_m"), int | float)
+               else fit_stature(h[up_ok], thigh_band_cost_m=thigh_band_cost_m))
     heights: dict[Any, float] = {j: STATURE_FRACTIONS[j] * stature for j in range(7)}
     for j, m in height_modes_to_labels(h[up_ok & right], [heights[j] for j in UPPER]).items():
         heights[j] = m
@@ -256,7 +269,8 @@ def estimate_heights(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, given: d
 
 
 def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.ndarray | None = None,
-                   given: dict[str, Any] | None = None, foot_knee_frac: float = 0.6) -> dict[str, Any]:
+                   given: dict[str, Any] | None = None, foot_knee_frac: float = 0.6,
+                   thigh_band_cost_m: float | None = 0.02) -> dict[str, Any]:
     """Robust subject model from the trial: marker heights, foot triangle, D0-D2, shank (m).
 
     ``fc`` (T, B, 3) floor coordinates (forward, w, h); ``right`` (T, B) side mask. The stature
@@ -271,7 +285,7 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     """
     given = given or {}
     h = fc[..., 2]
-    heights = estimate_heights(fc, ok, right, given)
+    heights = estimate_heights(fc, ok, right, given, thigh_band_cost_m)
     stature = heights.pop("stature_m")
     foot_max = 0.5 * (heights[3] + heights[4])
     samples_h: dict[int, list[float]] = {j: [] for j in (4, 5, 6)}
@@ -689,7 +703,8 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.6"  # 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands)
+    version = "1.7"  # 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
+    # fit with a thigh band (stature_thigh_band_cost_m)
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -719,6 +734,11 @@ class SubjectModel(IdentifyStage):
                                                        "edge); negative = the closeness-weighted mean")
         body_span_mm: float = Field(150.0, description="far-window rule: clusters within this span of the nearest, mm")
         hip_window_mm: float = Field(80.0, description="W of the far-window rule T0 = T1 - W (hip, femur), mm")
+        stature_thigh_band_cost_m: float = Field(
+            0.02, ge=0.0, description="stature fit without a given height: a thigh marker may sit anywhere between "
+                                      "knee and hip at this cost (version 1.7; its height depends on the protocol: a "
+                                      "Plug-in-Gait render was fitted 1.465 m for 1.749 m), m; 0 = the thigh marker "
+                                      "at its template height (version 1.6)")
         thigh_labelling_depth: Literal["far-window", "ring-median", "dominant"] = Field(
             "ring-median", description="depth the labelling sees at hip / femur height (labelling_depth rules; for "
                                        "the positions see far_window_max_dev_mm): version 1.5 the ring median (where the "
@@ -877,6 +897,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         near = np.where(near - depths["nearest"] > cfg.near_fallback_mm, depths["nearest"], near)
     ok &= np.isfinite(near)
     pos_near = camera_points(cen, near, ctx, cfg.pixel_offset_px)
+    band = cfg.stature_thigh_band_cost_m if cfg.stature_thigh_band_cost_m > 0 else None
     roi = scene_roi_params(scene)
     if roi is not None:
         # a marker at the silhouette has mostly background around it: where the near cluster lies
@@ -922,7 +943,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         # ring median tells which candidates sit at hip / femur height (far-window rule); all
         # others take the near rule (the right side faces the camera: nothing lies in front)
         w0 = body_midline(fc_ring, ok, cfg.near_group_m, cfg.midline_offset_m)
-        h0 = estimate_heights(fc_ring, ok, fc_ring[..., 1] < w0, ctx.trial.subject_model)
+        h0 = estimate_heights(fc_ring, ok, fc_ring[..., 1] < w0, ctx.trial.subject_model, band)
         hexp = np.array([h0[j] for j in range(7)])
         zone = np.abs(fc_ring[..., 2][..., None] - hexp).argmin(axis=-1)
         far_zone = np.isin(zone, (1, 2)) & np.isfinite(depths["far"])
@@ -941,7 +962,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     fwd = fc * sign
     w_mid = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
     right = fc[..., 1] < w_mid
-    model = (estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model, cfg.foot_knee_frac)
+    model = (estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model, cfg.foot_knee_frac, band)
              if ok.any() else None)
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
     conf = np.zeros((t_n, 14))

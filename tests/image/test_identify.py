@@ -258,3 +258,14 @@ class TestSubjectModelContract(StageContractTests):
 
 class TestTrackingContract(StageContractTests):
     stage_class = Tracking
+
+
+def test_stature_fit_is_not_pulled_by_the_thigh_markers_height() -> None:
+    """Version 1.7: a thigh marker may sit anywhere between knee and hip. The heights of a real
+    Plug-in-Gait render (1.749 m subject: hip 0.926, thigh 0.571, knee 0.449 m) fitted the FEM
+    template height to the thigh marker and the stature to ~1.46 m."""
+    rng = np.random.default_rng(0)
+    h = np.concatenate([0.926 + rng.normal(0, 0.01, 200), 0.571 + rng.normal(0, 0.01, 200),
+                        0.449 + rng.normal(0, 0.01, 200)])
+    assert fit_stature(h) == pytest.approx(1.749, abs=0.05)
+    assert fit_stature(h, thigh_band_cost_m=None) < 1.5  # version 1.6
