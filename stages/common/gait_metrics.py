@@ -264,8 +264,39 @@ def _read_truth(store: Any) -> dict[str, Any] | None:
         kd = np.asarray(g["knee_angle_deg"][...], float)
         if ts is not None and ts.size == kd.shape[0] and ts.size:
             knee = ((ts - ts[0]) / 1e6, kd)
-    return {"events": events, "events_all": events_all, "steps": list(attrs.get("steps") or []),
+    steps = list(attrs.get("steps") or [])
+    if steps and ts is not None and ts.size and "marker_position_m" in g and attrs.get("labels"):
+        steps = footprint_steps(steps, np.asarray(g["marker_position_m"][...], float), list(attrs["labels"]),
+                                (ts - ts[0]) / 1e6, str(attrs.get("walking_direction", "+X")))
+    return {"events": events, "events_all": events_all, "steps": steps,
             "strides": list(attrs.get("strides") or []), "knee": knee}
+
+
+def footprint_steps(steps: list[dict], position_m: np.ndarray, labels: list[str], time_s: np.ndarray,
+                    walking_direction: str = "+X") -> list[dict]:
+    """Truth steps with ``length_m`` as footprint distance: from the trailing heel where it landed
+    (at its own heel strike, the step's start) to the leading heel at its heel strike (the end),
+    along the walking axis (``walking_direction``, e.g. ``"+X"``, of ``position_m`` (frame,
+    marker, xyz) m). That is what the method measures (flat-foot heel positions) and what
+    ``benchmarks/accuracy.py`` compares with; the simulator's own ``length_m`` (the heels' distance
+    at the leading heel strike, when the trailing heel has already risen) is kept as
+    ``length_at_hs_m``. Steps whose heels are not known at those instants keep ``None``."""
+    axis = "XYZ".index(walking_direction[-1].upper())
+    sign = -1.0 if walking_direction.startswith("-") else 1.0
+    out = []
+    for st in steps:
+        side = st["side"]
+        other = "L" if side == "R" else "R"
+        row = {**st, "length_at_hs_m": st.get("length_m"), "length_m": None}
+        if f"{side}_HEE" in labels and f"{other}_HEE" in labels:
+            lead = position_m[:, labels.index(f"{side}_HEE"), axis]
+            trail = position_m[:, labels.index(f"{other}_HEE"), axis]
+            a = np.interp(st["start_s"], time_s, trail, left=np.nan, right=np.nan)
+            b = np.interp(st["end_s"], time_s, lead, left=np.nan, right=np.nan)
+            if np.isfinite(a) and np.isfinite(b):
+                row["length_m"] = float(sign * (b - a))
+        out.append(row)
+    return out
 
 
 def gait_metrics(store: Any, nodes: dict[str, str], reference_nodes: dict[str, str] | None = None,

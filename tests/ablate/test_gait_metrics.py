@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from kinegait.stages.common.gait_metrics import observable_events, truth_of
 from kinegait.stages.source.simulated import simulate_trial
 
@@ -56,3 +57,25 @@ def test_truth_of_is_read_once_per_trial_and_again_when_rewritten(tmp_path: Path
     g.attrs["events"] = list(g.attrs["events"])[:2]
     rewritten = truth_of(TrialStore.open(path))
     assert len(reads) == 2 and rewritten is not None and len(rewritten["events_all"]) == 2
+
+
+def test_truth_steps_are_footprint_distances(tmp_path: Path) -> None:
+    """The truth step of the ablation metrics is measured like the method and accuracy.py measure it:
+    from the trailing heel where it landed to the leading heel where it lands; the simulator's
+    distance at the leading heel strike (the trailing heel already risen) is kept beside it."""
+    path = tmp_path / "walk.zarr"
+    simulate_trial(path, {"pattern": "healthy", "seed": 5, "n_strides": 3})
+    st = TrialStore.open(path)
+    truth = truth_of(st)
+    assert truth is not None and truth["steps"]
+    g = st.root["truth"]
+    pos = np.asarray(g["marker_position_m"][...])
+    labels = list(g.attrs["labels"])
+    ts = np.asarray(st.root["frames"]["timestamp_us"][...])
+    t = (ts - ts[0]) / 1e6
+    for s in truth["steps"]:
+        other = "L" if s["side"] == "R" else "R"
+        lead = np.interp(s["end_s"], t, pos[:, labels.index(f"{s['side']}_HEE"), 0])
+        trail = np.interp(s["start_s"], t, pos[:, labels.index(f"{other}_HEE"), 0])
+        assert s["length_m"] == pytest.approx(lead - trail, abs=1e-9)
+        assert s["length_at_hs_m"] is not None and s["length_at_hs_m"] < s["length_m"]  # the trailing heel rose
