@@ -7,7 +7,9 @@ them). Delivery is at-least-once with retries and exponential backoff with jitte
 in effect. A lease stops two workers from sending the same row at the same time.
 
 Row states: ``pending`` (to be sent), ``sent`` (server confirmed; personal data and files wiped),
-``rejected`` (the server refused the content with a 4xx: not retried, needs a person).
+``rejected`` (the server refused the content with a 4xx: not retried, needs a person). A send that
+is refused for a reason every retry would meet too (the server refused the credentials) stays
+``pending`` (nothing is lost) but is not retried: ``deliver`` and ``flush`` stop at it.
 """
 
 from __future__ import annotations
@@ -67,12 +69,15 @@ class Item:
 
 @dataclass(frozen=True)
 class SendResult:
-    """Outcome of one delivery attempt: ``ok``; or ``permanent`` (do not retry) with ``error``."""
+    """Outcome of one delivery attempt: ``ok``; or ``error`` and whether to retry: ``permanent``
+    (the content is refused: the row is rejected) or ``hold`` (e.g. the API key is refused: the row
+    stays queued, but retrying with the same settings cannot help, so this delivery stops)."""
 
     ok: bool
     response: dict[str, Any] | None = None
     error: str = ""
     permanent: bool = False
+    hold: bool = False
 
 
 def backoff_delay_s(attempt: int, base_s: float, cap_s: float, rng: random.Random | None = None) -> float:
@@ -193,7 +198,8 @@ class Outbox:
     def deliver(self, key: str, send: Callable[[Item], SendResult], *, attempts: int, base_s: float, cap_s: float,
                 deadline: float, sleep: Callable[[float], None] = time.sleep,
                 rng: random.Random | None = None) -> Item:
-        """Try to send one row up to ``attempts`` times (backoff between tries, never past ``deadline``)."""
+        """Try to send one row up to ``attempts`` times (backoff between tries, never past ``deadline``);
+        a ``permanent`` or ``hold`` result ends the tries at once."""
         for _ in range(max(1, attempts)):
             item = self.get(key)
             if item is None or item.state != "pending" or not self.claim(key):
@@ -205,9 +211,9 @@ class Outbox:
             if res.ok:
                 self.mark_sent(key, res.response or {})
                 break
-            delay = backoff_delay_s(item.attempts + 1, base_s, cap_s, rng)
+            delay = 0.0 if res.hold else backoff_delay_s(item.attempts + 1, base_s, cap_s, rng)
             self.mark_failed(key, res.error, time.time() + delay, permanent=res.permanent)
-            if res.permanent or time.time() + delay > deadline:
+            if res.permanent or res.hold or time.time() + delay > deadline:
                 break
             sleep(delay)
         out = self.get(key)
@@ -227,7 +233,8 @@ class Outbox:
             got = self.deliver(item.key, send, attempts=attempts, base_s=base_s, cap_s=cap_s, deadline=deadline,
                                sleep=sleep)
             if got.state == "pending":
-                # Still failing after its retries: the server is unreachable or unwell, so this pass
-                # stops here; the row went to the back of the queue (its next_attempt_at moved on).
+                # Still failing after its retries (the server is unreachable or unwell) or held (its
+                # credentials were refused; the next row would meet the same), so this pass stops
+                # here; the row went to the back of the queue (its next_attempt_at moved on).
                 break
         return self.counts()

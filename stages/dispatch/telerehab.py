@@ -12,6 +12,15 @@ idempotency key (SHA-256 of the report and the files) makes repeated sends harml
 The server URL and API key come from the environment (``KINEGAIT_TELEREHAB_URL``,
 ``KINEGAIT_TELEREHAB_API_KEY``), never from the pipeline spec; ``kinegait dispatch flush``
 sends what is still queued.
+
+Failures that retrying cannot cure fail the node with a :class:`TelerehabError` naming the
+server, the HTTP status and the server's detail, and keep the upload in the outbox: a refused
+API key or role (401 / 403; the row stays queued and is not retried in this run, neither by the
+trial nor by the cohort's last delivery pass, and is sent by ``kinegait dispatch flush`` once
+the key is fixed) and a refused upload (other 4xx: the row is kept as rejected). Version 1.0
+retried a 401 like an unreachable server and exited 0 with the row "still queued"; a 4xx
+rejection only showed in the receipt. An unreachable or failing (5xx) server is transient: the
+row stays queued and the run succeeds, as before.
 """
 
 from __future__ import annotations
@@ -40,7 +49,19 @@ PERSONAL_FIELDS = ("name", "date_of_birth", "mrn", "notes")
 
 
 class TelerehabError(RuntimeError):
-    """The dispatcher cannot be used as configured."""
+    """The dispatcher cannot be used as configured, or the server refused an upload for good."""
+
+
+def key_id(api_key: str) -> str:
+    """A short fingerprint of an API key for messages and the outbox (not the key itself)."""
+    return "sha256:" + hashlib.sha256(api_key.encode()).hexdigest()[:12]
+
+
+def refused_credentials(error: str, api_key: str | None = None) -> bool:
+    """Whether ``error`` (a row's last error) is the server refusing the API key (``api_key``: that key)."""
+    if not (error.startswith("HTTP 401:") or error.startswith("HTTP 403:") or error.startswith("no API key")):
+        return False
+    return api_key is None or f"(API key {key_id(api_key)})" in error or (not api_key and error.startswith("no API key"))
 
 
 # ------------------------------------------------------------------------------ upload documents
@@ -140,7 +161,7 @@ class Sender:
         if not self.url:
             return SendResult(ok=False, error=f"no server URL (set ${URL_ENV} or server_url)")
         if not self.api_key:
-            return SendResult(ok=False, error=f"no API key (set ${API_KEY_ENV})")
+            return SendResult(ok=False, error=f"no API key (set ${API_KEY_ENV})", hold=True)
         meta = dict(item.metadata)
         try:
             if item.personal is not None:
@@ -158,8 +179,13 @@ class Sender:
         if r.status_code in (200, 201):
             return SendResult(ok=True, response=r.json())
         detail = _detail(r)
-        # 4xx other than auth/rate problems: the content itself is refused; retrying cannot help.
-        permanent = 400 <= r.status_code < 500 and r.status_code not in (401, 403, 408, 409, 425, 429)
+        if r.status_code in (401, 403):
+            # The key (or its role) is refused: every retry, and every other row, would be refused
+            # too. The row stays queued for when the key is fixed.
+            return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail} (API key {key_id(self.api_key)})",
+                              hold=True)
+        # 4xx other than rate / timing problems: the content itself is refused; retrying cannot help.
+        permanent = 400 <= r.status_code < 500 and r.status_code not in (408, 409, 425, 429)
         return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail}", permanent=permanent)
 
 
@@ -181,7 +207,8 @@ class Telerehab(DispatchStage):
     """Upload each trial's report, artifacts and sealed patient record to the tele-rehabilitation server."""
 
     name = "telerehab"
-    version = "1.0"
+    version = "1.1"  # 1.1: a refused API key (401 / 403) is not retried and fails the node; so does a
+    # rejected upload (4xx); both stay in the outbox (module docstring)
     inputs: ClassVar = {"gait": Port(GaitResult),
                         "files": Port(DispatchReceipt, "receipt of report-folder: artifacts to upload", optional=True)}
 
@@ -255,6 +282,9 @@ class Telerehab(DispatchStage):
             if sender is not None:
                 sender.close()
         counts = outbox.counts()
+        if url and (item.state == "rejected" or (item.state == "pending"
+                                                 and refused_credentials(item.last_error, api_key))):
+            raise TelerehabError(failure_message(url, item, outbox, ctx.out_dir))
         record = {"kind": "upload", "key": key, "state": item.state, "attempts": item.attempts,
                   "error": item.last_error, "outbox": str(outbox.path), "files": [f[0] for f in files],
                   "outbox_pending": counts["pending"], "outbox_rejected": counts["rejected"]}
@@ -298,14 +328,45 @@ class Telerehab(DispatchStage):
             return
         outbox = Outbox(path)
         url, api_key, ca, pub = settings_from_env(cfg.server_url)
-        if url and outbox.counts()["pending"]:
+        pending = outbox.items("pending")
+        # Rows this server already refused the current key for are not sent again with it in this
+        # run (a trial's delivery failed on it); unless an upload of this run got through with it.
+        refused = [i for i in pending if i.server_url == url and refused_credentials(i.last_error, api_key)]
+        worked = any(it.get("kind") == "upload" and it.get("state") == "sent" for _t, rc in receipts for it in rc.items)
+        if url and pending and (worked or not refused):
             sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, public_key=pub, outbox=outbox)
             try:
                 outbox.flush(sender, attempts=cfg.attempts, base_s=cfg.backoff_base_s, cap_s=cfg.backoff_max_s,
                              deadline=time.time() + cfg.max_wait_s)
             finally:
                 sender.close()
-        write_status(outbox)
+            refused = [i for i in outbox.items("pending") if i.server_url == url
+                       and refused_credentials(i.last_error, api_key)]
+        status = write_status(outbox)
+        if url and refused:
+            raise TelerehabError(f"{_refused(url, refused[0].last_error)}: "
+                                 f"{outbox.counts()['pending']} upload(s) stay queued in {outbox.path} (see {status}); "
+                                 f"set ${API_KEY_ENV} to a valid dispatcher key, then run "
+                                 f"`kinegait dispatch flush {Path(out_dir)}`")
+
+
+def _refused(url: str, error: str) -> str:
+    """'<url> refused the API key (HTTP 401: ...)' from a row's error (without the key fingerprint)."""
+    if error.startswith("no API key"):
+        return f"no API key for {url} (set ${API_KEY_ENV})"
+    return f"{url} refused the API key ({error.split(' (API key ')[0]})"
+
+
+def failure_message(url: str, item: Item, outbox: Outbox, out_dir: Path | None) -> str:
+    """Why the upload of ``item`` failed for good in this run, and what to do (for TelerehabError)."""
+    where = Path(out_dir) if out_dir is not None else outbox.path
+    if item.state == "rejected":
+        return (f"{url} rejected the upload of trial {item.trial} ({item.last_error}); it is kept in {outbox.path} "
+                f"as rejected and not retried: fix the cause, then run "
+                f"`kinegait dispatch flush --retry-rejected {where}`")
+    return (f"{_refused(url, item.last_error)}; the upload of trial {item.trial} stays queued in {outbox.path} and "
+            f"is not retried in this run: set ${API_KEY_ENV} to a valid dispatcher key, then run "
+            f"`kinegait dispatch flush {where}`")
 
 
 def write_status(outbox: Outbox) -> Path:
