@@ -45,7 +45,8 @@ Steps (each a plain numpy function below):
    1.6: the ring median stands in for the far window only where it lies inside the walkway ROI
    (a marker on a thigh wand has mostly background around it: 1.5 put the codamotion trial's
    femur markers 0.6-1 m behind). Version 1.7: without a given height the stature fit lets the thigh
-   marker sit anywhere between knee and hip (:func:`fit_stature`).
+   marker sit anywhere between knee and hip and needs candidates at the knee level
+   (:func:`fit_stature`).
 4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
@@ -183,7 +184,8 @@ DEFAULT_FOOT_M = {"AH": 0.07, "AT": 0.15, "HT": 0.21}  # at 1.75 m stature
 
 
 def fit_stature(h_upper: np.ndarray, lo_m: float = 1.3, hi_m: float = 2.1, cap_m: float = 0.08,
-                thigh_band_cost_m: float | None = 0.02) -> float:
+                thigh_band_cost_m: float | None = 0.02, knee_support_frac: float = 0.1,
+                knee_tol_m: float = 0.06) -> float:
     """Stature (m) whose marker-height template best explains upper-body candidate heights (m).
 
     Each height is charged its distance to the nearest template height, capped at ``cap_m``;
@@ -194,6 +196,10 @@ def fit_stature(h_upper: np.ndarray, lo_m: float = 1.3, hi_m: float = 2.1, cap_m
     the thigh or on a wand; on a real Plug-in-Gait render the fixed FEM height of the template
     pulled the fit to 1.465 m for a 1.749 m subject, and the far ankle lost its label in 27 of 69
     frames). ``thigh_band_cost_m=None``: the thigh marker at its template height (version 1.6).
+    A stature whose knee level (+-``knee_tol_m``) holds less than ``knee_support_frac`` of the
+    heights is charged for the missing knee candidates (version 1.7; 0 = off): without a shoulder
+    marker, hip markers read as shoulders and thigh markers as hips fitted a 1.90 m Plug-in-Gait
+    subject at 1.30 m and labelled 73 % of the markers.
     """
     h = np.asarray(h_upper, np.float64)
     h = h[np.isfinite(h)]
@@ -209,6 +215,14 @@ def fit_stature(h_upper: np.ndarray, lo_m: float = 1.3, hi_m: float = 2.1, cap_m
         in_band = (sample[None, :] > knee) & (sample[None, :] < hip)
         d = np.where(in_band, np.minimum(d, thigh_band_cost_m), d)
     cost = np.minimum(d, cap_m).sum(axis=1)
+    if knee_support_frac > 0:
+        # the method's marker set always has knee markers, the shoulder marker may be missing: a
+        # stature whose knee level no candidates support is an alias (hip markers read as
+        # shoulders, thigh markers as hips, at a short stature); charged as if the missing share
+        # of knee candidates were each a cap away
+        near_knee = np.abs(sample[None, :] - grid[:, None] * STATURE_FRACTIONS[3]) <= knee_tol_m
+        missing = np.clip(knee_support_frac - near_knee.mean(axis=1), 0.0, None)
+        cost = cost + missing * sample.size * cap_m / knee_support_frac
     return float(grid[int(np.argmin(cost))])
 
 
@@ -250,14 +264,14 @@ def height_modes_to_labels(h: np.ndarray, template: list[float], bin_m: float = 
 
 
 def estimate_heights(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, given: dict[str, Any] | None = None,
-                     thigh_band_cost_m: float | None = 0.02) -> dict[Any, float]:
+                     thigh_band_cost_m: float | None = 0.02, knee_support_frac: float = 0.1) -> dict[Any, float]:
     """Marker heights above the floor by label index 0-6 (m), plus ``"stature_m"``: the first half of
     :func:`estimate_model` (stature fit, height modes, given heights)."""
     given = given or {}
     h = fc[..., 2]
     up_ok = ok & (h > 0.25)
     stature = (float(given["height_m"]) if isinstance(given.get("height_m"), int | float)
-               else fit_stature(h[up_ok], thigh_band_cost_m=thigh_band_cost_m))
+               else fit_stature(h[up_ok], thigh_band_cost_m=thigh_band_cost_m, knee_support_frac=knee_support_frac))
     heights: dict[Any, float] = {j: STATURE_FRACTIONS[j] * stature for j in range(7)}
     for j, m in height_modes_to_labels(h[up_ok & right], [heights[j] for j in UPPER]).items():
         heights[j] = m
@@ -270,7 +284,7 @@ def estimate_heights(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, given: d
 
 def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.ndarray | None = None,
                    given: dict[str, Any] | None = None, foot_knee_frac: float = 0.6,
-                   thigh_band_cost_m: float | None = 0.02) -> dict[str, Any]:
+                   thigh_band_cost_m: float | None = 0.02, knee_support_frac: float = 0.1) -> dict[str, Any]:
     """Robust subject model from the trial: marker heights, foot triangle, D0-D2, shank (m).
 
     ``fc`` (T, B, 3) floor coordinates (forward, w, h); ``right`` (T, B) side mask. The stature
@@ -285,7 +299,7 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     """
     given = given or {}
     h = fc[..., 2]
-    heights = estimate_heights(fc, ok, right, given, thigh_band_cost_m)
+    heights = estimate_heights(fc, ok, right, given, thigh_band_cost_m, knee_support_frac)
     stature = heights.pop("stature_m")
     foot_max = 0.5 * (heights[3] + heights[4])
     samples_h: dict[int, list[float]] = {j: [] for j in (4, 5, 6)}
@@ -704,7 +718,7 @@ class SubjectModel(IdentifyStage):
 
     name = "subject-model"
     version = "1.7"  # 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
-    # fit with a thigh band (stature_thigh_band_cost_m)
+    # fit with a thigh band and knee support (stature_thigh_band_cost_m, stature_knee_support_frac)
 
     class Config(StageConfig):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
@@ -739,6 +753,11 @@ class SubjectModel(IdentifyStage):
                                       "knee and hip at this cost (version 1.7; its height depends on the protocol: a "
                                       "Plug-in-Gait render was fitted 1.465 m for 1.749 m), m; 0 = the thigh marker "
                                       "at its template height (version 1.6)")
+        stature_knee_support_frac: float = Field(
+            0.1, ge=0.0, le=1.0, description="stature fit without a given height: a stature whose knee level holds "
+                                             "fewer of the candidate heights than this is charged for the missing "
+                                             "knee markers (version 1.7; hip markers read as shoulders fitted a "
+                                             "1.90 m subject at 1.30 m); 0 = off (version 1.6)")
         thigh_labelling_depth: Literal["far-window", "ring-median", "dominant"] = Field(
             "ring-median", description="depth the labelling sees at hip / femur height (labelling_depth rules; for "
                                        "the positions see far_window_max_dev_mm): version 1.5 the ring median (where the "
@@ -943,7 +962,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         # ring median tells which candidates sit at hip / femur height (far-window rule); all
         # others take the near rule (the right side faces the camera: nothing lies in front)
         w0 = body_midline(fc_ring, ok, cfg.near_group_m, cfg.midline_offset_m)
-        h0 = estimate_heights(fc_ring, ok, fc_ring[..., 1] < w0, ctx.trial.subject_model, band)
+        h0 = estimate_heights(fc_ring, ok, fc_ring[..., 1] < w0, ctx.trial.subject_model, band,
+                              cfg.stature_knee_support_frac)
         hexp = np.array([h0[j] for j in range(7)])
         zone = np.abs(fc_ring[..., 2][..., None] - hexp).argmin(axis=-1)
         far_zone = np.isin(zone, (1, 2)) & np.isfinite(depths["far"])
@@ -962,8 +982,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     fwd = fc * sign
     w_mid = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
     right = fc[..., 1] < w_mid
-    model = (estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model, cfg.foot_knee_frac, band)
-             if ok.any() else None)
+    model = (estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model, cfg.foot_knee_frac, band,
+                            cfg.stature_knee_support_frac) if ok.any() else None)
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
     conf = np.zeros((t_n, 14))
     ts = np.asarray(frames.timestamp_us, np.int64)

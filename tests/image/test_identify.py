@@ -269,3 +269,14 @@ def test_stature_fit_is_not_pulled_by_the_thigh_markers_height() -> None:
                         0.449 + rng.normal(0, 0.01, 200)])
     assert fit_stature(h) == pytest.approx(1.749, abs=0.05)
     assert fit_stature(h, thigh_band_cost_m=None) < 1.5  # version 1.6
+
+
+def test_stature_fit_needs_knee_markers_at_the_knee_level() -> None:
+    """Version 1.7: without a shoulder marker, hip markers read as shoulders and thigh markers as
+    hips fit a short stature (a 1.90 m Plug-in-Gait render: 1.30 m, 73 % labelled); the knee level
+    must hold candidates (the method's marker set always has knee markers)."""
+    rng = np.random.default_rng(1)
+    h = np.concatenate([1.02 + rng.normal(0, 0.015, 100), 0.65 + rng.normal(0, 0.01, 70),
+                        0.50 + rng.normal(0, 0.02, 110)])
+    assert fit_stature(h, knee_support_frac=0.0) < 1.4  # the alias (version 1.6)
+    assert 1.65 < fit_stature(h) < 2.0
