@@ -181,12 +181,11 @@ def read_array(path: Path, frames: range | None = None) -> np.ndarray | None:
     codecs = meta.get("codecs", [])
     names = [c.get("name") for c in codecs]
     key_enc = meta.get("chunk_key_encoding", {})
+    sep = key_enc.get("configuration", {}).get("separator", "/")
     if (meta.get("node_type") != "array" or meta.get("chunk_grid", {}).get("name") != "regular"
             or names not in (["bytes"], ["bytes", "zstd"]) or meta.get("data_type") not in _DTYPES.values()
-            or key_enc.get("name") != "default" or key_enc.get("configuration", {}).get("separator", "/") not in (".", "/")
-            or meta.get("storage_transformers")):
+            or key_enc.get("name") != "default" or sep not in (".", "/") or meta.get("storage_transformers")):
         return None
-    sep = key_enc.get("configuration", {}).get("separator", "/")
     dtype = np.dtype(meta["data_type"])
     endian = codecs[0].get("configuration", {}).get("endian", "little")
     stored = dtype.newbyteorder("<" if endian == "little" else ">")

@@ -98,9 +98,6 @@ class ReportFigure:
         self._dynamic.append(artist)
         return artist
 
-    def legend(self, ax: Any, **kw: Any) -> None:
-        self.add(ax.legend(**kw))
-
     def reset(self) -> None:
         for a in self._dynamic:
             a.remove()

@@ -940,15 +940,13 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 pos_near = np.where(take[..., None], pos_f, pos_near)
     ring = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
     pos_ring = camera_points(cen, ring, ctx, cfg.pixel_offset_px)
+    # the ring median where it is known and, with a scene, inside the walkway (versions 1.5-1.6)
+    ring_usable = np.isfinite(depths["ring"])
     if roi is not None:
-        ok &= roi_contains(roi, pos_near) | roi_contains(roi, pos_ring)
+        ring_in_roi = roi_contains(roi, pos_ring)
+        ok &= roi_contains(roi, pos_near) | ring_in_roi
+        ring_usable &= ring_in_roi
     fc_ring = floor_frame(pos_ring, roi)
-
-    def in_walkway(z_mm: np.ndarray) -> np.ndarray:
-        """Whether the candidates placed at depths ``z_mm`` lie in the walkway ROI (True without a scene)."""
-        if roi is None:
-            return np.ones(z_mm.shape, bool)
-        return roi_contains(roi, camera_points(cen, z_mm, ctx, cfg.pixel_offset_px))
 
     # walking direction: drift of the candidates along s
     tt = np.broadcast_to(np.arange(t_n)[:, None], ok.shape)
@@ -972,8 +970,14 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             # version 1.5: where the thighs overlap in the image the far window reaches the other
             # thigh (the near thigh's marker took the far thigh's depth, and the far thigh's marker
             # the near thigh's): the labeller sees the depth of most of the window instead
-            alt = depths["ring" if cfg.thigh_labelling_depth == "ring-median" else "dominant"]
-            z_thigh = np.where(np.isfinite(alt) & in_walkway(alt), alt, z_thigh)
+            if cfg.thigh_labelling_depth == "ring-median":
+                alt, use = depths["ring"], ring_usable
+            else:
+                alt = depths["dominant"]
+                use = np.isfinite(alt)
+                if roi is not None:
+                    use &= roi_contains(roi, camera_points(cen, alt, ctx, cfg.pixel_offset_px))
+            z_thigh = np.where(use, alt, z_thigh)
         pos_lab = camera_points(cen, np.where(far_zone, z_thigh, near), ctx, cfg.pixel_offset_px)
     else:
         key = {"rules": "near", "near": "near", "ring-median": "ring", "dominant": "dominant"}[cfg.labelling_depth]
@@ -1017,7 +1021,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         # version 1.5: a far window off the ring median by more than this reached the other thigh;
         # 1.6: not where the ring median lies outside the walkway (a marker on a thigh wand has
         # mostly background around it, 0.6-1 m behind)
-        off = (np.abs(far - depths["ring"]) > cfg.far_window_max_dev_mm) & in_walkway(depths["ring"])
+        off = (np.abs(far - depths["ring"]) > cfg.far_window_max_dev_mm) & ring_usable
         far = np.where(off, depths["ring"], far)
     pos_far = camera_points(cen, far, ctx, cfg.pixel_offset_px)
     position = np.full((t_n, 14, 3), np.nan)
