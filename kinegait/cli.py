@@ -137,7 +137,7 @@ def run(
 
     p = _load(pipeline, set_)
     _check_from(p, from_node)
-    check_run_options(scheduler, chunk_frames)
+    check_run_options(scheduler, chunk_frames, workers)
     tr = _trials(trials)
     opts = RunOptions(out_dir=out_dir, force=force, from_node=from_node, scheduler=scheduler, workers=workers,
                       chunk_frames=chunk_frames)
@@ -156,8 +156,8 @@ def run(
         raise typer.Exit(1)
 
 
-def check_run_options(scheduler: str, chunk_frames: int) -> None:
-    """Exit 2 with a clear message for a bad --scheduler or --chunk-frames (shared by run and ablate)."""
+def check_run_options(scheduler: str, chunk_frames: int, workers: int | None = None) -> None:
+    """Exit 2 with a clear message for a bad --scheduler, --chunk-frames or --workers (shared by run and ablate)."""
     from kinegait.runner import SCHEDULERS
 
     if not (scheduler in SCHEDULERS or re.fullmatch(r"tcp://[^\s:/]+:\d{1,5}", scheduler)):
@@ -165,6 +165,9 @@ def check_run_options(scheduler: str, chunk_frames: int) -> None:
         raise typer.Exit(2)
     if chunk_frames < 1:
         err.print("error: --chunk-frames must be >= 1", markup=False)
+        raise typer.Exit(2)
+    if workers is not None and workers < 1:
+        err.print(f"error: --workers {workers}: must be >= 1 (leave it out for one per core)", markup=False)
         raise typer.Exit(2)
 
 
@@ -194,7 +197,16 @@ def provenance(store: Path, node: Annotated[str | None, typer.Argument(help="one
     except StoreError as exc:
         err.print(f"error: {exc}", markup=False)
         raise typer.Exit(2) from None
-    nodes = [node] if node else s.nodes()
+    nodes = s.nodes()
+    if node is not None and node not in nodes:
+        from kinegait.spec import did_you_mean
+
+        hint = did_you_mean(node, nodes)
+        have = ", ".join(nodes) or "none yet"
+        err.print(f"error: {store}: no product of node {node!r}" + (f"; {hint}" if hint else "")
+                  + f" (products: {have})", markup=False)
+        raise typer.Exit(2)
+    nodes = [node] if node else nodes
     provs = {n: s.provenance(n) for n in nodes}
     if as_json:
         out.print(json.dumps(provs, indent=2), markup=False, highlight=False)
@@ -215,6 +227,13 @@ def provenance(store: Path, node: Annotated[str | None, typer.Argument(help="one
 @stages_app.command("list")
 def stages_list(kind: Annotated[str | None, typer.Option(help="only this stage kind")] = None) -> None:
     """List plugins: kind, name, version, summary (broken plugins are flagged, not fatal)."""
+    if kind is not None and kind not in STAGE_KINDS:
+        from kinegait.spec import did_you_mean
+
+        hint = did_you_mean(kind, list(STAGE_KINDS))
+        err.print(f"error: --kind {kind}: no such stage kind" + (f"; {hint}" if hint else "")
+                  + f" (kinds: {', '.join(STAGE_KINDS)})", markup=False)
+        raise typer.Exit(2)
     t = Table("kind", "name", "version", "summary", "from")
     rows = []
     for name in registry.names():

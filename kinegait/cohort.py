@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import difflib
 import glob
 import re
 from dataclasses import dataclass, field
@@ -13,6 +14,23 @@ import yaml
 from kinegait.store import TMP_DIRNAME, TrialStore
 
 MANIFEST_SUFFIXES = (".csv", ".yaml", ".yml")
+
+#: Manifest columns with a meaning: ``trial`` (path), ``trial_id`` and ``subject`` set the ids; the
+#: others are the conventional metadata columns. Any other column is kept as trial metadata.
+KNOWN_COLUMNS = ("trial", "trial_id", "subject", "condition", "visit", "visit_date")
+
+
+def _misspelt_column(name: str) -> str | None:
+    """The known column ``name`` is a near miss of (``subjct`` -> ``subject``), or None."""
+    if name in KNOWN_COLUMNS:
+        return None
+    close = difflib.get_close_matches(name.strip().lower(), KNOWN_COLUMNS, n=1, cutoff=0.8)
+    return close[0] if close else None
+
+
+def _column_error(where: str, name: str, known: str) -> CohortError:
+    return CohortError(f"{where}: column {name!r}: did you mean {known!r}? (columns other than "
+                       f"{', '.join(KNOWN_COLUMNS)} are kept as trial metadata: give such a column a distinct name)")
 
 
 class CohortError(Exception):
@@ -44,7 +62,12 @@ def read_manifest(path: Path) -> list[TrialInput]:
         with path.open(newline="") as f:
             reader = csv.DictReader(f)
             if not reader.fieldnames or "trial" not in reader.fieldnames:
-                raise CohortError(f"{path}:1: manifest needs a 'trial' column (got {reader.fieldnames})")
+                hint = next((f"; did you mean 'trial' for {c!r}?" for c in reader.fieldnames or []
+                             if _misspelt_column(c) == "trial"), "")
+                raise CohortError(f"{path}:1: manifest needs a 'trial' column (got {reader.fieldnames}){hint}")
+            for c in reader.fieldnames:
+                if (known := _misspelt_column(c)) is not None:
+                    raise _column_error(f"{path}:1", c, known)
             rows = []
             for i, row in enumerate(reader, start=2):
                 if not (row.get("trial") or "").strip():
@@ -61,7 +84,12 @@ def read_manifest(path: Path) -> list[TrialInput]:
         rows = []
         for i, item in enumerate(items):
             if not isinstance(item, dict) or "trial" not in item:
-                raise CohortError(f"{path}: trials[{i}]: expected a mapping with a 'trial' key")
+                hint = next((f"; did you mean 'trial' for {str(c)!r}?" for c in (item if isinstance(item, dict) else [])
+                             if _misspelt_column(str(c)) == "trial"), "")
+                raise CohortError(f"{path}: trials[{i}]: expected a mapping with a 'trial' key{hint}")
+            for c in item:
+                if (known := _misspelt_column(str(c))) is not None:
+                    raise _column_error(f"{path}: trials[{i}]", str(c), known)
             rows.append({str(k): str(v) for k, v in item.items()})
     out: list[TrialInput] = []
     for row in rows:
@@ -82,7 +110,8 @@ def is_manifest(p: Path) -> bool:
     if p.suffix == ".csv":
         with p.open(newline="") as f:
             header = f.readline()
-        return "trial" in [h.strip() for h in header.split(",")]
+        # a near miss of 'trial' still marks a manifest, so that reading it can say so
+        return any(h == "trial" or _misspelt_column(h) == "trial" for h in (h.strip() for h in header.split(",")))
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError:

@@ -236,6 +236,25 @@ def trial_facts_key(info: TrialInfo) -> str:
     return hash_json(info.model_dump(mode="json", exclude={"source"}))
 
 
+def trial_facts_parts(info: TrialInfo) -> dict[str, str]:
+    """Short hashes of each trial fact (dict-valued facts per key: ``subject_model.height_m``), kept
+    in the provenance so that a rerun can name the facts that changed without storing their
+    values (manifest columns may be personal)."""
+    parts: dict[str, str] = {}
+    for k, v in info.model_dump(mode="json", exclude={"source"}).items():
+        if isinstance(v, dict):
+            parts.update({f"{k}.{sk}": hash_json(sv, 8) for sk, sv in v.items()})
+        else:
+            parts[k] = hash_json(v, 8)
+    return parts
+
+
+def _changed_facts(old: dict[str, str] | None, new: dict[str, str] | None) -> str:
+    if not old or not new:  # products made before the parts were recorded
+        return "intrinsics, scene, subject model, manifest or ids"
+    return ", ".join(k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)) or "their hash"
+
+
 def expected_key(task: NodeTask, stage_cls: type[Stage], upstream: dict[str, str],
                  facts: str | None = None) -> tuple[str, dict[str, Any]]:
     inputs = {port: upstream[src] for port, (src, _sp) in sorted(task.inputs.items())}
@@ -246,8 +265,9 @@ def expected_key(task: NodeTask, stage_cls: type[Stage], upstream: dict[str, str
 
 
 def explain(prov: dict[str, Any] | None, plugin: str, version: str, config: dict[str, Any],
-            inputs: dict[str, str], force: bool) -> str | None:
-    """Why a node must run, or None when its stored product is up to date."""
+            inputs: dict[str, str], force: bool, facts_parts: dict[str, str] | None = None) -> str | None:
+    """Why a node must run, or None when its stored product is up to date (``facts_parts``:
+    :func:`trial_facts_parts` of the trial now, to name the facts that changed)."""
     if force:
         return "forced"
     if prov is None:
@@ -265,10 +285,11 @@ def explain(prov: dict[str, Any] | None, plugin: str, version: str, config: dict
     changed = [p for p in sorted(set(old_in) | set(inputs)) if old_in.get(p) != inputs.get(p)]
     facts = TRIAL_FACTS in changed
     changed = [p for p in changed if p != TRIAL_FACTS]
+    what = _changed_facts(prov.get("facts_keys"), facts_parts) if facts else ""
     if changed:
-        return "input changed (" + ", ".join(changed) + ")" + (" and trial facts changed" if facts else "")
+        return "input changed (" + ", ".join(changed) + ")" + (f" and trial facts changed ({what})" if facts else "")
     if facts:
-        return "trial facts changed (intrinsics, scene, subject model, manifest or ids)"
+        return f"trial facts changed ({what})"
     return None
 
 
@@ -280,6 +301,7 @@ def decide_trial(pipeline: Pipeline, plan: TrialPlan, source_key_: str, n_frames
     """
     store = TrialStore.open(plan.store, mode="r")
     facts = trial_facts_key(store.info)
+    parts = trial_facts_parts(store.info)
     keys = {pipeline.source: source_key_}
     out: dict[str, dict[str, Any]] = {}
     for task in _node_tasks(pipeline, plan, opts, run_id):
@@ -287,13 +309,14 @@ def decide_trial(pipeline: Pipeline, plan: TrialPlan, source_key_: str, n_frames
         key, inputs = expected_key(task, cls, keys, facts)
         keys[task.node] = key
         prov = store.provenance(task.node)
-        reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force)
+        reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force, parts)
         base = {"trial": task.trial_id, "node": task.node, "store": task.store, "seconds": 0.0, "key": key,
                 "n_frames": n_frames}
         if reason is None and prov is not None and prov.get("key") == key:
             out[task.node] = {**base, "status": "cached", "reason": "up to date"}
         else:
-            out[task.node] = {**base, "status": "todo", "reason": reason or "key changed", "input_keys": inputs}
+            out[task.node] = {**base, "status": "todo", "reason": reason or "key changed", "input_keys": inputs,
+                             "facts_keys": parts}
     return out
 
 
@@ -395,7 +418,7 @@ def finish_node(task: NodeTask, prep: dict[str, Any], chunks: list[dict[str, Any
         prov = {
             "plugin": cls.name, "version": cls.version, "dist": registry.dist_of(cls.name),
             "config": task.config, "config_hash": hash_json(task.config), "key": prep["key"],
-            "input_keys": prep["input_keys"],
+            "input_keys": prep["input_keys"], "facts_keys": prep.get("facts_keys", {}),
             "inputs": {p: {"node": s, "port": sp} for p, (s, sp) in task.inputs.items()},
             "kinegait_version": __version__, "trial_id": task.trial_id, "started": prep["started"],
             "finished": _now(), "seconds": seconds, "host": socket.gethostname(), "run_id": task.run_id,
@@ -701,7 +724,7 @@ def write_run_report(pipeline: Pipeline, plans: list[TrialPlan], result: RunResu
     by_trial = result.by_trial()
     trials = []
     for p in plans:
-        nodes = {n: {k: v for k, v in r.items() if k not in ("trial", "node", "t0", "input_keys")}
+        nodes = {n: {k: v for k, v in r.items() if k not in ("trial", "node", "t0", "input_keys", "facts_keys")}
                  for n, r in by_trial.get(p.trial_id, {}).items()}
         trials.append({"trial": p.trial_id, "input": p.trial.src, "store": p.store,
                        "manifest": p.trial.manifest, "nodes": nodes})
@@ -751,11 +774,13 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
             assert store is not None
             changes = manifest_changes(store.info, dict(p.trial.manifest), p.trial.subject_id)
             if changes:
+                what = _changed_facts(trial_facts_parts(store.info),
+                                      trial_facts_parts(store.info.model_copy(update=changes)))
                 rows.append({"trial": p.trial_id, "node": src_node.id, "status": "update",
-                             "reason": f"manifest changes the trial's facts ({', '.join(sorted(changes))})"})
+                             "reason": f"manifest changes the trial's facts ({what})"})
                 for task in _node_tasks(pipeline, p, opts, "plan"):
                     rows.append({"trial": p.trial_id, "node": task.node, "status": "run",
-                                 "reason": "trial facts changed (manifest)"})
+                                 "reason": f"trial facts changed ({what})"})
                 continue
         elif store is None:
             status, reason = "run", "missing"

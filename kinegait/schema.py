@@ -35,6 +35,7 @@ class Provenance(BaseModel):
     config_hash: str
     key: str = Field(description="cache key: hash(plugin, version, config, input keys)")
     input_keys: dict[str, str] = Field(description="per input port, the key of the product read; \"@trial\": the hash of the trial facts (TrialInfo without source)")
+    facts_keys: dict[str, str] = Field(default_factory=dict, description="short hash of each trial fact (dict facts per key, e.g. \"subject_model.height_m\"), to name the facts that changed")
     inputs: dict[str, dict[str, str]] = Field(description="per input port: {node, port}")
     kinegait_version: str
     trial_id: str

@@ -191,6 +191,23 @@ def test_bad_manifest_names_file_and_line(tmp_path: Path) -> None:
         resolve_trials([str(tmp_path / "missing.zarr")])
 
 
+def test_misspelt_manifest_columns_get_a_did_you_mean(tmp_path: Path) -> None:
+    """A misspelt 'subject' would silently leave every trial's subject 'unknown'; a near miss of
+    a known column is refused with its file, line and the column meant. Other columns stay metadata."""
+    (tmp_path / "m.csv").write_text("trial,subjct,visit\nx.zarr,p1,1\n")
+    with pytest.raises(CohortError, match=r"m\.csv:1: column 'subjct': did you mean 'subject'\?"):
+        resolve_trials([str(tmp_path / "m.csv")])
+    (tmp_path / "t.csv").write_text("trail,subject\nx.zarr,p1\n")
+    with pytest.raises(CohortError, match=r"t\.csv:1: manifest needs a 'trial' column.*did you mean 'trial' for 'trail'"):
+        resolve_trials([str(tmp_path / "t.csv")])
+    (tmp_path / "m.yaml").write_text("trials:\n  - {trial: x.zarr, subject: p1}\n  - {trial: y.zarr, conditon: pre}\n")
+    with pytest.raises(CohortError, match=r"m\.yaml: trials\[1\]: column 'conditon': did you mean 'condition'"):
+        resolve_trials([str(tmp_path / "m.yaml")])
+    (tmp_path / "ok.csv").write_text("trial,subject,walking_aid,side_affected\nx.zarr,p1,cane,L\n")
+    (t,) = resolve_trials([str(tmp_path / "ok.csv")])
+    assert t.subject_id == "p1" and t.manifest == {"walking_aid": "cane", "side_affected": "L"}
+
+
 # ------------------------------------------------------------------ schemas
 def test_committed_schemas_are_up_to_date(tmp_path: Path) -> None:
     from kinegait.schema import export_all
@@ -232,6 +249,26 @@ def test_provenance_command_explains_products(tmp_path: Path) -> None:
     prov = json.loads(res.output)["d"]
     assert prov["plugin"] == "kg-bright" and prov["config"]["max_blobs"] == 2 and prov["reason"] == "missing"
     assert prov["inputs"] == {"frames": {"node": "s", "port": "frames"}}
+    # a typo'd node is an error, not an empty answer
+    res = runner.invoke(get_app(), ["provenance", str(tmp_path / "o" / "a.zarr"), "dd"])
+    assert res.exit_code == 2 and "no product of node 'dd'" in res.output and "did you mean 'd'" in res.output
+
+
+def test_stages_list_refuses_an_unknown_kind() -> None:
+    res = runner.invoke(get_app(), ["stages", "list", "--kind", "detct"])
+    assert res.exit_code == 2 and "no such stage kind" in res.output and "did you mean 'detect'" in res.output
+    res = runner.invoke(get_app(), ["stages", "list", "--kind", "detect"])
+    assert res.exit_code == 0 and "kg-bright" in res.output and "trial-store" not in res.output
+
+
+def test_run_refuses_zero_workers(tmp_path: Path) -> None:
+    spec = tmp_path / "p.yaml"
+    spec.write_text("kinegait: 1\nname: m\nstages:\n  s: {use: kg-synth}\n  d: {use: kg-bright}\n")
+    (tmp_path / "a.synth.yaml").write_text("n_frames: 4\n")
+    res = runner.invoke(get_app(), ["run", str(spec), str(tmp_path / "a.synth.yaml"), "--workers", "0",
+                                    "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "--workers 0: must be >= 1" in res.output
+    assert not (tmp_path / "o").exists()
 
 
 def test_stages_check_flags_the_broken_plugin() -> None:
@@ -275,7 +312,8 @@ def test_manifest_columns_reach_a_given_trial_store(tmp_path: Path) -> None:
     run_pipeline(p, resolve_trials([str(tmp_path / "t1.zarr")]), opts)  # products under the old facts
     rows = {r["node"]: r for r in plan_pipeline(p, trials, opts)}
     assert rows["s"]["status"] == "update" and "manifest" in rows["s"]["reason"]
-    assert rows["d"]["status"] == "run" and "trial facts changed" in rows["d"]["reason"]
+    changed = "(manifest.condition, manifest.visit, subject_id)"
+    assert rows["d"]["status"] == "run" and rows["d"]["reason"] == f"trial facts changed {changed}", rows["d"]
     res = run_pipeline(p, trials, opts)
     info = TrialStore.open(tmp_path / "t1.zarr").info
     assert info.manifest == {"condition": "stroke", "visit": "7"} and info.subject_id == "p07"

@@ -154,8 +154,9 @@ def test_changed_trial_facts_recompute_with_the_same_frames(cohort) -> None:
     assert TrialStore.open(opts.out_dir / "t0.zarr").frames_key == frames_key
     plan = {(r["trial"], r["node"]): (r["status"], r["reason"]) for r in plan_pipeline(p, resolve_trials(trials), opts)}
     assert plan[("t0", "src")][0] == "cached"
-    assert plan[("t0", "det")] == ("run", "trial facts changed (intrinsics, scene, subject model, manifest or ids)")
-    assert plan[("t0", "ident")] == ("run", "input changed (blobs) and trial facts changed")
+    # the plan names the fact that changed (its value is not stored: manifests may be personal)
+    assert plan[("t0", "det")] == ("run", "trial facts changed (subject_model.height_m)")
+    assert plan[("t0", "ident")] == ("run", "input changed (blobs) and trial facts changed (subject_model.height_m)")
     assert plan[("t1", "det")] == ("cached", "up to date")
     st = statuses(run_pipeline(p, resolve_trials(trials), opts))
     assert [st[("t0", n)] for n in ("det", "ident", "fill", "an")] == ["ran"] * 4
