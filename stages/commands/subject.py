@@ -21,6 +21,10 @@ subject_app = typer.Typer(help="Measured subject dimensions: from a static trial
                           no_args_is_help=True)
 
 
+#: Largest body travel along the walkway (5th-95th percentile, m) of a standing trial.
+MAX_STATIC_TRAVEL_M = 0.25
+
+
 def _fail(msg: str, code: int) -> None:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(code)
@@ -34,6 +38,8 @@ def measure(
                                                   "identify stages to run (default pipelines/paper.yaml)")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="override NODE.with.KEY=VALUE (repeatable)")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an existing --out file")] = False,
+    allow_walking: Annotated[bool, typer.Option("--allow-walking", help="measure even when the subject moves "
+                                                "along the walkway (a walking trial gives gait-averaged heights)")] = False,
 ) -> None:
     """Measure the subject's dimensions on a static standing trial; write them as YAML."""
     from kinegait.stages.common.subject_dims import measure_static, subject_yaml
@@ -51,6 +57,11 @@ def measure(
         _fail(str(exc), 2)
     except (StoreError, ValueError, RuntimeError, FileNotFoundError) as exc:
         _fail(str(exc), 1)
+    travel = report.get("travel_m")
+    if travel is not None and travel > MAX_STATIC_TRAVEL_M and not allow_walking:
+        _fail(f"{static_store}: the subject moves {travel:.2f} m along the walkway during the trial (a standing "
+              f"subject sways under {MAX_STATIC_TRAVEL_M} m): this looks like a walking trial, whose heights and "
+              "separations change with the gait. Measure a static standing trial, or pass --allow-walking", 1)
     info = TrialStore.open(static_store).info
     missing = [k for k, v in dims.model_dump().items() if v is None]
     header = (f"Subject dimensions measured by `kinegait subject measure` on {static_store}\n"

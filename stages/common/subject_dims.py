@@ -40,6 +40,7 @@ the anatomical foot length (longer than the heel-to-toe marker distance).
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from pathlib import Path
 from typing import Any
@@ -212,9 +213,51 @@ def load_subject_file(path: str | Path) -> SubjectDimensions:
             problems.append(f"{p}:{lines[field]}: {key}: {msg}")
             continue
         values[field] = float(raw)
+    problems += [f"{p}:{lines[f]}: {f}: {msg}" for f, msg in implausible(values, lines)]
     if problems:
         raise SubjectFileError("\n".join(problems))
     return SubjectDimensions(**values)
+
+
+#: Standing marker heights from the top down: each given one must lie below the ones above it.
+HEIGHT_ORDER = ("height_m", "shoulder_height_m", "hip_height_m", "femur_height_m", "knee_height_m",
+                "ankle_height_m")
+#: Plausible adult stature, m (a value outside is a unit or typing slip, not a patient).
+STATURE_RANGE_M = (0.9, 2.5)
+#: Largest plausible left-right marker separation and foot length, m.
+MAX_SEPARATION_M = 0.6
+FOOT_LENGTH_RANGE_M = (0.05, 0.4)
+
+
+def implausible(values: dict[str, float], lines: dict[str, int] | None = None) -> list[tuple[str, str]]:
+    """(field, why) for given dimensions that cannot belong to one standing adult: a stature out of
+    :data:`STATURE_RANGE_M`, a marker height not below the marker above it (:data:`HEIGHT_ORDER`;
+    heel and toe below the knee), a separation over :data:`MAX_SEPARATION_M`, a foot length out of
+    :data:`FOOT_LENGTH_RANGE_M`. Only given values are compared; ``lines`` (field -> line) names the
+    other value's line."""
+    def at(f: str) -> str:
+        return f" (line {lines[f]})" if lines and f in lines else ""
+
+    out: list[tuple[str, str]] = []
+    h = values.get("height_m")
+    if h is not None and not STATURE_RANGE_M[0] <= h <= STATURE_RANGE_M[1]:
+        out.append(("height_m", f"{h} m is not an adult's stature ({STATURE_RANGE_M[0]}-{STATURE_RANGE_M[1]} m)"))
+    chain = [(f, values[f]) for f in HEIGHT_ORDER if f in values]
+    for (upper, hu), (lower, hl) in itertools.pairwise(chain):
+        if hl >= hu:
+            out.append((lower, f"{hl} m is not below {upper} {hu} m{at(upper)}: standing marker heights "
+                               "decrease from the head to the ankle"))
+    for f in ("heel_height_m", "toe_height_m"):
+        if f in values and "knee_height_m" in values and values[f] >= values["knee_height_m"]:
+            out.append((f, f"{values[f]} m is not below knee_height_m {values['knee_height_m']} m{at('knee_height_m')}"))
+    for f in ("knee_separation_m", "ankle_separation_m", "heel_separation_m", "toe_separation_m"):
+        if values.get(f, 0.0) > MAX_SEPARATION_M:
+            out.append((f, f"{values[f]} m is wider than a standing person ({MAX_SEPARATION_M} m at most)"))
+    w8 = values.get("heel_toe_m")
+    if w8 is not None and not FOOT_LENGTH_RANGE_M[0] <= w8 <= FOOT_LENGTH_RANGE_M[1]:
+        out.append(("heel_toe_m", f"{w8} m is not a heel-to-toe marker distance "
+                                  f"({FOOT_LENGTH_RANGE_M[0]}-{FOOT_LENGTH_RANGE_M[1]} m)"))
+    return out
 
 
 def subject_yaml(dims: SubjectDimensions, header: str = "", extra: dict[str, Any] | None = None) -> str:
@@ -441,9 +484,24 @@ def measure_static(store_path: str | Path, spec: str | Path | None = None, sets:
                                               store.info.depth_unit_mm)
     seen = np.isfinite(np.asarray(markers.position_m)[..., 0]).sum(axis=0)
     report = {"store": str(store_path), "pipeline": str(spec), "identify_node": ident,
+              "travel_m": body_travel_m(fc[:, right, 0]) if right else None,
               "frames": int(np.asarray(markers.position_m).shape[0]),
               "frames_seen": {lab: int(c) for lab, c in zip(markers.labels, seen, strict=True)}}
     return SubjectDimensions(**{k: v for k, v in dims.items() if v is not None}), report
+
+
+def body_travel_m(along_m: np.ndarray) -> float | None:
+    """How far the body moves along the walkway over a trial, m: the 5th-95th percentile range of
+    the per-frame median of ``along_m`` (frames x markers, the walkway coordinate s). A standing
+    subject sways a few centimetres; a walking one crosses the view (metres). None without data."""
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # frames with no marker: NaN, dropped below
+        per_frame = np.nanmedian(np.asarray(along_m, dtype=np.float64), axis=1)
+    per_frame = per_frame[np.isfinite(per_frame)]
+    if per_frame.size < 2:
+        return None
+    lo, hi = np.percentile(per_frame, [5, 95])
+    return float(hi - lo)
 
 
 def to_floor(roi: dict[str, Any], points_m: Any) -> np.ndarray:

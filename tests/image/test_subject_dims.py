@@ -13,6 +13,7 @@ from kinegait.stages.commands.subject import register
 from kinegait.stages.common.subject_dims import (
     SubjectDimensions,
     SubjectFileError,
+    body_travel_m,
     load_subject_file,
     measure_static,
     subject_yaml,
@@ -98,6 +99,27 @@ def test_yaml_errors_name_file_line_key_and_suggest(tmp_path) -> None:
         load_subject_file(lst)
 
 
+def test_yaml_refuses_dimensions_no_standing_adult_has(tmp_path) -> None:
+    """Each value alone is a plausible length, but not together (a knee above the hip, inches
+    for metres in the stature, a foot half a metre long)."""
+    f = tmp_path / "odd.yaml"
+    f.write_text("height_m: 0.69\nhip_height_m: 0.88\nknee_height_m: 0.95\nheel_height_m: 1.0\n"
+                 "W5: 0.9\nW8: 0.55\n")
+    with pytest.raises(SubjectFileError) as exc:
+        load_subject_file(f)
+    msg = str(exc.value)
+    assert f"{f}:1: height_m: 0.69 m is not an adult's stature (0.9-2.5 m)" in msg
+    assert f"{f}:2: hip_height_m: 0.88 m is not below height_m 0.69 m (line 1)" in msg
+    assert f"{f}:3: knee_height_m: 0.95 m is not below hip_height_m 0.88 m (line 2)" in msg
+    assert f"{f}:4: heel_height_m: 1.0 m is not below knee_height_m 0.95 m (line 3)" in msg
+    assert f"{f}:5: ankle_separation_m: 0.9 m is wider than a standing person" in msg
+    assert f"{f}:6: heel_toe_m: 0.55 m is not a heel-to-toe marker distance" in msg
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("height_m: 1.75\nshoulder_height_m: 1.45\nhip_height_m: 0.92\nknee_height_m: 0.5\n"
+                  "ankle_height_m: 0.08\nheel_height_m: 0.05\nW8: 0.2\n")
+    assert load_subject_file(ok).knee_height_m == 0.5
+
+
 def test_written_yaml_reads_back(tmp_path) -> None:
     d = SubjectDimensions(height_m=1.7012, D2=0.2, toe_separation_m=0.17)
     f = tmp_path / "s.yaml"
@@ -141,6 +163,7 @@ def test_measure_static_against_truth(static_trial) -> None:
     path, dims, report, _truth = static_trial
     truth, _roi = _truth_floor(path)
     assert report["frames"] >= 25 and report["identify_node"] == "identify"
+    assert report["travel_m"] is not None and report["travel_m"] < 0.05  # standing: sway only
     for level, name in (("SHO", "shoulder_height_m"), ("FEM", "femur_height_m"), ("KNE", "knee_height_m"),
                         ("ANK", "ankle_height_m"), ("HEE", "heel_height_m")):
         got = getattr(dims, name)
@@ -162,6 +185,31 @@ def test_measure_static_against_truth(static_trial) -> None:
     for name in ("knee_separation_m", "ankle_separation_m", "heel_separation_m", "toe_separation_m"):
         v = getattr(dims, name)
         assert v is None or 0.08 <= v < 0.5
+
+
+def test_body_travel_tells_standing_from_walking() -> None:
+    rng = np.random.default_rng(0)
+    sway = 0.01 * rng.standard_normal((60, 7))
+    walk = np.linspace(-1.5, 1.5, 60)[:, None] + sway
+    walk[:10] = np.nan  # not yet in view
+    assert body_travel_m(sway) < 0.05 and 2.0 < body_travel_m(walk) < 2.5  # 5-95 % of the 2.5 m seen
+    assert body_travel_m(np.full((5, 7), np.nan)) is None
+
+
+def test_measure_refuses_a_walking_trial(tmp_path) -> None:
+    """Heights measured while walking are gait averages, not the standing dimensions identify
+    expects: `subject measure` says so and writes nothing unless told to go on."""
+    from kinegait.stages.source.simulated import simulate_trial
+
+    walk = tmp_path / "walk.zarr"
+    simulate_trial(walk, {"pattern": "healthy", "seed": 4, "n_strides": 2})
+    out = tmp_path / "s.yaml"
+    runner = CliRunner()
+    res = runner.invoke(_cli(), ["subject", "measure", str(walk), "--out", str(out)])
+    assert res.exit_code == 1 and "looks like a walking trial" in res.output, res.output
+    assert not out.exists()
+    res = runner.invoke(_cli(), ["subject", "measure", str(walk), "--out", str(out), "--allow-walking"])
+    assert res.exit_code == 0 and out.exists(), res.output
 
 
 def test_measure_apply_plan_cli(static_trial, tmp_path) -> None:
