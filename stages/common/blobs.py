@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 from kinegait.stages.common.camera import camera_to_pixel, pixel_to_camera, ray_table
+from kinegait.stages.common.depth_restore import take_pixels
 from kinegait.stages.common.walkway import roi_contains
 from pydantic import Field
 
@@ -106,10 +107,8 @@ def _surface_depth_square(depth_mm: np.ndarray, c: np.ndarray, hm: int, lo_mm: f
     inside = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
     if hm < 0:
         inside &= False
-    if fi is not None:
-        vals = depth_mm[fi[:, None, None], np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)]
-    else:
-        vals = depth_mm[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)]
+    vals = take_pixels(depth_mm, None if fi is None else fi[:, None, None], np.clip(vv, 0, h - 1),
+                       np.clip(uu, 0, w - 1))
     small_int = np.issubdtype(vals.dtype, np.integer) and vals.dtype.itemsize <= 2
     if not small_int:
         vals = vals.astype(np.float64)

@@ -25,7 +25,26 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["along_ray", "floor_slope", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid"]
+__all__ = ["along_ray", "floor_slope", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid",
+           "take_pixels", "window_order"]
+
+
+def take_pixels(stack: np.ndarray, fi: np.ndarray | None, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+    """``stack[fi, vv, uu]`` (or ``stack[vv, uu]`` for one image with ``fi`` None) for in-range,
+    broadcastable integer indices, by one flat ``np.take`` on the array's memory: the same values
+    as numpy's multi-index fancy indexing at a third of its cost (windows of many blobs).
+    ``stack`` may be a strided view (a crop); its memory is addressed through its strides."""
+    a = np.asarray(stack)
+    it = a.itemsize
+    if a.size == 0 or any(st < 0 or st % it for st in a.strides):  # unusual layouts: plain indexing
+        return a[vv, uu] if fi is None else a[fi, vv, uu]
+    steps = [st // it for st in a.strides]
+    span = sum((n - 1) * st for n, st in zip(a.shape, steps, strict=True)) + 1
+    flat = np.lib.stride_tricks.as_strided(a, shape=(span,), strides=(it,), writeable=False)
+    idx = vv * steps[-2] + uu * steps[-1]
+    if fi is not None:
+        idx = idx + np.asarray(fi, np.int64) * steps[0]
+    return np.take(flat, idx)
 
 
 def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, half_px: np.ndarray,
@@ -53,12 +72,12 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     uu = cu[:, None, None] + off[None, None, :]
     ok = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
     ok &= (np.abs(off)[None, :, None] <= half[:, None, None]) & (np.abs(off)[None, None, :] <= half[:, None, None])
-    vals = depth[np.asarray(frame_idx, np.int64)[:, None, None], np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)]
-    vals = vals.astype(np.float64)
+    vc, uc = np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)
+    vals = take_pixels(depth, np.asarray(frame_idx, np.int64)[:, None, None], vc, uc).astype(np.float64)
     ok &= (vals > lo_mm) & (vals <= hi_mm)
     if floor is not None:
         slope, offset_m, margin_m, min_keep = floor
-        height = vals * 1e-3 * slope[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)] + offset_m
+        height = vals * 1e-3 * take_pixels(slope, None, vc, uc) + offset_m
         off_floor = ok & (height >= margin_m)
         # a window with (almost) nothing but floor keeps it: the floor is then the marker's surface
         keep = off_floor.reshape(n, -1).sum(axis=1) >= min_keep
@@ -79,11 +98,19 @@ def floor_slope(normal: np.ndarray, rays_x: np.ndarray, rays_y: np.ndarray) -> n
     return n[0] * rays_x + n[1] * rays_y + n[2]
 
 
-def sorted_valid(vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def window_order(vals: np.ndarray) -> np.ndarray:
+    """Per row, the argsort of the window depths (N, S) mm with invalid (NaN) pixels last as +inf."""
+    return np.argsort(np.where(np.isfinite(vals), vals, np.inf), axis=1)
+
+
+def sorted_valid(vals: np.ndarray, order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Window depths (N, S) mm sorted per row with invalid (NaN) pixels last as +inf, and the
-    valid count per row: computed once, shared by the sort-based depth estimates."""
+    valid count per row: computed once, shared by the sort-based depth estimates (``order``:
+    :func:`window_order` of ``vals``, when known: the same values without a second sort)."""
     fin = np.isfinite(vals)
-    return np.sort(np.where(fin, vals, np.inf), axis=1), fin.sum(axis=1)
+    v = np.where(fin, vals, np.inf)
+    srt = np.sort(v, axis=1) if order is None else np.take_along_axis(v, order, axis=1)
+    return srt, fin.sum(axis=1)
 
 
 def ring_median_depth(vals: np.ndarray, presorted: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
@@ -100,15 +127,16 @@ def ring_median_depth(vals: np.ndarray, presorted: tuple[np.ndarray, np.ndarray]
 
 
 def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0, min_weight_frac: float = 0.15,
-                     body_span_mm: float = 150.0, window_mm: float = 80.0, near_quantile: float | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     body_span_mm: float = 150.0, window_mm: float = 80.0, near_quantile: float | None = None,
+                     order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Histogram-clustering depths per blob, mm (NaN without valid depth).
 
     The near rule gives the cluster's closeness-weighted mean, or with ``near_quantile`` that
     quantile of its depths (the near edge); likewise the far-window rule for its window. Returns (near rule, far-window rule, dominant
     cluster): the dominant cluster is the one of
     largest closeness weight, i.e. the surface the marker most likely sits on, used when the
-    marker's label is not known yet.
+    marker's label is not known yet. ``order``: :func:`window_order` of ``vals`` when the caller
+    has it already (the sort is most of the cost).
     """
     n, s = vals.shape
     near = np.full(n, np.nan)
@@ -117,7 +145,8 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     if n == 0 or s == 0:
         return near, far, dom
     ok = np.isfinite(vals)
-    order = np.argsort(np.where(ok, vals, np.inf), axis=1)
+    if order is None:
+        order = window_order(vals)
     sv = np.take_along_axis(np.where(ok, vals, np.inf), order, axis=1)
     sw = np.take_along_axis(np.where(ok, 1.0 - np.clip(rel, 0, 1) + 1e-3, 0.0), order, axis=1)
     sok = np.isfinite(sv)

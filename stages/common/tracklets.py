@@ -43,32 +43,39 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
     tid = np.full((t_n, b_n), -1, np.int64)
     if t_n == 0:
         return tid
-    nxt = 0
-    prev_idx = np.flatnonzero(ok[0])
+    idx_of = [np.nonzero(row)[0] for row in ok]  # candidates per frame
+    hint_ok = None if hint_vel is None else np.isfinite(hint_vel[..., 0])
+    prev_idx = idx_of[0]
     tid[0, prev_idx] = np.arange(len(prev_idx))
     nxt = len(prev_idx)
     vel = np.zeros((b_n, 2))  # per slot of the previous frame: velocity of its tracklet, px/s
     has_v = np.zeros(b_n, bool)
     body_v = np.zeros(2)  # the subject's image velocity: median of the linked tracklets', px/s
     for t in range(1, t_n):
-        cur_idx = np.flatnonzero(ok[t])
+        cur_idx = idx_of[t]
         new_vel = np.zeros((b_n, 2))
         new_has = np.zeros(b_n, bool)
-        if hint_vel is not None:  # tracklets of one sample with a velocity guess
-            hint = np.isfinite(hint_vel[t - 1, :, 0]) & ~has_v
-            vel = np.where(hint[:, None], hint_vel[t - 1], vel)
-            has_v = has_v | hint
+        if hint_ok is not None:  # tracklets of one sample with a velocity guess
+            hint = hint_ok[t - 1] & ~has_v
+            if hint.any():
+                vel = np.where(hint[:, None], hint_vel[t - 1], vel)
+                has_v = has_v | hint
         dt = float(time_s[t] - time_s[t - 1])
         linked = np.zeros(len(cur_idx), bool)
         if len(prev_idx) and len(cur_idx) and 0 < dt <= max_dt_s:
             p = cen[t - 1, prev_idx]
             c = cen[t, cur_idx]
-            q = p + np.where(has_v[prev_idx, None], vel[prev_idx], body_v[None, :]) * dt
-            d = np.hypot(q[:, None, 0] - c[None, :, 0], q[:, None, 1] - c[None, :, 1])
-            # a tracklet of one sample moves with the subject or stands still (a stance foot)
-            d_still = np.hypot(p[:, None, 0] - c[None, :, 0], p[:, None, 1] - c[None, :, 1])
-            d = np.where(has_v[prev_idx, None], d, np.minimum(d, d_still))
-            gate = np.where(has_v[prev_idx], gate_px, gate_still_px)
+            hv = has_v[prev_idx]
+            q = p + np.where(hv[:, None], vel[prev_idx], body_v[None, :]) * dt
+            dq = q[:, None, :] - c[None, :, :]
+            d = np.hypot(dq[..., 0], dq[..., 1])
+            d_still = None
+            if not hv.all():
+                # a tracklet of one sample moves with the subject or stands still (a stance foot)
+                dp = p[:, None, :] - c[None, :, :]
+                d_still = np.hypot(dp[..., 0], dp[..., 1])
+                d = np.where(hv[:, None], d, np.minimum(d, d_still))
+            gate = np.where(hv, gate_px, gate_still_px)
             n_p, n_c = d.shape
             rows = np.arange(n_p)
             k = d.argmin(axis=1)
@@ -84,11 +91,14 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
             new_vel[bk] = (cen[t, bk] - cen[t - 1, bi]) / dt
             new_has[bk] = True
             linked[k[acc]] = True
-            if acc.sum() < 2:  # bootstrap: the subject's motion as the median nearest displacement
+            if np.count_nonzero(acc) < 2:  # bootstrap: the subject's motion as the median nearest displacement
+                if d_still is None:
+                    dp = p[:, None, :] - c[None, :, :]
+                    d_still = np.hypot(dp[..., 0], dp[..., 1])
                 nn = d_still.argmin(axis=1)
                 disp = (c[nn] - p) / dt
                 body_v = np.sort(disp, axis=0)[len(disp) // 2]
-        n_lk = int(linked.sum())
+        n_lk = np.count_nonzero(linked)
         if n_lk >= 2:  # upper median (np.median costs more than the rest of the step)
             body_v = np.sort(new_vel[new_has], axis=0)[n_lk // 2]
         fresh = cur_idx[~linked]
@@ -192,14 +202,15 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
             cand = np.flatnonzero(oo[t])
             if len(cand) == 0:
                 continue
-            held = np.isin(cand, lb[t])
+            held = (cand[:, None] == lb[t][None, :]).any(axis=1)  # np.isin, cheaper on a few candidates
             for j in miss:
                 p1, p0 = cc[t - 1, lb[t - 1, j]], cc[t - 2, lb[t - 2, j]]
                 q = p1 + (p1 - p0) * (dt1 / dt0)
                 d = np.hypot(cc[t, cand, 0] - q[0], cc[t, cand, 1] - q[1])
                 i = int(np.argmin(d))
-                rest = np.delete(d, i)
-                if held[i] or d[i] >= gate_px or (len(rest) and rest.min() <= ratio * d[i] + margin_px):
+                # the runner-up: the smallest distance but the nearest's
+                runner_up = np.partition(d, 1)[1] if len(d) > 1 else np.inf
+                if held[i] or d[i] >= gate_px or runner_up <= ratio * d[i] + margin_px:
                     continue
                 lb[t, j] = cand[i]
                 held[i] = True

@@ -66,6 +66,7 @@ from kinegait.stages.common.blobs import (
     scene_roi_params,
     surface_depth_many,
 )
+from kinegait.stages.common.depth_restore import take_pixels
 from kinegait.stages.common.walkway import roi_contains
 from pydantic import Field
 
@@ -107,7 +108,7 @@ def circle_significant_values(ir: np.ndarray, centres_vu: np.ndarray, r_max: int
     for n, off in enumerate(circle_offsets(r_max)):
         vv = np.clip(c[:, 0:1] + off[None, :, 0], 0, h - 1)
         uu = np.clip(c[:, 1:2] + off[None, :, 1], 0, w - 1)
-        vals = ir[fi[:, None], vv, uu].astype(np.float64)  # (seeds, points)
+        vals = take_pixels(ir, fi[:, None], vv, uu).astype(np.float64)  # (seeds, points)
         bins = np.minimum((vals / bin_w).astype(np.int64), n_bins - 1)
         rows = np.arange(len(c))[:, None] * n_bins
         counts = np.bincount((rows + bins).ravel(), minlength=len(c) * n_bins).reshape(len(c), n_bins)

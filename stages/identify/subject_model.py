@@ -109,6 +109,7 @@ from kinegait.stages.common.depth_restore import (
     histogram_depths,
     ring_median_depth,
     sorted_valid,
+    window_order,
 )
 from kinegait.stages.common.tracklets import (
     backtrack_labels,
@@ -209,7 +210,11 @@ def fit_stature(h_upper: np.ndarray, lo_m: float = 1.3, hi_m: float = 2.1, cap_m
     sample = h if h.size <= 4000 else np.random.default_rng(0).choice(h, 4000, replace=False)
     anchors = UPPER if thigh_band_cost_m is None else (0, 1, 3)
     exp = grid[:, None] * np.array([STATURE_FRACTIONS[j] for j in anchors])[None, :]  # (G, anchors)
-    d = np.abs(sample[None, :, None] - exp[:, None, :]).min(axis=2)  # (G, N)
+    # (G, N) distance to the nearest anchor: an elementwise minimum over the few anchors (a min
+    # reduction over a length-3 last axis costs ~10x more, the same values)
+    d = np.abs(sample[None, :] - exp[:, :1])
+    for a in range(1, exp.shape[1]):
+        np.minimum(d, np.abs(sample[None, :] - exp[:, a:a + 1]), out=d)
     if thigh_band_cost_m is not None:
         knee, hip = grid[:, None] * STATURE_FRACTIONS[3], grid[:, None] * STATURE_FRACTIONS[1]
         in_band = (sample[None, :] > knee) & (sample[None, :] < hip)
@@ -440,11 +445,12 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
     out = np.empty((n_f, k), np.int64)
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
     near = np.abs(fc[..., 2][..., None] - hexp) <= gate_m  # (F, k, 8) labels within the gate
-    groups: dict[tuple[tuple[int, ...], ...], list[int]] = {}
+    groups: dict[bytes, list[int]] = {}  # frames by their (k, 8) option mask
     for i in range(n_f):
-        groups.setdefault(tuple((-1, *np.flatnonzero(row).tolist()) for row in near[i]), []).append(i)
-    for options, members in groups.items():
+        groups.setdefault(near[i].tobytes(), []).append(i)
+    for members in groups.values():
         idx = np.array(members)
+        options = tuple((-1, *np.flatnonzero(row).tolist()) for row in near[members[0]])
         tab = _injective_combos(options)
         used = tab["used"]
         h, w = fc[idx, :, 2], fc[idx, :, 1]
@@ -654,13 +660,15 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         if unit_mm != 1.0:
             d = d.astype(np.float64) * unit_mm
         vals, rel, _ = gather_windows(d, fi, uv - np.array([u0, v0]), half, floor=_crop_floor(floor, v0, v1, u0, u1))
+        order = window_order(vals)  # one sort for the clustering and the sort-based estimates
         near, far, dom = histogram_depths(vals, rel, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
-                                     body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm,
-                                     near_quantile=None if cfg.near_quantile < 0 else cfg.near_quantile)
+                                          body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm,
+                                          near_quantile=None if cfg.near_quantile < 0 else cfg.near_quantile,
+                                          order=order)
         out["near"][a + fi, bi] = near
         out["far"][a + fi, bi] = far
         out["dominant"][a + fi, bi] = dom
-        srt = sorted_valid(vals)  # one sort for both sort-based estimates
+        srt = sorted_valid(vals, order)
         out["ring"][a + fi, bi] = ring_median_depth(vals, srt)
         out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1, srt)
     return out
@@ -876,7 +884,18 @@ class SubjectModel(IdentifyStage):
 
 def camera_points(cen: np.ndarray, z_mm: np.ndarray, ctx: StageContext, offset_px: float) -> np.ndarray:
     """Camera points (T, B, 3) m of centroids at depth z (mm; NaN -> NaN)."""
-    xu, yu = pixel_rays(np.nan_to_num(cen[..., 0]), np.nan_to_num(cen[..., 1]), ctx.trial.intrinsics, offset_px)
+    return points_on_rays(centroid_rays(cen, ctx, offset_px), z_mm)
+
+
+def centroid_rays(cen: np.ndarray, ctx: StageContext, offset_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted rays (X/Z, Y/Z), each (T, B), of the centroids (NaN centroids: the ray of pixel 0):
+    computed once per trial, as every depth rule places the same centroids."""
+    return pixel_rays(np.nan_to_num(cen[..., 0]), np.nan_to_num(cen[..., 1]), ctx.trial.intrinsics, offset_px)
+
+
+def points_on_rays(rays: tuple[np.ndarray, np.ndarray], z_mm: np.ndarray) -> np.ndarray:
+    """Camera points (T, B, 3) m at depth z (mm; NaN -> NaN) on the rays of :func:`centroid_rays`."""
+    xu, yu = rays
     z = z_mm / 1000.0
     return np.stack([xu * z, yu * z, z], axis=-1)
 
@@ -915,13 +934,18 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         # the silhouette): the marker is on that nearest surface
         near = np.where(near - depths["nearest"] > cfg.near_fallback_mm, depths["nearest"], near)
     ok &= np.isfinite(near)
-    pos_near = camera_points(cen, near, ctx, cfg.pixel_offset_px)
+    rays = centroid_rays(cen, ctx, cfg.pixel_offset_px)
+
+    def points(z_mm: np.ndarray) -> np.ndarray:
+        return points_on_rays(rays, z_mm)
+
+    pos_near = points(near)
     band = cfg.stature_thigh_band_cost_m if cfg.stature_thigh_band_cost_m > 0 else None
     roi = scene_roi_params(scene)
     if roi is not None:
         # a marker at the silhouette has mostly background around it: where the near cluster lies
         # outside the walkway, the nearest surface (10th percentile of the window) stands in
-        pos_nearest = camera_points(cen, depths["nearest"], ctx, cfg.pixel_offset_px)
+        pos_nearest = points(depths["nearest"])
         swap = ~roi_contains(roi, pos_near) & roi_contains(roi, pos_nearest)
         near = np.where(swap, depths["nearest"], near)
         pos_near = np.where(swap[..., None], pos_nearest, pos_near)
@@ -929,17 +953,16 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             # step 2b: a wand marker has only background in its window; its limb's surface, found
             # in a wider window, stands in for every depth rule
             ring0 = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
-            lost = ok & ~roi_contains(roi, pos_near) & ~roi_contains(roi, camera_points(cen, ring0, ctx,
-                                                                                        cfg.pixel_offset_px))
+            lost = ok & ~roi_contains(roi, pos_near) & ~roi_contains(roi, points(ring0))
             if lost.any():
                 z_f = wide_nearest_depth(frames.depth, cen, rad, lost, cfg, ctx.trial.depth_unit_mm, floor=floor)
-                pos_f = camera_points(cen, z_f, ctx, cfg.pixel_offset_px)
+                pos_f = points(z_f)
                 take = lost & roi_contains(roi, pos_f)
                 depths = {key: np.where(take, z_f, v) for key, v in depths.items()}
                 near = np.where(take, z_f, near)
                 pos_near = np.where(take[..., None], pos_f, pos_near)
     ring = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
-    pos_ring = camera_points(cen, ring, ctx, cfg.pixel_offset_px)
+    pos_ring = points(ring)
     # the ring median where it is known and, with a scene, inside the walkway (versions 1.5-1.6)
     ring_usable = np.isfinite(depths["ring"])
     if roi is not None:
@@ -976,12 +999,12 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 alt = depths["dominant"]
                 use = np.isfinite(alt)
                 if roi is not None:
-                    use &= roi_contains(roi, camera_points(cen, alt, ctx, cfg.pixel_offset_px))
+                    use &= roi_contains(roi, points(alt))
             z_thigh = np.where(use, alt, z_thigh)
-        pos_lab = camera_points(cen, np.where(far_zone, z_thigh, near), ctx, cfg.pixel_offset_px)
+        pos_lab = points(np.where(far_zone, z_thigh, near))
     else:
         key = {"rules": "near", "near": "near", "ring-median": "ring", "dominant": "dominant"}[cfg.labelling_depth]
-        pos_lab = pos_near if key == "near" else camera_points(cen, depths[key], ctx, cfg.pixel_offset_px)
+        pos_lab = pos_near if key == "near" else points(depths[key])
     fc = floor_frame(pos_lab, roi)
     fwd = fc * sign
     w_mid = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
@@ -1023,7 +1046,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         # mostly background around it, 0.6-1 m behind)
         off = (np.abs(far - depths["ring"]) > cfg.far_window_max_dev_mm) & ring_usable
         far = np.where(off, depths["ring"], far)
-    pos_far = camera_points(cen, far, ctx, cfg.pixel_offset_px)
+    pos_far = points(far)
     position = np.full((t_n, 14, 3), np.nan)
     centroid = np.full((t_n, 14, 2), np.nan, np.float32)
     for j in range(14):
@@ -1263,7 +1286,9 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
         if feet is None:
             continue
         held = lab[t, col_of]
-        if np.isin(feet, held).all() or (held >= 0).all() or np.isin(feet, lab[t]).all():
+        # (sets: np.isin costs ~50 us on arrays this small)
+        have = set(feet.tolist())
+        if have <= set(held.tolist()) or (held >= 0).all() or have <= set(lab[t].tolist()):
             continue
         feet_of[t] = feet
     for batch in _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of).values():

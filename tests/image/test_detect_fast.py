@@ -333,3 +333,19 @@ def test_circle_significant_values_equals_reference() -> None:
     for bins in (8, 16):
         assert np.array_equal(circle_significant_values(ir, c, 5, bins, fi), ref_circle_significant_values(ir, c, 5, bins, fi))
     assert np.array_equal(circle_significant_values(ir[0], c, 4), ref_circle_significant_values(ir[0], c, 4))
+
+
+def test_take_pixels_equals_fancy_indexing() -> None:
+    """The flat take on a crop's memory gives what multi-index fancy indexing gives, for contiguous
+    stacks, strided crops (as the detectors pass them), reversed views and single images."""
+    from kinegait.stages.common.depth_restore import take_pixels
+
+    rng = np.random.default_rng(3)
+    full = rng.integers(0, 65536, (5, 40, 50)).astype(np.uint16)
+    fi = rng.integers(0, 3, (30, 1, 1))
+    for a in (full, full[1:4, 5:33, 7:41], full[::-1, ::2, 3:], full[:, 4:20, 9:30].astype(np.float64)):
+        h, w = a.shape[1:]
+        vv = rng.integers(0, h, (30, 4, 1))
+        uu = rng.integers(0, w, (30, 1, 4))
+        assert np.array_equal(take_pixels(a, fi, vv, uu), a[fi, vv, uu])
+        assert np.array_equal(take_pixels(a[2], None, vv, uu), a[2][vv, uu])
