@@ -103,13 +103,19 @@ def window_order(vals: np.ndarray) -> np.ndarray:
     return np.argsort(np.where(np.isfinite(vals), vals, np.inf), axis=1)
 
 
+def _flat_order(order: np.ndarray) -> np.ndarray:
+    """Flat indices (N, S) into a C-ordered (N, S) array of a per-row ``order``: ``np.take(x,
+    _flat_order(order))`` is ``np.take_along_axis(x, order, axis=1)`` at less cost."""
+    return order + (np.arange(order.shape[0]) * order.shape[1])[:, None]
+
+
 def sorted_valid(vals: np.ndarray, order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Window depths (N, S) mm sorted per row with invalid (NaN) pixels last as +inf, and the
     valid count per row: computed once, shared by the sort-based depth estimates (``order``:
     :func:`window_order` of ``vals``, when known: the same values without a second sort)."""
     fin = np.isfinite(vals)
     v = np.where(fin, vals, np.inf)
-    srt = np.sort(v, axis=1) if order is None else np.take_along_axis(v, order, axis=1)
+    srt = np.sort(v, axis=1) if order is None else np.take(v, _flat_order(order))
     return srt, fin.sum(axis=1)
 
 
@@ -147,8 +153,9 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     ok = np.isfinite(vals)
     if order is None:
         order = window_order(vals)
-    sv = np.take_along_axis(np.where(ok, vals, np.inf), order, axis=1)
-    sw = np.take_along_axis(np.where(ok, 1.0 - np.clip(rel, 0, 1) + 1e-3, 0.0), order, axis=1)
+    flat = _flat_order(order)
+    sv = np.take(np.where(ok, vals, np.inf), flat)
+    sw = np.take(np.where(ok, 1.0 - np.clip(rel, 0, 1) + 1e-3, 0.0), flat)
     sok = np.isfinite(sv)
     jump = np.zeros_like(sok)
     with np.errstate(invalid="ignore"):  # inf - inf past the valid pixels

@@ -229,6 +229,47 @@ def kernel_cluster_merge(uv: np.ndarray, area: np.ndarray, kernel_radius_px: flo
     return out_uv, np.bincount(inv, area), np.bincount(inv, n_points).astype(np.int64)
 
 
+def _frames_with_close_pairs(uv: np.ndarray, frm: np.ndarray, kernel_radius_px: float) -> np.ndarray:
+    """Frames (sorted ``frm`` (N,)) holding two candidates (uv (N, 2) px) closer than the kernel
+    radius, by the distance :func:`kernel_cluster_merge` computes: only those frames merge."""
+    if len(frm) < 2:
+        return np.zeros(0, np.int64)
+    frames, inv = np.unique(frm, return_inverse=True)
+    pos = np.arange(len(frm)) - np.searchsorted(frm, frm)  # index within its frame
+    pad = np.full((len(frames), int(pos.max()) + 1, 2), np.nan)
+    pad[inv, pos] = uv
+    d = np.hypot(pad[:, :, None, 0] - pad[:, None, :, 0], pad[:, :, None, 1] - pad[:, None, :, 1])
+    close = d < kernel_radius_px  # NaN padding: never close
+    diag = np.arange(pad.shape[1])
+    close[:, diag, diag] = False
+    return frames[close.any(axis=(1, 2))]
+
+
+def kernel_cluster_filter(uv: np.ndarray, area: np.ndarray, n_points: np.ndarray, frm: np.ndarray,
+                          split: np.ndarray, kernel_radius_px: float
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Part 4's merge for the candidates of a chunk (uv (N, 2) px, area, contour points, frame
+    (sorted), split half): per frame :func:`kernel_cluster_merge` of the candidates not from a
+    split (the halves of a split blob are not merged again), followed by the split halves in
+    their order (pairs stay adjacent). Frames without a close pair keep their candidates as
+    they are, without the merge's per-frame cost. Returns the same five arrays."""
+    order = np.lexsort((split, frm))  # stable: per frame the unsplit, then the split, each in order
+    uv, area, n_points, frm, split = uv[order], area[order], n_points[order], frm[order], split[order]
+    merge = _frames_with_close_pairs(uv[~split], frm[~split], kernel_radius_px)
+    if len(merge) == 0:
+        return uv, area, n_points, frm, split
+    pieces, start = [], 0
+    for t in merge.tolist():
+        lo = int(np.searchsorted(frm, t))
+        hi = lo + int(np.count_nonzero((frm[lo:] == t) & ~split[lo:]))  # the frame's unsplit block
+        m_uv, m_a, m_p = kernel_cluster_merge(uv[lo:hi], area[lo:hi], kernel_radius_px, n_points[lo:hi])
+        pieces += [(uv[start:lo], area[start:lo], n_points[start:lo], frm[start:lo], split[start:lo]),
+                   (m_uv, m_a, m_p.astype(np.int64), np.full(len(m_a), t, np.int64), np.zeros(len(m_a), bool))]
+        start = hi
+    pieces.append((uv[start:], area[start:], n_points[start:], frm[start:], split[start:]))
+    return tuple(np.concatenate([p[i] for p in pieces]) for i in range(5))  # type: ignore[return-value]
+
+
 def intensity_centroid(ir: np.ndarray, box: tuple[int, int, int, int], floor_counts: float) -> tuple[float, float]:
     """Sub-pixel centroid weighted by IR above ``floor_counts`` within a box (optional refinement)."""
     u0, v0, u1, v1 = box
@@ -381,19 +422,8 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     split_a = np.array([r[5] for r in rows], bool)
     # (4) kernel cluster filter, per frame (the halves of a split blob are not merged again)
     if cfg.kernel_radius_px > 0:
-        parts = []
-        for t in np.unique(frm_a):
-            sel = (frm_a == t) & ~split_a
-            m_uv, m_a, m_p = kernel_cluster_merge(uv[sel], area[sel], cfg.kernel_radius_px, n_points[sel])
-            parts.append((m_uv, m_a, m_p, np.full(len(m_a), t), np.zeros(len(m_a), bool)))
-            sp = (frm_a == t) & split_a
-            if sp.any():  # the halves stay in order: pairs are adjacent
-                parts.append((uv[sp], area[sp], n_points[sp], np.full(int(sp.sum()), t), np.ones(int(sp.sum()), bool)))
-        split_a = np.concatenate([p[4] for p in parts])
-        uv = np.concatenate([p[0] for p in parts])
-        area = np.concatenate([p[1] for p in parts])
-        n_points = np.concatenate([p[2] for p in parts])
-        frm_a = np.concatenate([p[3] for p in parts])
+        uv, area, n_points, frm_a, split_a = kernel_cluster_filter(uv, area, n_points, frm_a, split_a,
+                                                                   cfg.kernel_radius_px)
     r_eq = np.sqrt(area / np.pi)
     half = np.minimum(np.ceil(r_eq).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
     z_mm, inside = roi_filter(dc, uv, half, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a)

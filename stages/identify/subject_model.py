@@ -109,6 +109,7 @@ from kinegait.stages.common.depth_restore import (
     histogram_depths,
     ring_median_depth,
     sorted_valid,
+    take_pixels,
     window_order,
 )
 from kinegait.stages.common.tracklets import (
@@ -388,10 +389,22 @@ def label_upper(h: np.ndarray, heights: dict[int, float], gate_m: float) -> list
     return out
 
 
+def _sum_columns(terms: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(terms, axis=-1).sum(axis=-1)`` bit for bit, without the (F, M, k) temporary and
+    numpy's slow reduction over a short last axis: numpy adds fewer than 8 elements in order (its
+    pairwise summation starts at 8 elements), so fewer than 8 terms are added one after the other."""
+    if len(terms) >= 8:
+        return np.stack(terms, axis=-1).sum(axis=-1)
+    out = terms[0]
+    for term in terms[1:]:
+        out = out + term
+    return out
+
+
 @lru_cache(maxsize=1024)
 def _injective_combos(options: tuple[tuple[int, ...], ...]) -> dict[str, np.ndarray]:
     """All label combinations (M, k) picking one option per candidate, no label twice (-1 = none),
-    with the index tables the cost needs (label -> candidate, k = unused)."""
+    with the index tables the cost needs (label -> candidate, k = unused). Cached: callers only read."""
     k = len(options)
     grid = np.stack(np.meshgrid(*[np.asarray(o) for o in options], indexing="ij"), axis=-1).reshape(-1, k)
     keep = np.ones(len(grid), bool)
@@ -454,18 +467,21 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
         tab = _injective_combos(options)
         used = tab["used"]
         h, w = fc[idx, :, 2], fc[idx, :, 1]
-        cost = np.where(used[None], np.abs(h[:, None, :] - hexp[tab["lab"]][None]) / 0.05, none_cost).sum(axis=2)
+        hl, left = hexp[tab["lab"]], tab["left"]
+        cost = _sum_columns([np.where(used[None, :, i], np.abs(h[:, None, i] - hl[None, :, i]) / 0.05, none_cost)
+                             for i in range(k)])
         lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
         lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
         # capped: a marker seen through a gap between the legs carries the nearer leg's depth
-        cost += (used[None] * np.where(tab["left"][None], lat_l[:, None, :], lat_r[:, None, :])).sum(axis=2)
+        cost += _sum_columns([used[None, :, i] * np.where(left[None, :, i], lat_l[:, None, i], lat_r[:, None, i])
+                              for i in range(k)])
         sag = fc[idx][..., [0, 2]]
         d = np.zeros((len(idx), k + 1, k + 1))
         d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
         rows = np.arange(len(idx))[:, None]
         for key, ia, ib, both in tab["pairs"]:
             dm = model[key]
-            cost += both * (np.minimum(np.abs(d[rows, ia[None], ib[None]] - dm) / (0.25 * dm), 2.0) - 1.0)
+            cost += both * (np.minimum(np.abs(take_pixels(d, rows, ia[None], ib[None]) - dm) / (0.25 * dm), 2.0) - 1.0)
         out[idx] = tab["combos"][np.argmin(cost, axis=1)]
     return out
 
@@ -530,10 +546,12 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
     f, w, h = fc[..., 0], fc[..., 1], fc[..., 2]
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
-    cost = (np.abs(h[:, None, :] - hexp[maps][None]) / 0.08).sum(axis=2)
+    hm, side, lateral = hexp[maps], tab["side"], tab["lateral"]
+    cost = _sum_columns([np.abs(h[:, None, i] - hm[None, :, i]) / 0.08 for i in range(k)])
     lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
     lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
-    cost += (np.where(tab["side"][None], lat_l[:, None, :], lat_r[:, None, :]) * tab["lateral"][None]).sum(axis=2)
+    cost += _sum_columns([np.where(side[None, :, i], lat_l[:, None, i], lat_r[:, None, i]) * lateral[None, :, i]
+                          for i in range(k)])
     cost += far_lateral_cost * tab["far_lateral"]
     if prior is not None:
         cost += prior[:, np.arange(k)[None, :], maps].sum(axis=2)
@@ -549,7 +567,7 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     for s0, knee in ((0, knee_r), (3, knee_l)):
         for (a, b), dm in pair_model.items():
             both = used[:, s0 + a] & used[:, s0 + b]
-            dd = d[rows, inv_p[None, :, s0 + a], inv_p[None, :, s0 + b]]
+            dd = take_pixels(d, rows, inv_p[None, :, s0 + a], inv_p[None, :, s0 + b])
             # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
             cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
         ia, ih, it = inv_p[:, s0], inv_p[:, s0 + 1], inv_p[:, s0 + 2]
