@@ -23,6 +23,8 @@ Three estimators, all vectorised over many blobs of a block of frames:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["along_ray", "floor_slope", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid",
@@ -36,11 +38,15 @@ def take_pixels(stack: np.ndarray, fi: np.ndarray | None, vv: np.ndarray, uu: np
     ``stack`` may be a strided view (a crop); its memory is addressed through its strides."""
     a = np.asarray(stack)
     it = a.itemsize
-    if a.size == 0 or any(st < 0 or st % it for st in a.strides):  # unusual layouts: plain indexing
+    if a.size and a.flags.c_contiguous:
+        flat = a.reshape(-1)
+        steps = [math.prod(a.shape[i + 1:]) for i in range(a.ndim)]
+    elif a.size == 0 or any(st < 0 or st % it for st in a.strides):  # unusual layouts: plain indexing
         return a[vv, uu] if fi is None else a[fi, vv, uu]
-    steps = [st // it for st in a.strides]
-    span = sum((n - 1) * st for n, st in zip(a.shape, steps, strict=True)) + 1
-    flat = np.lib.stride_tricks.as_strided(a, shape=(span,), strides=(it,), writeable=False)
+    else:
+        steps = [st // it for st in a.strides]
+        span = sum((n - 1) * st for n, st in zip(a.shape, steps, strict=True)) + 1
+        flat = np.lib.stride_tricks.as_strided(a, shape=(span,), strides=(it,), writeable=False)
     idx = vv * steps[-2] + uu * steps[-1]
     if fi is not None:
         idx = idx + np.asarray(fi, np.int64) * steps[0]

@@ -66,11 +66,12 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
             p = cen[t - 1, prev_idx]
             c = cen[t, cur_idx]
             hv = has_v[prev_idx]
-            q = p + np.where(hv[:, None], vel[prev_idx], body_v[None, :]) * dt
+            all_v = bool(hv.all())
+            q = p + (vel[prev_idx] if all_v else np.where(hv[:, None], vel[prev_idx], body_v[None, :])) * dt
             dq = q[:, None, :] - c[None, :, :]
             d = np.hypot(dq[..., 0], dq[..., 1])
             d_still = None
-            if not hv.all():
+            if not all_v:
                 # a tracklet of one sample moves with the subject or stands still (a stance foot)
                 dp = p[:, None, :] - c[None, :, :]
                 d_still = np.hypot(dp[..., 0], dp[..., 1])
@@ -88,7 +89,7 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
             acc = mutual & (dik < gate) & (r2 > lim) & (c2 > lim)
             bi, bk = prev_idx[acc], cur_idx[k[acc]]
             tid[t, bk] = tid[t - 1, bi]
-            new_vel[bk] = (cen[t, bk] - cen[t - 1, bi]) / dt
+            new_vel[bk] = (c[k[acc]] - p[acc]) / dt
             new_has[bk] = True
             linked[k[acc]] = True
             if np.count_nonzero(acc) < 2:  # bootstrap: the subject's motion as the median nearest displacement
