@@ -76,8 +76,10 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     cv = np.rint(uv[:, 1]).astype(np.int64)
     vv = cv[:, None, None] + off[None, :, None]
     uu = cu[:, None, None] + off[None, None, :]
-    ok = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
-    ok &= (np.abs(off)[None, :, None] <= half[:, None, None]) & (np.abs(off)[None, None, :] <= half[:, None, None])
+    # in the image and in the blob's own window: rows (N, S, 1) and columns (N, 1, S) apart, one broadcast
+    row_ok = (vv >= 0) & (vv < h) & (np.abs(off)[None, :, None] <= half[:, None, None])
+    col_ok = (uu >= 0) & (uu < w) & (np.abs(off)[None, None, :] <= half[:, None, None])
+    ok = row_ok & col_ok
     vc, uc = np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)
     vals = take_pixels(depth, np.asarray(frame_idx, np.int64)[:, None, None], vc, uc).astype(np.float64)
     ok &= (vals > lo_mm) & (vals <= hi_mm)
@@ -173,8 +175,12 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     nk = n * s
     wsum = np.bincount(key, wts, minlength=nk).reshape(n, s)
     dsum = np.bincount(key, wts * dep, minlength=nk).reshape(n, s)
+    # a cluster's far edge: its last depth (the depths are sorted, the keys ascend; np.maximum.at
+    # gives the same at many times the cost)
+    last = np.ones(len(key), bool)
+    last[:-1] = key[1:] != key[:-1]
     dmax = np.full(nk, -np.inf)
-    np.maximum.at(dmax, key, dep)
+    dmax[key[last]] = dep[last]
     dmax = dmax.reshape(n, s)
     total = wsum.sum(axis=1, keepdims=True)
     sig = (wsum >= min_weight_frac * total) & (wsum > 0)

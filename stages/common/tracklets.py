@@ -121,8 +121,9 @@ def _label_votes(lab: np.ndarray, tid: np.ndarray) -> tuple[np.ndarray, np.ndarr
     rr, jj = np.nonzero(lab >= 0)
     cand_lab[rr, lab[rr, jj]] = jj
     valid = tid >= 0
-    votes = np.zeros((n_tr, l_n + 1))
-    np.add.at(votes, (tid[valid], cand_lab[valid]), 1.0)
+    # frames per tracklet and label (np.bincount: np.add.at of ones, cheaper)
+    votes = np.bincount(tid[valid] * (l_n + 1) + cand_lab[valid], minlength=n_tr * (l_n + 1))
+    votes = votes.reshape(n_tr, l_n + 1).astype(np.float64)
     return cand_lab, valid, votes
 
 

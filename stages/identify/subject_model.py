@@ -162,8 +162,10 @@ def static_candidates(cen: np.ndarray, ok: np.ndarray, max_frames: int, tol_px: 
     grid = np.zeros((iv.max() - v0 + r + 1, iu.max() - u0 + r + 1), np.int32)
     # count each frame once per pixel
     fr = np.nonzero(ok)[0]
-    keys = np.unique(np.stack([fr, iv - v0, iu - u0], axis=1), axis=0)
-    np.add.at(grid, (keys[:, 1], keys[:, 2]), 1)
+    # the distinct (frame, pixel) pairs, by one integer key (np.unique over rows costs several times more)
+    pix = (iv - v0) * grid.shape[1] + (iu - u0)
+    keys = np.unique(fr * grid.size + pix)
+    grid += np.bincount(keys % grid.size, minlength=grid.size).reshape(grid.shape).astype(grid.dtype)
     # box sum over the tolerance neighbourhood
     pad = np.pad(grid, r)
     acc = np.zeros_like(grid)
@@ -1196,8 +1198,8 @@ def tracklet_steady(lab: np.ndarray, tid: np.ndarray, min_frames: int) -> np.nda
         return np.zeros((t_n, l_n), bool)
     length = np.bincount(tid[tid >= 0], minlength=n_tr)
     has = tr >= 0
-    count = np.zeros((n_tr, l_n))
-    np.add.at(count, (tr[has], np.nonzero(has)[1]), 1.0)
+    # frames per tracklet and label (np.bincount: np.add.at of ones, cheaper)
+    count = np.bincount(tr[has] * l_n + np.nonzero(has)[1], minlength=n_tr * l_n).reshape(n_tr, l_n).astype(np.float64)
     trc = np.maximum(tr, 0)
     return has & (length[trc] >= min_frames) & (2 * count[trc, np.arange(l_n)[None, :]] > length[trc])
 
