@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from kinegait.stages.common.events import as_events, make, peak_times
+from kinegait.stages.common.events import EDGE_GUARD_FRAMES, as_events, bracketed, make, peak_times
 from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from kinegait.stages.common.sagittal import fill_short_nans, runs
 from pydantic import Field
@@ -45,10 +45,15 @@ def highpass(y: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4) ->
 
 
 def desailly_events(trial: SagittalTrial, cutoff_ratio: float = 0.5, prominence_m: float = 0.03,
-                    min_distance_s: float = 0.4, refine: bool = True) -> list[dict]:
+                    min_distance_s: float = 0.4, refine: bool = True,
+                    edge_guard_frames: float = EDGE_GUARD_FRAMES) -> list[dict]:
     """Desailly et al. 2009 (Gait Posture 29:76): high-pass the forward heel and forefoot
     positions (cut-off = ``cutoff_ratio`` x stride frequency, which removes the progression
-    trend); HS = maxima of the filtered heel, TO = minima of the filtered toe."""
+    trend); HS = maxima of the filtered heel, TO = minima of the filtered toe. Extrema closer
+    than ``edge_guard_frames`` of the recording's frames to the edge of the data are refused
+    (the filter's edge transients lie there too; ``stages.common.events.bracketed``; 0: version 1)."""
+    guard_s = edge_guard_frames * trial.source_frame_s
+    t = trial.time_s
     out: list[dict] = []
     for side in ("L", "R"):
         _, heel, _ = trial.first_available(side, ("HEE", "ANK"))
@@ -56,8 +61,12 @@ def desailly_events(trial: SagittalTrial, cutoff_ratio: float = 0.5, prominence_
         fc = cutoff_ratio * stride_frequency_hz(heel, trial.rate_hz)
         hf = highpass(heel, trial.rate_hz, fc)
         tf = highpass(toe, trial.rate_hz, fc)
-        out += make(side, "heel_strike", peak_times(trial.time_s, hf, prominence_m, min_distance_s, trial.rate_hz, refine))
-        out += make(side, "toe_off", peak_times(trial.time_s, -tf, prominence_m, min_distance_s, trial.rate_hz, refine))
+        hs = peak_times(t, hf, prominence_m, min_distance_s, trial.rate_hz, refine)
+        to = peak_times(t, -tf, prominence_m, min_distance_s, trial.rate_hz, refine)
+        # the data's runs as peak_times sees them (short gaps bridged)
+        bridge = max(1, round(0.05 * trial.rate_hz))
+        out += make(side, "heel_strike", bracketed(hs, t, fill_short_nans(hf, bridge), guard_s))
+        out += make(side, "toe_off", bracketed(to, t, fill_short_nans(tf, bridge), guard_s))
     return sorted(out, key=lambda e: e["time_s"])
 
 
@@ -65,7 +74,7 @@ class DesaillyEvents(AnalyzeStage):
     """Gait events by Desailly 2009: extrema of high-pass filtered heel/toe forward position."""
 
     name = "events-desailly"
-    version = "1"
+    version = "2"
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
 
     class Config(StageConfig):
@@ -74,10 +83,14 @@ class DesaillyEvents(AnalyzeStage):
         prominence_m: float = Field(0.03, description="minimum prominence of an extremum, m")
         min_distance_s: float = Field(0.4, description="minimum time between events of one kind and side, s")
         subframe: bool = Field(True, description="locate extrema below sample resolution (parabola fit)")
+        edge_guard_frames: float = Field(
+            EDGE_GUARD_FRAMES, ge=0.0,
+            description="extrema closer than this to the first / last sample of their signal's data (the "
+                        "recording's edges or a gap) are not bracketed by data and refused; 0 = version 1, frames")
 
     def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
         m: Markers = inputs["markers"]  # type: ignore[assignment]
         c = self.config
         tr = prepare(m, c.rate_hz)
-        ev = desailly_events(tr, c.cutoff_ratio, c.prominence_m, c.min_distance_s, c.subframe)
+        ev = desailly_events(tr, c.cutoff_ratio, c.prominence_m, c.min_distance_s, c.subframe, c.edge_guard_frames)
         return {"events": as_events(ev, self.name)}

@@ -34,6 +34,13 @@ Reading of the method (the paper gives it in prose; these are the choices made h
    position between the inflection point and the plateau (a local extremum of v(t)).
 6. Sub-frame location: threshold crossings are interpolated linearly between samples,
    extrema by a 3-point parabola.
+7. Events must be bracketed by data (version 4): a heel strike or toe off within
+   ``edge_guard_frames`` of the recording's frames (default 1.5) from the first / last sample of
+   the data or of a gap in its trajectory is refused. A recording that starts in mid-stance can
+   show a 1-2 cm edge wobble of the heel in its first frame, which the edge rule of point 3 took
+   for the end of a swing: a heel strike at t = 0.02 s that never happened (kinegait demo,
+   S02_T01). A crossing that close to the edge is not bracketed by data on both sides, whether
+   the foot really landed there or not. 0 = version 3.
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ from __future__ import annotations
 from typing import ClassVar, Literal
 
 import numpy as np
-from kinegait.stages.common.events import as_events, make
+from kinegait.stages.common.events import EDGE_GUARD_FRAMES, as_events, bracketed, make
 from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from kinegait.stages.common.sagittal import crossing, fill_short_nans, index_to_time, parabolic_vertex, runs
 from pydantic import Field
@@ -104,15 +111,19 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
                     min_stance_s: float = 0.08, min_swing_s: float = 0.15, min_swing_m: float = 0.1,
                     hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True,
                     swing_first: bool = True, edge_swing_m: float | None = 0.01,
-                    hs_ankle_threshold_ratio: float | None = HS_ANKLE_THRESHOLD_RATIO) -> list[dict]:
+                    hs_ankle_threshold_ratio: float | None = HS_ANKLE_THRESHOLD_RATIO,
+                    edge_guard_frames: float = EDGE_GUARD_FRAMES) -> list[dict]:
     """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc).
 
     ``hs_ankle_threshold_ratio``: the landing threshold when the ankle marker stands in for a
-    missing heel marker (None: ``hs_threshold_ratio``, version 2).
-    ``swing_first=False, edge_swing_m=None, hs_ankle_threshold_ratio=None`` reproduce version 1
-    (see ``swing_segments``); the last alone, version 2."""
+    missing heel marker (None: ``hs_threshold_ratio``, version 2). ``edge_guard_frames``: events
+    closer than this many of the recording's frames to the edge of their trajectory's data are
+    refused (``stages.common.events.bracketed``; 0: version 3).
+    ``swing_first=False, edge_swing_m=None, hs_ankle_threshold_ratio=None, edge_guard_frames=0``
+    reproduce version 1 (see ``swing_segments``); the last two, version 2; the last, version 3."""
     t = trial.time_s
     n = len(t)
+    guard_s = edge_guard_frames * trial.source_frame_s
     out: list[dict] = []
     for side in ("L", "R"):
         heel_name, heel_h, heel_v = trial.first_available(side, ("HEE", "ANK"))
@@ -144,6 +155,13 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
             if a == 0 or not np.isfinite(gt[a - 1]):
                 continue  # already moving at the trial's start or after a gap: take-off not seen
             to.append(index_to_time(t, crossing(gt, a - 1, thr_t) if refine else a))
+        # A heel strike is located by the swing's deceleration before it, a toe off by the
+        # acceleration after it: that side must be seen for guard_s; the stance side needs a
+        # finite sample below the threshold (checked above). Runs of data as swing_segments
+        # sees them (short gaps bridged).
+        bridge = max(1, int(0.05 * trial.rate_hz))
+        hs = bracketed(hs, t, fill_short_nans(heel_h, bridge), guard_s, 0.0)
+        to = bracketed(to, t, fill_short_nans(toe_h, bridge), 0.0, guard_s)
         out += make(side, "heel_strike", hs) + make(side, "toe_off", to)
     return sorted(out, key=lambda e: e["time_s"])
 
@@ -168,19 +186,24 @@ class GradientConfig(StageConfig):
         HS_ANKLE_THRESHOLD_RATIO, gt=0.0, lt=1.0,
         description="landing threshold when the ankle stands in for a missing heel marker, fraction of the global "
                     "gradient range; None = hs_threshold_ratio (version 2) (ratio)")
+    edge_guard_frames: float = Field(
+        EDGE_GUARD_FRAMES, ge=0.0,
+        description="events closer than this to the first / last sample of their trajectory's data (the "
+                    "recording's edges or a gap) are not bracketed by data and refused; 0 = version 3, frames")
 
 
 def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
     tr = prepare(markers, c.rate_hz)
     return gradient_events(tr, c.hs_threshold_ratio, c.to_threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
-                           c.subframe, c.regroup_order == "swing-first", c.edge_swing_m, c.hs_ankle_threshold_ratio)
+                           c.subframe, c.regroup_order == "swing-first", c.edge_swing_m, c.hs_ankle_threshold_ratio,
+                           c.edge_guard_frames)
 
 
 class GradientEvents(AnalyzeStage):
     """Gait events by the paper's global gradient filtering of heel/toe trajectories (II-D)."""
 
     name = "events-gradient"
-    version = "3"
+    version = "4"
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = GradientConfig
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from kinegait.stages.common.events import as_events, make
+from kinegait.stages.common.events import EDGE_GUARD_FRAMES, as_events, bracketed, make
 from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from kinegait.stages.common.sagittal import fill_short_nans, index_to_time, parabolic_vertex, runs
 from pydantic import Field
@@ -29,11 +29,15 @@ def lowpass(y: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4) -> 
 
 
 def oconnor_events(trial: SagittalTrial, cutoff_hz: float = 7.0, window_s: float = 0.5,
-                   refine: bool = True) -> list[dict]:
+                   refine: bool = True, edge_guard_frames: float = EDGE_GUARD_FRAMES) -> list[dict]:
     """O'Connor et al. 2007 (Gait Posture 25:469): foot centre = (heel + toe) / 2; mid-swing =
     peaks of its forward velocity (> 30 % of the range, >= 0.25 s apart); HS = first local
     minimum of its vertical velocity within ``window_s`` after a mid-swing peak; TO = last
-    local maximum of the vertical velocity within ``window_s`` before it."""
+    local maximum of the vertical velocity within ``window_s`` before it. The peak search sees
+    missing data as -inf, so the first / last sample of a run could be taken for an extremum:
+    events closer than ``edge_guard_frames`` of the recording's frames to the edge of the data
+    are refused (``stages.common.events.bracketed``; 0: version 1)."""
+    guard_s = edge_guard_frames * trial.source_frame_s
     rate = trial.rate_hz
     t = trial.time_s
     out: list[dict] = []
@@ -64,7 +68,8 @@ def oconnor_events(trial: SagittalTrial, cutoff_hz: float = 7.0, window_s: float
             if before.size:
                 i = int(before[-1])
                 to.append(index_to_time(t, parabolic_vertex(vz, i) if refine else i))
-        out += make(side, "heel_strike", hs) + make(side, "toe_off", to)
+        out += make(side, "heel_strike", bracketed(hs, t, vz, guard_s))
+        out += make(side, "toe_off", bracketed(to, t, vz, guard_s))
     return sorted(out, key=lambda e: e["time_s"])
 
 
@@ -72,7 +77,7 @@ class OConnorEvents(AnalyzeStage):
     """Gait events by O'Connor 2007: foot-centre vertical velocity around mid-swing peaks."""
 
     name = "events-oconnor"
-    version = "1"
+    version = "2"
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
 
     class Config(StageConfig):
@@ -80,9 +85,13 @@ class OConnorEvents(AnalyzeStage):
         cutoff_hz: float = Field(7.0, description="low-pass cut-off of the foot trajectories, Hz")
         window_s: float = Field(0.5, description="search window around each mid-swing peak, s")
         subframe: bool = Field(True, description="locate extrema below sample resolution (parabola fit)")
+        edge_guard_frames: float = Field(
+            EDGE_GUARD_FRAMES, ge=0.0,
+            description="events closer than this to the first / last sample of the foot's data (the "
+                        "recording's edges or a gap) are not bracketed by data and refused; 0 = version 1, frames")
 
     def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
         m: Markers = inputs["markers"]  # type: ignore[assignment]
         c = self.config
         tr = prepare(m, c.rate_hz)
-        return {"events": as_events(oconnor_events(tr, c.cutoff_hz, c.window_s, c.subframe), self.name)}
+        return {"events": as_events(oconnor_events(tr, c.cutoff_hz, c.window_s, c.subframe, c.edge_guard_frames), self.name)}

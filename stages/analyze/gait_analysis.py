@@ -9,6 +9,7 @@ from kinegait.stages.analyze.events_gradient import gradient_events
 from kinegait.stages.analyze.events_oconnor import oconnor_events
 from kinegait.stages.analyze.events_zeni import zeni_events
 from kinegait.stages.analyze.spatiotemporal import SpatioTemporal, SpatioTemporalConfig, gait_result
+from kinegait.stages.common.events import EDGE_GUARD_FRAMES
 from kinegait.stages.common.gaitprep import prepare
 from pydantic import Field
 
@@ -19,15 +20,17 @@ EventMethod = Literal["gradient", "zeni", "desailly", "oconnor"]
 
 
 def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0,
-                  gradient_version: Literal["3", "2"] = "3") -> list[dict]:
+                  gradient_version: Literal["3", "2"] = "3",
+                  edge_guard_frames: float = EDGE_GUARD_FRAMES) -> list[dict]:
     """Events of ``markers`` by ``method`` with each detector's default parameters
-    (``gradient_version = "2"``: the gradient method without its version-3 additions)."""
+    (``gradient_version = "2"``: the gradient method without its version-3 additions), refusing
+    events within ``edge_guard_frames`` of the recording's frames from the data's edges (0: off)."""
     tr = prepare(markers, rate_hz)
     if method == "gradient" and gradient_version == "2":
-        return gradient_events(tr, hs_ankle_threshold_ratio=None)
+        return gradient_events(tr, hs_ankle_threshold_ratio=None, edge_guard_frames=edge_guard_frames)
     fn = {"gradient": gradient_events, "zeni": zeni_events, "desailly": desailly_events,
           "oconnor": oconnor_events}[method]
-    return fn(tr)
+    return fn(tr, edge_guard_frames=edge_guard_frames)
 
 
 class GaitAnalysisConfig(SpatioTemporalConfig):
@@ -36,13 +39,17 @@ class GaitAnalysisConfig(SpatioTemporalConfig):
     gradient_version: Literal["3", "2"] = Field(
         "3", description="defaults of the events-gradient version used when event_method is gradient (2: the heel "
                          "threshold also when the ankle stands in for the heel; gait-analysis version 1) (choice)")
+    edge_guard_frames: float = Field(
+        EDGE_GUARD_FRAMES, ge=0.0,
+        description="events closer than this to the first / last sample of their trajectory's data are not "
+                    "bracketed by data and refused (the detectors' edge_guard_frames); 0 = version 2, frames")
 
 
 class GaitAnalysis(AnalyzeStage):
     """Gait events, knee angle, steps/strides, stance/swing and symmetry from marker trajectories."""
 
     name = "gait-analysis"
-    version = "2"
+    version = "3"
     Config = GaitAnalysisConfig
 
     @classmethod
@@ -53,7 +60,7 @@ class GaitAnalysis(AnalyzeStage):
     def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
         m: Markers = inputs["markers"]  # type: ignore[assignment]
         c: GaitAnalysisConfig = self.config  # type: ignore[assignment]
-        events = detect_events(m, c.event_method, c.rate_hz, c.gradient_version)
+        events = detect_events(m, c.event_method, c.rate_hz, c.gradient_version, c.edge_guard_frames)
         prov = {"analyze": self.name, "version": self.version, "events_method": c.event_method,
                 "config": c.model_dump(mode="json")}
         return {"gait": gait_result(ctx, m, events, c, prov)}

@@ -7,7 +7,7 @@ returning ``{side, kind, time_s}`` dicts (seconds from the first frame), sorted 
 from __future__ import annotations
 
 import numpy as np
-from kinegait.stages.common.sagittal import fill_short_nans, index_to_time, parabolic_vertex
+from kinegait.stages.common.sagittal import fill_short_nans, index_to_time, parabolic_vertex, runs
 from scipy.signal import find_peaks
 
 from kinegait.artifacts import GaitEvent, GaitEvents
@@ -32,6 +32,30 @@ def peak_times(time_s: np.ndarray, y: np.ndarray, prominence: float, min_distanc
         x = parabolic_vertex(yy, int(i)) if refine else float(i)
         out.append(index_to_time(time_s, x))
     return out
+
+
+#: Default edge guard of the detectors, in the recording's frames (see ``bracketed``).
+EDGE_GUARD_FRAMES = 1.5
+
+
+def bracketed(times: list[float], time_s: np.ndarray, y: np.ndarray, before_s: float,
+              after_s: float | None = None) -> list[float]:
+    """The event ``times`` (s) with at least ``before_s`` of finite samples of the signal ``y``
+    they were located on (sampled at ``time_s``) before them and ``after_s`` (default
+    ``before_s``) after them, within one run of data.
+
+    An event within the guard of the first / last sample of the data, or of a gap, is not
+    bracketed by data: the recording (or the marker) starts or stops there, so the extremum or
+    threshold crossing found there may be the edge itself or the spline's end effect (a heel
+    strike "found" 20 ms into a recording that starts in mid-stance), and its time cannot be
+    located. Both guards 0 keep every event (the detectors' earlier versions).
+    """
+    after_s = before_s if after_s is None else after_s
+    if (before_s <= 0 and after_s <= 0) or not times:
+        return list(times)
+    spans = [(float(time_s[a]), float(time_s[b - 1])) for a, b in runs(np.isfinite(y))]
+    eps = 1e-9
+    return [t for t in times if any(t0 + before_s - eps <= t <= t1 - after_s + eps for t0, t1 in spans)]
 
 
 def as_events(items: list[dict], method: str) -> GaitEvents:

@@ -22,6 +22,13 @@ class SagittalTrial:
     valid: np.ndarray  # (N,) bool
     labels: tuple[str, ...]
     rate_hz: float
+    #: the recording's own (median) frame interval before resampling, s; 0 = unknown (use 1 / rate_hz)
+    frame_s: float = 0.0
+
+    @property
+    def source_frame_s(self) -> float:
+        """The recording's frame interval, s (the resampling grid's when unknown)."""
+        return self.frame_s if self.frame_s > 0 else 1.0 / self.rate_hz
 
     def has(self, name: str) -> bool:
         return name in self.labels and bool(np.isfinite(self.h[:, self.labels.index(name)]).any())
@@ -65,4 +72,6 @@ def prepare(markers: Markers, rate_hz: float = 100.0, max_gap_s: float = 0.3) ->
     """Resample ``markers`` to ``rate_hz`` on their real timestamps and project them sagittally."""
     r = resample_uniform(markers.time_s, markers.position_m, markers.filled, markers.valid, rate_hz, max_gap_s)
     h, v = sagittal(r.position_m, markers.vertical_axis, markers.progression_axis)
-    return SagittalTrial(r.time_s, h, v, r.filled, r.valid, tuple(markers.labels), rate_hz)
+    dt = np.diff(np.asarray(markers.time_s, dtype=np.float64))
+    frame_s = float(np.median(dt)) if dt.size else 0.0
+    return SagittalTrial(r.time_s, h, v, r.filled, r.valid, tuple(markers.labels), rate_hz, frame_s)

@@ -146,14 +146,80 @@ def test_gradient_regrouping_drops_a_blip_after_the_landing() -> None:
 
 
 def test_gradient_sees_a_landing_in_the_first_samples() -> None:
-    """The recording starts 30 ms before a heel strike (as in the OpenCap trials)."""
-    w = walk(WalkerParams(rate_hz=30.0, duration_s=3.0, start_phase_s=0.03))
+    """The recording starts 60 ms (two frames) before a heel strike: the landing is bracketed by
+    data and found."""
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=3.0, start_phase_s=0.06))
     tr = prepare(_markers_of(w))
     hs = [e["time_s"] for e in gradient_events(tr) if e["side"] == "R" and e["kind"] == "heel_strike"]
-    assert abs(hs[0] - 0.03) < 1 / 30
-    v1 = gradient_events(tr, swing_first=False, edge_swing_m=None)
-    assert min(e["time_s"] for e in v1 if e["side"] == "R" and e["kind"] == "heel_strike") > 1.0
+    assert abs(hs[0] - 0.06) < 1 / 30
     assert GradientEvents({"edge_swing_m": 0.025, "regroup_order": "stance-first"}).config.edge_swing_m == 0.025
+
+
+def test_gradient_refuses_landings_not_bracketed_by_data() -> None:
+    """kinegait demo, S02_T01: the recording started in mid-stance and the heel's first frame sat
+    2 cm behind (identification noise); version 3 took the edge for the end of a swing and
+    reported a heel strike at t = 0.02 s. A landing within 1.5 frames of the data's start is
+    not bracketed by data and is refused since version 4, also a true one 30 ms into the
+    recording (edge_guard_frames = 0 restores version 3)."""
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=3.0, start_phase_s=-0.3))  # right foot in stance at t = 0
+    m = _markers_of(w)
+    pos = np.array(m.position_m, copy=True)
+    pos[0, m.labels.index("R_HEE"), 0] -= 0.02
+    tr = prepare(m.replace(position_m=pos))
+    first_r = next(e["time_s"] for e in w["events"] if e["side"] == "R")
+    assert all(e["time_s"] > first_r - 0.05 for e in gradient_events(tr) if e["side"] == "R")
+    v3 = _hs(gradient_events(tr, edge_guard_frames=0.0))
+    assert v3[0] < 1 / 30  # the spurious landing version 3 reported
+    assert _hs(GradientEvents({"edge_guard_frames": 0}).run(CTX, markers=m.replace(position_m=pos))["events"]
+               .model_dump()["events"]) == pytest.approx(v3)
+    # a true landing 30 ms into the recording: not bracketed either; version 3 saw it (its edge
+    # rule, edge_swing_m 0.01), version 1 (edge_swing_m = min_swing_m / 4) did not
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=3.0, start_phase_s=0.03))
+    tr = prepare(_markers_of(w))
+    assert _hs(gradient_events(tr))[0] > 1.0
+    assert abs(_hs(gradient_events(tr, edge_guard_frames=0.0))[0] - 0.03) < 1 / 30
+    assert _hs(gradient_events(tr, swing_first=False, edge_swing_m=None, edge_guard_frames=0.0))[0] > 1.0
+
+
+def test_bracketed_keeps_events_inside_runs_of_data() -> None:
+    from kinegait.stages.common.events import bracketed
+
+    t = np.arange(0, 1.0, 0.01)
+    y = np.ones_like(t)
+    y[40:50] = np.nan  # runs [0, 0.39] and [0.5, 0.99] s
+    times = [0.01, 0.05, 0.36, 0.38, 0.52, 0.6, 0.97]
+    assert bracketed(times, t, y, 0.05) == [0.05, 0.6]
+    assert bracketed(times, t, y, 0.05, 0.0) == [0.05, 0.36, 0.38, 0.6, 0.97]
+    assert bracketed(times, t, y, 0.0, 0.03) == [0.01, 0.05, 0.36, 0.52, 0.6]
+    assert bracketed(times, t, y, 0.0) == times
+    assert bracketed([0.45], t, y, 0.001) == []  # inside the gap: no data at all
+
+
+def test_peak_detectors_refuse_extrema_at_the_edge_of_a_gap() -> None:
+    """The foot's markers reappear after a gap 30-45 ms before a toe off: an extremum found within
+    1.5 frames of where the data resume is not bracketed by data (zeni and desailly took the
+    spline's end there for the toe's minimum; events-oconnor version 1 also saw missing data
+    as -inf, so the first samples after a gap could make a peak); version 2 refuses them."""
+    from kinegait.stages.analyze.events_oconnor import oconnor_events
+
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0, seed=4))
+    m = _markers_of(w)
+    to_l = [e["time_s"] for e in w["events"] if e["side"] == "L" and e["kind"] == "toe_off"][1]
+    for fn, before_to in ((zeni_events, 0.03), (desailly_events, 0.03), (oconnor_events, 0.045)):
+        pos = np.array(m.position_m, copy=True)
+        gap = (w["time_s"] > to_l - 0.5) & (w["time_s"] < to_l - before_to)
+        pos[np.ix_(gap, [m.labels.index("L_TOE"), m.labels.index("L_HEE")])] = np.nan
+        tr = prepare(m.replace(position_m=pos))
+        after = float(w["time_s"][np.flatnonzero(gap)[-1] + 1])  # where the data resume
+
+        def at_edge(events: list[dict], after: float = after) -> list[dict]:
+            return [e for e in events if e["side"] == "L" and after - 1e-9 <= e["time_s"] < after + 0.05]
+
+        assert at_edge(fn(tr, edge_guard_frames=0.0)), fn.__name__  # version 1
+        assert not at_edge(fn(tr)), fn.__name__
+    for cls in (ZeniEvents, DesaillyEvents, OConnorEvents):
+        assert cls.version == "2" and cls({"edge_guard_frames": 0}).config.edge_guard_frames == 0
+    assert GradientEvents.version == "4" and GaitAnalysis.version == "3"
 
 
 def _hs(events: list[dict], side: str = "R") -> list[float]:
