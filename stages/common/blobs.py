@@ -239,13 +239,20 @@ def pack_blobs(per_frame: list[list[tuple[float, float, float, float, int]]], th
     rad = np.full((n, max_blobs), np.nan, np.float32)
     score = np.zeros((n, max_blobs), np.float32)
     ncont = np.zeros((n, max_blobs), np.int16)
+    kept: list[tuple[float, float, float, float, int]] = []
+    frame_of: list[int] = []
+    slot: list[int] = []
     for t, lst in enumerate(per_frame):
         if len(lst) > max_blobs:
             lst = sorted(lst, key=lambda b: -b[3])[:max_blobs]
-        for j, (u, v, r, s, c) in enumerate(lst):
-            cen[t, j] = (u, v)
-            rad[t, j] = r
-            score[t, j] = s
-            ncont[t, j] = c
+        kept.extend(lst)
+        frame_of.extend([t] * len(lst))
+        slot.extend(range(len(lst)))
+    if kept:  # one assignment per field (the same casts as element by element)
+        vals = np.array([b[:4] for b in kept], np.float64)
+        cen[frame_of, slot] = vals[:, :2]
+        rad[frame_of, slot] = vals[:, 2]
+        score[frame_of, slot] = vals[:, 3]
+        ncont[frame_of, slot] = np.array([b[4] for b in kept], np.int64)
     return Blobs(centroid_px=cen, radius_px=rad, score=score, n_contours=ncont,
                  threshold=np.asarray(thresholds, np.float32).reshape(n))

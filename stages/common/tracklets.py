@@ -194,7 +194,15 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
         oo = ok[::-1] if rev else ok
         ts = -np.asarray(time_s, np.float64)[::-1] if rev else np.asarray(time_s, np.float64)
         t_n = lb.shape[0]
+        # frames with a label missing after two frames held, on the labels as they come in: a label
+        # carried into frame t can only add such frames at t + 1 and t + 2, which are visited too
+        has = lb >= 0
+        visit = np.zeros(t_n, bool)
+        visit[2:] = (~has[2:] & has[1:-1] & has[:-2]).any(axis=1)
+        last_mod = -3
         for t in range(2, t_n):
+            if not visit[t] and t - last_mod > 2:
+                continue
             miss = np.flatnonzero((lb[t] < 0) & (lb[t - 1] >= 0) & (lb[t - 2] >= 0))
             if len(miss) == 0:
                 continue
@@ -216,6 +224,7 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
                     continue
                 lb[t, j] = cand[i]
                 held[i] = True
+                last_mod = t
     return out
 
 

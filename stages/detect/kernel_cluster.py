@@ -340,9 +340,8 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     seeds_f, seeds_b = [], []
     for t in range(n):
         cs, _ = cv2.findContours(seeds[t], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        for c in cs:
-            seeds_b.append(cv2.boundingRect(c))
-            seeds_f.append(t)
+        seeds_b.extend(map(cv2.boundingRect, cs))
+        seeds_f.extend([t] * len(cs))
     thr = np.full(n, np.nan)
     if seeds_b:
         boxes = np.asarray(seeds_b)
@@ -415,11 +414,12 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     out: list[list] = [[] for _ in range(n)]
     if not rows:
         return out, thr
-    uv = np.array([r[:2] for r in rows], np.float64)
-    area = np.array([r[2] for r in rows], np.float64)
-    n_points = np.array([r[3] for r in rows], np.int64)
-    frm_a = np.array([r[4] for r in rows], np.int64)
-    split_a = np.array([r[5] for r in rows], bool)
+    table = np.array(rows, np.float64)  # the point counts and frames are small integers: exact
+    uv = table[:, :2].copy()
+    area = table[:, 2].copy()
+    n_points = table[:, 3].astype(np.int64)
+    frm_a = table[:, 4].astype(np.int64)
+    split_a = table[:, 5].astype(bool)
     # (4) kernel cluster filter, per frame (the halves of a split blob are not merged again)
     if cfg.kernel_radius_px > 0:
         uv, area, n_points, frm_a, split_a = kernel_cluster_filter(uv, area, n_points, frm_a, split_a,
@@ -466,9 +466,10 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
             keep[a_i] = np.where(has_z[a_i], inside[a_i] & (ra >= cfg.min_radius_ratio) & (ra <= cfg.max_radius_ratio),
                                  not cfg.require_depth)
         keep[b_i] = False
-    for i in np.flatnonzero(keep):
-        out[frm_a[i]].append((float(uv[i, 0] + u0), float(uv[i, 1] + v0), float(r_eq[i]), float(score[i]),
-                              int(n_points[i])))
+    sel = np.flatnonzero(keep)  # converted column by column (tolist: the same Python floats and ints)
+    for f, *blob in zip(frm_a[sel].tolist(), (uv[sel, 0] + u0).tolist(), (uv[sel, 1] + v0).tolist(),
+                        r_eq[sel].tolist(), score[sel].tolist(), n_points[sel].tolist(), strict=True):
+        out[f].append(tuple(blob))
     return out, thr
 
 

@@ -349,3 +349,25 @@ def test_take_pixels_equals_fancy_indexing() -> None:
         uu = rng.integers(0, w, (30, 1, 4))
         assert np.array_equal(take_pixels(a, fi, vv, uu), a[fi, vv, uu])
         assert np.array_equal(take_pixels(a[2], None, vv, uu), a[2][vv, uu])
+
+
+def test_pack_blobs_equals_element_by_element() -> None:
+    """The vectorised packing gives the slots the loop over blobs gave (best scores kept, casts)."""
+    from kinegait.stages.common.blobs import pack_blobs
+
+    rng = np.random.default_rng(4)
+    per = [[(float(u), float(v), float(r), float(s), int(c)) for u, v, r, s, c in
+            zip(*rng.uniform(0, 500, (3, n)), rng.random(n), rng.integers(1, 300, n), strict=True)]
+           for n in (0, 3, 30, 24, 1, 0)]
+    got = pack_blobs(per, np.arange(6.0), 24)
+    cen = np.full((6, 24, 2), np.nan, np.float32)
+    rad = np.full((6, 24), np.nan, np.float32)
+    score = np.zeros((6, 24), np.float32)
+    ncont = np.zeros((6, 24), np.int16)
+    for t, lst in enumerate(per):
+        for j, (u, v, r, s, c) in enumerate(sorted(lst, key=lambda b: -b[3])[:24] if len(lst) > 24 else lst):
+            cen[t, j], rad[t, j], score[t, j], ncont[t, j] = (u, v), r, s, c
+    assert np.array_equal(np.asarray(got.centroid_px), cen, equal_nan=True)
+    assert np.array_equal(np.asarray(got.radius_px), rad, equal_nan=True)
+    assert np.array_equal(np.asarray(got.score), score) and np.array_equal(np.asarray(got.n_contours), ncont)
+    assert np.isfinite(cen[2, :, 0]).all() and not np.isfinite(cen[0, :, 0]).any()
