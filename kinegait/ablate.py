@@ -29,6 +29,12 @@ turns one trial's products into rows ``{metric, value, reference, unit, measured
 per trial x variant x metric), summaries, paired comparisons and an HTML report
 (:mod:`kinegait.ablate_stats`, :mod:`kinegait.ablate_report`). Dispatch nodes of the base
 pipeline are left out: an ablation measures, it does not deliver reports.
+
+**Pruning.** Variant products stay in the trial stores when levels change. Each run records
+its union nodes in its output folder (``produced-nodes.json``); ``kinegait ablate SPEC --prune``
+lists the variant products this ablation produced earlier and its current levels no longer
+produce (size, total; a dry run), ``--prune --yes`` removes them (:mod:`kinegait.prune`). Base
+pipeline products, other ablations' products and the source are never removed.
 """
 
 from __future__ import annotations
@@ -665,6 +671,16 @@ class AblationResult:
     timings: dict[str, float] = field(default_factory=dict)  # run_s, metrics_s, report_s
 
 
+def stale_products(abl: Ablation, opts: RunOptions) -> list[Any]:
+    """Variant products in the ablation's trial stores that an earlier run of this ablation (into
+    ``opts.out_dir``) produced and its current union pipeline no longer has (levels removed or
+    changed). Base pipeline products, other ablations' products and the source are never listed."""
+    from kinegait import prune
+
+    stores = [p.store for p in plan_trials(abl.union, abl.trials, opts.out_dir) if TrialStore.is_store(p.store)]
+    return prune.stale_products(stores, keep=set(abl.union.nodes), only=prune.read_ledger(Path(opts.out_dir)))
+
+
 def _trial_meta(store: TrialStore, manifest: dict[str, str]) -> dict[str, str]:
     info = store.info
     meta = {"trial": info.trial_id, "subject": info.subject_id}
@@ -735,8 +751,11 @@ def run_ablation(abl: Ablation, opts: RunOptions, progress: ProgressFn | None = 
     """Run the union pipeline, measure every variant, write the tables and the HTML report."""
     from kinegait.ablate_report import write_outputs
     from kinegait.ablate_stats import compare_to_base, summarize_rows
+    from kinegait.prune import record_nodes
 
     t0 = time.perf_counter()
+    # before running: a run killed midway still leaves a record of what it wrote (for --prune)
+    record_nodes(Path(opts.out_dir), abl.name, (n for n in abl.union.order if n != abl.union.source))
     run = run_pipeline(abl.union, abl.trials, opts, progress)
     t1 = time.perf_counter()
     rows, failures = ([], []) if run.interrupted else collect_metrics(abl, run, opts)
@@ -765,6 +784,10 @@ def register(app: typer.Typer) -> None:
         chunk_frames: Annotated[int, typer.Option(help="frames per chunk of frame-wise stages")] = 256,
         force: Annotated[bool, typer.Option(help="recompute every node")] = False,
         print_union: Annotated[bool, typer.Option("--print", help="print the union pipeline")] = False,
+        prune_: Annotated[bool, typer.Option(
+            "--prune", help="list this ablation's variant products in the trial stores that its current levels no "
+                            "longer produce (run nothing); with --yes remove them")] = False,
+        yes: Annotated[bool, typer.Option("--yes", help="with --prune: remove them")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
     ) -> None:
         """Run an ablation study: variants of a pipeline over a cohort, sharing common nodes."""
@@ -788,6 +811,21 @@ def register(app: typer.Typer) -> None:
             return
         from kinegait.cli import cohort_errors
 
+        if yes and not prune_:
+            err.print("--yes only goes with --prune", markup=False)
+            raise typer.Exit(2)
+        if prune_:
+            from kinegait.prune import LEDGER_NAME, confirm_and_remove
+
+            with cohort_errors():
+                stale = stale_products(abl, opts)
+            if not (odir / LEDGER_NAME).is_file() and not (odir / "ablation.json").is_file():
+                err.print(f"no record of earlier runs of this ablation in {odir} (--out): nothing attributable to it; "
+                          "'kinegait prune STORES --keep SPEC' removes any variant product no given spec produces",
+                          markup=False, highlight=False)
+            confirm_and_remove(stale, yes, out, f"ablation {abl.name}: variant products its current levels do not "
+                                                "produce")
+            return
         if plan:
             with cohort_errors():
                 pl = plan_ablation(abl, opts)
@@ -804,6 +842,12 @@ def register(app: typer.Typer) -> None:
                       f"without sharing: {tot['tasks_without_sharing']} tasks", markup=False)
             if abl.dropped:
                 out.print(f"left out (dispatch): {', '.join(abl.dropped)}", markup=False)
+            stale = stale_products(abl, opts)
+            if stale:
+                from kinegait.prune import fmt_bytes
+
+                out.print(f"{len(stale)} variant product(s) of earlier levels in the trial stores "
+                          f"({fmt_bytes(sum(p.bytes for p in stale))}): --prune lists them", markup=False)
             return
         from kinegait.progress import Progress
 
@@ -814,10 +858,11 @@ def register(app: typer.Typer) -> None:
             err.print("interrupted: finished products are kept; rerun to resume", markup=False)
             raise typer.Exit(130)
         if not quiet:
-            t = Table("variant", "metric", "n", "mean", "sd", "95 % CI", title=f"ablation {abl.name}")
+            t = Table("variant", "changes vs base", "metric", "n", "mean", "sd", "95 % CI", title=f"ablation {abl.name}")
             for s in res.summary:
                 ci = "-" if s["ci_low"] is None else f"[{s['ci_low']:.4g}, {s['ci_high']:.4g}]"
-                t.add_row(s["variant"], s["metric"], str(s["n"]), _g(s["mean"]), _g(s["sd"]), ci)
+                t.add_row(s["variant"], s.get("variant_label") or "", s["metric"], str(s["n"]), _g(s["mean"]),
+                          _g(s["sd"]), ci)
             out.print(t)
             for name, f in res.files.items():
                 out.print(f"{name}: {f}", markup=False, highlight=False)
@@ -839,4 +884,4 @@ def _g(x: float | None) -> str:
 
 
 __all__ = ["Ablation", "AblationResult", "Factor", "MetricSpec", "Variant", "collect_metrics", "load_ablation",
-           "load_metric_set", "metric_sets", "plan_ablation", "register", "run_ablation"]
+           "load_metric_set", "metric_sets", "plan_ablation", "register", "run_ablation", "stale_products"]

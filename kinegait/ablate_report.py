@@ -121,31 +121,78 @@ def _png(fig: Any) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
-def distribution_plot(rows: list[dict[str, Any]], metric: str, variants: list[str]) -> str | None:
-    """Box plot with the individual trials per variant of one metric (PNG data URI)."""
+def variant_names(rows: list[dict[str, Any]], variants: list[str],
+                  labels: dict[str, str] | None = None) -> dict[str, str]:
+    """Display name per variant id: the id and what the variant changes versus the base
+    (``v2: events.with.min_stance_s=0.3``); the base variant is ``base``. ``labels`` (id -> what
+    it changes) default to the rows' ``variant_label``."""
+    got = dict(labels or {})
+    for r in rows:
+        got.setdefault(r["variant"], r.get("variant_label") or "")
+    out = {}
+    for v in variants:
+        lab = got.get(v, "")
+        out[v] = v if not lab or lab == v else f"{v}: {lab}"
+    return out
+
+
+def distribution_plot(rows: list[dict[str, Any]], metric: str, variants: list[str],
+                      labels: dict[str, str] | None = None) -> str | None:
+    """Box plot with the individual trials per variant of one metric (PNG data URI), one
+    horizontal box per variant named by its id and what it changes (``variant_names``)."""
     data = [[r["value"] for r in rows if r["metric"] == metric and r["variant"] == v and r["value"] is not None]
             for v in variants]
     if not any(data):
         return None
+    names = variant_names(rows, variants, labels)
     keep = [(v, d) for v, d in zip(variants, data, strict=True) if d]
-    fig = _figure(max(4.0, 0.7 * len(keep) + 2), 3.2)
+    ticks = [_wrap(names[v]) for v, _ in keep]
+    n_lines = sum(t.count("\n") + 1 for t in ticks)
+    longest = max(len(line) for t in ticks for line in t.split("\n"))
+    label_in = min(5.0, 0.07 * longest + 0.2)  # room for the variant names left of the axes, inches
+    width, height = 4.5 + label_in, max(2.4, 0.3 * len(keep) + 0.14 * n_lines + 0.9)
+    fig = _figure(width, height)
     ax = fig.subplots()
-    fig.subplots_adjust(left=0.16, right=0.97, top=0.95, bottom=0.22 if len(keep) > 6 else 0.12)
-    ax.boxplot([d for _, d in keep], showfliers=False)
+    fig.subplots_adjust(left=(label_in + 0.1) / width, right=1 - 0.15 / width, top=1 - 0.15 / height,
+                        bottom=0.55 / height)
+    # the first variant (the base) on top, as in the tables
+    pos = list(range(len(keep), 0, -1))
+    ax.boxplot([d for _, d in keep], positions=pos, orientation="horizontal", showfliers=False)
     rng = np.random.default_rng(0)
-    for i, (_, d) in enumerate(keep, start=1):
-        ax.plot(i + rng.uniform(-0.15, 0.15, len(d)), d, ".", alpha=0.5, color="C0")
-    ax.set_xticks(range(1, len(keep) + 1), [v for v, _ in keep], rotation=45 if len(keep) > 6 else 0)
+    for y, (_, d) in zip(pos, keep, strict=True):
+        ax.plot(d, y + rng.uniform(-0.15, 0.15, len(d)), ".", alpha=0.5, color="C0")
+    ax.set_yticks(pos, ticks, fontsize=8)
     unit = next((r["unit"] for r in rows if r["metric"] == metric and r.get("unit")), "")
-    ax.set_ylabel(f"{metric}" + (f" ({unit})" if unit else ""))
+    ax.set_xlabel(f"{metric}" + (f" ({unit})" if unit else ""))
     ax.grid(alpha=0.3)
     return _png(fig)
 
 
-def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[str]) -> str | None:
+def _wrap(name: str, width: int = 60) -> str:
+    """A variant name broken after its id and between factors when longer than ``width`` characters."""
+    if len(name) <= width:
+        return name
+    vid, _, rest = name.partition(": ")
+    lines, cur = [vid + ":"], ""
+    for part in rest.split(", "):
+        cand = f"{cur}, {part}" if cur else part
+        if cur and len(cand) > width:
+            lines.append(cur + ",")
+            cur = part
+        else:
+            cur = cand
+    lines.append(cur)
+    return "\n".join(lines)
+
+
+def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[str],
+                      labels: dict[str, str] | None = None) -> str | None:
     """Bland-Altman plots (measured - truth against their mean; bias and 95 % limits of agreement)
-    of one metric, one panel per variant (PNG data URI); None without measured/expected pairs."""
+    of one metric, one panel per variant named by its id and what it changes (PNG data URI);
+    None without measured/expected pairs."""
     from matplotlib.ticker import MaxNLocator
+
+    names = variant_names(rows, variants, labels)
 
     panels = []
     for v in variants:
@@ -173,7 +220,7 @@ def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[st
         for s in (-1.96, 1.96):
             ax.axhline(bias + s * sd, color="k", ls="--", lw=0.8)
         # a text inside the panel, not a title: title placement measures every tick label again
-        ax.text(0.02, 0.98, f"{v}: bias {bias:.3g}, LoA +/-{1.96 * sd:.3g}", transform=ax.transAxes,
+        ax.text(0.02, 0.98, f"{_wrap(names[v], 40)}\nbias {bias:.3g}, LoA +/-{1.96 * sd:.3g}", transform=ax.transAxes,
                 fontsize=7, va="top", ha="left", bbox={"facecolor": "white", "alpha": 0.7, "lw": 0})
         ax.xaxis.set_major_locator(MaxNLocator(4))
         ax.yaxis.set_major_locator(MaxNLocator(5))
@@ -195,8 +242,12 @@ def _num(x: Any) -> str:
     return html.escape(str(x))
 
 
+#: Column headers of the HTML tables where the column's name is not self-explanatory.
+HEADERS = {"variant_label": "changes vs base"}
+
+
 def _table(rows: list[dict[str, Any]], cols: list[str]) -> str:
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+    head = "".join(f"<th>{html.escape(HEADERS.get(c, c))}</th>" for c in cols)
     body = "".join("<tr>" + "".join(f"<td>{_num(r.get(c))}</td>" for c in cols) + "</tr>" for r in rows)
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
@@ -208,6 +259,7 @@ td:first-child,td:nth-child(2){text-align:left}img{max-width:100%}h2{border-bott
 
 def render_html(abl: Ablation, res: AblationResult) -> str:
     variants = [v.id for v in abl.variants]
+    labels = {v.id: v.label for v in abl.variants}
     metrics = list(dict.fromkeys(r["metric"] for r in res.rows))
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>Ablation {html.escape(abl.name)}</title>"
              f"<style>{CSS}</style></head><body>",
@@ -217,8 +269,8 @@ def render_html(abl: Ablation, res: AblationResult) -> str:
              f"{len(abl.variants)} variants, {len(abl.trials)} trials, metric set <code>{html.escape(abl.metrics.set)}"
              f"</code>; run {res.run.run_id} took {res.seconds:.1f} s.</p>",
              "<h2>Variants</h2>",
-             _table([{"variant": v.id, "factors": v.label, "own nodes": ", ".join(v.own_nodes()) or "-"}
-                     for v in abl.variants], ["variant", "factors", "own nodes"]),
+             _table([{"variant": v.id, "variant_label": v.label, "own nodes": ", ".join(v.own_nodes()) or "-"}
+                     for v in abl.variants], ["variant", "variant_label", "own nodes"]),
              "<h2>Summary (mean, SD, 95 % CI per variant)</h2>", _table(res.summary, SUMMARY_COLUMNS),
              "<h2>Paired comparisons with the base variant</h2>",
              "<p>Differences variant - base over the trials both measured; Wilcoxon signed-rank test, "
@@ -226,10 +278,10 @@ def render_html(abl: Ablation, res: AblationResult) -> str:
              _table(res.comparisons, COMPARISON_COLUMNS)]
     parts.append("<h2>Distributions per variant</h2>")
     for m in metrics:
-        img = distribution_plot(res.rows, m, variants)
+        img = distribution_plot(res.rows, m, variants, labels)
         if img:
             parts.append(f"<h3>{html.escape(m)}</h3><img alt='{html.escape(m)}' src='{img}'>")
-    ba = [(m, bland_altman_plot(res.rows, m, variants)) for m in metrics]
+    ba = [(m, bland_altman_plot(res.rows, m, variants, labels)) for m in metrics]
     if any(img for _, img in ba):
         parts.append("<h2>Bland-Altman against the truth</h2>")
         for m, img in ba:
