@@ -97,7 +97,7 @@ from __future__ import annotations
 
 import itertools
 from functools import lru_cache
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from kinegait.stages.common.blobs import scene_roi_params
@@ -256,10 +256,11 @@ def height_modes_to_labels(h: np.ndarray, template: list[float], bin_m: float = 
     peak = (dens[1:-1] > dens[:-2]) & (dens[1:-1] >= dens[2:])
     idx = np.flatnonzero(peak) + 1
     modes = []
-    for i in idx:
-        near = np.abs(h - centres[i]) < 2 * sigma_m
-        if near.mean() >= min_mass:
-            modes.append((float(np.median(h[near])), float(near.mean())))
+    near_all = np.abs(h[None, :] - centres[idx][:, None]) < 2 * sigma_m  # (peaks, N), all peaks at once
+    mass = near_all.mean(axis=1)
+    for near, m in zip(near_all, mass.tolist(), strict=True):
+        if m >= min_mass:
+            modes.append((float(np.median(h[near])), m))
     if not modes:
         return {}
     modes = sorted(sorted(modes, key=lambda m: -m[1])[:4], key=lambda m: -m[0])  # heaviest 4, top-down
@@ -653,12 +654,11 @@ def nearest_surface(vals: np.ndarray, quantile: float,
 
 
 def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg: SubjectModel.Config,
-                   unit_mm: float, block: int = 64, floor: tuple[np.ndarray, float, float, int] | None = None
-                   ) -> dict[str, np.ndarray]:
+                   unit_mm: float, block: int = 64, floor: FloorPlane | None = None) -> dict[str, np.ndarray]:
     """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
     (T, B) mm, reading the depth stack block by block (only the rows and columns the blobs span).
-    ``floor`` = (slope (H, W), offset_m, margin_m, min_keep): the floor's pixels are left out of the
-    windows (:func:`floor_mask`, :func:`~kinegait.stages.common.depth_restore.gather_windows`)."""
+    ``floor`` (:func:`floor_mask`): the floor's pixels are left out of the windows
+    (:func:`~kinegait.stages.common.depth_restore.gather_windows`)."""
     t_n, b_n = ok.shape
     out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant", "nearest")}
     for a in range(0, t_n, block):
@@ -694,10 +694,24 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
     return out
 
 
+class FloorPlane(NamedTuple):
+    """The floor for step 2's windows: the plane (unit normal, camera frame, pointing up; offset d
+    in n.p + d = 0, m), the camera's per-pixel rays (H, W, 2) and the margin rule. The per-pixel
+    slope (:func:`~kinegait.stages.common.depth_restore.floor_slope`) is computed for the crops
+    the windows read only (the whole image's cost more than the rest of a short trial's step 2)."""
+
+    normal: np.ndarray
+    rays: np.ndarray
+    offset_m: float
+    margin_m: float
+    min_keep: int
+
+
 def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, cfg: SubjectModel.Config
-               ) -> tuple[np.ndarray, float, float, int] | None:
-    """The floor for step 2's windows (version 1.4): (slope (H, W), offset_m, margin_m, min_keep),
-    or None without a floor plane or with ``cfg.floor_margin_m`` 0.
+               ) -> FloorPlane | None:
+    """The floor for step 2's windows (version 1.4), or None without a floor plane or with
+    ``cfg.floor_margin_m`` 0; :func:`_crop_floor` gives a crop's (slope (h, w), offset_m,
+    margin_m, min_keep) for :func:`~kinegait.stages.common.depth_restore.gather_windows`.
 
     Seen from a camera above the floor, the floor just below a foot marker in the image lies
     nearer the camera than the foot, so the near rule (T0 = Min(D) for ankle, heel and toe) took
@@ -708,17 +722,22 @@ def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, c
     if scene is None or cfg.floor_margin_m <= 0:
         return None
     rays = ray_table(ctx.trial.intrinsics, shape[1], shape[0], cfg.pixel_offset_px)  # cached per camera
-    return (floor_slope(np.asarray(scene.floor_normal), rays[..., 0], rays[..., 1]), float(scene.floor_offset_m),
-            cfg.floor_margin_m, cfg.floor_min_pixels)
+    return FloorPlane(np.asarray(scene.floor_normal), rays, float(scene.floor_offset_m), cfg.floor_margin_m,
+                      cfg.floor_min_pixels)
 
 
-def _crop_floor(floor: tuple[np.ndarray, float, float, int] | None, v0: int, v1: int, u0: int, u1: int
+def _crop_floor(floor: FloorPlane | None, v0: int, v1: int, u0: int, u1: int
                 ) -> tuple[np.ndarray, float, float, int] | None:
-    return None if floor is None else (floor[0][v0:v1, u0:u1], *floor[1:])
+    """gather_windows' floor for the image crop [v0:v1, u0:u1]: the slope of its pixels (the same
+    values as the whole image's slope cropped)."""
+    if floor is None:
+        return None
+    rays = floor.rays[v0:v1, u0:u1]
+    return floor_slope(floor.normal, rays[..., 0], rays[..., 1]), floor.offset_m, floor.margin_m, floor.min_keep
 
 
 def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray, cfg: SubjectModel.Config,
-                       unit_mm: float, floor: tuple[np.ndarray, float, float, int] | None = None) -> np.ndarray:
+                       unit_mm: float, floor: FloorPlane | None = None) -> np.ndarray:
     """Step 2b: nearest surface (10th percentile, mm; NaN elsewhere) of the candidates ``sel`` (T, B) in
     depth windows ``cfg.float_window_px`` wider than the restoration window (frames read one by one:
     few candidates need it)."""

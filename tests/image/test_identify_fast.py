@@ -47,3 +47,44 @@ def test_fit_stature_equals_reference(band) -> None:
                            + [rng.uniform(0.3, 1.7, 100), [np.nan]])
         for sub in (h, h[150:], h[::7]):
             assert fit_stature(sub, thigh_band_cost_m=band) == _ref_fit_stature(sub, thigh_band_cost_m=band)
+
+
+def _ref_height_modes(h, template, bin_m=0.01, sigma_m=0.02, min_mass=0.04):
+    import itertools
+
+    h = np.asarray(h, np.float64)
+    h = h[np.isfinite(h)]
+    if h.size < 10:
+        return {}
+    edges = np.arange(h.min() - 3 * sigma_m, h.max() + 3 * sigma_m + bin_m, bin_m)
+    hist, _ = np.histogram(h, edges)
+    x = np.arange(-3 * sigma_m, 3 * sigma_m + 1e-9, bin_m)
+    kern = np.exp(-0.5 * (x / sigma_m) ** 2)
+    dens = np.convolve(hist, kern / kern.sum(), mode="same")
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    peak = (dens[1:-1] > dens[:-2]) & (dens[1:-1] >= dens[2:])
+    modes = []
+    for i in np.flatnonzero(peak) + 1:
+        near = np.abs(h - centres[i]) < 2 * sigma_m
+        if near.mean() >= min_mass:
+            modes.append((float(np.median(h[near])), float(near.mean())))
+    if not modes:
+        return {}
+    modes = sorted(sorted(modes, key=lambda m: -m[1])[:4], key=lambda m: -m[0])
+    best, best_cost = None, np.inf
+    for combo in itertools.combinations(range(4), len(modes)):
+        cost = sum(abs(m[0] - template[j]) for m, j in zip(modes, combo, strict=True))
+        if cost < best_cost:
+            best, best_cost = combo, cost
+    return {UPPER[j]: m[0] for m, j in zip(modes, best, strict=True)} if best is not None else {}
+
+
+def test_height_modes_equal_reference() -> None:
+    from kinegait.stages.identify.subject_model import height_modes_to_labels
+
+    rng = np.random.default_rng(6)
+    template = [1.43, 0.91, 0.70, 0.50]
+    for n in (5, 40, 400):
+        h = np.concatenate([rng.normal(m, 0.015, n) for m in template] + [rng.uniform(0.3, 1.6, n // 3)])
+        for sub in (h, h[n:], h[::5]):
+            assert height_modes_to_labels(sub, template) == _ref_height_modes(sub, template)
