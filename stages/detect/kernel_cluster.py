@@ -323,6 +323,16 @@ def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm:
     return z_mm, inside
 
 
+def at_least(img: np.ndarray, level: float) -> np.ndarray:
+    """The binary image (uint8, nonzero = True) of ``img >= level``, for findContours and moments.
+
+    uint16 images (the Frames' IR) by ``cv2.compare`` against ceil(level), the same pixels as
+    numpy's comparison (integers: x >= level iff x >= ceil(level)) at less cost; others by numpy."""
+    if img.dtype == np.uint16 and np.isfinite(level) and level <= 65535:
+        return cv2.compare(img, float(np.ceil(level)), cv2.CMP_GE)
+    return np.ascontiguousarray(img >= level).view(np.uint8)
+
+
 def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config, k: Intrinsics,
                  roi: dict | None, crop: tuple[int, int, int, int]) -> tuple[list[list], np.ndarray]:
     """All four parts on a chunk of frames (F, H, W): per frame [(u, v, r_px, score, n_points)], and T (F,).
@@ -336,10 +346,10 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     n = ir.shape[0]
     full = ir.shape[1:]
     # (1) seeds and the adaptive threshold T (the chunk's seed images in one comparison)
-    seeds = (irc >= cfg.seed_threshold_counts).view(np.uint8)
     seeds_f, seeds_b = [], []
     for t in range(n):
-        cs, _ = cv2.findContours(seeds[t], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cs, _ = cv2.findContours(at_least(irc[t], cfg.seed_threshold_counts), cv2.RETR_EXTERNAL,
+                                 cv2.CHAIN_APPROX_SIMPLE)
         seeds_b.extend(map(cv2.boundingRect, cs))
         seeds_f.extend([t] * len(cs))
     thr = np.full(n, np.nan)
@@ -363,13 +373,12 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     approx = cv2.CHAIN_APPROX_NONE if cfg.contour_approx == "none" else cv2.CHAIN_APPROX_SIMPLE
     # rows (u, v, area, n_points, frame, split) in box pixels of the crop
     rows: list[tuple[float, float, float, int, int, bool]] = []
-    binaries = (irc >= thr[:, None, None]).view(np.uint8)
     max_area, ell_min = cfg.max_area_px, max(cfg.ellipse_min_points, 5)
     split_on, refine = cfg.split_elongation > 0, cfg.centroid_refine == "intensity"
-    border_fit, (bh, bw) = cfg.border_centre == "circle", binaries.shape[1:]
+    border_fit, (bh, bw) = cfg.border_centre == "circle", irc.shape[1:]
     fit_ellipse, min_rect, bounding, contour_area = cv2.fitEllipse, cv2.minAreaRect, cv2.boundingRect, cv2.contourArea
     for t in range(n):
-        binary = binaries[t]
+        binary = at_least(irc[t], thr[t])
         contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, approx)
         # FitEllipse perturbs degenerate contours (a 1-px line) with OpenCV's global RNG: seeded per
         # frame, a frame's candidates do not depend on what ran before (version 1.2)

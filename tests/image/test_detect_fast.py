@@ -371,3 +371,18 @@ def test_pack_blobs_equals_element_by_element() -> None:
     assert np.array_equal(np.asarray(got.radius_px), rad, equal_nan=True)
     assert np.array_equal(np.asarray(got.score), score) and np.array_equal(np.asarray(got.n_contours), ncont)
     assert np.isfinite(cen[2, :, 0]).all() and not np.isfinite(cen[0, :, 0]).any()
+
+
+def test_at_least_equals_numpy_comparison() -> None:
+    """cv2.compare against ceil(level) marks the pixels numpy's >= marks (uint16 and other images)."""
+    from kinegait.stages.detect.kernel_cluster import at_least
+
+    rng = np.random.default_rng(7)
+    img = rng.integers(0, 65536, (40, 60)).astype(np.uint16)
+    img[0, :4] = [0, 12345, 12346, 65535]
+    crop = img[3:30, 5:50]  # a strided view, as the detector passes it
+    for level in (0.0, -3.0, 12345.0, 12345.5, 12345.0001, 30000, 65534.2, 65535.0, 70000.0):
+        for a in (img, crop, img.astype(np.float32) + 0.25):
+            got = at_least(a, level)
+            assert got.dtype == np.uint8 and got.shape == a.shape
+            assert np.array_equal(got > 0, a >= level)
