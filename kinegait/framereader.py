@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from kinegait.errors import StoreError
+
 __all__ = ["FrameStack", "frame_cache_clear", "frame_cache_stats", "read_frames_at"]
 
 
@@ -290,6 +292,10 @@ def frame_cache_stats() -> dict[str, int]:
     return _CACHE.stats()
 
 
+class FrameChunkError(StoreError):
+    """A stored frame chunk that cannot be decoded (truncated or overwritten file)."""
+
+
 class FrameStack:
     """A read-only lazy view of a stored frame array (frame, y, x) that reads whole chunks fast.
 
@@ -308,7 +314,7 @@ class FrameStack:
         self.ndim = len(self.shape)
         chunks = getattr(arr, "chunks", None)
         self._chunk = int(chunks[0]) if chunks else max(self.shape[0], 1)
-        self._direct = _blosc_frame_chunk(arr) is not None and _local_chunk_dir(arr) is not None
+        self._direct = _blosc_frame_chunk(arr) is not None and local_chunk_dir(arr) is not None
 
     def __len__(self) -> int:
         return self.shape[0]
@@ -389,7 +395,7 @@ class FrameStack:
         return _read_only(out)
 
     def _key(self, ci: int) -> tuple:
-        path = _local_chunk_dir(self.zarr_array) / self.zarr_array.metadata.encode_chunk_key((ci, *(0,) * (self.ndim - 1)))
+        path = local_chunk_dir(self.zarr_array) / self.zarr_array.metadata.encode_chunk_key((ci, *(0,) * (self.ndim - 1)))
         try:
             st = os.stat(path)
         except FileNotFoundError:
@@ -408,13 +414,18 @@ class FrameStack:
             return got
         n = min(c, self.shape[0] - ci * c)
         chunk = None
-        if key[1] is not None:
-            full = into is not None and n == c and into.shape == (c, *self.shape[1:]) and into.flags.c_contiguous
-            chunk = _decode_blosc_chunk(Path(key[0]), (c, *self.shape[1:]), self.dtype, into if full else None)
-            if chunk is not None and chunk is not into:  # (decoded into ``into``: a full chunk, n == c)
-                chunk = chunk[:n]
-        if chunk is None:  # never written (zarr's fill value) or not a plain Blosc chunk
-            chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
+        try:
+            if key[1] is not None:
+                full = into is not None and n == c and into.shape == (c, *self.shape[1:]) and into.flags.c_contiguous
+                chunk = _decode_blosc_chunk(Path(key[0]), (c, *self.shape[1:]), self.dtype, into if full else None)
+                if chunk is not None and chunk is not into:  # (decoded into ``into``: a full chunk, n == c)
+                    chunk = chunk[:n]
+            if chunk is None:  # never written (zarr's fill value) or not a plain Blosc chunk
+                chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
+        except Exception as exc:  # Blosc / zarr say "decompression error: -1" and name no file
+            raise FrameChunkError(f"{key[0]}: cannot decode frames {ci * c}-{ci * c + n - 1} "
+                                  f"({type(exc).__name__}: {exc}); the trial store is damaged "
+                                  "(re-import the trial from its recording)") from exc
         _CACHE.put(key, chunk)
         return chunk
 
@@ -424,7 +435,7 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _local_chunk_dir(arr: Any) -> Path | None:
+def local_chunk_dir(arr: Any) -> Path | None:
     """The directory of a zarr array's chunk files on a local store, else None."""
     from zarr.storage import LocalStore
 

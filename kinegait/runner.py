@@ -35,7 +35,7 @@ from kinegait.cohort import CohortError, TrialInput, safe_id
 from kinegait.hashing import hash_json, node_key
 from kinegait.registry import registry
 from kinegait.spec import Pipeline
-from kinegait.stage import SourceStage, Stage, StageContext
+from kinegait.stage import DispatchStage, SourceStage, Stage, StageContext
 from kinegait.store import StoreError, TrialStore, clean_tmp
 from kinegait.trial import TrialInfo
 
@@ -313,11 +313,21 @@ def decide_trial(pipeline: Pipeline, plan: TrialPlan, source_key_: str, n_frames
         base = {"trial": task.trial_id, "node": task.node, "store": task.store, "seconds": 0.0, "key": key,
                 "n_frames": n_frames}
         if reason is None and prov is not None and prov.get("key") == key:
+            reason = _undelivered(cls, store, task.node, opts.out_dir)
+        if reason is None and prov is not None and prov.get("key") == key:
             out[task.node] = {**base, "status": "cached", "reason": "up to date"}
         else:
             out[task.node] = {**base, "status": "todo", "reason": reason or "key changed", "input_keys": inputs,
                              "facts_keys": parts}
     return out
+
+
+def _undelivered(cls: type[Stage], store: TrialStore, node: str, out_dir: Path | None) -> str | None:
+    """A dispatcher's reason to deliver again (:meth:`DispatchStage.undelivered`), else None."""
+    if not issubclass(cls, DispatchStage):
+        return None
+    why = cls.undelivered(store.read_product(node, "receipt", DispatchReceipt), out_dir)
+    return f"delivery to redo: {why}" if why else None
 
 
 def gate(prep: dict[str, Any], deps: list[dict[str, Any]]) -> dict[str, Any]:
@@ -454,6 +464,7 @@ def plan_trials(pipeline: Pipeline, trials: list[TrialInput], out_dir: Path) -> 
     src_stage = src_cls(pipeline.nodes[pipeline.source].config)
     plans: list[TrialPlan] = []
     seen: dict[str, str] = {}
+    ids: dict[str, str] = {}
     for t in trials:
         if t.is_store:
             store = t.src
@@ -466,6 +477,12 @@ def plan_trials(pipeline: Pipeline, trials: list[TrialInput], out_dir: Path) -> 
                    else "their trial ids are the same; give distinct ids in a manifest's trial_id column")
             raise CohortError(f"two trial inputs map to the same store {store}: {seen[store]} and {t.src} ({why})")
         seen[store] = t.src
+        if tid in ids:
+            # reports, logs and run-report rows are keyed by trial id: one would overwrite the other
+            raise CohortError(f"two trial inputs have the same trial id {tid!r}: {ids[tid]} and {t.src} (their "
+                              f"outputs, e.g. {out_dir / tid}/, would overwrite each other); give distinct ids in "
+                              "a manifest's trial_id column")
+        ids[tid] = t.src
         plans.append(TrialPlan(t, tid, store))
     return plans
 
@@ -617,9 +634,11 @@ class Executor:
 def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
                  progress: ProgressFn | None = None) -> RunResult:
     """Run ``pipeline`` over ``trials``; write the run report; never raise for a trial's failure."""
+    plans = plan_trials(pipeline, trials, opts.out_dir)  # before any write: a bad cohort leaves no folder
+    if opts.out_dir.exists() and not opts.out_dir.is_dir():
+        raise CohortError(f"--out {opts.out_dir}: exists and is not a folder")
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     run_id = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
-    plans = plan_trials(pipeline, trials, opts.out_dir)
     result = RunResult(run_id, pipeline.name)
     started = _now()
     note = progress or (lambda r: None)

@@ -245,6 +245,27 @@ class DispatchStage(Stage):
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:
         """Cohort-level work (summaries); default: nothing."""
 
+    @classmethod
+    def undelivered(cls, receipt: DispatchReceipt, out_dir: Path | None) -> str | None:
+        """Why a delivery whose product is up to date must still be redone, or None.
+
+        A dispatcher's product lives in the trial store, its files in the run's output folder: a
+        run into another ``--out`` (or after the files were deleted) must write them again.
+        Default: every receipt item with a ``path`` must exist inside ``out_dir``.
+        """
+        if out_dir is None:
+            return None
+        root = Path(out_dir).resolve()
+        for item in receipt.items:
+            if "path" not in item:
+                continue
+            p = Path(item["path"]).resolve()
+            if not p.is_relative_to(root):
+                return f"its files are in {p.parent}, not in {out_dir}"
+            if not p.is_file():
+                return f"{p} is missing"
+        return None
+
 
 KIND_BASES: dict[str, type[Stage]] = {
     "source": SourceStage,

@@ -7,6 +7,7 @@ written last. A product directory without provenance is never taken for complete
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shutil
@@ -22,7 +23,8 @@ import zarr.codecs
 
 from kinegait import smallzarr
 from kinegait.artifacts import Artifact, Frames, artifact_types
-from kinegait.framereader import FrameStack
+from kinegait.errors import StoreError
+from kinegait.framereader import FrameStack, local_chunk_dir
 from kinegait.hashing import ArrayHasher
 from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo
 
@@ -31,10 +33,6 @@ FRAME_CHUNK = 32
 #: Lossless codec of frame arrays, chosen by benchmarks/store_codec.py.
 FRAME_CODEC = {"cname": "zstd", "clevel": 1, "shuffle": "bitshuffle"}
 TMP_DIRNAME = ".kinegait-tmp"
-
-
-class StoreError(Exception):
-    """A trial store is missing, malformed, or does not hold what was asked for."""
 
 
 def frame_compressor() -> zarr.codecs.BloscCodec:
@@ -123,6 +121,17 @@ def _fill(dtype: np.dtype) -> Any:
     return 0
 
 
+def missing_chunks(arr: zarr.Array) -> list[str]:
+    """Chunk files of a local frame array that should exist and do not (frames are written with
+    every chunk, :class:`FramesWriter`); empty for other stores."""
+    root = local_chunk_dir(arr)
+    if root is None or arr.size == 0:
+        return []
+    grid = [range(-(-n // c)) for n, c in zip(arr.shape, arr.chunks, strict=True)]
+    return [str(root / arr.metadata.encode_chunk_key(ix)) for ix in itertools.product(*grid)
+            if not (root / arr.metadata.encode_chunk_key(ix)).is_file()]
+
+
 def read_artifact(path: Path, port: str, expected: type[Artifact] | None = None,
                   frames: range | None = None, lazy: bool = False) -> Artifact:
     """Read group ``path/port`` as its artifact type (optionally a frame slice).
@@ -148,8 +157,12 @@ def read_artifact(path: Path, port: str, expected: type[Artifact] | None = None,
         if not (apath / "zarr.json").is_file():
             raise StoreError(f"{sub}: array {name!r} of {type_name} is missing")
         want = frames if spec.framewise else None
-        arr = None if (spec.framewise and lazy and spec.lazy_ok and frames is None) else \
-            smallzarr.read_array(apath, want)
+        try:
+            arr = None if (spec.framewise and lazy and spec.lazy_ok and frames is None) else \
+                smallzarr.read_array(apath, want)
+        except Exception as exc:  # a decoder's bare message ("invalid input data") names no file
+            raise StoreError(f"{apath}: cannot read array {name!r} of {type_name} ({type(exc).__name__}: {exc}); "
+                             "the product is damaged: rerun its node with --from") from exc
         if arr is None:
             z = zarr.open_array(str(apath), mode="r")
             if want is not None:
@@ -292,6 +305,13 @@ class TrialStore:
         if "frames" not in self.root:
             raise StoreError(f"{self.path}: no frames/ group (was the trial imported?)")
         g = self.root["frames"]
+        for name in ("ir", "depth", "timestamp_us"):
+            if name not in g:
+                raise StoreError(f"{self.path}: frames/{name} is missing: the store is damaged (re-import the trial)")
+        missing = missing_chunks(g["ir"]) + missing_chunks(g["depth"]) + missing_chunks(g["timestamp_us"])
+        if missing:
+            raise StoreError(f"{self.path}: the store is damaged: {len(missing)} frame chunk file(s) missing, e.g. "
+                             f"{missing[0]} (re-import the trial from its recording)")
         # FrameStack: whole chunks decoded once per process and shared by the stages that read them.
         ir, depth = FrameStack(g["ir"]), FrameStack(g["depth"])
         if frames is not None:
@@ -341,13 +361,16 @@ class FramesWriter:
         self.store = store
         g = store.root.require_group("frames")
         comp = frame_compressor()
+        # every chunk is written, even an all-zero one: a missing chunk file then means damage,
+        # not zarr's fill value (read_frames refuses it instead of reading zeros)
+        every = {"write_empty_chunks": True}
         self.ir = g.create_array("ir", shape=(0, height, width), dtype="uint16", chunks=(FRAME_CHUNK, height, width),
-                                 compressors=comp, dimension_names=("frame", "y", "x"), overwrite=True)
+                                 compressors=comp, dimension_names=("frame", "y", "x"), overwrite=True, config=every)
         self.depth = g.create_array("depth", shape=(0, height, width), dtype="uint16",
                                     chunks=(FRAME_CHUNK, height, width), compressors=comp,
-                                    dimension_names=("frame", "y", "x"), overwrite=True)
+                                    dimension_names=("frame", "y", "x"), overwrite=True, config=every)
         self.ts = g.create_array("timestamp_us", shape=(0,), dtype="int64", chunks=(4096,),
-                                 dimension_names=("frame",), overwrite=True)
+                                 dimension_names=("frame",), overwrite=True, config=every)
         self.group = g
         self.hasher = ArrayHasher()
         self.n = 0

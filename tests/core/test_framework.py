@@ -339,6 +339,16 @@ def test_cli_two_inputs_for_one_store_and_bad_schedulers_exit_2_without_tracebac
     assert res.exit_code == 2 and "the same trial is given twice" in _flat(res.output) and "Traceback" not in _flat(res.output)
     res = runner.invoke(app, ["plan", str(spec), store, store])
     assert res.exit_code == 2 and "same store" in _flat(res.output)
+    # a copy of a store keeps its trial id: the two reports would share <out>/t1/
+    import shutil
+
+    shutil.copytree(store, tmp_path / "copy.zarr")
+    res = runner.invoke(app, ["run", str(spec), store, str(tmp_path / "copy.zarr"), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "the same trial id 't1'" in _flat(res.output), res.output
+    assert "trial_id column" in _flat(res.output) and not (tmp_path / "o").exists()
+    (tmp_path / "notes.txt").write_text("x")
+    res = runner.invoke(app, ["run", str(spec), store, "--out", str(tmp_path / "notes.txt")])
+    assert res.exit_code == 2 and "exists and is not a folder" in _flat(res.output) and "Traceback" not in res.output
     res = runner.invoke(app, ["run", str(spec), store, "--scheduler", "tcp://"])
     assert res.exit_code == 2 and "tcp://HOST:PORT" in _flat(res.output)
     with socket.socket() as s:  # a port nothing listens on
