@@ -66,23 +66,18 @@ def csv_text(rows: Iterable[dict[str, Any]], columns: list[str] | None = None) -
     return buf.getvalue()
 
 
-def write_c3d(path: Path, labels: list[str], time_s: np.ndarray, position_m: np.ndarray,
-              events: list[dict[str, Any]], rate_hz: float | None = None) -> Path:
-    """C3D file (ezc3d) of trajectories in millimetres with EVENT Foot Strike / Foot Off parameters.
+def grid_samples(time_s: np.ndarray, position_m: np.ndarray, rate_hz: float | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Samples placed on the uniform frame grid of their real times: ``(grid, frame_time_s, rate)``.
 
-    C3D frames are uniformly spaced, so each sample goes to the frame of its real time on the
-    grid at ``rate_hz`` (the nominal rate; default ``1 / median(diff(time_s))``):
-    frame = round((t - t0) * rate), see :func:`~kinegait.stages.common.mocap_io.grid_frames`
-    (the rate is refined there when it is too far off to keep every sample within 0.3 frame
-    of its grid point). Frames with no sample (dropped by the camera) and missing samples are
-    invalid points: coordinates 0 and residual -1, the C3D convention ezc3d reads back as NaN.
-    Writing the samples one after the other at the mean rate put every sample after a dropped
-    frame a frame early against the EVENT times (events shifted by up to 65 ms on read-back
-    with 2 dropped frames). Where two samples fall in one frame (times jittered by more than
-    half a frame) the one nearer the frame's time is kept. Event contexts are ``Left`` /
-    ``Right``, times in seconds from the first frame (``time_s[0]``).
+    ``grid`` is (frames, markers, 3) NaN where no sample fell (a frame dropped by the camera) or
+    the sample is missing; ``frame_time_s`` = ``time_s[0] + k / rate`` (s). Each sample goes to
+    frame ``round((t - t0) * rate)`` (:func:`~kinegait.stages.common.mocap_io.grid_frames`,
+    which refines a nominal rate too far off to keep every sample within 0.3 frame of its grid
+    point); where two samples fall in one frame (times jittered by more than half a frame) the one
+    nearer the frame's time is kept. ``rate_hz`` defaults to ``1 / median(diff(time_s))``.
+    The C3D and the TRC export share this grid, so both have the same frames.
     """
-    import ezc3d
     from kinegait.stages.common.mocap_io import grid_frames
 
     pos = np.asarray(position_m, dtype=np.float64)
@@ -90,23 +85,70 @@ def write_c3d(path: Path, labels: list[str], time_s: np.ndarray, position_m: np.
     if rate_hz is None:
         rate_hz = float(1.0 / np.median(np.diff(t))) if t.size > 1 else 100.0
     t0 = float(t[0]) if t.size else 0.0
-    frame, rate_hz = grid_frames(t, float(rate_hz))
+    frame, rate = grid_frames(t, float(rate_hz))
     frame = frame - (int(frame.min()) if frame.size else 0)
     n_frames = int(frame.max()) + 1 if frame.size else 0
     # per frame the sample nearest its grid time (a stable sort keeps file order among ties)
-    err = np.abs((t - t0) * rate_hz - frame)
+    err = np.abs((t - t0) * rate - frame)
     order = np.lexsort((err, frame))
     first = np.ones(order.size, bool)
     first[1:] = frame[order][1:] != frame[order][:-1]
     take = order[first]
-    grid = np.full((n_frames, pos.shape[1], 3), np.nan)
+    grid = np.full((n_frames, *pos.shape[1:]), np.nan)
     grid[frame[take]] = pos[take]
+    return grid, t0 + np.arange(n_frames) / rate, float(rate)
+
+
+def _axis_vector(axis: str) -> np.ndarray:
+    from kinegait.stages.common.sagittal import parse_axis
+
+    i, sign = parse_axis(axis)
+    v = np.zeros(3)
+    v[i] = sign
+    return v
+
+
+def to_walking_z_up_frame(position_m: np.ndarray, vertical_axis: str, progression_axis: str) -> np.ndarray:
+    """Positions rotated to the gait-lab C3D convention: X walking direction, Z up, Y = Z x X
+    (to the subject's left); metres, same origin (the camera for image pipelines, else the lab's)."""
+    ex, ez = _axis_vector(progression_axis), _axis_vector(vertical_axis)
+    rot = np.stack([ex, np.cross(ez, ex), ez])
+    return np.asarray(position_m) @ rot.T
+
+
+def write_c3d(path: Path, labels: list[str], time_s: np.ndarray, position_m: np.ndarray,
+              events: list[dict[str, Any]], rate_hz: float | None = None, *,
+              x_screen: str = "+X", y_screen: str = "+Z") -> Path:
+    """C3D file (ezc3d) of trajectories in millimetres with EVENT Foot Strike / Foot Off parameters.
+
+    ``position_m`` should be in the C3D convention (:func:`to_walking_z_up_frame`: X walking
+    direction, Z up); ``x_screen`` / ``y_screen`` go into POINT:X_SCREEN / POINT:Y_SCREEN, the
+    axes Mokka or Nexus draw horizontally and upwards: the mocap reader takes its vertical axis
+    from POINT:Y_SCREEN. (Report-folder version 4 wrote the camera frame, Y down, without these
+    parameters; the reader guessed +Y up from the data and read the knee angle upside down.)
+
+    C3D frames are uniformly spaced: samples are placed on the frame grid of their real times
+    (:func:`grid_samples`). Frames with no sample (dropped by the camera) and missing samples are
+    invalid points: coordinates 0 and residual -1, the C3D convention ezc3d reads back as NaN.
+    Writing the samples one after the other at the mean rate put every sample after a dropped
+    frame a frame early against the EVENT times (events shifted by up to 65 ms on read-back
+    with 2 dropped frames). Event contexts are ``Left`` / ``Right``, times in seconds from the
+    first frame (``time_s[0]``).
+    """
+    import ezc3d
+
+    t = np.asarray(time_s, dtype=np.float64)
+    t0 = float(t[0]) if t.size else 0.0
+    grid, _times, rate_hz = grid_samples(t, position_m, rate_hz)
+    n_frames, n_markers = grid.shape[0], grid.shape[1]
     seen = np.all(np.isfinite(grid), axis=2)  # (frames, markers)
     c = ezc3d.c3d()
     c["parameters"]["POINT"]["RATE"]["value"] = [float(rate_hz)]
     c["parameters"]["POINT"]["LABELS"]["value"] = list(labels)
     c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
-    pts = np.ones((4, pos.shape[1], n_frames))
+    c.add_parameter("POINT", "X_SCREEN", [x_screen])
+    c.add_parameter("POINT", "Y_SCREEN", [y_screen])
+    pts = np.ones((4, n_markers, n_frames))
     pts[:3] = np.transpose(np.where(seen[..., None], grid, 0.0), (2, 1, 0)) * 1000.0
     c["data"]["points"] = pts
     c["data"]["meta_points"] = {"residuals": np.where(seen.T, 0.0, -1.0)[None]}
@@ -133,20 +175,20 @@ def write_c3d(path: Path, labels: list[str], time_s: np.ndarray, position_m: np.
 
 def to_opensim_frame(position_m: np.ndarray, vertical_axis: str, progression_axis: str) -> np.ndarray:
     """Positions rotated to OpenSim's convention: X walking direction, Y up, Z = X x Y (metres)."""
-    from kinegait.stages.common.sagittal import parse_axis
-
-    iv, sv = parse_axis(vertical_axis)
-    ip, sp = parse_axis(progression_axis)
-    ex = np.zeros(3)
-    ex[ip] = sp
-    ey = np.zeros(3)
-    ey[iv] = sv
+    ex, ey = _axis_vector(progression_axis), _axis_vector(vertical_axis)
     rot = np.stack([ex, ey, np.cross(ex, ey)])
     return np.asarray(position_m) @ rot.T
 
 
 def trc_text(labels: list[str], time_s: np.ndarray, position_m: np.ndarray, rate_hz: float, name: str) -> str:
-    """OpenSim TRC text (millimetres, tab separated); missing samples are empty fields."""
+    """OpenSim TRC text (millimetres, tab separated); missing samples are empty fields.
+
+    Rows are written as given, numbered from 1. The report folder gives the frame grid of
+    :func:`grid_samples` (the C3D's frames): a frame the camera dropped is a row of empty
+    fields at its grid time, which OpenSim's TRC reader takes as missing markers (NaN), so the
+    TRC and the C3D have the same NumFrames and frame times (report-folder 4 skipped dropped
+    frames: NumFrames 108 against the C3D's 110 at 30 Hz).
+    """
     pos = np.asarray(position_m) * 1000.0
     n, m = pos.shape[0], pos.shape[1]
     lines = [f"PathFileType\t4\t(X/Y/Z)\t{name}",

@@ -1,7 +1,8 @@
 """Motion-capture input: C3D (ezc3d), OpenSim TRC and the shared ``realgait`` npz layout.
 
 ``load_motion(path)`` returns a :class:`Motion` (marker trajectories in the file's lab frame, metres,
-NaN = missing), ``map_to_model(motion)`` renames/derives the 14 markers of kinegait's sagittal
+NaN = missing; the vertical axis is a C3D's POINT:Y_SCREEN where given, the Y of a TRC, else
+guessed from the data: :func:`guess_axes`), ``map_to_model(motion)`` renames/derives the 14 markers of kinegait's sagittal
 model (:data:`MODEL_MARKERS`) with a YAML marker map from ``marker_maps/``.
 
 Marker map format (``marker_maps/<name>.yaml``)::
@@ -217,6 +218,17 @@ def _c3d_labels(params: dict[str, Any]) -> list[str]:
     return [str(s).strip() for s in labels]
 
 
+def _screen_axis(point: dict[str, Any], name: str) -> str | None:
+    """POINT:X_SCREEN / Y_SCREEN as a signed axis ('+Z'), None when absent or not an axis."""
+    value = point.get(name, {}).get("value")
+    if not value:
+        return None
+    try:
+        return normalize_axis(str(value[0]))
+    except ValueError:
+        return None
+
+
 def _load_c3d(path: Path) -> Motion:
     import ezc3d
 
@@ -275,6 +287,13 @@ def _load_c3d(path: Path) -> Motion:
     gv, gp = guess_axes(pos)
     meta = {"format": "c3d", "path": str(path), "original_units": unit, "time_of_first_frame_in_file_s": t0,
             "axes_guessed": True}
+    screen_up = _screen_axis(params["POINT"], "Y_SCREEN")
+    if screen_up is not None and screen_up[1:] != gp[1:]:
+        # POINT:Y_SCREEN is the axis a C3D viewer draws upwards (Mokka, Nexus): the lab's vertical.
+        # The guess's sign assumes the origin on the floor, which a camera-origin export breaks.
+        gv = screen_up
+        meta["axes_guessed"] = "progression"
+        meta["vertical_axis_from"] = "POINT:Y_SCREEN"
     if knee is not None:
         meta["ref_knee_source"] = "C3D PiG model output LKneeAngles/RKneeAngles, X component (flexion +)"
     return Motion(names, pos, rate, events, gv, gp, knee, meta)

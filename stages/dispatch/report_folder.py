@@ -3,8 +3,12 @@
 Per trial, under ``<out>/<trial-id>/``: ``gait.json`` (the GaitReport), a self-contained
 ``report.html`` (figures embedded as base64 PNG or inline SVG, no network needed),
 ``spatiotemporal.csv`` (steps and strides), ``trajectories.c3d`` (labelled filled trajectories
-in mm, EVENT Foot Strike / Foot Off, via ezc3d, in the trajectories' own frame) and
-``trajectories.trc`` (OpenSim: mm, X walking direction, Y up). After all
+in mm, EVENT Foot Strike / Foot Off, via ezc3d; the gait-lab convention X walking direction,
+Z up, Y to the subject's left, with POINT:X_SCREEN +X / Y_SCREEN +Z) and ``trajectories.trc``
+(OpenSim: mm, X walking direction, Y up, Z to the subject's right). Both have the origin of the
+trajectories (the camera for image pipelines, the lab's for motion capture) and the same frames:
+the frame grid of the samples' real times at the trial's rate, a dropped frame being an invalid
+point in the C3D and a row of empty fields in the TRC. After all
 trials, ``finalize_cohort`` writes ``cohort_summary.csv``, ``cohort_summary.json`` and
 ``cohort.html`` in ``<out>/``.
 """
@@ -21,7 +25,16 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from kinegait.stages.common.exporters import csv_text, json_text, to_opensim_frame, trc_text, write_atomic, write_c3d
+from kinegait.stages.common.exporters import (
+    csv_text,
+    grid_samples,
+    json_text,
+    to_opensim_frame,
+    to_walking_z_up_frame,
+    trc_text,
+    write_atomic,
+    write_c3d,
+)
 from kinegait.stages.common.sagittal import sagittal
 from pydantic import Field
 from scipy.interpolate import PchipInterpolator
@@ -435,11 +448,14 @@ class ReportFolder(DispatchStage):
     """Local report folder: gait.json, report.html, C3D/TRC trajectories, CSV, cohort summary."""
 
     name = "report-folder"
-    version = "4"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
+    version = "5"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
     # over a cached background (rounded limits, fixed legend above the panels); gait.json one line per
     # item (json_text); PNG zlib level 3; 4: trajectories.c3d on the frame grid of the samples' real
     # times (dropped frames are invalid points, residual -1) at the trial's nominal rate, so the
-    # EVENT times line up with the frames (write_c3d)
+    # EVENT times line up with the frames (write_c3d); 5: the C3D in X walking, Z up (was the
+    # trajectories' own frame, the camera's Y down for image pipelines, read back with the knee
+    # upside down) with POINT:X_SCREEN/Y_SCREEN; the TRC on the C3D's frame grid (dropped frames
+    # are empty rows; was skipped)
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True)}
 
@@ -449,6 +465,10 @@ class ReportFolder(DispatchStage):
         dpi: int = Field(100, description="resolution of PNG figures, dots per inch")
         export_c3d: bool = Field(True, description="write trajectories.c3d with EVENT parameters")
         export_trc: bool = Field(True, description="write trajectories.trc")
+        c3d_frame: Literal["walking-z-up", "native"] = Field(
+            "walking-z-up", description="frame of trajectories.c3d: walking-z-up = X walking direction, Z up "
+            "(the C3D convention); native = the trajectories' own frame (version 4; camera: X right, Y down), "
+            "now with POINT:X_SCREEN/Y_SCREEN naming its axes")
 
     def _root(self, out_dir: Path | None) -> Path:
         if out_dir is None:
@@ -480,12 +500,20 @@ class ReportFolder(DispatchStage):
             if abs(ctx.trial.frame_rate_hz / rate - 1.0) < 0.02:
                 rate = float(ctx.trial.frame_rate_hz)
             if self.config.export_c3d:
-                rec(write_c3d(folder / "trajectories.c3d", list(markers.labels), t, markers.position_m,
-                              report["events"], rate), "c3d")
+                if self.config.c3d_frame == "native":
+                    pos_c3d, screen = markers.position_m, {"x_screen": markers.progression_axis,
+                                                           "y_screen": markers.vertical_axis}
+                else:
+                    pos_c3d = to_walking_z_up_frame(markers.position_m, markers.vertical_axis,
+                                                    markers.progression_axis)
+                    screen = {"x_screen": "+X", "y_screen": "+Z"}
+                rec(write_c3d(folder / "trajectories.c3d", list(markers.labels), t, pos_c3d, report["events"],
+                              rate, **screen), "c3d")
             if self.config.export_trc:
                 pos_os = to_opensim_frame(markers.position_m, markers.vertical_axis, markers.progression_axis)
-                rec(write_atomic(folder / "trajectories.trc", trc_text(list(markers.labels), t, pos_os, rate,
-                                                                       "trajectories.trc")), "trc")
+                grid, grid_t, grid_rate = grid_samples(t, pos_os, rate)  # the C3D's frames
+                rec(write_atomic(folder / "trajectories.trc", trc_text(list(markers.labels), grid_t, grid,
+                                                                       grid_rate, "trajectories.trc")), "trc")
         return {"receipt": DispatchReceipt(destination=str(folder), items=items)}
 
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:

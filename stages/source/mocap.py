@@ -50,7 +50,9 @@ class MocapSource(SourceStage):
     """Marker trajectories from C3D / TRC / realgait npz files (mocap_io), mapped to the 14-marker model."""
 
     name = "mocap"
-    version = "2"  # 2: a TRC's Time column places its rows (a dropped frame is a NaN frame; mocap_io)
+    version = "3"  # 2: a TRC's Time column places its rows (a dropped frame is a NaN frame; mocap_io);
+    # 3: a C3D's vertical axis is its POINT:Y_SCREEN where given (was guessed from the data, which
+    # took the camera frame's +Y for up in kinegait's own C3D exports)
     outputs: ClassVar = {"markers": Port(Markers, "labelled marker trajectories, lab frame")}
 
     class Config(StageConfig):

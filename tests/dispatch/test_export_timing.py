@@ -1,8 +1,8 @@
 """Exported trajectories keep the samples' real times when frames were dropped.
 
 C3D frames are uniform: report-folder writes each sample at the frame of its real time (dropped
-frames are invalid points), so the EVENT times line up; the TRC Time column is read back by the
-mocap source. A round trip (report-folder -> mocap source) must reproduce positions frame for
+frames are invalid points), so the EVENT times line up; the TRC has the same frames (a dropped
+frame is a row of empty fields) and a TRC's Time column is read back by the mocap source. A round trip (report-folder -> mocap source) must reproduce positions frame for
 frame and the events / cadence of the original.
 """
 
@@ -93,11 +93,19 @@ def test_c3d_round_trip_keeps_events_and_cadence(exported, tmp_path) -> None:
 
 def test_trc_time_column_places_rows(exported, tmp_path) -> None:
     folder, full, m, events = exported
-    motion = load_motion(folder / "trajectories.trc")
-    assert motion.n_frames == full.time_s.size and motion.meta["missing_frames"] == len(DROPPED)
-    assert np.isnan(motion.positions_m[DROPPED]).all()
     keep = np.setdiff1d(np.arange(150), DROPPED)
     want = to_opensim_frame(full.position_m, full.vertical_axis, full.progression_axis)
+    # report-folder writes the dropped frames as empty rows (the C3D's grid) ...
+    motion = load_motion(folder / "trajectories.trc")
+    assert motion.n_frames == full.time_s.size and "missing_frames" not in motion.meta
+    assert np.isnan(motion.positions_m[DROPPED]).all()
+    np.testing.assert_allclose(motion.positions_m[keep], want[keep], atol=1e-5)
+    # ... and a TRC of another writer that leaves them out is placed by its Time column
+    skipping = tmp_path / "skipping.trc"
+    skipping.write_text(trc_text(list(m.labels), m.time_s, want[keep], 30.0, skipping.name))
+    motion = load_motion(skipping)
+    assert motion.n_frames == full.time_s.size and motion.meta["missing_frames"] == len(DROPPED)
+    assert np.isnan(motion.positions_m[DROPPED]).all()
     np.testing.assert_allclose(motion.positions_m[keep], want[keep], atol=1e-5)
     got, cadence = _events_cadence(tmp_path, folder / "trajectories.trc")
     _assert_events_match(got, events, 0.005)
