@@ -105,6 +105,11 @@ def plan(pipeline: Path, trials: list[str],
     for r in rows:
         t.add_row(r["trial"], r["node"], r["status"], r["reason"])
     out.print(t)
+    bad = [r for r in rows if r["status"] == "error"]
+    if bad:
+        err.print(f"error: {len(bad)} trial input(s) cannot be read: " + "; ".join(r["reason"] for r in bad),
+                  markup=False, highlight=False)
+        raise typer.Exit(1)
 
 
 def _check_from(p: Pipeline, from_node: str | None) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import datetime as _dt
 import difflib
 import glob
 import re
@@ -58,9 +59,16 @@ def safe_id(text: str) -> str:
 def read_manifest(path: Path) -> list[TrialInput]:
     """Read a cohort manifest: columns ``trial`` (path), ``subject``, ``condition``, ``visit``, any others."""
     rows: list[dict[str, str]]
+    wheres: list[str] = []  # file:line (CSV) or file: trials[i] (YAML) of each row
     if path.suffix == ".csv":
-        with path.open(newline="") as f:
-            reader = csv.DictReader(f)
+        # utf-8-sig: Excel's "CSV UTF-8" starts with a byte-order mark; the delimiter is sniffed
+        # (spreadsheets in many locales write ';')
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            delimiter = _delimiter(f.readline())
+            f.seek(0)
+            reader = csv.DictReader(f, delimiter=delimiter)
+            if reader.fieldnames:
+                reader.fieldnames = [h.strip() for h in reader.fieldnames]
             if not reader.fieldnames or "trial" not in reader.fieldnames:
                 hint = next((f"; did you mean 'trial' for {c!r}?" for c in reader.fieldnames or []
                              if _misspelt_column(c) == "trial"), "")
@@ -73,6 +81,7 @@ def read_manifest(path: Path) -> list[TrialInput]:
                 if not (row.get("trial") or "").strip():
                     raise CohortError(f"{path}:{i}: empty 'trial' value")
                 rows.append({k: (v or "").strip() for k, v in row.items() if k is not None})
+                wheres.append(f"{path}:{i}")
     else:
         try:
             data = yaml.safe_load(path.read_text())
@@ -91,8 +100,12 @@ def read_manifest(path: Path) -> list[TrialInput]:
                 if (known := _misspelt_column(str(c))) is not None:
                     raise _column_error(f"{path}: trials[{i}]", str(c), known)
             rows.append({str(k): str(v) for k, v in item.items()})
+            wheres.append(f"{path}: trials[{i}]")
     out: list[TrialInput] = []
-    for row in rows:
+    for row, where in zip(rows, wheres, strict=True):
+        date = row.get("visit_date", "")
+        if date and not _iso_date(date):
+            raise CohortError(f"{where}: visit_date {date!r}: expected a date as YYYY-MM-DD")
         src = row.pop("trial")
         p = Path(src)
         if not p.is_absolute() and "://" not in src:
@@ -103,19 +116,37 @@ def read_manifest(path: Path) -> list[TrialInput]:
     return out
 
 
+def _iso_date(text: str) -> bool:
+    try:
+        _dt.date.fromisoformat(text)
+    except ValueError:
+        return False
+    return bool(re.fullmatch(r"\d{4}-\d{2}-\d{2}", text))
+
+
+def _delimiter(header: str) -> str:
+    """The manifest's column delimiter: ',' unless the header line holds more ';' or tabs."""
+    counts = {d: header.count(d) for d in (",", ";", "\t")}
+    return max(counts, key=lambda d: (counts[d], d == ","))
+
+
 def is_manifest(p: Path) -> bool:
     """CSV files with a ``trial`` column, or YAML files with a ``trials:`` list."""
     if not p.is_file() or p.suffix not in MANIFEST_SUFFIXES:
         return False
     if p.suffix == ".csv":
-        with p.open(newline="") as f:
+        with p.open(newline="", encoding="utf-8-sig", errors="replace") as f:
             header = f.readline()
         # a near miss of 'trial' still marks a manifest, so that reading it can say so
-        return any(h == "trial" or _misspelt_column(h) == "trial" for h in (h.strip() for h in header.split(",")))
+        cols = (h.strip() for h in header.split(_delimiter(header)))
+        return any(h == "trial" or _misspelt_column(h) == "trial" for h in cols)
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError:
         return False
+    # the reader also takes a top-level list of trial mappings
+    if isinstance(data, list):
+        return bool(data) and all(isinstance(i, dict) and "trial" in i for i in data)
     return isinstance(data, dict) and isinstance(data.get("trials"), list)
 
 

@@ -801,6 +801,8 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
                     rows.append({"trial": p.trial_id, "node": task.node, "status": "run",
                                  "reason": f"trial facts changed ({what})"})
                 continue
+        elif (unreadable := _unreadable(src_cls, p.trial.src)) is not None:
+            status, reason = "error", unreadable
         elif store is None:
             status, reason = "run", "missing"
         else:
@@ -821,9 +823,24 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
                              "reason": d["reason"]})
         else:
             for task in _node_tasks(pipeline, p, opts, "plan"):
-                rows.append({"trial": p.trial_id, "node": task.node, "status": "run",
-                             "reason": "forced" if task.force else "upstream will run"})
+                rows.append({"trial": p.trial_id, "node": task.node, "status": "skip" if status == "error" else "run",
+                             "reason": "the input cannot be read" if status == "error"
+                             else "forced" if task.force else "upstream will run"})
     return rows
+
+
+def _unreadable(src_cls: type[SourceStage], src: str) -> str | None:
+    """Why the source cannot read a trial input (a path that does not exist, or a source that
+    says it cannot read it), else None. Sources that do not implement ``accepts`` are trusted."""
+    if "://" not in src and not src.startswith("sim:") and not Path(src).exists():
+        return f"{src}: no such file or folder"
+    if getattr(src_cls.accepts, "__func__", None) is not getattr(SourceStage.accepts, "__func__", None):
+        try:
+            if not src_cls.accepts(src):
+                return f"{src}: the source {src_cls.name} cannot read it"
+        except OSError as exc:
+            return f"{src}: {exc.strerror or exc}"
+    return None
 
 
 __all__ = ["RunOptions", "RunResult", "StoreError", "plan_pipeline", "run_pipeline"]

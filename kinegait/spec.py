@@ -277,6 +277,27 @@ def _expected_for(err: dict[str, Any], cfg: type[StageConfig], key: str | None) 
     return ""
 
 
+def _all_config_errors(cfg: type[StageConfig], raw: dict[str, Any], exc: ValidationError) -> list[dict[str, Any]]:
+    """Every problem of a config, not only the first validator's: a "before" validator (unit
+    strings) that fails stops pydantic before the keys are checked, so the config is validated
+    again without the keys already found wrong until nothing new turns up."""
+    errs = list(exc.errors())
+    for _ in range(len(raw)):
+        bad = {e["loc"][0] for e in errs if e["loc"]}
+        rest = {k: v for k, v in raw.items() if k not in bad}
+        if len(rest) == len(raw) or not rest:
+            break
+        try:
+            cfg(**rest)
+            break
+        except ValidationError as again:
+            new = [e for e in again.errors() if e["loc"] and e["loc"][0] not in bad]
+            if not new:
+                break
+            errs += new
+    return errs
+
+
 def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_, Loc],
                      errors: list[SpecError]) -> StageConfig | None:
     base: Path_ = ("stages", node_id, "with")
@@ -289,7 +310,7 @@ def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_,
         return cls.Config(**raw)
     except ValidationError as exc:
         fields = list(cls.Config.model_fields)
-        for e in exc.errors():
+        for e in _all_config_errors(cls.Config, raw, exc):
             loc = tuple(e["loc"])
             key = str(loc[0]) if loc else None
             path = (*base, *loc)

@@ -110,7 +110,11 @@ def check_run_contract(cls: type[Stage], tmp_path: Path | None = None) -> list[s
         try:
             out = stage.run(ctx, **inputs)
         except (ValueError, RuntimeError) as exc:
-            # A clear error is a defined result for degenerate input, provided it says something.
+            # numpy's refusal to write into a read-only input is a mutation caught, not an error
+            assert "read-only" not in str(exc), f"{cls.name}: run tried to write into its inputs ({exc})"
+            # A clear error is a defined result for empty input, provided it says something; the
+            # 3-frame example is ordinary data, which a stage must process.
+            assert n == 0, f"{cls.name}: raised on the {n}-frame example input: {type(exc).__name__}: {exc}"
             assert str(exc).strip(), f"{cls.name}: empty error message for {n}-frame input"
             notes.append(f"{n} frames: {type(exc).__name__}: {exc}")
             continue

@@ -358,3 +358,53 @@ def test_cli_two_inputs_for_one_store_and_bad_schedulers_exit_2_without_tracebac
     res = runner.invoke(app, ["run", str(spec), store, "--scheduler", f"tcp://127.0.0.1:{port}", "--out",
                               str(tmp_path / "o")])
     assert res.exit_code == 2 and "cannot reach the dask scheduler" in _flat(res.output) and "Traceback" not in _flat(res.output)
+
+
+def test_manifests_as_spreadsheets_and_editors_write_them(tmp_path: Path) -> None:
+    """Excel's "CSV UTF-8" (a byte-order mark), ';' as delimiter, a space after the delimiters,
+    a YAML list without 'trials:'; a visit date not as YYYY-MM-DD is refused with its line."""
+    variants = {"bom.csv": "\ufefftrial,subject\nx.zarr,p1\n", "semi.csv": "trial;subject;visit\nx.zarr;p1;2\n",
+                "space.csv": "trial, subject, visit\nx.zarr, p1, 2\n", "list.yaml": "- {trial: x.zarr, subject: p1}\n"}
+    for name, text in variants.items():
+        (tmp_path / name).write_text(text, encoding="utf-8")
+        (t,) = resolve_trials([str(tmp_path / name)])
+        assert t.src == str(tmp_path / "x.zarr") and t.subject_id == "p1", (name, t)
+        assert t.manifest == ({"visit": "2"} if "visit" in text else {}), (name, t.manifest)
+    (tmp_path / "d.csv").write_text("trial,visit_date\nx.zarr,2026-12-17\ny.zarr,17/12/2026\n")
+    with pytest.raises(CohortError, match=r"d\.csv:3: visit_date '17/12/2026': expected a date as YYYY-MM-DD"):
+        resolve_trials([str(tmp_path / "d.csv")])
+
+
+def test_plan_flags_trial_inputs_that_cannot_be_read(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "m.csv").write_text("trial,subject\nmissing.zarr,p1\nempty,p2\n")
+    res = runner.invoke(get_app(), ["plan", str(REPO / "pipelines" / "paper.yaml"), str(tmp_path / "m.csv"),
+                                    "--out", str(tmp_path / "o")])
+    text = _flat(res.output)
+    assert res.exit_code == 1, res.output
+    assert "2 trial input(s) cannot be read" in text and "missing.zarr: no such file or folder" in text
+    assert "cannot read it" in text and "the input cannot be read" in text
+
+
+def test_the_contract_catches_a_mutating_and_an_always_failing_plugin() -> None:
+    from kinegait.stage import FillStage, StageContext
+
+    class Mutates(FillStage):
+        name = "kg-test-mutates"
+        version = "1"
+
+        def fill(self, ctx: StageContext, markers: Markers) -> Markers:
+            markers.position_m[...] = 0  # read-only: numpy raises ValueError
+            return markers
+
+    class AlwaysFails(FillStage):
+        name = "kg-test-fails"
+        version = "1"
+
+        def fill(self, ctx: StageContext, markers: Markers) -> Markers:
+            raise ValueError("nope")
+
+    with pytest.raises(AssertionError, match="tried to write into its inputs"):
+        check_run_contract(Mutates)
+    with pytest.raises(AssertionError, match="raised on the 3-frame example input: ValueError: nope"):
+        check_run_contract(AlwaysFails)

@@ -126,3 +126,17 @@ def test_all_problems_are_reported_at_once(tmp_path: Path) -> None:
     assert any("unknown plugin" in m for m in msgs)
     assert any("unknown config key" in m for m in msgs)
     assert any("unsupported format version" in m for m in msgs)
+
+
+def test_a_unit_error_does_not_hide_the_other_keys_of_its_node(tmp_path: Path) -> None:
+    """The unit conversion runs before pydantic checks the keys; its failure hid a misspelt key
+    of the same node (the QA's `max_gap_s: 3 m, bogus: 1` reported one problem)."""
+    f = tmp_path / "spec.yaml"
+    f.write_text(GOOD.replace("fill: {use: kg-shift}", "fill: {use: kg-shift, with: {offset_m: 3 s, ofset: 1}}"))
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(f)
+    got = {(e.path, e.message.split(" (")[0]) for e in info.value.errors}
+    assert len(info.value.errors) == 2, info.value.errors
+    assert ("stages.fill.with.ofset", "unknown config key for kg-shift") in got
+    assert any(p == "stages.fill.with.offset_m" for p, _m in got)
+    assert "did you mean 'offset_m'" in str(info.value)
