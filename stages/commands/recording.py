@@ -37,16 +37,26 @@ def _summary(out: Path, attrs: dict[str, Any]) -> str:
             f"{i.frame_rate_hz:g} Hz, {attrs.get('n_dropped', 0)} dropped, mirrored={i.mirrored}")
 
 
+def _ids(meta: Any, out: Path, trial_id: str | None, subject_id: str | None) -> tuple[str, str]:
+    """Trial and subject ids of a new store: as given, else the recording's own (a trial store's),
+    else OUT's name and 'unknown'."""
+    return (trial_id or meta.trial_id or out.name.split(".")[0], subject_id or meta.subject_id or "unknown")
+
+
 def import_recording(src: Path, out: Path, *, fmt: str = "auto", trial_id: str | None = None,
-                     subject_id: str = "unknown", overwrite: bool = False, unmirror: bool = False,
+                     subject_id: str | None = None, overwrite: bool = False, unmirror: bool = False,
                      options: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Import recording ``src`` into a new trial store ``out``; returns the ``recording/`` attributes."""
+    """Import recording ``src`` into a new trial store ``out``; returns the ``recording/`` attributes.
+
+    ``trial_id`` / ``subject_id`` default to the recording's own (an input trial store's), else
+    OUT's name and ``unknown``."""
     from kinegait.stages.common.recording import write_recording
     from kinegait.stages.source.recording import open_recording
 
     reader = open_recording(src, fmt, **(options or {}))  # type: ignore[arg-type]
     source = {"plugin": "import", "format": reader.format, "input": str(src), "fingerprint": path_fingerprint(src)}
-    info = TrialInfo(trial_id=trial_id or out.name.split(".")[0], subject_id=subject_id, source=source)
+    tid, sid = _ids(reader.meta, out, trial_id, subject_id)
+    info = TrialInfo(trial_id=tid, subject_id=sid, source=source)
     with reader, TrialStore.create(out, info, overwrite=overwrite) as store:
         attrs = write_recording(reader, store, unmirror=unmirror)
         if hasattr(reader, "unpaired"):
@@ -63,8 +73,10 @@ def register(app: typer.Typer) -> None:
                                                  "Azure Kinect .mkv, or a trial store")],
         out: Annotated[Path, typer.Argument(help="trial store to create (OUT.zarr)")],
         fmt: Annotated[str, typer.Option("--format", help="auto, frame-dir, rosbag, azure-mkv, trial-store")] = "auto",
-        trial_id: Annotated[str | None, typer.Option(help="trial id (default: OUT's name)")] = None,
-        subject: Annotated[str, typer.Option(help="subject id")] = "unknown",
+        trial_id: Annotated[str | None, typer.Option(help="trial id (default: a trial store's own, else OUT's "
+                                                          "name)")] = None,
+        subject: Annotated[str | None, typer.Option(help="subject id (default: a trial store's own, else "
+                                                         "unknown)")] = None,
         overwrite: Annotated[bool, typer.Option(help="replace an existing store")] = False,
         unmirror: Annotated[bool, typer.Option(help="flip mirrored recordings back (cx -> W-1-cx)")] = False,
         base_topic: Annotated[str, typer.Option(help="ROS bags: kinect2_bridge topic prefix")] = "/kinect2/sd",
@@ -105,8 +117,10 @@ def register_record(app: typer.Typer) -> None:
         queue_size: Annotated[int, typer.Option(help="frames buffered between device thread and writer")] = 64,
         replay: Annotated[Path | None, typer.Option(help="replay this recording instead of a device")] = None,
         speed: Annotated[float, typer.Option(help="replay speed factor (1 = recorded rate, 0 = max)")] = 1.0,
-        trial_id: Annotated[str | None, typer.Option(help="trial id (default: OUT's name)")] = None,
-        subject: Annotated[str, typer.Option(help="subject id")] = "unknown",
+        trial_id: Annotated[str | None, typer.Option(help="trial id (default: a replayed trial store's own, "
+                                                          "else OUT's name)")] = None,
+        subject: Annotated[str | None, typer.Option(help="subject id (default: a replayed trial store's own, "
+                                                         "else unknown)")] = None,
         overwrite: Annotated[bool, typer.Option(help="replace an existing store")] = False,
     ) -> None:
         """Capture IR + depth into a trial store (live Kinect v2, or a replayed recording)."""
@@ -123,14 +137,17 @@ def register_record(app: typer.Typer) -> None:
                 from kinegait.stages.source.recording import open_recording
                 from kinegait.stages.source.replay import ReplayDevice
 
-                device: Any = ReplayDevice(open_recording(replay), speed=speed)
+                reader = open_recording(replay)
+                device: Any = ReplayDevice(reader, speed=speed)
                 source = {"plugin": "record", "replay": str(replay), "speed": speed}
+                tid, sid = _ids(reader.meta, out, trial_id, subject)
             else:
                 from kinegait.stages.source.kinect_live import Freenect2Device
 
                 device = Freenect2Device(serial=serial or None, pipeline=pipeline)
                 source = {"plugin": "record", "device": "kinect-v2", "serial": serial}
-            info = TrialInfo(trial_id=trial_id or out.name.split(".")[0], subject_id=subject, source=source)
+                tid, sid = trial_id or out.name.split(".")[0], subject or "unknown"
+            info = TrialInfo(trial_id=tid, subject_id=sid, source=source)
             with TrialStore.create(out, info, overwrite=overwrite) as store:
                 attrs = capture_to_store(device, store, max_frames=frames or None, duration_s=duration_s or None,
                                          queue_size=queue_size, progress=sys.stderr.isatty())

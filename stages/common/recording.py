@@ -56,6 +56,9 @@ class RecordingMeta:
     sensor: str = "kinect-v2"
     floor_corners_camera_m: list[list[float]] | None = None
     details: dict[str, Any] = field(default_factory=dict)
+    #: The recording's own trial and subject ids where it has them (a trial store does).
+    trial_id: str | None = None
+    subject_id: str | None = None
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,26 @@ def dropped_ranges(numbers: np.ndarray) -> list[list[int]]:
         raise RecordingError(f"frame numbers not increasing: {numbers[i]} then {numbers[i + 1]}")
     gaps = np.nonzero(steps > 1)[0]
     return [[int(numbers[i] + 1), int(numbers[i + 1] - 1)] for i in gaps]
+
+
+#: A timestamp step longer than this many frame intervals means dropped frames (jitter is far smaller).
+GAP_FRAME_INTERVALS = 1.5
+
+
+def frame_numbers_from_timestamps(timestamp_us: np.ndarray, frame_rate_hz: float) -> np.ndarray:
+    """Frame numbers (int64, from 0) for frames that carry no number of their own, from their
+    timestamps: a step longer than :data:`GAP_FRAME_INTERVALS` nominal frame intervals
+    (1 / ``frame_rate_hz``) skips ``round(step / interval) - 1`` numbers (at least one), so
+    :func:`dropped_ranges` sees the dropped frames. A 67 ms step at 30 Hz is one dropped frame."""
+    ts = np.asarray(timestamp_us, dtype=np.int64)
+    if ts.size == 0:
+        return np.zeros(0, np.int64)
+    if not np.isfinite(frame_rate_hz) or frame_rate_hz <= 0:
+        raise RecordingError(f"frame rate {frame_rate_hz} Hz: cannot tell dropped frames from the timestamps")
+    interval = 1e6 / float(frame_rate_hz)
+    steps = np.diff(ts).astype(np.float64)
+    inc = np.where(steps > GAP_FRAME_INTERVALS * interval, np.maximum(2, np.rint(steps / interval)), 1)
+    return np.concatenate([[0], np.cumsum(inc.astype(np.int64))])
 
 
 def unmirror_intrinsics(k: Intrinsics, width: int) -> Intrinsics:
@@ -266,7 +289,8 @@ def meta_from_store_info(info: Any, fmt: str, path: str) -> RecordingMeta:
     return RecordingMeta(format=fmt, path=path, width=info.width, height=info.height,
                          frame_rate_hz=info.frame_rate_hz, depth_unit_mm=info.depth_unit_mm,
                          mirrored=info.mirrored, intrinsics=info.intrinsics, sensor=info.sensor,
-                         floor_corners_camera_m=info.scene.floor_corners_camera_m)
+                         floor_corners_camera_m=info.scene.floor_corners_camera_m,
+                         trial_id=info.trial_id, subject_id=info.subject_id)
 
 
 __all__ = [
@@ -278,6 +302,7 @@ __all__ = [
     "RecordingSink",
     "check_frame_array",
     "dropped_ranges",
+    "frame_numbers_from_timestamps",
     "info_updates",
     "kinect_like_frames",
     "meta_from_store_info",

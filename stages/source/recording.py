@@ -23,6 +23,7 @@ from kinegait.stages.common.recording import (
     RecordingError,
     RecordingMeta,
     RecordingReader,
+    frame_numbers_from_timestamps,
     meta_from_store_info,
     write_recording,
 )
@@ -67,7 +68,10 @@ class TrialStoreReader(RecordingReader):
         if RECORDING_GROUP in self.store.root and "frame_number" in self.store.root[RECORDING_GROUP]:
             numbers = np.asarray(self.store.root[RECORDING_GROUP]["frame_number"][...])
         else:
-            numbers = np.arange(n)
+            # no recorded numbers (a simulated store, an old import): the timestamps' gaps tell
+            # the dropped frames; consecutive numbers counted none (QA: 0 dropped for 2 gaps)
+            numbers = frame_numbers_from_timestamps(np.asarray(g["timestamp_us"][...]),
+                                                    self.store.info.frame_rate_hz)
         if numbers.shape != (n,):
             raise RecordingError(f"{self.path}: recording/frame_number has {numbers.size} entries for {n} frames")
         for a in range(0, n, self.block):

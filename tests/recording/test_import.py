@@ -135,3 +135,70 @@ def test_commands_mounted_in_main_cli() -> None:
 
     names = {c.name for c in get_app().registered_commands}
     assert {"import", "record"} <= names
+
+
+# --------------------------------------------------------------- trial stores without frame numbers
+def _sim_like_store(path: Path, frames6, gaps_at: tuple[int, ...] = (2, 4)) -> np.ndarray:
+    """A store as the simulator writes it: frames and timestamps, no recording/ group; a frame
+    dropped before each index in ``gaps_at`` (a 67 ms step at 30 Hz, with 0.5 ms jitter)."""
+    ir, depth, _ = frames6
+    steps = np.full(5, 33_333, np.int64) + np.array([400, -300, 250, -450, 100])
+    for i in gaps_at:
+        steps[i - 1] += 33_333
+    ts = np.concatenate([[1_000_000], 1_000_000 + np.cumsum(steps)])
+    info = TrialInfo(trial_id="S01_T01", subject_id="S01", frame_rate_hz=30.0)
+    with TrialStore.create(path, info) as store:
+        w = store.frames_writer(424, 512)
+        w.append(ir, depth, ts)
+    assert "recording" not in TrialStore.open(path).root
+    return ts
+
+
+def test_frame_numbers_from_timestamps() -> None:
+    from kinegait.stages.common.recording import dropped_ranges, frame_numbers_from_timestamps
+
+    ts = np.array([0, 33_600, 66_400, 133_500, 166_000, 266_700])  # 1 then 2 frames missing; jitter
+    n = frame_numbers_from_timestamps(ts, 30.0)
+    np.testing.assert_array_equal(n, [0, 1, 2, 4, 5, 8])
+    assert dropped_ranges(n) == [[3, 3], [6, 7]]
+    # a step of 1.4 intervals is jitter, not a dropped frame
+    np.testing.assert_array_equal(frame_numbers_from_timestamps(np.array([0, 46_700, 80_000]), 30.0), [0, 1, 2])
+    with pytest.raises(RecordingError, match="frame rate"):
+        frame_numbers_from_timestamps(ts, 0.0)
+
+
+def test_import_store_counts_dropped_from_timestamps_and_keeps_ids(tmp_path: Path, frames6, cli) -> None:
+    """QA: importing a simulated store with 2 gaps of 67 ms said '0 dropped' and reset the
+    subject to 'unknown' and the trial to OUT's name."""
+    src = tmp_path / "S01_T01.zarr"
+    _sim_like_store(src, frames6)
+    r = CliRunner().invoke(cli, ["import", str(src), str(tmp_path / "w8.zarr")])
+    assert r.exit_code == 0, r.output
+    assert "2 dropped" in r.output
+    st = TrialStore.open(tmp_path / "w8.zarr")
+    assert st.root["recording"].attrs["n_dropped"] == 2
+    assert st.root["recording"].attrs["dropped_ranges"] == [[2, 2], [5, 5]]
+    assert (st.info.trial_id, st.info.subject_id) == ("S01_T01", "S01")
+    # given ids win
+    r = CliRunner().invoke(cli, ["import", str(src), str(tmp_path / "g.zarr"), "--subject", "P7",
+                                 "--trial-id", "visit2"])
+    assert r.exit_code == 0, r.output
+    g = TrialStore.open(tmp_path / "g.zarr").info
+    assert (g.trial_id, g.subject_id) == ("visit2", "P7")
+    # a recording without ids of its own: OUT's name and 'unknown', as before
+    attrs_dir = import_recording(write_frame_dir(tmp_path / "fd", *frames6, intrinsics=K), tmp_path / "fd.zarr")
+    assert attrs_dir["n_dropped"] == 0
+    fd = TrialStore.open(tmp_path / "fd.zarr").info
+    assert (fd.trial_id, fd.subject_id) == ("fd", "unknown")
+
+
+def test_record_replay_of_store_counts_dropped_and_keeps_ids(tmp_path: Path, frames6, cli) -> None:
+    src = tmp_path / "S01_T01.zarr"
+    _sim_like_store(src, frames6, gaps_at=(3,))
+    out = tmp_path / "r.zarr"
+    r = CliRunner().invoke(cli, ["record", str(out), "--replay", str(src), "--speed", "0"])
+    assert r.exit_code == 0, r.output
+    assert "1 dropped" in r.output
+    st = TrialStore.open(out)
+    assert st.root["recording"].attrs["n_dropped"] == 1
+    assert (st.info.trial_id, st.info.subject_id) == ("S01_T01", "S01")
