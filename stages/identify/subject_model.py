@@ -698,7 +698,7 @@ class FloorPlane(NamedTuple):
     """The floor for step 2's windows: the plane (unit normal, camera frame, pointing up; offset d
     in n.p + d = 0, m), the camera's per-pixel rays (H, W, 2) and the margin rule. The per-pixel
     slope (:func:`~kinegait.stages.common.depth_restore.floor_slope`) is computed for the crops
-    the windows read only (the whole image's cost more than the rest of a short trial's step 2)."""
+    the windows read only (the whole image's slope cost ~1.7 ms a trial)."""
 
     normal: np.ndarray
     rays: np.ndarray
