@@ -52,6 +52,18 @@ def version() -> None:
     out.print(__version__)
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        out.print(__version__)
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: Annotated[bool, typer.Option("--version", callback=_print_version, is_eager=True,
+                                                help="print the kinegait version and exit")] = False) -> None:
+    """kinegait: marker-based Kinect gait analysis pipelines."""
+
+
 @app.command()
 def validate(pipeline: Path, set_: SetOpt = None,
              print_: Annotated[bool, typer.Option("--print", help="print the resolved spec")] = False) -> None:
@@ -281,7 +293,7 @@ def stages_check() -> None:
 def stages_show(name: str) -> None:
     """Describe a plugin: config fields (type, unit, default, doc) and ports."""
     from kinegait.spec import did_you_mean
-    from kinegait.units import unit_of_field
+    from kinegait.units import unit_of_field, unit_symbol
 
     if name not in registry.names():
         err.print(f"error: unknown plugin {name!r}. {did_you_mean(name, registry.names())}", markup=False)
@@ -297,7 +309,7 @@ def stages_show(name: str) -> None:
     t = Table("config key", "type", "unit", "default", "description", title="config (with:)")
     for fname, f in cls.Config.model_fields.items():
         ann = getattr(f.annotation, "__name__", str(f.annotation)).replace("typing.", "")
-        t.add_row(fname, ann, unit_of_field(fname) or "", repr(f.default), f.description or "")
+        t.add_row(fname, ann, unit_symbol(unit_of_field(fname) or ""), repr(f.default), f.description or "")
     out.print(t)
     pt = Table("direction", "port", "type", "optional", "description", title="ports")
     for direction, ports in (("in", cls.inputs), ("out", cls.outputs)):

@@ -750,7 +750,7 @@ def write_run_report(pipeline: Pipeline, plans: list[TrialPlan], result: RunResu
     report = {
         "run_id": result.run_id, "pipeline": pipeline.name, "spec": pipeline.file, "started": started,
         "finished": _now(), "kinegait_version": __version__, "options": {
-            k: str(v) for k, v in asdict(opts).items()},
+            k: v if v is None or isinstance(v, bool | int | float) else str(v) for k, v in asdict(opts).items()},
         "interrupted": result.interrupted,
         "summary": summarize(result.results),
         "failures": [{k: r.get(k) for k in ("trial", "node", "error", "traceback")} for r in result.failures],

@@ -532,7 +532,7 @@ def _toposort(deps: dict[str, list[str]]) -> tuple[list[str], list[str]]:
         if state.get(n) == 2:
             return
         if state.get(n) == 1:
-            cycle = stack[stack.index(n):]
+            cycle = stack[stack.index(n):-1]  # the stack ends with n again
             return
         state[n] = 1
         for d in deps.get(n, []):

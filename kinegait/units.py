@@ -31,6 +31,15 @@ UNITS: dict[str, tuple[str, float]] = {
 _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z%]+)\s*$")
 
 
+#: How a unit is written for people (field-name suffixes are lower case).
+SYMBOL = {"hz": "Hz", "us": "µs", "pct": "%"}
+
+
+def unit_symbol(unit: str) -> str:
+    """The unit as printed: ``hz`` -> ``Hz``."""
+    return SYMBOL.get(unit, unit)
+
+
 def unit_of_field(name: str) -> str | None:
     """The unit encoded in a field name's suffix, or None."""
     suffix = name.rsplit("_", 1)[-1].lower() if "_" in name else ""

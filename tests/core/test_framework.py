@@ -408,3 +408,18 @@ def test_the_contract_catches_a_mutating_and_an_always_failing_plugin() -> None:
         check_run_contract(Mutates)
     with pytest.raises(AssertionError, match="raised on the 3-frame example input: ValueError: nope"):
         check_run_contract(AlwaysFails)
+
+
+def test_version_option_and_typed_run_report_options(tmp_path: Path) -> None:
+    from kinegait import __version__
+    from kinegait.runner import RunOptions, run_pipeline
+    from kinegait.spec import pipeline_from_dict
+
+    res = runner.invoke(get_app(), ["--version"])
+    assert res.exit_code == 0 and res.output.strip() == __version__
+    (tmp_path / "a.synth.yaml").write_text("n_frames: 4\n")
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "kg-synth"}, "d": {"use": "kg-bright"}}})
+    res = run_pipeline(p, resolve_trials([str(tmp_path / "a.synth.yaml")]), RunOptions(out_dir=tmp_path / "o"))
+    opts = json.loads(res.report_path.read_text())["options"]
+    assert opts["force"] is False and opts["from_node"] is None and opts["workers"] is None
+    assert opts["chunk_frames"] == 256 and opts["out_dir"] == str(tmp_path / "o")

@@ -140,3 +140,11 @@ def test_a_unit_error_does_not_hide_the_other_keys_of_its_node(tmp_path: Path) -
     assert ("stages.fill.with.ofset", "unknown config key for kg-shift") in got
     assert any(p == "stages.fill.with.offset_m" for p, _m in got)
     assert "did you mean 'offset_m'" in str(info.value)
+
+
+def test_a_cycle_is_named_once_round() -> None:
+    from kinegait.spec import _toposort
+
+    _order, cycle = _toposort({"a": [], "fill": ["a", "fill2"], "fill2": ["fill"]})
+    assert cycle == ["fill", "fill2"]
+    assert _toposort({"a": [], "b": ["a"]}) == (["a", "b"], [])
