@@ -105,7 +105,26 @@ def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarra
     ts = int(fr.timestamp_us[0])
     cv2.putText(img, f"{store_path.name} frame {frame}/{n - 1}  t={ts / 1e6:.3f} s", (6, 14 * scale // 2 + 6), font,
                 0.35 * scale, (255, 255, 255), 1)
-    return img
+    return _with_legend(img, scale, "truth" in store.root)
+
+
+#: (colour BGR, symbol, meaning) of the marks drawn on the frame.
+LEGEND = [((0, 255, 255), "x", "labelled marker (identify) + label"), ((255, 255, 0), "+", "detected blob (detect)"),
+          ((0, 255, 0), "o", "truth: visible marker"), ((0, 0, 255), "o", "truth: occluded marker"),
+          ((160, 160, 160), "o", "truth: out of view / distractor (square)")]
+
+
+def _with_legend(img: np.ndarray, scale: int, truth: bool) -> np.ndarray:
+    """``img`` with a legend band below it explaining the colours (truth rows only with truth)."""
+    import cv2
+
+    rows = LEGEND if truth else LEGEND[:2]
+    line = 9 * scale
+    band = np.zeros((line * len(rows) + 4 * scale, img.shape[1], 3), np.uint8)
+    for i, (colour, symbol, text) in enumerate(rows):
+        y = line * (i + 1)
+        cv2.putText(band, f"{symbol}  {text}", (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.3 * scale, colour, 1)
+    return np.vstack([img, band])
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,30 @@
+"""kinegait inspect draws a legend explaining its marks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import typer
+from kinegait.stages.commands import inspect as inspect_cmd
+from kinegait.stages.commands.inspect import LEGEND
+from kinegait.stages.source.simulated import simulate_trial
+from typer.testing import CliRunner
+
+
+def test_inspect_png_has_a_legend_band(tmp_path: Path) -> None:
+    import cv2
+
+    store = tmp_path / "s.zarr"
+    simulate_trial(store, {"pattern": "static", "duration_s": 0.5, "seed": 1})
+    app = typer.Typer()
+    inspect_cmd.register(app)
+    app.command("noop")(lambda: None)  # a second command keeps 'inspect' a sub-command
+    png = tmp_path / "f.png"
+    r = CliRunner().invoke(app, ["inspect", str(store), "--frame", "3", "--png", str(png), "--scale", "2"])
+    assert r.exit_code == 0, r.output
+    img = cv2.imread(str(png))
+    band = img[2 * 424:]
+    assert band.shape[0] >= 9 * 2 * len(LEGEND), img.shape  # one line per legend row (truth present)
+    for colour, _symbol, _text in LEGEND:
+        assert (np.abs(band.astype(int) - colour).sum(axis=-1) < 60).sum() > 20, colour
