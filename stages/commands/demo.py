@@ -72,9 +72,9 @@ def write_synthetic_image_cohort(out: Path, subjects: int, trials: int, duration
             spec = WalkerSpec(n_frames=int(duration_s * 30), speed_m_s=speed, cadence_hz=cadence, knee_peak_deg=knee,
                               direction=1 if k % 2 == 0 else -1, start_x_m=-1.2, seed=int(rng.integers(1 << 30)))
             tr = synth_trial(spec)
-            tid = f"S{s + 1}_T{k + 1}"
+            tid = f"S{s + 1:02d}_T{k + 1:02d}"  # as the simulator names them
             # the true body stays in truth/ (as the simulator does): identify estimates it
-            info = TrialInfo(trial_id=tid, subject_id=f"S{s + 1}",
+            info = TrialInfo(trial_id=tid, subject_id=f"S{s + 1:02d}",
                              scene=SceneCalibration(floor_corners_camera_m=tr.floor_corners_m.tolist()),
                              source={"generator": "synthetic_markers", "seed": spec.seed})
             path = out / f"{tid}.zarr"
@@ -132,8 +132,8 @@ def write_walker_cohort(out: Path, subjects: int, trials: int, duration_s: float
             w = walk(p)
             ev = np.array([(e["side"], e["kind"], e["time_s"], "walker") for e in w["events"]], dtype=ev_dtype)
             meta = {"vertical_axis": "+Z", "progression_axis": "+X", "generator": "kinegait walker",
-                    "subject": f"S{s + 1}", "strides": w["strides"], "steps": w["steps"]}
-            path = out / f"S{s + 1}_T{k + 1}.npz"
+                    "subject": f"S{s + 1:02d}", "strides": w["strides"], "steps": w["steps"]}
+            path = out / f"S{s + 1:02d}_T{k + 1:02d}.npz"
             np.savez(path, markers=w["position_m"], marker_names=np.array(MODEL_LABELS), rate_hz=np.float64(100.0),
                      events=ev, meta_json=json.dumps(meta), ref_knee_flexion_deg=w["knee_angle_deg"],
                      ref_knee_time_s=w["time_s"], ref_knee_source="walker geometry")
@@ -239,7 +239,8 @@ def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 
         echo(f"{r['trial']:<12} {_fmt(r['steps'], t.get('steps'), 0):>9} {_fmt(r['stride_length_m'], t.get('stride_length_m'), 3):>15} "
              f"{_fmt(r['stance_pct'], t.get('stance_pct'), 1):>15} "
              f"{_fmt(r['knee_peak_L_deg'], t.get('knee_peak_L_deg'), 1):>15} {_fmt(r['knee_peak_R_deg'], t.get('knee_peak_R_deg'), 1):>15}")
-    echo("(truth in brackets; truth steps count the whole trial, also where the subject is outside the camera view)")
+    echo("(truth in brackets" + ("; truth steps count the whole trial, also where the subject is outside the camera "
+                                   "view)" if pipe.nodes[pipe.source].plugin.name != "mocap" else ")"))
     echo("")
     for f in res.failures:
         echo(f"FAILED {f.get('trial')} {f.get('node')}: {f.get('error')}")

@@ -22,8 +22,8 @@ def test_demo_fallback_runs_and_reports(tmp_path) -> None:
     rc = run_demo(tmp_path / "out", subjects=1, trials=2, duration_s=3.0, force_mocap=True, echo=lines.append)
     assert rc == 0
     text = "\n".join(lines)
-    assert "NOTE: running pipelines/mocap.yaml" in text and "S1_T2" in text
-    rep = json.loads((tmp_path / "out" / "S1_T1" / "gait.json").read_text())
+    assert "NOTE: running pipelines/mocap.yaml" in text and "S01_T02" in text
+    rep = json.loads((tmp_path / "out" / "S01_T01" / "gait.json").read_text())
     assert len(rep["steps"]) >= 3
     assert (tmp_path / "out" / "cohort.html").is_file()
 

@@ -36,7 +36,7 @@ def test_paper_pipeline_on_rendered_frames(tmp_path) -> None:
     res = run_pipeline(load_pipeline(REPO / "pipelines" / "paper.yaml"), [TrialInput(str(store))],
                        RunOptions(out_dir=tmp_path / "out"))
     assert not res.failures, res.failures
-    rep = json.loads((tmp_path / "out" / "S1_T1" / "gait.json").read_text())
+    rep = json.loads((tmp_path / "out" / "S01_T01" / "gait.json").read_text())
     import zarr
 
     truth_stride = zarr.open_group(str(store / "truth"), mode="r").attrs["stride_length_m"]
