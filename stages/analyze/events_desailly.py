@@ -78,10 +78,10 @@ class DesaillyEvents(AnalyzeStage):
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
 
     class Config(StageConfig):
-        rate_hz: float = Field(100.0, description="resampling rate before detection, Hz")
-        cutoff_ratio: float = Field(0.5, description="high-pass cut-off as a fraction of the stride frequency (ratio)")
-        prominence_m: float = Field(0.03, description="minimum prominence of an extremum, m")
-        min_distance_s: float = Field(0.4, description="minimum time between events of one kind and side, s")
+        rate_hz: float = Field(100.0, gt=0, description="resampling rate before detection, Hz")
+        cutoff_ratio: float = Field(0.5, gt=0, description="high-pass cut-off as a fraction of the stride frequency (ratio)")
+        prominence_m: float = Field(0.03, ge=0, description="minimum prominence of an extremum, m")
+        min_distance_s: float = Field(0.4, ge=0, description="minimum time between events of one kind and side, s")
         subframe: bool = Field(True, description="locate extrema below sample resolution (parabola fit)")
         edge_guard_frames: float = Field(
             EDGE_GUARD_FRAMES, ge=0.0,

@@ -167,12 +167,12 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
 
 
 class GradientConfig(StageConfig):
-    rate_hz: float = Field(100.0, description="resampling rate before detection (paper: 100 frames/s), Hz")
-    hs_threshold_ratio: float = Field(0.11, description="heel gradient threshold (landing), fraction of the global gradient range (ratio)")
-    to_threshold_ratio: float = Field(0.28, description="toe gradient threshold (take-off), fraction of the global gradient range (ratio)")
-    min_stance_s: float = Field(0.08, description="shorter stationary runs inside a swing are regrouped into it, s")
-    min_swing_s: float = Field(0.15, description="shorter moving runs are regrouped into the stance, s")
-    min_swing_m: float = Field(0.1, description="moving runs that advance the foot less than this are not swings, m")
+    rate_hz: float = Field(100.0, gt=0, description="resampling rate before detection (paper: 100 frames/s), Hz")
+    hs_threshold_ratio: float = Field(0.11, gt=0, lt=1, description="heel gradient threshold (landing), fraction of the global gradient range (ratio)")
+    to_threshold_ratio: float = Field(0.28, gt=0, lt=1, description="toe gradient threshold (take-off), fraction of the global gradient range (ratio)")
+    min_stance_s: float = Field(0.08, ge=0, description="shorter stationary runs inside a swing are regrouped into it, s")
+    min_swing_s: float = Field(0.15, ge=0, description="shorter moving runs are regrouped into the stance, s")
+    min_swing_m: float = Field(0.1, ge=0, description="moving runs that advance the foot less than this are not swings, m")
     hs_signal: Literal["horizontal", "vertical"] = Field(
         "horizontal", description="heel strike from the horizontal gradient or the vertical minimum (trajectory)")
     regroup_order: Literal["swing-first", "stance-first"] = Field(

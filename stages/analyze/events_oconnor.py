@@ -81,9 +81,9 @@ class OConnorEvents(AnalyzeStage):
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
 
     class Config(StageConfig):
-        rate_hz: float = Field(100.0, description="resampling rate before detection, Hz")
-        cutoff_hz: float = Field(7.0, description="low-pass cut-off of the foot trajectories, Hz")
-        window_s: float = Field(0.5, description="search window around each mid-swing peak, s")
+        rate_hz: float = Field(100.0, gt=0, description="resampling rate before detection, Hz")
+        cutoff_hz: float = Field(7.0, gt=0, description="low-pass cut-off of the foot trajectories, Hz")
+        window_s: float = Field(0.5, gt=0, description="search window around each mid-swing peak, s")
         subframe: bool = Field(True, description="locate extrema below sample resolution (parabola fit)")
         edge_guard_frames: float = Field(
             EDGE_GUARD_FRAMES, ge=0.0,

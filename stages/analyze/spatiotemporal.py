@@ -31,7 +31,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from kinegait.stages.common.sagittal import knee_angle_deg
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from kinegait.artifacts import Artifact, GaitEvents, GaitResult, Markers
 from kinegait.gait_report import GaitReport
@@ -42,16 +42,16 @@ KEY_PARTS = ("HIP", "KNE", "ANK", "HEE", "TOE")
 
 
 class SpatioTemporalConfig(StageConfig):
-    rate_hz: float = Field(100.0, description="resampling rate of the trajectories (paper: 100 frames/s), Hz")
-    max_gap_s: float = Field(0.3, description="longest time gap between samples bridged by resampling, s")
+    rate_hz: float = Field(100.0, gt=0, description="resampling rate of the trajectories (paper: 100 frames/s), Hz")
+    max_gap_s: float = Field(0.3, ge=0, description="longest time gap between samples bridged by resampling, s")
     length_method: Literal["flat-foot", "heel-strike"] = Field(
         "flat-foot", description="step/stride length from flat-foot heel positions (window matching) or at heel strike")
-    flat_window_s: float = Field(0.1, description="window matched to find the flat-foot heel position, s")
-    min_stride_s: float = Field(0.5, description="shorter strides are implausible and excluded, s")
-    max_stride_s: float = Field(3.0, description="longer strides are excluded (a missed heel strike), s")
-    max_filled_fraction: float = Field(0.3, description="strides whose key markers are filled in more than this fraction are excluded (ratio)")
-    max_invalid_fraction: float = Field(0.1, description="strides with more invalid (outside the scene region) frames are excluded (ratio)")
-    cycle_points: int = Field(101, description="samples of the normalised gait cycle 0..100 %, samples")
+    flat_window_s: float = Field(0.1, gt=0, description="window matched to find the flat-foot heel position, s")
+    min_stride_s: float = Field(0.5, gt=0, description="shorter strides are implausible and excluded, s")
+    max_stride_s: float = Field(3.0, gt=0, description="longer strides are excluded (a missed heel strike), s")
+    max_filled_fraction: float = Field(0.3, ge=0, le=1, description="strides whose key markers are filled in more than this fraction are excluded (ratio)")
+    max_invalid_fraction: float = Field(0.1, ge=0, le=1, description="strides with more invalid (outside the scene region) frames are excluded (ratio)")
+    cycle_points: int = Field(101, ge=2, description="samples of the normalised gait cycle 0..100 %, samples")
     knee_hip_fallback: bool = Field(True, description="use the other side's hip marker for the knee angle where this side's is missing")
     hip_marker: Literal["trochanter", "asis", "joint-centre"] = Field(
         "trochanter", description="what the HIP markers are: the model's greater trochanter, or (motion-capture files) "
@@ -60,6 +60,12 @@ class SpatioTemporalConfig(StageConfig):
     asis_distance_m: float = Field(
         0.0, ge=0.0, description="inter-ASIS distance for hip_marker 'asis'; 0 = measured between the two hip markers "
                                  "(3-D median), 0.24 m when one is never seen, m")
+
+    @model_validator(mode="after")
+    def _stride_bounds(self) -> SpatioTemporalConfig:
+        if self.min_stride_s >= self.max_stride_s:
+            raise ValueError(f"min_stride_s ({self.min_stride_s}) must be below max_stride_s ({self.max_stride_s})")
+        return self
 
 
 def _stat(values: list[float | None]) -> dict[str, Any]:

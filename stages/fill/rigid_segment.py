@@ -76,9 +76,9 @@ class RigidSegmentFill(FillStage):
     version = "1"
 
     class Config(FillConfig):
-        max_gap_s: float = Field(1.0, description="longest gap rebuilt from the segment's other markers, s")
-        fallback_max_gap_s: float = Field(0.3, description="longest gap bridged by the cubic Bezier fallback, s")
-        rigid_min_gap_s: float = Field(0.15, description="shorter gaps are bridged by cubic Bezier, which is more accurate there (benchmarks/gapfill.py), s")
+        max_gap_s: float = Field(1.0, ge=0, description="longest gap rebuilt from the segment's other markers, s")
+        fallback_max_gap_s: float = Field(0.3, ge=0, description="longest gap bridged by the cubic Bezier fallback, s")
+        rigid_min_gap_s: float = Field(0.15, ge=0, description="shorter gaps are bridged by cubic Bezier, which is more accurate there (benchmarks/gapfill.py), s")
         ref_samples: int = Field(5, ge=1, description="frames on each side of a gap used to learn the marker's local position, samples")
         keep_shank_length: bool = Field(False, description="rescale a Bezier-filled knee or ankle to the median shank length (off: skin motion makes it worse on real data)")
 

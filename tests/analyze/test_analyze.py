@@ -454,3 +454,18 @@ def test_knee_from_asis_markers_uses_the_estimated_hip_joint_centre() -> None:
     assert rmse({"hip_marker": "asis"}) < 1.0
     assert rmse({}) > 3.0  # taken as trochanters, the ASIS read less flexion
     assert rmse({"hip_marker": "asis", "asis_distance_m": 0.24}) < 1.0
+
+
+def test_configs_refuse_values_that_cannot_work() -> None:
+    """A zero rate, a fraction above 1 or a stride window upside down were accepted and gave empty
+    or nonsensical reports; validate refuses them with the key."""
+    from kinegait.stages.analyze.events_gradient import GradientConfig
+    from kinegait.stages.analyze.spatiotemporal import SpatioTemporalConfig
+    from pydantic import ValidationError
+
+    for bad in ({"rate_hz": 0}, {"max_filled_fraction": 1.5}, {"cycle_points": 1}, {"min_stride_s": 3.5}):
+        with pytest.raises(ValidationError):
+            SpatioTemporalConfig(**bad)
+    with pytest.raises(ValidationError, match="hs_threshold_ratio"):
+        GradientConfig(hs_threshold_ratio=1.2)
+    assert SpatioTemporalConfig(min_stride_s=0.4, max_stride_s=2.0).max_stride_s == 2.0
