@@ -803,7 +803,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         from kinegait.cli import check_run_options
 
-        check_run_options(scheduler, chunk_frames)
+        check_run_options(scheduler, chunk_frames, workers)
         odir = out_dir or Path("kinegait-ablate") / abl.name
         opts = RunOptions(out_dir=odir, force=force, scheduler=scheduler, workers=workers, chunk_frames=chunk_frames)
         if print_union:
