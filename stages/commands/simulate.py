@@ -18,6 +18,22 @@ def _fail(msg: str, code: int) -> None:
     raise typer.Exit(code)
 
 
+def _check_range(option: str, value: float, bounds: tuple[float, float], unit: str) -> None:
+    """Exit 2 naming ``option`` and its accepted range when ``value`` is outside ``bounds`` (inclusive)."""
+    lo, hi = bounds
+    if not lo <= value <= hi:  # NaN fails too
+        _fail(f"{option} {value:g}: outside the accepted range {lo:g}-{hi:g}{' ' + unit if unit else ''}", 2)
+
+
+def _check_sensor(distance_m: float, height_m: float, marker_diameter_m: float, drop_prob: float) -> None:
+    from kinegait.stages.source import simulated as sim
+
+    _check_range("--distance", distance_m, sim.DISTANCE_RANGE_M, "m (the Kinect v2's reliable depth range)")
+    _check_range("--camera-height", height_m, sim.CAMERA_HEIGHT_RANGE_M, "m above the floor")
+    _check_range("--marker-diameter", marker_diameter_m, sim.MARKER_DIAMETER_RANGE_M, "m")
+    _check_range("--drop-prob", drop_prob, sim.DROP_PROB_RANGE, "(probability of a dropped frame)")
+
+
 def _config(distance_m: float, height_m: float, marker_diameter_m: float, hollow: bool, no_noise: bool, drop_prob: float):
     from kinegait.stages.source.simulated import SimulatedConfig
 
@@ -60,6 +76,13 @@ def trial(
         _fail(f"--pattern {pattern!r}: expected one of {', '.join(PATTERNS)}", 2)
     if motion is not None and not motion.is_file():
         _fail(f"--motion {motion}: no such file", 2)
+    from kinegait.stages.source import simulated as sim
+
+    _check_sensor(distance_m, height_m, marker_diameter_m, drop_prob)
+    _check_range("--subject-height", height, sim.SUBJECT_HEIGHT_RANGE_M, "m (metres, not centimetres)")
+    _check_range("--n-strides", n_strides, sim.N_STRIDES_RANGE, "strides")
+    if static:
+        _check_range("--duration", duration, sim.DURATION_RANGE_S, "s")
     spec: dict = {"pattern": "static" if static else pattern, "seed": seed, "subject": subject,
                   "anthropometry": {"height_m": height}, "n_strides": n_strides}
     if static:
@@ -94,19 +117,29 @@ def cohort(
     static: Annotated[bool, typer.Option("--static/--no-static", help="a static trial per subject (static/)")] = True,
     distance_m: Annotated[float, typer.Option("--distance", help="camera distance from the walkway, m")] = 2.75,
     marker_diameter_m: Annotated[float, typer.Option("--marker-diameter", help="marker diameter, m")] = 0.025,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace the cohort's stores and manifest.csv "
+                                            "where they exist")] = False,
 ) -> None:
     """Simulate a cohort (default 5 subjects x 8 trials, like the method's validation study)."""
-    from kinegait.stages.source.simulated import simulate_cohort
+    from kinegait.stages.source import simulated as sim
+    from kinegait.stages.source.simulated import cohort_outputs, simulate_cohort
     from kinegait.stages.source.simulator.gaitgen import PATTERNS
 
     if pattern is not None and pattern not in PATTERNS:
         _fail(f"--pattern {pattern!r}: expected one of {', '.join(PATTERNS)}", 2)
     if out_dir.exists() and not out_dir.is_dir():
         _fail(f"{out_dir}: exists and is not a folder", 2)
+    _check_sensor(distance_m, 0.9, marker_diameter_m, 0.01)
+    _check_range("--n-strides", n_strides, sim.N_STRIDES_RANGE, "strides")
+    existing = [p for p in cohort_outputs(out_dir, subjects, trials, static) if p.exists()]
+    if existing and not overwrite:  # as `simulate trial`: never replace processed stores unasked
+        listed = "\n".join(f"  {p}" for p in existing[:20]) + (f"\n  ... ({len(existing) - 20} more)"
+                                                             if len(existing) > 20 else "")
+        _fail(f"{out_dir}: {len(existing)} of the cohort's outputs already exist (use --overwrite):\n{listed}", 2)
     try:
         cfg = _config(distance_m, 0.9, marker_diameter_m, False, False, 0.01)
         made = simulate_cohort(out_dir, subjects, trials, pattern=pattern, seed=seed, n_strides=n_strides,
-                               static=static, config=cfg, echo=typer.echo)
+                               static=static, config=cfg, overwrite=overwrite, echo=typer.echo)
     except Exception as exc:
         _fail(f"simulation failed: {type(exc).__name__}: {exc}", 1)
     typer.echo(f"wrote {len(made)} trials and {out_dir / 'manifest.csv'}")

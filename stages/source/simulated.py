@@ -57,13 +57,32 @@ class SimSpecError(ValueError):
     """A ``*.sim.yaml`` trial description is invalid (the message names the file and key)."""
 
 
+#: Accepted ranges of the simulator's settings (inclusive; shared by the Config and the CLI options).
+#: Camera distance: the Kinect v2's reliable depth range is 0.5-4.5 m. Camera height: above the
+#: floor, under a ceiling. Marker diameter: 3 mm (facial markers) to 10 cm. Dropped frames: a
+#: recording that loses more than half its frames is no gait recording (and 1 leaves none).
+DISTANCE_RANGE_M = (0.5, 4.5)
+CAMERA_HEIGHT_RANGE_M = (0.05, 2.5)
+MARKER_DIAMETER_RANGE_M = (0.003, 0.1)
+DROP_PROB_RANGE = (0.0, 0.5)
+#: Subject stature the body model is built for, m (the range a subject file accepts; 175 is centimetres).
+SUBJECT_HEIGHT_RANGE_M = (0.9, 2.5)
+#: Generated walk length, full strides; static trial length, s.
+N_STRIDES_RANGE = (1, 50)
+DURATION_RANGE_S = (0.2, 120.0)
+
+
 class SimulatedConfig(StageConfig):
-    distance_m: float = Field(2.75, description="camera distance from the line of progression, m (2.5-3 m)")
-    height_m: float = Field(0.90, description="camera height above the floor (about hip height), m")
-    marker_diameter_m: float = Field(0.025, description="retro-reflective marker diameter, m")
-    frame_rate_hz: float = Field(30.0, description="nominal frame rate, Hz")
-    jitter_us: float = Field(500.0, description="timestamp jitter (Gaussian SD), us")
-    drop_prob: float = Field(0.01, description="probability that a frame is dropped, 0..1")
+    distance_m: float = Field(2.75, ge=DISTANCE_RANGE_M[0], le=DISTANCE_RANGE_M[1],
+                              description="camera distance from the line of progression, m (2.5-3 m)")
+    height_m: float = Field(0.90, ge=CAMERA_HEIGHT_RANGE_M[0], le=CAMERA_HEIGHT_RANGE_M[1],
+                            description="camera height above the floor (about hip height), m")
+    marker_diameter_m: float = Field(0.025, ge=MARKER_DIAMETER_RANGE_M[0], le=MARKER_DIAMETER_RANGE_M[1],
+                                     description="retro-reflective marker diameter, m")
+    frame_rate_hz: float = Field(30.0, gt=0.0, le=1000.0, description="nominal frame rate, Hz")
+    jitter_us: float = Field(500.0, ge=0.0, description="timestamp jitter (Gaussian SD), us")
+    drop_prob: float = Field(0.01, ge=DROP_PROB_RANGE[0], le=DROP_PROB_RANGE[1],
+                             description="probability that a frame is dropped, 0..0.5")
     axial_noise: bool = Field(True, description="Fankhauser 2015 axial depth noise on/off")
     lateral_noise: bool = Field(True, description="lateral edge jitter on/off")
     flying_pixels: bool = Field(True, description="mixed depth at depth edges on/off")
@@ -72,7 +91,7 @@ class SimulatedConfig(StageConfig):
     hollow_markers: bool = Field(False, description="dark-centre markers when their radius >= 3 px")
     seed_offset: int = Field(0, description="added to every trial's seed (independent replicates), count")
     marker_map: str | None = Field(None, description="marker map for motion files (name or YAML path); None = auto")
-    block_frames: int = Field(32, description="frames rendered and written per block, frames")
+    block_frames: int = Field(32, ge=1, description="frames rendered and written per block, frames")
 
 
 def sim_params(cfg: SimulatedConfig, camera: dict[str, Any] | None = None) -> SimParams:
@@ -109,6 +128,29 @@ def read_sim_spec(path: str | Path) -> dict[str, Any]:
     return doc
 
 
+def _in_range(name: str, value: Any, lo: float, hi: float, unit: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) \
+            or not lo <= value <= hi:
+        raise SimSpecError(f"{name}: {value!r} is outside the accepted range {lo:g}-{hi:g} {unit}".rstrip())
+
+
+def check_spec_ranges(spec: dict[str, Any]) -> None:
+    """Refuse generated-trial settings no body or walk can have (:class:`SimSpecError` naming the
+    key and the accepted range): the stature (:data:`SUBJECT_HEIGHT_RANGE_M`; 175 is centimetres,
+    which before left the ankle's inverse kinematics all NaN), ``n_strides``, ``duration_s``."""
+    h = (spec.get("anthropometry") or {}).get("height_m", 1.75)
+    _in_range("anthropometry.height_m (subject height)", h, *SUBJECT_HEIGHT_RANGE_M, "m")
+    if "n_strides" in spec:
+        n = spec["n_strides"]
+        if isinstance(n, float) and n.is_integer():
+            n = int(n)
+        if not isinstance(n, int) or isinstance(n, bool):
+            raise SimSpecError(f"n_strides: {n!r} is not a whole number of strides")
+        _in_range("n_strides", n, *N_STRIDES_RANGE, "strides")
+    if "duration_s" in spec:
+        _in_range("duration_s", spec["duration_s"], *DURATION_RANGE_S, "s")
+
+
 def build_motion(spec: dict[str, Any], seed: int, marker_radius_m: float, marker_map: str | None = None
                  ) -> GeneratedGait | Any:
     """The motion of a trial description: a generated gait, a static trial, or a mapped motion file."""
@@ -119,6 +161,7 @@ def build_motion(spec: dict[str, Any], seed: int, marker_radius_m: float, marker
         anthro = Anthropometry(**anthro_d)
     except TypeError as exc:
         raise SimSpecError(f"anthropometry: {exc}") from exc
+    check_spec_ranges(spec)
     if spec.get("pattern", "healthy") == "static":
         return generate_static(anthro, float(spec.get("duration_s", 3.0)), seed, marker_radius_m)
     gp = GaitParams(pattern=spec.get("pattern", "healthy"), speed_m_s=spec.get("speed_m_s"),
@@ -181,7 +224,7 @@ class SimulatedSource(SourceStage):
     """Simulated Kinect v2 IR + depth of generated or motion-captured gait, with exact truth."""
 
     name = "simulated"
-    version = "1"
+    version = "2"  # 2: the rendered head top at height_m (was 0.975 H)
     Config: ClassVar[type[StageConfig]] = SimulatedConfig
 
     @classmethod
@@ -242,6 +285,15 @@ def simulate_trial(out: str | Path, spec: dict[str, Any], *, config: SimulatedCo
     return outp
 
 
+def cohort_outputs(out: str | Path, subjects: int, trials: int, static: bool = True) -> list[Path]:
+    """The paths :func:`simulate_cohort` writes: the static stores, the walking stores, manifest.csv."""
+    outd = Path(out)
+    sids = [f"S{s + 1:02d}" for s in range(subjects)]
+    paths = [outd / "static" / f"{sid}_static.zarr" for sid in sids] if static else []
+    paths += [outd / f"{sid}_T{k + 1:02d}.zarr" for sid in sids for k in range(trials)]
+    return [*paths, outd / "manifest.csv"]
+
+
 def simulate_cohort(out: str | Path, subjects: int = 5, trials: int = 8, *, pattern: str | None = None,
                     seed: int = 0, n_strides: int | None = None, duration_s: float | None = None,
                     static: bool = True, config: SimulatedConfig | None = None, overwrite: bool = True,
@@ -252,13 +304,21 @@ def simulate_cohort(out: str | Path, subjects: int = 5, trials: int = 8, *, patt
 
     Without ``pattern`` the subjects cycle through :data:`COHORT_PATTERNS`. Subject heights are
     drawn from N(1.72, 0.08) m (adult stature spread) deterministically from ``seed``.
-    Returns the walking trials as :class:`kinegait.cohort.TrialInput`.
+    Returns the walking trials as :class:`kinegait.cohort.TrialInput`. With ``overwrite=False``
+    a :class:`FileExistsError` naming the existing outputs (:func:`cohort_outputs`) is raised
+    before anything is written.
     """
     import csv
 
     from kinegait.cohort import TrialInput
 
     outd = Path(out)
+    if not overwrite:
+        existing = [p for p in cohort_outputs(outd, subjects, trials, static) if p.exists()]
+        if existing:  # checked before anything is written: a half-replaced cohort is worse than none
+            raise FileExistsError(f"{outd}: already holds {len(existing)} of the cohort's outputs "
+                                  f"({', '.join(str(p.relative_to(outd)) for p in existing[:8])}"
+                                  f"{', ...' if len(existing) > 8 else ''}) (use --overwrite)")
     outd.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     rows: list[dict[str, str]] = []

@@ -161,6 +161,22 @@ class GeneratedGait:
 
 
 # ------------------------------------------------------------------------------------ helpers
+#: Neck (base of the head) and head-sphere radius as fractions of stature: shoulder level 0.818 H
+#: (Winter 2009 Fig. 4.1), head radius 0.10 m at 1.75 m (the renderer's ``radii["head"]``).
+NECK_FRACTION = 0.818
+HEAD_RADIUS_FRACTION = 0.10 / 1.75
+
+
+def head_above_neck_m(height_m: float) -> float:
+    """Distance from the neck joint to the head sphere's centre, m, such that the top of the
+    rendered head of an upright subject is at ``height_m`` (Winter's vertex, 1.000 H).
+
+    Until simulator 2 the centre was 0.10 H above the neck, which put the rendered head top at
+    0.975 H: 4.3 cm below the ``height_m`` written as truth for a 1.73 m subject, so a stature
+    measured from the depth surface (``kinegait subject measure``) looked 6 cm low."""
+    return (1.0 - NECK_FRACTION - HEAD_RADIUS_FRACTION) * float(height_m)
+
+
 def _smoothstep(s: np.ndarray) -> np.ndarray:
     s = np.clip(s, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
@@ -454,7 +470,7 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
     up = np.array([np.sin(lean), 0.0, np.cos(lean)])
     neck = pelvis + trunk_len * up
     joints["pelvis"], joints["neck"] = pelvis, neck
-    joints["head"] = neck + (0.10 * A.height_m) * up
+    joints["head"] = neck + head_above_neck_m(A.height_m) * up
     # gait phase per side: 0 at own HS, piecewise linear
     for s in "RL":
         other = "L" if s == "R" else "R"
@@ -565,7 +581,7 @@ def generate_static(anthro: Anthropometry | None = None, duration_s: float = 3.0
     trunk_len = 0.818 * A.height_m - (ha + L1 + L2)
     up = np.array([0.0, 0.0, 1.0])
     neck = pelvis + trunk_len * up
-    joints["pelvis"], joints["neck"], joints["head"] = pelvis, neck, neck + 0.10 * A.height_m * up
+    joints["pelvis"], joints["neck"], joints["head"] = pelvis, neck, neck + head_above_neck_m(A.height_m) * up
     for s in "RL":
         sy = (-1 if s == "R" else 1) * 0.5 * float(A.shoulder_width_m)  # type: ignore[arg-type]
         abd = (-1 if s == "R" else 1) * 0.035 * sc
