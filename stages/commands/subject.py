@@ -41,8 +41,18 @@ def measure(
     allow_walking: Annotated[bool, typer.Option("--allow-walking", help="measure even when the subject moves "
                                                 "along the walkway (a walking trial gives gait-averaged heights)")] = False,
 ) -> None:
-    """Measure the subject's dimensions on a static standing trial; write them as YAML."""
-    from kinegait.stages.common.subject_dims import measure_static, subject_yaml
+    """Measure the subject's dimensions on a static standing trial; write them as YAML.
+
+    A walking trial is refused (exit 2) before anything runs: the static pipeline would replace
+    the trial's clean, detect and identify products with static settings. With --allow-walking
+    it is measured on a temporary copy, so its products stay as they are.
+    """
+    from kinegait.stages.common.subject_dims import (
+        MAX_STATIC_MOTION_FRACTION,
+        measure_static,
+        store_motion_fraction,
+        subject_yaml,
+    )
 
     from kinegait.spec import SpecErrors
     from kinegait.store import StoreError, TrialStore
@@ -51,8 +61,20 @@ def measure(
         _fail(f"{out}: already exists (use --overwrite)", 2)
     if not TrialStore.is_store(static_store):
         _fail(f"{static_store}: not a trial store", 2)
+    walking_hint = ("this looks like a walking trial, whose heights and separations change with the gait. "
+                    "Measure a static standing trial, or pass --allow-walking")
+    if not allow_walking:
+        # cheap check on the raw depth frames first: measuring runs the static pipeline, whose
+        # products replace the store's own
+        try:
+            moving = store_motion_fraction(TrialStore.open(static_store))
+        except (StoreError, ValueError) as exc:
+            _fail(str(exc), 1)
+        if moving > MAX_STATIC_MOTION_FRACTION:
+            _fail(f"{static_store}: {100 * moving:.1f} % of the depth image moves between frames (a standing "
+                  f"subject: under {100 * MAX_STATIC_MOTION_FRACTION:g} %): {walking_hint}", 2)
     try:
-        dims, report = measure_static(static_store, pipeline, set_)
+        dims, report = measure_static(static_store, pipeline, set_, scratch=allow_walking)
     except SpecErrors as exc:
         _fail(str(exc), 2)
     except (StoreError, ValueError, RuntimeError, FileNotFoundError) as exc:
@@ -60,8 +82,7 @@ def measure(
     travel = report.get("travel_m")
     if travel is not None and travel > MAX_STATIC_TRAVEL_M and not allow_walking:
         _fail(f"{static_store}: the subject moves {travel:.2f} m along the walkway during the trial (a standing "
-              f"subject sways under {MAX_STATIC_TRAVEL_M} m): this looks like a walking trial, whose heights and "
-              "separations change with the gait. Measure a static standing trial, or pass --allow-walking", 1)
+              f"subject sways under {MAX_STATIC_TRAVEL_M} m): {walking_hint}", 2)
     info = TrialStore.open(static_store).info
     missing = [k for k, v in dims.model_dump().items() if v is None]
     header = (f"Subject dimensions measured by `kinegait subject measure` on {static_store}\n"

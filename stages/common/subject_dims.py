@@ -339,24 +339,52 @@ def _median(x: np.ndarray, min_n: int) -> float | None:
     return float(np.median(x)) if x.size >= min_n else None
 
 
+#: Pixels of the body's box an image row needs to count as the top of the head (fewer: flying pixels).
+TOP_ROW_MIN_PX = 3
+
+
 def stature_from_depth(depth_mm: np.ndarray, intrinsics: Any, roi: dict[str, Any], s_body_m: float,
                        w_near_m: float, min_h_m: float, pixel_offset_px: float = 0.5,
-                       depth_unit_mm: float = 1.0) -> float | None:
-    """Top of the head (m above the floor): per frame, the highest surface point in a box around the
-    body (``s_body_m`` +- 0.35 m along the walk, ``w_near_m`` - 0.05 to + 0.35 m laterally, above
-    ``min_h_m``), the 3rd highest so that a single flying pixel does not count; median over frames."""
+                       depth_unit_mm: float = 1.0, rule: str = "top-row") -> float | None:
+    """Top of the head (m above the floor) from the surface points in a box around the body
+    (``s_body_m`` +- 0.35 m along the walk, ``w_near_m`` - 0.05 to + 0.35 m laterally, above
+    ``min_h_m``); median over frames. Per frame:
+
+    * ``"top-row"`` (default): the highest point of the highest image row holding at least
+      :data:`TOP_ROW_MIN_PX` of the box's pixels, raised by half that point's vertical pixel
+      footprint (depth / fy): the silhouette's top lies between that row's pixel centres and the
+      next row's, half a pixel above on average. On 5 simulated static trials (1.66-1.82 m)
+      -6.5 to -0.5 mm (mean -3.3) against the true stature; what is left is the crown the camera
+      (below the head) cannot see.
+    * ``"third-highest"`` (until 2026-12-17): the 3rd highest point, so that a single flying pixel
+      does not count: -16.3 to -13.6 mm (mean -14.7) on the same trials, half a pixel row lower.
+    """
     from kinegait.stages.common.camera import depth_to_points
 
+    if rule not in ("top-row", "third-highest"):
+        raise ValueError(f"stature_from_depth: rule {rule!r}: expected 'top-row' or 'third-highest'")
     tops = []
     for d in depth_mm:
-        pts = depth_to_points(np.asarray(d), intrinsics, depth_unit_mm, pixel_offset_px)
+        d = np.asarray(d)
+        pts = depth_to_points(d, intrinsics, depth_unit_mm, pixel_offset_px)
         fc = to_floor(roi, pts.reshape(-1, 3))
         with np.errstate(invalid="ignore"):
             box = ((np.abs(fc[:, 0] - s_body_m) < 0.35) & (fc[:, 1] > w_near_m - 0.05) & (fc[:, 1] < w_near_m + 0.35)
                    & (fc[:, 2] > min_h_m) & (fc[:, 2] < MAX_DIMENSION_M))
-        h = np.sort(fc[box, 2])
-        if h.size >= 10:
-            tops.append(h[-3])
+        if box.sum() < 10:
+            continue
+        if rule == "third-highest":
+            tops.append(np.sort(fc[box, 2])[-3])
+            continue
+        box2 = box.reshape(d.shape)
+        rows = np.nonzero(box2.sum(axis=1) >= TOP_ROW_MIN_PX)[0]
+        if rows.size == 0:
+            continue
+        cols = np.nonzero(box2[rows[0]])[0]  # image rows count down: rows[0] is the highest
+        flat = rows[0] * d.shape[1] + cols
+        k = flat[int(np.argmax(fc[flat, 2]))]
+        footprint_m = float(pts.reshape(-1, 3)[k, 2]) / float(intrinsics.fy)  # one pixel at that depth
+        tops.append(fc[k, 2] + 0.5 * footprint_m)
     return _median(np.array(tops), 1)
 
 
@@ -431,7 +459,8 @@ def dimensions_from_markers(markers: Any, roi: dict[str, Any], min_frames: int =
 
 
 def measure_static(store_path: str | Path, spec: str | Path | None = None, sets: list[str] | None = None,
-                   out_dir: str | Path | None = None, min_frames: int = 3) -> tuple[SubjectDimensions, dict[str, Any]]:
+                   out_dir: str | Path | None = None, min_frames: int = 3,
+                   scratch: bool = False) -> tuple[SubjectDimensions, dict[str, Any]]:
     """Subject dimensions measured on a static standing trial store.
 
     Runs the image stages of ``spec`` (default ``pipelines/paper.yaml``; see :func:`static_pipeline`)
@@ -440,26 +469,42 @@ def measure_static(store_path: str | Path, spec: str | Path | None = None, sets:
     clean stage's Scene, and takes robust medians over frames in floor coordinates
     (:func:`dimensions_from_markers`); the stature is the top of the body's depth surface
     (:func:`stature_from_depth`). Returns the dimensions and a report (frames, markers seen per
-    label, the pipeline used).
+    label, the pipeline used). ``scratch=True``: run on a temporary copy of the store's frames
+    and facts, so the store's own products (e.g. a walking trial's, made with walking settings)
+    are left as they are.
     """
+    import shutil
     import tempfile
 
-    from kinegait.stages.common.blobs import scene_roi_params
-
-    from kinegait.artifacts import Markers, Scene
     from kinegait.cohort import TrialInput
     from kinegait.runner import RunOptions, run_pipeline
     from kinegait.store import TrialStore
 
     store_path = Path(store_path)
-    store = TrialStore.open(store_path)
     spec = Path(spec) if spec is not None else default_pipeline()
     pipe, ident = static_pipeline(spec, sets)
     with tempfile.TemporaryDirectory(prefix="kinegait-static-") as tmp:
-        res = run_pipeline(pipe, [TrialInput(src=str(store_path))], RunOptions(out_dir=Path(out_dir or tmp)))
-    if res.failures:
-        f = res.failures[0]
-        raise RuntimeError(f"{store_path}: the static trial's {f.get('node')} failed: {f.get('error') or f}")
+        run_path = store_path
+        if scratch:  # the frames and facts only: products/ stays behind
+            run_path = Path(tmp) / "scratch" / store_path.name
+            shutil.copytree(store_path, run_path, ignore=lambda d, names: ["products"] if Path(d) == store_path else [])
+        res = run_pipeline(pipe, [TrialInput(src=str(run_path))], RunOptions(out_dir=Path(out_dir or tmp) / "run"))
+        if res.failures:
+            f = res.failures[0]
+            raise RuntimeError(f"{store_path}: the static trial's {f.get('node')} failed: {f.get('error') or f}")
+        dims, report = _measure_products(TrialStore.open(run_path), pipe, ident, spec, min_frames)
+    report["store"] = str(store_path)
+    return dims, report
+
+
+def _measure_products(store: Any, pipe: Any, ident: str, spec: Path, min_frames: int
+                      ) -> tuple[SubjectDimensions, dict[str, Any]]:
+    """:func:`measure_static`'s measurement on the static pipeline's products in ``store``."""
+    from kinegait.stages.common.blobs import scene_roi_params
+
+    from kinegait.artifacts import Markers, Scene
+
+    store_path = store.path
     markers = store.read_product(ident, "markers", Markers)
     scene_in = pipe.nodes[ident].inputs.get("scene")
     scene = store.read_product(scene_in[0], scene_in[1], Scene) if scene_in else None
@@ -488,6 +533,59 @@ def measure_static(store_path: str | Path, spec: str | Path | None = None, sets:
               "frames": int(np.asarray(markers.position_m).shape[0]),
               "frames_seen": {lab: int(c) for lab, c in zip(markers.labels, seen, strict=True)}}
     return SubjectDimensions(**{k: v for k, v in dims.items() if v is not None}), report
+
+
+#: Depth change that counts a pixel as moved, mm: well above the sensor's axial noise (a few mm
+#: at 1-4 m) and a standing subject's sway, below a body part's thickness.
+MOTION_TOL_MM = 50.0
+
+#: Largest :func:`depth_motion_fraction` of a standing trial. Calibrated on simulated trials
+#: (2026-12-17, 15 sampled frames): standing 0.0000 (7 trials, 1.66-1.82 m, sensor noise and
+#: flying pixels on or off; 0.010-0.011 before the erosion), walking 0.024-0.034 (15 trials:
+#: healthy, hemiparetic, stiff-knee, slow; 2-4 strides). The threshold leaves a standing subject
+#: who moves an arm room. No multi-frame real recording was available to check it against.
+MAX_STATIC_MOTION_FRACTION = 0.01
+
+
+def depth_motion_fraction(depth: np.ndarray, tol_mm: float = MOTION_TOL_MM, depth_unit_mm: float = 1.0) -> float:
+    """How much of the scene moves over a trial: per frame, the fraction of pixels whose depth
+    differs by more than ``tol_mm`` from that pixel's temporal median over ``depth`` (frames x rows
+    x columns, a sample of the trial's frames), among pixels valid in the frame and the median;
+    the median over frames. A walking subject crosses the view, so each frame differs from the
+    median (the background) wherever the body is, a few % of the image; a standing one differs
+    only by sway, noise and flying pixels at depth edges, which the erosion removes (0 on
+    simulated standing trials). Reads frames only (nothing is run)."""
+    d = np.asarray(depth, np.float32) * float(depth_unit_mm)
+    if d.ndim != 3 or d.shape[0] < 3:
+        raise ValueError(f"depth_motion_fraction: need >= 3 frames (frames x rows x columns), got shape {d.shape}")
+    d[d <= 0] = np.nan  # 0 = no depth measured
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # pixels never measured: all-NaN median
+        med = np.nanmedian(d, axis=0)
+    import cv2
+
+    kernel = np.ones((3, 3), np.uint8)
+    fracs = []
+    for f in d:
+        ok = np.isfinite(f) & np.isfinite(med)
+        n = int(ok.sum())
+        with np.errstate(invalid="ignore"):
+            moved = (ok & (np.abs(f - med) > tol_mm)).astype(np.uint8)
+        # a 3x3 erosion keeps areas that moved (a body part) and drops single pixels and thin
+        # lines (flying pixels at depth edges, the sensor's noise), which a standing trial has too
+        moved = cv2.erode(moved, kernel)
+        fracs.append(float(moved.sum()) / n if n else 0.0)
+    return float(np.median(fracs))
+
+
+def store_motion_fraction(store: Any, n_sample: int = 15) -> float:
+    """:func:`depth_motion_fraction` of ``n_sample`` frames spread evenly over a trial store."""
+    n = store.n_frames
+    if n < 3:
+        raise ValueError(f"{store.path}: {n} frames; a trial needs at least 3")
+    idx = np.unique(np.linspace(0, n - 1, min(n, n_sample)).round().astype(int))
+    depth = np.asarray(store.read_frames(lazy=True).depth.get_orthogonal_selection((idx,)))
+    return depth_motion_fraction(depth, depth_unit_mm=store.info.depth_unit_mm)
 
 
 def body_travel_m(along_m: np.ndarray) -> float | None:

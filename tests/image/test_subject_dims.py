@@ -172,10 +172,11 @@ def test_measure_static_against_truth(static_trial) -> None:
     # the hanging arm hides the greater trochanter in the simulated stance; when seen, it must fit
     if dims.hip_height_m is not None:
         assert abs(dims.hip_height_m - truth["R_HIP"][2]) < 0.02
-    # stature: the simulator's rendered head top (neck at 0.818 H, head sphere 0.10 H above it,
-    # radius 0.10 x H / 1.75) lies 2.5 % below its nominal height_m
-    head_top = HEIGHT_M * (0.818 + 0.10 + 0.10 / 1.75)
-    assert dims.height_m is not None and abs(dims.height_m - head_top) < 0.03, (dims.height_m, head_top)
+    # stature against the truth's height_m, which is the rendered head top since simulator 2 (it
+    # lay 2.5 % below and the measurement 6 cm low). The camera, below the head, cannot see the
+    # crown: a few mm low, never high
+    assert dims.height_m is not None and -0.012 < dims.height_m - _truth["height_m"] < 0.005, \
+        (dims.height_m, _truth["height_m"])
     # sagittal distances
     sg = {k: v[[0, 2]] for k, v in truth.items()}
     assert dims.D2 is not None and abs(dims.D2 - np.linalg.norm(sg["R_FEM"] - sg["R_KNE"])) < 0.02
@@ -196,20 +197,61 @@ def test_body_travel_tells_standing_from_walking() -> None:
     assert body_travel_m(np.full((5, 7), np.nan)) is None
 
 
-def test_measure_refuses_a_walking_trial(tmp_path) -> None:
+def test_depth_motion_fraction_synthetic() -> None:
+    """A body-sized block crossing the view moves; noise, flying pixels along edges and a few
+    millimetres of sway do not."""
+    from kinegait.stages.common.subject_dims import MAX_STATIC_MOTION_FRACTION, depth_motion_fraction
+
+    rng = np.random.default_rng(0)
+    t_n, h, w = 15, 120, 160
+    base = np.full((t_n, h, w), 4000.0) + rng.normal(0, 5, (t_n, h, w))
+    base[:, :, :8] = 0  # no depth measured there
+    standing = base.copy()
+    standing[:, 30:100, 70 - 1:90] = 2500.0 + rng.normal(0, 3, (t_n, 70, 21))  # sways by a pixel column
+    standing[np.arange(t_n) % 2 == 0, 30:100, 69] = 4000.0
+    edge = rng.random((t_n, 70)) < 0.5  # flying pixels: the silhouette's edge at a mixed depth
+    standing[:, 30:100, 91][edge] = 3200.0
+    walking = base.copy()
+    for t in range(t_n):
+        x0 = 10 + 9 * t
+        walking[t, 30:100, x0:x0 + 20] = 2500.0
+    assert depth_motion_fraction(standing.astype(np.uint16)) < 0.2 * MAX_STATIC_MOTION_FRACTION
+    moving = depth_motion_fraction(walking.astype(np.uint16))
+    assert moving > 3 * MAX_STATIC_MOTION_FRACTION
+    assert moving == pytest.approx(18 * 68 / (h * (w - 8)), rel=0.15)  # the block's area less the eroded rim
+    with pytest.raises(ValueError, match="3 frames"):
+        depth_motion_fraction(walking[:2])
+
+
+def test_measure_refuses_a_walking_trial(tmp_path, static_trial, monkeypatch) -> None:
     """Heights measured while walking are gait averages, not the standing dimensions identify
-    expects: `subject measure` says so and writes nothing unless told to go on."""
+    expects: `subject measure` says so (exit 2, a wrong input) before running anything, so the
+    trial's own products are not replaced by the static pipeline's (QA: the next `kinegait plan`
+    showed 'config changed (lane_from_motion ...)'); --allow-walking measures a copy."""
+    import kinegait.stages.common.subject_dims as sd
+    from kinegait.stages.common.subject_dims import MAX_STATIC_MOTION_FRACTION, store_motion_fraction
     from kinegait.stages.source.simulated import simulate_trial
 
     walk = tmp_path / "walk.zarr"
     simulate_trial(walk, {"pattern": "healthy", "seed": 4, "n_strides": 2})
+    assert store_motion_fraction(TrialStore.open(walk)) > 2 * MAX_STATIC_MOTION_FRACTION
+    assert store_motion_fraction(TrialStore.open(static_trial[0])) < 0.2 * MAX_STATIC_MOTION_FRACTION
     out = tmp_path / "s.yaml"
     runner = CliRunner()
     res = runner.invoke(_cli(), ["subject", "measure", str(walk), "--out", str(out)])
-    assert res.exit_code == 1 and "looks like a walking trial" in res.output, res.output
+    assert res.exit_code == 2 and "looks like a walking trial" in res.output, res.output
+    assert "of the depth image moves" in res.output
     assert not out.exists()
+    assert TrialStore.open(walk).nodes() == []  # nothing ran, nothing written
     res = runner.invoke(_cli(), ["subject", "measure", str(walk), "--out", str(out), "--allow-walking"])
     assert res.exit_code == 0 and out.exists(), res.output
+    assert TrialStore.open(walk).nodes() == []  # measured on a copy
+    # the second line: the body's travel after measuring, should the depth check let one through
+    out.unlink()
+    monkeypatch.setattr(sd, "MAX_STATIC_MOTION_FRACTION", 1.0)  # the CLI reads it at call time
+    res = runner.invoke(_cli(), ["subject", "measure", str(walk), "--out", str(out)])
+    assert res.exit_code == 2 and "moves" in res.output and "along the walkway" in res.output, res.output
+    assert not out.exists()
 
 
 def test_measure_apply_plan_cli(static_trial, tmp_path) -> None:
