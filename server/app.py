@@ -16,6 +16,7 @@ from fastapi import Depends, FastAPI, File, Form, Header, Path, Request, UploadF
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from kinegait.server import metrics
+from kinegait.server.media import artifact_media_type
 from kinegait.server.models import ROLES, ArtifactFile, AuditLog, Patient, Visit
 from kinegait.server.service import (
     PERSONAL_FIELDS,
@@ -369,8 +370,8 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         out = {k: getattr(v, k) for k in ("id", "patient_id", "trial", "label", "condition", "visit_date",
                                           "speed_m_per_s", "step_length_si_pct", "peak_swing_knee_L_deg",
                                           "peak_swing_knee_R_deg")}
-        out["artifacts"] = [{"name": a.name, "media_type": a.media_type, "size": a.size, "sha256": a.sha256}
-                            for a in v.artifacts]
+        out["artifacts"] = [{"name": a.name, "media_type": artifact_media_type(a.name), "size": a.size,
+                             "sha256": a.sha256} for a in v.artifacts]
         if detail:
             out.update(report=v.report, cycle_knee=v.cycle_knee, spec=v.spec, provenance=v.provenance or {})
         return out
@@ -423,7 +424,9 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
             svc.audit(s, who, "artifact.read", patient_id=v.patient_id, visit_id=v.id, detail=name,
                       client=client_of(request))
             s.commit()
-            return Response(a.data, media_type=a.media_type,
+            # by the name, not the stored type: uploads before 2026-12 stored mimetypes' guesses
+            # (chemical/x-chem3d for .c3d)
+            return Response(a.data, media_type=artifact_media_type(a.name),
                             headers={"Content-Disposition": f'attachment; filename="{a.name}"',
                                      "X-Content-Type-Options": "nosniff"})
 

@@ -12,6 +12,7 @@ Permission model (who may see a patient's records):
 from __future__ import annotations
 
 import datetime as dt
+import difflib
 import hashlib
 import hmac
 import json
@@ -19,6 +20,7 @@ import re
 import secrets
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,6 +68,19 @@ class ServiceError(Exception):
 
 def bad(message: str) -> ServiceError:
     return ServiceError(400, message)
+
+
+def did_you_mean(value: str, options: Iterable[str], what: str = "") -> str:
+    """``"; did you mean 'X' or 'Y'?"`` for the options closest to ``value`` (any case); when none
+    is close, ``"; <what>: A, B, ..."`` (the first 10) if ``what`` is given, else ``""``."""
+    opts = sorted({str(o) for o in options})
+    by_lower = {o.lower(): o for o in opts}
+    close = difflib.get_close_matches(str(value).lower(), list(by_lower), n=3, cutoff=0.6)
+    if close:
+        return "; did you mean " + " or ".join(repr(by_lower[c]) for c in close) + "?"
+    if what and opts:
+        return f"; {what}: " + ", ".join(repr(o) for o in opts[:10]) + (" ..." if len(opts) > 10 else "")
+    return ""
 
 
 @dataclass
@@ -214,7 +229,9 @@ class Service:
     def clinic_by_name(self, s: Session, name: str) -> Clinic:
         c = s.scalar(select(Clinic).where(Clinic.name == name))
         if c is None:
-            raise ServiceError(404, f"no clinic named {name!r}")
+            names = s.scalars(select(Clinic.name)).all()
+            raise ServiceError(404, f"no clinic named {name!r}" + (did_you_mean(name, names, "clinics")
+                                                                    or "; there is no clinic yet"))
         return c
 
     def create_user(self, username: str, password: str, role: str, *, clinic: str | None = None,
@@ -222,7 +239,8 @@ class Service:
         if not _NAME_RE.match(username or ""):
             raise bad("username: 1..200 characters of letters, digits, '.', '_' or '-'")
         if role not in ROLES:
-            raise bad(f"role must be one of {', '.join(ROLES)} (dispatchers use API keys)")
+            raise bad(f"role must be one of {', '.join(ROLES)} (dispatchers use API keys)"
+                      + did_you_mean(role or "", ROLES))
         if role == "clinician" and not clinic:
             raise bad("a clinician needs a clinic")
         if role == "patient" and patient_id is None:
@@ -263,7 +281,8 @@ class Service:
         with self.sessions() as s:
             u = s.scalar(select(User).where(User.username == username))
             if u is None or u.role != "clinician":
-                raise ServiceError(404, f"no clinician named {username!r}")
+                names = s.scalars(select(User.username).where(User.role == "clinician")).all()
+                raise ServiceError(404, f"no clinician named {username!r}" + did_you_mean(username, names))
             if s.get(Patient, patient_id) is None:
                 raise ServiceError(404, f"no patient with id {patient_id}")
             if s.get(Assignment, (u.id, patient_id)) is None:
@@ -594,10 +613,12 @@ _ART_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
 
 
 def check_files(files: list[tuple[str, str, bytes]], limit: int) -> list[tuple[str, str, bytes]]:
-    import mimetypes
+    """The uploaded artifacts checked (names, sizes) with their media types by suffix
+    (:func:`kinegait.server.media.artifact_media_type`; the client's claim is not used)."""
+    from kinegait.server.media import artifact_media_type
 
     out, seen = [], set()
-    for name, media, data in files:
+    for name, _media, data in files:
         base = Path(name or "").name
         if not _ART_RE.match(base):
             raise bad(f"artifact file name {name!r}: use letters, digits, '.', '_' or '-' (no folders)")
@@ -606,6 +627,5 @@ def check_files(files: list[tuple[str, str, bytes]], limit: int) -> list[tuple[s
         if len(data) > limit:
             raise ServiceError(413, f"artifact {base!r} has {len(data)} bytes; the limit is {limit}")
         seen.add(base)
-        media = mimetypes.guess_type(base)[0] or (media if media and "/" in media else "application/octet-stream")
-        out.append((base, media, data))
+        out.append((base, artifact_media_type(base), data))
     return out

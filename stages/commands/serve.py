@@ -39,13 +39,19 @@ def _service(db: str, key_file: Path, create_key: bool = False, **settings: obje
         _fail(f"cannot open the database {db!r}: {type(exc).__name__}: {exc}", 2)
 
 
+#: ServiceError statuses that mean a bad command-line value (exit 2, like typer's own usage
+#: errors): invalid (400, 422) or naming nothing that exists (404: clinic, clinician, patient
+#: id, API key; the message names the closest names). Others (409 already exists ...) exit 1.
+BAD_VALUE_STATUSES = (400, 404, 422)
+
+
 def _run(fn, *args, **kwargs):  # type: ignore[no-untyped-def]
     from kinegait.server.service import ServiceError
 
     try:
         return fn(*args, **kwargs)
     except ServiceError as exc:
-        _fail(exc.message, 2 if exc.status in (400, 422) else 1)
+        _fail(exc.message, 2 if exc.status in BAD_VALUE_STATUSES else 1)
 
 
 def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface to listen on"),
@@ -104,6 +110,14 @@ def create_user(username: str = typer.Argument(...),
                 password_env: str | None = typer.Option(None, help="read the password from this environment variable"),
                 db: str = DbOpt, key_file: Path = KeyOpt) -> None:
     """Add a person's account (the password is prompted for unless --password-env is given)."""
+    try:
+        from kinegait.server.models import ROLES
+        from kinegait.server.service import did_you_mean
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        _fail(f"the server needs the 'server' extra (pip install 'kinegait[server]'): {exc}", 2)
+    if role not in ROLES:  # before the password prompt
+        _fail(f"--role {role!r}: role must be one of {', '.join(ROLES)} (dispatchers use API keys)"
+              + did_you_mean(role, ROLES), 2)
     if password_env:
         password = os.environ.get(password_env)
         if not password:

@@ -46,11 +46,42 @@ def test_admin_commands_end_to_end(tmp_path: Path) -> None:
     assert r.exit_code == 0 and "4 synthetic visits" in r.output
     assert go("assign", "ann", "1").exit_code == 0
     r = go("assign", "nobody", "1")
-    assert r.exit_code == 1 and "no clinician" in r.output
+    assert r.exit_code == 2 and "no clinician" in r.output  # a bad command-line value
     r = go("rotate-key", "--retire")
     assert r.exit_code == 0 and "version 2 active; 2 records re-wrapped" in r.output and "[1]" in r.output
     assert go("revoke-api-key", key.split("_")[1]).exit_code == 0
-    assert go("revoke-api-key", "nope").exit_code == 1
+    assert go("revoke-api-key", "nope").exit_code == 2
+
+
+def test_bad_names_exit_2_with_the_closest_names(tmp_path: Path) -> None:
+    """A typo in a clinic, role or clinician name is a usage error (exit 2) naming the closest names."""
+    app, run = _app(), CliRunner()
+    common = ["--db", f"sqlite:///{tmp_path / 's.db'}", "--key-file", str(tmp_path / "k.key")]
+    pw = {"PW": "a long password"}
+
+    def go(*args: str, env: dict[str, str] | None = None):  # type: ignore[no-untyped-def]
+        return run.invoke(app, ["server", *args, *common], env=env)
+
+    assert go("init").exit_code == 0
+    for name in ("Gait Lab North", "Gait Lab South", "Rehab Centre"):
+        assert go("create-clinic", name).exit_code == 0
+    r = go("create-user", "alice", "--role", "clinician", "--clinic", "Gait Lab Nort", "--password-env", "PW", env=pw)
+    assert r.exit_code == 2, r.output
+    assert "no clinic named 'Gait Lab Nort'" in r.output and "did you mean 'Gait Lab North'" in r.output
+    assert "'Rehab Centre'" not in r.output  # only the close ones
+    r = go("create-user", "alice", "--role", "clinican", "--clinic", "Gait Lab North", "--password-env", "PW",
+           env=pw)
+    assert r.exit_code == 2 and "did you mean 'clinician'?" in r.output, r.output
+    r = go("create-api-key", "--clinic", "gait lab south")
+    assert r.exit_code == 2 and "did you mean 'Gait Lab South'" in r.output, r.output
+    r = go("create-api-key", "--clinic", "Elsewhere")  # nothing close: the clinics are listed
+    assert r.exit_code == 2 and "clinics: 'Gait Lab North', 'Gait Lab South', 'Rehab Centre'" in r.output, r.output
+    assert go("create-user", "alice", "--role", "clinician", "--clinic", "Gait Lab North", "--password-env", "PW",
+              env=pw).exit_code == 0
+    r = go("assign", "alcie", "1")
+    assert r.exit_code == 2 and "did you mean 'alice'?" in r.output, r.output
+    r = go("create-user", "alice", "--role", "admin", "--password-env", "PW", env=pw)
+    assert r.exit_code == 1 and "already exists" in r.output  # a conflict, not a bad value
 
 
 def test_serve_checks_tls_arguments(tmp_path: Path) -> None:
