@@ -417,6 +417,17 @@ td:first-child,th:first-child{text-align:left}h1{font-size:1.5em}h2{font-size:1.
 img,svg{max-width:100%;height:auto}.meta{color:#666;font-size:.9em}"""
 
 
+#: The report page's manifest (cohort manifest columns of the trial) is this element; the
+#: telerehab dispatcher replaces it by the manifest without the personal columns before upload.
+MANIFEST_SPAN = '<span class="manifest">{}</span>'
+
+
+def manifest_html(manifest: dict[str, Any]) -> str:
+    """The report page's manifest element: ``' · column: value, ...'`` (escaped; empty for none)."""
+    man = ", ".join(f"{k}: {v}" for k, v in manifest.items())
+    return MANIFEST_SPAN.format(" · " + html.escape(man) if man else "")
+
+
 def render_html(report: dict[str, Any], cycles: np.ndarray, markers: Markers | None, fmt: str = "png",
                 dpi: int = 100) -> str:
     """The self-contained report page of one trial."""
@@ -424,13 +435,12 @@ def render_html(report: dict[str, Any], cycles: np.ndarray, markers: Markers | N
     hf = heel_figure(report, markers, dpi)
     if hf is not None:
         figs.append(hf.html(fmt) + (f'<p class="meta">{html.escape(hf.caption)}</p>' if hf.caption else ""))
-    man = ", ".join(f"{k}: {v}" for k, v in report.get("manifest", {}).items())
     prov = report.get("provenance", {})
     n_cycles = [int(np.isfinite(cycles[k]).any(axis=-1).sum()) if cycles.size else 0 for k in range(2)]
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>Gait report {html.escape(report['trial'])}</title>
 <style>{CSS}</style></head><body>
 <h1>Gait report &mdash; trial {html.escape(report['trial'])}</h1>
-<p class="meta">Subject {html.escape(str(report['subject']))}{' · ' + html.escape(man) if man else ''} ·
+<p class="meta">Subject {html.escape(str(report['subject']))}{manifest_html(report.get("manifest", {}))} ·
 events: {html.escape(str(prov.get('events_method', '?')))} · analysis {html.escape(str(prov.get('analyze', '?')))}</p>
 <h2>Knee angle over the gait cycle</h2>{figs[0]}
 <p class="meta">Strides: left {n_cycles[0]}, right {n_cycles[1]}. Grey band: approximate healthy knee flexion (±1 SD) from published landmarks; not a lab-matched norm.</p>
@@ -455,7 +465,7 @@ class ReportFolder(DispatchStage):
     # EVENT times line up with the frames (write_c3d); 5: the C3D in X walking, Z up (was the
     # trajectories' own frame, the camera's Y down for image pipelines, read back with the knee
     # upside down) with POINT:X_SCREEN/Y_SCREEN; the TRC on the C3D's frame grid (dropped frames
-    # are empty rows; was skipped)
+    # are empty rows; was skipped); report.html's manifest in <span class="manifest"> (manifest_html)
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True)}
 

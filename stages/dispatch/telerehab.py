@@ -5,7 +5,13 @@ dispatcher (its receipt on the optional ``files`` input) and the patient record 
 upload. The patient's personal fields (name, date of birth, medical record number, notes; taken
 from the cohort manifest columns) are removed from the report's manifest and sealed for the
 server (X25519 + HKDF-SHA256 + AES-256-GCM, :func:`kinegait.server.crypto.seal_for`) before
-they leave the machine. The upload is written to an SQLite outbox next to the results
+they leave the machine. They are also taken out of the uploaded artifacts
+(:func:`deidentify_artifact`): report.html's manifest element is replaced by the manifest
+without them, a JSON report's ``manifest`` likewise; then every artifact is searched for the
+personal values (as text, HTML- or JSON-escaped, any case; a C3D's header and parameters) and
+one still holding any is not uploaded (a ``skipped-file`` receipt item says which field).
+Version 1.1 uploaded report-folder's report.html as it was, with the patient's name, date of
+birth and record number in its header, stored unencrypted on the server. The upload is written to an SQLite outbox next to the results
 (:mod:`kinegait.stages.common.outbox`) and sent with retries and exponential backoff; the
 idempotency key (SHA-256 of the report and the files) makes repeated sends harmless.
 
@@ -26,13 +32,15 @@ row stays queued and the run succeeds, as before.
 from __future__ import annotations
 
 import hashlib
+import html
 import json
-import mimetypes
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any, ClassVar
 
+from kinegait.server.media import artifact_media_type
 from kinegait.stages.common.outbox import Item, Outbox, SendResult
 from pydantic import Field
 
@@ -128,6 +136,73 @@ def build_upload(report: dict[str, Any], trial: TrialInfo, cycle_knee: dict[str,
     return meta, personal
 
 
+# ------------------------------------------------------------------------------ de-identified artifacts
+#: the report page's manifest element (report-folder's ``manifest_html``)
+_MANIFEST_RE = re.compile(r'<span class="manifest">.*?</span>', re.S)
+#: embedded images: base64 text, not searched (short values would match by chance)
+_BASE64_RE = re.compile(rb"base64,[A-Za-z0-9+/=\s]+")
+#: personal values shorter than this are not searched for: they occur in any report by chance
+MIN_SEARCHED_CHARS = 4
+
+def _searched_text(name: str, data: bytes) -> str:
+    """The part of an artifact where text can be: a C3D's header and parameter blocks (the
+    points are binary numbers), a page without its base64 images; UTF-8 and Latin-1 readings."""
+    if name.lower().endswith(".c3d") and len(data) >= 512:
+        data_start = int.from_bytes(data[16:18], "little")  # header word 9: first 512-byte block of data
+        if 2 <= data_start <= len(data) // 512 + 1:
+            data = data[: (data_start - 1) * 512]
+    data = _BASE64_RE.sub(b"base64,", data)
+    return data.decode("utf-8", "replace") + "\0" + data.decode("latin-1")
+
+
+def personal_fields_in(name: str, data: bytes, personal: dict[str, str]) -> list[str]:
+    """The personal fields whose values occur in the artifact ``name`` (``data`` its bytes).
+
+    A value matches as plain, HTML-escaped or JSON-escaped text, in any case, with any run of
+    white space for its spaces, not inside a longer word or number (``0.4711`` does not hold the
+    MRN ``4711``; ``MRN 4711.`` does). Values shorter than
+    :data:`MIN_SEARCHED_CHARS` are not searched for.
+    """
+    text = _searched_text(name, data)
+    hits = []
+    for fieldname, value in personal.items():
+        v = " ".join(str(value).split())
+        if len(v) < MIN_SEARCHED_CHARS:
+            continue
+        forms = {v, html.escape(v), html.escape(v, quote=False), json.dumps(v)[1:-1],
+                 json.dumps(v, ensure_ascii=False)[1:-1]}
+        for form in forms:
+            pat = r"\s+".join(re.escape(w) for w in form.split(" "))
+            # not inside a word or a number: letters and digits around it, or a decimal point
+            # between digits (an MRN 4711 is not the 0.4711 of a coordinate)
+            if re.search(rf"(?<![^\W_])(?<!\d\.){pat}(?![^\W_])(?!\.\d)", text, re.IGNORECASE):
+                hits.append(fieldname)
+                break
+    return hits
+
+
+def deidentify_artifact(name: str, data: bytes, clean_manifest: dict[str, str], columns: dict[str, str]) -> bytes:
+    """The artifact without the manifest's personal columns: report.html's manifest element
+    rendered from ``clean_manifest``; a JSON report's ``manifest`` without ``columns``' columns."""
+    from kinegait.stages.dispatch.report_folder import manifest_html
+
+    suffix = Path(name).suffix.lower()
+    if suffix in (".html", ".htm"):
+        text = data.decode("utf-8", "surrogateescape")
+        return _MANIFEST_RE.sub(lambda _m: manifest_html(clean_manifest), text).encode("utf-8", "surrogateescape")
+    if suffix == ".json":
+        from kinegait.stages.common.exporters import json_text
+
+        try:
+            doc = json.loads(data)
+        except ValueError:
+            return data  # not JSON after all: the search decides whether it may go
+        if isinstance(doc, dict) and isinstance(doc.get("manifest"), dict):
+            doc["manifest"] = split_personal(doc["manifest"], columns)[1]
+            return json_text(doc).encode()
+    return data
+
+
 # ------------------------------------------------------------------------------ HTTP delivery
 class Sender:
     """Sends outbox rows to the server (httpx); also fetches and caches its transport key."""
@@ -207,8 +282,10 @@ class Telerehab(DispatchStage):
     """Upload each trial's report, artifacts and sealed patient record to the tele-rehabilitation server."""
 
     name = "telerehab"
-    version = "1.1"  # 1.1: a refused API key (401 / 403) is not retried and fails the node; so does a
-    # rejected upload (4xx); both stay in the outbox (module docstring)
+    version = "1.2"  # 1.1: a refused API key (401 / 403) is not retried and fails the node; so does a
+    # rejected upload (4xx); both stay in the outbox (module docstring); 1.2: the personal fields
+    # are taken out of the uploaded artifacts, an artifact still holding one is not uploaded;
+    # media types from kinegait.server.media (.c3d was chemical/x-chem3d)
     inputs: ClassVar = {"gait": Port(GaitResult),
                         "files": Port(DispatchReceipt, "receipt of report-folder: artifacts to upload", optional=True)}
 
@@ -242,10 +319,14 @@ class Telerehab(DispatchStage):
         receipt: DispatchReceipt | None = inputs.get("files")  # type: ignore[assignment]
         if ctx.out_dir is None:
             raise ValueError("telerehab: the run has no output folder for the outbox")
-        files, skipped = self._collect_files(receipt)
         cycle = cycle_knee_from_array(gait.cycle_knee_deg) if gait.cycle_knee_deg.size else None
         meta, personal = build_upload(dict(gait.report), ctx.trial, cycle, dict(cfg.personal_columns),
                                       cfg.code_column)
+        files, skipped = self._collect_files(receipt, personal, split_personal(
+            dict(gait.report.get("manifest") or {}), dict(cfg.personal_columns))[1])
+        for n, reason in skipped:
+            if reason.startswith("contains personal data"):
+                ctx.log.warning("telerehab: %s of trial %s is not uploaded: it %s", n, ctx.trial.trial_id, reason)
         products, spec = store_provenance(ctx.store_path)
         if ctx.pipeline is not None:
             import yaml
@@ -294,8 +375,11 @@ class Telerehab(DispatchStage):
         return {"receipt": DispatchReceipt(destination=url or "(no server URL: queued)", items=items,
                                            queued=int(item.state == "pending"))}
 
-    def _collect_files(self, receipt: DispatchReceipt | None) -> tuple[list[tuple[str, str, bytes]],
-                                                                        list[tuple[str, str]]]:
+    def _collect_files(self, receipt: DispatchReceipt | None, personal: dict[str, str] | None = None,
+                       clean_manifest: dict[str, str] | None = None
+                       ) -> tuple[list[tuple[str, str, bytes]], list[tuple[str, str]]]:
+        """(name, media type, de-identified bytes) of the receipt's artifacts to upload, and
+        (name, reason) of those not uploaded (missing, too large, holding personal data)."""
         files: list[tuple[str, str, bytes]] = []
         skipped: list[tuple[str, str]] = []
         if receipt is None:
@@ -317,7 +401,12 @@ class Telerehab(DispatchStage):
                 skipped.append((p.name, "another file has the same name"))
                 continue
             seen.add(p.name)
-            files.append((p.name, mimetypes.guess_type(p.name)[0] or "application/octet-stream", p.read_bytes()))
+            data = deidentify_artifact(p.name, p.read_bytes(), clean_manifest or {}, dict(self.config.personal_columns))
+            leaked = personal_fields_in(p.name, data, personal or {})
+            if leaked:
+                skipped.append((p.name, f"contains personal data ({', '.join(leaked)})"))
+                continue
+            files.append((p.name, artifact_media_type(p.name), data))
         return files, skipped
 
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:
