@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from kinegait.stages.common.tracklets import extend_labels, link_tracklets
 from kinegait.stages.identify.subject_model import (
     STATURE_FRACTIONS,
     UPPER,
@@ -225,3 +226,163 @@ def test_label_feet_batch_equals_reference(k) -> None:
         got = label_feet_batch(fc, model, w_mid, knee_r, knee_l, **kw)
         want = _ref_label_feet_batch(fc, model, w_mid, knee_r, knee_l, **kw)
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+# ---- link_tracklets and extend_labels before the speed-ups (tracking as of subject-model 1.7)
+def _ref_link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
+                   gate_still_px: float = 3.5, ratio: float = 2.0, margin_px: float = 2.0,
+                   max_dt_s: float = 0.1, hint_vel: np.ndarray | None = None) -> np.ndarray:
+    """Tracklet id per candidate (T, B) (-1 where ``ok`` is False), ids 0..N-1.
+
+    Candidate k of frame t+1 continues the tracklet of candidate i of frame t when each is the
+    other's nearest (distance from the tracklet's constant-velocity prediction, velocity from its
+    last two samples and the real time steps), the distance is below ``gate_px`` (``gate_still_px``
+    for a tracklet of one sample, predicted to move with the subject, the median velocity of the
+    tracklets linked in the previous frame, or to stand still, whichever is nearer), and the runner-up of both the row and
+    the column is farther than ``ratio`` times the distance plus ``margin_px``. Frames more than
+    ``max_dt_s`` apart (dropped frames) are not linked. ``hint_vel`` (T, B, 2) px/s, NaN where
+    unknown, is a velocity guess for a candidate that starts a tracklet (e.g. from the per-frame
+    labels: the displacement from the candidate of the same label in the previous frame); such a
+    tracklet is linked like one with a known velocity.
+    """
+    cen = np.asarray(cen, np.float64)
+    ok = np.asarray(ok, bool)
+    t_n, b_n = ok.shape
+    tid = np.full((t_n, b_n), -1, np.int64)
+    if t_n == 0:
+        return tid
+    nxt = 0
+    prev_idx = np.flatnonzero(ok[0])
+    tid[0, prev_idx] = np.arange(len(prev_idx))
+    nxt = len(prev_idx)
+    vel = np.zeros((b_n, 2))  # per slot of the previous frame: velocity of its tracklet, px/s
+    has_v = np.zeros(b_n, bool)
+    body_v = np.zeros(2)  # the subject's image velocity: median of the linked tracklets', px/s
+    for t in range(1, t_n):
+        cur_idx = np.flatnonzero(ok[t])
+        new_vel = np.zeros((b_n, 2))
+        new_has = np.zeros(b_n, bool)
+        if hint_vel is not None:  # tracklets of one sample with a velocity guess
+            hint = np.isfinite(hint_vel[t - 1, :, 0]) & ~has_v
+            vel = np.where(hint[:, None], hint_vel[t - 1], vel)
+            has_v = has_v | hint
+        dt = float(time_s[t] - time_s[t - 1])
+        linked = np.zeros(len(cur_idx), bool)
+        if len(prev_idx) and len(cur_idx) and 0 < dt <= max_dt_s:
+            p = cen[t - 1, prev_idx]
+            c = cen[t, cur_idx]
+            q = p + np.where(has_v[prev_idx, None], vel[prev_idx], body_v[None, :]) * dt
+            d = np.hypot(q[:, None, 0] - c[None, :, 0], q[:, None, 1] - c[None, :, 1])
+            # a tracklet of one sample moves with the subject or stands still (a stance foot)
+            d_still = np.hypot(p[:, None, 0] - c[None, :, 0], p[:, None, 1] - c[None, :, 1])
+            d = np.where(has_v[prev_idx, None], d, np.minimum(d, d_still))
+            gate = np.where(has_v[prev_idx], gate_px, gate_still_px)
+            n_p, n_c = d.shape
+            rows = np.arange(n_p)
+            k = d.argmin(axis=1)
+            mutual = d.argmin(axis=0)[k] == rows
+            dik = d[rows, k]
+            # runners-up: the second smallest of the row and of the column (the best is the pair)
+            r2 = np.partition(d, 1, axis=1)[:, 1] if n_c > 1 else np.full(n_p, np.inf)
+            c2 = np.partition(d, 1, axis=0)[1][k] if n_p > 1 else np.full(n_p, np.inf)
+            lim = ratio * dik + margin_px
+            acc = mutual & (dik < gate) & (r2 > lim) & (c2 > lim)
+            bi, bk = prev_idx[acc], cur_idx[k[acc]]
+            tid[t, bk] = tid[t - 1, bi]
+            new_vel[bk] = (cen[t, bk] - cen[t - 1, bi]) / dt
+            new_has[bk] = True
+            linked[k[acc]] = True
+            if acc.sum() < 2:  # bootstrap: the subject's motion as the median nearest displacement
+                nn = d_still.argmin(axis=1)
+                disp = (c[nn] - p) / dt
+                body_v = np.sort(disp, axis=0)[len(disp) // 2]
+        n_lk = int(linked.sum())
+        if n_lk >= 2:  # upper median (np.median costs more than the rest of the step)
+            body_v = np.sort(new_vel[new_has], axis=0)[n_lk // 2]
+        fresh = cur_idx[~linked]
+        tid[t, fresh] = nxt + np.arange(len(fresh))
+        nxt += len(fresh)
+        vel, has_v, prev_idx = new_vel, new_has, cur_idx
+    return tid
+
+
+def _ref_extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
+                  ratio: float = 2.0, margin_px: float = 2.0, max_dt_s: float = 0.1) -> np.ndarray:
+    """Labels (T, L) carried across tracklet breaks in the image, forward then backward in time.
+
+    Where label j is held in frames t-2 and t-1 but in no candidate of frame t, the candidate of
+    frame t nearest the label's constant-velocity prediction (px) takes it when it holds no label,
+    lies within ``gate_px`` and every other candidate of the frame lies farther than ``ratio`` x
+    its distance + ``margin_px`` (the test :func:`link_tracklets` makes, but against the label's
+    own track: a tracklet broken where two markers passed each other, or a marker the per-frame
+    labeller missed for a few frames, keeps its label). Frames more than ``max_dt_s`` apart are
+    not bridged. Returns the new labels; the input is not changed.
+    """
+    out = np.array(lab, np.int64, copy=True)
+    cen = np.asarray(cen, np.float64)
+    ok = np.asarray(ok, bool)
+    for rev in (False, True):
+        lb = out[::-1] if rev else out  # a view: the backward pass writes into ``out``
+        cc = cen[::-1] if rev else cen
+        oo = ok[::-1] if rev else ok
+        ts = -np.asarray(time_s, np.float64)[::-1] if rev else np.asarray(time_s, np.float64)
+        t_n = lb.shape[0]
+        for t in range(2, t_n):
+            miss = np.flatnonzero((lb[t] < 0) & (lb[t - 1] >= 0) & (lb[t - 2] >= 0))
+            if len(miss) == 0:
+                continue
+            dt1, dt0 = ts[t] - ts[t - 1], ts[t - 1] - ts[t - 2]
+            if not (0 < dt1 <= max_dt_s and 0 < dt0 <= max_dt_s):
+                continue
+            cand = np.flatnonzero(oo[t])
+            if len(cand) == 0:
+                continue
+            held = np.isin(cand, lb[t])
+            for j in miss:
+                p1, p0 = cc[t - 1, lb[t - 1, j]], cc[t - 2, lb[t - 2, j]]
+                q = p1 + (p1 - p0) * (dt1 / dt0)
+                d = np.hypot(cc[t, cand, 0] - q[0], cc[t, cand, 1] - q[1])
+                i = int(np.argmin(d))
+                rest = np.delete(d, i)
+                if held[i] or d[i] >= gate_px or (len(rest) and rest.min() <= ratio * d[i] + margin_px):
+                    continue
+                lb[t, j] = cand[i]
+                held[i] = True
+    return out
+
+
+def _walk(seed: int, t_n: int = 60, b_n: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Markers moving at constant velocity with noise, dropouts, a dropped frame and clutter."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(20, 400, (b_n, 2))
+    vel = rng.normal(0, 60, (b_n, 2)) * (rng.random((b_n, 1)) > 0.3)
+    time_s = np.arange(t_n) / 30.0
+    time_s[t_n // 2:] += 1 / 30.0  # a dropped frame
+    cen = start[None] + vel[None] * time_s[:, None, None] + rng.normal(0, 0.4, (t_n, b_n, 2))
+    cen = cen[:, rng.permutation(b_n)]
+    ok = rng.random((t_n, b_n)) > 0.15
+    cen[~ok] = np.nan
+    return cen, ok, time_s, rng.integers(-1, b_n, (t_n, 14))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_link_tracklets_equals_reference(seed) -> None:
+    cen, ok, time_s, _ = _walk(seed)
+    hint = np.where(np.random.default_rng(seed).random(cen.shape[:2])[..., None] > 0.5, 30.0, np.nan) * np.ones(2)
+    for hv in (None, hint):
+        assert np.array_equal(link_tracklets(cen, ok, time_s, hint_vel=hv), _ref_link_tracklets(cen, ok, time_s, hint_vel=hv))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_extend_labels_equals_reference(seed) -> None:
+    cen, ok, time_s, _ = _walk(seed)
+    tid = link_tracklets(cen, ok, time_s)
+    # labels from the tracklets (one label per long tracklet), with holes punched in
+    rng = np.random.default_rng(seed)
+    lab = np.full((cen.shape[0], 14), -1)
+    for j in range(14):
+        slot = j % cen.shape[1]
+        lab[:, j] = np.where(ok[:, slot] & (rng.random(cen.shape[0]) > 0.2), slot, -1)
+    got = extend_labels(lab, cen, ok, time_s)
+    assert np.array_equal(got, _ref_extend_labels(lab, cen, ok, time_s))
+    assert ((got >= 0) & (lab < 0)).sum() > 20 and tid.max() > 50  # labels were carried, tracklets broke
