@@ -110,6 +110,7 @@ from kinegait.stages.common.depth_restore import (
     ring_median_depth,
     sorted_valid,
 )
+from kinegait.stages.common.side_planes import far_side, snap_to_side_plane
 from kinegait.stages.common.tracklets import (
     backtrack_labels,
     extend_labels,
@@ -717,7 +718,7 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.7"  # 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
+    version = "1.8"  # 1.8: far-side plane constraint (far_plane_max_dev_mm); 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
     # fit with a thigh band and knee support (stature_thigh_band_cost_m, stature_knee_support_frac)
 
     class Config(StageConfig):
@@ -765,6 +766,11 @@ class SubjectModel(IdentifyStage):
                                        "femur labels were swapped; 40 simulated trials: 232 -> 162 labelling errors "
                                        "inside the walkway ROI), far-window = version 1.4 (with "
                                        "far_window_max_dev_mm 0)")
+        far_plane_max_dev_mm: float = Field(
+            50.0, ge=0, description="far-side plane constraint (version 1.8): a far-leg marker whose lateral "
+                                    "floor coordinate lies more than this nearer the camera than its trial median "
+                                    "(restored on the near leg where the legs cross) moves along its ray onto that "
+                                    "median plane, mm; 0 = off (version 1.7)")
         far_window_max_dev_mm: float = Field(
             50.0, ge=0.0, description="hip / femur positions: where the far window's depth lies more than this from "
                                       "the ring median (the far window reached the other thigh), the ring median is "
@@ -1047,6 +1053,13 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         off = offsets.get(name[2:], 0.0)
         if off:
             position[:, j] = along_ray(position[:, j], off)
+    if cfg.far_plane_max_dev_mm > 0 and roi is not None:
+        # version 1.8: a far-leg marker restored on the near leg (legs crossing) goes back onto
+        # its own lateral plane along its ray (stages.common.side_planes)
+        side = far_side(position, list(LABELS))
+        if side is not None:
+            cols = [j for j, name in enumerate(LABELS) if name.startswith(f"{side}_")]
+            position, _moved = snap_to_side_plane(position, roi, cols, cfg.far_plane_max_dev_mm / 1000.0)
     found = np.isfinite(position[..., 0])
     conf = np.where(found, conf, 0.0)
     valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers
