@@ -83,24 +83,25 @@ def read_manifest(path: Path) -> list[TrialInput]:
                 rows.append({k: (v or "").strip() for k, v in row.items() if k is not None})
                 wheres.append(f"{path}:{i}")
     else:
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise CohortError(f"{path}: invalid YAML manifest: {exc}") from None
-        items = data.get("trials") if isinstance(data, dict) else data
+        data, locs = _yaml_manifest(path)
+        in_trials = isinstance(data, dict)
+        items = data.get("trials") if in_trials else data
         if not isinstance(items, list):
-            raise CohortError(f"{path}: expected a list of trials (or a mapping with 'trials:')")
+            raise CohortError(f"{path}:1: expected a list of trials (or a mapping with 'trials:')")
         rows = []
         for i, item in enumerate(items):
+            ipath: tuple[object, ...] = ("trials", i) if in_trials else (i,)
+            where = f"{path}:{locs[ipath].line}: trials[{i}]" if ipath in locs else f"{path}: trials[{i}]"
             if not isinstance(item, dict) or "trial" not in item:
                 hint = next((f"; did you mean 'trial' for {str(c)!r}?" for c in (item if isinstance(item, dict) else [])
                              if _misspelt_column(str(c)) == "trial"), "")
-                raise CohortError(f"{path}: trials[{i}]: expected a mapping with a 'trial' key{hint}")
+                raise CohortError(f"{where}: expected a mapping with a 'trial' key{hint}")
             for c in item:
                 if (known := _misspelt_column(str(c))) is not None:
-                    raise _column_error(f"{path}: trials[{i}]", str(c), known)
+                    kloc = locs.get((*ipath, c))
+                    raise _column_error(f"{path}:{kloc.line}: trials[{i}]" if kloc else where, str(c), known)
             rows.append({str(k): str(v) for k, v in item.items()})
-            wheres.append(f"{path}: trials[{i}]")
+            wheres.append(where)
     out: list[TrialInput] = []
     for row, where in zip(rows, wheres, strict=True):
         date = row.get("visit_date", "")
@@ -114,6 +115,22 @@ def read_manifest(path: Path) -> list[TrialInput]:
         subject = row.pop("subject", None) or None
         out.append(TrialInput(str(p), tid, subject, row))
     return out
+
+
+def _yaml_manifest(path: Path) -> tuple[object, dict]:
+    """A YAML manifest's data and the location of each key path (``file:line`` in errors)."""
+    # the spec loader's line-keeping composer; imported here as spec imports the registry
+    from kinegait.spec import SpecErrors, compose_with_locations
+
+    try:
+        data, locs, dups = compose_with_locations(path.read_text(encoding="utf-8-sig"), str(path))
+    except SpecErrors as exc:
+        raise CohortError(f"invalid YAML manifest: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CohortError(f"{path}: cannot read the manifest: {exc}") from None
+    if dups:
+        raise CohortError("; ".join(str(e) for e in dups))
+    return data, locs
 
 
 def _iso_date(text: str) -> bool:

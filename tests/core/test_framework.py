@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from kinegait.artifacts import Markers
 from kinegait.cli import get_app
-from kinegait.cohort import CohortError, resolve_trials
+from kinegait.cohort import CohortError, read_manifest, resolve_trials
 from kinegait.registry import PluginError, Registry, registry
 from kinegait.spec import SpecErrors, load_pipeline
 from kinegait.store import StoreError, TrialStore
@@ -201,11 +201,29 @@ def test_misspelt_manifest_columns_get_a_did_you_mean(tmp_path: Path) -> None:
     with pytest.raises(CohortError, match=r"t\.csv:1: manifest needs a 'trial' column.*did you mean 'trial' for 'trail'"):
         resolve_trials([str(tmp_path / "t.csv")])
     (tmp_path / "m.yaml").write_text("trials:\n  - {trial: x.zarr, subject: p1}\n  - {trial: y.zarr, conditon: pre}\n")
-    with pytest.raises(CohortError, match=r"m\.yaml: trials\[1\]: column 'conditon': did you mean 'condition'"):
+    with pytest.raises(CohortError, match=r"m\.yaml:3: trials\[1\]: column 'conditon': did you mean 'condition'"):
         resolve_trials([str(tmp_path / "m.yaml")])
     (tmp_path / "ok.csv").write_text("trial,subject,walking_aid,side_affected\nx.zarr,p1,cane,L\n")
     (t,) = resolve_trials([str(tmp_path / "ok.csv")])
     assert t.subject_id == "p1" and t.manifest == {"walking_aid": "cane", "side_affected": "L"}
+
+
+def test_yaml_manifest_errors_name_the_line(tmp_path: Path) -> None:
+    """A YAML manifest's problems name file:line as a CSV's do (QA: 'trials[1]' alone had to be counted)."""
+    cases = {
+        "trials:\n  - trial: a.zarr\n    subject: p1\n  - trial: b.zarr\n    subjct: p2\n":
+            r"m\.yaml:5: trials\[1\]: column 'subjct': did you mean 'subject'",
+        "- trial: a.zarr\n- tral: b.zarr\n": r"m\.yaml:2: trials\[1\]: expected a mapping with a 'trial' key; "
+                                             r"did you mean 'trial' for 'tral'",
+        "trials:\n  - trial: a.zarr\n    trial: b.zarr\n": r"m\.yaml:3:5: .*duplicate key",
+        "trials:\n  - trial: [a.zarr\n": r"invalid YAML manifest: .*m\.yaml:3:1: invalid YAML",
+        "trials:\n  - trial: a.zarr\n  - trial: b.zarr\n    visit_date: 3/4/2026\n":
+            r"m\.yaml:3: trials\[1\]: visit_date '3/4/2026': expected a date as YYYY-MM-DD",
+    }
+    for text, pattern in cases.items():
+        (tmp_path / "m.yaml").write_text(text)
+        with pytest.raises(CohortError, match=pattern):
+            read_manifest(tmp_path / "m.yaml")
 
 
 # ------------------------------------------------------------------ schemas
