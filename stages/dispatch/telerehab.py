@@ -27,6 +27,11 @@ the key is fixed) and a refused upload (other 4xx: the row is kept as rejected).
 retried a 401 like an unreachable server and exited 0 with the row "still queued"; a 4xx
 rejection only showed in the receipt. An unreachable or failing (5xx) server is transient: the
 row stays queued and the run succeeds, as before.
+
+An artifact of the ``files`` receipt that was not there when the node ran (``skipped-file``
+"not found: ...") makes the next run upload again (:meth:`Telerehab.undelivered`; the plan says
+'delivery to redo'): the node's product is otherwise up to date once the files exist, and a run
+that uploaded none of them stayed cached.
 """
 
 from __future__ import annotations
@@ -54,6 +59,8 @@ CA_ENV = "KINEGAIT_TELEREHAB_CA"
 PUBKEY_ENV = "KINEGAIT_TELEREHAB_PUBLIC_KEY"
 OUTBOX_NAME = "telerehab-outbox.sqlite"
 PERSONAL_FIELDS = ("name", "date_of_birth", "mrn", "notes")
+#: the start of a ``skipped-file`` reason for an artifact that was not there (see ``undelivered``)
+NOT_FOUND = "not found"
 
 
 class TelerehabError(RuntimeError):
@@ -307,6 +314,19 @@ class Telerehab(DispatchStage):
         timeout_s: float = Field(30.0, description="HTTP timeout per request, s")
 
     @classmethod
+    def undelivered(cls, receipt: DispatchReceipt, out_dir: Path | None) -> str | None:
+        """Why a cached upload must be made again: artifacts of the ``files`` receipt that were
+        skipped as not found (not written yet, or deleted) never reached the server, and the
+        product's key does not change once they exist. Files withheld on purpose (personal data,
+        too large, a duplicate name) are no reason: they would be withheld again."""
+        missing = [str(it.get("name")) for it in receipt.items
+                   if it.get("kind") == "skipped-file" and str(it.get("reason", "")).startswith(NOT_FOUND)]
+        if not missing:
+            return None
+        return (f"{len(missing)} file(s) to upload were not found at the last upload "
+                f"({', '.join(missing)})")
+
+    @classmethod
     def outbox_path(cls, out_dir: Path, config: StageConfig | None = None) -> Path:
         name = getattr(config, "outbox_file", OUTBOX_NAME) if config is not None else OUTBOX_NAME
         return (Path(out_dir) / name).resolve()
@@ -392,7 +412,7 @@ class Telerehab(DispatchStage):
                 continue
             p = Path(str(path))
             if not p.is_file():
-                skipped.append((p.name, f"not found: {p}"))
+                skipped.append((p.name, f"{NOT_FOUND}: {p}"))
                 continue
             if p.stat().st_size > limit:
                 skipped.append((p.name, f"{p.stat().st_size} bytes > max_file_mb"))
