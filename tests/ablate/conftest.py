@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import typer
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -69,3 +70,21 @@ def walker_dir(tmp_path: Path) -> Path:
         write_walker_npz(d / f"w{i}.npz", i)
     (d / "mocap.yaml").write_text((REPO / "pipelines" / "mocap.yaml").read_text())
     return d
+
+
+
+@pytest.fixture
+def ablate_app() -> typer.Typer:
+    """A typer app with the ablate and prune commands mounted, as the kinegait CLI mounts them."""
+    from kinegait import prune
+    from kinegait.ablate import register
+
+    app = typer.Typer()
+
+    @app.command()
+    def version() -> None:  # a second command keeps typer in multi-command mode
+        pass
+
+    register(app)
+    prune.register(app)
+    return app

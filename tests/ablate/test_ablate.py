@@ -13,7 +13,7 @@ from kinegait.stages.common.gait_metrics import event_scores, match_events, stri
 from scipy import stats
 from typer.testing import CliRunner
 
-from kinegait.ablate import load_ablation, plan_ablation, register, run_ablation
+from kinegait.ablate import load_ablation, plan_ablation, run_ablation
 from kinegait.ablate_stats import compare_to_base, holm, mean_ci, wilcoxon_signed_rank
 from kinegait.runner import RunOptions
 from kinegait.spec import SpecErrors
@@ -258,32 +258,21 @@ def test_event_matching_scores() -> None:
 
 
 # ------------------------------------------------------------------------------ CLI
-def _app() -> typer.Typer:
-    app = typer.Typer()
-
-    @app.command()
-    def version() -> None:  # a second command keeps typer in multi-command mode
-        pass
-
-    register(app)
-    return app
-
-
-def test_cli_plan_run_and_spec_errors(synth_dir: Path, tmp_path: Path) -> None:
+def test_cli_plan_run_and_spec_errors(synth_dir: Path, tmp_path: Path, ablate_app: typer.Typer) -> None:
     p = write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1]\nmetrics: markers\n")
     runner = CliRunner()
     out = tmp_path / "o"
-    r = runner.invoke(_app(), ["ablate", str(p), "--plan", "--out", str(out)])
+    r = runner.invoke(ablate_app, ["ablate", str(p), "--plan", "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert ", ".join(load_ablation(p).variant("v1").own_nodes()) in r.output
     assert "without sharing: 24 tasks" in r.output
-    r = runner.invoke(_app(), ["ablate", str(p), "--out", str(out), "-q"])
+    r = runner.invoke(ablate_app, ["ablate", str(p), "--out", str(out), "-q"])
     assert r.exit_code == 0, r.output
     assert (out / "results.parquet").is_file() and (out / "report.html").is_file()
     bad = write(synth_dir, HEAD + "factors:\n  fil.with.offset_m: [0.0]\nmetrics: markers\n")
-    r = runner.invoke(_app(), ["ablate", str(bad), "--plan"])
+    r = runner.invoke(ablate_app, ["ablate", str(bad), "--plan"])
     assert r.exit_code == 2 and f"{bad}:6:" in r.output and "did you mean 'fill'" in r.output
-    r = runner.invoke(_app(), ["ablate", str(p), "--scheduler", "mpi"])
+    r = runner.invoke(ablate_app, ["ablate", str(p), "--scheduler", "mpi"])
     assert r.exit_code == 2
 
 

@@ -10,7 +10,7 @@ import typer
 from typer.testing import CliRunner
 
 from kinegait import ablate_report, prune
-from kinegait.ablate import load_ablation, register, run_ablation, stale_products
+from kinegait.ablate import load_ablation, run_ablation, stale_products
 from kinegait.runner import RunOptions
 from kinegait.store import TrialStore
 
@@ -21,18 +21,6 @@ def _spec(d: Path, name: str, body: str) -> Path:
     p = d / name
     p.write_text(body)
     return p
-
-
-def _app() -> typer.Typer:
-    app = typer.Typer()
-
-    @app.command()
-    def version() -> None:  # a second command keeps typer in multi-command mode
-        pass
-
-    register(app)
-    prune.register(app)
-    return app
 
 
 # ------------------------------------------------------------------------------ labels
@@ -60,7 +48,8 @@ def test_report_labels_variants_with_what_they_change(synth_dir: Path, tmp_path:
 
 
 # ------------------------------------------------------------------------------ pruning
-def test_prune_removes_what_no_current_level_produces(synth_dir: Path, tmp_path: Path) -> None:
+def test_prune_removes_what_no_current_level_produces(synth_dir: Path, tmp_path: Path,
+                                                      ablate_app: typer.Typer) -> None:
     out = tmp_path / "out"
     opts = RunOptions(out_dir=out)
     three = _spec(synth_dir, "abl.yaml", HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1, 0.25]\nmetrics: markers\n")
@@ -87,13 +76,13 @@ def test_prune_removes_what_no_current_level_produces(synth_dir: Path, tmp_path:
     assert all(p.bytes > 0 and p.plugin for p in stale)
 
     runner = CliRunner()
-    r = runner.invoke(_app(), ["ablate", str(two), "--out", str(out), "--plan"])
+    r = runner.invoke(ablate_app, ["ablate", str(two), "--out", str(out), "--plan"])
     assert r.exit_code == 0 and f"{len(stale)} variant product(s) of earlier levels" in r.output, r.output
-    r = runner.invoke(_app(), ["ablate", str(two), "--out", str(out), "--prune"])
+    r = runner.invoke(ablate_app, ["ablate", str(two), "--out", str(out), "--prune"])
     assert r.exit_code == 0, r.output
     assert "dry run" in r.output and f"{len(stale)} product(s) in 3 store(s)" in r.output
     assert {s: set(TrialStore.open(s).nodes()) for s in stores} == before  # a dry run removes nothing
-    r = runner.invoke(_app(), ["ablate", str(two), "--out", str(out), "--prune", "--yes"])
+    r = runner.invoke(ablate_app, ["ablate", str(two), "--out", str(out), "--prune", "--yes"])
     assert r.exit_code == 0, r.output
     assert f"removed {len(stale)} product(s)" in r.output
     for s in stores:
@@ -105,10 +94,11 @@ def test_prune_removes_what_no_current_level_produces(synth_dir: Path, tmp_path:
     assert {r["status"] for r in run_ablation(abl_o, RunOptions(out_dir=tmp_path / "out-other")).run.results} == {
         "cached"}
     # --yes alone is refused
-    assert runner.invoke(_app(), ["ablate", str(two), "--out", str(out), "--yes"]).exit_code == 2
+    assert runner.invoke(ablate_app, ["ablate", str(two), "--out", str(out), "--yes"]).exit_code == 2
 
 
-def test_prune_command_keeps_what_the_given_specs_produce(synth_dir: Path, tmp_path: Path) -> None:
+def test_prune_command_keeps_what_the_given_specs_produce(synth_dir: Path, tmp_path: Path,
+                                                          ablate_app: typer.Typer) -> None:
     out = tmp_path / "out"
     spec = _spec(synth_dir, "abl.yaml", HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1, 0.25]\nmetrics: markers\n")
     abl = load_ablation(spec)
@@ -117,14 +107,14 @@ def test_prune_command_keeps_what_the_given_specs_produce(synth_dir: Path, tmp_p
     variant_nodes = {n for n in TrialStore.open(stores[0]).nodes() if "~" in n}
     runner = CliRunner()
     # keeping the ablation itself: nothing to remove
-    r = runner.invoke(_app(), ["prune", *stores, "--keep", str(spec)])
+    r = runner.invoke(ablate_app, ["prune", *stores, "--keep", str(spec)])
     assert r.exit_code == 0, r.output
     assert "0 product(s)" in r.output
     # keeping only the base pipeline: every variant product would go (a dry run)
-    r = runner.invoke(_app(), ["prune", str(out), "--keep", str(synth_dir / "base.yaml")])
+    r = runner.invoke(ablate_app, ["prune", str(out), "--keep", str(synth_dir / "base.yaml")])
     assert r.exit_code == 0, r.output
     assert f"{3 * len(variant_nodes)} product(s) in 3 store(s)" in r.output and "dry run" in r.output
-    r = runner.invoke(_app(), ["prune", str(out), "--yes"])
+    r = runner.invoke(ablate_app, ["prune", str(out), "--yes"])
     assert r.exit_code == 0, r.output
     for s in stores:  # the base pipeline's products and the source stay
         st = TrialStore.open(s)
