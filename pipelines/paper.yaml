@@ -27,4 +27,4 @@ stages:
     inputs: {markers: fill.markers, events: events.events}
   report:
     use: report-folder
-    inputs: {gait: analyze.gait, markers: fill.markers}
+    inputs: {gait: analyze.gait, markers: fill.markers, scene: clean.scene}

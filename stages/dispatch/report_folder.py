@@ -8,7 +8,10 @@ Z up, Y to the subject's left, with POINT:X_SCREEN +X / Y_SCREEN +Z) and ``traje
 (OpenSim: mm, X walking direction, Y up, Z to the subject's right). Both have the origin of the
 trajectories (the camera for image pipelines, the lab's for motion capture) and the same frames:
 the frame grid of the samples' real times at the trial's rate, a dropped frame being an invalid
-point in the C3D and a row of empty fields in the TRC. After all
+point in the C3D and a row of empty fields in the TRC. The report's heel figure plots the height
+above the floor and the position along the floor where the clean stage's floor plane is given
+(``scene`` input, image pipelines), else the trajectories' own axes, named with their frame
+(:func:`heel_coordinates`). After all
 trials, ``finalize_cohort`` writes ``cohort_summary.csv``, ``cohort_summary.json`` and
 ``cohort.html`` in ``<out>/``.
 """
@@ -35,11 +38,11 @@ from kinegait.stages.common.exporters import (
     write_atomic,
     write_c3d,
 )
-from kinegait.stages.common.sagittal import sagittal
+from kinegait.stages.common.sagittal import parse_axis, sagittal
 from pydantic import Field
 from scipy.interpolate import PchipInterpolator
 
-from kinegait.artifacts import Artifact, DispatchReceipt, GaitResult, Markers
+from kinegait.artifacts import Artifact, DispatchReceipt, GaitResult, Markers, Scene
 from kinegait.gait_report import GaitReport
 from kinegait.stage import DispatchStage, Port, StageConfig, StageContext
 from kinegait.trial import TrialInfo
@@ -287,17 +290,67 @@ def _ticks(lo: float, hi: float, step: float) -> np.ndarray:
     return np.arange(np.ceil(lo / step - 1e-9), np.floor(hi / step + 1e-9) + 1) * step
 
 
-def _build_heel(dpi: int, xlim: tuple[float, float, float], ylims: tuple[tuple[float, float, float], ...]
-                ) -> ReportFigure:
+#: heel figure axis labels (forward, up) by the frame of the plotted coordinates
+FLOOR_LABELS = ("forward along floor (m)", "height above floor (m)")
+
+
+def heel_coordinates(markers: Markers, scene: Scene | None = None) -> tuple[np.ndarray, np.ndarray, tuple[str, str], str]:
+    """The heel figure's (forward, up) coordinates (frame, marker) in m, their axis labels and a
+    sentence naming their frame.
+
+    With ``scene`` (the clean stage's floor plane n.p + d = 0 in the camera frame, n up) and
+    camera-frame markers: up is the height above the floor, n.p + d; forward the walking
+    direction (``progression_axis``) projected onto the floor, 0 below the camera. Without it,
+    the trajectories' own signed axes (:func:`~kinegait.stages.common.sagittal.sagittal`), named
+    with their frame: for image pipelines the camera's, origin at the camera, so "up" (camera -Y)
+    is about minus the camera's height at the floor, not a height above it.
+    """
+    if scene is None:
+        h, v = sagittal(markers.position_m, markers.vertical_axis, markers.progression_axis)
+        labels = (f"forward: {markers.frame} {markers.progression_axis} (m)",
+                  f"up: {markers.frame} {markers.vertical_axis} (m)")
+        if markers.frame == "camera":
+            note = (f"Positions in the camera frame, origin at the camera: up is the camera's {markers.vertical_axis} "
+                    "axis (0 at the camera, not the floor; vertical only for a level camera). The floor plane is "
+                    "not an input of this report.")
+        else:
+            note = (f"Positions in the motion-capture lab frame: its {markers.progression_axis} and "
+                    f"{markers.vertical_axis} axes and origin.")
+        return h, v, labels, note
+    if markers.frame != "camera":
+        raise ValueError(f"report-folder: the scene input's floor plane is in the camera frame, but the markers are "
+                         f"in the {markers.frame!r} frame; connect 'scene' only where the markers are camera-frame")
+    n = np.asarray(scene.floor_normal, np.float64)
+    if n.shape != (3,) or not np.isfinite(n).all() or abs(np.linalg.norm(n) - 1.0) > 1e-3 \
+            or not np.isfinite(scene.floor_offset_m):
+        raise ValueError(f"report-folder: scene floor_normal {scene.floor_normal} / floor_offset_m "
+                         f"{scene.floor_offset_m}: expected a finite unit normal (3 values) and a finite offset")
+    ip, sp = parse_axis(markers.progression_axis)
+    e = np.zeros(3)
+    e[ip] = sp
+    f = e - (e @ n) * n
+    if np.linalg.norm(f) < 0.5:  # the walking axis would be within 30 degrees of the floor's normal
+        raise ValueError(f"report-folder: the markers' progression axis {markers.progression_axis} is nearly "
+                         f"normal to the scene's floor (normal {n.round(3).tolist()})")
+    f /= np.linalg.norm(f)
+    p = np.asarray(markers.position_m, np.float64)
+    # f is parallel to the floor, so p.f is measured from the camera's foot point on the floor
+    note = ("Height above the floor plane of the clean stage; forward along the floor in the walking "
+            "direction, 0 below the camera.")
+    return p @ f, p @ n + float(scene.floor_offset_m), FLOOR_LABELS, note
+
+
+def _build_heel(dpi: int, xlim: tuple[float, float, float], ylims: tuple[tuple[float, float, float], ...],
+                labels: tuple[str, str]) -> ReportFigure:
     from matplotlib.lines import Line2D
     from matplotlib.ticker import FixedLocator
 
     fig = _new_figure(9.0, 4.4, dpi)
     axes = list(fig.subplots(2, 1, sharex=True))
     fig.subplots_adjust(left=0.075, right=0.985, bottom=0.125, top=0.93, hspace=0.08)
-    _fixed_layout(axes[0], "", None, "forward (m)", xlabel_y=0.0, ylabel_x=-0.06)
+    _fixed_layout(axes[0], "", None, labels[0], xlabel_y=0.0, ylabel_x=-0.06)
     axes[0].set_title("Heel trajectories and detected events", loc="left", y=1.0, pad=4, fontsize=10)
-    _fixed_layout(axes[1], "", "time (s)", "up (m)", xlabel_y=-0.2, ylabel_x=-0.06)
+    _fixed_layout(axes[1], "", "time (s)", labels[1], xlabel_y=-0.2, ylabel_x=-0.06)
     # a fixed legend above the panels, in the cached background: per-trial legends were a third
     # of the figure's drawing time; which marker stood in for a heel goes into the caption
     handles = [Line2D([], [], color=SIDE_COLOURS["L"], lw=1.2, label="L heel"),
@@ -316,18 +369,21 @@ def _build_heel(dpi: int, xlim: tuple[float, float, float], ylims: tuple[tuple[f
     return ReportFigure(fig, axes, blit=True)
 
 
-def heel_figure(report: dict[str, Any], markers: Markers | None, dpi: int = 100) -> ReportFigure | None:
-    """Forward and vertical heel trajectories (the ankle where the heel was never seen) with events.
+def heel_figure(report: dict[str, Any], markers: Markers | None, dpi: int = 100,
+                scene: Scene | None = None) -> ReportFigure | None:
+    """Forward and vertical heel trajectories (the ankle where the heel was never seen) with events,
+    in the coordinates of :func:`heel_coordinates` (height above the floor with ``scene``).
 
     The limits are the data's, rounded out (:func:`nice_limits`), so that trials of similar
-    walks share one cached background. ``caption`` says which side's ankle stood in for the heel.
+    walks share one cached background. ``caption`` names the coordinates' frame and which side's
+    ankle stood in for the heel.
     """
     from matplotlib.collections import LineCollection
 
     if markers is None or markers.position_m.shape[0] == 0:
         return None
     t = np.asarray(markers.time_s)
-    h, v = sagittal(markers.position_m, markers.vertical_axis, markers.progression_axis)
+    h, v, labels, frame_note = heel_coordinates(markers, scene)
     filled = np.asarray(markers.filled)
     chosen: list[tuple[str, int]] = []
     for side in "LR":
@@ -344,7 +400,7 @@ def heel_figure(report: dict[str, Any], markers: Markers | None, dpi: int = 100)
         lims.append((float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0))
     xlim = nice_limits(*lims[0], 8)
     ylims = (nice_limits(*lims[1], 4), nice_limits(*lims[2], 4))
-    rf = _cached_figure(("heel", dpi, xlim, ylims), lambda: _build_heel(dpi, xlim, ylims))
+    rf = _cached_figure(("heel", dpi, xlim, ylims, labels), lambda: _build_heel(dpi, xlim, ylims, labels))
     axes = rf.axes
     for name, j in chosen:
         colour = SIDE_COLOURS[name[0]]
@@ -361,8 +417,8 @@ def heel_figure(report: dict[str, Any], markers: Markers | None, dpi: int = 100)
                 segs, colors=[SIDE_COLOURS[e["side"]] for e in ev], linestyles=[style[e["kind"]] for e in ev],
                 linewidths=0.8, transform=ax.get_xaxis_transform()), autolim=False))
     stand_ins = [name[0] for name, _ in chosen if name.endswith("ANK")]
-    rf.caption = (f"The {' and '.join(stand_ins)} heel was never seen: the ankle marker is drawn instead."
-                  if stand_ins else "")
+    rf.caption = frame_note + (f" The {' and '.join(stand_ins)} heel was never seen: the ankle marker is drawn "
+                               "instead." if stand_ins else "")
     return rf
 
 
@@ -429,10 +485,10 @@ def manifest_html(manifest: dict[str, Any]) -> str:
 
 
 def render_html(report: dict[str, Any], cycles: np.ndarray, markers: Markers | None, fmt: str = "png",
-                dpi: int = 100) -> str:
-    """The self-contained report page of one trial."""
+                dpi: int = 100, scene: Scene | None = None) -> str:
+    """The self-contained report page of one trial (``scene``: the floor plane, see :func:`heel_coordinates`)."""
     figs = [knee_cycle_figure(report, cycles, dpi).html(fmt)]
-    hf = heel_figure(report, markers, dpi)
+    hf = heel_figure(report, markers, dpi, scene)
     if hf is not None:
         figs.append(hf.html(fmt) + (f'<p class="meta">{html.escape(hf.caption)}</p>' if hf.caption else ""))
     prov = report.get("provenance", {})
@@ -458,16 +514,20 @@ class ReportFolder(DispatchStage):
     """Local report folder: gait.json, report.html, C3D/TRC trajectories, CSV, cohort summary."""
 
     name = "report-folder"
-    version = "5"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
+    version = "6"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
     # over a cached background (rounded limits, fixed legend above the panels); gait.json one line per
     # item (json_text); PNG zlib level 3; 4: trajectories.c3d on the frame grid of the samples' real
     # times (dropped frames are invalid points, residual -1) at the trial's nominal rate, so the
     # EVENT times line up with the frames (write_c3d); 5: the C3D in X walking, Z up (was the
     # trajectories' own frame, the camera's Y down for image pipelines, read back with the knee
     # upside down) with POINT:X_SCREEN/Y_SCREEN; the TRC on the C3D's frame grid (dropped frames
-    # are empty rows; was skipped); report.html's manifest in <span class="manifest"> (manifest_html)
+    # are empty rows; was skipped); report.html's manifest in <span class="manifest"> (manifest_html);
+    # 6: the heel figure's axes name their frame ("up (m)" was the camera's -Y, ~ -0.9 m at the floor,
+    # for image pipelines); with the optional scene input, height above the floor (heel_coordinates)
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
-                                                                   optional=True)}
+                                                                   optional=True),
+                        "scene": Port(Scene, "floor plane (clean stage): heel heights above the floor",
+                                      optional=True)}
 
     class Config(StageConfig):
         subdir: str = Field("", description="folder under the run's output folder for the reports ('' = the output folder)")
@@ -488,6 +548,7 @@ class ReportFolder(DispatchStage):
     def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
         gait: GaitResult = inputs["gait"]  # type: ignore[assignment]
         markers: Markers | None = inputs.get("markers")  # type: ignore[assignment]
+        scene: Scene | None = inputs.get("scene")  # type: ignore[assignment]
         report = GaitReport.model_validate(gait.report).model_dump(mode="json")
         folder = self._root(ctx.out_dir) / ctx.trial.trial_id
         items: list[dict[str, Any]] = []
@@ -500,7 +561,7 @@ class ReportFolder(DispatchStage):
         rec(write_atomic(folder / "spatiotemporal.csv", csv_text(rows, STEP_COLS)), "csv")
         cycles = np.asarray(gait.cycle_knee_deg)
         rec(write_atomic(folder / "report.html", render_html(report, cycles, markers, self.config.figure_format,
-                                                             self.config.dpi)), "html")
+                                                             self.config.dpi, scene)), "html")
         if markers is not None and markers.position_m.shape[0] > 1:
             t = np.asarray(markers.time_s)
             # nominal rate for the C3D frame grid / TRC header: the trial's frame rate where the
