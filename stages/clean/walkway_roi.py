@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from kinegait.stages.common.camera import depth_to_points, ray_table
 from kinegait.stages.common.walkway import ransac_plane, scene_params, to_floor_coords
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from kinegait.artifacts import Frames, Scene
 from kinegait.framereader import read_frames_at
@@ -225,22 +225,31 @@ class WalkwayRoi(CleanStage):
     version = "1.0"
 
     class Config(StageConfig):
-        beta_deg: float = Field(70.0, description="view angle beta of the walkway model, deg")
-        lateral_margin_m: float = Field(0.0, description="ROI margin beyond the floor square's lateral edges, m")
+        beta_deg: float = Field(70.0, gt=0, lt=180, description="view angle beta of the walkway model, deg")
+        lateral_margin_m: float = Field(0.0, ge=0, description="ROI margin beyond the floor square's lateral edges, m")
         lane_from_motion: bool = Field(True, description="narrow the ROI laterally to the walking lane seen moving")
-        lane_margin_m: float = Field(0.3, description="margin around the moving lane's lateral extent, m")
+        lane_margin_m: float = Field(0.3, ge=0, description="margin around the moving lane's lateral extent, m")
         static_reflectors: bool = Field(True, description="find reflective scene objects (static saturated blobs)")
-        static_threshold_counts: int = Field(30000, description="IR level of the static-reflector search, counts")
-        static_min_fraction: float = Field(0.5, description="fraction of sampled frames a static reflector is seen in")
+        static_threshold_counts: int = Field(30000, ge=1, le=65535, description="IR level of the static-reflector search, counts")
+        static_min_fraction: float = Field(0.5, ge=0, le=1, description="fraction of sampled frames a static reflector is seen in")
         height_min_m: float = Field(-0.05, description="lowest ROI height above the floor, m")
         height_max_m: float = Field(2.2, description="highest ROI height above the floor, m")
-        z_min_m: float = Field(0.5, description="reliable depth range: nearest Z, m")
-        z_max_m: float = Field(4.5, description="reliable depth range: farthest Z, m")
+        z_min_m: float = Field(0.5, ge=0, description="reliable depth range: nearest Z, m")
+        z_max_m: float = Field(4.5, gt=0, description="reliable depth range: farthest Z, m")
         auto_floor: bool = Field(True, description="estimate the floor square by RANSAC when the trial has no corners")
-        auto_frames: int = Field(9, description="frames sampled (evenly) for the floor, lane and reflector estimates")
-        ransac_threshold_m: float = Field(0.025, description="RANSAC inlier distance to the floor plane, m")
-        motion_threshold_m: float = Field(0.15, description="depth change marking moving (subject) pixels, m")
-        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+        auto_frames: int = Field(9, ge=1, description="frames sampled (evenly) for the floor, lane and reflector estimates")
+        ransac_threshold_m: float = Field(0.025, gt=0, description="RANSAC inlier distance to the floor plane, m")
+        motion_threshold_m: float = Field(0.15, gt=0, description="depth change marking moving (subject) pixels, m")
+        pixel_offset_px: float = Field(0.5, ge=-1, le=1, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+
+        @model_validator(mode="after")
+        def _ranges(self) -> WalkwayRoi.Config:
+            # an empty height or depth range leaves no ROI: every blob would be rejected downstream
+            if self.height_min_m >= self.height_max_m:
+                raise ValueError(f"height_min_m ({self.height_min_m}) must be below height_max_m ({self.height_max_m})")
+            if self.z_min_m >= self.z_max_m:
+                raise ValueError(f"z_min_m ({self.z_min_m}) must be below z_max_m ({self.z_max_m})")
+            return self
 
     @classmethod
     def contract_inputs(cls, n_frames: int) -> dict[str, Frames] | None:

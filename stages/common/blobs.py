@@ -33,10 +33,10 @@ __all__ = [
 class BaselineDetectorConfig(StageConfig):
     """Parameters shared by the baseline detectors (blob slots, walkway ROI test, projection)."""
 
-    max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
+    max_blobs: int = Field(24, ge=1, description="blob slots per frame (padded with NaN)")
     use_roi: bool = Field(True, description="reject blobs outside the scene's walkway ROI")
-    window_px: int = Field(4, description="window growth for the surface depth of a blob, px")
-    pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+    window_px: int = Field(4, ge=0, description="window growth for the surface depth of a blob, px")
+    pixel_offset_px: float = Field(0.5, ge=-1, le=1, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
 
 def grow(box: tuple[int, int, int, int], delta: int, shape: tuple[int, int]) -> tuple[int, int, int, int]:

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 from kinegait.stages.common.blobs import BaselineDetectorConfig
 from kinegait.stages.detect.kernel_cluster import roi_filter, run_detector
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from kinegait.artifacts import Blobs, Frames, Scene
 from kinegait.stage import DetectStage, StageContext
@@ -53,9 +53,15 @@ class FixedThreshold(DetectStage):
     version = "1.0"
 
     class Config(BaselineDetectorConfig):
-        threshold_counts: int = Field(32768, description="IR threshold, counts")
-        min_area_px: int = Field(1, description="smallest component kept, pixels (px^2)")
-        max_area_px: int = Field(400, description="largest component kept, pixels (px^2)")
+        threshold_counts: int = Field(32768, ge=1, le=65535, description="IR threshold, counts")
+        min_area_px: int = Field(1, ge=1, description="smallest component kept, pixels (px^2)")
+        max_area_px: int = Field(400, ge=1, description="largest component kept, pixels (px^2)")
+
+        @model_validator(mode="after")
+        def _area_range(self) -> FixedThreshold.Config:
+            if self.min_area_px > self.max_area_px:
+                raise ValueError(f"min_area_px ({self.min_area_px}) must not exceed max_area_px ({self.max_area_px})")
+            return self
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
         frames: Frames = inputs["frames"]

@@ -68,7 +68,7 @@ from kinegait.stages.common.blobs import (
 )
 from kinegait.stages.common.depth_restore import take_pixels
 from kinegait.stages.common.walkway import roi_contains
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from kinegait.artifacts import Blobs, Frames, Scene
 from kinegait.stage import DetectStage, StageConfig, StageContext
@@ -489,40 +489,40 @@ class KernelCluster(DetectStage):
     version = "1.3"
 
     class Config(StageConfig):
-        max_blobs: int = Field(24, description="blob slots per frame (padded with NaN)")
-        seed_threshold_counts: int = Field(30000, description="IR level of the seeds of the adaptive threshold, counts")
-        circle_count: int = Field(5, description="R_marker: concentric circles C(R_n), n = 1..R around a seed, px")
-        histogram_bins: int = Field(16, description="bins of the circles' histogram filter over 0..65535")
-        edge_ratio: float = Field(2.0, description="kappa_i / kappa_(i+1) ratio marking the marker edge")
+        max_blobs: int = Field(24, ge=1, description="blob slots per frame (padded with NaN)")
+        seed_threshold_counts: int = Field(30000, ge=1, le=65535, description="IR level of the seeds of the adaptive threshold, counts")
+        circle_count: int = Field(5, ge=2, description="R_marker: concentric circles C(R_n), n = 1..R around a seed, px")
+        histogram_bins: int = Field(16, ge=1, description="bins of the circles' histogram filter over 0..65535")
+        edge_ratio: float = Field(2.0, ge=1, description="kappa_i / kappa_(i+1) ratio marking the marker edge")
         kappa_mean: Literal["all", "inner"] = Field("all", description="kappa_m = mean over all circles or n <= i_m")
-        fallback_threshold_counts: int = Field(32768, description="T when no seed has an edge, counts")
-        min_threshold_counts: int = Field(8000, description="lower bound of T, counts")
+        fallback_threshold_counts: int = Field(32768, ge=1, le=65535, description="T when no seed has an edge, counts")
+        min_threshold_counts: int = Field(8000, ge=0, le=65535, description="lower bound of T, counts")
         contour_approx: Literal["none", "simple"] = Field("none", description="findContours chain approximation")
-        ellipse_min_points: int = Field(6, description="contour points needed for FitEllipse (paper: > 5)")
-        single_point_fitdepth: int = Field(0, description="FitDepth value accepting a 1-point contour (paper: 0)")
+        ellipse_min_points: int = Field(6, ge=5, description="contour points needed for FitEllipse (paper: > 5)")
+        single_point_fitdepth: int = Field(0, ge=0, le=1, description="FitDepth value accepting a 1-point contour (paper: 0)")
         centroid_refine: Literal["none", "intensity"] = Field(
             "none", description="optional sub-pixel refinement of the Eq. 1 centroid by IR weighting")
-        kernel_radius_px: float = Field(2.5, description="kernel cluster filter: candidates closer are merged, px")
+        kernel_radius_px: float = Field(2.5, ge=0, description="kernel cluster filter: candidates closer are merged, px")
         split_elongation: float = Field(
             1.7, description="a blob whose pixel moments are this elongated (sqrt of the eigenvalue ratio) is two "
                              "touching markers and is split in two; 0 = never split")
         split_min_radius_ratio: float = Field(
-            0.75, description="each half of a split blob needs this blob/expected radius ratio, else the split "
+            0.75, ge=0, description="each half of a split blob needs this blob/expected radius ratio, else the split "
                               "is undone (a partly covered marker)")
-        max_area_px: int = Field(1500, description="largest blob area kept, pixels (px^2)")
-        marker_diameter_m: float = Field(0.025, description="marker diameter (radius check against depth), m")
-        min_radius_ratio: float = Field(0.45, description="smallest blob/expected radius ratio kept")
-        max_radius_ratio: float = Field(2.2, description="largest blob/expected radius ratio kept")
-        roi_window_px: int = Field(4, description="window growth for the surface depth of a blob, px")
-        max_window_half_px: int = Field(8, description="largest half size of a blob's depth window, px")
+        max_area_px: int = Field(1500, ge=1, description="largest blob area kept, pixels (px^2)")
+        marker_diameter_m: float = Field(0.025, gt=0, description="marker diameter (radius check against depth), m")
+        min_radius_ratio: float = Field(0.45, ge=0, description="smallest blob/expected radius ratio kept")
+        max_radius_ratio: float = Field(2.2, gt=0, description="largest blob/expected radius ratio kept")
+        roi_window_px: int = Field(4, ge=0, description="window growth for the surface depth of a blob, px")
+        max_window_half_px: int = Field(8, ge=0, description="largest half size of a blob's depth window, px")
         require_depth: bool = Field(True, description="reject blobs without valid depth around them")
         float_window_px: int = Field(
-            8, description="version 1.1: a candidate whose surface lies outside the walkway ROI is retried with its "
+            8, ge=0, description="version 1.1: a candidate whose surface lies outside the walkway ROI is retried with its "
                            "depth window this much wider (a wand marker off the limb's silhouette), px; 0 = "
                            "version 1.0 (rejected)")
-        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+        pixel_offset_px: float = Field(0.5, ge=-1, le=1, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
         rng_seed: int = Field(
-            0, description="version 1.2: OpenCV's RNG is seeded with this before each frame's fits (FitEllipse "
+            0, ge=-2**31, le=2**31 - 1, description="version 1.2: OpenCV's RNG is seeded with this before each frame's fits (FitEllipse "
                            "perturbs degenerate contours randomly; before 1.2 the result depended on earlier calls)")
         border_centre: Literal["circle", "centroid"] = Field(
             "circle", description="version 1.3: centre of a blob touching the border of the processed image (the "
@@ -533,7 +533,23 @@ class KernelCluster(DetectStage):
             True, description="version 1.3: a split undone (halves too small) is tested against the ROI and depth at "
                               "its merged position; False = with the first half's tests (version 1.2)")
         border_fit_min_points: int = Field(
-            6, description="version 1.3: fewest contour points off the border for the border circle fit")
+            6, ge=3, description="version 1.3: fewest contour points off the border for the border circle fit")
+
+        @field_validator("split_elongation")
+        @classmethod
+        def _split_off_or_elongated(cls, v: float) -> float:
+            # a blob's moment elongation is >= 1 (a disc): a value in (0, 1) would split every blob the
+            # ellipse pre-selects, as 1 does (a fraction mistaken for the ratio); < 0 would be off silently
+            if v != 0 and v < 1:
+                raise ValueError("must be 0 (never split) or at least 1 (a round disc's elongation)")
+            return v
+
+        @model_validator(mode="after")
+        def _radius_range(self) -> KernelCluster.Config:
+            if self.min_radius_ratio >= self.max_radius_ratio:
+                raise ValueError(f"min_radius_ratio ({self.min_radius_ratio}) must be below max_radius_ratio "
+                                 f"({self.max_radius_ratio})")
+            return self
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
         frames: Frames = inputs["frames"]

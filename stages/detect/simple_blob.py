@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 from kinegait.stages.common.blobs import BaselineDetectorConfig
 from kinegait.stages.detect.kernel_cluster import roi_filter, run_detector
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from kinegait.artifacts import Blobs, Frames, Scene
 from kinegait.stage import DetectStage, StageContext
@@ -70,12 +70,19 @@ class SimpleBlob(DetectStage):
     version = "1.0"
 
     class Config(BaselineDetectorConfig):
-        min_threshold_8bit: float = Field(40.0, description="lowest threshold on IR / 256")
-        threshold_step_8bit: float = Field(40.0, description="threshold step on IR / 256")
-        min_area_px: float = Field(2.0, description="smallest blob area, pixels (px^2)")
-        max_area_px: float = Field(400.0, description="largest blob area, pixels (px^2)")
-        min_circularity: float = Field(0.5, description="smallest circularity 4 pi A / P^2 (0 = off)")
-        min_dist_px: float = Field(2.0, description="smallest distance between blobs, px")
+        min_threshold_8bit: float = Field(40.0, ge=0, lt=255, description="lowest threshold on IR / 256")
+        threshold_step_8bit: float = Field(40.0, gt=0, description="threshold step on IR / 256")
+        min_area_px: float = Field(2.0, ge=0, description="smallest blob area, pixels (px^2)")
+        max_area_px: float = Field(400.0, gt=0, description="largest blob area, pixels (px^2)")
+        min_circularity: float = Field(0.5, ge=0, le=1, description="smallest circularity 4 pi A / P^2 (0 = off)")
+        min_dist_px: float = Field(2.0, ge=0, description="smallest distance between blobs, px")
+
+        @model_validator(mode="after")
+        def _area_range(self) -> SimpleBlob.Config:
+            # OpenCV keeps minArea <= area < maxArea: an empty range keeps no blob
+            if self.min_area_px >= self.max_area_px:
+                raise ValueError(f"min_area_px ({self.min_area_px}) must be below max_area_px ({self.max_area_px})")
+            return self
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
         frames: Frames = inputs["frames"]

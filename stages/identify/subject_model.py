@@ -121,7 +121,7 @@ from kinegait.stages.common.tracklets import (
     vote_labels_with_prior,
 )
 from kinegait.stages.common.walkway import roi_contains, to_floor_coords
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 from scipy.optimize import linear_sum_assignment
 
 from kinegait.artifacts import Blobs, Frames, Markers, Scene
@@ -772,12 +772,12 @@ class SubjectModel(IdentifyStage):
         depth_method: Literal["histogram", "ring-median", "sphere-centre"] = Field(
             "sphere-centre", description="depth restoration: histogram clusters, ring median, or histogram "
                                          "+ marker-radius push along the ray")
-        marker_diameter_m: float = Field(0.025, description="marker diameter (sphere-centre correction), m")
-        sphere_direction: float = Field(-1.0, description="sphere-centre push: -1 towards the camera, +1 away")
-        grow_delta_px: int = Field(3, description="delta: growth of the marker region for depth restoration, px")
-        max_window_half_px: int = Field(8, description="largest marker half size used for the window, px")
-        cluster_gap_mm: float = Field(30.0, description="histogram clustering: empty-bin width separating clusters, mm")
-        min_cluster_weight: float = Field(0.15, description="fraction of the window weight a cluster needs")
+        marker_diameter_m: float = Field(0.025, gt=0, description="marker diameter (sphere-centre correction), m")
+        sphere_direction: float = Field(-1.0, ge=-1, le=1, description="sphere-centre push: -1 towards the camera, +1 away")
+        grow_delta_px: int = Field(3, ge=0, description="delta: growth of the marker region for depth restoration, px")
+        max_window_half_px: int = Field(8, ge=0, description="largest marker half size used for the window, px")
+        cluster_gap_mm: float = Field(30.0, gt=0, description="histogram clustering: empty-bin width separating clusters, mm")
+        min_cluster_weight: float = Field(0.15, ge=0, le=1, description="fraction of the window weight a cluster needs")
         frontal_offsets_m: dict[str, float] = Field(
             default_factory=lambda: {"HEE": 0.045, "SHO": 0.03},
             description="frontal model: depth of a marker type (SHO, HIP, ..., TOE) behind the surface seen "
@@ -792,10 +792,10 @@ class SubjectModel(IdentifyStage):
                                       "little but floor and background around it, and the floor below it lies at "
                                       "about its depth; 44 simulated trials: 0 -> 874, 50 -> 800 labelling errors, "
                                       "794 without the floor rule), px")
-        near_quantile: float = Field(0.1, description="near rule: depth quantile of the near cluster (its near "
+        near_quantile: float = Field(0.1, le=1, description="near rule: depth quantile of the near cluster (its near "
                                                        "edge); negative = the closeness-weighted mean")
-        body_span_mm: float = Field(150.0, description="far-window rule: clusters within this span of the nearest, mm")
-        hip_window_mm: float = Field(80.0, description="W of the far-window rule T0 = T1 - W (hip, femur), mm")
+        body_span_mm: float = Field(150.0, ge=0, description="far-window rule: clusters within this span of the nearest, mm")
+        hip_window_mm: float = Field(80.0, ge=0, description="W of the far-window rule T0 = T1 - W (hip, femur), mm")
         stature_thigh_band_cost_m: float = Field(
             0.02, ge=0.0, description="stature fit without a given height: a thigh marker may sit anywhere between "
                                       "knee and hip at this cost (version 1.7; its height depends on the protocol: a "
@@ -828,32 +828,32 @@ class SubjectModel(IdentifyStage):
             "rules", description="depth seen by the labelling: the marker rules by height zone (at hip/femur "
                                  "height thigh_labelling_depth, near elsewhere), the dominant cluster, the ring "
                                  "median, or near")
-        near_group_m: float = Field(0.12, description="midline: lateral spread of the near (right-side) group, m")
-        midline_offset_m: float = Field(0.10, description="midline: offset beyond the right-side markers, m")
-        far_lateral_cost: float = Field(0.5, description="feet: prior cost of labelling a far-foot lateral marker "
+        near_group_m: float = Field(0.12, ge=0, description="midline: lateral spread of the near (right-side) group, m")
+        midline_offset_m: float = Field(0.10, ge=0, description="midline: offset beyond the right-side markers, m")
+        far_lateral_cost: float = Field(0.5, ge=0, description="feet: prior cost of labelling a far-foot lateral marker "
                                                          "(they face away from the camera)")
         toe_behind_cost: float = Field(
-            1.0, description="feet: cost of a toe label behind its foot's ankle label in the walking direction "
+            1.0, ge=0, description="feet: cost of a toe label behind its foot's ankle label in the walking direction "
                              "(the 5th metatarsal head lies in front of the malleolus; a heel left alone with "
                              "the ankle after the toe leaves the view was labelled toe; version 1.3), 0 = "
                              "version 1.2")
         foot_midline_offset_m: float = Field(
-            0.05, description="feet: the left foot's lateral markers lie beyond the right knee + this, m; version "
+            0.05, ge=0, description="feet: the left foot's lateral markers lie beyond the right knee + this, m; version "
                               "1.2: 0.05 (simulated truth: right ankle and toe about 0.035 m beyond the knee, left "
                               "0.125 m, but the restored depth of a far-foot toe lies 0.03-0.06 m nearer: the "
                               "observed midpoint; 16 simulated trials: 167 -> 141 errors), version 1.1: 0.10")
-        static_max_s: float = Field(1.2, description="candidates on one pixel longer than this are scene objects, s")
-        static_tol_px: float = Field(1.0, description="pixel tolerance of the static-reflector test, px")
+        static_max_s: float = Field(1.2, gt=0, description="candidates on one pixel longer than this are scene objects, s")
+        static_tol_px: float = Field(1.0, ge=0, description="pixel tolerance of the static-reflector test, px")
         upper_labelling: Literal["joint", "per-side"] = Field(
             "joint", description="upper body: both sides jointly with segment lengths, or each side by height")
-        upper_gate_m: float = Field(0.15, description="largest height error of an upper-body label, m")
-        distance_tol: float = Field(0.25, description="relative tolerance of the D0-D2 validation")
-        bezier_history: int = Field(6, description="samples of the cubic Bezier prediction (>= 4)")
-        jump_gate_m: float = Field(0.06, description="largest distance from the Bezier prediction, m")
-        jump_gate_rel: float = Field(0.5, description="gate growth per metre of predicted displacement")
+        upper_gate_m: float = Field(0.15, gt=0, description="largest height error of an upper-body label, m")
+        distance_tol: float = Field(0.25, ge=0, description="relative tolerance of the D0-D2 validation")
+        bezier_history: int = Field(6, ge=4, description="samples of the cubic Bezier prediction (>= 4)")
+        jump_gate_m: float = Field(0.06, gt=0, description="largest distance from the Bezier prediction, m")
+        jump_gate_rel: float = Field(0.5, ge=0, description="gate growth per metre of predicted displacement")
         relabel: bool = Field(True, description="gap detection and Bezier-guided relabelling")
         relabel_protect_frames: int = Field(
-            5, description="version 1.1: labels on an image tracklet of at least this many frames that carries "
+            5, ge=0, description="version 1.1: labels on an image tracklet of at least this many frames that carries "
                            "them in most frames are kept by the Bezier relabelling (step 5); 0 = version 1.0 "
                            "(every label may jump)")
         extend_labels: bool = Field(
@@ -876,19 +876,19 @@ class SubjectModel(IdentifyStage):
         entry_anchor_frames: int = Field(
             3, ge=1, description="step 4c: the entry ends at the first run of this many frames that each hold at "
                                  "least the trial's median number of labels")
-        entry_sigma_px: float = Field(2.0, description="step 4c: image distance worth one unit of cost, px")
-        entry_change_cost: float = Field(0.5, description="step 4c: cost of moving a label off the candidate the "
+        entry_sigma_px: float = Field(2.0, gt=0, description="step 4c: image distance worth one unit of cost, px")
+        entry_change_cost: float = Field(0.5, ge=0, description="step 4c: cost of moving a label off the candidate the "
                                                            "vote gave it")
-        entry_hint_cost: float = Field(1.0, description="step 4c: cost of a label the per-frame labeller did not "
+        entry_hint_cost: float = Field(1.0, ge=0, description="step 4c: cost of a label the per-frame labeller did not "
                                                          "give the candidate")
         tracklet_voting: bool = Field(True, description="temporal consistency: each image tracklet of a candidate "
                                                         "takes the label most of its frames were given")
-        tracklet_gate_px: float = Field(8.0, description="tracklets: largest distance from the constant-velocity "
+        tracklet_gate_px: float = Field(8.0, gt=0, description="tracklets: largest distance from the constant-velocity "
                                                          "prediction, px")
-        tracklet_gate_still_px: float = Field(3.5, description="tracklets: gate of a one-sample tracklet without "
+        tracklet_gate_still_px: float = Field(3.5, gt=0, description="tracklets: gate of a one-sample tracklet without "
                                                                "a velocity guess (still, or moving with the body), px")
         tracklet_own_weight: float = Field(
-            0.0, description="tracklets: weight of a frame's own label against its tracklet's vote fraction (0-1); "
+            0.0, ge=0, le=1, description="tracklets: weight of a frame's own label against its tracklet's vote fraction (0-1); "
                              "version 1.1: 0 (the majority decides, as step 4b says; 12 simulated trials: fewer "
                              "errors in all but one), version 1.0: 0.5 (a frame kept its own label unless its "
                              "tracklet's majority was more than half the frames ahead)")
@@ -898,27 +898,47 @@ class SubjectModel(IdentifyStage):
                                  "carry the later frames' velocity); version 1.1: 3 (forward, backward, forward), "
                                  "1 = version 1.0 (forward only)")
         tracklet_vote_prior: float = Field(
-            1.0, description="tracklets: pseudo-count of frames added to every tracklet when two candidates claim "
+            1.0, ge=0, description="tracklets: pseudo-count of frames added to every tracklet when two candidates claim "
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
                              "0 = version 1.0 (the library vote: fractions alone)")
         tracklet_min_support: float = Field(
-            0.3, description="tracklets: vote fraction (plus own-label weight) a label needs to be kept; version "
+            0.3, ge=0, description="tracklets: vote fraction (plus own-label weight) a label needs to be kept; version "
                              "1.1: 0.3 (a tracklet the per-frame labeller often leaves out, e.g. a left shoulder "
                              "seen at the start, keeps its label), version 1.0: 0.5")
-        min_valid_markers: int = Field(5, description="right-side markers needed for a valid frame")
+        min_valid_markers: int = Field(5, ge=0, le=7, description="right-side markers needed for a valid frame")
         foot_knee_frac: float = Field(
-            0.6, description="feet: candidates lower than this fraction of the way from the foot markers' height "
+            0.6, ge=0, le=1, description="feet: candidates lower than this fraction of the way from the foot markers' height "
                              "to the knee's are foot markers (version 1.1: 0.6, a swing heel lifts high; "
                              "version 1.0: 0.5)")
         near_fallback_mm: float = Field(
-            120.0, description="version 1.1 (step 2c): where the near rule's depth lies more than this behind the "
+            120.0, ge=0, description="version 1.1 (step 2c): where the near rule's depth lies more than this behind the "
                                "nearest surface of the window (its 10th percentile), the nearest surface is taken, "
                                "mm; 0 = version 1.0 (the near cluster always)")
         float_window_px: int = Field(
-            8, description="version 1.1 (step 2b): a candidate whose restored depths all lie outside the walkway "
+            8, ge=0, description="version 1.1 (step 2b): a candidate whose restored depths all lie outside the walkway "
                            "ROI takes the nearest surface of a window this much wider (a wand marker off the "
                            "limb's silhouette), px; 0 = version 1.0 (dropped)")
-        pixel_offset_px: float = Field(0.5, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+        pixel_offset_px: float = Field(0.5, ge=-1, le=1, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
+
+        @field_validator("frontal_offsets_m")
+        @classmethod
+        def _offsets_of_marker_types(cls, v: dict[str, float]) -> dict[str, float]:
+            # looked up by a label's marker type (R_HEE -> HEE): another key would be ignored silently
+            types = sorted({name[2:] for name in LABELS})
+            for key, off in v.items():
+                if key not in types:
+                    raise ValueError(f"unknown marker type {key!r}; expected one of {', '.join(types)}")
+                if not off >= 0:
+                    raise ValueError(f"{key}: {off} m is not a depth behind the surface (expected >= 0)")
+            return v
+
+        @model_validator(mode="after")
+        def _reachable_support(self) -> SubjectModel.Config:
+            # a vote fraction is at most 1, plus the frame's own-label weight: a higher bar keeps no label
+            if self.tracklet_min_support > 1 + self.tracklet_own_weight:
+                raise ValueError(f"tracklet_min_support ({self.tracklet_min_support}) must not exceed 1 + "
+                                 f"tracklet_own_weight ({1 + self.tracklet_own_weight})")
+            return self
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
         frames: Frames = inputs["frames"]

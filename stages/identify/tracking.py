@@ -96,15 +96,15 @@ class Tracking(IdentifyStage):
     version = "1.6"  # 1.1: the subject model 1.1 (floating markers, foot split) seeds it; 1.2: its 1.3 foot term (toe_behind_cost); 1.3: its 1.4 floor mask; 1.4: its 1.5 thigh depths (thigh_labelling_depth, far_window_max_dev_mm); 1.5: its 1.6 walkway guard; 1.6: its 1.7 stature fit
 
     class Config(SubjectModel.Config):
-        seed_frames: int = Field(3, description="consecutive well-labelled frames that seed the tracks")
-        seed_min_labels: int = Field(10, description="labels a seed frame needs")
-        gate_m: float = Field(0.15, description="largest distance between prediction and candidate, m")
-        max_coast_frames: int = Field(4, description="frames a track may coast without a candidate")
+        seed_frames: int = Field(3, ge=1, description="consecutive well-labelled frames that seed the tracks")
+        seed_min_labels: int = Field(10, ge=0, le=14, description="labels a seed frame needs")
+        gate_m: float = Field(0.15, gt=0, description="largest distance between prediction and candidate, m")
+        max_coast_frames: int = Field(4, ge=1, description="frames a track may coast without a candidate")
         near_fallback_mm: float = Field(
-            0.0, description="subject-model step 2c (thin surfaces), off here: the constant-velocity tracks "
+            0.0, ge=0, description="subject-model step 2c (thin surfaces), off here: the constant-velocity tracks "
                              "followed fewer markers with it on the synthetic walk (89.5 vs 90.2 %), mm")
         foot_midline_offset_m: float = Field(
-            0.10, description="feet of the seed labelling: the subject model's 1.1 value (its 1.2 value, 0.05 m, "
+            0.10, ge=0, description="feet of the seed labelling: the subject model's 1.1 value (its 1.2 value, 0.05 m, "
                               "seeded tracks that followed fewer markers: 74.6 vs 75.2 % on image_quality), m")
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
