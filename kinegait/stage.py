@@ -51,7 +51,8 @@ STAGE_KINDS: tuple[str, ...] = ("source", "clean", "detect", "identify", "fill",
 class StageConfig(BaseModel):
     """Base of every plugin Config: frozen, unknown keys forbidden, unit strings converted."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+    # allow_inf_nan=False: no parameter means anything at inf or nan (a YAML .inf passed gt=0 bounds)
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True, allow_inf_nan=False)
 
     @model_validator(mode="before")
     @classmethod

@@ -761,11 +761,25 @@ def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray,
     return out
 
 
+#: subject-file keys of the frontal model's offsets -> the marker type they move
+#: (stages.common.subject_dims.SubjectDimensions)
+SUBJECT_OFFSET_KEYS = {"heel_offset_m": "HEE", "shoulder_offset_m": "SHO"}
+
+
+def frontal_offsets(config_offsets_m: dict[str, float], subject_model: dict[str, object]) -> dict[str, float]:
+    """Depth of each marker type behind the surface seen around it, m: the Config's values with the
+    trial's measured ones (``heel_offset_m``, ``shoulder_offset_m`` in its subject facts) over them."""
+    measured = {SUBJECT_OFFSET_KEYS[k]: float(v) for k, v in subject_model.items()
+                if k in SUBJECT_OFFSET_KEYS and isinstance(v, int | float) and not isinstance(v, bool)}
+    return {**config_offsets_m, **measured}
+
+
 class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.8"  # 1.8: far-side plane constraint (far_plane_max_dev_mm); 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
+    version = "1.9"  # 1.9: a subject file's heel_offset_m / shoulder_offset_m applied (were read as
+    # "HEEL" / "SHOULDER", matching no marker type, so ignored); 1.8: far-side plane constraint (far_plane_max_dev_mm); 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
     # fit with a thigh band and knee support (stature_thigh_band_cost_m, stature_knee_support_frac)
 
     class Config(StageConfig):
@@ -1128,9 +1142,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         position = along_ray(position, cfg.sphere_direction * cfg.marker_diameter_m / 2)
     # frontal model: markers not on the limb's camera-facing surface sit deeper than the surface
     # around them (posterior heel marker: half a foot width; acromion: medial of the deltoid)
-    offsets = {**cfg.frontal_offsets_m, **{k[:-len("_offset_m")].upper(): float(v)
-                                           for k, v in ctx.trial.subject_model.items()
-                                           if k.endswith("_offset_m") and isinstance(v, int | float)}}
+    offsets = frontal_offsets(cfg.frontal_offsets_m, ctx.trial.subject_model)
     for j, name in enumerate(LABELS):
         off = offsets.get(name[2:], 0.0)
         if off:

@@ -57,6 +57,11 @@ FIELD_CASES = [
     ("identify", "tracking", "seed_min_labels", "15"),
     ("identify", "tracking", "foot_midline_offset_m", "-0.1"),  # redefined in Tracking: its own bound
     ("identify", "tracking", "bezier_history", "2"),  # inherited from the subject model
+    # StageConfig allow_inf_nan=False: .inf passed gt=0 bounds, nan passed none of them
+    ("clean", "walkway-roi", "ransac_threshold_m", ".inf"),
+    ("detect", "kernel-cluster", "marker_diameter_m", ".nan"),
+    ("identify", "subject-model", "upper_gate_m", ".inf"),
+    ("fill", "bezier", "max_gap_s", ".inf"),
 ]
 
 # (node, plugin, overrides, keys the message must name): ranges given as two keys

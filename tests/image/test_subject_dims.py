@@ -352,3 +352,18 @@ def test_dimensions_from_markers_synthetic() -> None:
     assert d["heel_toe_m"] == pytest.approx(np.hypot(0.205, 0.011), abs=0.003)
     for name in ("knee_separation_m", "ankle_separation_m", "heel_separation_m", "toe_separation_m"):
         assert d[name] == pytest.approx(0.17, abs=0.003), name
+
+
+def test_subject_file_offsets_reach_the_frontal_model() -> None:
+    """subject-model 1.8 read heel_offset_m as 'HEEL' (no such marker type): a measured offset was ignored."""
+    from kinegait.stages.common.subject_dims import SubjectDimensions
+    from kinegait.stages.identify.subject_model import SUBJECT_OFFSET_KEYS, SubjectModel, frontal_offsets
+
+    cfg = SubjectModel.Config()
+    got = frontal_offsets(cfg.frontal_offsets_m, {"heel_offset_m": 0.02, "height_m": 1.7, "shoulder_offset_m": 0.0})
+    assert got == {**cfg.frontal_offsets_m, "HEE": 0.02, "SHO": 0.0}
+    assert frontal_offsets(cfg.frontal_offsets_m, {}) == cfg.frontal_offsets_m
+    # every offset a subject file can give moves a marker type the labeller knows
+    fields = {f for f in SubjectDimensions.model_fields if f.endswith("_offset_m")}
+    assert fields == set(SUBJECT_OFFSET_KEYS)
+    assert set(SUBJECT_OFFSET_KEYS.values()) <= {"SHO", "HIP", "FEM", "KNE", "ANK", "HEE", "TOE"}
