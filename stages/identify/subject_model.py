@@ -768,9 +768,16 @@ SUBJECT_OFFSET_KEYS = {"heel_offset_m": "HEE", "shoulder_offset_m": "SHO"}
 
 def frontal_offsets(config_offsets_m: dict[str, float], subject_model: dict[str, object]) -> dict[str, float]:
     """Depth of each marker type behind the surface seen around it, m: the Config's values with the
-    trial's measured ones (``heel_offset_m``, ``shoulder_offset_m`` in its subject facts) over them."""
-    measured = {SUBJECT_OFFSET_KEYS[k]: float(v) for k, v in subject_model.items()
-                if k in SUBJECT_OFFSET_KEYS and isinstance(v, int | float) and not isinstance(v, bool)}
+    trial's measured ones over them: ``heel_offset_m`` / ``shoulder_offset_m`` (a subject file's
+    names) or ``<type>_offset_m`` for any marker type (``kne_offset_m``)."""
+    types = {name[2:] for name in LABELS}
+    measured = {}
+    for k, v in subject_model.items():
+        if not k.endswith("_offset_m") or not isinstance(v, int | float) or isinstance(v, bool):
+            continue
+        kind = SUBJECT_OFFSET_KEYS.get(k, k[:-len("_offset_m")].upper())
+        if kind in types:
+            measured[kind] = float(v)
     return {**config_offsets_m, **measured}
 
 

@@ -360,8 +360,9 @@ def test_subject_file_offsets_reach_the_frontal_model() -> None:
     from kinegait.stages.identify.subject_model import SUBJECT_OFFSET_KEYS, SubjectModel, frontal_offsets
 
     cfg = SubjectModel.Config()
-    got = frontal_offsets(cfg.frontal_offsets_m, {"heel_offset_m": 0.02, "height_m": 1.7, "shoulder_offset_m": 0.0})
-    assert got == {**cfg.frontal_offsets_m, "HEE": 0.02, "SHO": 0.0}
+    got = frontal_offsets(cfg.frontal_offsets_m, {"heel_offset_m": 0.02, "height_m": 1.7, "shoulder_offset_m": 0.0,
+                                                  "kne_offset_m": 0.01})
+    assert got == {**cfg.frontal_offsets_m, "HEE": 0.02, "SHO": 0.0, "KNE": 0.01}
     assert frontal_offsets(cfg.frontal_offsets_m, {}) == cfg.frontal_offsets_m
     # every offset a subject file can give moves a marker type the labeller knows
     fields = {f for f in SubjectDimensions.model_fields if f.endswith("_offset_m")}
