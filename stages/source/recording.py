@@ -74,9 +74,18 @@ class TrialStoreReader(RecordingReader):
                                                     self.store.info.frame_rate_hz)
         if numbers.shape != (n,):
             raise RecordingError(f"{self.path}: recording/frame_number has {numbers.size} entries for {n} frames")
+        try:
+            # the store's FrameStacks: a damaged chunk is named with its frames (zarr's own decoding
+            # raised a bare "error during blosc decompression: -1" through `kinegait import`)
+            stored = self.store.read_frames(lazy=True)
+        except StoreError as exc:
+            raise RecordingError(str(exc)) from exc
         for a in range(0, n, self.block):
             b = min(n, a + self.block)
-            ir, depth, ts = g["ir"][a:b], g["depth"][a:b], g["timestamp_us"][a:b]
+            try:
+                ir, depth, ts = stored.ir[a:b], stored.depth[a:b], np.asarray(stored.timestamp_us[a:b])
+            except StoreError as exc:
+                raise RecordingError(str(exc)) from exc
             for i in range(b - a):
                 yield RawFrame(number=int(numbers[a + i]), ir=ir[i], depth=depth[i], timestamp_us=int(ts[i]))
 

@@ -202,3 +202,18 @@ def test_record_replay_of_store_counts_dropped_and_keeps_ids(tmp_path: Path, fra
     st = TrialStore.open(out)
     assert st.root["recording"].attrs["n_dropped"] == 1
     assert (st.info.trial_id, st.info.subject_id) == ("S01_T01", "S01")
+
+
+def test_import_of_store_with_truncated_chunk_names_the_chunk(tmp_path: Path, frames6, cli) -> None:
+    """QA: a trial store whose frame chunk file was cut short, given to `kinegait import`, ended in
+    a zarr traceback ("error during blosc decompression: -1") naming no file."""
+    src = tmp_path / "S01_T01.zarr"
+    _sim_like_store(src, frames6)
+    chunk = next(p for p in (src / "frames" / "ir").rglob("*") if p.is_file() and p.name != "zarr.json")
+    chunk.write_bytes(chunk.read_bytes()[: chunk.stat().st_size // 2])
+    out = tmp_path / "copy.zarr"
+    r = CliRunner().invoke(cli, ["import", str(src), str(out)])
+    assert r.exit_code == 1, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+    assert str(chunk) in r.output and "frames 0-5" in r.output, r.output
+    assert not out.exists()
