@@ -309,6 +309,10 @@ def _load_trc(path: Path) -> Motion:
     keys = lines[1].split("\t")
     vals = lines[2].split("\t")
     if len(keys) != len(vals):
+        # OpenSim's own example TRC (motion_capture_walk.trc) pads the values with empty cells
+        # (double tabs); OpenSim's reader skips empty tokens in these header lines
+        keys, vals = [k for k in keys if k.strip()], [v for v in vals if v.strip()]
+    if len(keys) != len(vals):
         raise MotionFileError(f"{path}: line 3: {len(vals)} values for {len(keys)} header keys")
     hdr = {k.strip(): v.strip() for k, v in zip(keys, vals, strict=True)}
     try:
@@ -361,6 +365,14 @@ def _load_trc(path: Path) -> Motion:
             rate = grid_rate
     elif len(rows) > 1:
         meta["time_column"] = "ignored: the Time values do not fit a uniform grid at DataRate; rows taken in order"
+    # frames on the Time grid, not rows: a writer may leave dropped frames' rows out
+    try:
+        n_frames = int(float(hdr.get("NumFrames", "")))
+    except ValueError:  # absent or not a number: nothing to check against
+        n_frames = None
+    if n_frames is not None and pos.shape[0] < n_frames:
+        raise MotionFileError(f"{path}: line {len(lines)}: the file ends after {len(rows)} data rows "
+                              f"({pos.shape[0]} frames), NumFrames = {n_frames} (truncated file?)")
     # OpenSim TRC files are Y-up by convention; progression is guessed from the data.
     _, gp = guess_axes(pos)
     return Motion(names, pos, rate, [], "+Y", gp, None, meta)

@@ -196,3 +196,36 @@ def test_realgait_every_trial_maps(realgait_dir: Path) -> None:
                 assert mm.meta["marker_map"] == name, f
         n_mapped = len(mm.meta["marker_sources"])
         assert n_mapped >= 8, (f, n_mapped)
+
+
+def test_trc_header_values_padded_with_empty_cells(tmp_path: Path) -> None:
+    """QA: OpenSim's own example motion_capture_walk.trc writes its header values with double tabs
+    ('100.0<TAB><TAB>100.0 ...'); it was refused as '12 values for 8 header keys'."""
+    names = ["A", "B"]
+    pos = _walk(20, names, 100.0)
+    f = tmp_path / "padded.trc"
+    write_trc(f, names, pos, 100.0)
+    text = f.read_text().splitlines()
+    text[2] = "\t\t".join(c for c in text[2].split("\t") if c) + "\t"
+    f.write_text("\n".join(text) + "\n")
+    m = load_motion(f)
+    assert m.names == names and m.rate_hz == 100.0 and m.positions_m.shape == (20, 2, 3)
+    np.testing.assert_allclose(m.positions_m, pos, atol=2e-6)
+
+
+def test_trc_truncated_file_is_refused(tmp_path: Path) -> None:
+    """QA: a TRC cut to half its size was read as a trial of half the frames, without a word."""
+    names = ["A", "B"]
+    pos = _walk(40, names, 100.0)
+    f = tmp_path / "cut.trc"
+    write_trc(f, names, pos, 100.0)
+    full = f.read_text()
+    f.write_text(full[: len(full) // 2])
+    with pytest.raises(MotionFileError, match=r"cut\.trc: line \d+: the file ends after \d+ data rows .*NumFrames = 40"):
+        load_motion(f)
+    # a writer that leaves a dropped frame's row out still fits NumFrames on the Time grid
+    lines = full.splitlines()
+    del lines[6 + 10]
+    f.write_text("\n".join(lines) + "\n")
+    m = load_motion(f)
+    assert m.positions_m.shape[0] == 40 and np.isnan(m.positions_m[10]).all()
