@@ -229,6 +229,25 @@ def _screen_axis(point: dict[str, Any], name: str) -> str | None:
         return None
 
 
+def _c3d_header_frames(path: Path) -> int | None:
+    """Frames the C3D header announces (last - first + 1), or None when it cannot tell.
+
+    Read from the raw bytes: ezc3d shortens its header copy to the frames a truncated file holds.
+    A last frame of 65535 is the long-capture convention (TRIAL:ACTUAL_END_FIELD): not checked.
+    """
+    with path.open("rb") as f:
+        head = f.read(512)
+        if len(head) < 20 or head[0] < 2:
+            return None
+        f.seek((head[0] - 1) * 512)
+        pblock = f.read(4)
+    if len(pblock) < 4:
+        return None
+    order = ">" if pblock[3] - 83 == 3 else "<"  # processor 3 (MIPS) is big-endian
+    first, last = (int(x) for x in np.frombuffer(head[6:10], order + "u2"))
+    return None if last == 65535 or last < first else last - first + 1
+
+
 def _load_c3d(path: Path) -> Motion:
     import ezc3d
 
@@ -238,6 +257,11 @@ def _load_c3d(path: Path) -> Motion:
         raise MotionFileError(f"{path}: cannot read C3D with ezc3d: {exc}") from exc
     params = c["parameters"]
     pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, M, T)
+    announced = _c3d_header_frames(path)
+    if announced is not None and pts.shape[2] < announced:
+        # ezc3d reads a cut file's frames up to the cut without a word
+        raise MotionFileError(f"{path}: the file holds {pts.shape[2]} of the {announced} frames its header "
+                              f"announces (frames {pts.shape[2] + 1}-{announced} missing: truncated file?)")
     labels = _c3d_labels(params)[: pts.shape[1]]
     rate = float(np.asarray(params["POINT"]["RATE"]["value"]).ravel()[0])
     if not rate > 0:

@@ -229,3 +229,17 @@ def test_trc_truncated_file_is_refused(tmp_path: Path) -> None:
     f.write_text("\n".join(lines) + "\n")
     m = load_motion(f)
     assert m.positions_m.shape[0] == 40 and np.isnan(m.positions_m[10]).all()
+
+
+def test_c3d_truncated_file_is_refused(tmp_path: Path) -> None:
+    """QA: a C3D cut to half its size was read as a trial of the frames before the cut (ezc3d says
+    nothing and shortens its header copy); the raw header's frame count tells."""
+    names = PIG
+    f = tmp_path / "walk.c3d"
+    write_c3d(f, names, _walk(400, names, 100.0), 100.0)
+    assert load_motion(f).positions_m.shape[0] == 400
+    data = f.read_bytes()
+    cut = tmp_path / "cut.c3d"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(MotionFileError, match=r"cut\.c3d: the file holds \d+ of the 400 frames"):
+        load_motion(cut)
