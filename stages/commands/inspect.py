@@ -145,6 +145,10 @@ def register(app: typer.Typer) -> None:
         if not TrialStore.is_store(trial):
             typer.echo(f"error: {trial}: not a kinegait trial store", err=True)
             raise typer.Exit(2)
+        if png.is_dir():  # os.replace onto a folder raised IsADirectoryError and left the .tmp.png
+            typer.echo(f"error: --png {png}: is a folder, expected a PNG file to write (e.g. {png / 'frame.png'})",
+                       err=True)
+            raise typer.Exit(2)
         try:
             img = render_inspection(trial, frame, scale)
         except StoreError as exc:
@@ -152,8 +156,14 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         png.parent.mkdir(parents=True, exist_ok=True)
         tmp = png.with_name(png.name + ".tmp.png")
-        if not cv2.imwrite(str(tmp), img):
-            typer.echo(f"error: {png}: could not write the PNG", err=True)
-            raise typer.Exit(1)
-        tmp.replace(png)
+        try:
+            if not cv2.imwrite(str(tmp), img):
+                typer.echo(f"error: {png}: could not write the PNG", err=True)
+                raise typer.Exit(1)
+            tmp.replace(png)
+        except OSError as exc:
+            typer.echo(f"error: {png}: could not write the PNG: {exc}", err=True)
+            raise typer.Exit(1) from None
+        finally:
+            tmp.unlink(missing_ok=True)
         typer.echo(f"wrote {png}")

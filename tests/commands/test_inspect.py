@@ -28,3 +28,21 @@ def test_inspect_png_has_a_legend_band(tmp_path: Path) -> None:
     assert band.shape[0] >= 9 * 2 * len(LEGEND), img.shape  # one line per legend row (truth present)
     for colour, _symbol, _text in LEGEND:
         assert (np.abs(band.astype(int) - colour).sum(axis=-1) < 60).sum() > 20, colour
+
+
+def test_inspect_png_that_is_a_folder_is_refused(tmp_path: Path) -> None:
+    """QA: `--png FOLDER` ended in an IsADirectoryError traceback (exit 1) after rendering, and
+    left FOLDER.tmp.png beside the folder."""
+    store = tmp_path / "s.zarr"
+    simulate_trial(store, {"pattern": "static", "duration_s": 0.3, "seed": 1})
+    app = typer.Typer()
+    inspect_cmd.register(app)
+    app.command("noop")(lambda: None)
+    folder = tmp_path / "pngs"
+    folder.mkdir()
+    r = CliRunner().invoke(app, ["inspect", str(store), "--png", str(folder)])
+    assert r.exit_code == 2, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+    assert f"--png {folder}: is a folder" in r.output
+    assert not list(tmp_path.glob("*.png")), list(tmp_path.iterdir())
+    assert not any(folder.iterdir())
