@@ -57,6 +57,8 @@ def measure(
     from kinegait.spec import SpecErrors
     from kinegait.store import StoreError, TrialStore
 
+    if out.is_dir():  # checked before the pipeline runs: write_text raised IsADirectoryError at the end
+        _fail(f"--out {out}: is a folder, expected the subject YAML file to write (e.g. {out / 'subject.yaml'})", 2)
     if out.exists() and not overwrite:
         _fail(f"{out}: already exists (use --overwrite)", 2)
     if not TrialStore.is_store(static_store):
