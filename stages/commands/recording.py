@@ -26,6 +26,10 @@ def _fail(msg: str, code: int) -> None:
 def _check_out(out: Path, overwrite: bool) -> None:
     if out.exists() and not overwrite:
         _fail(f"{out}: already exists (use --overwrite)", 2)
+    if out.exists() and not TrialStore.is_store(out):
+        # --overwrite replaced any folder or file: a folder of the user's, or the recording itself
+        # (`import rec.zarr rec.zarr --overwrite` with rec.zarr a frame directory) was lost
+        _fail(f"{out}: exists and is not a trial store; --overwrite replaces trial stores only", 2)
     if out.suffix != ".zarr":
         _fail(f"{out}: a trial store path must end in .zarr", 2)
 

@@ -68,10 +68,14 @@ def trial(
     from kinegait.stages.source.simulated import SimSpecError, simulate_trial
     from kinegait.stages.source.simulator.gaitgen import PATTERNS
 
+    from kinegait.store import TrialStore
+
     if out.suffix != ".zarr":
         _fail(f"{out}: a trial store path must end in .zarr", 2)
     if out.exists() and not overwrite:
         _fail(f"{out}: already exists (use --overwrite)", 2)
+    if out.exists() and not TrialStore.is_store(out):  # --overwrite replaced any folder or file
+        _fail(f"{out}: exists and is not a trial store; --overwrite replaces trial stores only", 2)
     if pattern not in PATTERNS:
         _fail(f"--pattern {pattern!r}: expected one of {', '.join(PATTERNS)}", 2)
     if motion is not None and not motion.is_file():
@@ -98,8 +102,6 @@ def trial(
         _fail(str(exc), 2)
     except Exception as exc:
         _fail(f"simulation failed: {type(exc).__name__}: {exc}", 1)
-    from kinegait.store import TrialStore
-
     st = TrialStore.open(path)
     g = st.root["truth"]
     typer.echo(f"wrote {path}: {st.n_frames} frames, {len(g.attrs.get('events', []))} events, "

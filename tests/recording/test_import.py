@@ -217,3 +217,20 @@ def test_import_of_store_with_truncated_chunk_names_the_chunk(tmp_path: Path, fr
     assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
     assert str(chunk) in r.output and "frames 0-5" in r.output, r.output
     assert not out.exists()
+
+
+def test_overwrite_replaces_trial_stores_only(recordings, tmp_path: Path, cli) -> None:
+    """QA: `import SRC OUT --overwrite` replaced OUT whatever it was: a folder of the user's, or the
+    frame directory being imported (`import rec.zarr rec.zarr --overwrite`), was lost."""
+    fd = recordings["frame-dir"][0]
+    same = tmp_path / "rec.zarr"
+    fd.rename(same)
+    r = CliRunner().invoke(cli, ["import", str(same), str(same), "--overwrite"])
+    assert r.exit_code == 2, r.output
+    assert "is not a trial store" in r.output
+    assert (same / "meta.json").is_file() and (same / "000000_ir.png").is_file()
+    # a trial store is still replaced
+    out = tmp_path / "t.zarr"
+    assert CliRunner().invoke(cli, ["import", str(same), str(out)]).exit_code == 0
+    r = CliRunner().invoke(cli, ["import", str(same), str(out), "--overwrite"])
+    assert r.exit_code == 0, r.output

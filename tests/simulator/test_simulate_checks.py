@@ -116,3 +116,15 @@ def test_rendered_head_top_is_the_true_stature(height: float) -> None:
     wtop = walk.body.joints["head"][:, 2] + walk.body.radii["head"]
     # walking: the trunk's lean and the pelvis' bob lower the head a little, never raise it above H
     assert wtop.max() < height + 0.01 and np.median(wtop) > height - 0.04
+
+
+def test_overwrite_replaces_trial_stores_only(tmp_path: Path) -> None:
+    """QA: `simulate trial OUT.zarr --overwrite` replaced OUT.zarr whatever it was: a folder of the
+    user's named *.zarr was deleted without a word."""
+    out = tmp_path / "mine.zarr"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    r = CliRunner().invoke(_app(), ["simulate", "trial", str(out), "--overwrite", "--n-strides", "1"])
+    assert r.exit_code == 2, r.output
+    assert "is not a trial store" in r.output
+    assert (out / "notes.txt").read_text() == "keep me"
