@@ -78,6 +78,8 @@ def trial(
         _fail(f"{out}: exists and is not a trial store; --overwrite replaces trial stores only", 2)
     if pattern not in PATTERNS:
         _fail(f"--pattern {pattern!r}: expected one of {', '.join(PATTERNS)}", 2)
+    if motion is not None and motion.is_dir():
+        _fail(f"--motion {motion}: is a folder, expected a motion file (.c3d, .trc or .npz)", 2)
     if motion is not None and not motion.is_file():
         _fail(f"--motion {motion}: no such file", 2)
     from kinegait.stages.source import simulated as sim

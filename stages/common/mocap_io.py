@@ -405,6 +405,8 @@ def _load_trc(path: Path) -> Motion:
 def load_motion(path: str | Path) -> Motion:
     """Read a motion file (.npz realgait layout, .c3d, .trc) into a :class:`Motion`."""
     p = Path(path)
+    if p.is_dir():  # "no such motion file" sent the user looking for a file that is there
+        raise MotionFileError(f"{p}: is a folder, expected a motion file (.c3d, .trc or .npz)")
     if not p.is_file():
         raise MotionFileError(f"{p}: no such motion file")
     suffix = p.suffix.lower()

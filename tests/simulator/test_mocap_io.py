@@ -243,3 +243,13 @@ def test_c3d_truncated_file_is_refused(tmp_path: Path) -> None:
     cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(MotionFileError, match=r"cut\.c3d: the file holds \d+ of the 400 frames"):
         load_motion(cut)
+
+
+def test_motion_path_that_is_a_folder_says_so(tmp_path: Path) -> None:
+    """QA: a folder given as the motion file was reported as 'no such motion file'."""
+    folder = tmp_path / "walk.c3d"
+    folder.mkdir()
+    with pytest.raises(MotionFileError, match=r"walk\.c3d: is a folder, expected a motion file"):
+        load_motion(folder)
+    with pytest.raises(MotionFileError, match="no such motion file"):
+        load_motion(tmp_path / "absent.trc")

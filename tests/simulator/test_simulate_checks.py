@@ -128,3 +128,9 @@ def test_overwrite_replaces_trial_stores_only(tmp_path: Path) -> None:
     assert r.exit_code == 2, r.output
     assert "is not a trial store" in r.output
     assert (out / "notes.txt").read_text() == "keep me"
+
+
+def test_motion_option_that_is_a_folder_says_so(tmp_path: Path) -> None:
+    r = CliRunner().invoke(_app(), ["simulate", "trial", str(tmp_path / "o.zarr"), "--motion", str(tmp_path)])
+    assert r.exit_code == 2, r.output
+    assert f"--motion {tmp_path}: is a folder" in r.output
