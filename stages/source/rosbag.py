@@ -302,7 +302,9 @@ class RosbagReader(RecordingReader):
                 r = AnyReader([self.bag], default_typestore=_typestore(2))
                 r.open()
             except Exception as exc:  # rosbags raises its own error types for damaged bags
-                raise RecordingError(f"{self.bag}: cannot open ROS bag: {type(exc).__name__}: {exc}") from exc
+                # a damaged index record trips a bare `assert` in rosbags: say what that means
+                detail = str(exc) or "a record or the chunk index is damaged (truncated or overwritten bag?)"
+                raise RecordingError(f"{self.bag}: cannot open ROS bag: {type(exc).__name__}: {detail}") from exc
             self._reader = r
         return self._reader
 

@@ -220,3 +220,20 @@ def test_compressed_depth_rvl_bag(tmp_path: Path, frames6) -> None:
     np.testing.assert_array_equal(f.depth, depth[:2])
     np.testing.assert_array_equal(f.ir, ir[:2])
     assert store.root["recording"].attrs["details"]["depth_topic"] == "/kinect2/sd/image_depth/compressedDepth"
+
+
+def test_bare_assertion_of_rosbags_is_explained(tmp_path: Path, frames6, monkeypatch) -> None:
+    """QA: 4 KB of a bag overwritten in the middle gave 'cannot open ROS bag: AssertionError: '
+    (rosbags checks its chunk index with a bare assert), which says nothing of what is wrong."""
+    from rosbags.highlevel import AnyReader
+
+    ir, depth, ts = frames6
+    src = write_kinect2_bag(tmp_path / "b.bag", ir, depth, ts, ros=1)
+
+    def damaged(self) -> None:
+        raise AssertionError
+
+    monkeypatch.setattr(AnyReader, "open", damaged)
+    with pytest.raises(RecordingError, match=r"b\.bag: cannot open ROS bag: AssertionError: .*index is damaged"):
+        materialize(src, tmp_path / "t.zarr")
+    assert not (tmp_path / "t.zarr").exists()
