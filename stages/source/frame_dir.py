@@ -160,6 +160,8 @@ def read_timestamps_csv(path: Path) -> dict[int, int]:
 
 def read_png16(path: Path) -> np.ndarray:
     """A 16-bit single-channel PNG as a uint16 array; errors name the file."""
+    if path.is_dir():  # a frame name taken by a folder was reported as "no such file"
+        raise RecordingError(f"{path}: is a folder, expected a 16-bit single-channel PNG")
     data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
     if data is None:
         raise RecordingError(f"{path}: no such file")

@@ -148,6 +148,14 @@ def test_error_truncated_png_names_file(rec: Path) -> None:
         _read_all(rec)
 
 
+def test_error_frame_name_taken_by_a_folder(rec: Path) -> None:
+    """QA: a folder named like a frame file was reported as 'no such file'."""
+    (rec / "000001_ir.png").unlink()
+    (rec / "000001_ir.png").mkdir()
+    with pytest.raises(RecordingError, match=r"000001_ir\.png: is a folder, expected a 16-bit"):
+        _read_all(rec)
+
+
 def test_error_not_png_names_file(rec: Path) -> None:
     (rec / "000000_ir.png").write_text("hello")
     with pytest.raises(RecordingError, match=r"000000_ir\.png: unreadable"):
