@@ -129,8 +129,14 @@ def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
     tail = (0,) * (len(chunk) - 1)
     srcs = {}
     for ci, pos in by_chunk.items():
-        src = _blosc_chunk_blocks(_range_reader(aa.store_path, meta.encode_chunk_key((ci, *tail))), pos,
-                                  c * frame_bytes, frame_bytes, dtype.itemsize)
+        key = meta.encode_chunk_key((ci, *tail))
+        try:
+            src = _blosc_chunk_blocks(_range_reader(aa.store_path, key), pos, c * frame_bytes, frame_bytes,
+                                      dtype.itemsize)
+        except DamagedChunk as exc:
+            last = min(ci * c + c, arr.shape[0]) - 1
+            raise FrameChunkError(f"{aa.store_path / key}: cannot decode frames {ci * c}-{last} ({exc}); the "
+                                  "trial store is damaged (re-import the trial from its recording)") from None
         if src is None:
             return None
         srcs[ci] = src
@@ -183,27 +189,31 @@ def _blosc_chunk_blocks(read: Callable[[int, int | None], bytes | None], positio
     """A Blosc chunk's bytes as ``blosc_getitem`` reads them for the frames at ``positions`` in the chunk.
 
     The header, the block offsets and the frames' compressed blocks are read; the rest of the
-    buffer stays zero and is never read. None when the chunk is missing or not a plain Blosc-1
-    chunk of ``chunk_bytes``.
+    buffer stays zero and is never read. None when the chunk was never written. A chunk that
+    is shorter than its header says or whose header does not fit the array raises
+    :class:`DamagedChunk`: it must not reach c-blosc, which trusts the header and reads past
+    the buffer (a truncated chunk crashed the process with SIGSEGV).
     """
     head_b = read(0, 16)
-    if head_b is None or len(head_b) < 16:
+    if head_b is None:
         return None
-    head = np.frombuffer(head_b, np.uint8)
+    head = blosc_header(head_b, chunk_bytes, itemsize)
     nbytes, blocksize, cbytes = (int(x) for x in head[4:16].view("<u4"))
-    if head[3] != itemsize or nbytes != chunk_bytes:
-        return None
     nblocks = -(-nbytes // blocksize) if blocksize > 0 else 0
     if head[2] & 0x02 or nblocks == 0:  # stored uncompressed (memcpyed) or odd: the whole chunk
         whole = read(0, None)
-        return None if whole is None else np.frombuffer(whole, np.uint8).copy()
+        if whole is None:
+            return None
+        if len(whole) != cbytes:
+            raise DamagedChunk(f"the file holds {len(whole)} bytes, its Blosc header says {cbytes}")
+        return np.frombuffer(whole, np.uint8).copy()
     off_end = 16 + 4 * nblocks
     bst_b = read(16, off_end)
     if bst_b is None or len(bst_b) != 4 * nblocks:
-        return None
+        raise DamagedChunk(f"the file ends inside its block offsets ({off_end} bytes expected)")
     bst = np.frombuffer(bst_b, "<i4").astype(np.int64)
     if bst[0] < off_end or (np.diff(bst) <= 0).any() or bst[-1] >= cbytes:
-        return None
+        raise DamagedChunk("its Blosc block offsets are not increasing within the chunk")
     src = np.zeros(cbytes, np.uint8)  # calloc: pages never written are never touched
     src[:16] = head
     src[16:off_end] = np.frombuffer(bst_b, np.uint8)
@@ -218,9 +228,28 @@ def _blosc_chunk_blocks(read: Callable[[int, int | None], bytes | None], positio
     for lo, hi in ranges:
         data = read(lo, hi)
         if data is None or len(data) != hi - lo:
-            return None
+            got = 0 if data is None else len(data)
+            raise DamagedChunk(f"the file ends at byte {lo + got}, its Blosc header says {cbytes}")
         src[lo:hi] = np.frombuffer(data, np.uint8)
     return src
+
+
+class DamagedChunk(ValueError):
+    """A Blosc chunk file that does not hold what its header or the array's metadata say."""
+
+
+def blosc_header(head: bytes, chunk_bytes: int, itemsize: int) -> np.ndarray:
+    """A Blosc-1 chunk's 16-byte header (uint8), checked against the array's chunk: raises
+    :class:`DamagedChunk` if it is short or does not describe ``chunk_bytes`` of ``itemsize`` items."""
+    if len(head) < 16:
+        raise DamagedChunk(f"the file is {len(head)} bytes, shorter than a Blosc header (16)")
+    h = np.frombuffer(head[:16], np.uint8)
+    nbytes, blocksize, cbytes = (int(x) for x in h[4:16].view("<u4"))
+    if h[3] != itemsize or nbytes != chunk_bytes or cbytes < 16 or blocksize <= 0:
+        raise DamagedChunk(f"its Blosc header (item size {h[3]}, {nbytes} bytes, block {blocksize}, "
+                           f"{cbytes} compressed) does not describe this array's chunk ({chunk_bytes} bytes "
+                           f"of {itemsize}-byte items)")
+    return h
 
 
 # ------------------------------------------------------------------------------ chunk cache
@@ -448,12 +477,15 @@ def local_chunk_dir(arr: Any) -> Path | None:
 def _decode_blosc_chunk(file: Path, shape: tuple[int, ...], dtype: np.dtype,
                         out: np.ndarray | None = None) -> np.ndarray | None:
     """A whole Blosc-compressed chunk file decoded into ``out`` (C-contiguous, ``shape``) or a new
-    array; None if the file is not such a chunk."""
+    array; :class:`DamagedChunk` if the file is not such a chunk (short, or a header that does not fit)."""
     import numcodecs.blosc as nb
 
     buf = file.read_bytes()
     out = np.empty(shape, dtype) if out is None else out
-    if len(buf) < 16 or int(np.frombuffer(buf[4:8], "<u4")[0]) != out.nbytes:
-        return None
+    # checked before c-blosc sees it: it trusts the header and reads past a truncated buffer
+    head = blosc_header(buf, out.nbytes, np.dtype(dtype).itemsize)
+    cbytes = int(head[12:16].view("<u4")[0])
+    if cbytes != len(buf):
+        raise DamagedChunk(f"the file holds {len(buf)} bytes, its Blosc header says {cbytes}")
     nb.decompress(buf, out)
     return out

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from kinegait.cohort import resolve_trials
-from kinegait.framereader import FrameChunkError
+from kinegait.framereader import FrameChunkError, read_frames_at
 from kinegait.runner import RunOptions, run_pipeline
 from kinegait.spec import pipeline_from_dict
 from kinegait.store import FRAME_CHUNK, StoreError, TrialStore
@@ -48,6 +50,41 @@ def test_a_truncated_chunk_names_its_file_and_frames(tmp_path: Path) -> None:
     frames = TrialStore.open(st).read_frames()
     with pytest.raises(FrameChunkError, match=rf"{f}: cannot decode frames {FRAME_CHUNK}-{2 * FRAME_CHUNK - 1}"):
         np.asarray(frames.ir[FRAME_CHUNK + 3])
+
+
+@pytest.mark.parametrize("keep", [0, 10, 1000, "half"])
+def test_sampled_frames_of_a_truncated_chunk_name_its_file(tmp_path: Path, keep: int | str) -> None:
+    """QA: read_frames_at (the clean stage's sampled frames) fell back to zarr on a short chunk, and
+    c-blosc, trusting the chunk's header, read past the buffer: SIGSEGV (exit 139), or 'error during
+    blosc decompression: -1' naming no file. The check runs in a child process, so a crash fails it."""
+    st = _store(tmp_path / "t.zarr", ir_value=1234)
+    f = _chunk(st, "ir", 1)
+    data = f.read_bytes()
+    f.write_bytes(data[:len(data) // 2] if keep == "half" else data[:keep])
+    code = (f"from kinegait.store import TrialStore\nfrom kinegait.framereader import read_frames_at\n"
+            f"fr = TrialStore.open({str(st)!r}).read_frames()\n"
+            f"print(read_frames_at(fr.ir, [3, {2 * FRAME_CHUNK - 1}]).sum())\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1, (res.returncode, res.stderr[-2000:])
+    assert "FrameChunkError" in res.stderr and f"{f}: cannot decode frames {FRAME_CHUNK}-{2 * FRAME_CHUNK - 1}" in \
+        res.stderr, res.stderr[-2000:]
+    # the whole-chunk path (FrameStack) says the same, and an undamaged chunk still reads
+    frames = TrialStore.open(st).read_frames()
+    with pytest.raises(FrameChunkError, match=rf"{f}: cannot decode frames {FRAME_CHUNK}-"):
+        np.asarray(frames.ir[FRAME_CHUNK:FRAME_CHUNK + 2])
+    assert int(read_frames_at(frames.ir, [2])[0, 0, 0]) == 1234
+
+
+def test_an_overwritten_chunk_header_is_refused(tmp_path: Path) -> None:
+    st = _store(tmp_path / "t.zarr", ir_value=77)
+    f = _chunk(st, "depth", 0)
+    data = bytearray(f.read_bytes())
+    data[4:8] = (12345).to_bytes(4, "little")  # the uncompressed size: not this array's chunk
+    f.write_bytes(bytes(data))
+    frames = TrialStore.open(st).read_frames()
+    for read in (lambda: read_frames_at(frames.depth, [1]), lambda: np.asarray(frames.depth[0:3])):
+        with pytest.raises(FrameChunkError, match=r"does not describe this array's chunk"):
+            read()
 
 
 def test_a_run_on_a_damaged_store_fails_the_trial_with_the_reason(tmp_path: Path) -> None:
