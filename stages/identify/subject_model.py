@@ -58,6 +58,11 @@ Steps (each a plain numpy function below):
    knee / foot (must be farther; version 1.2: its lateral markers beyond the knee + 0.05 m,
    ``foot_midline_offset_m``; 1.1: 0.10 m). Version 1.3: a toe label behind its foot's ankle
    costs ``toe_behind_cost`` (a heel left with the ankle when the toe is out of view was the toe).
+   Version 1.10 (``foot_label_planes``): the feet are then labelled again, the triangle terms
+   (heights, distances, order, shank) of each hypothesis computed on the candidate's ray cut with
+   the lateral plane of the label it would get (:func:`foot_label_planes`: medians of the first
+   labelling): near the image edge the rays are oblique, and a far-foot marker restored on the near
+   foot's surface looked centimetres behind its own foot.
 4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
    candidates are linked into image tracklets only where the link is unambiguous
    (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
@@ -147,6 +152,7 @@ LABELS: list[str] = ["R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TO
 UPPER = (0, 1, 2, 3)  # SHO, HIP, FEM, KNE within a side
 FOOT = (4, 5, 6)  # ANK, HEE, TOE within a side
 FAR_RULE = {1, 2, 8, 9}  # hip and femur: T1 = Max(D1), T0 = T1 - W
+FOOT_COLUMNS = [4, 5, 6, 11, 12, 13]  # R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE
 
 
 # ------------------------------------------------------------------------------------------------
@@ -533,7 +539,8 @@ def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple
 def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, knee_r: np.ndarray,
                      knee_l: np.ndarray, lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
                      lateral_cap: float = float("inf"), prior: np.ndarray | None = None,
-                     toe_behind_cost: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                     toe_behind_cost: float = 0.0,
+                     fc_labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
 
     ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
@@ -542,16 +549,23 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     only removes the per-frame numpy overhead. ``prior`` (F, k, 6), if given, is added to the cost
     of giving candidate i foot label l. ``toe_behind_cost`` is charged for a toe label behind its
     foot's ankle label (the 5th metatarsal head lies in front of the malleolus in every phase;
-    subject-model 1.3). Returns labels (F, k) and best costs (F,).
+    subject-model 1.3). ``fc_labels`` (F, k, 6, 3): each candidate's floor coordinates on each foot
+    label's lateral plane (:func:`label_plane_coords`, version 1.10); the heights and sagittal terms
+    of a label hypothesis then use the coordinates on that label's plane, the lateral term still
+    ``fc``. Returns labels (F, k) and best costs (F,).
     """
     n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
     maps, inv = tab["maps"], tab["inv"]
     hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
-    f, w, h = fc[..., 0], fc[..., 1], fc[..., 2]
+    w, h = fc[..., 1], fc[..., 2]
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
     hm, side, lateral = hexp[maps], tab["side"], tab["lateral"]
-    cost = _sum_columns([np.abs(h[:, None, i] - hm[None, :, i]) / 0.08 for i in range(k)])
+    if fc_labels is None:
+        cost = _sum_columns([np.abs(h[:, None, i] - hm[None, :, i]) / 0.08 for i in range(k)])
+    else:
+        fl = np.asarray(fc_labels, np.float64)
+        cost = _sum_columns([np.abs(fl[:, i, :, 2][:, maps[:, i]] - hm[None, :, i]) / 0.08 for i in range(k)])
     lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
     lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
     cost += _sum_columns([np.where(side[None, :, i], lat_l[:, None, i], lat_r[:, None, i]) * lateral[None, :, i]
@@ -560,10 +574,14 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     if prior is not None:
         cost += prior[:, np.arange(k)[None, :], maps].sum(axis=2)
     # pairwise sagittal triangle terms (a padded candidate k stands for "unused")
-    sag = fc[..., [0, 2]]
-    d = np.zeros((n_f, k + 1, k + 1))
-    d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
-    fpad = np.concatenate([f, np.zeros((n_f, 1))], axis=1)
+    if fc_labels is None:
+        sag = fc[..., [0, 2]]
+        d = np.zeros((n_f, k + 1, k + 1))
+        d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
+        fpad = np.concatenate([fc[..., 0], np.zeros((n_f, 1))], axis=1)
+    else:  # (F, k + 1, 6, 2) sagittal position of each candidate on each label's plane
+        sag_l = np.concatenate([fl[..., [0, 2]], np.zeros((n_f, 1, 6, 2))], axis=1)
+        fpad_l = sag_l[..., 0]
     inv_p = np.where(inv >= 0, inv, k)
     used = inv >= 0
     rows = np.arange(n_f)[:, None]
@@ -571,21 +589,63 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     for s0, knee in ((0, knee_r), (3, knee_l)):
         for (a, b), dm in pair_model.items():
             both = used[:, s0 + a] & used[:, s0 + b]
+            if fc_labels is not None:  # candidate i on label a's plane to candidate j on label b's
+                d = np.linalg.norm(sag_l[:, :, None, s0 + a] - sag_l[:, None, :, s0 + b], axis=-1)
             dd = take_pixels(d, rows, inv_p[None, :, s0 + a], inv_p[None, :, s0 + b])
             # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
             cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
         ia, ih, it = inv_p[:, s0], inv_p[:, s0 + 1], inv_p[:, s0 + 2]
-        cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fpad[:, ih] > fpad[:, it]))  # heel behind toe
-        cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fpad[:, ih] > fpad[:, ia]))  # heel behind ankle
+        if fc_labels is None:
+            fa, fh, ft = fpad[:, ia], fpad[:, ih], fpad[:, it]
+        else:
+            fa, fh, ft = fpad_l[:, ia, s0], fpad_l[:, ih, s0 + 1], fpad_l[:, it, s0 + 2]
+        cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fh > ft))  # heel behind toe
+        cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fh > fa))  # heel behind ankle
         if toe_behind_cost:
-            cost += toe_behind_cost * (used[:, s0 + 2] & used[:, s0] & (fpad[:, it] < fpad[:, ia]))  # toe ahead
+            cost += toe_behind_cost * (used[:, s0 + 2] & used[:, s0] & (ft < fa))  # toe ahead
         has = np.isfinite(knee).all(axis=1)
         if has.any() and model.get("KA"):
-            dk = np.concatenate([np.linalg.norm(sag[has] - knee[has][:, None, :], axis=-1),
+            ank = sag if fc_labels is None else sag_l[:, :k, s0]  # the ankle's plane
+            dk = np.concatenate([np.linalg.norm(ank[has] - knee[has][:, None, :], axis=-1),
                                  np.full((int(has.sum()), 1), model["KA"])], axis=1)
             cost[has] += used[:, s0] * np.abs(dk[:, ia] - model["KA"]) / (0.1 * model["KA"])
     best = np.argmin(cost, axis=1)
     return maps[best], cost[np.arange(n_f), best]
+
+
+def foot_label_planes(fwd: np.ndarray, lab: np.ndarray, min_frames: int = 10) -> np.ndarray:
+    """Lateral plane w (m) of each foot label (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE): the median
+    lateral floor coordinate of its candidates over the trial's frames (``lab`` (T, 14) candidate
+    per label); NaN for a label found in fewer than ``min_frames`` frames. Version 1.10."""
+    t_n = lab.shape[0]
+    out = np.full(6, np.nan)
+    for i, col in enumerate((4, 5, 6, 11, 12, 13)):
+        has = lab[:, col] >= 0
+        w = fwd[np.arange(t_n)[has], lab[has, col], 1]
+        w = w[np.isfinite(w)]
+        if w.size >= min_frames:
+            out[i] = float(np.median(w))
+    return out
+
+
+def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarray) -> np.ndarray:
+    """Floor coordinates (T, B, 6, 3) of every candidate moved along its ray onto each foot label's
+    lateral plane ``planes`` (6,) (version 1.10); a NaN plane keeps the restored coordinates.
+
+    A foot marker's restored depth errs by up to a leg separation (a far-foot marker takes the near
+    foot's surface), and away from the image centre the ray is oblique, so the error moves the
+    forward coordinate too (about 0.75 x the depth error at the image edge): the foot triangle
+    then misfits, while the pixel is right. On the plane of the label a hypothesis gives it, the
+    marker's forward position and height are right up to that marker's lateral sway.
+    ``camera_fc``: the camera centre in the same coordinates (the rays pass through it; floor
+    coordinates are affine in camera space).
+    """
+    rel = fwd - camera_fc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (np.asarray(planes, np.float64) - camera_fc[1]) / rel[..., 1, None]  # (T, B, 6)
+    # a ray parallel to the plane, behind the camera, or a label without a plane: restored coordinates
+    lam = np.where(np.isfinite(lam) & (lam > 0), lam, 1.0)
+    return camera_fc + lam[..., None] * rel[..., None, :]
 
 
 def body_midline(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: float) -> float:
@@ -785,7 +845,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.9"  # 1.9: a subject file's heel_offset_m / shoulder_offset_m applied (were read as
+    version = "1.10"  # 1.10: the feet are labelled again on the foot labels' lateral planes
+    # (foot_label_planes: a far-foot marker restored on the near foot no longer looks behind its foot
+    # near the image edge); 1.9: a subject file's heel_offset_m / shoulder_offset_m applied (were read as
     # "HEEL" / "SHOULDER", matching no marker type, so ignored); 1.8: far-side plane constraint (far_plane_max_dev_mm); 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
     # fit with a thigh band and knee support (stature_thigh_band_cost_m, stature_knee_support_frac)
 
@@ -863,6 +925,14 @@ class SubjectModel(IdentifyStage):
                               "1.2: 0.05 (simulated truth: right ankle and toe about 0.035 m beyond the knee, left "
                               "0.125 m, but the restored depth of a far-foot toe lies 0.03-0.06 m nearer: the "
                               "observed midpoint; 16 simulated trials: 167 -> 141 errors), version 1.1: 0.10")
+        foot_label_planes: bool = Field(
+            True, description="feet: after a first labelling the feet are labelled again with the foot triangle "
+                              "scored on each candidate's ray cut with the lateral plane of the label a "
+                              "hypothesis gives it (its median over the first labelling; the lateral side "
+                              "still from the restored depth), version 1.10: near the image edge the rays are "
+                              "oblique and a far-foot marker restored on the near foot looked centimetres "
+                              "behind its foot, so the walk's exit put the right heel label on the left foot "
+                              "(10 of 40 tuning trials); False = version 1.9 (restored coordinates)")
         static_max_s: float = Field(1.2, gt=0, description="candidates on one pixel longer than this are scene objects, s")
         static_tol_px: float = Field(1.0, ge=0, description="pixel tolerance of the static-reflector test, px")
         upper_labelling: Literal["joint", "per-side"] = Field(
@@ -1102,13 +1172,14 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     ts = np.asarray(frames.timestamp_us, np.int64)
     time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
     if model is not None:
-        label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score)
+        camera_fc = floor_frame(np.zeros((1, 3)), roi)[0] * sign if cfg.foot_label_planes and roi is not None else None
+        fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc)
         lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
         steady = None
         if cfg.tracklet_voting and tracker is None:
             lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
             if cfg.fill_feet:
-                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score)
+                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab)
             if cfg.extend_labels:
                 new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px)
                 added = (new >= 0) & (lab < 0)
@@ -1280,14 +1351,17 @@ def _camera_direction(roi: dict | None, direction: float) -> str:
     return "+X" if ax[0] * direction >= 0 else "-X"
 
 
-def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> None:
+def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camera_fc=None) -> np.ndarray | None:
     """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
 
     Frames are independent in this step, so it runs in three passes over the trial: the upper
     body (:func:`label_upper_joint_batch` for all frames at once, or :func:`label_upper` per side),
     the D0-D2 validation per frame, then the feet of all frames with the same number of foot
     candidates together (:func:`label_feet_batch`). Each frame gets exactly the labels the
-    frame-by-frame functions give it.
+    frame-by-frame functions give it. With ``camera_fc`` (the camera centre in ``fwd``'s coordinates;
+    version 1.10) the feet are labelled again on the foot labels' planes
+    (:func:`foot_label_planes` of the first labelling, :func:`label_plane_coords`), whose
+    coordinates (T, B, 6, 3) are returned (None without ``camera_fc``).
     """
     t_n = ok.shape[0]
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -1322,12 +1396,25 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score) -> No
         conf[ts[r, 0], col] = score[ts[r, 0], upper[r, c]]
     _validate_distances(lab, conf, pos, model, cfg.distance_tol)
     jobs = _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of)
+    _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, None)
+    if camera_fc is not None:
+        fwd_lab = label_plane_coords(fwd, foot_label_planes(fwd, lab), camera_fc)
+        lab[:, FOOT_COLUMNS] = -1
+        conf[:, FOOT_COLUMNS] = 0.0
+        _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab)
+    return fwd_lab if camera_fc is not None else None
+
+
+def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab) -> None:
+    """Foot labels of :func:`_foot_jobs` (in place), on the label planes' coordinates ``fwd_lab``
+    (T, B, 6, 3) if given."""
     for batch in jobs.values():
         ts = np.array([job[0] for job in batch])[:, None]
         feet = np.stack([job[1] for job in batch])
         labels, _ = label_feet_batch(fwd[ts, feet], model, np.array([job[2] for job in batch], np.float64),
                                      np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
-                                     far_lateral_cost=cfg.far_lateral_cost, toe_behind_cost=cfg.toe_behind_cost)
+                                     far_lateral_cost=cfg.far_lateral_cost, toe_behind_cost=cfg.toe_behind_cost,
+                                     fc_labels=None if fwd_lab is None else fwd_lab[ts, feet])
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
         lab[ts, col] = feet
         conf[ts, col] = score[ts, feet]
@@ -1361,7 +1448,8 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
 
 
 def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
-                         model: dict[str, Any], w_mid: float, cfg, score: np.ndarray) -> None:
+                         model: dict[str, Any], w_mid: float, cfg, score: np.ndarray,
+                         fwd_lab: np.ndarray | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
     The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
@@ -1393,7 +1481,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
         labels, _ = label_feet_batch(fwd[ts[:, None], feet], model, np.array([job[2] for job in batch], np.float64),
                                      np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
                                      far_lateral_cost=cfg.far_lateral_cost, prior=prior,
-                                     toe_behind_cost=cfg.toe_behind_cost)
+                                     toe_behind_cost=cfg.toe_behind_cost,
+                                     fc_labels=None if fwd_lab is None else fwd_lab[ts[:, None], feet])
         for f, t in enumerate(ts):
             for i, b in enumerate(feet[f]):
                 col = int(col_of[labels[f, i]])
