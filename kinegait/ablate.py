@@ -59,7 +59,15 @@ from rich.table import Table
 from kinegait.cohort import CohortError, TrialInput, resolve_trials
 from kinegait.hashing import canonical_json, hash_json
 from kinegait.registry import PluginError, Registry, registry
-from kinegait.runner import ProgressFn, RunOptions, RunResult, plan_pipeline, plan_trials, run_pipeline
+from kinegait.runner import (
+    ProgressFn,
+    RunOptions,
+    RunResult,
+    check_out_dir,
+    plan_pipeline,
+    plan_trials,
+    run_pipeline,
+)
 from kinegait.spec import (
     SPEC_VERSION,
     Loc,
@@ -755,6 +763,7 @@ def run_ablation(abl: Ablation, opts: RunOptions, progress: ProgressFn | None = 
 
     t0 = time.perf_counter()
     # before running: a run killed midway still leaves a record of what it wrote (for --prune)
+    check_out_dir(Path(opts.out_dir))  # before the ledger is written into it
     record_nodes(Path(opts.out_dir), abl.name, (n for n in abl.union.order if n != abl.union.source))
     run = run_pipeline(abl.union, abl.trials, opts, progress)
     t1 = time.perf_counter()

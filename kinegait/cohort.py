@@ -46,6 +46,7 @@ class TrialInput:
     trial_id: str | None = None
     subject_id: str | None = None
     manifest: dict[str, str] = field(default_factory=dict)
+    where: str = ""  # the manifest row it came from ("cohort.csv:3"), for messages
 
     @property
     def is_store(self) -> bool:
@@ -78,6 +79,11 @@ def read_manifest(path: Path) -> list[TrialInput]:
                     raise _column_error(f"{path}:1", c, known)
             rows = []
             for i, row in enumerate(reader, start=2):
+                if row.get(None):  # csv puts the cells beyond the header's columns under None
+                    extra = row[None]
+                    raise CohortError(f"{path}:{i}: {len(reader.fieldnames) + len(extra)} cells for the header's "
+                                      f"{len(reader.fieldnames)} columns (extra {', '.join(map(repr, extra))}); "
+                                      "a value holding the delimiter must be quoted")
                 if not (row.get("trial") or "").strip():
                     raise CohortError(f"{path}:{i}: empty 'trial' value")
                 rows.append({k: (v or "").strip() for k, v in row.items() if k is not None})
@@ -113,7 +119,7 @@ def read_manifest(path: Path) -> list[TrialInput]:
             p = path.parent / p
         tid = row.pop("trial_id", None) or None
         subject = row.pop("subject", None) or None
-        out.append(TrialInput(str(p), tid, subject, row))
+        out.append(TrialInput(str(p), tid, subject, row, where))
     return out
 
 

@@ -77,6 +77,7 @@ class SourceTask:
     config: dict[str, Any]
     out_dir: str
     force: bool = False
+    where: str = ""  # the manifest row of the trial, for messages
 
 
 _setup_done = False
@@ -189,7 +190,7 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
                 "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(store),
                 "reason": "missing" if old is None else "input changed"}
     except Exception as exc:  # reported per trial; the cohort goes on
-        return _failed(task, exc, f"reading {task.src}")
+        return _failed(task, exc, f"reading {task.src}" + (f" ({task.where})" if task.where else ""))
 
 
 # ------------------------------------------------------------------------------ node phase
@@ -631,12 +632,21 @@ class Executor:
         return dict(zip(keys, values, strict=True))
 
 
+def check_out_dir(out_dir: Path) -> None:
+    """Refuse an output folder that cannot hold a run's reports: a file, or a folder inside a trial
+    store (run-report.json, logs and report folders would become foreign children of its zarr group)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CohortError(f"--out {out_dir}: exists and is not a folder")
+    for parent in (out_dir, *out_dir.resolve().parents):
+        if TrialStore.is_store(parent):
+            raise CohortError(f"--out {out_dir}: inside the trial store {parent}; give a folder outside it")
+
+
 def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
                  progress: ProgressFn | None = None) -> RunResult:
     """Run ``pipeline`` over ``trials``; write the run report; never raise for a trial's failure."""
     plans = plan_trials(pipeline, trials, opts.out_dir)  # before any write: a bad cohort leaves no folder
-    if opts.out_dir.exists() and not opts.out_dir.is_dir():
-        raise CohortError(f"--out {opts.out_dir}: exists and is not a folder")
+    check_out_dir(opts.out_dir)
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     run_id = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
     result = RunResult(run_id, pipeline.name)
@@ -654,7 +664,7 @@ def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
                 st = SourceTask(src=p.trial.src, store=p.store, trial_id=p.trial_id, subject_id=p.trial.subject_id,
                                 manifest=dict(p.trial.manifest), node=src_node.id, plugin=src_node.plugin.name,
                                 config=src_node.config_dict(), out_dir=str(opts.out_dir),
-                                force=opts.force or opts.from_node == src_node.id)
+                                force=opts.force or opts.from_node == src_node.id, where=p.trial.where)
                 k = f"source-{i}"
                 dsk[k] = (execute_source, st)
                 keys.append(k)
@@ -802,7 +812,7 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
                                  "reason": f"trial facts changed ({what})"})
                 continue
         elif (unreadable := _unreadable(src_cls, p.trial.src)) is not None:
-            status, reason = "error", unreadable
+            status, reason = "error", f"{p.trial.where}: {unreadable}" if p.trial.where else unreadable
         elif store is None:
             status, reason = "run", "missing"
         else:
@@ -843,4 +853,4 @@ def _unreadable(src_cls: type[SourceStage], src: str) -> str | None:
     return None
 
 
-__all__ = ["RunOptions", "RunResult", "StoreError", "plan_pipeline", "run_pipeline"]
+__all__ = ["RunOptions", "RunResult", "StoreError", "check_out_dir", "plan_pipeline", "run_pipeline"]

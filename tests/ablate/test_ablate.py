@@ -274,6 +274,12 @@ def test_cli_plan_run_and_spec_errors(synth_dir: Path, tmp_path: Path, ablate_ap
     assert r.exit_code == 2 and f"{bad}:6:" in r.output and "did you mean 'fill'" in r.output
     r = runner.invoke(ablate_app, ["ablate", str(p), "--scheduler", "mpi"])
     assert r.exit_code == 2
+    # QA: --out naming a file ended in a FileExistsError traceback (the ledger was written first)
+    (tmp_path / "notes.txt").write_text("x")
+    r = runner.invoke(ablate_app, ["ablate", str(p), "--out", str(tmp_path / "notes.txt"), "-q"])
+    assert r.exit_code == 2 and "exists and is not a folder" in r.output and r.exception is None or \
+        isinstance(r.exception, SystemExit), r.output
+    assert (tmp_path / "notes.txt").read_text() == "x"
 
 
 def test_trial_failure_is_reported_and_the_rest_measured(synth_dir: Path, tmp_path: Path) -> None:

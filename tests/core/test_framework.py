@@ -226,6 +226,25 @@ def test_yaml_manifest_errors_name_the_line(tmp_path: Path) -> None:
             read_manifest(tmp_path / "m.yaml")
 
 
+def test_manifest_rows_with_extra_cells_and_missing_trials_name_their_line(tmp_path: Path) -> None:
+    """QA: a row with more cells than the header lost the extras silently (plan exit 0); a missing
+    trial was named without the manifest row that lists it."""
+    from kinegait.runner import RunOptions, plan_pipeline
+    from kinegait.spec import pipeline_from_dict
+
+    (tmp_path / "m.csv").write_text("trial,subject\na.synth.yaml,p1\nb.synth.yaml,p2,post-stroke\n")
+    with pytest.raises(CohortError, match=r"m\.csv:3: 3 cells for the header's 2 columns \(extra 'post-stroke'\)"):
+        resolve_trials([str(tmp_path / "m.csv")])
+    (tmp_path / "a.synth.yaml").write_text("n_frames: 4\n")
+    (tmp_path / "m.csv").write_text("trial,subject\na.synth.yaml,p1\ngone.synth.yaml,p2\n")
+    trials = resolve_trials([str(tmp_path / "m.csv")])
+    assert [t.where for t in trials] == [f"{tmp_path / 'm.csv'}:2", f"{tmp_path / 'm.csv'}:3"]
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "kg-synth"}, "d": {"use": "kg-bright"}}})
+    rows = plan_pipeline(p, trials, RunOptions(out_dir=tmp_path / "o"))
+    (err,) = [r for r in rows if r["status"] == "error"]
+    assert err["reason"].startswith(f"{tmp_path / 'm.csv'}:3: ") and "no such file or folder" in err["reason"]
+
+
 # ------------------------------------------------------------------ schemas
 def test_committed_schemas_are_up_to_date(tmp_path: Path) -> None:
     from kinegait.schema import export_all
@@ -367,6 +386,12 @@ def test_cli_two_inputs_for_one_store_and_bad_schedulers_exit_2_without_tracebac
     (tmp_path / "notes.txt").write_text("x")
     res = runner.invoke(app, ["run", str(spec), store, "--out", str(tmp_path / "notes.txt")])
     assert res.exit_code == 2 and "exists and is not a folder" in _flat(res.output) and "Traceback" not in res.output
+    # QA: run-report.json, logs and report folders were written into the zarr group of a store
+    for inside in (Path(store), Path(store) / "reports"):
+        before = sorted(p.name for p in Path(store).iterdir())
+        res = runner.invoke(app, ["run", str(spec), store, "--out", str(inside)])
+        assert res.exit_code == 2 and f"inside the trial store {Path(store).resolve()}" in _flat(res.output), res.output
+        assert sorted(p.name for p in Path(store).iterdir()) == before
     res = runner.invoke(app, ["run", str(spec), store, "--scheduler", "tcp://"])
     assert res.exit_code == 2 and "tcp://HOST:PORT" in _flat(res.output)
     with socket.socket() as s:  # a port nothing listens on
