@@ -128,7 +128,9 @@ def _check_from(p: Pipeline, from_node: str | None) -> None:
     if from_node and from_node not in p.nodes:
         from kinegait.spec import did_you_mean
 
-        err.print(f"error: --from {from_node}: no such node. {did_you_mean(from_node, list(p.nodes))}", markup=False)
+        hint = did_you_mean(from_node, list(p.nodes))
+        err.print(f"error: --from {from_node}: no such node in {p.name}" + (f"; {hint}" if hint else "")
+                  + f" (nodes: {', '.join(p.nodes)})", markup=False)
         raise typer.Exit(2)
 
 
@@ -223,6 +225,9 @@ def provenance(store: Path, node: Annotated[str | None, typer.Argument(help="one
         err.print(f"error: {store}: no product of node {node!r}" + (f"; {hint}" if hint else "")
                   + f" (products: {have})", markup=False)
         raise typer.Exit(2)
+    if not nodes:
+        err.print(f"{store}: no products yet (run a pipeline on it: kinegait run SPEC {store})", markup=False)
+        raise typer.Exit(1)
     nodes = [node] if node else nodes
     provs = {n: s.provenance(n) for n in nodes}
     if as_json:

@@ -289,6 +289,15 @@ def test_provenance_command_explains_products(tmp_path: Path) -> None:
     # a typo'd node is an error, not an empty answer
     res = runner.invoke(get_app(), ["provenance", str(tmp_path / "o" / "a.zarr"), "dd"])
     assert res.exit_code == 2 and "no product of node 'dd'" in res.output and "did you mean 'd'" in res.output
+    # QA: a store without products printed an empty table, exit 0
+    bare = _tiny_store(tmp_path / "bare.zarr", TrialInfo(trial_id="bare"))
+    res = runner.invoke(get_app(), ["provenance", bare])
+    assert res.exit_code == 1 and "no products yet" in _flat(res.output)
+    # QA: 'plan --from' with a typo said "no such node." and nothing else
+    spec = tmp_path / "p.yaml"
+    spec.write_text("kinegait: 1\nname: m\nstages:\n  s: {use: kg-synth}\n  detect: {use: kg-bright}\n")
+    res = runner.invoke(get_app(), ["plan", str(spec), str(tmp_path / "a.synth.yaml"), "--from", "detct"])
+    assert res.exit_code == 2 and "did you mean 'detect'" in _flat(res.output) and "nodes: s, detect" in _flat(res.output)
 
 
 def test_stages_list_refuses_an_unknown_kind() -> None:
