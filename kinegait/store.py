@@ -257,6 +257,9 @@ class TrialStore:
         final = Path(path)
         if final.exists() and not overwrite:
             raise StoreError(f"{final}: already exists (use overwrite)")
+        if final.exists() and not cls.is_store(final):
+            # overwrite replaces a trial store, never a user's folder or a recording that is not one
+            raise StoreError(f"{final}: exists and is not a trial store; not replaced")
         tmp_root = _tmp_root(final)
         tmp_root.mkdir(parents=True, exist_ok=True)
         tmp = tmp_root / f"{final.name}.new-{uuid.uuid4().hex[:8]}"

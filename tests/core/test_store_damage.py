@@ -105,3 +105,19 @@ def test_a_damaged_product_chunk_names_the_array(tmp_path: Path) -> None:
     chunk.write_bytes(b"\x00" * chunk.stat().st_size)  # overwritten: no longer a compressed chunk
     with pytest.raises(StoreError, match=r"cannot read array .* the product is damaged: rerun its node with --from"):
         TrialStore.open(st).read_product("d", "blobs", Blobs)
+
+
+def test_overwrite_replaces_only_a_trial_store(tmp_path: Path) -> None:
+    """QA: TrialStore.create(overwrite=True) replaced whatever the path was (a user's folder)."""
+    folder = tmp_path / "notes.zarr"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("keep me")
+    with pytest.raises(StoreError, match=r"notes\.zarr: exists and is not a trial store; not replaced"):
+        with TrialStore.create(folder, TrialInfo(trial_id="x"), overwrite=True):
+            pass
+    assert (folder / "notes.txt").read_text() == "keep me"
+    st = _store(tmp_path / "t.zarr", ir_value=5)
+    with TrialStore.create(st, TrialInfo(trial_id="t2"), overwrite=True) as s:
+        s.frames_writer().append(np.zeros((2, 424, 512), np.uint16), np.zeros((2, 424, 512), np.uint16),
+                                 np.arange(2, dtype=np.int64) * 33333)
+    assert TrialStore.open(st).info.trial_id == "t2"
