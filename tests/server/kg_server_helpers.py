@@ -142,6 +142,18 @@ class ServerProcess:
         self.proc = None
 
 
+def clinic_server(tmp: Path, clinic: str, monkeypatch: Any, key_env: str) -> tuple[str, Path, ServerProcess]:
+    """A fresh SQLite server database with ``clinic``, its clinician ``alice`` (:data:`PASSWORD`) and a
+    dispatcher API key in the environment variable ``key_env``: (db url, key file, server, not started)."""
+    db, key = f"sqlite:///{tmp / 'srv.db'}", tmp / "srv.key"
+    svc = Service(Settings(db_url=db, key_file=key))
+    svc.create_clinic(clinic)
+    svc.create_user("alice", PASSWORD, "clinician", clinic=clinic)
+    monkeypatch.setenv(key_env, svc.create_api_key(clinic)[1])
+    svc.engine.dispose()
+    return db, key, ServerProcess(db, key)
+
+
 def self_signed(folder: Path, host: str = "127.0.0.1") -> tuple[Path, Path]:
     """A self-signed certificate for ``host`` (made with cryptography); returns (cert, key) PEM paths."""
     import ipaddress

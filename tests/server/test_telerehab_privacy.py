@@ -18,7 +18,7 @@ import httpx
 import numpy as np
 import pytest
 import yaml
-from kg_server_helpers import PASSWORD, ServerProcess  # type: ignore[import-not-found]
+from kg_server_helpers import PASSWORD, clinic_server  # type: ignore[import-not-found]
 from kinegait.server.models import ArtifactFile, Patient, Visit
 from kinegait.server.service import Service, Settings
 from kinegait.stages.common.exporters import to_opensim_frame, trc_text
@@ -72,13 +72,7 @@ def _forms(value: str) -> list[bytes]:
 
 @pytest.mark.slow
 def test_no_personal_value_in_any_stored_artifact(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    db, key = f"sqlite:///{tmp_path / 'srv.db'}", tmp_path / "srv.key"
-    svc = Service(Settings(db_url=db, key_file=key))
-    svc.create_clinic("Gait Lab North")
-    svc.create_user("alice", PASSWORD, "clinician", clinic="Gait Lab North")
-    monkeypatch.setenv(API_KEY_ENV, svc.create_api_key("Gait Lab North")[1])
-    svc.engine.dispose()
-    srv = ServerProcess(db, key)
+    db, key, srv = clinic_server(tmp_path, "Gait Lab North", monkeypatch, API_KEY_ENV)
     srv.start()
     monkeypatch.setenv(URL_ENV, srv.url)
     out = tmp_path / "out"

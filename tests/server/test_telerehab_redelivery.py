@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import ClassVar
 
 import pytest
-from kg_server_helpers import PASSWORD, ServerProcess  # type: ignore[import-not-found]
+from kg_server_helpers import clinic_server  # type: ignore[import-not-found]
 from kinegait.server.models import ArtifactFile, Visit
 from kinegait.server.service import Service, Settings
 from kinegait.stages.dispatch.telerehab import API_KEY_ENV, URL_ENV, Telerehab
@@ -81,13 +81,7 @@ def _stored(db: str, key: Path) -> tuple[int, dict[str, bytes]]:
 @pytest.mark.slow
 def test_files_missing_at_the_first_upload_are_uploaded_by_the_next_run(tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    db, key = f"sqlite:///{tmp_path / 'srv.db'}", tmp_path / "srv.key"
-    svc = Service(Settings(db_url=db, key_file=key))
-    svc.create_clinic("Clinic A")
-    svc.create_user("alice", PASSWORD, "clinician", clinic="Clinic A")
-    monkeypatch.setenv(API_KEY_ENV, svc.create_api_key("Clinic A")[1])
-    svc.engine.dispose()
-    srv = ServerProcess(db, key)
+    db, key, srv = clinic_server(tmp_path, "Clinic A", monkeypatch, API_KEY_ENV)
     registry.register(LateFiles)
     try:
         srv.start()
