@@ -23,7 +23,6 @@ import warnings
 from typing import Any
 
 import numpy as np
-
 from kinegait.stages.common.walkway import to_floor_coords
 
 

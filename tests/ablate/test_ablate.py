@@ -276,9 +276,10 @@ def test_cli_plan_run_and_spec_errors(synth_dir: Path, tmp_path: Path, ablate_ap
     assert r.exit_code == 2
     # QA: --out naming a file ended in a FileExistsError traceback (the ledger was written first)
     (tmp_path / "notes.txt").write_text("x")
+    p = write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1]\nmetrics: markers\n")  # (bad replaced it)
     r = runner.invoke(ablate_app, ["ablate", str(p), "--out", str(tmp_path / "notes.txt"), "-q"])
-    assert r.exit_code == 2 and "exists and is not a folder" in r.output and r.exception is None or \
-        isinstance(r.exception, SystemExit), r.output
+    assert r.exit_code == 2 and "exists and is not a folder" in r.output, r.output
+    assert not isinstance(r.exception, FileExistsError)
     assert (tmp_path / "notes.txt").read_text() == "x"
 
 
