@@ -36,7 +36,7 @@ from kinegait.hashing import hash_json, node_key
 from kinegait.registry import registry
 from kinegait.spec import Pipeline
 from kinegait.stage import DispatchStage, SourceStage, Stage, StageContext
-from kinegait.store import StoreError, TrialStore, clean_tmp
+from kinegait.store import StoreError, TrialStore, clean_tmp, remove_empty_tmp_dir
 from kinegait.trial import TrialInfo
 
 DEFAULT_CHUNK_FRAMES = 256
@@ -716,6 +716,8 @@ def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
             _finalize_dispatch(pipeline, plans, result, opts)
     except KeyboardInterrupt:
         result.interrupted = True
+    for folder in sorted({Path(p.store).parent for p in plans}):
+        remove_empty_tmp_dir(folder)
     result.report_path = write_run_report(pipeline, plans, result, opts, started)
     return result
 

@@ -7,6 +7,7 @@ written last. A product directory without provenance is never taken for complete
 
 from __future__ import annotations
 
+import errno
 import itertools
 import json
 import os
@@ -42,6 +43,19 @@ def frame_compressor() -> zarr.codecs.BloscCodec:
 def _tmp_root(path: Path) -> Path:
     # Beside the store, not inside it: zarr would list a foreign folder as a broken child.
     return path.parent / TMP_DIRNAME
+
+
+def remove_empty_tmp_dir(folder: Path) -> None:
+    """Remove the temporary folder of the stores in ``folder`` if nothing is in it (QA: empty
+    ``.kinegait-tmp/`` folders were left after imports and runs). Another writer that is about
+    to use it recreates it: every writer makes its directories with ``parents=True``."""
+    try:
+        (folder / TMP_DIRNAME).rmdir()
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):  # in use: another product is being written
+            raise
 
 
 def _replace_dir(tmp: Path, final: Path) -> None:
@@ -277,7 +291,9 @@ class TrialStore:
             _replace_dir(tmp, final)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
+            remove_empty_tmp_dir(final.parent)
             raise
+        remove_empty_tmp_dir(final.parent)
         store.path = final
         store.root = zarr.open_group(str(final), mode="r+", use_consolidated=False)
 

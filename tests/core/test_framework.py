@@ -33,7 +33,27 @@ def test_store_create_is_atomic(tmp_path: Path) -> None:
         s.frames_writer().append(np.zeros((5, 424, 512)), np.zeros((5, 424, 512)), np.arange(5))
         raise RuntimeError("import failed half-way")
     assert not path.exists()
-    assert not list((tmp_path / ".kinegait-tmp").iterdir())
+    assert not (tmp_path / ".kinegait-tmp").exists()  # nothing left, not even the empty folder
+
+
+def test_no_empty_temporary_folder_is_left(tmp_path: Path) -> None:
+    """QA: an empty .kinegait-tmp/ was left beside the stores after every import and run."""
+    from kinegait.runner import RunOptions, run_pipeline
+    from kinegait.spec import pipeline_from_dict
+
+    with TrialStore.create(tmp_path / "b.zarr", TrialInfo(trial_id="b")) as s:
+        s.frames_writer().append(np.zeros((3, 424, 512)), np.zeros((3, 424, 512)), np.arange(3))
+    assert TrialStore.is_store(tmp_path / "b.zarr") and not (tmp_path / ".kinegait-tmp").exists()
+    (tmp_path / "a.synth.yaml").write_text("n_frames: 4\n")
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "kg-synth"}, "d": {"use": "kg-bright"}}})
+    res = run_pipeline(p, resolve_trials([str(tmp_path / "a.synth.yaml")]), RunOptions(out_dir=tmp_path / "o"))
+    assert not res.failures and TrialStore.open(tmp_path / "o" / "a.zarr").provenance("d") is not None
+    assert not (tmp_path / "o" / ".kinegait-tmp").exists()
+    # another store's product being written there is left alone, and so is the folder
+    busy = tmp_path / "o" / ".kinegait-tmp" / "other.zarr.d.x"
+    busy.mkdir(parents=True)
+    run_pipeline(p, resolve_trials([str(tmp_path / "a.synth.yaml")]), RunOptions(out_dir=tmp_path / "o", force=True))
+    assert busy.is_dir()
 
 
 def test_frames_writer_streams_blocks_and_hashes_content(tmp_path: Path) -> None:
