@@ -802,15 +802,12 @@ def register(app: typer.Typer) -> None:
         """Run an ablation study: variants of a pipeline over a cohort, sharing common nodes."""
         out = Console(width=None if os.isatty(1) else 160)
         err = Console(stderr=True, width=None if os.isatty(2) else 160)
+        from kinegait.cli import check_run_options, exit_spec_errors
+
         try:
             abl = load_ablation(spec, trials or None)
         except SpecErrors as exc:
-            for e in exc.errors:
-                err.print(str(e), markup=False, highlight=False, soft_wrap=True)
-            n = len(exc.errors)
-            err.print(f"{n} problem{'s' if n != 1 else ''} in {spec}", markup=False)
-            raise typer.Exit(2) from None
-        from kinegait.cli import check_run_options
+            exit_spec_errors(exc, spec)
 
         check_run_options(scheduler, chunk_frames, workers)
         odir = out_dir or Path("kinegait-ablate") / abl.name

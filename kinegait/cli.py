@@ -9,7 +9,7 @@ import re
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
@@ -35,15 +35,30 @@ err = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="override NODE.with.KEY=VALUE (repeatable)")]
 
 
+def exit_spec_errors(exc: SpecErrors, spec: Path | str) -> NoReturn:
+    """Print every problem of a spec (pipeline or ablation) and exit 2."""
+    n = len(exc.errors)
+    for e in exc.errors:
+        err.print(str(e), markup=False, highlight=False, soft_wrap=True)
+    err.print(f"{n} problem{'s' if n != 1 else ''} in {spec}", markup=False)
+    raise typer.Exit(2)
+
+
+def exit_unknown(what: str, word: str, choices: list[str], listing: str) -> NoReturn:
+    """Exit 2 for a name that is not one of ``choices``: ``error: WHAT; did you mean ...? (LISTING: a, b)``."""
+    from kinegait.spec import did_you_mean
+
+    hint = did_you_mean(word, choices)
+    err.print(f"error: {what}" + (f"; {hint}" if hint else "") + f" ({listing}: {', '.join(choices) or 'none yet'})",
+              markup=False)
+    raise typer.Exit(2)
+
+
 def _load(pipeline: Path, sets: list[str] | None) -> Pipeline:
     try:
         return load_pipeline(pipeline, sets or [])
     except SpecErrors as exc:
-        n = len(exc.errors)
-        for e in exc.errors:
-            err.print(str(e), markup=False, highlight=False)
-        err.print(f"{n} problem{'s' if n != 1 else ''} in {pipeline}", markup=False)
-        raise typer.Exit(2) from None
+        exit_spec_errors(exc, pipeline)
 
 
 @app.command()
@@ -126,12 +141,7 @@ def plan(pipeline: Path, trials: list[str],
 
 def _check_from(p: Pipeline, from_node: str | None) -> None:
     if from_node and from_node not in p.nodes:
-        from kinegait.spec import did_you_mean
-
-        hint = did_you_mean(from_node, list(p.nodes))
-        err.print(f"error: --from {from_node}: no such node in {p.name}" + (f"; {hint}" if hint else "")
-                  + f" (nodes: {', '.join(p.nodes)})", markup=False)
-        raise typer.Exit(2)
+        exit_unknown(f"--from {from_node}: no such node in {p.name}", from_node, list(p.nodes), "nodes")
 
 
 @app.command()
@@ -218,13 +228,7 @@ def provenance(store: Path, node: Annotated[str | None, typer.Argument(help="one
         raise typer.Exit(2) from None
     nodes = s.nodes()
     if node is not None and node not in nodes:
-        from kinegait.spec import did_you_mean
-
-        hint = did_you_mean(node, nodes)
-        have = ", ".join(nodes) or "none yet"
-        err.print(f"error: {store}: no product of node {node!r}" + (f"; {hint}" if hint else "")
-                  + f" (products: {have})", markup=False)
-        raise typer.Exit(2)
+        exit_unknown(f"{store}: no product of node {node!r}", node, nodes, "products")
     if not nodes:
         err.print(f"{store}: no products yet (run a pipeline on it: kinegait run SPEC {store})", markup=False)
         raise typer.Exit(1)
@@ -250,12 +254,7 @@ def provenance(store: Path, node: Annotated[str | None, typer.Argument(help="one
 def stages_list(kind: Annotated[str | None, typer.Option(help="only this stage kind")] = None) -> None:
     """List plugins: kind, name, version, summary (broken plugins are flagged, not fatal)."""
     if kind is not None and kind not in STAGE_KINDS:
-        from kinegait.spec import did_you_mean
-
-        hint = did_you_mean(kind, list(STAGE_KINDS))
-        err.print(f"error: --kind {kind}: no such stage kind" + (f"; {hint}" if hint else "")
-                  + f" (kinds: {', '.join(STAGE_KINDS)})", markup=False)
-        raise typer.Exit(2)
+        exit_unknown(f"--kind {kind}: no such stage kind", kind, list(STAGE_KINDS), "kinds")
     t = Table("kind", "name", "version", "summary", "from")
     rows = []
     for name in registry.names():

@@ -134,9 +134,7 @@ def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
             src = _blosc_chunk_blocks(_range_reader(aa.store_path, key), pos, c * frame_bytes, frame_bytes,
                                       dtype.itemsize)
         except DamagedChunk as exc:
-            last = min(ci * c + c, arr.shape[0]) - 1
-            raise FrameChunkError(f"{aa.store_path / key}: cannot decode frames {ci * c}-{last} ({exc}); the "
-                                  "trial store is damaged (re-import the trial from its recording)") from None
+            raise chunk_error(aa.store_path / key, ci * c, min(ci * c + c, arr.shape[0]) - 1, str(exc)) from None
         if src is None:
             return None
         srcs[ci] = src
@@ -199,8 +197,8 @@ def _blosc_chunk_blocks(read: Callable[[int, int | None], bytes | None], positio
         return None
     head = blosc_header(head_b, chunk_bytes, itemsize)
     nbytes, blocksize, cbytes = (int(x) for x in head[4:16].view("<u4"))
-    nblocks = -(-nbytes // blocksize) if blocksize > 0 else 0
-    if head[2] & 0x02 or nblocks == 0:  # stored uncompressed (memcpyed) or odd: the whole chunk
+    nblocks = -(-nbytes // blocksize)  # blocksize > 0: checked by blosc_header
+    if head[2] & 0x02:  # stored uncompressed (memcpyed): the whole chunk
         whole = read(0, None)
         if whole is None:
             return None
@@ -323,6 +321,12 @@ def frame_cache_stats() -> dict[str, int]:
 
 class FrameChunkError(StoreError):
     """A stored frame chunk that cannot be decoded (truncated or overwritten file)."""
+
+
+def chunk_error(file: object, first: int, last: int, why: str) -> FrameChunkError:
+    """The error for frame chunk ``file`` (frames ``first``-``last``) that cannot be decoded."""
+    return FrameChunkError(f"{file}: cannot decode frames {first}-{last} ({why}); the trial store is damaged "
+                           "(re-import the trial from its recording)")
 
 
 class FrameStack:
@@ -452,9 +456,7 @@ class FrameStack:
             if chunk is None:  # never written (zarr's fill value) or not a plain Blosc chunk
                 chunk = np.asarray(self.zarr_array[ci * c:ci * c + n])
         except Exception as exc:  # Blosc / zarr say "decompression error: -1" and name no file
-            raise FrameChunkError(f"{key[0]}: cannot decode frames {ci * c}-{ci * c + n - 1} "
-                                  f"({type(exc).__name__}: {exc}); the trial store is damaged "
-                                  "(re-import the trial from its recording)") from exc
+            raise chunk_error(key[0], ci * c, ci * c + n - 1, f"{type(exc).__name__}: {exc}") from exc
         _CACHE.put(key, chunk)
         return chunk
 
@@ -475,7 +477,7 @@ def local_chunk_dir(arr: Any) -> Path | None:
 
 
 def _decode_blosc_chunk(file: Path, shape: tuple[int, ...], dtype: np.dtype,
-                        out: np.ndarray | None = None) -> np.ndarray | None:
+                        out: np.ndarray | None = None) -> np.ndarray:
     """A whole Blosc-compressed chunk file decoded into ``out`` (C-contiguous, ``shape``) or a new
     array; :class:`DamagedChunk` if the file is not such a chunk (short, or a header that does not fit)."""
     import numcodecs.blosc as nb

@@ -219,13 +219,9 @@ def register(app: typer.Typer) -> None:
 
         Base pipeline products, the frames and truth are never removed. A dry run unless --yes.
         """
-        from rich.console import Console
-
-        from kinegait.cli import cohort_errors
+        from kinegait.cli import cohort_errors, err, exit_spec_errors, out
         from kinegait.spec import SpecErrors
 
-        out = Console(width=None if os.isatty(1) else 160)
-        err = Console(stderr=True, width=None if os.isatty(2) else 160)
         with cohort_errors():
             stores, other = store_paths(trials)
         for o in other:
@@ -235,10 +231,7 @@ def register(app: typer.Typer) -> None:
             try:
                 kept |= nodes_of_spec(spec, stores)
             except SpecErrors as exc:
-                for e in exc.errors:
-                    err.print(str(e), markup=False, highlight=False, soft_wrap=True)
-                err.print(f"{len(exc.errors)} problem(s) in {spec}", markup=False)
-                raise typer.Exit(2) from None
+                exit_spec_errors(exc, spec)
         stale = stale_products(stores, kept)
         confirm_and_remove(stale, yes, out, "variant products no --keep spec produces")
 

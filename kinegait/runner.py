@@ -313,9 +313,10 @@ def decide_trial(pipeline: Pipeline, plan: TrialPlan, source_key_: str, n_frames
         reason = explain(prov, cls.name, cls.version, task.config, inputs, task.force, parts)
         base = {"trial": task.trial_id, "node": task.node, "store": task.store, "seconds": 0.0, "key": key,
                 "n_frames": n_frames}
-        if reason is None and prov is not None and prov.get("key") == key:
+        up_to_date = reason is None and prov is not None and prov.get("key") == key
+        if up_to_date:
             reason = _undelivered(cls, store, task.node, opts.out_dir)
-        if reason is None and prov is not None and prov.get("key") == key:
+        if up_to_date and reason is None:
             out[task.node] = {**base, "status": "cached", "reason": "up to date"}
         else:
             out[task.node] = {**base, "status": "todo", "reason": reason or "key changed", "input_keys": inputs,

@@ -142,8 +142,8 @@ def missing_chunks(arr: zarr.Array) -> list[str]:
     if root is None or arr.size == 0:
         return []
     grid = [range(-(-n // c)) for n, c in zip(arr.shape, arr.chunks, strict=True)]
-    return [str(root / arr.metadata.encode_chunk_key(ix)) for ix in itertools.product(*grid)
-            if not (root / arr.metadata.encode_chunk_key(ix)).is_file()]
+    files = (root / arr.metadata.encode_chunk_key(ix) for ix in itertools.product(*grid))
+    return [str(f) for f in files if not f.is_file()]
 
 
 def read_artifact(path: Path, port: str, expected: type[Artifact] | None = None,
