@@ -14,13 +14,16 @@ depth stacks are written to a zarr v3 array pair exactly like the store's Frames
   ``FrameDirReader``, OpenCV PNG level 3), the formats a store competes with.
 
 Choice rule: among candidates that read and write at >= 10x the live rate (300 frame pairs
-per CPU second each), those within 2 % of the best compression ratio; of these the one whose
+per CPU second each), those within 10 % of the best compression ratio; of these the one whose
 slower direction (min of write and read speed) is fastest, so that neither live recording
 nor analysis runs is held up. Why 10x both ways: the whole pipeline is to run at 10x the live
 rate on one core (issue 5), and every stage that reads frames pays the decoding, so the store
 must be far faster than that; recording writes while detection runs beside it. (The rule was
 read >= 300, write >= 60 until the pipeline's per-stage budget was measured: it chose
-Blosc zstd-1, whose decoding then took ~1.5 ms of the 3.3 ms a frame may cost end to end.)
+Blosc zstd-1, whose decoding then took ~1.5 ms of the 3.3 ms a frame may cost end to end. Then
+within 2 % of the best ratio: zstd-1 bit-shuffle again, whose decoding was still ~1.2 ms of a
+short trial's ~5 ms a frame; 10 % admits LZ4 bit-shuffle, 8 % more disk for decoding ~1.5 x faster
+and writing ~1.5 x faster, which the pipeline and live recording pay on every frame.)
 
     python benchmarks/store_codec.py [--frames 96] [--repeat 2]
 
@@ -49,6 +52,8 @@ RESULTS = REPO / "benchmarks" / "results" / "store_codec.json"
 LIVE_HZ = 30.0
 MIN_READ = 10 * LIVE_HZ
 MIN_WRITE = 10 * LIVE_HZ
+#: Compression ratio a faster codec may give up (fraction of the best ratio).
+RATIO_SLACK = 0.10
 
 
 def realistic_frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
@@ -182,9 +187,9 @@ def bench_png(ir: np.ndarray, depth: np.ndarray, root: Path, repeat: int, level:
 
 
 def ranked(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Rows within 2 % of the best ratio, fastest slower direction first (the choice rule)."""
+    """Rows within 10 % of the best ratio, fastest slower direction first (the choice rule)."""
     top = max(r["ratio"] for r in rows)
-    near = [r for r in rows if r["ratio"] >= 0.98 * top]
+    near = [r for r in rows if r["ratio"] >= (1 - RATIO_SLACK) * top]
     return sorted(near, key=lambda r: -min(r["write_fps_cpu"], r["read_fps_cpu"]))
 
 
@@ -229,7 +234,7 @@ def main() -> None:
     pool = good or zr
     top_ratio = max(r["ratio"] for r in pool)
     best = ranked(pool)[0]
-    print(f"\nbest (read >= {MIN_READ:.0f}/s, write >= {MIN_WRITE:.0f}/s, ratio within 2 % of {top_ratio:.2f}, "
+    print(f"\nbest (read >= {MIN_READ:.0f}/s, write >= {MIN_WRITE:.0f}/s, ratio within {100 * RATIO_SLACK:.0f} % of {top_ratio:.2f}, "
           f"fastest slower direction): {best['name']} "
           f"chunk {best['chunk']}: ratio {best['ratio']:.2f}, write {best['write_fps_cpu']:.0f}, "
           f"read {best['read_fps_cpu']:.0f} frame pairs per CPU second (wall {best['write_fps']:.0f} / "
