@@ -62,7 +62,12 @@ Steps (each a plain numpy function below):
    (heights, distances, order, shank) of each hypothesis computed on the candidate's ray cut with
    the lateral plane of the label it would get (:func:`foot_label_planes`: medians of the first
    labelling): near the image edge the rays are oblique, and a far-foot marker restored on the near
-   foot's surface looked centimetres behind its own foot.
+   foot's surface looked centimetres behind its own foot. Version 1.11: the planes follow the path's
+   lateral drift (a robust line in time, ``foot_plane_drift``; a real walk drifted 0.12 m across the
+   walkway, and its feet moved onto the trial-median plane misfitted the triangle), and a heel label
+   whose foot has no ankle label pays its knee-heel distance misfit where the knee is known
+   (``heel_knee_cost``), as the ankle label pays the shank's: calling a present ankle the heel, with
+   the ankle label left empty, escaped the shank term when the heel was out of view.
 4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
    candidates are linked into image tracklets only where the link is unambiguous
    (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
@@ -319,7 +324,7 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     stature = heights.pop("stature_m")
     foot_max = 0.5 * (heights[3] + heights[4])
     samples_h: dict[int, list[float]] = {j: [] for j in (4, 5, 6)}
-    samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT", "KW", "KA")}
+    samples_d: dict[str, list[float]] = {k: [] for k in ("D0", "D1", "D2", "AH", "AT", "HT", "KW", "KA", "KH")}
     exp_up = np.array([heights[j] for j in UPPER])
     # all frames at once: a label is assigned where exactly one upper candidate is within 8 cm
     # of its model height (two candidates for one label: ambiguous, skipped)
@@ -355,6 +360,7 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
         samples_d["HT"].extend(np.linalg.norm(shl - st, axis=-1).tolist())
         kn = unique[tg, 3]
         samples_d["KA"].extend(np.linalg.norm(sg[tg, idx_up[tg, 3]] - sa, axis=-1)[kn].tolist())
+        samples_d["KH"].extend(np.linalg.norm(sg[tg, idx_up[tg, 3]] - shl, axis=-1)[kn].tolist())
     # the foot triangle needs enough frames with three right-foot markers (a marker set without
     # heel markers never has them; a few chance triples would give a wrong triangle)
     min_foot = 10
@@ -370,6 +376,8 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     for key, (a, c) in (("D0", (0, 1)), ("D1", (1, 2)), ("D2", (2, 3)), ("KA", (3, 4))):
         if dims[key] is None:
             dims[key] = abs(heights[a] - heights[c])
+    if dims["KH"] is None:  # heel behind and below the malleolus, roughly square to the shank
+        dims["KH"] = float(np.hypot(dims["KA"], dims["AH"]))
     for k in ("D0", "D1", "D2"):
         if isinstance(given.get(k), int | float):
             dims[k] = float(given[k])
@@ -509,7 +517,8 @@ def _foot_maps(k: int) -> dict[str, np.ndarray]:
 
 def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple[np.ndarray | None, np.ndarray | None]
                = (None, None), lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
-               lateral_cap: float = float("inf"), toe_behind_cost: float = 0.0) -> tuple[np.ndarray, float]:
+               lateral_cap: float = float("inf"), toe_behind_cost: float = 0.0,
+               heel_knee_cost: float = 0.0) -> tuple[np.ndarray, float]:
     """Foot labels of up to 6 candidates (floor coords fc (k, 3) = forward, w, h).
 
     Tests every grouping and label order against the foot triangle model, in the sagittal
@@ -532,7 +541,8 @@ def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple
     nan2 = np.full((1, 2), np.nan)
     kr, kl = (nan2 if kn is None else np.asarray(kn, np.float64).reshape(1, 2) for kn in knees)
     labels, cost = label_feet_batch(np.asarray(fc)[None], model, np.array([w_mid], np.float64), kr, kl,
-                                    lateral_scale_m, far_lateral_cost, lateral_cap, toe_behind_cost=toe_behind_cost)
+                                    lateral_scale_m, far_lateral_cost, lateral_cap, toe_behind_cost=toe_behind_cost,
+                                    heel_knee_cost=heel_knee_cost)
     return labels[0], float(cost[0])
 
 
@@ -540,7 +550,8 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
                      knee_l: np.ndarray, lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
                      lateral_cap: float = float("inf"), prior: np.ndarray | None = None,
                      toe_behind_cost: float = 0.0,
-                     fc_labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     fc_labels: np.ndarray | None = None,
+                     heel_knee_cost: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
 
     ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
@@ -552,7 +563,11 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     subject-model 1.3). ``fc_labels`` (F, k, 6, 3): each candidate's floor coordinates on each foot
     label's lateral plane (:func:`label_plane_coords`, version 1.10); the heights and sagittal terms
     of a label hypothesis then use the coordinates on that label's plane, the lateral term still
-    ``fc``. Returns labels (F, k) and best costs (F,).
+    ``fc``. ``heel_knee_cost`` (version 1.11): a heel label whose foot has no ankle label costs this
+    times its knee-heel misfit ``|d - KH| / (0.1 KH)`` (:func:`heel_knee_distance`) where the knee
+    is known, as the ankle label pays its shank misfit; 0 = version 1.10 (leaving the ankle label
+    empty and calling the ankle marker the heel escaped the shank term). Returns labels (F, k) and
+    best costs (F,).
     """
     n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
@@ -609,28 +624,70 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
             dk = np.concatenate([np.linalg.norm(ank[has] - knee[has][:, None, :], axis=-1),
                                  np.full((int(has.sum()), 1), model["KA"])], axis=1)
             cost[has] += used[:, s0] * np.abs(dk[:, ia] - model["KA"]) / (0.1 * model["KA"])
+            if heel_knee_cost:
+                # a heel without its ankle is tied to the shank through the knee alone: without
+                # this a present ankle called "heel" escaped the shank term the ankle label pays
+                kh = heel_knee_distance(model)
+                hee = sag if fc_labels is None else sag_l[:, :k, s0 + 1]  # the heel's plane
+                dh = np.concatenate([np.linalg.norm(hee[has] - knee[has][:, None, :], axis=-1),
+                                     np.full((int(has.sum()), 1), kh)], axis=1)
+                alone = used[:, s0 + 1] & ~used[:, s0]
+                cost[has] += heel_knee_cost * alone * np.abs(dh[:, ih] - kh) / (0.1 * kh)
     best = np.argmin(cost, axis=1)
     return maps[best], cost[np.arange(n_f), best]
 
 
-def foot_label_planes(fwd: np.ndarray, lab: np.ndarray, min_frames: int = 10) -> np.ndarray:
-    """Lateral plane w (m) of each foot label (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE): the median
-    lateral floor coordinate of its candidates over the trial's frames (``lab`` (T, 14) candidate
-    per label); NaN for a label found in fewer than ``min_frames`` frames. Version 1.10."""
+def heel_knee_distance(model: dict[str, Any]) -> float:
+    """Sagittal knee-heel distance (m): the trial's measured ``KH``, else the heel ``AH`` behind and
+    below the malleolus square to the shank ``KA`` (version 1.11)."""
+    kh = model.get("KH")
+    return float(kh) if kh else float(np.hypot(model["KA"], model["AH"]))
+
+
+def foot_label_planes(fwd: np.ndarray, lab: np.ndarray, min_frames: int = 10, drift: bool = False) -> np.ndarray:
+    """Lateral plane w (m) of each foot label (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE) from the
+    lateral floor coordinates of its candidates (``lab`` (T, 14) candidate per label); NaN for a
+    label found in fewer than ``min_frames`` frames. Version 1.10: their median over the trial, (6,).
+
+    ``drift`` (version 1.11): per frame, (T, 6), a robust line in time (:func:`theil_sen_slope`, the
+    intercept the median residual). A subject whose path crosses the walkway (a real walk drifted 0.12 m
+    in 3 s) is far from the trial median near the ends of the walk: moved onto it along the oblique
+    rays, a foot's markers changed height and forward position by centimetres and the triangle
+    misfitted. A trend over the whole trial, unlike a median over a few frames, is not led by a
+    run of wrong first-pass labels (the walk's exit, where version 1.10 was needed)."""
     t_n = lab.shape[0]
     out = np.full(6, np.nan)
+    lines = np.full((t_n, 6), np.nan)
+    frames = np.arange(t_n, dtype=np.float64)
     for i, col in enumerate((4, 5, 6, 11, 12, 13)):
         has = lab[:, col] >= 0
         w = fwd[np.arange(t_n)[has], lab[has, col], 1]
-        w = w[np.isfinite(w)]
+        keep = np.isfinite(w)
+        w, tw = w[keep], frames[has][keep]
         if w.size >= min_frames:
             out[i] = float(np.median(w))
-    return out
+            slope = theil_sen_slope(tw, w)
+            lines[:, i] = float(np.median(w - slope * tw)) + slope * frames
+    return lines if drift else out
+
+
+def theil_sen_slope(x: np.ndarray, y: np.ndarray, max_points: int = 300) -> float:
+    """Median of the pairwise slopes (y units per x unit) of (x, y) samples (Theil-Sen: robust to
+    29 % outliers); long series are thinned evenly to ``max_points`` first. 0 for fewer than two
+    distinct x."""
+    if x.size > max_points:
+        pick = np.linspace(0, x.size - 1, max_points).round().astype(np.int64)
+        x, y = x[pick], y[pick]
+    i, j = np.triu_indices(x.size, k=1)
+    dx = x[j] - x[i]
+    ok = dx != 0
+    return float(np.median((y[j] - y[i])[ok] / dx[ok])) if ok.any() else 0.0
 
 
 def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarray) -> np.ndarray:
     """Floor coordinates (T, B, 6, 3) of every candidate moved along its ray onto each foot label's
-    lateral plane ``planes`` (6,) (version 1.10); a NaN plane keeps the restored coordinates.
+    lateral plane ``planes`` (6,) (version 1.10) or (T, 6) per frame (version 1.11); a NaN plane keeps
+    the restored coordinates.
 
     A foot marker's restored depth errs by up to a leg separation (a far-foot marker takes the near
     foot's surface), and away from the image centre the ray is oblique, so the error moves the
@@ -641,8 +698,11 @@ def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarra
     coordinates are affine in camera space).
     """
     rel = fwd - camera_fc
+    planes = np.asarray(planes, np.float64)
+    if planes.ndim == 2:  # per-frame planes (T, 6), version 1.11
+        planes = planes[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        lam = (np.asarray(planes, np.float64) - camera_fc[1]) / rel[..., 1, None]  # (T, B, 6)
+        lam = (planes - camera_fc[1]) / rel[..., 1, None]  # (T, B, 6)
     # a ray parallel to the plane, behind the camera, or a label without a plane: restored coordinates
     lam = np.where(np.isfinite(lam) & (lam > 0), lam, 1.0)
     return camera_fc + lam[..., None] * rel[..., None, :]
@@ -845,7 +905,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.10"  # 1.10: the feet are labelled again on the foot labels' lateral planes
+    version = "1.11"  # 1.11: the foot label planes follow the path's lateral drift (foot_plane_drift) and a
+    # heel label without its ankle pays its knee-heel misfit (heel_knee_cost): a drifting walk's hidden heel
+    # put L_HEE on the ankle; 1.10: the feet are labelled again on the foot labels' lateral planes
     # (foot_label_planes: a far-foot marker restored on the near foot no longer looks behind its foot
     # near the image edge); 1.9: a subject file's heel_offset_m / shoulder_offset_m applied (were read as
     # "HEEL" / "SHOULDER", matching no marker type, so ignored); 1.8: far-side plane constraint (far_plane_max_dev_mm); 1.6: version 1.5's ring median only inside the walkway ROI (thigh wands); 1.7: stature
@@ -933,6 +995,20 @@ class SubjectModel(IdentifyStage):
                               "oblique and a far-foot marker restored on the near foot looked centimetres "
                               "behind its foot, so the walk's exit put the right heel label on the left foot "
                               "(10 of 40 tuning trials); False = version 1.9 (restored coordinates)")
+        foot_plane_drift: bool = Field(
+            True, description="feet (foot_label_planes): each foot label's lateral plane follows the path's "
+                              "drift across the walkway (a Theil-Sen line in time over the first labelling); "
+                              "version 1.11: a real walk drifted 0.12 m, its foot markers were moved onto the "
+                              "trial median along oblique rays and the foot triangle misfitted (the left ankle "
+                              "was called the hidden heel, a step read 7 % long); False = version 1.10 (the "
+                              "trial median)")
+        heel_knee_cost: float = Field(
+            1.0, ge=0, le=10, description="feet: weight of a heel label's knee-heel distance misfit where its foot "
+                                          "has no ankle label and the knee is known (the same scale as the ankle's "
+                                          "shank term, |d - KH| / (0.1 KH), KH measured from the trial), version "
+                                          "1.11: a present ankle marker called the heel, with the ankle label left "
+                                          "empty, escaped the shank term (a hidden far heel put L_HEE on the ankle); "
+                                          "0 = version 1.10")
         static_max_s: float = Field(1.2, gt=0, description="candidates on one pixel longer than this are scene objects, s")
         static_tol_px: float = Field(1.0, ge=0, description="pixel tolerance of the static-reflector test, px")
         upper_labelling: Literal["joint", "per-side"] = Field(
@@ -1361,7 +1437,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     frame-by-frame functions give it. With ``camera_fc`` (the camera centre in ``fwd``'s coordinates;
     version 1.10) the feet are labelled again on the foot labels' planes
     (:func:`foot_label_planes` of the first labelling, :func:`label_plane_coords`), whose
-    coordinates (T, B, 6, 3) are returned (None without ``camera_fc``).
+    coordinates (T, B, 6, 3) are returned (None without ``camera_fc``); with ``cfg.foot_plane_drift``
+    the planes follow the path's lateral drift (version 1.11).
     """
     t_n = ok.shape[0]
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -1398,7 +1475,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     jobs = _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of)
     _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, None)
     if camera_fc is not None:
-        fwd_lab = label_plane_coords(fwd, foot_label_planes(fwd, lab), camera_fc)
+        planes = foot_label_planes(fwd, lab, drift=cfg.foot_plane_drift)
+        fwd_lab = label_plane_coords(fwd, planes, camera_fc)
         lab[:, FOOT_COLUMNS] = -1
         conf[:, FOOT_COLUMNS] = 0.0
         _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab)
@@ -1414,7 +1492,8 @@ def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab) -> None:
         labels, _ = label_feet_batch(fwd[ts, feet], model, np.array([job[2] for job in batch], np.float64),
                                      np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
                                      far_lateral_cost=cfg.far_lateral_cost, toe_behind_cost=cfg.toe_behind_cost,
-                                     fc_labels=None if fwd_lab is None else fwd_lab[ts, feet])
+                                     fc_labels=None if fwd_lab is None else fwd_lab[ts, feet],
+                                     heel_knee_cost=cfg.heel_knee_cost)
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
         lab[ts, col] = feet
         conf[ts, col] = score[ts, feet]
@@ -1482,7 +1561,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
                                      np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
                                      far_lateral_cost=cfg.far_lateral_cost, prior=prior,
                                      toe_behind_cost=cfg.toe_behind_cost,
-                                     fc_labels=None if fwd_lab is None else fwd_lab[ts[:, None], feet])
+                                     fc_labels=None if fwd_lab is None else fwd_lab[ts[:, None], feet],
+                                     heel_knee_cost=cfg.heel_knee_cost)
         for f, t in enumerate(ts):
             for i, b in enumerate(feet[f]):
                 col = int(col_of[labels[f, i]])
