@@ -224,7 +224,9 @@ class SimulatedSource(SourceStage):
     """Simulated Kinect v2 IR + depth of generated or motion-captured gait, with exact truth."""
 
     name = "simulated"
-    version = "2"  # 2: the rendered head top at height_m (was 0.975 H)
+    # 2: the rendered head top at height_m (was 0.975 H). 3: toe rocker at the end of stance (heel
+    # higher and faster at toe off, as in real gait) and no vertical ankle-velocity jump at toe off / heel strike
+    version = "3"
     Config: ClassVar[type[StageConfig]] = SimulatedConfig
 
     @classmethod

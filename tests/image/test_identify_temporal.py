@@ -76,7 +76,9 @@ def _accuracy_and_swaps(tr: dict, **cfg) -> tuple[float, int]:
 def test_tracklet_voting_improves_labelling_on_a_simulated_walk(healthy_trial) -> None:
     acc_off, wrong_off = _accuracy_and_swaps(healthy_trial, tracklet_voting=False)
     acc_on, wrong_on = _accuracy_and_swaps(healthy_trial, tracklet_voting=True)
-    assert acc_on >= acc_off + 0.01
+    # Simulator 3 (toe rocker) labels this walk better without voting (0.970 -> 0.983); voting
+    # still gains ~0.7 pp (was 1.8) and removes most swaps (7 -> 2).
+    assert acc_on >= acc_off + 0.005
     assert wrong_on < 0.7 * wrong_off
 
 

@@ -65,7 +65,8 @@ def test_femur_positions_stay_on_their_own_thigh(crossing_walk) -> None:
         right = np.linalg.norm(c - tr["px"][:, FEMURS], axis=-1) < 2.0
         err_mm = 1000 * np.abs(np.asarray(m.position_m)[:, FEMURS, 2] - tr["pos"][:, FEMURS, 2])[right]
         far[dev] = int((err_mm > 50).sum())
-    assert far[0.0] >= 10  # version 1.4: 24 marker-frames more than 50 mm off in depth
+    # version 1.4: 24 marker-frames more than 50 mm off in depth (8 on simulator 3's walk: toe rocker)
+    assert far[0.0] >= 5
     assert far[SubjectModel.Config().far_window_max_dev_mm] <= 1  # version 1.5: 1
 
 

@@ -118,3 +118,43 @@ def test_static_trial() -> None:
     assert np.ptp(p[:, MODEL_MARKERS.index("R_ANK")], axis=0).max() < 1e-9  # feet still
     assert 0.002 < np.ptp(p[:, MODEL_MARKERS.index("R_SHO"), 0]) < 0.03  # postural sway of millimetres
     assert g.knee_angle_deg.max() < 6
+
+
+def _heel_at_toe_offs(g, side: str | None = None) -> list[tuple[float, float]]:
+    """(height above the stance minimum, m; vertical velocity jump across toe off, m/s) per toe off."""
+    mo = g.motion
+    r = mo.rate_hz
+    out = []
+    for e in g.events:
+        if e["kind"] != "toe_off" or (side is not None and e["side"] != side):
+            continue
+        z = mo.marker(f"{e['side']}_HEE")[:, 2]
+        i = int(np.floor(e["time_s"] * r))
+        w = int(0.6 * r)
+        if i < w or i + w >= len(z):
+            continue
+        before = (z[i] - z[i - 2]) * r / 2
+        after = (z[i + 3] - z[i + 1]) * r / 2
+        out.append((float(z[i] - z[i - w:i + w].min()), float(after - before)))
+    return out
+
+
+def test_toe_rocker_lifts_the_heel_at_toe_off_without_a_velocity_jump() -> None:
+    # Real force-plate toe offs (benchmarks/generator_fidelity.py): the heel ~203 mm (IQR 178-215)
+    # above its stance minimum; a forefoot rocker alone (simulator 2) left it at 165 mm, and the
+    # swing's knee curve restarted the ankle's vertical velocity (jump ~0.6 m/s at toe off).
+    for seed in (0, 1):
+        rows = _heel_at_toe_offs(generate_gait(GaitParams(pattern="healthy"), Anthropometry(height_m=1.75), seed=seed))
+        assert len(rows) >= 4
+        for height, jump in rows:
+            assert 0.18 <= height <= 0.225
+            assert abs(jump) < 0.15
+
+
+def test_hemiparetic_push_off_reduced() -> None:
+    healthy = np.median([h for h, _ in _heel_at_toe_offs(generate_gait(GaitParams(pattern="healthy"), seed=0))])
+    g = generate_gait(GaitParams(pattern="hemiparetic", affected_side="R"), seed=0)
+    aff = np.median([h for h, _ in _heel_at_toe_offs(g, "R")])
+    unaff = np.median([h for h, _ in _heel_at_toe_offs(g, "L")])
+    assert aff < unaff < healthy
+    assert all(abs(j) < 0.15 for _, j in _heel_at_toe_offs(g))

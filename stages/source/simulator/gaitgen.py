@@ -14,9 +14,15 @@ Construction (deterministic for a seed):
 2. **Footprints.** Heel-strike positions advance by step lengths; the step with the affected foot
    leading is a fraction ``step_ratio`` of the stride (paretic step usually longer; Patterson et al.
    2010, Neurorehabil Neural Repair 24:1280). Step lengths vary with the stride time.
-3. **Stance foot.** Heel rocker (rotation about the heel contact from the heel-strike pitch to flat),
-   foot flat, then forefoot rocker about the metatarsal heads until toe off (Perry & Burnfield 2010,
-   ch. 4). The planted foot never slides.
+3. **Stance foot.** The four rockers of Perry & Burnfield (2010, ch. 4): heel rocker (rotation about
+   the heel contact from the heel-strike pitch to flat), foot flat (ankle rocker), forefoot rocker
+   about the metatarsal heads from heel rise, then, from 50 % of the cycle (81 % of stance) to toe
+   off, the toe rocker: the toes stay on the floor and the MT heads rise about the toe tip by the
+   toe pitch ``toe_rocker`` while the foot pitches on to ``to_pitch``, so the toe tip is the last
+   contact. The planted contact point (heel, MT heads, toe tip) never slides. Until simulator 3
+   there was no toe rocker: at toe off the heel stood 165 mm above its stance minimum and rose at
+   ~0.85 m/s, against 203 mm and 1.16 m/s at the force-plate toe offs of the realgait trials
+   (benchmarks/generator_fidelity.py).
 4. **Pelvis.** Forward position: monotone (PCHIP) through the heel-strike instants; height: the
    highest position that keeps each stance knee at or above its target stance flexion (loading
    response peak at ~15 % of stance), smoothed; this gives the ~4-5 cm vertical excursion of the
@@ -110,23 +116,29 @@ class GaitParams:
 #: comfortable speed ~1.3-1.4 m/s. Hemiparetic: Olney & Richards 1996 (speed 0.2-0.8 m/s, cadence
 #: 60-90 steps/min, paretic knee peak swing flexion ~ 35-40 deg). Slow cautious gait: Herman et al.
 #: 2005 (Gait Posture 21:178): reduced speed and stride, longer double support.
+#: ``to_pitch``: foot (heel - MT heads) pitch at toe off, deg; ``toe_rocker``: toe segment pitch at toe
+#: off (the MT heads' rise about the toe tip, Perry & Burnfield's toe rocker), deg. Healthy 30 deg puts
+#: the heel at toe off at the real trials' median height (benchmarks/generator_fidelity.py); the
+#: other patterns scale it by their ``to_pitch`` reduction relative to healthy (reduced push-off; no
+#: real pathological data here), the paretic / stiff side further (10 and 6 deg): the rising ankle
+#: flexes the knee, and 16 deg put the stiff knee's peak at 35 deg (target 22).
 PATTERN_DEFAULTS: dict[str, dict[str, float]] = {
     "healthy": dict(speed=1.30, cadence=110.0, cv=0.018, step_cv=0.02, a_stance=0.61, u_stance=0.61,
                     step_ratio=0.50, a_knee=60.0, u_knee=60.0, a_lr=16.0, u_lr=16.0, a_hs_pitch=20.0,
                     u_hs_pitch=20.0, a_to_pitch=55.0, u_to_pitch=55.0, a_arm=20.0, u_arm=20.0, a_elbow=20.0,
-                    u_elbow=20.0, lean=3.0, clearance=0.015),
+                    a_toe_rocker=30.0, u_toe_rocker=30.0, u_elbow=20.0, lean=3.0, clearance=0.015),
     "hemiparetic": dict(speed=0.60, cadence=84.0, cv=0.03, step_cv=0.04, a_stance=0.63, u_stance=0.71,
                         step_ratio=0.57, a_knee=38.0, u_knee=55.0, a_lr=6.0, u_lr=12.0, a_hs_pitch=4.0,
                         u_hs_pitch=15.0, a_to_pitch=30.0, u_to_pitch=45.0, a_arm=4.0, u_arm=14.0, a_elbow=70.0,
-                        u_elbow=20.0, lean=6.0, clearance=0.010),
+                        a_toe_rocker=10.0, u_toe_rocker=25.0, u_elbow=20.0, lean=6.0, clearance=0.010),
     "stiff-knee": dict(speed=0.90, cadence=96.0, cv=0.025, step_cv=0.03, a_stance=0.62, u_stance=0.65,
                        step_ratio=0.52, a_knee=22.0, u_knee=58.0, a_lr=4.0, u_lr=14.0, a_hs_pitch=8.0,
                        u_hs_pitch=18.0, a_to_pitch=30.0, u_to_pitch=50.0, a_arm=12.0, u_arm=18.0, a_elbow=25.0,
-                       u_elbow=20.0, lean=4.0, clearance=0.012),
+                       a_toe_rocker=6.0, u_toe_rocker=27.0, u_elbow=20.0, lean=4.0, clearance=0.012),
     "slow": dict(speed=0.75, cadence=92.0, cv=0.025, step_cv=0.03, a_stance=0.66, u_stance=0.66,
                  step_ratio=0.50, a_knee=52.0, u_knee=52.0, a_lr=10.0, u_lr=10.0, a_hs_pitch=12.0,
                  u_hs_pitch=12.0, a_to_pitch=40.0, u_to_pitch=40.0, a_arm=10.0, u_arm=10.0, a_elbow=25.0,
-                 u_elbow=25.0, lean=7.0, clearance=0.015),
+                 a_toe_rocker=22.0, u_toe_rocker=22.0, u_elbow=25.0, lean=7.0, clearance=0.015),
 }
 
 # Marker offsets from the skeleton, as fractions of height (lateral = away from the midline).
@@ -263,6 +275,9 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
     heel_back = 0.0
     ankle_fx = 0.20 * FL          # ankle joint ahead of the heel contact
     mt_fx = 0.72 * FL             # metatarsal heads (forefoot rocker pivot, MT5 marker)
+    toe_len = FL - mt_fx          # MT heads to the toe tip (toe rocker radius)
+    # Toe rocker from 50 % of the gait cycle to toe off at 62 % (Perry & Burnfield 2010, ch. 4).
+    q_toe = 0.81
     foot_pts = {  # x, z (foot frame); lateral offsets handled separately
         "ankle": (ankle_fx, ha), "heel": (heel_back + 0.035 * sc, 0.035 * sc), "toe": (mt_fx, 0.03 * sc),
         "heel_c": (0.0, 0.0), "mt_c": (mt_fx, 0.0),
@@ -325,6 +340,7 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
     for s in "RL":
         phs = np.radians(side_par(s, "hs_pitch"))
         pto = np.radians(side_par(s, "to_pitch"))
+        ptoe = np.radians(side_par(s, "toe_rocker"))
         lr = np.radians(side_par(s, "lr"))
         for k, t_hs in enumerate(hs[s]):
             later = [v for v in to[s] if v > t_hs]
@@ -341,6 +357,13 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
             hx = hs_x[s][k]
             ax_heel, az_heel = pose_about(hx, 0.0, phi, foot_pts["ankle"])
             ax_mt, az_mt = pose_about(hx + mt_fx, mt_fx, phi, foot_pts["ankle"])
+            # Toe rocker: the toes stay on the floor and the MT heads rise about the toe tip, the
+            # foot pitching on about them (psi = toe segment pitch, 0 until q_toe; zero rate there).
+            psi = ptoe * np.clip((q - q_toe) / (1 - q_toe), 0, 1) ** 3.0
+            mtp_x = hx + FL - toe_len * np.cos(psi)
+            mtp_z = toe_len * np.sin(psi)
+            ax_mt = ax_mt - (hx + mt_fx) + mtp_x
+            az_mt = az_mt + mtp_z
             use_mt = q > q_ho
             ankle[s][m, 0] = np.where(use_mt, ax_mt, ax_heel)
             ankle[s][m, 2] = np.where(use_mt, az_mt, az_heel)
@@ -423,6 +446,16 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
             dy = hipm[:, 1] - ay
             dz = np.sqrt(np.maximum(d * d - dx * dx - dy * dy, 0.0))
             az = hipm[:, 2] - dz
+            # The knee curve sets the height but not its rate at the ends: blend in the stance
+            # ankle's vertical velocity at toe off and at the next heel strike (over ~5 % of the
+            # swing each), so that the ankle has no velocity jump at either event.
+            if az.size >= 4 and i1 + 1 < N:
+                vz_to = (ankle[s][i0, 2] - ankle[s][i0 - 1, 2]) * rate
+                vz_hs = (ankle[s][i1 + 1, 2] - ankle[s][i1, 2]) * rate
+                d0 = vz_to - (az[1] - az[0]) * rate
+                d1 = vz_hs - (az[-1] - az[-2]) * rate
+                tau = 0.05
+                az = az + dur * q * (1 - q) * (d0 * np.exp(-q / tau) - d1 * np.exp(-(1 - q) / tau))
             # Lowest foot point (heel, toe tip, MT contact) relative to the ankle for this pitch.
             lows = []
             for key in ("mt_c", "heel_c"):
