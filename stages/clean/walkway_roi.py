@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
-from kinegait.stages.common.camera import depth_to_points, ray_table
-from kinegait.stages.common.walkway import ransac_plane, scene_params, to_floor_coords
+from kinegait.stages.common.camera import border_rays, depth_to_points, ray_table
+from kinegait.stages.common.walkway import ransac_plane, scene_params, to_floor_coords, view_wedge_half_angle_deg
 from pydantic import Field, model_validator
 
 from kinegait.artifacts import Frames, Scene
@@ -213,7 +213,10 @@ class WalkwayRoi(CleanStage):
 
     Paper, Section II-A: L = distance from the sensor to the floor square's centroid; walking
     start/end points at -/+ L tan(beta / 2) along the walking axis (view angle beta = 70 deg);
-    valid region limited to the sensor's reliable depth range. Beyond the paper (both can be
+    valid region limited to the sensor's reliable depth range. The trapezoid's sides (the view
+    wedge about the sensor's foot point) are the sensor's own view edges, from the trial's
+    intrinsics (``wedge``; with beta / 2 the distortion-widened outer columns of a Kinect v2
+    image, ~0.5-2 deg beyond 35, were cut off). Beyond the paper (both can be
     switched off): the ROI is narrowed laterally to the lane where the subject is seen moving,
     and reflective scene objects (saturated blobs static over the trial) are listed in
     ``params["static_reflectors_px"]`` as (u, v, radius_px) for the detectors to discard. The Scene's ``params`` hold the
@@ -222,10 +225,16 @@ class WalkwayRoi(CleanStage):
     """
 
     name = "walkway-roi"
-    version = "1.0"
+    version = "1.1"  # 1.1: the trapezoid's sides are the sensor's view edges (wedge="sensor"), not beta / 2
 
     class Config(StageConfig):
-        beta_deg: float = Field(70.0, gt=0, lt=180, description="view angle beta of the walkway model, deg")
+        beta_deg: float = Field(70.0, gt=0, lt=180, description="view angle beta of the walkway model (the "
+                                "walking start / end points at -/+ L tan(beta / 2)), deg")
+        wedge: Literal["sensor", "beta"] = Field(
+            "sensor", description="sides of the trapezoid: 'sensor' = the sensor's own view edges (the undistorted "
+                                  "rays of the image's first and last columns, version 1.1), 'beta' = half-angle "
+                                  "beta / 2 about the sensor's foot point (version 1.0: the image's outer few "
+                                  "columns fell outside it, beta = 70 deg being the pinhole Kinect v2's angle)")
         lateral_margin_m: float = Field(0.0, ge=0, description="ROI margin beyond the floor square's lateral edges, m")
         lane_from_motion: bool = Field(True, description="narrow the ROI laterally to the walking lane seen moving")
         lane_margin_m: float = Field(0.3, ge=0, description="margin around the moving lane's lateral extent, m")
@@ -296,6 +305,10 @@ class WalkwayRoi(CleanStage):
         params = scene_params(corners, beta_deg=cfg.beta_deg, lateral_margin_m=cfg.lateral_margin_m,
                               height_min_m=cfg.height_min_m, height_max_m=cfg.height_max_m,
                               z_min_m=cfg.z_min_m, z_max_m=cfg.z_max_m)
+        if cfg.wedge == "sensor":
+            h_img, w_img = frames.depth.shape[1:]
+            params["wedge_half_angle_deg"] = view_wedge_half_angle_deg(
+                params, border_rays(k, w_img, h_img, cfg.pixel_offset_px))
         params["corners_source"] = source
         if cfg.lane_from_motion and n >= 2:
             lane = lane_width_from_motion(depth, points_fn, params, cfg.motion_threshold_m, grid_fn=grid_fn)

@@ -24,6 +24,7 @@ from kinegait.trial import Intrinsics
 
 __all__ = [
     "LIBFREENECT2_PIXEL_OFFSET",
+    "border_rays",
     "camera_to_pixel",
     "depth_to_points",
     "distort_normalized",
@@ -89,6 +90,16 @@ def pixel_rays(u: np.ndarray, v: np.ndarray, k: Intrinsics,
     xd = (np.asarray(u, np.float64) + pixel_offset_px - k.cx) / k.fx
     yd = (np.asarray(v, np.float64) + pixel_offset_px - k.cy) / k.fy
     return undistort_normalized(xd, yd, k)
+
+
+def border_rays(k: Intrinsics, width: int, height: int,
+                pixel_offset_px: float = LIBFREENECT2_PIXEL_OFFSET) -> np.ndarray:
+    """Undistorted ray directions (2 * height, 3) = (X/Z, Y/Z, 1) through the outer edges of the first
+    and last pixel columns, every row: the left and right edges of what the sensor sees."""
+    v = np.arange(int(height), dtype=np.float64)
+    u = np.concatenate([np.full_like(v, -0.5), np.full_like(v, int(width) - 0.5)])
+    xu, yu = pixel_rays(u, np.concatenate([v, v]), k, pixel_offset_px)
+    return np.stack([xu, yu, np.ones_like(xu)], axis=-1)
 
 
 def pixel_to_camera(u: np.ndarray, v: np.ndarray, z_m: np.ndarray, k: Intrinsics,

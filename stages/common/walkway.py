@@ -10,9 +10,11 @@ Floor coordinates (all metres, derived from the camera frame X right, Y down, Z 
 
 The region of interest is a vertical prism ("cylinder") over a trapezoid in the (s, w) floor
 plane: ``w`` within the floor square's lateral extent (plus a margin), ``s`` within the view
-wedge of half-angle beta / 2 around the sensor's foot point (it widens with w: a trapezoid),
-and also within the walking start/end points ``s = -/+ L tan(beta / 2)``; heights between
-``h_min`` and ``h_max``; and the sensor's reliable depth range ``z_min <= Z <= z_max``.
+wedge around the sensor's foot point (it widens with w: a trapezoid; half-angle
+``wedge_half_angle_deg``: the sensor's own view edges, :func:`view_wedge_half_angle_deg`, or
+beta / 2 as in version 1.0 of the clean stage and in scene models without the key), and also
+within the walking start/end points ``s = -/+ L tan(beta / 2)``; heights between ``h_min`` and
+``h_max``; and the sensor's reliable depth range ``z_min <= Z <= z_max``.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ __all__ = [
     "roi_contains",
     "scene_params",
     "to_floor_coords",
+    "view_wedge_half_angle_deg",
 ]
 
 
@@ -89,8 +92,12 @@ def ransac_plane(points: np.ndarray, threshold_m: float = 0.02, iterations: int 
 
 
 def scene_params(corners_m: np.ndarray, *, beta_deg: float, lateral_margin_m: float, height_min_m: float,
-                 height_max_m: float, z_min_m: float, z_max_m: float) -> dict[str, Any]:
-    """Parameters of the trapezoidal cylinder from the floor square's corners (4, 3) in m."""
+                 height_max_m: float, z_min_m: float, z_max_m: float,
+                 wedge_half_angle_deg: float | None = None) -> dict[str, Any]:
+    """Parameters of the trapezoidal cylinder from the floor square's corners (4, 3) in m.
+
+    ``wedge_half_angle_deg``: the half-angle of the trapezoid's sides; None = beta / 2.
+    """
     c4 = np.asarray(corners_m, np.float64)
     if c4.shape != (4, 3) or not np.isfinite(c4).all():
         raise ValueError(f"floor corners: expected 4 finite (x, y, z) points in m, got {c4.tolist()}")
@@ -112,6 +119,7 @@ def scene_params(corners_m: np.ndarray, *, beta_deg: float, lateral_margin_m: fl
         "centroid_m": c.tolist(), "L_m": float(np.linalg.norm(c)),
         "normal": n.tolist(), "offset_m": d, "walk_axis": a.tolist(), "lateral_axis": b.tolist(),
         "beta_deg": float(beta_deg),
+        "wedge_half_angle_deg": float(beta_deg / 2 if wedge_half_angle_deg is None else wedge_half_angle_deg),
         "s_min_m": -half, "s_max_m": half,
         "start_point_m": (c - half * a).tolist(), "end_point_m": (c + half * a).tolist(),
         "w_min_m": float(w_c.min() - lateral_margin_m), "w_max_m": float(w_c.max() + lateral_margin_m),
@@ -119,6 +127,24 @@ def scene_params(corners_m: np.ndarray, *, beta_deg: float, lateral_margin_m: fl
         "h_min_m": float(height_min_m), "h_max_m": float(height_max_m),
         "z_min_m": float(z_min_m), "z_max_m": float(z_max_m),
     }
+
+
+def view_wedge_half_angle_deg(params: dict[str, Any], rays: np.ndarray) -> float:
+    """Half-angle (deg) of the floor-plane wedge about the sensor's foot point that holds the given
+    camera rays (N, 3) (e.g. :func:`~kinegait.stages.common.camera.border_rays`, the image's left
+    and right edges): max over rays of atan(|a . r| / (b . r)).
+
+    Exact for the wedge test of :func:`roi_contains`: a point ``P = Z r`` has ``s - camera_s = Z a . r``
+    and ``w - camera_w = Z b . r``. Rays that do not point away from the sensor across the floor
+    (``b . r <= 0``) are left out; the result is capped at 89 deg.
+    """
+    r = np.asarray(rays, np.float64).reshape(-1, 3)
+    along = np.abs(r @ np.asarray(params["walk_axis"]))
+    across = r @ np.asarray(params["lateral_axis"])
+    ok = across > 1e-9
+    if not ok.any():
+        raise ValueError("no ray points across the walkway; check the floor square and the intrinsics")
+    return float(min(np.degrees(np.arctan(np.max(along[ok] / across[ok]))), 89.0))
 
 
 def to_floor_coords(params: dict[str, Any], points_m: np.ndarray) -> np.ndarray:
@@ -135,7 +161,7 @@ def roi_contains(params: dict[str, Any], points_m: np.ndarray) -> np.ndarray:
     p = np.asarray(points_m, np.float64)
     f = to_floor_coords(params, p)
     s, w, h = f[..., 0], f[..., 1], f[..., 2]
-    tan = np.tan(np.radians(params["beta_deg"]) / 2)
+    tan = np.tan(np.radians(params.get("wedge_half_angle_deg", params["beta_deg"] / 2)))
     with np.errstate(invalid="ignore"):
         inside = ((w >= params["w_min_m"]) & (w <= params["w_max_m"])
                   & (np.abs(s - params["camera_s_m"]) <= (w - params["camera_w_m"]) * tan + 1e-9)

@@ -40,12 +40,17 @@ def test_foot_label_planes_are_median_lateral_positions() -> None:
     assert np.isnan(planes[0]) and np.isnan(planes[[2, 3, 5]]).all()
 
 
+EXIT_SPEC = {"pattern": "hemiparetic", "seed": 403, "subject": "S05", "anthropometry": {"height_m": 1.6637},
+             "affected_side": "L", "n_strides": 4}
+
+
 @pytest.fixture(scope="module")
 def exit_walk(simulated_walk):
     # hemiparetic, 4 strides: the subject is still in the image at the end, the right foot landing
-    # at the image edge in front of the left one (tuning cohort seed 0, subject S05, trial T04)
-    return simulated_walk(pattern="hemiparetic", seed=403, subject="S05", anthropometry={"height_m": 1.6637},
-                          affected_side="L", n_strides=4)
+    # at the image edge in front of the left one (tuning cohort seed 0, subject S05, trial T04).
+    # The scene of walkway-roi 1.0 (wedge beta / 2), which cut markers in the image's outer
+    # columns: the scene where 1.9's exit mislabel shows (with the sensor's wedge, 1.1, it does not)
+    return simulated_walk(clean={"wedge": "beta"}, **EXIT_SPEC)
 
 
 def _right_heel_errors(walk, cfg: dict) -> tuple[int, int]:
@@ -63,3 +68,11 @@ def test_exit_right_heel_stays_on_the_right_heel(exit_walk) -> None:
     assert seen >= 10
     assert wrong_old >= 8  # version 1.9: the label sat on the left foot's marker in the final stance
     assert wrong_new <= 2
+
+
+def test_exit_right_heel_with_the_sensor_wedge(simulated_walk) -> None:
+    """walkway-roi 1.1 keeps the image's outer columns: the exit's right heel is labelled by 1.9 and 1.10 alike."""
+    walk = simulated_walk(**EXIT_SPEC)
+    for cfg in ({}, {"foot_label_planes": False}):
+        wrong, seen = _right_heel_errors(walk, cfg)
+        assert seen >= 10 and wrong <= 2, cfg

@@ -263,7 +263,8 @@ def test_stage_scene_equals_reference(stored_trials, calibrated) -> None:
         if calibrated:
             info = info.model_copy(update={"scene": SceneCalibration(floor_corners_camera_m=tr.floor_corners_m.tolist())})
         frames = store.read_frames()
-        fast = WalkwayRoi().run(StageContext(trial=info), frames=frames)["scene"].params
+        # the reference is version 1.0, whose wedge was beta / 2 (the sensor's: test_walkway_roi.py)
+        fast = WalkwayRoi({"wedge": "beta"}).run(StageContext(trial=info), frames=frames)["scene"].params
         ref = reference_scene(frames, info)
         assert fast["corners_source"] == ("calibration" if calibrated else "ransac")
         assert len(ref["static_reflectors_px"]) > 0 and "lane_from_motion_m" in ref  # both paths exercised
