@@ -51,20 +51,20 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
     vel = np.zeros((b_n, 2))  # per slot of the previous frame: velocity of its tracklet, px/s
     has_v = np.zeros(b_n, bool)
     body_v = np.zeros(2)  # the subject's image velocity: median of the linked tracklets', px/s
+    c = cen[0, prev_idx]  # the previous frame's candidates' positions
     for t in range(1, t_n):
         cur_idx = idx_of[t]
         new_vel = np.zeros((b_n, 2))
         new_has = np.zeros(b_n, bool)
         if hint_ok is not None:  # tracklets of one sample with a velocity guess
             hint = hint_ok[t - 1] & ~has_v
-            if hint.any():
-                vel = np.where(hint[:, None], hint_vel[t - 1], vel)
-                has_v = has_v | hint
+            if hint.any():  # (vel and has_v are this step's own arrays)
+                vel[hint] = hint_vel[t - 1, hint]
+                has_v |= hint
         dt = float(time_s[t] - time_s[t - 1])
         linked = np.zeros(len(cur_idx), bool)
+        p, c = c, cen[t, cur_idx]
         if len(prev_idx) and len(cur_idx) and 0 < dt <= max_dt_s:
-            p = cen[t - 1, prev_idx]
-            c = cen[t, cur_idx]
             hv = has_v[prev_idx]
             all_v = bool(hv.all())
             q = p + (vel[prev_idx] if all_v else np.where(hv[:, None], vel[prev_idx], body_v[None, :])) * dt
@@ -87,12 +87,14 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
             c2 = np.partition(d, 1, axis=0)[1][k] if n_p > 1 else np.full(n_p, np.inf)
             lim = ratio * dik + margin_px
             acc = mutual & (dik < gate) & (r2 > lim) & (c2 > lim)
-            bi, bk = prev_idx[acc], cur_idx[k[acc]]
+            k_acc = k[acc]
+            bi, bk = prev_idx[acc], cur_idx[k_acc]
             tid[t, bk] = tid[t - 1, bi]
-            new_vel[bk] = (c[k[acc]] - p[acc]) / dt
+            vel_acc = (c[k_acc] - p[acc]) / dt
+            new_vel[bk] = vel_acc
             new_has[bk] = True
-            linked[k[acc]] = True
-            if np.count_nonzero(acc) < 2:  # bootstrap: the subject's motion as the median nearest displacement
+            linked[k_acc] = True
+            if len(k_acc) < 2:  # bootstrap: the subject's motion as the median nearest displacement
                 if d_still is None:
                     dp = p[:, None, :] - c[None, :, :]
                     d_still = np.hypot(dp[..., 0], dp[..., 1])
@@ -100,8 +102,9 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
                 disp = (c[nn] - p) / dt
                 body_v = np.sort(disp, axis=0)[len(disp) // 2]
         n_lk = np.count_nonzero(linked)
-        if n_lk >= 2:  # upper median (np.median costs more than the rest of the step)
-            body_v = np.sort(new_vel[new_has], axis=0)[n_lk // 2]
+        if n_lk >= 2:  # upper median (np.median costs more than the rest of the step); per column, so
+            # the linked velocities in any row order
+            body_v = np.sort(vel_acc, axis=0)[n_lk // 2]
         fresh = cur_idx[~linked]
         tid[t, fresh] = nxt + np.arange(len(fresh))
         nxt += len(fresh)

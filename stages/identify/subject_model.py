@@ -119,7 +119,6 @@ from kinegait.stages.common.depth_restore import (
     histogram_depths,
     ring_median_depth,
     sorted_valid,
-    take_pixels,
     window_order,
 )
 from kinegait.stages.common.side_planes import far_side, snap_to_side_plane
@@ -158,6 +157,7 @@ UPPER = (0, 1, 2, 3)  # SHO, HIP, FEM, KNE within a side
 FOOT = (4, 5, 6)  # ANK, HEE, TOE within a side
 FAR_RULE = {1, 2, 8, 9}  # hip and femur: T1 = Max(D1), T0 = T1 - W
 FOOT_COLUMNS = [4, 5, 6, 11, 12, 13]  # R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE
+_LATERAL = np.array([1.0, 0.0, 1.0, 1.0, 0.0, 1.0])  # foot labels on the foot's lateral side: ankle, toe
 
 
 # ------------------------------------------------------------------------------------------------
@@ -440,8 +440,12 @@ def _injective_combos(options: tuple[tuple[int, ...], ...]) -> dict[str, np.ndar
         for a, b, key in ((0, 1, "D0"), (1, 2, "D1"), (2, 3, "D2")):
             ia, ib = inv[:, base + a], inv[:, base + b]
             pairs.append((key, ia, ib, (ia < k) & (ib < k)))
+    # flat (k, M) index of each candidate's label (option -1 = column 0) in a (F, k, 9) table, and of
+    # each pair's candidates (k = unused) in a (F, k + 1, k + 1) table
+    cols = np.arange(k)[:, None] * 9 + (combos.T + 1)
+    flat_pairs = [ia * (k + 1) + ib for _, ia, ib, _ in pairs]
     return {"combos": combos, "used": combos >= 0, "lab": np.maximum(combos, 0), "left": combos >= 4,
-            "pairs": pairs}
+            "pairs": pairs, "cols": cols.reshape(-1), "flat_pairs": flat_pairs}
 
 
 def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
@@ -479,27 +483,39 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
     groups: dict[bytes, list[int]] = {}  # frames by their (k, 8) option mask
     for i in range(n_f):
         groups.setdefault(near[i].tobytes(), []).append(i)
+    # the pair terms' "both labelled": a padded candidate k stands for "unused"
+    both_pad = np.zeros((k + 1, k + 1), bool)
+    both_pad[:k, :k] = True
     for members in groups.values():
         idx = np.array(members)
+        n_g = len(idx)
         options = tuple((-1, *np.flatnonzero(row).tolist()) for row in near[members[0]])
         tab = _injective_combos(options)
-        used = tab["used"]
         h, w = fc[idx, :, 2], fc[idx, :, 1]
-        hl, left = hexp[tab["lab"]], tab["left"]
-        cost = _sum_columns([np.where(used[None, :, i], np.abs(h[:, None, i] - hl[None, :, i]) / 0.05, none_cost)
-                             for i in range(k)])
+        # each term per candidate and label (F, k, 9; label -1 = none first), then gathered per
+        # combination: the same operations per element as on the (F, M) arrays, on 9 values a candidate
+        h_tab = np.empty((n_g, k, 9))
+        h_tab[..., 0] = none_cost
+        h_tab[..., 1:] = np.abs(h[..., None] - hexp) / 0.05
         lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
         lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
+        lat_tab = np.empty((n_g, k, 9))
+        lat_tab[..., 0] = lat_r * 0.0  # no label: False * the right side's term
+        lat_tab[..., 1:5] = lat_r[..., None]
+        lat_tab[..., 5:] = lat_l[..., None]
+        m_n = len(tab["combos"])
+        hg = np.take(h_tab.reshape(n_g, -1), tab["cols"], axis=1).reshape(n_g, k, m_n)
+        cost = _sum_columns([hg[:, i] for i in range(k)])
         # capped: a marker seen through a gap between the legs carries the nearer leg's depth
-        cost += _sum_columns([used[None, :, i] * np.where(left[None, :, i], lat_l[:, None, i], lat_r[:, None, i])
-                              for i in range(k)])
+        lg = np.take(lat_tab.reshape(n_g, -1), tab["cols"], axis=1).reshape(n_g, k, m_n)
+        cost += _sum_columns([lg[:, i] for i in range(k)])
         sag = fc[idx][..., [0, 2]]
-        d = np.zeros((len(idx), k + 1, k + 1))
+        d = np.zeros((n_g, k + 1, k + 1))
         d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
-        rows = np.arange(len(idx))[:, None]
-        for key, ia, ib, both in tab["pairs"]:
+        for (key, _, _, _), flat in zip(tab["pairs"], tab["flat_pairs"], strict=True):
             dm = model[key]
-            cost += both * (np.minimum(np.abs(take_pixels(d, rows, ia[None], ib[None]) - dm) / (0.25 * dm), 2.0) - 1.0)
+            term = both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)
+            cost += np.take(term.reshape(n_g, -1), flat, axis=1)
         out[idx] = tab["combos"][np.argmin(cost, axis=1)]
     return out
 
@@ -511,8 +527,13 @@ def _foot_maps(k: int) -> dict[str, np.ndarray]:
     maps = np.array(list(itertools.permutations(range(6), k)), np.int64).reshape(-1, k)
     inv = np.full((len(maps), 6), -1)
     np.put_along_axis(inv, maps, np.arange(k)[None, :].repeat(len(maps), 0), axis=1)
+    inv_p = np.where(inv >= 0, inv, k)  # a padded candidate k stands for "unused"
     return {"maps": maps, "inv": inv, "side": maps >= 3, "lateral": np.isin(maps, (0, 2, 3, 5)),
-            "far_lateral": ((maps == 3) | (maps == 5)).sum(axis=1)}
+            "far_lateral": ((maps == 3) | (maps == 5)).sum(axis=1),
+            # flat (k, M) index of each candidate's label in a (F, k, 6) table, and flat (M,) index of
+            # label pair (a, b)'s candidates in a (F, k + 1, k + 1) table
+            "cols": (np.arange(k)[:, None] * 6 + maps.T).reshape(-1), "inv_p": inv_p,
+            "pair": {(a, b): inv_p[:, a] * (k + 1) + inv_p[:, b] for a in range(6) for b in range(6) if a != b}}
 
 
 def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple[np.ndarray | None, np.ndarray | None]
@@ -551,7 +572,8 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
                      lateral_cap: float = float("inf"), prior: np.ndarray | None = None,
                      toe_behind_cost: float = 0.0,
                      fc_labels: np.ndarray | None = None,
-                     heel_knee_cost: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                     heel_knee_cost: float = 0.0, shared: dict[str, np.ndarray] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
 
     ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
@@ -566,29 +588,51 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     ``fc``. ``heel_knee_cost`` (version 1.11): a heel label whose foot has no ankle label costs this
     times its knee-heel misfit ``|d - KH| / (0.1 KH)`` (:func:`heel_knee_distance`) where the knee
     is known, as the ankle label pays its shank misfit; 0 = version 1.10 (leaving the ankle label
-    empty and calling the ankle marker the heel escaped the shank term). Returns labels (F, k) and
-    best costs (F,).
+    empty and calling the ankle marker the heel escaped the shank term). ``shared``: a dict the
+    caller passes to calls on the same ``fc``, ``w_mid``, ``lateral_scale_m`` and ``lateral_cap``
+    (the two labellings of :func:`label_frames`): the lateral term, which uses ``fc`` alone, is
+    computed once. Returns labels (F, k) and best costs (F,).
     """
     n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
-    maps, inv = tab["maps"], tab["inv"]
+    maps, inv_p, pair = tab["maps"], tab["inv_p"], tab["pair"]
     hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
     w, h = fc[..., 1], fc[..., 2]
+    m_n = len(maps)
+
+    # every term is computed per candidate and label (F, k, 6) or per candidate pair (F, k + 1,
+    # k + 1; row / column k = unused) and then gathered per map: the same operations per element as
+    # on the (F, M) arrays (so the same costs bit for bit), on a few values a frame instead of M
+    def per_map(table: np.ndarray) -> list[np.ndarray]:
+        g = np.take(table.reshape(n_f, -1), tab["cols"], axis=1).reshape(n_f, k, m_n)
+        return [g[:, i] for i in range(k)]
+
+    def per_pair(table: np.ndarray, key: tuple[int, int]) -> np.ndarray:
+        return np.take(table.reshape(n_f, -1), pair[key], axis=1)
+
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
-    hm, side, lateral = hexp[maps], tab["side"], tab["lateral"]
     if fc_labels is None:
-        cost = _sum_columns([np.abs(h[:, None, i] - hm[None, :, i]) / 0.08 for i in range(k)])
+        cost = _sum_columns(per_map(np.abs(h[..., None] - hexp) / 0.08))
     else:
         fl = np.asarray(fc_labels, np.float64)
-        cost = _sum_columns([np.abs(fl[:, i, :, 2][:, maps[:, i]] - hm[None, :, i]) / 0.08 for i in range(k)])
-    lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
-    lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
-    cost += _sum_columns([np.where(side[None, :, i], lat_l[:, None, i], lat_r[:, None, i]) * lateral[None, :, i]
-                          for i in range(k)])
+        cost = _sum_columns(per_map(np.abs(fl[..., 2] - hexp) / 0.08))
+    if shared is None or "lateral" not in shared:
+        lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
+        lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
+        # the lateral markers (ankle, 5th metatarsal) only; the left labels 3-5 take lat_l
+        lat_tab = np.concatenate([lat_r[..., None] * _LATERAL[:3], lat_l[..., None] * _LATERAL[3:]], axis=-1)
+        lateral = _sum_columns(per_map(lat_tab))
+        if shared is not None:
+            shared["lateral"] = lateral
+    else:
+        lateral = shared["lateral"]
+    cost += lateral
     cost += far_lateral_cost * tab["far_lateral"]
     if prior is not None:
         cost += prior[:, np.arange(k)[None, :], maps].sum(axis=2)
-    # pairwise sagittal triangle terms (a padded candidate k stands for "unused")
+    # pairwise sagittal triangle terms
+    both_pad = np.zeros((k + 1, k + 1), bool)
+    both_pad[:k, :k] = True
     if fc_labels is None:
         sag = fc[..., [0, 2]]
         d = np.zeros((n_f, k + 1, k + 1))
@@ -597,42 +641,49 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     else:  # (F, k + 1, 6, 2) sagittal position of each candidate on each label's plane
         sag_l = np.concatenate([fl[..., [0, 2]], np.zeros((n_f, 1, 6, 2))], axis=1)
         fpad_l = sag_l[..., 0]
-    inv_p = np.where(inv >= 0, inv, k)
-    used = inv >= 0
-    rows = np.arange(n_f)[:, None]
     pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
     for s0, knee in ((0, knee_r), (3, knee_l)):
         for (a, b), dm in pair_model.items():
-            both = used[:, s0 + a] & used[:, s0 + b]
             if fc_labels is not None:  # candidate i on label a's plane to candidate j on label b's
                 d = np.linalg.norm(sag_l[:, :, None, s0 + a] - sag_l[:, None, :, s0 + b], axis=-1)
-            dd = take_pixels(d, rows, inv_p[None, :, s0 + a], inv_p[None, :, s0 + b])
             # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
-            cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
-        ia, ih, it = inv_p[:, s0], inv_p[:, s0 + 1], inv_p[:, s0 + 2]
+            cost += per_pair(both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0), (s0 + a, s0 + b))
         if fc_labels is None:
-            fa, fh, ft = fpad[:, ia], fpad[:, ih], fpad[:, it]
+            fa = fh = ft = fpad
         else:
-            fa, fh, ft = fpad_l[:, ia, s0], fpad_l[:, ih, s0 + 1], fpad_l[:, it, s0 + 2]
-        cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fh > ft))  # heel behind toe
-        cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fh > fa))  # heel behind ankle
-        if toe_behind_cost:
-            cost += toe_behind_cost * (used[:, s0 + 2] & used[:, s0] & (ft < fa))  # toe ahead
+            fa, fh, ft = fpad_l[..., s0], fpad_l[..., s0 + 1], fpad_l[..., s0 + 2]
+        # heel behind toe, heel behind ankle
+        cost += per_pair(5.0 * (both_pad & (fh[:, :, None] > ft[:, None, :])), (s0 + 1, s0 + 2))
+        cost += per_pair(3.0 * (both_pad & (fh[:, :, None] > fa[:, None, :])), (s0 + 1, s0))
+        if toe_behind_cost:  # toe ahead of the ankle
+            cost += per_pair(toe_behind_cost * (both_pad & (ft[:, :, None] < fa[:, None, :])), (s0 + 2, s0))
         has = np.isfinite(knee).all(axis=1)
         if has.any() and model.get("KA"):
+            n_h = int(has.sum())
+            ia, ih = inv_p[:, s0], inv_p[:, s0 + 1]
             ank = sag if fc_labels is None else sag_l[:, :k, s0]  # the ankle's plane
             dk = np.concatenate([np.linalg.norm(ank[has] - knee[has][:, None, :], axis=-1),
-                                 np.full((int(has.sum()), 1), model["KA"])], axis=1)
-            cost[has] += used[:, s0] * np.abs(dk[:, ia] - model["KA"]) / (0.1 * model["KA"])
+                                 np.full((n_h, 1), model["KA"])], axis=1)
+            term = np.take(both_pad[0] * np.abs(dk - model["KA"]) / (0.1 * model["KA"]), ia, axis=1)
+            if n_h == n_f:
+                cost += term
+            else:
+                cost[has] += term
             if heel_knee_cost:
                 # a heel without its ankle is tied to the shank through the knee alone: without
                 # this a present ankle called "heel" escaped the shank term the ankle label pays
                 kh = heel_knee_distance(model)
                 hee = sag if fc_labels is None else sag_l[:, :k, s0 + 1]  # the heel's plane
                 dh = np.concatenate([np.linalg.norm(hee[has] - knee[has][:, None, :], axis=-1),
-                                     np.full((int(has.sum()), 1), kh)], axis=1)
-                alone = used[:, s0 + 1] & ~used[:, s0]
-                cost[has] += heel_knee_cost * alone * np.abs(dh[:, ih] - kh) / (0.1 * kh)
+                                     np.full((n_h, 1), kh)], axis=1)
+                alone = np.zeros((k + 1, k + 1), bool)  # (ankle, heel) candidates: heel used, ankle not
+                alone[k, :k] = True
+                term = (heel_knee_cost * alone) * np.abs(dh - kh)[:, None, :] / (0.1 * kh)
+                term = np.take(term.reshape(n_h, -1), ia * (k + 1) + ih, axis=1)
+                if n_h == n_f:
+                    cost += term
+                else:
+                    cost[has] += term
     best = np.argmin(cost, axis=1)
     return maps[best], cost[np.arange(n_f), best]
 
@@ -1249,13 +1300,14 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
     if model is not None:
         camera_fc = floor_frame(np.zeros((1, 3)), roi)[0] * sign if cfg.foot_label_planes and roi is not None else None
-        fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc)
+        feet_of: list[np.ndarray | None] = []
+        fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of)
         lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
         steady = None
         if cfg.tracklet_voting and tracker is None:
             lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
             if cfg.fill_feet:
-                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab)
+                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of)
             if cfg.extend_labels:
                 new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px)
                 added = (new >= 0) & (lab < 0)
@@ -1427,7 +1479,8 @@ def _camera_direction(roi: dict | None, direction: float) -> str:
     return "+X" if ax[0] * direction >= 0 else "-X"
 
 
-def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camera_fc=None) -> np.ndarray | None:
+def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camera_fc=None,
+                 feet_out: list | None = None) -> np.ndarray | None:
     """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
 
     Frames are independent in this step, so it runs in three passes over the trial: the upper
@@ -1438,7 +1491,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     version 1.10) the feet are labelled again on the foot labels' planes
     (:func:`foot_label_planes` of the first labelling, :func:`label_plane_coords`), whose
     coordinates (T, B, 6, 3) are returned (None without ``camera_fc``); with ``cfg.foot_plane_drift``
-    the planes follow the path's lateral drift (version 1.11).
+    the planes follow the path's lateral drift (version 1.11). ``feet_out``, a list, receives each
+    frame's foot candidates (:func:`_foot_candidates`, None where there are none).
     """
     t_n = ok.shape[0]
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -1471,8 +1525,10 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
         col = np.where(j < 4, j, 7 + (j - 4))  # joint label -> marker column
         lab[ts[r, 0], col] = upper[r, c]
         conf[ts[r, 0], col] = score[ts[r, 0], upper[r, c]]
+    if feet_out is not None:
+        feet_out.extend(feet_of)
     _validate_distances(lab, conf, pos, model, cfg.distance_tol)
-    jobs = _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of)
+    jobs = _foot_batches(_foot_jobs(fwd, lab, model, w_mid, cfg, feet_of), fwd)
     _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, None)
     if camera_fc is not None:
         planes = foot_label_planes(fwd, lab, drift=cfg.foot_plane_drift)
@@ -1483,17 +1539,29 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     return fwd_lab if camera_fc is not None else None
 
 
-def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab) -> None:
-    """Foot labels of :func:`_foot_jobs` (in place), on the label planes' coordinates ``fwd_lab``
-    (T, B, 6, 3) if given."""
+def _foot_batches(jobs, fwd) -> list[dict[str, Any]]:
+    """:func:`_foot_jobs` as :func:`label_feet_batch`'s arrays per candidate count (frames ``ts`` (F, 1),
+    candidates ``feet`` (F, k), their floor coordinates, ``w_mid``, knees and a ``shared`` cache),
+    built once for both labellings of :func:`label_frames`."""
+    out = []
     for batch in jobs.values():
         ts = np.array([job[0] for job in batch])[:, None]
         feet = np.stack([job[1] for job in batch])
-        labels, _ = label_feet_batch(fwd[ts, feet], model, np.array([job[2] for job in batch], np.float64),
-                                     np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
+        out.append({"ts": ts, "feet": feet, "fc": fwd[ts, feet], "w_mid": np.array([job[2] for job in batch], np.float64),
+                    "knee_r": np.stack([job[3] for job in batch]), "knee_l": np.stack([job[4] for job in batch]),
+                    "shared": {}})
+    return out
+
+
+def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab) -> None:
+    """Foot labels of :func:`_foot_batches` (in place), on the label planes' coordinates ``fwd_lab``
+    (T, B, 6, 3) if given."""
+    for job in jobs:
+        ts, feet = job["ts"], job["feet"]
+        labels, _ = label_feet_batch(job["fc"], model, job["w_mid"], job["knee_r"], job["knee_l"],
                                      far_lateral_cost=cfg.far_lateral_cost, toe_behind_cost=cfg.toe_behind_cost,
                                      fc_labels=None if fwd_lab is None else fwd_lab[ts, feet],
-                                     heel_knee_cost=cfg.heel_knee_cost)
+                                     heel_knee_cost=cfg.heel_knee_cost, shared=job["shared"])
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
         lab[ts, col] = feet
         conf[ts, col] = score[ts, feet]
@@ -1528,19 +1596,21 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
 
 def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
                          model: dict[str, Any], w_mid: float, cfg, score: np.ndarray,
-                         fwd_lab: np.ndarray | None = None) -> None:
+                         fwd_lab: np.ndarray | None = None, feet_of: list[np.ndarray | None] | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
     The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
     frames of a trial, a foot marker reappearing), and the candidate stays unlabelled although a
     foot label of that frame is free. The foot model labels the frame's foot candidates again
     with the voted labels fixed (a prior of -100 on each voted label, +100 on giving another
-    candidate a taken label) and the unlabelled candidates take their free labels."""
+    candidate a taken label) and the unlabelled candidates take their free labels. ``feet_of``: the
+    frames' :func:`_foot_candidates` when the caller has them (:func:`label_frames`' ``feet_out``)."""
     t_n = lab.shape[0]
     col_of = np.array([4, 5, 6, 11, 12, 13])
-    feet_of: list[np.ndarray | None] = [None] * t_n
+    cands = feet_of
+    feet_of = [None] * t_n
     for t in range(t_n):
-        feet = _foot_candidates(ok, fwd, model, t)
+        feet = _foot_candidates(ok, fwd, model, t) if cands is None else cands[t]
         if feet is None:
             continue
         held = lab[t, col_of]

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from kinegait.stages.common.depth_restore import take_pixels
 from kinegait.stages.common.tracklets import extend_labels, link_tracklets
 from kinegait.stages.identify.subject_model import (
     STATURE_FRACTIONS,
@@ -15,6 +16,7 @@ from kinegait.stages.identify.subject_model import (
     _injective_combos,
     _sum_columns,
     fit_stature,
+    heel_knee_distance,
     label_feet_batch,
     label_upper_joint_batch,
 )
@@ -386,3 +388,209 @@ def test_extend_labels_equals_reference(seed) -> None:
     got = extend_labels(lab, cen, ok, time_s)
     assert np.array_equal(got, _ref_extend_labels(lab, cen, ok, time_s))
     assert ((got >= 0) & (lab < 0)).sum() > 20 and tid.max() > 50  # labels were carried, tracklets broke
+
+
+# ---- the joint upper-body and foot labelling of subject-model 1.11 as first written: every term on
+# the (F, M) arrays of combinations (now per candidate or pair, then gathered); ``shared`` ignored
+def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
+                            lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0
+                            ) -> np.ndarray:
+    """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
+
+    Frames whose candidates have the same gated label options share one table of combinations
+    and are scored together, each exactly as :func:`label_upper_joint` scores it alone (the same
+    operations per element); batching only removes the per-frame numpy overhead. Returns the
+    labels (F, k) (-1 = none).
+    """
+    n_f, k = fc.shape[:2]
+    out = np.empty((n_f, k), np.int64)
+    hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
+    near = np.abs(fc[..., 2][..., None] - hexp) <= gate_m  # (F, k, 8) labels within the gate
+    groups: dict[bytes, list[int]] = {}  # frames by their (k, 8) option mask
+    for i in range(n_f):
+        groups.setdefault(near[i].tobytes(), []).append(i)
+    for members in groups.values():
+        idx = np.array(members)
+        options = tuple((-1, *np.flatnonzero(row).tolist()) for row in near[members[0]])
+        tab = _injective_combos(options)
+        used = tab["used"]
+        h, w = fc[idx, :, 2], fc[idx, :, 1]
+        hl, left = hexp[tab["lab"]], tab["left"]
+        cost = _sum_columns([np.where(used[None, :, i], np.abs(h[:, None, i] - hl[None, :, i]) / 0.05, none_cost)
+                             for i in range(k)])
+        lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
+        lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
+        # capped: a marker seen through a gap between the legs carries the nearer leg's depth
+        cost += _sum_columns([used[None, :, i] * np.where(left[None, :, i], lat_l[:, None, i], lat_r[:, None, i])
+                              for i in range(k)])
+        sag = fc[idx][..., [0, 2]]
+        d = np.zeros((len(idx), k + 1, k + 1))
+        d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
+        rows = np.arange(len(idx))[:, None]
+        for key, ia, ib, both in tab["pairs"]:
+            dm = model[key]
+            cost += both * (np.minimum(np.abs(take_pixels(d, rows, ia[None], ib[None]) - dm) / (0.25 * dm), 2.0) - 1.0)
+        out[idx] = tab["combos"][np.argmin(cost, axis=1)]
+    return out
+
+
+
+def _ref111_label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, knee_r: np.ndarray,
+                     knee_l: np.ndarray, lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
+                     lateral_cap: float = float("inf"), prior: np.ndarray | None = None,
+                     toe_behind_cost: float = 0.0,
+                     fc_labels: np.ndarray | None = None,
+                     heel_knee_cost: float = 0.0, shared: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
+
+    ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
+    positions (NaN row = knee not known). Every frame is scored exactly as :func:`label_feet`
+    scores it alone (the same operations per element, so the same labels bit for bit); batching
+    only removes the per-frame numpy overhead. ``prior`` (F, k, 6), if given, is added to the cost
+    of giving candidate i foot label l. ``toe_behind_cost`` is charged for a toe label behind its
+    foot's ankle label (the 5th metatarsal head lies in front of the malleolus in every phase;
+    subject-model 1.3). ``fc_labels`` (F, k, 6, 3): each candidate's floor coordinates on each foot
+    label's lateral plane (:func:`label_plane_coords`, version 1.10); the heights and sagittal terms
+    of a label hypothesis then use the coordinates on that label's plane, the lateral term still
+    ``fc``. ``heel_knee_cost`` (version 1.11): a heel label whose foot has no ankle label costs this
+    times its knee-heel misfit ``|d - KH| / (0.1 KH)`` (:func:`heel_knee_distance`) where the knee
+    is known, as the ankle label pays its shank misfit; 0 = version 1.10 (leaving the ankle label
+    empty and calling the ankle marker the heel escaped the shank term). Returns labels (F, k) and
+    best costs (F,).
+    """
+    n_f, k = fc.shape[:2]
+    tab = _foot_maps(k)
+    maps, inv = tab["maps"], tab["inv"]
+    hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
+    w, h = fc[..., 1], fc[..., 2]
+    # per-candidate terms: height prior (soft: the foot rotates) and lateral side
+    hm, side, lateral = hexp[maps], tab["side"], tab["lateral"]
+    if fc_labels is None:
+        cost = _sum_columns([np.abs(h[:, None, i] - hm[None, :, i]) / 0.08 for i in range(k)])
+    else:
+        fl = np.asarray(fc_labels, np.float64)
+        cost = _sum_columns([np.abs(fl[:, i, :, 2][:, maps[:, i]] - hm[None, :, i]) / 0.08 for i in range(k)])
+    lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
+    lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
+    cost += _sum_columns([np.where(side[None, :, i], lat_l[:, None, i], lat_r[:, None, i]) * lateral[None, :, i]
+                          for i in range(k)])
+    cost += far_lateral_cost * tab["far_lateral"]
+    if prior is not None:
+        cost += prior[:, np.arange(k)[None, :], maps].sum(axis=2)
+    # pairwise sagittal triangle terms (a padded candidate k stands for "unused")
+    if fc_labels is None:
+        sag = fc[..., [0, 2]]
+        d = np.zeros((n_f, k + 1, k + 1))
+        d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
+        fpad = np.concatenate([fc[..., 0], np.zeros((n_f, 1))], axis=1)
+    else:  # (F, k + 1, 6, 2) sagittal position of each candidate on each label's plane
+        sag_l = np.concatenate([fl[..., [0, 2]], np.zeros((n_f, 1, 6, 2))], axis=1)
+        fpad_l = sag_l[..., 0]
+    inv_p = np.where(inv >= 0, inv, k)
+    used = inv >= 0
+    rows = np.arange(n_f)[:, None]
+    pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
+    for s0, knee in ((0, knee_r), (3, knee_l)):
+        for (a, b), dm in pair_model.items():
+            both = used[:, s0 + a] & used[:, s0 + b]
+            if fc_labels is not None:  # candidate i on label a's plane to candidate j on label b's
+                d = np.linalg.norm(sag_l[:, :, None, s0 + a] - sag_l[:, None, :, s0 + b], axis=-1)
+            dd = take_pixels(d, rows, inv_p[None, :, s0 + a], inv_p[None, :, s0 + b])
+            # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
+            cost += both * (np.minimum(np.abs(dd - dm) / (0.25 * dm), 2.0) - 1.0)
+        ia, ih, it = inv_p[:, s0], inv_p[:, s0 + 1], inv_p[:, s0 + 2]
+        if fc_labels is None:
+            fa, fh, ft = fpad[:, ia], fpad[:, ih], fpad[:, it]
+        else:
+            fa, fh, ft = fpad_l[:, ia, s0], fpad_l[:, ih, s0 + 1], fpad_l[:, it, s0 + 2]
+        cost += 5.0 * (used[:, s0 + 1] & used[:, s0 + 2] & (fh > ft))  # heel behind toe
+        cost += 3.0 * (used[:, s0 + 1] & used[:, s0] & (fh > fa))  # heel behind ankle
+        if toe_behind_cost:
+            cost += toe_behind_cost * (used[:, s0 + 2] & used[:, s0] & (ft < fa))  # toe ahead
+        has = np.isfinite(knee).all(axis=1)
+        if has.any() and model.get("KA"):
+            ank = sag if fc_labels is None else sag_l[:, :k, s0]  # the ankle's plane
+            dk = np.concatenate([np.linalg.norm(ank[has] - knee[has][:, None, :], axis=-1),
+                                 np.full((int(has.sum()), 1), model["KA"])], axis=1)
+            cost[has] += used[:, s0] * np.abs(dk[:, ia] - model["KA"]) / (0.1 * model["KA"])
+            if heel_knee_cost:
+                # a heel without its ankle is tied to the shank through the knee alone: without
+                # this a present ankle called "heel" escaped the shank term the ankle label pays
+                kh = heel_knee_distance(model)
+                hee = sag if fc_labels is None else sag_l[:, :k, s0 + 1]  # the heel's plane
+                dh = np.concatenate([np.linalg.norm(hee[has] - knee[has][:, None, :], axis=-1),
+                                     np.full((int(has.sum()), 1), kh)], axis=1)
+                alone = used[:, s0 + 1] & ~used[:, s0]
+                cost[has] += heel_knee_cost * alone * np.abs(dh[:, ih] - kh) / (0.1 * kh)
+    best = np.argmin(cost, axis=1)
+    return maps[best], cost[np.arange(n_f), best]
+
+
+def _foot_inputs(k: int, f_n: int = 30, seed: int = 0):
+    rng = np.random.default_rng(seed + 40 + k)
+    fc = np.stack([rng.uniform(-0.3, 0.3, (f_n, k)), rng.normal(0.1, 0.1, (f_n, k)), rng.uniform(0, 0.12, (f_n, k))],
+                  axis=-1)
+    fl = fc[:, :, None, :] + rng.normal(0, 0.03, (f_n, k, 6, 3))  # on each label's plane
+    w_mid = rng.normal(0.1, 0.05, f_n)
+    knee_r = np.where(rng.random((f_n, 1)) > 0.3, rng.normal([0.0, 0.5], 0.05, (f_n, 2)), np.nan)
+    knee_l = np.where(rng.random((f_n, 1)) > 0.3, rng.normal([0.0, 0.5], 0.05, (f_n, 2)), np.nan)
+    prior = rng.choice([0.0, -100.0, 100.0], (f_n, k, 6), p=[0.8, 0.1, 0.1])
+    return fc, fl, w_mid, knee_r, knee_l, prior
+
+
+@pytest.mark.parametrize("k", range(1, 9))
+def test_label_upper_joint_batch_equals_111(k) -> None:
+    """The per-candidate tables gathered per combination give 1.11's labels bit for bit."""
+    rng = np.random.default_rng(60 + k)
+    model = _model(rng)
+    h = rng.choice([1.43, 0.91, 0.70, 0.50], (50, k)) + rng.normal(0, 0.04, (50, k))
+    fc = np.stack([rng.uniform(-1, 1, (50, k)), rng.normal(0.1, 0.1, (50, k)), h], axis=-1)
+    for w_mid, gate in ((0.1, 0.12), (0.0, 0.3)):
+        got = label_upper_joint_batch(fc, model, w_mid, gate)
+        assert np.array_equal(got, _ref111_label_upper_joint_batch(fc, model, w_mid, gate))
+
+
+@pytest.mark.parametrize("k", range(1, 7))
+def test_label_feet_batch_equals_111(k) -> None:
+    """Labels and best costs of 1.11's label_feet_batch, bit for bit, with and without the label
+    planes, the prior, the toe and heel-knee terms, knees known in all or some frames, and the
+    lateral term shared by two calls."""
+    fc, fl, w_mid, knee_r, knee_l, prior = _foot_inputs(k)
+    model = {**_model(np.random.default_rng(0)), "KH": 0.45}
+    all_known = np.broadcast_to(np.array([0.02, 0.48]), knee_r.shape)
+    for kw in ({}, {"prior": prior, "toe_behind_cost": 2.0}, {"fc_labels": fl, "heel_knee_cost": 1.0},
+               {"fc_labels": fl, "heel_knee_cost": 0.5, "toe_behind_cost": 0.7, "prior": prior},
+               {"heel_knee_cost": 1.0, "far_lateral_cost": 0.3, "lateral_cap": 2.0}):
+        for kr, kl in ((knee_r, knee_l), (all_known, knee_l), (knee_r * np.nan, all_known)):
+            want = _ref111_label_feet_batch(fc, model, w_mid, kr, kl, **kw)
+            got = label_feet_batch(fc, model, w_mid, kr, kl, **kw)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    shared: dict = {}
+    for kw in ({}, {"fc_labels": fl, "heel_knee_cost": 1.0}):  # label_frames' two labellings
+        want = _ref111_label_feet_batch(fc, model, w_mid, knee_r, knee_l, toe_behind_cost=1.0, **kw)
+        got = label_feet_batch(fc, model, w_mid, knee_r, knee_l, toe_behind_cost=1.0, shared=shared, **kw)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert "lateral" in shared
+
+
+@pytest.mark.parametrize("spec", [{"pattern": "healthy", "seed": 11, "n_strides": 2},
+                                  {"pattern": "hemiparetic", "seed": 11, "n_strides": 2,
+                                   "camera": {"distance_m": 3.0}}])
+def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -> None:
+    """A simulated walk: the stage's markers with the rewritten labellers are those of 1.11's."""
+    from kinegait.stages.identify import subject_model as sm
+
+    walk = simulated_walk(**spec)
+
+    def markers():
+        return sm.SubjectModel().run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
+                                     scene=walk["scene"])["markers"]
+
+    got = markers()
+    monkeypatch.setattr(sm, "label_feet_batch", _ref111_label_feet_batch)
+    monkeypatch.setattr(sm, "label_upper_joint_batch", _ref111_label_upper_joint_batch)
+    want = markers()
+    assert (got.labels, got.gaps) == (want.labels, want.gaps)
+    for key in ("centroid_px", "position_m", "confidence", "valid"):
+        assert np.array_equal(getattr(got, key), getattr(want, key), equal_nan=True), key
+    assert np.isfinite(got.position_m).any(axis=-1).sum() > 500  # the walk was labelled
