@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 __all__ = ["along_ray", "floor_slope", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid",
-           "take_pixels", "window_order"]
+           "sorted_windows", "take_pixels", "window_order"]
 
 
 def take_pixels(stack: np.ndarray, fi: np.ndarray | None, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
@@ -111,6 +111,15 @@ def window_order(vals: np.ndarray) -> np.ndarray:
     return np.argsort(np.where(np.isfinite(vals), vals, np.inf), axis=1)
 
 
+def sorted_windows(vals: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """:func:`window_order` and :func:`sorted_valid` of the window depths (N, S) mm at once (one
+    masking of the invalid pixels for both): (order, (sorted depths, valid count))."""
+    fin = np.isfinite(vals)
+    v = np.where(fin, vals, np.inf)
+    order = np.argsort(v, axis=1)
+    return order, (np.take(v, _flat_order(order)), fin.sum(axis=1))
+
+
 def _flat_order(order: np.ndarray) -> np.ndarray:
     """Flat indices (N, S) into a C-ordered (N, S) array of a per-row ``order``: ``np.take(x,
     _flat_order(order))`` is ``np.take_along_axis(x, order, axis=1)`` at less cost."""
@@ -142,7 +151,8 @@ def ring_median_depth(vals: np.ndarray, presorted: tuple[np.ndarray, np.ndarray]
 
 def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0, min_weight_frac: float = 0.15,
                      body_span_mm: float = 150.0, window_mm: float = 80.0, near_quantile: float | None = None,
-                     order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     order: np.ndarray | None = None, sorted_vals: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Histogram-clustering depths per blob, mm (NaN without valid depth).
 
     The near rule gives the cluster's closeness-weighted mean, or with ``near_quantile`` that
@@ -150,7 +160,8 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     cluster): the dominant cluster is the one of
     largest closeness weight, i.e. the surface the marker most likely sits on, used when the
     marker's label is not known yet. ``order``: :func:`window_order` of ``vals`` when the caller
-    has it already (the sort is most of the cost).
+    has it already (the sort is most of the cost); ``sorted_vals``: the depths in that order with
+    invalid pixels as +inf (:func:`sorted_valid`'s first array), when known.
     """
     n, s = vals.shape
     near = np.full(n, np.nan)
@@ -162,7 +173,7 @@ def histogram_depths(vals: np.ndarray, rel: np.ndarray, *, gap_mm: float = 30.0,
     if order is None:
         order = window_order(vals)
     flat = _flat_order(order)
-    sv = np.take(np.where(ok, vals, np.inf), flat)
+    sv = np.take(np.where(ok, vals, np.inf), flat) if sorted_vals is None else sorted_vals
     sw = np.take(np.where(ok, 1.0 - np.clip(rel, 0, 1) + 1e-3, 0.0), flat)
     sok = np.isfinite(sv)
     jump = np.zeros_like(sok)

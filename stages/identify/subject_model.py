@@ -119,7 +119,7 @@ from kinegait.stages.common.depth_restore import (
     histogram_depths,
     ring_median_depth,
     sorted_valid,
-    window_order,
+    sorted_windows,
 )
 from kinegait.stages.common.side_planes import far_side, snap_to_side_plane
 from kinegait.stages.common.tracklets import (
@@ -852,15 +852,15 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         if unit_mm != 1.0:
             d = d.astype(np.float64) * unit_mm
         vals, rel, _ = gather_windows(d, fi, uv - np.array([u0, v0]), half, floor=_crop_floor(floor, v0, v1, u0, u1))
-        order = window_order(vals)  # one sort for the clustering and the sort-based estimates
+        # one sort for the clustering and the sort-based estimates
+        order, srt = sorted_windows(vals)
         near, far, dom = histogram_depths(vals, rel, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
                                           body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm,
                                           near_quantile=None if cfg.near_quantile < 0 else cfg.near_quantile,
-                                          order=order)
+                                          order=order, sorted_vals=srt[0])
         out["near"][a + fi, bi] = near
         out["far"][a + fi, bi] = far
         out["dominant"][a + fi, bi] = dom
-        srt = sorted_valid(vals, order)
         out["ring"][a + fi, bi] = ring_median_depth(vals, srt)
         out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1, srt)
     return out

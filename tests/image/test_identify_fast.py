@@ -7,7 +7,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from kinegait.stages.common.depth_restore import take_pixels
+from kinegait.stages.common.depth_restore import (
+    histogram_depths,
+    sorted_valid,
+    sorted_windows,
+    take_pixels,
+    window_order,
+)
 from kinegait.stages.common.tracklets import extend_labels, link_tracklets
 from kinegait.stages.identify.subject_model import (
     STATURE_FRACTIONS,
@@ -594,3 +600,22 @@ def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -
     for key in ("centroid_px", "position_m", "confidence", "valid"):
         assert np.array_equal(getattr(got, key), getattr(want, key), equal_nan=True), key
     assert np.isfinite(got.position_m).any(axis=-1).sum() > 500  # the walk was labelled
+
+
+def test_sorted_windows_equal_window_order_and_sorted_valid() -> None:
+    """One masking for the order and the sorted depths: the same arrays as the two functions, and the
+    histogram depths given the sorted depths equal those that sort them again."""
+    rng = np.random.default_rng(3)
+    vals = np.round(rng.normal(2500, 60, (300, 121)))  # whole mm: many ties
+    vals[rng.random(vals.shape) < 0.3] = np.nan
+    vals[:5] = np.nan  # windows without a valid pixel
+    rel = rng.random(vals.shape)
+    order, (srt, cnt) = sorted_windows(vals)
+    ref_srt, ref_cnt = sorted_valid(vals, window_order(vals))
+    assert np.array_equal(order, window_order(vals))
+    assert np.array_equal(srt, ref_srt) and np.array_equal(cnt, ref_cnt)
+    for q in (None, 0.1):
+        got = histogram_depths(vals, rel, near_quantile=q, order=order, sorted_vals=srt)
+        want = histogram_depths(vals, rel, near_quantile=q)
+        assert all(np.array_equal(g, w, equal_nan=True) for g, w in zip(got, want, strict=True))
+        assert np.isfinite(got[0][5:]).all() and np.isnan(got[0][:5]).all()
