@@ -512,10 +512,12 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
         sag = fc[idx][..., [0, 2]]
         d = np.zeros((n_g, k + 1, k + 1))
         d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
+        terms: dict[str, np.ndarray] = {}  # per segment: the same table for both sides
         for (key, _, _, _), flat in zip(tab["pairs"], tab["flat_pairs"], strict=True):
-            dm = model[key]
-            term = both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)
-            cost += np.take(term.reshape(n_g, -1), flat, axis=1)
+            if key not in terms:
+                dm = model[key]
+                terms[key] = (both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)).reshape(n_g, -1)
+            cost += np.take(terms[key], flat, axis=1)
         out[idx] = tab["combos"][np.argmin(cost, axis=1)]
     return out
 
@@ -642,21 +644,31 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
         sag_l = np.concatenate([fl[..., [0, 2]], np.zeros((n_f, 1, 6, 2))], axis=1)
         fpad_l = sag_l[..., 0]
     pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
+    if fc_labels is None:  # without the label planes both sides share the tables
+        pair_tabs = {ab: both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0) for ab, dm in pair_model.items()}
+        behind = both_pad & (fpad[:, :, None] > fpad[:, None, :])
+        order_tabs = (5.0 * behind, 3.0 * behind,
+                      toe_behind_cost * (both_pad & (fpad[:, :, None] < fpad[:, None, :])) if toe_behind_cost else None)
     for s0, knee in ((0, knee_r), (3, knee_l)):
         for (a, b), dm in pair_model.items():
-            if fc_labels is not None:  # candidate i on label a's plane to candidate j on label b's
+            if fc_labels is None:
+                term = pair_tabs[(a, b)]
+            else:  # candidate i on label a's plane to candidate j on label b's
                 d = np.linalg.norm(sag_l[:, :, None, s0 + a] - sag_l[:, None, :, s0 + b], axis=-1)
+                term = both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)
             # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
-            cost += per_pair(both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0), (s0 + a, s0 + b))
+            cost += per_pair(term, (s0 + a, s0 + b))
         if fc_labels is None:
-            fa = fh = ft = fpad
+            ht, ha, ta = order_tabs
         else:
             fa, fh, ft = fpad_l[..., s0], fpad_l[..., s0 + 1], fpad_l[..., s0 + 2]
-        # heel behind toe, heel behind ankle
-        cost += per_pair(5.0 * (both_pad & (fh[:, :, None] > ft[:, None, :])), (s0 + 1, s0 + 2))
-        cost += per_pair(3.0 * (both_pad & (fh[:, :, None] > fa[:, None, :])), (s0 + 1, s0))
-        if toe_behind_cost:  # toe ahead of the ankle
-            cost += per_pair(toe_behind_cost * (both_pad & (ft[:, :, None] < fa[:, None, :])), (s0 + 2, s0))
+            ht = 5.0 * (both_pad & (fh[:, :, None] > ft[:, None, :]))
+            ha = 3.0 * (both_pad & (fh[:, :, None] > fa[:, None, :]))
+            ta = toe_behind_cost * (both_pad & (ft[:, :, None] < fa[:, None, :])) if toe_behind_cost else None
+        cost += per_pair(ht, (s0 + 1, s0 + 2))  # heel behind toe
+        cost += per_pair(ha, (s0 + 1, s0))  # heel behind ankle
+        if ta is not None:  # toe ahead of the ankle
+            cost += per_pair(ta, (s0 + 2, s0))
         has = np.isfinite(knee).all(axis=1)
         if has.any() and model.get("KA"):
             n_h = int(has.sum())
