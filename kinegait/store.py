@@ -32,7 +32,7 @@ from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo
 #: Frames per zarr chunk of the raw frame arrays (see benchmarks/store_codec.py).
 FRAME_CHUNK = 32
 #: Lossless codec of frame arrays, chosen by benchmarks/store_codec.py.
-FRAME_CODEC = {"cname": "lz4", "clevel": 1, "shuffle": "bitshuffle"}
+FRAME_CODEC = {"cname": "lz4", "clevel": 5, "shuffle": "bitshuffle"}
 TMP_DIRNAME = ".kinegait-tmp"
 
 
