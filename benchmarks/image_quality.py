@@ -294,6 +294,7 @@ def save_worst_frame(trial: Trial, markers: Markers, blobs: Blobs, correct: np.n
     vis = trial.truth["visibility"] == 0
     errors = (vis & ~correct).sum(axis=1)
     if errors.max() == 0:
+        path.unlink(missing_ok=True)  # no worst frame: an earlier run's image would mislead
         return None
     t = int(errors.argmax())
     ir = np.asarray(trial.frames.ir[t]).astype(np.float64)
