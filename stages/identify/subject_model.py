@@ -376,8 +376,8 @@ def estimate_model(fc: np.ndarray, ok: np.ndarray, right: np.ndarray, pos: np.nd
     for key, (a, c) in (("D0", (0, 1)), ("D1", (1, 2)), ("D2", (2, 3)), ("KA", (3, 4))):
         if dims[key] is None:
             dims[key] = abs(heights[a] - heights[c])
-    if dims["KH"] is None:  # heel behind and below the malleolus, roughly square to the shank
-        dims["KH"] = float(np.hypot(dims["KA"], dims["AH"]))
+    if dims["KH"] is None:
+        dims["KH"] = heel_knee_distance(dims)
     for k in ("D0", "D1", "D2"):
         if isinstance(given.get(k), int | float):
             dims[k] = float(given[k])
@@ -448,6 +448,12 @@ def _injective_combos(options: tuple[tuple[int, ...], ...]) -> dict[str, np.ndar
             "pairs": pairs, "cols": cols.reshape(-1), "flat_pairs": flat_pairs}
 
 
+def _pair_misfit(d: np.ndarray, dm: float, both: np.ndarray) -> np.ndarray:
+    """Pair term of a segment of model length ``dm`` (m) over distances ``d`` (m) where ``both``
+    candidates are labelled: a fitting pair earns up to -1, a misfit costs up to +1."""
+    return both * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)
+
+
 def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
                       lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0) -> np.ndarray:
     """Joint labelling of the upper-body candidates of both sides (fc (k, 3) = forward, w, h).
@@ -516,7 +522,7 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
         for (key, _, _, _), flat in zip(tab["pairs"], tab["flat_pairs"], strict=True):
             if key not in terms:
                 dm = model[key]
-                terms[key] = (both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)).reshape(n_g, -1)
+                terms[key] = _pair_misfit(d, dm, both_pad).reshape(n_g, -1)
             cost += np.take(terms[key], flat, axis=1)
         out[idx] = tab["combos"][np.argmin(cost, axis=1)]
     return out
@@ -645,7 +651,7 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
         fpad_l = sag_l[..., 0]
     pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
     if fc_labels is None:  # without the label planes both sides share the tables
-        pair_tabs = {ab: both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0) for ab, dm in pair_model.items()}
+        pair_tabs = {ab: _pair_misfit(d, dm, both_pad) for ab, dm in pair_model.items()}
         behind = both_pad & (fpad[:, :, None] > fpad[:, None, :])
         order_tabs = (5.0 * behind, 3.0 * behind,
                       toe_behind_cost * (both_pad & (fpad[:, :, None] < fpad[:, None, :])) if toe_behind_cost else None)
@@ -655,7 +661,7 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
                 term = pair_tabs[(a, b)]
             else:  # candidate i on label a's plane to candidate j on label b's
                 d = np.linalg.norm(sag_l[:, :, None, s0 + a] - sag_l[:, None, :, s0 + b], axis=-1)
-                term = both_pad * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)
+                term = _pair_misfit(d, dm, both_pad)
             # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
             cost += per_pair(term, (s0 + a, s0 + b))
         if fc_labels is None:
@@ -676,11 +682,7 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
             ank = sag if fc_labels is None else sag_l[:, :k, s0]  # the ankle's plane
             dk = np.concatenate([np.linalg.norm(ank[has] - knee[has][:, None, :], axis=-1),
                                  np.full((n_h, 1), model["KA"])], axis=1)
-            term = np.take(both_pad[0] * np.abs(dk - model["KA"]) / (0.1 * model["KA"]), ia, axis=1)
-            if n_h == n_f:
-                cost += term
-            else:
-                cost[has] += term
+            _add_rows(cost, np.take(both_pad[0] * np.abs(dk - model["KA"]) / (0.1 * model["KA"]), ia, axis=1), has)
             if heel_knee_cost:
                 # a heel without its ankle is tied to the shank through the knee alone: without
                 # this a present ankle called "heel" escaped the shank term the ankle label pays
@@ -691,13 +693,17 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
                 alone = np.zeros((k + 1, k + 1), bool)  # (ankle, heel) candidates: heel used, ankle not
                 alone[k, :k] = True
                 term = (heel_knee_cost * alone) * np.abs(dh - kh)[:, None, :] / (0.1 * kh)
-                term = np.take(term.reshape(n_h, -1), ia * (k + 1) + ih, axis=1)
-                if n_h == n_f:
-                    cost += term
-                else:
-                    cost[has] += term
+                _add_rows(cost, np.take(term.reshape(n_h, -1), ia * (k + 1) + ih, axis=1), has)
     best = np.argmin(cost, axis=1)
     return maps[best], cost[np.arange(n_f), best]
+
+
+def _add_rows(cost: np.ndarray, term: np.ndarray, rows: np.ndarray) -> None:
+    """``cost[rows] += term`` in place (``term`` holds the ``rows`` only); every row: without a fancy index."""
+    if len(term) == len(cost):
+        cost += term
+    else:
+        cost[rows] += term
 
 
 def heel_knee_distance(model: dict[str, Any]) -> float:
@@ -719,19 +725,21 @@ def foot_label_planes(fwd: np.ndarray, lab: np.ndarray, min_frames: int = 10, dr
     misfitted. A trend over the whole trial, unlike a median over a few frames, is not led by a
     run of wrong first-pass labels (the walk's exit, where version 1.10 was needed)."""
     t_n = lab.shape[0]
-    out = np.full(6, np.nan)
-    lines = np.full((t_n, 6), np.nan)
+    out = np.full((t_n, 6) if drift else 6, np.nan)
     frames = np.arange(t_n, dtype=np.float64)
-    for i, col in enumerate((4, 5, 6, 11, 12, 13)):
+    for i, col in enumerate(FOOT_COLUMNS):
         has = lab[:, col] >= 0
         w = fwd[np.arange(t_n)[has], lab[has, col], 1]
         keep = np.isfinite(w)
         w, tw = w[keep], frames[has][keep]
-        if w.size >= min_frames:
-            out[i] = float(np.median(w))
+        if w.size < min_frames:
+            continue
+        if drift:
             slope = theil_sen_slope(tw, w)
-            lines[:, i] = float(np.median(w - slope * tw)) + slope * frames
-    return lines if drift else out
+            out[:, i] = float(np.median(w - slope * tw)) + slope * frames
+        else:
+            out[i] = float(np.median(w))
+    return out
 
 
 def theil_sen_slope(x: np.ndarray, y: np.ndarray, max_points: int = 300) -> float:
@@ -1608,21 +1616,20 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
 
 def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
                          model: dict[str, Any], w_mid: float, cfg, score: np.ndarray,
-                         fwd_lab: np.ndarray | None = None, feet_of: list[np.ndarray | None] | None = None) -> None:
+                         fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
     The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
     frames of a trial, a foot marker reappearing), and the candidate stays unlabelled although a
     foot label of that frame is free. The foot model labels the frame's foot candidates again
     with the voted labels fixed (a prior of -100 on each voted label, +100 on giving another
-    candidate a taken label) and the unlabelled candidates take their free labels. ``feet_of``: the
+    candidate a taken label) and the unlabelled candidates take their free labels. ``candidates``: the
     frames' :func:`_foot_candidates` when the caller has them (:func:`label_frames`' ``feet_out``)."""
     t_n = lab.shape[0]
     col_of = np.array([4, 5, 6, 11, 12, 13])
-    cands = feet_of
-    feet_of = [None] * t_n
+    feet_of: list[np.ndarray | None] = [None] * t_n
     for t in range(t_n):
-        feet = _foot_candidates(ok, fwd, model, t) if cands is None else cands[t]
+        feet = _foot_candidates(ok, fwd, model, t) if candidates is None else candidates[t]
         if feet is None:
             continue
         held = lab[t, col_of]
