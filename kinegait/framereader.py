@@ -23,7 +23,9 @@ either way (tests/test_framereader.py, tests/image/test_walkway_roi_fast.py).
 
 from __future__ import annotations
 
+import copy
 import ctypes
+import json
 import os
 import threading
 from collections import OrderedDict
@@ -59,10 +61,7 @@ def read_frames_at(arr: Any, indices: Sequence[int]) -> np.ndarray:
         return arr[idx]
     uniq, inv = np.unique(idx, return_inverse=True)
     if isinstance(arr, FrameStack):
-        got = arr.cached_frames(uniq)
-        if got is not None:
-            return got[inv]
-        arr = arr.zarr_array
+        return arr.frames_at(uniq)[inv]
     got = _read_frames_blosc(arr, uniq)
     if got is None and hasattr(arr, "get_orthogonal_selection"):
         got = np.asarray(arr.get_orthogonal_selection((uniq,)))
@@ -91,6 +90,28 @@ def _blosc_frame_chunk(arr: Any) -> int | None:
     return int(chunk[0])
 
 
+def _json_frame_layout(meta: dict[str, Any]) -> tuple[tuple[int, ...], np.dtype, int, str] | None:
+    """(shape, dtype, frames per chunk, chunk key separator) of a zarr v3 array's metadata when
+    it is what :func:`_blosc_frame_chunk` accepts (plain Blosc chunks of whole frames, default
+    chunk keys, little-endian), else None."""
+    try:
+        codecs = meta["codecs"]
+        keys = meta["chunk_key_encoding"]
+        shape = tuple(int(x) for x in meta["shape"])
+        chunk = tuple(int(x) for x in meta["chunk_grid"]["configuration"]["chunk_shape"])
+        dtype = np.dtype(meta["data_type"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    sep = (keys.get("configuration") or {}).get("separator", "/")
+    plain = (meta.get("zarr_format") == 3 and meta.get("node_type") == "array"
+             and meta["chunk_grid"].get("name") == "regular" and not meta.get("storage_transformers")
+             and keys.get("name") == "default" and sep in ("/", ".") and len(codecs) == 2
+             and codecs[0].get("name") == "bytes" and codecs[1].get("name") == "blosc"
+             and (codecs[0].get("configuration") or {}).get("endian", "little") == "little"
+             and len(chunk) == len(shape) >= 1 and chunk[1:] == shape[1:] and chunk[0] > 0)
+    return (shape, dtype, chunk[0], sep) if plain else None
+
+
 @lru_cache(maxsize=1)
 def _blosc_getitem() -> Callable[..., int] | None:
     """c-blosc's ``int blosc_getitem(src, start, nitems, dest)`` from numcodecs' extension, or None."""
@@ -108,42 +129,56 @@ def _blosc_getitem() -> Callable[..., int] | None:
 def _read_frames_blosc(arr: Any, frames: np.ndarray) -> np.ndarray | None:
     """Frames (sorted unique indices) of a zarr v3 array of Blosc-compressed whole-frame chunks.
 
-    Of each chunk holding some of the frames, reads the Blosc header, the block offsets and the
-    compressed bytes of the frames' blocks only (byte-range reads), and decompresses those blocks.
     Returns None when the array is not laid out that way (other codecs, filters, sharding, chunks
-    split within a frame, a chunk not written), so the caller decodes normally.
+    split within a frame), so the caller decodes normally.
     """
-    getitem = _blosc_getitem()
     c = _blosc_frame_chunk(arr)
-    if getitem is None or c is None:
+    if _blosc_getitem() is None or c is None:
         return None
     aa = arr._async_array
-    meta = aa.metadata
-    dtype = np.dtype(arr.dtype)
-    chunk = tuple(meta.chunk_grid.chunk_shape)
-    frame_items = int(np.prod(chunk[1:], dtype=np.int64))
+    tail = (0,) * (len(arr.shape) - 1)
+
+    def chunk(ci: int) -> tuple[Callable[[int, int | None], bytes | None], object]:
+        key = aa.metadata.encode_chunk_key((ci, *tail))
+        return _range_reader(aa.store_path, key), aa.store_path / key
+
+    return _frames_by_block(frames, c, tuple(int(x) for x in arr.shape), np.dtype(arr.dtype), chunk)
+
+
+def _frames_by_block(frames: np.ndarray, c: int, shape: tuple[int, ...], dtype: np.dtype,
+                     chunk: Callable[[int], tuple[Callable[[int, int | None], bytes | None], object]]
+                     ) -> np.ndarray | None:
+    """Frames (sorted unique indices) of an array of Blosc chunks of ``c`` whole frames, decoding
+    only the Blosc blocks that hold them. ``chunk(ci)`` gives chunk ``ci``'s byte-range reader and
+    its name for errors. Of each chunk holding some of the frames, reads the Blosc header, the
+    block offsets and the frames' compressed blocks (byte-range reads), and decompresses those
+    blocks. None when a chunk was never written (the caller decodes normally: zarr's fill value).
+    """
+    getitem = _blosc_getitem()
+    if getitem is None:
+        return None
+    frame_items = int(np.prod(shape[1:], dtype=np.int64))
     frame_bytes = frame_items * dtype.itemsize
     by_chunk: dict[int, list[int]] = {}
     for f in frames:
         by_chunk.setdefault(int(f) // c, []).append(int(f) % c)
-    tail = (0,) * (len(chunk) - 1)
-    srcs = {}
+    srcs, names = {}, {}
     for ci, pos in by_chunk.items():
-        key = meta.encode_chunk_key((ci, *tail))
+        read, name = chunk(ci)
+        names[ci] = name
         try:
-            src = _blosc_chunk_blocks(_range_reader(aa.store_path, key), pos, c * frame_bytes, frame_bytes,
-                                      dtype.itemsize)
+            src = _blosc_chunk_blocks(read, pos, c * frame_bytes, frame_bytes, dtype.itemsize)
         except DamagedChunk as exc:
-            raise chunk_error(aa.store_path / key, ci * c, min(ci * c + c, arr.shape[0]) - 1, str(exc)) from None
+            raise chunk_error(name, ci * c, min(ci * c + c, shape[0]) - 1, str(exc)) from None
         if src is None:
             return None
         srcs[ci] = src
-    out = np.empty((len(frames), *arr.shape[1:]), dtype)
+    out = np.empty((len(frames), *shape[1:]), dtype)
     for j, f in enumerate(frames):
         src = srcs[int(f) // c]
         got = getitem(src.ctypes.data, (int(f) % c) * frame_items, frame_items, out[j].ctypes.data)
         if got != frame_bytes:
-            raise OSError(f"blosc_getitem failed ({got}) on frame {int(f)} of {aa.store_path}")
+            raise OSError(f"blosc_getitem failed ({got}) on frame {int(f)} of {names[int(f) // c]}")
     return out
 
 
@@ -156,20 +191,7 @@ def _range_reader(store_path: Any, key: str) -> Callable[[int, int | None], byte
     from zarr.storage import LocalStore
 
     if isinstance(store_path.store, LocalStore):
-        file = Path(store_path.store.root) / store_path.path / key
-
-        def read_local(start: int, stop: int | None) -> bytes | None:
-            try:
-                fd = os.open(file, os.O_RDONLY)
-            except FileNotFoundError:
-                return None
-            try:
-                size = os.fstat(fd).st_size if stop is None else stop
-                return os.pread(fd, max(size - start, 0), start)
-            finally:
-                os.close(fd)
-
-        return read_local
+        return _file_reader(Path(store_path.store.root) / store_path.path / key)
     from zarr.abc.store import OffsetByteRequest, RangeByteRequest
     from zarr.core.buffer import default_buffer_prototype
     from zarr.core.sync import sync
@@ -180,6 +202,23 @@ def _range_reader(store_path: Any, key: str) -> Callable[[int, int | None], byte
         return None if buf is None else buf.to_bytes()
 
     return read_zarr
+
+
+def _file_reader(file: Path) -> Callable[[int, int | None], bytes | None]:
+    """``read(start, stop)`` of a local file's bytes (``pread``; None if there is no such file)."""
+
+    def read_local(start: int, stop: int | None) -> bytes | None:
+        try:
+            fd = os.open(file, os.O_RDONLY)
+        except FileNotFoundError:
+            return None
+        try:
+            size = os.fstat(fd).st_size if stop is None else stop
+            return os.pread(fd, max(size - start, 0), start)
+        finally:
+            os.close(fd)
+
+    return read_local
 
 
 def _blosc_chunk_blocks(read: Callable[[int, int | None], bytes | None], positions: list[int], chunk_bytes: int,
@@ -341,25 +380,109 @@ class FrameStack:
     """
 
     def __init__(self, arr: Any) -> None:
-        self.zarr_array = arr
+        self._zarr: Any = arr
+        self._path: Path | None = None
         self.shape: tuple[int, ...] = tuple(int(x) for x in arr.shape)
         self.dtype = np.dtype(arr.dtype)
         self.ndim = len(self.shape)
         chunks = getattr(arr, "chunks", None)
         self._chunk = int(chunks[0]) if chunks else max(self.shape[0], 1)
-        self._direct = _blosc_frame_chunk(arr) is not None and local_chunk_dir(arr) is not None
+        self._start, self._total = 0, self.shape[0]  # a window (:meth:`window`) of the stored frames
+        root = local_chunk_dir(arr) if _blosc_frame_chunk(arr) is not None else None
+        self._chunk_file: Callable[[int], Path] | None = None
+        if root is not None:
+            tail = (0,) * (self.ndim - 1)
+            self._chunk_file = lambda ci: root / arr.metadata.encode_chunk_key((ci, *tail))
+
+    @classmethod
+    def at(cls, path: Path) -> FrameStack:
+        """The frame array stored at ``path`` (a local zarr v3 array directory).
+
+        A plain Blosc array of whole-frame chunks is described from its ``zarr.json`` alone: opening
+        it through zarr costs ~4 ms (metadata objects, its asyncio thread), a third of a short
+        trial's clean stage. The zarr array is opened only when something needs it (another layout,
+        a never-written chunk, an attribute such as ``compressors``).
+        """
+        path = Path(path)
+        try:
+            meta = json.loads((path / "zarr.json").read_text())
+        except FileNotFoundError:
+            raise StoreError(f"{path}: no zarr array here (zarr.json is missing)") from None
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{path / 'zarr.json'}: unreadable zarr metadata: {exc}") from exc
+        layout = _json_frame_layout(meta)
+        if layout is None:
+            import zarr
+
+            return cls(zarr.open_array(str(path), mode="r"))
+        self = cls.__new__(cls)
+        self._zarr, self._path = None, path
+        self.shape, self.dtype, self._chunk, sep = layout
+        self.ndim = len(self.shape)
+        self._start, self._total = 0, self.shape[0]
+        tail = ["0"] * (self.ndim - 1)
+        self._chunk_file = lambda ci: path / sep.join(["c", str(ci), *tail])
+        return self
+
+    @property
+    def zarr_array(self) -> Any:
+        """The zarr array itself (opened on first use when the stack was made by :meth:`at`)."""
+        if self._zarr is None:
+            import zarr
+
+            self._zarr = zarr.open_array(str(self._path), mode="r")
+        return self._zarr
+
+    def window(self, a: int, b: int) -> FrameStack:
+        """Frames ``a:b`` as a lazy stack of their own (a frame chunk of a node): nothing is decoded
+        or copied now, and a later whole-chunk read of it is a view of the cached chunk."""
+        a, b, _ = slice(a, b).indices(self.shape[0])
+        out = copy.copy(self)
+        out._start, out.shape = self._start + a, (max(b - a, 0), *self.shape[1:])
+        return out
+
+    @property
+    def _direct(self) -> bool:
+        return self._chunk_file is not None
 
     def __len__(self) -> int:
         return self.shape[0]
 
     def __getattr__(self, name: str) -> Any:
         # everything else (chunks, compressors, metadata, store_path ...) is the zarr array's
-        if name.startswith("__") or name == "zarr_array":
+        if name.startswith("_") or name == "zarr_array":
             raise AttributeError(name)
         return getattr(self.zarr_array, name)
 
     def __repr__(self) -> str:
-        return f"FrameStack({self.zarr_array.store_path}, shape={self.shape}, dtype={self.dtype})"
+        where = self._path if self._path is not None else self.zarr_array.store_path
+        return f"FrameStack({where}, shape={self.shape}, dtype={self.dtype})"
+
+    def frames_at(self, frames: np.ndarray) -> np.ndarray:
+        """Frames at sorted unique indices (:func:`read_frames_at`), the cheapest way: from the cache
+        when it holds their chunks; whole chunks decoded into the cache when the array is small
+        enough that the stages after this one will read every chunk from it (a short trial's IR
+        and depth both fit the cache: sampling 9 frames from their Blosc blocks cost ~20 ms, and
+        the detector decoded every chunk again); else only the frames' Blosc blocks."""
+        got = self.cached_frames(frames)
+        if got is not None:
+            return got
+        nbytes = int(np.prod(self.shape, dtype=np.int64)) * self.dtype.itemsize
+        if self._chunk_file is not None and 2 * nbytes <= _CACHE.limit_bytes():
+            return self.get_orthogonal_selection((frames,))
+        return self.blocks_at(frames)
+
+    def blocks_at(self, frames: np.ndarray) -> np.ndarray:
+        """Frames at sorted unique indices, decoding only the Blosc blocks (32 KiB) that hold them
+        (zarr decodes whole chunks when the array is laid out otherwise). Bypasses the cache."""
+        got, frames = None, np.asarray(frames, np.int64) + self._start
+        if self._chunk_file is not None:
+            chunk_file = self._chunk_file
+            got = _frames_by_block(frames, self._chunk, (self._total, *self.shape[1:]), self.dtype,
+                                   lambda ci: (_file_reader(chunk_file(ci)), chunk_file(ci)))
+        elif _blosc_frame_chunk(self.zarr_array) is not None:
+            got = _read_frames_blosc(self.zarr_array, frames)
+        return got if got is not None else np.asarray(self.zarr_array.get_orthogonal_selection((frames,)))
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
         out = self._frames(0, self.shape[0], ())
@@ -393,12 +516,15 @@ class FrameStack:
         if isinstance(first, slice) and first.step in (None, 1):
             a, b, _ = first.indices(self.shape[0])
             return self._frames(a, max(a, b), rest)
+        if self._start or self.shape[0] != self._total:  # a window: numpy's semantics on its frames
+            return _read_only(np.asarray(self)[key])
         return _read_only(np.asarray(self.zarr_array[key]))  # fancy or strided first-axis keys: zarr's semantics
 
     def cached_frames(self, frames: np.ndarray) -> np.ndarray | None:
         """The given frames when every chunk holding them is in the cache already, else None."""
         c = self._chunk
         have = {}
+        frames = np.asarray(frames, np.int64) + self._start
         for ci in {int(f) // c for f in frames}:
             got = _CACHE.get(self._key(ci)) if self._direct else None
             if got is None:
@@ -408,6 +534,7 @@ class FrameStack:
 
     # ---------------------------------------------------------------- internals
     def _frames(self, a: int, b: int, rest: tuple) -> np.ndarray:
+        a, b = a + self._start, b + self._start
         if b <= a or not self._direct:
             return _read_only(np.asarray(self.zarr_array[(slice(a, b), *rest)]))
         c = self._chunk
@@ -428,7 +555,8 @@ class FrameStack:
         return _read_only(out)
 
     def _key(self, ci: int) -> tuple:
-        path = local_chunk_dir(self.zarr_array) / self.zarr_array.metadata.encode_chunk_key((ci, *(0,) * (self.ndim - 1)))
+        assert self._chunk_file is not None
+        path = self._chunk_file(ci)
         try:
             st = os.stat(path)
         except FileNotFoundError:
@@ -445,7 +573,7 @@ class FrameStack:
         got = _CACHE.get(key)
         if got is not None:
             return got
-        n = min(c, self.shape[0] - ci * c)
+        n = min(c, self._total - ci * c)
         chunk = None
         try:
             if key[1] is not None:

@@ -32,6 +32,7 @@ from typing import Any
 from kinegait import __version__
 from kinegait.artifacts import Artifact, DispatchReceipt
 from kinegait.cohort import CohortError, TrialInput, safe_id
+from kinegait.framereader import FrameStack
 from kinegait.hashing import hash_json, node_key
 from kinegait.registry import registry
 from kinegait.spec import Pipeline
@@ -212,7 +213,9 @@ def _load_inputs(task: NodeTask, stage_cls: type[Stage], store: TrialStore,
 
 
 def slice_artifact(art: Artifact, frames: range) -> Artifact:
-    """The frame range ``frames`` of a frame-wise artifact (arrays read into memory)."""
+    """The frame range ``frames`` of a frame-wise artifact: arrays read into memory, except the
+    store's lazy frame stacks, which become windows (copying a chunk of frames out of the decoded
+    chunks cost ~0.3 ms a frame pair; the stage reads them chunk by chunk, views of the cache)."""
     import numpy as np
 
     values: dict[str, Any] = {}
@@ -220,7 +223,9 @@ def slice_artifact(art: Artifact, frames: range) -> Artifact:
         values[name] = getattr(art, name)
     for name, spec in art.array_specs().items():
         if spec.framewise:
-            values[name] = np.asarray(values[name][frames.start:frames.stop])
+            v = values[name]
+            values[name] = (v.window(frames.start, frames.stop) if isinstance(v, FrameStack)
+                            else np.asarray(v[frames.start:frames.stop]))
     return type(art)(**values)
 
 

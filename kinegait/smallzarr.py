@@ -43,6 +43,21 @@ def _chunk_file(path: Path, ix: tuple[int, ...], sep: str) -> Path:
     return path / sep.join(["c", *(str(int(i)) for i in ix)])
 
 
+def chunk_files(path: Path, meta: dict[str, Any] | None = None) -> list[Path] | None:
+    """Every chunk file of the local zarr v3 array at ``path`` (a regular grid and default chunk
+    keys, from its ``zarr.json`` or ``meta``), whether or not it exists; None for other layouts."""
+    if meta is None:
+        meta = json.loads((path / "zarr.json").read_text())
+    keys = meta.get("chunk_key_encoding", {})
+    sep = keys.get("configuration", {}).get("separator", "/")
+    if (meta.get("chunk_grid", {}).get("name") != "regular" or keys.get("name") != "default"
+            or sep not in (".", "/") or meta.get("storage_transformers")):
+        return None
+    shape = tuple(int(x) for x in meta["shape"])
+    chunks = tuple(int(x) for x in meta["chunk_grid"]["configuration"]["chunk_shape"])
+    return [_chunk_file(path, ix, sep) for ix in _chunk_indices(shape, chunks)]
+
+
 def write_json(path: Path, obj: Any, *, atomic: bool = True) -> None:
     """Write JSON; ``atomic``: under a temporary name, then renamed (no reader sees half a file).
 

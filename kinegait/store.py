@@ -321,24 +321,37 @@ class TrialStore:
         return 0 if meta is None else int(meta["shape"][0])
 
     def read_frames(self, frames: range | None = None, lazy: bool = True) -> Frames:
-        if "frames" not in self.root:
+        # from the arrays' zarr.json files, not through zarr: its group and array objects cost
+        # ~13 ms per call, and three stages of every trial ask for its frames
+        g = self.path / "frames"
+        if not (g / "zarr.json").is_file():
             raise StoreError(f"{self.path}: no frames/ group (was the trial imported?)")
-        g = self.root["frames"]
         for name in ("ir", "depth", "timestamp_us"):
-            if name not in g:
+            if not (g / name / "zarr.json").is_file():
                 raise StoreError(f"{self.path}: frames/{name} is missing: the store is damaged (re-import the trial)")
-        missing = missing_chunks(g["ir"]) + missing_chunks(g["depth"]) + missing_chunks(g["timestamp_us"])
+        # FrameStack: whole chunks decoded once per process and shared by the stages that read them.
+        ir, depth = FrameStack.at(g / "ir"), FrameStack.at(g / "depth")
+        try:
+            ts = smallzarr.read_array(g / "timestamp_us")
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{g / 'timestamp_us'}: cannot read the frame timestamps ({exc}): the store is "
+                             "damaged (re-import the trial)") from exc
+        if ts is None:  # not the bytes + zstd layout this store writes
+            ts = np.asarray(zarr.open_array(str(g / "timestamp_us"), mode="r")[...])
+        missing = []
+        for name in ("ir", "depth", "timestamp_us"):
+            files = smallzarr.chunk_files(g / name)
+            missing += ([str(f) for f in files if not f.is_file()] if files is not None
+                        else missing_chunks(zarr.open_array(str(g / name), mode="r")))
         if missing:
             raise StoreError(f"{self.path}: the store is damaged: {len(missing)} frame chunk file(s) missing, e.g. "
                              f"{missing[0]} (re-import the trial from its recording)")
-        # FrameStack: whole chunks decoded once per process and shared by the stages that read them.
-        ir, depth = FrameStack(g["ir"]), FrameStack(g["depth"])
         if frames is not None:
             return Frames(ir=ir[frames.start:frames.stop], depth=depth[frames.start:frames.stop],
-                          timestamp_us=g["timestamp_us"][frames.start:frames.stop])
+                          timestamp_us=ts[frames.start:frames.stop])
         if lazy:
-            return Frames(ir=ir, depth=depth, timestamp_us=g["timestamp_us"][...])
-        return Frames(ir=ir[...], depth=depth[...], timestamp_us=g["timestamp_us"][...])
+            return Frames(ir=ir, depth=depth, timestamp_us=ts)
+        return Frames(ir=ir[...], depth=depth[...], timestamp_us=ts)
 
     def group(self, name: str) -> zarr.Group:
         return self.root.require_group(name)

@@ -131,3 +131,38 @@ def test_frames_decoded_for_a_request_are_the_cached_chunks(tmp_path) -> None:
     again = frames.depth[32:64]  # chunk 1, served from the cache
     assert np.shares_memory(again, got)
     assert frame_cache_stats() == {"chunks": 3, "bytes": 70 * H * W * 2, "hits": 1, "misses": 3}
+
+
+def test_windows_read_like_slices_without_copying(tmp_path) -> None:
+    """A node's frame chunk is a window of the stack (runner.slice_artifact): it reads like the
+    slice of the array, and a whole-chunk read of it is a view of the cached chunk, not a copy."""
+    store, (_ir, depth, _ts) = _store(tmp_path / "t.zarr", 100)
+    frames = store.read_frames()
+    win = frames.depth.window(32, 90)
+    assert win.shape == (58, H, W) and len(win) == 58
+    part = depth[32:90]
+    for key in KEYS:
+        got = win[key] if key != np.s_[60:200] else win[40:200]
+        want = part[key] if key != np.s_[60:200] else part[40:200]
+        assert np.array_equal(got, want), key
+    assert np.array_equal(read_frames_at(win, [57, 0, 31]), part[[57, 0, 31]])
+    assert np.array_equal(win.blocks_at(np.array([0, 40])), part[[0, 40]])
+    assert np.array_equal(win.window(10, 20)[...], part[10:20])
+    first = win[0:32]  # frames 32..63: stored chunk 1
+    assert np.shares_memory(first, frames.depth[32:64])
+    with pytest.raises(IndexError, match=r"outside 0\.\.57"):
+        win[58]
+
+
+def test_sampled_frames_of_a_short_trial_fill_the_cache(tmp_path, monkeypatch) -> None:
+    """read_frames_at decodes whole chunks into the cache when the stack is small enough that later
+    stages read every chunk (a short trial), and only the frames' Blosc blocks otherwise."""
+    store, (_ir, depth, _ts) = _store(tmp_path / "t.zarr", 100)
+    frames = store.read_frames()
+    assert np.array_equal(read_frames_at(frames.depth, [0, 40, 99]), depth[[0, 40, 99]])
+    assert frame_cache_stats()["chunks"] == 3  # chunks 0, 1 and 3 decoded whole
+    frame_cache_clear()
+    chunk_bytes = 32 * H * W * 2
+    monkeypatch.setenv("KINEGAIT_FRAME_CACHE_MB", str(4 * chunk_bytes / 2**20))  # < twice the array
+    assert np.array_equal(read_frames_at(frames.depth, [0, 40, 99]), depth[[0, 40, 99]])
+    assert frame_cache_stats()["chunks"] == 0

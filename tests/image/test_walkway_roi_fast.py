@@ -236,8 +236,8 @@ def test_blosc_block_reads_equal_zarr_decoding(stored_trials) -> None:
         n = tr.ir.shape[0]
         idx = np.unique(np.r_[0, 31, 32, n - 1, np.linspace(0, n - 1, 9).round().astype(int)])
         for lazy, mem in ((frames.depth, tr.depth), (frames.ir, tr.ir)):
-            got = _read_frames_blosc(lazy, idx)
-            assert got is not None, "trial-store frames should be read block-wise"
+            got = lazy.blocks_at(idx)
+            assert lazy._zarr is None, "trial-store frames should be read block-wise, without zarr"
             assert got.dtype == mem.dtype and np.array_equal(got, mem[idx])
             assert np.array_equal(got, np.asarray(lazy.get_orthogonal_selection((idx,))))
     # arrays laid out otherwise (chunks split within a frame, other codecs) fall back to zarr
