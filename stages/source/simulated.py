@@ -225,8 +225,10 @@ class SimulatedSource(SourceStage):
 
     name = "simulated"
     # 2: the rendered head top at height_m (was 0.975 H). 3: toe rocker at the end of stance (heel
-    # higher and faster at toe off, as in real gait) and no vertical ankle-velocity jump at toe off / heel strike
-    version = "3"
+    # higher and faster at toe off, as in real gait) and no vertical ankle-velocity jump at toe off / heel strike.
+    # 4: the foot leaves the floor moving forward (toe roll-off over the last 7 % of stance, foot pitch rate
+    # peaking at toe off): heel / toe forward speed at toe off 1.36 / 0.56 -> ~2.3 / ~1.2 m/s (real 2.45 / 1.19)
+    version = "4"
     Config: ClassVar[type[StageConfig]] = SimulatedConfig
 
     @classmethod

@@ -136,8 +136,10 @@ def test_a_marker_behind_the_ankle_is_not_the_toe() -> None:
 @pytest.fixture(scope="module")
 def entering_walk(simulated_walk) -> dict:
     """A simulated healthy walk at 2.5 m (the subject enters the image in the first frames; seed
-    and distance unlike the benchmark's), cleaned and detected."""
-    return simulated_walk(pattern="healthy", seed=7, n_strides=2, camera={"distance_m": 2.5})
+    and distance unlike the benchmark's), cleaned and detected. Seed 2 since simulator 4 (the foot
+    leaves the floor moving forward): seed 7's walk labels its entry frames without errors even
+    without backtracking (0 / 0), seed 2's has 3 errors in its first 5 frames without it."""
+    return simulated_walk(pattern="healthy", seed=2, n_strides=2, camera={"distance_m": 2.5})
 
 
 def _errors(tr: dict, **cfg) -> np.ndarray:

@@ -158,3 +158,57 @@ def test_hemiparetic_push_off_reduced() -> None:
     unaff = np.median([h for h, _ in _heel_at_toe_offs(g, "L")])
     assert aff < unaff < healthy
     assert all(abs(j) < 0.15 for _, j in _heel_at_toe_offs(g))
+
+
+def _forward_speeds_at_toe_offs(g, side: str | None = None) -> list[tuple[float, float]]:
+    """(heel, toe marker) forward velocity at each toe off, m/s (central differences over +-10 ms,
+    as benchmarks/generator_fidelity.py)."""
+    mo = g.motion
+    r = mo.rate_hz
+    k = round(0.010 * r)
+    out = []
+    for e in g.events:
+        if e["kind"] != "toe_off" or (side is not None and e["side"] != side):
+            continue
+        i = round(e["time_s"] * r)
+        if i - k < 0 or i + k >= mo.n_frames:
+            continue
+        v = [float(mo.marker(f"{e['side']}_{m}")[i + k, 0] - mo.marker(f"{e['side']}_{m}")[i - k, 0]) * r / (2 * k)
+             for m in ("HEE", "TOE")]
+        out.append((v[0], v[1]))
+    return out
+
+
+def test_the_foot_leaves_the_floor_moving_forward() -> None:
+    # Real force-plate toe offs (benchmarks/generator_fidelity.py): heel 2.45 m/s (IQR 2.07-2.60),
+    # toe marker 1.19 m/s (0.80-1.40); simulator 3 (toe tip planted to toe off): 1.36 / 0.56.
+    for seed in (0, 1):
+        g = generate_gait(GaitParams(pattern="healthy"), Anthropometry(height_m=1.75), seed=seed)
+        rows = _forward_speeds_at_toe_offs(g)
+        assert len(rows) >= 4
+        for heel, toe in rows:
+            assert 2.07 <= heel <= 2.60
+            assert 0.80 <= toe <= 1.40
+        # The toe roll-off is late pre-swing only: the heel contact stays put in mid stance, and
+        # the toe marker hardly moves forward until the last ~10 % of stance.
+        tt = g.motion.time_s
+        for s in "LR":
+            hs = [e["time_s"] for e in g.events if e["side"] == s and e["kind"] == "heel_strike"]
+            to = [e["time_s"] for e in g.events if e["side"] == s and e["kind"] == "toe_off"]
+            for a in hs:
+                later = [v for v in to if v > a]
+                if not later:
+                    continue
+                b = later[0]
+                mid = (tt > a + 0.2 * (b - a)) & (tt < a + 0.5 * (b - a))
+                assert np.ptp(g.body.joints[f"{s}_heel"][mid, 0]) < 1e-9
+                late = (tt > a + 0.6 * (b - a)) & (tt < a + 0.9 * (b - a))
+                assert np.ptp(g.motion.marker(f"{s}_TOE")[late, 0]) < 0.02
+
+
+def test_hemiparetic_affected_foot_leaves_the_floor_slower() -> None:
+    healthy = np.median([t for _, t in _forward_speeds_at_toe_offs(generate_gait(GaitParams(pattern="healthy"), seed=0))])
+    g = generate_gait(GaitParams(pattern="hemiparetic", affected_side="L"), seed=0)
+    aff = np.median([t for _, t in _forward_speeds_at_toe_offs(g, "L")])
+    unaff = np.median([t for _, t in _forward_speeds_at_toe_offs(g, "R")])
+    assert 0.0 < aff < unaff < healthy

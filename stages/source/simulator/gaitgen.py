@@ -19,10 +19,22 @@ Construction (deterministic for a seed):
    about the metatarsal heads from heel rise, then, from 50 % of the cycle (81 % of stance) to toe
    off, the toe rocker: the toes stay on the floor and the MT heads rise about the toe tip by the
    toe pitch ``toe_rocker`` while the foot pitches on to ``to_pitch``, so the toe tip is the last
-   contact. The planted contact point (heel, MT heads, toe tip) never slides. Until simulator 3
+   contact. The planted contact point (heel, MT heads, toe tip) does not slide (until the toe
+   roll-off below, in the last 7 % of stance). Until simulator 3
    there was no toe rocker: at toe off the heel stood 165 mm above its stance minimum and rose at
    ~0.85 m/s, against 203 mm and 1.16 m/s at the force-plate toe offs of the realgait trials
-   (benchmarks/generator_fidelity.py).
+   (benchmarks/generator_fidelity.py). The foot leaves the floor moving forward: in pre-swing
+   (50-62 % of the cycle) the limb is unloaded onto the other foot while the knee flexes to ~40
+   deg and the ankle plantar-flexes (Perry & Burnfield 2010, pre-swing in the ankle-foot and knee
+   chapters), so the foot's pitch rate peaks at toe off (pitch ~ u ** 2.2 from heel rise, was
+   u ** 1.6; toe pitch ~ u ** 2.5, was u ** 3, which keeps the heel's rise rate near the real
+   one) and over the last 7 % of stance the unloaded toe contact rolls forward (toe roll-off),
+   reaching ``toe_roll`` x walking speed at toe off (healthy 0.78 m/s, ~12 mm of roll; until then
+   the heel, MT heads, toe tip stay planted). The targets are the realgait force-plate toe offs
+   (heel and toe marker trajectories as in Winter 1992, Phys Ther 72:45, and Winter 2009): heel
+   forward 2.45 m/s (IQR 2.07-2.60), toe marker 1.19 m/s (0.80-1.40). Simulator 3 kept the toe tip
+   planted to toe off: 1.36 and 0.56 m/s, so the gradient detector (its toe-off threshold is
+   calibrated on those trials) found toe off ~22 ms late on generated gait.
 4. **Pelvis.** Forward position: monotone (PCHIP) through the heel-strike instants; height: the
    highest position that keeps each stance knee at or above its target stance flexion (loading
    response peak at ~15 % of stance), smoothed; this gives the ~4-5 cm vertical excursion of the
@@ -122,23 +134,27 @@ class GaitParams:
 #: other patterns scale it by their ``to_pitch`` reduction relative to healthy (reduced push-off; no
 #: real pathological data here), the paretic / stiff side further (10 and 6 deg): the rising ankle
 #: flexes the knee, and 16 deg put the stiff knee's peak at 35 deg (target 22).
+#: ``toe_roll``: forward speed of the toe contact at toe off (the toe roll-off, module doc point 3)
+#: as a fraction of the walking speed. Healthy 0.60 (0.78 m/s at 1.3 m/s) puts the heel's and the toe
+#: marker's forward velocities at toe off inside the real force-plate trials' IQR (simulator 4); the
+#: other patterns scale it by their ``to_pitch`` reduction, like ``toe_rocker`` (weaker push-off).
 PATTERN_DEFAULTS: dict[str, dict[str, float]] = {
     "healthy": dict(speed=1.30, cadence=110.0, cv=0.018, step_cv=0.02, a_stance=0.61, u_stance=0.61,
                     step_ratio=0.50, a_knee=60.0, u_knee=60.0, a_lr=16.0, u_lr=16.0, a_hs_pitch=20.0,
                     u_hs_pitch=20.0, a_to_pitch=55.0, u_to_pitch=55.0, a_arm=20.0, u_arm=20.0, a_elbow=20.0,
-                    a_toe_rocker=30.0, u_toe_rocker=30.0, u_elbow=20.0, lean=3.0, clearance=0.015),
+                    a_toe_rocker=30.0, u_toe_rocker=30.0, a_toe_roll=0.60, u_toe_roll=0.60, u_elbow=20.0, lean=3.0, clearance=0.015),
     "hemiparetic": dict(speed=0.60, cadence=84.0, cv=0.03, step_cv=0.04, a_stance=0.63, u_stance=0.71,
                         step_ratio=0.57, a_knee=38.0, u_knee=55.0, a_lr=6.0, u_lr=12.0, a_hs_pitch=4.0,
                         u_hs_pitch=15.0, a_to_pitch=30.0, u_to_pitch=45.0, a_arm=4.0, u_arm=14.0, a_elbow=70.0,
-                        a_toe_rocker=10.0, u_toe_rocker=25.0, u_elbow=20.0, lean=6.0, clearance=0.010),
+                        a_toe_rocker=10.0, u_toe_rocker=25.0, a_toe_roll=0.33, u_toe_roll=0.49, u_elbow=20.0, lean=6.0, clearance=0.010),
     "stiff-knee": dict(speed=0.90, cadence=96.0, cv=0.025, step_cv=0.03, a_stance=0.62, u_stance=0.65,
                        step_ratio=0.52, a_knee=22.0, u_knee=58.0, a_lr=4.0, u_lr=14.0, a_hs_pitch=8.0,
                        u_hs_pitch=18.0, a_to_pitch=30.0, u_to_pitch=50.0, a_arm=12.0, u_arm=18.0, a_elbow=25.0,
-                       a_toe_rocker=6.0, u_toe_rocker=27.0, u_elbow=20.0, lean=4.0, clearance=0.012),
+                       a_toe_rocker=6.0, u_toe_rocker=27.0, a_toe_roll=0.33, u_toe_roll=0.55, u_elbow=20.0, lean=4.0, clearance=0.012),
     "slow": dict(speed=0.75, cadence=92.0, cv=0.025, step_cv=0.03, a_stance=0.66, u_stance=0.66,
                  step_ratio=0.50, a_knee=52.0, u_knee=52.0, a_lr=10.0, u_lr=10.0, a_hs_pitch=12.0,
                  u_hs_pitch=12.0, a_to_pitch=40.0, u_to_pitch=40.0, a_arm=10.0, u_arm=10.0, a_elbow=25.0,
-                 a_toe_rocker=22.0, u_toe_rocker=22.0, u_elbow=25.0, lean=7.0, clearance=0.015),
+                 a_toe_rocker=22.0, u_toe_rocker=22.0, a_toe_roll=0.44, u_toe_roll=0.44, u_elbow=25.0, lean=7.0, clearance=0.015),
 }
 
 # Marker offsets from the skeleton, as fractions of height (lateral = away from the midline).
@@ -278,6 +294,15 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
     toe_len = FL - mt_fx          # MT heads to the toe tip (toe rocker radius)
     # Toe rocker from 50 % of the gait cycle to toe off at 62 % (Perry & Burnfield 2010, ch. 4).
     q_toe = 0.81
+    # Toe roll-off over the last 7 % of stance (~45 ms of healthy gait), late in pre-swing, when
+    # the limb is unloaded (Perry & Burnfield 2010, ch. 4); see the module doc, point 3.
+    q_roll = 0.93
+    # Exponent of the foot's pitch from heel rise to toe off (phi ~ u ** pitch_exp): 2.2 makes the
+    # pitch rate peak at toe off (the rapid plantar flexion of pre-swing); simulator 3 had 1.6.
+    pitch_exp = 2.2
+    # Exponent of the toe segment's pitch over the toe rocker (psi ~ u ** toe_exp; simulator 3: 3.0):
+    # with the faster foot pitch, 3.0 lifted the heel at 1.45 m/s just before toe off (real 1.16).
+    toe_exp = 2.5
     foot_pts = {  # x, z (foot frame); lateral offsets handled separately
         "ankle": (ankle_fx, ha), "heel": (heel_back + 0.035 * sc, 0.035 * sc), "toe": (mt_fx, 0.03 * sc),
         "heel_c": (0.0, 0.0), "mt_c": (mt_fx, 0.0),
@@ -341,6 +366,7 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
         phs = np.radians(side_par(s, "hs_pitch"))
         pto = np.radians(side_par(s, "to_pitch"))
         ptoe = np.radians(side_par(s, "toe_rocker"))
+        v_roll = side_par(s, "toe_roll") * speed  # toe contact's forward speed at toe off, m/s
         lr = np.radians(side_par(s, "lr"))
         for k, t_hs in enumerate(hs[s]):
             later = [v for v in to[s] if v > t_hs]
@@ -353,17 +379,22 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
             q_ff, q_ho = 0.18, 0.55
             phi = np.where(q < q_ff, phs * (1 - _smoothstep(q / q_ff)), 0.0)
             qq = np.clip((q - q_ho) / (1 - q_ho), 0, 1)
-            phi = np.where(q > q_ho, -pto * qq ** 1.6, phi)
+            phi = np.where(q > q_ho, -pto * qq ** pitch_exp, phi)
             hx = hs_x[s][k]
             ax_heel, az_heel = pose_about(hx, 0.0, phi, foot_pts["ankle"])
             ax_mt, az_mt = pose_about(hx + mt_fx, mt_fx, phi, foot_pts["ankle"])
             # Toe rocker: the toes stay on the floor and the MT heads rise about the toe tip, the
             # foot pitching on about them (psi = toe segment pitch, 0 until q_toe; zero rate there).
-            psi = ptoe * np.clip((q - q_toe) / (1 - q_toe), 0, 1) ** 3.0
+            psi = ptoe * np.clip((q - q_toe) / (1 - q_toe), 0, 1) ** toe_exp
             mtp_x = hx + FL - toe_len * np.cos(psi)
             mtp_z = toe_len * np.sin(psi)
             ax_mt = ax_mt - (hx + mt_fx) + mtp_x
             az_mt = az_mt + mtp_z
+            # Toe roll-off: from q_roll the unloaded toe contact rolls forward, its speed rising
+            # as u ** 2 (zero speed and acceleration at q_roll) to v_roll at toe off; the position
+            # is that speed's integral over the stance time.
+            u = np.clip((q - q_roll) / (1 - q_roll), 0, 1)
+            ax_mt = ax_mt + v_roll * (t_to - t_hs) * (1 - q_roll) * u ** 3 / 3.0
             use_mt = q > q_ho
             ankle[s][m, 0] = np.where(use_mt, ax_mt, ax_heel)
             ankle[s][m, 2] = np.where(use_mt, az_mt, az_heel)
@@ -425,9 +456,13 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
             i1 = int(np.searchsorted(tt, t_hs, side="left"))
             i0 = max(i0, 1)
             a0, a1 = ankle[s][i0], ankle[s][min(i1, N - 1)]
-            dur = t_hs - t_to
+            # The path runs between the samples that hold a0 and a1 (the last stance sample before
+            # toe off, the first at or after heel strike), not between the event times: a0 at t_to
+            # held the foot still for up to a sample (a one-sample heel speed dip of up to 2 m/s).
+            t_a, t_b = float(tt[i0]), float(tt[min(i1, N - 1)])
+            dur = t_b - t_a
             v0 = (ankle[s][i0] - ankle[s][i0 - 1]) * rate * dur
-            q = (tt[m] - t_to) / dur
+            q = (tt[m] - t_a) / dur
             axp = _hermite(q, a0[0], a1[0], v0[0], 0.15 * (a1[0] - a0[0]))
             phi0, phi1 = pitch[s][i0], pitch[s][min(i1, N - 1)]
             dphi0 = (pitch[s][i0] - pitch[s][i0 - 1]) * rate * dur
@@ -447,15 +482,20 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
             dz = np.sqrt(np.maximum(d * d - dx * dx - dy * dy, 0.0))
             az = hipm[:, 2] - dz
             # The knee curve sets the height but not its rate at the ends: blend in the stance
-            # ankle's vertical velocity at toe off and at the next heel strike (over ~5 % of the
-            # swing each), so that the ankle has no velocity jump at either event.
+            # ankle's vertical velocity at toe off and at the next heel strike (over ~10 % and ~5 %
+            # of the swing), so that the ankle has no velocity jump at either event. The knee
+            # curve's own rate is taken from the stance sample a0 / a1 to the first / last swing
+            # sample (simulator 3: between the first two, which missed the curve's steep start).
+            # The foot that leaves the floor moving forward (simulator 4) rises at ~1 m/s more than
+            # the knee curve at toe off; blended over 5 % the heel's vertical velocity fell by
+            # ~0.2 m/s within 4 ms of toe off.
             if az.size >= 4 and i1 + 1 < N:
                 vz_to = (ankle[s][i0, 2] - ankle[s][i0 - 1, 2]) * rate
                 vz_hs = (ankle[s][i1 + 1, 2] - ankle[s][i1, 2]) * rate
-                d0 = vz_to - (az[1] - az[0]) * rate
-                d1 = vz_hs - (az[-1] - az[-2]) * rate
-                tau = 0.05
-                az = az + dur * q * (1 - q) * (d0 * np.exp(-q / tau) - d1 * np.exp(-(1 - q) / tau))
+                d0 = vz_to - (az[0] - a0[2]) / (tt[m][0] - t_a)
+                d1 = vz_hs - (a1[2] - az[-1]) / (t_b - tt[m][-1])
+                tau_to, tau_hs = 0.10, 0.05
+                az = az + dur * q * (1 - q) * (d0 * np.exp(-q / tau_to) - d1 * np.exp(-(1 - q) / tau_hs))
             # Lowest foot point (heel, toe tip, MT contact) relative to the ankle for this pitch.
             lows = []
             for key in ("mt_c", "heel_c"):
