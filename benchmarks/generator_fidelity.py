@@ -16,7 +16,9 @@ interquartile range per group:
 The stance minimum is the lowest heel (toe) height within +-0.6 s of the event (one stance of
 normal and slow gait); velocities are central differences over +-10 ms at the native rate.
 The detector (stages/analyze/events_gradient.py) is calibrated on the real trials, so generated
-feet that leave the floor more slowly than real ones make its toe off late on generated gait.
+feet that leave the floor more slowly than real ones make its toe off late on generated gait:
+``events_gradient_30hz`` gives its timing error (detected - truth, ms; mean, MAE) on the generated
+walks of every pattern (seeds 0..N-1), their markers linearly resampled to 30 Hz without noise.
 
 Usage: ``python benchmarks/generator_fidelity.py [--seeds 4] [--out benchmarks/results/generator_fidelity.json]``
 """
@@ -30,8 +32,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from kinegait.stages.analyze.events_gradient import gradient_events
+from kinegait.stages.common.gait_metrics import match_events
+from kinegait.stages.common.gaitprep import prepare
 from kinegait.stages.common.mocap_io import Motion, load_motion, map_to_model
-from kinegait.stages.source.simulator.gaitgen import GaitParams, generate_gait
+from kinegait.stages.source.simulator.gaitgen import PATTERNS, GaitParams, generate_gait
+
+from kinegait.artifacts import Markers
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data" / "realgait"
@@ -123,6 +130,34 @@ def generated_rows(pattern: str, seeds: int) -> list[dict[str, Any]]:
     return rows
 
 
+def resampled_markers(motion: Motion, rate_hz: float) -> Markers:
+    """The motion's markers linearly interpolated at ``rate_hz`` from t = 0 (no noise)."""
+    t = np.arange(0.0, float(motion.time_s[-1]), 1.0 / rate_hz)
+    src = motion.positions_m
+    pos = np.stack([[np.interp(t, motion.time_s, src[:, j, a]) for a in range(3)] for j in range(src.shape[1])])
+    n, m = t.size, src.shape[1]
+    return Markers(labels=list(motion.names), time_s=t, position_m=pos.transpose(2, 0, 1),
+                   centroid_px=np.full((n, m, 2), np.nan, np.float32), confidence=np.ones((n, m), np.float32),
+                   filled=np.zeros((n, m), bool), valid=np.ones(n, bool), frame="lab",
+                   vertical_axis=motion.vertical_axis, progression_axis=motion.progression_axis)
+
+
+def event_timing(pattern: str, seeds: int, rate_hz: float = 30.0) -> dict[str, Any]:
+    """events-gradient (default thresholds) against the generator's truth events: per kind, the
+    mean and mean absolute timing error, ms, and the matched / truth event counts."""
+    err: dict[str, list[float]] = {"heel_strike": [], "toe_off": []}
+    n_truth = dict.fromkeys(err, 0)
+    for seed in range(seeds):
+        g = generate_gait(GaitParams(pattern=pattern), seed=seed)  # type: ignore[arg-type]
+        det = gradient_events(prepare(resampled_markers(g.motion, rate_hz)))
+        for truth, d in match_events(det, g.events):
+            n_truth[truth["kind"]] += 1
+            if d is not None:
+                err[truth["kind"]].append(1000.0 * (d["time_s"] - truth["time_s"]))
+    return {k: {"mean_ms": float(np.mean(v)) if v else None, "mae_ms": float(np.mean(np.abs(v))) if v else None,
+                "n_matched": len(v), "n_truth": n_truth[k]} for k, v in err.items()}
+
+
 def fmt(name: str, s: dict[str, Any]) -> str:
     lines = []
     for kind, d in s.items():
@@ -155,6 +190,13 @@ def main(argv: list[str] | None = None) -> int:
                 gen[f"{pattern}_{role}"] = summary([r for r in rows if r.get("role") == role])
                 print(fmt(f"{pattern} {role}", gen[f"{pattern}_{role}"]))
     res["generated"] = gen
+    print("events-gradient on generated truth at 30 Hz, detected - truth, ms: mean (MAE), matched / truth")
+    timing: dict[str, Any] = {}
+    for pattern in PATTERNS:
+        timing[pattern] = event_timing(pattern, a.seeds)
+        print(f"  {pattern:<12} " + "; ".join(
+            f"{k} {v['mean_ms']:+.1f} ({v['mae_ms']:.1f}) {v['n_matched']}/{v['n_truth']}" for k, v in timing[pattern].items()))
+    res["events_gradient_30hz"] = timing
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(res, indent=1))
     print(f"wrote {a.out}")
