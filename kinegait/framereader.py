@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import ctypes
+import functools
 import json
 import os
 import threading
@@ -390,9 +391,8 @@ class FrameStack:
         self._start, self._total = 0, self.shape[0]  # a window (:meth:`window`) of the stored frames
         root = local_chunk_dir(arr) if _blosc_frame_chunk(arr) is not None else None
         self._chunk_file: Callable[[int], Path] | None = None
-        if root is not None:
-            tail = (0,) * (self.ndim - 1)
-            self._chunk_file = lambda ci: root / arr.metadata.encode_chunk_key((ci, *tail))
+        if root is not None:  # (partials, not lambdas: a stack pickles, e.g. to a dask worker)
+            self._chunk_file = functools.partial(_zarr_chunk_file, root, arr)
 
     @classmethod
     def at(cls, path: Path) -> FrameStack:
@@ -420,8 +420,7 @@ class FrameStack:
         self.shape, self.dtype, self._chunk, sep = layout
         self.ndim = len(self.shape)
         self._start, self._total = 0, self.shape[0]
-        tail = ["0"] * (self.ndim - 1)
-        self._chunk_file = lambda ci: path / sep.join(["c", str(ci), *tail])
+        self._chunk_file = functools.partial(_key_chunk_file, path, sep, self.ndim)
         return self
 
     @property
@@ -587,6 +586,16 @@ class FrameStack:
             raise chunk_error(key[0], ci * c, ci * c + n - 1, f"{type(exc).__name__}: {exc}") from exc
         _CACHE.put(key, chunk)
         return chunk
+
+
+def _zarr_chunk_file(root: Path, arr: Any, ci: int) -> Path:
+    """The file of frame chunk ``ci`` of zarr array ``arr`` whose chunks are in ``root``."""
+    return root / arr.metadata.encode_chunk_key((ci, *(0,) * (len(arr.shape) - 1)))
+
+
+def _key_chunk_file(path: Path, sep: str, ndim: int, ci: int) -> Path:
+    """The file of frame chunk ``ci`` of the array at ``path`` (default chunk keys, separator ``sep``)."""
+    return path / sep.join(["c", str(ci), *["0"] * (ndim - 1)])
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:

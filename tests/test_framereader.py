@@ -166,3 +166,14 @@ def test_sampled_frames_of_a_short_trial_fill_the_cache(tmp_path, monkeypatch) -
     monkeypatch.setenv("KINEGAIT_FRAME_CACHE_MB", str(4 * chunk_bytes / 2**20))  # < twice the array
     assert np.array_equal(read_frames_at(frames.depth, [0, 40, 99]), depth[[0, 40, 99]])
     assert frame_cache_stats()["chunks"] == 0
+
+
+def test_stacks_and_windows_pickle(tmp_path) -> None:
+    """A Frames artifact may travel to a dask worker process: its stacks pickle and read the same."""
+    import pickle
+
+    store, (ir, depth, _ts) = _store(tmp_path / "t.zarr", 70)
+    frames = store.read_frames()
+    for stack, mem in ((frames.ir, ir), (frames.depth.window(5, 60), depth[5:60])):
+        back = pickle.loads(pickle.dumps(stack))
+        assert np.array_equal(np.asarray(back), mem)
