@@ -41,6 +41,20 @@ Reading of the method (the paper gives it in prose; these are the choices made h
    for the end of a swing: a heel strike at t = 0.02 s that never happened (kinegait demo,
    S02_T01). A crossing that close to the edge is not bracketed by data on both sides, whether
    the foot really landed there or not. 0 = version 3.
+8. Landing check (version 5, ``landing_check``; not in the paper): on some landings the heel's
+   forward speed falls through the threshold while the heel is still 1-2 cm above its contact
+   height, and its last descent is almost purely vertical, so the forward-speed rule fires
+   30-90 ms early (realgait, force plates). When the rule fires with the heel more than
+   ``landing_height_mm`` above its lowest point within the next ``landing_window_s``, the heel
+   strike moves to where the heel first comes within ``landing_tolerance_mm`` of that lowest
+   point. Heights are read on the heel's vertical trajectory smoothed by a centred moving
+   average of ``landing_smooth_s`` (camera-grade jitter of a few mm would otherwise decide it);
+   the height limit and the tolerance are at least ``landing_height_jitters`` /
+   ``landing_tolerance_jitters`` times the heel's jitter about that track while the foot is
+   stationary (robust SD), so a noisy camera's random dips are not taken for the contact
+   height (on mocap the jitter is well below a mm and the mm values decide). The arrival is
+   located sub-frame by linear interpolation, like the threshold crossings.
+   Heel markers only: an ankle standing in for the heel has its own threshold (point 2).
 """
 
 from __future__ import annotations
@@ -58,6 +72,60 @@ from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
 
 #: Landing threshold when the ankle stands in for the heel (see module doc, point 2).
 HS_ANKLE_THRESHOLD_RATIO: float | None = 0.17
+#: Landing check defaults (module doc, point 8). Off: leave-one-subject-out on the realgait trials
+#: it lowers the held-out heel-strike MAE (13.8 -> 12.2 ms) but widens the swing-duration error's
+#: SD (5.1 -> 6.2 %; benchmarks/event_calibration.py). Height and tolerance: the fit on all
+#: subjects (5 mm, 1 mm). The jitter factors were set on generated gait (seed 11): the smallest
+#: height factor of 2, 3, 4, 6 that set the check off on none of its 2-4 mm noise landings.
+LANDING_CHECK = False
+LANDING_HEIGHT_MM = 5.0
+LANDING_TOLERANCE_MM = 1.0
+LANDING_WINDOW_S = 0.15
+LANDING_SMOOTH_S = 0.1
+LANDING_HEIGHT_JITTERS = 6.0
+LANDING_TOLERANCE_JITTERS = 2.0
+
+
+def smooth_nan(y: np.ndarray, width: int) -> np.ndarray:
+    """Centred moving average of ``y`` over ``width`` (odd) samples, ignoring NaNs (NaN stays NaN)."""
+    if width <= 1:
+        return np.array(y, dtype=np.float64, copy=True)
+    ok = np.isfinite(y)
+    k = np.ones(width)
+    num = np.convolve(np.where(ok, y, 0.0), k, mode="same")
+    den = np.convolve(ok.astype(np.float64), k, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(ok & (den > 0), num / np.maximum(den, 1.0), np.nan)
+
+
+def heel_jitter_m(v: np.ndarray, v_smooth: np.ndarray, still: np.ndarray) -> float:
+    """Robust SD (1.4826 MAD) of the heel's vertical position about its smoothed track while the
+    foot is stationary (``still``), m; 0 when fewer than 10 such samples."""
+    ok = still & np.isfinite(v) & np.isfinite(v_smooth)
+    return 1.4826 * float(np.median(np.abs(v - v_smooth)[ok])) if ok.sum() >= 10 else 0.0
+
+
+def landing_index(v_smooth: np.ndarray, x: float, height_m: float, tolerance_m: float, window: int) -> float:
+    """Fractional sample index of the heel strike after the landing check (module doc, point 8).
+
+    ``v_smooth``: the heel's smoothed vertical position, m; ``x``: the gradient rule's heel strike
+    (fractional index); ``window``: samples looked ahead for the contact height. Returns ``x``
+    unchanged when the heel is within ``height_m`` of its lowest point already (or heights are unknown).
+    """
+    n = len(v_smooth)
+    i0 = int(np.floor(x))
+    seg = v_smooth[i0:min(n, i0 + window + 1)]
+    if i0 + 1 >= n or np.isfinite(seg).sum() < 2:
+        return x
+    floor_m = float(np.nanmin(seg))
+    at = float(np.interp(x, [i0, i0 + 1], v_smooth[i0:i0 + 2]))
+    if not np.isfinite(at) or at - floor_m <= height_m:
+        return x
+    level = floor_m + tolerance_m
+    near = np.flatnonzero(np.nan_to_num(seg[1:], nan=np.inf) <= level)
+    if not near.size:
+        return x  # lowest at the rule's own sample and rising after it: not a landing still to come
+    return max(x, crossing(v_smooth, i0 + int(near[0]), level))
 
 
 def swing_segments(time_s: np.ndarray, h: np.ndarray, threshold_ratio: float = 0.1, min_stance_s: float = 0.08,
@@ -112,8 +180,15 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
                     hs_signal: Literal["horizontal", "vertical"] = "horizontal", refine: bool = True,
                     swing_first: bool = True, edge_swing_m: float | None = 0.01,
                     hs_ankle_threshold_ratio: float | None = HS_ANKLE_THRESHOLD_RATIO,
-                    edge_guard_frames: float = EDGE_GUARD_FRAMES) -> list[dict]:
+                    edge_guard_frames: float = EDGE_GUARD_FRAMES, landing_check: bool = LANDING_CHECK,
+                    landing_height_mm: float = LANDING_HEIGHT_MM, landing_tolerance_mm: float = LANDING_TOLERANCE_MM,
+                    landing_window_s: float = LANDING_WINDOW_S, landing_smooth_s: float = LANDING_SMOOTH_S,
+                    landing_height_jitters: float = LANDING_HEIGHT_JITTERS,
+                    landing_tolerance_jitters: float = LANDING_TOLERANCE_JITTERS) -> list[dict]:
     """Heel strikes and toe offs of both sides by the paper's global gradient method (module doc).
+
+    ``landing_check`` and the ``landing_*`` values: module doc, point 8 (heel markers only, the
+    horizontal heel-strike signal only; False = version 4).
 
     ``hs_ankle_threshold_ratio``: the landing threshold when the ankle marker stands in for a
     missing heel marker (None: ``hs_threshold_ratio``, version 2). ``edge_guard_frames``: events
@@ -133,6 +208,13 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
             ratio = hs_ankle_threshold_ratio
         g, thr, segs = swing_segments(t, heel_h, ratio, min_stance_s, min_swing_s, min_swing_m,
                                       swing_first=swing_first, edge_swing_m=edge_swing_m)
+        check = landing_check and hs_signal == "horizontal" and heel_name is not None and heel_name.endswith("_HEE")
+        if check:
+            v_smooth = smooth_nan(heel_v, 2 * round(0.5 * landing_smooth_s * trial.rate_hz) + 1)  # odd: centred
+            window = max(1, round(landing_window_s * trial.rate_hz))
+            jitter_m = heel_jitter_m(heel_v, v_smooth, np.isfinite(g) & (g <= thr))
+            h_m = max(1e-3 * landing_height_mm, landing_height_jitters * jitter_m)
+            tol_m = max(1e-3 * landing_tolerance_mm, landing_tolerance_jitters * jitter_m)
         hs = []
         for a, b in segs:
             if b >= n or not np.isfinite(g[b]):
@@ -147,7 +229,11 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
                     i = infl + int(np.nanargmin(seg))
                     hs.append(index_to_time(t, parabolic_vertex(heel_v, i) if refine else i))
                     continue
-            hs.append(index_to_time(t, crossing(g, b - 1, thr) if refine else b))
+            x = crossing(g, b - 1, thr) if refine else float(b)
+            if check:
+                x = landing_index(v_smooth, x, h_m, tol_m, window)
+                x = x if refine else float(np.ceil(x))
+            hs.append(index_to_time(t, x))
         gt, thr_t, segs_t = swing_segments(t, toe_h, to_threshold_ratio, min_stance_s, min_swing_s, min_swing_m,
                                            swing_first=swing_first, edge_swing_m=edge_swing_m)
         to = []
@@ -190,20 +276,47 @@ class GradientConfig(StageConfig):
         EDGE_GUARD_FRAMES, ge=0.0,
         description="events closer than this to the first / last sample of their trajectory's data (the "
                     "recording's edges or a gap) are not bracketed by data and refused; 0 = version 3, frames")
+    landing_check: bool = Field(
+        LANDING_CHECK, description="move a heel strike that fires while the heel is still above its contact height "
+                                   "to the heel's arrival there (module doc, point 8; heel markers only); False = "
+                                   "version 4")
+    landing_height_mm: float = Field(
+        LANDING_HEIGHT_MM, gt=0.0, description="landing check: the heel higher than this above its lowest point in "
+                                               "the window when the gradient rule fires is still landing, mm")
+    landing_tolerance_mm: float = Field(
+        LANDING_TOLERANCE_MM, ge=0.0, description="landing check: the heel has landed within this of its lowest "
+                                                  "point, mm")
+    landing_window_s: float = Field(
+        LANDING_WINDOW_S, gt=0.0, description="landing check: the heel's lowest point is searched this long after "
+                                              "the gradient rule's heel strike, s")
+    landing_smooth_s: float = Field(
+        LANDING_SMOOTH_S, ge=0.0, description="landing check: width of the centred moving average of the heel's "
+                                              "vertical trajectory the heights are read on, s")
+    landing_height_jitters: float = Field(
+        LANDING_HEIGHT_JITTERS, ge=0.0, description="landing check: the height limit is at least this many times "
+                                                    "the heel's vertical jitter about its smoothed track during "
+                                                    "stance (noisy cameras), ratio")
+    landing_tolerance_jitters: float = Field(
+        LANDING_TOLERANCE_JITTERS, ge=0.0, description="landing check: the tolerance is at least this many times "
+                                                       "the heel's vertical jitter, ratio")
 
 
 def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
     tr = prepare(markers, c.rate_hz)
     return gradient_events(tr, c.hs_threshold_ratio, c.to_threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
                            c.subframe, c.regroup_order == "swing-first", c.edge_swing_m, c.hs_ankle_threshold_ratio,
-                           c.edge_guard_frames)
+                           c.edge_guard_frames, c.landing_check, c.landing_height_mm, c.landing_tolerance_mm,
+                           c.landing_window_s, c.landing_smooth_s, c.landing_height_jitters,
+                           c.landing_tolerance_jitters)
 
 
 class GradientEvents(AnalyzeStage):
     """Gait events by the paper's global gradient filtering of heel/toe trajectories (II-D)."""
 
     name = "events-gradient"
-    version = "4"
+    # 5: optional landing check for heel strikes (landing_check, module doc point 8), off by
+    # default: with it off the events are version 4's
+    version = "5"
     outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = GradientConfig
 

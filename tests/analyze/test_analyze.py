@@ -219,7 +219,7 @@ def test_peak_detectors_refuse_extrema_at_the_edge_of_a_gap() -> None:
         assert not at_edge(fn(tr)), fn.__name__
     for cls in (ZeniEvents, DesaillyEvents, OConnorEvents):
         assert cls.version == "2" and cls({"edge_guard_frames": 0}).config.edge_guard_frames == 0
-    assert GradientEvents.version == "4" and GaitAnalysis.version == "3"
+    assert int(GradientEvents.version) >= 4 and GaitAnalysis.version == "3"  # 5 added the opt-in landing check
 
 
 def _hs(events: list[dict], side: str = "R") -> list[float]:
@@ -469,3 +469,61 @@ def test_configs_refuse_values_that_cannot_work() -> None:
     with pytest.raises(ValidationError, match="hs_threshold_ratio"):
         GradientConfig(hs_threshold_ratio=1.2)
     assert SpatioTemporalConfig(min_stride_s=0.4, max_stride_s=2.0).max_stride_s == 2.0
+
+
+def _vertical_landings(w: dict, side: str = "R", early_s: float = 0.06, lift_m: float = 0.015) -> dict:
+    """``w`` with each ``side`` heel's forward travel finished ``early_s`` before its heel strike
+    and the heel still ``lift_m`` up then: the last part of the descent is purely vertical."""
+    t = w["time_s"]
+    j = list(walker_markers(1.0)[0].labels).index(f"{side}_HEE")
+    pos = np.array(w["position_m"], copy=True)
+    h = pos[:, j, 0].copy()
+    for ths in (e["time_s"] for e in w["events"] if e["side"] == side and e["kind"] == "heel_strike"):
+        warp = np.clip((t - (ths - 0.36)) / 0.3, 0, 1) * (t < ths + 0.2)  # ends in stance, where h is flat
+        pos[:, j, 0] = np.where(warp > 0, np.interp(t + early_s * warp, t, h), pos[:, j, 0])
+        pos[:, j, 2] += lift_m * np.clip((t - (ths - 0.3)) / 0.1, 0, 1) * np.clip((ths - t) / early_s, 0, 1)
+    return {**w, "position_m": pos}
+
+
+def _hs_errors_ms(events: list[dict], w: dict, side: str = "R") -> np.ndarray:
+    hs = _hs(events, side)
+    truth = [e["time_s"] for e in w["events"] if e["side"] == side and e["kind"] == "heel_strike"]
+    return np.array([1000 * (min(hs, key=lambda x: abs(x - T)) - T) for T in truth])
+
+
+def test_gradient_landing_check_moves_an_early_heel_strike_to_contact() -> None:
+    """realgait (s25, unfiltered_walking): the heel stops moving forward 1-2 cm above the floor
+    and drops vertically, so the forward-speed rule lands 30-90 ms early. With the landing
+    check (version 5) the heel strike moves to the heel's arrival at its contact height; with
+    it off (the default) the paper's rule is unchanged; the other foot is not affected."""
+    fine = walk(WalkerParams(rate_hz=210.0, duration_s=5.0))
+    w = _vertical_landings(fine)
+    w = {**w, "time_s": w["time_s"][::7], "position_m": w["position_m"][::7]}  # 30 Hz
+    w0 = {**fine, "time_s": fine["time_s"][::7], "position_m": fine["position_m"][::7]}
+    m = _markers_of(w)
+    tr = prepare(m)
+    off, on = gradient_events(tr), gradient_events(tr, landing_check=True)
+    e_off, e_on = _hs_errors_ms(off, w), _hs_errors_ms(on, w)
+    assert e_off.size >= 4 and np.all(e_off < -45)  # the paper's rule fires early here
+    assert np.all(np.abs(e_on) < 30) and np.abs(e_on).mean() < 0.5 * np.abs(e_off).mean()
+    np.testing.assert_allclose(_hs(off), _hs(gradient_events(prepare(m), landing_check=False)))
+    # the left heel and all toe offs are untouched
+    rest = lambda ev: [e for e in ev if e["side"] == "L" or e["kind"] == "toe_off"]  # noqa: E731
+    assert rest(on) == rest(off) == rest(gradient_events(prepare(_markers_of(w0))))
+    # the stage's config reaches it; an ankle standing in for the heel is never checked
+    got = GradientEvents({"landing_check": True}).run(CTX, markers=m)["events"].model_dump()["events"]
+    np.testing.assert_allclose(_hs(got), _hs(on), atol=1e-6)
+    pos = np.array(m.position_m, copy=True)
+    pos[:, m.labels.index("R_HEE")] = np.nan
+    noheel = prepare(m.replace(position_m=pos))
+    assert gradient_events(noheel, landing_check=True) == gradient_events(noheel)
+
+
+@pytest.mark.parametrize("noise_m", [0.0, 0.004])
+def test_gradient_landing_check_leaves_normal_landings_alone(noise_m: float) -> None:
+    """A heel that reaches the floor while still moving forward (the walker's landing), also with
+    4 mm Kinect-like jitter: the landing check changes no event."""
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=6.0, noise_m=noise_m, seed=3))
+    tr = prepare(_markers_of(w))
+    assert gradient_events(tr, landing_check=True) == gradient_events(tr)
+    assert len(_hs(gradient_events(tr))) >= 4
