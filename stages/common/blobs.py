@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 from kinegait.stages.common.camera import camera_to_pixel, pixel_to_camera, ray_table
-from kinegait.stages.common.depth_restore import take_pixels
+from kinegait.stages.common.depth_restore import square_windows
 from kinegait.stages.common.walkway import roi_contains
 from pydantic import Field
 
@@ -107,8 +107,7 @@ def _surface_depth_square(depth_mm: np.ndarray, c: np.ndarray, hm: int, lo_mm: f
     inside = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
     if hm < 0:
         inside &= False
-    vals = take_pixels(depth_mm, None if fi is None else fi[:, None, None], np.clip(vv, 0, h - 1),
-                       np.clip(uu, 0, w - 1))
+    vals = square_windows(depth_mm, fi, c[:, 1], c[:, 0], max(hm, 0))
     small_int = np.issubdtype(vals.dtype, np.integer) and vals.dtype.itemsize <= 2
     if not small_int:
         vals = vals.astype(np.float64)

@@ -53,6 +53,37 @@ def take_pixels(stack: np.ndarray, fi: np.ndarray | None, vv: np.ndarray, uu: np
     return np.take(flat, idx)
 
 
+def square_windows(stack: np.ndarray, fi: np.ndarray | None, cv: np.ndarray, cu: np.ndarray, hm: int) -> np.ndarray:
+    """The (2 hm + 1)-pixel square windows (N, S, S) centred on rows ``cv`` and columns ``cu``
+    (integers) of ``stack[fi]`` (F, H, W), or of one image (H, W) with ``fi`` None; pixels
+    beyond the image repeat its edge (as :func:`take_pixels` with clipped indices gives them).
+
+    Windows inside the image are copied as blocks from a sliding-window view (~10 x faster than
+    gathering their pixels one by one); only those at the border go through :func:`take_pixels`.
+    """
+    a = np.asarray(stack)
+    n, s = len(cv), 2 * hm + 1
+    h, w = a.shape[-2:]
+    cv, cu = np.asarray(cv, np.int64), np.asarray(cu, np.int64)
+    off = np.arange(-hm, hm + 1)
+
+    def clipped(j: np.ndarray) -> np.ndarray:
+        vv = np.clip(cv[j, None, None] + off[None, :, None], 0, h - 1)
+        uu = np.clip(cu[j, None, None] + off[None, None, :], 0, w - 1)
+        return take_pixels(a, None if fi is None else np.asarray(fi, np.int64)[j, None, None], vv, uu)
+
+    if n == 0 or hm < 0 or s > h or s > w:
+        return clipped(np.arange(n))
+    edge = (cv < hm) | (cv >= h - hm) | (cu < hm) | (cu >= w - hm)
+    view = np.lib.stride_tricks.sliding_window_view(a, (s, s), axis=(-2, -1))
+    r0, c0 = np.clip(cv - hm, 0, h - s), np.clip(cu - hm, 0, w - s)
+    out = view[r0, c0] if fi is None else view[np.asarray(fi, np.int64), r0, c0]
+    if edge.any():
+        j = np.flatnonzero(edge)
+        out[j] = clipped(j)
+    return out
+
+
 def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, half_px: np.ndarray,
                    lo_mm: float = 500.0, hi_mm: float = 4500.0,
                    floor: tuple[np.ndarray, float, float, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -80,12 +111,11 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     row_ok = (vv >= 0) & (vv < h) & (np.abs(off)[None, :, None] <= half[:, None, None])
     col_ok = (uu >= 0) & (uu < w) & (np.abs(off)[None, None, :] <= half[:, None, None])
     ok = row_ok & col_ok
-    vc, uc = np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)
-    vals = take_pixels(depth, np.asarray(frame_idx, np.int64)[:, None, None], vc, uc).astype(np.float64)
+    vals = square_windows(depth, frame_idx, cv, cu, hm).astype(np.float64)
     ok &= (vals > lo_mm) & (vals <= hi_mm)
     if floor is not None:
         slope, offset_m, margin_m, min_keep = floor
-        height = vals * 1e-3 * take_pixels(slope, None, vc, uc) + offset_m
+        height = vals * 1e-3 * square_windows(slope, None, cv, cu, hm) + offset_m
         off_floor = ok & (height >= margin_m)
         # a window with (almost) nothing but floor keeps it: the floor is then the marker's surface
         keep = off_floor.reshape(n, -1).sum(axis=1) >= min_keep

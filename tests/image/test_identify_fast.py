@@ -11,6 +11,7 @@ from kinegait.stages.common.depth_restore import (
     histogram_depths,
     sorted_valid,
     sorted_windows,
+    square_windows,
     take_pixels,
     window_order,
 )
@@ -619,3 +620,24 @@ def test_sorted_windows_equal_window_order_and_sorted_valid() -> None:
         want = histogram_depths(vals, rel, near_quantile=q)
         assert all(np.array_equal(g, w, equal_nan=True) for g, w in zip(got, want, strict=True))
         assert np.isfinite(got[0][5:]).all() and np.isnan(got[0][:5]).all()
+
+
+@pytest.mark.parametrize("hm", [0, 3, 12])
+def test_square_windows_equal_clipped_pixel_gathering(hm) -> None:
+    """Windows copied as blocks (inside the image) or gathered (at its border, edge pixels repeated)
+    are the pixels take_pixels gathers at the clipped indices: stacks, strided crops, one image,
+    and images smaller than a window."""
+    rng = np.random.default_rng(hm)
+    full = rng.integers(0, 4500, (6, 60, 80)).astype(np.uint16)
+    off = np.arange(-hm, hm + 1)
+    for stack in (full, full[:, 5:50, 3:77], full[2], full[:, :7, :9]):
+        h, w = stack.shape[-2:]
+        n = 40
+        cv, cu = rng.integers(-2, h + 2, n), rng.integers(-2, w + 2, n)
+        cv[:3], cu[:3] = 0, w - 1  # on the border
+        fi = rng.integers(0, 6, n) if stack.ndim == 3 else None
+        vv = np.clip(cv[:, None, None] + off[None, :, None], 0, h - 1)
+        uu = np.clip(cu[:, None, None] + off[None, None, :], 0, w - 1)
+        want = take_pixels(stack, None if fi is None else fi[:, None, None], vv, uu)
+        got = square_windows(stack, fi, cv, cu, hm)
+        assert got.dtype == stack.dtype and np.array_equal(got, want)
