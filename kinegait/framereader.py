@@ -440,6 +440,13 @@ class FrameStack:
         out._start, out.shape = self._start + a, (max(b - a, 0), *self.shape[1:])
         return out
 
+    def chunk_bounds(self, a: int, b: int) -> list[int]:
+        """``a``, the stack's frames in ``a:b`` where a stored chunk begins, and ``b``: a read of
+        frames between two consecutive bounds is a view of one decoded chunk (across chunks, a copy)."""
+        c, s = self._chunk, self._start
+        first = ((a + s) // c + 1) * c - s
+        return [a, *range(first, b, c), b] if b > a else [a, b]
+
     @property
     def _direct(self) -> bool:
         return self._chunk_file is not None

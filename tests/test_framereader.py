@@ -177,3 +177,15 @@ def test_stacks_and_windows_pickle(tmp_path) -> None:
     for stack, mem in ((frames.ir, ir), (frames.depth.window(5, 60), depth[5:60])):
         back = pickle.loads(pickle.dumps(stack))
         assert np.array_equal(np.asarray(back), mem)
+
+
+def test_chunk_bounds_of_stacks_and_windows(tmp_path) -> None:
+    store, _data = _store(tmp_path / "t.zarr", 100)
+    depth = store.read_frames().depth
+    assert depth.chunk_bounds(0, 100) == [0, 32, 64, 96, 100]
+    assert depth.chunk_bounds(10, 40) == [10, 32, 40]
+    assert depth.chunk_bounds(40, 50) == [40, 50]
+    win = depth.window(20, 90)  # stored chunks begin at window frames 12, 44, 76
+    assert win.chunk_bounds(0, 70) == [0, 12, 44, 70]
+    for lo, hi in zip(win.chunk_bounds(0, 70)[:-1], win.chunk_bounds(0, 70)[1:], strict=True):
+        assert np.shares_memory(win[lo:hi], depth[20 + lo:20 + hi]) or hi - lo == 0

@@ -86,8 +86,13 @@ def square_windows(stack: np.ndarray, fi: np.ndarray | None, cv: np.ndarray, cu:
 
 def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, half_px: np.ndarray,
                    lo_mm: float = 500.0, hi_mm: float = 4500.0,
-                   floor: tuple[np.ndarray, float, float, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   floor: tuple[np.ndarray, float, float, int] | None = None,
+                   window_half_px: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Square windows around N blobs of a depth stack (F, H, W) mm.
+
+    A row holds the (2 h + 1)^2 pixels of the square of half size h = ``window_half_px`` (default:
+    the largest ``half_px``; pass it to gather parts of one set of blobs separately, e.g. frame
+    chunk by frame chunk, into rows of one length); pixels beyond a blob's own ``half_px`` are invalid.
 
     ``floor`` = (slope (H, W), offset_m, margin_m, min_keep) drops the floor's pixels: a pixel of
     depth Z (m) lies ``Z * slope + offset_m`` above the floor plane (slope: the floor normal . the
@@ -100,7 +105,7 @@ def gather_windows(depth: np.ndarray, frame_idx: np.ndarray, uv: np.ndarray, hal
     if n == 0:
         return np.zeros((0, 1)), np.zeros((0, 1)), np.zeros((0, 1), bool)
     half = np.asarray(half_px, np.int64)
-    hm = int(half.max())
+    hm = int(half.max()) if window_half_px is None else int(window_half_px)
     off = np.arange(-hm, hm + 1)
     h, w = depth.shape[-2:]
     cu = np.rint(uv[:, 0]).astype(np.int64)

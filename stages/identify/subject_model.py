@@ -868,10 +868,8 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
         u1 = int(np.ceil(uv[:, 0].max())) + hm + 2
         v1 = int(np.ceil(uv[:, 1].max())) + hm + 2
-        d = np.asarray(depth[a:b, v0:v1, u0:u1])
-        if unit_mm != 1.0:
-            d = d.astype(np.float64) * unit_mm
-        vals, rel, _ = gather_windows(d, fi, uv - np.array([u0, v0]), half, floor=_crop_floor(floor, v0, v1, u0, u1))
+        vals, rel = _block_windows(depth, a, b, (v0, v1, u0, u1), fi, uv, half, hm, unit_mm,
+                                   _crop_floor(floor, v0, v1, u0, u1))
         # one sort for the clustering and the sort-based estimates
         order, srt = sorted_windows(vals)
         near, far, dom = histogram_depths(vals, rel, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
@@ -884,6 +882,32 @@ def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg:
         out["ring"][a + fi, bi] = ring_median_depth(vals, srt)
         out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1, srt)
     return out
+
+
+def _block_windows(depth, a: int, b: int, crop: tuple[int, int, int, int], fi: np.ndarray, uv: np.ndarray,
+                   half: np.ndarray, hm: int, unit_mm: float, floor: tuple | None) -> tuple[np.ndarray, np.ndarray]:
+    """gather_windows' (values, relative distances) of the blobs of frames ``a:b`` (``fi`` relative
+    to ``a``, ``uv`` in image pixels) in the crop (v0, v1, u0, u1) of the depth stack, as of one
+    crop of the block's frames, gathered stored chunk by stored chunk: a crop across the store's
+    frame chunks (:meth:`kinegait.framereader.FrameStack.chunk_bounds`) is a copy (~20 MB for 64
+    frames), a crop within one is a view of the decoded chunk."""
+    v0, v1, u0, u1 = crop
+    edges = depth.chunk_bounds(a, b) if hasattr(depth, "chunk_bounds") else [a, b]
+    rel_uv = uv - np.array([u0, v0])
+    vals = rel = None
+    for f0, f1 in itertools.pairwise(edges):
+        j = np.flatnonzero((fi >= f0 - a) & (fi < f1 - a))
+        if len(j) == 0:
+            continue
+        d = np.asarray(depth[f0:f1, v0:v1, u0:u1])
+        if unit_mm != 1.0:
+            d = d.astype(np.float64) * unit_mm
+        v, r, _ = gather_windows(d, fi[j] - (f0 - a), rel_uv[j], half[j], floor=floor, window_half_px=hm)
+        if vals is None:
+            vals, rel = np.empty((len(fi), v.shape[1])), np.empty((len(fi), r.shape[1]))
+        vals[j], rel[j] = v, r
+    assert vals is not None and rel is not None  # the block has blobs (the caller skips empty blocks)
+    return vals, rel
 
 
 class FloorPlane(NamedTuple):

@@ -641,3 +641,25 @@ def test_square_windows_equal_clipped_pixel_gathering(hm) -> None:
         want = take_pixels(stack, None if fi is None else fi[:, None, None], vv, uu)
         got = square_windows(stack, fi, cv, cu, hm)
         assert got.dtype == stack.dtype and np.array_equal(got, want)
+
+
+def test_block_windows_by_stored_chunk_equal_one_crop(tmp_path) -> None:
+    """identify's restoration windows gathered stored chunk by stored chunk (views of the decoded
+    chunks) are those of one crop of the block's frames (a copy), bit for bit."""
+    from kinegait.stages.identify.subject_model import _block_windows
+
+    from kinegait.store import TrialStore
+    from kinegait.trial import TrialInfo
+
+    rng = np.random.default_rng(5)
+    depth = (rng.integers(500, 4500, (70, 60, 80)) * (rng.random((70, 60, 80)) > 0.2)).astype(np.uint16)
+    with TrialStore.create(tmp_path / "t.zarr", TrialInfo(trial_id="t", width=80, height=60)) as st:
+        st.frames_writer(60, 80).append(np.zeros_like(depth), depth, np.arange(70, dtype=np.int64) * 33_333)
+    stack = TrialStore.open(tmp_path / "t.zarr").read_frames().depth
+    fi = rng.integers(0, 64, 50)  # frames 0..63 of the block 3..67: across two stored chunk bounds
+    uv = np.c_[rng.uniform(10, 70, 50), rng.uniform(10, 50, 50)]
+    half = rng.integers(2, 7, 50)
+    crop = (4, 58, 6, 78)
+    got = _block_windows(stack, 3, 67, crop, fi, uv, half, 6, 1.0, None)
+    want = _block_windows(np.asarray(stack), 3, 67, crop, fi, uv, half, 6, 1.0, None)
+    assert np.array_equal(got[0], want[0], equal_nan=True) and np.array_equal(got[1], want[1])
