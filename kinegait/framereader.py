@@ -10,11 +10,16 @@ The store keeps IR and depth as zarr v3 arrays of Blosc-compressed chunks of who
   trial that run one after the other in a process (clean, detect's chunks, identify) then decode
   each chunk once instead of once per stage. A cached chunk is keyed by its file's path, size
   and modification time, so an appended or rewritten chunk is never served stale.
+  :meth:`FrameStack.at` describes a store's array from its ``zarr.json`` alone (opening it
+  through zarr cost ~4 ms an array); :meth:`FrameStack.window` is a frame range of a stack, as
+  lazy as the stack (a frame-wise node's chunk of frames: nothing copied).
 * :func:`read_frames_at` samples a handful of frames spread over a trial (the walkway estimate
-  reads 9) and would pay a whole 32-frame chunk decode (~10 ms per 424 x 512 uint16 chunk) for
-  each through zarr; it decompresses only the Blosc blocks (32 KiB) holding the wanted frames,
-  with c-blosc's ``blosc_getitem``, which numcodecs' Blosc extension exports (called through
-  ctypes: numcodecs has no Python API for it since 0.16).
+  reads 9). When the trial's IR and depth fit the cache together, it decodes the frames' whole
+  chunks into it: the stages after it read every chunk anyway. Otherwise (long trials), it would
+  pay a whole 32-frame chunk decode (~10 ms per 424 x 512 uint16 chunk) for each frame; it
+  decompresses only the Blosc blocks (32 KiB) holding the wanted frames, with c-blosc's
+  ``blosc_getitem``, which numcodecs' Blosc extension exports (called through ctypes:
+  numcodecs has no Python API for it since 0.16).
 
 Anything laid out differently (other codecs, sharding, remote stores), or a numcodecs build
 without the symbols, falls back to zarr's own decoding; the frames are the same bit for bit
