@@ -93,6 +93,16 @@ Steps (each a plain numpy function below):
    per-frame label). Config ``entry_backtrack`` (False = version 1.2). The exit (the subject
    leaving the image, after the last such run) likewise, its labels tracked forward
    (``exit_track``).
+4d. **Reappearing markers** (ours, version 1.12; step 4b's linking): the linker links frame to
+   frame, so where a marker is hidden for a frame or two (the far femur behind the near thigh, the
+   thighs crossing) and another marker's tracklet passes its place, that tracklet takes the marker
+   when it reappears and the vote gives it the other marker's label (or the other marker's frames
+   its label). Such links are cut in both linking directions (:func:`reappear_cuts`): the
+   candidate lies at the constant-velocity prediction of a tracklet that ended up to
+   ``tracklet_reappear_frames`` frames before, the per-frame labeller gave it that tracklet's label,
+   and the label the candidate's own tracklet (two frames or more) had the frame before is in no
+   candidate of the frame (20 simulated trials, simulator 4: 65 -> 54 labelling errors, femur labels
+   on the other femur 9 -> 3).
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -1000,7 +1010,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.11"  # 1.11: the foot label planes follow the path's lateral drift (foot_plane_drift) and a
+    version = "1.12"  # 1.12: image tracklets are cut where a marker hidden for up to tracklet_reappear_frames
+    # reappears on another marker's tracklet (reappear_cuts; simulator 4's thighs crossing gave the reappearing
+    # femur the other femur's label); 1.11: the foot label planes follow the path's lateral drift (foot_plane_drift) and a
     # heel label without its ankle pays its knee-heel misfit (heel_knee_cost): a drifting walk's hidden heel
     # put L_HEE on the ankle; 1.10: the feet are labelled again on the foot labels' lateral planes
     # (foot_label_planes: a far-foot marker restored on the near foot no longer looks behind its foot
@@ -1163,6 +1175,13 @@ class SubjectModel(IdentifyStage):
             1.0, ge=0, description="tracklets: pseudo-count of frames added to every tracklet when two candidates claim "
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
                              "0 = version 1.0 (the library vote: fractions alone)")
+        tracklet_reappear_frames: int = Field(
+            2, ge=0, le=5, description="tracklets (version 1.12, reappear_cuts): a tracklet is cut where a marker "
+                                       "hidden for up to this many frames reappears on it (the candidate at its "
+                                       "vanished tracklet's predicted place, labelled that tracklet's label by the "
+                                       "per-frame labeller, the tracklet's previous candidate labelled otherwise): "
+                                       "where the thighs cross, the far femur's tracklet took the near femur "
+                                       "reappearing and the vote gave it the far femur's label; 0 = version 1.11")
         tracklet_min_support: float = Field(
             0.3, ge=0, description="tracklets: vote fraction (plus own-label weight) a label needs to be kept; version "
                              "1.1: 0.3 (a tracklet the per-frame labeller often leaves out, e.g. a left shoulder "
@@ -1449,6 +1468,11 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
 
     tid = link_tracklets(cen, ok, time_s, gate_px=cfg.tracklet_gate_px, gate_still_px=cfg.tracklet_gate_still_px,
                          hint_vel=label_velocity_hint(lab, cen, time_s))
+    t_n = lab.shape[0]
+    cuts = np.zeros((0, 3), np.int64)
+    if cfg.tracklet_reappear_frames > 0:  # version 1.12
+        cuts = reappear_cuts(tid, cen, lab, time_s, cfg.tracklet_gate_px, cfg.tracklet_reappear_frames)
+        tid = cut_tracklets(tid, cuts)
     out_lab, out_conf = vote(lab, conf, tid, score)
     tid_b = None
     for p in range(1, cfg.tracklet_passes):
@@ -1459,11 +1483,105 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
                 tid_b = link_tracklets(rev_cen, ok[::-1], rev_s, gate_px=cfg.tracklet_gate_px,
                                        gate_still_px=cfg.tracklet_gate_still_px,
                                        hint_vel=label_velocity_hint(rev_lab, rev_cen, rev_s))
+                if cfg.tracklet_reappear_frames > 0:
+                    # a link is cut in both directions: the marker changed whichever way it is linked
+                    # (reversed, the cut (f, b, b0) is (T - f, b0, b)); on the per-frame labels
+                    back = reappear_cuts(tid_b, rev_cen, lab[::-1], rev_s, cfg.tracklet_gate_px,
+                                         cfg.tracklet_reappear_frames)
+                    flip = np.array([[-1, 0, 0], [0, 0, 1], [0, 1, 0]])
+                    off = np.array([t_n, 0, 0])
+                    tid_b = cut_tracklets(tid_b, np.concatenate([back, off + cuts @ flip]))
+                    tid = cut_tracklets(tid, off + back @ flip)
             lab_b, conf_b = vote(rev_lab, out_conf[::-1], tid_b, score[::-1])
             out_lab, out_conf = lab_b[::-1].copy(), conf_b[::-1].copy()
         else:
             out_lab, out_conf = vote(out_lab, out_conf, tid, score)
     return out_lab, out_conf, tid
+
+
+def reappear_cuts(tid: np.ndarray, cen: np.ndarray, lab: np.ndarray, time_s: np.ndarray, gate_px: float,
+                  max_gap: int) -> np.ndarray:
+    """Version 1.12: the image tracklet links where a marker that vanished reappears on another
+    marker's tracklet (the links to cut).
+
+    The linker (:func:`kinegait.stages.common.tracklets.link_tracklets`) links frame to frame: where
+    a marker is hidden for a frame or two (a femur behind the other thigh, the thighs crossing) and
+    another marker's tracklet passes its place, that tracklet takes the marker when it reappears,
+    and the vote spreads the tracklet's majority label over the other marker's frames. A tracklet X
+    is cut before its frame f when its candidate there lies within ``gate_px`` of the
+    constant-velocity prediction (last two samples, real time) of a tracklet Y of at least two
+    samples that ended 1..``max_gap`` frames before f (hidden), X holds two frames before f, the
+    per-frame labeller (``lab`` (T, L) candidate per label) gave that candidate Y's last label, X's
+    candidate in frame f - 1 had another label, and that label is in no candidate of frame f (X's
+    own marker hidden now). Returns rows (f, candidate in f, candidate in f - 1), (n, 3). The
+    labeller and the image must agree that the marker changed, so a one-frame labelling mistake
+    on a tracklet is still outvoted, and two markers passing each other in view (both labels in
+    the frame, perhaps swapped by the labeller) are not cut."""
+    t_n, b_n = tid.shape
+    tt, bb = np.nonzero(tid >= 0)
+    none = np.zeros((0, 3), np.int64)
+    if max_gap < 1 or len(tt) == 0:
+        return none
+    ids = tid[tt, bb]
+    n_id = int(ids.max()) + 1
+    cand_lab = np.full((t_n, b_n + 1), -1, np.int64)  # per-frame label per candidate (column b_n: none)
+    rows, cols = np.nonzero(lab >= 0)
+    cand_lab[rows, lab[rows, cols]] = cols
+    first = np.full(n_id, t_n, np.int64)
+    last = np.full(n_id, -1, np.int64)
+    np.minimum.at(first, ids, tt)
+    np.maximum.at(last, ids, tt)
+    cand_at = np.full((t_n, n_id), b_n, np.int64)  # candidate of a tracklet per frame (b_n: none)
+    cand_at[tt, ids] = bb
+    ys = np.flatnonzero((last - first >= 1) & (last + 2 < t_n))
+    if len(ys) == 0:
+        return none
+    e = last[ys]
+    b1, b0 = cand_at[e, ys], cand_at[e - 1, ys]
+    y_lab = cand_lab[e, b1]
+    keep = y_lab >= 0
+    ys, e, b1, b0, y_lab = ys[keep], e[keep], b1[keep], b0[keep], y_lab[keep]
+    dt0 = time_s[e] - time_s[e - 1]
+    vel = np.where((dt0 > 0)[:, None], (cen[e, b1] - cen[e - 1, b0]) / np.where(dt0 > 0, dt0, 1.0)[:, None], np.nan)
+    cuts: list[np.ndarray] = []
+    for gap in range(1, max_gap + 1):
+        f = e + gap + 1
+        inside = f < t_n
+        if not inside.any():
+            break
+        yi, fi = np.flatnonzero(inside), f[inside]
+        pred = cen[e[yi], b1[yi]] + vel[yi] * (time_s[fi] - time_s[e[yi]])[:, None]  # (n, 2)
+        dist = np.linalg.norm(cen[fi] - pred[:, None, :], axis=-1)  # (n, B), NaN where no candidate
+        x_id = tid[fi]  # (n, B)
+        # X tracked for two frames before f at least (a one-sample tracklet is no marker's track yet)
+        linked = (x_id >= 0) & (first[np.maximum(x_id, 0)] < fi[:, None] - 1)
+        prev_b = cand_at[fi[:, None] - 1, np.maximum(x_id, 0)]
+        prev_lab = cand_lab[fi[:, None] - 1, prev_b]
+        # X's own label must have left frame f (X's marker hidden now): where both labels are in
+        # the frame the two markers passed each other, and the labeller may have swapped them
+        gone = lab[fi[:, None], np.maximum(prev_lab, 0)] < 0
+        hit = (linked & (dist < gate_px) & (cand_lab[fi, :b_n] == y_lab[yi][:, None]) & (prev_lab >= 0)
+               & (prev_lab != y_lab[yi][:, None]) & gone)
+        r, b = np.nonzero(hit)
+        cuts.append(np.stack([fi[r], b, prev_b[r, b]], axis=1))
+    return np.unique(np.concatenate(cuts), axis=0) if cuts else none
+
+
+def cut_tracklets(tid: np.ndarray, cuts: np.ndarray) -> np.ndarray:
+    """Tracklet ids (T, B) with the links ``cuts`` (n, 3) (frame f, candidate in f, candidate in
+    f - 1) cut where the two candidates share a tracklet: its part from f on takes a fresh id."""
+    if len(cuts) == 0:
+        return tid
+    out = tid.copy()
+    nxt = int(tid.max()) + 1
+    for f, b, b0 in cuts.tolist():
+        cur = out[f, b]
+        if f < 1 or cur < 0 or out[f - 1, b0] != cur:
+            continue
+        later = out[f:] == cur
+        out[f:][later] = nxt
+        nxt += 1
+    return out
 
 
 def entry_anchor(lab: np.ndarray, run: int) -> int:
