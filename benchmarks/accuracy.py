@@ -269,7 +269,8 @@ def realgait_trials() -> list[Path]:
 
 
 # ------------------------------------------------------------------------------ walker
-def walker_trials(n_subjects: int, n_trials: int, hemiparetic: bool, seed: int = 0) -> list[dict[str, Any]]:
+def walker_trials(n_subjects: int, n_trials: int, hemiparetic: bool, seed: int = 0,
+                  noise_m: float = 0.002) -> list[dict[str, Any]]:
     from kinegait.stages.common.walker import WalkerParams, walk
 
     rng = np.random.default_rng(seed + (100 if hemiparetic else 0))
@@ -285,7 +286,7 @@ def walker_trials(n_subjects: int, n_trials: int, hemiparetic: bool, seed: int =
                 stance = (0.6 + rng.uniform(-0.01, 0.01),) * 2
                 ratio = 0.5 + rng.uniform(-0.01, 0.01)
             p = WalkerParams(stride_time_s=T * rng.uniform(0.97, 1.03), stride_length_m=S * rng.uniform(0.97, 1.03),
-                             stance_frac=stance, step_ratio_l=ratio, rate_hz=30.0, duration_s=5.0, noise_m=0.002,
+                             stance_frac=stance, step_ratio_l=ratio, rate_hz=30.0, duration_s=5.0, noise_m=noise_m,
                              seed=int(rng.integers(1 << 30)), start_phase_s=float(rng.uniform(0.1, 0.6)))
             w = walk(p)
             out.append({"trial": f"{'hemi' if hemiparetic else 'healthy'}-s{s}-t{k}", "walk": w})

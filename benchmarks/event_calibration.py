@@ -97,25 +97,8 @@ def walker_items(noise_m: float, hemiparetic: bool, n_subjects: int = 5, n_trial
                  ) -> list[tuple[SagittalTrial, list[dict]]]:
     """benchmarks/accuracy.py's walker cohort (the same draws as its walker_trials for the same
     seed) with ``noise_m`` marker noise, prepared for the detector."""
-    from kinegait.stages.common.walker import WalkerParams, walk
-
-    rng = np.random.default_rng(seed + (100 if hemiparetic else 0))
-    out = []
-    for _s in range(n_subjects):
-        T = rng.uniform(1.0, 1.25) * (1.25 if hemiparetic else 1.0)
-        S = rng.uniform(1.15, 1.45) * (0.75 if hemiparetic else 1.0)
-        for _k in range(n_trials):
-            if hemiparetic:
-                stance = (0.58 + rng.uniform(-0.01, 0.01), 0.68 + rng.uniform(-0.02, 0.02))
-                ratio = 0.44 + rng.uniform(-0.02, 0.02)
-            else:
-                stance = (0.6 + rng.uniform(-0.01, 0.01),) * 2
-                ratio = 0.5 + rng.uniform(-0.01, 0.01)
-            w = walk(WalkerParams(stride_time_s=T * rng.uniform(0.97, 1.03), stride_length_m=S * rng.uniform(0.97, 1.03),
-                                  stance_frac=stance, step_ratio_l=ratio, rate_hz=30.0, duration_s=5.0, noise_m=noise_m,
-                                  seed=int(rng.integers(1 << 30)), start_phase_s=float(rng.uniform(0.1, 0.6))))
-            out.append((prepare(A.walker_markers_of(w)), w["events"]))
-    return out
+    return [(prepare(A.walker_markers_of(t["walk"])), t["walk"]["events"])
+            for t in A.walker_trials(n_subjects, n_trials, hemiparetic, seed, noise_m=noise_m)]
 
 
 def errors(items: list, hs: float, to: float, hs_ankle: float | None = HS_ANKLE_THRESHOLD_RATIO
