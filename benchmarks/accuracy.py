@@ -238,7 +238,6 @@ def load_realgait(path: Path, rate_hz: float) -> tuple[Markers, list[dict], dict
         events = list(truth.attrs["events"])
         hip_marker = hip_marker_kind(dict(store.root["mocap"].attrs).get("marker_sources") or {})
         knee = (truth["knee_ref_time_s"][...], truth["knee_ref_deg"][...]) if "knee_ref_deg" in truth else None
-    native = MocapSource().__class__  # noqa: F841 (documentation: native trajectories come from mocap_io below)
     from kinegait.stages.common.mocap_io import load_motion, map_to_model
 
     mo = map_to_model(load_motion(path))

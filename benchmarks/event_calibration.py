@@ -116,8 +116,11 @@ def landing_check_loso(subjects: dict[str, list]) -> dict[str, dict]:
     cache = {(k, c): check_errors(v, None if c is None else {"landing_height_mm": c[0], "landing_tolerance_mm": c[1]})
              for k, v in subjects.items() for c in [None, *LANDING_GRID]}
 
+    def cat(es: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        return {f: np.concatenate([e[f] for e in es]) for f in es[0]}
+
     def pooled(keys: list[str], c: tuple[float, float] | None) -> dict[str, np.ndarray]:
-        return {f: np.concatenate([cache[(k, c)][f] for k in keys]) for f in cache[(keys[0], c)]}
+        return cat([cache[(k, c)] for k in keys])
 
     per: dict[str, dict] = {}
     held_on, held_off = [], []
@@ -137,7 +140,6 @@ def landing_check_loso(subjects: dict[str, list]) -> dict[str, dict]:
             print(f"landing check, fit without {held} (height {fit[0]:g} mm, tolerance {fit[1]:g} mm) -> {held}: "
                   f"HS MAE {per[held]['hs_mae_ms']:.1f} ms (bias {per[held]['hs_bias_ms']:+.1f}), check off "
                   f"{per[held]['off_hs_mae_ms']:.1f} (bias {per[held]['off_hs_bias_ms']:+.1f}), n {on['hs'].size}")
-    cat = lambda es: {f: np.concatenate([e[f] for e in es]) for f in es[0]}  # noqa: E731
     res = {"landing_check_loso": {"per_subject": per, "held_out_check_on": summary(cat(held_on)),
                                   "check_off": summary(cat(held_off))}}
     print("landing check LOSO, pooled held-out, check on:  " + fmt(res["landing_check_loso"]["held_out_check_on"]))

@@ -36,6 +36,7 @@ from kinegait.stages.analyze.events_gradient import gradient_events
 from kinegait.stages.common.gait_metrics import match_events
 from kinegait.stages.common.gaitprep import prepare
 from kinegait.stages.common.mocap_io import Motion, load_motion, map_to_model
+from kinegait.stages.source.mocap import downsample
 from kinegait.stages.source.simulator.gaitgen import PATTERNS, GaitParams, generate_gait
 
 from kinegait.artifacts import Markers
@@ -132,11 +133,9 @@ def generated_rows(pattern: str, seeds: int) -> list[dict[str, Any]]:
 
 def resampled_markers(motion: Motion, rate_hz: float) -> Markers:
     """The motion's markers linearly interpolated at ``rate_hz`` from t = 0 (no noise)."""
-    t = np.arange(0.0, float(motion.time_s[-1]), 1.0 / rate_hz)
-    src = motion.positions_m
-    pos = np.stack([[np.interp(t, motion.time_s, src[:, j, a]) for a in range(3)] for j in range(src.shape[1])])
-    n, m = t.size, src.shape[1]
-    return Markers(labels=list(motion.names), time_s=t, position_m=pos.transpose(2, 0, 1),
+    t, pos = downsample(motion.time_s, motion.positions_m, rate_hz)
+    n, m = t.size, pos.shape[1]
+    return Markers(labels=list(motion.names), time_s=t, position_m=pos,
                    centroid_px=np.full((n, m, 2), np.nan, np.float32), confidence=np.ones((n, m), np.float32),
                    filled=np.zeros((n, m), bool), valid=np.ones(n, bool), frame="lab",
                    vertical_axis=motion.vertical_axis, progression_axis=motion.progression_axis)

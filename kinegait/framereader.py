@@ -491,7 +491,7 @@ class FrameStack:
             chunk_file = self._chunk_file
             got = _frames_by_block(frames, self._chunk, (self._total, *self.shape[1:]), self.dtype,
                                    lambda ci: (_file_reader(chunk_file(ci)), chunk_file(ci)))
-        elif _blosc_frame_chunk(self.zarr_array) is not None:
+        else:  # None unless a plain Blosc array (another store)
             got = _read_frames_blosc(self.zarr_array, frames)
         return got if got is not None else np.asarray(self.zarr_array.get_orthogonal_selection((frames,)))
 
