@@ -228,7 +228,10 @@ class SimulatedSource(SourceStage):
     # higher and faster at toe off, as in real gait) and no vertical ankle-velocity jump at toe off / heel strike.
     # 4: the foot leaves the floor moving forward (toe roll-off over the last 7 % of stance, foot pitch rate
     # peaking at toe off): heel / toe forward speed at toe off 1.36 / 0.56 -> ~2.3 / ~1.2 m/s (real 2.45 / 1.19)
-    version = "4"
+    # 5: real captures only (generated trials bit-identical): the leg markers (FEM, ANK, HEE, TOE) are moved
+    # along Y onto the body's surface facing the camera (body.place_markers_on_body: thigh wands, midline toe
+    # markers -> the method's skin-mounted lateral protocol); marker truth Y and the 3-point knee truth change.
+    version = "5"
     Config: ClassVar[type[StageConfig]] = SimulatedConfig
 
     @classmethod

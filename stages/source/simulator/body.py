@@ -3,7 +3,9 @@
 For generated gait the skeleton comes from :mod:`gaitgen`. For real motion capture it is derived
 from the 14 model markers (:func:`body_from_markers`): joint centres are the markers moved
 medially by the marker radius plus a segment half-width, gaps are interpolated for the body only
-(the markers' truth keeps its gaps), and arms swing opposite to the ipsilateral leg.
+(the markers' truth keeps its gaps), and arms swing opposite to the ipsilateral leg. The leg
+markers are then moved along Y onto that body's surface facing the camera
+(:func:`place_markers_on_body`), as the Kinect method's skin-mounted protocol has them.
 """
 
 from __future__ import annotations
@@ -106,6 +108,64 @@ def mirror_far_leg_markers(markers_lab: np.ndarray, marker_radius_m: float, heig
         j = MODEL_MARKERS.index(n)
         ok = np.isfinite(out[:, j, 1])
         out[ok, j, 1] = axis_y[ok] - (o * sc + marker_radius_m)
+    return out
+
+
+#: The capsules (of the marker's own leg) that a skin-mounted marker is put on, by model marker.
+SKIN_MARKER_SEGMENTS: dict[str, tuple[str, ...]] = {"FEM": ("thigh",), "ANK": ("shank", "foot"), "HEE": ("foot",),
+                                                    "TOE": ("foot",)}
+
+
+#: The capsules (of the marker's own leg) that a skin-mounted marker is put on, by model marker.
+SKIN_MARKER_SEGMENTS: dict[str, tuple[str, ...]] = {"FEM": ("thigh",), "ANK": ("shank", "foot"), "HEE": ("foot",),
+                                                    "TOE": ("foot",)}
+
+
+def place_markers_on_body(markers_lab: np.ndarray, body: Body, marker_radius_m: float) -> np.ndarray:
+    """Move the leg markers of a real capture onto the simulated body's surface facing the camera.
+
+    The Kinect method's protocol has skin-mounted markers on the surface facing the camera (on the
+    subject's right, at -Y): lateral on the near leg, medial on the far leg, as
+    :func:`gaitgen.markers_from_joints` places them, so that the depth restored from the surface
+    around a marker is the marker's. Gait labs often do not: thigh markers on wands float
+    centimetres off the thigh (the camera sees the thigh behind them: restored depth too far), and
+    the capsules that :func:`body_from_markers` builds do not pass under each marker as the skin
+    does (an ankle marker inside the foot capsule, a toe marker on the foot's midline beside it:
+    the surface around the marker is nearer than the marker, restored depth too near).
+
+    Rule, per marker of :data:`SKIN_MARKER_SEGMENTS` (FEM, ANK, HEE, TOE of both legs) and frame:
+    on each listed capsule of the marker's leg, the axis point nearest the marker in the sagittal
+    (X-Z) plane gives the capsule's surface extreme towards the camera (axis Y minus the capsule
+    radius; the lateral malleolus, a lateral thigh or 5th-metatarsal marker sits on that extreme);
+    the marker centre is put one marker radius in front of the nearest such extreme (smallest Y).
+    Only capsules under the marker's sphere in the sagittal view count (axis within radius +
+    marker radius in X-Z); a marker with none keeps its place (a wand held in front of the thigh;
+    a posterior heel marker behind the heel, as the generated one). Only Y (the camera's depth
+    direction) changes: X and Z, hence step lengths, events and sagittal knee angles, are the
+    lab's. Knee and hip markers are kept (the body's knee and hip joints are built from them).
+
+    ``markers_lab`` (T, 14, 3) and ``body`` (joints at the same T samples) in the gait-lab frame
+    (X forward, Y left, Z up), metres; NaN samples stay NaN. Returns a copy.
+    """
+    caps = {n: (a, b, r) for n, a, b, r, _ in body_primitives(body).capsules}
+    R = marker_radius_m
+    out = markers_lab.copy()
+    xz = [0, 2]
+    for s in "RL":
+        for key, segs in SKIN_MARKER_SEGMENTS.items():
+            j = MODEL_MARKERS.index(f"{s}_{key}")
+            p = markers_lab[:, j]
+            y = np.full(len(p), np.inf)
+            for seg in segs:
+                a, b, r = caps[f"{s}_{seg}"]
+                ab, ap = (b - a)[:, xz], (p - a)[:, xz]
+                with np.errstate(invalid="ignore"):
+                    t = np.clip(np.sum(ap * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-12), 0.0, 1.0)
+                c = a + t[:, None] * (b - a)
+                under = np.linalg.norm(p[:, xz] - c[:, xz], axis=1) <= r + R  # NaN -> False
+                y = np.where(under, np.minimum(y, c[:, 1] - r - R), y)
+            ok = np.isfinite(y)
+            out[ok, j, 1] = y[ok]
     return out
 
 

@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 from kinegait.stages.common.camera import camera_to_pixel
 from kinegait.stages.common.mocap_io import MODEL_MARKERS, Motion
-from kinegait.stages.source.simulator.body import Primitives, body_from_markers, body_primitives, mirror_far_leg_markers
+from kinegait.stages.source.simulator.body import (
+    Primitives,
+    body_from_markers,
+    body_primitives,
+    mirror_far_leg_markers,
+    place_markers_on_body,
+)
 from kinegait.stages.source.simulator.gaitgen import Body, GeneratedGait, knee_flexion_deg
 from kinegait.stages.source.simulator.render import (
     RayGrid,
@@ -220,6 +226,9 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
         hip_src = " ".join(motion.meta.get("marker_sources", {}).get("R_HIP", [])).upper()
         hip_kind = "asis" if "ASI" in hip_src else "joint_centre" if "HJC" in hip_src else "trochanter"
         body = body_from_markers(pos_lab, motion.rate_hz, R, hip_marker=hip_kind)
+        # The method's protocol has skin-mounted markers on the surface facing the camera; lab markers on
+        # wands or beside the body's capsules are moved there along Y (X, Z kept); the knee truth follows.
+        pos_lab = place_markers_on_body(pos_lab, body, R)
         idx = {n: MODEL_MARKERS.index(n) for n in MODEL_MARKERS}
         knee_src = np.stack([knee_flexion_deg(pos_lab[:, idx[f"{s}_HIP"]], pos_lab[:, idx[f"{s}_KNE"]],
                                               pos_lab[:, idx[f"{s}_ANK"]]) for s in "LR"], axis=1)

@@ -1,0 +1,91 @@
+"""Real-capture leg markers are moved onto the simulated body's surface facing the camera (Y only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kinegait.stages.common.mocap_io import MODEL_MARKERS
+from kinegait.stages.source.simulator.body import SKIN_MARKER_SEGMENTS, body_primitives, place_markers_on_body
+from kinegait.stages.source.simulator.engine import SimParams, prepare
+from kinegait.stages.source.simulator.gaitgen import GaitParams, generate_gait
+
+R = 0.0125
+
+
+def _surface_gap_mm(p: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> np.ndarray:
+    """Distance (mm) of marker centres p (T, 3) from the surface of the capsule a-b, minus the marker radius."""
+    ab = b - a
+    t = np.clip(np.sum((p - a) * ab, axis=1) / np.sum(ab * ab, axis=1), 0.0, 1.0)
+    return (np.linalg.norm(p - (a + t[:, None] * ab), axis=1) - r - R) * 1000
+
+
+@pytest.fixture(scope="module")
+def lab_like() -> tuple[np.ndarray, np.ndarray, object]:
+    """A generated body with a gait lab's marker set: thigh markers on 6 cm wands (lateral on the
+    right, medial-mirrored on the left), ankle markers 3 cm behind the surface facing the camera,
+    toe markers on the foot's midline. Returns (lab markers, skin markers, body)."""
+    g = generate_gait(GaitParams(pattern="healthy", n_strides=1), seed=3, marker_radius_m=R)
+    skin = g.motion.positions_m
+    lab = skin.copy()
+    j = {n: MODEL_MARKERS.index(n) for n in MODEL_MARKERS}
+    for s in "RL":
+        lab[:, j[f"{s}_FEM"], 1] -= 0.06  # wand: floats towards the camera
+        lab[:, j[f"{s}_ANK"], 1] += 0.03  # behind the surface facing the camera
+        lab[:, j[f"{s}_TOE"], 1] = g.body.joints[f"{s}_toe"][:, 1]  # 2nd metatarsal head: foot midline
+    return lab, skin, g.body
+
+
+def test_placed_markers_sit_on_the_surface_facing_the_camera(lab_like) -> None:
+    lab, _, body = lab_like
+    out = place_markers_on_body(lab, body, R)
+    caps = {n: (a, b, r) for n, a, b, r, _ in body_primitives(body).capsules}
+    for s in "RL":
+        for key in ("FEM", "ANK", "TOE"):
+            m = MODEL_MARKERS.index(f"{s}_{key}")
+            seg = SKIN_MARKER_SEGMENTS[key][0]
+            a, b, r = caps[f"{s}_{seg}"]
+            gap = _surface_gap_mm(out[:, m], a, b, r)
+            assert np.abs(gap).max() < 1.0, f"{s}_{key}: {np.abs(gap).max():.2f} mm off the {seg} surface"
+            # on the camera's side (the camera is at -Y)
+            t = np.clip(np.sum((out[:, m] - a) * (b - a), 1) / np.sum((b - a) ** 2, 1), 0, 1)
+            assert (out[:, m, 1] < (a + t[:, None] * (b - a))[:, 1]).all()
+            # the lab's sagittal trajectory is kept
+            np.testing.assert_array_equal(out[:, m, [0, 2]], lab[:, m, [0, 2]])
+    # the lab placement was off the surface: the test is not passing by doing nothing
+    m = MODEL_MARKERS.index("R_FEM")
+    a, b, r = caps["R_thigh"]
+    assert np.median(_surface_gap_mm(lab[:, m], a, b, r)) > 50
+
+
+def test_markers_without_body_under_them_and_knees_hips_are_kept(lab_like) -> None:
+    lab, _, body = lab_like
+    out = place_markers_on_body(lab, body, R)
+    for n in ("R_HEE", "L_HEE", "R_KNE", "L_KNE", "R_HIP", "L_HIP", "R_SHO", "L_SHO"):
+        m = MODEL_MARKERS.index(n)
+        np.testing.assert_array_equal(out[:, m], lab[:, m], err_msg=n)  # posterior heel: nothing under it along Y
+    # a wand marker held in front of the thigh (no thigh under it along Y) keeps its place
+    front = lab.copy()
+    m = MODEL_MARKERS.index("R_FEM")
+    front[:, m, 0] += 0.15
+    np.testing.assert_array_equal(place_markers_on_body(front, body, R)[:, m], front[:, m])
+    # gaps stay gaps
+    gappy = lab.copy()
+    gappy[5:9, MODEL_MARKERS.index("R_TOE")] = np.nan
+    assert np.isnan(place_markers_on_body(gappy, body, R)[5:9, MODEL_MARKERS.index("R_TOE")]).all()
+
+
+@pytest.mark.shared
+def test_real_capture_wand_markers_are_put_on_the_thigh(realgait_dir: Path) -> None:
+    """gait-pig-nz's thigh wands float ~8 cm off the simulated thigh without the placement."""
+    from kinegait.stages.common.mocap_io import load_motion, map_to_model
+
+    f = realgait_dir / "c3dorg" / "s03_gait-pig-nz.npz"
+    if not f.exists():
+        pytest.skip(f"{f} not found (../shared/data/realgait without the gait-pig-nz trial)")
+    prep = prepare(map_to_model(load_motion(f)), SimParams(drop_prob=0.0), 0)
+    caps = {n: (a, b, r) for n, a, b, r, _ in prep.prims_cam.capsules}
+    a, b, r = caps["R_thigh"]
+    gap = _surface_gap_mm(prep.markers_cam[:, MODEL_MARKERS.index("R_FEM")], a, b, r)
+    assert np.nanmedian(np.abs(gap)) < 2.0
