@@ -3,6 +3,9 @@ sagittal plane (``h`` forward along the walking direction, ``v`` up; metres)."""
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,10 +71,48 @@ class SagittalTrial:
         return out
 
 
+#: recent :func:`prepare` results by content (see there); a few trials' worth per process
+_PREPARED: OrderedDict[bytes, SagittalTrial] = OrderedDict()
+_PREPARED_MAX = 8
+_PREPARED_LOCK = threading.Lock()
+
+
+def _content_key(markers: Markers, rate_hz: float, max_gap_s: float) -> bytes:
+    """Digest of everything :func:`prepare` reads: the arrays' bytes, shapes and dtypes, the labels and axes."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(repr((tuple(markers.labels), markers.vertical_axis, markers.progression_axis, float(rate_hz),
+                   float(max_gap_s))).encode())
+    for a in (markers.time_s, markers.position_m, markers.filled, markers.valid):
+        a = np.ascontiguousarray(a)
+        h.update(repr((a.dtype.str, a.shape)).encode())
+        h.update(a.view(np.uint8).reshape(-1))
+    return h.digest()
+
+
 def prepare(markers: Markers, rate_hz: float = 100.0, max_gap_s: float = 0.3) -> SagittalTrial:
-    """Resample ``markers`` to ``rate_hz`` on their real timestamps and project them sagittally."""
+    """Resample ``markers`` to ``rate_hz`` on their real timestamps and project them sagittally.
+
+    The result's arrays are read-only: a result is shared by every caller with the same input
+    content (the events and the analysis node of a pipeline prepare the same trajectories; the
+    resampling, ~10 ms a 4-s trial, is then done once per process). The key is a digest of the
+    input's bytes, so equal content gives the same, deterministic result whatever object carries it.
+    """
+    key = _content_key(markers, rate_hz, max_gap_s)
+    with _PREPARED_LOCK:
+        hit = _PREPARED.get(key)
+        if hit is not None:
+            _PREPARED.move_to_end(key)
+            return hit
     r = resample_uniform(markers.time_s, markers.position_m, markers.filled, markers.valid, rate_hz, max_gap_s)
     h, v = sagittal(r.position_m, markers.vertical_axis, markers.progression_axis)
     dt = np.diff(np.asarray(markers.time_s, dtype=np.float64))
     frame_s = float(np.median(dt)) if dt.size else 0.0
-    return SagittalTrial(r.time_s, h, v, r.filled, r.valid, tuple(markers.labels), rate_hz, frame_s)
+    arrays = [np.array(a, copy=True) for a in (r.time_s, h, v, r.filled, r.valid)]
+    for a in arrays:
+        a.flags.writeable = False
+    out = SagittalTrial(*arrays, tuple(markers.labels), rate_hz, frame_s)
+    with _PREPARED_LOCK:
+        _PREPARED[key] = out
+        while len(_PREPARED) > _PREPARED_MAX:
+            _PREPARED.popitem(last=False)
+    return out

@@ -87,6 +87,25 @@ def test_resample_on_real_timestamps() -> None:
                          np.ones(4, bool))
 
 
+def test_prepare_is_shared_by_content_and_read_only() -> None:
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=4.0, seed=1))
+    m = _markers_of(w)
+    a = prepare(m, 100.0, 0.3)
+    # another object of the same content (as the events and analysis nodes each read the product)
+    b = prepare(m.model_copy(update={"position_m": np.array(m.position_m, copy=True)}), 100.0, 0.3)
+    assert b is a
+    with pytest.raises(ValueError, match="read-only"):
+        a.h[0, 0] = 0.0
+    # any change of what prepare reads gives a new result, equal to a fresh computation
+    moved = np.array(m.position_m, copy=True)
+    moved[:, :, 0] += 0.5
+    c = prepare(m.model_copy(update={"position_m": moved}), 100.0, 0.3)
+    assert c is not a
+    np.testing.assert_allclose(c.h, a.h + 0.5, atol=1e-9)
+    assert prepare(m, 50.0, 0.3).time_s.size < a.time_s.size
+    assert prepare(m.model_copy(update={"progression_axis": "-X"}), 100.0, 0.3).h[10, 0] == pytest.approx(-a.h[10, 0])
+
+
 def test_parabolic_vertex_subsample() -> None:
     x = np.arange(10.0)
     y = -((x - 4.3) ** 2)
