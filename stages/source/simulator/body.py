@@ -116,11 +116,6 @@ SKIN_MARKER_SEGMENTS: dict[str, tuple[str, ...]] = {"FEM": ("thigh",), "ANK": ("
                                                     "TOE": ("foot",)}
 
 
-#: The capsules (of the marker's own leg) that a skin-mounted marker is put on, by model marker.
-SKIN_MARKER_SEGMENTS: dict[str, tuple[str, ...]] = {"FEM": ("thigh",), "ANK": ("shank", "foot"), "HEE": ("foot",),
-                                                    "TOE": ("foot",)}
-
-
 def place_markers_on_body(markers_lab: np.ndarray, body: Body, marker_radius_m: float) -> np.ndarray:
     """Move the leg markers of a real capture onto the simulated body's surface facing the camera.
 
