@@ -103,6 +103,19 @@ Steps (each a plain numpy function below):
    and the label the candidate's own tracklet (two frames or more) had the frame before is in no
    candidate of the frame (20 simulated trials, simulator 4: 65 -> 54 labelling errors, femur labels
    on the other femur 9 -> 3).
+4e. **Markers passing each other** (ours, version 1.13, :func:`short_track_check`): where two markers
+   pass within a few pixels (a swing heel over the other foot's stance toe) the linker refuses the
+   ambiguous links, each candidate of that frame is a tracklet of one frame, and the vote keeps the
+   per-frame labeller's labels there, which may be swapped. From the entry anchor to the exit's
+   (step 4c's frames are left alone), the labels held by one-frame tracklets (or missing) and the
+   free one-frame candidates of a frame are assigned by the Hungarian method on the distance from
+   each label's constant-velocity prediction out of its two frames before or its two frames after
+   (the nearer; a marker hidden on one side has the other), divided by 1 + ``short_track_rel`` x the
+   predicted step (a fast marker's prediction is the less certain) and gated by
+   ``short_track_gate_px``; the frame takes the new labels where their summed distance drops by more
+   than ``short_track_margin_px``. Config ``short_track_check`` (False = version 1.12). 20 simulated
+   trials (seed 3, simulator 4): 54 -> 49 labelling errors, the heel / toe swaps of passing feet
+   4 -> 0; the 4 benchmark trials unchanged.
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -1010,7 +1023,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.12"  # 1.12: image tracklets are cut where a marker hidden for up to tracklet_reappear_frames
+    version = "1.13"  # 1.13: labels on one-frame tracklets between the entry and the exit re-assigned from the
+    # labels' own image tracks (short_track_check; a swing heel passing the other foot's toe kept the per-frame
+    # labeller's swapped labels); 1.12: image tracklets are cut where a marker hidden for up to tracklet_reappear_frames
     # reappears on another marker's tracklet (reappear_cuts; simulator 4's thighs crossing gave the reappearing
     # femur the other femur's label); 1.11: the foot label planes follow the path's lateral drift (foot_plane_drift) and a
     # heel label without its ankle pays its knee-heel misfit (heel_knee_cost): a drifting walk's hidden heel
@@ -1182,6 +1197,23 @@ class SubjectModel(IdentifyStage):
                                        "per-frame labeller, the tracklet's previous candidate labelled otherwise): "
                                        "where the thighs cross, the far femur's tracklet took the near femur "
                                        "reappearing and the vote gave it the far femur's label; 0 = version 1.11")
+        short_track_check: bool = Field(
+            True, description="version 1.13 (step 4e, short_track_check): from the entry anchor to the exit's, the "
+                              "labels on one-frame image tracklets (the linker refused an ambiguous link: two markers "
+                              "passing within a few pixels) are re-assigned to the candidates their own image tracks "
+                              "predict (constant velocity from the two frames before or the two after; 20 simulated "
+                              "trials: 54 -> 49 labelling errors, a swing heel and the other foot's toe swapped 4 -> 0); "
+                              "False = version 1.12")
+        short_track_gate_px: float = Field(4.0, gt=0, description="step 4e: largest distance of a candidate from a "
+                                                              "label's prediction (in px of a still marker, see "
+                                                              "short_track_rel); leaving a label out costs this")
+        short_track_rel: float = Field(0.3, ge=0, description="step 4e: a prediction's distances are divided by 1 + this "
+                                                          "x its predicted step (px): a fast marker's constant-velocity "
+                                                          "prediction is the less certain (a swing foot decelerating "
+                                                          "before heel strike); backtrack_labels' gate growth")
+        short_track_margin_px: float = Field(2.0, ge=0, description="step 4e: a frame's labels change only where their "
+                                                                "summed distance drops by more than this (px of a "
+                                                                "still marker)")
         tracklet_min_support: float = Field(
             0.3, ge=0, description="tracklets: vote fraction (plus own-label weight) a label needs to be kept; version "
                              "1.1: 0.3 (a tracklet the per-frame labeller often leaves out, e.g. a left shoulder "
@@ -1376,10 +1408,20 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 added = (new >= 0) & (lab < 0)
                 conf = np.where(added, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), conf)
                 lab = new
+            # step 4e's frames: from the entry anchor up to the exit's, as step 4c finds them
+            span_lo = entry_anchor(lab, cfg.entry_anchor_frames)
             if cfg.entry_backtrack:
                 lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg)
+            span_hi = t_n - entry_anchor(lab[::-1], cfg.entry_anchor_frames)
             if cfg.exit_track:
                 lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True)
+            if cfg.short_track_check:  # version 1.13
+                new = short_track_check(lab, cen, ok, time_s, tid, (span_lo, span_hi), cfg.short_track_gate_px,
+                                        cfg.short_track_margin_px, cfg.short_track_rel)
+                moved = (new != lab) & (new >= 0)
+                conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1),
+                                np.where(new >= 0, conf, 0.0))
+                lab = new
             if cfg.relabel_protect_frames > 0:
                 steady = tracklet_steady(lab, tid, cfg.relabel_protect_frames)
         if tracker is not None:
@@ -1618,6 +1660,116 @@ def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, ce
     moved = (new != lab) & (new >= 0)
     conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), np.where(new >= 0, conf, 0.0))
     return new, conf
+
+
+def short_track_check(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, tid: np.ndarray,
+                      span: tuple[int, int], gate_px: float = 4.0, margin_px: float = 2.0, rel: float = 0.3,
+                      max_dt_s: float = 0.1) -> np.ndarray:
+    """Step 4e (version 1.13): labels (T, L) of one-frame image tracklets re-assigned from the labels'
+    own image tracks, in the frames ``span`` = (first, stop) between the entry and the exit; returns
+    the new labels (the input is not changed).
+
+    Where two markers pass within a few pixels (a swing heel over the other foot's toe) the linker
+    refuses the ambiguous links, each candidate of that frame is a tracklet of one frame, and the
+    vote keeps the per-frame labeller's labels there, which may be swapped. In frame t, every label
+    is predicted in the image (px) at constant velocity from its candidates of frames t-1, t-2 and,
+    separately, of frames t+1, t+2 (real time steps, each at most ``max_dt_s``); its distance from a
+    candidate is the smaller of the two (a marker hidden on one side still has the other), each divided
+    by 1 + ``rel`` x that prediction's step (px): extrapolated, a swing foot decelerating before heel
+    strike lands centimetres off, and the two markers of one fast foot would trade places. The
+    labels held by one-frame tracklets or missing, and the candidates of one-frame tracklets not held
+    by another label, are assigned by the Hungarian method on that distance (gated by ``gate_px``;
+    a label may stay out at the cost ``gate_px``); the frame takes the new assignment only where
+    it lowers the summed cost of its current labels by more than ``margin_px``. A label the
+    assignment leaves out keeps its candidate when that is still free. Labels on longer tracklets,
+    whose image track the vote already followed, and the entry and exit frames (step 4c's) are
+    left alone.
+    """
+    out = np.array(lab, np.int64, copy=True)
+    cen = np.asarray(cen, np.float64)
+    ts = np.asarray(time_s, np.float64)
+    t_n = out.shape[0]
+    if t_n < 3 or not (tid >= 0).any():
+        return out
+    length = np.bincount(tid[tid >= 0], minlength=int(tid.max()) + 1)
+    single = (tid >= 0) & (length[np.maximum(tid, 0)] == 1) & np.asarray(ok, bool)
+    big = 1e6
+    # frames worth a look, on the labels as they come in: the new labels cost >= 0, so a frame whose
+    # current labels cost at most the margin keeps them (exact but in the two frames after a changed
+    # one, whose forward predictions changed: those are visited too)
+    fr = np.arange(t_n)[:, None]
+    pos = np.where((out >= 0)[..., None], cen[fr, np.maximum(out, 0)], np.nan)  # (T, L, 2)
+    predicted = np.zeros(out.shape, bool)
+    cost_now = np.full(out.shape, np.inf)
+    for s in (-1, 1):
+        p1, p2 = np.roll(pos, s, axis=0), np.roll(pos, 2 * s, axis=0)  # frames t - s, t - 2s
+        t1, t2 = np.roll(ts, s), np.roll(ts, 2 * s)
+        dt1, dt0 = s * (ts - t1), s * (t1 - t2)
+        good = (dt1 > 0) & (dt1 <= max_dt_s) & (dt0 > 0) & (dt0 <= max_dt_s)
+        if s == 1:
+            good[:2] = False
+        else:
+            good[-2:] = False
+        step = (p1 - p2) * np.where(good, dt1 / np.where(good, dt0, 1.0), np.nan)[:, None, None]
+        predicted |= np.isfinite(step[..., 0])
+        dist = np.hypot(*(pos - p1 - step).transpose(2, 0, 1)) / (1.0 + rel * np.hypot(*step.transpose(2, 0, 1)))
+        cost_now = np.fmin(cost_now, np.where(np.isnan(dist), np.inf, dist))
+    judged = predicted & np.where(out >= 0, single[fr, np.maximum(out, 0)], True)
+    c0_all = np.where(judged, np.minimum(cost_now, gate_px), 0.0).sum(axis=1)
+    look = single.any(axis=1) & (c0_all > margin_px)
+    last_mod = -3
+    for t in range(max(1, span[0]), min(t_n - 1, span[1])):
+        if not single[t].any() or (not look[t] and t - last_mod > 2):
+            continue
+        cur = out[t]
+        preds = []
+        for s in (-1, 1):  # the two frames before, the two after
+            t1, t2 = t + s, t + 2 * s
+            if not 0 <= t2 < t_n:
+                continue
+            dt1, dt0 = s * (ts[t1] - ts[t]), s * (ts[t2] - ts[t1])
+            if not (0 < dt1 <= max_dt_s and 0 < dt0 <= max_dt_s):
+                continue
+            b1, b2 = out[t1], out[t2]
+            p1, p2 = cen[t1, np.maximum(b1, 0)], cen[t2, np.maximum(b2, 0)]
+            step = (p1 - p2) * (dt1 / dt0)
+            q = np.where(((b1 >= 0) & (b2 >= 0))[:, None], p1 + step, np.nan)
+            preds.append((q, 1.0 + rel * np.hypot(step[:, 0], step[:, 1])))
+        if not preds:
+            continue
+        known = np.isfinite(np.stack([q[:, 0] for q, _ in preds])).any(axis=0)
+        js = np.flatnonzero(known & ((cur < 0) | single[t, np.maximum(cur, 0)]))
+        held = set(cur[cur >= 0].tolist()) - set(cur[js][cur[js] >= 0].tolist())  # by the labels left alone
+        cand = np.array([b for b in np.flatnonzero(single[t]) if b not in held], np.int64)
+        if len(js) == 0 or len(cand) == 0:
+            continue
+        c = cen[t, cand]
+        d = np.fmin.reduce([np.hypot(q[js, None, 0] - c[None, :, 0], q[js, None, 1] - c[None, :, 1]) / u[js, None]
+                            for q, u in preds])  # NaN only where no side predicts
+        d = np.where(np.isnan(d), np.inf, d)
+        cost = np.where(d < gate_px, d, big)
+        col = {int(b): i for i, b in enumerate(cand)}
+        now = [col.get(int(cur[j]), -1) for j in js]
+        c0 = sum(min(cost[r, i], gate_px) if i >= 0 else gate_px for r, i in enumerate(now))
+        skip = np.full((len(js), len(js)), big)
+        np.fill_diagonal(skip, gate_px)
+        full = np.concatenate([cost, skip], axis=1)
+        rows, cols = linear_sum_assignment(full)
+        if c0 - float(full[rows, cols].sum()) <= margin_px:
+            continue
+        new = cur.copy()
+        new[js] = -1
+        for r, k in zip(rows, cols, strict=True):
+            if k < len(cand):
+                new[js[r]] = cand[k]
+        taken = set(new[new >= 0].tolist())
+        for j in js:
+            if new[j] < 0 and cur[j] >= 0 and cur[j] not in taken:
+                new[j] = cur[j]
+                taken.add(int(cur[j]))
+        out[t] = new
+        last_mod = t
+    return out
 
 
 def tracklet_steady(lab: np.ndarray, tid: np.ndarray, min_frames: int) -> np.ndarray:
