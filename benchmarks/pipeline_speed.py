@@ -12,8 +12,8 @@ core), BLAS and OpenCV limited to one thread. Two ways of running, ``--mode``:
   replaced, which costs its removal: a few dozen ``rmdir``/``unlink`` calls a trial).
 
 The first pass warms the imports and per-process caches (matplotlib, ray tables) and is not
-counted; the fastest of ``--repeat`` timed passes is, each starting with an empty frame-chunk
-cache (no frames decoded by an earlier pass). Prints and saves
+counted; the fastest of ``--repeat`` timed passes is, each starting with the process's caches
+empty (no frames decoded and no trajectories resampled by an earlier pass). Prints and saves
 (``benchmarks/results/pipeline_speed.json``):
 
 * per trial length (``--strides``: the default 3 strides, ~110 frames, and a long walk), frames
@@ -64,6 +64,17 @@ def simulate(d: Path, strides: int, trials: int) -> Path:
     return out / "manifest.csv"
 
 
+def clear_process_caches() -> None:
+    """A pass starts as a new process would: no decoded frame chunks and no shared results of an
+    earlier pass (the timed passes process the same trials again)."""
+    frame_cache_clear()
+    try:
+        from kinegait.stages.common.gaitprep import clear_prepared
+    except ImportError:  # code from before the shared prepare() (A/B runs of older commits)
+        return
+    clear_prepared()
+
+
 def remove_products(stores: list[Path], out: Path) -> None:
     """The state of a stored trial never processed: no products, no output folder."""
     for s in stores:
@@ -83,7 +94,7 @@ def timed_run(manifest: Path, out: Path, repeat: int, mode: str) -> dict[str, An
     for _ in range(max(1, repeat)):
         if first:
             remove_products(stores, out)
-        frame_cache_clear()  # a cold cache: frames decoded from the store, as in a new process
+        clear_process_caches()
         t0 = time.perf_counter()
         res = run_pipeline(pipe, trials, opts)
         wall = time.perf_counter() - t0

@@ -77,6 +77,12 @@ _PREPARED_MAX = 8
 _PREPARED_LOCK = threading.Lock()
 
 
+def clear_prepared() -> None:
+    """Forget this process's shared :func:`prepare` results (benchmarks: a pass must not reuse the last pass's)."""
+    with _PREPARED_LOCK:
+        _PREPARED.clear()
+
+
 def _content_key(markers: Markers, rate_hz: float, max_gap_s: float) -> bytes:
     """Digest of everything :func:`prepare` reads: the arrays' bytes, shapes and dtypes, the labels and axes."""
     h = hashlib.blake2b(digest_size=20)

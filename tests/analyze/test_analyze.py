@@ -10,7 +10,7 @@ from kinegait.stages.analyze.events_oconnor import OConnorEvents
 from kinegait.stages.analyze.events_zeni import ZeniEvents, zeni_events
 from kinegait.stages.analyze.gait_analysis import GaitAnalysis, detect_events
 from kinegait.stages.analyze.spatiotemporal import SpatioTemporal, flat_foot_position, symmetry_index
-from kinegait.stages.common.gaitprep import prepare
+from kinegait.stages.common.gaitprep import clear_prepared, prepare
 from kinegait.stages.common.sagittal import knee_angle_deg, parabolic_vertex, resample_uniform
 from kinegait.stages.common.walker import WalkerParams, to_camera, walk, walker_markers
 
@@ -103,6 +103,10 @@ def test_prepare_is_shared_by_content_and_read_only() -> None:
     assert c is not a
     np.testing.assert_allclose(c.h, a.h + 0.5, atol=1e-9)
     assert prepare(m, 50.0, 0.3).time_s.size < a.time_s.size
+    clear_prepared()
+    fresh = prepare(m, 100.0, 0.3)
+    assert fresh is not a
+    np.testing.assert_array_equal(fresh.h, a.h)
     assert prepare(m.model_copy(update={"progression_axis": "-X"}), 100.0, 0.3).h[10, 0] == pytest.approx(-a.h[10, 0])
 
 
