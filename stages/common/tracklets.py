@@ -279,10 +279,14 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
     return out_lab, out_conf
 
 
+_FORBIDDEN = 1e9  # an assignment cost no solution takes (none_cost, 1e3, is a label's worst)
+
+
 def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, start: int,
                      hint: np.ndarray | None = None, gate_px: float = 8.0, gate_still_px: float = 3.5,
                      gate_rel: float = 0.3, sigma_px: float = 2.0, change_cost: float = 1.0,
-                     hint_cost: float = 1.0, max_coast: int = 2, max_dt_s: float = 0.1) -> np.ndarray:
+                     hint_cost: float = 1.0, max_coast: int = 2, max_dt_s: float = 0.1,
+                     keep: np.ndarray | None = None, keep_margin: float = 1.0) -> np.ndarray:
     """Labels (T, L) of the frames before ``start`` re-assigned by tracking the labels of frame
     ``start`` back in time in the image; returns the new labels (the input is not changed).
 
@@ -298,7 +302,11 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
     ``hint_cost`` x (not its label in ``hint`` (T, L), e.g. the per-frame labels before voting),
     gated by ``gate_px`` + ``gate_rel`` x the predicted displacement; a label may stay
     unassigned at the cost of the gate (hidden in this frame). Labels not assigned that way keep
-    their candidate when it is still free (a marker that first appears in this frame).
+    their candidate when it is still free (a marker that first appears in this frame). ``keep``
+    (T, L) bool: labels whose candidate in ``lab`` rests on more than the prediction (e.g. a long
+    image tracklet the vote labelled); the frame's assignment moves such a label (or another label
+    onto its candidate) only where that costs less by more than ``keep_margin`` than the best
+    assignment with the kept labels (with a prediction) left on their candidates.
     """
     out = np.array(lab, np.int64, copy=True)
     cen = np.asarray(cen, np.float64)
@@ -353,7 +361,20 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
         # "unassigned" columns, one per label, at the cost of its gate
         skip = np.full((len(js), len(js)), none_cost)
         np.fill_diagonal(skip, gate / sigma_px + change_cost)
-        rows, cols = linear_sum_assignment(np.concatenate([cost, skip], axis=1))
+        full = np.concatenate([cost, skip], axis=1)
+        rows, cols = linear_sum_assignment(full)
+        pin = np.zeros(len(js), bool) if keep is None else keep[t, js] & np.isin(cur[js], cand)
+        if pin.any():
+            # the kept labels' rows hold only their candidate's column, no other row holds it
+            pinned = full.copy()
+            r_pin = np.flatnonzero(pin)
+            c_pin = np.searchsorted(cand, cur[js[r_pin]])
+            pinned[:, c_pin] = _FORBIDDEN
+            pinned[r_pin] = _FORBIDDEN
+            pinned[r_pin, c_pin] = full[r_pin, c_pin]
+            rows_p, cols_p = linear_sum_assignment(pinned)
+            if pinned[rows_p, cols_p].sum() <= full[rows, cols].sum() + keep_margin:
+                rows, cols = rows_p, cols_p
         new = np.full(l_n, -1)
         for r, k in zip(rows, cols, strict=True):
             if k < len(cand) and cost[r, k] < none_cost:

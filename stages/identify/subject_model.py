@@ -92,7 +92,17 @@ Steps (each a plain numpy function below):
    ``entry_change_cost`` for leaving the voted label and ``entry_hint_cost`` for leaving the
    per-frame label). Config ``entry_backtrack`` (False = version 1.2). The exit (the subject
    leaving the image, after the last such run) likewise, its labels tracked forward
-   (``exit_track``).
+   (``exit_track``). Version 1.14 (:func:`entry_tracklet_labels`): a label the vote gave an image
+   tracklet (linked forward or backward) of at least ``entry_keep_frames`` frames that reaches the
+   anchor and holds that label throughout rests on many frames, the back-tracking's prediction on
+   two, carried over the frames where a marker was hidden (a knee behind the other knee, its
+   prediction 3-5 px off) and the per-frame hint may be wrong; the frame's assignment moves such a
+   label only where that costs more than ``entry_keep_margin`` less than the assignment that leaves
+   it (default 1, the hint's cost: a wrong hint alone cannot move it). 20 simulated trials (seed 3,
+   simulator 4): 49 -> 44 labelling errors (the entry knee swaps of 2 trials and a knee taken at a
+   third trial's entry), no trial worse, the same for 2-8 frames and margins 0.75-2.5 (a margin of
+   3 let a hidden knee's tracklet take the other knee); the 4 benchmark trials unchanged.
+   ``entry_keep_frames`` 0 = version 1.13.
 4d. **Reappearing markers** (ours, version 1.12; step 4b's linking): the linker links frame to
    frame, so where a marker is hidden for a frame or two (the far femur behind the near thigh, the
    thighs crossing) and another marker's tracklet passes its place, that tracklet takes the marker
@@ -1023,8 +1033,10 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.13"  # 1.13: labels on one-frame tracklets between the entry and the exit re-assigned from the
-    # labels' own image tracks (short_track_check; a swing heel passing the other foot's toe kept the per-frame
+    version = "1.14"  # 1.14: step 4c keeps an entry / exit label a long image tracklet of the vote carries unless
+    # moving it saves more than entry_keep_margin (entry_keep_frames; a wrong per-frame hint and the hidden knee's
+    # coasted prediction swapped the knees at the walkway entry); 1.13: labels on one-frame tracklets between the
+    # entry and the exit re-assigned from the labels' own image tracks (short_track_check; a swing heel passing the other foot's toe kept the per-frame
     # labeller's swapped labels); 1.12: image tracklets are cut where a marker hidden for up to tracklet_reappear_frames
     # reappears on another marker's tracklet (reappear_cuts; simulator 4's thighs crossing gave the reappearing
     # femur the other femur's label); 1.11: the foot label planes follow the path's lateral drift (foot_plane_drift) and a
@@ -1170,6 +1182,17 @@ class SubjectModel(IdentifyStage):
                                                            "vote gave it")
         entry_hint_cost: float = Field(1.0, ge=0, description="step 4c: cost of a label the per-frame labeller did not "
                                                          "give the candidate")
+        entry_keep_frames: int = Field(
+            5, ge=0, description="version 1.14 (step 4c): an entry / exit label held by an image tracklet of at least "
+                                 "this many frames that reaches the anchor and holds that label in all its frames "
+                                 "stays where the vote put it (the back-tracking's two-frame prediction, carried over "
+                                 "a hidden knee's frames, and a wrong per-frame hint swapped the knees); "
+                                 "0 = version 1.13")
+        entry_keep_margin: float = Field(
+            1.0, ge=0, description="step 4c (version 1.14): such a label moves only where the frame's assignment "
+                                   "costs less by more than this without it (cost units: entry_sigma_px of "
+                                   "distance; a knee hidden behind the other, the vote's tracklet took the visible "
+                                   "one)")
         tracklet_voting: bool = Field(True, description="temporal consistency: each image tracklet of a candidate "
                                                         "takes the label most of its frames were given")
         tracklet_gate_px: float = Field(8.0, gt=0, description="tracklets: largest distance from the constant-velocity "
@@ -1400,7 +1423,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
         steady = None
         if cfg.tracklet_voting and tracker is None:
-            lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg)
+            tracks: list[np.ndarray] = []  # forward and backward tracklets: step 4c keeps their labels
+            lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg, tracks)
             if cfg.fill_feet:
                 fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of)
             if cfg.extend_labels:
@@ -1411,10 +1435,10 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             # step 4e's frames: from the entry anchor up to the exit's, as step 4c finds them
             span_lo = entry_anchor(lab, cfg.entry_anchor_frames)
             if cfg.entry_backtrack:
-                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg)
+                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, tids=tracks)
             span_hi = t_n - entry_anchor(lab[::-1], cfg.entry_anchor_frames)
             if cfg.exit_track:
-                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True)
+                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True, tids=tracks)
             if cfg.short_track_check:  # version 1.13
                 new = short_track_check(lab, cen, ok, time_s, tid, (span_lo, span_hi), cfg.short_track_gate_px,
                                         cfg.short_track_margin_px, cfg.short_track_rel)
@@ -1492,7 +1516,8 @@ def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) ->
 
 
 def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.ndarray, score: np.ndarray,
-                  time_s: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  time_s: np.ndarray, cfg, tracks_out: list[np.ndarray] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Temporal consistency of the per-frame labels (step 4b): link the candidates into image
     tracklets (:func:`kinegait.stages.common.tracklets.link_tracklets`, velocity guesses from
     the labels) and give each tracklet its majority label
@@ -1501,7 +1526,8 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
     tracklets linked in reverse time and forward: linked forward, the first frames' tracklets
     start without a velocity (a swing foot moves 15 px a frame) and break or jump to a neighbour;
     linked backward they arrive with the velocity of the later frames. Returns the new labels,
-    confidences and the forward tracklet id per candidate (T, B)."""
+    confidences and the forward tracklet id per candidate (T, B); ``tracks_out``, a list, receives
+    the forward and (with more than one pass) the backward tracklet ids, both in frame order."""
     def vote(lb: np.ndarray, cf: np.ndarray, tr: np.ndarray, sc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if cfg.tracklet_vote_prior > 0:
             return vote_labels_with_prior(lb, cf, tr, sc, cfg.tracklet_own_weight, cfg.tracklet_min_support,
@@ -1538,6 +1564,8 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
             out_lab, out_conf = lab_b[::-1].copy(), conf_b[::-1].copy()
         else:
             out_lab, out_conf = vote(out_lab, out_conf, tid, score)
+    if tracks_out is not None:
+        tracks_out.extend([tid] if tid_b is None else [tid, tid_b[::-1]])
     return out_lab, out_conf, tid
 
 
@@ -1640,26 +1668,63 @@ def entry_anchor(lab: np.ndarray, run: int) -> int:
 
 
 def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, cen: np.ndarray, ok: np.ndarray,
-                    score: np.ndarray, time_s: np.ndarray, cfg, exit_: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                    score: np.ndarray, time_s: np.ndarray, cfg, exit_: bool = False,
+                    tids: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Step 4c (version 1.3): the labels of the entry frames, before :func:`entry_anchor`, from the
     anchor's labels tracked back in the image (:func:`kinegait.stages.common.tracklets.backtrack_labels`,
     the per-frame labels ``lab_frame`` as a hint); ``exit_``: the same for the exit frames (the
     subject leaving the image), after the last run of well-labelled frames, tracked forward.
-    Returns new labels and confidences (a label that moved to another candidate: half its
-    detection score)."""
+    Version 1.14: with image tracklet ids ``tids`` (a list of (T, B), e.g. linked forward and
+    backward) and ``cfg.entry_keep_frames`` > 0, the labels :func:`entry_tracklet_labels` finds on
+    any of them move only where that saves more than ``cfg.entry_keep_margin``. Returns new labels
+    and confidences (a label that moved to another candidate: half its detection score)."""
     if exit_:  # the exit is the entry of the reversed trial
         new, nconf = backtrack_entry(lab[::-1], conf[::-1], lab_frame[::-1], cen[::-1], ok[::-1], score[::-1],
-                                     -np.asarray(time_s, np.float64)[::-1], cfg)
+                                     -np.asarray(time_s, np.float64)[::-1], cfg,
+                                     tids=None if tids is None else [t[::-1] for t in tids])
         return new[::-1].copy(), nconf[::-1].copy()
     start = entry_anchor(lab, cfg.entry_anchor_frames)
     if start <= 0:
         return lab, conf
+    keep = None
+    if tids and cfg.entry_keep_frames > 0:  # version 1.14
+        keep = np.logical_or.reduce([entry_tracklet_labels(lab, t, start, cfg.entry_keep_frames) for t in tids])
     new = backtrack_labels(lab, cen, ok, time_s, start, hint=lab_frame, gate_px=cfg.tracklet_gate_px,
                            gate_still_px=cfg.tracklet_gate_still_px, sigma_px=cfg.entry_sigma_px,
-                           change_cost=cfg.entry_change_cost, hint_cost=cfg.entry_hint_cost)
+                           change_cost=cfg.entry_change_cost, hint_cost=cfg.entry_hint_cost, keep=keep,
+                           keep_margin=cfg.entry_keep_margin)
     moved = (new != lab) & (new >= 0)
     conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), np.where(new >= 0, conf, 0.0))
     return new, conf
+
+
+def entry_tracklet_labels(lab: np.ndarray, tid: np.ndarray, start: int, min_frames: int) -> np.ndarray:
+    """Version 1.14 (step 4c): the labels (T, L) bool of the entry frames (before ``start``) that
+    step 4c moves only with a margin: held by an image tracklet (``tid`` (T, B)) of at least ``min_frames`` frames that
+    reaches frame ``start`` (the anchor) and holds that one label in all its frames (the vote gave
+    it the label, nothing moved it). Such a label rests on many frames, the back-tracking's
+    prediction on two frames, carried over a frame or two where a marker was hidden."""
+    t_n, l_n = lab.shape
+    keep = np.zeros((t_n, l_n), bool)
+    n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
+    if n_tr == 0 or start <= 0:
+        return keep
+    has = lab >= 0
+    tr = np.where(has, np.take_along_axis(tid, np.maximum(lab, 0), axis=1), -1)  # tracklet per label (T, L)
+    frames = np.bincount(tid[tid >= 0], minlength=n_tr)
+    last = np.full(n_tr, -1)
+    t_of = np.broadcast_to(np.arange(t_n)[:, None], tid.shape)
+    np.maximum.at(last, tid[tid >= 0], t_of[tid >= 0])
+    # a tracklet's labels: how many of its frames hold each label (a candidate holds one label)
+    on = tr >= 0
+    lab_count = np.zeros((n_tr, l_n), np.int64)
+    np.add.at(lab_count, (tr[on], np.broadcast_to(np.arange(l_n), tr.shape)[on]), 1)
+    whole = lab_count == frames[:, None]  # (N, L): the label in all the tracklet's frames
+    good = (frames >= min_frames) & (last >= start)
+    j_of = np.broadcast_to(np.arange(l_n), tr.shape)
+    keep[on] = good[tr[on]] & whole[tr[on], j_of[on]]
+    keep[start:] = False
+    return keep
 
 
 def short_track_check(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, tid: np.ndarray,
