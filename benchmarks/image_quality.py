@@ -228,6 +228,55 @@ def labelling_metrics(m: Markers, truth: dict[str, np.ndarray], in_roi: np.ndarr
     return out
 
 
+#: classes of :func:`label_error_classes`, in the order they are tested
+ERROR_CLASSES = ("swap", "off_marker", "merged_blob", "taken", "unlabelled_candidate", "missed_merged", "missed")
+
+
+def label_error_classes(m: Markers, blobs: Blobs, truth: dict[str, np.ndarray], in_roi: np.ndarray,
+                        correct: np.ndarray, near_px: float = 8.0) -> dict[str, Any]:
+    """Why each visible marker-frame that is not labelled correctly is wrong, counted by class and
+    by where the subject was (``entry`` / ``exit``: the marker outside the walkway ROI in the first /
+    second half of the trial, ``walkway`` inside), so a change can be aimed at the largest class.
+
+    Classes (pixel distances against ``MATCH_PX``): ``swap`` the label sits on another visible
+    marker; ``off_marker`` it sits on none; unlabelled markers: ``merged_blob`` a detection covers it
+    and another visible marker (two markers in one blob), ``taken`` its detection carries another
+    label, ``unlabelled_candidate`` its detection carries none, ``missed_merged`` no detection and
+    another visible marker within ``near_px`` (merged out of the detector's reach), ``missed`` no
+    detection.
+    """
+    tp = truth["marker_px"].astype(np.float64)
+    vis = truth["visibility"] == 0
+    c = np.asarray(m.centroid_px, np.float64)
+    cen = np.asarray(blobs.centroid_px, np.float64)
+    t_n = tp.shape[0]
+    classes = dict.fromkeys(ERROR_CLASSES, 0)
+    phases = {"entry": 0, "walkway": 0, "exit": 0}
+    for t, j in zip(*np.nonzero(vis & ~correct), strict=True):
+        if np.isfinite(c[t, j, 0]):
+            d_on = np.linalg.norm(tp[t][vis[t]] - c[t, j], axis=1)
+            cls = "swap" if (d_on < MATCH_PX).any() else "off_marker"
+        else:
+            d_b = np.linalg.norm(cen[t] - tp[t, j], axis=1)
+            d_b = np.where(np.isnan(d_b), np.inf, d_b)
+            others = vis[t].copy()
+            others[j] = False
+            d_tt = np.linalg.norm(tp[t][others] - tp[t, j], axis=1)
+            if d_b.size and d_b.min() < MATCH_PX:
+                b = cen[t, int(d_b.argmin())]
+                if (np.linalg.norm(tp[t][others] - b, axis=1) < MATCH_PX).any():
+                    cls = "merged_blob"
+                elif (np.linalg.norm(c[t] - b, axis=1) < 1e-3).any():
+                    cls = "taken"
+                else:
+                    cls = "unlabelled_candidate"
+            else:
+                cls = "missed_merged" if (d_tt < near_px).any() else "missed"
+        classes[cls] += 1
+        phases["walkway" if in_roi[t, j] else ("entry" if t < t_n / 2 else "exit")] += 1
+    return {"label_error_classes": classes, "label_error_phases": phases}
+
+
 # ------------------------------------------------------------------------------------------ variants
 VARIANTS: dict[str, dict[str, Any]] = {
     "method": {},
@@ -279,8 +328,10 @@ def run_variant(trial: Trial, spec: dict[str, Any], cache: dict) -> tuple[dict[s
     markers: Markers = id_out["markers"]
     # visible markers inside the walkway ROI (between the start and end points of the beta model)
     in_roi = roi_contains(scene.params, trial.truth["marker_position_m"])
+    labelling = labelling_metrics(markers, trial.truth, in_roi)
+    labelling.update(label_error_classes(markers, blobs, trial.truth, in_roi, labelling["_correct"]))
     res = {"detection": detection_metrics(blobs, trial.truth, in_roi),
-           "labelling": labelling_metrics(markers, trial.truth, in_roi),
+           "labelling": labelling,
            "fps": {"clean": n / t_clean, "detect": n / t_det, "identify": n / t_id,
                    "detect+identify": n / (t_det + t_id)},
            "scene_source": scene.params.get("corners_source"), "n_frames": n}
@@ -421,6 +472,9 @@ def _print(results: dict[str, Any]) -> None:
               f"label {_fmt(lab['labelling_accuracy'], '.4f')} (in ROI {_fmt(lab['labelling_accuracy_in_roi'], '.4f')})  "
               f"3D med {_fmt(lab.get('err3d_mm_median'), '.2f')} mm  swaps {lab['label_swaps']}  "
               f"distractors kept {d['distractor_instances_surviving_detect']}")
+        errs = {k: v for k, v in lab.get("label_error_classes", {}).items() if v}
+        if errs:
+            print(f"    labelling errors by class: {errs}; by place: {lab['label_error_phases']}")
         low = {k: round(v, 3) for k, v in lab["accuracy_per_marker"].items() if v is not None and v < 0.99}
         if low:
             print(f"    markers below 99 %: {low}")
