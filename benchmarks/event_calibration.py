@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 from kinegait.stages.analyze.events_gradient import HS_ANKLE_THRESHOLD_RATIO, gradient_events
-from kinegait.stages.common.gait_metrics import MATCH_TOL_S, strides_from_events
+from kinegait.stages.common.gait_metrics import strides_from_events
 from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from kinegait.stages.fill.bezier import BezierFill
 
@@ -59,9 +59,8 @@ def check_errors(items: list[tuple[SagittalTrial, list[dict]]], landing: dict | 
                 out["hs" if truth["kind"] == "heel_strike" else "to"].append(1000 * (d["time_s"] - truth["time_s"]))
         est = strides_from_events(det)
         for ts in strides_from_events(ev):
-            e = min((x for x in est if x["side"] == ts["side"]), key=lambda x: abs(x["start_s"] - ts["start_s"]),
-                    default=None)
-            if e is not None and abs(e["start_s"] - ts["start_s"]) <= MATCH_TOL_S:
+            e = A.nearest(est, ts["start_s"], ts["side"])
+            if e is not None:
                 out["stance"].append(100 * (e["stance_s"] - ts["stance_s"]) / ts["stance_s"])
                 out["swing"].append(100 * (e["swing_s"] - ts["swing_s"]) / ts["swing_s"])
         out["n_det"].append(len(det))

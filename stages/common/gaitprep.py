@@ -3,7 +3,6 @@ sagittal plane (``h`` forward along the walking direction, ``v`` up; metres)."""
 
 from __future__ import annotations
 
-import hashlib
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -12,6 +11,7 @@ import numpy as np
 from kinegait.stages.common.sagittal import resample_uniform, sagittal
 
 from kinegait.artifacts import Markers
+from kinegait.hashing import ArrayHasher, hash_json
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ class SagittalTrial:
 
 
 #: recent :func:`prepare` results by content (see there); a few trials' worth per process
-_PREPARED: OrderedDict[bytes, SagittalTrial] = OrderedDict()
+_PREPARED: OrderedDict[str, SagittalTrial] = OrderedDict()
 _PREPARED_MAX = 8
 _PREPARED_LOCK = threading.Lock()
 
@@ -83,16 +83,13 @@ def clear_prepared() -> None:
         _PREPARED.clear()
 
 
-def _content_key(markers: Markers, rate_hz: float, max_gap_s: float) -> bytes:
-    """Digest of everything :func:`prepare` reads: the arrays' bytes, shapes and dtypes, the labels and axes."""
-    h = hashlib.blake2b(digest_size=20)
-    h.update(repr((tuple(markers.labels), markers.vertical_axis, markers.progression_axis, float(rate_hz),
-                   float(max_gap_s))).encode())
-    for a in (markers.time_s, markers.position_m, markers.filled, markers.valid):
-        a = np.ascontiguousarray(a)
-        h.update(repr((a.dtype.str, a.shape)).encode())
-        h.update(a.view(np.uint8).reshape(-1))
-    return h.digest()
+def _content_key(markers: Markers, rate_hz: float, max_gap_s: float) -> str:
+    """Digest of everything :func:`prepare` reads: the arrays' contents, the labels and axes."""
+    arrays = ArrayHasher()
+    for name in ("time_s", "position_m", "filled", "valid"):
+        arrays.update(name, getattr(markers, name))
+    return hash_json({"arrays": arrays.hexdigest(), "labels": list(markers.labels), "vertical": markers.vertical_axis,
+                      "progression": markers.progression_axis, "rate_hz": float(rate_hz), "max_gap_s": float(max_gap_s)})
 
 
 def prepare(markers: Markers, rate_hz: float = 100.0, max_gap_s: float = 0.3) -> SagittalTrial:
@@ -101,7 +98,8 @@ def prepare(markers: Markers, rate_hz: float = 100.0, max_gap_s: float = 0.3) ->
     The result's arrays are read-only: a result is shared by every caller with the same input
     content (the events and the analysis node of a pipeline prepare the same trajectories; the
     resampling, ~10 ms a 4-s trial, is then done once per process). The key is a digest of the
-    input's bytes, so equal content gives the same, deterministic result whatever object carries it.
+    input's contents (:class:`kinegait.hashing.ArrayHasher`), so equal content gives the same,
+    deterministic result whatever object carries it.
     """
     key = _content_key(markers, rate_hz, max_gap_s)
     with _PREPARED_LOCK:

@@ -1705,24 +1705,15 @@ def entry_tracklet_labels(lab: np.ndarray, tid: np.ndarray, start: int, min_fram
     it the label, nothing moved it). Such a label rests on many frames, the back-tracking's
     prediction on two frames, carried over a frame or two where a marker was hidden."""
     t_n, l_n = lab.shape
-    keep = np.zeros((t_n, l_n), bool)
-    n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
-    if n_tr == 0 or start <= 0:
-        return keep
-    has = lab >= 0
-    tr = np.where(has, np.take_along_axis(tid, np.maximum(lab, 0), axis=1), -1)  # tracklet per label (T, L)
-    frames = np.bincount(tid[tid >= 0], minlength=n_tr)
-    last = np.full(n_tr, -1)
+    support = _tracklet_label_frames(lab, tid)
+    if support is None or start <= 0:
+        return np.zeros((t_n, l_n), bool)
+    tr, length, count = support
+    last = np.full(len(length), -1)
     t_of = np.broadcast_to(np.arange(t_n)[:, None], tid.shape)
     np.maximum.at(last, tid[tid >= 0], t_of[tid >= 0])
-    # a tracklet's labels: how many of its frames hold each label (a candidate holds one label)
-    on = tr >= 0
-    lab_count = np.zeros((n_tr, l_n), np.int64)
-    np.add.at(lab_count, (tr[on], np.broadcast_to(np.arange(l_n), tr.shape)[on]), 1)
-    whole = lab_count == frames[:, None]  # (N, L): the label in all the tracklet's frames
-    good = (frames >= min_frames) & (last >= start)
-    j_of = np.broadcast_to(np.arange(l_n), tr.shape)
-    keep[on] = good[tr[on]] & whole[tr[on], j_of[on]]
+    trc = np.maximum(tr, 0)
+    keep = (tr >= 0) & (length[trc] >= min_frames) & (last[trc] >= start) & (count[trc, np.arange(l_n)[None, :]] == length[trc])
     keep[start:] = False
     return keep
 
@@ -1837,20 +1828,30 @@ def short_track_check(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: 
     return out
 
 
-def tracklet_steady(lab: np.ndarray, tid: np.ndarray, min_frames: int) -> np.ndarray:
-    """Labels (T, 14) held by a tracklet of at least ``min_frames`` frames that carries that label in
-    most of its frames: an image track that long follows one marker, so step 5 leaves them alone."""
+def _tracklet_label_frames(lab: np.ndarray, tid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(tracklet of each label (T, L), -1 = none; frames per tracklet (N,); frames per tracklet and
+    label (N, L)), or None without tracklets: how firmly the vote's labels rest on image tracklets."""
     t_n, l_n = lab.shape
-    tr = np.where(lab >= 0, tid[np.arange(t_n)[:, None], np.maximum(lab, 0)], -1)  # tracklet of each label
     n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
     if n_tr == 0:
-        return np.zeros((t_n, l_n), bool)
+        return None
+    tr = np.where(lab >= 0, tid[np.arange(t_n)[:, None], np.maximum(lab, 0)], -1)  # tracklet of each label
     length = np.bincount(tid[tid >= 0], minlength=n_tr)
     has = tr >= 0
     # frames per tracklet and label (np.bincount: np.add.at of ones, cheaper)
-    count = np.bincount(tr[has] * l_n + np.nonzero(has)[1], minlength=n_tr * l_n).reshape(n_tr, l_n).astype(np.float64)
+    count = np.bincount(tr[has] * l_n + np.nonzero(has)[1], minlength=n_tr * l_n).reshape(n_tr, l_n)
+    return tr, length, count
+
+
+def tracklet_steady(lab: np.ndarray, tid: np.ndarray, min_frames: int) -> np.ndarray:
+    """Labels (T, 14) held by a tracklet of at least ``min_frames`` frames that carries that label in
+    most of its frames: an image track that long follows one marker, so step 5 leaves them alone."""
+    support = _tracklet_label_frames(lab, tid)
+    if support is None:
+        return np.zeros(lab.shape, bool)
+    tr, length, count = support
     trc = np.maximum(tr, 0)
-    return has & (length[trc] >= min_frames) & (2 * count[trc, np.arange(l_n)[None, :]] > length[trc])
+    return (tr >= 0) & (length[trc] >= min_frames) & (2 * count[trc, np.arange(lab.shape[1])[None, :]] > length[trc])
 
 
 def _camera_direction(roi: dict | None, direction: float) -> str:
