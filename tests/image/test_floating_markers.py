@@ -9,9 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
+from kinegait.stages.common.subject_estimate import estimate_model
 from kinegait.stages.common.synthetic_markers import MARKER_LABELS, WalkerSpec, synth_trial
 from kinegait.stages.detect.kernel_cluster import KernelCluster
-from kinegait.stages.identify.subject_model import LABELS, SubjectModel, estimate_model
+from kinegait.stages.identify.subject_model import LABELS, SubjectModel
 
 from kinegait.artifacts import Frames
 from kinegait.stage import StageContext

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kinegait.stages.common.subject_estimate import heel_knee_distance
 from kinegait.stages.identify.subject_model import (
     SubjectModel,
     foot_label_planes,
-    heel_knee_distance,
     label_feet,
     label_plane_coords,
     theil_sen_slope,

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
 from kinegait.stages.common.depth_restore import along_ray, gather_windows, histogram_depths, ring_median_depth
+from kinegait.stages.common.subject_estimate import fit_stature, height_modes_to_labels
 from kinegait.stages.common.synthetic_markers import MARKER_LABELS, WalkerSpec, synth_trial
 from kinegait.stages.detect.kernel_cluster import KernelCluster
 from kinegait.stages.identify.subject_model import (
@@ -13,8 +14,6 @@ from kinegait.stages.identify.subject_model import (
     SubjectModel,
     bezier_predict,
     find_gaps,
-    fit_stature,
-    height_modes_to_labels,
     label_feet,
     label_upper,
     label_upper_joint,

@@ -15,15 +15,12 @@ from kinegait.stages.common.depth_restore import (
     take_pixels,
     window_order,
 )
+from kinegait.stages.common.subject_estimate import STATURE_FRACTIONS, UPPER, fit_stature, heel_knee_distance
 from kinegait.stages.common.tracklets import extend_labels, link_tracklets
 from kinegait.stages.identify.subject_model import (
-    STATURE_FRACTIONS,
-    UPPER,
     _foot_maps,
     _injective_combos,
     _sum_columns,
-    fit_stature,
-    heel_knee_distance,
     label_feet_batch,
     label_upper_joint_batch,
 )
@@ -101,7 +98,7 @@ def _ref_height_modes(h, template, bin_m=0.01, sigma_m=0.02, min_mass=0.04):
 
 
 def test_height_modes_equal_reference() -> None:
-    from kinegait.stages.identify.subject_model import height_modes_to_labels
+    from kinegait.stages.common.subject_estimate import height_modes_to_labels
 
     rng = np.random.default_rng(6)
     template = [1.43, 0.91, 0.70, 0.50]
