@@ -4,8 +4,9 @@ knees entering the image, one hidden for a frame, the per-frame hint swapped."""
 from __future__ import annotations
 
 import numpy as np
+from kinegait.stages.common.label_repair import backtrack_entry, entry_tracklet_labels
 from kinegait.stages.common.tracklets import backtrack_labels
-from kinegait.stages.identify.subject_model import SubjectModel, backtrack_entry, entry_tracklet_labels
+from kinegait.stages.identify.subject_model import SubjectModel
 
 # image positions (px) of a simulated walkway entry (cohort seed 3, S01_T03 frames 13-20): the right
 # knee (slot 0) slow and seen throughout, the left knee (slot 1) fast, hidden in frame 1, its

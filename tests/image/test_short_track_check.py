@@ -4,7 +4,8 @@ few pixels and the linker refused the links, are re-assigned from the labels' ow
 from __future__ import annotations
 
 import numpy as np
-from kinegait.stages.identify.subject_model import LABELS, SubjectModel, short_track_check
+from kinegait.stages.common.label_repair import short_track_check
+from kinegait.stages.identify.subject_model import LABELS, SubjectModel
 
 R_HEE, L_TOE = LABELS.index("R_HEE"), LABELS.index("L_TOE")
 T_N, PASS = 12, 7

@@ -4,15 +4,9 @@ tracklet (reappear_cuts), so the vote no longer gives it the other marker's labe
 from __future__ import annotations
 
 import numpy as np
+from kinegait.stages.common.label_repair import cut_tracklets, label_velocity_hint, reappear_cuts, tracklet_vote
 from kinegait.stages.common.tracklets import link_tracklets
-from kinegait.stages.identify.subject_model import (
-    LABELS,
-    SubjectModel,
-    cut_tracklets,
-    label_velocity_hint,
-    reappear_cuts,
-    tracklet_vote,
-)
+from kinegait.stages.identify.subject_model import LABELS, SubjectModel
 
 R_FEM, L_FEM = LABELS.index("R_FEM"), LABELS.index("L_FEM")
 
