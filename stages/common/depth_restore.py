@@ -19,16 +19,32 @@ Three estimators, all vectorised over many blobs of a block of frames:
 * ``sphere-centre`` is applied on top of a surface depth by :func:`along_ray`: the surface point
   is pushed along the viewing ray by the marker radius (towards the camera for a marker sitting
   on the surface seen behind it).
+
+The trial drivers of the identify stage (step 2 of :mod:`kinegait.stages.identify.subject_model`):
+:func:`restore_depths` gives every candidate of a (T, H, W) depth stack its near-rule, far-window,
+ring-median, dominant-cluster and nearest-surface depths, reading the stack block by block;
+:func:`wide_nearest_depth` the nearest surface of a wider window (step 2b, floating markers);
+:func:`floor_mask` the scene's floor plane, whose pixels the windows leave out
+(:class:`FloorPlane`; subject-model version 1.4). Depths in mm, pixels (u, v) = (column, row),
+the floor plane and the rays in the camera frame (m; rays as X/Z, Y/Z).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+from kinegait.stages.common.camera import ray_table
 
-__all__ = ["along_ray", "floor_slope", "gather_windows", "histogram_depths", "ring_median_depth", "sorted_valid",
-           "sorted_windows", "take_pixels", "window_order"]
+if TYPE_CHECKING:
+    from kinegait.artifacts import Scene
+    from kinegait.trial import Intrinsics
+
+__all__ = ["FloorPlane", "along_ray", "floor_mask", "floor_slope", "gather_windows", "histogram_depths",
+           "nearest_surface", "restore_depths", "ring_median_depth", "sorted_valid", "sorted_windows", "take_pixels",
+           "wide_nearest_depth", "window_order"]
 
 
 def take_pixels(stack: np.ndarray, fi: np.ndarray | None, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
@@ -271,3 +287,150 @@ def along_ray(points_m: np.ndarray, offset_m: float) -> np.ndarray:
     norm = np.linalg.norm(p, axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return p * (norm + offset_m) / norm
+
+
+def nearest_surface(vals: np.ndarray, quantile: float,
+                    presorted: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Per row, the ``quantile`` of the finite values (N, S) (sort-based; NaN where none);
+    ``presorted`` = :func:`sorted_valid` of ``vals`` when the caller has it already."""
+    if vals.size == 0:
+        return np.zeros(len(vals))
+    srt, cnt = sorted_valid(vals) if presorted is None else presorted
+    idx = np.clip(np.floor(quantile * np.maximum(cnt - 1, 0)).astype(np.int64), 0, vals.shape[1] - 1)
+    return np.where(cnt > 0, srt[np.arange(len(vals)), idx], np.nan)
+
+
+def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, unit_mm: float, *, max_half_px: int,
+                   grow_px: int, gap_mm: float, min_weight_frac: float, body_span_mm: float, window_mm: float,
+                   near_quantile: float | None, block: int = 64, floor: FloorPlane | None = None
+                   ) -> dict[str, np.ndarray]:
+    """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
+    (T, B) mm of the candidates ``ok`` (centroids ``cen`` (T, B, 2) px, radii ``rad`` (T, B) px) in
+    the depth stack ``depth`` (T, H, W; ``unit_mm`` mm per stored unit), reading it block by block
+    (only the rows and columns the blobs span). The window of a candidate is its radius capped at
+    ``max_half_px``, grown by ``grow_px`` (delta); ``gap_mm`` ... ``near_quantile`` are
+    :func:`histogram_depths`' parameters. ``floor`` (:func:`floor_mask`): the floor's pixels are
+    left out of the windows (:func:`gather_windows`)."""
+    t_n, b_n = ok.shape
+    out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant", "nearest")}
+    for a in range(0, t_n, block):
+        b = min(t_n, a + block)
+        sel = ok[a:b]
+        if not sel.any():
+            continue
+        fi, bi = np.nonzero(sel)
+        uv = cen[a:b][fi, bi].astype(np.float64)
+        r = np.nan_to_num(rad[a:b][fi, bi], nan=1.0)
+        half = np.minimum(np.ceil(r).astype(np.int64), max_half_px) + grow_px
+        # read only the rows/columns spanned by the blobs of this block
+        hm = int(half.max())
+        u0 = max(int(np.floor(uv[:, 0].min())) - hm - 1, 0)
+        v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
+        u1 = int(np.ceil(uv[:, 0].max())) + hm + 2
+        v1 = int(np.ceil(uv[:, 1].max())) + hm + 2
+        vals, rel = _block_windows(depth, a, b, (v0, v1, u0, u1), fi, uv, half, hm, unit_mm,
+                                   _crop_floor(floor, v0, v1, u0, u1))
+        # one sort for the clustering and the sort-based estimates
+        order, srt = sorted_windows(vals)
+        near, far, dom = histogram_depths(vals, rel, gap_mm=gap_mm, min_weight_frac=min_weight_frac,
+                                          body_span_mm=body_span_mm, window_mm=window_mm, near_quantile=near_quantile,
+                                          order=order, sorted_vals=srt[0])
+        out["near"][a + fi, bi] = near
+        out["far"][a + fi, bi] = far
+        out["dominant"][a + fi, bi] = dom
+        out["ring"][a + fi, bi] = ring_median_depth(vals, srt)
+        out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1, srt)
+    return out
+
+
+def _block_windows(depth, a: int, b: int, crop: tuple[int, int, int, int], fi: np.ndarray, uv: np.ndarray,
+                   half: np.ndarray, hm: int, unit_mm: float, floor: tuple | None) -> tuple[np.ndarray, np.ndarray]:
+    """gather_windows' (values, relative distances) of the blobs of frames ``a:b`` (``fi`` relative
+    to ``a``, ``uv`` in image pixels) in the crop (v0, v1, u0, u1) of the depth stack, as of one
+    crop of the block's frames, gathered stored chunk by stored chunk: a crop across the store's
+    frame chunks (:meth:`kinegait.framereader.FrameStack.chunk_bounds`) is a copy (~20 MB for 64
+    frames), a crop within one is a view of the decoded chunk."""
+    v0, v1, u0, u1 = crop
+    edges = depth.chunk_bounds(a, b) if hasattr(depth, "chunk_bounds") else [a, b]
+    rel_uv = uv - np.array([u0, v0])
+    vals = rel = None
+    for f0, f1 in itertools.pairwise(edges):
+        j = np.flatnonzero((fi >= f0 - a) & (fi < f1 - a))
+        if len(j) == 0:
+            continue
+        d = np.asarray(depth[f0:f1, v0:v1, u0:u1])
+        if unit_mm != 1.0:
+            d = d.astype(np.float64) * unit_mm
+        v, r, _ = gather_windows(d, fi[j] - (f0 - a), rel_uv[j], half[j], floor=floor, window_half_px=hm)
+        if vals is None:
+            vals, rel = np.empty((len(fi), v.shape[1])), np.empty((len(fi), r.shape[1]))
+        vals[j], rel[j] = v, r
+    assert vals is not None and rel is not None  # the block has blobs (the caller skips empty blocks)
+    return vals, rel
+
+
+class FloorPlane(NamedTuple):
+    """The floor for step 2's windows: the plane (unit normal, camera frame, pointing up; offset d
+    in n.p + d = 0, m), the camera's per-pixel rays (H, W, 2) and the margin rule. The per-pixel
+    slope (:func:`~kinegait.stages.common.depth_restore.floor_slope`) is computed for the crops
+    the windows read only (the whole image's slope cost ~1.7 ms a trial)."""
+
+    normal: np.ndarray
+    rays: np.ndarray
+    offset_m: float
+    margin_m: float
+    min_keep: int
+
+
+def floor_mask(scene: Scene | None, shape: tuple[int, int], intrinsics: Intrinsics, margin_m: float,
+               min_keep: int, offset_px: float) -> FloorPlane | None:
+    """The floor for step 2's windows (version 1.4), or None without a floor plane or with
+    ``margin_m`` 0; :func:`_crop_floor` gives a crop's (slope (h, w), offset_m, margin_m,
+    min_keep) for :func:`gather_windows`. ``shape`` (H, W) of the depth images; the rays of the
+    camera ``intrinsics`` with the pixel-centre offset ``offset_px``; a window keeps the floor
+    where fewer than ``min_keep`` valid pixels off it would remain.
+
+    Seen from a camera above the floor, the floor just below a foot marker in the image lies
+    nearer the camera than the foot, so the near rule (T0 = Min(D) for ankle, heel and toe) took
+    the floor's depth for a toe marker ~2 cm above it (30-60 mm too near on simulated walks).
+    The walkway ROI keeps the floor (its lower bound is below the floor, for the feet), so the
+    restoration drops the pixels less than ``margin_m`` above the floor plane itself.
+    """
+    if scene is None or margin_m <= 0:
+        return None
+    rays = ray_table(intrinsics, shape[1], shape[0], offset_px)  # cached per camera
+    return FloorPlane(np.asarray(scene.floor_normal), rays, float(scene.floor_offset_m), margin_m, min_keep)
+
+
+def _crop_floor(floor: FloorPlane | None, v0: int, v1: int, u0: int, u1: int
+                ) -> tuple[np.ndarray, float, float, int] | None:
+    """gather_windows' floor for the image crop [v0:v1, u0:u1]: the slope of its pixels (the same
+    values as the whole image's slope cropped)."""
+    if floor is None:
+        return None
+    rays = floor.rays[v0:v1, u0:u1]
+    return floor_slope(floor.normal, rays[..., 0], rays[..., 1]), floor.offset_m, floor.margin_m, floor.min_keep
+
+
+def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray, unit_mm: float, *,
+                       max_half_px: int, grow_px: int, widen_px: int, floor: FloorPlane | None = None) -> np.ndarray:
+    """Step 2b: nearest surface (10th percentile, mm; NaN elsewhere) of the candidates ``sel`` (T, B) in
+    depth windows ``widen_px`` wider than :func:`restore_depths`' window (radius capped at
+    ``max_half_px``, grown by ``grow_px``; frames read one by one: few candidates need it)."""
+    out = np.full(sel.shape, np.nan)
+    for t in np.flatnonzero(sel.any(axis=1)):
+        bi = np.flatnonzero(sel[t])
+        uv = cen[t, bi].astype(np.float64)
+        r = np.nan_to_num(rad[t, bi], nan=1.0)
+        half = np.minimum(np.ceil(r).astype(np.int64), max_half_px) + grow_px + widen_px
+        hm = int(half.max())
+        u0 = max(int(np.floor(uv[:, 0].min())) - hm - 1, 0)
+        v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
+        v1, u1 = int(np.ceil(uv[:, 1].max())) + hm + 2, int(np.ceil(uv[:, 0].max())) + hm + 2
+        d = np.asarray(depth[t:t + 1, v0:v1, u0:u1])
+        if unit_mm != 1.0:
+            d = d.astype(np.float64) * unit_mm
+        vals, _, _ = gather_windows(d, np.zeros(len(bi), np.int64), uv - np.array([u0, v0]), half,
+                                    floor=_crop_floor(floor, v0, v1, u0, u1))
+        out[t, bi] = nearest_surface(vals, 0.1)
+    return out

@@ -9,7 +9,8 @@ Steps (each a plain numpy function below):
    the valid depth in the marker region grown by delta = 3, with the marker-dependent rules
    T0 = Min(D) (knee, ankle, heel, toe, shoulder) and T1 = Max(D1), T0 = T1 - W (hip, femur);
    alternatives ``ring-median`` and ``sphere-centre`` (Config ``depth_method``). Version 1.4
-   (ours, :func:`floor_mask`): the pixels less than ``floor_margin_m`` above the scene's floor
+   (ours, :func:`~kinegait.stages.common.depth_restore.floor_mask`): the pixels less than
+   ``floor_margin_m`` above the scene's floor
    plane are left out of the windows (seen from above, the floor just below a foot marker is
    nearer than the foot: the near rule took it for a toe's surface), unless fewer than
    ``floor_min_pixels`` would remain.
@@ -145,20 +146,12 @@ from __future__ import annotations
 
 import itertools
 from functools import lru_cache
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal
 
 import numpy as np
 from kinegait.stages.common.blobs import scene_roi_params
-from kinegait.stages.common.camera import pixel_rays, ray_table
-from kinegait.stages.common.depth_restore import (
-    along_ray,
-    floor_slope,
-    gather_windows,
-    histogram_depths,
-    ring_median_depth,
-    sorted_valid,
-    sorted_windows,
-)
+from kinegait.stages.common.camera import pixel_rays
+from kinegait.stages.common.depth_restore import along_ray, floor_mask, restore_depths, wide_nearest_depth
 from kinegait.stages.common.label_repair import (
     backtrack_entry,
     entry_anchor,
@@ -656,148 +649,6 @@ def bezier_predict(history: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------------
 
-def nearest_surface(vals: np.ndarray, quantile: float,
-                    presorted: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """Per row, the ``quantile`` of the finite values (N, S) (sort-based; NaN where none);
-    ``presorted`` = :func:`sorted_valid` of ``vals`` when the caller has it already."""
-    if vals.size == 0:
-        return np.zeros(len(vals))
-    srt, cnt = sorted_valid(vals) if presorted is None else presorted
-    idx = np.clip(np.floor(quantile * np.maximum(cnt - 1, 0)).astype(np.int64), 0, vals.shape[1] - 1)
-    return np.where(cnt > 0, srt[np.arange(len(vals)), idx], np.nan)
-
-
-def restore_depths(depth, cen: np.ndarray, rad: np.ndarray, ok: np.ndarray, cfg: SubjectModel.Config,
-                   unit_mm: float, block: int = 64, floor: FloorPlane | None = None) -> dict[str, np.ndarray]:
-    """Near-rule, far-window, ring-median, dominant-cluster and nearest-surface (10th percentile) depths
-    (T, B) mm, reading the depth stack block by block (only the rows and columns the blobs span).
-    ``floor`` (:func:`floor_mask`): the floor's pixels are left out of the windows
-    (:func:`~kinegait.stages.common.depth_restore.gather_windows`)."""
-    t_n, b_n = ok.shape
-    out = {k: np.full((t_n, b_n), np.nan) for k in ("near", "far", "ring", "dominant", "nearest")}
-    for a in range(0, t_n, block):
-        b = min(t_n, a + block)
-        sel = ok[a:b]
-        if not sel.any():
-            continue
-        fi, bi = np.nonzero(sel)
-        uv = cen[a:b][fi, bi].astype(np.float64)
-        r = np.nan_to_num(rad[a:b][fi, bi], nan=1.0)
-        half = np.minimum(np.ceil(r).astype(np.int64), cfg.max_window_half_px) + cfg.grow_delta_px
-        # read only the rows/columns spanned by the blobs of this block
-        hm = int(half.max())
-        u0 = max(int(np.floor(uv[:, 0].min())) - hm - 1, 0)
-        v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
-        u1 = int(np.ceil(uv[:, 0].max())) + hm + 2
-        v1 = int(np.ceil(uv[:, 1].max())) + hm + 2
-        vals, rel = _block_windows(depth, a, b, (v0, v1, u0, u1), fi, uv, half, hm, unit_mm,
-                                   _crop_floor(floor, v0, v1, u0, u1))
-        # one sort for the clustering and the sort-based estimates
-        order, srt = sorted_windows(vals)
-        near, far, dom = histogram_depths(vals, rel, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
-                                          body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm,
-                                          near_quantile=None if cfg.near_quantile < 0 else cfg.near_quantile,
-                                          order=order, sorted_vals=srt[0])
-        out["near"][a + fi, bi] = near
-        out["far"][a + fi, bi] = far
-        out["dominant"][a + fi, bi] = dom
-        out["ring"][a + fi, bi] = ring_median_depth(vals, srt)
-        out["nearest"][a + fi, bi] = nearest_surface(vals, 0.1, srt)
-    return out
-
-
-def _block_windows(depth, a: int, b: int, crop: tuple[int, int, int, int], fi: np.ndarray, uv: np.ndarray,
-                   half: np.ndarray, hm: int, unit_mm: float, floor: tuple | None) -> tuple[np.ndarray, np.ndarray]:
-    """gather_windows' (values, relative distances) of the blobs of frames ``a:b`` (``fi`` relative
-    to ``a``, ``uv`` in image pixels) in the crop (v0, v1, u0, u1) of the depth stack, as of one
-    crop of the block's frames, gathered stored chunk by stored chunk: a crop across the store's
-    frame chunks (:meth:`kinegait.framereader.FrameStack.chunk_bounds`) is a copy (~20 MB for 64
-    frames), a crop within one is a view of the decoded chunk."""
-    v0, v1, u0, u1 = crop
-    edges = depth.chunk_bounds(a, b) if hasattr(depth, "chunk_bounds") else [a, b]
-    rel_uv = uv - np.array([u0, v0])
-    vals = rel = None
-    for f0, f1 in itertools.pairwise(edges):
-        j = np.flatnonzero((fi >= f0 - a) & (fi < f1 - a))
-        if len(j) == 0:
-            continue
-        d = np.asarray(depth[f0:f1, v0:v1, u0:u1])
-        if unit_mm != 1.0:
-            d = d.astype(np.float64) * unit_mm
-        v, r, _ = gather_windows(d, fi[j] - (f0 - a), rel_uv[j], half[j], floor=floor, window_half_px=hm)
-        if vals is None:
-            vals, rel = np.empty((len(fi), v.shape[1])), np.empty((len(fi), r.shape[1]))
-        vals[j], rel[j] = v, r
-    assert vals is not None and rel is not None  # the block has blobs (the caller skips empty blocks)
-    return vals, rel
-
-
-class FloorPlane(NamedTuple):
-    """The floor for step 2's windows: the plane (unit normal, camera frame, pointing up; offset d
-    in n.p + d = 0, m), the camera's per-pixel rays (H, W, 2) and the margin rule. The per-pixel
-    slope (:func:`~kinegait.stages.common.depth_restore.floor_slope`) is computed for the crops
-    the windows read only (the whole image's slope cost ~1.7 ms a trial)."""
-
-    normal: np.ndarray
-    rays: np.ndarray
-    offset_m: float
-    margin_m: float
-    min_keep: int
-
-
-def floor_mask(scene: Scene | None, shape: tuple[int, int], ctx: StageContext, cfg: SubjectModel.Config
-               ) -> FloorPlane | None:
-    """The floor for step 2's windows (version 1.4), or None without a floor plane or with
-    ``cfg.floor_margin_m`` 0; :func:`_crop_floor` gives a crop's (slope (h, w), offset_m,
-    margin_m, min_keep) for :func:`~kinegait.stages.common.depth_restore.gather_windows`.
-
-    Seen from a camera above the floor, the floor just below a foot marker in the image lies
-    nearer the camera than the foot, so the near rule (T0 = Min(D) for ankle, heel and toe) took
-    the floor's depth for a toe marker ~2 cm above it (30-60 mm too near on simulated walks).
-    The walkway ROI keeps the floor (its lower bound is below the floor, for the feet), so the
-    restoration drops the pixels less than ``floor_margin_m`` above the floor plane itself.
-    """
-    if scene is None or cfg.floor_margin_m <= 0:
-        return None
-    rays = ray_table(ctx.trial.intrinsics, shape[1], shape[0], cfg.pixel_offset_px)  # cached per camera
-    return FloorPlane(np.asarray(scene.floor_normal), rays, float(scene.floor_offset_m), cfg.floor_margin_m,
-                      cfg.floor_min_pixels)
-
-
-def _crop_floor(floor: FloorPlane | None, v0: int, v1: int, u0: int, u1: int
-                ) -> tuple[np.ndarray, float, float, int] | None:
-    """gather_windows' floor for the image crop [v0:v1, u0:u1]: the slope of its pixels (the same
-    values as the whole image's slope cropped)."""
-    if floor is None:
-        return None
-    rays = floor.rays[v0:v1, u0:u1]
-    return floor_slope(floor.normal, rays[..., 0], rays[..., 1]), floor.offset_m, floor.margin_m, floor.min_keep
-
-
-def wide_nearest_depth(depth, cen: np.ndarray, rad: np.ndarray, sel: np.ndarray, cfg: SubjectModel.Config,
-                       unit_mm: float, floor: FloorPlane | None = None) -> np.ndarray:
-    """Step 2b: nearest surface (10th percentile, mm; NaN elsewhere) of the candidates ``sel`` (T, B) in
-    depth windows ``cfg.float_window_px`` wider than the restoration window (frames read one by one:
-    few candidates need it)."""
-    out = np.full(sel.shape, np.nan)
-    for t in np.flatnonzero(sel.any(axis=1)):
-        bi = np.flatnonzero(sel[t])
-        uv = cen[t, bi].astype(np.float64)
-        r = np.nan_to_num(rad[t, bi], nan=1.0)
-        half = np.minimum(np.ceil(r).astype(np.int64), cfg.max_window_half_px) + cfg.grow_delta_px + cfg.float_window_px
-        hm = int(half.max())
-        u0 = max(int(np.floor(uv[:, 0].min())) - hm - 1, 0)
-        v0 = max(int(np.floor(uv[:, 1].min())) - hm - 1, 0)
-        v1, u1 = int(np.ceil(uv[:, 1].max())) + hm + 2, int(np.ceil(uv[:, 0].max())) + hm + 2
-        d = np.asarray(depth[t:t + 1, v0:v1, u0:u1])
-        if unit_mm != 1.0:
-            d = d.astype(np.float64) * unit_mm
-        vals, _, _ = gather_windows(d, np.zeros(len(bi), np.int64), uv - np.array([u0, v0]), half,
-                                    floor=_crop_floor(floor, v0, v1, u0, u1))
-        out[t, bi] = nearest_surface(vals, 0.1)
-    return out
-
-
 #: subject-file keys of the frontal model's offsets -> the marker type they move
 #: (stages.common.subject_dims.SubjectDimensions)
 SUBJECT_OFFSET_KEYS = {"heel_offset_m": "HEE", "shoulder_offset_m": "SHO"}
@@ -1115,8 +966,12 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     ok = np.isfinite(cen[..., 0])
     rate = ctx.trial.frame_rate_hz
     ok &= ~static_candidates(cen, ok, int(cfg.static_max_s * rate), cfg.static_tol_px)
-    floor = floor_mask(scene, frames.depth.shape[1:], ctx, cfg)
-    depths = restore_depths(frames.depth, cen, rad, ok, cfg, ctx.trial.depth_unit_mm, floor=floor)
+    floor = floor_mask(scene, frames.depth.shape[1:], ctx.trial.intrinsics, cfg.floor_margin_m, cfg.floor_min_pixels,
+                       cfg.pixel_offset_px)
+    depths = restore_depths(frames.depth, cen, rad, ok, ctx.trial.depth_unit_mm, max_half_px=cfg.max_window_half_px,
+                            grow_px=cfg.grow_delta_px, gap_mm=cfg.cluster_gap_mm, min_weight_frac=cfg.min_cluster_weight,
+                            body_span_mm=cfg.body_span_mm, window_mm=cfg.hip_window_mm,
+                            near_quantile=None if cfg.near_quantile < 0 else cfg.near_quantile, floor=floor)
     near = depths["ring"] if cfg.depth_method == "ring-median" else depths["near"]
     if cfg.near_fallback_mm > 0:
         # step 2c: the near cluster lies well behind the nearest surface around the marker when
@@ -1145,7 +1000,9 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             ring0 = np.where(np.isfinite(depths["ring"]), depths["ring"], near)
             lost = ok & ~roi_contains(roi, pos_near) & ~roi_contains(roi, points(ring0))
             if lost.any():
-                z_f = wide_nearest_depth(frames.depth, cen, rad, lost, cfg, ctx.trial.depth_unit_mm, floor=floor)
+                z_f = wide_nearest_depth(frames.depth, cen, rad, lost, ctx.trial.depth_unit_mm,
+                                         max_half_px=cfg.max_window_half_px, grow_px=cfg.grow_delta_px,
+                                         widen_px=cfg.float_window_px, floor=floor)
                 pos_f = points(z_f)
                 take = lost & roi_contains(roi, pos_f)
                 depths = {key: np.where(take, z_f, v) for key, v in depths.items()}

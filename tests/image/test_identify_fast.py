@@ -643,7 +643,7 @@ def test_square_windows_equal_clipped_pixel_gathering(hm) -> None:
 def test_block_windows_by_stored_chunk_equal_one_crop(tmp_path) -> None:
     """identify's restoration windows gathered stored chunk by stored chunk (views of the decoded
     chunks) are those of one crop of the block's frames (a copy), bit for bit."""
-    from kinegait.stages.identify.subject_model import _block_windows
+    from kinegait.stages.common.depth_restore import _block_windows
 
     from kinegait.store import TrialStore
     from kinegait.trial import TrialInfo
