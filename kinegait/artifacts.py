@@ -1,8 +1,8 @@
 """Artifact models: the typed values that travel along a pipeline's edges.
 
-An artifact is a frozen pydantic model whose fields are either numpy arrays (declared with
-:func:`array_field`, stored as zarr arrays) or JSON-able values (stored in the product group's
-attributes). The core defines the *shapes* of the data exchanged between stage kinds; it holds
+An artifact is a frozen pydantic model whose fields are either numpy arrays (declared as
+``Annotated[Any, ArraySpec(dtype, dims, unit)]``, stored as zarr arrays) or JSON-able values
+(stored in the product group's attributes). The core defines the *shapes* of the data exchanged between stage kinds; it holds
 no algorithm. Arrays handed to a stage are read-only, so a stage cannot mutate its inputs.
 
 Coordinate frames used by the built-in artifact types:
@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer
+from pydantic import BaseModel, ConfigDict, Field, GetCoreSchemaHandler
+from pydantic_core import CoreSchema, core_schema
 
 __all__ = [
     "ArraySpec",
@@ -32,7 +33,6 @@ __all__ = [
     "GaitResult",
     "Markers",
     "Scene",
-    "array_field",
     "artifact_types",
 ]
 
@@ -53,6 +53,14 @@ class ArraySpec:
     @property
     def framewise(self) -> bool:
         return bool(self.dims) and self.dims[0] == "frame"
+
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler) -> CoreSchema:
+        # Used as ``Annotated[Any, ArraySpec(...)]``: coerce to a read-only array of the declared
+        # dtype and rank on validation; serialise as its dtype and shape (the data go to zarr).
+        return core_schema.no_info_before_validator_function(
+            _coerce(self), handler(source),
+            serialization=core_schema.plain_serializer_function_ser_schema(
+                _serialize_array(self), return_schema=core_schema.dict_schema()))
 
 
 def _is_lazy(value: Any) -> bool:
@@ -84,15 +92,8 @@ def _coerce(spec: ArraySpec):
     return convert
 
 
-def array_field(dtype: str, dims: tuple[str, ...], unit: str = "", *, lazy_ok: bool = False) -> Any:
-    """Annotate an artifact field as an array with ``dtype`` and named ``dims``."""
-    spec = ArraySpec(dtype, dims, unit, lazy_ok)
-    return Annotated[
-        Any,
-        spec,
-        BeforeValidator(_coerce(spec)),
-        PlainSerializer(lambda a: {"dtype": spec.dtype, "shape": list(a.shape)}, return_type=dict),
-    ]
+def _serialize_array(spec: ArraySpec) -> Any:
+    return lambda a: {"dtype": spec.dtype, "shape": list(a.shape)}
 
 
 class Artifact(BaseModel):
@@ -147,13 +148,13 @@ class Frames(Artifact):
     """Synchronised IR and depth frames of one trial (pixel frame, 424 rows x 512 columns)."""
 
     type_name: ClassVar[str] = "frames"
-    ir: array_field("uint16", ("frame", "y", "x"), "counts", lazy_ok=True) = Field(
+    ir: Annotated[Any, ArraySpec("uint16", ("frame", "y", "x"), "counts", lazy_ok=True)] = Field(
         description="active IR intensity, 0..65535 counts; 65535 = saturated"
     )
-    depth: array_field("uint16", ("frame", "y", "x"), "mm", lazy_ok=True) = Field(
+    depth: Annotated[Any, ArraySpec("uint16", ("frame", "y", "x"), "mm", lazy_ok=True)] = Field(
         description="depth (Z, not radial distance) in mm; 0 = invalid"
     )
-    timestamp_us: array_field("int64", ("frame",), "us") = Field(
+    timestamp_us: Annotated[Any, ArraySpec("int64", ("frame",), "us")] = Field(
         description="device-clock timestamp of each frame, microseconds"
     )
 
@@ -162,7 +163,7 @@ class Scene(Artifact):
     """The walkway region of interest (trapezoidal cylinder) in camera space."""
 
     type_name: ClassVar[str] = "scene"
-    floor_corners_m: array_field("float64", ("corner", "xyz"), "m") = Field(
+    floor_corners_m: Annotated[Any, ArraySpec("float64", ("corner", "xyz"), "m")] = Field(
         description="the floor square's 4 corners in camera space, metres"
     )
     floor_normal: list[float] = Field(description="unit normal of the floor plane, pointing up (camera frame)")
@@ -174,13 +175,13 @@ class Blobs(Artifact):
     """Marker candidates per frame, padded to ``max_blobs`` with NaN (pixel frame)."""
 
     type_name: ClassVar[str] = "blobs"
-    centroid_px: array_field("float32", ("frame", "blob", "uv"), "px") = Field(
+    centroid_px: Annotated[Any, ArraySpec("float32", ("frame", "blob", "uv"), "px")] = Field(
         description="sub-pixel centroid (u, v); NaN = no blob in this slot"
     )
-    radius_px: array_field("float32", ("frame", "blob"), "px") = Field(description="equivalent radius")
-    score: array_field("float32", ("frame", "blob")) = Field(description="detector confidence 0..1")
-    n_contours: array_field("int16", ("frame", "blob")) = Field(description="concentric contours; 0 = n/a")
-    threshold: array_field("float32", ("frame",), "counts") = Field(description="IR threshold used per frame")
+    radius_px: Annotated[Any, ArraySpec("float32", ("frame", "blob"), "px")] = Field(description="equivalent radius")
+    score: Annotated[Any, ArraySpec("float32", ("frame", "blob"))] = Field(description="detector confidence 0..1")
+    n_contours: Annotated[Any, ArraySpec("int16", ("frame", "blob"))] = Field(description="concentric contours; 0 = n/a")
+    threshold: Annotated[Any, ArraySpec("float32", ("frame",), "counts")] = Field(description="IR threshold used per frame")
 
 
 class Markers(Artifact):
@@ -193,12 +194,12 @@ class Markers(Artifact):
 
     type_name: ClassVar[str] = "markers"
     labels: list[str] = Field(description="marker names, in array order")
-    time_s: array_field("float64", ("frame",), "s") = Field(description="time since the first frame, s")
-    position_m: array_field("float64", ("frame", "marker", "xyz"), "m") = Field(description="NaN = not found")
-    centroid_px: array_field("float32", ("frame", "marker", "uv"), "px") = Field(description="NaN = not found / n.a.")
-    confidence: array_field("float32", ("frame", "marker")) = Field(description="0..1; 0 where not found")
-    filled: array_field("bool", ("frame", "marker")) = Field(description="True where a gap was filled")
-    valid: array_field("bool", ("frame",)) = Field(description="per-frame validity mask")
+    time_s: Annotated[Any, ArraySpec("float64", ("frame",), "s")] = Field(description="time since the first frame, s")
+    position_m: Annotated[Any, ArraySpec("float64", ("frame", "marker", "xyz"), "m")] = Field(description="NaN = not found")
+    centroid_px: Annotated[Any, ArraySpec("float32", ("frame", "marker", "uv"), "px")] = Field(description="NaN = not found / n.a.")
+    confidence: Annotated[Any, ArraySpec("float32", ("frame", "marker"))] = Field(description="0..1; 0 where not found")
+    filled: Annotated[Any, ArraySpec("bool", ("frame", "marker"))] = Field(description="True where a gap was filled")
+    valid: Annotated[Any, ArraySpec("bool", ("frame",))] = Field(description="per-frame validity mask")
     frame: Literal["camera", "lab"] = "camera"
     vertical_axis: str = Field("-Y", description="signed axis pointing up, e.g. '-Y' (camera) or '+Z'")
     progression_axis: str = Field("+X", description="signed axis of walking direction")
@@ -225,7 +226,7 @@ class GaitResult(Artifact):
 
     type_name: ClassVar[str] = "gait"
     report: dict[str, Any] = Field(description="gait report document (gait_report.schema.json)")
-    cycle_knee_deg: array_field("float64", ("side", "stride", "cycle_pct"), "deg") = Field(
+    cycle_knee_deg: Annotated[Any, ArraySpec("float64", ("side", "stride", "cycle_pct"), "deg")] = Field(
         description="knee angle normalised to 0..100 % of each stride (101 samples), NaN padded"
     )
 
