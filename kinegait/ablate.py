@@ -502,7 +502,7 @@ def load_ablation(path: str | Path, trials: list[str] | None = None, reg: Regist
 
 def _base_level(base: Pipeline, f: Factor) -> Any:
     n = base.nodes[f.node]
-    if f.is_plugin:
+    if f.param is None:  # a plugin factor
         return n.plugin.name
     return n.config_dict().get(f.param)  # None when the base plugin has no such key
 
@@ -581,7 +581,7 @@ def _build_variants(base: Pipeline, base_raw: dict[str, Any], factors: list[Fact
                             None) or next((f.key for f in factors if len(parts) > 1 and f.node == parts[1]), None)
                 floc = locs.get(("factors", fkey)) if fkey else locs.get(("factors",))
                 fac = next((f for f in factors if f.key == fkey), None)
-                if fac is not None:
+                if fac is not None and fkey is not None:
                     levels = [canonical_json(x) for x in fac.levels]
                     if canonical_json(choice[fkey]) in levels:  # point at the offending level itself
                         floc = locs.get(("factors", fkey, levels.index(canonical_json(choice[fkey])))) or floc
@@ -605,10 +605,10 @@ def _build_variants(base: Pipeline, base_raw: dict[str, Any], factors: list[Fact
                                {port: f"{src}.{sp}" for port, (src, sp) in sorted(n.inputs.items())})
                 for nid, n in base.nodes.items() if nid not in dropped}
     for v in variants:
-        pl = v.pipeline
-        assert pl is not None
-        for nid in pl.order:
-            n = pl.nodes[nid]
+        vpl = v.pipeline
+        assert vpl is not None
+        for nid in vpl.order:
+            n = vpl.nodes[nid]
             sig = signature(n.plugin.name, n.config_dict(),
                             {port: f"{v.nodes[src]}.{sp}" for port, (src, sp) in sorted(n.inputs.items())})
             v.nodes[nid] = nid if base_sig.get(nid) == sig else f"{nid}~{hash_json(sig, 4)}"
@@ -646,7 +646,7 @@ def plan_ablation(abl: Ablation, opts: RunOptions) -> dict[str, Any]:
     for v in abl.variants:
         for u in set(v.nodes.values()):
             users[u] = users.get(u, 0) + 1
-    out = []
+    out: list[dict[str, Any]] = []
     for v in abl.variants:
         nodes = [u for u in dict.fromkeys(v.nodes.values()) if u != src]
         shared = [u for u in nodes if users[u] > 1]
@@ -874,11 +874,12 @@ def register(app: typer.Typer) -> None:
                 out.print(f"{name}: {f}", markup=False, highlight=False)
         n_failed = len(res.run.failures) + len(res.failures)
         if n_failed:
-            for f in res.run.failures:
-                err.print(f"  {f['trial']} / {f['node']}: {f.get('error')}", markup=False, highlight=False, soft_wrap=True)
-            for f in res.failures:
-                err.print(f"  {f['trial']} / variant {f['variant']}: {f['reason']}", markup=False, highlight=False,
+            for fail in res.run.failures:
+                err.print(f"  {fail['trial']} / {fail['node']}: {fail.get('error')}", markup=False, highlight=False,
                           soft_wrap=True)
+            for fail in res.failures:
+                err.print(f"  {fail['trial']} / variant {fail['variant']}: {fail['reason']}", markup=False,
+                          highlight=False, soft_wrap=True)
             err.print(f"{n_failed} failure(s); see {res.run.report_path}", markup=False)
             raise typer.Exit(1)
 

@@ -196,10 +196,10 @@ def bland_altman_plot(rows: list[dict[str, Any]], metric: str, variants: list[st
 
     panels = []
     for v in variants:
-        pts = [(r["measured"], r["expected"]) for r in rows if r["metric"] == metric and r["variant"] == v
-               and r.get("measured") is not None and r.get("expected") is not None]
-        if pts:
-            panels.append((v, np.array(pts, float)))
+        pairs = [(r["measured"], r["expected"]) for r in rows if r["metric"] == metric and r["variant"] == v
+                 and r.get("measured") is not None and r.get("expected") is not None]
+        if pairs:
+            panels.append((v, np.array(pairs, float)))
     if not panels:
         return None
     ncol = min(4, len(panels))

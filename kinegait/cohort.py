@@ -9,6 +9,7 @@ import glob
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -123,7 +124,7 @@ def read_manifest(path: Path) -> list[TrialInput]:
     return out
 
 
-def _yaml_manifest(path: Path) -> tuple[object, dict]:
+def _yaml_manifest(path: Path) -> tuple[Any, dict]:
     """A YAML manifest's data and the location of each key path (``file:line`` in errors)."""
     # the spec loader's line-keeping composer; imported here as spec imports the registry
     from kinegait.spec import SpecErrors, compose_with_locations

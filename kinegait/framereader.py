@@ -80,7 +80,7 @@ def _blosc_frame_chunk(arr: Any) -> int | None:
     """Frames per chunk of a zarr v3 array stored as plain Blosc chunks of whole frames, else None."""
     aa = getattr(arr, "_async_array", None)
     meta = getattr(aa, "metadata", None)
-    if aa is None or getattr(meta, "zarr_format", None) != 3:
+    if aa is None or meta is None or getattr(meta, "zarr_format", None) != 3:
         return None
     import zarr
     from zarr.codecs import BloscCodec, BytesCodec

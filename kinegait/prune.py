@@ -201,7 +201,8 @@ def store_paths(trials: list[str]) -> tuple[list[str], list[str]]:
     """(trial stores, arguments that are not stores) of CLI trial arguments."""
     from kinegait.cohort import resolve_trials
 
-    stores, other = [], []
+    stores: list[str] = []
+    other: list[str] = []
     for t in resolve_trials(trials):
         (stores if t.is_store else other).append(t.src)
     return stores, other

@@ -467,7 +467,7 @@ class TrialPlan:
 
 
 def plan_trials(pipeline: Pipeline, trials: list[TrialInput], out_dir: Path) -> list[TrialPlan]:
-    src_cls: type[SourceStage] = pipeline.nodes[pipeline.source].plugin  # type: ignore[assignment]
+    src_cls = pipeline.source_plugin
     src_stage = src_cls(pipeline.nodes[pipeline.source].config)
     plans: list[TrialPlan] = []
     seen: dict[str, str] = {}
@@ -803,7 +803,7 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
     """
     rows: list[dict[str, Any]] = []
     src_node = pipeline.nodes[pipeline.source]
-    src_cls = src_node.plugin
+    src_cls = pipeline.source_plugin
     for p in plan_trials(pipeline, trials, opts.out_dir):
         store = TrialStore.open(p.store) if TrialStore.is_store(p.store) else None
         if p.trial.is_store:

@@ -75,7 +75,7 @@ def pipeline_schema(reg: Registry | None = None) -> dict[str, Any]:
                            "additionalProperties": {"type": "string", "pattern": r"^[^.]+\.[^.]+$"}},
             }},
         })
-    stage = {
+    stage: dict[str, Any] = {
         "type": "object",
         "additionalProperties": False,
         "required": ["use"],

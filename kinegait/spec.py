@@ -252,6 +252,14 @@ class Pipeline:
     source: str
     resolved: dict[str, Any]
 
+    @property
+    def source_plugin(self) -> type[SourceStage]:
+        """The source node's plugin class (validation makes sure it is a source stage)."""
+        cls = self.nodes[self.source].plugin
+        if not issubclass(cls, SourceStage):
+            raise TypeError(f"{self.file}: node {self.source!r} ({cls.name}) is not a source stage")
+        return cls
+
     def downstream(self, node_id: str) -> set[str]:
         """``node_id`` and every node that depends on it."""
         out = {node_id}
@@ -281,7 +289,7 @@ def _all_config_errors(cfg: type[StageConfig], raw: dict[str, Any], exc: Validat
     """Every problem of a config, not only the first validator's: a "before" validator (unit
     strings) that fails stops pydantic before the keys are checked, so the config is validated
     again without the keys already found wrong until nothing new turns up."""
-    errs = list(exc.errors())
+    errs: list[dict[str, Any]] = [dict(e) for e in exc.errors()]
     for _ in range(len(raw)):
         bad = {e["loc"][0] for e in errs if e["loc"]}
         rest = {k: v for k, v in raw.items() if k not in bad}
@@ -294,7 +302,7 @@ def _all_config_errors(cfg: type[StageConfig], raw: dict[str, Any], exc: Validat
             new = [e for e in again.errors() if e["loc"] and e["loc"][0] not in bad]
             if not new:
                 break
-            errs += new
+            errs += [dict(e) for e in new]
     return errs
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic_core import InitErrorDetails
 
 from kinegait.artifacts import (
     Artifact,
@@ -60,7 +61,7 @@ class StageConfig(BaseModel):
         if not isinstance(data, dict):
             return data
         out = dict(data)
-        problems = []
+        problems: list[InitErrorDetails] = []
         for key, value in data.items():
             unit = unit_of_field(key) if key in cls.model_fields else None
             if unit and isinstance(value, str) and looks_like_quantity(value):

@@ -16,7 +16,7 @@ import uuid
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, overload
 
 import numpy as np
 import zarr
@@ -28,6 +28,14 @@ from kinegait.errors import StoreError
 from kinegait.framereader import FrameStack, local_chunk_dir
 from kinegait.hashing import ArrayHasher
 from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo
+
+if TYPE_CHECKING:
+    from zarr.core.array_spec import ArrayConfigParams
+
+A = TypeVar("A", bound=Artifact)
+
+#: zarr's group access modes (read, read/write, append, create, create-new).
+AccessMode = Literal["r", "r+", "a", "w", "w-"]
 
 #: Frames per zarr chunk of the raw frame arrays (see benchmarks/store_codec.py).
 FRAME_CHUNK = 32
@@ -118,6 +126,8 @@ def _write_big(sub: Path, name: str, arr: np.ndarray, shape: tuple[int, ...], ch
     g = zarr.open_group(str(sub), mode="a", zarr_format=3)
     if name in g:
         target = g[name]
+        if not isinstance(target, zarr.Array):
+            raise StoreError(f"{sub / name}: is a zarr group, expected the array {name!r}")
         if target.shape != shape:
             raise StoreError(f"{sub / name}: shape {target.shape} differs from {shape}")
     else:
@@ -146,6 +156,12 @@ def missing_chunks(arr: zarr.Array) -> list[str]:
     return [str(f) for f in files if not f.is_file()]
 
 
+@overload
+def read_artifact(path: Path, port: str, expected: type[A], frames: range | None = None,
+                  lazy: bool = False) -> A: ...
+@overload
+def read_artifact(path: Path, port: str, expected: None = None, frames: range | None = None,
+                  lazy: bool = False) -> Artifact: ...
 def read_artifact(path: Path, port: str, expected: type[Artifact] | None = None,
                   frames: range | None = None, lazy: bool = False) -> Artifact:
     """Read group ``path/port`` as its artifact type (optionally a frame slice).
@@ -171,6 +187,7 @@ def read_artifact(path: Path, port: str, expected: type[Artifact] | None = None,
         if not (apath / "zarr.json").is_file():
             raise StoreError(f"{sub}: array {name!r} of {type_name} is missing")
         want = frames if spec.framewise else None
+        arr: Any  # numpy, or a zarr array read when sliced (lazy)
         try:
             arr = None if (spec.framewise and lazy and spec.lazy_ok and frames is None) else \
                 smallzarr.read_array(apath, want)
@@ -193,7 +210,7 @@ class TrialStore:
     """A trial's zarr group: raw ``frames/``, ``truth/``, per-node ``products/``."""
 
     def __init__(self, path: str | os.PathLike[str], root: zarr.Group | None, info: TrialInfo,
-                 mode: str = "r") -> None:
+                 mode: AccessMode = "r") -> None:
         self.path = Path(path)
         self._root = root
         self._mode = mode
@@ -235,7 +252,7 @@ class TrialStore:
         return meta.get("attributes", {}).get("kinegait", {}).get("format") == STORE_FORMAT
 
     @classmethod
-    def open(cls, path: str | os.PathLike[str], mode: str = "r") -> TrialStore:
+    def open(cls, path: str | os.PathLike[str], mode: AccessMode = "r") -> TrialStore:
         p = Path(path)
         meta_file = p / "zarr.json"
         if not meta_file.is_file():
@@ -372,6 +389,12 @@ class TrialStore:
         prov = meta.get("attributes", {}).get("provenance")
         return prov if isinstance(prov, dict) and prov.get("complete") else None
 
+    @overload
+    def read_product(self, node: str, port: str, expected: type[A], frames: range | None = None,
+                     lazy: bool = False) -> A: ...
+    @overload
+    def read_product(self, node: str, port: str, expected: None = None, frames: range | None = None,
+                     lazy: bool = False) -> Artifact: ...
     def read_product(self, node: str, port: str, expected: type[Artifact] | None = None,
                      frames: range | None = None, lazy: bool = False) -> Artifact:
         if self.provenance(node) is None:
@@ -395,7 +418,7 @@ class FramesWriter:
         comp = frame_compressor()
         # every chunk is written, even an all-zero one: a missing chunk file then means damage,
         # not zarr's fill value (read_frames refuses it instead of reading zeros)
-        every = {"write_empty_chunks": True}
+        every: ArrayConfigParams = {"write_empty_chunks": True}
         self.ir = g.create_array("ir", shape=(0, height, width), dtype="uint16", chunks=(FRAME_CHUNK, height, width),
                                  compressors=comp, dimension_names=("frame", "y", "x"), overwrite=True, config=every)
         self.depth = g.create_array("depth", shape=(0, height, width), dtype="uint16",

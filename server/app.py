@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from fastapi import Depends, FastAPI, File, Form, Header, Path, Request, UploadFile
@@ -201,7 +202,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     limit = svc.settings.max_upload_bytes
 
     @app.middleware("http")
-    async def _limit_body(request: Request, call_next):  # type: ignore[no-untyped-def]
+    async def _limit_body(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
         cl = request.headers.get("content-length")
         if cl is not None:
             if not cl.isdigit():

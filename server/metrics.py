@@ -124,8 +124,8 @@ def _json_list(a: np.ndarray) -> list[float | None]:
 
 
 def stance_pct(report: dict[str, Any], side: str) -> float:
-    vals = [_num(s.get("stance_pct")) for s in report.get("strides") or [] if s.get("side") == side]
-    vals = [v for v in vals if v is not None and 20 <= v <= 90]
+    raw = [_num(s.get("stance_pct")) for s in report.get("strides") or [] if s.get("side") == side]
+    vals = [v for v in raw if v is not None and 20 <= v <= 90]
     return float(np.mean(vals)) if vals else 60.0
 
 

@@ -43,7 +43,7 @@ from kinegait.server.models import (
     Visit,
     utcnow,
 )
-from sqlalchemy import Engine, func, select
+from sqlalchemy import Engine, Select, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -350,7 +350,7 @@ class Service:
                              patient_id=u.patient_id)
 
     # -- visibility
-    def visible_patients_query(self, who: Principal):  # type: ignore[no-untyped-def]
+    def visible_patients_query(self, who: Principal) -> Select[tuple[Patient]]:
         q = select(Patient)
         if who.role == "admin":
             return q
@@ -581,7 +581,7 @@ def parse_upload(meta: Any) -> dict[str, Any]:
     try:
         report = GaitReport.model_validate(meta["report"]).model_dump(mode="json")
     except ValueError as exc:
-        errs = getattr(exc, "errors", lambda: [])()
+        errs: list[dict[str, Any]] = getattr(exc, "errors", lambda: [])()
         where = "; ".join(f"{'.'.join(str(x) for x in e.get('loc', ()))}: {e.get('msg')}" for e in errs[:5])
         raise ServiceError(422, f"metadata.report does not match the gait report schema: {where or exc}") from None
     visit = meta.get("visit") or {}
