@@ -25,6 +25,9 @@ __all__ = [
     "pack_blobs",
     "roi_image_box",
     "on_static_reflector",
+    "reflector_background_mm",
+    "static_reflector_hits",
+    "static_reflectors_px",
     "scene_roi_params",
     "surface_depth_many",
 ]
@@ -180,13 +183,43 @@ def blob_points_fast(uv: np.ndarray, z_m: np.ndarray, k: Intrinsics, pixel_offse
     return np.stack([r[:, 0] * z, r[:, 1] * z, z], axis=1)
 
 
+def static_reflectors_px(params: dict[str, Any] | None) -> np.ndarray:
+    """The clean stage's static reflectors as rows (u, v, radius_px) (R, 3); (0, 3) when none."""
+    return np.asarray((params or {}).get("static_reflectors_px", []), np.float64).reshape(-1, 3)
+
+
+def static_reflector_hits(params: dict[str, Any] | None, uv: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
+    """(N, R) bool: blob n (uv (N, 2) px, full image) lies within radius + ``margin_px`` of static reflector r."""
+    refl = static_reflectors_px(params)
+    if len(refl) == 0 or len(uv) == 0:
+        return np.zeros((len(uv), len(refl)), bool)
+    d = np.linalg.norm(np.asarray(uv, np.float64)[:, None, :] - refl[None, :, :2], axis=-1)
+    return d <= refl[None, :, 2] + margin_px
+
+
 def on_static_reflector(params: dict[str, Any] | None, uv: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
     """True for blobs (N, 2) px lying on a static reflector listed by the clean stage (u, v, radius_px)."""
-    refl = np.asarray((params or {}).get("static_reflectors_px", []), np.float64).reshape(-1, 3)
-    if len(refl) == 0 or len(uv) == 0:
-        return np.zeros(len(uv), bool)
-    d = np.linalg.norm(np.asarray(uv, np.float64)[:, None, :] - refl[None, :, :2], axis=-1)
-    return (d <= refl[None, :, 2] + margin_px).any(axis=1)
+    return static_reflector_hits(params, uv, margin_px).any(axis=1)
+
+
+def reflector_background_mm(depth_mm: np.ndarray, params: dict[str, Any] | None, offset_uv: tuple[int, int],
+                            window_px: int, max_half_px: int, quantile: float = 0.1) -> np.ndarray:
+    """Surface depth (mm) behind each static reflector (R,): per frame of the stack ``depth_mm``
+    (F, H, W; image crop at ``offset_uv``) the ``quantile`` of the valid depth in a window of half
+    size min(ceil(radius), ``max_half_px``) + ``window_px`` around the reflector (as for a blob),
+    the farthest over the frames. A walking subject passes in front of a reflector for a few
+    frames only, so the farthest is the reflector's own surface; NaN where no frame has depth.
+    """
+    refl = static_reflectors_px(params)
+    if len(refl) == 0:
+        return np.zeros(0)
+    f = depth_mm.shape[0]
+    uv = np.tile(refl[:, :2] - np.asarray(offset_uv, np.float64), (f, 1))
+    half = np.tile(np.minimum(np.ceil(refl[:, 2]).astype(np.int64), max_half_px) + window_px, f)
+    z = surface_depth_many(depth_mm, uv, half, quantile=quantile,
+                           frame_idx=np.repeat(np.arange(f), len(refl))).reshape(f, len(refl))
+    ok = np.isfinite(z)
+    return np.where(ok.any(axis=0), np.where(ok, z, -np.inf).max(axis=0), np.nan)
 
 
 def scene_roi_params(scene: Scene | None) -> dict[str, Any] | None:

@@ -26,6 +26,16 @@ Paper, Section II-B, in four parts:
    consistent with the blob's extent, a centre moved towards the cut by at most 1.5 radii:
    :func:`border_circle_centre`); otherwise, and with ``border_centre="centroid"``, the Eq. 1
    centroid stays. The blob's area (size check, merging) is the visible part's, as before.
+3d. **Markers merged by area** (ours, version 1.4): two or three markers whose discs overlap (a
+   heel passing the other foot's toe, the ankle and heel with the other toe) make one blob that
+   is too round for 3b but too large for one marker at its depth. A candidate that is one
+   contour's own (not split, not merged by the kernel filter) with the radius ratio of the size
+   check (r_eq + 0.5) / (r_exp + 0.5) >= ``split_area_ratio`` is two markers, >=
+   ``split_area_ratio3`` three; its pixels are split by k-means (:func:`split_kmeans`; the discs
+   are saturated, so the IR values hold no peaks) and each piece, with its pixel count as area,
+   is tested (ROI, depth, size) like any candidate. The merged candidate gives way when a piece
+   passes. On the development cohort single markers reach 1.36, two merged 1.45-1.56, three
+   1.81-1.85.
 4. **Kernel cluster filter**: candidates closer than ``kernel_radius_px`` are one marker
    (fragments of a partly occluded disc) and are merged (area-weighted); clusters whose
    equivalent radius disagrees with a marker of ``marker_diameter_m`` at the surface depth, or
@@ -33,6 +43,13 @@ Paper, Section II-B, in four parts:
 4b. **Floating markers** (ours, version 1.1): a candidate whose surface lies outside the ROI is
    retried with a window ``float_window_px`` wider (a wand marker sees only background around
    it; its limb is a few pixels away) before it is rejected (:func:`float_marker_surface`).
+4c. **Markers in front of a static reflector** (ours, version 1.4): the clean stage lists the
+   reflective scene objects; a candidate on one's pixels was always rejected, so a knee, hip or
+   shoulder marker passing in front of a (then hidden) reflector on the wall was lost. Now such a
+   candidate is the reflector only when the median depth of its window is not nearer than the
+   reflector's own surface (:func:`reflector_background_mm`, the farthest over the chunk) by
+   ``reflector_depth_margin_mm``, or it lies within ``reflector_centre_px`` of the reflector's
+   centre (:func:`on_reflector`).
 
 Readings of ambiguous text (each alternative is a Config option):
 
@@ -50,6 +67,7 @@ Readings of ambiguous text (each alternative is a Config option):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 from typing import Literal
 
@@ -60,10 +78,12 @@ from kinegait.stages.common.blobs import (
     border_circle_centre,
     fit_depth,
     grow,
-    on_static_reflector,
     pack_blobs,
+    reflector_background_mm,
     roi_image_box,
     scene_roi_params,
+    static_reflector_hits,
+    static_reflectors_px,
     surface_depth_many,
 )
 from kinegait.stages.common.depth_restore import take_pixels
@@ -75,7 +95,7 @@ from kinegait.stage import DetectStage, StageConfig, StageContext
 from kinegait.trial import Intrinsics
 
 __all__ = ["KernelCluster", "adaptive_threshold", "circle_offsets", "circle_significant_values", "eq1_centroid",
-           "kernel_cluster_merge", "split_touching"]
+           "kernel_cluster_merge", "split_kmeans", "split_touching"]
 
 
 @lru_cache(maxsize=16)
@@ -202,6 +222,39 @@ def split_touching(binary_box: np.ndarray, min_elongation: float) -> tuple[np.nd
     return centre - off, centre + off
 
 
+def split_kmeans(mask: np.ndarray, k: int, iters: int = 10) -> tuple[np.ndarray, np.ndarray] | None:
+    """Centres (k, 2) (u, v) in box pixels and pixel counts (k,) of k markers merged in one blob.
+
+    Lloyd's k-means of the blob's pixel coordinates (``mask`` (h, w), nonzero = blob), started
+    from the two extreme pixels along the principal axis and, for k = 3, the pixel farthest from
+    both: deterministic. Saturated marker discs are flat, so the pixels, not the IR values, carry
+    the shape. None when the blob has fewer than 2 k pixels or a cluster empties.
+    """
+    vv, uu = np.nonzero(mask)
+    pts = np.stack([uu, vv], axis=1).astype(np.float64)
+    if k < 2 or len(pts) < 2 * k:
+        return None
+    q = pts - pts.mean(axis=0)
+    _, evec = np.linalg.eigh(q.T @ q)
+    proj = q @ evec[:, -1]
+    init = [pts[proj.argmin()], pts[proj.argmax()]]
+    for _ in range(k - 2):
+        d2 = np.min([((pts - c) ** 2).sum(axis=1) for c in init], axis=0)
+        init.append(pts[d2.argmax()])
+    cen = np.array(init)
+    cnt = np.zeros(k, np.int64)
+    for _ in range(iters):
+        lab = ((pts[:, None, :] - cen[None, :, :]) ** 2).sum(axis=2).argmin(axis=1)
+        cnt = np.bincount(lab, minlength=k)
+        if (cnt == 0).any():
+            return None
+        new = np.stack([np.bincount(lab, pts[:, 0], k), np.bincount(lab, pts[:, 1], k)], axis=1) / cnt[:, None]
+        if np.array_equal(new, cen):
+            break
+        cen = new
+    return cen, cnt
+
+
 def kernel_cluster_merge(uv: np.ndarray, area: np.ndarray, kernel_radius_px: float,
                          n_points: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Merge candidates within ``kernel_radius_px`` (single linkage).
@@ -282,26 +335,65 @@ def intensity_centroid(ir: np.ndarray, box: tuple[int, int, int, int], floor_cou
     return float((uu * win).sum() / s), float((vv * win).sum() / s)
 
 
+def on_reflector(roi: dict | None, uv: np.ndarray, dc: np.ndarray, half_px: np.ndarray, frame_idx: np.ndarray | None,
+                 offset_uv: tuple[int, int], background_mm: np.ndarray | Callable[[], np.ndarray] | None = None,
+                 margin_mm: float = 0.0, centre_px: float = 1.5) -> np.ndarray:
+    """True for candidates (uv (N, 2) px, full image) on a static reflector of the clean stage.
+
+    With ``background_mm`` (R,) (:func:`reflector_background_mm`, or a function returning it, called
+    only when a candidate needs it) and ``margin_mm`` > 0 (version
+    1.4), a candidate is not on the reflector when the median valid depth of its window (``dc``
+    crop at ``offset_uv``, half sizes ``half_px``) is nearer than the reflector's own surface by
+    more than ``margin_mm`` and its centre lies at least ``centre_px`` from the reflector's: a
+    marker on a limb passing in front of the (then hidden) reflector. The median, not the nearest
+    surface: a reflector seen next to a passing leg has the leg in part of its window, a marker on
+    the leg has the leg in most of it; a reflector seen past a leg covering more than half its
+    window still sits at its own centre (the development cohort: within 1 px; the markers lost to
+    it before version 1.4 lay 2.1-3.1 px from it).
+    """
+    hits = static_reflector_hits(roi, uv)
+    if background_mm is None or margin_mm <= 0 or not hits.any():
+        return hits.any(axis=1)
+    refl = static_reflectors_px(roi)
+    # only candidates off the reflectors' centres need the depth test (the visible reflectors,
+    # in every frame, sit at their centres: no window median for them)
+    test = hits & (np.linalg.norm(uv[:, None, :] - refl[None, :, :2], axis=-1) >= centre_px)
+    rows = np.flatnonzero(test.any(axis=1))
+    if len(rows):
+        fi = None if frame_idx is None else np.asarray(frame_idx)[rows]
+        z_med = surface_depth_many(dc, uv[rows] - np.asarray(offset_uv, np.float64), np.asarray(half_px)[rows]
+                                   if np.ndim(half_px) else half_px, quantile=0.5, frame_idx=fi)
+        bg = np.asarray(background_mm() if callable(background_mm) else background_mm, np.float64)
+        with np.errstate(invalid="ignore"):
+            hits[rows] &= ~(test[rows] & (z_med[:, None] < bg[None, :] - margin_mm))
+    return hits.any(axis=1)
+
+
 def roi_filter(dc: np.ndarray, uv_crop: np.ndarray, half_px: np.ndarray, roi: dict | None, k: Intrinsics,
                offset_uv: tuple[int, int], pixel_offset_px: float, full_shape: tuple[int, int],
-               frame_idx: np.ndarray | None = None, quantile: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+               frame_idx: np.ndarray | None = None, quantile: float = 0.1,
+               reflector_bg_mm: np.ndarray | Callable[[], np.ndarray] | None = None,
+               reflector_margin_mm: float = 0.0, reflector_centre_px: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
     """Surface depth (mm) of candidates and whether they lie in the walkway ROI, off static reflectors (vectorised).
 
     The surface is the ``quantile`` of the valid depth around the blob (the nearest surface): a
     marker at the silhouette (posterior heel, shoulder) protrudes beyond the body outline and
-    has mostly background around it.
+    has mostly background around it. ``reflector_*``: see :func:`on_reflector` (``reflector_bg_mm``
+    None or ``reflector_margin_mm`` 0: every candidate on a reflector's pixels is rejected).
     """
     z_mm = surface_depth_many(dc, uv_crop, half_px, frame_idx=frame_idx, quantile=quantile)
     if roi is None:
         return z_mm, np.ones(len(uv_crop), bool)
     uv = uv_crop + np.asarray(offset_uv, np.float64)
     pts = blob_points_fast(uv, z_mm / 1000.0, k, pixel_offset_px, full_shape)
-    return z_mm, roi_contains(roi, pts) & ~on_static_reflector(roi, uv)
+    return z_mm, roi_contains(roi, pts) & ~on_reflector(roi, uv, dc, half_px, frame_idx, offset_uv, reflector_bg_mm,
+                                                        reflector_margin_mm, reflector_centre_px)
 
 
 def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm: np.ndarray, inside: np.ndarray,
                          roi: dict, k: Intrinsics, offset_uv: tuple[int, int], cfg, full: tuple[int, int],
-                         frame_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                         frame_idx: np.ndarray, reflector_bg_mm: np.ndarray | Callable[[], np.ndarray] | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Step 4b (version 1.1): surface depth (mm) and ROI test of the candidates outside the walkway ROI
     retried in windows ``cfg.float_window_px`` wider; returns updated copies of ``z_mm`` and ``inside``.
 
@@ -309,18 +401,49 @@ def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm:
     ROI) all around its own window, though its limb is a few pixels away. Only candidates whose
     wider window reaches a surface inside the ROI (and off the clean stage's static reflectors)
     are taken back; the size check against that depth follows as for every candidate.
+    ``reflector_bg_mm``: see :func:`on_reflector` (with ``cfg.reflector_depth_margin_mm``).
     """
     z_mm, inside = z_mm.copy(), inside.copy()
+    margin, centre = getattr(cfg, "reflector_depth_margin_mm", 0.0), getattr(cfg, "reflector_centre_px", 1.5)
     # the clean stage's static reflectors stay rejected without a second look
-    retry = np.flatnonzero(~inside & ~on_static_reflector(roi, uv + np.asarray(offset_uv, np.float64)))
+    retry = np.flatnonzero(~inside & ~on_reflector(roi, uv + np.asarray(offset_uv, np.float64), dc, half, frame_idx,
+                                                   offset_uv, reflector_bg_mm, margin, centre))
     if len(retry) == 0:
         return z_mm, inside
     z2, in2 = roi_filter(dc, uv[retry], half[retry] + cfg.float_window_px, roi, k, offset_uv, cfg.pixel_offset_px,
-                         full, frame_idx[retry])
+                         full, frame_idx[retry], reflector_bg_mm=reflector_bg_mm, reflector_margin_mm=margin,
+                         reflector_centre_px=centre)
     take = retry[in2]
     z_mm[take] = z2[in2]
     inside[take] = True
     return z_mm, inside
+
+
+def _area_split_pieces(big: np.ndarray, uv: np.ndarray, frm: np.ndarray, ratio: np.ndarray, table: np.ndarray,
+                       blob_of_row: list, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Step 3d: the pieces of the candidates ``big`` (indices into ``uv`` (N, 2) crop px, ``frm``,
+    ``ratio``) split by :func:`split_kmeans`, 2 or 3 by ``ratio``. Only candidates that are one
+    contour's own (found unchanged in the contour rows ``table``, i.e. not merged by the kernel
+    filter) are split. Returns (source candidate (P,), centres (P, 2) crop px, pixel counts (P,))
+    or None when none was split."""
+    src, cen, cnt = [], [], []
+    for i in big.tolist():
+        row = np.flatnonzero((table[:, 4] == frm[i]) & (table[:, 0] == uv[i, 0]) & (table[:, 1] == uv[i, 1]))
+        if len(row) != 1 or blob_of_row[int(row[0])] is None:
+            continue
+        x, y, w, h, c = blob_of_row[int(row[0])]
+        mask = np.zeros((h, w), np.uint8)
+        cv2.drawContours(mask, [c], -1, 1, -1, offset=(-x, -y))
+        n_mark = 3 if 0 < cfg.split_area_ratio3 <= ratio[i] else 2
+        got = split_kmeans(mask, n_mark)
+        if got is None:
+            continue
+        src += [i] * n_mark
+        cen.append(got[0] + np.array([x, y], np.float64))
+        cnt.append(got[1].astype(np.float64))
+    if not src:
+        return None
+    return np.asarray(src, np.int64), np.concatenate(cen), np.concatenate(cnt)
 
 
 def at_least(img: np.ndarray, level: float) -> np.ndarray:
@@ -345,6 +468,13 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     dc = depth_mm[:, v0:v1, u0:u1]
     n = ir.shape[0]
     full = ir.shape[1:]
+    # (4c, version 1.4) the surface behind each static reflector, for markers passing in front of one
+    refl_bg, refl_margin = None, cfg.reflector_depth_margin_mm
+    if roi is not None and refl_margin > 0 and len(static_reflectors_px(roi)):
+        # computed once, and only for a chunk with a candidate in front of a reflector
+        refl_bg = lru_cache(maxsize=1)(lambda: reflector_background_mm(dc, roi, (u0, v0), cfg.roi_window_px,
+                                                                      cfg.max_window_half_px))
+    refl = {"reflector_bg_mm": refl_bg, "reflector_margin_mm": refl_margin, "reflector_centre_px": cfg.reflector_centre_px}
     # (1) seeds and the adaptive threshold T (the chunk's seed images in one comparison)
     seeds_f, seeds_b = [], []
     for t in range(n):
@@ -359,7 +489,7 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
         cen_vu = np.stack([boxes[:, 1] + boxes[:, 3] // 2, boxes[:, 0] + boxes[:, 2] // 2], axis=1)
         half = np.minimum(np.maximum(boxes[:, 2], boxes[:, 3]) // 2, cfg.max_window_half_px) + cfg.roi_window_px
         _, inside = roi_filter(dc, cen_vu[:, ::-1].astype(np.float64), half, roi, k, (u0, v0),
-                               cfg.pixel_offset_px, full, fi)
+                               cfg.pixel_offset_px, full, fi, **refl)
         kappa = circle_significant_values(irc, cen_vu[inside], cfg.circle_count, cfg.histogram_bins, fi[inside])
         _, kappa_m, a_m = adaptive_threshold(kappa, kappa_mean=cfg.kappa_mean, ratio=cfg.edge_ratio)
         fin = fi[inside]
@@ -373,6 +503,9 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     approx = cv2.CHAIN_APPROX_NONE if cfg.contour_approx == "none" else cv2.CHAIN_APPROX_SIMPLE
     # rows (u, v, area, n_points, frame, split) in box pixels of the crop
     rows: list[tuple[float, float, float, int, int, bool]] = []
+    # (3d, version 1.4) per row its blob (x, y, w, h, contour) for the area split (None: a split half)
+    blob_of_row: list[tuple | None] = []
+    area_split = cfg.split_area_ratio > 0
     max_area, ell_min = cfg.max_area_px, max(cfg.ellipse_min_points, 5)
     split_on, refine = cfg.split_elongation > 0, cfg.centroid_refine == "intensity"
     border_fit, (bh, bw) = cfg.border_centre == "circle", irc.shape[1:]
@@ -411,15 +544,21 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
                 fit = border_circle_centre(c, (x, y, w, h), (bh, bw), cfg.border_fit_min_points)
                 if fit is not None:
                     rows.append((fit[0], fit[1], area, m, t, False))
+                    if area_split:
+                        blob_of_row.append((x, y, w, h, c))
                     continue
             two = split_touching(binary[y:y + h, x:x + w], cfg.split_elongation) if elongated else None
             if two is not None:  # two touching markers: two candidates the kernel filter keeps apart
                 for q in two:
                     rows.append((float(q[0] + x), float(q[1] + y), area / 2, m, t, True))
+                if area_split:
+                    blob_of_row += [None, None]
                 continue
             if refine:
                 got = intensity_centroid(irc[t], grow((x, y, x + w, y + h), 1, binary.shape), thr[t] / 2)
             rows.append((got[0], got[1], area, m, t, False))
+            if area_split:
+                blob_of_row.append((x, y, w, h, c))
     out: list[list] = [[] for _ in range(n)]
     if not rows:
         return out, thr
@@ -435,11 +574,12 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
                                                                    cfg.kernel_radius_px)
     r_eq = np.sqrt(area / np.pi)
     half = np.minimum(np.ceil(r_eq).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
-    z_mm, inside = roi_filter(dc, uv, half, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a)
+    z_mm, inside = roi_filter(dc, uv, half, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a, **refl)
     if roi is not None and cfg.float_window_px > 0 and not inside.all():
         # (4b) a marker on a wand or at the silhouette can have only background around it: the
         # nearest surface of a wider window (the limb it is fixed to) stands in
-        z_mm, inside = float_marker_surface(dc, uv, half, z_mm, inside, roi, k, (u0, v0), cfg, full, frm_a)
+        z_mm, inside = float_marker_surface(dc, uv, half, z_mm, inside, roi, k, (u0, v0), cfg, full, frm_a,
+                                            refl_bg)
     has_z = np.isfinite(z_mm)
     with np.errstate(invalid="ignore", divide="ignore"):
         r_exp = k.fx * cfg.marker_diameter_m / 2 / (z_mm / 1000.0)
@@ -462,10 +602,11 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
             # the ROI and depth tests of the re-merged candidate at its own position: the first half
             # alone can lie outside the ROI (a disc cut by the image border, half of it at u < 1)
             half_m = np.minimum(np.ceil(r_eq[a_i]).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
-            z_m, in_m = roi_filter(dc, uv[a_i], half_m, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a[a_i])
+            z_m, in_m = roi_filter(dc, uv[a_i], half_m, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a[a_i],
+                                   **refl)
             if roi is not None and cfg.float_window_px > 0 and not in_m.all():
                 z_m, in_m = float_marker_surface(dc, uv[a_i], half_m, z_m, in_m, roi, k, (u0, v0), cfg, full,
-                                                 frm_a[a_i])
+                                                 frm_a[a_i], refl_bg)
             inside[a_i], has_z[a_i] = in_m, np.isfinite(z_m)
             with np.errstate(invalid="ignore", divide="ignore"):
                 r_exp[a_i] = k.fx * cfg.marker_diameter_m / 2 / (z_m / 1000.0)
@@ -475,6 +616,32 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
             keep[a_i] = np.where(has_z[a_i], inside[a_i] & (ra >= cfg.min_radius_ratio) & (ra <= cfg.max_radius_ratio),
                                  not cfg.require_depth)
         keep[b_i] = False
+    if area_split:
+        # (3d) a blob too large for one marker at its depth is two (or three) merged markers
+        with np.errstate(invalid="ignore"):
+            big = np.flatnonzero(~split_a & has_z & (ratio >= cfg.split_area_ratio) & (ratio <= cfg.max_radius_ratio))
+        if len(big):
+            pieces = _area_split_pieces(big, uv, frm_a, ratio, table, blob_of_row, cfg)
+            if pieces is not None:
+                src, p_uv, p_area = pieces
+                p_frm, p_pts = frm_a[src], n_points[src]
+                p_r = np.sqrt(p_area / np.pi)
+                p_half = np.minimum(np.ceil(p_r).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
+                p_z, p_in = roi_filter(dc, p_uv, p_half, roi, k, (u0, v0), cfg.pixel_offset_px, full, p_frm, **refl)
+                if roi is not None and cfg.float_window_px > 0 and not p_in.all():
+                    p_z, p_in = float_marker_surface(dc, p_uv, p_half, p_z, p_in, roi, k, (u0, v0), cfg, full, p_frm,
+                                                     refl_bg)
+                p_has = np.isfinite(p_z)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    p_ra = (p_r + 0.5) / (k.fx * cfg.marker_diameter_m / 2 / (p_z / 1000.0) + 0.5)
+                    p_score = np.where(p_has, np.exp(-np.abs(np.log(p_ra))), 0.5)
+                    p_keep = np.where(p_has, p_in & (p_ra >= cfg.min_radius_ratio) & (p_ra <= cfg.max_radius_ratio),
+                                      not cfg.require_depth)
+                # the merged candidate gives way to its pieces when at least one of them is a marker
+                keep[np.unique(src[p_keep])] = False
+                uv, r_eq, score = np.concatenate([uv, p_uv]), np.concatenate([r_eq, p_r]), np.concatenate([score, p_score])
+                n_points, frm_a = np.concatenate([n_points, p_pts]), np.concatenate([frm_a, p_frm])
+                keep = np.concatenate([keep, p_keep])
     sel = np.flatnonzero(keep)  # converted column by column (tolist: the same Python floats and ints)
     for f, *blob in zip(frm_a[sel].tolist(), (uv[sel, 0] + u0).tolist(), (uv[sel, 1] + v0).tolist(),
                         r_eq[sel].tolist(), score[sel].tolist(), n_points[sel].tolist(), strict=True):
@@ -486,7 +653,9 @@ class KernelCluster(DetectStage):
     """The method's marker detector: adaptive-threshold blob filter, contours, Eq. 1 fits, kernel cluster filter."""
 
     name = "kernel-cluster"
-    version = "1.3"
+    # 1.4: merged markers split by blob area at their depth (3d: 2- / 3-means of the pixels) and
+    # markers in front of a static reflector kept (4c: surface nearer than the reflector's)
+    version = "1.4"
 
     class Config(StageConfig):
         max_blobs: int = Field(24, ge=1, description="blob slots per frame (padded with NaN)")
@@ -534,6 +703,35 @@ class KernelCluster(DetectStage):
                               "its merged position; False = with the first half's tests (version 1.2)")
         border_fit_min_points: int = Field(
             6, ge=3, description="version 1.3: fewest contour points off the border for the border circle fit")
+        split_area_ratio: float = Field(
+            1.42, ge=0, description="version 1.4: a candidate that is one contour's own (not split, not merged by the "
+                                    "kernel filter) whose radius ratio (r_eq + 0.5) / (r_exp + 0.5) at its depth is at "
+                                    "least this is two merged markers (a heel passing the other foot's toe) and is "
+                                    "split by 2-means of its pixels; each piece is then tested like any candidate "
+                                    "(development cohort: single markers up to 1.36, two merged 1.45-1.56); 0 = off "
+                                    "(version 1.3)")
+        split_area_ratio3: float = Field(
+            1.72, ge=0, description="version 1.4: radius ratio from which a blob split by area is three markers "
+                                    "(3-means; development cohort: 1.81-1.85 for ankle, heel and the other toe); "
+                                    "0 = at most two")
+        reflector_depth_margin_mm: float = Field(
+            150.0, ge=0, description="version 1.4: a candidate on a static reflector's pixels is not the reflector "
+                                     "(and is tested like any candidate) when the median depth of its window is "
+                                     "nearer than the reflector's own surface (the farthest over the chunk's frames) "
+                                     "by more than this: a marker passing in front of the hidden reflector, mm; 0 = "
+                                     "every candidate on a reflector is rejected (version 1.3)")
+        reflector_centre_px: float = Field(
+            1.5, ge=0, description="version 1.4: a candidate closer than this to a static reflector's centre is the "
+                                   "reflector whatever its depth (a reflector seen past a leg that covers most of "
+                                   "its depth window), px")
+
+        @field_validator("split_area_ratio", "split_area_ratio3")
+        @classmethod
+        def _area_ratio_off_or_above_one(cls, v: float) -> float:
+            # a single marker's ratio is about 1.2: a value <= 1 would split every marker
+            if v != 0 and v <= 1:
+                raise ValueError("must be 0 (off) or above 1 (a single marker's radius ratio is about 1.2)")
+            return v
 
         @field_validator("split_elongation")
         @classmethod
@@ -549,6 +747,9 @@ class KernelCluster(DetectStage):
             if self.min_radius_ratio >= self.max_radius_ratio:
                 raise ValueError(f"min_radius_ratio ({self.min_radius_ratio}) must be below max_radius_ratio "
                                  f"({self.max_radius_ratio})")
+            if self.split_area_ratio > 0 and 0 < self.split_area_ratio3 <= self.split_area_ratio:
+                raise ValueError(f"split_area_ratio3 ({self.split_area_ratio3}) must be above split_area_ratio "
+                                 f"({self.split_area_ratio}) or 0")
             return self
 
     def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:

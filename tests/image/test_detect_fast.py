@@ -271,7 +271,8 @@ def _same(a, b) -> None:
                                      {"split_elongation": 0.0, "float_window_px": 0, "ellipse_min_points": 5}])
 @pytest.mark.parametrize("with_roi", [True, False])
 def test_detect_chunk_equals_reference(walks, variant, with_roi) -> None:
-    cfg = KernelCluster.Config(**variant)
+    # the reference predates version 1.4's area split and reflector depth test: both off
+    cfg = KernelCluster.Config(**{"split_area_ratio": 0.0, "reflector_depth_margin_mm": 0.0, **variant})
     n_blobs = 0
     for info, frames, scene in walks:
         k = info.intrinsics

@@ -72,6 +72,9 @@ def _recall(walk: dict, **cfg) -> float:
 
 
 def test_splitting_touching_markers_raises_recall(walk) -> None:
-    without, with_split = _recall(walk, split_elongation=0.0), _recall(walk)
+    without, with_split = _recall(walk, split_elongation=0.0, split_area_ratio=0.0), _recall(walk)
     assert with_split >= without + 0.006
     assert with_split >= 0.99
+    # each split alone (version 1.4's by area, the moment split by elongation) recovers them too
+    assert _recall(walk, split_elongation=0.0) >= without + 0.006
+    assert _recall(walk, split_area_ratio=0.0) >= without + 0.006
