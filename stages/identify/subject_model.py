@@ -24,7 +24,8 @@ Steps (each a plain numpy function below):
    surface (10th percentile) is the near-rule depth.
 3. **Subject model**: floor coordinates (s along the walk, w lateral from the camera, h up) from
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
-   w_mid by 2-means of the lateral coordinates (the camera sees the RIGHT side, nearer).
+   w_mid from the nearest group of upper-body candidates (the camera sees the RIGHT side, nearer)
+   plus half the pelvis width (:func:`~kinegait.stages.common.subject_estimate.body_midline`).
    Dimensions (marker heights above the floor, foot triangle, D0 = shoulder-hip, D1 = hip-femur,
    D2 = femur-knee) are estimated robustly from the trial itself
    (:mod:`kinegait.stages.common.subject_estimate`: medians over frames where the simple ordering
@@ -190,7 +191,6 @@ __all__ = [
 
 LABELS: list[str] = ["R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
                      "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE"]
-FOOT = (4, 5, 6)  # ANK, HEE, TOE within a side
 FAR_RULE = {1, 2, 8, 9}  # hip and femur: T1 = Max(D1), T0 = T1 - W
 FOOT_COLUMNS = [4, 5, 6, 11, 12, 13]  # R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE
 _LATERAL = np.array([1.0, 0.0, 1.0, 1.0, 0.0, 1.0])  # foot labels on the foot's lateral side: ankle, toe
@@ -610,20 +610,6 @@ def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarra
     return camera_fc + lam[..., None] * rel[..., None, :]
 
 
-def _two_means(x: np.ndarray, iters: int = 20) -> float:
-    """Threshold between the two modes of x (1-D 2-means)."""
-    if x.size < 2:
-        return float(x.mean()) if x.size else 0.0
-    lo, hi = np.percentile(x, [20, 80])
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        a, b = x[x < mid], x[x >= mid]
-        if a.size == 0 or b.size == 0:
-            break
-        lo, hi = a.mean(), b.mean()
-    return float(0.5 * (lo + hi))
-
-
 # ------------------------------------------------------------------------------------------------
 # 5. Bezier prediction
 
@@ -923,11 +909,6 @@ class SubjectModel(IdentifyStage):
         return {"markers": identify(frames, blobs, scene, ctx, self.config, tracker=None)}
 
 
-def camera_points(cen: np.ndarray, z_mm: np.ndarray, ctx: StageContext, offset_px: float) -> np.ndarray:
-    """Camera points (T, B, 3) m of centroids at depth z (mm; NaN -> NaN)."""
-    return points_on_rays(centroid_rays(cen, ctx, offset_px), z_mm)
-
-
 def centroid_rays(cen: np.ndarray, ctx: StageContext, offset_px: float) -> tuple[np.ndarray, np.ndarray]:
     """Undistorted rays (X/Z, Y/Z), each (T, B), of the centroids (NaN centroids: the ray of pixel 0):
     computed once per trial, as every depth rule places the same centroids."""
@@ -1173,9 +1154,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
         if len(sel) == 0:
             continue
         h = fwd[t, sel, 2]
-        feet = sel[h < model["foot_max_m"]]
         upper = sel[h >= model["foot_max_m"]]
-        feet_of[t] = feet[np.argsort(fwd[t, feet, 2])][:6] if len(feet) else None  # feet: the 6 lowest
+        feet_of[t] = _lowest_feet(sel, h, model["foot_max_m"])
         # upper body: both sides jointly (height, side, segment lengths), or each side by height
         if cfg.upper_labelling == "joint" and len(upper) <= 8:
             if len(upper):
@@ -1241,8 +1221,13 @@ def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab) -> None:
 def _foot_candidates(ok: np.ndarray, fwd: np.ndarray, model: dict[str, Any], t: int) -> np.ndarray | None:
     """Foot candidates of frame t: the (up to) 6 lowest below the model's foot height."""
     sel = np.flatnonzero(ok[t])
-    feet = sel[fwd[t, sel, 2] < model["foot_max_m"]]
-    return feet[np.argsort(fwd[t, feet, 2])][:6] if len(feet) else None
+    return _lowest_feet(sel, fwd[t, sel, 2], model["foot_max_m"])
+
+
+def _lowest_feet(sel: np.ndarray, h: np.ndarray, foot_max_m: float) -> np.ndarray | None:
+    """Of candidates ``sel`` at heights ``h`` (m), the (up to) 6 lowest below ``foot_max_m``, else None."""
+    low = h < foot_max_m
+    return sel[low][np.argsort(h[low])][:6] if low.any() else None
 
 
 def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float, cfg,
