@@ -195,8 +195,11 @@ def labelling_metrics(m: Markers, truth: dict[str, np.ndarray], in_roi: np.ndarr
     dist = truth["distractor_px"].astype(np.float64)
     lab_dist = 0
     if len(dist):
+        # a label near a distractor's pixel but on a visible marker (a marker passing in front of a
+        # reflector it hides) is that marker, as in detection_metrics
+        on_visible = (np.where(vis[:, None, :], d, np.inf).min(axis=2) < MATCH_PX)
         dd = np.linalg.norm(c[:, :, None, :] - dist[None, None, :, :], axis=-1)
-        lab_dist = int((np.nan_to_num(dd, nan=np.inf) < 3.0).any(axis=2).sum())
+        lab_dist = int(((np.nan_to_num(dd, nan=np.inf) < 3.0).any(axis=2) & ~on_visible).sum())
     e_all = (np.asarray(m.position_m) - truth["marker_position_m"]) * 1000.0  # (T, 14, 3) mm, camera frame
     e = e_all[correct]
     e = e[np.isfinite(e).all(axis=1)]

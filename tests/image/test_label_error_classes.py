@@ -58,3 +58,21 @@ def test_no_errors_no_counts() -> None:
     perfect = SimpleNamespace(centroid_px=truth["marker_px"].copy())
     out = label_error_classes(perfect, blobs, truth, in_roi, np.ones((4, 14), bool))
     assert sum(out["label_error_classes"].values()) == 0
+
+
+def test_labelled_distractors_exclude_markers_in_front_of_them() -> None:
+    """A label near a reflector's pixel counts as a labelled distractor only when it sits on no
+    visible marker (a marker passing in front of the reflector it hides is the marker)."""
+    from image_quality import labelling_metrics
+
+    t_n = 3
+    tp = np.stack([np.arange(14) * 20.0 + 10.0, np.full(14, 100.0)], axis=1)[None].repeat(t_n, axis=0)
+    truth = {"marker_px": tp, "visibility": np.zeros((t_n, 14), np.int8),
+             "marker_position_m": np.zeros((t_n, 14, 3)), "distractor_px": np.array([[tp[0, 3, 0] + 2.5, 100.0]]),
+             "distractor_position_m": np.zeros((1, 3))}
+    lab = tp.copy()
+    lab[2, 5] = truth["distractor_px"][0]  # frame 2: label 5 on the reflector itself
+    m = SimpleNamespace(centroid_px=lab, position_m=np.zeros((t_n, 14, 3)), valid=np.ones(t_n, bool))
+    out = labelling_metrics(m, truth, np.ones((t_n, 14), bool))
+    # marker 3 sits 2.5 px from the reflector in every frame and is labelled correctly: not counted
+    assert out["labelled_distractor_instances"] == 1
