@@ -350,7 +350,7 @@ class Service:
                              patient_id=u.patient_id)
 
     # -- visibility
-    def visible_patients_query(self, who: Principal) -> Select[tuple[Patient]]:
+    def visible_patients_query(self, who: Principal) -> Select[Patient]:
         q = select(Patient)
         if who.role == "admin":
             return q
