@@ -56,6 +56,8 @@ class ZeniEvents(AnalyzeStage):
             description="extrema closer than this to the first / last sample of their signal's data (the "
                         "recording's edges or a gap) are not bracketed by data and refused; 0 = version 1, frames")
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
         m: Markers = inputs["markers"]  # type: ignore[assignment]
         c = self.config

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, Protocol
 
 from kinegait.stages.analyze.events_desailly import desailly_events
 from kinegait.stages.analyze.events_gradient import gradient_events
@@ -10,13 +10,19 @@ from kinegait.stages.analyze.events_oconnor import oconnor_events
 from kinegait.stages.analyze.events_zeni import zeni_events
 from kinegait.stages.analyze.spatiotemporal import SpatioTemporal, SpatioTemporalConfig, gait_result
 from kinegait.stages.common.events import EDGE_GUARD_FRAMES
-from kinegait.stages.common.gaitprep import prepare
+from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from pydantic import Field
 
 from kinegait.artifacts import Artifact, Markers
 from kinegait.stage import AnalyzeStage, StageContext
 
 EventMethod = Literal["gradient", "zeni", "desailly", "oconnor"]
+
+
+class EventDetector(Protocol):
+    """What the detectors share: a trial in, event dicts out (their own parameters keep defaults)."""
+
+    def __call__(self, trial: SagittalTrial, *, edge_guard_frames: float = ...) -> list[dict]: ...
 
 
 def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0,
@@ -28,9 +34,9 @@ def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0,
     tr = prepare(markers, rate_hz)
     if method == "gradient" and gradient_version == "2":
         return gradient_events(tr, hs_ankle_threshold_ratio=None, edge_guard_frames=edge_guard_frames)
-    fn = {"gradient": gradient_events, "zeni": zeni_events, "desailly": desailly_events,
-          "oconnor": oconnor_events}[method]
-    return fn(tr, edge_guard_frames=edge_guard_frames)
+    detectors: dict[str, EventDetector] = {"gradient": gradient_events, "zeni": zeni_events,
+                                           "desailly": desailly_events, "oconnor": oconnor_events}
+    return detectors[method](tr, edge_guard_frames=edge_guard_frames)
 
 
 class GaitAnalysisConfig(SpatioTemporalConfig):

@@ -111,10 +111,10 @@ def prepare(markers: Markers, rate_hz: float = 100.0, max_gap_s: float = 0.3) ->
     h, v = sagittal(r.position_m, markers.vertical_axis, markers.progression_axis)
     dt = np.diff(np.asarray(markers.time_s, dtype=np.float64))
     frame_s = float(np.median(dt)) if dt.size else 0.0
-    arrays = [np.array(a, copy=True) for a in (r.time_s, h, v, r.filled, r.valid)]
-    for a in arrays:
+    time_s, h, v, filled, valid = (np.array(a, copy=True) for a in (r.time_s, h, v, r.filled, r.valid))
+    for a in (time_s, h, v, filled, valid):
         a.flags.writeable = False
-    out = SagittalTrial(*arrays, tuple(markers.labels), rate_hz, frame_s)
+    out = SagittalTrial(time_s, h, v, filled, valid, tuple(markers.labels), rate_hz, frame_s)
     with _PREPARED_LOCK:
         _PREPARED[key] = out
         while len(_PREPARED) > _PREPARED_MAX:

@@ -103,7 +103,9 @@ def apply_fill(markers: Markers, kernel: Kernel, max_gap_s: float, min_confidenc
         open_gaps.append({"marker": name, "start_s": start_s, "end_s": end_s,
                           "duration_s": None if not np.isfinite(g.duration_s) else round(g.duration_s, 6),
                           "reason": reason})
-    return markers.replace(position_m=pos, filled=filled, gaps=open_gaps)
+    out = markers.replace(position_m=pos, filled=filled, gaps=open_gaps)
+    assert isinstance(out, Markers)  # replace() keeps the type; the core annotates it as Artifact
+    return out
 
 
 def neighbour_slope(t: np.ndarray, y: np.ndarray, i: int, step: int) -> np.ndarray | None:

@@ -18,12 +18,12 @@ def spline_gap(t: np.ndarray, pos: np.ndarray, gap: Gap, context: int = 8) -> np
     samples on each side of the gap (only the contiguous valid samples next to the gap)."""
     j = gap.marker
     ok = np.all(np.isfinite(pos[:, j]), axis=1)
-    before = []
+    before: list[int] = []
     i = gap.start - 1
     while i >= 0 and ok[i] and len(before) < context:
         before.append(i)
         i -= 1
-    after = []
+    after: list[int] = []
     i = gap.stop
     while i < len(t) and ok[i] and len(after) < context:
         after.append(i)
@@ -45,6 +45,8 @@ class CubicSplineFill(FillStage):
 
     class Config(FillConfig):
         context_samples: int = Field(8, ge=2, description="valid samples used on each side of a gap, samples")
+
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
     def fill(self, ctx: StageContext, markers: Markers) -> Markers:
         return apply_fill(markers, partial(spline_gap, context=self.config.context_samples), self.config.max_gap_s,

@@ -25,5 +25,7 @@ class LinearFill(FillStage):
     class Config(FillConfig):
         """``max_gap_s`` and ``min_confidence`` (:class:`~kinegait.stages.common.gaps.FillConfig`)."""
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     def fill(self, ctx: StageContext, markers: Markers) -> Markers:
         return apply_fill(markers, linear_gap, self.config.max_gap_s, self.config.min_confidence)

@@ -63,8 +63,11 @@ def rigid_gap(t: np.ndarray, pos: np.ndarray, gap: Gap, partners: tuple[int, int
     if cb is not None and ca is not None:
         u = ((tt - t[before[-1]]) / (t[after[0]] - t[before[-1]]))[:, None]
         c = (1 - u) * cb + u * ca
+    elif cb is not None:
+        c = np.broadcast_to(cb, (tt.size, 3))
     else:
-        c = np.broadcast_to(cb if cb is not None else ca, (tt.size, 3))
+        assert ca is not None  # before or after has frames (returned above otherwise)
+        c = np.broadcast_to(ca, (tt.size, 3))
     frames = segment_frames(pos[inside, i], pos[inside, k], lateral)
     return pos[inside, i] + np.einsum("tab,tb->ta", frames, c)
 
@@ -82,6 +85,8 @@ class RigidSegmentFill(FillStage):
         ref_samples: int = Field(5, ge=1, description="frames on each side of a gap used to learn the marker's local position, samples")
         keep_shank_length: bool = Field(False, description="rescale a Bezier-filled knee or ankle to the median shank length (off: skin motion makes it worse on real data)")
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     def fill(self, ctx: StageContext, markers: Markers) -> Markers:
         cfg = self.config
         labels = list(markers.labels)
@@ -92,9 +97,10 @@ class RigidSegmentFill(FillStage):
             for names in SEGMENTS.values():
                 idx = [labels.index(f"{side}_{n}") if f"{side}_{n}" in labels else None for n in names]
                 for a in range(3):
-                    others = [idx[b] for b in range(3) if b != a]
-                    if idx[a] is not None and None not in others:
-                        partners[idx[a]] = (others[0], others[1])  # type: ignore[assignment]
+                    me = idx[a]
+                    o1, o2 = (idx[b] for b in range(3) if b != a)
+                    if me is not None and o1 is not None and o2 is not None:
+                        partners[me] = (o1, o2)
         used_fallback: list[Gap] = []
 
         def kernel(t: np.ndarray, pos: np.ndarray, gap: Gap) -> np.ndarray | None:
@@ -134,4 +140,6 @@ def _keep_shank_length(out: Markers, original: Markers, gaps: list[Gap]) -> Mark
         norm = np.linalg.norm(vec, axis=-1, keepdims=True)
         ok = np.isfinite(orig[sl, other]).all(axis=-1, keepdims=True) & (norm > 0)
         pos[sl, g.marker] = np.where(ok, pos[sl, other] + vec / np.where(norm > 0, norm, 1) * length, pos[sl, g.marker])
-    return out.replace(position_m=pos)
+    kept = out.replace(position_m=pos)
+    assert isinstance(kept, Markers)  # replace() keeps the type; the core annotates it as Artifact
+    return kept
