@@ -270,6 +270,7 @@ def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, ce
     new = backtrack_labels(lab, cen, ok, time_s, start, hint=lab_frame, gate_px=cfg.tracklet_gate_px,
                            gate_still_px=cfg.tracklet_gate_still_px, sigma_px=cfg.entry_sigma_px,
                            change_cost=cfg.entry_change_cost, hint_cost=cfg.entry_hint_cost, keep=keep,
+                           skip_widened=cfg.entry_skip_widened,
                            keep_margin=cfg.entry_keep_margin)
     moved = (new != lab) & (new >= 0)
     conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), np.where(new >= 0, conf, 0.0))

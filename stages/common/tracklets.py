@@ -286,7 +286,8 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                      hint: np.ndarray | None = None, gate_px: float = 8.0, gate_still_px: float = 3.5,
                      gate_rel: float = 0.3, sigma_px: float = 2.0, change_cost: float = 1.0,
                      hint_cost: float = 1.0, max_coast: int = 2, max_dt_s: float = 0.1,
-                     keep: np.ndarray | None = None, keep_margin: float = 1.0) -> np.ndarray:
+                     keep: np.ndarray | None = None, keep_margin: float = 1.0,
+                     skip_widened: bool = True) -> np.ndarray:
     """Labels (T, L) of the frames before ``start`` re-assigned by tracking the labels of frame
     ``start`` back in time in the image; returns the new labels (the input is not changed).
 
@@ -301,7 +302,11 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
     distance / ``sigma_px`` + ``change_cost`` x (not the label the candidate holds) +
     ``hint_cost`` x (not its label in ``hint`` (T, L), e.g. the per-frame labels before voting),
     gated by ``gate_px`` + ``gate_rel`` x the predicted displacement; a label may stay
-    unassigned at the cost of the gate (hidden in this frame). Labels not assigned that way keep
+    unassigned at the cost of the gate (hidden in this frame): with ``skip_widened`` the widened
+    gate, else ``gate_px`` (``gate_still_px`` without a velocity) whatever the label's speed (the
+    widening admits a fast label's less certain prediction; charging it for leaving the label
+    unassigned made a fast label, e.g. a swing toe coasting over a frame where it is hidden, win a
+    stance marker's candidate from the label that marker holds). Labels not assigned that way keep
     their candidate when it is still free (a marker that first appears in this frame). ``keep``
     (T, L) bool: labels whose candidate in ``lab`` rests on more than the prediction (e.g. a long
     image tracklet the vote labelled); the frame's assignment moves such a label (or another label
@@ -360,7 +365,8 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
         cost = np.where(d <= gate[:, None], cost, none_cost)
         # "unassigned" columns, one per label, at the cost of its gate
         skip = np.full((len(js), len(js)), none_cost)
-        np.fill_diagonal(skip, gate / sigma_px + change_cost)
+        skip_gate = gate if skip_widened else np.where(has_v, gate_px, gate_still_px)
+        np.fill_diagonal(skip, skip_gate / sigma_px + change_cost)
         full = np.concatenate([cost, skip], axis=1)
         rows, cols = linear_sum_assignment(full)
         pin = np.zeros(len(js), bool) if keep is None else keep[t, js] & np.isin(cur[js], cand)

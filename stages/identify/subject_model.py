@@ -659,7 +659,12 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.14"  # 1.14: step 4c keeps an entry / exit label a long image tracklet of the vote carries unless
+    version = "1.15"  # 1.15: step 4c leaves a label unassigned at the cost of the plain gate, not its speed-widened
+    # one (entry_skip_widened; a swing toe hidden over the stance foot, or a heel missing in the anchor frame, lost
+    # the back-tracking its candidate to a fast neighbour's prediction), leaving the voted label costs 1.5 (was
+    # 0.5, below the per-frame hint's 1: the per-frame labeller is what the vote corrected) and tracklets are cut
+    # where a marker hidden for up to 3 frames (was 2) reappears on another's tracklet;
+    # 1.14: step 4c keeps an entry / exit label a long image tracklet of the vote carries unless
     # moving it saves more than entry_keep_margin (entry_keep_frames; a wrong per-frame hint and the hidden knee's
     # coasted prediction swapped the knees at the walkway entry); 1.13: labels on one-frame tracklets between the
     # entry and the exit re-assigned from the labels' own image tracks (short_track_check; a swing heel passing the other foot's toe kept the per-frame
@@ -804,8 +809,14 @@ class SubjectModel(IdentifyStage):
             3, ge=1, description="step 4c: the entry ends at the first run of this many frames that each hold at "
                                  "least the trial's median number of labels")
         entry_sigma_px: float = Field(2.0, gt=0, description="step 4c: image distance worth one unit of cost, px")
-        entry_change_cost: float = Field(0.5, ge=0, description="step 4c: cost of moving a label off the candidate the "
-                                                           "vote gave it")
+        entry_change_cost: float = Field(1.5, ge=0, description="step 4c: cost of moving a label off the candidate the "
+                                                           "vote gave it (version 1.15: 1.5, above the per-frame "
+                                                           "hint's cost: the vote corrected the per-frame labels; "
+                                                           "1.14: 0.5)")
+        entry_skip_widened: bool = Field(
+            False, description="step 4c: a label left unassigned costs its speed-widened gate (True = version 1.14: "
+                               "a fast label, e.g. a hidden swing toe coasting over the stance foot, took the stance "
+                               "marker's candidate), False = the plain gate (version 1.15)")
         entry_hint_cost: float = Field(1.0, ge=0, description="step 4c: cost of a label the per-frame labeller did not "
                                                          "give the candidate")
         entry_keep_frames: int = Field(
@@ -840,12 +851,13 @@ class SubjectModel(IdentifyStage):
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
                              "0 = version 1.0 (the library vote: fractions alone)")
         tracklet_reappear_frames: int = Field(
-            2, ge=0, le=5, description="tracklets (version 1.12, reappear_cuts): a tracklet is cut where a marker "
+            3, ge=0, le=5, description="tracklets (version 1.12, reappear_cuts): a tracklet is cut where a marker "
                                        "hidden for up to this many frames reappears on it (the candidate at its "
                                        "vanished tracklet's predicted place, labelled that tracklet's label by the "
                                        "per-frame labeller, the tracklet's previous candidate labelled otherwise): "
                                        "where the thighs cross, the far femur's tracklet took the near femur "
-                                       "reappearing and the vote gave it the far femur's label; 0 = version 1.11")
+                                       "reappearing and the vote gave it the far femur's label; version 1.15: 3 (an arm "
+                                       "hid the near femur for 3 frames), 1.12-1.14: 2, 0 = version 1.11")
         short_track_check: bool = Field(
             True, description="version 1.13 (step 4e, short_track_check): from the entry anchor to the exit's, the "
                               "labels on one-frame image tracklets (the linker refused an ambiguous link: two markers "

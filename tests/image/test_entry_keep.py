@@ -38,9 +38,9 @@ def test_a_long_tracklets_label_survives_a_wrong_hint() -> None:
     score = np.full(ok.shape, 0.8)
     new, _ = backtrack_entry(lab, conf, hint, cen, ok, score, time_s, SubjectModel.Config(), tids=[tid])
     assert (new[0] == [0, 1]).all()  # right knee kept, the left knee's candidate gets the left label
-    old, _ = backtrack_entry(lab, conf, hint, cen, ok, score, time_s, SubjectModel.Config(entry_keep_frames=0),
-                             tids=[tid])
-    assert (old[0] == [1, 0]).all()  # version 1.13 swapped them
+    v113 = SubjectModel.Config(entry_keep_frames=0, entry_change_cost=0.5, entry_skip_widened=True)
+    old, _ = backtrack_entry(lab, conf, hint, cen, ok, score, time_s, v113, tids=[tid])
+    assert (old[0] == [1, 0]).all()  # version 1.13 swapped them (its costs: 1.15 changed them too)
 
 
 def test_a_kept_label_moves_where_that_saves_more_than_the_margin() -> None:
