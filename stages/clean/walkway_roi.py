@@ -10,7 +10,7 @@ from kinegait.stages.common.camera import border_rays, depth_to_points, ray_tabl
 from kinegait.stages.common.walkway import ransac_plane, scene_params, to_floor_coords, view_wedge_half_angle_deg
 from pydantic import Field, model_validator
 
-from kinegait.artifacts import Frames, Scene
+from kinegait.artifacts import Artifact, Frames, Scene
 from kinegait.framereader import read_frames_at
 from kinegait.stage import CleanStage, StageConfig, StageContext
 
@@ -260,6 +260,8 @@ class WalkwayRoi(CleanStage):
                 raise ValueError(f"z_min_m ({self.z_min_m}) must be below z_max_m ({self.z_max_m})")
             return self
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     @classmethod
     def contract_inputs(cls, n_frames: int) -> dict[str, Frames] | None:
         """Realistic contract-test inputs: a short synthetic walk (no floor corners: RANSAC path)."""
@@ -270,7 +272,7 @@ class WalkwayRoi(CleanStage):
         tr = synth_trial(WalkerSpec(n_frames=n_frames, seed=3))
         return {"frames": Frames(ir=tr.ir, depth=tr.depth, timestamp_us=tr.timestamp_us)}
 
-    def run(self, ctx: StageContext, **inputs) -> dict[str, Scene]:
+    def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:
         frames: Frames = inputs["frames"]
         cfg = self.config
         k = ctx.trial.intrinsics
@@ -279,7 +281,7 @@ class WalkwayRoi(CleanStage):
         n = frames.depth.shape[0]
         idx = np.unique(np.linspace(0, n - 1, min(cfg.auto_frames, n)).round().astype(int)) if n else np.zeros(0, int)
         # a few frames spread over the trial (lazy stores: only their Blosc blocks are read)
-        depth = (read_frames_at(frames.depth, idx) * ctx.trial.depth_unit_mm
+        depth = (read_frames_at(frames.depth, idx.tolist()) * ctx.trial.depth_unit_mm
                  if n else np.zeros((0, frames.depth.shape[1], frames.depth.shape[2])))
 
         def points_fn(dmm: np.ndarray) -> np.ndarray:
@@ -318,7 +320,7 @@ class WalkwayRoi(CleanStage):
                 params["lane_from_motion_m"] = [lane[0], lane[1]]
         reflectors = np.zeros((0, 3))
         if cfg.static_reflectors and n >= 4:
-            ir = read_frames_at(frames.ir, idx)
+            ir = read_frames_at(frames.ir, idx.tolist())
             reflectors = static_reflectors(ir, cfg.static_threshold_counts, cfg.static_min_fraction)
         params["static_reflectors_px"] = reflectors.tolist()
         params["pixel_offset_px"] = cfg.pixel_offset_px

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal, NoReturn, TypeGuard
 
 import typer
 
@@ -18,9 +18,14 @@ from kinegait.store import StoreError, TrialStore
 from kinegait.trial import TrialInfo
 
 
-def _fail(msg: str, code: int) -> None:
+def _fail(msg: str, code: int) -> NoReturn:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(code)
+
+
+def _is_depth_pipeline(name: str) -> TypeGuard[Literal["cpu", "opengl", "opencl", "cuda"]]:
+    """``name`` is a libfreenect2 depth pipeline (Freenect2Device's ``pipeline``)."""
+    return name in ("cpu", "opengl", "opencl", "cuda")
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
@@ -132,7 +137,7 @@ def register_record(app: typer.Typer) -> None:
         from kinegait.stages.common.recording import RecordingError
 
         _check_out(out, overwrite)
-        if pipeline not in ("cpu", "opengl", "opencl", "cuda"):
+        if not _is_depth_pipeline(pipeline):
             _fail(f"--pipeline {pipeline!r}: expected cpu, opengl, opencl or cuda", 2)
         if queue_size < 1 or duration_s < 0 or frames < 0 or speed < 0:
             _fail("--queue-size must be >= 1; --duration-s, --frames and --speed must be >= 0", 2)

@@ -4,9 +4,16 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 import typer
+
+if TYPE_CHECKING:
+    from kinegait.server.service import Service
+
+T = TypeVar("T")
 
 DEFAULT_DB = "sqlite:///kinegait-server.db"
 DEFAULT_KEY = Path("kinegait-server.key")
@@ -20,19 +27,19 @@ KeyOpt = typer.Option(DEFAULT_KEY, "--key-file", envvar="KINEGAIT_SERVER_KEY_FIL
                       help="master key file (created 0600 when missing); KINEGAIT_MASTER_KEY overrides it")
 
 
-def _fail(msg: str, code: int = 1) -> None:
+def _fail(msg: str, code: int = 1) -> NoReturn:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(code)
 
 
-def _service(db: str, key_file: Path, create_key: bool = False, **settings: object):  # type: ignore[no-untyped-def]
+def _service(db: str, key_file: Path, create_key: bool = False, **settings: Any) -> Service:
     try:
         from kinegait.server.crypto import CryptoError
         from kinegait.server.service import Service, Settings
     except ImportError as exc:  # pragma: no cover - depends on the install
         _fail(f"the server needs the 'server' extra (pip install 'kinegait[server]'): {exc}", 2)
     try:
-        return Service(Settings(db_url=db, key_file=key_file, create_key=create_key, **settings))  # type: ignore[arg-type]
+        return Service(Settings(db_url=db, key_file=key_file, create_key=create_key, **settings))
     except CryptoError as exc:
         _fail(str(exc), 2)
     except Exception as exc:  # database URL errors come in many types; report them plainly
@@ -45,7 +52,7 @@ def _service(db: str, key_file: Path, create_key: bool = False, **settings: obje
 BAD_VALUE_STATUSES = (400, 404, 422)
 
 
-def _run(fn, *args, **kwargs):  # type: ignore[no-untyped-def]
+def _run(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     from kinegait.server.service import ServiceError
 
     try:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 
@@ -13,7 +13,7 @@ sim_app = typer.Typer(help="Simulate Kinect v2 recordings of walking (or standin
                       no_args_is_help=True)
 
 
-def _fail(msg: str, code: int) -> None:
+def _fail(msg: str, code: int) -> NoReturn:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(code)
 
@@ -106,8 +106,15 @@ def trial(
         _fail(f"simulation failed: {type(exc).__name__}: {exc}", 1)
     st = TrialStore.open(path)
     g = st.root["truth"]
-    typer.echo(f"wrote {path}: {st.n_frames} frames, {len(g.attrs.get('events', []))} events, "
-               f"{len(g.attrs.get('strides', []))} strides, {g.attrs.get('n_dropped_frames', 0)} dropped frames")
+
+    def count(key: str) -> int:
+        items = g.attrs.get(key, [])
+        if not isinstance(items, list):
+            raise TypeError(f"{path}: truth attribute {key!r} is {items!r}, expected a list")
+        return len(items)
+
+    typer.echo(f"wrote {path}: {st.n_frames} frames, {count('events')} events, "
+               f"{count('strides')} strides, {g.attrs.get('n_dropped_frames', 0)} dropped frames")
 
 
 @sim_app.command("cohort")

@@ -212,7 +212,7 @@ def _truth_key(store: Any) -> tuple[Any, ...] | None:
     root = getattr(store, "path", None)
     if root is None:
         return None
-    ids = []
+    ids: list[tuple[int, int, int] | None] = []
     for parts in _TRUTH_FILES:
         try:
             st = Path(root).joinpath(*parts, "zarr.json").stat()
@@ -299,21 +299,30 @@ def footprint_steps(steps: list[dict], position_m: np.ndarray, labels: list[str]
     return out
 
 
+def _gait_report(store: Any, node: str) -> dict[str, Any]:
+    """The report of ``node``'s ``gait`` output (a GaitResult)."""
+    from kinegait.ablate_metrics import read_output
+    from kinegait.artifacts import GaitResult
+
+    out = read_output(store, node, "gait")
+    if not isinstance(out, GaitResult):
+        raise TypeError(f"node {node!r}: its gait output is a {type(out).__name__}, expected a GaitResult")
+    return out.report
+
+
 def gait_metrics(store: Any, nodes: dict[str, str], reference_nodes: dict[str, str] | None = None,
                  tol_s: float = MATCH_TOL_S) -> list[dict[str, Any]]:
     """The ``gait`` metric set: events (F1, recall, timing error), step/stride length, stride time,
     stance and knee angle errors against the trial's truth, or differences with the base variant's
     report when the trial has no truth. Needs a node producing a GaitResult (role ``gait``)."""
-    from kinegait.ablate_metrics import read_output
-
     if "gait" not in nodes:
         raise KeyError("the gait metric set needs a node producing a gait result (role 'gait')")
-    rep = read_output(store, nodes["gait"], "gait").report  # type: ignore[attr-defined]
+    rep = _gait_report(store, nodes["gait"])
     truth = truth_of(store)
     if truth is not None:
         return compare_reports(rep, truth["events"], truth["steps"], truth["strides"], truth["knee"], "truth", tol_s)
     if reference_nodes is None:
         return []
-    base = read_output(store, reference_nodes["gait"], "gait").report  # type: ignore[attr-defined]
+    base = _gait_report(store, reference_nodes["gait"])
     return compare_reports(rep, base.get("events", []), base.get("steps", []), base.get("strides", []),
                            _knee_series(base), "base", tol_s)

@@ -8,9 +8,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import zarr
 
 from kinegait.ablate_metrics import read_output
 from kinegait.artifacts import Markers
+from kinegait.errors import StoreError
 from kinegait.store import TrialStore
 
 
@@ -19,10 +21,17 @@ def truth_positions(store: TrialStore, labels: list[str]) -> np.ndarray | None:
     if "truth" not in store.root:
         return None
     g = store.root["truth"]
+    if not isinstance(g, zarr.Group):
+        raise StoreError(f"{store.path}: truth is a zarr array, expected a group")
     if "marker_position_m" not in g:
         return None
-    tl = list(g.attrs.get("labels", []))
-    pos = np.asarray(g["marker_position_m"][...], dtype=np.float64)
+    tl = g.attrs.get("labels", [])
+    if not isinstance(tl, list):
+        raise StoreError(f"{store.path}: truth's 'labels' attribute is {tl!r}, expected a list of marker names")
+    arr = g["marker_position_m"]
+    if not isinstance(arr, zarr.Array):
+        raise StoreError(f"{store.path}: truth/marker_position_m is a zarr group, expected an array")
+    pos = np.asarray(arr[...], dtype=np.float64)
     out = np.full((pos.shape[0], len(labels), 3), np.nan)
     for j, lab in enumerate(labels):
         if lab in tl:
@@ -42,6 +51,14 @@ def found_fraction(m: Markers) -> float:
     return float(np.isfinite(pos).all(axis=-1).mean()) if pos.size else 0.0
 
 
+def _markers(store: TrialStore, node: str) -> Markers:
+    """``node``'s ``markers`` output."""
+    out = read_output(store, node, "markers")
+    if not isinstance(out, Markers):
+        raise TypeError(f"node {node!r}: its markers output is a {type(out).__name__}, expected Markers")
+    return out
+
+
 def marker_metrics(store: TrialStore, nodes: dict[str, str], reference_nodes: dict[str, str] | None = None,
                    **params: Any) -> list[dict[str, Any]]:
     """Generic marker metrics: RMSE against ``truth/marker_position_m`` (m) when the trial has it,
@@ -50,7 +67,7 @@ def marker_metrics(store: TrialStore, nodes: dict[str, str], reference_nodes: di
         raise TypeError(f"the markers metric set takes no parameters (got {sorted(params)})")
     if "markers" not in nodes:
         raise KeyError("the markers metric set needs a node producing markers")
-    m: Markers = read_output(store, nodes["markers"], "markers")  # type: ignore[assignment]
+    m = _markers(store, nodes["markers"])
     truth = truth_positions(store, list(m.labels))
     if truth is not None and truth.shape[0] == m.position_m.shape[0]:
         err = rms(np.asarray(m.position_m) - truth)
@@ -59,7 +76,7 @@ def marker_metrics(store: TrialStore, nodes: dict[str, str], reference_nodes: di
                  "measured": found_fraction(m), "expected": float(np.isfinite(truth).all(axis=-1).mean())}]
     if reference_nodes is None:
         return []  # the base variant without truth is the reference itself
-    b: Markers = read_output(store, reference_nodes["markers"], "markers")  # type: ignore[assignment]
+    b = _markers(store, reference_nodes["markers"])
     common = [lab for lab in m.labels if lab in b.labels]
     pm = np.asarray(m.position_m)[:, [m.labels.index(c) for c in common]]
     pb = np.asarray(b.position_m)[:, [b.labels.index(c) for c in common]]

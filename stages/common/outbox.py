@@ -133,7 +133,7 @@ class Outbox:
                 raise
         return True
 
-    def _row(self, r: tuple) -> Item:  # type: ignore[type-arg]
+    def _row(self, r: tuple[Any, ...]) -> Item:
         return Item(key=r[0], trial=r[1], server_url=r[2], state=r[3], attempts=r[4], next_attempt_at=r[5],
                     last_error=r[6], metadata=json.loads(r[7]), personal=None if r[8] is None else json.loads(r[8]),
                     personal_sealed=bool(r[9]), response=None if r[10] is None else json.loads(r[10]))

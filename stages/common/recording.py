@@ -25,7 +25,7 @@ import abc
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 
@@ -103,7 +103,7 @@ class RecordingReader(abc.ABC):
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release open files."""
 
-    def __enter__(self) -> RecordingReader:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -242,17 +242,17 @@ class RecordingSink:
         numbers = np.asarray(self.numbers, np.int64)
         ranges = dropped_ranges(numbers)
         g = self.store.group(RECORDING_GROUP)
-        g.create_array("frame_number", shape=numbers.shape, dtype="int64", chunks=(max(1, min(4096, numbers.size)),),
-                       dimension_names=("frame",), overwrite=True)
+        fn = g.create_array("frame_number", shape=numbers.shape, dtype="int64",
+                            chunks=(max(1, min(4096, numbers.size)),), dimension_names=("frame",), overwrite=True)
         if numbers.size:
-            g["frame_number"][...] = numbers
+            fn[...] = numbers
         if self.host_us:
             if len(self.host_us) != numbers.size:
                 raise RecordingError(f"{self.meta.path}: host times for {len(self.host_us)} of {numbers.size} frames")
             h = np.asarray(self.host_us, np.int64)
-            g.create_array("host_time_us", shape=h.shape, dtype="int64", chunks=(max(1, min(4096, h.size)),),
-                           dimension_names=("frame",), overwrite=True)
-            g["host_time_us"][...] = h
+            ht = g.create_array("host_time_us", shape=h.shape, dtype="int64", chunks=(max(1, min(4096, h.size)),),
+                                dimension_names=("frame",), overwrite=True)
+            ht[...] = h
         attrs = {
             "format": self.meta.format,
             "path": self.meta.path,

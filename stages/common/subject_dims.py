@@ -432,16 +432,20 @@ def dimensions_from_markers(markers: Any, roi: dict[str, Any], min_frames: int =
     level_pos: dict[str, np.ndarray] = {}
     out: dict[str, float | None] = {}
     for level, name in _HEIGHT_FIELDS.items():
-        cands = [(p, _median(p[:, 2], min_frames)) for p in (side_pos(s, level) for s in "RL") if p is not None]
+        cands: list[tuple[np.ndarray, float]] = []
+        for p in (side_pos(s, level) for s in "RL"):
+            hp = None if p is None else _median(p[:, 2], min_frames)
+            if p is not None and hp is not None:  # side_pos gives only markers with that median
+                cands.append((p, hp))
         if not cands:
             out[name] = None
             continue
         below = np.mean([h for _, h in cands]) < cam_h
         pos, h = (min if below else max)(cands, key=lambda c: c[1])
         level_pos[level], out[name] = pos, h
-    for key, (a, b) in (("D0", ("SHO", "HIP")), ("D1", ("HIP", "FEM")), ("D2", ("FEM", "KNE")),
-                        ("heel_toe_m", ("HEE", "TOE"))):
-        pa, pb = level_pos.get(a), level_pos.get(b)
+    for key, (lv_a, lv_b) in (("D0", ("SHO", "HIP")), ("D1", ("HIP", "FEM")), ("D2", ("FEM", "KNE")),
+                              ("heel_toe_m", ("HEE", "TOE"))):
+        pa, pb = level_pos.get(lv_a), level_pos.get(lv_b)
         out[key] = None if pa is None or pb is None else _median(np.linalg.norm((pa - pb)[:, [0, 2]], axis=1),
                                                                  min_frames)
     for level, name in _SEPARATION_FIELDS.items():
@@ -520,12 +524,13 @@ def _measure_products(store: Any, pipe: Any, ident: str, spec: Path, min_frames:
     s_body = _median(fc[:, right, 0], 1)
     w_near = _median(fc[:, [markers.labels.index("R_SHO"), markers.labels.index("R_HIP")], 1], 1) \
         if "R_SHO" in markers.labels and "R_HIP" in markers.labels else None
-    if s_body is not None and w_near is not None and dims.get("shoulder_height_m") is not None:
+    sho_h = dims.get("shoulder_height_m")
+    if s_body is not None and w_near is not None and sho_h is not None:
         n = store.n_frames
         idx = np.unique(np.linspace(0, n - 1, min(n, 15)).round().astype(int))
         depth = np.asarray(store.read_frames(lazy=True).depth.get_orthogonal_selection((idx,)))
         dims["height_m"] = stature_from_depth(depth, store.info.intrinsics, roi, s_body, w_near,
-                                              dims["shoulder_height_m"], float(roi.get("pixel_offset_px", 0.5)),
+                                              sho_h, float(roi.get("pixel_offset_px", 0.5)),
                                               store.info.depth_unit_mm)
     seen = np.isfinite(np.asarray(markers.position_m)[..., 0]).sum(axis=0)
     report = {"store": str(store_path), "pipeline": str(spec), "identify_node": ident,

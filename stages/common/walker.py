@@ -182,12 +182,13 @@ def walk(p: WalkerParams = WalkerParams()) -> dict[str, Any]:
     if p.noise_m > 0:
         pos = pos + np.random.default_rng(p.seed).normal(0, p.noise_m, pos.shape)
     t_end = float(t[-1])
-    events = []
+    events: list[dict[str, Any]] = []
     for side, sname in ((1, "R"), (0, "L")):
         for kind, key in (("heel_strike", "hs"), ("toe_off", "to")):
             events += [{"side": sname, "kind": kind, "time_s": float(x)} for x in feet[side][key] if 0 <= x <= t_end]
     events.sort(key=lambda e: e["time_s"])
-    strides, steps = [], []
+    strides: list[dict[str, Any]] = []
+    steps: list[dict[str, Any]] = []
     for side, sname in ((1, "R"), (0, "L")):
         hs, _to = feet[side]["hs"], feet[side]["to"]
         st = p.stance_frac[side] * T

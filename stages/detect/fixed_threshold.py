@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 from kinegait.stages.common.blobs import BaselineDetectorConfig
 from kinegait.stages.detect.kernel_cluster import roi_filter, run_detector
 from pydantic import Field, model_validator
 
-from kinegait.artifacts import Blobs, Frames, Scene
+from kinegait.artifacts import Artifact, Frames, Scene
 from kinegait.stage import DetectStage, StageContext
 from kinegait.trial import Intrinsics
 
@@ -63,7 +65,9 @@ class FixedThreshold(DetectStage):
                 raise ValueError(f"min_area_px ({self.min_area_px}) must not exceed max_area_px ({self.max_area_px})")
             return self
 
-    def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
+    def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:
         frames: Frames = inputs["frames"]
         scene: Scene | None = inputs.get("scene")
         return {"blobs": run_detector(frames, scene, ctx, self.config, fixed_threshold_chunk)}

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 from kinegait.stages.common.blobs import BaselineDetectorConfig
 from kinegait.stages.detect.kernel_cluster import roi_filter, run_detector
 from pydantic import Field, model_validator
 
-from kinegait.artifacts import Blobs, Frames, Scene
+from kinegait.artifacts import Artifact, Frames, Scene
 from kinegait.stage import DetectStage, StageContext
 from kinegait.trial import Intrinsics
 
@@ -17,7 +19,7 @@ __all__ = ["SimpleBlob", "make_detector", "simple_blob_chunk"]
 
 def make_detector(cfg: SimpleBlob.Config) -> cv2.SimpleBlobDetector:
     """A SimpleBlobDetector for bright, roughly circular blobs on an 8-bit IR image."""
-    p = cv2.SimpleBlobDetector_Params()
+    p = cv2.SimpleBlobDetector.Params()
     p.filterByColor = True
     p.blobColor = 255
     p.minThreshold = cfg.min_threshold_8bit
@@ -32,7 +34,7 @@ def make_detector(cfg: SimpleBlob.Config) -> cv2.SimpleBlobDetector:
     p.minCircularity = cfg.min_circularity
     p.filterByInertia = False
     p.filterByConvexity = False
-    return cv2.SimpleBlobDetector_create(p)
+    return cv2.SimpleBlobDetector.create(p)
 
 
 def simple_blob_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: SimpleBlob.Config, k: Intrinsics,
@@ -84,7 +86,9 @@ class SimpleBlob(DetectStage):
                 raise ValueError(f"min_area_px ({self.min_area_px}) must be below max_area_px ({self.max_area_px})")
             return self
 
-    def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
+    def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:
         frames: Frames = inputs["frames"]
         scene: Scene | None = inputs.get("scene")
         return {"blobs": run_detector(frames, scene, ctx, self.config, simple_blob_chunk)}

@@ -184,6 +184,7 @@ def clear_figure_cache() -> None:
 
 
 def _build_knee(dpi: int, n_points: int, ylim: tuple[float, float]) -> ReportFigure:
+    from matplotlib.artist import Artist
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
     from matplotlib.ticker import FixedLocator
@@ -201,7 +202,7 @@ def _build_knee(dpi: int, n_points: int, ylim: tuple[float, float]) -> ReportFig
         ax.xaxis.set_major_locator(FixedLocator([0, 20, 40, 60, 80, 100]))
     # One legend below the panels, in the blitted background: drawing a legend per panel and
     # trial was a third of the figure's time; the stride counts go into the page's caption.
-    handles = [Patch(color="0.85", label="healthy (approx.) ±1 SD")]
+    handles: list[Artist] = [Patch(color="0.85", label="healthy (approx.) ±1 SD")]
     for side in "LR":
         c = SIDE_COLOURS[side]
         handles += [Line2D([], [], color=c, lw=2, label=f"{side} mean ±1 SD"),
@@ -212,7 +213,7 @@ def _build_knee(dpi: int, n_points: int, ylim: tuple[float, float]) -> ReportFig
     y0, y1 = ylim
     axes[0].set_ylim(y0, y1)
     step = 20.0 if y1 - y0 > 60 else 10.0
-    axes[0].yaxis.set_major_locator(FixedLocator(np.arange(np.ceil(y0 / step) * step, y1 + 1e-9, step)))
+    axes[0].yaxis.set_major_locator(FixedLocator(np.arange(np.ceil(y0 / step) * step, y1 + 1e-9, step).tolist()))
     return ReportFigure(fig, axes, blit=True)
 
 
@@ -362,10 +363,10 @@ def _build_heel(dpi: int, xlim: tuple[float, float, float], ylims: tuple[tuple[f
                bbox_to_anchor=(0.985, 0.995), handlelength=1.8, columnspacing=1.2)
     x0, x1, xs = xlim
     axes[0].set_xlim(x0, x1)
-    axes[1].xaxis.set_major_locator(FixedLocator(_ticks(x0, x1, xs)))
+    axes[1].xaxis.set_major_locator(FixedLocator(_ticks(x0, x1, xs).tolist()))
     for ax, (y0, y1, ys) in zip(axes, ylims, strict=True):
         ax.set_ylim(y0, y1)
-        ax.yaxis.set_major_locator(FixedLocator(_ticks(y0, y1, ys)))
+        ax.yaxis.set_major_locator(FixedLocator(_ticks(y0, y1, ys).tolist()))
     return ReportFigure(fig, axes, blit=True)
 
 
@@ -539,6 +540,8 @@ class ReportFolder(DispatchStage):
             "walking-z-up", description="frame of trajectories.c3d: walking-z-up = X walking direction, Z up "
             "(the C3D convention); native = the trajectories' own frame (version 4; camera: X right, Y down), "
             "now with POINT:X_SCREEN/Y_SCREEN naming its axes")
+
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
     def _root(self, out_dir: Path | None) -> Path:
         if out_dir is None:

@@ -313,6 +313,8 @@ class Telerehab(DispatchStage):
         max_wait_s: float = Field(20.0, description="longest time a trial waits for the server during a run, s")
         timeout_s: float = Field(30.0, description="HTTP timeout per request, s")
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     @classmethod
     def undelivered(cls, receipt: DispatchReceipt, out_dir: Path | None) -> str | None:
         """Why a cached upload must be made again: artifacts of the ``files`` receipt that were
@@ -375,8 +377,10 @@ class Telerehab(DispatchStage):
                 item = outbox.deliver(key, sender, attempts=cfg.attempts, base_s=cfg.backoff_base_s,
                                       cap_s=cfg.backoff_max_s, deadline=time.time() + cfg.max_wait_s)
             else:
-                item = outbox.get(key)
-                assert item is not None
+                queued = outbox.get(key)
+                if queued is None:  # enqueued just above
+                    raise RuntimeError(f"telerehab: item {key} missing from the outbox {outbox.path}")
+                item = queued
                 ctx.log.warning("telerehab: no server URL (set $%s); %s stays queued in %s", URL_ENV, key,
                                 outbox.path)
         finally:

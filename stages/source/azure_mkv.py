@@ -360,6 +360,8 @@ class AzureMkvSource(SourceStage):
     class Config(StageConfig):
         calibration: str = Field("", description="calibration.json path; empty = the MKV's attachment")
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     @classmethod
     def accepts(cls, src: str) -> bool:
         return AzureMkvReader.accepts(src)

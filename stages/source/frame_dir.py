@@ -210,9 +210,9 @@ class FrameDirReader(RecordingReader):
             try:
                 m = FrameDirMeta.model_validate(raw)
             except ValidationError as exc:
-                first = exc.errors()[0]
-                loc = ".".join(str(x) for x in first["loc"])
-                raise RecordingError(f"{meta_file}: field {loc!r}: {first['msg']}") from exc
+                bad = exc.errors()[0]
+                loc = ".".join(str(x) for x in bad["loc"])
+                raise RecordingError(f"{meta_file}: field {loc!r}: {bad['msg']}") from exc
             if m.floor_corners_camera_m is not None and np.shape(m.floor_corners_camera_m) != (4, 3):
                 raise RecordingError(f"{meta_file}: 'floor_corners_camera_m' has shape "
                                      f"{np.shape(m.floor_corners_camera_m)}, expected 4x3 (metres)")
@@ -323,6 +323,8 @@ class FrameDirSource(SourceStage):
 
     class Config(StageConfig):
         unmirror: bool = Field(False, description="flip mirrored recordings back (cx -> W-1-cx); bool")
+
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
     @classmethod
     def accepts(cls, src: str) -> bool:

@@ -44,7 +44,7 @@ PIPELINES = {"cpu": "CpuPacketPipeline", "opengl": "OpenGLPacketPipeline", "open
 def import_freenect2() -> Any:
     """The ``pylibfreenect2`` module, or a :class:`CaptureError` saying what to install."""
     try:
-        import pylibfreenect2  # type: ignore[import-not-found]
+        import pylibfreenect2
     except ImportError as exc:
         raise CaptureError(f"{INSTALL_HINT} (import failed: {exc})") from exc
     return pylibfreenect2
@@ -150,6 +150,8 @@ class KinectLiveSource(SourceStage):
         pipeline: Literal["cpu", "opengl", "opencl", "cuda"] = Field("cpu", description="libfreenect2 depth "
                                                                                         "pipeline")
         queue_size: int = Field(64, ge=1, description="frames buffered between the device thread and the writer")
+
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
     @classmethod
     def accepts(cls, src: str) -> bool:

@@ -86,6 +86,8 @@ class ReplaySource(SourceStage):
         queue_size: int = Field(64, ge=1, description="frames buffered between the device thread and the writer")
         max_frames: int = Field(0, ge=0, description="stop after this many frames (0 = whole recording)")
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     @classmethod
     def accepts(cls, src: str) -> bool:
         return detect_format(src) is not None

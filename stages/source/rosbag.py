@@ -80,6 +80,7 @@ def decode_image(msg: Any, where: str) -> np.ndarray:
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, dtype=np.uint8)
     enc = str(msg.encoding).strip().lower()
+    dt: np.dtype
     if enc in ("16uc1", "mono16"):
         bpp, dt = 2, np.dtype(">u2" if msg.is_bigendian else "<u2")
     elif enc == "32fc1":
@@ -522,6 +523,8 @@ def write_kinect2_bag(path: str | Path, ir: np.ndarray, depth: np.ndarray, times
         return T[CAMERA_INFO](header=header(i), height=ir.shape[1], width=ir.shape[2], distortion_model="plumb_bob",
                               binning_x=0, binning_y=0, roi=roi, **kw)
 
+    ir_kind: str | None  # the compression of each stream (None: raw images)
+    depth_kind: str | None
     if transport == "raw":
         ir_t, depth_t, ir_kind, depth_kind = "image_ir", depth_topic, None, None
     elif transport in ("compressedDepth", "compressedDepthRvl"):
@@ -564,6 +567,8 @@ class RosbagSource(SourceStage):
             "as-published", description="'flip' maps cx -> W-1-cx when camera_info holds the device (unflipped) "
                                         "factory cx while images are flipped (kinect_v2.md 1.1)")
         unmirror: bool = Field(False, description="flip mirrored recordings back (cx -> W-1-cx); bool")
+
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
     @classmethod
     def accepts(cls, src: str) -> bool:

@@ -179,13 +179,14 @@ def write_simulation(store: TrialStore, prep: PreparedTrial, params: SimParams, 
         w.append(ir, depth, ts)
     tr = prep.truth
     g = store.group("truth")
-    arrays = {"marker_position_m": (tr.marker_position_m.astype(np.float64), ("frame", "marker", "xyz")),
-              "marker_px": (tr.marker_px.astype(np.float32), ("frame", "marker", "uv")),
-              "visibility": (tr.visibility.astype(np.int8), ("frame", "marker")),
-              "knee_angle_deg": (tr.knee_angle_deg.astype(np.float64), ("frame", "side")),
-              "distractor_px": (tr.distractor_px.astype(np.float32), ("distractor", "uv")),
-              "distractor_position_m": (tr.distractor_position_m.astype(np.float64), ("distractor", "xyz")),
-              "time_s": (prep.time_s.astype(np.float64), ("frame",))}
+    arrays: dict[str, tuple[np.ndarray, tuple[str, ...]]] = {
+        "marker_position_m": (tr.marker_position_m.astype(np.float64), ("frame", "marker", "xyz")),
+        "marker_px": (tr.marker_px.astype(np.float32), ("frame", "marker", "uv")),
+        "visibility": (tr.visibility.astype(np.int8), ("frame", "marker")),
+        "knee_angle_deg": (tr.knee_angle_deg.astype(np.float64), ("frame", "side")),
+        "distractor_px": (tr.distractor_px.astype(np.float32), ("distractor", "uv")),
+        "distractor_position_m": (tr.distractor_position_m.astype(np.float64), ("distractor", "xyz")),
+        "time_s": (prep.time_s.astype(np.float64), ("frame",))}
     if tr.visible_fraction is not None:
         arrays["visible_fraction"] = (tr.visible_fraction.astype(np.float32), ("frame", "marker"))
     for name, (arr, dims) in arrays.items():

@@ -591,17 +591,18 @@ def generate_gait(params: GaitParams | None = None, anthro: Anthropometry | None
     to = {sd: [tv for tv in to[sd] if 0.0 <= tv <= t_last] for sd in "RL"}
 
     # ---- truth: events, steps, strides (times from t = 0 of the cropped motion)
-    events = sorted([{"side": s, "kind": "heel_strike", "time_s": float(v)} for s in "RL" for v in hs[s]]
-                    + [{"side": s, "kind": "toe_off", "time_s": float(v)} for s in "RL" for v in to[s]],
-                    key=lambda e: e["time_s"])
+    events: list[dict[str, Any]] = sorted(
+        [{"side": s, "kind": "heel_strike", "time_s": float(v)} for s in "RL" for v in hs[s]]
+        + [{"side": s, "kind": "toe_off", "time_s": float(v)} for s in "RL" for v in to[s]],
+        key=lambda e: e["time_s"])
     steps = []
     for (ta, _sa), (tb, sb) in itertools.pairwise(order):
         # step length: A-P distance between the heels at this heel strike (the trailing heel may be lifted)
-        trail = "L" if sb == "R" else "R"
+        trail_side = "L" if sb == "R" else "R"
         lead_x = np.interp(tb, tt, joints[f"{sb}_HEE"][:, 0])
-        trail_x = np.interp(tb, tt, joints[f"{trail}_HEE"][:, 0])
+        trail_x = np.interp(tb, tt, joints[f"{trail_side}_HEE"][:, 0])
         steps.append({"side": sb, "start_s": float(ta), "end_s": float(tb), "length_m": float(lead_x - trail_x)})
-    strides = []
+    strides: list[dict[str, Any]] = []
     for s in "RL":
         for k in range(len(hs[s]) - 1):
             a, b = hs[s][k], hs[s][k + 1]
