@@ -133,9 +133,10 @@ def run_counts(pairs: list[tuple[dict, dict | None]], det: list[dict], runs: lis
 
 def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any], knee_ref: Any,
              trial: str, method: str, lengths_ok: bool = True, complete_truth: bool = False,
-             observable: Any = None) -> dict[str, Any]:
+             observable: Any = None, keep_knee: bool = False) -> dict[str, Any]:
     """All comparisons for one trial and one event method (``truth_native["hip_marker"]``: what the
-    trial's HIP markers are, see SpatioTemporalConfig.hip_marker)."""
+    trial's HIP markers are, see SpatioTemporalConfig.hip_marker). ``keep_knee``: also return the
+    report's knee angle as ``_knee_angle``."""
     ctx = StageContext(trial=TrialInfo(trial_id=trial))
     filled = BezierFill().fill(ctx, markers)
     t0 = time.perf_counter()
@@ -197,28 +198,41 @@ def evaluate(markers: Markers, truth_ev: list[dict], truth_native: dict[str, Any
         step_rows.append(row)
     out["strides"] = stride_rows
     out["steps"] = step_rows
-    # knee
     if knee_ref is not None:
-        kt, kd = knee_ref
-        kn = rep["knee_angle"]
-        et = np.asarray(kn["time_s"])
-        errs, offs = [], []
-        for k, s in enumerate("LR"):
-            if (trial, s) in BAD_KNEE:
-                continue
-            est = np.array([np.nan if v is None else v for v in kn[s]], dtype=float)
-            ref = np.interp(et, kt, kd[:, k], left=np.nan, right=np.nan)
-            ok = np.isfinite(est) & np.isfinite(ref)
-            if ok.sum() > 20:
-                d = est[ok] - ref[ok]
-                errs.append(d)
-                offs.append(float(np.mean(d)))
-        if errs:
-            d = np.concatenate(errs)
-            out["knee_rmse_deg"] = float(np.sqrt(np.mean(d**2)))
-            out["knee_rmse_offset_removed_deg"] = float(np.sqrt(np.mean(np.concatenate([e - e.mean() for e in errs]) ** 2)))
-            out["knee_offsets_deg"] = offs
+        out.update(knee_errors(rep["knee_angle"], knee_ref, trial))
+    if keep_knee:
+        out["_knee_angle"] = rep["knee_angle"]  # popped by the caller (not saved)
     return out
+
+
+def knee_series(knee_angle: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """A report's ``knee_angle`` ({time_s, L, R}, deg, None = unknown) as (time_s (N,), deg (N, 2) L, R)."""
+    return (np.asarray(knee_angle["time_s"], float),
+            np.array([[np.nan if v is None else v for v in knee_angle[s]] for s in "LR"], dtype=float).T)
+
+
+def knee_errors(knee_angle: dict[str, Any], knee_ref: tuple[np.ndarray, np.ndarray], trial: str,
+                prefix: str = "knee") -> dict[str, Any]:
+    """RMSE (deg) of a report's knee angle against a reference (time_s, (N, 2) deg L, R), over the
+    sides with more than 20 common samples; also with each side's mean offset removed, and the offsets."""
+    kt, kd = knee_ref
+    et, est_lr = knee_series(knee_angle)
+    errs, offs = [], []
+    for k, s in enumerate("LR"):
+        if (trial, s) in BAD_KNEE:
+            continue
+        ref = np.interp(et, kt, kd[:, k], left=np.nan, right=np.nan)
+        ok = np.isfinite(est_lr[:, k]) & np.isfinite(ref)
+        if ok.sum() > 20:
+            d = est_lr[ok, k] - ref[ok]
+            errs.append(d)
+            offs.append(float(np.mean(d)))
+    if not errs:
+        return {}
+    d = np.concatenate(errs)
+    return {f"{prefix}_rmse_deg": float(np.sqrt(np.mean(d**2))),
+            f"{prefix}_rmse_offset_removed_deg": float(np.sqrt(np.mean(np.concatenate([e - e.mean() for e in errs]) ** 2))),
+            f"{prefix}_offsets_deg": offs}
 
 
 # ------------------------------------------------------------------------------ realgait
@@ -404,6 +418,10 @@ def aggregate(rows: list[dict[str, Any]], frame_s: float = 1 / 30) -> dict[str, 
     knee0 = [r["knee_rmse_offset_removed_deg"] for r in rows if "knee_rmse_offset_removed_deg" in r]
     out["knee_rmse_deg"] = ms(knee)
     out["knee_rmse_offset_removed_deg"] = ms(knee0)
+    for key in ("knee_vs_truth_trajectories_rmse_deg", "knee_vs_truth_trajectories_rmse_offset_removed_deg"):
+        vals = [r[key] for r in rows if key in r]
+        if vals:
+            out[key] = ms(vals)
     out["analyze_frames_per_s"] = float(sum(r["n_frames"] for r in rows) / max(1e-9, sum(r["seconds"] for r in rows)))
     return out
 
@@ -424,7 +442,11 @@ def fmt_table(name: str, agg: dict[str, Any]) -> str:
              f" within one 30 Hz frame: HS {agg['hs_within_one_frame_pct'] or 0:.0f} %, TO {agg['to_within_one_frame_pct'] or 0:.0f} %",
              f"  stance MAE {c(agg['stance_ms'], 'mae', 1)} ms ({c(agg['stance_pp'], 'mae', 2)} pp), swing MAE "
              f"{c(agg['swing_ms'], 'mae', 1)} ms; knee RMSE {c(agg['knee_rmse_deg'], 'mean', 1)} deg "
-             f"(offset removed {c(agg['knee_rmse_offset_removed_deg'], 'mean', 1)})",
+             f"(offset removed {c(agg['knee_rmse_offset_removed_deg'], 'mean', 1)})" + (
+                 f"; against the same analysis of the truth trajectories (image stages' own error) "
+                 f"{c(agg['knee_vs_truth_trajectories_rmse_deg'], 'mean', 1)} deg (offset removed "
+                 f"{c(agg['knee_vs_truth_trajectories_rmse_offset_removed_deg'], 'mean', 1)})"
+                 if "knee_vs_truth_trajectories_rmse_deg" in agg else ""),
              f"  stance error budget: opening heel strike {c(agg['stance_budget_ms']['opening_heel_strike'], 'mean', 1)} ms, "
              f"toe off {c(agg['stance_budget_ms']['toe_off'], 'mean', 1)} ms (mean, detected - truth)",
              "  ICC(2,1): " + ", ".join(f"{k} {v:.3f}" for k, v in agg["icc_2_1"].items() if v is not None),
@@ -491,6 +513,7 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
         t0 = time.perf_counter()
+        lab_knee: dict[str, Any] = {}  # renders: the capture's own model-based knee reference, if any
         if motions:
             inputs = []
             for name in motions:
@@ -505,6 +528,7 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
                     print(f"  cannot simulate {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
                     continue
                 inputs.append(TrialInput(str(out / "sim" / f"{tid}.zarr"), tid))
+                lab_knee[tid] = load_realgait(src, 30.0)[3]
         else:
             inputs = simulate_cohort(out / "sim", n_subjects, n_trials, pattern=pattern, seed=7,
                                      duration_s=duration_s, static=False)
@@ -537,21 +561,32 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
             j = {s: list(tg.attrs["labels"]).index(f"{s}_HEE") for s in "LR"}
             h = {s: (1 if axis.startswith("+") else -1) * pos[:, j[s], 0] for s in "LR"}
             native = {"time_s": t, "heel_h": h, "t_first": 0.0, "t_last": float(t[-1])}
-            knee = (t, np.asarray(tg["knee_angle_deg"][...])) if "knee_angle_deg" in tg else None
             tid = inp.trial_id or Path(inp.src).stem
+            if motions:
+                # A render's truth knee_angle_deg is the 3-D angle of its placed markers, not the
+                # sagittal flexion the method measures: compare with the capture's own reference,
+                # as part (a) does, and with the same analysis of the render's truth trajectories.
+                knee = lab_knee.get(tid)
+            else:
+                knee = (t, np.asarray(tg["knee_angle_deg"][...])) if "knee_angle_deg" in tg else None
             try:
                 mk = st.read_product("fill", "markers", Markers)
             except Exception as exc:  # a failed trial is counted, not hidden
                 print(f"  {tid}: no fill product ({exc})", file=sys.stderr)
                 continue
-            e2e.append(evaluate(mk, ev, native, knee, tid, "gradient", complete_truth=not motions, observable=in_view))
+            row = evaluate(mk, ev, native, knee, tid, "gradient", complete_truth=not motions, observable=in_view,
+                           keep_knee=True)
             n = pos.shape[0]
             truth_m = Markers(labels=list(tg.attrs["labels"]), time_s=t, position_m=pos,
                               centroid_px=np.full((n, 14, 2), np.nan, np.float32), confidence=np.ones((n, 14), np.float32),
                               filled=np.zeros((n, 14), bool), valid=np.ones(n, bool), frame="camera",
                               vertical_axis="-Y", progression_axis=axis)
-            budget.append(evaluate(truth_m, ev, native, knee, tid, "gradient", complete_truth=not motions,
-                                   observable=in_view))
+            brow = evaluate(truth_m, ev, native, knee, tid, "gradient", complete_truth=not motions,
+                            observable=in_view, keep_knee=True)
+            row.update(knee_errors(row.pop("_knee_angle"), knee_series(brow.pop("_knee_angle")), tid,
+                                   prefix="knee_vs_truth_trajectories"))
+            e2e.append(row)
+            budget.append(brow)
     return {"pattern": pattern, "trials": len(inputs), "frames": n_frames, "render_s": render_s, "run_s": run_s,
             "truth_events_all": n_truth_all, "truth_events_in_view": sum(r["n_truth_events"] for r in e2e),
             "pipeline_frames_per_s": n_frames / run_s if run_s else None,
