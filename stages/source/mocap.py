@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+from kinegait.stages.common.zarr_nodes import array_at, group_at, list_attr, read_array
 from pydantic import Field
 
 from kinegait.artifacts import Artifact, Markers
@@ -59,6 +60,8 @@ class MocapSource(SourceStage):
         marker_map: str | None = Field(None, description="marker map name or YAML path; None picks the best shipped map")
         target_rate_hz: float = Field(0.0, ge=0.0, description="resample to this rate (e.g. 30 to mimic the Kinect); 0 keeps the file's rate, Hz")
 
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
     @classmethod
     def accepts(cls, src: str) -> bool:
         return Path(src).suffix.lower() in SUFFIXES and Path(src).is_file()
@@ -92,17 +95,17 @@ class MocapSource(SourceStage):
         store.update_info(sensor="mocap", frame_rate_hz=rate)
 
     def frame_count(self, store: TrialStore) -> int:
-        return int(store.root["mocap"]["time_s"].shape[0]) if "mocap" in store.root else 0
+        return int(array_at(group_at(store.root, "mocap"), "time_s").shape[0]) if "mocap" in store.root else 0
 
     def load(self, store: TrialStore) -> dict[str, Artifact]:
         if "mocap" not in store.root:
             raise StoreError(f"{store.path}: no mocap/ group (was the trial read by the 'mocap' source?)")
-        g = store.root["mocap"]
-        pos = np.asarray(g["position_m"][...], dtype=np.float64)
+        g = group_at(store.root, "mocap")
+        pos = read_array(g, "position_m", np.float64)
         n, m = pos.shape[0], pos.shape[1]
         found = np.all(np.isfinite(pos), axis=-1)
         return {"markers": Markers(
-            labels=list(g.attrs["labels"]), time_s=np.asarray(g["time_s"][...]), position_m=pos,
+            labels=list_attr(g, "labels"), time_s=read_array(g, "time_s"), position_m=pos,
             centroid_px=np.full((n, m, 2), np.nan, np.float32), confidence=found.astype(np.float32),
             filled=np.zeros((n, m), bool), valid=np.ones(n, bool), frame="lab",
             vertical_axis=str(g.attrs["vertical_axis"]), progression_axis=str(g.attrs["progression_axis"]))}

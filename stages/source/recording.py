@@ -27,6 +27,7 @@ from kinegait.stages.common.recording import (
     meta_from_store_info,
     write_recording,
 )
+from kinegait.stages.common.zarr_nodes import group_at, read_array
 from kinegait.stages.source.azure_mkv import AzureMkvReader
 from kinegait.stages.source.frame_dir import FrameDirReader
 from kinegait.stages.source.rosbag import RosbagReader
@@ -62,16 +63,16 @@ class TrialStoreReader(RecordingReader):
         return meta_from_store_info(self.store.info, self.format, str(self.path))
 
     def frames(self) -> Iterator[RawFrame]:
-        g = self.store.root["frames"]
+        root = self.store.root
+        g = group_at(root, "frames")
         n = self.store.n_frames
         numbers: np.ndarray
-        if RECORDING_GROUP in self.store.root and "frame_number" in self.store.root[RECORDING_GROUP]:
-            numbers = np.asarray(self.store.root[RECORDING_GROUP]["frame_number"][...])
+        if RECORDING_GROUP in root and "frame_number" in group_at(root, RECORDING_GROUP):
+            numbers = read_array(group_at(root, RECORDING_GROUP), "frame_number")
         else:
             # no recorded numbers (a simulated store, an old import): the timestamps' gaps tell
             # the dropped frames; consecutive numbers counted none (QA: 0 dropped for 2 gaps)
-            numbers = frame_numbers_from_timestamps(np.asarray(g["timestamp_us"][...]),
-                                                    self.store.info.frame_rate_hz)
+            numbers = frame_numbers_from_timestamps(read_array(g, "timestamp_us"), self.store.info.frame_rate_hz)
         if numbers.shape != (n,):
             raise RecordingError(f"{self.path}: recording/frame_number has {numbers.size} entries for {n} frames")
         try:
@@ -113,6 +114,7 @@ def open_recording(src: str | Path, fmt: FormatName = "auto", **options: Any) ->
     Options a reader does not take are ignored, so one option set serves every format.
     """
     p = Path(src)
+    name: str = fmt
     if fmt == "auto":
         found = detect_format(p)
         if found is None:
@@ -121,10 +123,11 @@ def open_recording(src: str | Path, fmt: FormatName = "auto", **options: Any) ->
             raise RecordingError(f"{p}: not a recognised recording (expected a frame directory with meta.json or "
                                  "calib_ir.yaml, a ROS .bag or ROS 2 bag folder, an Azure Kinect .mkv, or a trial "
                                  "store)")
-        fmt = found  # type: ignore[assignment]
-    if fmt not in FORMATS:
-        raise RecordingError(f"unknown recording format {fmt!r}; expected one of {sorted(FORMATS)}")
-    cls = FORMATS[fmt]
+        name = found
+    if name not in FORMATS:
+        raise RecordingError(f"unknown recording format {name!r}; expected one of {sorted(FORMATS)}")
+    cls = FORMATS[name]
+    keys: tuple[str, ...]
     if cls is RosbagReader:
         keys = ("base_topic", "depth_topic", "frame_rate_hz", "pair_tolerance_s", "mirrored", "camera_info_cx")
     elif cls is AzureMkvReader:
@@ -150,6 +153,8 @@ class RecordingSource(SourceStage):
         camera_info_cx: Literal["as-published", "flip"] = Field(
             "as-published", description="ROS bags: 'flip' maps camera_info cx -> W-1-cx (device cx, flipped images)")
         calibration: str = Field("", description="Azure MKV: calibration.json path; empty = the attachment")
+
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
     @classmethod
     def accepts(cls, src: str) -> bool:
