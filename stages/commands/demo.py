@@ -40,7 +40,7 @@ def _registry_has(names: tuple[str, ...]) -> list[str]:
 def simulate_image_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Any] | None:
     """Rendered trial stores from the simulator source, or None when it is not available."""
     try:
-        from kinegait.stages.source import simulated  # type: ignore[attr-defined]
+        from kinegait.stages.source import simulated
     except ImportError:
         return None
     make = getattr(simulated, "simulate_cohort", None)
@@ -94,7 +94,7 @@ def truth_trajectory_summary(tg: Any) -> dict[str, Any]:
     """Analyse the truth/ marker trajectories (camera frame) with the same analysis as the pipeline."""
     from kinegait.stages.analyze.gait_analysis import GaitAnalysis
 
-    from kinegait.artifacts import Markers
+    from kinegait.artifacts import GaitResult, Markers
     from kinegait.stage import StageContext
     from kinegait.trial import TrialInfo
 
@@ -105,7 +105,10 @@ def truth_trajectory_summary(tg: Any) -> dict[str, Any]:
                       centroid_px=np.full((n, m, 2), np.nan, np.float32), confidence=np.ones((n, m), np.float32),
                       filled=np.zeros((n, m), bool), valid=np.ones(n, bool), frame="camera", vertical_axis="-Y",
                       progression_axis=str(tg.attrs.get("walking_direction", "+X")))
-    rep = GaitAnalysis().run(StageContext(trial=TrialInfo(trial_id="truth")), markers=markers)["gait"].report
+    gait = GaitAnalysis().run(StageContext(trial=TrialInfo(trial_id="truth")), markers=markers)["gait"]
+    if not isinstance(gait, GaitResult):
+        raise TypeError(f"gait-analysis gave a {type(gait).__name__}, expected a GaitResult")
+    rep = gait.report
     ps = rep["summary"]["per_side"]["knee_peak_flexion_deg"]
     return {"steps": len(rep["steps"]), "stride_length_m": tg.attrs.get("stride_length_m") or
             rep["summary"]["stride_length_m"]["mean"], "stance_pct": rep["summary"]["stance_pct"]["mean"],
@@ -142,13 +145,15 @@ def write_walker_cohort(out: Path, subjects: int, trials: int, duration_s: float
 
 
 def _truth_summary(store_path: Path) -> dict[str, Any]:
+    from kinegait.stages.common.zarr_nodes import group_at, read_array
+
     from kinegait.store import TrialStore
 
     st = TrialStore.open(store_path)
     if "truth" not in st.root:
         return {}
-    tg = st.root["truth"]
-    attrs = dict(tg.attrs)
+    tg = group_at(st.root, "truth")
+    attrs: dict[str, Any] = dict(tg.attrs)  # JSON: the simulator's or an importer's truth attributes
     if "marker_position_m" in tg and not attrs.get("strides"):
         return truth_trajectory_summary(tg)
     strides = attrs.get("strides") or attrs.get("meta", {}).get("strides") or []
@@ -159,9 +164,9 @@ def _truth_summary(store_path: Path) -> dict[str, Any]:
         out["stance_pct"] = float(np.mean([s["stance_pct"] for s in strides if s.get("stance_pct") is not None]))
     knee = None
     if "knee_angle_deg" in tg:
-        knee = np.asarray(tg["knee_angle_deg"][...])
+        knee = read_array(tg, "knee_angle_deg")
     elif "knee_ref_deg" in tg:
-        knee = np.asarray(tg["knee_ref_deg"][...])
+        knee = read_array(tg, "knee_ref_deg")
     if knee is not None:
         for k, side in enumerate("LR"):  # columns L, R (agreed truth layout)
             if np.isfinite(knee[:, k]).any():
@@ -175,7 +180,7 @@ def _fmt(est: Any, truth: Any, nd: int) -> str:
 
 
 def results_table(out: Path, trial_ids: list[str], stores: dict[str, str]) -> list[dict[str, Any]]:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for tid in trial_ids:
         gj = out / tid / "gait.json"
         if not gj.is_file():

@@ -47,6 +47,7 @@ def _products(store: Any, frame: int) -> tuple[list[np.ndarray], list[tuple[list
 def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarray:
     """The inspection image (BGR uint8) of ``frame`` of a trial store."""
     import cv2
+    from kinegait.stages.common.zarr_nodes import array_at, group_at, list_attr, read_array
 
     from kinegait.store import StoreError, TrialStore
 
@@ -72,20 +73,20 @@ def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarra
 
     font = cv2.FONT_HERSHEY_SIMPLEX
     if "truth" in store.root:
-        g = store.root["truth"]
-        labels = list(g.attrs.get("labels", []))
-        px = g["marker_px"][frame]
-        vis = g["visibility"][frame]
+        g = group_at(store.root, "truth")
+        truth_labels = [str(name) for name in list_attr(g, "labels", [])]
+        px = np.asarray(array_at(g, "marker_px")[frame])
+        vis = np.asarray(array_at(g, "visibility")[frame])
         colours = {0: (0, 255, 0), 1: (0, 0, 255), 2: (160, 160, 160)}
         for k, (u, v) in enumerate(px):
             if not np.isfinite(u):
                 continue
             for off in (0, w):
                 cv2.circle(img, pt(u, v, off), 5 * scale, colours.get(int(vis[k]), (160, 160, 160)), 1)
-            if k < len(labels):
-                cv2.putText(img, labels[k], pt(u + 6, v - 4, 0), font, 0.3 * scale, colours.get(int(vis[k]), (160, 160, 160)), 1)
+            if k < len(truth_labels):
+                cv2.putText(img, truth_labels[k], pt(u + 6, v - 4, 0), font, 0.3 * scale, colours.get(int(vis[k]), (160, 160, 160)), 1)
         if "distractor_px" in g:
-            for u, v in g["distractor_px"][...]:
+            for u, v in read_array(g, "distractor_px"):
                 if np.isfinite(u):
                     for off in (0, w):
                         c = pt(u, v, off)

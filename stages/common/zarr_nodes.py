@@ -45,8 +45,10 @@ def read_array(parent: zarr.Group, name: str, dtype: Any = None) -> np.ndarray:
     return np.asarray(array_at(parent, name)[...], dtype=dtype)
 
 
-def list_attr(node: zarr.Group | zarr.Array, key: str) -> list[Any]:
-    """The list attribute ``node.attrs[key]``."""
+def list_attr(node: zarr.Group | zarr.Array, key: str, default: list[Any] | None = None) -> list[Any]:
+    """The list attribute ``node.attrs[key]`` (``default`` when given and the key is absent)."""
+    if default is not None and key not in node.attrs:
+        return default
     value = node.attrs[key]
     if not isinstance(value, list):
         raise StoreError(f"{_path(node)}: attribute {key!r} is {value!r}, expected a list")

@@ -29,6 +29,9 @@ def test_expected_kinds_are_returned(root: zarr.Group) -> None:
     got = read_array(mocap, "time_s", np.float64)
     assert got.dtype == np.float64 and got.tolist() == [0.0, 0.5, 1.0]
     assert list_attr(mocap, "labels") == ["R_HEE", "L_HEE"]
+    assert list_attr(mocap, "events", []) == []
+    with pytest.raises(KeyError):
+        list_attr(mocap, "events")
 
 
 def test_wrong_kinds_name_the_node(root: zarr.Group) -> None:
