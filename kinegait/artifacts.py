@@ -16,7 +16,7 @@ Coordinate frames used by the built-in artifact types:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, Self
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, GetCoreSchemaHandler
@@ -129,7 +129,7 @@ class Artifact(BaseModel):
                 return int(getattr(self, name).shape[0])
         return None
 
-    def replace(self, **changes: Any) -> Artifact:
+    def replace(self, **changes: Any) -> Self:
         """A new, validated artifact with some fields changed (``model_copy`` skips validation)."""
         values = {name: getattr(self, name) for name in type(self).model_fields}
         values.update(changes)

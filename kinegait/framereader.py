@@ -47,7 +47,7 @@ from kinegait.errors import StoreError
 __all__ = ["FrameStack", "frame_cache_clear", "frame_cache_stats", "read_frames_at"]
 
 
-def read_frames_at(arr: Any, indices: Sequence[int]) -> np.ndarray:
+def read_frames_at(arr: Any, indices: Sequence[int] | np.ndarray) -> np.ndarray:
     """Frames ``arr[i]`` for the given indices, stacked (K, ...), as plain indexing would give them.
 
     Through zarr each index costs a whole chunk (32 frames, ~10 ms per 424 x 512 uint16 chunk)
