@@ -199,7 +199,7 @@ def static_reflector_hits(params: dict[str, Any] | None, uv: np.ndarray, margin_
 
 def on_static_reflector(params: dict[str, Any] | None, uv: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
     """True for blobs (N, 2) px lying on a static reflector listed by the clean stage (u, v, radius_px)."""
-    return static_reflector_hits(params, uv, margin_px).any(axis=1)
+    return np.asarray(static_reflector_hits(params, uv, margin_px).any(axis=1))
 
 
 def reflector_background_mm(depth_mm: np.ndarray, params: dict[str, Any] | None, offset_uv: tuple[int, int],

@@ -67,9 +67,9 @@ Readings of ambiguous text (each alternative is a Config option):
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import lru_cache
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -90,7 +90,7 @@ from kinegait.stages.common.depth_restore import take_pixels
 from kinegait.stages.common.walkway import roi_contains
 from pydantic import Field, field_validator, model_validator
 
-from kinegait.artifacts import Blobs, Frames, Scene
+from kinegait.artifacts import Artifact, Blobs, Frames, Scene
 from kinegait.stage import DetectStage, StageConfig, StageContext
 from kinegait.trial import Intrinsics
 
@@ -353,7 +353,7 @@ def on_reflector(roi: dict | None, uv: np.ndarray, dc: np.ndarray, half_px: np.n
     """
     hits = static_reflector_hits(roi, uv)
     if background_mm is None or margin_mm <= 0 or not hits.any():
-        return hits.any(axis=1)
+        return np.asarray(hits.any(axis=1))
     refl = static_reflectors_px(roi)
     # only candidates off the reflectors' centres need the depth test (the visible reflectors,
     # in every frame, sit at their centres: no window median for them)
@@ -366,7 +366,7 @@ def on_reflector(roi: dict | None, uv: np.ndarray, dc: np.ndarray, half_px: np.n
         bg = np.asarray(background_mm() if callable(background_mm) else background_mm, np.float64)
         with np.errstate(invalid="ignore"):
             hits[rows] &= ~(test[rows] & (z_med[:, None] < bg[None, :] - margin_mm))
-    return hits.any(axis=1)
+    return np.asarray(hits.any(axis=1))
 
 
 def roi_filter(dc: np.ndarray, uv_crop: np.ndarray, half_px: np.ndarray, roi: dict | None, k: Intrinsics,
@@ -452,7 +452,7 @@ def at_least(img: np.ndarray, level: float) -> np.ndarray:
     uint16 images (the Frames' IR) by ``cv2.compare`` against ceil(level), the same pixels as
     numpy's comparison (integers: x >= level iff x >= ceil(level)) at less cost; others by numpy."""
     if img.dtype == np.uint16 and np.isfinite(level) and level <= 65535:
-        return cv2.compare(img, float(np.ceil(level)), cv2.CMP_GE)
+        return cv2.compare(img, float(np.ceil(level)), cv2.CMP_GE)  # type: ignore[call-overload]  # stub: a scalar src2 is valid
     return np.ascontiguousarray(img >= level).view(np.uint8)
 
 
@@ -474,9 +474,10 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
         # computed once, and only for a chunk with a candidate in front of a reflector
         refl_bg = lru_cache(maxsize=1)(lambda: reflector_background_mm(dc, roi, (u0, v0), cfg.roi_window_px,
                                                                       cfg.max_window_half_px))
-    refl = {"reflector_bg_mm": refl_bg, "reflector_margin_mm": refl_margin, "reflector_centre_px": cfg.reflector_centre_px}
+    refl: dict[str, Any] = {"reflector_bg_mm": refl_bg, "reflector_margin_mm": refl_margin, "reflector_centre_px": cfg.reflector_centre_px}
     # (1) seeds and the adaptive threshold T (the chunk's seed images in one comparison)
-    seeds_f, seeds_b = [], []
+    seeds_f: list[int] = []
+    seeds_b: list[Sequence[int]] = []
     for t in range(n):
         cs, _ = cv2.findContours(at_least(irc[t], cfg.seed_threshold_counts), cv2.RETR_EXTERNAL,
                                  cv2.CHAIN_APPROX_SIMPLE)
@@ -532,31 +533,32 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
                 (cu, cv), _, _ = min_rect(c)
                 got = (float(cu), float(cv))
             else:
-                got = eq1_centroid(c, dc[t], ellipse_min_points=cfg.ellipse_min_points,
+                eq1 = eq1_centroid(c, dc[t], ellipse_min_points=cfg.ellipse_min_points,
                                    single_point_fitdepth=cfg.single_point_fitdepth)
-                if got is None:
+                if eq1 is None:
                     continue
+                got = eq1
             # pixel count by Pick's theorem (interior + boundary / 2 + 1), exact for CHAIN_APPROX_NONE
-            area = float(contour_area(c)) + m / 2.0 + 1.0
+            area_px = float(contour_area(c)) + m / 2.0 + 1.0
             at_edge = border_fit and (x == 0 or y == 0 or x + w == bw or y + h == bh)
             if at_edge:
                 # (3c) a disc cut by the border: its centre from the free arc, not the visible part's
                 fit = border_circle_centre(c, (x, y, w, h), (bh, bw), cfg.border_fit_min_points)
                 if fit is not None:
-                    rows.append((fit[0], fit[1], area, m, t, False))
+                    rows.append((fit[0], fit[1], area_px, m, t, False))
                     if area_split:
                         blob_of_row.append((x, y, w, h, c))
                     continue
             two = split_touching(binary[y:y + h, x:x + w], cfg.split_elongation) if elongated else None
             if two is not None:  # two touching markers: two candidates the kernel filter keeps apart
                 for q in two:
-                    rows.append((float(q[0] + x), float(q[1] + y), area / 2, m, t, True))
+                    rows.append((float(q[0] + x), float(q[1] + y), area_px / 2, m, t, True))
                 if area_split:
                     blob_of_row += [None, None]
                 continue
             if refine:
                 got = intensity_centroid(irc[t], grow((x, y, x + w, y + h), 1, binary.shape), thr[t] / 2)
-            rows.append((got[0], got[1], area, m, t, False))
+            rows.append((got[0], got[1], area_px, m, t, False))
             if area_split:
                 blob_of_row.append((x, y, w, h, c))
     out: list[list] = [[] for _ in range(n)]
@@ -752,7 +754,7 @@ class KernelCluster(DetectStage):
                                  f"({self.split_area_ratio}) or 0")
             return self
 
-    def run(self, ctx: StageContext, **inputs) -> dict[str, Blobs]:
+    def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:
         frames: Frames = inputs["frames"]
         scene: Scene | None = inputs.get("scene")
         return {"blobs": run_detector(frames, scene, ctx, self.config, detect_chunk)}
