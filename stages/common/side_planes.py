@@ -15,6 +15,17 @@ trial is moved along its own viewing ray onto the plane w = median (the ray is k
 centroid is good). The rule is one-sided: a nearest-surface depth can only err towards the
 camera (something in front), never behind, and a marker may move laterally away from the body
 (circumduction of a hemiparetic swing leg) without being touched.
+
+With ``drift`` (subject-model 1.16) the plane follows the path's lateral drift: per marker a line
+in time, w = a_m + b t, with one Theil-Sen slope b for all the far leg's markers (the pairwise
+slopes within each marker; robust to ~29 % outliers such as the points restored on the near leg)
+and each marker's intercept a_m its median residual. A real walk that crossed the walkway by
+0.19 m in 2.7 s (realgait s26) had its far ankle, correctly restored 6-9 cm nearer than the trial
+median late in the walk, pushed back onto the median plane (6-10 cm too far; through the
+perspective 3-5 cm off in the sagittal plane, the knee angle 5-10 deg off); another (s09, 7 cm)
+kept a far knee restored 12 cm too near, on the near knee, as that was within 5 cm of the median.
+(A running median over +-0.5-1.5 s did worse on these renders' far ankles and heels: a foot's
+stance behind the near leg is a long run.)
 """
 
 from __future__ import annotations
@@ -37,6 +48,41 @@ def lateral_medians(position_m: np.ndarray, roi: dict[str, Any], min_frames: int
     return np.where(n >= min_frames, med, np.nan)
 
 
+def _pair_slopes(t: np.ndarray, w: np.ndarray, max_points: int) -> np.ndarray:
+    """All pairwise slopes dw / dt of one marker's samples (thinned evenly to ``max_points``)."""
+    if t.size > max_points:
+        pick = np.linspace(0, t.size - 1, max_points).round().astype(np.int64)
+        t, w = t[pick], w[pick]
+    i, j = np.triu_indices(t.size, k=1)
+    dt = t[j] - t[i]
+    ok = dt != 0
+    return (w[j] - w[i])[ok] / dt[ok]
+
+
+def lateral_planes(position_m: np.ndarray, roi: dict[str, Any], min_frames: int, drift: bool = False,
+                   max_points: int = 150) -> np.ndarray:
+    """Each marker's lateral plane w (m) per frame, (T, M), from ``position_m`` (T, M, 3) camera
+    space: its median w over the trial (``drift`` False, :func:`lateral_medians`), or the drifting
+    line of the module docstring (one slope per frame for all the markers, each marker's intercept
+    its median residual). NaN for a marker found in fewer than ``min_frames`` frames."""
+    pos = np.asarray(position_m, np.float64)
+    t_n, m_n = pos.shape[:2]
+    if not drift:
+        return np.broadcast_to(lateral_medians(pos, roi, min_frames), (t_n, m_n)).copy()
+    w = to_floor_coords(roi, pos)[..., 1]
+    frames = np.arange(t_n, dtype=np.float64)
+    has = np.isfinite(w)
+    cols = [m for m in range(m_n) if has[:, m].sum() >= min_frames]
+    out = np.full((t_n, m_n), np.nan)
+    if not cols:
+        return out
+    slopes = np.concatenate([_pair_slopes(frames[has[:, m]], w[has[:, m], m], max_points) for m in cols])
+    slope = float(np.median(slopes)) if slopes.size else 0.0
+    for m in cols:
+        out[:, m] = float(np.median(w[has[:, m], m] - slope * frames[has[:, m]])) + slope * frames
+    return out
+
+
 def far_side(position_m: np.ndarray, labels: list[str], parts: tuple[str, ...] = ("KNE", "ANK")) -> str | None:
     """``"L"`` or ``"R"``: the side whose ``parts`` markers lie farther from the camera (median
     distance over the trial), None when one side has none of them."""
@@ -52,10 +98,10 @@ def far_side(position_m: np.ndarray, labels: list[str], parts: tuple[str, ...] =
 
 
 def snap_to_side_plane(position_m: np.ndarray, roi: dict[str, Any], columns: list[int], max_dev_m: float,
-                       min_frames: int = 10) -> tuple[np.ndarray, np.ndarray]:
+                       min_frames: int = 10, drift: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Far-side plane constraint (module docstring): the points of ``columns`` (markers of the far
-    leg) whose lateral w lies over ``max_dev_m`` nearer the camera than their median w move along
-    their ray onto w = median.
+    leg) whose lateral w lies over ``max_dev_m`` nearer the camera than their plane (median w, or
+    with ``drift`` the leg's drifting line: :func:`lateral_planes`) move along their ray onto it.
 
     ``position_m``: (T, M, 3) camera space, m (NaN = not found); returns a new array and the
     (T, M) mask of the points moved. The input is not modified.
@@ -65,13 +111,13 @@ def snap_to_side_plane(position_m: np.ndarray, roi: dict[str, Any], columns: lis
     if not columns or max_dev_m <= 0:
         return pos, moved
     sub = pos[:, columns]
-    w_med = lateral_medians(sub, roi, min_frames)
+    w_ref = lateral_planes(sub, roi, min_frames, drift)
     a = np.asarray(roi["lateral_axis"], np.float64)
     c_a = float(np.asarray(roi["centroid_m"], np.float64) @ a)
     with np.errstate(invalid="ignore", divide="ignore"):
         p_a = sub @ a  # w(lambda * p) = lambda * (p . a) - c . a along the ray through p
-        lam = (w_med[None, :] + c_a) / p_a
-        dev = np.abs(p_a - c_a - w_med[None, :])
+        lam = (w_ref + c_a) / p_a
+        dev = np.abs(p_a - c_a - w_ref)
         # lam > 1: the plane lies behind the measured point, i.e. the surface found is in front
         snap = np.isfinite(lam) & (dev > max_dev_m) & (lam > 1.0)
     sub = np.where(snap[..., None], sub * lam[..., None], sub)

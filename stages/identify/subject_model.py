@@ -659,7 +659,10 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.15"  # 1.15: step 4c leaves a label unassigned at the cost of the plain gate, not its speed-widened
+    version = "1.16"  # 1.16: the far-side plane constraint's plane follows the path's lateral drift
+    # (far_plane_drift: a line in time, one Theil-Sen slope for the far leg; a walk crossing the walkway had its far
+    # ankle, right 6-9 cm nearer than the trial median, pushed back onto the median plane, and kept a far knee
+    # restored 12 cm too near, on the near knee); 1.15: step 4c leaves a label unassigned at the cost of the plain gate, not its speed-widened
     # one (entry_skip_widened; a swing toe hidden over the stance foot, or a heel missing in the anchor frame, lost
     # the back-tracking its candidate to a fast neighbour's prediction), leaving the voted label costs 1.5 (was
     # 0.5, below the per-frame hint's 1: the per-frame labeller is what the vote corrected) and tracklets are cut
@@ -728,6 +731,11 @@ class SubjectModel(IdentifyStage):
                                     "floor coordinate lies more than this nearer the camera than its trial median "
                                     "(restored on the near leg where the legs cross) moves along its ray onto that "
                                     "median plane, mm; 0 = off (version 1.7)")
+        far_plane_drift: bool = Field(
+            True, description="far-side plane constraint (version 1.16): the plane follows the path's lateral drift "
+                              "(per marker a line in time, one Theil-Sen slope for the far leg) instead of the "
+                              "trial median (False = version 1.15; a walk that crossed the walkway by 0.19 m had "
+                              "correct far-ankle points pushed 6-10 cm too far)")
         far_window_max_dev_mm: float = Field(
             50.0, ge=0.0, description="hip / femur positions: where the far window's depth lies more than this from "
                                       "the ring median (the far window reached the other thigh), the ring median is "
@@ -1127,7 +1135,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         side = far_side(position, list(LABELS))
         if side is not None:
             cols = [j for j, name in enumerate(LABELS) if name.startswith(f"{side}_")]
-            position, _moved = snap_to_side_plane(position, roi, cols, cfg.far_plane_max_dev_mm / 1000.0)
+            position, _moved = snap_to_side_plane(position, roi, cols, cfg.far_plane_max_dev_mm / 1000.0,
+                                                  drift=cfg.far_plane_drift)
     found = np.isfinite(position[..., 0])
     conf = np.where(found, conf, 0.0)
     valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers
