@@ -232,7 +232,10 @@ class SimulatedSource(SourceStage):
     # 5: real captures only (generated trials bit-identical): the leg markers (FEM, ANK, HEE, TOE) are moved
     # along Y onto the body's surface facing the camera (body.place_markers_on_body: thigh wands, midline toe
     # markers -> the method's skin-mounted lateral protocol); marker truth Y and the 3-point knee truth change.
-    version = "5"
+    # 6: real captures whose hip markers are virtual joint centres (OpenCap's R_HJC / L_HJC; generated
+    # trials and other captures bit-identical): the HIP markers move laterally onto the greater trochanter
+    # (body.trochanter_markers); inside the pelvis they were hidden in every frame, no knee angle could be measured.
+    version = "6"
     Config: ClassVar[type[StageConfig]] = SimulatedConfig
 
     @classmethod

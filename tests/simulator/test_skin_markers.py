@@ -89,3 +89,41 @@ def test_real_capture_wand_markers_are_put_on_the_thigh(realgait_dir: Path) -> N
     a, b, r = caps["R_thigh"]
     gap = _surface_gap_mm(prep.markers_cam[:, MODEL_MARKERS.index("R_FEM")], a, b, r)
     assert np.nanmedian(np.abs(gap)) < 2.0
+
+
+def test_joint_centre_hip_markers_move_onto_the_trochanter(lab_like) -> None:
+    """Simulator 6: a capture's virtual hip joint centres become skin markers lateral of the hip joint."""
+    from kinegait.stages.source.simulator.body import trochanter_markers
+
+    lab, _, body = lab_like
+    hjc = lab.copy()
+    for s in "RL":
+        hjc[:, MODEL_MARKERS.index(f"{s}_HIP")] = body.joints[f"{s}_hip"]
+    hjc[5, MODEL_MARKERS.index("R_HIP")] = np.nan
+    out = trochanter_markers(hjc, body, R)
+    sc = body.dims["height_m"] / 1.75
+    for s, sign in (("R", -1.0), ("L", 1.0)):
+        j = MODEL_MARKERS.index(f"{s}_HIP")
+        ok = np.isfinite(hjc[:, j, 0])
+        np.testing.assert_array_equal(out[ok][:, j, [0, 2]], hjc[ok][:, j, [0, 2]])  # sagittal trajectory kept
+        np.testing.assert_allclose(out[ok, j, 1] - body.joints[f"{s}_hip"][ok, 1], sign * (0.08 * sc + R))
+    assert np.isnan(out[5, MODEL_MARKERS.index("R_HIP")]).all()
+    others = [j for j, n in enumerate(MODEL_MARKERS) if not n.endswith("_HIP")]
+    np.testing.assert_array_equal(out[:, others], hjc[:, others])
+
+
+def test_opencap_hip_marker_is_seen_by_the_camera(realgait_dir: Path) -> None:
+    """OpenCap's hip markers are virtual joint centres: rendered inside the pelvis they were hidden
+    in every frame (simulator 5), and no knee angle could be measured from the render."""
+    from kinegait.stages.common.mocap_io import load_motion, map_to_model
+    from kinegait.stages.source.simulator.engine import render_frames
+
+    f = realgait_dir / "opencap" / "subject4_walking4.npz"
+    if not f.exists():
+        pytest.skip(f"{f} not found")
+    params = SimParams(drop_prob=0.0)
+    prep = prepare(map_to_model(load_motion(f)), params, 0)
+    for _ in render_frames(prep, params, 0):
+        pass
+    vis = prep.truth.visibility[:, MODEL_MARKERS.index("R_HIP")]
+    assert (vis == 0).mean() > 0.6, np.bincount(vis)

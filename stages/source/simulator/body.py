@@ -164,6 +164,24 @@ def place_markers_on_body(markers_lab: np.ndarray, body: Body, marker_radius_m: 
     return out
 
 
+def trochanter_markers(markers_lab: np.ndarray, body: Body, marker_radius_m: float) -> np.ndarray:
+    """Skin hip markers for a capture whose hip markers are virtual joint centres (OpenCap's
+    R_HJC / L_HJC): a point inside the pelvis, always hidden in the rendered body, where the
+    method's protocol has a marker on the greater trochanter. Each HIP marker moves laterally
+    (along Y only, X and Z kept: the sagittal knee angle is unchanged) to where
+    :func:`body_from_markers` puts a trochanter marker relative to its hip joint, 0.08 x (height /
+    1.75 m) + the marker radius lateral of the joint centre (the near hip faces the camera, the far
+    one is behind the pelvis as in every capture). ``markers_lab`` (T, 14, 3) gait-lab frame (X
+    forward, Y left, Z up), m; NaN samples stay NaN. Returns a copy."""
+    out = markers_lab.copy()
+    sc = float(body.dims["height_m"]) / 1.75
+    for s, lat_y in (("R", -1.0), ("L", 1.0)):
+        j = MODEL_MARKERS.index(f"{s}_HIP")
+        ok = np.isfinite(out[:, j, 1])
+        out[ok, j, 1] = body.joints[f"{s}_hip"][ok, 1] + lat_y * (0.08 * sc + marker_radius_m)
+    return out
+
+
 def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: float,
                       mirrored_left_leg: bool = True, hip_marker: str = "trochanter") -> Body:
     """Approximate body of a real capture from the 14 model markers (gait-lab frame: X forward,

@@ -23,6 +23,7 @@ from kinegait.stages.source.simulator.body import (
     body_primitives,
     mirror_far_leg_markers,
     place_markers_on_body,
+    trochanter_markers,
 )
 from kinegait.stages.source.simulator.gaitgen import Body, GeneratedGait, knee_flexion_deg
 from kinegait.stages.source.simulator.render import (
@@ -229,6 +230,8 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
         # The method's protocol has skin-mounted markers on the surface facing the camera; lab markers on
         # wands or beside the body's capsules are moved there along Y (X, Z kept); the knee truth follows.
         pos_lab = place_markers_on_body(pos_lab, body, R)
+        if hip_kind == "joint_centre":  # a virtual point inside the pelvis: the protocol's trochanter marker
+            pos_lab = trochanter_markers(pos_lab, body, R)
         idx = {n: MODEL_MARKERS.index(n) for n in MODEL_MARKERS}
         knee_src = np.stack([knee_flexion_deg(pos_lab[:, idx[f"{s}_HIP"]], pos_lab[:, idx[f"{s}_KNE"]],
                                               pos_lab[:, idx[f"{s}_ANK"]]) for s in "LR"], axis=1)
