@@ -514,6 +514,7 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
         out = Path(d)
         t0 = time.perf_counter()
         lab_knee: dict[str, Any] = {}  # renders: the capture's own model-based knee reference, if any
+        hip_kind: dict[str, str] = {}  # renders: what their HIP markers are (the capture's, kept by the simulator)
         if motions:
             inputs = []
             for name in motions:
@@ -528,7 +529,8 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
                     print(f"  cannot simulate {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
                     continue
                 inputs.append(TrialInput(str(out / "sim" / f"{tid}.zarr"), tid))
-                lab_knee[tid] = load_realgait(src, 30.0)[3]
+                _mk, _ev, src_native, lab_knee[tid] = load_realgait(src, 30.0)
+                hip_kind[tid] = src_native["hip_marker"]
         else:
             inputs = simulate_cohort(out / "sim", n_subjects, n_trials, pattern=pattern, seed=7,
                                      duration_s=duration_s, static=False)
@@ -560,8 +562,10 @@ def run_simulated(n_subjects: int, n_trials: int, pattern: str, duration_s: floa
             axis = str(tg.attrs.get("walking_direction", "+X"))
             j = {s: list(tg.attrs["labels"]).index(f"{s}_HEE") for s in "LR"}
             h = {s: (1 if axis.startswith("+") else -1) * pos[:, j[s], 0] for s in "LR"}
-            native = {"time_s": t, "heel_h": h, "t_first": 0.0, "t_last": float(t[-1])}
             tid = inp.trial_id or Path(inp.src).stem
+            # a render keeps the capture's hip markers (e.g. the ASIS): analysed as part (a) analyses the capture
+            native = {"time_s": t, "heel_h": h, "t_first": 0.0, "t_last": float(t[-1]),
+                      "hip_marker": hip_kind.get(tid, "trochanter")}
             if motions:
                 # A render's truth knee_angle_deg is the 3-D angle of its placed markers, not the
                 # sagittal flexion the method measures: compare with the capture's own reference,

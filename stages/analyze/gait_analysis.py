@@ -55,7 +55,7 @@ class GaitAnalysis(AnalyzeStage):
     """Gait events, knee angle, steps/strides, stance/swing and symmetry from marker trajectories."""
 
     name = "gait-analysis"
-    version = "3"
+    version = "4"  # 4: spatiotemporal 2's inter-ASIS distance (hip_marker 'asis': >= 10 frames, 0.15-0.40 m)
     Config = GaitAnalysisConfig
 
     @classmethod

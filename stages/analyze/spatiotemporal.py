@@ -59,7 +59,7 @@ class SpatioTemporalConfig(StageConfig):
                                   "a hip joint centre (choice)")
     asis_distance_m: float = Field(
         0.0, ge=0.0, description="inter-ASIS distance for hip_marker 'asis'; 0 = measured between the two hip markers "
-                                 "(3-D median), 0.24 m when one is never seen, m")
+                                 "(3-D median over >= 10 frames, 0.15-0.40 m), else 0.24 m, m")
 
     @model_validator(mode="after")
     def _stride_bounds(self) -> SpatioTemporalConfig:
@@ -318,14 +318,28 @@ HJC_FROM_ASIS = (0.22, 0.30)
 DEFAULT_ASIS_DISTANCE_M = 0.24  # typical adult inter-ASIS distance, used when it cannot be measured
 
 
-def asis_distance(markers: Markers) -> float | None:
-    """Median 3-D distance between the two HIP markers (m), or None when never both seen."""
+#: Inter-ASIS distances outside this range (m) are not a pelvis (adults ~0.20-0.30 m): a hip label on something else
+ASIS_DISTANCE_RANGE_M = (0.15, 0.40)
+#: Frames with both hip markers that a measured inter-ASIS distance needs
+ASIS_MIN_FRAMES = 10
+
+
+def asis_distance(markers: Markers, min_frames: int = ASIS_MIN_FRAMES) -> float | None:
+    """Median 3-D distance between the two HIP markers (m); None when both are seen in fewer than
+    ``min_frames`` frames or the median lies outside :data:`ASIS_DISTANCE_RANGE_M`. Seen by a depth
+    camera the far hip is hidden behind the trunk: the few frames a far-hip label has are often
+    another marker (a render of realgait s06 had one, 1.19 m from the near hip, which shifted the
+    estimated joint centres by 0.26 / 0.36 m and the knee angle by ~80 deg)."""
     if "L_HIP" not in markers.labels or "R_HIP" not in markers.labels:
         return None
     pos = np.asarray(markers.position_m)
     d = np.linalg.norm(pos[:, markers.labels.index("L_HIP")] - pos[:, markers.labels.index("R_HIP")], axis=-1)
     d = d[np.isfinite(d)]
-    return float(np.median(d)) if d.size else None
+    if d.size < min_frames:
+        return None
+    med = float(np.median(d))
+    lo, hi = ASIS_DISTANCE_RANGE_M
+    return med if lo <= med <= hi else None
 
 
 def hjc_from_asis(hip_h: np.ndarray, hip_v: np.ndarray, width_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -349,10 +363,14 @@ def knee_angles(markers: Markers, trial: SagittalTrial, hip_fallback: bool = Tru
     (:func:`hjc_from_asis`); an ASIS ~5 cm anterior of the joint centre tilts the thigh forward
     and reads ~5 deg less flexion.
     """
-    width = asis_distance_m or asis_distance(markers) or DEFAULT_ASIS_DISTANCE_M
+    measured = None if asis_distance_m else asis_distance(markers)
+    width = asis_distance_m or measured or DEFAULT_ASIS_DISTANCE_M
     if hip_marker == "asis" and notes is not None:
+        how = ("given" if asis_distance_m else "measured" if measured else
+               f"typical adult value: both hip markers seen in fewer than {ASIS_MIN_FRAMES} frames or not "
+               f"{ASIS_DISTANCE_RANGE_M[0]:.2f}-{ASIS_DISTANCE_RANGE_M[1]:.2f} m apart")
         notes.append(f"knee angle: hip joint centre estimated from the ASIS markers (Bell 1989, inter-ASIS "
-                     f"distance {width:.3f} m)")
+                     f"distance {width:.3f} m, {how})")
     out = {}
     for s in SIDES:
         o = "R" if s == "L" else "L"
@@ -396,7 +414,9 @@ class SpatioTemporal(AnalyzeStage):
     """Steps, strides, stance/swing, symmetry and the normalised knee curve from given events."""
 
     name = "spatiotemporal"
-    version = "1"
+    # 2: hip_marker 'asis' measures the inter-ASIS distance only from >= 10 frames with both hips and within
+    # 0.15-0.40 m (else 0.24 m, noted): one far-hip label on another marker had set it to 1.19 m (knee ~80 deg off)
+    version = "2"
     inputs: ClassVar = {"markers": Port(Markers, "filled marker trajectories"),
                         "events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = SpatioTemporalConfig

@@ -242,7 +242,7 @@ def test_peak_detectors_refuse_extrema_at_the_edge_of_a_gap() -> None:
         assert not at_edge(fn(tr)), fn.__name__
     for cls in (ZeniEvents, DesaillyEvents, OConnorEvents):
         assert cls.version == "2" and cls({"edge_guard_frames": 0}).config.edge_guard_frames == 0
-    assert int(GradientEvents.version) >= 4 and GaitAnalysis.version == "3"  # 5 added the opt-in landing check
+    assert int(GradientEvents.version) >= 4 and GaitAnalysis.version in ("3", "4")  # 5 added the opt-in landing check; 4: the inter-ASIS distance
 
 
 def _hs(events: list[dict], side: str = "R") -> list[float]:
@@ -477,6 +477,35 @@ def test_knee_from_asis_markers_uses_the_estimated_hip_joint_centre() -> None:
     assert rmse({"hip_marker": "asis"}) < 1.0
     assert rmse({}) > 3.0  # taken as trochanters, the ASIS read less flexion
     assert rmse({"hip_marker": "asis", "asis_distance_m": 0.24}) < 1.0
+
+
+def test_asis_distance_is_not_taken_from_a_few_wrong_far_hip_labels() -> None:
+    """Spatiotemporal 2: seen by a depth camera the far hip hides behind the trunk, and the few frames
+    a far-hip label has may be another marker. One such label 1.19 m from the near hip (a render of
+    realgait s06) was the inter-ASIS distance, and the knee angle came out ~80 deg off."""
+    from kinegait.stages.analyze.spatiotemporal import DEFAULT_ASIS_DISTANCE_M, asis_distance
+
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0))
+    m = _markers_of(w)
+    pos = np.array(m.position_m)
+    jl, jr = m.labels.index("L_HIP"), m.labels.index("R_HIP")
+    for j in (jl, jr):  # ASIS markers (as in the test above)
+        pos[:, j, 0] += 0.22 * 0.24
+        pos[:, j, 2] += 0.30 * 0.24
+    full = m.replace(position_m=pos.copy())
+    assert abs(asis_distance(full) - 0.24) < 0.02  # measured where both are seen
+    pos[:, jl] = np.nan  # the far hip hidden ...
+    pos[40, jl] = pos[40, jr] + np.array([0.0, 0.0, 1.19])  # ... but for one label on something else
+    few = m.replace(position_m=pos.copy())
+    assert asis_distance(few) is None
+    pos[40:60, jl] = pos[40:60, jr] + np.array([0.0, 0.0, 0.6])  # 20 frames, but no pelvis is 0.6 m wide
+    assert asis_distance(m.replace(position_m=pos)) is None
+    rep = GaitAnalysis({"hip_marker": "asis"}).run(CTX, markers=few)["gait"].report
+    assert any(f"{DEFAULT_ASIS_DISTANCE_M:.3f} m, typical adult value" in n for n in rep["quality"]["notes"])
+    est = np.array([np.nan if x is None else x for x in rep["knee_angle"]["R"]])
+    ref = np.interp(rep["knee_angle"]["time_s"], w["time_s"], w["knee_angle_deg"][:, 1])
+    ok = np.isfinite(est)
+    assert ok.mean() > 0.9 and np.sqrt(np.mean((est[ok] - ref[ok]) ** 2)) < 1.0
 
 
 def test_configs_refuse_values_that_cannot_work() -> None:
