@@ -53,6 +53,14 @@ Steps (each a plain numpy function below):
 4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
+   Version 1.17 (ours, ``far_shoulder_plane_m``, :func:`far_plane_heights`): the far-side shoulder
+   label pays the height error of the best point of the candidate's ray between its restored depth
+   and the far shoulder's lateral plane. A far shoulder seen past the trunk (the subject entering
+   the view) has the trunk in front of it in its depth window: the near rule put it 0.2-0.3 m too
+   near, on the near side of the midline and 3-5 cm low, and the capped lateral term plus that
+   height error cost more than leaving it unlabelled (80 simulated trials: 227 of its 1134
+   detected frames; where the vote then kept none of a run's labels, as in one seed-17 cohort
+   trial, 9 of its 14 frames stayed unlabelled).
    The (up to) 6 lowest markers below ``foot_max_m`` (``foot_knee_frac`` of the way from the foot
    markers to the knee; version 1.0: half way, which cut off a swing heel) are the feet: *all*
    groupings into a right and a left foot triangle and all label orders are tested against the
@@ -180,6 +188,7 @@ __all__ = [
     "LABELS",
     "SubjectModel",
     "bezier_predict",
+    "far_plane_heights",
     "label_feet",
     "label_feet_batch",
     "label_frames",
@@ -193,6 +202,10 @@ LABELS: list[str] = ["R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TO
                      "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE"]
 FAR_RULE = {1, 2, 8, 9}  # hip and femur: T1 = Max(D1), T0 = T1 - W
 FOOT_COLUMNS = [4, 5, 6, 11, 12, 13]  # R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE
+#: joint upper-body labels (label_upper_joint_batch: 0-3 right, 4-7 left) whose height is judged up to the far
+#: side's shoulder plane (version 1.17): the far shoulder, seen past the trunk in front of it (the far hip is
+#: labelled on the ring median, and no development trial had it detected)
+FAR_SHOULDER = [4]
 _LATERAL = np.array([1.0, 0.0, 1.0, 1.0, 0.0, 1.0])  # foot labels on the foot's lateral side: ankle, toe
 
 
@@ -292,7 +305,8 @@ def _pair_misfit(d: np.ndarray, dm: float, both: np.ndarray) -> np.ndarray:
 
 
 def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
-                      lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0) -> np.ndarray:
+                      lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0,
+                      h_far: np.ndarray | None = None) -> np.ndarray:
     """Joint labelling of the upper-body candidates of both sides (fc (k, 3) = forward, w, h).
 
     Labels 0-3 = R_SHO, R_HIP, R_FEM, R_KNE and 4-7 = L_SHO ... L_KNE. Each candidate may take a
@@ -300,29 +314,41 @@ def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_
     by the height error, a soft lateral side term (a marker seen through a gap takes the depth of
     the occluding limb, so the side is not decided by depth alone), and the sagittal segment
     lengths D0 (shoulder-hip), D1 (hip-femur), D2 (femur-knee) between labels of one side
-    (fitting pairs earn up to -1). Returns the label per candidate (-1 = none).
+    (fitting pairs earn up to -1). ``h_far`` (k,): see :func:`label_upper_joint_batch`. Returns the
+    label per candidate (-1 = none).
     """
     k = len(fc)
     if k == 0:
         return np.zeros(0, np.int64)
     return label_upper_joint_batch(np.asarray(fc)[None], model, w_mid, gate_m, lateral_scale_m, none_cost,
-                                   lateral_cap)[0]
+                                   lateral_cap, None if h_far is None else np.asarray(h_far)[None])[0]
 
 
 def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
-                            lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0
-                            ) -> np.ndarray:
+                            lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0,
+                            h_far: np.ndarray | None = None) -> np.ndarray:
     """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
 
     Frames whose candidates have the same gated label options share one table of combinations
     and are scored together, each exactly as :func:`label_upper_joint` scores it alone (the same
-    operations per element); batching only removes the per-frame numpy overhead. Returns the
-    labels (F, k) (-1 = none).
+    operations per element); batching only removes the per-frame numpy overhead. ``h_far`` (F, k)
+    (version 1.17, :func:`far_plane_heights`): each candidate's height on its ray at the far
+    shoulder's lateral plane; the far-side shoulder label (L_SHO) then pays the height error of the
+    nearest point of the ray between the restored point and that plane (the near rule restores a far
+    shoulder seen past the trunk on the trunk in front of it, up to 0.3 m too near, and along the ray
+    several centimetres low), the lateral term still the restored point's. None = version 1.16 (the
+    restored height). Returns the labels (F, k) (-1 = none).
     """
     n_f, k = fc.shape[:2]
     out = np.empty((n_f, k), np.int64)
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
-    near = np.abs(fc[..., 2][..., None] - hexp) <= gate_m  # (F, k, 8) labels within the gate
+    h_err = np.abs(fc[..., 2][..., None] - hexp)  # (F, k, 8) height error per label
+    if h_far is not None:
+        lo = np.minimum(fc[..., 2], h_far)[..., None]
+        hi = np.maximum(fc[..., 2], h_far)[..., None]
+        band = np.maximum(np.maximum(lo - hexp[FAR_SHOULDER], hexp[FAR_SHOULDER] - hi), 0.0)
+        h_err[..., FAR_SHOULDER] = np.where(np.isfinite(band), band, h_err[..., FAR_SHOULDER])
+    near = h_err <= gate_m  # (F, k, 8) labels within the gate
     groups: dict[bytes, list[int]] = {}  # frames by their (k, 8) option mask
     for i in range(n_f):
         groups.setdefault(near[i].tobytes(), []).append(i)
@@ -334,12 +360,12 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
         n_g = len(idx)
         options = tuple((-1, *np.flatnonzero(row).tolist()) for row in near[members[0]])
         tab = _injective_combos(options)
-        h, w = fc[idx, :, 2], fc[idx, :, 1]
+        w = fc[idx, :, 1]
         # each term per candidate and label (F, k, 9; label -1 = none first), then gathered per
         # combination: the same operations per element as on the (F, M) arrays, on 9 values a candidate
         h_tab = np.empty((n_g, k, 9))
         h_tab[..., 0] = none_cost
-        h_tab[..., 1:] = np.abs(h[..., None] - hexp) / 0.05
+        h_tab[..., 1:] = h_err[idx] / 0.05
         lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
         lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
         lat_tab = np.empty((n_g, k, 9))
@@ -610,6 +636,24 @@ def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarra
     return camera_fc + lam[..., None] * rel[..., None, :]
 
 
+def far_plane_heights(fwd: np.ndarray, camera_fc: np.ndarray, w_plane: float) -> np.ndarray:
+    """Height (m) of each candidate (``fwd`` (..., 3) floor coordinates) on its ray at the lateral plane
+    ``w_plane`` (m) where that plane lies beyond the restored point (away from the camera), else the
+    restored height (version 1.17).
+
+    A far-side shoulder marker is seen past the trunk that stands between it and the camera, so the
+    near rule's depth is that of the trunk's surface in front of it (80 simulated trials: 0.20-0.30 m
+    too near, median 0.25 m), the marker on the near side of the midline and, along the ray from a
+    camera below the shoulder, 3-5 cm low. The marker lies somewhere on the ray behind the restored
+    point, no farther than the far shoulder's plane (0.20-0.28 m beyond the midline estimate ``w_mid``
+    in those trials). ``camera_fc``: the camera centre in the same coordinates."""
+    rel = fwd - camera_fc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (w_plane - camera_fc[1]) / rel[..., 1]
+    beyond = np.isfinite(lam) & (lam > 1.0)
+    return np.where(beyond, camera_fc[2] + lam * rel[..., 2], fwd[..., 2])
+
+
 # ------------------------------------------------------------------------------------------------
 # 5. Bezier prediction
 
@@ -659,7 +703,10 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.16"  # 1.16: the far-side plane constraint's plane follows the path's lateral drift
+    version = "1.17"  # 1.17: the far shoulder label's height is judged up to the far shoulder's plane along the
+    # candidate's ray (far_shoulder_plane_m, far_plane_heights: seen past the trunk it was restored 0.2-0.3 m too near and
+    # 3-5 cm low, and the joint labeller left it unlabelled in 20 % of its frames; a seed-17 trial lost 9 of 14);
+    # 1.16: the far-side plane constraint's plane follows the path's lateral drift
     # (far_plane_drift: a line in time, one Theil-Sen slope for the far leg; a walk crossing the walkway had its far
     # ankle, right 6-9 cm nearer than the trial median, pushed back onto the median plane, and kept a far knee
     # restored 12 cm too near, on the near knee); 1.15: step 4c leaves a label unassigned at the cost of the plain gate, not its speed-widened
@@ -787,6 +834,14 @@ class SubjectModel(IdentifyStage):
         upper_labelling: Literal["joint", "per-side"] = Field(
             "joint", description="upper body: both sides jointly with segment lengths, or each side by height")
         upper_gate_m: float = Field(0.15, gt=0, description="largest height error of an upper-body label, m")
+        far_shoulder_plane_m: float = Field(
+            0.3, ge=0, description="upper body (version 1.17): the far-side shoulder label takes the height of the "
+                                   "best point of the candidate's ray between its restored depth and the lateral "
+                                   "plane this far beyond the midline w_mid (the near rule restores a far shoulder "
+                                   "seen past the trunk on the trunk's surface, 0.2-0.3 m too near and 3-5 cm low, "
+                                   "and the labeller left it unlabelled in 20 % of its frames, 64 % in one trial; "
+                                   "80 simulated trials: the far shoulder lies 0.20-0.28 m beyond w_mid; 0.2 and 0.4 "
+                                   "label the same), m; 0 = version 1.16 (the restored height)")
         distance_tol: float = Field(0.25, ge=0, description="relative tolerance of the D0-D2 validation")
         bezier_history: int = Field(6, ge=4, description="samples of the cubic Bezier prediction (>= 4)")
         jump_gate_m: float = Field(0.06, gt=0, description="largest distance from the Bezier prediction, m")
@@ -1064,9 +1119,14 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     ts = np.asarray(frames.timestamp_us, np.int64)
     time_s = (ts - ts[0]) / 1e6 if t_n else np.zeros(0)
     if model is not None:
-        camera_fc = floor_frame(np.zeros((1, 3)), roi)[0] * sign if cfg.foot_label_planes and roi is not None else None
+        camera = floor_frame(np.zeros((1, 3)), roi)[0] * sign if roi is not None else None
+        camera_fc = camera if cfg.foot_label_planes else None
+        # version 1.17: the far shoulder label's height up to the far shoulder's plane
+        h_far = (far_plane_heights(fwd, camera, w_mid + cfg.far_shoulder_plane_m)
+                 if camera is not None and cfg.far_shoulder_plane_m > 0 else None)
         feet_of: list[np.ndarray | None] = []
-        fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of)
+        fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of,
+                               h_far)
         lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
         steady = None
         if cfg.tracklet_voting and tracker is None:
@@ -1153,7 +1213,7 @@ def _camera_direction(roi: dict | None, direction: float) -> str:
 
 
 def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camera_fc=None,
-                 feet_out: list | None = None) -> np.ndarray | None:
+                 feet_out: list | None = None, h_far: np.ndarray | None = None) -> np.ndarray | None:
     """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
 
     Frames are independent in this step, so it runs in three passes over the trial: the upper
@@ -1165,7 +1225,9 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     (:func:`foot_label_planes` of the first labelling, :func:`label_plane_coords`), whose
     coordinates (T, B, 6, 3) are returned (None without ``camera_fc``); with ``cfg.foot_plane_drift``
     the planes follow the path's lateral drift (version 1.11). ``feet_out``, a list, receives each
-    frame's foot candidates (:func:`_foot_candidates`, None where there are none).
+    frame's foot candidates (:func:`_foot_candidates`, None where there are none). ``h_far`` (T, B):
+    the candidates' heights at the far shoulder's plane (:func:`far_plane_heights`, version 1.17) for
+    the joint upper-body labelling; None = version 1.16.
     """
     t_n = ok.shape[0]
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -1191,7 +1253,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     for batch in joint.values():
         ts = np.array([job[0] for job in batch])[:, None]
         upper = np.stack([job[1] for job in batch])
-        labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid, cfg.upper_gate_m)
+        labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid, cfg.upper_gate_m,
+                                         h_far=None if h_far is None else h_far[ts, upper])
         r, c = np.nonzero(labels >= 0)
         j = labels[r, c]
         col = np.where(j < 4, j, 7 + (j - 4))  # joint label -> marker column

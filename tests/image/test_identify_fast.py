@@ -587,12 +587,17 @@ def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -
     walk = simulated_walk(**spec)
 
     def markers():
-        return sm.SubjectModel().run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
-                                     scene=walk["scene"])["markers"]
+        # without 1.17's far-shoulder heights (h_far), which 1.11's joint labeller has no term for
+        return sm.SubjectModel({"far_shoulder_plane_m": 0.0}).run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
+                                                               scene=walk["scene"])["markers"]
+
+    def ref_upper(*args, h_far=None, **kwargs):
+        assert h_far is None
+        return _ref111_label_upper_joint_batch(*args, **kwargs)
 
     got = markers()
     monkeypatch.setattr(sm, "label_feet_batch", _ref111_label_feet_batch)
-    monkeypatch.setattr(sm, "label_upper_joint_batch", _ref111_label_upper_joint_batch)
+    monkeypatch.setattr(sm, "label_upper_joint_batch", ref_upper)
     want = markers()
     assert (got.labels, got.gaps) == (want.labels, want.gaps)
     for key in ("centroid_px", "position_m", "confidence", "valid"):
