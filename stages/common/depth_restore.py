@@ -362,7 +362,7 @@ def _block_windows(depth, a: int, b: int, crop: tuple[int, int, int, int], fi: n
         if unit_mm != 1.0:
             d = d.astype(np.float64) * unit_mm
         v, r, _ = gather_windows(d, fi[j] - (f0 - a), rel_uv[j], half[j], floor=floor, window_half_px=hm)
-        if vals is None:
+        if vals is None or rel is None:
             vals, rel = np.empty((len(fi), v.shape[1])), np.empty((len(fi), r.shape[1]))
         vals[j], rel[j] = v, r
     assert vals is not None and rel is not None  # the block has blobs (the caller skips empty blocks)

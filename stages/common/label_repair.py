@@ -75,6 +75,7 @@ class EntrySettings(Protocol):
     entry_hint_cost: float
     entry_keep_frames: int
     entry_keep_margin: float
+    entry_skip_widened: bool
 
 
 def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) -> np.ndarray:
@@ -359,17 +360,17 @@ def short_track_check(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: 
         cur = out[t]
         preds = []
         for s in (-1, 1):  # the two frames before, the two after
-            t1, t2 = t + s, t + 2 * s
-            if not 0 <= t2 < t_n:
+            f1, f2 = t + s, t + 2 * s
+            if not 0 <= f2 < t_n:
                 continue
-            dt1, dt0 = s * (ts[t1] - ts[t]), s * (ts[t2] - ts[t1])
-            if not (0 < dt1 <= max_dt_s and 0 < dt0 <= max_dt_s):
+            d1, d0 = s * (ts[f1] - ts[t]), s * (ts[f2] - ts[f1])
+            if not (0 < d1 <= max_dt_s and 0 < d0 <= max_dt_s):
                 continue
-            b1, b2 = out[t1], out[t2]
-            p1, p2 = cen[t1, np.maximum(b1, 0)], cen[t2, np.maximum(b2, 0)]
-            step = (p1 - p2) * (dt1 / dt0)
-            q = np.where(((b1 >= 0) & (b2 >= 0))[:, None], p1 + step, np.nan)
-            preds.append((q, 1.0 + rel * np.hypot(step[:, 0], step[:, 1])))
+            b1, b2 = out[f1], out[f2]
+            q1, q2 = cen[f1, np.maximum(b1, 0)], cen[f2, np.maximum(b2, 0)]
+            dq = (q1 - q2) * (d1 / d0)
+            q = np.where(((b1 >= 0) & (b2 >= 0))[:, None], q1 + dq, np.nan)
+            preds.append((q, 1.0 + rel * np.hypot(dq[:, 0], dq[:, 1])))
         if not preds:
             continue
         known = np.isfinite(np.stack([q[:, 0] for q, _ in preds])).any(axis=0)

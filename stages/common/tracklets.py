@@ -56,7 +56,7 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
         cur_idx = idx_of[t]
         new_vel = np.zeros((b_n, 2))
         new_has = np.zeros(b_n, bool)
-        if hint_ok is not None:  # tracklets of one sample with a velocity guess
+        if hint_vel is not None and hint_ok is not None:  # tracklets of one sample with a velocity guess
             hint = hint_ok[t - 1] & ~has_v
             if hint.any():  # (vel and has_v are this step's own arrays)
                 vel[hint] = hint_vel[t - 1, hint]

@@ -181,7 +181,7 @@ from kinegait.stages.common.walkway import roi_contains, to_floor_coords
 from pydantic import Field, field_validator, model_validator
 from scipy.optimize import linear_sum_assignment
 
-from kinegait.artifacts import Blobs, Frames, Markers, Scene
+from kinegait.artifacts import Artifact, Blobs, Frames, Markers, Scene
 from kinegait.stage import IdentifyStage, StageConfig, StageContext
 
 __all__ = [
@@ -977,7 +977,7 @@ class SubjectModel(IdentifyStage):
                                  f"tracklet_own_weight ({1 + self.tracklet_own_weight})")
             return self
 
-    def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
+    def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:
         frames: Frames = inputs["frames"]
         blobs: Blobs = inputs["blobs"]
         scene: Scene | None = inputs.get("scene")
@@ -1256,8 +1256,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
         labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid, cfg.upper_gate_m,
                                          h_far=None if h_far is None else h_far[ts, upper])
         r, c = np.nonzero(labels >= 0)
-        j = labels[r, c]
-        col = np.where(j < 4, j, 7 + (j - 4))  # joint label -> marker column
+        jl = labels[r, c]
+        col = np.where(jl < 4, jl, 7 + (jl - 4))  # joint label -> marker column
         lab[ts[r, 0], col] = upper[r, c]
         conf[ts[r, 0], col] = score[ts[r, 0], upper[r, c]]
     if feet_out is not None:

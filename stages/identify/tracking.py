@@ -12,12 +12,14 @@ are the subject model's (:mod:`kinegait.stages.identify.subject_model`).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from kinegait.stages.identify.subject_model import SubjectModel, identify
 from pydantic import Field
 from scipy.optimize import linear_sum_assignment
 
-from kinegait.artifacts import Blobs, Frames, Markers, Scene
+from kinegait.artifacts import Artifact, Blobs, Frames, Scene
 from kinegait.stage import IdentifyStage, StageContext
 
 __all__ = ["Tracking", "find_seed", "track_labels"]
@@ -74,11 +76,11 @@ def track_labels(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndar
                     conf[t, js[r]] = score[t, cand[c]] * float(np.exp(-cost[r, c] / gate_m))
                     taken.add(int(cand[c]))
         # lost tracks: re-seed from the model label of this frame
-        for j in np.flatnonzero(~alive):
-            b = model_lab[j]
+        for jd in np.flatnonzero(~alive).tolist():
+            b = int(model_lab[jd])
             if b >= 0 and b not in taken:
-                lab[t, j] = b
-                conf[t, j] = 0.5 * score[t, b]
+                lab[t, jd] = b
+                conf[t, jd] = 0.5 * score[t, b]
                 taken.add(int(b))
                 reseeded += 1
         for j in range(14):
@@ -107,7 +109,9 @@ class Tracking(IdentifyStage):
             0.10, ge=0, description="feet of the seed labelling: the subject model's 1.1 value (its 1.2 value, 0.05 m, "
                               "seeded tracks that followed fewer markers: 74.6 vs 75.2 % on image_quality), m")
 
-    def run(self, ctx: StageContext, **inputs) -> dict[str, Markers]:
+    config: Config  # what Stage.__init__ stores (typed StageConfig there)
+
+    def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:
         frames: Frames = inputs["frames"]
         blobs: Blobs = inputs["blobs"]
         scene: Scene | None = inputs.get("scene")
