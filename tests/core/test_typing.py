@@ -1,9 +1,7 @@
 """The package type-checks with mypy (configured in pyproject.toml's ``[tool.mypy]``).
 
 Checked: the framework core (``kinegait/``), the server (``server/``, installed as ``kinegait.server``)
-and the built-in plugins (``stages/``, installed as ``kinegait.stages``). The plugin modules listed in
-pyproject's ``ignore_errors`` override are not clean yet and are skipped; that list is to shrink, and
-every other module must stay clean.
+and the built-in plugins (``stages/``, installed as ``kinegait.stages``): every module must stay clean.
 
 mypy cannot follow setuptools' ``package-dir`` mapping (neither from the source tree nor through the
 editable install's import hook), so a plain ``mypy stages`` would name the plugins ``stages.*`` and see
