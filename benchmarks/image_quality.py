@@ -186,9 +186,10 @@ def labelling_metrics(m: Markers, truth: dict[str, np.ndarray], in_roi: np.ndarr
     err = np.linalg.norm(c - tp, axis=-1)
     correct = vis & (err < MATCH_PX)
     labelled = np.isfinite(c[..., 0])
-    # which truth marker does each label sit on?
+    # which visible truth marker does each label sit on? (a hidden marker's projection lies on
+    # whatever hides it: a label there is on that, not a swap)
     d = np.linalg.norm(c[:, :, None, :] - tp[:, None, :, :], axis=-1)
-    d = np.where(np.isnan(d), np.inf, d)
+    d = np.where(np.isnan(d) | ~vis[:, None, :], np.inf, d)
     on = np.where(d.min(axis=2) < MATCH_PX, d.argmin(axis=2), -1)  # (T, 14)
     wrong = labelled & (on >= 0) & (on != np.arange(14)[None, :])
     swaps = int((wrong[1:] & ~wrong[:-1]).sum() + wrong[0].sum())
@@ -197,7 +198,7 @@ def labelling_metrics(m: Markers, truth: dict[str, np.ndarray], in_roi: np.ndarr
     if len(dist):
         # a label near a distractor's pixel but on a visible marker (a marker passing in front of a
         # reflector it hides) is that marker, as in detection_metrics
-        on_visible = (np.where(vis[:, None, :], d, np.inf).min(axis=2) < MATCH_PX)
+        on_visible = d.min(axis=2) < MATCH_PX
         dd = np.linalg.norm(c[:, :, None, :] - dist[None, None, :, :], axis=-1)
         lab_dist = int(((np.nan_to_num(dd, nan=np.inf) < 3.0).any(axis=2) & ~on_visible).sum())
     e_all = (np.asarray(m.position_m) - truth["marker_position_m"]) * 1000.0  # (T, 14, 3) mm, camera frame

@@ -76,3 +76,22 @@ def test_labelled_distractors_exclude_markers_in_front_of_them() -> None:
     out = labelling_metrics(m, truth, np.ones((t_n, 14), bool))
     # marker 3 sits 2.5 px from the reflector in every frame and is labelled correctly: not counted
     assert out["labelled_distractor_instances"] == 1
+
+
+def test_a_label_on_a_hidden_markers_projection_is_not_a_swap() -> None:
+    """label_swaps counts labels sitting on another *visible* marker (a hidden marker's projection
+    lies on whatever hides it)."""
+    from image_quality import labelling_metrics
+
+    t_n = 2
+    tp = np.stack([np.arange(14) * 20.0 + 10.0, np.full(14, 100.0)], axis=1)[None].repeat(t_n, axis=0)
+    vis = np.zeros((t_n, 14), np.int8)
+    vis[:, 6] = 1  # marker 6 hidden in both frames
+    truth = {"marker_px": tp, "visibility": vis, "marker_position_m": np.zeros((t_n, 14, 3)),
+             "distractor_px": np.zeros((0, 2)), "distractor_position_m": np.zeros((0, 3))}
+    lab = tp.copy()
+    lab[:, 7] = tp[:, 6]  # label 7 on hidden marker 6's projection: wrong, not a swap
+    lab[1, 9] = tp[1, 8]  # frame 1: label 9 on visible marker 8: a swap
+    m = SimpleNamespace(centroid_px=lab, position_m=np.zeros((t_n, 14, 3)), valid=np.ones(t_n, bool))
+    out = labelling_metrics(m, truth, np.ones((t_n, 14), bool))
+    assert out["label_swaps"] == 1
