@@ -48,7 +48,7 @@ def lateral_medians(position_m: np.ndarray, roi: dict[str, Any], min_frames: int
     return np.where(n >= min_frames, med, np.nan)
 
 
-def _pair_slopes(t: np.ndarray, w: np.ndarray, max_points: int) -> np.ndarray:
+def pair_slopes(t: np.ndarray, w: np.ndarray, max_points: int) -> np.ndarray:
     """All pairwise slopes dw / dt of one marker's samples (thinned evenly to ``max_points``)."""
     if t.size > max_points:
         pick = np.linspace(0, t.size - 1, max_points).round().astype(np.int64)
@@ -76,7 +76,7 @@ def lateral_planes(position_m: np.ndarray, roi: dict[str, Any], min_frames: int,
     out = np.full((t_n, m_n), np.nan)
     if not cols:
         return out
-    slopes = np.concatenate([_pair_slopes(frames[has[:, m]], w[has[:, m], m], max_points) for m in cols])
+    slopes = np.concatenate([pair_slopes(frames[has[:, m]], w[has[:, m], m], max_points) for m in cols])
     slope = float(np.median(slopes)) if slopes.size else 0.0
     for m in cols:
         out[:, m] = float(np.median(w[has[:, m], m] - slope * frames[has[:, m]])) + slope * frames

@@ -168,7 +168,7 @@ from kinegait.stages.common.label_repair import (
     tracklet_steady,
     tracklet_vote,
 )
-from kinegait.stages.common.side_planes import far_side, snap_to_side_plane
+from kinegait.stages.common.side_planes import far_side, pair_slopes, snap_to_side_plane
 from kinegait.stages.common.subject_estimate import (
     UPPER,
     body_midline,
@@ -603,13 +603,8 @@ def theil_sen_slope(x: np.ndarray, y: np.ndarray, max_points: int = 300) -> floa
     """Median of the pairwise slopes (y units per x unit) of (x, y) samples (Theil-Sen: robust to
     29 % outliers); long series are thinned evenly to ``max_points`` first. 0 for fewer than two
     distinct x."""
-    if x.size > max_points:
-        pick = np.linspace(0, x.size - 1, max_points).round().astype(np.int64)
-        x, y = x[pick], y[pick]
-    i, j = np.triu_indices(x.size, k=1)
-    dx = x[j] - x[i]
-    ok = dx != 0
-    return float(np.median((y[j] - y[i])[ok] / dx[ok])) if ok.any() else 0.0
+    slopes = pair_slopes(x, y, max_points)
+    return float(np.median(slopes)) if slopes.size else 0.0
 
 
 def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarray) -> np.ndarray:
