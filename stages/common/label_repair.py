@@ -62,6 +62,8 @@ class VoteSettings(Protocol):
     tracklet_vote_prior: float
     tracklet_passes: int
     tracklet_reappear_frames: int
+    tracklet_foot_evidence: float
+    tracklet_foot_evidence_frames: int
 
 
 class EntrySettings(Protocol):
@@ -94,6 +96,41 @@ def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) ->
     return hint
 
 
+FOOT_GROUPS = ((4, 5, 6), (11, 12, 13))  # marker columns of (R_ANK, R_HEE, R_TOE), (L_ANK, L_HEE, L_TOE)
+
+
+def foot_vote_weights(lab: np.ndarray, evidence: float, tid: np.ndarray | None = None,
+                      min_frames: int = 0) -> np.ndarray:
+    """Vote weight (T, L) of each frame's label in the tracklet vote (subject-model 1.18,
+    ``tracklet_foot_evidence``): a foot label counts 1 + ``evidence`` x the other labels of its
+    foot in that frame, every other label 1.
+
+    A foot marker labelled alone (its foot's other markers hidden) is labelled by the priors
+    (heights, the far foot's visibility prior: a lone far-foot marker is the heel) and not by the
+    foot triangle, which the labeller fits only with two or three of the foot's markers: a far
+    toe seen alone for 8 frames of stance and labelled heel outvoted the 8 frames its triangle
+    was seen whole and it was labelled toe. With ``tid`` (T, B) the candidates' tracklets, a label
+    on a tracklet of fewer than ``min_frames`` frames counts 1: a short tracklet may have jumped
+    between two markers of one foot (the far ankle alone in one frame, the heel beside it in the
+    next), and there the weights would hand one marker's label to the other."""
+    lab = np.asarray(lab)
+    w = np.ones(lab.shape, np.float64)
+    for cols in FOOT_GROUPS:
+        if max(cols) >= lab.shape[1]:
+            continue
+        has = lab[:, list(cols)] >= 0
+        w[:, list(cols)] = 1.0 + evidence * (has.sum(axis=1, keepdims=True) - 1).clip(min=0)
+    if tid is not None and min_frames > 1:
+        valid = tid >= 0
+        n_tr = int(tid.max()) + 1 if valid.any() else 0
+        length = np.bincount(tid[valid], minlength=n_tr)
+        tt, jj = np.nonzero(lab >= 0)
+        t_id = tid[tt, lab[tt, jj]]
+        short = (t_id < 0) | (length[np.maximum(t_id, 0)] < min_frames)
+        w[tt[short], jj[short]] = 1.0
+    return w
+
+
 def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.ndarray, score: np.ndarray,
                   time_s: np.ndarray, cfg: VoteSettings, tracks_out: list[np.ndarray] | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -108,10 +145,14 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
     confidences and the forward tracklet id per candidate (T, B); ``tracks_out``, a list, receives
     the forward and (with more than one pass) the backward tracklet ids, both in frame order."""
     def vote(lb: np.ndarray, cf: np.ndarray, tr: np.ndarray, sc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        w = None
+        if cfg.tracklet_foot_evidence > 0:
+            w = foot_vote_weights(lb, cfg.tracklet_foot_evidence, tr, cfg.tracklet_foot_evidence_frames)
         if cfg.tracklet_vote_prior > 0:
             return vote_labels_with_prior(lb, cf, tr, sc, cfg.tracklet_own_weight, cfg.tracklet_min_support,
-                                          cfg.tracklet_vote_prior)
-        return vote_labels(lb, cf, tr, sc, own_weight=cfg.tracklet_own_weight, min_support=cfg.tracklet_min_support)
+                                          cfg.tracklet_vote_prior, weight=w)
+        return vote_labels(lb, cf, tr, sc, own_weight=cfg.tracklet_own_weight, min_support=cfg.tracklet_min_support,
+                           weight=w)
 
     tid = link_tracklets(cen, ok, time_s, gate_px=cfg.tracklet_gate_px, gate_still_px=cfg.tracklet_gate_still_px,
                          hint_vel=label_velocity_hint(lab, cen, time_s))

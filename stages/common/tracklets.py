@@ -112,10 +112,12 @@ def link_tracklets(cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px:
     return tid
 
 
-def _label_votes(lab: np.ndarray, tid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def _label_votes(lab: np.ndarray, tid: np.ndarray, weight: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """The votes of the tracklets: (label per candidate (T, B), L = none; candidate has a
     tracklet (T, B); frames per tracklet and label (N, L + 1), the last column unlabelled), or
-    None without tracklets."""
+    None without tracklets. ``weight`` (T, L), if given: a labelled frame counts ``weight[t, j]``
+    frames for its label j (an unlabelled frame one)."""
     t_n, l_n = lab.shape
     n_tr = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
     if n_tr == 0:
@@ -125,13 +127,18 @@ def _label_votes(lab: np.ndarray, tid: np.ndarray) -> tuple[np.ndarray, np.ndarr
     cand_lab[rr, lab[rr, jj]] = jj
     valid = tid >= 0
     # frames per tracklet and label (np.bincount: np.add.at of ones, cheaper)
-    votes = np.bincount(tid[valid] * (l_n + 1) + cand_lab[valid], minlength=n_tr * (l_n + 1))
+    w = None
+    if weight is not None:
+        w_pad = np.concatenate([np.asarray(weight, np.float64), np.ones((t_n, 1))], axis=1)
+        w = np.take_along_axis(w_pad, cand_lab, axis=1)[valid]
+    votes = np.bincount(tid[valid] * (l_n + 1) + cand_lab[valid], weights=w, minlength=n_tr * (l_n + 1))
     votes = votes.reshape(n_tr, l_n + 1).astype(np.float64)
     return cand_lab, valid, votes
 
 
 def vote_labels(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
-                own_weight: float = 0.5, min_support: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+                own_weight: float = 0.5, min_support: float = 0.5, weight: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Labels (T, L) made consistent along tracklets: returns new (lab, conf).
 
     ``lab`` (T, L) is the candidate index per label (-1 = none) from a per-frame labeller, ``tid``
@@ -140,12 +147,14 @@ def vote_labels(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.nd
     method maximising vote fraction + ``own_weight`` x (the frame's own label), and a label is
     kept only when that sum reaches ``min_support`` (a tracklet mostly left unlabelled gives
     none). Confidence: the candidate's detection score times its tracklet's vote fraction.
+    ``weight`` (T, L), if given, is what a frame's label counts in its tracklet's votes (default one
+    frame each; :func:`_label_votes`).
     """
     l_n = lab.shape[1]
     b_n = tid.shape[1]
     out_lab = np.full_like(lab, -1)
     out_conf = np.zeros_like(conf)
-    counted = _label_votes(lab, tid)
+    counted = _label_votes(lab, tid, weight)
     if counted is None:
         return out_lab, out_conf
     cand_lab, valid, votes = counted
@@ -232,7 +241,8 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
 
 
 def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
-                           own_weight: float, min_support: float, prior: float) -> tuple[np.ndarray, np.ndarray]:
+                           own_weight: float, min_support: float, prior: float,
+                           weight: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`vote_labels` with the evidence of a tracklet's length (subject-model step 4b):
     labels (T, L), confidences.
 
@@ -242,12 +252,14 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
     method on the *shrunk* fractions count / (frames + ``prior``): where two candidates claim one
     label (thighs or knees crossing), the longer tracklet wins (a one-frame tracklet's 1/1 no
     longer beats a four-frame tracklet's 3/4). Confidence: detection score x vote fraction.
+    ``weight`` (T, L): what a frame's label counts (as in :func:`vote_labels`; the pseudo-count
+    ``prior`` is then in the same units).
     """
     l_n = lab.shape[1]
     b_n = tid.shape[1]
     out_lab = np.full_like(lab, -1)
     out_conf = np.zeros_like(conf)
-    counted = _label_votes(lab, tid)
+    counted = _label_votes(lab, tid, weight)
     if counted is None:
         return out_lab, out_conf
     cand_lab, valid, votes = counted

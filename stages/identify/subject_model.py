@@ -91,7 +91,13 @@ Steps (each a plain numpy function below):
    entering the image has no velocity history forward). Version 1.2: after the vote, foot
    candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
    ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
-   (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``).
+   (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``). Version 1.18: a foot
+   label's vote counts 1 + ``tracklet_foot_evidence`` x the other labels of its foot in that frame
+   (:func:`~kinegait.stages.common.label_repair.foot_vote_weights`, on tracklets of at least
+   ``tracklet_foot_evidence_frames`` frames): a foot marker seen alone is labelled by the priors
+   (the far foot's visibility prior calls a lone far-foot marker the heel), one seen with its foot's
+   other markers by the foot triangle, and a far toe's stance tracklet labelled heel alone in 8 frames
+   and toe with its triangle in 8 kept the heel, and lent the toe label to the heel when it appeared.
 4c. **Entry back-tracking** (ours, version 1.3): the frames before the first well-labelled frames
    (:func:`~kinegait.stages.common.label_repair.entry_anchor`: the first ``entry_anchor_frames``
    consecutive frames that each hold the
@@ -698,7 +704,11 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.17"  # 1.17: the far shoulder label's height is judged up to the far shoulder's plane along the
+    version = "1.18"  # 1.18: in the tracklet vote a foot label counts 1 + tracklet_foot_evidence x the other labels of
+    # its foot in the frame, on tracklets of >= tracklet_foot_evidence_frames frames (label_repair.foot_vote_weights):
+    # a far toe seen alone through stance was labelled heel by the far-foot visibility prior in 8 frames and toe
+    # with its triangle in 8, and the vote kept the heel (a seed-13 trial: 26 errors -> 2);
+    # 1.17: the far shoulder label's height is judged up to the far shoulder's plane along the
     # candidate's ray (far_shoulder_plane_m, far_plane_heights: seen past the trunk it was restored 0.2-0.3 m too near and
     # 3-5 cm low, and the joint labeller left it unlabelled in 20 % of its frames; a seed-17 trial lost 9 of 14);
     # 1.16: the far-side plane constraint's plane follows the path's lateral drift
@@ -908,6 +918,17 @@ class SubjectModel(IdentifyStage):
             1.0, ge=0, description="tracklets: pseudo-count of frames added to every tracklet when two candidates claim "
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
                              "0 = version 1.0 (the library vote: fractions alone)")
+        tracklet_foot_evidence: float = Field(
+            1.0, ge=0, description="tracklets (version 1.18, label_repair.foot_vote_weights): in the tracklet vote a "
+                                   "foot label counts 1 + this x the other labels of its foot in that frame (a lone "
+                                   "foot marker is labelled by the priors, a foot seen with its other markers by "
+                                   "the foot triangle): a far toe seen alone through stance, labelled heel by the "
+                                   "far foot's visibility prior, outvoted the frames its triangle was seen whole; "
+                                   "0 = version 1.17 (every frame counts one)")
+        tracklet_foot_evidence_frames: int = Field(
+            5, ge=0, description="tracklets (version 1.18): the foot-evidence weights apply on tracklets of at least "
+                                 "this many frames only (a shorter one may have jumped between two markers of a "
+                                 "foot, and the weights gave one marker's label to the other)")
         tracklet_reappear_frames: int = Field(
             3, ge=0, le=5, description="tracklets (version 1.12, reappear_cuts): a tracklet is cut where a marker "
                                        "hidden for up to this many frames reappears on it (the candidate at its "
