@@ -704,7 +704,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.18"  # 1.18: in the tracklet vote a foot label counts 1 + tracklet_foot_evidence x the other labels of
+    version = "1.19"  # 1.19: the 1.18 foot evidence is off by default (tracklet_foot_evidence 0: outputs as 1.17); on,
+    # it made the simulator's render of realgait s09 lose its near knee (knee 3.3 -> 14.4 deg against the same analysis
+    # of its truth trajectories) while it fixed one development trial; 1.18: in the tracklet vote a foot label counts 1 + tracklet_foot_evidence x the other labels of
     # its foot in the frame, on tracklets of >= tracklet_foot_evidence_frames frames (label_repair.foot_vote_weights):
     # a far toe seen alone through stance was labelled heel by the far-foot visibility prior in 8 frames and toe
     # with its triangle in 8, and the vote kept the heel (a seed-13 trial: 26 errors -> 2);
@@ -919,7 +921,9 @@ class SubjectModel(IdentifyStage):
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
                              "0 = version 1.0 (the library vote: fractions alone)")
         tracklet_foot_evidence: float = Field(
-            1.0, ge=0, description="tracklets (version 1.18, label_repair.foot_vote_weights): in the tracklet vote a "
+            0.0, ge=0, description="tracklets (version 1.18, label_repair.foot_vote_weights; off by default since "
+                                   "1.19: 1.0 fixed a development trial, 26 -> 2 errors, but cost the s09 render its "
+                                   "near knee, 3.3 -> 14.4 deg): in the tracklet vote a "
                                    "foot label counts 1 + this x the other labels of its foot in that frame (a lone "
                                    "foot marker is labelled by the priors, a foot seen with its other markers by "
                                    "the foot triangle): a far toe seen alone through stance, labelled heel by the "

@@ -95,7 +95,7 @@ class Tracking(IdentifyStage):
     """Constant-velocity + Hungarian tracking labeller seeded by the subject model's first good frames."""
 
     name = "tracking"
-    version = "1.10"  # 1.10: seeded by subject-model 1.18 (foot-evidence weights in the tracklet vote); 1.9: seeded by subject-model 1.17 (far shoulder height up to its plane); 1.8: seeded by subject-model 1.16 (far-side plane follows the path's drift); 1.7: seeded by subject-model 1.15 (its entry back-tracking costs and reappear cuts); 1.1: the subject model 1.1 (floating markers, foot split) seeds it; 1.2: its 1.3 foot term (toe_behind_cost); 1.3: its 1.4 floor mask; 1.4: its 1.5 thigh depths (thigh_labelling_depth, far_window_max_dev_mm); 1.5: its 1.6 walkway guard; 1.6: its 1.7 stature fit
+    version = "1.11"  # 1.11: seeded by subject-model 1.19 (the foot evidence off again); 1.10: seeded by subject-model 1.18 (foot-evidence weights in the tracklet vote); 1.9: seeded by subject-model 1.17 (far shoulder height up to its plane); 1.8: seeded by subject-model 1.16 (far-side plane follows the path's drift); 1.7: seeded by subject-model 1.15 (its entry back-tracking costs and reappear cuts); 1.1: the subject model 1.1 (floating markers, foot split) seeds it; 1.2: its 1.3 foot term (toe_behind_cost); 1.3: its 1.4 floor mask; 1.4: its 1.5 thigh depths (thigh_labelling_depth, far_window_max_dev_mm); 1.5: its 1.6 walkway guard; 1.6: its 1.7 stature fit
 
     class Config(SubjectModel.Config):
         seed_frames: int = Field(3, ge=1, description="consecutive well-labelled frames that seed the tracks")

@@ -37,7 +37,7 @@ def test_lone_far_toe_takes_the_label_its_triangle_gave() -> None:
     # version 1.17: 9 lone frames called heel outvote 8 called toe; the toe keeps the heel label
     assert (old[:n_alone, L_HEE] == 0).all()
     assert not (old[:, L_TOE] == 0).any()
-    new, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config())
+    new, _, _ = tracklet_vote(lab, conf, cen, ok, score, time_s, SubjectModel.Config(tracklet_foot_evidence=1.0))
     assert (new[:, L_TOE] == 0).all()
     assert (new[n_alone:, L_ANK] == 1).all()
     assert not (new[:, L_HEE] == 0).any()
