@@ -575,20 +575,13 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
         uv, area, n_points, frm_a, split_a = kernel_cluster_filter(uv, area, n_points, frm_a, split_a,
                                                                    cfg.kernel_radius_px)
     r_eq = np.sqrt(area / np.pi)
-    half = np.minimum(np.ceil(r_eq).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
-    z_mm, inside = roi_filter(dc, uv, half, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a, **refl)
-    if roi is not None and cfg.float_window_px > 0 and not inside.all():
-        # (4b) a marker on a wand or at the silhouette can have only background around it: the
-        # nearest surface of a wider window (the limb it is fixed to) stands in
-        z_mm, inside = float_marker_surface(dc, uv, half, z_mm, inside, roi, k, (u0, v0), cfg, full, frm_a,
-                                            refl_bg)
+
+    def surface(uv_c: np.ndarray, r_c: np.ndarray, frm_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return candidate_surface(dc, uv_c, r_c, frm_c, roi, k, (u0, v0), cfg, full, refl, refl_bg)
+
+    z_mm, inside = surface(uv, r_eq, frm_a)
     has_z = np.isfinite(z_mm)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        r_exp = k.fx * cfg.marker_diameter_m / 2 / (z_mm / 1000.0)
-        ratio = (r_eq + 0.5) / (r_exp + 0.5)  # +0.5 px: pixel quantisation of tiny discs
-        size_ok = (ratio >= cfg.min_radius_ratio) & (ratio <= cfg.max_radius_ratio)
-        score = np.where(has_z, np.exp(-np.abs(np.log(ratio))), 0.5)
-    keep = np.where(has_z, inside & size_ok, not cfg.require_depth)
+    ratio, score, keep = size_test(r_eq, z_mm, inside, k.fx, cfg)
     # a split whose halves are too small for a marker at their depth was one partly covered
     # marker (a half disc is elongated too): the two halves become one candidate again
     halves = np.flatnonzero(split_a)
@@ -603,20 +596,9 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
         if cfg.split_undo_retest:
             # the ROI and depth tests of the re-merged candidate at its own position: the first half
             # alone can lie outside the ROI (a disc cut by the image border, half of it at u < 1)
-            half_m = np.minimum(np.ceil(r_eq[a_i]).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
-            z_m, in_m = roi_filter(dc, uv[a_i], half_m, roi, k, (u0, v0), cfg.pixel_offset_px, full, frm_a[a_i],
-                                   **refl)
-            if roi is not None and cfg.float_window_px > 0 and not in_m.all():
-                z_m, in_m = float_marker_surface(dc, uv[a_i], half_m, z_m, in_m, roi, k, (u0, v0), cfg, full,
-                                                 frm_a[a_i], refl_bg)
-            inside[a_i], has_z[a_i] = in_m, np.isfinite(z_m)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                r_exp[a_i] = k.fx * cfg.marker_diameter_m / 2 / (z_m / 1000.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ra = (r_eq[a_i] + 0.5) / (r_exp[a_i] + 0.5)
-            score[a_i] = np.where(has_z[a_i], np.exp(-np.abs(np.log(ra))), 0.5)
-            keep[a_i] = np.where(has_z[a_i], inside[a_i] & (ra >= cfg.min_radius_ratio) & (ra <= cfg.max_radius_ratio),
-                                 not cfg.require_depth)
+            z_mm[a_i], inside[a_i] = surface(uv[a_i], r_eq[a_i], frm_a[a_i])
+            has_z[a_i] = np.isfinite(z_mm[a_i])
+        _, score[a_i], keep[a_i] = size_test(r_eq[a_i], z_mm[a_i], inside[a_i], k.fx, cfg)
         keep[b_i] = False
     if area_split:
         # (3d) a blob too large for one marker at its depth is two (or three) merged markers
@@ -628,17 +610,8 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
                 src, p_uv, p_area = pieces
                 p_frm, p_pts = frm_a[src], n_points[src]
                 p_r = np.sqrt(p_area / np.pi)
-                p_half = np.minimum(np.ceil(p_r).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
-                p_z, p_in = roi_filter(dc, p_uv, p_half, roi, k, (u0, v0), cfg.pixel_offset_px, full, p_frm, **refl)
-                if roi is not None and cfg.float_window_px > 0 and not p_in.all():
-                    p_z, p_in = float_marker_surface(dc, p_uv, p_half, p_z, p_in, roi, k, (u0, v0), cfg, full, p_frm,
-                                                     refl_bg)
-                p_has = np.isfinite(p_z)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    p_ra = (p_r + 0.5) / (k.fx * cfg.marker_diameter_m / 2 / (p_z / 1000.0) + 0.5)
-                    p_score = np.where(p_has, np.exp(-np.abs(np.log(p_ra))), 0.5)
-                    p_keep = np.where(p_has, p_in & (p_ra >= cfg.min_radius_ratio) & (p_ra <= cfg.max_radius_ratio),
-                                      not cfg.require_depth)
+                p_z, p_in = surface(p_uv, p_r, p_frm)
+                _, p_score, p_keep = size_test(p_r, p_z, p_in, k.fx, cfg)
                 # the merged candidate gives way to its pieces when at least one of them is a marker
                 keep[np.unique(src[p_keep])] = False
                 uv, r_eq, score = np.concatenate([uv, p_uv]), np.concatenate([r_eq, p_r]), np.concatenate([score, p_score])
@@ -649,6 +622,37 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
                         r_eq[sel].tolist(), score[sel].tolist(), n_points[sel].tolist(), strict=True):
         out[f].append(tuple(blob))
     return out, thr
+
+
+def candidate_surface(dc: np.ndarray, uv: np.ndarray, r_px: np.ndarray, frm: np.ndarray, roi: dict | None,
+                      k: Intrinsics, origin: tuple[int, int], cfg: KernelCluster.Config, full: tuple[int, int],
+                      refl: dict[str, Any], refl_bg: Callable[[], np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+    """Surface depth (mm, NaN = none) and ROI test of candidates at ``uv`` (px, crop frame) of
+    equivalent radius ``r_px``: the depth window grown by ``roi_window_px`` (4), and (4b) for a
+    marker with only background around it (on a wand, at the silhouette) the nearest surface of a
+    wider window, the limb it is fixed to."""
+    half = np.minimum(np.ceil(r_px).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
+    z_mm, inside = roi_filter(dc, uv, half, roi, k, origin, cfg.pixel_offset_px, full, frm, **refl)
+    if roi is not None and cfg.float_window_px > 0 and not inside.all():
+        z_mm, inside = float_marker_surface(dc, uv, half, z_mm, inside, roi, k, origin, cfg, full, frm, refl_bg)
+    return z_mm, inside
+
+
+def size_test(r_px: np.ndarray, z_mm: np.ndarray, inside: np.ndarray, fx_px: float,
+              cfg: KernelCluster.Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ratio, score, keep) of candidates of equivalent radius ``r_px`` at surface depth ``z_mm``:
+    ratio = (r_eq + 0.5) / (r_exp + 0.5) against a marker's radius at that depth (+0.5 px: pixel
+    quantisation of tiny discs), score exp(-|ln ratio|) (0.5 without a depth), kept when inside the
+    ROI with the ratio within [min_radius_ratio, max_radius_ratio] (without a depth: unless
+    ``require_depth``)."""
+    has_z = np.isfinite(z_mm)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r_exp = fx_px * cfg.marker_diameter_m / 2 / (z_mm / 1000.0)
+        ratio = (r_px + 0.5) / (r_exp + 0.5)
+        size_ok = (ratio >= cfg.min_radius_ratio) & (ratio <= cfg.max_radius_ratio)
+        score = np.where(has_z, np.exp(-np.abs(np.log(ratio))), 0.5)
+    keep = np.where(has_z, inside & size_ok, not cfg.require_depth)
+    return ratio, score, keep
 
 
 class KernelCluster(DetectStage):
