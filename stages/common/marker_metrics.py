@@ -8,11 +8,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import zarr
+from kinegait.stages.common.zarr_nodes import group_at, list_attr, read_array
 
 from kinegait.ablate_metrics import read_output
 from kinegait.artifacts import Markers
-from kinegait.errors import StoreError
 from kinegait.store import TrialStore
 
 
@@ -20,18 +19,11 @@ def truth_positions(store: TrialStore, labels: list[str]) -> np.ndarray | None:
     """Truth marker positions (frame, marker, 3) in ``labels`` order (NaN where unknown), or None."""
     if "truth" not in store.root:
         return None
-    g = store.root["truth"]
-    if not isinstance(g, zarr.Group):
-        raise StoreError(f"{store.path}: truth is a zarr array, expected a group")
+    g = group_at(store.root, "truth")
     if "marker_position_m" not in g:
         return None
-    tl = g.attrs.get("labels", [])
-    if not isinstance(tl, list):
-        raise StoreError(f"{store.path}: truth's 'labels' attribute is {tl!r}, expected a list of marker names")
-    arr = g["marker_position_m"]
-    if not isinstance(arr, zarr.Array):
-        raise StoreError(f"{store.path}: truth/marker_position_m is a zarr group, expected an array")
-    pos = np.asarray(arr[...], dtype=np.float64)
+    tl = list_attr(g, "labels", [])
+    pos = read_array(g, "marker_position_m", np.float64)
     out = np.full((pos.shape[0], len(labels), 3), np.nan)
     for j, lab in enumerate(labels):
         if lab in tl:

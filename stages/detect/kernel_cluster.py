@@ -392,8 +392,7 @@ def roi_filter(dc: np.ndarray, uv_crop: np.ndarray, half_px: np.ndarray, roi: di
 
 def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm: np.ndarray, inside: np.ndarray,
                          roi: dict, k: Intrinsics, offset_uv: tuple[int, int], cfg, full: tuple[int, int],
-                         frame_idx: np.ndarray, reflector_bg_mm: np.ndarray | Callable[[], np.ndarray] | None = None
-                         ) -> tuple[np.ndarray, np.ndarray]:
+                         frame_idx: np.ndarray, refl: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Step 4b (version 1.1): surface depth (mm) and ROI test of the candidates outside the walkway ROI
     retried in windows ``cfg.float_window_px`` wider; returns updated copies of ``z_mm`` and ``inside``.
 
@@ -401,18 +400,19 @@ def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm:
     ROI) all around its own window, though its limb is a few pixels away. Only candidates whose
     wider window reaches a surface inside the ROI (and off the clean stage's static reflectors)
     are taken back; the size check against that depth follows as for every candidate.
-    ``reflector_bg_mm``: see :func:`on_reflector` (with ``cfg.reflector_depth_margin_mm``).
+    ``refl``: :func:`roi_filter`'s ``reflector_*`` options (see :func:`on_reflector`; None: every
+    candidate on a reflector's pixels is rejected).
     """
     z_mm, inside = z_mm.copy(), inside.copy()
-    margin, centre = getattr(cfg, "reflector_depth_margin_mm", 0.0), getattr(cfg, "reflector_centre_px", 1.5)
+    refl = refl or {}
     # the clean stage's static reflectors stay rejected without a second look
-    retry = np.flatnonzero(~inside & ~on_reflector(roi, uv + np.asarray(offset_uv, np.float64), dc, half, frame_idx,
-                                                   offset_uv, reflector_bg_mm, margin, centre))
+    retry = np.flatnonzero(~inside & ~on_reflector(
+        roi, uv + np.asarray(offset_uv, np.float64), dc, half, frame_idx, offset_uv, refl.get("reflector_bg_mm"),
+        refl.get("reflector_margin_mm", 0.0), refl.get("reflector_centre_px", 1.5)))
     if len(retry) == 0:
         return z_mm, inside
     z2, in2 = roi_filter(dc, uv[retry], half[retry] + cfg.float_window_px, roi, k, offset_uv, cfg.pixel_offset_px,
-                         full, frame_idx[retry], reflector_bg_mm=reflector_bg_mm, reflector_margin_mm=margin,
-                         reflector_centre_px=centre)
+                         full, frame_idx[retry], **refl)
     take = retry[in2]
     z_mm[take] = z2[in2]
     inside[take] = True
@@ -577,7 +577,7 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
     r_eq = np.sqrt(area / np.pi)
 
     def surface(uv_c: np.ndarray, r_c: np.ndarray, frm_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return candidate_surface(dc, uv_c, r_c, frm_c, roi, k, (u0, v0), cfg, full, refl, refl_bg)
+        return candidate_surface(dc, uv_c, r_c, frm_c, roi, k, (u0, v0), cfg, full, refl)
 
     z_mm, inside = surface(uv, r_eq, frm_a)
     has_z = np.isfinite(z_mm)
@@ -626,7 +626,7 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
 
 def candidate_surface(dc: np.ndarray, uv: np.ndarray, r_px: np.ndarray, frm: np.ndarray, roi: dict | None,
                       k: Intrinsics, origin: tuple[int, int], cfg: KernelCluster.Config, full: tuple[int, int],
-                      refl: dict[str, Any], refl_bg: Callable[[], np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+                      refl: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Surface depth (mm, NaN = none) and ROI test of candidates at ``uv`` (px, crop frame) of
     equivalent radius ``r_px``: the depth window grown by ``roi_window_px`` (4), and (4b) for a
     marker with only background around it (on a wand, at the silhouette) the nearest surface of a
@@ -634,7 +634,7 @@ def candidate_surface(dc: np.ndarray, uv: np.ndarray, r_px: np.ndarray, frm: np.
     half = np.minimum(np.ceil(r_px).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
     z_mm, inside = roi_filter(dc, uv, half, roi, k, origin, cfg.pixel_offset_px, full, frm, **refl)
     if roi is not None and cfg.float_window_px > 0 and not inside.all():
-        z_mm, inside = float_marker_surface(dc, uv, half, z_mm, inside, roi, k, origin, cfg, full, frm, refl_bg)
+        z_mm, inside = float_marker_surface(dc, uv, half, z_mm, inside, roi, k, origin, cfg, full, frm, refl)
     return z_mm, inside
 
 

@@ -33,6 +33,9 @@ class Primitives:
     boxes: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float]]
 
 
+#: Greater trochanter (its skin marker's surface point) lateral of the hip joint centre, m at 1.75 m stature
+TROCHANTER_LATERAL_M = 0.08
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
@@ -169,7 +172,7 @@ def trochanter_markers(markers_lab: np.ndarray, body: Body, marker_radius_m: flo
     R_HJC / L_HJC): a point inside the pelvis, always hidden in the rendered body, where the
     method's protocol has a marker on the greater trochanter. Each HIP marker moves laterally
     (along Y only, X and Z kept: the sagittal knee angle is unchanged) to where
-    :func:`body_from_markers` puts a trochanter marker relative to its hip joint, 0.08 x (height /
+    :func:`body_from_markers` puts a trochanter marker relative to its hip joint, TROCHANTER_LATERAL_M x (height /
     1.75 m) + the marker radius lateral of the joint centre (the near hip faces the camera, the far
     one is behind the pelvis as in every capture). ``markers_lab`` (T, 14, 3) gait-lab frame (X
     forward, Y left, Z up), m; NaN samples stay NaN. Returns a copy."""
@@ -178,7 +181,7 @@ def trochanter_markers(markers_lab: np.ndarray, body: Body, marker_radius_m: flo
     for s, lat_y in (("R", -1.0), ("L", 1.0)):
         j = MODEL_MARKERS.index(f"{s}_HIP")
         ok = np.isfinite(out[:, j, 1])
-        out[ok, j, 1] = body.joints[f"{s}_hip"][ok, 1] + lat_y * (0.08 * sc + marker_radius_m)
+        out[ok, j, 1] = body.joints[f"{s}_hip"][ok, 1] + lat_y * (TROCHANTER_LATERAL_M * sc + marker_radius_m)
     return out
 
 
@@ -227,7 +230,7 @@ def body_from_markers(markers_lab: np.ndarray, rate_hz: float, marker_radius_m: 
         elif hip_marker == "joint_centre":
             j[f"{s}_hip"] = hipm.copy()
         else:
-            j[f"{s}_hip"] = hipm - lat * (0.08 * sc + R)
+            j[f"{s}_hip"] = hipm - lat * (TROCHANTER_LATERAL_M * sc + R)
         j[f"{s}_knee"] = kne - leg * (0.060 * sc + R)
         j[f"{s}_ankle"] = ank - leg * (0.047 * sc + R)
         j[f"{s}_heel"] = hee + fwd * (R + 0.04 * sc)
