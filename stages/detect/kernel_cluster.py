@@ -35,7 +35,12 @@ Paper, Section II-B, in four parts:
    are saturated, so the IR values hold no peaks) and each piece, with its pixel count as area,
    is tested (ROI, depth, size) like any candidate. The merged candidate gives way when a piece
    passes. On the development cohort single markers reach 1.36, two merged 1.45-1.56, three
-   1.81-1.85.
+   1.81-1.85. Since version 1.5 a floating candidate (its window's surface more than
+   ``split_float_gap_mm`` behind the nearest surface of the window ``float_window_px`` wider: a
+   wand marker seen against the background, whose own depth is the background's) is judged at
+   that nearer surface, its limb (:func:`split_ratio`): at the background's depth one wand marker
+   looked like two (the render of a walk with thigh wands: ratio 1.44-1.55, split into halves
+   0.9 radii apart, one of them taken by another label).
 4. **Kernel cluster filter**: candidates closer than ``kernel_radius_px`` are one marker
    (fragments of a partly occluded disc) and are merged (area-weighted); clusters whose
    equivalent radius disagrees with a marker of ``marker_diameter_m`` at the surface depth, or
@@ -419,6 +424,28 @@ def float_marker_surface(dc: np.ndarray, uv: np.ndarray, half: np.ndarray, z_mm:
     return z_mm, inside
 
 
+def split_ratio(dc: np.ndarray, uv: np.ndarray, r_px: np.ndarray, z_mm: np.ndarray, ratio: np.ndarray,
+                frm: np.ndarray, fx_px: float, cfg) -> np.ndarray:
+    """Step 3d's radius ratios of candidates (crop px ``uv``, radius ``r_px``, surface ``z_mm``, size-test
+    ``ratio``, frames ``frm``), a floating candidate's at its limb's depth (version 1.5).
+
+    A candidate whose window's surface (its nearest 10 %, :func:`roi_filter`) lies more than
+    ``cfg.split_float_gap_mm`` behind the nearest surface of the window ``cfg.float_window_px``
+    wider has only background around it (a wand marker, a marker off the silhouette): its own depth
+    is unknown, and its size is judged at the nearer surface, the limb it is fixed to (a nearer
+    depth: a larger expected radius, a smaller ratio). Returns a new array."""
+    out = ratio.copy()
+    if cfg.split_float_gap_mm <= 0 or cfg.float_window_px <= 0 or len(uv) == 0:
+        return out
+    half = np.minimum(np.ceil(r_px).astype(np.int64), cfg.max_window_half_px) + cfg.roi_window_px
+    z_near = surface_depth_many(dc, uv, half + cfg.float_window_px, frame_idx=frm, quantile=0.1)
+    with np.errstate(invalid="ignore"):
+        far = np.isfinite(z_near) & (z_mm - z_near > cfg.split_float_gap_mm)
+    if far.any():
+        out[far] = size_test(r_px[far], z_near[far], np.ones(int(far.sum()), bool), fx_px, cfg)[0]
+    return out
+
+
 def _area_split_pieces(big: np.ndarray, uv: np.ndarray, frm: np.ndarray, ratio: np.ndarray, table: np.ndarray,
                        blob_of_row: list, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Step 3d: the pieces of the candidates ``big`` (indices into ``uv`` (N, 2) crop px, ``frm``,
@@ -605,7 +632,11 @@ def detect_chunk(ir: np.ndarray, depth_mm: np.ndarray, cfg: KernelCluster.Config
         with np.errstate(invalid="ignore"):
             big = np.flatnonzero(~split_a & has_z & (ratio >= cfg.split_area_ratio) & (ratio <= cfg.max_radius_ratio))
         if len(big):
-            pieces = _area_split_pieces(big, uv, frm_a, ratio, table, blob_of_row, cfg)
+            ratio_s = ratio.copy()
+            ratio_s[big] = split_ratio(dc, uv[big], r_eq[big], z_mm[big], ratio[big], frm_a[big], k.fx, cfg)
+            big = big[ratio_s[big] >= cfg.split_area_ratio]
+        if len(big):
+            pieces = _area_split_pieces(big, uv, frm_a, ratio_s, table, blob_of_row, cfg)
             if pieces is not None:
                 src, p_uv, p_area = pieces
                 p_frm, p_pts = frm_a[src], n_points[src]
@@ -660,8 +691,9 @@ class KernelCluster(DetectStage):
 
     name = "kernel-cluster"
     # 1.4: merged markers split by blob area at their depth (3d: 2- / 3-means of the pixels) and
-    # markers in front of a static reflector kept (4c: surface nearer than the reflector's)
-    version = "1.4"
+    # markers in front of a static reflector kept (4c: surface nearer than the reflector's);
+    # 1.5: a floating candidate's area split judged at its limb's depth (split_float_gap_mm)
+    version = "1.5"
 
     class Config(StageConfig):
         max_blobs: int = Field(24, ge=1, description="blob slots per frame (padded with NaN)")
@@ -720,6 +752,11 @@ class KernelCluster(DetectStage):
             1.72, ge=0, description="version 1.4: radius ratio from which a blob split by area is three markers "
                                     "(3-means; development cohort: 1.81-1.85 for ankle, heel and the other toe); "
                                     "0 = at most two")
+        split_float_gap_mm: float = Field(
+            300.0, ge=0, description="version 1.5: a candidate whose window's surface lies more than this behind the "
+                                     "nearest surface of the window float_window_px wider (a wand marker seen against "
+                                     "the background) is judged for the area split at that nearer surface, its limb, "
+                                     "mm; 0 = at its window's surface (version 1.4)")
         reflector_depth_margin_mm: float = Field(
             150.0, ge=0, description="version 1.4: a candidate on a static reflector's pixels is not the reflector "
                                      "(and is tested like any candidate) when the median depth of its window is "

@@ -66,4 +66,4 @@ def test_stage_output_through_run() -> None:
     blobs = KernelCluster().run(StageContext(trial=info, node="d", frames=range(1)), frames=frames)["blobs"]
     cen = blobs.centroid_px[0][np.isfinite(blobs.centroid_px[0, :, 0])]
     assert len(cen) == 1 and np.hypot(*(cen[0] - (0.4, 30.3))) < 0.6
-    assert KernelCluster.version == "1.4"
+    assert KernelCluster.version == "1.5"

@@ -1,5 +1,5 @@
 """kernel-cluster 1.4: markers merged in one blob split by its area (3d), markers in front of a
-static reflector kept (4c)."""
+static reflector kept (4c); 1.5: a floating (wand) marker judged at its limb's depth for the split."""
 
 from __future__ import annotations
 
@@ -94,7 +94,34 @@ def test_area_ratio_config_is_checked() -> None:
     with pytest.raises(ValidationError, match="split_area_ratio3"):
         KernelCluster.Config(split_area_ratio=1.6, split_area_ratio3=1.5)
     KernelCluster.Config(split_area_ratio=0.0, split_area_ratio3=1.5)  # split off: ratio3 unused
-    assert KernelCluster.version == "1.4"
+    assert KernelCluster.version == "1.5"
+
+
+def test_wand_marker_against_the_background_is_not_split() -> None:
+    """A thigh-wand marker 2.75 m away seen against a wall 3.7 m behind it (the render of a walk with
+    Codamotion gait wands), its thigh at 2.9 m 10 px to the side: at the wall's depth the blob is too
+    large for one marker (radius ratio ~1.5) and was split into two halves 0.9 radii apart (version
+    1.4); at the limb's depth it is one marker."""
+    centre = (30.0, 30.0)
+    m = _mask([centre], R_BLOB).astype(bool)
+    ir = np.where(m, 65535, 1500).astype(np.uint16)[None]
+    depth = np.full((60, 60), 3700, np.uint16)
+    depth[:, 40:] = 2900  # the thigh the wand is fixed to, 10 px to the side
+    depth[m] = 0
+    depth = depth[None]
+    cfg = KernelCluster.Config()
+    one, _ = detect_chunk(ir, depth, cfg, K, None, (0, 0, 60, 60))
+    two, _ = detect_chunk(ir, depth, cfg.model_copy(update={"split_float_gap_mm": 0.0}), K, None, (0, 0, 60, 60))
+    assert len(one[0]) == 1 and np.hypot(one[0][0][0] - centre[0], one[0][0][1] - centre[1]) < 0.3
+    assert len(two[0]) == 2  # version 1.4
+    # a blob that is two merged markers is still split against the background
+    pair = [(25.0, 30.0), (27.3, 30.6)]
+    mp = _mask(pair, R_BLOB).astype(bool)
+    ir2 = np.where(mp, 65535, 1500).astype(np.uint16)[None]
+    depth2 = np.full((60, 60), 2600, np.uint16)
+    depth2[mp] = 0
+    got, _ = detect_chunk(ir2, depth2[None], cfg, K, None, (0, 0, 60, 60))
+    assert _matched(np.array([b[:2] for b in got[0]]), pair) == 2
 
 
 @pytest.fixture(scope="module")
