@@ -12,11 +12,14 @@ saves (``benchmarks/results/image_quality.json``):
 * recall and labelling accuracy also restricted to the markers inside the walkway ROI (between the
   start and end points of the beta model: the subject entering or leaving the image is outside);
 * frames per second of each stage on one core (frames held in memory; threadpoolctl limits BLAS;
-  best of three runs, since the development machine is shared).
+  best of three runs, since the development machine is shared);
+* summaries over all trials and per group: ``summary_simulator`` (generated gait),
+  ``summary_real_motion`` (renders of the real walks), ``summary_cohort`` (``--extra-cohort``).
 
 Trials: the project's simulator (``kinegait.stages.source.simulated``): healthy and hemiparetic
 gait at two camera distances with the simulator's distractors, and, unless ``--quick``, trials
-driven by real motion from ../shared/data/realgait. When the simulator is not installed, the
+driven by real motion from ../shared/data/realgait (the first two files at 2.75 m, ``real_*``, and
+the accuracy benchmark's eight renders, ``render_*``). When the simulator is not installed, the
 self-contained generator ``kinegait.stages.common.synthetic_markers`` is used instead
 (``--synthetic`` forces it). The worst frame of every trial (most labelling errors) of the
 default pipeline is drawn to ``image_quality_worst_<trial>.png`` beside the JSON (``--out``'s folder,
@@ -85,6 +88,14 @@ def simulator_trials(tmp: Path, quick: bool) -> list[Trial]:
     if not quick and SHARED.is_dir():
         for f in sorted(SHARED.rglob("*.npz"))[:2]:
             specs.append((f"real_{f.stem}", {"motion": str(f), "camera": {"distance_m": 2.75}}))
+        # the accuracy benchmark's renders of real walks (its spec: seed 3, the default camera), so
+        # that their labelling here and their gait errors end to end there are of the same frames
+        from accuracy import REAL_FOR_SIMULATION
+
+        for name in REAL_FOR_SIMULATION:
+            f = SHARED / f"{name}.npz"
+            if f.is_file():
+                specs.append((f"render_{f.stem}", {"motion": str(f), "seed": 3}))
     out = []
     for name, spec in specs:
         path = tmp / f"{name}.kgtrial"
@@ -99,7 +110,7 @@ def simulator_trials(tmp: Path, quick: bool) -> list[Trial]:
         g = st.group("truth")
         truth = {k: np.asarray(g[k]) for k in ("marker_position_m", "marker_px", "visibility", "distractor_px",
                                                "distractor_position_m")}
-        out.append(Trial(name, frames, st.info, truth, "simulator"))
+        out.append(Trial(name, frames, st.info, truth, "simulator" if "motion" not in spec else "real_motion"))
     return out
 
 
@@ -441,7 +452,9 @@ def main(argv: list[str] | None = None) -> int:
                     res["worst_frame"] = save_worst_frame(trial, markers, blobs, correct,
                                                           args.out.parent / f"image_quality_worst_{trial.name}.png")
                 per[trial.name] = res
-            results["variants"][vname] = {"summary": summarise(per), "trials": per}
+            groups = {kind: {t.name: per[t.name] for t in trials if t.kind == kind} for kind in ("simulator", "real_motion", "cohort")}
+            results["variants"][vname] = {"summary": summarise(per), "trials": per,
+                                          **{f"summary_{k}": summarise(g) for k, g in groups.items() if g}}
         _print(results)
     args.out.write_text(json.dumps(results, indent=1))
     print(f"wrote {args.out}")
@@ -472,7 +485,7 @@ def _print(results: dict[str, Any]) -> None:
     print("\nmethod, per trial:")
     for tname, r in m.items():
         d, lab = r["detection"], r["labelling"]
-        print(f"  {tname:28s} recall {_fmt(d['recall'], '.4f')} (in ROI {_fmt(d['recall_in_roi'], '.4f')})  "
+        print(f"  {tname:40s} recall {_fmt(d['recall'], '.4f')} (in ROI {_fmt(d['recall_in_roi'], '.4f')})  "
               f"label {_fmt(lab['labelling_accuracy'], '.4f')} (in ROI {_fmt(lab['labelling_accuracy_in_roi'], '.4f')})  "
               f"3D med {_fmt(lab.get('err3d_mm_median'), '.2f')} mm  swaps {lab['label_swaps']}  "
               f"distractors kept {d['distractor_instances_surviving_detect']}")
@@ -482,6 +495,11 @@ def _print(results: dict[str, Any]) -> None:
         low = {k: round(v, 3) for k, v in lab["accuracy_per_marker"].items() if v is not None and v < 0.99}
         if low:
             print(f"    markers below 99 %: {low}")
+    for key, s in results["variants"]["method"].items():
+        if key.startswith("summary_"):
+            print(f"  method, {key[8:]}: labelling {_fmt(s['labelling_accuracy'], '.4f')}, recall "
+                  f"{_fmt(s['recall'], '.4f')}, 3D median {_fmt(s['err3d_mm_median'], '.2f')} mm, swaps/trial "
+                  f"{_fmt(s['label_swaps_per_trial'], '.1f')}")
 
 
 if __name__ == "__main__":
