@@ -235,7 +235,11 @@ class SimulatedSource(SourceStage):
     # 6: real captures whose hip markers are virtual joint centres (OpenCap's R_HJC / L_HJC; generated
     # trials and other captures bit-identical): the HIP markers move laterally onto the greater trochanter
     # (body.trochanter_markers); inside the pelvis they were hidden in every frame, no knee angle could be measured.
-    version = "6"
+    # 7: truth only (frames bit-identical): a marker whose disc is cut by the image's border is visible when at
+    # least half of the disc is seen in the image (SphereFootprint.seen_fraction), else code 2 (outside view);
+    # the unoccluded part beyond the border counted as visible, so an in-image part hidden behind the other
+    # leg (or a disc mostly beyond the border) was truth the camera could not see.
+    version = "7"
     Config: ClassVar[type[StageConfig]] = SimulatedConfig
 
     @classmethod

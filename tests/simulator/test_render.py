@@ -196,3 +196,28 @@ def test_treadmill_like_capture_becomes_overground(realgait_dir: Path) -> None:
     # the subject walks to the right in the image (camera +X)
     px = prep.truth.marker_px[:, MODEL_MARKERS.index("R_HEE"), 0]
     assert np.nanmean(np.diff(px)) > 0
+
+
+def test_sphere_cut_by_the_border_is_seen_only_in_the_image() -> None:
+    """simulator 7: ``seen_fraction`` is the share of a sphere's disc the camera sees (unoccluded and
+    inside the image); ``visible_fraction`` also counts the unoccluded part beyond the border."""
+    from kinegait.stages.source.simulator.render import render_spheres
+
+    rays = RayGrid.create(KINECT_V2_DEFAULT_INTRINSICS)
+    H, W = rays.shape
+    z = 2.75
+    centre_ray = rays.d[H // 2, W // 2]
+    # a disc centred on the image's right border (u = W - 0.5): half of it beyond
+    edge_ray = rays.d[H // 2, W - 1] + 0.5 * rays.du[H // 2, W - 1]
+    centres = np.stack([centre_ray * z, edge_ray * z, edge_ray * z])
+    radii = np.full(3, 0.0125)
+    Z = np.full((H, W), 4.0)
+    far = render_spheres(centres[:2], radii[:2], rays, Z)
+    assert far[0] is not None and far[1] is not None
+    assert far[0].visible_fraction == pytest.approx(1.0) and far[0].seen_fraction == pytest.approx(1.0)
+    assert far[1].visible_fraction == pytest.approx(1.0)
+    assert far[1].seen_fraction == pytest.approx(0.5, abs=0.08)
+    # the in-image part hidden behind a nearer surface (the other leg): seen by nothing
+    Z[:, W - 8:] = 2.0
+    hidden = render_spheres(centres[2:], radii[2:], rays, Z)[0]
+    assert hidden is not None and hidden.seen_fraction < 0.05 and hidden.visible_fraction > 0.4

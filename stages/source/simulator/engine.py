@@ -290,7 +290,8 @@ def prepare(source: GeneratedGait | Motion, params: SimParams, seed: int) -> Pre
              "walking_direction": "+X", "subject_model": subject, "far_leg_markers": "medial (facing the camera)", "n_dropped_frames": n_dropped,
              "camera_distance_m": params.distance_m, "camera_height_m": params.height_m,
              "camera_position_lab_m": cam.position_lab_m.tolist(), "lab_to_camera": cam.rotation.tolist(),
-             "visibility_codes": {"0": "visible", "1": "occluded", "2": "outside view / out of range",
+             "visibility_codes": {"0": "visible", "1": "occluded", "2": "outside view / out of range, or cut by the image's border with less than "
+                                  "half of its disc seen in the image",
                                   "3": "missing in the motion capture"}}
     truth = SimTruth(markers_cam, px, vis, knee, dist_px, dist_cam, attrs,
                      np.zeros(markers_cam.shape[:2], np.float32))
@@ -348,5 +349,9 @@ def render_frames(prep: PreparedTrial, params: SimParams, seed: int) -> Iterator
                     prep.truth.visible_fraction[i, m] = fp.visible_fraction
                 if vis[i, m] == VIS_VISIBLE and (fp is None or fp.visible_fraction < 0.5):
                     vis[i, m] = VIS_OCCLUDED
+                elif vis[i, m] == VIS_VISIBLE and fp.seen_fraction < 0.5:
+                    # (simulator 7) at least half unoccluded, but the part the camera sees is not:
+                    # a disc cut by the image's border (its in-image part hidden, or most of it beyond)
+                    vis[i, m] = VIS_OUTSIDE
             sensor.frame(Z, C, A, window, spheres, out_depth=d_blk[i - a], out_ir=ir_blk[i - a])
         yield ir_blk, d_blk, prep.timestamps_us[a:b]

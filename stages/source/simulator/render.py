@@ -69,6 +69,23 @@ class RayGrid:
         zp[pad:-pad, pad:-pad] = Z
         return (*cache[pad], zp)
 
+    def padded_linear(self, pad: int) -> np.ndarray:
+        """The ray table padded by ``pad`` px, extended linearly beyond the image by its edge
+        derivatives (where a disc cut by the border would lie: its full area; cached)."""
+        key = -pad - 1  # shares the cache with padded(), which uses pad >= 0
+        if key not in self._pad_cache:
+            H, W = self.shape
+            w = ((pad, pad), (pad, pad), (0, 0))
+            d = np.pad(self.d, w, mode="edge")
+            du, dv = np.pad(self.du, w, mode="edge"), np.pad(self.dv, w, mode="edge")
+            j = np.arange(W + 2 * pad)
+            i = np.arange(H + 2 * pad)
+            off_u = np.where(j < pad, j - pad, np.where(j >= pad + W, j - (pad + W - 1), 0))
+            off_v = np.where(i < pad, i - pad, np.where(i >= pad + H, i - (pad + H - 1), 0))
+            d = d + off_u[None, :, None] * du + off_v[:, None, None] * dv
+            self._pad_cache[key] = (d, du, dv)
+        return self._pad_cache[key][0]
+
 
 @dataclass
 class StaticImage:
@@ -331,8 +348,11 @@ class SphereFootprint:
     coverage: np.ndarray  # visible coverage fraction per pixel of the window, 0..1
     rho_px: np.ndarray    # distance of each window pixel centre from the projected centre, px
     radius_px: float      # projected radius, px
-    visible_fraction: float
+    visible_fraction: float  # unoccluded share of the disc; beyond the image's border not meaningful (edge rays)
     center_px: tuple[float, float]
+    #: unoccluded share of the disc inside the image: what the camera sees of it (a disc cut by the
+    #: border whose in-image part is hidden has visible_fraction up to 1 but seen_fraction 0)
+    seen_fraction: float = 0.0
 
 
 def render_spheres(centers: np.ndarray, radii: np.ndarray, rays: RayGrid, Z: np.ndarray, pad_px: int = 3
@@ -381,6 +401,22 @@ def render_spheres(centers: np.ndarray, radii: np.ndarray, rays: RayGrid, Z: np.
     rho_all = np.hypot((cols - P)[:, None, :] - uv[:, 0, None, None], (rows - P)[:, :, None] - uv[:, 1, None, None])
     tot = cov_all.sum(axis=(1, 2))
     fracs = np.where(tot > 0, cov.sum(axis=(1, 2)) / np.maximum(tot, 1e-12), 0.0)
+    # Beyond the image the padded ray table repeats its edge rays (and the z-buffer hides nothing),
+    # so the coverage there is no part of the disc. The seen share is the in-image visible coverage
+    # over the disc's whole area, for a disc cut by the border from rays extended linearly beyond it.
+    in_img = (((rows - P) >= 0) & ((rows - P) < H))[:, :, None] & (((cols - P) >= 0) & ((cols - P) < W))[:, None, :]
+    area = cov_all.sum(axis=(1, 2))
+    cut = np.flatnonzero(~in_img.all(axis=(1, 2)))
+    if len(cut):
+        dl = rays.padded_linear(P)
+        for q in cut.tolist():
+            sq = (dl[rows[q][:, None], cols[q][None, :]][:, :, None, None, :]
+                  + offs[None, None, None, :, None] * gu[q][:, :, None, None, :]
+                  + offs[None, None, :, None, None] * gv[q][:, :, None, None, :])
+            aq = np.einsum("...k,...k->...", sq, sq)
+            bq = sq @ C[q]
+            area[q] = (bq * bq - aq * c[q, 0, 0, 0, 0] >= 0).mean(axis=(2, 3)).sum()
+    seen = np.where(area > 0, np.minimum((cov * in_img).sum(axis=(1, 2)) / np.maximum(area, 1e-12), 1.0), 0.0)
     for q in range(len(idx)):
         v0, u0 = cv[q] - ext, cu[q] - ext
         v0c, v1c, u0c, u1c = max(v0, 0), min(v0 + n, H), max(u0, 0), min(u0 + n, W)
@@ -388,7 +424,7 @@ def render_spheres(centers: np.ndarray, radii: np.ndarray, rays: RayGrid, Z: np.
             continue
         sl = (slice(v0c - v0, v1c - v0), slice(u0c - u0, u1c - u0))
         out[idx[q]] = SphereFootprint((v0c, v1c, u0c, u1c), cov[q][sl], rho_all[q][sl], float(r_px[q]),
-                                      float(fracs[q]), (float(uv[q, 0]), float(uv[q, 1])))
+                                      float(fracs[q]), (float(uv[q, 0]), float(uv[q, 1])), float(seen[q]))
     return out
 
 
@@ -428,4 +464,5 @@ def render_sphere(center: np.ndarray, radius: float, rays: RayGrid, Z: np.ndarra
     rho = np.hypot(uu - uv[0], vv - uv[1])
     tot = float(cov_all.sum())
     frac = float(cov.sum() / tot) if tot > 0 else 0.0
-    return SphereFootprint((v0c, v1c, u0c, u1c), cov, rho, r_px, frac, (float(uv[0]), float(uv[1])))
+    # the window is clipped to the image: both shares are of the disc's in-image part
+    return SphereFootprint((v0c, v1c, u0c, u1c), cov, rho, r_px, frac, (float(uv[0]), float(uv[1])), frac)
