@@ -341,7 +341,7 @@ def entry_tracklet_labels(lab: np.ndarray, tid: np.ndarray, start: int, min_fram
 
 def short_track_check(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, tid: np.ndarray,
                       span: tuple[int, int], gate_px: float = 4.0, margin_px: float = 2.0, rel: float = 0.3,
-                      max_dt_s: float = 0.1) -> np.ndarray:
+                      max_dt_s: float = 0.1, backward: bool = False) -> np.ndarray:
     """Step 4e (version 1.13): labels (T, L) of one-frame image tracklets re-assigned from the labels'
     own image tracks, in the frames ``span`` = (first, stop) between the entry and the exit; returns
     the new labels (the input is not changed).
@@ -361,7 +361,29 @@ def short_track_check(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: 
     assignment leaves out keeps its candidate when that is still free. Labels on longer tracklets,
     whose image track the vote already followed, and the entry and exit frames (step 4c's) are
     left alone.
+
+    The frames are visited in time order, so a frame's predictions from the two frames after see
+    those frames' labels before they are repaired. ``backward`` (version 1.20): the result is checked
+    again visiting the frames in reverse order (the same check on the time-reversed trial), whose
+    predictions from the frames after are the repaired ones. A marker hidden for a frame that
+    reappears for two frames beside another marker (a far knee behind the near thigh, then next to
+    the near femur marker) has no prediction from before, and from after only once the later frame
+    took its label: forward, the repair reached only the last of those frames.
     """
+    out = _short_track_pass(lab, cen, ok, time_s, tid, span, gate_px, margin_px, rel, max_dt_s)
+    if not backward:
+        return out
+    t_n = out.shape[0]
+    rev = _short_track_pass(out[::-1], np.asarray(cen)[::-1], np.asarray(ok)[::-1],
+                            -np.asarray(time_s, np.float64)[::-1], tid[::-1], (t_n - span[1], t_n - span[0]),
+                            gate_px, margin_px, rel, max_dt_s)
+    return rev[::-1].copy()
+
+
+def _short_track_pass(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, tid: np.ndarray,
+                      span: tuple[int, int], gate_px: float, margin_px: float, rel: float,
+                      max_dt_s: float) -> np.ndarray:
+    """One pass of :func:`short_track_check`, visiting the frames of ``span`` in time order."""
     out = np.array(lab, np.int64, copy=True)
     cen = np.asarray(cen, np.float64)
     ts = np.asarray(time_s, np.float64)

@@ -146,7 +146,11 @@ Steps (each a plain numpy function below):
    ``short_track_gate_px``; the frame takes the new labels where their summed distance drops by more
    than ``short_track_margin_px``. Config ``short_track_check`` (False = version 1.12). 20 simulated
    trials (seed 3, simulator 4): 54 -> 49 labelling errors, the heel / toe swaps of passing feet
-   4 -> 0; the 4 benchmark trials unchanged.
+   4 -> 0; the 4 benchmark trials unchanged. Version 1.20 (``short_track_backward``): the frames are
+   visited forward and then again backward in time; forward, a frame's prediction from the two frames
+   after sees their labels before they are repaired, so a far knee hidden for a frame and then seen for
+   two frames beside the near femur marker got its label back only in the second (the s00 render: 5 ->
+   3 labelling errors; the 80 development trials' counts unchanged).
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -704,7 +708,11 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.19"  # 1.19: the 1.18 foot evidence is off by default (tracklet_foot_evidence 0: outputs as 1.17); on,
+    version = "1.20"  # 1.20: step 4e (short_track_check) is run a second time backward in time (short_track_backward):
+    # forward, a frame's predictions from the frames after saw their labels before the repair, and a far knee
+    # hidden for a frame and then seen for two frames beside the near femur marker (the simulator's render of the
+    # s00 Codamotion walk) got its label only in the second frame (s00 render: 5 -> 3 labelling errors; the 80
+    # development trials' error counts unchanged); 1.19: the 1.18 foot evidence is off by default (tracklet_foot_evidence 0: outputs as 1.17); on,
     # it made the simulator's render of realgait s09 lose its near knee (knee 3.3 -> 14.4 deg against the same analysis
     # of its truth trajectories) while it fixed one development trial; 1.18: in the tracklet vote a foot label counts 1 + tracklet_foot_evidence x the other labels of
     # its foot in the frame, on tracklets of >= tracklet_foot_evidence_frames frames (label_repair.foot_vote_weights):
@@ -948,6 +956,11 @@ class SubjectModel(IdentifyStage):
                               "predict (constant velocity from the two frames before or the two after; 20 simulated "
                               "trials: 54 -> 49 labelling errors, a swing heel and the other foot's toe swapped 4 -> 0); "
                               "False = version 1.12")
+        short_track_backward: bool = Field(
+            True, description="version 1.20 (step 4e): the check is run again visiting the frames in reverse time "
+                              "order, so the predictions from the two frames after are the repaired labels (a far "
+                              "knee hidden for a frame, then two frames beside the near femur marker: forward, only "
+                              "the second frame got its label); False = version 1.19 (forward only)")
         short_track_gate_px: float = Field(4.0, gt=0, description="step 4e: largest distance of a candidate from a "
                                                               "label's prediction (in px of a still marker, see "
                                                               "short_track_rel); leaving a label out costs this")
@@ -1168,7 +1181,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True, tids=tracks)
             if cfg.short_track_check:  # version 1.13
                 new = short_track_check(lab, cen, ok, time_s, tid, (span_lo, span_hi), cfg.short_track_gate_px,
-                                        cfg.short_track_margin_px, cfg.short_track_rel)
+                                        cfg.short_track_margin_px, cfg.short_track_rel,
+                                        backward=cfg.short_track_backward)
                 moved = (new != lab) & (new >= 0)
                 conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1),
                                 np.where(new >= 0, conf, 0.0))

@@ -8,6 +8,7 @@ from kinegait.stages.common.label_repair import short_track_check
 from kinegait.stages.identify.subject_model import LABELS, SubjectModel
 
 R_HEE, L_TOE = LABELS.index("R_HEE"), LABELS.index("L_TOE")
+R_FEM, L_KNE = LABELS.index("R_FEM"), LABELS.index("L_KNE")
 T_N, PASS = 12, 7
 
 
@@ -62,7 +63,53 @@ def test_margin() -> None:
     assert np.array_equal(short_track_check(lab, cen, ok, time_s, tid, (0, T_N), margin_px=5.5), lab)
 
 
+def _reappearing_knee() -> tuple[np.ndarray, ...]:
+    """A far knee (candidate 1, 5 px/frame to the right) hidden in frame 5, then seen in frames 6-8
+    beside the near femur marker (candidate 0, labelled R_FEM on one tracklet through the trial) as
+    one-frame tracklets the vote left unlabelled, and labelled L_KNE on its tracklets before and after."""
+    time_s = np.arange(T_N) / 30.0
+    t = np.arange(T_N, dtype=np.float64)
+    cen = np.full((T_N, 2, 2), np.nan)
+    cen[:, 0] = np.column_stack([420.0 + 2.0 * t, np.full(T_N, 268.0)])
+    cen[:, 1] = np.column_stack([400.0 + 5.0 * t, np.full(T_N, 271.0)])
+    cen[5, 1] = np.nan
+    ok = np.isfinite(cen[..., 0])
+    lab = np.full((T_N, 14), -1, np.int64)
+    lab[:, R_FEM] = 0
+    lab[:5, L_KNE] = 1
+    lab[9:, L_KNE] = 1
+    tid = np.full((T_N, 2), -1, np.int64)
+    tid[:, 0] = 0
+    tid[:5, 1] = 1
+    tid[9:, 1] = 2
+    tid[6:9, 1] = [3, 4, 5]
+    return lab, cen, ok, time_s, tid
+
+
+def test_backward_pass_repairs_a_reappearing_marker() -> None:
+    """Version 1.20: forward, frames 6 and 7 have no prediction of the knee (hidden before them, its
+    frames after not yet repaired) and only frame 8 gets it back; the backward pass reaches all three."""
+    lab, cen, ok, time_s, tid = _reappearing_knee()
+    fwd = short_track_check(lab, cen, ok, time_s, tid, (0, T_N))
+    assert fwd[8, L_KNE] == 1
+    assert (fwd[6:8, L_KNE] == -1).all()
+    both = short_track_check(lab, cen, ok, time_s, tid, (0, T_N), backward=True)
+    assert (both[6:9, L_KNE] == 1).all()
+    assert (both[:, R_FEM] == 0).all()
+    rest = np.r_[0:6, 9:T_N]
+    assert np.array_equal(both[rest], lab[rest])
+    # the backward pass keeps to the span too
+    assert np.array_equal(short_track_check(lab, cen, ok, time_s, tid, (9, T_N), backward=True), lab)
+
+
+def test_backward_pass_keeps_the_swap_repair() -> None:
+    lab, cen, ok, time_s, tid = _passing_feet()
+    assert np.array_equal(short_track_check(lab, cen, ok, time_s, tid, (0, T_N), backward=True),
+                          short_track_check(lab, cen, ok, time_s, tid, (0, T_N)))
+
 
 def test_version_1_12_is_reachable() -> None:
     assert SubjectModel.Config().short_track_check
     assert not SubjectModel.Config(short_track_check=False).short_track_check  # version 1.12
+    assert SubjectModel.Config().short_track_backward
+    assert not SubjectModel.Config(short_track_backward=False).short_track_backward  # version 1.19
