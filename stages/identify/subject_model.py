@@ -17,7 +17,11 @@ Steps (each a plain numpy function below):
 2b. **Floating markers** (ours, version 1.1): a candidate whose restored depths all lie outside
    the walkway ROI (a wand marker off the limb's silhouette sees only background in its window)
    takes the nearest surface of a window ``float_window_px`` wider (its limb), instead of being
-   dropped.
+   dropped. Version 1.21 (``float_retry_px``): where that surface (the window's 10th percentile)
+   still lies outside the ROI, the limb's edge filled less than a tenth of the window (a wand
+   marker farther off its limb: one frame of the s00 render's thigh wand, the thigh 11 px from the
+   marker's centre in a window of half size 14), and a window ``float_retry_px`` wider again is
+   tried; only candidates that were dropped can change.
 2c. **Thin surfaces** (ours, version 1.1): where the near cluster lies more than
    ``near_fallback_mm`` behind the nearest surface of the window (a heel or toe marker at the
    silhouette, whose surface holds too little of the window to form a cluster), the nearest
@@ -708,7 +712,10 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.20"  # 1.20: step 4e (short_track_check) is run a second time backward in time (short_track_backward):
+    version = "1.21"  # 1.21: a floating candidate whose widened window still finds no surface in the walkway tries a
+    # window float_retry_px wider again (step 2b): a thigh-wand marker of the s00 render was dropped in one frame (the
+    # thigh under 10 % of the window; s00 render 3 -> 2 labelling errors, 3 candidates of the 80 development trials
+    # retried, their Markers identical); 1.20: step 4e (short_track_check) is run a second time backward in time (short_track_backward):
     # forward, a frame's predictions from the frames after saw their labels before the repair, and a far knee
     # hidden for a frame and then seen for two frames beside the near femur marker (the simulator's render of the
     # s00 Codamotion walk) got its label only in the second frame (s00 render: 5 -> 3 labelling errors; the 80
@@ -988,6 +995,11 @@ class SubjectModel(IdentifyStage):
             8, ge=0, description="version 1.1 (step 2b): a candidate whose restored depths all lie outside the walkway "
                            "ROI takes the nearest surface of a window this much wider (a wand marker off the "
                            "limb's silhouette), px; 0 = version 1.0 (dropped)")
+        float_retry_px: int = Field(
+            8, ge=0, description="version 1.21 (step 2b): where the nearest surface of the window float_window_px wider "
+                           "still lies outside the walkway ROI (the limb's edge is less than 10 % of that window: a "
+                           "wand marker farther off its limb), a window this much wider again is tried, px; 0 = "
+                           "version 1.20")
         pixel_offset_px: float = Field(0.5, ge=-1, le=1, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
         @field_validator("frontal_offsets_m")
@@ -1094,6 +1106,18 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                                          widen_px=cfg.float_window_px, floor=floor)
                 pos_f = points(z_f)
                 take = lost & roi_contains(roi, pos_f)
+                again = lost & ~take
+                if cfg.float_retry_px > 0 and again.any():
+                    # version 1.21: the limb's edge filled less than the nearest surface's 10 % of that
+                    # window (a wand marker standing farther off its limb); a wider window reaches more of it
+                    z_g = wide_nearest_depth(frames.depth, cen, rad, again, ctx.trial.depth_unit_mm,
+                                             max_half_px=cfg.max_window_half_px, grow_px=cfg.grow_delta_px,
+                                             widen_px=cfg.float_window_px + cfg.float_retry_px, floor=floor)
+                    pos_g = points(z_g)
+                    found = again & roi_contains(roi, pos_g)
+                    z_f = np.where(found, z_g, z_f)
+                    pos_f = np.where(found[..., None], pos_g, pos_f)
+                    take |= found
                 depths = {key: np.where(take, z_f, v) for key, v in depths.items()}
                 near = np.where(take, z_f, near)
                 pos_near = np.where(take[..., None], pos_f, pos_near)

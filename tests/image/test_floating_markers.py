@@ -128,3 +128,46 @@ def test_near_rule_falls_back_to_a_thin_nearest_surface() -> None:
     old, new = depth_err({"near_fallback_mm": 0.0}), depth_err({})
     assert (old > 0.15).mean() > 0.5  # version 1.0: the farther surface (or not labelled)
     assert (new < 0.05).mean() > 0.7
+
+
+FAR_PAINT_HALF_PX = 15  # larger than step 2b's first widened window (half size <= 14 px for these radii)
+
+
+def test_identify_retries_a_wider_window_for_a_marker_far_off_its_limb() -> None:
+    """subject-model 1.21 (step 2b, ``float_retry_px``): a wand marker with background all around it
+    beyond the first widened window is dropped by version 1.20 and kept, at its limb's depth, by a
+    window ``float_retry_px`` wider again (candidates from the unpainted frames: the test is of the
+    identify stage's depth, not of the detector)."""
+    tr = synth_trial(WalkerSpec(n_frames=N, seed=4, distance_m=2.6))
+    depth = tr.depth.copy()
+    j = MARKER_LABELS.index("R_FEM")
+    painted = []
+    for t in WAND_FRAMES:
+        if tr.truth["visibility"][t, j] != 0:
+            continue
+        u, v = np.rint(tr.truth["marker_px"][t, j]).astype(int)
+        h = FAR_PAINT_HALF_PX
+        win = depth[t, v - h:v + h + 1, u - h:u + h + 1]
+        win[win > 0] = BACKGROUND_MM
+        painted.append(t)
+    painted = np.array(painted)
+    assert len(painted) >= 8
+    clean = Frames(ir=tr.ir, depth=tr.depth, timestamp_us=tr.timestamp_us)
+    frames = Frames(ir=tr.ir, depth=depth, timestamp_us=tr.timestamp_us)
+    ctx = StageContext(trial=TrialInfo(trial_id="far-wand"), frames=range(N))
+    scene = WalkwayRoi().run(ctx, frames=clean)["scene"]
+    blobs = KernelCluster().run(ctx, frames=clean, scene=scene)["blobs"]
+    col = LABELS.index("R_FEM")
+    truth = tr.truth["marker_px"][painted, j]
+    old = SubjectModel({"float_retry_px": 0}).run(ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
+    new = SubjectModel().run(ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
+
+    def labelled(m) -> np.ndarray:
+        return np.nan_to_num(np.linalg.norm(m.centroid_px[painted, col] - truth, axis=-1), nan=np.inf) < 2
+
+    assert labelled(old).mean() < 0.3  # version 1.20: the first widened window saw only background
+    assert labelled(new).mean() > 0.8
+    z = new.position_m[painted, col, 2]
+    z_true = tr.truth["marker_position_m"][painted, j, 2]
+    ok = np.isfinite(z)
+    assert ok.sum() >= 6 and np.median(np.abs(z[ok] - z_true[ok])) < 0.1
