@@ -78,6 +78,7 @@ class EntrySettings(Protocol):
     entry_keep_frames: int
     entry_keep_margin: float
     entry_skip_widened: bool
+    entry_hint_fallback: bool
 
 
 def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) -> np.ndarray:
@@ -313,7 +314,7 @@ def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, ce
                            gate_still_px=cfg.tracklet_gate_still_px, sigma_px=cfg.entry_sigma_px,
                            change_cost=cfg.entry_change_cost, hint_cost=cfg.entry_hint_cost, keep=keep,
                            skip_widened=cfg.entry_skip_widened,
-                           keep_margin=cfg.entry_keep_margin)
+                           keep_margin=cfg.entry_keep_margin, hint_fallback=cfg.entry_hint_fallback)
     moved = (new != lab) & (new >= 0)
     conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), np.where(new >= 0, conf, 0.0))
     return new, conf

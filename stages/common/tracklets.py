@@ -299,7 +299,7 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                      gate_rel: float = 0.3, sigma_px: float = 2.0, change_cost: float = 1.0,
                      hint_cost: float = 1.0, max_coast: int = 2, max_dt_s: float = 0.1,
                      keep: np.ndarray | None = None, keep_margin: float = 1.0,
-                     skip_widened: bool = True) -> np.ndarray:
+                     skip_widened: bool = True, hint_fallback: bool = False) -> np.ndarray:
     """Labels (T, L) of the frames before ``start`` re-assigned by tracking the labels of frame
     ``start`` back in time in the image; returns the new labels (the input is not changed).
 
@@ -323,7 +323,10 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
     (T, L) bool: labels whose candidate in ``lab`` rests on more than the prediction (e.g. a long
     image tracklet the vote labelled); the frame's assignment moves such a label (or another label
     onto its candidate) only where that costs less by more than ``keep_margin`` than the best
-    assignment with the kept labels (with a prediction) left on their candidates.
+    assignment with the kept labels (with a prediction) left on their candidates. ``hint_fallback``
+    (subject-model 1.22): a label without a prediction in the frame whose candidate in ``lab`` the
+    assignment gave another label takes its candidate in ``hint`` where that is free, before the
+    other labels keep theirs (the vote had moved it off that candidate onto another marker's tracklet).
     """
     out = np.array(lab, np.int64, copy=True)
     cen = np.asarray(cen, np.float64)
@@ -398,6 +401,14 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
             if k < len(cand) and cost[r, k] < none_cost:
                 new[js[r]] = cand[k]
         taken = set(new[new >= 0].tolist())
+        if hint_fallback and hint is not None:
+            # a label whose voted candidate the tracking gave another label: the vote moved it there
+            # from the per-frame labeller's candidate, for a reason now gone; that candidate comes first
+            for j in np.flatnonzero((new < 0) & ~alive):
+                b = int(hint[t, j])
+                if cur[j] >= 0 and cur[j] in taken and b >= 0 and ok[t, b] and b not in taken:
+                    new[j] = b
+                    taken.add(b)
         for j in np.flatnonzero(new < 0):
             if cur[j] >= 0 and cur[j] not in taken:
                 new[j] = cur[j]

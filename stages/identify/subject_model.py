@@ -125,7 +125,14 @@ Steps (each a plain numpy function below):
    simulator 4): 49 -> 44 labelling errors (the entry knee swaps of 2 trials and a knee taken at a
    third trial's entry), no trial worse, the same for 2-8 frames and margins 0.75-2.5 (a margin of
    3 let a hidden knee's tracklet take the other knee); the 4 benchmark trials unchanged.
-   ``entry_keep_frames`` 0 = version 1.13.
+   ``entry_keep_frames`` 0 = version 1.13. Version 1.22 (``entry_hint_fallback``): a label without
+   a prediction in the frame (no samples in the frames after it) whose voted candidate the
+   back-tracking gave another label takes the candidate the per-frame labeller gave it, where that is
+   free, before the labels left unassigned keep their candidates: the vote had moved it onto a longer
+   tracklet, which the back-tracking found to be another marker, and the free-foot fill had given its
+   own candidate another label (the s00 render's entry frame: a far heel seen once at the image edge
+   labelled right per frame, its label voted onto the far toe's tracklet, the heel then filled in as the
+   ankle).
 4d. **Reappearing markers** (ours, version 1.12; step 4b's linking): the linker links frame to
    frame, so where a marker is hidden for a frame or two (the far femur behind the near thigh, the
    thighs crossing) and another marker's tracklet passes its place, that tracklet takes the marker
@@ -712,7 +719,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.21"  # 1.21: a floating candidate whose widened window still finds no surface in the walkway tries a
+    version = "1.22"  # 1.22: step 4c's labels without a prediction fall back to their per-frame candidate where the
+    # back-tracking gave their voted candidate another label (entry_hint_fallback; the s00 render's entry heel had been
+    # filled in as the ankle: s00 render 2 -> 1 labelling errors, the 80 development trials' Markers identical); 1.21: a floating candidate whose widened window still finds no surface in the walkway tries a
     # window float_retry_px wider again (step 2b): a thigh-wand marker of the s00 render was dropped in one frame (the
     # thigh under 10 % of the window; s00 render 3 -> 2 labelling errors, 3 candidates of the 80 development trials
     # retried, their Markers identical); 1.20: step 4e (short_track_check) is run a second time backward in time (short_track_backward):
@@ -902,6 +911,12 @@ class SubjectModel(IdentifyStage):
             False, description="step 4c: a label left unassigned costs its speed-widened gate (True = version 1.14: "
                                "a fast label, e.g. a hidden swing toe coasting over the stance foot, took the stance "
                                "marker's candidate), False = the plain gate (version 1.15)")
+        entry_hint_fallback: bool = Field(
+            True, description="version 1.22 (step 4c): a label the back-tracking cannot predict (no samples in the "
+                              "frames after) whose voted candidate it gave another label takes its per-frame "
+                              "candidate where that is free, before the labels left unassigned keep theirs (the vote "
+                              "had moved it onto the other marker's tracklet; a filled-in foot label then held its "
+                              "own marker); False = version 1.21")
         entry_hint_cost: float = Field(1.0, ge=0, description="step 4c: cost of a label the per-frame labeller did not "
                                                          "give the candidate")
         entry_keep_frames: int = Field(

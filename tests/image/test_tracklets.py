@@ -88,5 +88,5 @@ def test_fill_unlabelled_feet_gives_free_labels_only() -> None:
 def test_version_1_1_is_reachable() -> None:
     new = SubjectModel.Config()
     assert (new.fill_feet, new.extend_labels, new.foot_midline_offset_m) == (True, True, 0.05)
-    assert SubjectModel.version == "1.21"  # 1.21: test_floating_markers.py (wider retry); 1.20: test_short_track_check.py (backward pass); 1.18: test_foot_vote_evidence.py (foot-evidence vote weights); 1.17: test_far_shoulder.py (far shoulder height); 1.16: test_side_planes.py (drifting far plane); 1.3: entry back-tracking (test_identify_entry.py, 1.14: test_entry_keep.py), 1.4: floor mask, 1.5-1.6: thighs, 1.12: test_tracklet_reappear.py, 1.13: test_short_track_check.py
+    assert SubjectModel.version == "1.22"  # 1.22: test_entry_hint_fallback.py; 1.21: test_floating_markers.py (wider retry); 1.20: test_short_track_check.py (backward pass); 1.18: test_foot_vote_evidence.py (foot-evidence vote weights); 1.17: test_far_shoulder.py (far shoulder height); 1.16: test_side_planes.py (drifting far plane); 1.3: entry back-tracking (test_identify_entry.py, 1.14: test_entry_keep.py), 1.4: floor mask, 1.5-1.6: thighs, 1.12: test_tracklet_reappear.py, 1.13: test_short_track_check.py
     SubjectModel.Config(fill_feet=False, extend_labels=False, foot_midline_offset_m=0.10)  # version 1.1
