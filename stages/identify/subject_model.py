@@ -17,7 +17,11 @@ Steps (each a plain numpy function below):
 2b. **Floating markers** (ours, version 1.1): a candidate whose restored depths all lie outside
    the walkway ROI (a wand marker off the limb's silhouette sees only background in its window)
    takes the nearest surface of a window ``float_window_px`` wider (its limb), instead of being
-   dropped.
+   dropped. Version 1.21 (``float_retry_px``): where that surface (the window's 10th percentile)
+   still lies outside the ROI, the limb's edge filled less than a tenth of the window (a wand
+   marker farther off its limb: one frame of the s00 render's thigh wand, the thigh 11 px from the
+   marker's centre in a window of half size 14), and a window ``float_retry_px`` wider again is
+   tried; only candidates that were dropped can change.
 2c. **Thin surfaces** (ours, version 1.1): where the near cluster lies more than
    ``near_fallback_mm`` behind the nearest surface of the window (a heel or toe marker at the
    silhouette, whose surface holds too little of the window to form a cluster), the nearest
@@ -121,7 +125,14 @@ Steps (each a plain numpy function below):
    simulator 4): 49 -> 44 labelling errors (the entry knee swaps of 2 trials and a knee taken at a
    third trial's entry), no trial worse, the same for 2-8 frames and margins 0.75-2.5 (a margin of
    3 let a hidden knee's tracklet take the other knee); the 4 benchmark trials unchanged.
-   ``entry_keep_frames`` 0 = version 1.13.
+   ``entry_keep_frames`` 0 = version 1.13. Version 1.22 (``entry_hint_fallback``): a label without
+   a prediction in the frame (no samples in the frames after it) whose voted candidate the
+   back-tracking gave another label takes the candidate the per-frame labeller gave it, where that is
+   free, before the labels left unassigned keep their candidates: the vote had moved it onto a longer
+   tracklet, which the back-tracking found to be another marker, and the free-foot fill had given its
+   own candidate another label (the s00 render's entry frame: a far heel seen once at the image edge
+   labelled right per frame, its label voted onto the far toe's tracklet, the heel then filled in as the
+   ankle).
 4d. **Reappearing markers** (ours, version 1.12; step 4b's linking): the linker links frame to
    frame, so where a marker is hidden for a frame or two (the far femur behind the near thigh, the
    thighs crossing) and another marker's tracklet passes its place, that tracklet takes the marker
@@ -146,7 +157,11 @@ Steps (each a plain numpy function below):
    ``short_track_gate_px``; the frame takes the new labels where their summed distance drops by more
    than ``short_track_margin_px``. Config ``short_track_check`` (False = version 1.12). 20 simulated
    trials (seed 3, simulator 4): 54 -> 49 labelling errors, the heel / toe swaps of passing feet
-   4 -> 0; the 4 benchmark trials unchanged.
+   4 -> 0; the 4 benchmark trials unchanged. Version 1.20 (``short_track_backward``): the frames are
+   visited forward and then again backward in time; forward, a frame's prediction from the two frames
+   after sees their labels before they are repaired, so a far knee hidden for a frame and then seen for
+   two frames beside the near femur marker got its label back only in the second (the s00 render: 5 ->
+   3 labelling errors; the 80 development trials' counts unchanged).
 5. **Gaps and relabelling**: per label, the next position is predicted by a cubic Bezier curve
    (four control points, least-squares fitted to the last ``bezier_history`` samples and
    evaluated one frame ahead; our reading of the paper's "4th cubic Bezier curve"); labels
@@ -704,7 +719,16 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.19"  # 1.19: the 1.18 foot evidence is off by default (tracklet_foot_evidence 0: outputs as 1.17); on,
+    version = "1.22"  # 1.22: step 4c's labels without a prediction fall back to their per-frame candidate where the
+    # back-tracking gave their voted candidate another label (entry_hint_fallback; the s00 render's entry heel had been
+    # filled in as the ankle: s00 render 2 -> 1 labelling errors, the 80 development trials' Markers identical); 1.21: a floating candidate whose widened window still finds no surface in the walkway tries a
+    # window float_retry_px wider again (step 2b): a thigh-wand marker of the s00 render was dropped in one frame (the
+    # thigh under 10 % of the window; s00 render 3 -> 2 labelling errors, 3 candidates of the 80 development trials
+    # retried, their Markers identical); 1.20: step 4e (short_track_check) is run a second time backward in time (short_track_backward):
+    # forward, a frame's predictions from the frames after saw their labels before the repair, and a far knee
+    # hidden for a frame and then seen for two frames beside the near femur marker (the simulator's render of the
+    # s00 Codamotion walk) got its label only in the second frame (s00 render: 5 -> 3 labelling errors; the 80
+    # development trials' error counts unchanged); 1.19: the 1.18 foot evidence is off by default (tracklet_foot_evidence 0: outputs as 1.17); on,
     # it made the simulator's render of realgait s09 lose its near knee (knee 3.3 -> 14.4 deg against the same analysis
     # of its truth trajectories) while it fixed one development trial; 1.18: in the tracklet vote a foot label counts 1 + tracklet_foot_evidence x the other labels of
     # its foot in the frame, on tracklets of >= tracklet_foot_evidence_frames frames (label_repair.foot_vote_weights):
@@ -887,6 +911,12 @@ class SubjectModel(IdentifyStage):
             False, description="step 4c: a label left unassigned costs its speed-widened gate (True = version 1.14: "
                                "a fast label, e.g. a hidden swing toe coasting over the stance foot, took the stance "
                                "marker's candidate), False = the plain gate (version 1.15)")
+        entry_hint_fallback: bool = Field(
+            True, description="version 1.22 (step 4c): a label the back-tracking cannot predict (no samples in the "
+                              "frames after) whose voted candidate it gave another label takes its per-frame "
+                              "candidate where that is free, before the labels left unassigned keep theirs (the vote "
+                              "had moved it onto the other marker's tracklet; a filled-in foot label then held its "
+                              "own marker); False = version 1.21")
         entry_hint_cost: float = Field(1.0, ge=0, description="step 4c: cost of a label the per-frame labeller did not "
                                                          "give the candidate")
         entry_keep_frames: int = Field(
@@ -948,6 +978,11 @@ class SubjectModel(IdentifyStage):
                               "predict (constant velocity from the two frames before or the two after; 20 simulated "
                               "trials: 54 -> 49 labelling errors, a swing heel and the other foot's toe swapped 4 -> 0); "
                               "False = version 1.12")
+        short_track_backward: bool = Field(
+            True, description="version 1.20 (step 4e): the check is run again visiting the frames in reverse time "
+                              "order, so the predictions from the two frames after are the repaired labels (a far "
+                              "knee hidden for a frame, then two frames beside the near femur marker: forward, only "
+                              "the second frame got its label); False = version 1.19 (forward only)")
         short_track_gate_px: float = Field(4.0, gt=0, description="step 4e: largest distance of a candidate from a "
                                                               "label's prediction (in px of a still marker, see "
                                                               "short_track_rel); leaving a label out costs this")
@@ -975,6 +1010,11 @@ class SubjectModel(IdentifyStage):
             8, ge=0, description="version 1.1 (step 2b): a candidate whose restored depths all lie outside the walkway "
                            "ROI takes the nearest surface of a window this much wider (a wand marker off the "
                            "limb's silhouette), px; 0 = version 1.0 (dropped)")
+        float_retry_px: int = Field(
+            8, ge=0, description="version 1.21 (step 2b): where the nearest surface of the window float_window_px wider "
+                           "still lies outside the walkway ROI (the limb's edge is less than 10 % of that window: a "
+                           "wand marker farther off its limb), a window this much wider again is tried, px; 0 = "
+                           "version 1.20")
         pixel_offset_px: float = Field(0.5, ge=-1, le=1, description="pixel-centre offset of the projection (libfreenect2: 0.5), px")
 
         @field_validator("frontal_offsets_m")
@@ -1081,6 +1121,18 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                                          widen_px=cfg.float_window_px, floor=floor)
                 pos_f = points(z_f)
                 take = lost & roi_contains(roi, pos_f)
+                again = lost & ~take
+                if cfg.float_retry_px > 0 and again.any():
+                    # version 1.21: the limb's edge filled less than the nearest surface's 10 % of that
+                    # window (a wand marker standing farther off its limb); a wider window reaches more of it
+                    z_g = wide_nearest_depth(frames.depth, cen, rad, again, ctx.trial.depth_unit_mm,
+                                             max_half_px=cfg.max_window_half_px, grow_px=cfg.grow_delta_px,
+                                             widen_px=cfg.float_window_px + cfg.float_retry_px, floor=floor)
+                    pos_g = points(z_g)
+                    found = again & roi_contains(roi, pos_g)
+                    z_f = np.where(found, z_g, z_f)
+                    pos_f = np.where(found[..., None], pos_g, pos_f)
+                    take |= found
                 depths = {key: np.where(take, z_f, v) for key, v in depths.items()}
                 near = np.where(take, z_f, near)
                 pos_near = np.where(take[..., None], pos_f, pos_near)
@@ -1168,7 +1220,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True, tids=tracks)
             if cfg.short_track_check:  # version 1.13
                 new = short_track_check(lab, cen, ok, time_s, tid, (span_lo, span_hi), cfg.short_track_gate_px,
-                                        cfg.short_track_margin_px, cfg.short_track_rel)
+                                        cfg.short_track_margin_px, cfg.short_track_rel,
+                                        backward=cfg.short_track_backward)
                 moved = (new != lab) & (new >= 0)
                 conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1),
                                 np.where(new >= 0, conf, 0.0))
