@@ -349,7 +349,7 @@ def render_frames(prep: PreparedTrial, params: SimParams, seed: int) -> Iterator
                     prep.truth.visible_fraction[i, m] = fp.visible_fraction
                 if vis[i, m] == VIS_VISIBLE and (fp is None or fp.visible_fraction < 0.5):
                     vis[i, m] = VIS_OCCLUDED
-                elif vis[i, m] == VIS_VISIBLE and fp.seen_fraction < 0.5:
+                elif vis[i, m] == VIS_VISIBLE and fp is not None and fp.seen_fraction < 0.5:
                     # (simulator 7) at least half unoccluded, but the part the camera sees is not:
                     # a disc cut by the image's border (its in-image part hidden, or most of it beyond)
                     vis[i, m] = VIS_OUTSIDE
