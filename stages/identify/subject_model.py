@@ -169,7 +169,11 @@ Steps (each a plain numpy function below):
    free candidates by the Hungarian method, and left as gaps when nothing fits. Version 1.1:
    labels on an image tracklet of at least ``relabel_protect_frames`` frames that carries them in
    most frames never jump (the 3-D track of a far-side or silhouette marker is noisy; the image
-   track is not).
+   track is not). Version 1.23 (``relabel_image_gate_px``, :func:`on_image_track`): nor does a label
+   whose candidate lies at its constant-velocity image prediction (within the gate, and no other
+   label's prediction as near that candidate). Where the feet touch or pass, their image tracklets
+   break (so 1.1 does not protect them) and a foot marker restored on the other foot's surface
+   jumps in 3-D: step 5 moved correct labels onto the neighbouring marker or dropped them.
 """
 
 from __future__ import annotations
@@ -216,6 +220,8 @@ __all__ = [
     "label_upper",
     "label_upper_joint",
     "label_upper_joint_batch",
+    "on_image_track",
+    "relabel_with_bezier",
     "static_candidates",
 ]
 
@@ -719,7 +725,10 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.22"  # 1.22: step 4c's labels without a prediction fall back to their per-frame candidate where the
+    version = "1.23"  # 1.23: step 5 leaves a label whose candidate lies at its constant-velocity image prediction
+    # (relabel_image_gate_px 4 px, no other label's prediction as near: on_image_track): its 3-D jump is a depth error
+    # (feet touching: the s09 render's heel and ankle labels moved onto the other foot's markers, 5 errors); 90 trials
+    # (8 real-walk renders, 2 real_* renders, 4 x 20 simulated): 373 -> 360 labelling errors, none worse; 1.22: step 4c's labels without a prediction fall back to their per-frame candidate where the
     # back-tracking gave their voted candidate another label (entry_hint_fallback; the s00 render's entry heel had been
     # filled in as the ankle: s00 render 2 -> 1 labelling errors, the 80 development trials' Markers identical); 1.21: a floating candidate whose widened window still finds no surface in the walkway tries a
     # window float_retry_px wider again (step 2b): a thigh-wand marker of the s00 render was dropped in one frame (the
@@ -882,6 +891,16 @@ class SubjectModel(IdentifyStage):
             5, ge=0, description="version 1.1: labels on an image tracklet of at least this many frames that carries "
                            "them in most frames are kept by the Bezier relabelling (step 5); 0 = version 1.0 "
                            "(every label may jump)")
+        relabel_image_gate_px: float = Field(
+            4.0, ge=0, description="version 1.23 (step 5): a label whose candidate lies within this of the label's "
+                                   "constant-velocity image prediction (its candidates of the two frames before) "
+                                   "has not jumped, whatever its 3-D track says, unless another label's prediction "
+                                   "lies as near that candidate (two markers coinciding in the image). The 3-D "
+                                   "jumps of feet touching or passing are depth errors (a foot marker restored on "
+                                   "the other foot's surface): step 5 moved correct labels onto the neighbour "
+                                   "marker or dropped them (90 trials: 16 of its 20 changes of a correct or "
+                                   "missing label made it wrong, 4 made it right); the gate of step 4e "
+                                   "(short_track_gate_px), px; 0 = version 1.22")
         extend_labels: bool = Field(
             True, description="after the tracklet vote, a label missing in a frame is carried across the "
                                "break to the unlabelled candidate at its image track's constant-velocity "
@@ -1231,7 +1250,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         if tracker is not None:
             tracker(lab, conf, ok, pos_lab, score)
         elif cfg.relabel:
-            relabel_with_bezier(lab, conf, ok, pos_lab, cfg, steady)
+            relabel_with_bezier(lab, conf, ok, pos_lab, cfg, steady, cen, time_s)
     # final positions with the marker-dependent depth rules
     far = depths["ring"] if cfg.depth_method == "ring-median" else depths["far"]
     if cfg.far_window_max_dev_mm > 0:
@@ -1469,7 +1488,8 @@ def _validate_distances(lab: np.ndarray, conf: np.ndarray, pos: np.ndarray, mode
 
 
 def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndarray, cfg,
-                        steady: np.ndarray | None = None) -> None:
+                        steady: np.ndarray | None = None, cen: np.ndarray | None = None,
+                        time_s: np.ndarray | None = None) -> None:
     """Step 5: Bezier-predicted gap detection and Hungarian relabelling (in place).
 
     A label "jumps" when its position is farther than ``jump_gate_m + jump_gate_rel * |step|``
@@ -1479,10 +1499,13 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
     candidate in its gate keeps its model label with halved confidence (a gap in the track, not
     in the data). Labels marked in ``steady`` (T, 14)
     (:func:`~kinegait.stages.common.label_repair.tracklet_steady`) never jump: their
-    candidates stay taken (version 1.1; a noisy 3-D track made correct labels jump).
+    candidates stay taken (version 1.1; a noisy 3-D track made correct labels jump). With the
+    candidates' centroids ``cen`` (T, B, 2) px and ``time_s`` (T,) s, nor do the labels
+    :func:`on_image_track` finds on their image track (``cfg.relabel_image_gate_px`` > 0, version 1.23).
     """
     t_n = lab.shape[0]
     n_h = max(4, cfg.bezier_history)
+    img_gate = float(cfg.relabel_image_gate_px)
     free_lab = np.ones(lab.shape, bool) if steady is None else ~steady
     rows = np.arange(t_n)
     track0 = np.where((lab >= 0)[..., None], pos[rows[:, None], np.maximum(lab, 0)], np.nan)
@@ -1514,6 +1537,10 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
             gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step), 0.0, step)
             dev = np.linalg.norm(p_cur - pred, axis=1)
             jumped = full & free_lab[t] & ((cur < 0) | ~(dev <= gate))
+            if jumped.any() and img_gate > 0 and cen is not None and time_s is not None:
+                # version 1.23: a candidate where its label's image track predicts it is that marker,
+                # its 3-D jump a depth error
+                jumped &= ~on_image_track(lab, cen, time_s, t, img_gate)
             if jumped.any():
                 keep = (~jumped) & (cur >= 0)
                 taken = set(cur[keep].tolist())
@@ -1542,6 +1569,34 @@ def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: 
         track[t] = p_cur
         if not np.array_equal(p_cur, track0[t], equal_nan=True):
             last_mod = t
+
+
+def on_image_track(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray, t: int, gate_px: float,
+                   max_dt_s: float = 0.1) -> np.ndarray:
+    """Labels (L,) of frame t that follow their image track (version 1.23, step 5): the label's candidate
+    lies within ``gate_px`` of its constant-velocity image prediction (px; from its candidates of frames
+    t - 1 and t - 2, real time steps of at most ``max_dt_s``), and no other label's prediction lies that
+    near the candidate (where two markers coincide in the image, one hidden behind the other, the
+    image cannot tell which one is seen). False where the label or a frame is missing.
+
+    ``lab`` (T, L) candidate per label (-1 = none), ``cen`` (T, B, 2) candidate centroids, px;
+    ``time_s`` (T,) s."""
+    out = np.zeros(lab.shape[1], bool)
+    if t < 2:
+        return out
+    d1, d0 = time_s[t] - time_s[t - 1], time_s[t - 1] - time_s[t - 2]
+    if not (0 < d1 <= max_dt_s and 0 < d0 <= max_dt_s):
+        return out
+    b0, b1, b2 = lab[t], lab[t - 1], lab[t - 2]
+    known = (b1 >= 0) & (b2 >= 0)
+    q1, q2 = cen[t - 1, np.maximum(b1, 0)], cen[t - 2, np.maximum(b2, 0)]
+    pred = q1 + (q1 - q2) * (d1 / d0)  # (L, 2); NaN rows where a sample is missing are masked by ``known``
+    c = cen[t, np.maximum(b0, 0)]
+    d = np.hypot(c[:, None, 0] - pred[None, :, 0], c[:, None, 1] - pred[None, :, 1])  # (label's cand, prediction)
+    near = known[None, :] & (d <= gate_px)
+    own = np.diagonal(near).copy()
+    np.fill_diagonal(near, False)
+    return (b0 >= 0) & own & ~near.any(axis=1)
 
 
 def find_gaps(found: np.ndarray, time_s: np.ndarray) -> list[dict[str, Any]]:
