@@ -64,6 +64,7 @@ class VoteSettings(Protocol):
     tracklet_reappear_frames: int
     tracklet_foot_evidence: float
     tracklet_foot_evidence_frames: int
+    tracklet_vote_tie_break: bool
 
 
 class EntrySettings(Protocol):
@@ -151,7 +152,7 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
             w = foot_vote_weights(lb, cfg.tracklet_foot_evidence, tr, cfg.tracklet_foot_evidence_frames)
         if cfg.tracklet_vote_prior > 0:
             return vote_labels_with_prior(lb, cf, tr, sc, cfg.tracklet_own_weight, cfg.tracklet_min_support,
-                                          cfg.tracklet_vote_prior, weight=w)
+                                          cfg.tracklet_vote_prior, weight=w, tie_break=cfg.tracklet_vote_tie_break)
         return vote_labels(lb, cf, tr, sc, own_weight=cfg.tracklet_own_weight, min_support=cfg.tracklet_min_support,
                            weight=w)
 

@@ -240,9 +240,14 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
     return out
 
 
+#: the frame's own label's edge where a tracklet's votes tie (``tie_break``): below any difference of two
+#: vote shares count / (frames + prior) of trials up to 10^4 frames, summed over a frame's labels
+TIE_BREAK = 1e-9
+
+
 def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
                            own_weight: float, min_support: float, prior: float,
-                           weight: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                           weight: np.ndarray | None = None, tie_break: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """:func:`vote_labels` with the evidence of a tracklet's length (subject-model step 4b):
     labels (T, L), confidences.
 
@@ -253,7 +258,11 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
     label (thighs or knees crossing), the longer tracklet wins (a one-frame tracklet's 1/1 no
     longer beats a four-frame tracklet's 3/4). Confidence: detection score x vote fraction.
     ``weight`` (T, L): what a frame's label counts (as in :func:`vote_labels`; the pseudo-count
-    ``prior`` is then in the same units).
+    ``prior`` is then in the same units). ``tie_break`` (subject-model 1.24): where the shrunk
+    fractions tie, the frame's own label wins (it gains :data:`TIE_BREAK` in the assignment, not in
+    the support); without it (``own_weight`` 0) a tie went to whichever assignment the Hungarian
+    method met first: a two-frame tracklet that jumped between two markers of a foot (one label in
+    each frame) could give its second candidate the first one's label.
     """
     l_n = lab.shape[1]
     b_n = tid.shape[1]
@@ -269,7 +278,7 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
     gain = np.where(valid[..., None], (votes[:, :l_n] / (n_fr + prior))[np.maximum(tid, 0)], -1.0)
     tt, bb = np.nonzero(cand_lab < l_n)
     support[tt, bb, cand_lab[tt, bb]] += own_weight
-    gain[tt, bb, cand_lab[tt, bb]] += own_weight
+    gain[tt, bb, cand_lab[tt, bb]] += own_weight + (TIE_BREAK if tie_break else 0.0)
     gain = np.where(support >= min_support, gain, -np.inf)  # labels a candidate may take
     best = gain.argmax(axis=2)
     has = np.isfinite(np.take_along_axis(gain, best[..., None], axis=2)[..., 0])

@@ -92,7 +92,8 @@ Steps (each a plain numpy function below):
    tracklet's frames, and where two candidates claim one label the longer tracklet wins
    (``tracklets.vote_labels_with_prior``, ``tracklet_vote_prior``); the voted labels are voted again
    alternately on tracklets linked backward and forward in time (``tracklet_passes``: the subject
-   entering the image has no velocity history forward). Version 1.2: after the vote, foot
+   entering the image has no velocity history forward); version 1.24 (``tracklet_vote_tie_break``): where
+   the vote shares tie, the frame's own label decides. Version 1.2: after the vote, foot
    candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
    ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
    (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``). Version 1.18: a foot
@@ -725,7 +726,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.23"  # 1.23: step 5 leaves a label whose candidate lies at its constant-velocity image prediction
+    version = "1.24"  # 1.24: in the tracklet vote a tie of vote shares goes to the frame's own label (tracklet_vote_tie_break;
+    # the Hungarian method took the first tied assignment: the s26 render's decelerating swing heel and its ankle, one
+    # two-frame backward tracklet jumping between them, swapped, 2 errors); 90 trials: 360 -> 350, none worse; 1.23: step 5 leaves a label whose candidate lies at its constant-velocity image prediction
     # (relabel_image_gate_px 4 px, no other label's prediction as near: on_image_track): its 3-D jump is a depth error
     # (feet touching: the s09 render's heel and ankle labels moved onto the other foot's markers, 5 errors); 90 trials
     # (8 real-walk renders, 2 real_* renders, 4 x 20 simulated): 373 -> 360 labelling errors, none worse; 1.22: step 4c's labels without a prediction fall back to their per-frame candidate where the
@@ -969,6 +972,12 @@ class SubjectModel(IdentifyStage):
             1.0, ge=0, description="tracklets: pseudo-count of frames added to every tracklet when two candidates claim "
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
                              "0 = version 1.0 (the library vote: fractions alone)")
+        tracklet_vote_tie_break: bool = Field(
+            True, description="tracklets (version 1.24, with tracklet_vote_prior > 0): where the vote shares of a "
+                              "frame's candidates tie, the frame's own label decides (with tracklet_own_weight 0 "
+                              "the Hungarian method took the first of the tied assignments: a two-frame backward "
+                              "tracklet that jumped from a decelerating swing heel to its ankle, one label each, "
+                              "swapped the two); False = version 1.23")
         tracklet_foot_evidence: float = Field(
             0.0, ge=0, description="tracklets (version 1.18, label_repair.foot_vote_weights; off by default since "
                                    "1.19: 1.0 fixed a development trial, 26 -> 2 errors, but cost the s09 render its "
