@@ -64,7 +64,7 @@ class VoteSettings(Protocol):
     tracklet_reappear_frames: int
     tracklet_foot_evidence: float
     tracklet_foot_evidence_frames: int
-    tracklet_vote_tie_break: bool
+    tracklet_vote_tie_break: str
 
 
 class EntrySettings(Protocol):

@@ -247,7 +247,7 @@ TIE_BREAK = 1e-9
 
 def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.ndarray,
                            own_weight: float, min_support: float, prior: float,
-                           weight: np.ndarray | None = None, tie_break: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                           weight: np.ndarray | None = None, tie_break: str = "none") -> tuple[np.ndarray, np.ndarray]:
     """:func:`vote_labels` with the evidence of a tracklet's length (subject-model step 4b):
     labels (T, L), confidences.
 
@@ -258,11 +258,15 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
     label (thighs or knees crossing), the longer tracklet wins (a one-frame tracklet's 1/1 no
     longer beats a four-frame tracklet's 3/4). Confidence: detection score x vote fraction.
     ``weight`` (T, L): what a frame's label counts (as in :func:`vote_labels`; the pseudo-count
-    ``prior`` is then in the same units). ``tie_break`` (subject-model 1.24): where the shrunk
-    fractions tie, the frame's own label wins (it gains :data:`TIE_BREAK` in the assignment, not in
-    the support); without it (``own_weight`` 0) a tie went to whichever assignment the Hungarian
-    method met first: a two-frame tracklet that jumped between two markers of a foot (one label in
-    each frame) could give its second candidate the first one's label.
+    ``prior`` is then in the same units). ``tie_break``: ``"none"``: with ``own_weight`` 0 a tie goes
+    to the lower label index (``argmax``, and the first assignment the Hungarian method meets): the
+    near side's labels come first (R, then L, as in ``LABELS``); a two-frame tracklet that jumped
+    between two markers of a foot (one label in each frame) could give its second candidate the
+    first one's label. ``"any"`` (subject-model 1.24): the frame's own label gains :data:`TIE_BREAK`
+    in the assignment (not in the support), so it wins every tie. ``"same-side"`` (1.25): it gains
+    it where it ties for its candidate's best share and no label of the other side ties too, so
+    between the sides the near side's label keeps winning (:func:`own_label_wins_ties`; at a
+    hemiparetic foot's toe off the far toe's per-frame label on the near heel had won the tie).
     """
     l_n = lab.shape[1]
     b_n = tid.shape[1]
@@ -278,7 +282,11 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
     gain = np.where(valid[..., None], (votes[:, :l_n] / (n_fr + prior))[np.maximum(tid, 0)], -1.0)
     tt, bb = np.nonzero(cand_lab < l_n)
     support[tt, bb, cand_lab[tt, bb]] += own_weight
-    gain[tt, bb, cand_lab[tt, bb]] += own_weight + (TIE_BREAK if tie_break else 0.0)
+    gain[tt, bb, cand_lab[tt, bb]] += own_weight
+    if tie_break == "any":
+        gain[tt, bb, cand_lab[tt, bb]] += TIE_BREAK
+    elif tie_break == "same-side":
+        own_label_wins_ties(gain, tt, bb, cand_lab[tt, bb])
     gain = np.where(support >= min_support, gain, -np.inf)  # labels a candidate may take
     best = gain.argmax(axis=2)
     has = np.isfinite(np.take_along_axis(gain, best[..., None], axis=2)[..., 0])
@@ -298,6 +306,22 @@ def vote_labels_with_prior(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, s
         out_lab[t, cols[ok]] = idx[rows[ok]]
         out_conf[t, cols[ok]] = score[t, idx[rows[ok]]] * frac[tid[t, idx[rows[ok]]], cols[ok]]
     return out_lab, out_conf
+
+
+def own_label_wins_ties(gain: np.ndarray, tt: np.ndarray, bb: np.ndarray, own: np.ndarray) -> None:
+    """Add :data:`TIE_BREAK` to the gain (T, B, L) of each candidate (``tt``, ``bb``) for its frame's
+    own label ``own`` where that label ties for the candidate's best gain and no label of the other
+    side ties with it (labels 0 .. L/2 - 1 are the near side's, then the far side's, as in ``LABELS``).
+    In place: ``gain`` is the caller's own array."""
+    if len(tt) == 0:
+        return
+    g = gain[tt, bb]
+    top = g.max(axis=1)
+    half = g.shape[1] // 2
+    other = (np.arange(g.shape[1])[None, :] >= half) != (own >= half)[:, None]
+    other_top = np.where(other, g, -np.inf).max(axis=1)
+    win = (g[np.arange(len(own)), own] >= top) & (other_top < top)
+    gain[tt[win], bb[win], own[win]] += TIE_BREAK
 
 
 _FORBIDDEN = 1e9  # an assignment cost no solution takes (none_cost, 1e3, is a label's worst)

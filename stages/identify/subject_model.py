@@ -93,7 +93,8 @@ Steps (each a plain numpy function below):
    (``tracklets.vote_labels_with_prior``, ``tracklet_vote_prior``); the voted labels are voted again
    alternately on tracklets linked backward and forward in time (``tracklet_passes``: the subject
    entering the image has no velocity history forward); version 1.24 (``tracklet_vote_tie_break``): where
-   the vote shares tie, the frame's own label decides. Version 1.2: after the vote, foot
+   the vote shares tie, the frame's own label decides; since 1.25 only where no label of the other side
+   ties too (between the sides the near side's label wins, as before 1.24). Version 1.2: after the vote, foot
    candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
    ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
    (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``). Version 1.18: a foot
@@ -726,7 +727,10 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.24"  # 1.24: in the tracklet vote a tie of vote shares goes to the frame's own label (tracklet_vote_tie_break;
+    version = "1.25"  # 1.25: the 1.24 tie-break only within a side (tracklet_vote_tie_break "same-side"; "any" = 1.24,
+    # "none" = 1.23): between the sides the near side's label wins a tie again; with 1.24 the far toe's per-frame label
+    # on the near heel won at 4 toe-off frames of the accuracy benchmark's hemiparetic cohort (event F1 98.8 -> 98.2 %,
+    # swing SD 2.90 -> 4.66 %); 1.24: in the tracklet vote a tie of vote shares goes to the frame's own label (tracklet_vote_tie_break;
     # the Hungarian method took the first tied assignment: the s26 render's decelerating swing heel and its ankle, one
     # two-frame backward tracklet jumping between them, swapped, 2 errors); 90 trials: 360 -> 350, none worse; 1.23: step 5 leaves a label whose candidate lies at its constant-velocity image prediction
     # (relabel_image_gate_px 4 px, no other label's prediction as near: on_image_track): its 3-D jump is a depth error
@@ -972,12 +976,15 @@ class SubjectModel(IdentifyStage):
             1.0, ge=0, description="tracklets: pseudo-count of frames added to every tracklet when two candidates claim "
                              "one label (the longer tracklet wins: count / (frames + prior)); version 1.1: 1, "
                              "0 = version 1.0 (the library vote: fractions alone)")
-        tracklet_vote_tie_break: bool = Field(
-            True, description="tracklets (version 1.24, with tracklet_vote_prior > 0): where the vote shares of a "
-                              "frame's candidates tie, the frame's own label decides (with tracklet_own_weight 0 "
-                              "the Hungarian method took the first of the tied assignments: a two-frame backward "
-                              "tracklet that jumped from a decelerating swing heel to its ankle, one label each, "
-                              "swapped the two); False = version 1.23")
+        tracklet_vote_tie_break: Literal["none", "same-side", "any"] = Field(
+            "same-side", description="tracklets (with tracklet_vote_prior > 0): a tie of a candidate's vote shares "
+                                     "(tracklet_own_weight 0): 'none' = version 1.23, the lower label index wins (the "
+                                     "near side's, R, before L; among a foot's: ankle, heel, toe): a two-frame backward "
+                                     "tracklet that jumped from a decelerating swing heel to its ankle, one label each, "
+                                     "swapped the two; 'any' = version 1.24, the frame's own label wins every tie; "
+                                     "'same-side' = version 1.25, it wins unless a label of the other side ties too "
+                                     "(with 'any' the far toe's per-frame label on the near heel won at toe off: 4 "
+                                     "toe-off frames of a 40-trial hemiparetic cohort, one toe off each lost)")
         tracklet_foot_evidence: float = Field(
             0.0, ge=0, description="tracklets (version 1.18, label_repair.foot_vote_weights; off by default since "
                                    "1.19: 1.0 fixed a development trial, 26 -> 2 errors, but cost the s09 render its "
