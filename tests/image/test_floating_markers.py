@@ -24,9 +24,9 @@ BACKGROUND_MM = 4400  # behind the walkway ROI
 PAINT_HALF_PX = 8  # background square around the marker: larger than the 1.0 depth windows
 
 
-@pytest.fixture(scope="module")
-def wand():
-    """A synthetic walk whose R_FEM marker has background depth all around it in WAND_FRAMES."""
+def _painted_wand(half_px: int) -> tuple:
+    """A synthetic walk (seed 4) with background depth in a square of half size ``half_px`` around its
+    R_FEM marker in WAND_FRAMES where it is visible: (trial, painted depth, marker column, frames)."""
     tr = synth_trial(WalkerSpec(n_frames=N, seed=4, distance_m=2.6))
     depth = tr.depth.copy()
     j = MARKER_LABELS.index("R_FEM")
@@ -35,10 +35,17 @@ def wand():
         if tr.truth["visibility"][t, j] != 0:
             continue
         u, v = np.rint(tr.truth["marker_px"][t, j]).astype(int)
-        win = depth[t, v - PAINT_HALF_PX:v + PAINT_HALF_PX + 1, u - PAINT_HALF_PX:u + PAINT_HALF_PX + 1]
+        win = depth[t, v - half_px:v + half_px + 1, u - half_px:u + half_px + 1]
         win[win > 0] = BACKGROUND_MM  # the marker's own pixels stay zero
         painted.append(t)
     assert len(painted) >= 8
+    return tr, depth, j, np.array(painted)
+
+
+@pytest.fixture(scope="module")
+def wand():
+    """A synthetic walk whose R_FEM marker has background depth all around it in WAND_FRAMES."""
+    tr, depth, j, painted = _painted_wand(PAINT_HALF_PX)
     frames = Frames(ir=tr.ir, depth=depth, timestamp_us=tr.timestamp_us)
     ctx = StageContext(trial=TrialInfo(trial_id="wand"), frames=range(N))
     scene = WalkwayRoi().run(ctx, frames=Frames(ir=tr.ir, depth=tr.depth, timestamp_us=tr.timestamp_us))["scene"]
@@ -138,20 +145,7 @@ def test_identify_retries_a_wider_window_for_a_marker_far_off_its_limb() -> None
     beyond the first widened window is dropped by version 1.20 and kept, at its limb's depth, by a
     window ``float_retry_px`` wider again (candidates from the unpainted frames: the test is of the
     identify stage's depth, not of the detector)."""
-    tr = synth_trial(WalkerSpec(n_frames=N, seed=4, distance_m=2.6))
-    depth = tr.depth.copy()
-    j = MARKER_LABELS.index("R_FEM")
-    painted = []
-    for t in WAND_FRAMES:
-        if tr.truth["visibility"][t, j] != 0:
-            continue
-        u, v = np.rint(tr.truth["marker_px"][t, j]).astype(int)
-        h = FAR_PAINT_HALF_PX
-        win = depth[t, v - h:v + h + 1, u - h:u + h + 1]
-        win[win > 0] = BACKGROUND_MM
-        painted.append(t)
-    painted = np.array(painted)
-    assert len(painted) >= 8
+    tr, depth, j, painted = _painted_wand(FAR_PAINT_HALF_PX)
     clean = Frames(ir=tr.ir, depth=tr.depth, timestamp_us=tr.timestamp_us)
     frames = Frames(ir=tr.ir, depth=depth, timestamp_us=tr.timestamp_us)
     ctx = StageContext(trial=TrialInfo(trial_id="far-wand"), frames=range(N))
