@@ -58,6 +58,7 @@ class RayGrid:
         self.nrm = np.linalg.norm(self.d, axis=-1).astype(np.float32)
         self.rdrd = self.nrm * self.nrm
         self._pad_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._lin_cache: dict[int, np.ndarray] = {}  # padded_linear's tables
 
     def padded(self, pad: int, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ray tables padded by ``pad`` px (edge values; cached) and Z padded with inf."""
@@ -72,8 +73,7 @@ class RayGrid:
     def padded_linear(self, pad: int) -> np.ndarray:
         """The ray table padded by ``pad`` px, extended linearly beyond the image by its edge
         derivatives (where a disc cut by the border would lie: its full area; cached)."""
-        key = -pad - 1  # shares the cache with padded(), which uses pad >= 0
-        if key not in self._pad_cache:
+        if pad not in self._lin_cache:
             H, W = self.shape
             w = ((pad, pad), (pad, pad), (0, 0))
             d = np.pad(self.d, w, mode="edge")
@@ -82,9 +82,8 @@ class RayGrid:
             i = np.arange(H + 2 * pad)
             off_u = np.where(j < pad, j - pad, np.where(j >= pad + W, j - (pad + W - 1), 0))
             off_v = np.where(i < pad, i - pad, np.where(i >= pad + H, i - (pad + H - 1), 0))
-            d = d + off_u[None, :, None] * du + off_v[:, None, None] * dv
-            self._pad_cache[key] = (d, du, dv)
-        return self._pad_cache[key][0]
+            self._lin_cache[pad] = d + off_u[None, :, None] * du + off_v[:, None, None] * dv
+        return self._lin_cache[pad]
 
 
 @dataclass
