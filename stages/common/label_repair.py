@@ -382,6 +382,25 @@ def short_track_check(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: 
     return rev[::-1].copy()
 
 
+def label_image_prediction(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray, t: int, s: int,
+                           max_dt_s: float = 0.1) -> tuple[np.ndarray, np.ndarray] | None:
+    """Constant-velocity image prediction of each label's candidate in frame ``t`` from its candidates
+    in frames t + s and t + 2s (``s`` = -1: the two frames before, +1: the two after), with real time
+    steps (each at most ``max_dt_s``, s). ``lab`` (T, L) candidate per label (-1 = none), ``cen``
+    (T, B, 2) px. Returns (prediction (L, 2) px, NaN where the label lacks either candidate; the
+    predicted step (L, 2) px), or None where those frames are missing or too far apart in time."""
+    f1, f2 = t + s, t + 2 * s
+    if not 0 <= f2 < len(time_s):
+        return None
+    d1, d0 = s * (time_s[f1] - time_s[t]), s * (time_s[f2] - time_s[f1])
+    if not (0 < d1 <= max_dt_s and 0 < d0 <= max_dt_s):
+        return None
+    b1, b2 = lab[f1], lab[f2]
+    q1, q2 = cen[f1, np.maximum(b1, 0)], cen[f2, np.maximum(b2, 0)]
+    dq = (q1 - q2) * (d1 / d0)
+    return np.where(((b1 >= 0) & (b2 >= 0))[:, None], q1 + dq, np.nan), dq
+
+
 def _short_track_pass(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, tid: np.ndarray,
                       span: tuple[int, int], gate_px: float, margin_px: float, rel: float,
                       max_dt_s: float) -> np.ndarray:
@@ -425,17 +444,10 @@ def _short_track_pass(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: 
         cur = out[t]
         preds = []
         for s in (-1, 1):  # the two frames before, the two after
-            f1, f2 = t + s, t + 2 * s
-            if not 0 <= f2 < t_n:
-                continue
-            d1, d0 = s * (ts[f1] - ts[t]), s * (ts[f2] - ts[f1])
-            if not (0 < d1 <= max_dt_s and 0 < d0 <= max_dt_s):
-                continue
-            b1, b2 = out[f1], out[f2]
-            q1, q2 = cen[f1, np.maximum(b1, 0)], cen[f2, np.maximum(b2, 0)]
-            dq = (q1 - q2) * (d1 / d0)
-            q = np.where(((b1 >= 0) & (b2 >= 0))[:, None], q1 + dq, np.nan)
-            preds.append((q, 1.0 + rel * np.hypot(dq[:, 0], dq[:, 1])))
+            got = label_image_prediction(out, cen, ts, t, s, max_dt_s)
+            if got is not None:
+                q, dq = got
+                preds.append((q, 1.0 + rel * np.hypot(dq[:, 0], dq[:, 1])))
         if not preds:
             continue
         known = np.isfinite(np.stack([q[:, 0] for q, _ in preds])).any(axis=0)

@@ -191,6 +191,7 @@ from kinegait.stages.common.depth_restore import along_ray, floor_mask, restore_
 from kinegait.stages.common.label_repair import (
     backtrack_entry,
     entry_anchor,
+    label_image_prediction,
     short_track_check,
     tracklet_steady,
     tracklet_vote,
@@ -1597,19 +1598,14 @@ def on_image_track(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray, t: int,
 
     ``lab`` (T, L) candidate per label (-1 = none), ``cen`` (T, B, 2) candidate centroids, px;
     ``time_s`` (T,) s."""
-    out = np.zeros(lab.shape[1], bool)
-    if t < 2:
-        return out
-    d1, d0 = time_s[t] - time_s[t - 1], time_s[t - 1] - time_s[t - 2]
-    if not (0 < d1 <= max_dt_s and 0 < d0 <= max_dt_s):
-        return out
-    b0, b1, b2 = lab[t], lab[t - 1], lab[t - 2]
-    known = (b1 >= 0) & (b2 >= 0)
-    q1, q2 = cen[t - 1, np.maximum(b1, 0)], cen[t - 2, np.maximum(b2, 0)]
-    pred = q1 + (q1 - q2) * (d1 / d0)  # (L, 2); NaN rows where a sample is missing are masked by ``known``
+    got = label_image_prediction(lab, cen, time_s, t, -1, max_dt_s)
+    if got is None:
+        return np.zeros(lab.shape[1], bool)
+    pred = got[0]  # (L, 2), NaN where the label lacks a candidate in either frame
+    b0 = lab[t]
     c = cen[t, np.maximum(b0, 0)]
     d = np.hypot(c[:, None, 0] - pred[None, :, 0], c[:, None, 1] - pred[None, :, 1])  # (label's cand, prediction)
-    near = known[None, :] & (d <= gate_px)
+    near = d <= gate_px  # NaN (no prediction) compares False
     own = np.diagonal(near).copy()
     np.fill_diagonal(near, False)
     return (b0 >= 0) & own & ~near.any(axis=1)
