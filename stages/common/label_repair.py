@@ -80,6 +80,7 @@ class EntrySettings(Protocol):
     entry_keep_margin: float
     entry_skip_widened: bool
     entry_hint_fallback: bool
+    exit_release_gate_factor: float
 
 
 def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) -> np.ndarray:
@@ -291,7 +292,8 @@ def entry_anchor(lab: np.ndarray, run: int) -> int:
 
 def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, cen: np.ndarray, ok: np.ndarray,
                     score: np.ndarray, time_s: np.ndarray, cfg: EntrySettings, exit_: bool = False,
-                    tids: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    tids: list[np.ndarray] | None = None,
+                    image_wh: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Step 4c (version 1.3): the labels of the entry frames, before :func:`entry_anchor`, from the
     anchor's labels tracked back in the image (:func:`kinegait.stages.common.tracklets.backtrack_labels`,
     the per-frame labels ``lab_frame`` as a hint); ``exit_``: the same for the exit frames (the
@@ -303,7 +305,7 @@ def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, ce
     if exit_:  # the exit is the entry of the reversed trial
         new, nconf = backtrack_entry(lab[::-1], conf[::-1], lab_frame[::-1], cen[::-1], ok[::-1], score[::-1],
                                      -np.asarray(time_s, np.float64)[::-1], cfg,
-                                     tids=None if tids is None else [t[::-1] for t in tids])
+                                     tids=None if tids is None else [t[::-1] for t in tids], image_wh=image_wh)
         return new[::-1].copy(), nconf[::-1].copy()
     start = entry_anchor(lab, cfg.entry_anchor_frames)
     if start <= 0:
@@ -315,7 +317,9 @@ def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, ce
                            gate_still_px=cfg.tracklet_gate_still_px, sigma_px=cfg.entry_sigma_px,
                            change_cost=cfg.entry_change_cost, hint_cost=cfg.entry_hint_cost, keep=keep,
                            skip_widened=cfg.entry_skip_widened,
-                           keep_margin=cfg.entry_keep_margin, hint_fallback=cfg.entry_hint_fallback)
+                           keep_margin=cfg.entry_keep_margin, hint_fallback=cfg.entry_hint_fallback,
+                           image_wh=image_wh,
+                           release_gate_factor=cfg.exit_release_gate_factor)
     moved = (new != lab) & (new >= 0)
     conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), np.where(new >= 0, conf, 0.0))
     return new, conf

@@ -332,7 +332,8 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                      gate_rel: float = 0.3, sigma_px: float = 2.0, change_cost: float = 1.0,
                      hint_cost: float = 1.0, max_coast: int = 2, max_dt_s: float = 0.1,
                      keep: np.ndarray | None = None, keep_margin: float = 1.0,
-                     skip_widened: bool = True, hint_fallback: bool = False) -> np.ndarray:
+                     skip_widened: bool = True, hint_fallback: bool = False,
+                     image_wh: tuple[int, int] | None = None, release_gate_factor: float = 1.5) -> np.ndarray:
     """Labels (T, L) of the frames before ``start`` re-assigned by tracking the labels of frame
     ``start`` back in time in the image; returns the new labels (the input is not changed).
 
@@ -360,6 +361,12 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
     (subject-model 1.22): a label without a prediction in the frame whose candidate in ``lab`` the
     assignment gave another label takes its candidate in ``hint`` where that is free, before the
     other labels keep theirs (the vote had moved it off that candidate onto another marker's tracklet).
+    ``image_wh`` (width, height px; subject-model 1.26, the exit): a label whose velocity prediction
+    lies outside the image does not keep a candidate beyond its gate, and a candidate so released goes
+    to the nearest label with a velocity prediction left unassigned within ``release_gate_factor`` x
+    its gate (the near knee tracked out of the image at the exit kept the far knee, alone in view,
+    which the per-frame labeller had called the near one; the far knee, accelerating into its swing,
+    lay just beyond its own gate).
     """
     out = np.array(lab, np.int64, copy=True)
     cen = np.asarray(cen, np.float64)
@@ -442,10 +449,28 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                 if cur[j] >= 0 and cur[j] in taken and b >= 0 and ok[t, b] and b not in taken:
                     new[j] = b
                     taken.add(b)
+        released: list[int] = []
+        if image_wh is not None:
+            # a label tracked out of the image is not on a candidate inside it
+            out_img = has_v & ((q[:, 0] < 0) | (q[:, 0] > image_wh[0] - 1) | (q[:, 1] < 0) | (q[:, 1] > image_wh[1] - 1))
+            col = {int(b): k for k, b in enumerate(cand)}
+            for r in np.flatnonzero(out_img & (new[js] < 0) & (cur[js] >= 0)):
+                b = int(cur[js[r]])
+                if b in col and d[r, col[b]] > gate[r]:  # a candidate at the border within the gate may be it
+                    released.append(b)
+                    cur[js[r]] = -1
         for j in np.flatnonzero(new < 0):
             if cur[j] >= 0 and cur[j] not in taken:
                 new[j] = cur[j]
                 taken.add(int(cur[j]))
+        free = [k for k, b in enumerate(cand) if int(b) in released and int(b) not in taken]
+        rows_w = np.flatnonzero(has_v & (new[js] < 0))
+        if free and rows_w.size:
+            wide = d[np.ix_(rows_w, free)] <= release_gate_factor * gate[rows_w, None]
+            sub = np.where(wide, d[np.ix_(rows_w, free)], none_cost)
+            for r, k in zip(*linear_sum_assignment(sub), strict=True):
+                if sub[r, k] < none_cost:
+                    new[js[rows_w[r]]] = cand[free[k]]
         out[t] = new
         push(t)
     return out

@@ -116,7 +116,11 @@ Steps (each a plain numpy function below):
    ``entry_change_cost`` for leaving the voted label and ``entry_hint_cost`` for leaving the
    per-frame label). Config ``entry_backtrack`` (False = version 1.2). The exit (the subject
    leaving the image, after the last such run) likewise, its labels tracked forward
-   (``exit_track``). Version 1.14
+   (``exit_track``). Version 1.26 (``exit_release_outside``): at the exit, a label whose track is
+   predicted outside the image does not keep a candidate beyond its gate, and a candidate so released
+   goes to the nearest unassigned predicted label within ``exit_release_gate_factor`` x its gate (the
+   near knee leaving the image kept the far knee, alone in view, which the per-frame labeller called
+   the near one; the far knee, accelerating into its swing, lay 0.2 px beyond its own gate). Version 1.14
    (:func:`~kinegait.stages.common.label_repair.entry_tracklet_labels`): a label the vote gave an image
    tracklet (linked forward or backward) of at least ``entry_keep_frames`` frames that reaches the
    anchor and holds that label throughout rests on many frames, the back-tracking's prediction on
@@ -728,7 +732,12 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.25"  # 1.25: the 1.24 tie-break only within a side (tracklet_vote_tie_break "same-side"; "any" = 1.24,
+    version = "1.26"  # 1.26: at the exit a label tracked out of the image does not keep a candidate beyond its gate,
+    # which goes to the nearest unassigned predicted label within 1.5 x its gate (exit_release_outside): the s26
+    # render's near knee leaving the image kept the far knee, alone in view and called the near knee per frame, for 2
+    # frames (s26 render 8 -> 6 errors; the other 9 renders, 80 development and 40 hemiparetic trials unchanged; at the
+    # entry too it cost 4 errors in 2 trials, whose edge predictions rest on border-cut centroids and swapped labels);
+    # 1.25: the 1.24 tie-break only within a side (tracklet_vote_tie_break "same-side"; "any" = 1.24,
     # "none" = 1.23): between the sides the near side's label wins a tie again; with 1.24 the far toe's per-frame label
     # on the near heel won at 4 toe-off frames of the accuracy benchmark's hemiparetic cohort (event F1 98.8 -> 98.2 %,
     # swing SD 2.90 -> 4.66 %); 1.24: in the tracklet vote a tie of vote shares goes to the frame's own label (tracklet_vote_tie_break;
@@ -944,6 +953,15 @@ class SubjectModel(IdentifyStage):
                               "candidate where that is free, before the labels left unassigned keep theirs (the vote "
                               "had moved it onto the other marker's tracklet; a filled-in foot label then held its "
                               "own marker); False = version 1.21")
+        exit_release_outside: bool = Field(
+            True, description="version 1.26 (step 4c, the exit): a label the forward tracking predicts outside the "
+                              "image does not keep a candidate beyond its gate, which goes to the nearest unassigned "
+                              "predicted label within exit_release_gate_factor x its gate (the near knee leaving the "
+                              "image kept the far knee's candidate); False = version 1.25")
+        exit_release_gate_factor: float = Field(
+            1.5, ge=1.0, description="version 1.26 (step 4c, the exit): gate factor for a candidate released by "
+                                     "exit_release_outside (a knee accelerating into its swing moves beyond the "
+                                     "constant-velocity gate), ratio")
         entry_hint_cost: float = Field(1.0, ge=0, description="step 4c: cost of a label the per-frame labeller did not "
                                                          "give the candidate")
         entry_keep_frames: int = Field(
@@ -1249,11 +1267,13 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 lab = new
             # step 4e's frames: from the entry anchor up to the exit's, as step 4c finds them
             span_lo = entry_anchor(lab, cfg.entry_anchor_frames)
+            image_wh = (int(frames.depth.shape[2]), int(frames.depth.shape[1]))
             if cfg.entry_backtrack:
                 lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, tids=tracks)
             span_hi = t_n - entry_anchor(lab[::-1], cfg.entry_anchor_frames)
             if cfg.exit_track:
-                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True, tids=tracks)
+                lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, exit_=True, tids=tracks,
+                                             image_wh=image_wh if cfg.exit_release_outside else None)
             if cfg.short_track_check:  # version 1.13
                 new = short_track_check(lab, cen, ok, time_s, tid, (span_lo, span_hi), cfg.short_track_gate_px,
                                         cfg.short_track_margin_px, cfg.short_track_rel,
