@@ -111,16 +111,49 @@ def snap_to_side_plane(position_m: np.ndarray, roi: dict[str, Any], columns: lis
     if not columns or max_dev_m <= 0:
         return pos, moved
     sub = pos[:, columns]
-    w_ref = lateral_planes(sub, roi, min_frames, drift)
+    snapped, snap = snap_onto_planes(sub, roi, lateral_planes(sub, roi, min_frames, drift), max_dev_m)
+    pos[:, columns] = snapped
+    moved[:, columns] = snap
+    return pos, moved
+
+
+def snap_onto_planes(points_m: np.ndarray, roi: dict[str, Any], w_ref: np.ndarray,
+                     max_dev_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The points (T, K, 3) camera space whose lateral w lies over ``max_dev_m`` nearer the camera
+    than their plane ``w_ref`` (T, K), m, moved along their ray onto it (one-sided: a point beyond
+    its plane stays). Returns the new points and the (T, K) mask of those moved."""
     a = np.asarray(roi["lateral_axis"], np.float64)
     c_a = float(np.asarray(roi["centroid_m"], np.float64) @ a)
+    sub = np.asarray(points_m, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         p_a = sub @ a  # w(lambda * p) = lambda * (p . a) - c . a along the ray through p
         lam = (w_ref + c_a) / p_a
         dev = np.abs(p_a - c_a - w_ref)
         # lam > 1: the plane lies behind the measured point, i.e. the surface found is in front
         snap = np.isfinite(lam) & (dev > max_dev_m) & (lam > 1.0)
-    sub = np.where(snap[..., None], sub * lam[..., None], sub)
-    pos[:, columns] = sub
-    moved[:, columns] = snap
+    return np.where(snap[..., None], sub * lam[..., None], sub), snap
+
+
+def snap_far_shoulder(position_m: np.ndarray, roi: dict[str, Any], far_col: int, near_col: int,
+                      separation_m: float, max_dev_m: float, min_frames: int = 10,
+                      drift: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Far shoulder plane (subject-model 1.27): the far-side shoulder marker (column ``far_col``)
+    moves along its ray onto the near shoulder's lateral plane (:func:`lateral_planes` of column
+    ``near_col``) plus ``separation_m`` where it lies over ``max_dev_m`` nearer the camera.
+
+    A far shoulder seen past the trunk has the trunk in front of it in every frame of its depth
+    window, so the near rule restores it on the trunk's surface (0.19-0.28 m too near in every frame
+    of the simulated and real-walk renders) and its own median gives :func:`snap_to_side_plane` no
+    plane to go back to; its true depth is not observed from the side. The near shoulder is seen
+    well, and the left-right separation of the acromion markers is a subject dimension (given, or a
+    typical adult value). Returns a new (T, M, 3) array and the (T, M) mask of the points moved; the
+    input is not modified."""
+    pos = np.array(position_m, np.float64, copy=True)
+    moved = np.zeros(pos.shape[:2], bool)
+    if separation_m <= 0 or max_dev_m <= 0:
+        return pos, moved
+    plane = lateral_planes(pos[:, [near_col]], roi, min_frames, drift)[:, 0] + separation_m
+    snapped, snap = snap_onto_planes(pos[:, [far_col]], roi, plane[:, None], max_dev_m)
+    pos[:, far_col] = snapped[:, 0]
+    moved[:, far_col] = snap[:, 0]
     return pos, moved

@@ -104,6 +104,8 @@ class SubjectDimensions(BaseModel):
     D1: float | None = _dim(None, "D1: hip-femur marker distance in the sagittal plane", "hip_femur_m")
     D2: float | None = _dim(None, "D2: femur-knee marker distance in the sagittal plane", "femur_knee_m")
     depth_window_m: float | None = _dim("W", "width W of the far-window depth rule T0 = T1 - W (hip, femur)")
+    shoulder_separation_m: float | None = _dim(None, "left-right separation of the shoulder (acromion) markers (the "
+                                                  "far shoulder's depth plane in identify)")
     heel_offset_m: float | None = _dim(None, "frontal model: heel marker depth behind the surface seen around it")
     shoulder_offset_m: float | None = _dim(None, "frontal model: shoulder marker depth behind the surface around it")
 

@@ -463,9 +463,9 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
             if cur[j] >= 0 and cur[j] not in taken:
                 new[j] = cur[j]
                 taken.add(int(cur[j]))
-        free = [k for k, b in enumerate(cand) if int(b) in released and int(b) not in taken]
+        free = np.array([k for k, b in enumerate(cand) if int(b) in released and int(b) not in taken], np.int64)
         rows_w = np.flatnonzero(has_v & (new[js] < 0))
-        if free and rows_w.size:
+        if free.size and rows_w.size:
             wide = d[np.ix_(rows_w, free)] <= release_gate_factor * gate[rows_w, None]
             sub = np.where(wide, d[np.ix_(rows_w, free)], none_cost)
             for r, k in zip(*linear_sum_assignment(sub), strict=True):

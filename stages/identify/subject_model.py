@@ -26,6 +26,16 @@ Steps (each a plain numpy function below):
    ``near_fallback_mm`` behind the nearest surface of the window (a heel or toe marker at the
    silhouette, whose surface holds too little of the window to form a cluster), the nearest
    surface (10th percentile) is the near-rule depth.
+2d. **Far-side planes** (ours; applied to the final positions, after labelling): a far-leg marker
+   restored on the near leg where the legs cross goes back along its ray onto its own lateral plane
+   (version 1.8, :mod:`~kinegait.stages.common.side_planes`). Version 1.27
+   (``far_shoulder_separation_m``, :func:`~kinegait.stages.common.side_planes.snap_far_shoulder`):
+   the far shoulder, seen past the trunk, has the trunk in front of it in its window in every frame
+   and was restored on the trunk's surface, 0.19-0.29 m too near in every frame of every render with
+   it in view, so its own plane is the trunk's; it goes onto the near shoulder's plane plus the
+   acromion markers' left-right separation (a trial's ``shoulder_separation_m``, else 0.32 m, the
+   median of four real captures' 0.26-0.34 m; the simulator's subjects have 0.38-0.42 m). Its error
+   is then that of the separation (the s06 / s26 renders: 0.22 / 0.23 -> 0.02 / 0.07 m).
 3. **Subject model**: floor coordinates (s along the walk, w lateral from the camera, h up) from
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
    w_mid from the nearest group of upper-body candidates (the camera sees the RIGHT side, nearer)
@@ -200,7 +210,7 @@ from kinegait.stages.common.label_repair import (
     tracklet_steady,
     tracklet_vote,
 )
-from kinegait.stages.common.side_planes import far_side, pair_slopes, snap_to_side_plane
+from kinegait.stages.common.side_planes import far_side, pair_slopes, snap_far_shoulder, snap_to_side_plane
 from kinegait.stages.common.subject_estimate import (
     UPPER,
     body_midline,
@@ -732,7 +742,11 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.26"  # 1.26: at the exit a label tracked out of the image does not keep a candidate beyond its gate,
+    version = "1.27"  # 1.27: the far shoulder's position on the near shoulder's lateral plane plus the shoulder
+    # separation where restored more than far_plane_max_dev_mm nearer (far_shoulder_separation_m 0.32 m; step 2d): it
+    # was on the trunk's surface, 0.19-0.29 m too near, in every frame of the renders and simulated trials with it in
+    # view (per-frame median errors 0.22-0.29 m -> 0.02-0.12 m); labels unchanged (positions only);
+    # 1.26: at the exit a label tracked out of the image does not keep a candidate beyond its gate,
     # which goes to the nearest unassigned predicted label within 1.5 x its gate (exit_release_outside): the s26
     # render's near knee leaving the image kept the far knee, alone in view and called the near knee per frame, for 2
     # frames (s26 render 8 -> 6 errors; the other 9 renders, 80 development and 40 hemiparetic trials unchanged; at the
@@ -835,6 +849,13 @@ class SubjectModel(IdentifyStage):
                                     "floor coordinate lies more than this nearer the camera than its trial median "
                                     "(restored on the near leg where the legs cross) moves along its ray onto that "
                                     "median plane, mm; 0 = off (version 1.7)")
+        far_shoulder_separation_m: float = Field(
+            0.32, ge=0.0, le=1.0,
+            description="far shoulder plane (version 1.27): the far-side shoulder marker, restored on the trunk "
+                        "in front of it, moves along its ray onto the near shoulder's lateral plane plus this "
+                        "left-right separation of the acromion markers where it lies more than "
+                        "far_plane_max_dev_mm nearer; a trial's subject_model shoulder_separation_m overrides it; "
+                        "0 = off (version 1.26), m")
         far_plane_drift: bool = Field(
             True, description="far-side plane constraint (version 1.16): the plane follows the path's lateral drift "
                               "(per marker a line in time, one Theil-Sen slope for the far leg) instead of the "
@@ -1326,6 +1347,11 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             cols = [j for j, name in enumerate(LABELS) if name.startswith(f"{side}_")]
             position, _moved = snap_to_side_plane(position, roi, cols, cfg.far_plane_max_dev_mm / 1000.0,
                                                   drift=cfg.far_plane_drift)
+            sep = float(ctx.trial.subject_model.get("shoulder_separation_m") or cfg.far_shoulder_separation_m)
+            near_side = "L" if side == "R" else "R"
+            position, _moved = snap_far_shoulder(position, roi, LABELS.index(f"{side}_SHO"),
+                                                 LABELS.index(f"{near_side}_SHO"),
+                                                 sep, cfg.far_plane_max_dev_mm / 1000.0, drift=cfg.far_plane_drift)
     found = np.isfinite(position[..., 0])
     conf = np.where(found, conf, 0.0)
     valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers
