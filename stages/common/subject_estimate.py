@@ -25,12 +25,14 @@ import itertools
 from typing import Any
 
 import numpy as np
+from kinegait.stages.common.side_planes import pair_slopes
 
 __all__ = [
     "DEFAULT_FOOT_M",
     "STATURE_FRACTIONS",
     "UPPER",
     "body_midline",
+    "body_midline_drift",
     "estimate_heights",
     "estimate_model",
     "fit_stature",
@@ -241,6 +243,30 @@ def heel_knee_distance(model: dict[str, Any]) -> float:
     below the malleolus square to the shank ``KA`` (version 1.11)."""
     kh = model.get("KH")
     return float(kh) if kh else float(np.hypot(model["KA"], model["AH"]))
+
+
+def body_midline_drift(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: float,
+                       max_points: int = 300) -> np.ndarray:
+    """Lateral coordinate w (T,) of the sagittal midplane per frame, m (subject-model option
+    ``midline_drift``, off by default): the
+    near group of :func:`body_midline` (the upper-body candidates within ``near_group_m`` of the
+    10th percentile of w, over the trial) followed in time by a robust line (Theil-Sen slope of
+    their (frame, w), thinned to ``max_points``; the intercept their median residual), plus
+    ``offset_m``. A subject whose path crosses the walkway is off the trial's one midplane near
+    the ends of the walk (a real walk drifted 0.08 m: at its exit the near hip marker lay on the
+    constant midplane, and the labeller called it the far hip). A constant w where the near group
+    has fewer than two distinct frames."""
+    t_n = fc.shape[0]
+    up = ok & (fc[..., 2] > 0.25) & np.isfinite(fc[..., 1])
+    if not up.any():
+        return np.zeros(t_n)
+    tt, bb = np.nonzero(up)
+    w = fc[tt, bb, 1]
+    near = w <= np.percentile(w, 10) + near_group_m
+    t_near, w_near = tt[near].astype(np.float64), w[near]
+    slopes = pair_slopes(t_near, w_near, max_points)
+    slope = float(np.median(slopes)) if slopes.size else 0.0
+    return float(np.median(w_near - slope * t_near)) + slope * np.arange(t_n, dtype=np.float64) + offset_m
 
 
 def body_midline(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: float) -> float:

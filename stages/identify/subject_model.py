@@ -214,6 +214,7 @@ from kinegait.stages.common.side_planes import far_side, pair_slopes, snap_far_s
 from kinegait.stages.common.subject_estimate import (
     UPPER,
     body_midline,
+    body_midline_drift,
     estimate_heights,
     estimate_model,
     heel_knee_distance,
@@ -368,7 +369,7 @@ def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_
                                    lateral_cap, None if h_far is None else np.asarray(h_far)[None])[0]
 
 
-def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
+def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, gate_m: float,
                             lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0,
                             h_far: np.ndarray | None = None) -> np.ndarray:
     """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
@@ -381,10 +382,12 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
     nearest point of the ray between the restored point and that plane (the near rule restores a far
     shoulder seen past the trunk on the trunk in front of it, up to 0.3 m too near, and along the ray
     several centimetres low), the lateral term still the restored point's. None = version 1.16 (the
-    restored height). Returns the labels (F, k) (-1 = none).
+    restored height). ``w_mid``: the midplane, m, one for all frames or (F,) one per frame
+    (``midline_drift``). Returns the labels (F, k) (-1 = none).
     """
     n_f, k = fc.shape[:2]
     out = np.empty((n_f, k), np.int64)
+    w_mids = np.broadcast_to(np.asarray(w_mid, np.float64), (n_f,))[:, None]  # one per frame (midline_drift)
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
     h_err = np.abs(fc[..., 2][..., None] - hexp)  # (F, k, 8) height error per label
     if h_far is not None:
@@ -410,8 +413,8 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
         h_tab = np.empty((n_g, k, 9))
         h_tab[..., 0] = none_cost
         h_tab[..., 1:] = h_err[idx] / 0.05
-        lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
-        lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
+        lat_l = np.minimum(np.maximum(w_mids[idx] - w, 0) / lateral_scale_m, lateral_cap)
+        lat_r = np.minimum(np.maximum(w - w_mids[idx], 0) / lateral_scale_m, lateral_cap)
         lat_tab = np.empty((n_g, k, 9))
         lat_tab[..., 0] = lat_r * 0.0  # no label: False * the right side's term
         lat_tab[..., 1:5] = lat_r[..., None]
@@ -675,7 +678,7 @@ def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarra
     return camera_fc + lam[..., None] * rel[..., None, :]
 
 
-def far_plane_heights(fwd: np.ndarray, camera_fc: np.ndarray, w_plane: float) -> np.ndarray:
+def far_plane_heights(fwd: np.ndarray, camera_fc: np.ndarray, w_plane: float | np.ndarray) -> np.ndarray:
     """Height (m) of each candidate (``fwd`` (..., 3) floor coordinates) on its ray at the lateral plane
     ``w_plane`` (m) where that plane lies beyond the restored point (away from the camera), else the
     restored height (version 1.17).
@@ -929,6 +932,15 @@ class SubjectModel(IdentifyStage):
             5, ge=0, description="version 1.1: labels on an image tracklet of at least this many frames that carries "
                            "them in most frames are kept by the Bezier relabelling (step 5); 0 = version 1.0 "
                            "(every label may jump)")
+        midline_drift: bool = Field(
+            False, description="option (off: outputs as without it): the sagittal midplane w_mid of the labelling "
+                               "follows the path's lateral drift (body_midline_drift: the near group's robust line "
+                               "in time) instead of one value for the trial. The s09 render drifted 0.11 m: at its "
+                               "exit the near hip marker lay on the trial's midplane and was labelled the far hip "
+                               "(6 errors). On: s09 23 -> 17, s26 8 -> 7 labelling errors, the 80 simulated trials "
+                               "(no drift) identical, but the s06 render 1 -> 4 (a thigh-crossing femur labelled "
+                               "wrong per frame either way, which the vote no longer corrected); off until that is "
+                               "understood")
         relabel_image_gate_px: float = Field(
             4.0, ge=0, description="version 1.23 (step 5): a label whose candidate lies within this of the label's "
                                    "constant-velocity image prediction (its candidates of the two frames before) "
@@ -1257,8 +1269,13 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         pos_lab = pos_near if key == "near" else points(depths[key])
     fc = floor_frame(pos_lab, roi)
     fwd = fc * sign
-    w_mid = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
-    right = fc[..., 1] < w_mid
+    w_mid: float | np.ndarray = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
+    w_col = w_mid  # the midplane against (T, B) arrays
+    if cfg.midline_drift and ok.any():
+        # the midplane follows the path's lateral drift, per frame (T,)
+        w_drift = body_midline_drift(fc, ok, cfg.near_group_m, cfg.midline_offset_m)
+        w_mid, w_col = w_drift, w_drift[:, None]
+    right = fc[..., 1] < w_col
     model = (estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model, cfg.foot_knee_frac, band,
                             cfg.stature_knee_support_frac) if ok.any() else None)
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
@@ -1269,7 +1286,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         camera = floor_frame(np.zeros((1, 3)), roi)[0] * sign if roi is not None else None
         camera_fc = camera if cfg.foot_label_planes else None
         # version 1.17: the far shoulder label's height up to the far shoulder's plane
-        h_far = (far_plane_heights(fwd, camera, w_mid + cfg.far_shoulder_plane_m)
+        h_far = (far_plane_heights(fwd, camera, w_col + cfg.far_shoulder_plane_m)
                  if camera is not None and cfg.far_shoulder_plane_m > 0 else None)
         feet_of: list[np.ndarray | None] = []
         fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of,
@@ -1408,7 +1425,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     for batch in joint.values():
         ts = np.array([job[0] for job in batch])[:, None]
         upper = np.stack([job[1] for job in batch])
-        labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid, cfg.upper_gate_m,
+        labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid if np.ndim(w_mid) == 0 else w_mid[ts[:, 0]],
+                                         cfg.upper_gate_m,
                                          h_far=None if h_far is None else h_far[ts, upper])
         r, c = np.nonzero(labels >= 0)
         jl = labels[r, c]
@@ -1469,11 +1487,12 @@ def _lowest_feet(sel: np.ndarray, h: np.ndarray, foot_max_m: float) -> np.ndarra
     return sel[low][np.argsort(h[low])][:6] if low.any() else None
 
 
-def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float, cfg,
+def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, cfg,
                feet_of: list[np.ndarray | None]) -> dict[int, list[tuple[int, np.ndarray, float, np.ndarray,
                                                                           np.ndarray]]]:
     """Foot-labelling jobs per candidate count: (frame, candidates, left-foot boundary w, right and
-    left sagittal knee positions) from the frame's knee labels in ``lab``."""
+    left sagittal knee positions) from the frame's knee labels in ``lab``; ``w_mid`` (m) one for all
+    frames or (T,) one per frame."""
     nan2 = np.full(2, np.nan)
     jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
     for t, feet in enumerate(feet_of):
@@ -1481,7 +1500,8 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
             continue
         # left foot placement: beyond the right knee (this frame's, else the trial's)
         knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
-        w_feet = w_mid if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
+        w_t = float(np.asarray(w_mid)[t] if np.ndim(w_mid) else w_mid)  # the frame's midplane (midline_drift: per frame)
+        w_feet = w_t if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
         # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
         # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
         kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
@@ -1490,7 +1510,7 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
 
 
 def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
-                         model: dict[str, Any], w_mid: float, cfg, score: np.ndarray,
+                         model: dict[str, Any], w_mid: float | np.ndarray, cfg, score: np.ndarray,
                          fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
