@@ -65,6 +65,7 @@ class VoteSettings(Protocol):
     tracklet_foot_evidence: float
     tracklet_foot_evidence_frames: int
     tracklet_vote_tie_break: str
+    tracklet_reappear_label: str
 
 
 class EntrySettings(Protocol):
@@ -162,7 +163,8 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
     t_n = lab.shape[0]
     cuts = np.zeros((0, 3), np.int64)
     if cfg.tracklet_reappear_frames > 0:  # version 1.12
-        cuts = reappear_cuts(tid, cen, lab, time_s, cfg.tracklet_gate_px, cfg.tracklet_reappear_frames)
+        cuts = reappear_cuts(tid, cen, lab, time_s, cfg.tracklet_gate_px, cfg.tracklet_reappear_frames,
+                             y_label=cfg.tracklet_reappear_label)
         tid = cut_tracklets(tid, cuts)
     out_lab, out_conf = vote(lab, conf, tid, score)
     tid_b = None
@@ -178,7 +180,7 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
                     # a link is cut in both directions: the marker changed whichever way it is linked
                     # (reversed, the cut (f, b, b0) is (T - f, b0, b)); on the per-frame labels
                     back = reappear_cuts(tid_b, rev_cen, lab[::-1], rev_s, cfg.tracklet_gate_px,
-                                         cfg.tracklet_reappear_frames)
+                                         cfg.tracklet_reappear_frames, y_label=cfg.tracklet_reappear_label)
                     flip = np.array([[-1, 0, 0], [0, 0, 1], [0, 1, 0]])
                     off = np.array([t_n, 0, 0])
                     tid_b = cut_tracklets(tid_b, np.concatenate([back, off + cuts @ flip]))
@@ -193,7 +195,7 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
 
 
 def reappear_cuts(tid: np.ndarray, cen: np.ndarray, lab: np.ndarray, time_s: np.ndarray, gate_px: float,
-                  max_gap: int) -> np.ndarray:
+                  max_gap: int, y_label: str = "last") -> np.ndarray:
     """Version 1.12: the image tracklet links where a marker that vanished reappears on another
     marker's tracklet (the links to cut).
 
@@ -209,7 +211,15 @@ def reappear_cuts(tid: np.ndarray, cen: np.ndarray, lab: np.ndarray, time_s: np.
     own marker hidden now). Returns rows (f, candidate in f, candidate in f - 1), (n, 3). The
     labeller and the image must agree that the marker changed, so a one-frame labelling mistake
     on a tracklet is still outvoted, and two markers passing each other in view (both labels in
-    the frame, perhaps swapped by the labeller) are not cut."""
+    the frame, perhaps swapped by the labeller) are not cut.
+
+    ``y_label``: Y's label is the per-frame label of its last frame (``"last"``, version 1.12) or
+    the label most of its frames were given (``"majority"``, version 1.28; a tie goes to the last
+    frame's label): a one-frame labelling mistake at Y's end (the s06 render's far femur called the
+    near femur in the frame before it was hidden) made Y's "label" the one the reappearing marker
+    rightly had, and cut that marker's own tracklet."""
+    if y_label not in ("last", "majority"):
+        raise ValueError(f"reappear_cuts: y_label must be 'last' or 'majority', got {y_label!r}")
     t_n, b_n = tid.shape
     tt, bb = np.nonzero(tid >= 0)
     none = np.zeros((0, 3), np.int64)
@@ -232,6 +242,8 @@ def reappear_cuts(tid: np.ndarray, cen: np.ndarray, lab: np.ndarray, time_s: np.
     e = last[ys]
     b1, b0 = cand_at[e, ys], cand_at[e - 1, ys]
     y_lab = cand_lab[e, b1]
+    if y_label == "majority":
+        y_lab = _majority_labels(tid, cand_lab[:, :b_n], ys, y_lab, lab.shape[1])
     keep = y_lab >= 0
     ys, e, b1, b0, y_lab = ys[keep], e[keep], b1[keep], b0[keep], y_lab[keep]
     dt0 = time_s[e] - time_s[e - 1]
@@ -258,6 +270,22 @@ def reappear_cuts(tid: np.ndarray, cen: np.ndarray, lab: np.ndarray, time_s: np.
         r, b = np.nonzero(hit)
         cuts.append(np.stack([fi[r], b, prev_b[r, b]], axis=1))
     return np.unique(np.concatenate(cuts), axis=0) if cuts else none
+
+
+def _majority_labels(tid: np.ndarray, cand_lab: np.ndarray, ys: np.ndarray, last_lab: np.ndarray,
+                     n_lab: int) -> np.ndarray:
+    """The per-frame label most frames of each tracklet ``ys`` (n,) carry (``cand_lab`` (T, B) label
+    per candidate, -1 = none); where labels tie, ``last_lab`` (n,) (the last frame's) if it is among
+    them, else the lowest; -1 where no frame is labelled."""
+    tt, bb = np.nonzero((tid >= 0) & (cand_lab >= 0))
+    counts = np.zeros((int(tid.max()) + 1, n_lab), np.int64)
+    np.add.at(counts, (tid[tt, bb], cand_lab[tt, bb]), 1)
+    c = counts[ys]  # (n, L)
+    best = c.max(axis=1)
+    out = np.where(best > 0, c.argmax(axis=1), -1)
+    last_ok = last_lab >= 0
+    last_ties = last_ok & (c[np.arange(len(ys)), np.maximum(last_lab, 0)] == best)
+    return np.where(last_ties, last_lab, out)
 
 
 def cut_tracklets(tid: np.ndarray, cuts: np.ndarray) -> np.ndarray:

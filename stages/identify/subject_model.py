@@ -159,7 +159,10 @@ Steps (each a plain numpy function below):
    ``tracklet_reappear_frames`` frames before, the per-frame labeller gave it that tracklet's label,
    and the label the candidate's own tracklet (two frames or more) had the frame before is in no
    candidate of the frame (20 simulated trials, simulator 4: 65 -> 54 labelling errors, femur labels
-   on the other femur 9 -> 3).
+   on the other femur 9 -> 3). Version 1.28 (``tracklet_reappear_label``): the vanished tracklet's
+   label is the per-frame label most of its frames carry, not its last frame's (a one-frame mistake
+   there, the far femur called the near femur just before it was hidden, cut the reappearing near
+   femur's own tracklet; a toe called the ankle left uncut the tracklet that took the toe back).
 4e. **Markers passing each other** (ours, version 1.13,
    :func:`~kinegait.stages.common.label_repair.short_track_check`): where two markers
    pass within a few pixels (a swing heel over the other foot's stance toe) the linker refuses the
@@ -745,7 +748,12 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.27"  # 1.27: the far shoulder's position on the near shoulder's lateral plane plus the shoulder
+    version = "1.28"  # 1.28: step 4d knows the vanished tracklet by its majority per-frame label, not its last frame's
+    # (tracklet_reappear_label "majority"; "last" = 1.27): a one-frame mistake at its end made the cut follow the mistake
+    # (the s03 render's toe called the ankle: the tracklet that took the reappearing toe was not cut, 2 errors; with
+    # midline_drift the s06 render's far femur called the near femur before hidden: the reappearing near femur's own
+    # tracklet was cut and the vote no longer fixed its 3 frames); 130 trials: 504 -> 502, none worse;
+    # 1.27: the far shoulder's position on the near shoulder's lateral plane plus the shoulder
     # separation where restored more than far_plane_max_dev_mm nearer (far_shoulder_separation_m 0.32 m; step 2d): it
     # was on the trunk's surface, 0.19-0.29 m too near, in every frame of the renders and simulated trials with it in
     # view (per-frame median errors 0.22-0.29 m -> 0.02-0.12 m); labels unchanged (positions only);
@@ -1058,6 +1066,13 @@ class SubjectModel(IdentifyStage):
                                        "where the thighs cross, the far femur's tracklet took the near femur "
                                        "reappearing and the vote gave it the far femur's label; version 1.15: 3 (an arm "
                                        "hid the near femur for 3 frames), 1.12-1.14: 2, 0 = version 1.11")
+        tracklet_reappear_label: Literal["last", "majority"] = Field(
+            "majority", description="version 1.28 (tracklet_reappear_frames): the vanished tracklet's label is the "
+                                    "per-frame label most of its frames carry ('majority'; a tie goes to the last "
+                                    "frame's) or its last frame's ('last', version 1.27): a one-frame labelling mistake "
+                                    "just before the marker was hidden made the cut follow the mistake (a far femur "
+                                    "called the near femur cut the reappearing near femur's own tracklet; a toe called "
+                                    "the ankle left the tracklet that took the reappearing toe uncut)")
         short_track_check: bool = Field(
             True, description="version 1.13 (step 4e, short_track_check): from the entry anchor to the exit's, the "
                               "labels on one-frame image tracklets (the linker refused an ambiguous link: two markers "
