@@ -40,6 +40,11 @@ Steps (each a plain numpy function below):
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
    w_mid from the nearest group of upper-body candidates (the camera sees the RIGHT side, nearer)
    plus half the pelvis width (:func:`~kinegait.stages.common.subject_estimate.body_midline`).
+   Version 1.29 (``midline_drift``): the labelling's midplane follows the path's lateral drift, one
+   per frame (:func:`~kinegait.stages.common.subject_estimate.body_midline_drift`: the near group's
+   Theil-Sen line in time, like the foot and far-side planes of versions 1.11 and 1.16); a real walk
+   drifted 0.08-0.11 m away from the camera, and at its exit the near hip marker lay on the trial's
+   one midplane and was labelled the far hip. The side split for the dimension estimates uses it too.
    Dimensions (marker heights above the floor, foot triangle, D0 = shoulder-hip, D1 = hip-femur,
    D2 = femur-knee) are estimated robustly from the trial itself
    (:mod:`kinegait.stages.common.subject_estimate`: medians over frames where the simple ordering
@@ -748,7 +753,12 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.28"  # 1.28: step 4d knows the vanished tracklet by its majority per-frame label, not its last frame's
+    version = "1.29"  # 1.29: the labelling's sagittal midplane follows the path's lateral drift per frame (midline_drift,
+    # cherry-picked from the s09fix branch, kept off there for the s06 render's 3 femur errors, which 1.28 removed):
+    # the s09 render drifted ~0.1 m away from the camera and at its exit the near hip marker lay on the trial's one
+    # midplane, labelled the far hip (t=103-108); 130 trials: 502 -> 495 (s09 23 -> 17, s26 6 -> 5), none worse,
+    # the simulated cohorts (no drift) identical;
+    # 1.28: step 4d knows the vanished tracklet by its majority per-frame label, not its last frame's
     # (tracklet_reappear_label "majority"; "last" = 1.27): a one-frame mistake at its end made the cut follow the mistake
     # (the s03 render's toe called the ankle: the tracklet that took the reappearing toe was not cut, 2 errors; with
     # midline_drift the s06 render's far femur called the near femur before hidden: the reappearing near femur's own
@@ -941,14 +951,12 @@ class SubjectModel(IdentifyStage):
                            "them in most frames are kept by the Bezier relabelling (step 5); 0 = version 1.0 "
                            "(every label may jump)")
         midline_drift: bool = Field(
-            False, description="option (off: outputs as without it): the sagittal midplane w_mid of the labelling "
-                               "follows the path's lateral drift (body_midline_drift: the near group's robust line "
-                               "in time) instead of one value for the trial. The s09 render drifted 0.11 m: at its "
-                               "exit the near hip marker lay on the trial's midplane and was labelled the far hip "
-                               "(6 errors). On: s09 23 -> 17, s26 8 -> 7 labelling errors, the 80 simulated trials "
-                               "(no drift) identical, but the s06 render 1 -> 4 (a thigh-crossing femur labelled "
-                               "wrong per frame either way, which the vote no longer corrected); off until that is "
-                               "understood")
+            True, description="version 1.29: the sagittal midplane w_mid of the labelling (joint upper labeller, foot "
+                              "jobs, far-shoulder plane) follows the path's lateral drift, one value per frame "
+                              "(body_midline_drift: the near group's Theil-Sen line in time) instead of one for the "
+                              "trial. The s09 render drifted 0.08-0.11 m away from the camera: at its exit the near hip "
+                              "marker lay on the trial's midplane and was labelled the far hip (6 errors); False = "
+                              "version 1.28 (with 1.27's step 4d it cost the s06 render 3 errors, fixed by 1.28)")
         relabel_image_gate_px: float = Field(
             4.0, ge=0, description="version 1.23 (step 5): a label whose candidate lies within this of the label's "
                                    "constant-velocity image prediction (its candidates of the two frames before) "

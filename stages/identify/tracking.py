@@ -108,6 +108,10 @@ class Tracking(IdentifyStage):
         foot_midline_offset_m: float = Field(
             0.10, ge=0, description="feet of the seed labelling: the subject model's 1.1 value (its 1.2 value, 0.05 m, "
                               "seeded tracks that followed fewer markers: 74.6 vs 75.2 % on image_quality), m")
+        midline_drift: bool = Field(
+            False, description="the seed labelling's midplane: one for the trial (subject-model 1.28), not its 1.29 "
+                               "per-frame one, which seeded tracks with more labelling errors (the s26 render 251 -> "
+                               "382; 8 renders, 2 real_* renders, 60 simulated trials 36705 -> 36844)")
 
     config: Config  # what Stage.__init__ stores (typed StageConfig there)
 

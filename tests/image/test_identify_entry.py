@@ -163,7 +163,7 @@ def test_version_1_3_is_no_worse_than_1_2_on_a_simulated_walk(entering_walk) -> 
 
 
 def test_version_1_2_is_reachable() -> None:
-    assert SubjectModel.version == "1.28"  # 1.28: test_reappear_majority.py; 1.27: test_far_shoulder_plane.py; 1.26: test_exit_release.py; 1.24-1.25: test_vote_tie_break.py; 1.23: test_relabel_image_track.py; 1.22: test_entry_hint_fallback.py; 1.21: test_floating_markers.py (wider retry); 1.20: test_short_track_check.py (backward pass); 1.18: test_foot_vote_evidence.py; 1.17: test_far_shoulder.py; 1.16: test_side_planes.py; 1.14: test_entry_keep.py; 1.13: test_short_track_check.py; 1.12: test_tracklet_reappear.py; 1.10-1.11: test_foot_label_planes.py, test_foot_heel_hidden.py; 1.4: the floor left out of the depth windows (test_floor_mask.py), 1.5-1.6: test_thigh_crossing.py
+    assert SubjectModel.version == "1.29"  # 1.29: test_midline_drift.py; 1.28: test_reappear_majority.py; 1.27: test_far_shoulder_plane.py; 1.26: test_exit_release.py; 1.24-1.25: test_vote_tie_break.py; 1.23: test_relabel_image_track.py; 1.22: test_entry_hint_fallback.py; 1.21: test_floating_markers.py (wider retry); 1.20: test_short_track_check.py (backward pass); 1.18: test_foot_vote_evidence.py; 1.17: test_far_shoulder.py; 1.16: test_side_planes.py; 1.14: test_entry_keep.py; 1.13: test_short_track_check.py; 1.12: test_tracklet_reappear.py; 1.10-1.11: test_foot_label_planes.py, test_foot_heel_hidden.py; 1.4: the floor left out of the depth windows (test_floor_mask.py), 1.5-1.6: test_thigh_crossing.py
     new = SubjectModel.Config()
     assert (new.entry_backtrack, new.exit_track, new.toe_behind_cost) == (True, True, 1.0)
     SubjectModel.Config(entry_backtrack=False, exit_track=False, toe_behind_cost=0.0, floor_margin_m=0.0)  # version 1.2

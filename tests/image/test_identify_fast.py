@@ -396,7 +396,7 @@ def test_extend_labels_equals_reference(seed) -> None:
 
 # ---- the joint upper-body and foot labelling of subject-model 1.11 as first written: every term on
 # the (F, M) arrays of combinations (now per candidate or pair, then gathered); ``shared`` ignored
-def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
+def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, gate_m: float,
                             lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0
                             ) -> np.ndarray:
     """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
@@ -404,10 +404,12 @@ def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid
     Frames whose candidates have the same gated label options share one table of combinations
     and are scored together, each exactly as :func:`label_upper_joint` scores it alone (the same
     operations per element); batching only removes the per-frame numpy overhead. Returns the
-    labels (F, k) (-1 = none).
+    labels (F, k) (-1 = none). ``w_mid`` one for all frames or (F,) one per frame (version 1.29's
+    midline_drift; the same formula per frame).
     """
     n_f, k = fc.shape[:2]
     out = np.empty((n_f, k), np.int64)
+    w_mids = np.broadcast_to(np.asarray(w_mid, np.float64), (n_f,))[:, None]
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
     near = np.abs(fc[..., 2][..., None] - hexp) <= gate_m  # (F, k, 8) labels within the gate
     groups: dict[bytes, list[int]] = {}  # frames by their (k, 8) option mask
@@ -422,8 +424,8 @@ def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid
         hl, left = hexp[tab["lab"]], tab["left"]
         cost = _sum_columns([np.where(used[None, :, i], np.abs(h[:, None, i] - hl[None, :, i]) / 0.05, none_cost)
                              for i in range(k)])
-        lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
-        lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
+        lat_l = np.minimum(np.maximum(w_mids[idx] - w, 0) / lateral_scale_m, lateral_cap)
+        lat_r = np.minimum(np.maximum(w - w_mids[idx], 0) / lateral_scale_m, lateral_cap)
         # capped: a marker seen through a gap between the legs carries the nearer leg's depth
         cost += _sum_columns([used[None, :, i] * np.where(left[None, :, i], lat_l[:, None, i], lat_r[:, None, i])
                               for i in range(k)])

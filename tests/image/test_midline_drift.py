@@ -1,4 +1,4 @@
-"""Subject-model option midline_drift: the sagittal midplane follows the path's lateral drift."""
+"""Subject-model 1.29 (midline_drift): the sagittal midplane follows the path's lateral drift."""
 
 from __future__ import annotations
 
@@ -38,4 +38,11 @@ def test_a_drifted_near_hip_keeps_its_side() -> None:
     assert 0.06 < w_const < 0.08 and abs(w_drift[-1] - 0.20) < 0.005
     assert label_upper_joint_batch(last, model, w_const, 0.15)[0, 0] == 5  # L_HIP (joint label 5)
     assert label_upper_joint_batch(last, model, w_drift[-1:], 0.15)[0, 0] == 1  # R_HIP
-    assert not SubjectModel.Config().midline_drift
+    assert SubjectModel.Config().midline_drift  # version 1.29: on
+
+
+def test_the_tracking_plugin_keeps_one_midplane() -> None:
+    # its seed labelling stays as before subject-model 1.29 (its tracks followed fewer markers with it)
+    from kinegait.stages.identify.tracking import Tracking
+
+    assert not Tracking.Config().midline_drift
