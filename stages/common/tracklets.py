@@ -186,7 +186,7 @@ def vote_labels(lab: np.ndarray, conf: np.ndarray, tid: np.ndarray, score: np.nd
 
 
 def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.ndarray, gate_px: float = 8.0,
-                  ratio: float = 2.0, margin_px: float = 2.0, max_dt_s: float = 0.1) -> np.ndarray:
+                  ratio: float = 2.0, margin_px: float = 2.0, max_dt_s: float = 0.1, coast: int = 0) -> np.ndarray:
     """Labels (T, L) carried across tracklet breaks in the image, forward then backward in time.
 
     Where label j is held in frames t-2 and t-1 but in no candidate of frame t, the candidate of
@@ -195,7 +195,11 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
     its distance + ``margin_px`` (the test :func:`link_tracklets` makes, but against the label's
     own track: a tracklet broken where two markers passed each other, or a marker the per-frame
     labeller missed for a few frames, keeps its label). Frames more than ``max_dt_s`` apart are
-    not bridged. Returns the new labels; the input is not changed.
+    not bridged. ``coast`` (subject-model 1.30): a label held in frames t-2-g and t-1-g and in no
+    candidate of frames t-g .. t (g = 1 .. ``coast`` frames hidden) is predicted over the gap the same
+    way and carried into frame t by the same test (a far knee seen for one frame between two hidden
+    ones, restored on the near thigh, stayed unlabelled); 0 = the frames just before only. Returns
+    the new labels; the input is not changed.
     """
     out = np.array(lab, np.int64, copy=True)
     cen = np.asarray(cen, np.float64)
@@ -210,33 +214,40 @@ def extend_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: np.n
         # carried into frame t can only add such frames at t + 1 and t + 2, which are visited too
         has = lb >= 0
         visit = np.zeros(t_n, bool)
-        visit[2:] = (~has[2:] & has[1:-1] & has[:-2]).any(axis=1)
-        last_mod = -3
+        gone = np.ones(has.shape, bool)  # (T, L): the label missing in frames t-g .. t
+        for g in range(coast + 1):
+            gone[g:] &= ~has[:t_n - g]
+            visit[g + 2:] |= (gone[g + 2:] & has[1:t_n - g - 1] & has[:t_n - g - 2]).any(axis=1)
+        last_mod = -3 - coast
         for t in range(2, t_n):
-            if not visit[t] and t - last_mod > 2:
-                continue
-            miss = np.flatnonzero((lb[t] < 0) & (lb[t - 1] >= 0) & (lb[t - 2] >= 0))
-            if len(miss) == 0:
-                continue
-            dt1, dt0 = ts[t] - ts[t - 1], ts[t - 1] - ts[t - 2]
-            if not (0 < dt1 <= max_dt_s and 0 < dt0 <= max_dt_s):
+            if not visit[t] and t - last_mod > 2 + coast:
                 continue
             cand = np.flatnonzero(oo[t])
             if len(cand) == 0:
                 continue
             held = (cand[:, None] == lb[t][None, :]).any(axis=1)  # np.isin, cheaper on a few candidates
-            for j in miss:
-                p1, p0 = cc[t - 1, lb[t - 1, j]], cc[t - 2, lb[t - 2, j]]
-                q = p1 + (p1 - p0) * (dt1 / dt0)
-                d = np.hypot(cc[t, cand, 0] - q[0], cc[t, cand, 1] - q[1])
-                i = int(np.argmin(d))
-                # the runner-up: the smallest distance but the nearest's
-                runner_up = np.partition(d, 1)[1] if len(d) > 1 else np.inf
-                if held[i] or d[i] >= gate_px or runner_up <= ratio * d[i] + margin_px:
+            missing = lb[t] < 0
+            for g in range(min(coast, t - 2) + 1):  # frames hidden before t
+                f1, f0 = t - 1 - g, t - 2 - g
+                miss = np.flatnonzero(missing & (lb[f1] >= 0) & (lb[f0] >= 0))
+                missing &= lb[f1] < 0  # the next gap: hidden in frame f1 too
+                if len(miss) == 0:
                     continue
-                lb[t, j] = cand[i]
-                held[i] = True
-                last_mod = t
+                dt1, dt0 = ts[t] - ts[f1], ts[f1] - ts[f0]
+                if not (0 < dt1 <= max_dt_s * (g + 1) and 0 < dt0 <= max_dt_s):
+                    continue
+                for j in miss:
+                    p1, p0 = cc[f1, lb[f1, j]], cc[f0, lb[f0, j]]
+                    q = p1 + (p1 - p0) * (dt1 / dt0)
+                    d = np.hypot(cc[t, cand, 0] - q[0], cc[t, cand, 1] - q[1])
+                    i = int(np.argmin(d))
+                    # the runner-up: the smallest distance but the nearest's
+                    runner_up = np.partition(d, 1)[1] if len(d) > 1 else np.inf
+                    if held[i] or d[i] >= gate_px or runner_up <= ratio * d[i] + margin_px:
+                        continue
+                    lb[t, j] = cand[i]
+                    held[i] = True
+                    last_mod = t
     return out
 
 

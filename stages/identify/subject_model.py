@@ -112,7 +112,10 @@ Steps (each a plain numpy function below):
    ties too (between the sides the near side's label wins, as before 1.24). Version 1.2: after the vote, foot
    candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
    ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
-   (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``). Version 1.18: a foot
+   (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``); since version 1.30 also
+   across a gap of up to ``extend_coast_frames`` frames where the label was hidden (predicted from its
+   two frames before the gap: a far knee seen for one frame between hidden ones, restored on the near
+   thigh's surface, was left unlabelled by the per-frame labeller). Version 1.18: a foot
    label's vote counts 1 + ``tracklet_foot_evidence`` x the other labels of its foot in that frame
    (:func:`~kinegait.stages.common.label_repair.foot_vote_weights`, on tracklets of at least
    ``tracklet_foot_evidence_frames`` frames): a foot marker seen alone is labelled by the priors
@@ -753,7 +756,11 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.29"  # 1.29: the labelling's sagittal midplane follows the path's lateral drift per frame (midline_drift,
+    version = "1.30"  # 1.30: extend_labels carries a label over up to extend_coast_frames (1) frames where it was
+    # hidden (predicted from its two frames before the gap, the same gate and ambiguity test): a far knee seen for one
+    # frame between hidden ones (behind the near thigh), restored on the near thigh, stayed unlabelled (s09 render t=44,
+    # 2 seed-13 simulator-7 trials); 130 trials: 495 -> 492, none worse, no label added on a hidden marker;
+    # 1.29: the labelling's sagittal midplane follows the path's lateral drift per frame (midline_drift,
     # cherry-picked from the s09fix branch, kept off there for the s06 render's 3 femur errors, which 1.28 removed):
     # the s09 render drifted ~0.1 m away from the camera and at its exit the near hip marker lay on the trial's one
     # midplane, labelled the far hip (t=103-108); 130 trials: 502 -> 495 (s09 23 -> 17, s26 6 -> 5), none worse,
@@ -972,6 +979,11 @@ class SubjectModel(IdentifyStage):
                                "break to the unlabelled candidate at its image track's constant-velocity "
                                "prediction, forward and backward in time (unambiguous matches only; "
                                "version 1.2), False = version 1.1")
+        extend_coast_frames: int = Field(
+            1, ge=0, le=3, description="version 1.30 (extend_labels): a label hidden in up to this many frames just "
+                                       "before is carried over them too (predicted from its two frames before the "
+                                       "gap; the same gate and ambiguity test): a far knee seen for one frame between "
+                                       "hidden ones, restored on the near thigh, stayed unlabelled; 0 = version 1.29")
         fill_feet: bool = Field(
             True, description="after the tracklet vote, foot candidates left unlabelled take the foot labels "
                                "still free in their frame (foot model with the voted labels fixed; "
@@ -1322,7 +1334,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             if cfg.fill_feet:
                 fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of)
             if cfg.extend_labels:
-                new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px)
+                new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px, coast=cfg.extend_coast_frames)
                 added = (new >= 0) & (lab < 0)
                 conf = np.where(added, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), conf)
                 lab = new
