@@ -40,6 +40,11 @@ Steps (each a plain numpy function below):
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
    w_mid from the nearest group of upper-body candidates (the camera sees the RIGHT side, nearer)
    plus half the pelvis width (:func:`~kinegait.stages.common.subject_estimate.body_midline`).
+   Version 1.29 (``midline_drift``): the labelling's midplane follows the path's lateral drift, one
+   per frame (:func:`~kinegait.stages.common.subject_estimate.body_midline_drift`: the near group's
+   Theil-Sen line in time, like the foot and far-side planes of versions 1.11 and 1.16); a real walk
+   drifted 0.08-0.11 m away from the camera, and at its exit the near hip marker lay on the trial's
+   one midplane and was labelled the far hip. The side split for the dimension estimates uses it too.
    Dimensions (marker heights above the floor, foot triangle, D0 = shoulder-hip, D1 = hip-femur,
    D2 = femur-knee) are estimated robustly from the trial itself
    (:mod:`kinegait.stages.common.subject_estimate`: medians over frames where the simple ordering
@@ -107,7 +112,10 @@ Steps (each a plain numpy function below):
    ties too (between the sides the near side's label wins, as before 1.24). Version 1.2: after the vote, foot
    candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
    ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
-   (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``). Version 1.18: a foot
+   (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``); since version 1.30 also
+   across a gap of up to ``extend_coast_frames`` frames where the label was hidden (predicted from its
+   two frames before the gap: a far knee seen for one frame between hidden ones, restored on the near
+   thigh's surface, was left unlabelled by the per-frame labeller). Version 1.18: a foot
    label's vote counts 1 + ``tracklet_foot_evidence`` x the other labels of its foot in that frame
    (:func:`~kinegait.stages.common.label_repair.foot_vote_weights`, on tracklets of at least
    ``tracklet_foot_evidence_frames`` frames): a foot marker seen alone is labelled by the priors
@@ -159,7 +167,10 @@ Steps (each a plain numpy function below):
    ``tracklet_reappear_frames`` frames before, the per-frame labeller gave it that tracklet's label,
    and the label the candidate's own tracklet (two frames or more) had the frame before is in no
    candidate of the frame (20 simulated trials, simulator 4: 65 -> 54 labelling errors, femur labels
-   on the other femur 9 -> 3).
+   on the other femur 9 -> 3). Version 1.28 (``tracklet_reappear_label``): the vanished tracklet's
+   label is the per-frame label most of its frames carry, not its last frame's (a one-frame mistake
+   there, the far femur called the near femur just before it was hidden, cut the reappearing near
+   femur's own tracklet; a toe called the ankle left uncut the tracklet that took the toe back).
 4e. **Markers passing each other** (ours, version 1.13,
    :func:`~kinegait.stages.common.label_repair.short_track_check`): where two markers
    pass within a few pixels (a swing heel over the other foot's stance toe) the linker refuses the
@@ -214,6 +225,7 @@ from kinegait.stages.common.side_planes import far_side, pair_slopes, snap_far_s
 from kinegait.stages.common.subject_estimate import (
     UPPER,
     body_midline,
+    body_midline_drift,
     estimate_heights,
     estimate_model,
     heel_knee_distance,
@@ -368,7 +380,7 @@ def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_
                                    lateral_cap, None if h_far is None else np.asarray(h_far)[None])[0]
 
 
-def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
+def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, gate_m: float,
                             lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0,
                             h_far: np.ndarray | None = None) -> np.ndarray:
     """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
@@ -381,10 +393,12 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
     nearest point of the ray between the restored point and that plane (the near rule restores a far
     shoulder seen past the trunk on the trunk in front of it, up to 0.3 m too near, and along the ray
     several centimetres low), the lateral term still the restored point's. None = version 1.16 (the
-    restored height). Returns the labels (F, k) (-1 = none).
+    restored height). ``w_mid``: the midplane, m, one for all frames or (F,) one per frame
+    (``midline_drift``). Returns the labels (F, k) (-1 = none).
     """
     n_f, k = fc.shape[:2]
     out = np.empty((n_f, k), np.int64)
+    w_mids = np.broadcast_to(np.asarray(w_mid, np.float64), (n_f,))[:, None]  # one per frame (midline_drift)
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
     h_err = np.abs(fc[..., 2][..., None] - hexp)  # (F, k, 8) height error per label
     if h_far is not None:
@@ -410,8 +424,8 @@ def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float,
         h_tab = np.empty((n_g, k, 9))
         h_tab[..., 0] = none_cost
         h_tab[..., 1:] = h_err[idx] / 0.05
-        lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
-        lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
+        lat_l = np.minimum(np.maximum(w_mids[idx] - w, 0) / lateral_scale_m, lateral_cap)
+        lat_r = np.minimum(np.maximum(w - w_mids[idx], 0) / lateral_scale_m, lateral_cap)
         lat_tab = np.empty((n_g, k, 9))
         lat_tab[..., 0] = lat_r * 0.0  # no label: False * the right side's term
         lat_tab[..., 1:5] = lat_r[..., None]
@@ -675,7 +689,7 @@ def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarra
     return camera_fc + lam[..., None] * rel[..., None, :]
 
 
-def far_plane_heights(fwd: np.ndarray, camera_fc: np.ndarray, w_plane: float) -> np.ndarray:
+def far_plane_heights(fwd: np.ndarray, camera_fc: np.ndarray, w_plane: float | np.ndarray) -> np.ndarray:
     """Height (m) of each candidate (``fwd`` (..., 3) floor coordinates) on its ray at the lateral plane
     ``w_plane`` (m) where that plane lies beyond the restored point (away from the camera), else the
     restored height (version 1.17).
@@ -742,7 +756,21 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.27"  # 1.27: the far shoulder's position on the near shoulder's lateral plane plus the shoulder
+    version = "1.30"  # 1.30: extend_labels carries a label over up to extend_coast_frames (1) frames where it was
+    # hidden (predicted from its two frames before the gap, the same gate and ambiguity test): a far knee seen for one
+    # frame between hidden ones (behind the near thigh), restored on the near thigh, stayed unlabelled (s09 render t=44,
+    # 2 seed-13 simulator-7 trials); 130 trials: 495 -> 492, none worse, no label added on a hidden marker;
+    # 1.29: the labelling's sagittal midplane follows the path's lateral drift per frame (midline_drift,
+    # cherry-picked from the s09fix branch, kept off there for the s06 render's 3 femur errors, which 1.28 removed):
+    # the s09 render drifted ~0.1 m away from the camera and at its exit the near hip marker lay on the trial's one
+    # midplane, labelled the far hip (t=103-108); 130 trials: 502 -> 495 (s09 23 -> 17, s26 6 -> 5), none worse,
+    # the simulated cohorts (no drift) identical;
+    # 1.28: step 4d knows the vanished tracklet by its majority per-frame label, not its last frame's
+    # (tracklet_reappear_label "majority"; "last" = 1.27): a one-frame mistake at its end made the cut follow the mistake
+    # (the s03 render's toe called the ankle: the tracklet that took the reappearing toe was not cut, 2 errors; with
+    # midline_drift the s06 render's far femur called the near femur before hidden: the reappearing near femur's own
+    # tracklet was cut and the vote no longer fixed its 3 frames); 130 trials: 504 -> 502, none worse;
+    # 1.27: the far shoulder's position on the near shoulder's lateral plane plus the shoulder
     # separation where restored more than far_plane_max_dev_mm nearer (far_shoulder_separation_m 0.32 m; step 2d): it
     # was on the trunk's surface, 0.19-0.29 m too near, in every frame of the renders and simulated trials with it in
     # view (per-frame median errors 0.22-0.29 m -> 0.02-0.12 m); labels unchanged (positions only);
@@ -929,6 +957,13 @@ class SubjectModel(IdentifyStage):
             5, ge=0, description="version 1.1: labels on an image tracklet of at least this many frames that carries "
                            "them in most frames are kept by the Bezier relabelling (step 5); 0 = version 1.0 "
                            "(every label may jump)")
+        midline_drift: bool = Field(
+            True, description="version 1.29: the sagittal midplane w_mid of the labelling (joint upper labeller, foot "
+                              "jobs, far-shoulder plane) follows the path's lateral drift, one value per frame "
+                              "(body_midline_drift: the near group's Theil-Sen line in time) instead of one for the "
+                              "trial. The s09 render drifted 0.08-0.11 m away from the camera: at its exit the near hip "
+                              "marker lay on the trial's midplane and was labelled the far hip (6 errors); False = "
+                              "version 1.28 (with 1.27's step 4d it cost the s06 render 3 errors, fixed by 1.28)")
         relabel_image_gate_px: float = Field(
             4.0, ge=0, description="version 1.23 (step 5): a label whose candidate lies within this of the label's "
                                    "constant-velocity image prediction (its candidates of the two frames before) "
@@ -944,6 +979,11 @@ class SubjectModel(IdentifyStage):
                                "break to the unlabelled candidate at its image track's constant-velocity "
                                "prediction, forward and backward in time (unambiguous matches only; "
                                "version 1.2), False = version 1.1")
+        extend_coast_frames: int = Field(
+            1, ge=0, le=3, description="version 1.30 (extend_labels): a label hidden in up to this many frames just "
+                                       "before is carried over them too (predicted from its two frames before the "
+                                       "gap; the same gate and ambiguity test): a far knee seen for one frame between "
+                                       "hidden ones, restored on the near thigh, stayed unlabelled; 0 = version 1.29")
         fill_feet: bool = Field(
             True, description="after the tracklet vote, foot candidates left unlabelled take the foot labels "
                                "still free in their frame (foot model with the voted labels fixed; "
@@ -1046,6 +1086,13 @@ class SubjectModel(IdentifyStage):
                                        "where the thighs cross, the far femur's tracklet took the near femur "
                                        "reappearing and the vote gave it the far femur's label; version 1.15: 3 (an arm "
                                        "hid the near femur for 3 frames), 1.12-1.14: 2, 0 = version 1.11")
+        tracklet_reappear_label: Literal["last", "majority"] = Field(
+            "majority", description="version 1.28 (tracklet_reappear_frames): the vanished tracklet's label is the "
+                                    "per-frame label most of its frames carry ('majority'; a tie goes to the last "
+                                    "frame's) or its last frame's ('last', version 1.27): a one-frame labelling mistake "
+                                    "just before the marker was hidden made the cut follow the mistake (a far femur "
+                                    "called the near femur cut the reappearing near femur's own tracklet; a toe called "
+                                    "the ankle left the tracklet that took the reappearing toe uncut)")
         short_track_check: bool = Field(
             True, description="version 1.13 (step 4e, short_track_check): from the entry anchor to the exit's, the "
                               "labels on one-frame image tracklets (the linker refused an ambiguous link: two markers "
@@ -1257,8 +1304,13 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         pos_lab = pos_near if key == "near" else points(depths[key])
     fc = floor_frame(pos_lab, roi)
     fwd = fc * sign
-    w_mid = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
-    right = fc[..., 1] < w_mid
+    w_mid: float | np.ndarray = body_midline(fc, ok, cfg.near_group_m, cfg.midline_offset_m) if ok.any() else 0.0
+    w_col = w_mid  # the midplane against (T, B) arrays
+    if cfg.midline_drift and ok.any():
+        # the midplane follows the path's lateral drift, per frame (T,)
+        w_drift = body_midline_drift(fc, ok, cfg.near_group_m, cfg.midline_offset_m)
+        w_mid, w_col = w_drift, w_drift[:, None]
+    right = fc[..., 1] < w_col
     model = (estimate_model(fwd, ok, right, pos_lab, ctx.trial.subject_model, cfg.foot_knee_frac, band,
                             cfg.stature_knee_support_frac) if ok.any() else None)
     lab = np.full((t_n, 14), -1, np.int64)  # blob index per label
@@ -1269,7 +1321,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         camera = floor_frame(np.zeros((1, 3)), roi)[0] * sign if roi is not None else None
         camera_fc = camera if cfg.foot_label_planes else None
         # version 1.17: the far shoulder label's height up to the far shoulder's plane
-        h_far = (far_plane_heights(fwd, camera, w_mid + cfg.far_shoulder_plane_m)
+        h_far = (far_plane_heights(fwd, camera, w_col + cfg.far_shoulder_plane_m)
                  if camera is not None and cfg.far_shoulder_plane_m > 0 else None)
         feet_of: list[np.ndarray | None] = []
         fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of,
@@ -1282,7 +1334,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             if cfg.fill_feet:
                 fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of)
             if cfg.extend_labels:
-                new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px)
+                new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px, coast=cfg.extend_coast_frames)
                 added = (new >= 0) & (lab < 0)
                 conf = np.where(added, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), conf)
                 lab = new
@@ -1408,7 +1460,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     for batch in joint.values():
         ts = np.array([job[0] for job in batch])[:, None]
         upper = np.stack([job[1] for job in batch])
-        labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid, cfg.upper_gate_m,
+        labels = label_upper_joint_batch(fwd[ts, upper], model, w_mid if np.ndim(w_mid) == 0 else w_mid[ts[:, 0]],
+                                         cfg.upper_gate_m,
                                          h_far=None if h_far is None else h_far[ts, upper])
         r, c = np.nonzero(labels >= 0)
         jl = labels[r, c]
@@ -1469,11 +1522,12 @@ def _lowest_feet(sel: np.ndarray, h: np.ndarray, foot_max_m: float) -> np.ndarra
     return sel[low][np.argsort(h[low])][:6] if low.any() else None
 
 
-def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float, cfg,
+def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, cfg,
                feet_of: list[np.ndarray | None]) -> dict[int, list[tuple[int, np.ndarray, float, np.ndarray,
                                                                           np.ndarray]]]:
     """Foot-labelling jobs per candidate count: (frame, candidates, left-foot boundary w, right and
-    left sagittal knee positions) from the frame's knee labels in ``lab``."""
+    left sagittal knee positions) from the frame's knee labels in ``lab``; ``w_mid`` (m) one for all
+    frames or (T,) one per frame."""
     nan2 = np.full(2, np.nan)
     jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
     for t, feet in enumerate(feet_of):
@@ -1481,7 +1535,8 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
             continue
         # left foot placement: beyond the right knee (this frame's, else the trial's)
         knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
-        w_feet = w_mid if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
+        w_t = float(np.asarray(w_mid)[t] if np.ndim(w_mid) else w_mid)  # the frame's midplane (midline_drift: per frame)
+        w_feet = w_t if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
         # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
         # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
         kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
@@ -1490,7 +1545,7 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
 
 
 def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
-                         model: dict[str, Any], w_mid: float, cfg, score: np.ndarray,
+                         model: dict[str, Any], w_mid: float | np.ndarray, cfg, score: np.ndarray,
                          fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
