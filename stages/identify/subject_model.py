@@ -98,6 +98,12 @@ Steps (each a plain numpy function below):
    whose foot has no ankle label pays its knee-heel distance misfit where the knee is known
    (``heel_knee_cost``), as the ankle label pays the shank's: calling a present ankle the heel, with
    the ankle label left empty, escaped the shank term when the heel was out of view.
+   Version 1.31 (``border_foot_cost``, :func:`border_foot_zones`): a foot crossing the image's side
+   edge shows its front first (entering) and its back last (leaving); within one foot length of the
+   edge the subject comes from a heel label whose foot has no toe label costs ``border_foot_cost``
+   (its toe would lie in view), and within one foot length of the edge it walks to a toe label whose
+   foot has no heel label (a lone far toe at the entry was labelled heel by the far-foot visibility
+   prior for 12 frames, and the vote then kept that label over its whole stance).
 4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
    candidates are linked into image tracklets only where the link is unambiguous
    (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
@@ -242,6 +248,7 @@ __all__ = [
     "LABELS",
     "SubjectModel",
     "bezier_predict",
+    "border_foot_zones",
     "far_plane_heights",
     "label_feet",
     "label_feet_batch",
@@ -501,7 +508,8 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
                      lateral_cap: float = float("inf"), prior: np.ndarray | None = None,
                      toe_behind_cost: float = 0.0,
                      fc_labels: np.ndarray | None = None,
-                     heel_knee_cost: float = 0.0, shared: dict[str, np.ndarray] | None = None
+                     heel_knee_cost: float = 0.0, shared: dict[str, np.ndarray] | None = None,
+                     edge_zones: tuple[np.ndarray, np.ndarray] | None = None, edge_cost: float = 0.0
                      ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
 
@@ -521,7 +529,10 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     empty and calling the ankle marker the heel escaped the shank term). ``shared``: a dict the
     caller passes to calls on the same ``fc``, ``w_mid``, ``lateral_scale_m`` and ``lateral_cap``
     (the two labellings of :func:`label_frames`): the lateral term, which uses ``fc`` alone, is
-    computed once. Returns labels (F, k) and best costs (F,).
+    computed once. ``edge_zones`` ((F, k) bool, (F, k) bool; :func:`border_foot_zones`, version 1.31):
+    a heel label on a candidate of the first zone whose foot has no toe label, and a toe label on one
+    of the second whose foot has no heel label, cost ``edge_cost``. Returns labels (F, k) and best
+    costs (F,).
     """
     n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
@@ -560,6 +571,12 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     cost += far_lateral_cost * tab["far_lateral"]
     if prior is not None:
         cost += prior[:, np.arange(k)[None, :], maps].sum(axis=2)
+    if edge_zones is not None and edge_cost > 0:
+        inv = tab["inv"]
+        for zone, lab_at, missing in ((edge_zones[0], 1, 2), (edge_zones[1], 2, 1)):  # heel at entry, toe at exit
+            zp = np.concatenate([np.asarray(zone, np.float64), np.zeros((n_f, 1))], axis=1)  # column k = unused
+            for s0 in (0, 3):
+                cost += edge_cost * zp[:, inv_p[:, s0 + lab_at]] * (inv[:, s0 + missing] < 0)[None, :]
     # pairwise sagittal triangle terms
     both_pad = np.zeros((k + 1, k + 1), bool)
     both_pad[:k, :k] = True
@@ -707,6 +724,28 @@ def far_plane_heights(fwd: np.ndarray, camera_fc: np.ndarray, w_plane: float | n
     return np.where(beyond, camera_fc[2] + lam * rel[..., 2], fwd[..., 2])
 
 
+def border_foot_zones(cen_x_px: np.ndarray, z_m: np.ndarray, heel_toe_m: float, fx_px: float, width_px: int,
+                      toward_plus_x: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Candidates (T, B) within one foot length of the image's side edges (version 1.31): (near the
+    edge the subject comes from, near the edge it walks to).
+
+    A foot crossing the image edge is cut: entering, its front is in view first; leaving, its back
+    stays in view last. A candidate less than one foot length (``heel_toe_m`` at its depth ``z_m``,
+    camera Z, through ``fx_px``) from the edge the subject comes from (the left one when walking
+    towards +x, ``toward_plus_x``) has the space behind it outside the image: as a toe its heel and
+    ankle are out of view, as a heel its toe would lie in view. :func:`label_feet_batch` charges a heel
+    label there whose foot has no toe label (and a toe label near the other edge whose foot has no
+    heel label): a lone far toe at the entry was labelled heel by the far foot's visibility prior for
+    12 frames, and the tracklet vote then kept that label over the toe's whole stance.
+    ``cen_x_px``: centroid columns (T, B), px."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        foot_px = heel_toe_m * fx_px / np.asarray(z_m, np.float64)
+    x = np.asarray(cen_x_px, np.float64)
+    to_entry = x if toward_plus_x else (width_px - 1) - x
+    to_exit = (width_px - 1) - x if toward_plus_x else x
+    return np.nan_to_num(to_entry < foot_px).astype(bool), np.nan_to_num(to_exit < foot_px).astype(bool)
+
+
 # ------------------------------------------------------------------------------------------------
 # 5. Bezier prediction
 
@@ -756,7 +795,13 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.30"  # 1.30: extend_labels carries a label over up to extend_coast_frames (1) frames where it was
+    version = "1.31"  # 1.31: near the image's side edges a heel label whose foot has no toe label (the edge the
+    # subject comes from) and a toe label whose foot has no heel label (the edge it walks to) cost border_foot_cost 0.25
+    # (border_foot_zones): a foot cut by the edge shows its front first and its back last; a lone far toe at the entry
+    # was labelled heel by the far-foot visibility prior for 12 frames and the vote kept it over the whole stance
+    # (seed-13 S03_T03 23 -> 1 errors, seed-17 S03_T01 10 -> 2, 130 trials 492 -> 460, one trial worse by 1: a merged
+    # heel / hidden toe blob; costs 0.15-0.25 the same, 0.5: 5 trials worse);
+    # 1.30: extend_labels carries a label over up to extend_coast_frames (1) frames where it was
     # hidden (predicted from its two frames before the gap, the same gate and ambiguity test): a far knee seen for one
     # frame between hidden ones (behind the near thigh), restored on the near thigh, stayed unlabelled (s09 render t=44,
     # 2 seed-13 simulator-7 trials); 130 trials: 495 -> 492, none worse, no label added on a hidden marker;
@@ -903,6 +948,11 @@ class SubjectModel(IdentifyStage):
         midline_offset_m: float = Field(0.10, ge=0, description="midline: offset beyond the right-side markers, m")
         far_lateral_cost: float = Field(0.5, ge=0, description="feet: prior cost of labelling a far-foot lateral marker "
                                                          "(they face away from the camera)")
+        border_foot_cost: float = Field(
+            0.25, ge=0, description="feet (version 1.31): a heel label within one foot length of the image edge the "
+                                   "subject comes from whose foot has no toe label, and a toe label within one foot "
+                                   "length of the edge it walks to whose foot has no heel label, cost this (the "
+                                   "missing marker would lie in view; border_foot_zones); 0 = version 1.30")
         toe_behind_cost: float = Field(
             1.0, ge=0, description="feet: cost of a toe label behind its foot's ankle label in the walking direction "
                              "(the 5th metatarsal head lies in front of the malleolus; a heel left alone with "
@@ -1324,8 +1374,12 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         h_far = (far_plane_heights(fwd, camera, w_col + cfg.far_shoulder_plane_m)
                  if camera is not None and cfg.far_shoulder_plane_m > 0 else None)
         feet_of: list[np.ndarray | None] = []
+        edge_zones = None
+        if cfg.border_foot_cost > 0 and model.get("HT"):  # version 1.31
+            edge_zones = border_foot_zones(cen[..., 0], pos_lab[..., 2], float(model["HT"]), ctx.trial.intrinsics.fx,
+                                           int(frames.depth.shape[2]), _camera_direction(roi, direction) == "+X")
         fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of,
-                               h_far)
+                               h_far, edge_zones)
         lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
         steady = None
         if cfg.tracklet_voting and tracker is None:
@@ -1420,7 +1474,8 @@ def _camera_direction(roi: dict | None, direction: float) -> str:
 
 
 def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camera_fc=None,
-                 feet_out: list | None = None, h_far: np.ndarray | None = None) -> np.ndarray | None:
+                 feet_out: list | None = None, h_far: np.ndarray | None = None,
+                 edge_zones: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
     """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
 
     Frames are independent in this step, so it runs in three passes over the trial: the upper
@@ -1434,7 +1489,9 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     the planes follow the path's lateral drift (version 1.11). ``feet_out``, a list, receives each
     frame's foot candidates (:func:`_foot_candidates`, None where there are none). ``h_far`` (T, B):
     the candidates' heights at the far shoulder's plane (:func:`far_plane_heights`, version 1.17) for
-    the joint upper-body labelling; None = version 1.16.
+    the joint upper-body labelling; None = version 1.16. ``edge_zones`` ((T, B) bool x 2): the
+    candidates near the image's side edges (:func:`border_foot_zones`, version 1.31; charged
+    ``cfg.border_foot_cost`` by the foot labelling); None = version 1.30.
     """
     t_n = ok.shape[0]
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -1472,13 +1529,13 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
         feet_out.extend(feet_of)
     _validate_distances(lab, conf, pos, model, cfg.distance_tol)
     jobs = _foot_batches(_foot_jobs(fwd, lab, model, w_mid, cfg, feet_of), fwd)
-    _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, None)
+    _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, None, edge_zones)
     if camera_fc is not None:
         planes = foot_label_planes(fwd, lab, drift=cfg.foot_plane_drift)
         fwd_lab = label_plane_coords(fwd, planes, camera_fc)
         lab[:, FOOT_COLUMNS] = -1
         conf[:, FOOT_COLUMNS] = 0.0
-        _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab)
+        _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab, edge_zones)
     return fwd_lab if camera_fc is not None else None
 
 
@@ -1496,13 +1553,16 @@ def _foot_batches(jobs, fwd) -> list[dict[str, Any]]:
     return out
 
 
-def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab) -> None:
+def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab, edge_zones=None) -> None:
     """Foot labels of :func:`_foot_batches` (in place), on the label planes' coordinates ``fwd_lab``
-    (T, B, 6, 3) if given."""
+    (T, B, 6, 3) if given, with the image-edge zones ``edge_zones`` ((T, B) bool x 2) if given."""
     for job in jobs:
         ts, feet = job["ts"], job["feet"]
         labels, _ = label_feet_batch(job["fc"], model, job["w_mid"], job["knee_r"], job["knee_l"],
                                      far_lateral_cost=cfg.far_lateral_cost, toe_behind_cost=cfg.toe_behind_cost,
+                                     edge_zones=None if edge_zones is None else (edge_zones[0][ts, feet],
+                                                                                 edge_zones[1][ts, feet]),
+                                     edge_cost=cfg.border_foot_cost,
                                      fc_labels=None if fwd_lab is None else fwd_lab[ts, feet],
                                      heel_knee_cost=cfg.heel_knee_cost, shared=job["shared"])
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column

@@ -589,16 +589,21 @@ def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -
     walk = simulated_walk(**spec)
 
     def markers():
-        # without 1.17's far-shoulder heights (h_far), which 1.11's joint labeller has no term for
-        return sm.SubjectModel({"far_shoulder_plane_m": 0.0}).run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
+        # without 1.17's far-shoulder heights (h_far) and 1.31's image-edge zones, which 1.11's labellers
+        # have no term for
+        return sm.SubjectModel({"far_shoulder_plane_m": 0.0, "border_foot_cost": 0.0}).run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
                                                                scene=walk["scene"])["markers"]
 
     def ref_upper(*args, h_far=None, **kwargs):
         assert h_far is None
         return _ref111_label_upper_joint_batch(*args, **kwargs)
 
+    def ref_feet(*args, edge_zones=None, edge_cost=0.0, **kwargs):
+        assert edge_zones is None
+        return _ref111_label_feet_batch(*args, **kwargs)
+
     got = markers()
-    monkeypatch.setattr(sm, "label_feet_batch", _ref111_label_feet_batch)
+    monkeypatch.setattr(sm, "label_feet_batch", ref_feet)
     monkeypatch.setattr(sm, "label_upper_joint_batch", ref_upper)
     want = markers()
     assert (got.labels, got.gaps) == (want.labels, want.gaps)
