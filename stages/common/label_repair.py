@@ -82,6 +82,7 @@ class EntrySettings(Protocol):
     entry_skip_widened: bool
     entry_hint_fallback: bool
     exit_release_gate_factor: float
+    exit_release_gone: bool
 
 
 def label_velocity_hint(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray) -> np.ndarray:
@@ -347,7 +348,8 @@ def backtrack_entry(lab: np.ndarray, conf: np.ndarray, lab_frame: np.ndarray, ce
                            skip_widened=cfg.entry_skip_widened,
                            keep_margin=cfg.entry_keep_margin, hint_fallback=cfg.entry_hint_fallback,
                            image_wh=image_wh,
-                           release_gate_factor=cfg.exit_release_gate_factor)
+                           release_gate_factor=cfg.exit_release_gate_factor,
+                           release_gone=cfg.exit_release_gone)
     moved = (new != lab) & (new >= 0)
     conf = np.where(moved, 0.5 * np.take_along_axis(score, np.maximum(new, 0), axis=1), np.where(new >= 0, conf, 0.0))
     return new, conf

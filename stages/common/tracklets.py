@@ -344,7 +344,8 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                      hint_cost: float = 1.0, max_coast: int = 2, max_dt_s: float = 0.1,
                      keep: np.ndarray | None = None, keep_margin: float = 1.0,
                      skip_widened: bool = True, hint_fallback: bool = False,
-                     image_wh: tuple[int, int] | None = None, release_gate_factor: float = 1.5) -> np.ndarray:
+                     image_wh: tuple[int, int] | None = None, release_gate_factor: float = 1.5,
+                     release_gone: bool = False) -> np.ndarray:
     """Labels (T, L) of the frames before ``start`` re-assigned by tracking the labels of frame
     ``start`` back in time in the image; returns the new labels (the input is not changed).
 
@@ -377,7 +378,11 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
     to the nearest label with a velocity prediction left unassigned within ``release_gate_factor`` x
     its gate (the near knee tracked out of the image at the exit kept the far knee, alone in view,
     which the per-frame labeller had called the near one; the far knee, accelerating into its swing,
-    lay just beyond its own gate).
+    lay just beyond its own gate). ``release_gone`` (subject-model 1.32, with ``image_wh``): a label so
+    tracked out of the image and left unassigned is gone until the assignment gives it a candidate
+    again; while it has no prediction (coasted out) it does not keep a candidate either (the near knee
+    tracked out of the image at the s09 render's exit, no longer predicted two frames later, kept the
+    far knee that the per-frame labeller called the near one).
     """
     out = np.array(lab, np.int64, copy=True)
     cen = np.asarray(cen, np.float64)
@@ -402,6 +407,7 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
         push(start + 1)
     push(start)
     none_cost = 1e3
+    gone = np.zeros(l_n, bool)  # with image_wh: labels tracked out of the image, not seen since
     for t in range(start - 1, -1, -1):
         cand = np.flatnonzero(ok[t])
         cur = out[t].copy()
@@ -470,6 +476,15 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                 if b in col and d[r, col[b]] > gate[r]:  # a candidate at the border within the gate may be it
                     released.append(b)
                     cur[js[r]] = -1
+            if release_gone:
+                gone[js[out_img & (new[js] < 0)]] = True
+                gone[new >= 0] = False  # tracked again
+                # a label that left the image and has no prediction any more does not reappear inside it
+                predicted = np.zeros(l_n, bool)
+                predicted[js[has_v]] = True
+                for j in np.flatnonzero(gone & (new < 0) & (cur >= 0) & ~predicted):
+                    released.append(int(cur[j]))
+                    cur[j] = -1
         for j in np.flatnonzero(new < 0):
             if cur[j] >= 0 and cur[j] not in taken:
                 new[j] = cur[j]

@@ -144,7 +144,10 @@ Steps (each a plain numpy function below):
    predicted outside the image does not keep a candidate beyond its gate, and a candidate so released
    goes to the nearest unassigned predicted label within ``exit_release_gate_factor`` x its gate (the
    near knee leaving the image kept the far knee, alone in view, which the per-frame labeller called
-   the near one; the far knee, accelerating into its swing, lay 0.2 px beyond its own gate). Version 1.14
+   the near one; the far knee, accelerating into its swing, lay 0.2 px beyond its own gate). Version
+   1.32 (``exit_release_gone``): such a label stays gone until the tracking assigns it again, and once
+   it has no prediction either (coasted out) it keeps no candidate (the near knee, two frames after it
+   left, kept the far knee the per-frame labeller called the near one). Version 1.14
    (:func:`~kinegait.stages.common.label_repair.entry_tracklet_labels`): a label the vote gave an image
    tracklet (linked forward or backward) of at least ``entry_keep_frames`` frames that reaches the
    anchor and holds that label throughout rests on many frames, the back-tracking's prediction on
@@ -795,7 +798,11 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.31"  # 1.31: near the image's side edges a heel label whose foot has no toe label (the edge the
+    version = "1.32"  # 1.32: at the exit a label tracked out of the image stays gone until the forward tracking
+    # assigns it again, and without a prediction keeps no candidate (exit_release_gone): the s09 render's near knee,
+    # coasted out, kept the far knee for 3 frames; r8 207 -> 199 (s09 16 -> 13, s26 5 -> 3, BTS 183 -> 180), the other
+    # 122 trials identical per trial;
+    # 1.31: near the image's side edges a heel label whose foot has no toe label (the edge the
     # subject comes from) and a toe label whose foot has no heel label (the edge it walks to) cost border_foot_cost 0.25
     # (border_foot_zones): a foot cut by the edge shows its front first and its back last; a lone far toe at the entry
     # was labelled heel by the far-foot visibility prior for 12 frames and the vote kept it over the whole stance
@@ -1069,6 +1076,10 @@ class SubjectModel(IdentifyStage):
                               "image does not keep a candidate beyond its gate, which goes to the nearest unassigned "
                               "predicted label within exit_release_gate_factor x its gate (the near knee leaving the "
                               "image kept the far knee's candidate); False = version 1.25")
+        exit_release_gone: bool = Field(
+            True, description="version 1.32 (step 4c, the exit): a label tracked out of the image stays gone until "
+                              "the forward tracking assigns it again, and without a prediction (coasted out) keeps no "
+                              "candidate (the near knee, gone two frames, kept the far knee's); False = version 1.31")
         exit_release_gate_factor: float = Field(
             1.5, ge=1.0, description="version 1.26 (step 4c, the exit): gate factor for a candidate released by "
                                      "exit_release_outside (a knee accelerating into its swing moves beyond the "

@@ -66,6 +66,33 @@ def test_label_tracked_out_keeps_a_candidate_within_its_gate() -> None:
     assert np.array_equal(new, backtrack_labels(lab, cen, ok, time_s, START, **kw))
 
 
+def test_label_gone_out_of_the_image_does_not_come_back_on_the_far_knee() -> None:
+    """subject-model 1.32 (``release_gone``): the near knee is tracked out of the image (frame 3), then
+    coasts without a candidate (frame 2) and has no prediction left (frame 1), where the per-frame
+    labels call the far knee, 7 px from its own prediction, the near one."""
+    t_n, start = 6, 4
+    time_s = np.arange(t_n) / 30.0
+    cen = np.full((t_n, 2, 2), np.nan)
+    cen[5, 0], cen[4, 0] = [500.0, 277.0], [508.0, 277.0]
+    for t, x in ((5, 468.0), (4, 470.0), (3, 472.0), (2, 474.0)):
+        cen[t, 1] = [x, 276.0]
+    cen[1, 1] = [483.0, 276.0]  # 7 px beyond its prediction at 476
+    ok = np.isfinite(cen[..., 0])
+    lab = np.full((t_n, 14), -1, np.int64)
+    lab[start:, R_KNE], lab[2:, L_KNE] = 0, 1
+    lab[1, R_KNE] = 1
+    hint = lab.copy()
+    old = backtrack_labels(lab, cen, ok, time_s, start, hint=hint, image_wh=WH)
+    assert old[1, R_KNE] == 1 and old[1, L_KNE] == -1  # version 1.31: the label with no prediction kept it
+    new = backtrack_labels(lab, cen, ok, time_s, start, hint=hint, image_wh=WH, release_gone=True)
+    assert new[1, L_KNE] == 1 and new[1, R_KNE] == -1
+    assert np.array_equal(new[2:], old[2:])
+    # without the image's size nothing is gone
+    assert np.array_equal(backtrack_labels(lab, cen, ok, time_s, start, hint=hint, release_gone=True),
+                          backtrack_labels(lab, cen, ok, time_s, start, hint=hint))
+
+
 def test_version_1_25_is_reachable() -> None:
-    assert SubjectModel.Config().exit_release_outside
+    assert SubjectModel.Config().exit_release_outside and SubjectModel.Config().exit_release_gone
     assert not SubjectModel.Config(exit_release_outside=False).exit_release_outside
+    assert not SubjectModel.Config(exit_release_gone=False).exit_release_gone
