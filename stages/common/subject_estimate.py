@@ -248,7 +248,7 @@ def heel_knee_distance(model: dict[str, Any]) -> float:
 def body_midline_drift(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: float,
                        max_points: int = 300) -> np.ndarray:
     """Lateral coordinate w (T,) of the sagittal midplane per frame, m (subject-model option
-    ``midline_drift``, off by default): the
+    ``midline_drift``, on by default since subject-model 1.29): the
     near group of :func:`body_midline` (the upper-body candidates within ``near_group_m`` of the
     10th percentile of w, over the trial) followed in time by a robust line (Theil-Sen slope of
     their (frame, w), thinned to ``max_points``; the intercept their median residual), plus

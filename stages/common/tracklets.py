@@ -414,6 +414,8 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
         alive = (last_t >= 0) & (last_t - t <= max_coast) & (ts[np.maximum(last_t, 0)] - ts[t] <= max_dt_s * max_coast)
         js = np.flatnonzero(alive)
         if len(cand) == 0 or len(js) == 0:
+            if release_gone and image_wh is not None:
+                out[t, gone & (out[t] >= 0)] = -1  # a gone label keeps no candidate (1.33: also with none alive)
             push(t)
             continue
         dt = ts[last_t[js]] - ts[t]  # > 0: back in time
@@ -461,12 +463,13 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
         if hint_fallback and hint is not None:
             # a label whose voted candidate the tracking gave another label: the vote moved it there
             # from the per-frame labeller's candidate, for a reason now gone; that candidate comes first
-            for j in np.flatnonzero((new < 0) & ~alive):
+            for j in np.flatnonzero((new < 0) & ~alive & ~gone):  # 1.33: not a label gone out of the image
                 b = int(hint[t, j])
                 if cur[j] >= 0 and cur[j] in taken and b >= 0 and ok[t, b] and b not in taken:
                     new[j] = b
                     taken.add(b)
         released: list[int] = []
+        out_img = np.zeros(len(js), bool)
         if image_wh is not None:
             # a label tracked out of the image is not on a candidate inside it
             out_img = has_v & ((q[:, 0] < 0) | (q[:, 0] > image_wh[0] - 1) | (q[:, 1] < 0) | (q[:, 1] > image_wh[1] - 1))
@@ -478,7 +481,7 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                     cur[js[r]] = -1
             if release_gone:
                 gone[js[out_img & (new[js] < 0)]] = True
-                gone[new >= 0] = False  # tracked again
+                gone[new >= 0] = False  # assigned by the tracking: seen again
                 # a label that left the image and has no prediction any more does not reappear inside it
                 predicted = np.zeros(l_n, bool)
                 predicted[js[has_v]] = True
@@ -490,13 +493,16 @@ def backtrack_labels(lab: np.ndarray, cen: np.ndarray, ok: np.ndarray, time_s: n
                 new[j] = cur[j]
                 taken.add(int(cur[j]))
         free = np.array([k for k, b in enumerate(cand) if int(b) in released and int(b) not in taken], np.int64)
-        rows_w = np.flatnonzero(has_v & (new[js] < 0))
+        # not back to a label tracked out of the image (1.33: within release_gate_factor x its gate it took back
+        # the candidate just released)
+        rows_w = np.flatnonzero(has_v & (new[js] < 0) & ~out_img)
         if free.size and rows_w.size:
             wide = d[np.ix_(rows_w, free)] <= release_gate_factor * gate[rows_w, None]
             sub = np.where(wide, d[np.ix_(rows_w, free)], none_cost)
             for r, k in zip(*linear_sum_assignment(sub), strict=True):
                 if sub[r, k] < none_cost:
                     new[js[rows_w[r]]] = cand[free[k]]
+                    gone[js[rows_w[r]]] = False
         out[t] = new
         push(t)
     return out

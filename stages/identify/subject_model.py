@@ -798,7 +798,12 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.32"  # 1.32: at the exit a label tracked out of the image stays gone until the forward tracking
+    version = "1.33"  # 1.33 (review fixes of 1.26-1.32; outputs of the 130 development trials unchanged): a candidate
+    # released at the exit is not given back to the label tracked out of the image (within 1.5 x its gate it was); a
+    # gone label keeps no candidate in frames where no label is alive, and the hint fallback no longer revives it;
+    # far_shoulder_separation_m 0 restores 1.26 also for trials that give shoulder_separation_m; the free-foot fill
+    # (step 4b) charges 1.31's image-edge terms too;
+    # 1.32: at the exit a label tracked out of the image stays gone until the forward tracking
     # assigns it again, and without a prediction keeps no candidate (exit_release_gone): the s09 render's near knee,
     # coasted out, kept the far knee for 3 frames; r8 207 -> 199 (s09 16 -> 13, s26 5 -> 3, BTS 183 -> 180), the other
     # 122 trials identical per trial;
@@ -1016,7 +1021,7 @@ class SubjectModel(IdentifyStage):
                            "(every label may jump)")
         midline_drift: bool = Field(
             True, description="version 1.29: the sagittal midplane w_mid of the labelling (joint upper labeller, foot "
-                              "jobs, far-shoulder plane) follows the path's lateral drift, one value per frame "
+                              "jobs, the 1.17 far-shoulder label plane) follows the path's lateral drift, one value per frame "
                               "(body_midline_drift: the near group's Theil-Sen line in time) instead of one for the "
                               "trial. The s09 render drifted 0.08-0.11 m away from the camera: at its exit the near hip "
                               "marker lay on the trial's midplane and was labelled the far hip (6 errors); False = "
@@ -1079,10 +1084,11 @@ class SubjectModel(IdentifyStage):
         exit_release_gone: bool = Field(
             True, description="version 1.32 (step 4c, the exit): a label tracked out of the image stays gone until "
                               "the forward tracking assigns it again, and without a prediction (coasted out) keeps no "
-                              "candidate (the near knee, gone two frames, kept the far knee's); False = version 1.31")
+                              "candidate (the near knee, gone two frames, kept the far knee's); False = version 1.31 with 1.33's "
+                              "fixes")
         exit_release_gate_factor: float = Field(
             1.5, ge=1.0, description="version 1.26 (step 4c, the exit): gate factor for a candidate released by "
-                                     "exit_release_outside (a knee accelerating into its swing moves beyond the "
+                                     "exit_release_outside or exit_release_gone (a knee accelerating into its swing moves beyond the "
                                      "constant-velocity gate), ratio")
         entry_hint_cost: float = Field(1.0, ge=0, description="step 4c: cost of a label the per-frame labeller did not "
                                                          "give the candidate")
@@ -1150,7 +1156,7 @@ class SubjectModel(IdentifyStage):
         tracklet_reappear_label: Literal["last", "majority"] = Field(
             "majority", description="version 1.28 (tracklet_reappear_frames): the vanished tracklet's label is the "
                                     "per-frame label most of its frames carry ('majority'; a tie goes to the last "
-                                    "frame's) or its last frame's ('last', version 1.27): a one-frame labelling mistake "
+                                    "frame's label if it ties, else to the lowest label index) or its last frame's ('last', version 1.27): a one-frame labelling mistake "
                                     "just before the marker was hidden made the cut follow the mistake (a far femur "
                                     "called the near femur cut the reappearing near femur's own tracklet; a toe called "
                                     "the ankle left the tracklet that took the reappearing toe uncut)")
@@ -1397,7 +1403,7 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             tracks: list[np.ndarray] = []  # forward and backward tracklets: step 4c keeps their labels
             lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg, tracks)
             if cfg.fill_feet:
-                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of)
+                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of, edge_zones)
             if cfg.extend_labels:
                 new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px, coast=cfg.extend_coast_frames)
                 added = (new >= 0) & (lab < 0)
@@ -1464,7 +1470,9 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             cols = [j for j, name in enumerate(LABELS) if name.startswith(f"{side}_")]
             position, _moved = snap_to_side_plane(position, roi, cols, cfg.far_plane_max_dev_mm / 1000.0,
                                                   drift=cfg.far_plane_drift)
-            sep = float(ctx.trial.subject_model.get("shoulder_separation_m") or cfg.far_shoulder_separation_m)
+            # the switch first (0 = version 1.26 for every trial), then the trial's measured separation
+            sep = (float(ctx.trial.subject_model.get("shoulder_separation_m") or cfg.far_shoulder_separation_m)
+                   if cfg.far_shoulder_separation_m > 0 else 0.0)
             near_side = "L" if side == "R" else "R"
             position, _moved = snap_far_shoulder(position, roi, LABELS.index(f"{side}_SHO"),
                                                  LABELS.index(f"{near_side}_SHO"),
@@ -1617,7 +1625,8 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
 
 def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
                          model: dict[str, Any], w_mid: float | np.ndarray, cfg, score: np.ndarray,
-                         fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None) -> None:
+                         fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None,
+                         edge_zones: tuple[np.ndarray, np.ndarray] | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
     The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
@@ -1625,7 +1634,9 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
     foot label of that frame is free. The foot model labels the frame's foot candidates again
     with the voted labels fixed (a prior of -100 on each voted label, +100 on giving another
     candidate a taken label) and the unlabelled candidates take their free labels. ``candidates``: the
-    frames' :func:`_foot_candidates` when the caller has them (:func:`label_frames`' ``feet_out``)."""
+    frames' :func:`_foot_candidates` when the caller has them (:func:`label_frames`' ``feet_out``).
+    ``edge_zones``: as :func:`label_frames` (version 1.33; the labelling charges the image-edge terms
+    of ``cfg.border_foot_cost`` here too)."""
     t_n = lab.shape[0]
     col_of = np.array([4, 5, 6, 11, 12, 13])
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -1652,7 +1663,10 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
                                      far_lateral_cost=cfg.far_lateral_cost, prior=prior,
                                      toe_behind_cost=cfg.toe_behind_cost,
                                      fc_labels=None if fwd_lab is None else fwd_lab[ts[:, None], feet],
-                                     heel_knee_cost=cfg.heel_knee_cost)
+                                     heel_knee_cost=cfg.heel_knee_cost,
+                                     edge_zones=None if edge_zones is None else (edge_zones[0][ts[:, None], feet],
+                                                                                 edge_zones[1][ts[:, None], feet]),
+                                     edge_cost=cfg.border_foot_cost)
         for f, t in enumerate(ts):
             for i, b in enumerate(feet[f]):
                 col = int(col_of[labels[f, i]])

@@ -63,6 +63,6 @@ def test_border_foot_zones_follow_the_walking_direction() -> None:
     assert far.tolist() == [[False, False, False]]
 
 
-def test_version_1_30_is_reachable() -> None:
+def test_switch_restores_version_1_30() -> None:
     assert SubjectModel.Config().border_foot_cost == 0.25
     assert SubjectModel.Config(border_foot_cost=0.0).border_foot_cost == 0.0

@@ -92,7 +92,60 @@ def test_label_gone_out_of_the_image_does_not_come_back_on_the_far_knee() -> Non
                           backtrack_labels(lab, cen, ok, time_s, start, hint=hint))
 
 
-def test_version_1_25_is_reachable() -> None:
+def test_released_candidate_is_not_handed_back_to_the_label_that_left() -> None:
+    """subject-model 1.33: the far knee 13 px from the near knee's prediction outside the image, beyond
+    its 10.4 px gate but within 1.5 x of it, and 31 px from its own: released, it stays unlabelled
+    (1.26-1.32 gave it back to the near knee, which had no better claim than before)."""
+    lab, cen, ok, time_s, hint = _leaving_knee(503.0)
+    new = backtrack_labels(lab, cen, ok, time_s, START, hint=hint, image_wh=WH)
+    assert new[1, R_KNE] == -1 and new[1, L_KNE] == -1
+
+
+def _gone_knee(t_n: int = 6, start: int = 4) -> tuple[np.ndarray, ...]:
+    """The near knee (candidate 0) at x 500 then 508 px, tracked out of the image from frame 3 on; a
+    shoulder far away (candidate 2) is in every frame; in frame 1 the vote put the near knee on
+    candidate 1."""
+    time_s = np.arange(t_n) / 30.0
+    cen = np.full((t_n, 3, 2), np.nan)
+    cen[5, 0], cen[4, 0] = [500.0, 277.0], [508.0, 277.0]
+    cen[:, 2] = [300.0, 100.0]
+    cen[1, 1] = [470.0, 276.0]
+    ok = np.isfinite(cen[..., 0])
+    lab = np.full((t_n, 14), -1, np.int64)
+    lab[start:, R_KNE] = 0
+    lab[1, R_KNE] = 1
+    return lab, cen, ok, time_s, start
+
+
+def test_gone_label_keeps_no_candidate_where_no_label_is_alive() -> None:
+    """Frame 1: the near knee has coasted out (no label alive any more): 1.32 skipped the frame and
+    kept the vote's label there."""
+    lab, cen, ok, time_s, start = _gone_knee()
+    new = backtrack_labels(lab, cen, ok, time_s, start, image_wh=WH, release_gone=True)
+    assert new[1, R_KNE] == -1
+    assert backtrack_labels(lab, cen, ok, time_s, start, image_wh=WH)[1, R_KNE] == 1  # not gone: kept
+
+
+def test_hint_fallback_does_not_revive_a_gone_label() -> None:
+    """Frame 1: the far knee (tracked, candidate 1) takes the candidate the vote gave the gone near
+    knee, whose per-frame hint points at candidate 3: 1.32's hint fallback put it there."""
+    lab, cen, ok, time_s, start = _gone_knee()
+    cen = np.concatenate([cen, np.full((6, 1, 2), np.nan)], axis=1)
+    for t, x in ((5, 464.0), (4, 466.0), (3, 468.0), (2, 470.0)):
+        cen[t, 1] = [x, 276.0]
+    cen[1, 1] = [472.0, 276.0]
+    cen[1, 3] = [420.0, 300.0]
+    ok = np.isfinite(cen[..., 0])
+    lab[2:, L_KNE] = 1
+    hint = lab.copy()
+    hint[1, R_KNE] = 3
+    kw = {"hint": hint, "hint_fallback": True, "image_wh": WH}
+    assert backtrack_labels(lab, cen, ok, time_s, start, **kw)[1, R_KNE] == 3  # without release_gone
+    new = backtrack_labels(lab, cen, ok, time_s, start, release_gone=True, **kw)
+    assert new[1, L_KNE] == 1 and new[1, R_KNE] == -1
+
+
+def test_switches_restore_earlier_versions() -> None:
     assert SubjectModel.Config().exit_release_outside and SubjectModel.Config().exit_release_gone
     assert not SubjectModel.Config(exit_release_outside=False).exit_release_outside
     assert not SubjectModel.Config(exit_release_gone=False).exit_release_gone

@@ -3,6 +3,8 @@ of it in every frame, moves along its ray onto the near shoulder's plane plus th
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from kinegait.stages.common.side_planes import snap_far_shoulder, snap_to_side_plane
 from kinegait.stages.identify.subject_model import LABELS, SubjectModel
@@ -56,7 +58,7 @@ def test_points_near_or_beyond_the_plane_stay() -> None:
     assert not moved.any()
 
 
-def test_version_1_26_is_reachable() -> None:
+def test_switch_restores_version_1_26() -> None:
     assert SubjectModel.Config().far_shoulder_separation_m == 0.32
     assert SubjectModel.Config(far_shoulder_separation_m=0.0).far_shoulder_separation_m == 0.0
 
@@ -68,12 +70,21 @@ def test_identify_places_the_far_shoulder_near_its_truth(simulated_walk) -> None
                         affected_side="R", n_strides=3)
     j = LABELS.index("L_SHO")
 
-    def errors(**cfg: float) -> np.ndarray:
-        m = SubjectModel(cfg).run(tr["ctx"], frames=tr["frames"], blobs=tr["blobs"], scene=tr["scene"])["markers"]
+    def errors_in(ctx, **cfg: float) -> np.ndarray:
+        m = SubjectModel(cfg).run(ctx, frames=tr["frames"], blobs=tr["blobs"], scene=tr["scene"])["markers"]
         right = np.linalg.norm(np.asarray(m.centroid_px, np.float64)[:, j] - tr["px"][:, j], axis=-1) < 2.0
         return np.linalg.norm(np.asarray(m.position_m, np.float64)[right, j] - tr["pos"][right, j], axis=-1)
+
+    def errors(**cfg: float) -> np.ndarray:
+        return errors_in(tr["ctx"], **cfg)
 
     old, new = errors(far_shoulder_separation_m=0.0), errors()
     assert old.size >= 10 and old.size == new.size
     assert np.median(old) > 0.2
     assert np.median(new) < 0.1 and (new < old).all()
+    # a trial's measured separation overrides the default; the switch at 0 is version 1.26 for it too
+    measured = dataclasses.replace(tr["ctx"], trial=tr["ctx"].trial.model_copy(
+        update={"subject_model": {**tr["ctx"].trial.subject_model, "shoulder_separation_m": 0.45}}))
+    wide = errors_in(measured)
+    assert wide.size == new.size and not np.allclose(wide, new)
+    np.testing.assert_array_equal(errors_in(measured, far_shoulder_separation_m=0.0), old)
