@@ -239,7 +239,11 @@ class SimulatedSource(SourceStage):
     # least half of the disc is seen in the image (SphereFootprint.seen_fraction), else code 2 (outside view);
     # the unoccluded part beyond the border counted as visible, so an in-image part hidden behind the other
     # leg (or a disc mostly beyond the border) was truth the camera could not see.
-    version = "7"
+    # 8: real-motion renders only (generated gait bit-identical): the far leg's mirrored markers follow a pelvis
+    # midline that bridges a missing hip marker by the other one shifted by half their median separation
+    # (body.pelvis_midline_y); the mean of the markers present jumped half a pelvis width where one was missing
+    # (the s09 render's far leg moved 0.12 m in depth between two frames, twice).
+    version = "8"
     Config: ClassVar[type[StageConfig]] = SimulatedConfig
 
     @classmethod

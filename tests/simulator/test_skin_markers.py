@@ -127,3 +127,23 @@ def test_opencap_hip_marker_is_seen_by_the_camera(realgait_dir: Path) -> None:
         pass
     vis = prep.truth.visibility[:, MODEL_MARKERS.index("R_HIP")]
     assert (vis == 0).mean() > 0.6, np.bincount(vis)
+
+
+def test_pelvis_midline_bridges_a_missing_hip_marker() -> None:
+    """simulator 8: where one hip marker is missing the midline is the other one shifted by half their
+    median separation, so the mirrored far leg does not jump half a pelvis width (version 7: the mean
+    of the markers present)."""
+    from kinegait.stages.source.simulator.body import mirror_far_leg_markers, pelvis_midline_y
+
+    t = np.arange(10, dtype=np.float64)
+    hips = np.stack([-0.12 + 0.001 * t, 0.12 + 0.001 * t], axis=1)  # right, left; drifting 1 mm a sample
+    truth = hips.mean(axis=1)
+    hips[:3, 1] = np.nan  # the left one missing at the start
+    hips[8:, 0] = np.nan  # the right one at the end
+    np.testing.assert_allclose(pelvis_midline_y(hips), truth, atol=1e-12)
+    none = np.full((4, 2), np.nan)
+    np.testing.assert_array_equal(pelvis_midline_y(none), np.zeros(4))
+    markers = np.zeros((10, len(MODEL_MARKERS), 3))
+    markers[:, MODEL_MARKERS.index("R_HIP"), 1], markers[:, MODEL_MARKERS.index("L_HIP"), 1] = hips[:, 0], hips[:, 1]
+    knee_y = mirror_far_leg_markers(markers, R)[:, MODEL_MARKERS.index("L_KNE"), 1]
+    assert np.abs(np.diff(knee_y)).max() < 0.0011  # follows the drift only

@@ -86,26 +86,37 @@ def _fill_gaps(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def pelvis_midline_y(hips_y: np.ndarray) -> np.ndarray:
+    """Lateral (Y, m) pelvis midline per sample from the right and left hip markers' Y (T, 2): their
+    mean; where one is missing, the other shifted by half their median separation (version 8); where
+    both are, the trial's median midline (0 without any).
+
+    Version 7 took the mean of the markers present, so where one hip marker was missing in the
+    capture the midline jumped to the other, half the pelvis width (~0.12 m), and with it the far
+    leg's mirrored markers (the s09 render's far knee, femur, ankle and toe moved 0.12 m in depth
+    between two frames at its start and at its end, and 16 px in the image).
+    """
+    y = np.asarray(hips_y, np.float64)
+    both = np.isfinite(y).all(axis=1)
+    half = 0.5 * float(np.median(y[both, 1] - y[both, 0])) if both.any() else 0.0
+    mid = np.where(both, y.mean(axis=1), np.where(np.isfinite(y[:, 0]), y[:, 0] + half, y[:, 1] - half))
+    ok = np.isfinite(mid)
+    return np.where(ok, mid, float(np.median(mid[ok])) if ok.any() else 0.0)
+
+
 def mirror_far_leg_markers(markers_lab: np.ndarray, marker_radius_m: float, height_m: float = 1.75) -> np.ndarray:
     """Put the left leg's lateral markers (FEM, KNE, ANK, TOE) on the medial surface of the left leg,
     facing a camera on the subject's right, as the generated markers are. Gait-lab frame (X forward,
     Y left, Z up); returns a copy.
 
     The left leg's axis is taken at the hip-joint half-separation (0.05 H) left of the pelvis
-    midline (mean of the hip markers), because lateral markers on wands or clusters say little
+    midline (:func:`pelvis_midline_y`), because lateral markers on wands or clusters say little
     about where the skin is; X and Z (the sagittal motion) are kept.
     """
     out = markers_lab.copy()
     sc = height_m / 1.75
     hips = markers_lab[:, [MODEL_MARKERS.index("R_HIP"), MODEL_MARKERS.index("L_HIP")], 1]
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            mid = np.nanmean(hips, axis=1)
-    mid = np.where(np.isfinite(mid), mid, np.nanmedian(mid) if np.isfinite(mid).any() else 0.0)
-    axis_y = mid + 0.05 * height_m
+    axis_y = pelvis_midline_y(hips) + 0.05 * height_m
     off = {"L_FEM": 0.058, "L_KNE": 0.060, "L_ANK": 0.047, "L_TOE": 0.04}
     for n, o in off.items():
         j = MODEL_MARKERS.index(n)
