@@ -396,7 +396,7 @@ def test_extend_labels_equals_reference(seed) -> None:
 
 # ---- the joint upper-body and foot labelling of subject-model 1.11 as first written: every term on
 # the (F, M) arrays of combinations (now per candidate or pair, then gathered); ``shared`` ignored
-def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, gate_m: float,
+def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
                             lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0
                             ) -> np.ndarray:
     """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
@@ -404,12 +404,10 @@ def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid
     Frames whose candidates have the same gated label options share one table of combinations
     and are scored together, each exactly as :func:`label_upper_joint` scores it alone (the same
     operations per element); batching only removes the per-frame numpy overhead. Returns the
-    labels (F, k) (-1 = none). ``w_mid`` one for all frames or (F,) one per frame (version 1.29's
-    midline_drift; the same formula per frame).
+    labels (F, k) (-1 = none).
     """
     n_f, k = fc.shape[:2]
     out = np.empty((n_f, k), np.int64)
-    w_mids = np.broadcast_to(np.asarray(w_mid, np.float64), (n_f,))[:, None]
     hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
     near = np.abs(fc[..., 2][..., None] - hexp) <= gate_m  # (F, k, 8) labels within the gate
     groups: dict[bytes, list[int]] = {}  # frames by their (k, 8) option mask
@@ -424,8 +422,8 @@ def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid
         hl, left = hexp[tab["lab"]], tab["left"]
         cost = _sum_columns([np.where(used[None, :, i], np.abs(h[:, None, i] - hl[None, :, i]) / 0.05, none_cost)
                              for i in range(k)])
-        lat_l = np.minimum(np.maximum(w_mids[idx] - w, 0) / lateral_scale_m, lateral_cap)
-        lat_r = np.minimum(np.maximum(w - w_mids[idx], 0) / lateral_scale_m, lateral_cap)
+        lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
+        lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
         # capped: a marker seen through a gap between the legs carries the nearer leg's depth
         cost += _sum_columns([used[None, :, i] * np.where(left[None, :, i], lat_l[:, None, i], lat_r[:, None, i])
                               for i in range(k)])
@@ -589,9 +587,10 @@ def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -
     walk = simulated_walk(**spec)
 
     def markers():
-        # without 1.17's far-shoulder heights (h_far) and 1.31's image-edge zones, which 1.11's labellers
-        # have no term for
-        return sm.SubjectModel({"far_shoulder_plane_m": 0.0, "border_foot_cost": 0.0}).run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
+        # without 1.17's far-shoulder heights (h_far), 1.29's per-frame midplane and 1.31's image-edge zones,
+        # which 1.11's labellers have no term for (the reference as first written, not adapted to them)
+        cfg = {"far_shoulder_plane_m": 0.0, "midline_drift": False, "border_foot_cost": 0.0}
+        return sm.SubjectModel(cfg).run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
                                                                scene=walk["scene"])["markers"]
 
     def ref_upper(*args, h_far=None, **kwargs):
