@@ -59,6 +59,14 @@ def pair_slopes(t: np.ndarray, w: np.ndarray, max_points: int) -> np.ndarray:
     return (w[j] - w[i])[ok] / dt[ok]
 
 
+def theil_sen_slope(x: np.ndarray, y: np.ndarray, max_points: int = 300) -> float:
+    """Median of the pairwise slopes (y units per x unit) of (x, y) samples (Theil-Sen: robust to
+    29 % outliers); long series are thinned evenly to ``max_points`` first. 0 for fewer than two
+    distinct x."""
+    slopes = pair_slopes(x, y, max_points)
+    return float(np.median(slopes)) if slopes.size else 0.0
+
+
 def lateral_planes(position_m: np.ndarray, roi: dict[str, Any], min_frames: int, drift: bool = False,
                    max_points: int = 150) -> np.ndarray:
     """Each marker's lateral plane w (m) per frame, (T, M), from ``position_m`` (T, M, 3) camera

@@ -25,7 +25,7 @@ import itertools
 from typing import Any
 
 import numpy as np
-from kinegait.stages.common.side_planes import pair_slopes
+from kinegait.stages.common.side_planes import theil_sen_slope
 
 __all__ = [
     "DEFAULT_FOOT_M",
@@ -257,16 +257,22 @@ def body_midline_drift(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offs
     constant midplane, and the labeller called it the far hip). A constant w where the near group
     has fewer than two distinct frames."""
     t_n = fc.shape[0]
-    up = ok & (fc[..., 2] > 0.25) & np.isfinite(fc[..., 1])
-    if not up.any():
+    t_near, w_near = _near_group(fc, ok, near_group_m)
+    if w_near.size == 0:
         return np.zeros(t_n)
-    tt, bb = np.nonzero(up)
-    w = fc[tt, bb, 1]
-    near = w <= np.percentile(w, 10) + near_group_m
-    t_near, w_near = tt[near].astype(np.float64), w[near]
-    slopes = pair_slopes(t_near, w_near, max_points)
-    slope = float(np.median(slopes)) if slopes.size else 0.0
+    slope = theil_sen_slope(t_near.astype(np.float64), w_near, max_points)
     return float(np.median(w_near - slope * t_near)) + slope * np.arange(t_n, dtype=np.float64) + offset_m
+
+
+def _near_group(fc: np.ndarray, ok: np.ndarray, near_group_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frames and lateral w (m) of the near side's upper-body group over the trial: the candidates
+    above 0.25 m within ``near_group_m`` of the 10th percentile of w (empty arrays without any)."""
+    tt, bb = np.nonzero(ok & (fc[..., 2] > 0.25) & np.isfinite(fc[..., 1]))
+    w = fc[tt, bb, 1]
+    if w.size == 0:
+        return tt, w
+    near = w <= np.percentile(w, 10) + near_group_m
+    return tt[near], w[near]
 
 
 def body_midline(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: float) -> float:
@@ -277,9 +283,5 @@ def body_midline(fc: np.ndarray, ok: np.ndarray, near_group_m: float, offset_m: 
     percentile, plus ``offset_m`` (about half the pelvis width minus the marker offsets). Works
     whether or not left-side markers are visible (a two-cluster split would not).
     """
-    w = fc[..., 1][ok & (fc[..., 2] > 0.25)]
-    w = w[np.isfinite(w)]
-    if w.size == 0:
-        return 0.0
-    p10 = np.percentile(w, 10)
-    return float(np.median(w[w <= p10 + near_group_m]) + offset_m)
+    _, w_near = _near_group(fc, ok, near_group_m)
+    return float(np.median(w_near) + offset_m) if w_near.size else 0.0

@@ -230,7 +230,7 @@ from kinegait.stages.common.label_repair import (
     tracklet_steady,
     tracklet_vote,
 )
-from kinegait.stages.common.side_planes import far_side, pair_slopes, snap_far_shoulder, snap_to_side_plane
+from kinegait.stages.common.side_planes import far_side, snap_far_shoulder, snap_to_side_plane, theil_sen_slope
 from kinegait.stages.common.subject_estimate import (
     UPPER,
     body_midline,
@@ -675,14 +675,6 @@ def foot_label_planes(fwd: np.ndarray, lab: np.ndarray, min_frames: int = 10, dr
         else:
             out[i] = float(np.median(w))
     return out
-
-
-def theil_sen_slope(x: np.ndarray, y: np.ndarray, max_points: int = 300) -> float:
-    """Median of the pairwise slopes (y units per x unit) of (x, y) samples (Theil-Sen: robust to
-    29 % outliers); long series are thinned evenly to ``max_points`` first. 0 for fewer than two
-    distinct x."""
-    slopes = pair_slopes(x, y, max_points)
-    return float(np.median(slopes)) if slopes.size else 0.0
 
 
 def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarray) -> np.ndarray:
@@ -1391,10 +1383,11 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         h_far = (far_plane_heights(fwd, camera, w_col + cfg.far_shoulder_plane_m)
                  if camera is not None and cfg.far_shoulder_plane_m > 0 else None)
         feet_of: list[np.ndarray | None] = []
+        image_wh = (int(frames.depth.shape[2]), int(frames.depth.shape[1]))  # (width, height) px
         edge_zones = None
         if cfg.border_foot_cost > 0 and model.get("HT"):  # version 1.31
             edge_zones = border_foot_zones(cen[..., 0], pos_lab[..., 2], float(model["HT"]), ctx.trial.intrinsics.fx,
-                                           int(frames.depth.shape[2]), _camera_direction(roi, direction) == "+X")
+                                           image_wh[0], _camera_direction(roi, direction) == "+X")
         fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of,
                                h_far, edge_zones)
         lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
@@ -1411,7 +1404,6 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                 lab = new
             # step 4e's frames: from the entry anchor up to the exit's, as step 4c finds them
             span_lo = entry_anchor(lab, cfg.entry_anchor_frames)
-            image_wh = (int(frames.depth.shape[2]), int(frames.depth.shape[1]))
             if cfg.entry_backtrack:
                 lab, conf = backtrack_entry(lab, conf, lab_frame, cen, ok, score, time_s, cfg, tids=tracks)
             span_hi = t_n - entry_anchor(lab[::-1], cfg.entry_anchor_frames)
