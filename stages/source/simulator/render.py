@@ -354,6 +354,13 @@ class SphereFootprint:
     seen_fraction: float = 0.0
 
 
+def _subpixel_rays(d: np.ndarray, gu: np.ndarray, gv: np.ndarray, offs: np.ndarray) -> np.ndarray:
+    """Supersampled ray directions (..., S, S, 3) of pixels (..., 3) with their derivatives along u
+    and v (``gu``, ``gv``), at the sub-pixel offsets ``offs`` (S,) px: index -3 along v, -2 along u."""
+    return (d[..., None, None, :] + offs[:, None] * gu[..., None, None, :]
+            + offs[:, None, None] * gv[..., None, None, :])
+
+
 def render_spheres(centers: np.ndarray, radii: np.ndarray, rays: RayGrid, Z: np.ndarray, pad_px: int = 3
                    ) -> list[SphereFootprint | None]:
     """:func:`render_sphere` for K spheres at once (one vectorised pass over equal-size windows)."""
@@ -386,8 +393,7 @@ def render_spheres(centers: np.ndarray, radii: np.ndarray, rays: RayGrid, Z: np.
     gv = gvpad[rows[:, :, None], cols[:, None, :]]
     zb = zpad[rows[:, :, None], cols[:, None, :]]
     offs = (np.arange(SUPERSAMPLE) + 0.5) / SUPERSAMPLE - 0.5
-    sub = (d[:, :, :, None, None, :] + offs[None, None, None, None, :, None] * gu[:, :, :, None, None, :]
-           + offs[None, None, None, :, None, None] * gv[:, :, :, None, None, :])
+    sub = _subpixel_rays(d, gu, gv, offs)
     a = np.einsum("...k,...k->...", sub, sub)
     b = np.einsum("...k,...k->...", sub, C[:, None, None, None, None, :])
     c = (np.einsum("ij,ij->i", C, C) - Rr * Rr)[:, None, None, None, None]
@@ -404,14 +410,12 @@ def render_spheres(centers: np.ndarray, radii: np.ndarray, rays: RayGrid, Z: np.
     # so the coverage there is no part of the disc. The seen share is the in-image visible coverage
     # over the disc's whole area, for a disc cut by the border from rays extended linearly beyond it.
     in_img = (((rows - P) >= 0) & ((rows - P) < H))[:, :, None] & (((cols - P) >= 0) & ((cols - P) < W))[:, None, :]
-    area = cov_all.sum(axis=(1, 2))
+    area = tot.copy()
     cut = np.flatnonzero(~in_img.all(axis=(1, 2)))
     if len(cut):
         dl = rays.padded_linear(P)
         for q in cut.tolist():
-            sq = (dl[rows[q][:, None], cols[q][None, :]][:, :, None, None, :]
-                  + offs[None, None, None, :, None] * gu[q][:, :, None, None, :]
-                  + offs[None, None, :, None, None] * gv[q][:, :, None, None, :])
+            sq = _subpixel_rays(dl[rows[q][:, None], cols[q][None, :]], gu[q], gv[q], offs)
             aq = np.einsum("...k,...k->...", sq, sq)
             bq = sq @ C[q]
             area[q] = (bq * bq - aq * c[q, 0, 0, 0, 0] >= 0).mean(axis=(2, 3)).sum()
