@@ -363,12 +363,28 @@ def _load_trc(path: Path) -> Motion:
         cells = line.split("\t")
         if len(cells) < 2:
             raise MotionFileError(f"{path}: line {lineno}: expected tab-separated Frame#, Time, X1, Y1, Z1 ...")
+        extra = [c for c in cells[ncol:] if c.strip()]
+        if extra:
+            # a row of another trial's layout, or two rows run together: cutting it would misplace data
+            raise MotionFileError(f"{path}: line {lineno}: {len(cells)} tab-separated cells, expected {ncol} "
+                                  f"(Frame#, Time and X/Y/Z of {n_markers} markers); extra {extra[0].strip()!r}")
+        # A row may leave out trailing missing markers (OpenSim reads them as NaN)
+        n_cells = len(cells)
         cells = cells[:ncol] + [""] * max(0, ncol - len(cells))
         try:
             times.append(float(cells[1]))
-            rows.append([float(x) if x.strip() else math.nan for x in cells[2:]])
+            row = [float(x) if x.strip() else math.nan for x in cells[2:]]
         except ValueError as exc:
             raise MotionFileError(f"{path}: line {lineno}: not a number ({exc})") from exc
+        for j in range(n_markers):
+            xyz = row[3 * j:3 * j + 3]
+            if any(math.isnan(v) for v in xyz) and not all(math.isnan(v) for v in xyz):
+                # a row cut short inside a marker's X/Y/Z, or a lost cell that shifts the rest
+                have = sum(not math.isnan(v) for v in xyz)
+                raise MotionFileError(f"{path}: line {lineno}: marker {names[j]!r} has {have} of its X/Y/Z values "
+                                      "(expected all 3, or all 3 empty for a missing marker; the row has "
+                                      f"{n_cells} of {ncol} cells)")
+        rows.append(row)
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")
     pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3) * scale

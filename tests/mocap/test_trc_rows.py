@@ -1,0 +1,70 @@
+"""A TRC data row of the wrong length is refused with its line, not cut, padded or shifted."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kinegait.stages.common.mocap_io import MotionFileError, load_motion
+
+
+def _trc(path: Path, n_frames: int = 6, names: tuple[str, ...] = ("A", "B", "C")) -> list[str]:
+    """A small mm TRC at 100 Hz with every marker seen; returns its lines."""
+    lines = [
+        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"100\t100\t{n_frames}\t{len(names)}\tmm\t100\t1\t{n_frames}",
+        "Frame#\tTime\t" + "\t\t\t".join(names) + "\t\t",
+        "\t\t" + "\t".join(f"{a}{i + 1}" for i in range(len(names)) for a in "XYZ"),
+        "",
+    ]
+    for f in range(n_frames):
+        vals = [f"{100.0 * f + 10 * j + k + 1:.3f}" for j in range(len(names)) for k in range(3)]
+        lines.append(f"{f + 1}\t{f / 100:.5f}\t" + "\t".join(vals))
+    path.write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def test_row_with_extra_cells_names_the_line(tmp_path: Path) -> None:
+    f = tmp_path / "extra.trc"
+    lines = _trc(f)
+    lines[8] += "\t5.0\t6.0"  # line 9: two cells past the last marker's Z
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MotionFileError, match=r"extra\.trc: line 9: 13 tab-separated cells, expected 11"):
+        load_motion(f)
+
+
+def test_row_cut_inside_a_marker_names_the_line_and_marker(tmp_path: Path) -> None:
+    f = tmp_path / "short.trc"
+    lines = _trc(f)
+    lines[9] = "\t".join(lines[9].split("\t")[:7])  # line 10 ends after marker B's Y
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MotionFileError, match=r"short\.trc: line 10: marker 'B' has 2 of its X/Y/Z values"):
+        load_motion(f)
+
+
+def test_row_with_a_lost_cell_is_not_shifted(tmp_path: Path) -> None:
+    f = tmp_path / "lost.trc"
+    lines = _trc(f)
+    cells = lines[7].split("\t")
+    del cells[3]  # line 8: marker A's Y gone, every later value one column early
+    lines[7] = "\t".join(cells)
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MotionFileError, match=r"lost\.trc: line 8: marker 'C' has 2 of its X/Y/Z values"):
+        load_motion(f)
+
+
+def test_trailing_missing_markers_and_empty_triples_still_read(tmp_path: Path) -> None:
+    f = tmp_path / "ok.trc"
+    lines = _trc(f)
+    lines[7] = "\t".join(lines[7].split("\t")[:8])  # marker C left out at the row's end
+    cells = lines[8].split("\t")
+    cells[5:8] = ["", "", ""]  # marker B empty in the middle
+    lines[8] = "\t".join(cells) + "\t"
+    f.write_text("\n".join(lines) + "\n")
+    m = load_motion(f)
+    assert m.positions_m.shape == (6, 3, 3)
+    assert np.isnan(m.positions_m[1, 2]).all() and np.isfinite(m.positions_m[1, :2]).all()
+    assert np.isnan(m.positions_m[2, 1]).all() and np.isfinite(m.positions_m[2, [0, 2]]).all()
+    np.testing.assert_allclose(m.positions_m[3, 2], [0.321, 0.322, 0.323])
