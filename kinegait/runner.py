@@ -475,7 +475,10 @@ def plan_trials(pipeline: Pipeline, trials: list[TrialInput], out_dir: Path) -> 
     for t in trials:
         if t.is_store:
             store = t.src
-            tid = t.trial_id or TrialStore.open(t.src).info.trial_id
+            try:
+                tid = t.trial_id or TrialStore.open(t.src).info.trial_id
+            except StoreError as exc:  # its id is needed before anything runs: said here, not as a traceback
+                raise CohortError(f"{t.where}: {exc}" if t.where else str(exc)) from exc
         else:
             tid = safe_id(t.trial_id or src_stage.trial_id(t.src))
             store = str(out_dir / f"{tid}.zarr")

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any, Literal, TypeVar, overload
 import numpy as np
 import zarr
 import zarr.codecs
+from pydantic import ValidationError
 
 from kinegait import smallzarr
 from kinegait.artifacts import Artifact, Frames, artifact_types
@@ -270,8 +271,18 @@ class TrialStore:
             raise StoreError(f"{meta_file}: store format {attrs.get('format_version')} is newer than {STORE_VERSION}")
         try:
             info = TrialInfo.model_validate(attrs)
+        except ValidationError as exc:
+            bad = exc.errors()[0]
+            key = ".".join(["kinegait", *(str(x) for x in bad["loc"])])
+            more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+            raise StoreError(f"{meta_file}: attribute {key}: {bad['msg']}, got {bad.get('input')!r}{more}") from exc
         except Exception as exc:
             raise StoreError(f"{meta_file}: invalid trial attributes: {exc}") from exc
+        for key in ("frame_rate_hz", "width", "height", "depth_unit_mm"):
+            # stages divide by these; a non-positive value gave a silent run with wrong figures
+            if not getattr(info, key) > 0:
+                raise StoreError(f"{meta_file}: attribute kinegait.{key}: {getattr(info, key)!r}, expected a positive "
+                                 "number")
         store = cls(p, None, info, mode)
         if mode != "r":
             store.root  # noqa: B018 - writers open (and check) the group now
@@ -355,6 +366,22 @@ class TrialStore:
                              "damaged (re-import the trial)") from exc
         if ts is None:  # not the bytes + zstd layout this store writes
             ts = np.asarray(zarr.open_array(str(g / "timestamp_us"), mode="r")[...])
+        # shapes and dtypes against each other: a stage indexing past a short array raised a bare
+        # IndexError that named neither the store nor the array
+        if ts.ndim != 1 or ts.dtype != np.int64:
+            raise StoreError(f"{g / 'timestamp_us' / 'zarr.json'}: {ts.dtype} array of shape {ts.shape}, expected "
+                             "int64 of shape (frames,): the store is damaged (re-import the trial)")
+        if len(ir.shape) != 3 or tuple(ir.shape) != tuple(depth.shape):
+            raise StoreError(f"{g}: frames/ir has shape {tuple(ir.shape)} and frames/depth {tuple(depth.shape)}, "
+                             "expected the same (frames, height, width): the store is damaged (re-import the trial)")
+        if ir.shape[0] != ts.shape[0]:
+            raise StoreError(f"{g}: frames/ir and frames/depth hold {ir.shape[0]} frames, frames/timestamp_us "
+                             f"{ts.shape[0]} timestamps, expected one per frame: the store is damaged (re-import "
+                             "the trial)")
+        for name, arr, dtype in (("ir", ir, np.uint16), ("depth", depth, np.uint16)):
+            if arr.dtype != dtype:
+                raise StoreError(f"{g / name / 'zarr.json'}: data type {arr.dtype}, expected {np.dtype(dtype)}: the "
+                                 "store is damaged (re-import the trial)")
         missing = []
         for name in ("ir", "depth", "timestamp_us"):
             files = smallzarr.chunk_files(g / name)
