@@ -21,6 +21,8 @@ Missing frame numbers are dropped frames (recorded in ``recording/``), not error
 from __future__ import annotations
 
 import csv
+import difflib
+import itertools
 import json
 import os
 import re
@@ -133,6 +135,7 @@ def scan_frame_files(directory: Path) -> tuple[list[int], dict[int, Path], dict[
 def read_timestamps_csv(path: Path) -> dict[int, int]:
     """``frame -> timestamp_us`` from ``timestamps.csv`` (header ``frame,timestamp_us``)."""
     out: dict[int, int] = {}
+    lines: dict[int, int] = {}  # frame -> its line, for the order check's message
     try:
         with path.open(newline="") as f:
             reader = csv.reader(f)
@@ -151,10 +154,18 @@ def read_timestamps_csv(path: Path) -> dict[int, int]:
                 if n in out:
                     raise RecordingError(f"{path}: line {line}: frame {n} listed twice")
                 out[n] = ts
+                lines[n] = line
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read: {exc}") from exc
     except UnicodeDecodeError as exc:
         raise RecordingError(f"{path}: not a text CSV file: {exc}") from exc
+    numbers = sorted(out)
+    for prev, n in itertools.pairwise(numbers):
+        # two frames at one time give zero time steps (infinite speeds downstream)
+        if out[n] <= out[prev]:
+            raise RecordingError(f"{path}: line {lines[n]}: frame {n} at {out[n]} us is not after frame {prev} "
+                                 f"(line {lines[prev]}, {out[prev]} us); expected timestamps increasing with the "
+                                 "frame number")
     return out
 
 
@@ -207,6 +218,13 @@ class FrameDirReader(RecordingReader):
                 raise RecordingError(f"{meta_file}: not valid JSON: {exc}") from exc
             if not isinstance(raw, dict):
                 raise RecordingError(f"{meta_file}: expected a JSON object")
+            for key in raw:
+                # other keys are kept as details, but a misspelt field would silently take its default
+                near = difflib.get_close_matches(str(key), list(FrameDirMeta.model_fields), n=1, cutoff=0.8)
+                if key not in FrameDirMeta.model_fields and near:
+                    raise RecordingError(f"{meta_file}: field {key!r}: did you mean {near[0]!r}? (fields other than "
+                                         f"{', '.join(FrameDirMeta.model_fields)} are kept as details: give such a "
+                                         "field a distinct name)")
             try:
                 m = FrameDirMeta.model_validate(raw)
             except ValidationError as exc:
