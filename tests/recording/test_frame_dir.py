@@ -204,7 +204,7 @@ def test_error_timestamps_csv(rec: Path) -> None:
 
 def test_error_decreasing_timestamps(tmp_path: Path, rec: Path) -> None:
     (rec / "timestamps.csv").write_text("frame,timestamp_us\n0,100\n1,300\n2,200\n")
-    with pytest.raises(RecordingError, match=r"frame 2: timestamp 200 us is earlier"):
+    with pytest.raises(RecordingError, match=r"timestamps\.csv: line 4: frame 2 at 200 us is not after frame 1"):
         import_dir(rec, tmp_path / "t.zarr")
     assert not (tmp_path / "t.zarr").exists()
 
