@@ -71,7 +71,9 @@ def read_manifest(path: Path) -> list[TrialInput]:
             reader = csv.DictReader(f, delimiter=delimiter)
             if reader.fieldnames:
                 reader.fieldnames = [h.strip() for h in reader.fieldnames]
-            if not reader.fieldnames or "trial" not in reader.fieldnames:
+            if not reader.fieldnames:
+                raise CohortError(f"{path}:1: the manifest is empty (expected a header line with a 'trial' column)")
+            if "trial" not in reader.fieldnames:
                 hint = next((f"; did you mean 'trial' for {c!r}?" for c in reader.fieldnames or []
                              if _misspelt_column(c) == "trial"), "")
                 raise CohortError(f"{path}:1: manifest needs a 'trial' column (got {reader.fieldnames}){hint}")
@@ -107,7 +109,18 @@ def read_manifest(path: Path) -> list[TrialInput]:
                 if (known := _misspelt_column(str(c))) is not None:
                     kloc = locs.get((*ipath, c))
                     raise _column_error(f"{path}:{kloc.line}: trials[{i}]" if kloc else where, str(c), known)
-            rows.append({str(k): str(v) for k, v in item.items()})
+            for c, v in item.items():
+                if isinstance(v, (dict, list)):
+                    # str() made a path of "['a.trc']", reported later as "no such motion file"
+                    kloc = locs.get((*ipath, c))
+                    at = f"{path}:{kloc.line}: trials[{i}].{c}" if kloc else f"{where}.{c}"
+                    raise CohortError(f"{at}: expected a single value (a path or text), got a "
+                                      f"{'mapping' if isinstance(v, dict) else 'list'} {v!r}")
+            # an empty YAML value is an empty cell, as in a CSV manifest (str() made it "None")
+            row = {str(k): "" if v is None else str(v) for k, v in item.items()}
+            if not row["trial"].strip():
+                raise CohortError(f"{where}: empty 'trial' value")
+            rows.append(row)
             wheres.append(where)
     out: list[TrialInput] = []
     for row, where in zip(rows, wheres, strict=True):
@@ -154,23 +167,32 @@ def _delimiter(header: str) -> str:
     return max(counts, key=lambda d: (counts[d], d == ","))
 
 
+#: YAML files that are recordings' or trials' own descriptions, never manifests.
+NOT_MANIFEST_NAMES = ("metadata.yaml",)  # a ROS 2 bag's
+NOT_MANIFEST_ENDINGS = (".sim.yaml", ".sim.yml")  # the simulator's trial descriptions
+
+
 def is_manifest(p: Path) -> bool:
-    """CSV files with a ``trial`` column, or YAML files with a ``trials:`` list."""
+    """CSV files, YAML files with a ``trials:`` list or a top-level list of mappings, and YAML files
+    that do not parse (other than a ROS 2 bag's metadata.yaml and ``*.sim.yaml``).
+
+    No source reads a CSV or an unparsable YAML file: read as a manifest, its error names the file
+    and line (a CSV without a 'trial' column, a YAML syntax error, an item without 'trial'),
+    where the source said only "unknown motion format".
+    """
     if not p.is_file() or p.suffix not in MANIFEST_SUFFIXES:
         return False
     if p.suffix == ".csv":
-        with p.open(newline="", encoding="utf-8-sig", errors="replace") as f:
-            header = f.readline()
-        # a near miss of 'trial' still marks a manifest, so that reading it can say so
-        cols = (h.strip() for h in header.split(_delimiter(header)))
-        return any(h == "trial" or _misspelt_column(h) == "trial" for h in cols)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError:
+        return True
+    if p.name in NOT_MANIFEST_NAMES or p.name.lower().endswith(NOT_MANIFEST_ENDINGS):
         return False
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8-sig"))
+    except (yaml.YAMLError, UnicodeDecodeError):
+        return True
     # the reader also takes a top-level list of trial mappings
     if isinstance(data, list):
-        return bool(data) and all(isinstance(i, dict) and "trial" in i for i in data)
+        return bool(data) and all(isinstance(i, dict) for i in data)
     return isinstance(data, dict) and isinstance(data.get("trials"), list)
 
 
