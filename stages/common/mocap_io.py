@@ -208,6 +208,16 @@ def _load_npz(path: Path) -> Motion:
     return Motion(names, pos, rate, events, vert, prog, knee, meta)
 
 
+def _starts_with(path: Path, magic: bytes, n: int | None = None) -> bool:
+    """Whether the file's first ``n`` (default ``len(magic)``) bytes are ``magic`` (for hints in errors)."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(n or len(magic))
+    except OSError:
+        return False
+    return head == magic[: n or len(magic)]
+
+
 def _c3d_labels(params: dict[str, Any]) -> list[str]:
     point = params["POINT"]
     labels = list(point["LABELS"]["value"])
@@ -254,7 +264,8 @@ def _load_c3d(path: Path) -> Motion:
     try:
         c = ezc3d.c3d(str(path))
     except Exception as exc:
-        raise MotionFileError(f"{path}: cannot read C3D with ezc3d: {exc}") from exc
+        hint = " (it is a TRC text file: rename it .trc)" if _starts_with(path, b"PathFileType") else ""
+        raise MotionFileError(f"{path}: cannot read C3D with ezc3d: {exc}{hint}") from exc
     params = c["parameters"]
     pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, M, T)
     announced = _c3d_header_frames(path)
@@ -326,7 +337,11 @@ def _load_c3d(path: Path) -> Motion:
 def _load_trc(path: Path) -> Motion:
     try:
         lines = path.read_text(errors="strict").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError as exc:
+        # a C3D's second byte is 0x50 ('P'), its parameter section's key
+        kind = "a C3D file: rename it .c3d" if _starts_with(path, b"\x02\x50", 2) else "a binary file"
+        raise MotionFileError(f"{path}: not a TRC text file ({kind}; {exc})") from exc
+    except OSError as exc:
         raise MotionFileError(f"{path}: cannot read TRC: {exc}") from exc
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise MotionFileError(f"{path}: line 1: expected a TRC header starting with 'PathFileType'")
@@ -543,6 +558,10 @@ def map_to_model(motion: Motion, marker_map: str | Path | None = None) -> Motion
             raise MotionFileError(f"{MAPS_DIR}: no marker maps shipped")
         scored = sorted(maps, key=lambda m: _score(m, motion), reverse=True)
         mm = scored[0]
+        if _score(mm, motion)[0] == 0 and not np.isfinite(motion.positions_m).any():
+            # every map failed because nothing was seen, not because the names are foreign
+            raise MotionFileError(f"{motion.meta.get('path', 'motion')}: no marker has a position in any of its "
+                                  f"{motion.n_frames} frames (every value empty, NaN or 0,0,0)")
         if _score(mm, motion)[0] == 0:
             raise MotionFileError(f"{motion.meta.get('path', 'motion')}: no shipped marker map matches its markers "
                                   f"({', '.join(motion.names[:12])} ...); write one (see {MAPS_DIR})")

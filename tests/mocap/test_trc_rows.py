@@ -68,3 +68,26 @@ def test_trailing_missing_markers_and_empty_triples_still_read(tmp_path: Path) -
     assert np.isnan(m.positions_m[1, 2]).all() and np.isfinite(m.positions_m[1, :2]).all()
     assert np.isnan(m.positions_m[2, 1]).all() and np.isfinite(m.positions_m[2, [0, 2]]).all()
     np.testing.assert_allclose(m.positions_m[3, 2], [0.321, 0.322, 0.323])
+
+
+def test_swapped_extensions_say_what_the_file_is(tmp_path: Path) -> None:
+    trc = tmp_path / "walk.c3d"
+    _trc(trc)  # a TRC named .c3d
+    with pytest.raises(MotionFileError, match=r"walk\.c3d: cannot read C3D .*\(it is a TRC text file: rename it \.trc\)"):
+        load_motion(trc)
+    c3d = tmp_path / "walk.trc"
+    c3d.write_bytes(b"\x02\x50" + bytes(range(128, 256)) * 4)  # a C3D's first bytes, then binary
+    with pytest.raises(MotionFileError, match=r"walk\.trc: not a TRC text file \(a C3D file: rename it \.c3d"):
+        load_motion(c3d)
+
+
+def test_file_without_any_marker_position_says_so(tmp_path: Path) -> None:
+    from kinegait.stages.common.mocap_io import map_to_model
+
+    f = tmp_path / "blank.trc"
+    lines = _trc(f, names=("R_HEE", "L_HEE", "R_TOE"))
+    lines[6:] = ["\t".join(ln.split("\t")[:2]) for ln in lines[6:]]  # every marker left out of every row
+    f.write_text("\n".join(lines) + "\n")
+    # was "no shipped marker map matches its markers (R_HEE, L_HEE, R_TOE ...)": the names are the model's own
+    with pytest.raises(MotionFileError, match=r"blank\.trc: no marker has a position in any of its 6 frames"):
+        map_to_model(load_motion(f))
