@@ -175,6 +175,10 @@ def _events_from_array(arr: np.ndarray) -> list[dict[str, Any]]:
 
 # ------------------------------------------------------------------------------------ readers
 def _load_npz(path: Path) -> Motion:
+    if not _starts_with(path, b"PK"):
+        # np.load takes any other bytes for a pickle and says "contains pickled (object) data"
+        raise MotionFileError(f"{path}: not an npz file (an npz is a zip archive; this file is "
+                              f"{'empty' if path.stat().st_size == 0 else 'something else, or damaged'})")
     try:
         d = np.load(path, allow_pickle=False)
     except Exception as exc:

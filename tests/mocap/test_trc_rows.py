@@ -91,3 +91,11 @@ def test_file_without_any_marker_position_says_so(tmp_path: Path) -> None:
     # was "no shipped marker map matches its markers (R_HEE, L_HEE, R_TOE ...)": the names are the model's own
     with pytest.raises(MotionFileError, match=r"blank\.trc: no marker has a position in any of its 6 frames"):
         map_to_model(load_motion(f))
+
+
+@pytest.mark.parametrize(("data", "what"), [(b"", "empty"), (b"garbage", "something else, or damaged")])
+def test_npz_that_is_not_a_zip_says_so(tmp_path: Path, data: bytes, what: str) -> None:
+    f = tmp_path / "walk.npz"
+    f.write_bytes(data)  # numpy said "This file contains pickled (object) data"
+    with pytest.raises(MotionFileError, match=rf"walk\.npz: not an npz file \(an npz is a zip archive; this file is {what}\)"):
+        load_motion(f)
