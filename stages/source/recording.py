@@ -120,6 +120,9 @@ def open_recording(src: str | Path, fmt: FormatName = "auto", **options: Any) ->
         if found is None:
             if not p.exists():
                 raise RecordingError(f"{p}: no such file or directory")
+            if p.is_file() and p.stat().st_size == 0:  # an interrupted copy or recorder: say that, not "format"
+                raise RecordingError(f"{p}: the file is empty (0 bytes; expected a recording: a frame directory, "
+                                     "a ROS bag, an Azure Kinect .mkv or a trial store)")
             raise RecordingError(f"{p}: not a recognised recording (expected a frame directory with meta.json or "
                                  "calib_ir.yaml, a ROS .bag or ROS 2 bag folder, an Azure Kinect .mkv, or a trial "
                                  "store)")
