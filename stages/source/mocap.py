@@ -101,11 +101,21 @@ class MocapSource(SourceStage):
         if "mocap" not in store.root:
             raise StoreError(f"{store.path}: no mocap/ group (was the trial read by the 'mocap' source?)")
         g = group_at(store.root, "mocap")
+        for name in ("position_m", "time_s"):
+            if name not in g:  # was zarr's bare KeyError: 'position_m'
+                raise StoreError(f"{store.path}: mocap/{name} is missing: the store is damaged (re-import the trial)")
         pos = read_array(g, "position_m", np.float64)
+        time_s = read_array(g, "time_s")
+        labels = list_attr(g, "labels")
+        if pos.ndim != 3 or pos.shape[1:] != (len(labels), 3) or time_s.shape != (pos.shape[0],):
+            # the stages indexed past the short axis: "IndexError: index 12 is out of bounds"
+            raise StoreError(f"{store.path}: mocap/position_m has shape {pos.shape} and mocap/time_s {time_s.shape}, "
+                             f"expected (frames, {len(labels)}, 3) for its {len(labels)} labels and (frames,): the "
+                             "store is damaged (re-import the trial)")
         n, m = pos.shape[0], pos.shape[1]
         found = np.all(np.isfinite(pos), axis=-1)
         return {"markers": Markers(
-            labels=list_attr(g, "labels"), time_s=read_array(g, "time_s"), position_m=pos,
+            labels=labels, time_s=time_s, position_m=pos,
             centroid_px=np.full((n, m, 2), np.nan, np.float32), confidence=found.astype(np.float32),
             filled=np.zeros((n, m), bool), valid=np.ones(n, bool), frame="lab",
             vertical_axis=str(g.attrs["vertical_axis"]), progression_axis=str(g.attrs["progression_axis"]))}
