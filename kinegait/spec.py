@@ -163,9 +163,13 @@ def load_spec_dict(path: str | Path, _seen: tuple[Path, ...] = ()) -> tuple[dict
     """Read a spec file and its ``extends`` chain; return merged data, locations, early errors."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise SpecErrors([SpecError(None, "", f"cannot read pipeline spec {p}: {exc.strerror}")]) from None
+    except UnicodeDecodeError as exc:  # a binary file given as the spec: was a traceback
+        raise SpecErrors([SpecError(None, "", f"cannot read pipeline spec {p}: not a UTF-8 text file (byte "
+                                              f"{exc.start} is 0x{exc.object[exc.start]:02x}); expected a YAML spec")]
+                         ) from None
     data, locs, errors = compose_with_locations(text, str(p))
     if data is None:
         data = {}
