@@ -1,6 +1,10 @@
 """Identify stage of the method: depth restoration and subject-model labelling (paper, Section II-C).
 
-Steps (each a plain numpy function below):
+Steps (plain numpy functions: the upper-body model in
+:mod:`kinegait.stages.common.upper_body_model`, the foot triangle model in
+:mod:`kinegait.stages.common.foot_model`, the Bezier relabelling in
+:mod:`kinegait.stages.common.bezier_relabel`, the other steps' modules named below; this module
+holds the plugin, its Config and the orchestration, :func:`identify`):
 
 1. **Static reflectors**: candidates that stay on the same pixel (within ``static_tol_px``) for
    longer than ``static_max_s`` in total are scene objects, not markers (a walking subject's
@@ -72,7 +76,8 @@ Steps (each a plain numpy function below):
 4. **Labelling** per frame: the upper group (above the feet) of each side is ordered by height
    and assigned SHO, HIP, FEM, KNE by a gated assignment on the model heights, then validated
    with D0, D1, D2 (confidence halved when a distance is off by more than ``distance_tol``).
-   Version 1.17 (ours, ``far_shoulder_plane_m``, :func:`far_plane_heights`): the far-side shoulder
+   Version 1.17 (ours, ``far_shoulder_plane_m``,
+   :func:`~kinegait.stages.common.upper_body_model.far_plane_heights`): the far-side shoulder
    label pays the height error of the best point of the candidate's ray between its restored depth
    and the far shoulder's lateral plane. A far shoulder seen past the trunk (the subject entering
    the view) has the trunk in front of it in its depth window: the near rule put it 0.2-0.3 m too
@@ -90,7 +95,8 @@ Steps (each a plain numpy function below):
    costs ``toe_behind_cost`` (a heel left with the ankle when the toe is out of view was the toe).
    Version 1.10 (``foot_label_planes``): the feet are then labelled again, the triangle terms
    (heights, distances, order, shank) of each hypothesis computed on the candidate's ray cut with
-   the lateral plane of the label it would get (:func:`foot_label_planes`: medians of the first
+   the lateral plane of the label it would get
+   (:func:`~kinegait.stages.common.foot_model.foot_label_planes`: medians of the first
    labelling): near the image edge the rays are oblique, and a far-foot marker restored on the near
    foot's surface looked centimetres behind its own foot. Version 1.11: the planes follow the path's
    lateral drift (a robust line in time, ``foot_plane_drift``; a real walk drifted 0.12 m across the
@@ -98,7 +104,8 @@ Steps (each a plain numpy function below):
    whose foot has no ankle label pays its knee-heel distance misfit where the knee is known
    (``heel_knee_cost``), as the ankle label pays the shank's: calling a present ankle the heel, with
    the ankle label left empty, escaped the shank term when the heel was out of view.
-   Version 1.31 (``border_foot_cost``, :func:`border_foot_zones`): a foot crossing the image's side
+   Version 1.31 (``border_foot_cost``, :func:`~kinegait.stages.common.foot_model.border_foot_zones`): a
+   foot crossing the image's side
    edge shows its front first (entering) and its back last (leaving); within one foot length of the
    edge the subject comes from a heel label whose foot has no toe label costs ``border_foot_cost``
    (its toe would lie in view), and within one foot length of the edge it walks to a toe label whose
@@ -116,7 +123,8 @@ Steps (each a plain numpy function below):
    entering the image has no velocity history forward); version 1.24 (``tracklet_vote_tie_break``): where
    the vote shares tie, the frame's own label decides; since 1.25 only where no label of the other side
    ties too (between the sides the near side's label wins, as before 1.24). Version 1.2: after the vote, foot
-   candidates left unlabelled take their frame's free foot labels (:func:`fill_unlabelled_feet`,
+   candidates left unlabelled take their frame's free foot labels
+   (:func:`~kinegait.stages.common.foot_model.fill_unlabelled_feet`,
    ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
    (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``); since version 1.30 also
    across a gap of up to ``extend_coast_frames`` frames where the label was hidden (predicted from its
@@ -205,7 +213,8 @@ Steps (each a plain numpy function below):
    free candidates by the Hungarian method, and left as gaps when nothing fits. Version 1.1:
    labels on an image tracklet of at least ``relabel_protect_frames`` frames that carries them in
    most frames never jump (the 3-D track of a far-side or silhouette marker is noisy; the image
-   track is not). Version 1.23 (``relabel_image_gate_px``, :func:`on_image_track`): nor does a label
+   track is not). Version 1.23 (``relabel_image_gate_px``,
+   :func:`~kinegait.stages.common.bezier_relabel.on_image_track`): nor does a label
    whose candidate lies at its constant-velocity image prediction (within the gate, and no other
    label's prediction as near that candidate). Where the feet touch or pass, their image tracklets
    break (so 1.1 does not protect them) and a foot marker restored on the other foot's surface
@@ -214,35 +223,37 @@ Steps (each a plain numpy function below):
 
 from __future__ import annotations
 
-import itertools
-from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
+from kinegait.stages.common.bezier_relabel import relabel_with_bezier
 from kinegait.stages.common.blobs import scene_roi_params
 from kinegait.stages.common.camera import pixel_rays
 from kinegait.stages.common.depth_restore import along_ray, floor_mask, restore_depths, wide_nearest_depth
+from kinegait.stages.common.foot_model import border_foot_zones, fill_unlabelled_feet, label_all_feet, lowest_feet
 from kinegait.stages.common.label_repair import (
     backtrack_entry,
     entry_anchor,
-    label_image_prediction,
     short_track_check,
     tracklet_steady,
     tracklet_vote,
 )
-from kinegait.stages.common.side_planes import far_side, snap_far_shoulder, snap_to_side_plane, theil_sen_slope
+from kinegait.stages.common.side_planes import far_side, snap_far_shoulder, snap_to_side_plane
 from kinegait.stages.common.subject_estimate import (
-    UPPER,
     body_midline,
     body_midline_drift,
     estimate_heights,
     estimate_model,
-    heel_knee_distance,
 )
 from kinegait.stages.common.tracklets import extend_labels
+from kinegait.stages.common.upper_body_model import (
+    far_plane_heights,
+    label_upper,
+    label_upper_joint_batch,
+    validate_distances,
+)
 from kinegait.stages.common.walkway import roi_contains, to_floor_coords
 from pydantic import Field, field_validator, model_validator
-from scipy.optimize import linear_sum_assignment
 
 from kinegait.artifacts import Artifact, Blobs, Frames, Markers, Scene
 from kinegait.stage import IdentifyStage, StageConfig, StageContext
@@ -250,29 +261,16 @@ from kinegait.stage import IdentifyStage, StageConfig, StageContext
 __all__ = [
     "LABELS",
     "SubjectModel",
-    "bezier_predict",
-    "border_foot_zones",
-    "far_plane_heights",
-    "label_feet",
-    "label_feet_batch",
+    "find_gaps",
+    "frontal_offsets",
+    "identify",
     "label_frames",
-    "label_upper",
-    "label_upper_joint",
-    "label_upper_joint_batch",
-    "on_image_track",
-    "relabel_with_bezier",
     "static_candidates",
 ]
 
 LABELS: list[str] = ["R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
                      "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE"]
 FAR_RULE = {1, 2, 8, 9}  # hip and femur: T1 = Max(D1), T0 = T1 - W
-FOOT_COLUMNS = [4, 5, 6, 11, 12, 13]  # R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE
-#: joint upper-body labels (label_upper_joint_batch: 0-3 right, 4-7 left) whose height is judged up to the far
-#: side's shoulder plane (version 1.17): the far shoulder, seen past the trunk in front of it (the far hip is
-#: labelled on the ring median, and no development trial had it detected)
-FAR_SHOULDER = [4]
-_LATERAL = np.array([1.0, 0.0, 1.0, 1.0, 0.0, 1.0])  # foot labels on the foot's lateral side: ankle, toe
 
 
 # ------------------------------------------------------------------------------------------------
@@ -302,466 +300,6 @@ def static_candidates(cen: np.ndarray, ok: np.ndarray, max_frames: int, tol_px: 
     out = np.zeros_like(ok)
     out[ok] = acc[iv - v0, iu - u0] > max_frames
     return out
-
-
-# ------------------------------------------------------------------------------------------------
-# 4. labelling
-
-def label_upper(h: np.ndarray, heights: dict[int, float], gate_m: float) -> list[int]:
-    """Assign candidates (heights h (k,)) of one side to SHO, HIP, FEM, KNE: label per candidate (-1 = none)."""
-    k = len(h)
-    if k == 0:
-        return []
-    exp = np.array([heights[j] for j in UPPER])
-    cost = np.abs(h[:, None] - exp[None, :])
-    big = np.concatenate([cost, np.full((k, k), gate_m)], axis=1)  # "none" columns
-    rows, cols = linear_sum_assignment(big)
-    out = [-1] * k
-    for r, c in zip(rows, cols, strict=True):
-        if c < len(UPPER):
-            out[r] = UPPER[c]
-    return out
-
-
-def _sum_columns(terms: list[np.ndarray]) -> np.ndarray:
-    """``np.stack(terms, axis=-1).sum(axis=-1)`` bit for bit, without the (F, M, k) temporary and
-    numpy's slow reduction over a short last axis: numpy adds fewer than 8 elements in order (its
-    pairwise summation starts at 8 elements), so fewer than 8 terms are added one after the other."""
-    if len(terms) >= 8:
-        return np.stack(terms, axis=-1).sum(axis=-1)
-    out = terms[0]
-    for term in terms[1:]:
-        out = out + term
-    return out
-
-
-@lru_cache(maxsize=1024)
-def _injective_combos(options: tuple[tuple[int, ...], ...]) -> dict[str, np.ndarray]:
-    """All label combinations (M, k) picking one option per candidate, no label twice (-1 = none),
-    with the index tables the cost needs (label -> candidate, k = unused). Cached: callers only read."""
-    k = len(options)
-    grid = np.stack(np.meshgrid(*[np.asarray(o) for o in options], indexing="ij"), axis=-1).reshape(-1, k)
-    keep = np.ones(len(grid), bool)
-    for i in range(k):
-        for j in range(i + 1, k):
-            keep &= (grid[:, i] != grid[:, j]) | (grid[:, i] < 0)
-    combos = grid[keep]
-    inv = np.full((len(combos), 8), k)
-    rows = np.repeat(np.arange(len(combos)), k)
-    flat = combos.reshape(-1)
-    sel = flat >= 0
-    inv[rows[sel], flat[sel]] = np.tile(np.arange(k), len(combos))[sel]
-    pairs = []
-    for base in (0, 4):
-        for a, b, key in ((0, 1, "D0"), (1, 2, "D1"), (2, 3, "D2")):
-            ia, ib = inv[:, base + a], inv[:, base + b]
-            pairs.append((key, ia, ib, (ia < k) & (ib < k)))
-    # flat (k, M) index of each candidate's label (option -1 = column 0) in a (F, k, 9) table, and of
-    # each pair's candidates (k = unused) in a (F, k + 1, k + 1) table
-    cols = np.arange(k)[:, None] * 9 + (combos.T + 1)
-    flat_pairs = [ia * (k + 1) + ib for _, ia, ib, _ in pairs]
-    return {"combos": combos, "used": combos >= 0, "lab": np.maximum(combos, 0), "left": combos >= 4,
-            "pairs": pairs, "cols": cols.reshape(-1), "flat_pairs": flat_pairs}
-
-
-def _pair_misfit(d: np.ndarray, dm: float, both: np.ndarray) -> np.ndarray:
-    """Pair term of a segment of model length ``dm`` (m) over distances ``d`` (m) where ``both``
-    candidates are labelled: a fitting pair earns up to -1, a misfit costs up to +1."""
-    return both * (np.minimum(np.abs(d - dm) / (0.25 * dm), 2.0) - 1.0)
-
-
-def label_upper_joint(fc: np.ndarray, model: dict[str, Any], w_mid: float, gate_m: float,
-                      lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0,
-                      h_far: np.ndarray | None = None) -> np.ndarray:
-    """Joint labelling of the upper-body candidates of both sides (fc (k, 3) = forward, w, h).
-
-    Labels 0-3 = R_SHO, R_HIP, R_FEM, R_KNE and 4-7 = L_SHO ... L_KNE. Each candidate may take a
-    label whose model height is within ``gate_m``, or none; every injective combination is scored
-    by the height error, a soft lateral side term (a marker seen through a gap takes the depth of
-    the occluding limb, so the side is not decided by depth alone), and the sagittal segment
-    lengths D0 (shoulder-hip), D1 (hip-femur), D2 (femur-knee) between labels of one side
-    (fitting pairs earn up to -1). ``h_far`` (k,): see :func:`label_upper_joint_batch`. Returns the
-    label per candidate (-1 = none).
-    """
-    k = len(fc)
-    if k == 0:
-        return np.zeros(0, np.int64)
-    return label_upper_joint_batch(np.asarray(fc)[None], model, w_mid, gate_m, lateral_scale_m, none_cost,
-                                   lateral_cap, None if h_far is None else np.asarray(h_far)[None])[0]
-
-
-def label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, gate_m: float,
-                            lateral_scale_m: float = 0.06, none_cost: float = 1.5, lateral_cap: float = 1.0,
-                            h_far: np.ndarray | None = None) -> np.ndarray:
-    """:func:`label_upper_joint` for F frames with k >= 1 upper-body candidates each (fc (F, k, 3)).
-
-    Frames whose candidates have the same gated label options share one table of combinations
-    and are scored together, each exactly as :func:`label_upper_joint` scores it alone (the same
-    operations per element); batching only removes the per-frame numpy overhead. ``h_far`` (F, k)
-    (version 1.17, :func:`far_plane_heights`): each candidate's height on its ray at the far
-    shoulder's lateral plane; the far-side shoulder label (L_SHO) then pays the height error of the
-    nearest point of the ray between the restored point and that plane (the near rule restores a far
-    shoulder seen past the trunk on the trunk in front of it, up to 0.3 m too near, and along the ray
-    several centimetres low), the lateral term still the restored point's. None = version 1.16 (the
-    restored height). ``w_mid``: the midplane, m, one for all frames or (F,) one per frame
-    (``midline_drift``). Returns the labels (F, k) (-1 = none).
-    """
-    n_f, k = fc.shape[:2]
-    out = np.empty((n_f, k), np.int64)
-    w_mids = np.broadcast_to(np.asarray(w_mid, np.float64), (n_f,))[:, None]  # one per frame (midline_drift)
-    hexp = np.array([model["heights_m"][j] for j in UPPER] * 2)
-    h_err = np.abs(fc[..., 2][..., None] - hexp)  # (F, k, 8) height error per label
-    if h_far is not None:
-        lo = np.minimum(fc[..., 2], h_far)[..., None]
-        hi = np.maximum(fc[..., 2], h_far)[..., None]
-        band = np.maximum(np.maximum(lo - hexp[FAR_SHOULDER], hexp[FAR_SHOULDER] - hi), 0.0)
-        h_err[..., FAR_SHOULDER] = np.where(np.isfinite(band), band, h_err[..., FAR_SHOULDER])
-    near = h_err <= gate_m  # (F, k, 8) labels within the gate
-    groups: dict[bytes, list[int]] = {}  # frames by their (k, 8) option mask
-    for i in range(n_f):
-        groups.setdefault(near[i].tobytes(), []).append(i)
-    # the pair terms' "both labelled": a padded candidate k stands for "unused"
-    both_pad = np.zeros((k + 1, k + 1), bool)
-    both_pad[:k, :k] = True
-    for members in groups.values():
-        idx = np.array(members)
-        n_g = len(idx)
-        options = tuple((-1, *np.flatnonzero(row).tolist()) for row in near[members[0]])
-        tab = _injective_combos(options)
-        w = fc[idx, :, 1]
-        # each term per candidate and label (F, k, 9; label -1 = none first), then gathered per
-        # combination: the same operations per element as on the (F, M) arrays, on 9 values a candidate
-        h_tab = np.empty((n_g, k, 9))
-        h_tab[..., 0] = none_cost
-        h_tab[..., 1:] = h_err[idx] / 0.05
-        lat_l = np.minimum(np.maximum(w_mids[idx] - w, 0) / lateral_scale_m, lateral_cap)
-        lat_r = np.minimum(np.maximum(w - w_mids[idx], 0) / lateral_scale_m, lateral_cap)
-        lat_tab = np.empty((n_g, k, 9))
-        lat_tab[..., 0] = lat_r * 0.0  # no label: False * the right side's term
-        lat_tab[..., 1:5] = lat_r[..., None]
-        lat_tab[..., 5:] = lat_l[..., None]
-        m_n = len(tab["combos"])
-        hg = np.take(h_tab.reshape(n_g, -1), tab["cols"], axis=1).reshape(n_g, k, m_n)
-        cost = _sum_columns([hg[:, i] for i in range(k)])
-        # capped: a marker seen through a gap between the legs carries the nearer leg's depth
-        lg = np.take(lat_tab.reshape(n_g, -1), tab["cols"], axis=1).reshape(n_g, k, m_n)
-        cost += _sum_columns([lg[:, i] for i in range(k)])
-        sag = fc[idx][..., [0, 2]]
-        d = np.zeros((n_g, k + 1, k + 1))
-        d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
-        terms: dict[str, np.ndarray] = {}  # per segment: the same table for both sides
-        for (key, _, _, _), flat in zip(tab["pairs"], tab["flat_pairs"], strict=True):
-            if key not in terms:
-                dm = model[key]
-                terms[key] = _pair_misfit(d, dm, both_pad).reshape(n_g, -1)
-            cost += np.take(terms[key], flat, axis=1)
-        out[idx] = tab["combos"][np.argmin(cost, axis=1)]
-    return out
-
-
-@lru_cache(maxsize=8)
-def _foot_maps(k: int) -> dict[str, np.ndarray]:
-    """All injective maps of k candidates into the 6 foot labels (0-2 right A/H/T, 3-5 left), with
-    the per-map index tables the cost needs (label -> candidate, -1 = unused)."""
-    maps = np.array(list(itertools.permutations(range(6), k)), np.int64).reshape(-1, k)
-    inv = np.full((len(maps), 6), -1)
-    np.put_along_axis(inv, maps, np.arange(k)[None, :].repeat(len(maps), 0), axis=1)
-    inv_p = np.where(inv >= 0, inv, k)  # a padded candidate k stands for "unused"
-    return {"maps": maps, "inv": inv, "side": maps >= 3, "lateral": np.isin(maps, (0, 2, 3, 5)),
-            "far_lateral": ((maps == 3) | (maps == 5)).sum(axis=1),
-            # flat (k, M) index of each candidate's label in a (F, k, 6) table, and flat (M,) index of
-            # label pair (a, b)'s candidates in a (F, k + 1, k + 1) table
-            "cols": (np.arange(k)[:, None] * 6 + maps.T).reshape(-1), "inv_p": inv_p,
-            "pair": {(a, b): inv_p[:, a] * (k + 1) + inv_p[:, b] for a in range(6) for b in range(6) if a != b}}
-
-
-def label_feet(fc: np.ndarray, model: dict[str, Any], w_mid: float, knees: tuple[np.ndarray | None, np.ndarray | None]
-               = (None, None), lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
-               lateral_cap: float = float("inf"), toe_behind_cost: float = 0.0,
-               heel_knee_cost: float = 0.0) -> tuple[np.ndarray, float]:
-    """Foot labels of up to 6 candidates (floor coords fc (k, 3) = forward, w, h).
-
-    Tests every grouping and label order against the foot triangle model, in the sagittal
-    plane (forward, h), where the foot moves and which does not depend on the restored depth:
-    pairwise distances ankle-heel, ankle-toe, heel-toe, knee-ankle (shank) when the knee of that
-    side is known (``knees`` = (right, left) sagittal positions or None), heel behind ankle and
-    toe, and the model heights. The lateral side enters through the lateral markers (ankle and
-    5th metatarsal; the posterior heel marker sits near the midline and its surface depth is
-    unreliable): ``w_mid`` is the boundary between the feet (the caller places it beyond the
-    right knee: the left foot lies farther from the camera). Returns per candidate an index
-    into (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE) and the best cost.
-
-    ``far_lateral_cost`` is a visibility prior: the lateral markers of the far (left) foot face
-    away from the camera, so a lone far-foot marker is most likely the posterior heel marker.
-    One frame of :func:`label_feet_batch`.
-    """
-    k = len(fc)
-    if k == 0:
-        return np.zeros(0, np.int64), 0.0
-    nan2 = np.full((1, 2), np.nan)
-    kr, kl = (nan2 if kn is None else np.asarray(kn, np.float64).reshape(1, 2) for kn in knees)
-    labels, cost = label_feet_batch(np.asarray(fc)[None], model, np.array([w_mid], np.float64), kr, kl,
-                                    lateral_scale_m, far_lateral_cost, lateral_cap, toe_behind_cost=toe_behind_cost,
-                                    heel_knee_cost=heel_knee_cost)
-    return labels[0], float(cost[0])
-
-
-def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, knee_r: np.ndarray,
-                     knee_l: np.ndarray, lateral_scale_m: float = 0.04, far_lateral_cost: float = 1.0,
-                     lateral_cap: float = float("inf"), prior: np.ndarray | None = None,
-                     toe_behind_cost: float = 0.0,
-                     fc_labels: np.ndarray | None = None,
-                     heel_knee_cost: float = 0.0, shared: dict[str, np.ndarray] | None = None,
-                     edge_zones: tuple[np.ndarray, np.ndarray] | None = None, edge_cost: float = 0.0
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
-
-    ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
-    positions (NaN row = knee not known). Every frame is scored exactly as :func:`label_feet`
-    scores it alone (the same operations per element, so the same labels bit for bit); batching
-    only removes the per-frame numpy overhead. ``prior`` (F, k, 6), if given, is added to the cost
-    of giving candidate i foot label l. ``toe_behind_cost`` is charged for a toe label behind its
-    foot's ankle label (the 5th metatarsal head lies in front of the malleolus in every phase;
-    subject-model 1.3). ``fc_labels`` (F, k, 6, 3): each candidate's floor coordinates on each foot
-    label's lateral plane (:func:`label_plane_coords`, version 1.10); the heights and sagittal terms
-    of a label hypothesis then use the coordinates on that label's plane, the lateral term still
-    ``fc``. ``heel_knee_cost`` (version 1.11): a heel label whose foot has no ankle label costs this
-    times its knee-heel misfit ``|d - KH| / (0.1 KH)``
-    (:func:`~kinegait.stages.common.subject_estimate.heel_knee_distance`) where the knee
-    is known, as the ankle label pays its shank misfit; 0 = version 1.10 (leaving the ankle label
-    empty and calling the ankle marker the heel escaped the shank term). ``shared``: a dict the
-    caller passes to calls on the same ``fc``, ``w_mid``, ``lateral_scale_m`` and ``lateral_cap``
-    (the two labellings of :func:`label_frames`): the lateral term, which uses ``fc`` alone, is
-    computed once. ``edge_zones`` ((F, k) bool, (F, k) bool; :func:`border_foot_zones`, version 1.31):
-    a heel label on a candidate of the first zone whose foot has no toe label, and a toe label on one
-    of the second whose foot has no heel label, cost ``edge_cost``. Returns labels (F, k) and best
-    costs (F,).
-    """
-    n_f, k = fc.shape[:2]
-    tab = _foot_maps(k)
-    maps, inv_p, pair = tab["maps"], tab["inv_p"], tab["pair"]
-    hexp = np.array([model["heights_m"][j] for j in (4, 5, 6)] * 2)
-    w, h = fc[..., 1], fc[..., 2]
-    m_n = len(maps)
-
-    # every term is computed per candidate and label (F, k, 6) or per candidate pair (F, k + 1,
-    # k + 1; row / column k = unused) and then gathered per map: the same operations per element as
-    # on the (F, M) arrays (so the same costs bit for bit), on a few values a frame instead of M
-    def per_map(table: np.ndarray) -> list[np.ndarray]:
-        g = np.take(table.reshape(n_f, -1), tab["cols"], axis=1).reshape(n_f, k, m_n)
-        return [g[:, i] for i in range(k)]
-
-    def per_pair(table: np.ndarray, key: tuple[int, int]) -> np.ndarray:
-        return np.take(table.reshape(n_f, -1), pair[key], axis=1)
-
-    # per-candidate terms: height prior (soft: the foot rotates) and lateral side
-    if fc_labels is None:
-        cost = _sum_columns(per_map(np.abs(h[..., None] - hexp) / 0.08))
-    else:
-        fl = np.asarray(fc_labels, np.float64)
-        cost = _sum_columns(per_map(np.abs(fl[..., 2] - hexp) / 0.08))
-    if shared is None or "lateral" not in shared:
-        lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
-        lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
-        # the lateral markers (ankle, 5th metatarsal) only; the left labels 3-5 take lat_l
-        lat_tab = np.concatenate([lat_r[..., None] * _LATERAL[:3], lat_l[..., None] * _LATERAL[3:]], axis=-1)
-        lateral = _sum_columns(per_map(lat_tab))
-        if shared is not None:
-            shared["lateral"] = lateral
-    else:
-        lateral = shared["lateral"]
-    cost += lateral
-    cost += far_lateral_cost * tab["far_lateral"]
-    if prior is not None:
-        cost += prior[:, np.arange(k)[None, :], maps].sum(axis=2)
-    if edge_zones is not None and edge_cost > 0:
-        inv = tab["inv"]
-        for zone, lab_at, missing in ((edge_zones[0], 1, 2), (edge_zones[1], 2, 1)):  # heel at entry, toe at exit
-            zp = np.concatenate([np.asarray(zone, np.float64), np.zeros((n_f, 1))], axis=1)  # column k = unused
-            for s0 in (0, 3):
-                cost += edge_cost * zp[:, inv_p[:, s0 + lab_at]] * (inv[:, s0 + missing] < 0)[None, :]
-    # pairwise sagittal triangle terms
-    both_pad = np.zeros((k + 1, k + 1), bool)
-    both_pad[:k, :k] = True
-    if fc_labels is None:
-        sag = fc[..., [0, 2]]
-        d = np.zeros((n_f, k + 1, k + 1))
-        d[:, :k, :k] = np.linalg.norm(sag[:, :, None, :] - sag[:, None, :, :], axis=-1)
-        fpad = np.concatenate([fc[..., 0], np.zeros((n_f, 1))], axis=1)
-    else:  # (F, k + 1, 6, 2) sagittal position of each candidate on each label's plane
-        sag_l = np.concatenate([fl[..., [0, 2]], np.zeros((n_f, 1, 6, 2))], axis=1)
-        fpad_l = sag_l[..., 0]
-    pair_model = {(0, 1): model["AH"], (0, 2): model["AT"], (1, 2): model["HT"]}
-    if fc_labels is None:  # without the label planes both sides share the tables
-        pair_tabs = {ab: _pair_misfit(d, dm, both_pad) for ab, dm in pair_model.items()}
-        behind = both_pad & (fpad[:, :, None] > fpad[:, None, :])
-        order_tabs = (5.0 * behind, 3.0 * behind,
-                      toe_behind_cost * (both_pad & (fpad[:, :, None] < fpad[:, None, :])) if toe_behind_cost else None)
-    for s0, knee in ((0, knee_r), (3, knee_l)):
-        for (a, b), dm in pair_model.items():
-            if fc_labels is None:
-                term = pair_tabs[(a, b)]
-            else:  # candidate i on label a's plane to candidate j on label b's
-                d = np.linalg.norm(sag_l[:, :, None, s0 + a] - sag_l[:, None, :, s0 + b], axis=-1)
-                term = _pair_misfit(d, dm, both_pad)
-            # a fitting pair earns up to -1, a misfit costs up to +1: triangles are kept together
-            cost += per_pair(term, (s0 + a, s0 + b))
-        if fc_labels is None:
-            ht, ha, ta = order_tabs
-        else:
-            fa, fh, ft = fpad_l[..., s0], fpad_l[..., s0 + 1], fpad_l[..., s0 + 2]
-            ht = 5.0 * (both_pad & (fh[:, :, None] > ft[:, None, :]))
-            ha = 3.0 * (both_pad & (fh[:, :, None] > fa[:, None, :]))
-            ta = toe_behind_cost * (both_pad & (ft[:, :, None] < fa[:, None, :])) if toe_behind_cost else None
-        cost += per_pair(ht, (s0 + 1, s0 + 2))  # heel behind toe
-        cost += per_pair(ha, (s0 + 1, s0))  # heel behind ankle
-        if ta is not None:  # toe ahead of the ankle
-            cost += per_pair(ta, (s0 + 2, s0))
-        has = np.isfinite(knee).all(axis=1)
-        if has.any() and model.get("KA"):
-            n_h = int(has.sum())
-            ia, ih = inv_p[:, s0], inv_p[:, s0 + 1]
-            ank = sag if fc_labels is None else sag_l[:, :k, s0]  # the ankle's plane
-            dk = np.concatenate([np.linalg.norm(ank[has] - knee[has][:, None, :], axis=-1),
-                                 np.full((n_h, 1), model["KA"])], axis=1)
-            _add_rows(cost, np.take(both_pad[0] * np.abs(dk - model["KA"]) / (0.1 * model["KA"]), ia, axis=1), has)
-            if heel_knee_cost:
-                # a heel without its ankle is tied to the shank through the knee alone: without
-                # this a present ankle called "heel" escaped the shank term the ankle label pays
-                kh = heel_knee_distance(model)
-                hee = sag if fc_labels is None else sag_l[:, :k, s0 + 1]  # the heel's plane
-                dh = np.concatenate([np.linalg.norm(hee[has] - knee[has][:, None, :], axis=-1),
-                                     np.full((n_h, 1), kh)], axis=1)
-                alone = np.zeros((k + 1, k + 1), bool)  # (ankle, heel) candidates: heel used, ankle not
-                alone[k, :k] = True
-                term = (heel_knee_cost * alone) * np.abs(dh - kh)[:, None, :] / (0.1 * kh)
-                _add_rows(cost, np.take(term.reshape(n_h, -1), ia * (k + 1) + ih, axis=1), has)
-    best = np.argmin(cost, axis=1)
-    return maps[best], cost[np.arange(n_f), best]
-
-
-def _add_rows(cost: np.ndarray, term: np.ndarray, rows: np.ndarray) -> None:
-    """``cost[rows] += term`` in place (``term`` holds the ``rows`` only); every row: without a fancy index."""
-    if len(term) == len(cost):
-        cost += term
-    else:
-        cost[rows] += term
-
-
-def foot_label_planes(fwd: np.ndarray, lab: np.ndarray, min_frames: int = 10, drift: bool = False) -> np.ndarray:
-    """Lateral plane w (m) of each foot label (R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE) from the
-    lateral floor coordinates of its candidates (``lab`` (T, 14) candidate per label); NaN for a
-    label found in fewer than ``min_frames`` frames. Version 1.10: their median over the trial, (6,).
-
-    ``drift`` (version 1.11): per frame, (T, 6), a robust line in time (:func:`theil_sen_slope`, the
-    intercept the median residual). A subject whose path crosses the walkway (a real walk drifted 0.12 m
-    in 3 s) is far from the trial median near the ends of the walk: moved onto it along the oblique
-    rays, a foot's markers changed height and forward position by centimetres and the triangle
-    misfitted. A trend over the whole trial, unlike a median over a few frames, is not led by a
-    run of wrong first-pass labels (the walk's exit, where version 1.10 was needed)."""
-    t_n = lab.shape[0]
-    out = np.full((t_n, 6) if drift else 6, np.nan)
-    frames = np.arange(t_n, dtype=np.float64)
-    for i, col in enumerate(FOOT_COLUMNS):
-        has = lab[:, col] >= 0
-        w = fwd[np.arange(t_n)[has], lab[has, col], 1]
-        keep = np.isfinite(w)
-        w, tw = w[keep], frames[has][keep]
-        if w.size < min_frames:
-            continue
-        if drift:
-            slope = theil_sen_slope(tw, w)
-            out[:, i] = float(np.median(w - slope * tw)) + slope * frames
-        else:
-            out[i] = float(np.median(w))
-    return out
-
-
-def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarray) -> np.ndarray:
-    """Floor coordinates (T, B, 6, 3) of every candidate moved along its ray onto each foot label's
-    lateral plane ``planes`` (6,) (version 1.10) or (T, 6) per frame (version 1.11); a NaN plane keeps
-    the restored coordinates.
-
-    A foot marker's restored depth errs by up to a leg separation (a far-foot marker takes the near
-    foot's surface), and away from the image centre the ray is oblique, so the error moves the
-    forward coordinate too (about 0.75 x the depth error at the image edge): the foot triangle
-    then misfits, while the pixel is right. On the plane of the label a hypothesis gives it, the
-    marker's forward position and height are right up to that marker's lateral sway.
-    ``camera_fc``: the camera centre in the same coordinates (the rays pass through it; floor
-    coordinates are affine in camera space).
-    """
-    rel = fwd - camera_fc
-    planes = np.asarray(planes, np.float64)
-    if planes.ndim == 2:  # per-frame planes (T, 6), version 1.11
-        planes = planes[:, None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = (planes - camera_fc[1]) / rel[..., 1, None]  # (T, B, 6)
-    # a ray parallel to the plane, behind the camera, or a label without a plane: restored coordinates
-    lam = np.where(np.isfinite(lam) & (lam > 0), lam, 1.0)
-    return camera_fc + lam[..., None] * rel[..., None, :]
-
-
-def far_plane_heights(fwd: np.ndarray, camera_fc: np.ndarray, w_plane: float | np.ndarray) -> np.ndarray:
-    """Height (m) of each candidate (``fwd`` (..., 3) floor coordinates) on its ray at the lateral plane
-    ``w_plane`` (m) where that plane lies beyond the restored point (away from the camera), else the
-    restored height (version 1.17).
-
-    A far-side shoulder marker is seen past the trunk that stands between it and the camera, so the
-    near rule's depth is that of the trunk's surface in front of it (80 simulated trials: 0.20-0.30 m
-    too near, median 0.25 m), the marker on the near side of the midline and, along the ray from a
-    camera below the shoulder, 3-5 cm low. The marker lies somewhere on the ray behind the restored
-    point, no farther than the far shoulder's plane (0.20-0.28 m beyond the midline estimate ``w_mid``
-    in those trials). ``camera_fc``: the camera centre in the same coordinates."""
-    rel = fwd - camera_fc
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = (w_plane - camera_fc[1]) / rel[..., 1]
-    beyond = np.isfinite(lam) & (lam > 1.0)
-    return np.where(beyond, camera_fc[2] + lam * rel[..., 2], fwd[..., 2])
-
-
-def border_foot_zones(cen_x_px: np.ndarray, z_m: np.ndarray, heel_toe_m: float, fx_px: float, width_px: int,
-                      toward_plus_x: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Candidates (T, B) within one foot length of the image's side edges (version 1.31): (near the
-    edge the subject comes from, near the edge it walks to).
-
-    A foot crossing the image edge is cut: entering, its front is in view first; leaving, its back
-    stays in view last. A candidate less than one foot length (``heel_toe_m`` at its depth ``z_m``,
-    camera Z, through ``fx_px``) from the edge the subject comes from (the left one when walking
-    towards +x, ``toward_plus_x``) has the space behind it outside the image: as a toe its heel and
-    ankle are out of view, as a heel its toe would lie in view. :func:`label_feet_batch` charges a heel
-    label there whose foot has no toe label (and a toe label near the other edge whose foot has no
-    heel label): a lone far toe at the entry was labelled heel by the far foot's visibility prior for
-    12 frames, and the tracklet vote then kept that label over the toe's whole stance.
-    ``cen_x_px``: centroid columns (T, B), px."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        foot_px = heel_toe_m * fx_px / np.asarray(z_m, np.float64)
-    x = np.asarray(cen_x_px, np.float64)
-    to_entry = x if toward_plus_x else (width_px - 1) - x
-    to_exit = (width_px - 1) - x if toward_plus_x else x
-    return np.nan_to_num(to_entry < foot_px).astype(bool), np.nan_to_num(to_exit < foot_px).astype(bool)
-
-
-# ------------------------------------------------------------------------------------------------
-# 5. Bezier prediction
-
-@lru_cache(maxsize=32)
-def _bezier_weights(n: int) -> np.ndarray:
-    """Weights (n,) predicting sample n from n consecutive samples by a least-squares cubic Bezier."""
-    tau = np.arange(n) / (n - 1)
-    def basis(x: np.ndarray) -> np.ndarray:
-        return np.stack([(1 - x) ** 3, 3 * x * (1 - x) ** 2, 3 * x ** 2 * (1 - x), x ** 3], axis=-1)
-    b = basis(tau)
-    nxt = basis(np.array([n / (n - 1)]))
-    return (nxt @ np.linalg.pinv(b))[0]
-
-
-def bezier_predict(history: np.ndarray) -> np.ndarray:
-    """Next sample (..., 3) after ``history`` (n, ..., 3) of consecutive samples (n >= 4): cubic Bezier LS fit."""
-    n = history.shape[0]
-    if n < 4:
-        raise ValueError(f"Bezier prediction needs at least 4 samples, got {n}")
-    # the product np.tensordot(w, history, axes=(0, 0)) forms, without its per-call overhead
-    return np.dot(_bezier_weights(n)[None, :], history.reshape(n, -1)).reshape(history.shape[1:])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1490,19 +1028,23 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
 
     Frames are independent in this step, so it runs in three passes over the trial: the upper
-    body (:func:`label_upper_joint_batch` for all frames at once, or :func:`label_upper` per side),
-    the D0-D2 validation per frame, then the feet of all frames with the same number of foot
-    candidates together (:func:`label_feet_batch`). Each frame gets exactly the labels the
-    frame-by-frame functions give it. With ``camera_fc`` (the camera centre in ``fwd``'s coordinates;
-    version 1.10) the feet are labelled again on the foot labels' planes
-    (:func:`foot_label_planes` of the first labelling, :func:`label_plane_coords`), whose
-    coordinates (T, B, 6, 3) are returned (None without ``camera_fc``); with ``cfg.foot_plane_drift``
-    the planes follow the path's lateral drift (version 1.11). ``feet_out``, a list, receives each
-    frame's foot candidates (:func:`_foot_candidates`, None where there are none). ``h_far`` (T, B):
-    the candidates' heights at the far shoulder's plane (:func:`far_plane_heights`, version 1.17) for
-    the joint upper-body labelling; None = version 1.16. ``edge_zones`` ((T, B) bool x 2): the
-    candidates near the image's side edges (:func:`border_foot_zones`, version 1.31; charged
-    ``cfg.border_foot_cost`` by the foot labelling); None = version 1.30.
+    body (:func:`~kinegait.stages.common.upper_body_model.label_upper_joint_batch` for all frames
+    at once, or :func:`~kinegait.stages.common.upper_body_model.label_upper` per side), the D0-D2
+    validation (:func:`~kinegait.stages.common.upper_body_model.validate_distances`), then the feet
+    of all frames with the same number of foot candidates together
+    (:func:`~kinegait.stages.common.foot_model.label_all_feet`). Each frame gets exactly the labels
+    the frame-by-frame functions give it. With ``camera_fc`` (the camera centre in ``fwd``'s
+    coordinates; version 1.10) the feet are labelled again on the foot labels' planes
+    (:func:`~kinegait.stages.common.foot_model.foot_label_planes` of the first labelling,
+    :func:`~kinegait.stages.common.foot_model.label_plane_coords`), whose coordinates (T, B, 6, 3)
+    are returned (None without ``camera_fc``); with ``cfg.foot_plane_drift`` the planes follow the
+    path's lateral drift (version 1.11). ``feet_out``, a list, receives each frame's foot candidates
+    (:func:`~kinegait.stages.common.foot_model.lowest_feet`, None where there are none). ``h_far``
+    (T, B): the candidates' heights at the far shoulder's plane
+    (:func:`~kinegait.stages.common.upper_body_model.far_plane_heights`, version 1.17) for the joint
+    upper-body labelling; None = version 1.16. ``edge_zones`` ((T, B) bool x 2): the candidates near
+    the image's side edges (:func:`~kinegait.stages.common.foot_model.border_foot_zones`, version
+    1.31; charged ``cfg.border_foot_cost`` by the foot labelling); None = version 1.30.
     """
     t_n = ok.shape[0]
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -1513,7 +1055,7 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
             continue
         h = fwd[t, sel, 2]
         upper = sel[h >= model["foot_max_m"]]
-        feet_of[t] = _lowest_feet(sel, h, model["foot_max_m"])
+        feet_of[t] = lowest_feet(sel, h, model["foot_max_m"])
         # upper body: both sides jointly (height, side, segment lengths), or each side by height
         if cfg.upper_labelling == "joint" and len(upper) <= 8:
             if len(upper):
@@ -1538,255 +1080,8 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
         conf[ts[r, 0], col] = score[ts[r, 0], upper[r, c]]
     if feet_out is not None:
         feet_out.extend(feet_of)
-    _validate_distances(lab, conf, pos, model, cfg.distance_tol)
-    jobs = _foot_batches(_foot_jobs(fwd, lab, model, w_mid, cfg, feet_of), fwd)
-    _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, None, edge_zones)
-    if camera_fc is not None:
-        planes = foot_label_planes(fwd, lab, drift=cfg.foot_plane_drift)
-        fwd_lab = label_plane_coords(fwd, planes, camera_fc)
-        lab[:, FOOT_COLUMNS] = -1
-        conf[:, FOOT_COLUMNS] = 0.0
-        _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab, edge_zones)
-    return fwd_lab if camera_fc is not None else None
-
-
-def _foot_batches(jobs, fwd) -> list[dict[str, Any]]:
-    """:func:`_foot_jobs` as :func:`label_feet_batch`'s arrays per candidate count (frames ``ts`` (F, 1),
-    candidates ``feet`` (F, k), their floor coordinates, ``w_mid``, knees and a ``shared`` cache),
-    built once for both labellings of :func:`label_frames`."""
-    out = []
-    for batch in jobs.values():
-        ts = np.array([job[0] for job in batch])[:, None]
-        feet = np.stack([job[1] for job in batch])
-        out.append({"ts": ts, "feet": feet, "fc": fwd[ts, feet], "w_mid": np.array([job[2] for job in batch], np.float64),
-                    "knee_r": np.stack([job[3] for job in batch]), "knee_l": np.stack([job[4] for job in batch]),
-                    "shared": {}})
-    return out
-
-
-def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab, edge_zones=None) -> None:
-    """Foot labels of :func:`_foot_batches` (in place), on the label planes' coordinates ``fwd_lab``
-    (T, B, 6, 3) if given, with the image-edge zones ``edge_zones`` ((T, B) bool x 2) if given."""
-    for job in jobs:
-        ts, feet = job["ts"], job["feet"]
-        labels, _ = label_feet_batch(job["fc"], model, job["w_mid"], job["knee_r"], job["knee_l"],
-                                     far_lateral_cost=cfg.far_lateral_cost, toe_behind_cost=cfg.toe_behind_cost,
-                                     edge_zones=None if edge_zones is None else (edge_zones[0][ts, feet],
-                                                                                 edge_zones[1][ts, feet]),
-                                     edge_cost=cfg.border_foot_cost,
-                                     fc_labels=None if fwd_lab is None else fwd_lab[ts, feet],
-                                     heel_knee_cost=cfg.heel_knee_cost, shared=job["shared"])
-        col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
-        lab[ts, col] = feet
-        conf[ts, col] = score[ts, feet]
-
-
-def _foot_candidates(ok: np.ndarray, fwd: np.ndarray, model: dict[str, Any], t: int) -> np.ndarray | None:
-    """Foot candidates of frame t: the (up to) 6 lowest below the model's foot height."""
-    sel = np.flatnonzero(ok[t])
-    return _lowest_feet(sel, fwd[t, sel, 2], model["foot_max_m"])
-
-
-def _lowest_feet(sel: np.ndarray, h: np.ndarray, foot_max_m: float) -> np.ndarray | None:
-    """Of candidates ``sel`` at heights ``h`` (m), the (up to) 6 lowest below ``foot_max_m``, else None."""
-    low = h < foot_max_m
-    return sel[low][np.argsort(h[low])][:6] if low.any() else None
-
-
-def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, cfg,
-               feet_of: list[np.ndarray | None]) -> dict[int, list[tuple[int, np.ndarray, float, np.ndarray,
-                                                                          np.ndarray]]]:
-    """Foot-labelling jobs per candidate count: (frame, candidates, left-foot boundary w, right and
-    left sagittal knee positions) from the frame's knee labels in ``lab``; ``w_mid`` (m) one for all
-    frames or (T,) one per frame."""
-    nan2 = np.full(2, np.nan)
-    jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
-    for t, feet in enumerate(feet_of):
-        if feet is None:
-            continue
-        # left foot placement: beyond the right knee (this frame's, else the trial's)
-        knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
-        w_t = float(np.asarray(w_mid)[t] if np.ndim(w_mid) else w_mid)  # the frame's midplane (midline_drift: per frame)
-        w_feet = w_t if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
-        # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
-        # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
-        kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
-        jobs.setdefault(len(feet), []).append((t, feet, w_feet, kr, kl))
-    return jobs
-
-
-def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
-                         model: dict[str, Any], w_mid: float | np.ndarray, cfg, score: np.ndarray,
-                         fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None,
-                         edge_zones: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-    """Version 1.2: foot candidates the tracklet vote left without a label (in place).
-
-    The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
-    frames of a trial, a foot marker reappearing), and the candidate stays unlabelled although a
-    foot label of that frame is free. The foot model labels the frame's foot candidates again
-    with the voted labels fixed (a prior of -100 on each voted label, +100 on giving another
-    candidate a taken label) and the unlabelled candidates take their free labels. ``candidates``: the
-    frames' :func:`_foot_candidates` when the caller has them (:func:`label_frames`' ``feet_out``).
-    ``edge_zones``: as :func:`label_frames` (version 1.33; the labelling charges the image-edge terms
-    of ``cfg.border_foot_cost`` here too)."""
-    t_n = lab.shape[0]
-    col_of = np.array([4, 5, 6, 11, 12, 13])
-    feet_of: list[np.ndarray | None] = [None] * t_n
-    for t in range(t_n):
-        feet = _foot_candidates(ok, fwd, model, t) if candidates is None else candidates[t]
-        if feet is None:
-            continue
-        held = lab[t, col_of]
-        # (sets: np.isin costs ~50 us on arrays this small)
-        have = set(feet.tolist())
-        if have <= set(held.tolist()) or (held >= 0).all() or have <= set(lab[t].tolist()):
-            continue
-        feet_of[t] = feet
-    for batch in _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of).values():
-        ts = np.array([job[0] for job in batch])
-        feet = np.stack([job[1] for job in batch])
-        held = lab[ts][:, col_of]  # (F, 6) candidate per foot label
-        mine = feet[:, :, None] == held[:, None, :]  # (F, k, 6)
-        taken = (held >= 0)[:, None, :] & ~mine
-        elsewhere = np.isin(feet, lab[ts][:, [j for j in range(14) if j not in col_of]].reshape(len(ts), -1))
-        prior = np.where(mine, -100.0, np.where(taken, 100.0, 0.0))
-        labels, _ = label_feet_batch(fwd[ts[:, None], feet], model, np.array([job[2] for job in batch], np.float64),
-                                     np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
-                                     far_lateral_cost=cfg.far_lateral_cost, prior=prior,
-                                     toe_behind_cost=cfg.toe_behind_cost,
-                                     fc_labels=None if fwd_lab is None else fwd_lab[ts[:, None], feet],
-                                     heel_knee_cost=cfg.heel_knee_cost,
-                                     edge_zones=None if edge_zones is None else (edge_zones[0][ts[:, None], feet],
-                                                                                 edge_zones[1][ts[:, None], feet]),
-                                     edge_cost=cfg.border_foot_cost)
-        for f, t in enumerate(ts):
-            for i, b in enumerate(feet[f]):
-                col = int(col_of[labels[f, i]])
-                if not mine[f, i].any() and not elsewhere[f, i] and lab[t, col] < 0:
-                    lab[t, col] = b
-                    conf[t, col] = 0.5 * score[t, b]
-
-
-def _validate_distances(lab: np.ndarray, conf: np.ndarray, pos: np.ndarray, model: dict[str, Any],
-                        tol: float) -> None:
-    """D0-D2 validation of the upper-body labels of all frames (in place): both labels of a pair
-    whose 3-D distance is off the model by more than ``tol`` (relative) get half confidence."""
-    rows = np.arange(lab.shape[0])
-    for base in (0, 7):
-        for (a, b), key in (((0, 1), "D0"), ((1, 2), "D1"), ((2, 3), "D2")):
-            ia, ib = lab[:, base + a], lab[:, base + b]
-            both = (ia >= 0) & (ib >= 0)
-            d = np.linalg.norm(pos[rows, np.maximum(ia, 0)] - pos[rows, np.maximum(ib, 0)], axis=-1)
-            bad = both & (np.abs(d - model[key]) > tol * model[key])
-            conf[bad, base + a] *= 0.5
-            conf[bad, base + b] *= 0.5
-
-
-def relabel_with_bezier(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, pos: np.ndarray, cfg,
-                        steady: np.ndarray | None = None, cen: np.ndarray | None = None,
-                        time_s: np.ndarray | None = None) -> None:
-    """Step 5: Bezier-predicted gap detection and Hungarian relabelling (in place).
-
-    A label "jumps" when its position is farther than ``jump_gate_m + jump_gate_rel * |step|``
-    from the Bezier prediction (|step| = predicted displacement since the last frame: fast swing
-    feet get a wider gate), or when it is missing while predicted. Jumped labels are assigned
-    among the candidates not held by steady labels (Hungarian, gated); a jumped label with no
-    candidate in its gate keeps its model label with halved confidence (a gap in the track, not
-    in the data). Labels marked in ``steady`` (T, 14)
-    (:func:`~kinegait.stages.common.label_repair.tracklet_steady`) never jump: their
-    candidates stay taken (version 1.1; a noisy 3-D track made correct labels jump). With the
-    candidates' centroids ``cen`` (T, B, 2) px and ``time_s`` (T,) s, nor do the labels
-    :func:`on_image_track` finds on their image track (``cfg.relabel_image_gate_px`` > 0, version 1.23).
-    """
-    t_n = lab.shape[0]
-    n_h = max(4, cfg.bezier_history)
-    img_gate = float(cfg.relabel_image_gate_px)
-    free_lab = np.ones(lab.shape, bool) if steady is None else ~steady
-    rows = np.arange(t_n)
-    track0 = np.where((lab >= 0)[..., None], pos[rows[:, None], np.maximum(lab, 0)], np.nan)
-    track = track0.copy()
-    # frames where some label jumps, judged on the labels as they come in (all frames at once);
-    # the sequential pass below needs to visit only those, and the frames whose history it changed
-    may_jump = np.zeros(t_n, bool)
-    if t_n > n_h:
-        win = np.lib.stride_tricks.sliding_window_view(track0, n_h, axis=0)[:t_n - n_h]  # (T-n, 14, 3, n)
-        full_all = np.isfinite(win[:, :, 0, :]).all(axis=-1)
-        pred_all = win @ _bezier_weights(n_h)
-        step_all = np.linalg.norm(pred_all - track0[n_h - 1:t_n - 1], axis=-1)
-        gate_all = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step_all), 0.0, step_all)
-        dev_all = np.linalg.norm(track0[n_h:] - pred_all, axis=-1)
-        may_jump[n_h:] = (full_all & free_lab[n_h:] & ((lab[n_h:] < 0) | ~(dev_all <= gate_all))).any(axis=1)
-    last_mod = -n_h - 1  # last frame whose track differs from track0
-    for t in range(n_h, t_n):
-        if not may_jump[t] and t - last_mod > n_h:
-            continue  # same history, same labels: nothing jumps (track[t] is track0[t])
-        cur = lab[t].copy()
-        p_cur = np.where((cur >= 0)[:, None], pos[t, np.maximum(cur, 0)], np.nan)
-        hist = track[t - n_h:t]
-        full = np.isfinite(hist[..., 0]).all(axis=0)
-        if full.any():
-            pred = np.full((14, 3), np.nan)
-            pred[full] = bezier_predict(hist[:, full])
-            step = np.linalg.norm(pred - track[t - 1], axis=1)
-            # labels without a prediction: no widening (step is NaN there, never infinite)
-            gate = cfg.jump_gate_m + cfg.jump_gate_rel * np.where(np.isnan(step), 0.0, step)
-            dev = np.linalg.norm(p_cur - pred, axis=1)
-            jumped = full & free_lab[t] & ((cur < 0) | ~(dev <= gate))
-            if jumped.any() and img_gate > 0 and cen is not None and time_s is not None:
-                # version 1.23: a candidate where its label's image track predicts it is that marker,
-                # its 3-D jump a depth error
-                jumped &= ~on_image_track(lab, cen, time_s, t, img_gate)
-            if jumped.any():
-                keep = (~jumped) & (cur >= 0)
-                taken = set(cur[keep].tolist())
-                free = [b for b in np.flatnonzero(ok[t]) if b not in taken]
-                js = np.flatnonzero(jumped)
-                if free:
-                    cost = np.linalg.norm(pred[js][:, None, :] - pos[t, free][None, :, :], axis=-1)
-                    cost = np.where(cost <= gate[js][:, None], cost, 1e3)
-                    rows, cols = linear_sum_assignment(cost)
-                    got = {js[r]: free[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e3}
-                else:
-                    got = {}
-                used = set(got.values())
-                for j in js:
-                    if j in got:
-                        if got[j] != cur[j]:
-                            conf[t, j] = 0.8 * conf[t, j] if cur[j] >= 0 else 0.5
-                        lab[t, j] = got[j]
-                    elif cur[j] >= 0 and cur[j] not in used:
-                        conf[t, j] *= 0.5
-                    else:
-                        lab[t, j] = -1
-                        conf[t, j] = 0.0
-                cur = lab[t]
-                p_cur = np.where((cur >= 0)[:, None], pos[t, np.maximum(cur, 0)], np.nan)
-        track[t] = p_cur
-        if not np.array_equal(p_cur, track0[t], equal_nan=True):
-            last_mod = t
-
-
-def on_image_track(lab: np.ndarray, cen: np.ndarray, time_s: np.ndarray, t: int, gate_px: float,
-                   max_dt_s: float = 0.1) -> np.ndarray:
-    """Labels (L,) of frame t that follow their image track (version 1.23, step 5): the label's candidate
-    lies within ``gate_px`` of its constant-velocity image prediction (px; from its candidates of frames
-    t - 1 and t - 2, real time steps of at most ``max_dt_s``), and no other label's prediction lies that
-    near the candidate (where two markers coincide in the image, one hidden behind the other, the
-    image cannot tell which one is seen). False where the label or a frame is missing.
-
-    ``lab`` (T, L) candidate per label (-1 = none), ``cen`` (T, B, 2) candidate centroids, px;
-    ``time_s`` (T,) s."""
-    got = label_image_prediction(lab, cen, time_s, t, -1, max_dt_s)
-    if got is None:
-        return np.zeros(lab.shape[1], bool)
-    pred = got[0]  # (L, 2), NaN where the label lacks a candidate in either frame
-    b0 = lab[t]
-    c = cen[t, np.maximum(b0, 0)]
-    d = np.hypot(c[:, None, 0] - pred[None, :, 0], c[:, None, 1] - pred[None, :, 1])  # (label's cand, prediction)
-    near = d <= gate_px  # NaN (no prediction) compares False
-    own = np.diagonal(near).copy()
-    np.fill_diagonal(near, False)
-    return (b0 >= 0) & own & ~near.any(axis=1)
+    validate_distances(lab, conf, pos, model, cfg.distance_tol)
+    return label_all_feet(fwd, lab, conf, score, model, w_mid, cfg, feet_of, camera_fc, edge_zones)
 
 
 def find_gaps(found: np.ndarray, time_s: np.ndarray) -> list[dict[str, Any]]:

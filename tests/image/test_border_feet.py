@@ -5,7 +5,8 @@ has no toe label pays a cost (and a toe label near the exit edge whose foot has 
 from __future__ import annotations
 
 import numpy as np
-from kinegait.stages.identify.subject_model import SubjectModel, border_foot_zones, label_feet_batch
+from kinegait.stages.common.foot_model import border_foot_zones, label_feet_batch
+from kinegait.stages.identify.subject_model import SubjectModel
 
 FOOT = ["R_ANK", "R_HEE", "R_TOE", "L_ANK", "L_HEE", "L_TOE"]
 # the model the seed-13 development trial S03_T03 estimated (heights of ankle, heel, toe; foot triangle)

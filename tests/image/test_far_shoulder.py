@@ -10,12 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from kinegait.stages.identify.subject_model import (
-    LABELS,
-    SubjectModel,
-    far_plane_heights,
-    label_upper_joint_batch,
-)
+from kinegait.stages.common.upper_body_model import far_plane_heights, label_upper_joint_batch
+from kinegait.stages.identify.subject_model import LABELS, SubjectModel
 
 L_SHO = LABELS.index("L_SHO")
 CAMERA = np.array([0.0, -2.75, 0.9])  # floor coordinates (forward, w, h) of a camera 0.9 m high, 2.75 m away

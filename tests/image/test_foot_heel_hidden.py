@@ -10,14 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kinegait.stages.common.foot_model import foot_label_planes, label_feet, label_plane_coords
+from kinegait.stages.common.side_planes import theil_sen_slope
 from kinegait.stages.common.subject_estimate import heel_knee_distance
-from kinegait.stages.identify.subject_model import (
-    SubjectModel,
-    foot_label_planes,
-    label_feet,
-    label_plane_coords,
-    theil_sen_slope,
-)
+from kinegait.stages.identify.subject_model import SubjectModel
 
 FOOT = ["R_ANK", "R_HEE", "R_TOE", "L_ANK", "L_HEE", "L_TOE"]
 MODEL = {"heights_m": {4: 0.052, 5: 0.055, 6: 0.053}, "AH": 0.072, "AT": 0.118, "HT": 0.187, "KA": 0.526,

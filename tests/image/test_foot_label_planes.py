@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from kinegait.stages.identify.subject_model import LABELS, SubjectModel, foot_label_planes, label_plane_coords
+from kinegait.stages.common.foot_model import foot_label_planes, label_plane_coords
+from kinegait.stages.identify.subject_model import LABELS, SubjectModel
 
 
 def test_label_plane_coords_moves_points_along_their_rays_onto_each_plane() -> None:

@@ -5,20 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from kinegait.stages.clean.walkway_roi import WalkwayRoi
+from kinegait.stages.common.bezier_relabel import bezier_predict
 from kinegait.stages.common.depth_restore import along_ray, gather_windows, histogram_depths, ring_median_depth
+from kinegait.stages.common.foot_model import label_feet
 from kinegait.stages.common.subject_estimate import fit_stature, height_modes_to_labels
 from kinegait.stages.common.synthetic_markers import MARKER_LABELS, WalkerSpec, synth_trial
+from kinegait.stages.common.upper_body_model import label_upper, label_upper_joint
 from kinegait.stages.detect.kernel_cluster import KernelCluster
-from kinegait.stages.identify.subject_model import (
-    LABELS,
-    SubjectModel,
-    bezier_predict,
-    find_gaps,
-    label_feet,
-    label_upper,
-    label_upper_joint,
-    static_candidates,
-)
+from kinegait.stages.identify.subject_model import LABELS, SubjectModel, find_gaps, static_candidates
 from kinegait.stages.identify.tracking import Tracking, find_seed, track_labels
 
 from kinegait.artifacts import Frames

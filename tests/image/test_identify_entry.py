@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kinegait.stages.common.foot_model import label_feet
 from kinegait.stages.common.label_repair import backtrack_entry, entry_anchor
 from kinegait.stages.common.tracklets import backtrack_labels
-from kinegait.stages.identify.subject_model import SubjectModel, label_feet
+from kinegait.stages.identify.subject_model import SubjectModel
 
 
 def _entry_case() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

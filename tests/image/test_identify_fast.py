@@ -15,15 +15,11 @@ from kinegait.stages.common.depth_restore import (
     take_pixels,
     window_order,
 )
+from kinegait.stages.common.foot_model import _foot_maps, label_feet_batch
+from kinegait.stages.common.label_costs import sum_columns
 from kinegait.stages.common.subject_estimate import STATURE_FRACTIONS, UPPER, fit_stature, heel_knee_distance
 from kinegait.stages.common.tracklets import extend_labels, link_tracklets
-from kinegait.stages.identify.subject_model import (
-    _foot_maps,
-    _injective_combos,
-    _sum_columns,
-    label_feet_batch,
-    label_upper_joint_batch,
-)
+from kinegait.stages.common.upper_body_model import _injective_combos, label_upper_joint_batch
 
 
 @pytest.mark.parametrize("k", range(1, 10))
@@ -31,7 +27,7 @@ def test_sum_columns_equals_numpy_sum(k) -> None:
     """Bit for bit the reduction over a last axis of length k (numpy sums < 8 elements in order)."""
     rng = np.random.default_rng(k)
     x = rng.random((30, 200, k)) * 10.0 ** rng.uniform(-4, 4, (30, 200, k))
-    assert np.array_equal(_sum_columns([x[..., i] for i in range(k)]), x.sum(axis=2))
+    assert np.array_equal(sum_columns([x[..., i] for i in range(k)]), x.sum(axis=2))
 
 
 def _ref_fit_stature(h, lo_m=1.3, hi_m=2.1, cap_m=0.08, thigh_band_cost_m=0.02, knee_support_frac=0.1,
@@ -420,12 +416,12 @@ def _ref111_label_upper_joint_batch(fc: np.ndarray, model: dict[str, Any], w_mid
         used = tab["used"]
         h, w = fc[idx, :, 2], fc[idx, :, 1]
         hl, left = hexp[tab["lab"]], tab["left"]
-        cost = _sum_columns([np.where(used[None, :, i], np.abs(h[:, None, i] - hl[None, :, i]) / 0.05, none_cost)
+        cost = sum_columns([np.where(used[None, :, i], np.abs(h[:, None, i] - hl[None, :, i]) / 0.05, none_cost)
                              for i in range(k)])
         lat_l = np.minimum(np.maximum(w_mid - w, 0) / lateral_scale_m, lateral_cap)
         lat_r = np.minimum(np.maximum(w - w_mid, 0) / lateral_scale_m, lateral_cap)
         # capped: a marker seen through a gap between the legs carries the nearer leg's depth
-        cost += _sum_columns([used[None, :, i] * np.where(left[None, :, i], lat_l[:, None, i], lat_r[:, None, i])
+        cost += sum_columns([used[None, :, i] * np.where(left[None, :, i], lat_l[:, None, i], lat_r[:, None, i])
                               for i in range(k)])
         sag = fc[idx][..., [0, 2]]
         d = np.zeros((len(idx), k + 1, k + 1))
@@ -470,13 +466,13 @@ def _ref111_label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.nd
     # per-candidate terms: height prior (soft: the foot rotates) and lateral side
     hm, side, lateral = hexp[maps], tab["side"], tab["lateral"]
     if fc_labels is None:
-        cost = _sum_columns([np.abs(h[:, None, i] - hm[None, :, i]) / 0.08 for i in range(k)])
+        cost = sum_columns([np.abs(h[:, None, i] - hm[None, :, i]) / 0.08 for i in range(k)])
     else:
         fl = np.asarray(fc_labels, np.float64)
-        cost = _sum_columns([np.abs(fl[:, i, :, 2][:, maps[:, i]] - hm[None, :, i]) / 0.08 for i in range(k)])
+        cost = sum_columns([np.abs(fl[:, i, :, 2][:, maps[:, i]] - hm[None, :, i]) / 0.08 for i in range(k)])
     lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
     lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
-    cost += _sum_columns([np.where(side[None, :, i], lat_l[:, None, i], lat_r[:, None, i]) * lateral[None, :, i]
+    cost += sum_columns([np.where(side[None, :, i], lat_l[:, None, i], lat_r[:, None, i]) * lateral[None, :, i]
                           for i in range(k)])
     cost += far_lateral_cost * tab["far_lateral"]
     if prior is not None:
@@ -582,6 +578,7 @@ def test_label_feet_batch_equals_111(k) -> None:
                                    "camera": {"distance_m": 3.0}}])
 def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -> None:
     """A simulated walk: the stage's markers with the rewritten labellers are those of 1.11's."""
+    from kinegait.stages.common import foot_model
     from kinegait.stages.identify import subject_model as sm
 
     walk = simulated_walk(**spec)
@@ -602,7 +599,7 @@ def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -
         return _ref111_label_feet_batch(*args, **kwargs)
 
     got = markers()
-    monkeypatch.setattr(sm, "label_feet_batch", ref_feet)
+    monkeypatch.setattr(foot_model, "label_feet_batch", ref_feet)  # where label_all_feet looks it up
     monkeypatch.setattr(sm, "label_upper_joint_batch", ref_upper)
     want = markers()
     assert (got.labels, got.gaps) == (want.labels, want.gaps)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kinegait.stages.common.bezier_relabel import relabel_with_bezier
 from kinegait.stages.common.label_repair import tracklet_steady, tracklet_vote
 from kinegait.stages.common.tracklets import link_tracklets, vote_labels, vote_labels_with_prior
-from kinegait.stages.identify.subject_model import SubjectModel, relabel_with_bezier
+from kinegait.stages.identify.subject_model import SubjectModel
 
 
 def test_link_tracklets_follows_markers_and_breaks_when_ambiguous() -> None:

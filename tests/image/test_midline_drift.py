@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 from kinegait.stages.common.subject_estimate import body_midline, body_midline_drift
-from kinegait.stages.identify.subject_model import SubjectModel, label_upper_joint_batch
+from kinegait.stages.common.upper_body_model import label_upper_joint_batch
+from kinegait.stages.identify.subject_model import SubjectModel
 
 
 def _walk(drift_m: float, t_n: int = 100) -> tuple[np.ndarray, np.ndarray]:

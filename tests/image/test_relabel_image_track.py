@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from kinegait.stages.identify.subject_model import SubjectModel, on_image_track, relabel_with_bezier
+from kinegait.stages.common.bezier_relabel import on_image_track, relabel_with_bezier
+from kinegait.stages.identify.subject_model import SubjectModel
 
 
 def _two_markers(sep_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

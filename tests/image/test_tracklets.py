@@ -4,8 +4,9 @@ subject model's version-1.2 additions around the vote (foot fill, label extensio
 from __future__ import annotations
 
 import numpy as np
+from kinegait.stages.common.foot_model import fill_unlabelled_feet, label_feet_batch
 from kinegait.stages.common.tracklets import extend_labels
-from kinegait.stages.identify.subject_model import SubjectModel, fill_unlabelled_feet, label_feet_batch
+from kinegait.stages.identify.subject_model import SubjectModel
 
 
 def _walk(t_n: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
