@@ -63,34 +63,13 @@ def read_manifest(path: Path) -> list[TrialInput]:
     rows: list[dict[str, str]]
     wheres: list[str] = []  # file:line (CSV) or file: trials[i] (YAML) of each row
     if path.suffix == ".csv":
-        # utf-8-sig: Excel's "CSV UTF-8" starts with a byte-order mark; the delimiter is sniffed
-        # (spreadsheets in many locales write ';')
-        with path.open(newline="", encoding="utf-8-sig") as f:
-            delimiter = _delimiter(f.readline())
-            f.seek(0)
-            reader = csv.DictReader(f, delimiter=delimiter)
-            if reader.fieldnames:
-                reader.fieldnames = [h.strip() for h in reader.fieldnames]
-            if not reader.fieldnames:
-                raise CohortError(f"{path}:1: the manifest is empty (expected a header line with a 'trial' column)")
-            if "trial" not in reader.fieldnames:
-                hint = next((f"; did you mean 'trial' for {c!r}?" for c in reader.fieldnames or []
-                             if _misspelt_column(c) == "trial"), "")
-                raise CohortError(f"{path}:1: manifest needs a 'trial' column (got {reader.fieldnames}){hint}")
-            for c in reader.fieldnames:
-                if (known := _misspelt_column(c)) is not None:
-                    raise _column_error(f"{path}:1", c, known)
-            rows = []
-            for i, row in enumerate(reader, start=2):
-                if row.get(None):  # csv puts the cells beyond the header's columns under None
-                    extra = row[None]
-                    raise CohortError(f"{path}:{i}: {len(reader.fieldnames) + len(extra)} cells for the header's "
-                                      f"{len(reader.fieldnames)} columns (extra {', '.join(map(repr, extra))}); "
-                                      "a value holding the delimiter must be quoted")
-                if not (row.get("trial") or "").strip():
-                    raise CohortError(f"{path}:{i}: empty 'trial' value")
-                rows.append({k: (v or "").strip() for k, v in row.items() if k is not None})
-                wheres.append(f"{path}:{i}")
+        try:
+            rows, wheres = _csv_rows(path)
+        except UnicodeDecodeError as exc:
+            raise CohortError(f"{path}: cannot read the manifest: not a UTF-8 text file (byte {exc.start} is "
+                              f"0x{exc.object[exc.start]:02x}); expected CSV text (Excel: save as 'CSV UTF-8')") from None
+        except OSError as exc:
+            raise CohortError(f"{path}: cannot read the manifest: {exc.strerror}") from None
     else:
         data, locs = _yaml_manifest(path)
         in_trials = isinstance(data, dict)
@@ -135,6 +114,40 @@ def read_manifest(path: Path) -> list[TrialInput]:
         subject = row.pop("subject", None) or None
         out.append(TrialInput(str(p), tid, subject, row, where))
     return out
+
+
+def _csv_rows(path: Path) -> tuple[list[dict[str, str]], list[str]]:
+    """The rows of a CSV manifest and the ``file:line`` of each (see :func:`read_manifest`)."""
+    wheres: list[str] = []
+    # utf-8-sig: Excel's "CSV UTF-8" starts with a byte-order mark; the delimiter is sniffed
+    # (spreadsheets in many locales write ';')
+    with path.open(newline="", encoding="utf-8-sig") as f:
+        delimiter = _delimiter(f.readline())
+        f.seek(0)
+        reader = csv.DictReader(f, delimiter=delimiter)
+        if reader.fieldnames:
+            reader.fieldnames = [h.strip() for h in reader.fieldnames]
+        if not reader.fieldnames:
+            raise CohortError(f"{path}:1: the manifest is empty (expected a header line with a 'trial' column)")
+        if "trial" not in reader.fieldnames:
+            hint = next((f"; did you mean 'trial' for {c!r}?" for c in reader.fieldnames or []
+                         if _misspelt_column(c) == "trial"), "")
+            raise CohortError(f"{path}:1: manifest needs a 'trial' column (got {reader.fieldnames}){hint}")
+        for c in reader.fieldnames:
+            if (known := _misspelt_column(c)) is not None:
+                raise _column_error(f"{path}:1", c, known)
+        rows: list[dict[str, str]] = []
+        for i, row in enumerate(reader, start=2):
+            if row.get(None):  # csv puts the cells beyond the header's columns under None
+                extra = row[None]
+                raise CohortError(f"{path}:{i}: {len(reader.fieldnames) + len(extra)} cells for the header's "
+                                  f"{len(reader.fieldnames)} columns (extra {', '.join(map(repr, extra))}); "
+                                  "a value holding the delimiter must be quoted")
+            if not (row.get("trial") or "").strip():
+                raise CohortError(f"{path}:{i}: empty 'trial' value")
+            rows.append({k: (v or "").strip() for k, v in row.items() if k is not None})
+            wheres.append(f"{path}:{i}")
+    return rows, wheres
 
 
 def _yaml_manifest(path: Path) -> tuple[Any, dict]:

@@ -3,6 +3,7 @@ the pipeline's source as a recording ("unknown motion format '.csv'") or read wi
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -48,3 +49,11 @@ def test_sim_descriptions_and_bag_metadata_are_not_manifests(tmp_path: Path) -> 
         f.write_text("- {a: [1\n")  # unparsable, but its reader's to report
         (t,) = resolve_trials([str(f)])
         assert t.src == str(f)
+
+
+@pytest.mark.parametrize("name", ["m.csv", "m.yaml"])
+def test_binary_manifest_is_refused_not_a_traceback(tmp_path: Path, name: str) -> None:
+    m = tmp_path / name
+    m.write_bytes(b"\x02\x50\x0e\x00\x80\xbf\xff")  # a C3D's bytes under a manifest's name
+    with pytest.raises(CohortError, match=re.escape(f"{name}: cannot read the manifest: ")):
+        resolve_trials([str(m)])
