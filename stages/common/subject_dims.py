@@ -163,9 +163,12 @@ def load_subject_file(path: str | Path) -> SubjectDimensions:
     """
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise SubjectFileError(f"{p}: cannot read subject file: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:  # a trial or capture file given by mistake: was a traceback
+        raise SubjectFileError(f"{p}: cannot read subject file: not a UTF-8 text file (byte {exc.start} is "
+                               f"0x{exc.object[exc.start]:02x}); expected YAML of dimensions in metres") from None
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.YAMLError as exc:
