@@ -475,9 +475,11 @@ def load_marker_map(path: str | Path) -> MarkerMap:
         else:
             raise MotionFileError(f"{path}: no such marker map (shipped: {', '.join(available_marker_maps())})")
     try:
-        doc = yaml.safe_load(p.read_text())
+        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         raise MotionFileError(f"{p}: invalid YAML: {exc}") from exc
+    except UnicodeDecodeError as exc:  # the error named the trial, not this file
+        raise MotionFileError(f"{p}: not a marker map: not a UTF-8 text file ({exc})") from exc
     if not isinstance(doc, dict) or not isinstance(doc.get("markers"), dict):
         raise MotionFileError(f"{p}: expected a mapping with a 'markers' mapping")
     markers: dict[str, list[list[str]]] = {}

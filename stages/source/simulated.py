@@ -109,8 +109,8 @@ def read_sim_spec(path: str | Path) -> dict[str, Any]:
     """Parse and check a ``*.sim.yaml`` trial description."""
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text())
-    except (OSError, yaml.YAMLError) as exc:
+        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:  # not text: was a bare UnicodeDecodeError
         raise SimSpecError(f"{p}: cannot read trial description: {exc}") from exc
     if doc is None:
         doc = {}

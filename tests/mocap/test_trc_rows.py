@@ -99,3 +99,21 @@ def test_npz_that_is_not_a_zip_says_so(tmp_path: Path, data: bytes, what: str) -
     f.write_bytes(data)  # numpy said "This file contains pickled (object) data"
     with pytest.raises(MotionFileError, match=rf"walk\.npz: not an npz file \(an npz is a zip archive; this file is {what}\)"):
         load_motion(f)
+
+
+def test_binary_marker_map_names_the_map(tmp_path: Path) -> None:
+    from kinegait.stages.common.mocap_io import load_marker_map
+
+    f = tmp_path / "map.yaml"
+    f.write_bytes(b"\x02\x50\x0e\x00\x80\xbf")  # the run's error named the trial, with a bare UnicodeDecodeError
+    with pytest.raises(MotionFileError, match=r"map\.yaml: not a marker map: not a UTF-8 text file"):
+        load_marker_map(f)
+
+
+def test_binary_sim_description_names_the_file(tmp_path: Path) -> None:
+    from kinegait.stages.source.simulated import SimSpecError, read_sim_spec
+
+    f = tmp_path / "walk.sim.yaml"
+    f.write_bytes(b"\x02\x50\x0e\x00\x80\xbf")
+    with pytest.raises(SimSpecError, match=r"walk\.sim\.yaml: cannot read trial description: 'utf-8' codec"):
+        read_sim_spec(f)
