@@ -102,8 +102,8 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
                      toe_behind_cost: float = 0.0,
                      fc_labels: np.ndarray | None = None,
                      heel_knee_cost: float = 0.0, shared: dict[str, np.ndarray] | None = None,
-                     edge_zones: tuple[np.ndarray, np.ndarray] | None = None, edge_cost: float = 0.0
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     edge_zones: tuple[np.ndarray, np.ndarray] | None = None, edge_cost: float = 0.0,
+                     w_near: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`label_feet` for F frames with k >= 1 foot candidates each, at once.
 
     ``fc`` (F, k, 3) floor coords, ``w_mid`` (F,) m, ``knee_r`` / ``knee_l`` (F, 2) sagittal knee
@@ -124,8 +124,10 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     (the two labellings of :func:`label_all_feet`): the lateral term, which uses ``fc`` alone, is
     computed once. ``edge_zones`` ((F, k) bool, (F, k) bool; :func:`border_foot_zones`, version 1.31):
     a heel label on a candidate of the first zone whose foot has no toe label, and a toe label on one
-    of the second whose foot has no heel label, cost ``edge_cost``. Returns labels (F, k) and best
-    costs (F,).
+    of the second whose foot has no heel label, cost ``edge_cost``. ``w_near`` (F,) m (subject-model
+    1.34, :func:`near_foot_boundary_offset`): the right (near) foot's lateral labels are charged beyond
+    this boundary instead of ``w_mid``, which the left foot's keep; ``shared`` then belongs to one
+    (``w_mid``, ``w_near``) pair. Returns labels (F, k) and best costs (F,).
     """
     n_f, k = fc.shape[:2]
     tab = _foot_maps(k)
@@ -151,7 +153,8 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
         fl = np.asarray(fc_labels, np.float64)
         cost = sum_columns(per_map(np.abs(fl[..., 2] - hexp) / 0.08))
     if shared is None or "lateral" not in shared:
-        lat_r = np.minimum(np.maximum(w - w_mid[:, None], 0) / lateral_scale_m, lateral_cap)
+        w_r = w_mid if w_near is None else w_near
+        lat_r = np.minimum(np.maximum(w - w_r[:, None], 0) / lateral_scale_m, lateral_cap)
         lat_l = np.minimum(np.maximum(w_mid[:, None] - w, 0) / lateral_scale_m, lateral_cap)
         # the lateral markers (ankle, 5th metatarsal) only; the left labels 3-5 take lat_l
         lat_tab = np.concatenate([lat_r[..., None] * _LATERAL[:3], lat_l[..., None] * _LATERAL[3:]], axis=-1)
@@ -267,6 +270,34 @@ def foot_label_planes(fwd: np.ndarray, lab: np.ndarray, min_frames: int = 10, dr
     return out
 
 
+def near_foot_boundary_offset(planes: np.ndarray, fwd: np.ndarray, lab: np.ndarray, lo_m: float, hi_m: float,
+                              min_frames: int = 10) -> float | None:
+    """Offset (m) from the near (right) knee of the boundary between the feet's lateral markers
+    (subject-model 1.34): the trial's median, over the frames with a right knee label, of the
+    midpoint between the near foot's lateral planes (mean of R_ANK and R_TOE) and the far foot's
+    (L_ANK and L_TOE) minus that knee's lateral coordinate, clipped to [``lo_m``, ``hi_m``]; None with
+    fewer than ``min_frames`` such frames.
+
+    ``planes``: :func:`foot_label_planes` of a first labelling ((6,) or (T, 6), NaN = not found);
+    ``fwd`` (T, B, 3) floor coordinates (forward, w, h) and ``lab`` (T, 14) its candidate per label.
+    The planes are medians (or trends) of the restored lateral positions, so the midpoint includes
+    the far foot's restored-depth bias towards the near foot, as the labelling's lateral term sees
+    it. Truth of the generated trials: near ankle and toe 0.03-0.04 m, far 0.11-0.15 m beyond the near
+    knee; renders of real walks: near ankle up to 0.07 m (the s09 render's entering foot 0.10-0.11 m),
+    where the fixed boundary (knee + 0.05 m) put a near foot on the far side."""
+    t_n = lab.shape[0]
+    pl = np.broadcast_to(np.asarray(planes, np.float64), (t_n, 6))
+    near, far = pl[:, [0, 2]], pl[:, [3, 5]]
+    t = np.flatnonzero(np.isfinite(near).any(axis=1) & np.isfinite(far).any(axis=1) & (lab[:, 3] >= 0))
+    if t.size < min_frames:
+        return None
+    with np.errstate(invalid="ignore"):  # rows without any plane of a side are excluded above
+        mid = 0.5 * (np.nanmean(near[t], axis=1) + np.nanmean(far[t], axis=1))
+    d = mid - fwd[t, lab[t, 3], 1]
+    d = d[np.isfinite(d)]
+    return float(np.clip(np.median(d), lo_m, hi_m)) if d.size >= min_frames else None
+
+
 def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarray) -> np.ndarray:
     """Floor coordinates (T, B, 6, 3) of every candidate moved along its ray onto each foot label's
     lateral plane ``planes`` (6,) (version 1.10) or (T, 6) per frame (version 1.11); a NaN plane keeps
@@ -326,30 +357,34 @@ def lowest_feet(sel: np.ndarray, h: np.ndarray, foot_max_m: float) -> np.ndarray
 
 
 def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: float | np.ndarray, cfg,
-               feet_of: list[np.ndarray | None]) -> dict[int, list[tuple[int, np.ndarray, float, np.ndarray,
-                                                                          np.ndarray]]]:
+               feet_of: list[np.ndarray | None], near_offset_m: float | None = None
+               ) -> dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray, float]]]:
     """Foot-labelling jobs per candidate count: (frame, candidates, left-foot boundary w, right and
-    left sagittal knee positions) from the frame's knee labels in ``lab``; ``w_mid`` (m) one for all
-    frames or (T,) one per frame."""
+    left sagittal knee positions, right-foot boundary w) from the frame's knee labels in ``lab``;
+    ``w_mid`` (m) one for all frames or (T,) one per frame. The right foot's boundary is the knee +
+    ``near_offset_m`` (:func:`near_foot_boundary_offset`) where the frame's knee is known and that is
+    given, else the left foot's."""
     nan2 = np.full(2, np.nan)
-    jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]]] = {}
+    jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray, float]]] = {}
     for t, feet in enumerate(feet_of):
         if feet is None:
             continue
         # left foot placement: beyond the right knee (this frame's, else the trial's)
         knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
         w_t = float(np.asarray(w_mid)[t] if np.ndim(w_mid) else w_mid)  # the frame's midplane (midline_drift: per frame)
-        w_feet = w_t if knee_w is None or not np.isfinite(knee_w) else knee_w + cfg.foot_midline_offset_m
+        known = knee_w is not None and bool(np.isfinite(knee_w))
+        w_feet = knee_w + cfg.foot_midline_offset_m if known else w_t
+        w_near = knee_w + near_offset_m if known and near_offset_m is not None else w_feet
         # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
         # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
         kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
-        jobs.setdefault(len(feet), []).append((t, feet, w_feet, kr, kl))
+        jobs.setdefault(len(feet), []).append((t, feet, w_feet, kr, kl, w_near))
     return jobs
 
 
 def _foot_batches(jobs, fwd) -> list[dict[str, Any]]:
     """:func:`_foot_jobs` as :func:`label_feet_batch`'s arrays per candidate count (frames ``ts`` (F, 1),
-    candidates ``feet`` (F, k), their floor coordinates, ``w_mid``, knees and a ``shared`` cache),
+    candidates ``feet`` (F, k), their floor coordinates, ``w_mid``, knees, ``w_near`` and a ``shared`` cache),
     built once for both labellings of :func:`label_all_feet`."""
     out = []
     for batch in jobs.values():
@@ -357,7 +392,7 @@ def _foot_batches(jobs, fwd) -> list[dict[str, Any]]:
         feet = np.stack([job[1] for job in batch])
         out.append({"ts": ts, "feet": feet, "fc": fwd[ts, feet], "w_mid": np.array([job[2] for job in batch], np.float64),
                     "knee_r": np.stack([job[3] for job in batch]), "knee_l": np.stack([job[4] for job in batch]),
-                    "shared": {}})
+                    "w_near": np.array([job[5] for job in batch], np.float64), "shared": {}})
     return out
 
 
@@ -372,7 +407,7 @@ def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab, edge_zone
                                                                                  edge_zones[1][ts, feet]),
                                      edge_cost=cfg.border_foot_cost,
                                      fc_labels=None if fwd_lab is None else fwd_lab[ts, feet],
-                                     heel_knee_cost=cfg.heel_knee_cost, shared=job["shared"])
+                                     heel_knee_cost=cfg.heel_knee_cost, shared=job["shared"], w_near=job["w_near"])
         col = np.where(labels < 3, 4 + labels, 11 + (labels - 3))  # foot label -> marker column
         lab[ts, col] = feet
         conf[ts, col] = score[ts, feet]
@@ -381,7 +416,8 @@ def _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, fwd_lab, edge_zone
 def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd: np.ndarray,
                          model: dict[str, Any], w_mid: float | np.ndarray, cfg, score: np.ndarray,
                          fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None,
-                         edge_zones: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                         edge_zones: tuple[np.ndarray, np.ndarray] | None = None,
+                         near_offset_m: float | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
     The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
@@ -392,7 +428,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
     frames' :func:`_foot_candidates` when the caller has them
     (:func:`~kinegait.stages.identify.subject_model.label_frames`' ``feet_out``). ``edge_zones``: as
     :func:`label_all_feet` (version 1.33; the labelling charges the image-edge terms of
-    ``cfg.border_foot_cost`` here too)."""
+    ``cfg.border_foot_cost`` here too). ``near_offset_m``: the right foot's boundary offset from the
+    knee (:func:`near_foot_boundary_offset`, version 1.34; None = the left foot's boundary)."""
     t_n = lab.shape[0]
     col_of = np.array([4, 5, 6, 11, 12, 13])
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -406,7 +443,7 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
         if have <= set(held.tolist()) or (held >= 0).all() or have <= set(lab[t].tolist()):
             continue
         feet_of[t] = feet
-    for batch in _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of).values():
+    for batch in _foot_jobs(fwd, lab, model, w_mid, cfg, feet_of, near_offset_m).values():
         ts = np.array([job[0] for job in batch])
         feet = np.stack([job[1] for job in batch])
         held = lab[ts][:, col_of]  # (F, 6) candidate per foot label
@@ -422,7 +459,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
                                      heel_knee_cost=cfg.heel_knee_cost,
                                      edge_zones=None if edge_zones is None else (edge_zones[0][ts[:, None], feet],
                                                                                  edge_zones[1][ts[:, None], feet]),
-                                     edge_cost=cfg.border_foot_cost)
+                                     edge_cost=cfg.border_foot_cost,
+                                     w_near=np.array([job[5] for job in batch], np.float64))
         for f, t in enumerate(ts):
             for i, b in enumerate(feet[f]):
                 col = int(col_of[labels[f, i]])
@@ -433,7 +471,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
 
 def label_all_feet(fwd: np.ndarray, lab: np.ndarray, conf: np.ndarray, score: np.ndarray, model: dict[str, Any],
                    w_mid: float | np.ndarray, cfg, feet_of: list[np.ndarray | None], camera_fc: np.ndarray | None = None,
-                   edge_zones: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
+                   edge_zones: tuple[np.ndarray, np.ndarray] | None = None,
+                   near_out: list[float] | None = None) -> np.ndarray | None:
     """Foot labels of every frame (step 4; writes the foot columns of ``lab`` / ``conf``), after the
     upper body's (the left-foot boundary and the shank terms use the frame's knee labels).
 
@@ -443,12 +482,20 @@ def label_all_feet(fwd: np.ndarray, lab: np.ndarray, conf: np.ndarray, score: np
     again on the foot labels' planes (:func:`foot_label_planes` of the first labelling, following the
     path's drift with ``cfg.foot_plane_drift``, version 1.11; :func:`label_plane_coords`), whose
     coordinates (T, B, 6, 3) are returned (None without ``camera_fc``). ``edge_zones``: see
-    :func:`label_feet_batch` (version 1.31)."""
+    :func:`label_feet_batch` (version 1.31). With ``cfg.foot_plane_boundary`` (version 1.34) the second
+    labelling charges the right foot's lateral labels beyond the knee + :func:`near_foot_boundary_offset`
+    of the first labelling's planes, which ``near_out``, a list, receives (where there is one)."""
     jobs = _foot_batches(_foot_jobs(fwd, lab, model, w_mid, cfg, feet_of), fwd)
     _label_feet_jobs(jobs, fwd, model, cfg, lab, conf, score, None, edge_zones)
     if camera_fc is None:
         return None
     planes = foot_label_planes(fwd, lab, drift=cfg.foot_plane_drift)
+    if cfg.foot_plane_boundary:
+        near = near_foot_boundary_offset(planes, fwd, lab, cfg.foot_midline_offset_m, cfg.foot_plane_boundary_max_m)
+        if near is not None:  # the knee labels are the first labelling's: the same jobs, new boundaries
+            jobs = _foot_batches(_foot_jobs(fwd, lab, model, w_mid, cfg, feet_of, near), fwd)
+            if near_out is not None:
+                near_out.append(near)
     fwd_lab = label_plane_coords(fwd, planes, camera_fc)
     lab[:, FOOT_COLUMNS] = -1
     conf[:, FOOT_COLUMNS] = 0.0

@@ -111,6 +111,15 @@ holds the plugin, its Config and the orchestration, :func:`identify`):
    (its toe would lie in view), and within one foot length of the edge it walks to a toe label whose
    foot has no heel label (a lone far toe at the entry was labelled heel by the far-foot visibility
    prior for 12 frames, and the vote then kept that label over its whole stance).
+   Version 1.34 (``foot_plane_boundary``,
+   :func:`~kinegait.stages.common.foot_model.near_foot_boundary_offset`): in the second foot
+   labelling the near foot's lateral labels are charged only beyond the midpoint between the first
+   labelling's near and far lateral foot planes (the trial's median offset from the near knee,
+   clipped to ``foot_midline_offset_m`` .. ``foot_plane_boundary_max_m``); the far foot's keep the
+   knee + ``foot_midline_offset_m`` boundary, and between the two the lateral position does not
+   decide. Real feet sit farther inside the knee than the generated ones (the captures' ankle and
+   toe markers lie 0-6.6 cm medial of the knee marker; the s09 render's entering foot 10-11 cm beyond
+   it): that foot's ankle and toe were labelled the far foot's.
 4b. **Temporal consistency** (ours; the per-frame labelling makes isolated one-frame mistakes):
    candidates are linked into image tracklets only where the link is unambiguous
    (:mod:`kinegait.stages.common.tracklets`; velocity guesses from the frame's labels), and every
@@ -328,7 +337,11 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.33"  # 1.33 (review fixes of 1.26-1.32; outputs of the 130 development trials unchanged): a candidate
+    version = "1.34"  # 1.34: the second foot labelling charges the near foot's lateral labels beyond the midpoint
+    # of the first labelling's near and far lateral foot planes (foot_plane_boundary): the s09 render's entering foot,
+    # 10-11 cm beyond the near knee, was labelled the far foot's; r8 211 -> 198 (s09 26 -> 11, BTS
+    # 182 -> 184), hemiparetic 174 -> 172, development cohorts 77 -> 78 (one merged toe blob), held-out unchanged;
+    # 1.33 (review fixes of 1.26-1.32; outputs of the 130 development trials unchanged): a candidate
     # released at the exit is not given back to the label tracked out of the image (within 1.5 x its gate it was); a
     # gone label keeps no candidate in frames where no label is alive, and the hint fallback no longer revives it;
     # far_shoulder_separation_m 0 restores 1.26 also for trials that give shoulder_separation_m; the free-foot fill
@@ -505,6 +518,16 @@ class SubjectModel(IdentifyStage):
                               "1.2: 0.05 (simulated truth: right ankle and toe about 0.035 m beyond the knee, left "
                               "0.125 m, but the restored depth of a far-foot toe lies 0.03-0.06 m nearer: the "
                               "observed midpoint; 16 simulated trials: 167 -> 141 errors), version 1.1: 0.10")
+        foot_plane_boundary: bool = Field(
+            True, description="feet (version 1.34): in the second foot labelling (foot_label_planes) the near foot's "
+                              "lateral labels are charged only beyond the midpoint of the first labelling's near and "
+                              "far lateral foot planes (the trial's median offset from the near knee, at least "
+                              "foot_midline_offset_m); the far foot's keep the knee + foot_midline_offset_m boundary. "
+                              "False = version 1.33")
+        foot_plane_boundary_max_m: float = Field(
+            0.12, ge=0, description="feet (version 1.34): largest offset of the near foot's boundary from the near "
+                                    "knee, m (the generated trials' midpoints lie at 0.07-0.09 m, real renders' at "
+                                    "0.07-0.10 m)")
         foot_label_planes: bool = Field(
             True, description="feet: after a first labelling the feet are labelled again with the foot triangle "
                               "scored on each candidate's ray cut with the lateral plane of the label a "
@@ -926,15 +949,17 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
         if cfg.border_foot_cost > 0 and model.get("HT"):  # version 1.31
             edge_zones = border_foot_zones(cen[..., 0], pos_lab[..., 2], float(model["HT"]), ctx.trial.intrinsics.fx,
                                            image_wh[0], _camera_direction(roi, direction) == "+X")
+        near_of: list[float] = []  # version 1.34: the near foot's boundary offset, if found
         fwd_lab = label_frames(ok, fwd, right, pos_lab, model, w_mid, cfg, lab, conf, score, camera_fc, feet_of,
-                               h_far, edge_zones)
+                               h_far, edge_zones, near_of)
         lab_frame = lab.copy()  # the per-frame labels, a hint for the entry back-tracking
         steady = None
         if cfg.tracklet_voting and tracker is None:
             tracks: list[np.ndarray] = []  # forward and backward tracklets: step 4c keeps their labels
             lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg, tracks)
             if cfg.fill_feet:
-                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of, edge_zones)
+                fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of, edge_zones,
+                                     near_of[0] if near_of else None)
             if cfg.extend_labels:
                 new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px, coast=cfg.extend_coast_frames)
                 added = (new >= 0) & (lab < 0)
@@ -1024,7 +1049,8 @@ def _camera_direction(roi: dict | None, direction: float) -> str:
 
 def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camera_fc=None,
                  feet_out: list | None = None, h_far: np.ndarray | None = None,
-                 edge_zones: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
+                 edge_zones: tuple[np.ndarray, np.ndarray] | None = None,
+                 near_out: list[float] | None = None) -> np.ndarray | None:
     """Subject-model labelling (step 4) of every frame (writes ``lab`` / ``conf``).
 
     Frames are independent in this step, so it runs in three passes over the trial: the upper
@@ -1081,7 +1107,7 @@ def label_frames(ok, fwd, right, pos, model, w_mid, cfg, lab, conf, score, camer
     if feet_out is not None:
         feet_out.extend(feet_of)
     validate_distances(lab, conf, pos, model, cfg.distance_tol)
-    return label_all_feet(fwd, lab, conf, score, model, w_mid, cfg, feet_of, camera_fc, edge_zones)
+    return label_all_feet(fwd, lab, conf, score, model, w_mid, cfg, feet_of, camera_fc, edge_zones, near_out)
 
 
 def find_gaps(found: np.ndarray, time_s: np.ndarray) -> list[dict[str, Any]]:

@@ -584,9 +584,11 @@ def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -
     walk = simulated_walk(**spec)
 
     def markers():
-        # without 1.17's far-shoulder heights (h_far), 1.29's per-frame midplane and 1.31's image-edge zones,
-        # which 1.11's labellers have no term for (the reference as first written, not adapted to them)
-        cfg = {"far_shoulder_plane_m": 0.0, "midline_drift": False, "border_foot_cost": 0.0}
+        # without 1.17's far-shoulder heights (h_far), 1.29's per-frame midplane, 1.31's image-edge zones and
+        # 1.34's near-foot boundary, which 1.11's labellers have no term for (the reference as first written, not
+        # adapted to them)
+        cfg = {"far_shoulder_plane_m": 0.0, "midline_drift": False, "border_foot_cost": 0.0,
+               "foot_plane_boundary": False}
         return sm.SubjectModel(cfg).run(walk["ctx"], frames=walk["frames"], blobs=walk["blobs"],
                                                                scene=walk["scene"])["markers"]
 
@@ -594,8 +596,9 @@ def test_subject_model_equals_111_labelling(simulated_walk, monkeypatch, spec) -
         assert h_far is None
         return _ref111_label_upper_joint_batch(*args, **kwargs)
 
-    def ref_feet(*args, edge_zones=None, edge_cost=0.0, **kwargs):
+    def ref_feet(*args, edge_zones=None, edge_cost=0.0, w_near=None, **kwargs):
         assert edge_zones is None
+        assert w_near is None or np.array_equal(w_near, args[2])  # the near foot's boundary is the far foot's
         return _ref111_label_feet_batch(*args, **kwargs)
 
     got = markers()
