@@ -66,6 +66,8 @@ class VoteSettings(Protocol):
     tracklet_foot_evidence_frames: int
     tracklet_vote_tie_break: str
     tracklet_reappear_label: str
+    tracklet_label_run_frames: int
+    tracklet_label_run_weak: float
 
 
 class EntrySettings(Protocol):
@@ -167,6 +169,11 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
         cuts = reappear_cuts(tid, cen, lab, time_s, cfg.tracklet_gate_px, cfg.tracklet_reappear_frames,
                              y_label=cfg.tracklet_reappear_label)
         tid = cut_tracklets(tid, cuts)
+    runs = np.zeros((0, 3), np.int64)
+    if cfg.tracklet_label_run_frames > 0:  # version 1.35
+        runs = label_run_cuts(tid, cen, lab, time_s, cfg.tracklet_gate_px, cfg.tracklet_label_run_frames,
+                              cfg.tracklet_label_run_weak)
+        tid = cut_tracklets(tid, runs)
     out_lab, out_conf = vote(lab, conf, tid, score)
     tid_b = None
     for p in range(1, cfg.tracklet_passes):
@@ -186,6 +193,8 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
                     off = np.array([t_n, 0, 0])
                     tid_b = cut_tracklets(tid_b, np.concatenate([back, off + cuts @ flip]))
                     tid = cut_tracklets(tid, off + back @ flip)
+                if len(runs):  # the same links, reversed (the labeller's runs do not depend on the direction)
+                    tid_b = cut_tracklets(tid_b, np.array([t_n, 0, 0]) + runs @ _REVERSE_CUT)
             lab_b, conf_b = vote(rev_lab, out_conf[::-1], tid_b, score[::-1])
             out_lab, out_conf = lab_b[::-1].copy(), conf_b[::-1].copy()
         else:
@@ -287,6 +296,61 @@ def _majority_labels(tid: np.ndarray, cand_lab: np.ndarray, ys: np.ndarray, last
     last_ok = last_lab >= 0
     last_ties = last_ok & (c[np.arange(len(ys)), np.maximum(last_lab, 0)] == best)
     return np.where(last_ties, last_lab, out)
+
+
+#: A cut (f, b, b0) of a tracklet linked forward as the same link of the tracklet linked on reversed
+#: arrays: (T - f, b0, b) after adding (T, 0, 0).
+_REVERSE_CUT = np.array([[-1, 0, 0], [0, 0, 1], [0, 1, 0]])
+
+
+def label_run_cuts(tid: np.ndarray, cen: np.ndarray, lab: np.ndarray, time_s: np.ndarray, gate_px: float,
+                   min_run: int, weak_frac: float) -> np.ndarray:
+    """Version 1.35: the image tracklet links between two markers that the per-frame labeller tells
+    apart (the links to cut).
+
+    A link of tracklet X into frame f is cut when the per-frame labeller (``lab`` (T, L) candidate per
+    label) gave X's candidates one label in the ``min_run`` frames before f and another label in the
+    ``min_run`` frames from f on, and the link is weak: X's candidate in f lies farther than
+    ``weak_frac`` x ``gate_px`` from X's constant-velocity prediction (its two samples before f, real
+    time). The linker (:func:`kinegait.stages.common.tracklets.link_tracklets`) links a marker that
+    vanishes to another one that appears near its path (a far femur hidden behind the near thigh
+    while the near femur, hidden by the arm, reappears 8 px from the far one's prediction), and the
+    vote then gives both markers' frames the label of the longer run (a hemiparetic trial's far femur
+    was called the near one for 8 frames). A labelling mistake is short, and a tracklet the labeller
+    got wrong for a while (an entering foot) holds its marker by strong links, so neither is cut.
+    Returns rows (f, candidate in f, candidate in f - 1), (n, 3)."""
+    none = np.zeros((0, 3), np.int64)
+    if min_run < 1:
+        return none
+    t_n, b_n = tid.shape
+    cand_lab = np.full((t_n, b_n), -1, np.int64)  # per-frame label per candidate
+    rows, cols = np.nonzero(lab >= 0)
+    cand_lab[rows, lab[rows, cols]] = cols
+    tt, bb = np.nonzero(tid >= 0)
+    ids = tid[tt, bb]
+    order = np.lexsort((tt, ids))  # by tracklet, then frame (a tracklet holds consecutive frames)
+    tt, bb, ids = tt[order], bb[order], ids[order]
+    labs = cand_lab[tt, bb]
+    n = len(ids)
+    if n < 2:
+        return none
+    new_run = np.concatenate([[True], (ids[1:] != ids[:-1]) | (labs[1:] != labs[:-1])])
+    run_of = np.cumsum(new_run) - 1
+    run_len = np.bincount(run_of)
+    j = np.flatnonzero(new_run)
+    j = j[(j >= 2) & (j < n)]
+    j = j[(ids[j] == ids[j - 1]) & (labs[j] >= 0) & (labs[j - 1] >= 0)]
+    j = j[(run_len[run_of[j - 1]] >= min_run) & (run_len[run_of[j]] >= min_run)]
+    if len(j) == 0:
+        return none
+    t0, t1, t2 = tt[j], tt[j - 1], tt[j - 2]
+    p1, p2 = cen[t1, bb[j - 1]], cen[t2, bb[j - 2]]
+    dt = time_s[t1] - time_s[t2]
+    ok = dt > 0
+    vel = (p1 - p2) / np.where(ok, dt, 1.0)[:, None]
+    dist = np.linalg.norm(cen[t0, bb[j]] - (p1 + vel * (time_s[t0] - time_s[t1])[:, None]), axis=-1)
+    cut = ok & (dist > weak_frac * gate_px)
+    return np.stack([t0[cut], bb[j][cut], bb[j - 1][cut]], axis=1).astype(np.int64)
 
 
 def cut_tracklets(tid: np.ndarray, cuts: np.ndarray) -> np.ndarray:

@@ -197,6 +197,13 @@ holds the plugin, its Config and the orchestration, :func:`identify`):
    label is the per-frame label most of its frames carry, not its last frame's (a one-frame mistake
    there, the far femur called the near femur just before it was hidden, cut the reappearing near
    femur's own tracklet; a toe called the ankle left uncut the tracklet that took the toe back).
+   Version 1.35 (``tracklet_label_run_frames``,
+   :func:`~kinegait.stages.common.label_repair.label_run_cuts`): a link is also cut where the per-frame
+   labeller gave the tracklet's candidates one label for ``tracklet_label_run_frames`` frames and
+   another for as many from the next frame on, and the candidate lies farther than
+   ``tracklet_label_run_weak`` x the gate from the tracklet's prediction (a hemiparetic trial's far
+   femur, hidden for 8 frames while the near one reappeared 8 px from its path, was labelled the near
+   femur over those frames).
 4e. **Markers passing each other** (ours, version 1.13,
    :func:`~kinegait.stages.common.label_repair.short_track_check`): where two markers
    pass within a few pixels (a swing heel over the other foot's stance toe) the linker refuses the
@@ -337,7 +344,11 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.34"  # 1.34: the second foot labelling charges the near foot's lateral labels beyond the midpoint
+    version = "1.35"  # 1.35: a tracklet is cut between two runs of per-frame labels joined by a weak link
+    # (tracklet_label_run_frames, label_run_cuts): a hemiparetic trial's far femur took the near one's label for 8
+    # frames; hemiparetic 172 -> 165 (S04_T08 17 -> 10), every other trial of 150 unchanged (min_run 3-5, weak
+    # 0.3-0.6 give the same; 3 and 0.3 cost one development trial 12);
+    # 1.34: the second foot labelling charges the near foot's lateral labels beyond the midpoint
     # of the first labelling's near and far lateral foot planes (foot_plane_boundary): the s09 render's entering foot,
     # 10-11 cm beyond the near knee, was labelled the far foot's; r8 211 -> 198 (s09 26 -> 11, BTS
     # 182 -> 184), hemiparetic 174 -> 172, development cohorts 77 -> 78 (one merged toe blob), held-out unchanged;
@@ -706,6 +717,17 @@ class SubjectModel(IdentifyStage):
                                        "where the thighs cross, the far femur's tracklet took the near femur "
                                        "reappearing and the vote gave it the far femur's label; version 1.15: 3 (an arm "
                                        "hid the near femur for 3 frames), 1.12-1.14: 2, 0 = version 1.11")
+        tracklet_label_run_frames: int = Field(
+            4, ge=0, le=20, description="tracklets (version 1.35, label_run_cuts): a tracklet is cut where the "
+                                        "per-frame labeller gave its candidates one label for this many frames and "
+                                        "another for as many from the next frame on, and the link between them is "
+                                        "weak (tracklet_label_run_weak): two markers joined by one link (a far "
+                                        "femur hidden, the near femur reappearing near its path: the vote called "
+                                        "the far femur near for 8 frames); 0 = version 1.34")
+        tracklet_label_run_weak: float = Field(
+            0.5, gt=0, le=1, description="tracklets (version 1.35): a link is weak where its candidate lies farther "
+                                         "than this x tracklet_gate_px from the tracklet's constant-velocity "
+                                         "prediction")
         tracklet_reappear_label: Literal["last", "majority"] = Field(
             "majority", description="version 1.28 (tracklet_reappear_frames): the vanished tracklet's label is the "
                                     "per-frame label most of its frames carry ('majority'; a tie goes to the last "
