@@ -372,9 +372,10 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
         # left foot placement: beyond the right knee (this frame's, else the trial's)
         knee_w = float(fwd[t, lab[t, 3], 1]) if lab[t, 3] >= 0 else model.get("knee_w_m")
         w_t = float(np.asarray(w_mid)[t] if np.ndim(w_mid) else w_mid)  # the frame's midplane (midline_drift: per frame)
-        known = knee_w is not None and bool(np.isfinite(knee_w))
-        w_feet = knee_w + cfg.foot_midline_offset_m if known else w_t
-        w_near = knee_w + near_offset_m if known and near_offset_m is not None else w_feet
+        w_feet = w_near = w_t
+        if knee_w is not None and np.isfinite(knee_w):
+            w_feet = knee_w + cfg.foot_midline_offset_m
+            w_near = w_feet if near_offset_m is None else knee_w + near_offset_m
         # sagittal knee positions (forward, h) of both sides; NaN = not labelled in this frame
         # (labelled candidates have finite floor coordinates, so NaN means "unknown" only)
         kr, kl = (fwd[t, lab[t, j]][[0, 2]] if lab[t, j] >= 0 else nan2 for j in (3, 10))
