@@ -18,6 +18,7 @@ downstream tasks of that trial are ``skipped``, and the run report lists the fai
 from __future__ import annotations
 
 import datetime as _dt
+import inspect
 import json
 import os
 import socket
@@ -749,14 +750,31 @@ def _finalize_dispatch(pipeline: Pipeline, plans: list[TrialPlan], result: RunRe
                 receipts.append((store.info, rec))
                 result.receipts.append({"trial": p.trial_id, "node": nid, "destination": rec.destination,
                                         "items": len(rec.items), "queued": rec.queued})
+        delivered = {info.trial_id for info, _ in receipts}
+        failures = [_not_delivered(pipeline, by_trial.get(p.trial_id, {}), p.trial_id, nid)
+                    for p in plans if p.trial_id not in delivered]
+        finalize = node.stage.finalize_cohort  # type: ignore[attr-defined]
+        # plugins written before the failures argument existed are called as before
+        kwargs = {"failures": failures} if "failures" in inspect.signature(finalize).parameters else {}
         try:
-            node.stage.finalize_cohort(opts.out_dir, receipts)  # type: ignore[attr-defined]
+            finalize(opts.out_dir, receipts, **kwargs)
         except Exception as exc:  # reported like a trial failure, under the pseudo-trial "cohort"
             tb = opts.out_dir / "logs" / f"cohort-{nid}.txt"
             tb.parent.mkdir(parents=True, exist_ok=True)
             tb.write_text(traceback.format_exc())
             result.results.append({"trial": "(cohort)", "node": nid, "status": "failed",
                                    "error": f"{type(exc).__name__}: {exc}", "traceback": str(tb), "seconds": 0.0})
+
+
+def _not_delivered(pipeline: Pipeline, results: dict[str, dict[str, Any]], trial_id: str, nid: str) -> dict[str, str]:
+    """Why dispatch node ``nid`` has no receipt for a trial: its first failed node (pipeline order)
+    and that node's error, else ``nid`` and its status ("not run" when it has none)."""
+    for n in pipeline.order:
+        r = results.get(n)
+        if r and r.get("status") == "failed":
+            return {"trial": trial_id, "node": n, "error": str(r.get("error") or "failed")}
+    r = results.get(nid) or {}
+    return {"trial": trial_id, "node": nid, "error": str(r.get("error") or r.get("status") or "not run")}
 
 
 def write_run_report(pipeline: Pipeline, plans: list[TrialPlan], result: RunResult, opts: RunOptions,

@@ -237,15 +237,20 @@ class AnalyzeStage(Stage):
 class DispatchStage(Stage):
     """Delivers results (report folder, tele-rehabilitation server).
 
-    ``finalize_cohort`` runs once after all trials, with every trial's receipt.
+    ``finalize_cohort`` runs once after all trials, with every trial's receipt and, when it accepts a
+    ``failures`` argument, the trials the run could not deliver.
     """
 
     kind: ClassVar[str] = "dispatch"
     inputs: ClassVar[dict[str, Port]] = {"gait": Port(GaitResult)}
     outputs: ClassVar[dict[str, Port]] = {"receipt": Port(DispatchReceipt)}
 
-    def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:
-        """Cohort-level work (summaries); default: nothing."""
+    def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]],
+                        failures: list[dict[str, str]] | None = None) -> None:
+        """Cohort-level work (summaries); default: nothing. ``failures``: the run's trials without a
+        receipt from this node, as ``{"trial", "node", "error"}`` (the node that failed, or the
+        dispatch node itself with why it did not run); a plugin whose method has no ``failures``
+        parameter is called without it."""
 
     @classmethod
     def undelivered(cls, receipt: DispatchReceipt, out_dir: Path | None) -> str | None:

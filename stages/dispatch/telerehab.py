@@ -433,8 +433,11 @@ class Telerehab(DispatchStage):
             files.append((p.name, artifact_media_type(p.name), data))
         return files, skipped
 
-    def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]]) -> None:
-        """One more delivery pass over everything queued, then ``telerehab-status.json`` next to the outbox."""
+    def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]],
+                        failures: list[dict[str, str]] | None = None) -> None:
+        """One more delivery pass over everything queued, then ``telerehab-status.json`` next to the outbox.
+        ``failures`` is not used: a trial that produced no report has nothing to send (the run report
+        and the local report folder name it)."""
         cfg = self.config
         path = self.outbox_path(out_dir, cfg)
         if not path.exists():

@@ -341,3 +341,21 @@ def test_local_scheduler_starts_a_cluster_for_the_run(cohort) -> None:
     opts.scheduler, opts.workers = "local", 2
     res = run_pipeline(pipeline_from_dict(SPEC), resolve_trials(trials), opts)
     assert set(statuses(res).values()) == {"ran"}, res.failures
+
+
+def test_dispatch_cohort_step_hears_of_the_trials_it_could_not_deliver(tmp_path: Path) -> None:
+    """finalize_cohort gets the failed trials (the node that failed and its error) when its plugin
+    takes a ``failures`` argument; one written without it is called as before."""
+    trials = make_trials(tmp_path / "in", 3, bad=1)
+    fail = {"use": "kg-fail", "with": {"trial_pattern": "bad*"}}
+    out = tmp_path / "out"
+    run_pipeline(pipeline_from_dict(spec(fill=fail, note={"use": "kg-note-failures"})), resolve_trials(trials),
+                 RunOptions(out_dir=out, chunk_frames=16))
+    (got,) = json.loads((out / "notes-failures.json").read_text())
+    assert (got["trial"], got["node"]) == ("bad0", "fill") and "deliberate failure for trial bad0" in got["error"]
+    assert (out / "notes-summary.txt").read_text().split() == ["t1", "t2"]
+    out2 = tmp_path / "out2"
+    res = run_pipeline(pipeline_from_dict(spec(fill=fail, note={"use": "kg-note"})), resolve_trials(trials),
+                       RunOptions(out_dir=out2, chunk_frames=16))
+    assert (out2 / "notes-summary.txt").read_text().split() == ["t1", "t2"]
+    assert [f["trial"] for f in res.failures] == ["bad0"]  # the cohort step itself did not fail

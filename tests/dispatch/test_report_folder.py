@@ -66,6 +66,24 @@ def test_cohort_summary(tmp_path) -> None:
     assert 'href="a/report.html"' in (tmp_path / "cohort.html").read_text()
 
 
+def test_cohort_summary_names_the_trials_not_reported(tmp_path) -> None:
+    """A trial the run could not report is listed with its failed node and error in all three
+    cohort files (before, the summary read "(1 trials)" as if the cohort were complete)."""
+    receipts = [_run(tmp_path, "a")[:2]]
+    failures = [{"trial": "b", "node": "identify", "error": "ValueError: frame 12: no markers"}]
+    ReportFolder().finalize_cohort(tmp_path, receipts, failures)
+    summary = json.loads((tmp_path / "cohort_summary.json").read_text())
+    assert [r["trial"] for r in summary["trials"]] == ["a"] and summary["not_reported"] == failures
+    csv = (tmp_path / "cohort_summary.csv").read_text().splitlines()
+    assert csv[0].endswith(",error") and len(csv) == 3
+    assert csv[2].startswith("b,") and csv[2].endswith("identify: ValueError: frame 12: no markers")
+    page = (tmp_path / "cohort.html").read_text()
+    assert "1 trials, 1 not reported" in page and "Not reported (1 trials)" in page and "frame 12: no markers" in page
+    ReportFolder().finalize_cohort(tmp_path, receipts)  # nothing failed: no error column, no section
+    assert not (tmp_path / "cohort_summary.csv").read_text().splitlines()[0].endswith(",error")
+    assert "Not reported" not in (tmp_path / "cohort.html").read_text()
+
+
 def test_normative_band_shape() -> None:
     mean, sd = normative_knee()
     assert mean.shape == (101,) and 55 < mean.max() < 70 and 60 < np.argmax(mean) < 80

@@ -221,3 +221,15 @@ class NoteDispatch(DispatchStage):
 
     def finalize_cohort(self, out_dir: Path, receipts) -> None:
         (out_dir / "notes-summary.txt").write_text("\n".join(sorted(i.trial_id for i, _r in receipts)))
+
+
+class NoteFailuresDispatch(NoteDispatch):
+    """kg-note whose cohort step also takes the trials the run could not deliver."""
+
+    name = "kg-note-failures"
+
+    def finalize_cohort(self, out_dir: Path, receipts, failures=None) -> None:
+        import json
+
+        super().finalize_cohort(out_dir, receipts)
+        (out_dir / "notes-failures.json").write_text(json.dumps(failures))
