@@ -9,7 +9,8 @@ the left foot placed by its lateral position beyond the right knee.
   the same number of foot candidates at once;
 * :func:`label_all_feet`: the foot labelling of a whole trial, on the restored coordinates and then
   again on the foot labels' lateral planes (:func:`foot_label_planes`, :func:`label_plane_coords`;
-  versions 1.10-1.11);
+  versions 1.10-1.11), the second time with the near foot's boundary from those planes
+  (:func:`near_foot_boundary_offset`, version 1.34);
 * :func:`border_foot_zones`: the candidates within a foot length of the image's side edges
   (version 1.31);
 * :func:`fill_unlabelled_feet`: foot candidates the tracklet vote left unlabelled take their frame's
@@ -43,6 +44,7 @@ __all__ = [
     "label_feet_batch",
     "label_plane_coords",
     "lowest_feet",
+    "near_foot_boundary_offset",
 ]
 
 FOOT_COLUMNS = [4, 5, 6, 11, 12, 13]  # R_ANK, R_HEE, R_TOE, L_ANK, L_HEE, L_TOE
@@ -120,9 +122,9 @@ def label_feet_batch(fc: np.ndarray, model: dict[str, Any], w_mid: np.ndarray, k
     (:func:`~kinegait.stages.common.subject_estimate.heel_knee_distance`) where the knee
     is known, as the ankle label pays its shank misfit; 0 = version 1.10 (leaving the ankle label
     empty and calling the ankle marker the heel escaped the shank term). ``shared``: a dict the
-    caller passes to calls on the same ``fc``, ``w_mid``, ``lateral_scale_m`` and ``lateral_cap``
-    (the two labellings of :func:`label_all_feet`): the lateral term, which uses ``fc`` alone, is
-    computed once. ``edge_zones`` ((F, k) bool, (F, k) bool; :func:`border_foot_zones`, version 1.31):
+    caller passes to calls on the same ``fc``, ``w_mid``, ``w_near``, ``lateral_scale_m`` and
+    ``lateral_cap`` (the two labellings of :func:`label_all_feet` when their boundaries agree): the
+    lateral term, which uses ``fc`` and the boundaries alone, is computed once. ``edge_zones`` ((F, k) bool, (F, k) bool; :func:`border_foot_zones`, version 1.31):
     a heel label on a candidate of the first zone whose foot has no toe label, and a toe label on one
     of the second whose foot has no heel label, cost ``edge_cost``. ``w_near`` (F,) m (subject-model
     1.34, :func:`near_foot_boundary_offset`): the right (near) foot's lateral labels are charged beyond
@@ -291,8 +293,7 @@ def near_foot_boundary_offset(planes: np.ndarray, fwd: np.ndarray, lab: np.ndarr
     t = np.flatnonzero(np.isfinite(near).any(axis=1) & np.isfinite(far).any(axis=1) & (lab[:, 3] >= 0))
     if t.size < min_frames:
         return None
-    with np.errstate(invalid="ignore"):  # rows without any plane of a side are excluded above
-        mid = 0.5 * (np.nanmean(near[t], axis=1) + np.nanmean(far[t], axis=1))
+    mid = 0.5 * (np.nanmean(near[t], axis=1) + np.nanmean(far[t], axis=1))  # each row has a plane per side
     d = mid - fwd[t, lab[t, 3], 1]
     d = d[np.isfinite(d)]
     return float(np.clip(np.median(d), lo_m, hi_m)) if d.size >= min_frames else None
@@ -362,8 +363,8 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
     """Foot-labelling jobs per candidate count: (frame, candidates, left-foot boundary w, right and
     left sagittal knee positions, right-foot boundary w) from the frame's knee labels in ``lab``;
     ``w_mid`` (m) one for all frames or (T,) one per frame. The right foot's boundary is the knee +
-    ``near_offset_m`` (:func:`near_foot_boundary_offset`) where the frame's knee is known and that is
-    given, else the left foot's."""
+    ``near_offset_m`` (:func:`near_foot_boundary_offset`) where that is given and the knee's lateral
+    position is known (the frame's knee label, else the trial's ``knee_w_m``), else the left foot's."""
     nan2 = np.full(2, np.nan)
     jobs: dict[int, list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray, float]]] = {}
     for t, feet in enumerate(feet_of):
@@ -386,7 +387,8 @@ def _foot_jobs(fwd: np.ndarray, lab: np.ndarray, model: dict[str, Any], w_mid: f
 def _foot_batches(jobs, fwd) -> list[dict[str, Any]]:
     """:func:`_foot_jobs` as :func:`label_feet_batch`'s arrays per candidate count (frames ``ts`` (F, 1),
     candidates ``feet`` (F, k), their floor coordinates, ``w_mid``, knees, ``w_near`` and a ``shared`` cache),
-    built once for both labellings of :func:`label_all_feet`."""
+    shared by both labellings of :func:`label_all_feet` unless the second one's near-foot boundary
+    differs (version 1.34: built again, with a fresh cache)."""
     out = []
     for batch in jobs.values():
         ts = np.array([job[0] for job in batch])[:, None]

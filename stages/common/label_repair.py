@@ -8,7 +8,8 @@ candidates' image tracks (:mod:`kinegait.stages.common.tracklets`) correct them:
   from the frame's labels, :func:`label_velocity_hint`), every tracklet given its majority label,
   voted again on tracklets linked backward and forward in time;
 * step 4d, :func:`reappear_cuts` / :func:`cut_tracklets`: the links cut where a marker hidden for
-  a frame or two reappears on another marker's tracklet;
+  a frame or two reappears on another marker's tracklet; :func:`label_run_cuts` (version 1.35): the
+  weak links between two runs of different per-frame labels;
 * step 4c, :func:`entry_anchor`, :func:`backtrack_entry`, :func:`entry_tracklet_labels`: the labels
   of the frames where the subject enters (and leaves) the image, tracked back from the first
   (forward from the last) well-labelled frames;
@@ -44,6 +45,7 @@ __all__ = [
     "cut_tracklets",
     "entry_anchor",
     "entry_tracklet_labels",
+    "label_run_cuts",
     "label_velocity_hint",
     "reappear_cuts",
     "short_track_check",
@@ -189,10 +191,9 @@ def tracklet_vote(lab: np.ndarray, conf: np.ndarray, cen: np.ndarray, ok: np.nda
                     # (reversed, the cut (f, b, b0) is (T - f, b0, b)); on the per-frame labels
                     back = reappear_cuts(tid_b, rev_cen, lab[::-1], rev_s, cfg.tracklet_gate_px,
                                          cfg.tracklet_reappear_frames, y_label=cfg.tracklet_reappear_label)
-                    flip = np.array([[-1, 0, 0], [0, 0, 1], [0, 1, 0]])
                     off = np.array([t_n, 0, 0])
-                    tid_b = cut_tracklets(tid_b, np.concatenate([back, off + cuts @ flip]))
-                    tid = cut_tracklets(tid, off + back @ flip)
+                    tid_b = cut_tracklets(tid_b, np.concatenate([back, off + cuts @ _REVERSE_CUT]))
+                    tid = cut_tracklets(tid, off + back @ _REVERSE_CUT)
                 if len(runs):  # the same links, reversed (the labeller's runs do not depend on the direction)
                     tid_b = cut_tracklets(tid_b, np.array([t_n, 0, 0]) + runs @ _REVERSE_CUT)
             lab_b, conf_b = vote(rev_lab, out_conf[::-1], tid_b, score[::-1])
@@ -339,7 +340,8 @@ def label_run_cuts(tid: np.ndarray, cen: np.ndarray, lab: np.ndarray, time_s: np
     run_len = np.bincount(run_of)
     j = np.flatnonzero(new_run)
     j = j[(j >= 2) & (j < n)]
-    j = j[(ids[j] == ids[j - 1]) & (labs[j] >= 0) & (labs[j - 1] >= 0)]
+    # the two samples before the link are the tracklet's own (with min_run 1 the run before can be one)
+    j = j[(ids[j] == ids[j - 1]) & (ids[j] == ids[j - 2]) & (labs[j] >= 0) & (labs[j - 1] >= 0)]
     j = j[(run_len[run_of[j - 1]] >= min_run) & (run_len[run_of[j]] >= min_run)]
     if len(j) == 0:
         return none

@@ -799,6 +799,10 @@ class SubjectModel(IdentifyStage):
             if self.tracklet_min_support > 1 + self.tracklet_own_weight:
                 raise ValueError(f"tracklet_min_support ({self.tracklet_min_support}) must not exceed 1 + "
                                  f"tracklet_own_weight ({1 + self.tracklet_own_weight})")
+            # the near foot's boundary lies at or beyond the far foot's (a smaller cap inverted them)
+            if self.foot_plane_boundary_max_m < self.foot_midline_offset_m:
+                raise ValueError(f"foot_plane_boundary_max_m ({self.foot_plane_boundary_max_m} m) must not be below "
+                                 f"foot_midline_offset_m ({self.foot_midline_offset_m} m)")
             return self
 
     def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:

@@ -11,6 +11,7 @@ import pytest
 import yaml
 from kinegait.stages.common.foot_model import label_feet_batch, near_foot_boundary_offset
 from kinegait.stages.identify.subject_model import SubjectModel
+from pydantic import ValidationError
 
 from kinegait.cohort import TrialInput
 from kinegait.runner import RunOptions, run_pipeline
@@ -112,6 +113,13 @@ def test_offset_is_clipped_and_needs_both_feet_and_the_knee() -> None:
 def test_switch_restores_version_1_33() -> None:
     assert SubjectModel.Config().foot_plane_boundary is True
     assert SubjectModel.Config(foot_plane_boundary=False).foot_plane_boundary is False
+
+
+def test_cap_below_the_far_foots_boundary_is_refused() -> None:
+    """A cap below foot_midline_offset_m would put the near foot's boundary inside the far foot's."""
+    with pytest.raises(ValidationError, match="foot_plane_boundary_max_m"):
+        SubjectModel.Config(foot_plane_boundary_max_m=0.0)
+    assert SubjectModel.Config(foot_plane_boundary_max_m=0.05).foot_plane_boundary_max_m == 0.05
 
 
 @pytest.mark.slow

@@ -68,3 +68,36 @@ def test_vote_keeps_each_markers_label() -> None:
 def test_switch_restores_version_1_34() -> None:
     assert SubjectModel.Config().tracklet_label_run_frames == 4
     assert SubjectModel.Config(tracklet_label_run_frames=0).tracklet_label_run_frames == 0
+
+
+def test_a_run_of_one_frame_never_predicts_from_another_tracklet() -> None:
+    """With ``min_run`` 1 the run before a link can be one sample: the prediction must not take the
+    sample before it from the previous tracklet (a smooth link was cut as weak)."""
+    t_n = 13
+    x = np.where(np.arange(t_n) < 6, 100.0 + 2.5 * np.arange(t_n), 250.0 + 2.5 * np.arange(t_n))
+    cen = np.stack([x, np.full(t_n, 232.0)], axis=-1)[:, None, :]
+    tid = np.where(np.arange(t_n) < 6, 0, 1)[:, None]  # tracklet 0 ends at frame 5, tracklet 1 starts at 6
+    lab = np.full((t_n, 14), -1, np.int64)
+    lab[:7, R_FEM] = 0  # frames 0-6 (tracklet 1's first frame included) R_FEM, then L_FEM
+    lab[7:, L_FEM] = 0
+    cuts = label_run_cuts(tid, cen, lab, np.arange(t_n) / FPS, gate_px=8.0, min_run=1, weak_frac=0.5)
+    assert cuts.tolist() == []
+
+
+def test_both_linking_directions_cut_the_same_link_with_two_markers_in_view() -> None:
+    """Two candidates per frame, the pair's columns swapped at the link (the linker's candidate
+    order is arbitrary): the backward tracklets are cut at the same link as the forward ones, so
+    marker A keeps its own label in both votes."""
+    cen, _, time_s = _walk(jump_px=7.0)
+    t_n = len(time_s)
+    other = np.stack([np.full(t_n, 100.0), np.full(t_n, 300.0)], axis=-1)[:, None, :]  # a still marker far off
+    cen2 = np.concatenate([cen, other], axis=1)
+    cen2[10:] = cen2[10:, ::-1]  # from the link on, the walking marker is candidate 1
+    lab2 = np.full((t_n, 14), -1, np.int64)
+    lab2[:10, L_FEM] = 0
+    lab2[10:, R_FEM] = 1
+    lab2[:, LABELS.index("R_SHO")] = np.where(np.arange(t_n) < 10, 1, 0)
+    ok = np.ones(cen2.shape[:2], bool)
+    cfg = SubjectModel.Config(tracklet_passes=2)
+    out, _, _ = tracklet_vote(lab2, np.ones(lab2.shape), cen2, ok, np.ones(cen2.shape[:2]), time_s, cfg)
+    assert (out[:10, L_FEM] == 0).all() and (out[10:, R_FEM] == 1).all()
