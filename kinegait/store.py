@@ -267,7 +267,10 @@ class TrialStore:
         attrs = (meta.get("attributes") or {}).get("kinegait")
         if not isinstance(attrs, dict) or attrs.get("format") != STORE_FORMAT:
             raise StoreError(f"{meta_file}: not a kinegait trial store (attribute 'kinegait.format' missing)")
-        if int(attrs.get("format_version", 0)) > STORE_VERSION:
+        version = attrs.get("format_version", 0)
+        if not isinstance(version, int) or isinstance(version, bool):
+            raise StoreError(f"{meta_file}: attribute kinegait.format_version: {version!r}, expected an integer")
+        if version > STORE_VERSION:
             raise StoreError(f"{meta_file}: store format {attrs.get('format_version')} is newer than {STORE_VERSION}")
         try:
             info = TrialInfo.model_validate(attrs)
@@ -275,6 +278,8 @@ class TrialStore:
             bad = exc.errors()[0]
             key = ".".join(["kinegait", *(str(x) for x in bad["loc"])])
             more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+            if bad.get("type") == "missing":  # its "input" is the whole attribute dict
+                raise StoreError(f"{meta_file}: attribute {key} is missing{more}") from exc
             raise StoreError(f"{meta_file}: attribute {key}: {bad['msg']}, got {bad.get('input')!r}{more}") from exc
         except Exception as exc:
             raise StoreError(f"{meta_file}: invalid trial attributes: {exc}") from exc

@@ -175,7 +175,12 @@ def _events_from_array(arr: np.ndarray) -> list[dict[str, Any]]:
 
 # ------------------------------------------------------------------------------------ readers
 def _load_npz(path: Path) -> Motion:
-    if not _starts_with(path, b"PK"):
+    try:  # not _starts_with: a file that cannot be read is not "not an npz file"
+        with path.open("rb") as f:
+            head = f.read(2)
+    except OSError as exc:
+        raise MotionFileError(f"{path}: cannot read npz: {exc}") from exc
+    if head != b"PK":
         # np.load takes any other bytes for a pickle and says "contains pickled (object) data"
         raise MotionFileError(f"{path}: not an npz file (an npz is a zip archive; this file is "
                               f"{'empty' if path.stat().st_size == 0 else 'something else, or damaged'})")
@@ -402,7 +407,8 @@ def _load_trc(path: Path) -> Motion:
                 have = sum(not math.isnan(v) for v in xyz)
                 raise MotionFileError(f"{path}: line {lineno}: marker {names[j]!r} has {have} of its X/Y/Z values "
                                       "(expected all 3, or all 3 empty for a missing marker; the row has "
-                                      f"{n_cells} of {ncol} cells)")
+                                      f"{n_cells} of {ncol} cells: a cell lost earlier in the row shifts the "
+                                      "values after it)")
         rows.append(row)
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")

@@ -46,6 +46,19 @@ def test_bad_attribute_names_the_key_and_is_a_planning_error(tmp_path: Path) -> 
         plan_trials(_pipeline(), [TrialInput(str(st))], tmp_path / "out")
 
 
+def test_missing_attribute_or_bad_format_version_says_so(tmp_path: Path) -> None:
+    """A missing key is named as missing (the message quoted the whole attribute dict as its
+    "input"); a format_version that is not an integer is refused by name, not with a ValueError."""
+    st = _store(tmp_path / "t.zarr")
+    _edit(st, lambda m: m["attributes"]["kinegait"].pop("trial_id"))
+    with pytest.raises(StoreError, match=r"t\.zarr/zarr\.json: attribute kinegait\.trial_id is missing$"):
+        TrialStore.open(st)
+    st2 = _store(tmp_path / "u.zarr")
+    _edit(st2, lambda m: m["attributes"]["kinegait"].__setitem__("format_version", "abc"))
+    with pytest.raises(StoreError, match=r"u\.zarr/zarr\.json: attribute kinegait\.format_version: 'abc', expected an integer"):
+        TrialStore.open(st2)
+
+
 @pytest.mark.parametrize("key", ["frame_rate_hz", "depth_unit_mm"])
 def test_non_positive_rate_or_unit_is_refused(tmp_path: Path, key: str) -> None:
     st = _store(tmp_path / "t.zarr")

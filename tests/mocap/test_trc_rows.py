@@ -101,6 +101,17 @@ def test_npz_that_is_not_a_zip_says_so(tmp_path: Path, data: bytes, what: str) -
         load_motion(f)
 
 
+def test_npz_that_cannot_be_read_says_so(tmp_path: Path) -> None:
+    """A read error is not reported as "not an npz file (... empty)" (the byte check swallowed it)."""
+    mem = Path("/proc/self/mem")
+    if not mem.exists():
+        pytest.skip("needs Linux's /proc/self/mem (a file whose first read fails)")
+    f = tmp_path / "walk.npz"
+    f.symlink_to(mem)  # reading offset 0 raises EIO, as a damaged disk or a permission error would
+    with pytest.raises(MotionFileError, match=r"walk\.npz: cannot read npz: .*Errno"):
+        load_motion(f)
+
+
 def test_binary_marker_map_names_the_map(tmp_path: Path) -> None:
     from kinegait.stages.common.mocap_io import load_marker_map
 

@@ -30,6 +30,17 @@ def test_misspelt_meta_field_says_did_you_mean(tmp_path: Path) -> None:
     assert FrameDirReader(d).meta.frame_rate_hz == 30.0
 
 
+def test_field_names_with_a_suffix_are_details_not_typos(tmp_path: Path) -> None:
+    """A known field's name plus a suffix (a sensor's serial, an extra intrinsics block) is kept as a
+    detail: the did-you-mean check (cutoff 0.8) had refused sensor_id as 'sensor' and imports that
+    worked before failed."""
+    d = _dir(tmp_path)
+    meta = json.loads((d / "meta.json").read_text())
+    meta.update({"sensor_id": "007418", "sensor_fw": "1.2", "intrinsics_ir": {"fx": 365.0}, "height_px": 8})
+    (d / "meta.json").write_text(json.dumps(meta))
+    assert FrameDirReader(d).meta.frame_rate_hz == 30.0
+
+
 @pytest.mark.parametrize("ts2", [33333, 20000])
 def test_repeated_or_backwards_timestamp_names_the_csv_lines(tmp_path: Path, ts2: int) -> None:
     d = _dir(tmp_path)
