@@ -288,6 +288,10 @@ class TrialStore:
             if not getattr(info, key) > 0:
                 raise StoreError(f"{meta_file}: attribute kinegait.{key}: {getattr(info, key)!r}, expected a positive "
                                  "number")
+        if "intrinsics" not in attrs and (p / "frames").is_dir():
+            # every writer stores them; without them the stages would silently project with the factory defaults
+            raise StoreError(f"{meta_file}: attribute kinegait.intrinsics is missing (a store with frames needs its "
+                             "camera's intrinsics: fx, fy, cx, cy in px, k1-k3, p1, p2)")
         store = cls(p, None, info, mode)
         if mode != "r":
             store.root  # noqa: B018 - writers open (and check) the group now

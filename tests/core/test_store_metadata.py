@@ -46,6 +46,19 @@ def test_bad_attribute_names_the_key_and_is_a_planning_error(tmp_path: Path) -> 
         plan_trials(_pipeline(), [TrialInput(str(st))], tmp_path / "out")
 
 
+def test_store_with_frames_but_no_intrinsics_is_refused(tmp_path: Path) -> None:
+    """Every writer stores the intrinsics; a store whose attributes lost them was projected with the
+    factory defaults without a word (the bad-input audit's case)."""
+    st = _store(tmp_path / "t.zarr")
+    _edit(st, lambda m: m["attributes"]["kinegait"].pop("intrinsics"))
+    with pytest.raises(StoreError, match=r"t\.zarr/zarr\.json: attribute kinegait\.intrinsics is missing"):
+        TrialStore.open(st)
+    with TrialStore.create(tmp_path / "m.zarr", TrialInfo(trial_id="m")):
+        pass  # no frames (a motion-capture store): no camera, nothing to check
+    _edit(tmp_path / "m.zarr", lambda m: m["attributes"]["kinegait"].pop("intrinsics"))
+    assert TrialStore.open(tmp_path / "m.zarr").info.trial_id == "m"
+
+
 def test_missing_attribute_or_bad_format_version_says_so(tmp_path: Path) -> None:
     """A missing key is named as missing (the message quoted the whole attribute dict as its
     "input"); a format_version that is not an integer is refused by name, not with a ValueError."""
