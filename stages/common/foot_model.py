@@ -277,8 +277,9 @@ def near_foot_boundary_offset(planes: np.ndarray, fwd: np.ndarray, lab: np.ndarr
     """Offset (m) from the near (right) knee of the boundary between the feet's lateral markers
     (subject-model 1.34): the trial's median, over the frames with a right knee label, of the
     midpoint between the near foot's lateral planes (mean of R_ANK and R_TOE) and the far foot's
-    (L_ANK and L_TOE) minus that knee's lateral coordinate, clipped to [``lo_m``, ``hi_m``]; None with
-    fewer than ``min_frames`` such frames.
+    (L_ANK and L_TOE) minus that knee's lateral coordinate, clipped to [``lo_m``, max(``lo_m``,
+    ``hi_m``)] (the near foot's boundary never inside the far foot's, ``lo_m``); None with fewer than
+    ``min_frames`` such frames.
 
     ``planes``: :func:`foot_label_planes` of a first labelling ((6,) or (T, 6), NaN = not found);
     ``fwd`` (T, B, 3) floor coordinates (forward, w, h) and ``lab`` (T, 14) its candidate per label.
@@ -296,7 +297,7 @@ def near_foot_boundary_offset(planes: np.ndarray, fwd: np.ndarray, lab: np.ndarr
     mid = 0.5 * (np.nanmean(near[t], axis=1) + np.nanmean(far[t], axis=1))  # each row has a plane per side
     d = mid - fwd[t, lab[t, 3], 1]
     d = d[np.isfinite(d)]
-    return float(np.clip(np.median(d), lo_m, hi_m)) if d.size >= min_frames else None
+    return float(np.clip(np.median(d), lo_m, max(lo_m, hi_m))) if d.size >= min_frames else None
 
 
 def label_plane_coords(fwd: np.ndarray, planes: np.ndarray, camera_fc: np.ndarray) -> np.ndarray:

@@ -538,7 +538,7 @@ class SubjectModel(IdentifyStage):
         foot_plane_boundary_max_m: float = Field(
             0.12, ge=0, description="feet (version 1.34): largest offset of the near foot's boundary from the near "
                                     "knee, m (the generated trials' midpoints lie at 0.07-0.09 m, real renders' at "
-                                    "0.07-0.10 m)")
+                                    "0.07-0.10 m); never below foot_midline_offset_m, whichever is set")
         foot_label_planes: bool = Field(
             True, description="feet: after a first labelling the feet are labelled again with the foot triangle "
                               "scored on each candidate's ray cut with the lateral plane of the label a "
@@ -799,10 +799,6 @@ class SubjectModel(IdentifyStage):
             if self.tracklet_min_support > 1 + self.tracklet_own_weight:
                 raise ValueError(f"tracklet_min_support ({self.tracklet_min_support}) must not exceed 1 + "
                                  f"tracklet_own_weight ({1 + self.tracklet_own_weight})")
-            # the near foot's boundary lies at or beyond the far foot's (a smaller cap inverted them)
-            if self.foot_plane_boundary_max_m < self.foot_midline_offset_m:
-                raise ValueError(f"foot_plane_boundary_max_m ({self.foot_plane_boundary_max_m} m) must not be below "
-                                 f"foot_midline_offset_m ({self.foot_midline_offset_m} m)")
             return self
 
     def run(self, ctx: StageContext, **inputs: Any) -> dict[str, Artifact]:

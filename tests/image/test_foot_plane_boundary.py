@@ -11,7 +11,6 @@ import pytest
 import yaml
 from kinegait.stages.common.foot_model import label_feet_batch, near_foot_boundary_offset
 from kinegait.stages.identify.subject_model import SubjectModel
-from pydantic import ValidationError
 
 from kinegait.cohort import TrialInput
 from kinegait.runner import RunOptions, run_pipeline
@@ -115,11 +114,13 @@ def test_switch_restores_version_1_33() -> None:
     assert SubjectModel.Config(foot_plane_boundary=False).foot_plane_boundary is False
 
 
-def test_cap_below_the_far_foots_boundary_is_refused() -> None:
-    """A cap below foot_midline_offset_m would put the near foot's boundary inside the far foot's."""
-    with pytest.raises(ValidationError, match="foot_plane_boundary_max_m"):
-        SubjectModel.Config(foot_plane_boundary_max_m=0.0)
-    assert SubjectModel.Config(foot_plane_boundary_max_m=0.05).foot_plane_boundary_max_m == 0.05
+def test_a_cap_below_the_far_foots_boundary_does_not_invert_them() -> None:
+    """A cap below the far foot's boundary offset (an ablation of foot_midline_offset_m past the
+    default cap) keeps the near foot's boundary at the far foot's, not inside it."""
+    planes, fwd, lab = _planes_trial(0.07, 0.15)
+    assert near_foot_boundary_offset(planes, fwd, lab, 0.05, 0.0) == pytest.approx(0.05)
+    assert near_foot_boundary_offset(planes, fwd, lab, 0.15, 0.12) == pytest.approx(0.15)
+    assert SubjectModel.Config(foot_midline_offset_m=0.15).foot_plane_boundary_max_m == 0.12  # accepted
 
 
 @pytest.mark.slow
