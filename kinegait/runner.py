@@ -190,7 +190,7 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
         store = TrialStore.open(task.store, mode="r")
         return {"trial": task.trial_id, "node": task.node, "status": "ran", "key": source_key(store, stage),
                 "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(store),
-                "reason": "missing" if old is None else "input changed"}
+                "reason": "missing" if old is None else _changed_input(old.info, task.src)}
     except Exception as exc:  # reported per trial; the cohort goes on
         return _failed(task, exc, f"reading {task.src}" + (f" ({task.where})" if task.where else ""))
 
@@ -766,6 +766,15 @@ def _finalize_dispatch(pipeline: Pipeline, plans: list[TrialPlan], result: RunRe
                                    "error": f"{type(exc).__name__}: {exc}", "traceback": str(tb), "seconds": 0.0})
 
 
+def _changed_input(old: TrialInfo, src: str) -> str:
+    """Why an imported store is imported again: its input file changed, or another file (a trial of
+    the same id from elsewhere) replaces it, which the run names (the earlier import is replaced)."""
+    before = str((old.source or {}).get("input") or "")
+    if before and Path(before).resolve() != Path(src).resolve():
+        return f"replaces the store imported from {before} (the same trial id)"
+    return "input changed"
+
+
 def _not_delivered(pipeline: Pipeline, results: dict[str, dict[str, Any]], trial_id: str, nid: str) -> dict[str, str]:
     """Why dispatch node ``nid`` has no receipt for a trial: its first failed node (pipeline order)
     and that node's error, else ``nid`` and its status ("not run" when it has none)."""
@@ -850,7 +859,7 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
             if opts.force or opts.from_node == src_node.id:
                 status, reason = "run", "forced"
             elif store.info.source != want:
-                status, reason = "run", "input changed"
+                status, reason = "run", _changed_input(store.info, p.trial.src)
             else:
                 status, reason = "cached", "same input already imported"
         rows.append({"trial": p.trial_id, "node": src_node.id, "status": status, "reason": reason})

@@ -495,3 +495,21 @@ def test_version_option_and_typed_run_report_options(tmp_path: Path) -> None:
     opts = json.loads(res.report_path.read_text())["options"]
     assert opts["force"] is False and opts["from_node"] is None and opts["workers"] is None
     assert opts["chunk_frames"] == 256 and opts["out_dir"] == str(tmp_path / "o")
+
+
+def test_cli_run_notes_a_store_replaced_by_another_file(tmp_path) -> None:
+    """kinegait run prints a note when a trial id already imported into --out now comes from another file."""
+    spec = tmp_path / "p.yaml"
+    spec.write_text("kinegait: 1\nname: p\nstages:\n  s: {use: kg-synth}\n  d: {use: kg-bright}\n")
+    files = []
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        f = tmp_path / folder / "walk.synth.yaml"
+        f.write_text("n_frames: 12\nseed: 1\n")
+        files.append(f)
+    app = get_app()
+    out = str(tmp_path / "o")
+    assert runner.invoke(app, ["run", str(spec), str(files[0]), "--out", out]).exit_code == 0
+    res = runner.invoke(app, ["run", str(spec), str(files[1]), "--out", out])
+    assert res.exit_code == 0, res.output
+    assert f"note: walk: replaces the store imported from {files[0]} (the same trial id)" in _flat(res.output)

@@ -359,3 +359,21 @@ def test_dispatch_cohort_step_hears_of_the_trials_it_could_not_deliver(tmp_path:
                        RunOptions(out_dir=out2, chunk_frames=16))
     assert (out2 / "notes-summary.txt").read_text().split() == ["t1", "t2"]
     assert [f["trial"] for f in res.failures] == ["bad0"]  # the cohort step itself did not fail
+
+
+def test_another_file_under_an_imported_trial_id_is_named(tmp_path: Path) -> None:
+    """A different file with the id of a trial already imported into --out replaces that store: the
+    plan and the run say so, naming the earlier input (the audit's case: it was only 'input changed',
+    which reads as an edit of the same file)."""
+    a = make_trials(tmp_path / "a", 1)
+    b = make_trials(tmp_path / "b", 1)  # b/t0.synth.yaml: the same trial id t0
+    opts = RunOptions(out_dir=tmp_path / "out", chunk_frames=16)
+    p = pipeline_from_dict(SPEC)
+    run_pipeline(p, resolve_trials(a), opts)
+    plan = {(r["trial"], r["node"]): r["reason"] for r in plan_pipeline(p, resolve_trials(b), opts)}
+    want = f"replaces the store imported from {a[0]} (the same trial id)"
+    assert plan[("t0", "src")] == want
+    res = run_pipeline(p, resolve_trials(b), opts)
+    assert {(r["node"], r["reason"]) for r in res.results if r["node"] == "src"} == {("src", want)}
+    Path(b[0]).write_text(Path(b[0]).read_text().replace("seed: 0", "seed: 5"))  # the same file, edited
+    assert {r["reason"] for r in plan_pipeline(p, resolve_trials(b), opts) if r["node"] == "src"} == {"input changed"}
