@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from kinegait.stages.common.sagittal import MODEL_LABELS
 
 __all__ = [
     "MODEL_MARKERS",
@@ -44,12 +45,8 @@ __all__ = [
     "map_to_model",
 ]
 
-#: The sagittal model's 14 markers, in array order (shoulder, greater trochanter, mid-thigh,
-#: lateral epicondyle, lateral malleolus, heel, 5th metatarsal head; right then left).
-MODEL_MARKERS: tuple[str, ...] = (
-    "R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
-    "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE",
-)
+#: The sagittal model's 14 markers, in array order (:data:`~kinegait.stages.common.sagittal.MODEL_LABELS`).
+MODEL_MARKERS: tuple[str, ...] = MODEL_LABELS
 
 MAPS_DIR = Path(__file__).with_name("marker_maps")
 _AXES = ("X", "Y", "Z")

@@ -17,7 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-#: The 14-marker sagittal model (array order agreed across the team).
+#: The method's 14 markers, in array order (shoulder, greater trochanter, mid-thigh, lateral
+#: epicondyle, lateral malleolus, heel, 5th metatarsal head; right then left): the one definition, which
+#: the identify plugins' labels, the motion-capture mapping and the synthetic trials use.
 MODEL_LABELS: tuple[str, ...] = (
     "R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
     "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE",

@@ -24,13 +24,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from kinegait.stages.common.camera import LIBFREENECT2_PIXEL_OFFSET, camera_to_pixel, ray_table
+from kinegait.stages.common.sagittal import MODEL_LABELS
 
 from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS, Intrinsics
 
 __all__ = ["MARKER_LABELS", "SynthTrial", "WalkerSpec", "fankhauser_sigma_mm", "synth_trial"]
 
-MARKER_LABELS: list[str] = ["R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
-                            "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE"]
+MARKER_LABELS: list[str] = list(MODEL_LABELS)  # the method's markers, in array order
 # lateral offset of each marker from the walking line, m (right side is nearer the camera)
 _LATERAL_M = np.array([0.20, 0.17, 0.15, 0.10, 0.08, 0.05, 0.07])
 

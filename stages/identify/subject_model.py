@@ -254,6 +254,7 @@ from kinegait.stages.common.label_repair import (
     tracklet_steady,
     tracklet_vote,
 )
+from kinegait.stages.common.sagittal import MODEL_LABELS
 from kinegait.stages.common.side_planes import far_side, snap_far_shoulder, snap_to_side_plane
 from kinegait.stages.common.subject_estimate import (
     body_midline,
@@ -284,8 +285,7 @@ __all__ = [
     "static_candidates",
 ]
 
-LABELS: list[str] = ["R_SHO", "R_HIP", "R_FEM", "R_KNE", "R_ANK", "R_HEE", "R_TOE",
-                     "L_SHO", "L_HIP", "L_FEM", "L_KNE", "L_ANK", "L_HEE", "L_TOE"]
+LABELS: list[str] = list(MODEL_LABELS)  # the method's markers, in the Markers' array order
 FAR_RULE = {1, 2, 8, 9}  # hip and femur: T1 = Max(D1), T0 = T1 - W
 
 
