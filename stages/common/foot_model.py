@@ -435,7 +435,7 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
     ``cfg.border_foot_cost`` here too). ``near_offset_m``: the right foot's boundary offset from the
     knee (:func:`near_foot_boundary_offset`, version 1.34; None = the left foot's boundary)."""
     t_n = lab.shape[0]
-    col_of = np.array([4, 5, 6, 11, 12, 13])
+    col_of = np.array(FOOT_COLUMNS)
     feet_of: list[np.ndarray | None] = [None] * t_n
     for t in range(t_n):
         feet = _foot_candidates(ok, fwd, model, t) if candidates is None else candidates[t]
