@@ -62,7 +62,7 @@ def read_manifest(path: Path) -> list[TrialInput]:
     """Read a cohort manifest: columns ``trial`` (path), ``subject``, ``condition``, ``visit``, any others."""
     rows: list[dict[str, str]]
     wheres: list[str] = []  # file:line (CSV) or file: trials[i] (YAML) of each row
-    if path.suffix == ".csv":
+    if path.suffix.lower() == ".csv":
         try:
             rows, wheres = _csv_rows(path)
         except UnicodeDecodeError as exc:
@@ -193,11 +193,12 @@ def is_manifest(p: Path) -> bool:
     and line (a CSV without a 'trial' column, a YAML syntax error, an item without 'trial'),
     where the source said only "unknown motion format".
     """
-    if not p.is_file() or p.suffix not in MANIFEST_SUFFIXES:
+    suffix = p.suffix.lower()  # spreadsheet tools on Windows may write COHORT.CSV
+    if not p.is_file() or suffix not in MANIFEST_SUFFIXES:
         return False
-    if p.suffix == ".csv":
+    if suffix == ".csv":
         return True
-    if p.name in NOT_MANIFEST_NAMES or p.name.lower().endswith(NOT_MANIFEST_ENDINGS):
+    if p.name.lower() in NOT_MANIFEST_NAMES or p.name.lower().endswith(NOT_MANIFEST_ENDINGS):
         return False
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8-sig"))

@@ -57,3 +57,14 @@ def test_binary_manifest_is_refused_not_a_traceback(tmp_path: Path, name: str) -
     m.write_bytes(b"\x02\x50\x0e\x00\x80\xbf\xff")  # a C3D's bytes under a manifest's name
     with pytest.raises(CohortError, match=re.escape(f"{name}: cannot read the manifest: ")):
         resolve_trials([str(m)])
+
+
+@pytest.mark.parametrize("name", ["COHORT.CSV", "Cohort.Yaml"])
+def test_manifest_suffix_in_capitals_is_a_manifest(tmp_path: Path, name: str) -> None:
+    """A manifest saved as COHORT.CSV (spreadsheet tools on Windows) is read as one; its suffix was
+    compared case-sensitively, and the source then said "unknown motion format '.CSV'"."""
+    trial = _trial(tmp_path)
+    m = tmp_path / name
+    m.write_text(f"trial,subject\n{trial.name},S07\n" if name.endswith("CSV") else f"- {{trial: {trial.name}, subject: S07}}\n")
+    (got,) = resolve_trials([str(m)])
+    assert Path(got.src) == trial and got.subject_id == "S07"
