@@ -13,6 +13,7 @@ from typing import Any
 
 import yaml
 
+from kinegait.errors import not_utf8_text
 from kinegait.store import TMP_DIRNAME, TrialStore
 
 MANIFEST_SUFFIXES = (".csv", ".yaml", ".yml")
@@ -66,8 +67,8 @@ def read_manifest(path: Path) -> list[TrialInput]:
         try:
             rows, wheres = _csv_rows(path)
         except UnicodeDecodeError as exc:
-            raise CohortError(f"{path}: cannot read the manifest: not a UTF-8 text file (byte {exc.start} is "
-                              f"0x{exc.object[exc.start]:02x}); expected CSV text (Excel: save as 'CSV UTF-8')") from None
+            raise CohortError(f"{path}: cannot read the manifest: {not_utf8_text(exc)}; expected CSV text (Excel: save "
+                              "as 'CSV UTF-8')") from None
         except OSError as exc:
             raise CohortError(f"{path}: cannot read the manifest: {exc.strerror}") from None
     else:

@@ -28,6 +28,7 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
+from kinegait.errors import not_utf8_text
 from kinegait.registry import PluginError, Registry, registry
 from kinegait.stage import Port, SourceStage, Stage, StageConfig
 from kinegait.units import UNITS, unit_of_field
@@ -167,9 +168,8 @@ def load_spec_dict(path: str | Path, _seen: tuple[Path, ...] = ()) -> tuple[dict
     except OSError as exc:
         raise SpecErrors([SpecError(None, "", f"cannot read pipeline spec {p}: {exc.strerror}")]) from None
     except UnicodeDecodeError as exc:  # a binary file given as the spec: was a traceback
-        raise SpecErrors([SpecError(None, "", f"cannot read pipeline spec {p}: not a UTF-8 text file (byte "
-                                              f"{exc.start} is 0x{exc.object[exc.start]:02x}); expected a YAML spec")]
-                         ) from None
+        raise SpecErrors([SpecError(None, "", f"cannot read pipeline spec {p}: {not_utf8_text(exc)}; expected a "
+                                              "YAML spec")]) from None
     data, locs, errors = compose_with_locations(text, str(p))
     if data is None:
         data = {}

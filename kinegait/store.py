@@ -271,7 +271,7 @@ class TrialStore:
         if not isinstance(version, int) or isinstance(version, bool):
             raise StoreError(f"{meta_file}: attribute kinegait.format_version: {version!r}, expected an integer")
         if version > STORE_VERSION:
-            raise StoreError(f"{meta_file}: store format {attrs.get('format_version')} is newer than {STORE_VERSION}")
+            raise StoreError(f"{meta_file}: store format {version} is newer than {STORE_VERSION}")
         try:
             info = TrialInfo.model_validate(attrs)
         except ValidationError as exc:

@@ -49,6 +49,7 @@ import numpy as np
 import yaml
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from kinegait.errors import not_utf8_text
 from kinegait.spec import did_you_mean
 
 __all__ = [
@@ -167,8 +168,8 @@ def load_subject_file(path: str | Path) -> SubjectDimensions:
     except OSError as exc:
         raise SubjectFileError(f"{p}: cannot read subject file: {exc.strerror}") from None
     except UnicodeDecodeError as exc:  # a trial or capture file given by mistake: was a traceback
-        raise SubjectFileError(f"{p}: cannot read subject file: not a UTF-8 text file (byte {exc.start} is "
-                               f"0x{exc.object[exc.start]:02x}); expected YAML of dimensions in metres") from None
+        raise SubjectFileError(f"{p}: cannot read subject file: {not_utf8_text(exc)}; expected YAML of dimensions "
+                               "in metres") from None
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.YAMLError as exc:

@@ -218,15 +218,16 @@ class FrameDirReader(RecordingReader):
                 raise RecordingError(f"{meta_file}: not valid JSON: {exc}") from exc
             if not isinstance(raw, dict):
                 raise RecordingError(f"{meta_file}: expected a JSON object")
+            fields = list(FrameDirMeta.model_fields)
             for key in raw:
                 # other keys are kept as details, but a misspelt field would silently take its default;
                 # a field's name plus a suffix (sensor_id, intrinsics_ir, height_px) is a detail, not a typo
-                if key in FrameDirMeta.model_fields or any(str(key).startswith(f"{f}_") for f in FrameDirMeta.model_fields):
+                if key in fields or any(str(key).startswith(f"{f}_") for f in fields):
                     continue
-                near = difflib.get_close_matches(str(key), list(FrameDirMeta.model_fields), n=1, cutoff=0.8)
+                near = difflib.get_close_matches(str(key), fields, n=1, cutoff=0.8)
                 if near:
                     raise RecordingError(f"{meta_file}: field {key!r}: did you mean {near[0]!r}? (fields other than "
-                                         f"{', '.join(FrameDirMeta.model_fields)} are kept as details: give such a "
+                                         f"{', '.join(fields)} are kept as details: give such a "
                                          "field a distinct name)")
             try:
                 m = FrameDirMeta.model_validate(raw)
