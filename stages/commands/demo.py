@@ -23,6 +23,25 @@ import typer
 REPO = Path(__file__).resolve().parents[2]
 PIPELINES = REPO / "pipelines"
 IMAGE_STAGES = ("recording", "walkway-roi", "kernel-cluster", "subject-model")
+#: written into the demo's output folder: ``--out`` replaces only a folder the demo made, since a
+#: ``kinegait run`` output folder has a run-report.json too and may hold imported trial stores
+DEMO_MARKER = ".kinegait-demo"
+_DEMO_INPUT_DIRS = ("sim", "stores", "generated")
+
+
+def is_demo_folder(out: Path) -> bool:
+    """True for a folder ``kinegait demo`` wrote: its marker file, or (demos written before the
+    marker) a run-report.json whose every trial store lies in the folder's own sim/, stores/ or
+    generated/ (a run's stores are given or imported beside the reports, never there)."""
+    if (out / DEMO_MARKER).is_file():
+        return True
+    try:
+        trials = json.loads((out / "run-report.json").read_text())["trials"]
+        stores = [Path(t["store"]) for t in trials]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return bool(stores) and all(s.parent.name in _DEMO_INPUT_DIRS and (out / s.parent.name / s.name).exists()
+                                for s in stores)
 
 
 def _registry_has(names: tuple[str, ...]) -> list[str]:
@@ -204,6 +223,7 @@ def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
+    (out / DEMO_MARKER).write_text("written by kinegait demo: its --out replaces this folder\n")
     inputs: list[TrialInput] = []
     pipeline_file = PIPELINES / "paper.yaml"
     missing = _registry_has(IMAGE_STAGES)
@@ -265,8 +285,9 @@ def register(app: typer.Typer) -> None:
              mocap: bool = typer.Option(False, "--mocap", help="skip images: run pipelines/mocap.yaml on generated trajectories")) -> None:
         """Simulate a small cohort, run the paper's pipeline on it and print results against truth."""
         if out.exists():
-            if not (out / "run-report.json").exists() and any(out.iterdir()):
-                typer.echo(f"error: {out} exists and is not a kinegait demo folder; choose another --out", err=True)
+            if not out.is_dir() or (any(out.iterdir()) and not is_demo_folder(out)):
+                typer.echo(f"error: {out} exists and was not written by kinegait demo (the demo replaces its --out "
+                           "folder); choose another --out", err=True)
                 raise typer.Exit(2)
             shutil.rmtree(out)
         raise typer.Exit(run_demo(out, subjects, trials, duration_s, seed, mocap, typer.echo))

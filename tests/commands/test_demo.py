@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import typer
-from kinegait.stages.commands.demo import register, run_demo, write_walker_cohort
+from kinegait.stages.commands.demo import DEMO_MARKER, is_demo_folder, register, run_demo, write_walker_cohort
 from kinegait.stages.common.mocap_io import load_motion, map_to_model
 from typer.testing import CliRunner
 
@@ -39,3 +40,52 @@ def test_demo_command_refuses_foreign_folder(tmp_path) -> None:
     (tmp_path / "keep.txt").write_text("user data")
     res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path)])
     assert res.exit_code == 2 and (tmp_path / "keep.txt").exists()
+
+
+def _demo_app(monkeypatch, calls: list[Path]) -> typer.Typer:
+    """The demo command with run_demo replaced by a recorder (the guard runs, the demo does not)."""
+    import kinegait.stages.commands.demo as demo_mod
+
+    monkeypatch.setattr(demo_mod, "run_demo", lambda out, *a, **k: calls.append(out) or 0)
+    app = typer.Typer()
+    register(app)
+
+    @app.command("noop")
+    def _noop() -> None:
+        pass
+
+    return app
+
+
+def test_demo_refuses_a_run_output_folder(tmp_path, monkeypatch) -> None:
+    # a `kinegait run --out` folder: run-report.json, reports and an imported trial store beside them
+    out = tmp_path / "results"
+    (out / "walk.zarr").mkdir(parents=True)
+    (out / "walk.zarr" / "zarr.json").write_text("{}")
+    (out / "run-report.json").write_text(json.dumps({"trials": [{"trial": "walk", "store": str(out / "walk.zarr")}]}))
+    calls: list[Path] = []
+    res = CliRunner().invoke(_demo_app(monkeypatch, calls), ["demo", "--out", str(out)])
+    assert res.exit_code == 2 and "not written by kinegait demo" in res.output
+    assert (out / "walk.zarr" / "zarr.json").is_file() and not calls
+
+
+def test_demo_replaces_its_own_folder(tmp_path, monkeypatch) -> None:
+    marked = tmp_path / "marked"
+    marked.mkdir()
+    (marked / DEMO_MARKER).write_text("")
+    (marked / "old.txt").write_text("previous demo")
+    legacy = tmp_path / "legacy"  # a demo folder written before the marker
+    (legacy / "sim" / "S01_T01.zarr").mkdir(parents=True)
+    (legacy / "run-report.json").write_text(json.dumps({"trials": [{"store": "legacy/sim/S01_T01.zarr"}]}))
+    calls: list[Path] = []
+    app = _demo_app(monkeypatch, calls)
+    for out in (marked, legacy):
+        res = CliRunner().invoke(app, ["demo", "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        assert not out.exists()  # replaced (run_demo, stubbed here, writes it again)
+    assert calls == [marked, legacy]
+
+
+def test_run_demo_marks_its_folder(tmp_path) -> None:
+    rc = run_demo(tmp_path / "out", subjects=1, trials=1, duration_s=3.0, force_mocap=True, echo=lambda *_: None)
+    assert rc == 0 and is_demo_folder(tmp_path / "out")
