@@ -797,7 +797,7 @@ def register(app: typer.Typer) -> None:
             "--prune", help="list this ablation's variant products in the trial stores that its current levels no "
                             "longer produce (run nothing); with --yes remove them")] = False,
         yes: Annotated[bool, typer.Option("--yes", help="with --prune: remove them")] = False,
-        quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+        quiet: Annotated[bool, typer.Option("--quiet", "-q", help="print failures only: no progress, no summary")] = False,
     ) -> None:
         """Run an ablation study: variants of a pipeline over a cohort, sharing common nodes."""
         out = Console(width=None if os.isatty(1) else 160)

@@ -33,6 +33,11 @@ out = Console(width=None if sys.stdout.isatty() else 160)
 err = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
 
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="override NODE.with.KEY=VALUE (repeatable)")]
+PipelineArg = Annotated[Path, typer.Argument(help="pipeline spec (YAML), e.g. pipelines/paper.yaml")]
+TrialsArg = Annotated[list[str], typer.Argument(
+    help="trial stores (*.zarr), recordings the source reads, folders of them, globs or a cohort manifest "
+         "(CSV / YAML)")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="print failures only: no progress, no summary table")]
 
 
 def exit_spec_errors(exc: SpecErrors, spec: Path | str) -> NoReturn:
@@ -80,7 +85,7 @@ def _main(version: Annotated[bool, typer.Option("--version", callback=_print_ver
 
 
 @app.command()
-def validate(pipeline: Path, set_: SetOpt = None,
+def validate(pipeline: PipelineArg, set_: SetOpt = None,
              print_: Annotated[bool, typer.Option("--print", help="print the resolved spec")] = False) -> None:
     """Validate a pipeline spec completely (exit 2 with every problem listed)."""
     p = _load(pipeline, set_)
@@ -116,9 +121,11 @@ def _trials(trials: list[str]) -> list[Any]:
 
 
 @app.command()
-def plan(pipeline: Path, trials: list[str],
-         out_dir: Annotated[Path, typer.Option("--out", help="output folder")] = Path("kinegait-out"),
-         set_: SetOpt = None, force: bool = False,
+def plan(pipeline: PipelineArg, trials: TrialsArg,
+         out_dir: Annotated[Path, typer.Option(
+             "--out", help="output folder the run would use (stores of imported trials, reports)")] = Path("kinegait-out"),
+         set_: SetOpt = None,
+         force: Annotated[bool, typer.Option(help="plan to recompute every node")] = False,
          from_node: Annotated[str | None, typer.Option("--from", help="rerun this node and downstream")] = None,
          ) -> None:
     """Print, per trial and node, whether a run would compute it or reuse it, and why."""
@@ -146,8 +153,8 @@ def _check_from(p: Pipeline, from_node: str | None) -> None:
 
 @app.command()
 def run(
-    pipeline: Path,
-    trials: list[str],
+    pipeline: PipelineArg,
+    trials: TrialsArg,
     out_dir: Annotated[Path, typer.Option("--out", help="output folder (stores of imported trials, reports)")] = Path(
         "kinegait-out"),
     set_: SetOpt = None,
@@ -155,10 +162,11 @@ def run(
     from_node: Annotated[str | None, typer.Option("--from", help="recompute this node and downstream")] = None,
     scheduler: Annotated[str, typer.Option(
         help="sync | threads | processes | local (a LocalCluster for this run) | tcp://HOST:PORT")] = "sync",
-    workers: Annotated[int | None, typer.Option(help="worker threads/processes")] = None,
+    workers: Annotated[int | None, typer.Option(help="worker threads/processes (default: one per CPU)")] = None,
     chunk_frames: Annotated[int, typer.Option(help="frames per chunk of frame-wise stages")] = 256,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    quiet: QuietOpt = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="one line per (trial, node), cached ones too, "
+                                                                   "with why it ran or was reused")] = False,
 ) -> None:
     """Run a pipeline over trials (stores, recordings, folders, globs or a cohort manifest)."""
     from kinegait.progress import Progress
@@ -217,7 +225,8 @@ def print_summary(result: Any) -> None:
 
 
 @app.command()
-def provenance(store: Path, node: Annotated[str | None, typer.Argument(help="one node (default: all)")] = None,
+def provenance(store: Annotated[Path, typer.Argument(help="trial store (TRIAL.zarr)")],
+               node: Annotated[str | None, typer.Argument(help="one node (default: all)")] = None,
                as_json: Annotated[bool, typer.Option("--json", help="print the raw provenance")] = False) -> None:
     """Show which plugin, version, config and inputs made each product of a trial store."""
     import json
@@ -297,7 +306,7 @@ def stages_check() -> None:
 
 
 @stages_app.command("show")
-def stages_show(name: str) -> None:
+def stages_show(name: Annotated[str, typer.Argument(help="plugin name (kinegait stages list)")]) -> None:
     """Describe a plugin: config fields (type, unit, default, doc) and ports."""
     from kinegait.spec import did_you_mean
     from kinegait.units import unit_of_field, unit_symbol
@@ -327,7 +336,8 @@ def stages_show(name: str) -> None:
 
 # ------------------------------------------------------------------------------ schema
 @schema_app.command("export")
-def schema_export(out_dir: Annotated[Path, typer.Option("--out")] = Path("data_schema")) -> None:
+def schema_export(out_dir: Annotated[Path, typer.Option("--out", help="folder to write the schemas into")] = Path(
+        "data_schema")) -> None:
     """Write the JSON Schemas and the store layout to data_schema/."""
     from kinegait.schema import export_all
 

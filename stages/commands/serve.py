@@ -110,7 +110,7 @@ def create_clinic(name: str = typer.Argument(..., help="clinic name"), db: str =
 
 
 @server_app.command("create-user")
-def create_user(username: str = typer.Argument(...),
+def create_user(username: str = typer.Argument(..., help="login name of the account"),
                 role: str = typer.Option(..., help="admin, clinician, patient or researcher"),
                 clinic: str | None = typer.Option(None, help="clinic name (clinicians)"),
                 patient_id: int | None = typer.Option(None, help="patient record id (patient accounts)"),
@@ -157,7 +157,7 @@ def revoke_api_key(key_id: str = typer.Argument(..., help="the key id (the part 
 
 
 @server_app.command("assign")
-def assign(username: str = typer.Argument(..., help="clinician"), patient_id: int = typer.Argument(...),
+def assign(username: str = typer.Argument(..., help="clinician"), patient_id: int = typer.Argument(..., help="patient record id (viewer: /app/patients)"),
            db: str = DbOpt, key_file: Path = KeyOpt) -> None:
     """Let a clinician of another clinic follow a patient."""
     _run(_service(db, key_file).assign, username, patient_id)
@@ -178,8 +178,10 @@ def rotate_key(retire: bool = typer.Option(False, help="also drop master key ver
 
 
 @server_app.command("demo")
-def demo(clinic: str = typer.Option("Demo Clinic"), patients: int = typer.Option(3, min=1, max=100),
-         visits: int = typer.Option(4, min=1, max=50), db: str = DbOpt, key_file: Path = KeyOpt) -> None:
+def demo(clinic: str = typer.Option("Demo Clinic", help="clinic of the synthetic patients (created when missing)"),
+         patients: int = typer.Option(3, min=1, max=100, help="synthetic patients to add"),
+         visits: int = typer.Option(4, min=1, max=50, help="visits per patient"),
+         db: str = DbOpt, key_file: Path = KeyOpt) -> None:
     """Fill the database with synthetic patients and visits (to try the viewer)."""
     from kinegait.server.demo import load_demo
 
