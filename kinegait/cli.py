@@ -308,7 +308,7 @@ def stages_check() -> None:
 @stages_app.command("show")
 def stages_show(name: Annotated[str, typer.Argument(help="plugin name (kinegait stages list)")]) -> None:
     """Describe a plugin: config fields (type, unit, default, doc) and ports."""
-    from kinegait.spec import did_you_mean
+    from kinegait.spec import did_you_mean, type_label
     from kinegait.units import unit_of_field, unit_symbol
 
     if name not in registry.names():
@@ -324,8 +324,7 @@ def stages_show(name: Annotated[str, typer.Argument(help="plugin name (kinegait 
     out.print(inspect.getdoc(cls) or "", markup=False)
     t = Table("config key", "type", "unit", "default", "description", title="config (with:)")
     for fname, f in cls.Config.model_fields.items():
-        ann = getattr(f.annotation, "__name__", str(f.annotation)).replace("typing.", "")
-        t.add_row(fname, ann, unit_symbol(unit_of_field(fname) or ""), repr(f.default), f.description or "")
+        t.add_row(fname, type_label(f.annotation), unit_symbol(unit_of_field(fname) or ""), repr(f.default), f.description or "")
     out.print(t)
     pt = Table("direction", "port", "type", "optional", "description", title="ports")
     for direction, ports in (("in", cls.inputs), ("out", cls.outputs)):

@@ -23,7 +23,7 @@ import copy
 import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args, get_origin
 
 import yaml
 from pydantic import ValidationError
@@ -280,10 +280,20 @@ def _type_name(t: type) -> str:
     return getattr(t, "type_name", t.__name__)
 
 
+def type_label(annotation: Any) -> str:
+    """A config field's type as people read it: ``int``, ``str | None``, ``'png' | 'svg'`` (a
+    Literal's choices, not the word Literal)."""
+    if get_origin(annotation) is Literal:
+        return " | ".join(repr(a) for a in get_args(annotation))
+    return getattr(annotation, "__name__", str(annotation)).replace("typing.", "")
+
+
 def _expected_for(err: dict[str, Any], cfg: type[StageConfig], key: str | None) -> str:
     if key and key in cfg.model_fields:
         f = cfg.model_fields[key]
-        ann = getattr(f.annotation, "__name__", str(f.annotation)).replace("typing.", "")
+        if get_origin(f.annotation) is Literal:
+            return ""  # pydantic's message lists the choices already
+        ann = type_label(f.annotation)
         unit = unit_of_field(key)
         return f"expected {ann}" + (f" in {unit}" if unit else "")
     return ""
@@ -343,7 +353,10 @@ def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_,
                     detail = msg
                 else:
                     detail = f"{msg} ({exp}, got {got!r})" if exp else f"{msg} (got {got!r})"
-                errors.append(SpecError(vloc, _fmt_path(path), detail))
+                hint = ""
+                if e["type"] == "literal_error" and key in cls.Config.model_fields:  # 'spher-centre'
+                    hint = did_you_mean(str(got), [str(c) for c in get_args(cls.Config.model_fields[key].annotation)])
+                errors.append(SpecError(vloc, _fmt_path(path), detail, hint))
         return None
 
 

@@ -1,0 +1,31 @@
+"""A config field with a fixed set of choices (Literal): its choices are shown, and a near miss
+gets a did-you-mean, in ``stages show`` and in spec errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from kinegait.cli import get_app
+from kinegait.spec import SpecErrors, load_pipeline
+
+
+def test_stages_show_lists_the_choices() -> None:
+    res = CliRunner().invoke(get_app(), ["stages", "show", "report-folder"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "'png' | 'svg'" in res.output and "Literal" not in res.output
+
+
+def test_a_near_miss_choice_gets_a_did_you_mean(tmp_path: Path) -> None:
+    f = tmp_path / "spec.yaml"
+    f.write_text("kinegait: 1\nname: t\nstages:\n  source: {use: mocap}\n  fill: {use: bezier}\n"
+                 "  events: {use: events-gradient, inputs: {markers: fill.markers}}\n"
+                 "  analyze: {use: spatiotemporal, inputs: {markers: fill.markers}}\n"
+                 "  report: {use: report-folder, with: {c3d_frame: natve}, inputs: {markers: fill.markers}}\n")
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(f)
+    (msg,) = [str(e) for e in info.value.errors]
+    assert msg.startswith(f"{f}:8:50: stages.report.with.c3d_frame: Input should be 'walking-z-up' or 'native'")
+    assert msg.endswith("(got 'natve'); did you mean 'native'?") and "Literal" not in msg
