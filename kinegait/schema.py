@@ -19,6 +19,7 @@ from kinegait.registry import Registry, registry
 from kinegait.spec import SPEC_VERSION, STAGE_KEYS
 from kinegait.store import FRAME_CHUNK, FRAME_CODEC
 from kinegait.trial import STORE_VERSION, TrialInfo
+from kinegait.units import UNITS, unit_of_field
 
 SCHEMA_BASE = "https://kinegait.org/schema/"
 
@@ -47,6 +48,29 @@ class Provenance(BaseModel):
     reason: str | None = Field(None, description="why the node ran (missing, config changed ...)")
 
 
+def _quantity_pattern(unit: str) -> str:
+    """A JSON Schema pattern for the quantity strings a ``_<unit>`` field accepts ("300 ms" for a
+    ``_s`` field): a number and any unit of the same dimension, case-insensitive as the config is."""
+    dim = UNITS[unit][0]
+    names = sorted((u for u, (d, _) in UNITS.items() if d == dim), key=len, reverse=True)
+    alts = "|".join("".join(f"[{c.lower()}{c.upper()}]" if c.isalpha() else c for c in u) for u in names)
+    return rf"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*({alts})\s*$"
+
+
+def _accept_quantities(config_schema: dict[str, Any]) -> None:
+    """Let each numeric field with a unit suffix take a quantity string too, as StageConfig does
+    (``max_gap_s: 300 ms``): the editor schema refused what the specs and README write."""
+    for name, prop in config_schema.get("properties", {}).items():
+        unit = unit_of_field(name)
+        members = prop.get("anyOf", [prop])
+        if unit is None or not any(m.get("type") in ("number", "integer") for m in members):
+            continue
+        keep = {k: prop.pop(k) for k in ("default", "description", "title") if k in prop}
+        number = [m for m in members if m is not prop] or [dict(prop)]
+        prop.clear()
+        prop.update(keep, anyOf=[*number, {"type": "string", "pattern": _quantity_pattern(unit)}])
+
+
 def builtin_plugins(reg: Registry | None = None) -> list[str]:
     reg = reg or registry
     return [n for n in reg.names() if reg.dist_of(n) == "kinegait"]
@@ -63,6 +87,7 @@ def pipeline_schema(reg: Registry | None = None) -> dict[str, Any]:
         sch = cls.Config.model_json_schema(ref_template="#/$defs/" + prefix + "{model}")
         for k, v in sch.pop("$defs", {}).items():
             defs[prefix + k] = v
+        _accept_quantities(sch)
         sch["title"] = f"{name} config"
         sch["description"] = cls.summary()
         defs[prefix + "config"] = sch

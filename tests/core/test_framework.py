@@ -356,6 +356,24 @@ def test_editor_schema_accepts_the_shipped_pipelines_and_rejects_a_typo() -> Non
         jsonschema.validate(bad, schema)
 
 
+def test_editor_schema_accepts_quantities_of_the_fields_unit() -> None:
+    """``max_gap_s: 300 ms`` (the README's example) is a valid spec, so the editor schema takes it;
+    a quantity of another dimension is refused there too."""
+    import jsonschema
+
+    schema = json.loads((REPO / "data_schema" / "pipeline.schema.json").read_text())
+    spec = yaml.safe_load((REPO / "pipelines" / "paper.yaml").read_text())
+    spec["stages"]["fill"]["with"] = {"max_gap_s": "300 ms"}
+    spec["stages"]["detect"]["with"] = {"marker_diameter_m": "25 MM", "max_window_half_px": "8 px"}
+    jsonschema.validate(spec, schema)
+    from kinegait.spec import pipeline_from_dict
+
+    assert pipeline_from_dict(spec).nodes["fill"].config.max_gap_s == pytest.approx(0.3)  # kinegait takes it too
+    spec["stages"]["fill"]["with"] = {"max_gap_s": "3 mm"}
+    with pytest.raises(jsonschema.ValidationError, match="3 mm"):
+        jsonschema.validate(spec, schema)
+
+
 def _tiny_store(path: Path, info: TrialInfo) -> str:
     ir = np.zeros((2, 424, 512), np.uint16)
     ir[:, 100:105, 100:105] = 65535
