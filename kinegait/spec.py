@@ -81,6 +81,17 @@ def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
     return f"did you mean {close[0]!r}?" if close else ""
 
 
+def _config_key_hint(reg: Registry, node: Any, use: Any, key: Any) -> str:
+    """For a stage key that is its plugin's config key (``max_gap_s: 0.3`` beside ``use:``, or
+    ``--set fill.max_gap_s=0.2``): where it belongs."""
+    if not isinstance(use, str):
+        return ""
+    cls, _ = reg.try_get(use)
+    if cls is not None and key in cls.Config.model_fields:
+        return f"{key!r} is a config key of {use}: put it under 'with:' ({node}.with.{key})"
+    return ""
+
+
 def _fmt_path(path: Path_) -> str:
     return ".".join(str(p) for p in path)
 
@@ -400,7 +411,7 @@ def validate(data: dict[str, Any], locs: dict[Path_, Loc], file: str,
         for k in body:
             if k not in STAGE_KEYS:
                 errors.append(SpecError(at(*npath, k), _fmt_path((*npath, k)), "unknown stage key",
-                                        did_you_mean(k, STAGE_KEYS)))
+                                        did_you_mean(k, STAGE_KEYS) or _config_key_hint(reg, nid, body.get("use"), k)))
         use = body.get("use")
         if not isinstance(use, str):
             errors.append(SpecError(at(*npath), _fmt_path((*npath, "use")), "missing 'use: <plugin name>'"))

@@ -41,6 +41,12 @@ CASES = [
      ["14:1: stage: unknown top-level key; did you mean 'stages'?"]),
     ("unknown-stage-key", GOOD.replace("    inputs: {markers", "    inptus: {markers"), [],
      ["13:5: stages.an.inptus: unknown stage key; did you mean 'inputs'?"]),
+    ("config-key-beside-use", GOOD.replace("    with:\n      threshold_counts: 60000\n", "    threshold_counts: 60000\n"), [],
+     ["7:5: stages.det.threshold_counts: unknown stage key; 'threshold_counts' is a config key of kg-bright: put it "
+      "under 'with:' (det.with.threshold_counts)"]),
+    ("set-config-key-without-with", GOOD, ["det.threshold_counts=5"],
+     ["<command line>:1:1: stages.det.threshold_counts: unknown stage key; 'threshold_counts' is a config key of "
+      "kg-bright: put it under 'with:' (det.with.threshold_counts)"]),
     ("unknown-input-port", GOOD.replace("inputs: {markers: fill.markers}", "inputs: {marker: fill.markers}"), [],
      ["13:14: stages.an.inputs.marker: kg-summary has no input port 'marker'; did you mean 'markers'?"]),
     ("unknown-node-ref", GOOD.replace("inputs: {markers: fill.markers}", "inputs: {markers: fil.markers}"), [],
