@@ -119,7 +119,9 @@ def register_record(app: typer.Typer) -> None:
     @app.command("record")
     def record_cmd(
         out: Annotated[Path, typer.Argument(help="trial store to create (OUT.zarr)")],
-        duration_s: Annotated[float, typer.Option(help="capture length, s (0 = until --frames or Ctrl-C)")] = 10.0,
+        duration_s: Annotated[float, typer.Option(
+            help="capture length, s of wall-clock time (a replay at --speed 0 covers more: use --frames; "
+                 "0 = until --frames or Ctrl-C)")] = 10.0,
         frames: Annotated[int, typer.Option(help="stop after this many frames (0 = no limit)")] = 0,
         serial: Annotated[str, typer.Option(help="Kinect serial number (default: the first device)")] = "",
         pipeline: Annotated[str, typer.Option(help="libfreenect2 depth pipeline: cpu, opengl, opencl, cuda")] = "cpu",
