@@ -72,7 +72,9 @@ def _stat(values: list[float | None]) -> dict[str, Any]:
     v = np.array([x for x in values if x is not None and np.isfinite(x)], dtype=float)
     if v.size == 0:
         return {"mean": None, "sd": None, "n": 0}
-    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)}
+    # one value has no SD (the sample SD needs two): null, as the server's aggregates have it, not 0.0,
+    # which the report printed as "21.5 ± 0.0 (n=1)", no variability
+    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else None, "n": int(v.size)}
 
 
 def symmetry_index(right: float | None, left: float | None) -> float | None:
@@ -294,7 +296,7 @@ def build_report(ctx_trial_id: str, subject: str, manifest: dict[str, str], mark
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns where a marker was missing
                 m = np.nanmean(c, axis=0)
-                sd = np.nanstd(c, axis=0, ddof=1) if c.shape[0] > 1 else np.zeros(c.shape[1])
+                sd = np.nanstd(c, axis=0, ddof=1) if c.shape[0] > 1 else np.full(c.shape[1], np.nan)  # null
             cyc[s] = {"n": int(c.shape[0]), "mean": [_none(x) for x in m], "sd": [_none(x) for x in sd]}
     report = {
         "trial": ctx_trial_id, "subject": subject, "manifest": manifest,
@@ -416,7 +418,8 @@ class SpatioTemporal(AnalyzeStage):
     name = "spatiotemporal"
     # 2: hip_marker 'asis' measures the inter-ASIS distance only from >= 10 frames with both hips and within
     # 0.15-0.40 m (else 0.24 m, noted): one far-hip label on another marker had set it to 1.19 m (knee ~80 deg off)
-    version = "2"
+    # 3: the SD of a single value (summary stats, knee_cycle of one stride) is null, was 0.0
+    version = "3"
     inputs: ClassVar = {"markers": Port(Markers, "filled marker trajectories"),
                         "events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = SpatioTemporalConfig
