@@ -46,3 +46,20 @@ def test_inspect_png_that_is_a_folder_is_refused(tmp_path: Path) -> None:
     assert f"--png {folder}: is a folder" in r.output
     assert not list(tmp_path.glob("*.png")), list(tmp_path.iterdir())
     assert not any(folder.iterdir())
+
+
+def test_inspect_a_store_without_frames_says_so(tmp_path: Path) -> None:
+    """A motion-capture store (trajectories only) said 'frame 0 out of range (the store has 0
+    frames, 0..-1)'."""
+    from kinegait.store import TrialStore
+    from kinegait.trial import TrialInfo
+
+    store = tmp_path / "walk.zarr"
+    with TrialStore.create(store, TrialInfo(trial_id="walk")):
+        pass
+    app = typer.Typer()
+    inspect_cmd.register(app)
+    app.command("noop")(lambda: None)
+    r = CliRunner().invoke(app, ["inspect", str(store), "--png", str(tmp_path / "f.png")])
+    assert r.exit_code == 2 and "no IR / depth frames to draw" in r.output and "0..-1" not in r.output
+    assert not (tmp_path / "f.png").exists()
