@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 import numpy as np
-from kinegait.stages.common.events import EDGE_GUARD_FRAMES, as_events, bracketed, make, peak_times
-from kinegait.stages.common.gaitprep import SagittalTrial, prepare
+from kinegait.stages.common.events import (
+    EDGE_GUARD_FRAMES,
+    EventConfig,
+    EventDetector,
+    bracketed_extrema,
+    peak_times,
+)
+from kinegait.stages.common.gaitprep import SagittalTrial
 from kinegait.stages.common.sagittal import fill_short_nans, runs
 from pydantic import Field
 from scipy.signal import butter, sosfiltfilt
-
-from kinegait.artifacts import Artifact, GaitEvents, Markers
-from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
 
 
 def stride_frequency_hz(h: np.ndarray, rate_hz: float, default_hz: float = 0.9) -> float:
@@ -63,36 +64,23 @@ def desailly_events(trial: SagittalTrial, cutoff_ratio: float = 0.5, prominence_
         tf = highpass(toe, trial.rate_hz, fc)
         hs = peak_times(t, hf, prominence_m, min_distance_s, trial.rate_hz, refine)
         to = peak_times(t, -tf, prominence_m, min_distance_s, trial.rate_hz, refine)
-        # the data's runs as peak_times sees them (short gaps bridged)
-        bridge = max(1, round(0.05 * trial.rate_hz))
-        out += make(side, "heel_strike", bracketed(hs, t, fill_short_nans(hf, bridge), guard_s))
-        out += make(side, "toe_off", bracketed(to, t, fill_short_nans(tf, bridge), guard_s))
+        out += bracketed_extrema(side, hs, to, t, hf, tf, guard_s, trial.rate_hz)
     return sorted(out, key=lambda e: e["time_s"])
 
 
-class DesaillyEvents(AnalyzeStage):
+class DesaillyEvents(EventDetector):
     """Gait events by Desailly 2009: extrema of high-pass filtered heel/toe forward position."""
 
     name = "events-desailly"
     version = "2"
-    outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
 
-    class Config(StageConfig):
-        rate_hz: float = Field(100.0, gt=0, description="resampling rate before detection, Hz")
+    class Config(EventConfig):
         cutoff_ratio: float = Field(0.5, gt=0, description="high-pass cut-off as a fraction of the stride frequency (ratio)")
         prominence_m: float = Field(0.03, ge=0, description="minimum prominence of an extremum, m")
         min_distance_s: float = Field(0.4, ge=0, description="minimum time between events of one kind and side, s")
-        subframe: bool = Field(True, description="locate extrema below sample resolution (parabola fit)")
-        edge_guard_frames: float = Field(
-            EDGE_GUARD_FRAMES, ge=0.0,
-            description="extrema closer than this to the first / last sample of their signal's data (the "
-                        "recording's edges or a gap) are not bracketed by data and refused; 0 = version 1, frames")
 
     config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
-    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
-        m: Markers = inputs["markers"]  # type: ignore[assignment]
+    def detect(self, trial: SagittalTrial) -> list[dict]:
         c = self.config
-        tr = prepare(m, c.rate_hz)
-        ev = desailly_events(tr, c.cutoff_ratio, c.prominence_m, c.min_distance_s, c.subframe, c.edge_guard_frames)
-        return {"events": as_events(ev, self.name)}
+        return desailly_events(trial, c.cutoff_ratio, c.prominence_m, c.min_distance_s, c.subframe, c.edge_guard_frames)

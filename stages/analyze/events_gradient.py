@@ -59,16 +59,13 @@ Reading of the method (the paper gives it in prose; these are the choices made h
 
 from __future__ import annotations
 
-from typing import ClassVar, Literal
+from typing import Literal
 
 import numpy as np
-from kinegait.stages.common.events import EDGE_GUARD_FRAMES, as_events, bracketed, make
-from kinegait.stages.common.gaitprep import SagittalTrial, prepare
+from kinegait.stages.common.events import EDGE_GUARD_FRAMES, EventConfig, EventDetector, bracketed, make
+from kinegait.stages.common.gaitprep import SagittalTrial
 from kinegait.stages.common.sagittal import crossing, fill_short_nans, index_to_time, parabolic_vertex, runs
 from pydantic import Field
-
-from kinegait.artifacts import Artifact, GaitEvents, Markers
-from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
 
 #: Landing threshold when the ankle stands in for the heel (see module doc, point 2).
 HS_ANKLE_THRESHOLD_RATIO: float | None = 0.17
@@ -252,7 +249,7 @@ def gradient_events(trial: SagittalTrial, hs_threshold_ratio: float = 0.11, to_t
     return sorted(out, key=lambda e: e["time_s"])
 
 
-class GradientConfig(StageConfig):
+class GradientConfig(EventConfig):
     rate_hz: float = Field(100.0, gt=0, description="resampling rate before detection (paper: 100 frames/s), Hz")
     hs_threshold_ratio: float = Field(0.11, gt=0, lt=1, description="heel gradient threshold (landing), fraction of the global gradient range (ratio)")
     to_threshold_ratio: float = Field(0.28, gt=0, lt=1, description="toe gradient threshold (take-off), fraction of the global gradient range (ratio)")
@@ -301,25 +298,20 @@ class GradientConfig(StageConfig):
                                                        "the heel's vertical jitter, ratio")
 
 
-def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
-    tr = prepare(markers, c.rate_hz)
-    return gradient_events(tr, c.hs_threshold_ratio, c.to_threshold_ratio, c.min_stance_s, c.min_swing_s, c.min_swing_m, c.hs_signal,
-                           c.subframe, c.regroup_order == "swing-first", c.edge_swing_m, c.hs_ankle_threshold_ratio,
-                           c.edge_guard_frames, c.landing_check, c.landing_height_mm, c.landing_tolerance_mm,
-                           c.landing_window_s, c.landing_smooth_s, c.landing_height_jitters,
-                           c.landing_tolerance_jitters)
-
-
-class GradientEvents(AnalyzeStage):
+class GradientEvents(EventDetector):
     """Gait events by the paper's global gradient filtering of heel/toe trajectories (II-D)."""
 
     name = "events-gradient"
     # 5: optional landing check for heel strikes (landing_check, module doc point 8), off by
     # default: with it off the events are version 4's
     version = "5"
-    outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = GradientConfig
+    config: GradientConfig  # what Stage.__init__ stores (typed StageConfig there)
 
-    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
-        m: Markers = inputs["markers"]  # type: ignore[assignment]
-        return {"events": as_events(run_gradient(m, self.config), self.name)}  # type: ignore[arg-type]
+    def detect(self, trial: SagittalTrial) -> list[dict]:
+        c = self.config
+        return gradient_events(trial, c.hs_threshold_ratio, c.to_threshold_ratio, c.min_stance_s, c.min_swing_s,
+                               c.min_swing_m, c.hs_signal, c.subframe, c.regroup_order == "swing-first",
+                               c.edge_swing_m, c.hs_ankle_threshold_ratio, c.edge_guard_frames, c.landing_check,
+                               c.landing_height_mm, c.landing_tolerance_mm, c.landing_window_s, c.landing_smooth_s,
+                               c.landing_height_jitters, c.landing_tolerance_jitters)

@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 import numpy as np
-from kinegait.stages.common.events import EDGE_GUARD_FRAMES, as_events, bracketed, make
-from kinegait.stages.common.gaitprep import SagittalTrial, prepare
+from kinegait.stages.common.events import EDGE_GUARD_FRAMES, EventConfig, EventDetector, bracketed, make
+from kinegait.stages.common.gaitprep import SagittalTrial
 from kinegait.stages.common.sagittal import fill_short_nans, index_to_time, parabolic_vertex, runs
 from pydantic import Field
 from scipy.signal import butter, find_peaks, sosfiltfilt
-
-from kinegait.artifacts import Artifact, GaitEvents, Markers
-from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
 
 
 def lowpass(y: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4) -> np.ndarray:
@@ -73,18 +68,15 @@ def oconnor_events(trial: SagittalTrial, cutoff_hz: float = 7.0, window_s: float
     return sorted(out, key=lambda e: e["time_s"])
 
 
-class OConnorEvents(AnalyzeStage):
+class OConnorEvents(EventDetector):
     """Gait events by O'Connor 2007: foot-centre vertical velocity around mid-swing peaks."""
 
     name = "events-oconnor"
     version = "2"
-    outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
 
-    class Config(StageConfig):
-        rate_hz: float = Field(100.0, gt=0, description="resampling rate before detection, Hz")
+    class Config(EventConfig):
         cutoff_hz: float = Field(7.0, gt=0, description="low-pass cut-off of the foot trajectories, Hz")
         window_s: float = Field(0.5, gt=0, description="search window around each mid-swing peak, s")
-        subframe: bool = Field(True, description="locate extrema below sample resolution (parabola fit)")
         edge_guard_frames: float = Field(
             EDGE_GUARD_FRAMES, ge=0.0,
             description="events closer than this to the first / last sample of the foot's data (the "
@@ -92,8 +84,6 @@ class OConnorEvents(AnalyzeStage):
 
     config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
-    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
-        m: Markers = inputs["markers"]  # type: ignore[assignment]
+    def detect(self, trial: SagittalTrial) -> list[dict]:
         c = self.config
-        tr = prepare(m, c.rate_hz)
-        return {"events": as_events(oconnor_events(tr, c.cutoff_hz, c.window_s, c.subframe, c.edge_guard_frames), self.name)}
+        return oconnor_events(trial, c.cutoff_hz, c.window_s, c.subframe, c.edge_guard_frames)

@@ -1,16 +1,26 @@
-"""Helpers shared by the gait-event detectors (analyze plugins ``events-*``).
+"""The gait-event detectors' family (analyze plugins ``events-*``) and the helpers they share.
 
 Every detector is a plain function ``detect(trial: SagittalTrial, **params) -> list[dict]``
-returning ``{side, kind, time_s}`` dicts (seconds from the first frame), sorted by time.
+returning ``{side, kind, time_s}`` dicts (seconds from the first frame), sorted by time, and a
+thin plugin over it: a subclass of :class:`EventDetector` (one base class per algorithm family,
+as gaitmap has) whose ``Config`` extends :class:`EventConfig` and whose ``detect`` method calls
+the function with its parameters. The base class owns the ports, the resampling to
+``Config.rate_hz`` and the conversion to :class:`~kinegait.artifacts.GaitEvents`, so every
+detector takes and gives the same things and a contract test can run them all alike.
 """
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
+from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from kinegait.stages.common.sagittal import fill_short_nans, index_to_time, parabolic_vertex, runs
+from pydantic import Field
 from scipy.signal import find_peaks
 
-from kinegait.artifacts import GaitEvent, GaitEvents
+from kinegait.artifacts import Artifact, GaitEvent, GaitEvents, Markers
+from kinegait.stage import AnalyzeStage, Port, StageConfig, StageContext
 
 
 def peak_times(time_s: np.ndarray, y: np.ndarray, prominence: float, min_distance_s: float,
@@ -66,6 +76,48 @@ def as_events(items: list[dict], method: str) -> GaitEvents:
 
 def make(side: str, kind: str, times: list[float]) -> list[dict]:
     return [{"side": side, "kind": kind, "time_s": float(t)} for t in times]
+
+
+def bracketed_extrema(side: str, hs: list[float], to: list[float], time_s: np.ndarray, hs_signal: np.ndarray,
+                      to_signal: np.ndarray, guard_s: float, rate_hz: float) -> list[dict]:
+    """One side's heel strikes ``hs`` and toe offs ``to`` (s), found by :func:`peak_times` on
+    ``hs_signal`` / ``to_signal``, that are :func:`bracketed` by ``guard_s`` of data as
+    :func:`peak_times` saw it (gaps up to 50 ms bridged)."""
+    bridge = max(1, round(0.05 * rate_hz))
+    return (make(side, "heel_strike", bracketed(hs, time_s, fill_short_nans(hs_signal, bridge), guard_s))
+            + make(side, "toe_off", bracketed(to, time_s, fill_short_nans(to_signal, bridge), guard_s)))
+
+
+class EventConfig(StageConfig):
+    """The parameters every gait-event detector has."""
+
+    rate_hz: float = Field(100.0, gt=0, description="resampling rate before detection, Hz")
+    subframe: bool = Field(True, description="locate extrema below sample resolution (parabola fit)")
+    edge_guard_frames: float = Field(
+        EDGE_GUARD_FRAMES, ge=0.0,
+        description="extrema closer than this to the first / last sample of their signal's data (the "
+                    "recording's edges or a gap) are not bracketed by data and refused; 0 = version 1, frames")
+
+
+class EventDetector(AnalyzeStage):
+    """Base of the gait-event detectors: labelled (filled) markers in, ``events`` out.
+
+    ``run`` resamples the sagittal trajectories to ``Config.rate_hz`` (``gaitprep.prepare``, on
+    the recording's timestamps) and hands them to :meth:`detect`, which a detector implements by
+    calling its plain function with its config; times are seconds from the first frame.
+    """
+
+    outputs: ClassVar = {"events": Port(GaitEvents, "heel strikes and toe offs")}
+    Config: ClassVar[type[EventConfig]] = EventConfig
+    config: EventConfig  # what Stage.__init__ stores (a subclass narrows it to its own Config)
+
+    def detect(self, trial: SagittalTrial) -> list[dict]:
+        """``{side, kind, time_s}`` events of ``trial`` (resampled to ``self.config.rate_hz``)."""
+        raise NotImplementedError
+
+    def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
+        m: Markers = inputs["markers"]  # type: ignore[assignment]
+        return {"events": as_events(self.detect(prepare(m, self.config.rate_hz)), self.name)}
 
 
 def clean_alternation(events: list[dict], min_separation_s: float = 0.1) -> list[dict]:

@@ -139,6 +139,32 @@ def test_events_on_generated_gait(method: str, hs_mae_ms: float, to_mae_ms: floa
     assert len(det) <= len(w["events"])  # no spurious detections
 
 
+def test_every_event_plugin_is_an_event_detector_and_walks_alike() -> None:
+    """The ``events-*`` plugins are one family (``stages.common.events.EventDetector``): every
+    registered analyze plugin with an ``events`` output subclasses it and extends ``EventConfig``;
+    each resamples to its ``rate_hz`` and, on one generated walk seen from either direction,
+    finds both sides' heel strikes and toe offs, each within 150 ms of the walk's truth (O'Connor's
+    are 60-95 ms early on this walker; the accuracy of each is tested on its own)."""
+    from kinegait.stages.common.events import EventConfig, EventDetector
+
+    from kinegait.registry import registry
+
+    classes = {n: registry.try_get(n)[0] for n in registry.names()}  # a broken test plugin gives None
+    names = [n for n, c in classes.items() if c is not None and c.kind == "analyze" and "events" in c.outputs]
+    assert {"events-gradient", "events-zeni", "events-desailly", "events-oconnor"} <= set(names)
+    w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0, noise_m=0.001, seed=5))
+    for name in names:
+        cls = classes[name]
+        assert cls is not None and issubclass(cls, EventDetector) and issubclass(cls.Config, EventConfig), name
+        for direction in (1, -1):
+            ev = cls({}).run(CTX, markers=_markers_of(w, camera=True, direction=direction))["events"]
+            got = [e.model_dump() for e in ev.events]
+            _errs, n = _event_errors(got, w["events"])
+            assert {(e["side"], e["kind"]) for e in got} == {(s, k) for s in "LR" for k in ("heel_strike", "toe_off")}, name
+            assert n >= len(w["events"]) - 2, (name, direction, n, len(w["events"]))
+            assert ev.method == name
+
+
 def test_walker_feet_leave_the_ground_moving() -> None:
     """At toe off real heels move at ~62 % and toe markers at ~27 % of their forward-speed range
     (25th-95th percentile; realgait trials at native rates); version 1 of the walker had ~5 %."""
