@@ -332,7 +332,7 @@ def _all_config_errors(cfg: type[StageConfig], raw: dict[str, Any], exc: Validat
 
 
 def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_, Loc],
-                     errors: list[SpecError]) -> StageConfig | None:
+                     errors: list[SpecError], file: str = "") -> StageConfig | None:
     base: Path_ = ("stages", node_id, "with")
     if raw is None:
         raw = {}
@@ -349,10 +349,14 @@ def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_,
             path = (*base, *loc)
             where = locs.get(path) or locs.get(base) or locs.get(("stages", node_id))
             if e["type"] == "extra_forbidden":
-                hint = did_you_mean(str(key), fields)
                 known = ", ".join(fields) if fields else "none"
-                errors.append(SpecError(where, _fmt_path(path), f"unknown config key for {cls.name}",
-                                        hint or f"known keys: {known}"))
+                hint = did_you_mean(str(key), fields) or f"known keys: {known}"
+                use_loc = locs.get(("stages", node_id, "use"))
+                if where and use_loc and use_loc.file == file and where.file != file:
+                    # this spec swapped the plugin; the base's config for the old one is merged in
+                    hint += (f"; the key is inherited from {where.file}: 'with: null' beside 'use: {cls.name}' "
+                             f"in {use_loc.file} drops the inherited config")
+                errors.append(SpecError(where, _fmt_path(path), f"unknown config key for {cls.name}", hint))
             elif e["type"] == "missing":
                 errors.append(SpecError(where, _fmt_path(path), f"required config key missing for {cls.name}"))
             else:
@@ -427,7 +431,7 @@ def validate(data: dict[str, Any], locs: dict[Path_, Loc], file: str,
                 errors.append(SpecError(uloc, _fmt_path((*npath, "use")), str(exc)))
             continue
         plugins[nid] = cls
-        cfg = _validate_config(nid, cls, body.get("with"), locs, errors)
+        cfg = _validate_config(nid, cls, body.get("with"), locs, errors, file)
         if cfg is not None:
             configs[nid] = cfg
         ins = body.get("inputs") or {}

@@ -154,3 +154,25 @@ def test_a_cycle_is_named_once_round() -> None:
     _order, cycle = _toposort({"a": [], "fill": ["a", "fill2"], "fill2": ["fill"]})
     assert cycle == ["fill", "fill2"]
     assert _toposort({"a": [], "b": ["a"]}) == (["a", "b"], [])
+
+
+def test_a_swapped_plugin_names_the_inherited_config(tmp_path: Path) -> None:
+    """A child spec that swaps a node's plugin inherits the base's config for the old one; the
+    error named only the base file's line, not why the key is there or how to drop it."""
+    (tmp_path / "base.yaml").write_text(GOOD.replace("fill: {use: kg-shift}", "fill: {use: kg-shift, with: {offset_m: 0.1}}"))
+    child = tmp_path / "child.yaml"
+    child.write_text("kinegait: 1\nname: child\nextends: base.yaml\nstages:\n  fill: {use: kg-noop}\n")
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(child)
+    (err,) = info.value.errors
+    assert err.path == "stages.fill.with.offset_m" and err.loc is not None and err.loc.file.endswith("base.yaml")
+    assert "unknown config key for kg-noop" in err.message
+    assert "inherited from" in err.hint and f"'with: null' beside 'use: kg-noop' in {child}" in err.hint
+    child.write_text("kinegait: 1\nname: child\nextends: base.yaml\nstages:\n  fill: {use: kg-noop, with: null}\n")
+    assert load_pipeline(child).nodes["fill"].plugin.name == "kg-noop"  # the advice works
+    # a misspelt key in the child for the base's plugin is an ordinary typo: no such note
+    child.write_text("kinegait: 1\nname: child\nextends: base.yaml\nstages:\n  fill: {with: {ofset_m: 1}}\n")
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(child)
+    (err,) = info.value.errors
+    assert "did you mean 'offset_m'?" == err.hint
