@@ -384,6 +384,10 @@ def validate(data: dict[str, Any], locs: dict[Path_, Loc], file: str,
     def at(*path: Any) -> Loc | None:
         return locs.get(tuple(path)) or locs.get(tuple(path[:-1])) or Loc(file, 1, 1)
 
+    if "ablation" in data and "stages" not in data:  # eight "unknown top-level key" lines said nothing
+        errors.append(SpecError(at("ablation"), "ablation", "this is an ablation spec, not a pipeline",
+                                f"run it with 'kinegait ablate {file}' (--plan to check it without running)"))
+        raise SpecErrors(errors)
     for key in data:
         if key not in TOP_KEYS:
             errors.append(SpecError(at(key), str(key), "unknown top-level key", did_you_mean(key, TOP_KEYS)))

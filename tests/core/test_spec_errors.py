@@ -47,6 +47,8 @@ CASES = [
     ("set-config-key-without-with", GOOD, ["det.threshold_counts=5"],
      ["<command line>:1:1: stages.det.threshold_counts: unknown stage key; 'threshold_counts' is a config key of "
       "kg-bright: put it under 'with:' (det.with.threshold_counts)"]),
+    ("ablation-spec", "kinegait: 1\nablation: fill-study\nbase: corpus.yaml\nfactors: {fill: [kg-shift, kg-noop]}\n", [],
+     ["2:1: ablation: this is an ablation spec, not a pipeline; run it with 'kinegait ablate "]),
     ("unknown-input-port", GOOD.replace("inputs: {markers: fill.markers}", "inputs: {marker: fill.markers}"), [],
      ["13:14: stages.an.inputs.marker: kg-summary has no input port 'marker'; did you mean 'markers'?"]),
     ("unknown-node-ref", GOOD.replace("inputs: {markers: fill.markers}", "inputs: {markers: fil.markers}"), [],
