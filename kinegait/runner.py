@@ -135,9 +135,12 @@ def source_key(store: TrialStore, stage: SourceStage | None = None) -> str:
 
 def manifest_changes(info: TrialInfo, manifest: dict[str, str], subject_id: str | None) -> dict[str, Any]:
     """The facts a manifest row changes in a given trial store: its columns merged over the store's
-    own manifest, and its subject id; empty when the store already says so."""
+    own manifest, and its subject id; empty when the store already says so. A row naming another
+    subject replaces the store's columns: they described the earlier subject (a name, a date of
+    birth), which were carried into this subject's reports and uploads."""
     changes: dict[str, Any] = {}
-    merged = {**info.manifest, **manifest}
+    other_subject = bool(subject_id) and subject_id != info.subject_id
+    merged = dict(manifest) if other_subject else {**info.manifest, **manifest}
     if merged != info.manifest:
         changes["manifest"] = merged
     if subject_id and subject_id != info.subject_id:

@@ -1,0 +1,48 @@
+"""A manifest row that gives a trial store another subject does not keep the earlier subject's
+manifest columns: a store once run with a patient's name and date of birth carried them into the
+reports of the next subject given to it (a new-user walk-through found 'Jane Doe' in the cohort
+summary of a run whose manifest had no name column and another subject code)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from kinegait.cohort import resolve_trials
+from kinegait.runner import RunOptions, manifest_changes, plan_pipeline, run_pipeline
+from kinegait.spec import pipeline_from_dict
+from kinegait.store import TrialStore
+from kinegait.trial import TrialInfo
+
+
+def _store(path: Path, info: TrialInfo) -> None:
+    with TrialStore.create(path, info) as s:
+        s.frames_writer().append(np.zeros((2, 424, 512), np.uint16), np.full((2, 424, 512), 2000, np.uint16),
+                                 np.arange(2, dtype=np.int64) * 33333)
+
+
+def test_another_subject_replaces_the_manifest_columns() -> None:
+    info = TrialInfo(trial_id="t", subject_id="P001", manifest={"name": "Jane Doe", "condition": "pre"})
+    assert manifest_changes(info, {"condition": "post"}, "S01") == {"manifest": {"condition": "post"},
+                                                                    "subject_id": "S01"}
+    # the same subject: the row's columns are merged over the store's, as before
+    assert manifest_changes(info, {"condition": "post"}, "P001") == {
+        "manifest": {"name": "Jane Doe", "condition": "post"}}
+    assert manifest_changes(info, {"condition": "pre"}, None) == {}
+
+
+def test_a_run_with_another_subject_drops_the_earlier_personal_columns(tmp_path: Path) -> None:
+    _store(tmp_path / "t1.zarr", TrialInfo(trial_id="t1", subject_id="S01", manifest={"condition": "healthy"}))
+    (tmp_path / "clinic.csv").write_text("trial,subject,condition,name\nt1.zarr,P001,healthy,Jane Doe\n")
+    (tmp_path / "study.csv").write_text("trial,subject,condition\nt1.zarr,S01,healthy\n")
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "trial-store"},
+                                                                   "d": {"use": "kg-bright"}}})
+    opts = RunOptions(out_dir=tmp_path / "o")
+    run_pipeline(p, resolve_trials([str(tmp_path / "clinic.csv")]), opts)
+    assert TrialStore.open(tmp_path / "t1.zarr").info.manifest["name"] == "Jane Doe"
+    rows = {r["node"]: r for r in plan_pipeline(p, resolve_trials([str(tmp_path / "study.csv")]), opts)}
+    assert "manifest.name" in rows["d"]["reason"] and "subject_id" in rows["d"]["reason"], rows["d"]
+    run_pipeline(p, resolve_trials([str(tmp_path / "study.csv")]), opts)
+    info = TrialStore.open(tmp_path / "t1.zarr").info
+    assert info.subject_id == "S01" and info.manifest == {"condition": "healthy"}
