@@ -133,14 +133,17 @@ def source_key(store: TrialStore, stage: SourceStage | None = None) -> str:
     return stage.content_key(store) if stage is not None else (store.frames_key or hash_json(store.info.source))
 
 
-def manifest_changes(info: TrialInfo, manifest: dict[str, str], subject_id: str | None) -> dict[str, Any]:
-    """The facts a manifest row changes in a given trial store: its columns merged over the store's
-    own manifest, and its subject id; empty when the store already says so. A row naming another
-    subject replaces the store's columns: they described the earlier subject (a name, a date of
-    birth), which were carried into this subject's reports and uploads."""
+def manifest_changes(info: TrialInfo, manifest: dict[str, str], subject_id: str | None,
+                     from_manifest: bool = True) -> dict[str, Any]:
+    """The facts a manifest row changes in a given trial store: its columns, which replace the
+    store's own, and its subject id; empty when the store already says so. A trial given without
+    a manifest (``from_manifest`` False) keeps the store's columns. The row's columns replace rather
+    than merge so that a column left out of the manifest leaves the trial's facts, and with them
+    the local reports: a name or date of birth run once stayed in every later report of that store
+    (a new-user walk-through found 'Jane Doe' in the cohort summary of a run whose manifest had no
+    name column)."""
     changes: dict[str, Any] = {}
-    other_subject = bool(subject_id) and subject_id != info.subject_id
-    merged = dict(manifest) if other_subject else {**info.manifest, **manifest}
+    merged = dict(manifest) if from_manifest else {**info.manifest, **manifest}
     if merged != info.manifest:
         changes["manifest"] = merged
     if subject_id and subject_id != info.subject_id:
@@ -158,7 +161,7 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
         if TrialStore.is_store(task.src) and Path(task.src).resolve() == Path(task.store).resolve():
             store = TrialStore.open(task.store, mode="r+")
             reason = "trial store given"
-            changes = manifest_changes(store.info, task.manifest, task.subject_id)
+            changes = manifest_changes(store.info, task.manifest, task.subject_id, from_manifest=bool(task.where))
             if changes:
                 # a manifest's columns describe the trial: they reach its facts, hence the
                 # cache keys and the reports, as they do for an imported recording
@@ -842,7 +845,8 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
         if p.trial.is_store:
             status, reason = "cached", "trial store given"
             assert store is not None
-            changes = manifest_changes(store.info, dict(p.trial.manifest), p.trial.subject_id)
+            changes = manifest_changes(store.info, dict(p.trial.manifest), p.trial.subject_id,
+                                       from_manifest=bool(p.trial.where))
             if changes:
                 what = _changed_facts(trial_facts_parts(store.info),
                                       trial_facts_parts(store.info.model_copy(update=changes)))

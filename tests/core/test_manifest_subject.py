@@ -1,7 +1,8 @@
-"""A manifest row that gives a trial store another subject does not keep the earlier subject's
-manifest columns: a store once run with a patient's name and date of birth carried them into the
-reports of the next subject given to it (a new-user walk-through found 'Jane Doe' in the cohort
-summary of a run whose manifest had no name column and another subject code)."""
+"""A manifest row's columns replace a trial store's own: a store once run with a patient's name and
+date of birth carried them into every later report of that store, for the next subject given to it
+(a new-user walk-through found 'Jane Doe' in the cohort summary of a run whose manifest had no name
+column and another subject code) and for the same subject after the name column was left out to
+share the outputs, as the README advises. A trial given without a manifest keeps its columns."""
 
 from __future__ import annotations
 
@@ -26,10 +27,12 @@ def test_another_subject_replaces_the_manifest_columns() -> None:
     info = TrialInfo(trial_id="t", subject_id="P001", manifest={"name": "Jane Doe", "condition": "pre"})
     assert manifest_changes(info, {"condition": "post"}, "S01") == {"manifest": {"condition": "post"},
                                                                     "subject_id": "S01"}
-    # the same subject: the row's columns are merged over the store's, as before
-    assert manifest_changes(info, {"condition": "post"}, "P001") == {
-        "manifest": {"name": "Jane Doe", "condition": "post"}}
-    assert manifest_changes(info, {"condition": "pre"}, None) == {}
+    # the same subject with the name column left out: the name goes too
+    assert manifest_changes(info, {"condition": "post"}, "P001") == {"manifest": {"condition": "post"}}
+    assert manifest_changes(info, {"condition": "pre"}, "P001") == {"manifest": {"condition": "pre"}}
+    assert manifest_changes(info, {"name": "Jane Doe", "condition": "pre"}, "P001") == {}
+    # no manifest (the store given on the command line): nothing changes
+    assert manifest_changes(info, {}, None, from_manifest=False) == {}
 
 
 def test_a_run_with_another_subject_drops_the_earlier_personal_columns(tmp_path: Path) -> None:
@@ -46,3 +49,19 @@ def test_a_run_with_another_subject_drops_the_earlier_personal_columns(tmp_path:
     run_pipeline(p, resolve_trials([str(tmp_path / "study.csv")]), opts)
     info = TrialStore.open(tmp_path / "t1.zarr").info
     assert info.subject_id == "S01" and info.manifest == {"condition": "healthy"}
+
+
+def test_a_manifest_without_the_name_column_removes_the_name_for_the_same_subject(tmp_path: Path) -> None:
+    _store(tmp_path / "t1.zarr", TrialInfo(trial_id="t1", subject_id="P001", manifest={}))
+    (tmp_path / "clinic.csv").write_text("trial,subject,condition,name\nt1.zarr,P001,pre,Jane Doe\n")
+    (tmp_path / "share.csv").write_text("trial,subject,condition\nt1.zarr,P001,pre\n")
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "trial-store"},
+                                                                   "d": {"use": "kg-bright"}}})
+    opts = RunOptions(out_dir=tmp_path / "o")
+    run_pipeline(p, resolve_trials([str(tmp_path / "clinic.csv")]), opts)
+    assert TrialStore.open(tmp_path / "t1.zarr").info.manifest == {"condition": "pre", "name": "Jane Doe"}
+    run_pipeline(p, resolve_trials([str(tmp_path / "share.csv")]), opts)
+    assert TrialStore.open(tmp_path / "t1.zarr").info.manifest == {"condition": "pre"}
+    # the store on its own keeps what the last manifest gave it
+    run_pipeline(p, resolve_trials([str(tmp_path / "t1.zarr")]), opts)
+    assert TrialStore.open(tmp_path / "t1.zarr").info.manifest == {"condition": "pre"}
