@@ -757,8 +757,8 @@ def _finalize_dispatch(pipeline: Pipeline, plans: list[TrialPlan], result: RunRe
                 result.receipts.append({"trial": p.trial_id, "node": nid, "destination": rec.destination,
                                         "items": len(rec.items), "queued": rec.queued})
         delivered = {info.trial_id for info, _ in receipts}
-        failures = [_not_delivered(pipeline, by_trial.get(p.trial_id, {}), p.trial_id, nid)
-                    for p in plans if p.trial_id not in delivered]
+        failures = [{**_not_delivered(pipeline, by_trial.get(p.trial_id, {}), p.trial_id, nid),
+                     "subject": _subject_of(p)} for p in plans if p.trial_id not in delivered]
         finalize = node.stage.finalize_cohort  # type: ignore[attr-defined]
         # plugins written before the failures argument existed are called as before
         kwargs = {"failures": failures} if "failures" in inspect.signature(finalize).parameters else {}
@@ -779,6 +779,16 @@ def _changed_input(old: TrialInfo, src: str) -> str:
     if before and Path(before).resolve() != Path(src).resolve():
         return f"replaces the store imported from {before} (the same trial id)"
     return "input changed"
+
+
+def _subject_of(plan: TrialPlan) -> str:
+    """The subject of a trial the run could not report: its manifest row's, else its store's (if
+    the store was made), else empty."""
+    if plan.trial.subject_id:
+        return plan.trial.subject_id
+    if TrialStore.is_store(plan.store):
+        return TrialStore.open(plan.store).info.subject_id or ""
+    return ""
 
 
 def _not_delivered(pipeline: Pipeline, results: dict[str, dict[str, Any]], trial_id: str, nid: str) -> dict[str, str]:

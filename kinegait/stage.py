@@ -248,7 +248,7 @@ class DispatchStage(Stage):
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]],
                         failures: list[dict[str, str]] | None = None) -> None:
         """Cohort-level work (summaries); default: nothing. ``failures``: the run's trials without a
-        receipt from this node, as ``{"trial", "node", "error"}`` (the node that failed, or the
+        receipt from this node, as ``{"trial", "subject", "node", "error"}`` (the node that failed, or the
         dispatch node itself with why it did not run); a plugin whose method has no ``failures``
         parameter is called without it."""
 

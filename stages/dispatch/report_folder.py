@@ -595,8 +595,8 @@ class ReportFolder(DispatchStage):
         """``cohort_summary.csv`` / ``.json`` and ``cohort.html``: one row per reported trial, and the
         trials the run could not report (``failures``: trial, node, error), so that a cohort with a
         failed trial does not read as complete (before, they were left out)."""
-        failed = [{"trial": f.get("trial", ""), "node": f.get("node", ""), "error": f.get("error", "")}
-                  for f in failures or []]
+        failed = [{"trial": f.get("trial", ""), "subject": f.get("subject", ""), "node": f.get("node", ""),
+                   "error": f.get("error", "")} for f in failures or []]
         rows = []
         for info, rc in receipts:
             gj = next((Path(i["path"]) for i in rc.items if i.get("kind") == "gait.json"), None)
@@ -609,8 +609,9 @@ class ReportFolder(DispatchStage):
         flat = [{**r, **r.get("manifest", {})} for r in rows]
         # a failed trial is a row with its error and no values (spreadsheets show it where it belongs)
         csv_cols = [*cols, "error"] if failed else cols
-        write_atomic(root / "cohort_summary.csv", csv_text(flat + [{"trial": f["trial"], "error": f"{f['node']}: "
-                                                                    f"{f['error']}"} for f in failed], csv_cols))
+        write_atomic(root / "cohort_summary.csv", csv_text(flat + [{"trial": f["trial"], "subject": f["subject"],
+                                                                    "error": f"{f['node']}: {f['error']}"}
+                                                                   for f in failed], csv_cols))
         write_atomic(root / "cohort_summary.json", json_text({"trials": rows, "not_reported": failed}))
         head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
         body = []
@@ -625,14 +626,18 @@ class ReportFolder(DispatchStage):
             body.append("<tr>" + "".join(cells) + "</tr>")
         missing = ""
         if failed:
-            items = "".join(f"<tr><td>{html.escape(f['trial'])}</td><td>{html.escape(f['node'])}</td>"
-                            f"<td>{html.escape(f['error'])}</td></tr>" for f in failed)
-            missing = (f"<h2>Not reported ({len(failed)} trials)</h2><table><tr><th>trial</th><th>node</th>"
-                       f"<th>error</th></tr>{items}</table>")
-        title = f"{len(rows)} trials" + (f", {len(failed)} not reported" if failed else "")
+            items = "".join(f"<tr><td>{html.escape(f['trial'])}</td><td>{html.escape(f['subject'])}</td>"
+                            f"<td>{html.escape(f['node'])}</td><td>{html.escape(f['error'])}</td></tr>" for f in failed)
+            missing = (f"<h2>Not reported ({_trials(len(failed))})</h2><table><tr><th>trial</th><th>subject</th>"
+                       f"<th>node</th><th>error</th></tr>{items}</table>")
+        title = _trials(len(rows)) + (f", {len(failed)} not reported" if failed else "")
         write_atomic(root / "cohort.html", f"<!doctype html><html><head><meta charset='utf-8'><title>Cohort summary"
                      f"</title><style>{CSS}</style></head><body><h1>Cohort summary ({title})</h1>"
                      f"<table><tr>{head}</tr>{''.join(body)}</table>{missing}</body></html>")
+
+
+def _trials(n: int) -> str:
+    return f"{n} trial" if n == 1 else f"{n} trials"
 
 
 COHORT_COLS = ["n_steps", "n_strides", "cadence_steps_per_min", "speed_m_per_s", "step_length_m", "stride_length_m",

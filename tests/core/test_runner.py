@@ -353,6 +353,7 @@ def test_dispatch_cohort_step_hears_of_the_trials_it_could_not_deliver(tmp_path:
                  RunOptions(out_dir=out, chunk_frames=16))
     (got,) = json.loads((out / "notes-failures.json").read_text())
     assert (got["trial"], got["node"]) == ("bad0", "fill") and "deliberate failure for trial bad0" in got["error"]
+    assert got["subject"] == "S0"  # its store's (the synthetic source's `subject:`), for the summary's row
     assert (out / "notes-summary.txt").read_text().split() == ["t1", "t2"]
     out2 = tmp_path / "out2"
     res = run_pipeline(pipeline_from_dict(spec(fill=fail, note={"use": "kg-note"})), resolve_trials(trials),

@@ -70,15 +70,19 @@ def test_cohort_summary_names_the_trials_not_reported(tmp_path) -> None:
     """A trial the run could not report is listed with its failed node and error in all three
     cohort files (before, the summary read "(1 trials)" as if the cohort were complete)."""
     receipts = [_run(tmp_path, "a")[:2]]
-    failures = [{"trial": "b", "node": "identify", "error": "ValueError: frame 12: no markers"}]
+    failures = [{"trial": "b", "subject": "S02", "node": "identify", "error": "ValueError: frame 12: no markers"}]
     ReportFolder().finalize_cohort(tmp_path, receipts, failures)
     summary = json.loads((tmp_path / "cohort_summary.json").read_text())
     assert [r["trial"] for r in summary["trials"]] == ["a"] and summary["not_reported"] == failures
     csv = (tmp_path / "cohort_summary.csv").read_text().splitlines()
     assert csv[0].endswith(",error") and len(csv) == 3
-    assert csv[2].startswith("b,") and csv[2].endswith("identify: ValueError: frame 12: no markers")
+    assert csv[2].startswith("b,S02,") and csv[2].endswith("identify: ValueError: frame 12: no markers")
     page = (tmp_path / "cohort.html").read_text()
-    assert "1 trials, 1 not reported" in page and "Not reported (1 trials)" in page and "frame 12: no markers" in page
+    assert "(1 trial, 1 not reported)" in page and "Not reported (1 trial)" in page and "frame 12: no markers" in page
+    assert "<td>S02</td>" in page
+    # a failure without a subject (a plugin's caller from before the key): an empty cell
+    ReportFolder().finalize_cohort(tmp_path, receipts, [{"trial": "c", "node": "source", "error": "OSError"}])
+    assert (tmp_path / "cohort_summary.csv").read_text().splitlines()[2].startswith("c,,")
     ReportFolder().finalize_cohort(tmp_path, receipts)  # nothing failed: no error column, no section
     assert not (tmp_path / "cohort_summary.csv").read_text().splitlines()[0].endswith(",error")
     assert "Not reported" not in (tmp_path / "cohort.html").read_text()
