@@ -129,17 +129,21 @@ def plan(pipeline: PipelineArg, trials: TrialsArg,
          from_node: Annotated[str | None, typer.Option("--from", help="rerun this node and downstream")] = None,
          ) -> None:
     """Print, per trial and node, whether a run would compute it or reuse it, and why."""
-    from kinegait.runner import RunOptions, plan_pipeline
+    from kinegait.runner import RunOptions, plan_pipeline, plan_trials, replaced_outputs
 
     p = _load(pipeline, set_)
     _check_from(p, from_node)
     with cohort_errors():
-        rows = plan_pipeline(p, _trials(trials), RunOptions(out_dir=out_dir, force=force, from_node=from_node))
+        resolved = _trials(trials)
+        rows = plan_pipeline(p, resolved, RunOptions(out_dir=out_dir, force=force, from_node=from_node))
     t = Table("trial", "node", "action", "why")
     for r in rows:
         t.add_row(r["trial"], r["node"], r["status"], r["reason"])
     out.print(t)
     bad = [r for r in rows if r["status"] == "error"]
+    if not bad:  # another store's outputs under a trial id in --out (as the run would say)
+        for text in replaced_outputs(plan_trials(p, resolved, out_dir), out_dir):
+            out.print(f"note: {text}", markup=False, highlight=False, soft_wrap=True)
     if bad:
         err.print(f"error: {len(bad)} trial input(s) cannot be read: " + "; ".join(r["reason"] for r in bad),
                   markup=False, highlight=False)
@@ -218,6 +222,8 @@ def print_summary(result: Any) -> None:
     for r in result.results:  # another file under a trial id already imported into --out
         if str(r.get("reason", "")).startswith("replaces the store imported from"):
             out.print(f"note: {r['trial']}: {r['reason']}", markup=False, highlight=False, soft_wrap=True)
+    for text in getattr(result, "notes", []):
+        out.print(f"note: {text}", markup=False, highlight=False, soft_wrap=True)
     queued = sum(r["queued"] for r in result.receipts)
     if queued:
         out.print(f"dispatch: {queued} item(s) still queued for delivery (see the run report)", markup=False)

@@ -540,6 +540,8 @@ class RunResult:
     report_path: Path | None = None
     interrupted: bool = False
     receipts: list[dict[str, Any]] = field(default_factory=list)
+    #: things the user should know that are not failures (a trial id's outputs replaced)
+    notes: list[str] = field(default_factory=list)
 
     @property
     def failures(self) -> list[dict[str, Any]]:
@@ -666,6 +668,7 @@ def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     run_id = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
     result = RunResult(run_id, pipeline.name)
+    result.notes.extend(replaced_outputs(plans, opts.out_dir))
     started = _now()
     note = progress or (lambda r: None)
     src_node = pipeline.nodes[pipeline.source]
@@ -772,6 +775,34 @@ def _finalize_dispatch(pipeline: Pipeline, plans: list[TrialPlan], result: RunRe
                                    "error": f"{type(exc).__name__}: {exc}", "traceback": str(tb), "seconds": 0.0})
 
 
+def earlier_stores(out_dir: Path) -> dict[str, Path]:
+    """Trial id -> the store (absolute path) each trial of the last run into ``out_dir`` came from,
+    from its ``run-report.json``; empty without one or with one written before stores were
+    recorded absolutely (the check below is a courtesy note, and the run rewrites the report)."""
+    try:
+        report = json.loads((out_dir / "run-report.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    trials = report.get("trials") if isinstance(report, dict) else None
+    return {str(t["trial"]): Path(t["store_path"]) for t in trials or []
+            if isinstance(t, dict) and t.get("trial") and t.get("store_path")}
+
+
+def replaced_outputs(plans: list[TrialPlan], out_dir: Path) -> list[str]:
+    """Notes for the trials whose id the last run into ``out_dir`` processed from another trial
+    store (a replayed copy keeps its source's id): this run's outputs replace that store's under
+    the same trial id. An imported recording's store is ``out_dir``'s own; another input under its
+    id is named by :func:`_changed_input` instead."""
+    before = earlier_stores(out_dir)
+    notes = []
+    for p in plans:
+        old = before.get(p.trial_id)
+        if old is not None and old != Path(p.store).resolve():
+            notes.append(f"{p.trial_id}: {out_dir} holds this trial id's outputs from another store, {old}; "
+                         f"this run replaces them with those of {p.store}")
+    return notes
+
+
 def _changed_input(old: TrialInfo, src: str) -> str:
     """Why an imported store is imported again: its input file changed, or another file (a trial of
     the same id from elsewhere) replaces it, which the run names (the earlier import is replaced)."""
@@ -810,12 +841,13 @@ def write_run_report(pipeline: Pipeline, plans: list[TrialPlan], result: RunResu
         nodes = {n: {k: v for k, v in r.items() if k not in ("trial", "node", "t0", "input_keys", "facts_keys")}
                  for n, r in by_trial.get(p.trial_id, {}).items()}
         trials.append({"trial": p.trial_id, "input": p.trial.src, "store": p.store,
-                       "manifest": p.trial.manifest, "nodes": nodes})
+                       "store_path": str(Path(p.store).resolve()), "manifest": p.trial.manifest, "nodes": nodes})
     report = {
         "run_id": result.run_id, "pipeline": pipeline.name, "spec": pipeline.file, "started": started,
         "finished": _now(), "kinegait_version": __version__, "options": {
             k: v if v is None or isinstance(v, bool | int | float) else str(v) for k, v in asdict(opts).items()},
         "interrupted": result.interrupted,
+        "notes": result.notes,
         "summary": summarize(result.results),
         "failures": [{k: r.get(k) for k in ("trial", "node", "error", "traceback")} for r in result.failures],
         "dispatch": {"receipts": result.receipts, "queued": sum(r["queued"] for r in result.receipts)},

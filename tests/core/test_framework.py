@@ -515,6 +515,25 @@ def test_version_option_and_typed_run_report_options(tmp_path: Path) -> None:
     assert opts["chunk_frames"] == 256 and opts["out_dir"] == str(tmp_path / "o")
 
 
+def test_cli_plan_and_run_note_another_store_under_a_trial_id_in_out(tmp_path: Path) -> None:
+    """A copy of a store keeps its trial id: run after the original into the same --out, plan and
+    run print a note naming the store whose outputs it replaces."""
+    import shutil
+
+    store = _tiny_store(tmp_path / "t1.zarr", TrialInfo(trial_id="t1"))
+    shutil.copytree(store, tmp_path / "copy.zarr")
+    spec = tmp_path / "p.yaml"
+    spec.write_text("kinegait: 1\nname: p\nstages:\n  s: {use: trial-store}\n  d: {use: kg-bright}\n")
+    app = get_app()
+    out = str(tmp_path / "o")
+    res = runner.invoke(app, ["run", str(spec), store, "--out", out])
+    assert res.exit_code == 0 and "note:" not in res.output, res.output
+    want = f"note: t1: {out} holds this trial id's outputs from another store, {Path(store).resolve()}"
+    for cmd in ("plan", "run"):
+        res = runner.invoke(app, [cmd, str(spec), str(tmp_path / "copy.zarr"), "--out", out])
+        assert res.exit_code == 0 and want in _flat(res.output), (cmd, res.output)
+
+
 def test_cli_run_notes_a_store_replaced_by_another_file(tmp_path) -> None:
     """kinegait run prints a note when a trial id already imported into --out now comes from another file."""
     spec = tmp_path / "p.yaml"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -378,3 +379,25 @@ def test_another_file_under_an_imported_trial_id_is_named(tmp_path: Path) -> Non
     assert {(r["node"], r["reason"]) for r in res.results if r["node"] == "src"} == {("src", want)}
     Path(b[0]).write_text(Path(b[0]).read_text().replace("seed: 0", "seed: 5"))  # the same file, edited
     assert {r["reason"] for r in plan_pipeline(p, resolve_trials(b), opts) if r["node"] == "src"} == {"input changed"}
+
+
+def test_another_store_under_a_trial_id_already_in_out_is_named(tmp_path: Path) -> None:
+    """Two trial stores with one trial id (a replayed copy keeps its source's id), run one after the
+    other into the same --out: the second run's outputs replace the first's under that id, and the
+    run says so (the new-user walk-through: they were overwritten without a word). The same store
+    again, or an imported recording (its store is --out's own), gives no note."""
+    make = make_trials(tmp_path / "in", 1)
+    opts = RunOptions(out_dir=tmp_path / "stores", chunk_frames=16)
+    p = pipeline_from_dict(SPEC)
+    run_pipeline(p, resolve_trials(make), opts)  # imports t0 into stores/t0.zarr
+    copy = tmp_path / "copy" / "t0.zarr"
+    shutil.copytree(tmp_path / "stores" / "t0.zarr", copy)
+    out = RunOptions(out_dir=tmp_path / "out", chunk_frames=16)
+    assert run_pipeline(p, resolve_trials([str(tmp_path / "stores" / "t0.zarr")]), out).notes == []
+    assert run_pipeline(p, resolve_trials([str(tmp_path / "stores" / "t0.zarr")]), out).notes == []
+    res = run_pipeline(p, resolve_trials([str(copy)]), out)
+    (note,) = res.notes
+    assert note.startswith(f"t0: {out.out_dir} holds this trial id's outputs from another store, "
+                           f"{(tmp_path / 'stores' / 't0.zarr').resolve()}") and note.endswith(str(copy))
+    assert json.loads((out.out_dir / "run-report.json").read_text())["notes"] == [note]
+    assert run_pipeline(p, resolve_trials(make), opts).notes == []  # the recording again: its own store
