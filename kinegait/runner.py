@@ -134,10 +134,11 @@ def source_key(store: TrialStore, stage: SourceStage | None = None) -> str:
 
 
 def manifest_changes(info: TrialInfo, manifest: dict[str, str], subject_id: str | None,
-                     from_manifest: bool = True) -> dict[str, Any]:
+                     from_manifest: bool = False) -> dict[str, Any]:
     """The facts a manifest row changes in a given trial store: its columns, which replace the
-    store's own, and its subject id; empty when the store already says so. A trial given without
-    a manifest (``from_manifest`` False) keeps the store's columns. The row's columns replace rather
+    store's own (``from_manifest``: the trial comes from a manifest row), and its subject id;
+    empty when the store already says so. A trial given without a manifest keeps the store's
+    columns (with ``from_manifest`` False the given columns are merged over them). The row's columns replace rather
     than merge so that a column left out of the manifest leaves the trial's facts, and with them
     the local reports: a name or date of birth run once stayed in every later report of that store
     (a new-user walk-through found 'Jane Doe' in the cohort summary of a run whose manifest had no
@@ -177,9 +178,15 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
         if TrialStore.is_store(task.store):
             old = TrialStore.open(task.store, mode="r")
             if not task.force and old.info.source == want:
+                reason = "same input already imported"
+                changes = manifest_changes(old.info, task.manifest, task.subject_id, from_manifest=bool(task.where))
+                if changes:  # a new manifest row for the same recording: as for a given store (above)
+                    old = TrialStore.open(task.store, mode="r+")
+                    old.update_info(**changes)
+                    reason += f"; manifest applied ({', '.join(sorted(changes))})"
                 return {"trial": task.trial_id, "node": task.node, "status": "cached", "key": source_key(old, stage),
                         "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(old),
-                        "reason": "same input already imported"}
+                        "reason": reason}
         manifest = dict(task.manifest)
         info = TrialInfo(trial_id=task.trial_id, subject_id=task.subject_id or "unknown", manifest=manifest,
                          source=want)
@@ -814,11 +821,14 @@ def _changed_input(old: TrialInfo, src: str) -> str:
 
 def _subject_of(plan: TrialPlan) -> str:
     """The subject of a trial the run could not report: its manifest row's, else its store's (if
-    the store was made), else empty."""
+    the store was made and can be read), else empty."""
     if plan.trial.subject_id:
         return plan.trial.subject_id
     if TrialStore.is_store(plan.store):
-        return TrialStore.open(plan.store).info.subject_id or ""
+        try:
+            return TrialStore.open(plan.store).info.subject_id or ""
+        except StoreError:  # often why the trial failed; that failure is reported with the trial
+            return ""
     return ""
 
 
@@ -884,20 +894,12 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
     src_cls = pipeline.source_plugin
     for p in plan_trials(pipeline, trials, opts.out_dir):
         store = TrialStore.open(p.store) if TrialStore.is_store(p.store) else None
+        changes: dict[str, Any] = {}  # what the manifest row changes in a store the run would reuse
         if p.trial.is_store:
             status, reason = "cached", "trial store given"
             assert store is not None
             changes = manifest_changes(store.info, dict(p.trial.manifest), p.trial.subject_id,
                                        from_manifest=bool(p.trial.where))
-            if changes:
-                what = _changed_facts(trial_facts_parts(store.info),
-                                      trial_facts_parts(store.info.model_copy(update=changes)))
-                rows.append({"trial": p.trial_id, "node": src_node.id, "status": "update",
-                             "reason": f"manifest changes the trial's facts ({what})"})
-                for task in _node_tasks(pipeline, p, opts, "plan"):
-                    rows.append({"trial": p.trial_id, "node": task.node, "status": "run",
-                                 "reason": f"trial facts changed ({what})"})
-                continue
         elif (unreadable := _unreadable(src_cls, p.trial.src)) is not None:
             status, reason = "error", f"{p.trial.where}: {unreadable}" if p.trial.where else unreadable
         elif store is None:
@@ -911,6 +913,16 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
                 status, reason = "run", _changed_input(store.info, p.trial.src)
             else:
                 status, reason = "cached", "same input already imported"
+                changes = manifest_changes(store.info, dict(p.trial.manifest), p.trial.subject_id,
+                                           from_manifest=bool(p.trial.where))
+        if changes and store is not None:
+            what = _changed_facts(trial_facts_parts(store.info), trial_facts_parts(store.info.model_copy(update=changes)))
+            rows.append({"trial": p.trial_id, "node": src_node.id, "status": "update",
+                         "reason": f"manifest changes the trial's facts ({what})"})
+            for task in _node_tasks(pipeline, p, opts, "plan"):
+                rows.append({"trial": p.trial_id, "node": task.node, "status": "run",
+                             "reason": f"trial facts changed ({what})"})
+            continue
         rows.append({"trial": p.trial_id, "node": src_node.id, "status": status, "reason": reason})
         if status == "cached" and store is not None:
             sstage = src_cls(src_node.config)

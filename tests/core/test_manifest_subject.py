@@ -25,14 +25,16 @@ def _store(path: Path, info: TrialInfo) -> None:
 
 def test_another_subject_replaces_the_manifest_columns() -> None:
     info = TrialInfo(trial_id="t", subject_id="P001", manifest={"name": "Jane Doe", "condition": "pre"})
-    assert manifest_changes(info, {"condition": "post"}, "S01") == {"manifest": {"condition": "post"},
-                                                                    "subject_id": "S01"}
+    assert manifest_changes(info, {"condition": "post"}, "S01", from_manifest=True) == {
+        "manifest": {"condition": "post"}, "subject_id": "S01"}
     # the same subject with the name column left out: the name goes too
-    assert manifest_changes(info, {"condition": "post"}, "P001") == {"manifest": {"condition": "post"}}
-    assert manifest_changes(info, {"condition": "pre"}, "P001") == {"manifest": {"condition": "pre"}}
-    assert manifest_changes(info, {"name": "Jane Doe", "condition": "pre"}, "P001") == {}
-    # no manifest (the store given on the command line): nothing changes
-    assert manifest_changes(info, {}, None, from_manifest=False) == {}
+    assert manifest_changes(info, {"condition": "post"}, "P001", True) == {"manifest": {"condition": "post"}}
+    assert manifest_changes(info, {"condition": "pre"}, "P001", True) == {"manifest": {"condition": "pre"}}
+    assert manifest_changes(info, {"name": "Jane Doe", "condition": "pre"}, "P001", True) == {}
+    # no manifest (the store given on the command line): nothing changes; without from_manifest
+    # (a caller of the version before it) given columns are merged over the store's
+    assert manifest_changes(info, {}, None) == {}
+    assert manifest_changes(info, {"condition": "post"}, None) == {"manifest": {"name": "Jane Doe", "condition": "post"}}
 
 
 def test_a_run_with_another_subject_drops_the_earlier_personal_columns(tmp_path: Path) -> None:
@@ -65,3 +67,29 @@ def test_a_manifest_without_the_name_column_removes_the_name_for_the_same_subjec
     # the store on its own keeps what the last manifest gave it
     run_pipeline(p, resolve_trials([str(tmp_path / "t1.zarr")]), opts)
     assert TrialStore.open(tmp_path / "t1.zarr").info.manifest == {"condition": "pre"}
+
+
+def test_a_new_manifest_row_for_an_imported_recording_replaces_its_columns(tmp_path: Path) -> None:
+    """The same recording (imported into --out, its input unchanged) given with a new manifest row:
+    the row's columns and subject replace the imported store's, in plan and run (the review found
+    the name kept: the cached import never looked at the row)."""
+    (tmp_path / "walk.synth.yaml").write_text("n_frames: 12\nseed: 1\n")
+    (tmp_path / "clinic.csv").write_text("trial,subject,condition,name\nwalk.synth.yaml,P001,pre,Jane Doe\n")
+    (tmp_path / "share.csv").write_text("trial,subject,condition\nwalk.synth.yaml,S09,pre\n")
+    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "kg-synth"},
+                                                                   "d": {"use": "kg-bright"}}})
+    opts = RunOptions(out_dir=tmp_path / "o")
+    run_pipeline(p, resolve_trials([str(tmp_path / "clinic.csv")]), opts)
+    store = tmp_path / "o" / "walk.zarr"
+    assert TrialStore.open(store).info.manifest == {"condition": "pre", "name": "Jane Doe"}
+    rows = {r["node"]: r for r in plan_pipeline(p, resolve_trials([str(tmp_path / "share.csv")]), opts)}
+    assert rows["s"]["status"] == "update" and "manifest.name" in rows["s"]["reason"], rows["s"]
+    assert rows["d"]["status"] == "run", rows["d"]
+    res = run_pipeline(p, resolve_trials([str(tmp_path / "share.csv")]), opts)
+    src = next(r for r in res.results if r["node"] == "s")
+    assert src["status"] == "cached" and "manifest applied" in src["reason"], src
+    info = TrialStore.open(store).info
+    assert info.subject_id == "S09" and info.manifest == {"condition": "pre"}
+    # the recording on its own (no manifest): the store keeps what the last row gave it
+    run_pipeline(p, resolve_trials([str(tmp_path / "walk.synth.yaml")]), opts)
+    assert TrialStore.open(store).info.manifest == {"condition": "pre"}

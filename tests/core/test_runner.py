@@ -363,6 +363,25 @@ def test_dispatch_cohort_step_hears_of_the_trials_it_could_not_deliver(tmp_path:
     assert [f["trial"] for f in res.failures] == ["bad0"]  # the cohort step itself did not fail
 
 
+def test_a_trial_whose_store_cannot_be_read_is_still_listed_as_not_delivered(tmp_path: Path) -> None:
+    """The cohort step's failure list gives a failed trial's subject from its store; a store that
+    cannot be read (often why the trial failed) gives none, and the run still finishes (the review:
+    the StoreError escaped _subject_of and no cohort summary was written)."""
+    trials = make_trials(tmp_path / "in", 2)
+    out = tmp_path / "out"
+    p = pipeline_from_dict(spec(note={"use": "kg-note-failures"}))
+    run_pipeline(p, resolve_trials(trials), RunOptions(out_dir=out, chunk_frames=16))
+    meta = out / "t0.zarr" / "zarr.json"
+    doc = json.loads(meta.read_text())
+    doc["attributes"]["kinegait"]["format_version"] = 99
+    meta.write_text(json.dumps(doc))
+    res = run_pipeline(p, resolve_trials(trials), RunOptions(out_dir=out, chunk_frames=16, force=True))
+    assert [f["trial"] for f in res.failures] == ["t0"] and "newer" in res.failures[0]["error"], res.failures
+    (got,) = json.loads((out / "notes-failures.json").read_text())
+    assert got["trial"] == "t0" and got["subject"] == "" and "newer" in got["error"]
+    assert (out / "notes-summary.txt").read_text().split() == ["t1"]
+
+
 def test_another_file_under_an_imported_trial_id_is_named(tmp_path: Path) -> None:
     """A different file with the id of a trial already imported into --out replaces that store: the
     plan and the run say so, naming the earlier input (the audit's case: it was only 'input changed',
