@@ -23,25 +23,17 @@ import typer
 REPO = Path(__file__).resolve().parents[2]
 PIPELINES = REPO / "pipelines"
 IMAGE_STAGES = ("recording", "walkway-roi", "kernel-cluster", "subject-model")
-#: written into the demo's output folder: ``--out`` replaces only a folder the demo made, since a
+#: written into the demo's output folder: ``--out`` replaces only a folder holding it, since a
 #: ``kinegait run`` output folder has a run-report.json too and may hold imported trial stores
 DEMO_MARKER = ".kinegait-demo"
-_DEMO_INPUT_DIRS = ("sim", "stores", "generated")
 
 
 def is_demo_folder(out: Path) -> bool:
-    """True for a folder ``kinegait demo`` wrote: its marker file, or (demos written before the
-    marker) a run-report.json whose every trial store lies in the folder's own sim/, stores/ or
-    generated/ (a run's stores are given or imported beside the reports, never there)."""
-    if (out / DEMO_MARKER).is_file():
-        return True
-    try:
-        trials = json.loads((out / "run-report.json").read_text())["trials"]
-        stores = [Path(t["store"]) for t in trials]
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
-    return bool(stores) and all(s.parent.name in _DEMO_INPUT_DIRS and (out / s.parent.name / s.name).exists()
-                                for s in stores)
+    """True for a folder ``kinegait demo`` wrote: it holds the demo's marker file. A demo folder
+    written before the marker existed is refused like any other (remove it by hand): guessing
+    from its run-report.json (stores in a ``sim/`` folder) also matched a user's project folder
+    whose trial stores sit in ``sim/`` or ``stores/`` beside their notes, which the demo deleted."""
+    return (out / DEMO_MARKER).is_file()
 
 
 def _registry_has(names: tuple[str, ...]) -> list[str]:

@@ -74,16 +74,23 @@ def test_demo_replaces_its_own_folder(tmp_path, monkeypatch) -> None:
     marked.mkdir()
     (marked / DEMO_MARKER).write_text("")
     (marked / "old.txt").write_text("previous demo")
-    legacy = tmp_path / "legacy"  # a demo folder written before the marker
-    (legacy / "sim" / "S01_T01.zarr").mkdir(parents=True)
-    (legacy / "run-report.json").write_text(json.dumps({"trials": [{"store": "legacy/sim/S01_T01.zarr"}]}))
     calls: list[Path] = []
     app = _demo_app(monkeypatch, calls)
-    for out in (marked, legacy):
-        res = CliRunner().invoke(app, ["demo", "--out", str(out)])
-        assert res.exit_code == 0, res.output
-        assert not out.exists()  # replaced (run_demo, stubbed here, writes it again)
-    assert calls == [marked, legacy]
+    res = CliRunner().invoke(app, ["demo", "--out", str(marked)])
+    assert res.exit_code == 0, res.output
+    assert not marked.exists()  # replaced (run_demo, stubbed here, writes it again)
+    assert calls == [marked]
+    # a project whose stores sit in sim/ beside a run-report.json and the user's notes (the review:
+    # the pre-marker guess took it for an old demo folder and deleted it), relative or absolute
+    proj = tmp_path / "proj"
+    (proj / "sim" / "walk.zarr").mkdir(parents=True)
+    (proj / "notes").mkdir()
+    (proj / "notes" / "thesis.txt").write_text("mine")
+    for store in ("proj/sim/walk.zarr", str(proj / "sim" / "walk.zarr")):
+        (proj / "run-report.json").write_text(json.dumps({"trials": [{"store": store}]}))
+        res = CliRunner().invoke(app, ["demo", "--out", str(proj)])
+        assert res.exit_code == 2 and "not written by kinegait demo" in res.output
+        assert (proj / "notes" / "thesis.txt").read_text() == "mine" and calls == [marked]
 
 
 def test_run_demo_marks_its_folder(tmp_path) -> None:
