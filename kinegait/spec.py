@@ -92,6 +92,16 @@ def _config_key_hint(reg: Registry, node: Any, use: Any, key: Any) -> str:
     return ""
 
 
+def _choice_hint(got: Any, choices: tuple[Any, ...]) -> str:
+    """A did-you-mean for a value outside a field's fixed choices: a choice written as a number
+    ("gradient_version: 2" for '2') is to be quoted; case is ignored (PNG for 'png')."""
+    names = [str(c) for c in choices]
+    if not isinstance(got, str) and str(got) in names and any(isinstance(c, str) for c in choices):
+        return f"quote it: '{got}' (the choices are text)"
+    same_case = [c for c in names if c.lower() == str(got).lower()]
+    return f"did you mean {same_case[0]!r}?" if same_case else did_you_mean(str(got), names)
+
+
 def _fmt_path(path: Path_) -> str:
     return ".".join(str(p) for p in path)
 
@@ -230,7 +240,9 @@ def apply_sets(data: dict[str, Any], locs: dict[Path_, Loc], sets: list[str]) ->
         for part in parts[1:-1]:
             if not isinstance(target, dict):
                 break
-            target = target.setdefault(part, {})
+            if target.get(part) is None:  # 'with: null' (an inherited config dropped): a new mapping
+                target[part] = {}
+            target = target[part]
             path = (*path, part)
         if not isinstance(target, dict):
             errors.append(SpecError(loc, key, "cannot set a key inside a non-mapping"))
@@ -352,10 +364,16 @@ def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_,
                 known = ", ".join(fields) if fields else "none"
                 hint = did_you_mean(str(key), fields) or f"known keys: {known}"
                 use_loc = locs.get(("stages", node_id, "use"))
-                if where and use_loc and use_loc.file == file and where.file != file:
+                if where and use_loc and use_loc.file == file and where.file not in (file, "<command line>"):
                     # this spec swapped the plugin; the base's config for the old one is merged in
-                    hint += (f"; the key is inherited from {where.file}: 'with: null' beside 'use: {cls.name}' "
-                             f"in {use_loc.file} drops the inherited config")
+                    own = locs.get(("stages", node_id, "with"))
+                    if own is not None and own.file == file:  # and this spec gives keys of its own
+                        hint += (f"; the key is inherited from {where.file} and merged with this spec's 'with:'; "
+                                 f"'with: null' beside 'use: {cls.name}' in {use_loc.file} drops the inherited "
+                                 f"config (then give {cls.name}'s keys with --set {node_id}.with.KEY=VALUE)")
+                    else:
+                        hint += (f"; the key is inherited from {where.file}: 'with: null' beside 'use: {cls.name}' "
+                                 f"in {use_loc.file} drops the inherited config")
                 errors.append(SpecError(where, _fmt_path(path), f"unknown config key for {cls.name}", hint))
             elif e["type"] == "missing":
                 errors.append(SpecError(where, _fmt_path(path), f"required config key missing for {cls.name}"))
@@ -370,7 +388,7 @@ def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_,
                     detail = f"{msg} ({exp}, got {got!r})" if exp else f"{msg} (got {got!r})"
                 hint = ""
                 if e["type"] == "literal_error" and key in cls.Config.model_fields:  # 'spher-centre'
-                    hint = did_you_mean(str(got), [str(c) for c in get_args(cls.Config.model_fields[key].annotation)])
+                    hint = _choice_hint(got, get_args(cls.Config.model_fields[key].annotation))
                 errors.append(SpecError(vloc, _fmt_path(path), detail, hint))
         return None
 

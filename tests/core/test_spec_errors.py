@@ -178,3 +178,20 @@ def test_a_swapped_plugin_names_the_inherited_config(tmp_path: Path) -> None:
         load_pipeline(child)
     (err,) = info.value.errors
     assert "did you mean 'offset_m'?" == err.hint
+    # the child swaps and gives keys of its own: they are merged with the inherited ones, so
+    # 'with: null' would drop both; the hint says how to give them then (the review)
+    child.write_text("kinegait: 1\nname: child\nextends: base.yaml\nstages:\n"
+                     "  fill: {use: kg-fail, with: {trial_pattern: 'x*'}}\n")
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(child)
+    (err,) = info.value.errors
+    assert err.path == "stages.fill.with.offset_m" and "merged with this spec's 'with:'" in err.hint, err.hint
+    assert "--set fill.with.KEY=VALUE" in err.hint
+    child.write_text("kinegait: 1\nname: child\nextends: base.yaml\nstages:\n  fill: {use: kg-fail, with: null}\n")
+    p = load_pipeline(child, sets=["fill.with.trial_pattern=x*"])  # was 'cannot set a key inside a non-mapping'
+    assert p.nodes["fill"].config_dict()["trial_pattern"] == "x*"
+    # a typo given on the command line is not "inherited from <command line>"
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(child, sets=["fill.with.trial_patern=x*"])
+    (err,) = info.value.errors
+    assert err.hint == "did you mean 'trial_pattern'?", err.hint
