@@ -48,13 +48,15 @@ class Provenance(BaseModel):
     reason: str | None = Field(None, description="why the node ran (missing, config changed ...)")
 
 
-def _quantity_pattern(unit: str) -> str:
+def _quantity_pattern(unit: str, signed: bool = True) -> str:
     """A JSON Schema pattern for the quantity strings a ``_<unit>`` field accepts ("300 ms" for a
-    ``_s`` field): a number and any unit of the same dimension, case-insensitive as the config is."""
+    ``_s`` field): a number and any unit of the same dimension, case-insensitive as the config is;
+    without ``signed`` no minus sign (a field that must not be negative refuses "-5 ms")."""
     dim = UNITS[unit][0]
     names = sorted((u for u, (d, _) in UNITS.items() if d == dim), key=len, reverse=True)
     alts = "|".join("".join(f"[{c.lower()}{c.upper()}]" if c.isalpha() else c for c in u) for u in names)
-    return rf"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*({alts})\s*$"
+    sign = "[-+]?" if signed else "[+]?"
+    return rf"^\s*{sign}(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*({alts})\s*$"
 
 
 def _accept_quantities(config_schema: dict[str, Any]) -> None:
@@ -67,8 +69,9 @@ def _accept_quantities(config_schema: dict[str, Any]) -> None:
             continue
         keep = {k: prop.pop(k) for k in ("default", "description", "title") if k in prop}
         number = [m for m in members if m is not prop] or [dict(prop)]
+        signed = not any(m.get(k, -1) >= 0 for m in number for k in ("minimum", "exclusiveMinimum"))
         prop.clear()
-        prop.update(keep, anyOf=[*number, {"type": "string", "pattern": _quantity_pattern(unit)}])
+        prop.update(keep, anyOf=[*number, {"type": "string", "pattern": _quantity_pattern(unit, signed)}])
 
 
 def builtin_plugins(reg: Registry | None = None) -> list[str]:

@@ -372,6 +372,12 @@ def test_editor_schema_accepts_quantities_of_the_fields_unit() -> None:
     spec["stages"]["fill"]["with"] = {"max_gap_s": "3 mm"}
     with pytest.raises(jsonschema.ValidationError, match="3 mm"):
         jsonschema.validate(spec, schema)
+    # a field that must not be negative refuses a negative quantity, as its config does (the review)
+    spec["stages"]["fill"]["with"] = {"max_gap_s": "-5 ms"}
+    with pytest.raises(jsonschema.ValidationError, match="-5 ms"):
+        jsonschema.validate(spec, schema)
+    with pytest.raises(SpecErrors):
+        pipeline_from_dict(spec)
 
 
 def _tiny_store(path: Path, info: TrialInfo) -> str:
