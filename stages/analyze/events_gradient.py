@@ -63,9 +63,11 @@ from typing import Literal
 
 import numpy as np
 from kinegait.stages.common.events import EDGE_GUARD_FRAMES, EventConfig, EventDetector, bracketed, make
-from kinegait.stages.common.gaitprep import SagittalTrial
+from kinegait.stages.common.gaitprep import SagittalTrial, prepare
 from kinegait.stages.common.sagittal import crossing, fill_short_nans, index_to_time, parabolic_vertex, runs
 from pydantic import Field
+
+from kinegait.artifacts import Markers
 
 #: Landing threshold when the ankle stands in for the heel (see module doc, point 2).
 HS_ANKLE_THRESHOLD_RATIO: float | None = 0.17
@@ -296,6 +298,12 @@ class GradientConfig(EventConfig):
     landing_tolerance_jitters: float = Field(
         LANDING_TOLERANCE_JITTERS, ge=0.0, description="landing check: the tolerance is at least this many times "
                                                        "the heel's vertical jitter, ratio")
+
+
+def run_gradient(markers: Markers, c: GradientConfig) -> list[dict]:
+    """The events of ``markers`` with config ``c`` (kept for callers from before the family base:
+    ``GradientEvents(c).detect(prepare(markers, c.rate_hz))``)."""
+    return GradientEvents(c).detect(prepare(markers, c.rate_hz))
 
 
 class GradientEvents(EventDetector):

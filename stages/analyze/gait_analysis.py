@@ -19,7 +19,7 @@ from kinegait.stage import AnalyzeStage, StageContext
 EventMethod = Literal["gradient", "zeni", "desailly", "oconnor"]
 
 
-class EventDetector(Protocol):
+class EventFunction(Protocol):
     """What the detectors share: a trial in, event dicts out (their own parameters keep defaults)."""
 
     def __call__(self, trial: SagittalTrial, *, edge_guard_frames: float = ...) -> list[dict]: ...
@@ -34,7 +34,7 @@ def detect_events(markers: Markers, method: EventMethod, rate_hz: float = 100.0,
     tr = prepare(markers, rate_hz)
     if method == "gradient" and gradient_version == "2":
         return gradient_events(tr, hs_ankle_threshold_ratio=None, edge_guard_frames=edge_guard_frames)
-    detectors: dict[str, EventDetector] = {"gradient": gradient_events, "zeni": zeni_events,
+    detectors: dict[str, EventFunction] = {"gradient": gradient_events, "zeni": zeni_events,
                                            "desailly": desailly_events, "oconnor": oconnor_events}
     return detectors[method](tr, edge_guard_frames=edge_guard_frames)
 

@@ -140,16 +140,18 @@ def test_events_on_generated_gait(method: str, hs_mae_ms: float, to_mae_ms: floa
 
 
 def test_every_event_plugin_is_an_event_detector_and_walks_alike() -> None:
-    """The ``events-*`` plugins are one family (``stages.common.events.EventDetector``): every
-    registered analyze plugin with an ``events`` output subclasses it and extends ``EventConfig``;
-    each resamples to its ``rate_hz`` and, on one generated walk seen from either direction,
-    finds both sides' heel strikes and toe offs, each within 150 ms of the walk's truth (O'Connor's
-    are 60-95 ms early on this walker; the accuracy of each is tested on its own)."""
+    """The built-in ``events-*`` plugins are one family (``stages.common.events.EventDetector``):
+    every built-in analyze plugin with an ``events`` output subclasses it and extends
+    ``EventConfig``, and on one generated walk seen from either direction finds both sides' heel
+    strikes and toe offs, each within 150 ms of the walk's truth (O'Connor's are 60-95 ms early
+    on this walker; the accuracy of each is tested on its own). Third-party detectors may
+    subclass AnalyzeStage directly; the framework does not require the family base."""
     from kinegait.stages.common.events import EventConfig, EventDetector
 
     from kinegait.registry import registry
+    from kinegait.schema import builtin_plugins
 
-    classes = {n: registry.try_get(n)[0] for n in registry.names()}  # a broken test plugin gives None
+    classes = {n: registry.try_get(n)[0] for n in builtin_plugins()}
     names = [n for n, c in classes.items() if c is not None and c.kind == "analyze" and "events" in c.outputs]
     assert {"events-gradient", "events-zeni", "events-desailly", "events-oconnor"} <= set(names)
     w = walk(WalkerParams(rate_hz=30.0, duration_s=5.0, noise_m=0.001, seed=5))
@@ -163,6 +165,16 @@ def test_every_event_plugin_is_an_event_detector_and_walks_alike() -> None:
             assert {(e["side"], e["kind"]) for e in got} == {(s, k) for s in "LR" for k in ("heel_strike", "toe_off")}, name
             assert n >= len(w["events"]) - 2, (name, direction, n, len(w["events"]))
             assert ev.method == name
+
+
+def test_run_gradient_is_kept_for_earlier_callers() -> None:
+    from kinegait.stages.analyze.events_gradient import GradientConfig, run_gradient
+
+    m = _markers_of(walk(WalkerParams(rate_hz=30.0, duration_s=4.0, seed=2)))
+    ev = GradientEvents({}).run(CTX, markers=m)["events"]
+    got = run_gradient(m, GradientConfig())
+    assert len(got) >= 4 and [(e["side"], e["kind"], e["time_s"]) for e in got] == [
+        (e.side, e.kind, e.time_s) for e in ev.events]
 
 
 def test_walker_feet_leave_the_ground_moving() -> None:
@@ -268,7 +280,8 @@ def test_peak_detectors_refuse_extrema_at_the_edge_of_a_gap() -> None:
         assert not at_edge(fn(tr)), fn.__name__
     for cls in (ZeniEvents, DesaillyEvents, OConnorEvents):
         assert cls.version == "2" and cls({"edge_guard_frames": 0}).config.edge_guard_frames == 0
-    assert int(GradientEvents.version) >= 4 and GaitAnalysis.version in ("3", "4")  # 5 added the opt-in landing check; 4: the inter-ASIS distance
+    # the guard came with events-gradient 4 and gait-analysis 3 (later versions keep it)
+    assert int(GradientEvents.version) >= 4 and int(GaitAnalysis.version) >= 3
 
 
 def _hs(events: list[dict], side: str = "R") -> list[float]:
