@@ -113,8 +113,8 @@ def _mean_sd(curves: np.ndarray) -> dict[str, Any]:
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = filled.sum(axis=0) / n
         sd = np.sqrt((np.where(ok, curves - mean, 0.0) ** 2).sum(axis=0) / n)
-    if curves.shape[0] == 1:
-        sd = np.where(n > 0, 0.0, np.nan)
+    if curves.shape[0] == 1:  # one stride has no SD: null, as the local report's knee_cycle gives it
+        sd = np.full(CYCLE_SAMPLES, np.nan)
     return {"mean": _json_list(mean), "sd": _json_list(sd), "n": int(curves.shape[0])}
 
 

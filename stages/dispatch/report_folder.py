@@ -593,7 +593,7 @@ class ReportFolder(DispatchStage):
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]],
                         failures: list[dict[str, str]] | None = None) -> None:
         """``cohort_summary.csv`` / ``.json`` and ``cohort.html``: one row per reported trial, and the
-        trials the run could not report (``failures``: trial, node, error), so that a cohort with a
+        trials the run could not report (``failures``: trial, subject, node, error), so that a cohort with a
         failed trial does not read as complete (before, they were left out)."""
         failed = [{"trial": f.get("trial", ""), "subject": f.get("subject", ""), "node": f.get("node", ""),
                    "error": f.get("error", "")} for f in failures or []]
