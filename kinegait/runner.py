@@ -134,16 +134,20 @@ def source_key(store: TrialStore, stage: SourceStage | None = None) -> str:
 
 
 def manifest_changes(info: TrialInfo, manifest: dict[str, str], subject_id: str | None,
-                     from_manifest: bool = False) -> dict[str, Any]:
-    """The facts a manifest row changes in a given trial store: its columns, which replace the
-    store's own (``from_manifest``: the trial comes from a manifest row), and its subject id;
-    empty when the store already says so. A trial given without a manifest keeps the store's
-    columns (with ``from_manifest`` False the given columns are merged over them). The row's columns replace rather
-    than merge so that a column left out of the manifest leaves the trial's facts, and with them
-    the local reports: a name or date of birth run once stayed in every later report of that store
-    (a new-user walk-through found 'Jane Doe' in the cohort summary of a run whose manifest had no
-    name column)."""
+                     from_manifest: bool | None = None) -> dict[str, Any]:
+    """The facts a manifest row changes in a given trial store: its columns and its subject id;
+    empty when the store already says so.
+
+    ``from_manifest`` True (the trial comes from a manifest row): the row's columns replace the
+    store's, so that a column left out of the manifest leaves the trial's facts and with them the
+    local reports (a name or date of birth run once stayed in every later report of that store: a
+    new-user walk-through found 'Jane Doe' in the cohort summary of a run whose manifest had no
+    name column). False (no manifest): the given columns are merged over the store's. None (callers
+    from before the argument): the earlier rule, replaced when the subject changes, else merged.
+    """
     changes: dict[str, Any] = {}
+    if from_manifest is None:
+        from_manifest = bool(subject_id) and subject_id != info.subject_id
     merged = dict(manifest) if from_manifest else {**info.manifest, **manifest}
     if merged != info.manifest:
         changes["manifest"] = merged
@@ -791,8 +795,11 @@ def earlier_stores(out_dir: Path) -> dict[str, Path]:
     except (OSError, ValueError):
         return {}
     trials = report.get("trials") if isinstance(report, dict) else None
-    return {str(t["trial"]): Path(t["store_path"]) for t in trials or []
-            if isinstance(t, dict) and t.get("trial") and t.get("store_path")}
+    if not isinstance(trials, list):  # not a run report of this kind: nothing to compare with
+        return {}
+    return {str(t["trial"]): Path(t["store_path"]) for t in trials
+            if isinstance(t, dict) and t.get("trial") and isinstance(t.get("store_path"), str)
+            and Path(t["store_path"]).is_absolute()}
 
 
 def replaced_outputs(plans: list[TrialPlan], out_dir: Path) -> list[str]:
@@ -805,8 +812,8 @@ def replaced_outputs(plans: list[TrialPlan], out_dir: Path) -> list[str]:
     for p in plans:
         old = before.get(p.trial_id)
         if old is not None and old != Path(p.store).resolve():
-            notes.append(f"{p.trial_id}: {out_dir} holds this trial id's outputs from another store, {old}; "
-                         f"this run replaces them with those of {p.store}")
+            notes.append(f"{p.trial_id}: the last run into {out_dir} took this trial id from another store, {old}; "
+                         f"this run writes the outputs of {p.store} in their place")
     return notes
 
 

@@ -378,6 +378,14 @@ def test_editor_schema_accepts_quantities_of_the_fields_unit() -> None:
         jsonschema.validate(spec, schema)
     with pytest.raises(SpecErrors):
         pipeline_from_dict(spec)
+    # a union whose branches differ keeps the sign (every branch must refuse negatives)
+    from kinegait.schema import _accept_quantities
+
+    sch = {"properties": {"a_s": {"anyOf": [{"type": "number", "minimum": 0}, {"type": "number", "maximum": -1}]},
+                          "b_s": {"anyOf": [{"type": "number", "exclusiveMinimum": 0}, {"type": "null"}]}}}
+    _accept_quantities(sch)
+    pats = {k: v["anyOf"][-1]["pattern"] for k, v in sch["properties"].items()}
+    assert pats["a_s"].startswith(r"^\s*[-+]?") and pats["b_s"].startswith(r"^\s*[+]?"), pats
 
 
 def _tiny_store(path: Path, info: TrialInfo) -> str:
@@ -534,7 +542,7 @@ def test_cli_plan_and_run_note_another_store_under_a_trial_id_in_out(tmp_path: P
     out = str(tmp_path / "o")
     res = runner.invoke(app, ["run", str(spec), store, "--out", out])
     assert res.exit_code == 0 and "note:" not in res.output, res.output
-    want = f"note: t1: {out} holds this trial id's outputs from another store, {Path(store).resolve()}"
+    want = f"note: t1: the last run into {out} took this trial id from another store, {Path(store).resolve()}"
     for cmd in ("plan", "run"):
         res = runner.invoke(app, [cmd, str(spec), str(tmp_path / "copy.zarr"), "--out", out])
         assert res.exit_code == 0 and want in _flat(res.output), (cmd, res.output)

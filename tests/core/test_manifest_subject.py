@@ -35,6 +35,11 @@ def test_another_subject_replaces_the_manifest_columns() -> None:
     # (a caller of the version before it) given columns are merged over the store's
     assert manifest_changes(info, {}, None) == {}
     assert manifest_changes(info, {"condition": "post"}, None) == {"manifest": {"name": "Jane Doe", "condition": "post"}}
+    # ... and another subject replaces the columns, as the three-argument version did
+    assert manifest_changes(info, {"condition": "post"}, "S09") == {"manifest": {"condition": "post"},
+                                                                    "subject_id": "S09"}
+    assert manifest_changes(info, {"condition": "post"}, "P001", from_manifest=False) == {
+        "manifest": {"name": "Jane Doe", "condition": "post"}}
 
 
 def test_a_run_with_another_subject_drops_the_earlier_personal_columns(tmp_path: Path) -> None:

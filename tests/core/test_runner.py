@@ -416,7 +416,13 @@ def test_another_store_under_a_trial_id_already_in_out_is_named(tmp_path: Path) 
     assert run_pipeline(p, resolve_trials([str(tmp_path / "stores" / "t0.zarr")]), out).notes == []
     res = run_pipeline(p, resolve_trials([str(copy)]), out)
     (note,) = res.notes
-    assert note.startswith(f"t0: {out.out_dir} holds this trial id's outputs from another store, "
-                           f"{(tmp_path / 'stores' / 't0.zarr').resolve()}") and note.endswith(str(copy))
+    assert note.startswith(f"t0: the last run into {out.out_dir} took this trial id from another store, "
+                           f"{(tmp_path / 'stores' / 't0.zarr').resolve()}") and note.endswith("in their place")
+    assert str(copy) in note
     assert json.loads((out.out_dir / "run-report.json").read_text())["notes"] == [note]
     assert run_pipeline(p, resolve_trials(make), opts).notes == []  # the recording again: its own store
+    # a run report of unexpected shape (hand-edited, another tool's) gives no note and no traceback
+    for bad in ({"trials": 5}, {"trials": [{"trial": "t0", "store_path": 7}]}, [1, 2],
+                {"trials": [{"trial": "t0", "store_path": "relative/t0.zarr"}]}):
+        (out.out_dir / "run-report.json").write_text(json.dumps(bad))
+        assert run_pipeline(p, resolve_trials([str(copy)]), out).notes == [], bad
