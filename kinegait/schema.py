@@ -69,7 +69,9 @@ def _accept_quantities(config_schema: dict[str, Any]) -> None:
             continue
         keep = {k: prop.pop(k) for k in ("default", "description", "title") if k in prop}
         number = [m for m in members if m is not prop] or [dict(prop)]
-        signed = not any(m.get(k, -1) >= 0 for m in number for k in ("minimum", "exclusiveMinimum"))
+        # unsigned only where every numeric branch refuses negatives (a union may allow them)
+        signed = not all(any(m.get(k, -1) >= 0 for k in ("minimum", "exclusiveMinimum"))
+                         for m in number if m.get("type") in ("number", "integer"))
         prop.clear()
         prop.update(keep, anyOf=[*number, {"type": "string", "pattern": _quantity_pattern(unit, signed)}])
 

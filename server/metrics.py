@@ -112,9 +112,10 @@ def _mean_sd(curves: np.ndarray) -> dict[str, Any]:
     filled = np.where(ok, curves, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = filled.sum(axis=0) / n
-        sd = np.sqrt((np.where(ok, curves - mean, 0.0) ** 2).sum(axis=0) / n)
-    if curves.shape[0] == 1:  # one stride has no SD: null, as the local report's knee_cycle gives it
-        sd = np.full(CYCLE_SAMPLES, np.nan)
+        # the sample SD (n - 1), null where fewer than two strides have a value: as the local
+        # report's knee_cycle (spatiotemporal 3, nanstd ddof=1), so the viewer's band is report.html's
+        sd = np.where(n >= 2, np.sqrt((np.where(ok, curves - mean, 0.0) ** 2).sum(axis=0) / np.maximum(n - 1, 1)),
+                      np.nan)
     return {"mean": _json_list(mean), "sd": _json_list(sd), "n": int(curves.shape[0])}
 
 

@@ -278,8 +278,9 @@ def register(app: typer.Typer) -> None:
         """Simulate a small cohort, run the paper's pipeline on it and print results against truth."""
         if out.exists():
             if not out.is_dir() or (any(out.iterdir()) and not is_demo_folder(out)):
-                typer.echo(f"error: {out} exists and was not written by kinegait demo (the demo replaces its --out "
-                           "folder); choose another --out", err=True)
+                typer.echo(f"error: {out} exists and has no {DEMO_MARKER} marker, so it was not written by "
+                           "kinegait demo (the demo replaces its --out folder); choose another --out (a folder of "
+                           "an older demo, from before the marker, is to be removed by hand)", err=True)
                 raise typer.Exit(2)
             shutil.rmtree(out)
         raise typer.Exit(run_demo(out, subjects, trials, duration_s, seed, mocap, typer.echo))

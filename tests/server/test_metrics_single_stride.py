@@ -1,5 +1,6 @@
-"""The server's knee-cycle summary of one stride has no SD (null), as the local report's
-knee_cycle (spatiotemporal 3) has it; before, the server gave 0.0, as if there were no variability."""
+"""The server's knee-cycle summary has the local report's SD: the sample SD (n - 1), null where
+fewer than two strides have a value (spatiotemporal 3's knee_cycle); before, the server gave the
+population SD, and 0.0 for one stride, as if there were no variability."""
 
 from __future__ import annotations
 
@@ -15,4 +16,7 @@ def test_one_stride_has_a_null_sd_and_two_a_real_one() -> None:
     assert got["L"]["mean"][-1] == 60.0
     two = np.concatenate([one, one + 2.0], axis=1)
     sd = cycle_knee_from_array(two)["L"]["sd"]
-    assert sd[0] == 1.0 and all(v is not None for v in sd)
+    assert sd[0] == round(float(np.nanstd(two[0, :, 0], ddof=1)), 3) == 1.414 and all(v is not None for v in sd)
+    two[0, 1, :10] = np.nan  # the second stride misses the first samples: one value there, no SD
+    sd = cycle_knee_from_array(two)["L"]["sd"]
+    assert sd[:10] == [None] * 10 and sd[10] == 1.414
