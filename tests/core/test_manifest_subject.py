@@ -23,6 +23,11 @@ def _store(path: Path, info: TrialInfo) -> None:
                                  np.arange(2, dtype=np.int64) * 33333)
 
 
+def _pipeline(source: str):
+    """A two-node pipeline: the given source, then the kgtest plugin kg-bright."""
+    return pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": source}, "d": {"use": "kg-bright"}}})
+
+
 def test_another_subject_replaces_the_manifest_columns() -> None:
     info = TrialInfo(trial_id="t", subject_id="P001", manifest={"name": "Jane Doe", "condition": "pre"})
     assert manifest_changes(info, {"condition": "post"}, "S01", from_manifest=True) == {
@@ -46,9 +51,7 @@ def test_a_run_with_another_subject_drops_the_earlier_personal_columns(tmp_path:
     _store(tmp_path / "t1.zarr", TrialInfo(trial_id="t1", subject_id="S01", manifest={"condition": "healthy"}))
     (tmp_path / "clinic.csv").write_text("trial,subject,condition,name\nt1.zarr,P001,healthy,Jane Doe\n")
     (tmp_path / "study.csv").write_text("trial,subject,condition\nt1.zarr,S01,healthy\n")
-    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "trial-store"},
-                                                                   "d": {"use": "kg-bright"}}})
-    opts = RunOptions(out_dir=tmp_path / "o")
+    p, opts = _pipeline("trial-store"), RunOptions(out_dir=tmp_path / "o")
     run_pipeline(p, resolve_trials([str(tmp_path / "clinic.csv")]), opts)
     assert TrialStore.open(tmp_path / "t1.zarr").info.manifest["name"] == "Jane Doe"
     rows = {r["node"]: r for r in plan_pipeline(p, resolve_trials([str(tmp_path / "study.csv")]), opts)}
@@ -62,9 +65,7 @@ def test_a_manifest_without_the_name_column_removes_the_name_for_the_same_subjec
     _store(tmp_path / "t1.zarr", TrialInfo(trial_id="t1", subject_id="P001", manifest={}))
     (tmp_path / "clinic.csv").write_text("trial,subject,condition,name\nt1.zarr,P001,pre,Jane Doe\n")
     (tmp_path / "share.csv").write_text("trial,subject,condition\nt1.zarr,P001,pre\n")
-    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "trial-store"},
-                                                                   "d": {"use": "kg-bright"}}})
-    opts = RunOptions(out_dir=tmp_path / "o")
+    p, opts = _pipeline("trial-store"), RunOptions(out_dir=tmp_path / "o")
     run_pipeline(p, resolve_trials([str(tmp_path / "clinic.csv")]), opts)
     assert TrialStore.open(tmp_path / "t1.zarr").info.manifest == {"condition": "pre", "name": "Jane Doe"}
     run_pipeline(p, resolve_trials([str(tmp_path / "share.csv")]), opts)
@@ -81,9 +82,7 @@ def test_a_new_manifest_row_for_an_imported_recording_replaces_its_columns(tmp_p
     (tmp_path / "walk.synth.yaml").write_text("n_frames: 12\nseed: 1\n")
     (tmp_path / "clinic.csv").write_text("trial,subject,condition,name\nwalk.synth.yaml,P001,pre,Jane Doe\n")
     (tmp_path / "share.csv").write_text("trial,subject,condition\nwalk.synth.yaml,S09,pre\n")
-    p = pipeline_from_dict({"kinegait": 1, "name": "m", "stages": {"s": {"use": "kg-synth"},
-                                                                   "d": {"use": "kg-bright"}}})
-    opts = RunOptions(out_dir=tmp_path / "o")
+    p, opts = _pipeline("kg-synth"), RunOptions(out_dir=tmp_path / "o")
     run_pipeline(p, resolve_trials([str(tmp_path / "clinic.csv")]), opts)
     store = tmp_path / "o" / "walk.zarr"
     assert TrialStore.open(store).info.manifest == {"condition": "pre", "name": "Jane Doe"}
