@@ -39,7 +39,7 @@ from kinegait.registry import registry
 from kinegait.spec import Pipeline
 from kinegait.stage import DispatchStage, SourceStage, Stage, StageContext
 from kinegait.store import StoreError, TrialStore, clean_tmp, remove_empty_tmp_dir
-from kinegait.trial import TrialInfo
+from kinegait.trial import OWN_SUBJECT, TrialInfo, source_identity
 
 DEFAULT_CHUNK_FRAMES = 256
 
@@ -156,6 +156,16 @@ def manifest_changes(info: TrialInfo, manifest: dict[str, str], subject_id: str 
     return changes
 
 
+def row_subject(info: TrialInfo, subject_id: str | None, from_manifest: bool) -> str | None:
+    """The subject a manifest row gives an imported store: its subject cell, else (an empty cell)
+    the recording's own subject recorded at import, as a fresh import would give it; None (keep
+    the store's) without a manifest or for stores imported before that was recorded."""
+    if subject_id or not from_manifest:
+        return subject_id
+    own = (info.source or {}).get(OWN_SUBJECT)
+    return str(own) if own else None
+
+
 def execute_source(task: SourceTask) -> dict[str, Any]:
     """Materialise one trial input into its store (or reuse the store), return its key."""
     _worker_setup()
@@ -181,9 +191,10 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
         old: TrialStore | None = None
         if TrialStore.is_store(task.store):
             old = TrialStore.open(task.store, mode="r")
-            if not task.force and old.info.source == want:
+            if not task.force and source_identity(old.info.source) == want:
                 reason = "same input already imported"
-                changes = manifest_changes(old.info, task.manifest, task.subject_id, from_manifest=bool(task.where))
+                changes = manifest_changes(old.info, task.manifest, row_subject(old.info, task.subject_id, bool(task.where)),
+                                           from_manifest=bool(task.where))
                 if changes:  # a new manifest row for the same recording: as for a given store (above)
                     old = TrialStore.open(task.store, mode="r+")
                     old.update_info(**changes)
@@ -192,13 +203,14 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
                         "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(old),
                         "reason": reason}
         manifest = dict(task.manifest)
-        info = TrialInfo(trial_id=task.trial_id, subject_id=task.subject_id or "unknown", manifest=manifest,
-                         source=want)
+        # the recording's own subject first (the source may read it from the file), the row's after
+        info = TrialInfo(trial_id=task.trial_id, subject_id="unknown", manifest=manifest, source=want)
         ctx = StageContext(trial=info, node=task.node, out_dir=Path(task.out_dir), store_path=Path(task.store))
         with TrialStore.create(task.store, info, overwrite=True, keep_products_of=old) as store:
             stage.materialize(ctx, task.src, store)
             # The source may have learned facts (intrinsics, rate); keep ids from the manifest.
-            fixed: dict[str, Any] = {"trial_id": task.trial_id, "source": want}
+            fixed: dict[str, Any] = {"trial_id": task.trial_id,
+                                     "source": {**want, OWN_SUBJECT: store.info.subject_id}}
             if task.subject_id:
                 fixed["subject_id"] = task.subject_id
             if manifest:
@@ -916,11 +928,12 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
                     "input": p.trial.src, "fingerprint": src_cls(src_node.config).fingerprint(p.trial.src)}
             if opts.force or opts.from_node == src_node.id:
                 status, reason = "run", "forced"
-            elif store.info.source != want:
+            elif source_identity(store.info.source) != want:
                 status, reason = "run", _changed_input(store.info, p.trial.src)
             else:
                 status, reason = "cached", "same input already imported"
-                changes = manifest_changes(store.info, dict(p.trial.manifest), p.trial.subject_id,
+                changes = manifest_changes(store.info, dict(p.trial.manifest),
+                                           row_subject(store.info, p.trial.subject_id, bool(p.trial.where)),
                                            from_manifest=bool(p.trial.where))
         if changes and store is not None:
             what = _changed_facts(trial_facts_parts(store.info), trial_facts_parts(store.info.model_copy(update=changes)))

@@ -39,7 +39,7 @@ from kinegait.artifacts import (
     Markers,
     Scene,
 )
-from kinegait.trial import TrialInfo
+from kinegait.trial import TrialInfo, source_identity
 from kinegait.units import convert_quantity, looks_like_quantity, unit_of_field
 
 if TYPE_CHECKING:
@@ -180,7 +180,7 @@ class SourceStage(Stage):
         """Identity of the raw data in ``store``: the root of every downstream cache key."""
         from kinegait.hashing import hash_json
 
-        return store.frames_key or hash_json(store.info.source)
+        return store.frames_key or hash_json(source_identity(store.info.source))
 
 
 class CleanStage(Stage):

@@ -50,6 +50,17 @@ class SceneCalibration(BaseModel):
     )
 
 
+#: key of an imported store's ``source`` record: the subject the recording itself gave (or
+#: "unknown"), before a manifest row's; not part of the input's identity
+OWN_SUBJECT = "own_subject"
+
+
+def source_identity(source: dict[str, Any] | None) -> dict[str, Any]:
+    """What an imported store's ``source`` record says of its input (plugin, version, config, input
+    file, fingerprint): the record without :data:`OWN_SUBJECT`."""
+    return {k: v for k, v in (source or {}).items() if k != OWN_SUBJECT}
+
+
 class TrialInfo(BaseModel):
     """Root attributes of a trial store."""
 

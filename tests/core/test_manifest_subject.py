@@ -79,7 +79,7 @@ def test_a_new_manifest_row_for_an_imported_recording_replaces_its_columns(tmp_p
     """The same recording (imported into --out, its input unchanged) given with a new manifest row:
     the row's columns and subject replace the imported store's, in plan and run (the review found
     the name kept: the cached import never looked at the row)."""
-    (tmp_path / "walk.synth.yaml").write_text("n_frames: 12\nseed: 1\n")
+    (tmp_path / "walk.synth.yaml").write_text("n_frames: 12\nseed: 1\nsubject: S07\n")  # the recording's own
     (tmp_path / "clinic.csv").write_text("trial,subject,condition,name\nwalk.synth.yaml,P001,pre,Jane Doe\n")
     (tmp_path / "share.csv").write_text("trial,subject,condition\nwalk.synth.yaml,S09,pre\n")
     p, opts = _pipeline("kg-synth"), RunOptions(out_dir=tmp_path / "o")
@@ -97,3 +97,13 @@ def test_a_new_manifest_row_for_an_imported_recording_replaces_its_columns(tmp_p
     # the recording on its own (no manifest): the store keeps what the last row gave it
     run_pipeline(p, resolve_trials([str(tmp_path / "walk.synth.yaml")]), opts)
     assert TrialStore.open(store).info.manifest == {"condition": "pre"}
+    assert TrialStore.open(store).info.subject_id == "S09"
+    # a row with an empty subject cell: the recording's own subject, as a fresh import gives it
+    # (the second review: S09 stayed, while --force gave the recording's)
+    (tmp_path / "nosubj.csv").write_text("trial,subject,condition\nwalk.synth.yaml,,pre\n")
+    rows = {r["node"]: r for r in plan_pipeline(p, resolve_trials([str(tmp_path / "nosubj.csv")]), opts)}
+    assert rows["s"]["status"] == "update" and "subject_id" in rows["s"]["reason"], rows["s"]
+    run_pipeline(p, resolve_trials([str(tmp_path / "nosubj.csv")]), opts)
+    assert TrialStore.open(store).info.subject_id == "S07"
+    run_pipeline(p, resolve_trials([str(tmp_path / "nosubj.csv")]), RunOptions(out_dir=tmp_path / "o", force=True))
+    assert TrialStore.open(store).info.subject_id == "S07"
