@@ -374,6 +374,10 @@ def _validate_config(node_id: str, cls: type[Stage], raw: Any, locs: dict[Path_,
                     else:
                         hint += (f"; the key is inherited from {where.file}: 'with: null' beside 'use: {cls.name}' "
                                  f"in {use_loc.file} drops the inherited config")
+                elif where and use_loc and use_loc.file == "<command line>" and where.file != "<command line>":
+                    # --set NODE.use=... swapped the plugin; the spec's config is for the old one
+                    hint += (f"; the key is {where.file}'s config for the plugin that --set {node_id}.use replaced: "
+                             f"add --set {node_id}.with=null to drop it")
                 errors.append(SpecError(where, _fmt_path(path), f"unknown config key for {cls.name}", hint))
             elif e["type"] == "missing":
                 errors.append(SpecError(where, _fmt_path(path), f"required config key missing for {cls.name}"))

@@ -190,6 +190,13 @@ def test_a_swapped_plugin_names_the_inherited_config(tmp_path: Path) -> None:
     child.write_text("kinegait: 1\nname: child\nextends: base.yaml\nstages:\n  fill: {use: kg-fail, with: null}\n")
     p = load_pipeline(child, sets=["fill.with.trial_pattern=x*"])  # was 'cannot set a key inside a non-mapping'
     assert p.nodes["fill"].config_dict()["trial_pattern"] == "x*"
+    # a swap on the command line: the hint says how to drop the spec's config from there too
+    with pytest.raises(SpecErrors) as info:
+        load_pipeline(tmp_path / "base.yaml", sets=["fill.use=kg-fail"])
+    (err,) = info.value.errors
+    assert "add --set fill.with=null to drop it" in err.hint, err.hint
+    p = load_pipeline(tmp_path / "base.yaml", sets=["fill.use=kg-fail", "fill.with=null"])
+    assert p.nodes["fill"].plugin.name == "kg-fail"
     # a typo given on the command line is not "inherited from <command line>"
     with pytest.raises(SpecErrors) as info:
         load_pipeline(child, sets=["fill.with.trial_patern=x*"])
