@@ -55,7 +55,7 @@ def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarra
     n = store.n_frames
     if n == 0:  # a motion-capture store ("0..-1" said nothing)
         raise StoreError(f"{store_path}: no IR / depth frames to draw (a store of marker trajectories only, "
-                         "e.g. imported from motion capture)")
+                         "e.g. imported from motion capture, or a recording stopped before its first frame)")
     if not 0 <= frame < n:
         raise StoreError(f"{store_path}: frame {frame} out of range (the store has {n} frames, 0..{n - 1})")
     fr = store.read_frames(range(frame, frame + 1))
