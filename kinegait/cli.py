@@ -219,10 +219,7 @@ def print_summary(result: Any) -> None:
     for node, row in summarize(result.results).items():
         t.add_row(node, *(str(int(row[k])) for k in ("ran", "cached", "failed", "skipped")), f"{row['seconds']:.2f}")
     out.print(t)
-    for r in result.results:  # another file under a trial id already imported into --out
-        if str(r.get("reason", "")).startswith("replaces the store imported from"):
-            out.print(f"note: {r['trial']}: {r['reason']}", markup=False, highlight=False, soft_wrap=True)
-    for text in getattr(result, "notes", []):
+    for text in result.notes:
         out.print(f"note: {text}", markup=False, highlight=False, soft_wrap=True)
     queued = sum(r["queued"] for r in result.receipts)
     if queued:

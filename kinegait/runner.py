@@ -217,9 +217,12 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
                 fixed["manifest"] = {**store.info.manifest, **manifest}
             store.update_info(**fixed)
         store = TrialStore.open(task.store, mode="r")
-        return {"trial": task.trial_id, "node": task.node, "status": "ran", "key": source_key(store, stage),
-                "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(store),
-                "reason": "missing" if old is None else _changed_input(old.info, task.src)}
+        out = {"trial": task.trial_id, "node": task.node, "status": "ran", "key": source_key(store, stage),
+               "seconds": time.perf_counter() - t0, "store": task.store, "n_frames": stage.frame_count(store),
+               "reason": "missing" if old is None else _changed_input(old.info, task.src)}
+        if old is not None and _replaced_input(old.info, task.src):
+            out["replaced_input"] = True  # the run's notes name it (run_pipeline)
+        return out
     except Exception as exc:  # reported per trial; the cohort goes on
         return _failed(task, exc, f"reading {task.src}" + (f" ({task.where})" if task.where else ""))
 
@@ -712,6 +715,8 @@ def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
                 keys.append(k)
             src_results = ex.compute(dsk, keys, lambda k, r: note(r))
             result.results.extend(src_results[k] for k in keys)
+            # another file under a trial id already imported into --out
+            result.notes.extend(f"{r['trial']}: {r['reason']}" for r in (src_results[k] for k in keys) if r.get("replaced_input"))
             # phase 2: nodes (decided here, in the coordinator; workers only execute)
             dsk = {}
             final_keys: list[str] = []
@@ -829,13 +834,18 @@ def replaced_outputs(plans: list[TrialPlan], out_dir: Path) -> list[str]:
     return notes
 
 
-def _changed_input(old: TrialInfo, src: str) -> str:
-    """Why an imported store is imported again: its input file changed, or another file (a trial of
-    the same id from elsewhere) replaces it, which the run names (the earlier import is replaced)."""
+def _replaced_input(old: TrialInfo, src: str) -> str | None:
+    """The earlier input of an imported store when ``src`` is another file (a trial of the same id
+    from elsewhere), else None."""
     before = str((old.source or {}).get("input") or "")
-    if before and Path(before).resolve() != Path(src).resolve():
-        return f"replaces the store imported from {before} (the same trial id)"
-    return "input changed"
+    return before if before and Path(before).resolve() != Path(src).resolve() else None
+
+
+def _changed_input(old: TrialInfo, src: str) -> str:
+    """Why an imported store is imported again: its input file changed, or another file replaces it,
+    which the run names (the earlier import is replaced)."""
+    before = _replaced_input(old, src)
+    return f"replaces the store imported from {before} (the same trial id)" if before else "input changed"
 
 
 def _subject_of(plan: TrialPlan) -> str:
