@@ -43,6 +43,13 @@ def _config(distance_m: float, height_m: float, marker_diameter_m: float, hollow
                                "jitter_us": 0.0} if no_noise else {}))
 
 
+#: Full strides of a generated walk when ``--n-strides`` is not given, the same for ``simulate trial``
+#: and ``simulate cohort`` (``trial`` made 4 and ``cohort`` 3). 3, not the simulator's own 4: the cohorts
+#: the README's figures were measured on (held-out cohort, ablation and scale runs) were simulated with
+#: ``simulate cohort``'s default, so its trials stay as they were.
+N_STRIDES = 3
+
+
 @sim_app.command("trial")
 def trial(
     out: Annotated[Path, typer.Argument(help="trial store to write (OUT.zarr)")],
@@ -50,7 +57,7 @@ def trial(
     seed: Annotated[int, typer.Option(help="random seed (gait variability, noise, dropped frames)")] = 0,
     motion: Annotated[Path | None, typer.Option(help="render this motion file (.c3d/.trc/.npz) instead")] = None,
     static: Annotated[bool, typer.Option("--static", help="a standing trial for subject modelling")] = False,
-    n_strides: Annotated[int, typer.Option(help="full strides of the generated walk")] = 4,
+    n_strides: Annotated[int, typer.Option(help="full strides of the generated walk")] = N_STRIDES,
     duration: Annotated[float, typer.Option(help="length of a --static trial, s")] = 3.0,
     height: Annotated[float, typer.Option("--subject-height", help="subject height, m")] = 1.75,
     subject: Annotated[str, typer.Option(help="subject id")] = "S01",
@@ -124,7 +131,7 @@ def cohort(
     trials: Annotated[int, typer.Option(min=1, help="walking trials per subject")] = 8,
     pattern: Annotated[str | None, typer.Option(help=f"{PATTERN_HELP}; default: subjects cycle through them")] = None,
     seed: Annotated[int, typer.Option(help="cohort seed")] = 0,
-    n_strides: Annotated[int, typer.Option(help="full strides per trial")] = 3,
+    n_strides: Annotated[int, typer.Option(help="full strides per trial")] = N_STRIDES,
     static: Annotated[bool, typer.Option("--static/--no-static", help="a static trial per subject (static/)")] = True,
     distance_m: Annotated[float, typer.Option("--distance", help="camera distance from the walkway, m")] = 2.75,
     marker_diameter_m: Annotated[float, typer.Option("--marker-diameter", help="marker diameter, m")] = 0.025,

@@ -134,3 +134,26 @@ def test_motion_option_that_is_a_folder_says_so(tmp_path: Path) -> None:
     r = CliRunner().invoke(_app(), ["simulate", "trial", str(tmp_path / "o.zarr"), "--motion", str(tmp_path)])
     assert r.exit_code == 2, r.output
     assert f"--motion {tmp_path}: is a folder" in r.output
+
+
+def test_trial_and_cohort_default_to_the_same_strides(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The user walk-through: `simulate trial` made 4 strides by default and `simulate cohort` 3."""
+    from kinegait.stages.source import simulated
+
+    asked: dict[str, object] = {}
+
+    def fake_trial(out: Path, spec: dict, **kw: object) -> Path:
+        asked["trial"] = spec["n_strides"]
+        raise ValueError("stop here")  # the command reports it (exit 2) before opening a store
+
+    def fake_cohort(out: Path, *a: object, n_strides: int | None = None, **kw: object) -> list:
+        asked["cohort"] = n_strides
+        return []
+
+    monkeypatch.setattr(simulated, "simulate_trial", fake_trial)
+    monkeypatch.setattr(simulated, "simulate_cohort", fake_cohort)
+    r = CliRunner().invoke(_app(), ["simulate", "trial", str(tmp_path / "t.zarr")])
+    assert r.exit_code == 2 and "stop here" in r.output, r.output
+    r = CliRunner().invoke(_app(), ["simulate", "cohort", str(tmp_path / "c")])
+    assert r.exit_code == 0, r.output
+    assert asked["trial"] == asked["cohort"] == simulate_cmd.N_STRIDES, asked
