@@ -101,6 +101,8 @@ class Settings:
     #: Log-in throttling: this many failures of one username within the window lock it for the window.
     login_max_failures: int = 5
     login_window_s: float = 300.0
+    #: Time a retirement of master keys waits for uploads that wrapped with the old key to commit, s.
+    key_retire_grace_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,17 @@ def verify_password(hasher: PasswordHasher, stored: str, password: str) -> bool:
         return False
 
 
+def _file_stamp(path: Path | None) -> tuple[int, int, int] | None:
+    """(mtime ns, size, inode) of ``path``, None when it is not there (a changed file changes it)."""
+    if path is None:
+        return None
+    try:
+        st = Path(path).stat()
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size, st.st_ino
+
+
 def _sha256(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -148,6 +161,8 @@ class Service:
         migrate(self.engine)
         self.sessions: sessionmaker[Session] = session_factory(self.engine)
         self.keyring = crypto.Keyring.load(settings.key_file, create=settings.create_key)
+        self._keyring_lock = threading.Lock()
+        self._keyring_stamp = _file_stamp(self.keyring.path)
         self._transport_priv, self.transport_public = self._load_transport_key()
         self._failures: dict[str, list[float]] = {}
         self._failures_lock = threading.Lock()
@@ -172,38 +187,84 @@ class Service:
                                                                       row.key_version), TRANSPORT_SECRET)
             return crypto.b64d(fields["key"]), row.public
 
+    def current_keyring(self) -> crypto.Keyring:
+        """The keyring, reloaded when its key file changed since it was read.
+
+        ``kinegait server rotate-key`` runs in another process while the server runs: without the
+        reload the server could not open the records re-wrapped with the new version, and kept
+        wrapping new records with the old one, which ``--retire`` then deletes (those records were
+        lost at the next start)."""
+        path = self.keyring.path
+        if path is None:  # from $KINEGAIT_MASTER_KEY: rotation is refused
+            return self.keyring
+        stamp = _file_stamp(path)
+        if stamp is not None and stamp != self._keyring_stamp:
+            with self._keyring_lock:
+                if stamp != self._keyring_stamp:
+                    ring = crypto.Keyring.parse(path.read_text(), str(path))
+                    ring.path = path
+                    self.keyring, self._keyring_stamp = ring, stamp
+        return self.keyring
+
     def rotate_master_key(self, *, save: bool = True) -> dict[str, int]:
         """Add a master key version and re-wrap every data key with it (then save the key file)."""
-        old_versions = set(self.keyring.keys)
-        new = self.keyring.add_version()
+        ring = self.current_keyring()
+        if save and ring.path is None:
+            # The new version would exist in this process only: every record re-wrapped with it
+            # would be lost when it ends.
+            raise crypto.CryptoError(f"the master key comes from ${crypto.MASTER_KEY_ENV}; rotate with a key file")
+        old_versions = set(ring.keys)
+        new = ring.add_version()
         n = 0
         with self.sessions() as s:
             for p in s.scalars(select(Patient)):
-                env = crypto.rewrap(self.keyring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version),
-                                    p.pseudo_id)
+                env = crypto.rewrap(ring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version), p.pseudo_id)
                 p.wrapped_key, p.key_version = env.wrapped_key, env.key_version
                 n += 1
             for sec in s.scalars(select(ServerSecret)):
-                env = crypto.rewrap(self.keyring, crypto.Envelope(sec.ciphertext, sec.wrapped_key, sec.key_version),
+                env = crypto.rewrap(ring, crypto.Envelope(sec.ciphertext, sec.wrapped_key, sec.key_version),
                                     sec.name)
                 sec.wrapped_key, sec.key_version = env.wrapped_key, env.key_version
-            if save and self.keyring.path is not None:
+            if save and ring.path is not None:
                 # The key file gains the new version before the rewrapped rows are committed, so a
                 # crash in between leaves rows that the (still listed) old version opens.
-                self.keyring.save()
+                ring.save()
+                self._keyring_stamp = _file_stamp(ring.path)
             s.commit()
         return {"active": new, "records": n, "previous_versions": len(old_versions)}
 
-    def retire_old_keys(self) -> list[int]:
-        """Drop master key versions no record uses any more; returns the dropped versions."""
+    def retire_old_keys(self, grace_s: float | None = None) -> list[int]:
+        """Drop master key versions no record uses any more; returns the dropped versions.
+
+        A running server reloads the key file before it wraps a data key
+        (:meth:`current_keyring`), but one that read it just before the rotation may still commit
+        a record wrapped with the old version: after ``grace_s`` (default
+        ``settings.key_retire_grace_s``) such records are re-wrapped with the active version
+        before the old versions are deleted."""
+        ring = self.current_keyring()
+
+        def in_use() -> set[int]:
+            with self.sessions() as s:
+                return set(s.scalars(select(Patient.key_version).distinct())) | set(
+                    s.scalars(select(ServerSecret.key_version).distinct()))
+
+        drop = [v for v in ring.keys if v not in in_use() and v != ring.active]
+        if not drop:
+            return []
+        time.sleep(self.settings.key_retire_grace_s if grace_s is None else grace_s)
         with self.sessions() as s:
-            used = set(s.scalars(select(Patient.key_version).distinct())) | set(
-                s.scalars(select(ServerSecret.key_version).distinct()))
-        drop = [v for v in self.keyring.keys if v not in used and v != self.keyring.active]
+            for row in [*s.scalars(select(Patient).where(Patient.key_version.in_(drop))),
+                        *s.scalars(select(ServerSecret).where(ServerSecret.key_version.in_(drop)))]:
+                context = row.pseudo_id if isinstance(row, Patient) else row.name
+                data = row.personal if isinstance(row, Patient) else row.ciphertext
+                env = crypto.rewrap(ring, crypto.Envelope(data, row.wrapped_key, row.key_version), context)
+                row.wrapped_key, row.key_version = env.wrapped_key, env.key_version
+            s.commit()
         for v in drop:
-            del self.keyring.keys[v]
-        if drop and self.keyring.path is not None:
-            self.keyring.save()
+            del ring.keys[v]
+        if ring.path is not None:
+            ring.save()
+            self._keyring_stamp = _file_stamp(ring.path)
         return drop
 
     # -- audit
@@ -377,11 +438,11 @@ class Service:
         return v
 
     def personal(self, p: Patient) -> dict[str, Any]:
-        return crypto.open_record(self.keyring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version),
+        return crypto.open_record(self.current_keyring(), crypto.Envelope(p.personal, p.wrapped_key, p.key_version),
                                   p.pseudo_id)
 
     def set_personal(self, p: Patient, fields: dict[str, Any]) -> None:
-        env = crypto.seal_record(self.keyring, fields, p.pseudo_id)
+        env = crypto.seal_record(self.current_keyring(), fields, p.pseudo_id)
         p.personal, p.wrapped_key, p.key_version = env.ciphertext, env.wrapped_key, env.key_version
 
     # -- uploads

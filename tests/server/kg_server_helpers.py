@@ -54,7 +54,7 @@ class World:
 def make_world(tmp: Path, db_url: str | None = None) -> World:
     settings = Settings(db_url=db_url or f"sqlite:///{tmp / 'server.db'}", key_file=tmp / "master.key",
                         max_upload_bytes=2_000_000, max_artifact_bytes=1_000_000, research_min_group=1,
-                        argon2_time_cost=1, argon2_memory_kib=1024)
+                        argon2_time_cost=1, argon2_memory_kib=1024, key_retire_grace_s=0.0)
     svc = Service(settings)
     w = World(svc=svc, client=TestClient(create_app(service=svc)), tmp=tmp)
     svc.create_clinic("Clinic A")
