@@ -28,7 +28,7 @@ from kinegait.artifacts import Artifact, Frames, artifact_types
 from kinegait.errors import StoreError
 from kinegait.framereader import FrameStack, local_chunk_dir
 from kinegait.hashing import ArrayHasher
-from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo
+from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo, fact_problems
 
 if TYPE_CHECKING:
     from zarr.core.array_spec import ArrayConfigParams
@@ -283,11 +283,15 @@ class TrialStore:
             raise StoreError(f"{meta_file}: attribute {key}: {bad['msg']}, got {bad.get('input')!r}{more}") from exc
         except Exception as exc:
             raise StoreError(f"{meta_file}: invalid trial attributes: {exc}") from exc
-        for key in ("frame_rate_hz", "width", "height", "depth_unit_mm"):
-            # stages divide by these; a non-positive value gave a silent run with wrong figures
-            if not getattr(info, key) > 0:
-                raise StoreError(f"{meta_file}: attribute kinegait.{key}: {getattr(info, key)!r}, expected a positive "
-                                 "number")
+        problems = fact_problems(frame_rate_hz=info.frame_rate_hz, depth_unit_mm=info.depth_unit_mm, width=info.width,
+                                 height=info.height, intrinsics=info.intrinsics,
+                                 floor_corners_camera_m=info.scene.floor_corners_camera_m)
+        if problems:
+            # stages divide by and project with these: a silent run with wrong figures, or an overflow
+            # or undistortion error stages later that named no file
+            key, why = problems[0]
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise StoreError(f"{meta_file}: attribute kinegait.{key}: {why}{more}")
         if "intrinsics" not in attrs and (p / "frames").is_dir():
             # every writer stores them; without them the stages would silently project with the factory defaults
             raise StoreError(f"{meta_file}: attribute kinegait.intrinsics is missing (a store with frames needs its "

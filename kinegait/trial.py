@@ -6,6 +6,7 @@ Parameters of algorithms never live here; they live in each stage's frozen Confi
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -59,6 +60,63 @@ def source_identity(source: dict[str, Any] | None) -> dict[str, Any]:
     """What an imported store's ``source`` record says of its input (plugin, version, config, input
     file, fingerprint): the record without :data:`OWN_SUBJECT`."""
     return {k: v for k, v in (source or {}).items() if k != OWN_SUBJECT}
+
+
+#: Largest plausible floor-corner coordinate, m: a Kinect sees 0.5-8 m (millimetres given for metres read 1750).
+MAX_FLOOR_COORD_M = 20.0
+#: Smallest plausible floor square, m^2 (four corners at one point or on one line span none).
+MIN_FLOOR_AREA_M2 = 0.01
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _triangle_area(a: Any, b: Any, c: Any) -> float:
+    u = [b[i] - a[i] for i in range(3)]
+    v = [c[i] - a[i] for i in range(3)]
+    cross = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+    return 0.5 * math.sqrt(sum(x * x for x in cross))
+
+
+def fact_problems(*, frame_rate_hz: float, depth_unit_mm: float, width: int, height: int,
+                  intrinsics: Intrinsics | None, floor_corners_camera_m: Any) -> list[tuple[str, str]]:
+    """``(key, what is wrong)`` for each trial fact no stage can use: a rate, depth unit or size not
+    finite and positive, a focal length not finite and positive (px), a principal point or
+    distortion term not finite, floor corners that are not 4 finite (x, y, z) points in metres
+    spanning a floor square. Stages divide by and project with these; such values gave overflow
+    errors or undistortion failures stages later, or a silent run with wrong figures."""
+    out: list[tuple[str, str]] = []
+    for key, v, unit in (("frame_rate_hz", frame_rate_hz, "Hz"), ("depth_unit_mm", depth_unit_mm, "mm per count"),
+                         ("width", width, "px"), ("height", height, "px")):
+        if not (_finite(v) and v > 0):
+            out.append((key, f"{v!r}, expected a positive number ({unit})"))
+    if intrinsics is not None:
+        for key in ("fx", "fy"):
+            v = getattr(intrinsics, key)
+            if not (_finite(v) and v > 0):
+                out.append((f"intrinsics.{key}", f"{v!r}, expected a positive focal length in px"))
+        for key in ("cx", "cy", "k1", "k2", "k3", "p1", "p2", "k4", "k5", "k6"):
+            v = getattr(intrinsics, key)
+            if not _finite(v):
+                out.append((f"intrinsics.{key}", f"{v!r}, expected a finite number"))
+    if floor_corners_camera_m is not None:
+        c = floor_corners_camera_m
+        rows = c if isinstance(c, list | tuple) else None
+        ok = rows is not None and len(rows) == 4 and all(isinstance(r, list | tuple) and len(r) == 3 for r in rows)
+        key = "scene.floor_corners_camera_m"
+        if not ok or rows is None:
+            out.append((key, f"{c!r}, expected 4 corners of 3 coordinates (x, y, z) in m"))
+        elif not all(_finite(v) for r in rows for v in r):
+            out.append((key, f"{c!r}, expected finite coordinates in m"))
+        elif max(abs(v) for r in rows for v in r) > MAX_FLOOR_COORD_M:
+            out.append((key, f"{c!r}: a coordinate beyond {MAX_FLOOR_COORD_M:g} m (millimetres given for metres?)"))
+        else:
+            area = max(_triangle_area(rows[i], rows[j], rows[k]) for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)))
+            if area < MIN_FLOOR_AREA_M2 / 2:
+                # any order of the corners: the stages fit a plane through them
+                out.append((key, f"{c!r}: the corners lie on one point or line, expected the corners of a floor square"))
+    return out
 
 
 class TrialInfo(BaseModel):

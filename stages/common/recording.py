@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 
-from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS, Intrinsics, SceneCalibration
+from kinegait.trial import KINECT_V2_DEFAULT_INTRINSICS, Intrinsics, SceneCalibration, fact_problems
 
 if TYPE_CHECKING:
     from kinegait.store import TrialStore
@@ -59,6 +59,26 @@ class RecordingMeta:
     #: The recording's own trial and subject ids where it has them (a trial store does).
     trial_id: str | None = None
     subject_id: str | None = None
+    #: Where a fact came from, for errors: ``"intrinsics"`` / ``"scene"`` / ``"frame_rate_hz"`` ... -> a
+    #: file (``DIR/calib_ir.yaml``) or a file and topic; ``"*"`` for any other fact; else :attr:`path`.
+    sources: dict[str, str] = field(default_factory=dict)
+
+
+def check_meta(meta: RecordingMeta) -> None:
+    """Refuse facts no stage can use (:func:`kinegait.trial.fact_problems`: a focal length that is NaN,
+    0 or negative, an infinite rate, floor corners in mm ...), naming where they came from.
+
+    Without it such a recording was imported as a good store and failed stages later (an
+    OverflowError in identify, "undistortion did not converge" in clean) or ran to wrong figures."""
+    problems = fact_problems(frame_rate_hz=meta.frame_rate_hz, depth_unit_mm=meta.depth_unit_mm, width=meta.width,
+                             height=meta.height, intrinsics=meta.intrinsics,
+                             floor_corners_camera_m=meta.floor_corners_camera_m)
+    if problems:
+        key, why = problems[0]
+        head = key.split(".")[0]
+        where = meta.sources.get(head) or meta.sources.get("*") or meta.path
+        more = f" (and {len(problems) - 1} more: {', '.join(k for k, _ in problems[1:])})" if len(problems) > 1 else ""
+        raise RecordingError(f"{where}: {key}: {why}{more}")
 
 
 @dataclass(frozen=True)
@@ -194,6 +214,7 @@ class RecordingSink:
 
     def __init__(self, store: TrialStore, meta: RecordingMeta, *, unmirror: bool = False,
                  block_frames: int = 32) -> None:
+        check_meta(meta)
         self.store = store
         self.meta = meta
         self.flip = bool(unmirror and meta.mirrored)
@@ -300,6 +321,7 @@ __all__ = [
     "RecordingMeta",
     "RecordingReader",
     "RecordingSink",
+    "check_meta",
     "check_frame_array",
     "dropped_ranges",
     "frame_numbers_from_timestamps",

@@ -227,7 +227,8 @@ class AzureMkvReader(RecordingReader):
                    "k4a_depth_intrinsics": params, "calibration": where,
                    "note": "rational k4..k6 are not in TrialInfo.intrinsics (k1..k3, p1, p2 only)"}
         return RecordingMeta(format=self.format, path=str(self.path), width=w, height=h, frame_rate_hz=rate,
-                             depth_unit_mm=1.0, mirrored=False, intrinsics=k, sensor="azure-kinect", details=details)
+                             depth_unit_mm=1.0, mirrored=False, intrinsics=k, sensor="azure-kinect", details=details,
+                             sources={"intrinsics": where})
 
     @cached_property
     def start_offset_us(self) -> int:

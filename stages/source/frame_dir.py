@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import difflib
+import io
 import itertools
 import json
 import os
@@ -58,7 +59,8 @@ CALIB_NAME = "calib_ir.yaml"
 class FrameDirMeta(BaseModel):
     """The ``meta.json`` of a frame directory."""
 
-    model_config = ConfigDict(extra="allow")
+    # allow_inf_nan=False: JSON's Infinity passed gt=0 (a store at "inf Hz" failed in identify)
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
     sensor: str = "kinect-v2"
     width: int = Field(512, gt=0, description="image width, px")
     height: int = Field(424, gt=0, description="image height, px")
@@ -73,10 +75,19 @@ def read_calib_ir_yaml(path: Path) -> Intrinsics:
     """Intrinsics from an iai_kinect2 ``calib_ir.yaml`` (OpenCV FileStorage YAML)."""
     if not path.is_file():
         raise RecordingError(f"{path}: no such file")
+    if path.stat().st_size == 0:  # OpenCV says only "buf"
+        raise RecordingError(f"{path}: the file is empty (0 bytes; expected an OpenCV FileStorage YAML file with "
+                             "'cameraMatrix' and 'distortionCoefficients')")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        raise RecordingError(f"{path}: not an OpenCV FileStorage file: {exc}") from exc
+    except (cv2.error, SystemError) as exc:
+        # OpenCV's parser error reaches Python as a SystemError wrapping the cv2.error
+        cause = exc.__cause__ or exc.__context__ or exc
+        # its func reads "FILE(LINE): what"; err is the parser's routine ("parseValue")
+        found = re.search(r"\((\d+)\): (.+)$", str(getattr(cause, "func", "")).strip())
+        detail = f"line {found[1]}: {found[2]}" if found else str(getattr(cause, "err", "") or cause).strip()
+        raise RecordingError(f"{path}: not an OpenCV FileStorage YAML file ({detail}); expected 'cameraMatrix' and "
+                             "'distortionCoefficients'") from exc
     try:
         if not fs.isOpened():
             raise RecordingError(f"{path}: cannot open as OpenCV FileStorage")
@@ -132,40 +143,67 @@ def scan_frame_files(directory: Path) -> tuple[list[int], dict[int, Path], dict[
     return sorted(ir), ir, depth
 
 
+#: The int64 range of ``frames/timestamp_us``.
+_TS_RANGE_US = (-(2**63), 2**63 - 1)
+
+
 def read_timestamps_csv(path: Path) -> dict[int, int]:
     """``frame -> timestamp_us`` from ``timestamps.csv`` (header ``frame,timestamp_us``)."""
     out: dict[int, int] = {}
     lines: dict[int, int] = {}  # frame -> its line, for the order check's message
+    if path.is_dir():  # was skipped as absent: the timestamps were derived from the frame numbers unsaid
+        raise RecordingError(f"{path}: is a folder, expected a CSV file 'frame,timestamp_us'")
     try:
-        with path.open(newline="") as f:
-            reader = csv.reader(f)
-            header = next(reader, None)
-            if header is None or [h.strip() for h in header[:2]] != ["frame", "timestamp_us"]:
-                raise RecordingError(f"{path}: line 1: expected the header 'frame,timestamp_us', got {header!r}")
-            for row in reader:
-                line = reader.line_num
-                if not row or not "".join(row).strip():
-                    continue
-                try:
-                    n, ts = int(row[0]), int(float(row[1]))
-                except (ValueError, IndexError) as exc:
-                    raise RecordingError(f"{path}: line {line}: expected 'frame,timestamp_us' integers, "
-                                         f"got {row!r}") from exc
-                if n in out:
-                    raise RecordingError(f"{path}: line {line}: frame {n} listed twice")
-                out[n] = ts
-                lines[n] = line
+        text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's "CSV UTF-8" starts with a byte-order mark
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read: {exc}") from exc
     except UnicodeDecodeError as exc:
         raise RecordingError(f"{path}: not a text CSV file: {exc}") from exc
+    # a file cut inside its last row reads as a short number there ("9,129"), not as an error
+    cut = "" if not text or text.endswith(("\n", "\r")) else " (the file ends inside this line: truncated?)"
+    n_lines = len(text.splitlines())
+    fractional: str | None = None  # the first value with a fraction: seconds given for microseconds?
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(reader, None)
+        if header is None or [h.strip() for h in header[:2]] != ["frame", "timestamp_us"]:
+            raise RecordingError(f"{path}: line 1: expected the header 'frame,timestamp_us', got {header!r}")
+        for row in reader:
+            line = reader.line_num
+            if not row or not "".join(row).strip():
+                continue
+            at_end = cut if line == n_lines else ""
+            try:
+                n = int(row[0])
+                try:
+                    ts = int(row[1])
+                except ValueError:
+                    value = float(row[1])
+                    ts = int(value)  # OverflowError for inf, ValueError for nan
+                    if value != ts and fractional is None:
+                        fractional = row[1].strip()
+            except (ValueError, IndexError, OverflowError) as exc:
+                raise RecordingError(f"{path}: line {line}: expected 'frame,timestamp_us' integers, "
+                                     f"got {row!r}{at_end}") from exc
+            if not _TS_RANGE_US[0] <= ts <= _TS_RANGE_US[1]:
+                # was an OverflowError when the store's int64 timestamps were written
+                raise RecordingError(f"{path}: line {line}: timestamp {row[1].strip()} us is out of range (expected "
+                                     f"microseconds within +-{_TS_RANGE_US[1]}){at_end}")
+            if n in out:
+                raise RecordingError(f"{path}: line {line}: frame {n} listed twice")
+            out[n] = ts
+            lines[n] = line
+    except csv.Error as exc:  # a cell beyond the csv module's field limit (a binary file): was a bare csv.Error
+        raise RecordingError(f"{path}: line {reader.line_num}: not a CSV row: {exc}") from exc
     numbers = sorted(out)
     for prev, n in itertools.pairwise(numbers):
         # two frames at one time give zero time steps (infinite speeds downstream)
         if out[n] <= out[prev]:
+            hint = (f"; the file has fractional values such as {fractional!r}: expected whole microseconds, not "
+                    "seconds") if fractional is not None else ""
             raise RecordingError(f"{path}: line {lines[n]}: frame {n} at {out[n]} us is not after frame {prev} "
                                  f"(line {lines[prev]}, {out[prev]} us); expected timestamps increasing with the "
-                                 "frame number")
+                                 f"frame number{hint}{cut if lines[n] == n_lines else ''}")
     return out
 
 
@@ -251,15 +289,17 @@ class FrameDirReader(RecordingReader):
             details["intrinsics"] = CALIB_NAME
         else:
             raise RecordingError(f"{meta_file}: no 'intrinsics' and no {CALIB_NAME} in {self.path}")
+        given = str(meta_file) if meta_file.is_file() else str(self.path)
+        sources = {"*": given, "intrinsics": given if details["intrinsics"] == META_NAME else str(calib)}
         return RecordingMeta(format=self.format, path=str(self.path), width=m.width, height=m.height,
                              frame_rate_hz=m.frame_rate_hz, depth_unit_mm=m.depth_unit_mm, mirrored=m.mirrored,
                              intrinsics=k, sensor=m.sensor, floor_corners_camera_m=m.floor_corners_camera_m,
-                             details=details)
+                             details=details, sources=sources)
 
     @cached_property
     def timestamps_us(self) -> dict[int, int]:
         ts_file = self.path / TIMESTAMPS_NAME
-        if ts_file.is_file():
+        if ts_file.exists():
             ts = read_timestamps_csv(ts_file)
             missing = [n for n in self.numbers if n not in ts]
             if missing:

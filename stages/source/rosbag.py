@@ -384,7 +384,7 @@ class RosbagReader(RecordingReader):
                    "timestamps": "header stamps (ROS time), us"}
         return RecordingMeta(format=self.format, path=str(self.path), width=width or 512, height=height or 424,
                              frame_rate_hz=rate, mirrored=self.mirrored, intrinsics=k or KINECT_V2_DEFAULT_INTRINSICS,
-                             details=details)
+                             details=details, sources={"intrinsics": f"{self.bag}: {info_topic}"})
 
     def _images(self) -> Iterator[tuple[str, int, int | None, np.ndarray, str]]:
         """(kind, stamp_ns, seq, image, where) in bag order."""
