@@ -129,7 +129,7 @@ def plan(pipeline: PipelineArg, trials: TrialsArg,
          from_node: Annotated[str | None, typer.Option("--from", help="rerun this node and downstream")] = None,
          ) -> None:
     """Print, per trial and node, whether a run would compute it or reuse it, and why."""
-    from kinegait.runner import RunOptions, plan_pipeline, plan_trials, replaced_outputs
+    from kinegait.runner import RunOptions, plan_pipeline, plan_trials, preflight_problems, replaced_outputs
 
     p = _load(pipeline, set_)
     _check_from(p, from_node)
@@ -140,6 +140,9 @@ def plan(pipeline: PipelineArg, trials: TrialsArg,
     for r in rows:
         t.add_row(r["trial"], r["node"], r["status"], r["reason"])
     out.print(t)
+    for text in preflight_problems(p):
+        err.print(f"warning: {text} (`kinegait run` will refuse to start)", markup=False, highlight=False,
+                  soft_wrap=True)
     bad = [r for r in rows if r["status"] == "error"]
     if not bad:  # another store's outputs under a trial id in --out (as the run would say)
         for text in replaced_outputs(plan_trials(p, resolved, out_dir), out_dir):

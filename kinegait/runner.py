@@ -686,9 +686,31 @@ def check_out_dir(out_dir: Path) -> None:
             raise CohortError(f"--out {out_dir}: inside the trial store {parent}; give a folder outside it")
 
 
+class PreflightError(CohortError):
+    """A node cannot do its job in this environment (:meth:`kinegait.stage.Stage.preflight`)."""
+
+
+def preflight_problems(pipeline: Pipeline) -> list[str]:
+    """Every node's :meth:`~kinegait.stage.Stage.preflight` problem, with the node's place in the spec."""
+    problems: list[str] = []
+    for n in pipeline.nodes.values():
+        why = n.stage.preflight()
+        if why:
+            where = f"{n.loc.file}:{n.loc.line}: " if n.loc else ""
+            problems.append(f"{where}stages.{n.id} ({n.plugin.name}): {why}")
+    return problems
+
+
 def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
                  progress: ProgressFn | None = None) -> RunResult:
-    """Run ``pipeline`` over ``trials``; write the run report; never raise for a trial's failure."""
+    """Run ``pipeline`` over ``trials``; write the run report; never raise for a trial's failure.
+
+    Raises :class:`PreflightError` before anything runs when a node cannot work here (a dispatcher
+    without its server's address ran every trial and exited 0 with its uploads queued for nowhere).
+    """
+    problems = preflight_problems(pipeline)
+    if problems:
+        raise PreflightError("\n".join(problems))
     plans = plan_trials(pipeline, trials, opts.out_dir)  # before any write: a bad cohort leaves no folder
     check_out_dir(opts.out_dir)
     opts.out_dir.mkdir(parents=True, exist_ok=True)

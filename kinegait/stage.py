@@ -134,6 +134,13 @@ class Stage:
     def run(self, ctx: StageContext, **inputs: Artifact) -> dict[str, Artifact]:
         raise NotImplementedError
 
+    def preflight(self) -> str | None:
+        """What in this machine's environment keeps the node from doing its job (a dispatcher
+        without a server address, say), as a sentence saying what to set, or None. ``kinegait run``
+        asks every node before anything runs and refuses to start (exit 2); ``plan`` prints it.
+        Not part of spec validation: a spec is valid on a machine without the environment."""
+        return None
+
     def __repr__(self) -> str:
         return f"<{self.kind} {self.name}@{self.version} {self.config!r}>"
 

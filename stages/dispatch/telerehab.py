@@ -315,6 +315,18 @@ class Telerehab(DispatchStage):
 
     config: Config  # what Stage.__init__ stores (typed StageConfig there)
 
+    def preflight(self) -> str | None:
+        """No server URL, or no API key for it: ``kinegait run`` refuses to start (it ran every trial,
+        queued the uploads for no server and exited 0, a warning among the progress lines)."""
+        url, api_key, _ca, _pub = settings_from_env(self.config.server_url)
+        if not url:
+            return (f"no server URL to upload to: set ${URL_ENV} and ${API_KEY_ENV} (or with.server_url), "
+                    "or remove this node to keep the results local")
+        if not api_key:
+            return (f"no API key for {url}: set ${API_KEY_ENV} to the clinic's dispatcher key "
+                    "(`kinegait server create-api-key` prints one)")
+        return None
+
     @classmethod
     def undelivered(cls, receipt: DispatchReceipt, out_dir: Path | None) -> str | None:
         """Why a cached upload must be made again: artifacts of the ``files`` receipt that were
