@@ -53,12 +53,29 @@ def convert_quantity(value: str, target_unit: str) -> float:
         raise ValueError(f"expected a number in {target_unit} or a quantity like '1.5 {target_unit}', got {value!r}")
     number, unit = float(m.group(1)), m.group(2).lower()
     if unit not in UNITS:
-        raise ValueError(f"unknown unit {m.group(2)!r}; expected {target_unit}")
+        raise ValueError(unknown_unit(m.group(2), target_unit))
     dim, factor = UNITS[unit]
     tdim, tfactor = UNITS[target_unit]
     if dim != tdim:
         raise ValueError(f"expected a {tdim} in {target_unit}, got a {dim} ({value!r})")
     return number * factor / tfactor
+
+
+def unknown_unit(given: str, target_unit: str) -> str:
+    """The message for a unit that is none of :data:`UNITS`: the units of the field's dimension, as
+    they may be written, and a did-you-mean ('200 mss' only said "expected s")."""
+    import difflib
+
+    def written(u: str) -> str:
+        return "Hz" if u == "hz" else u  # units are read in any case; 'µs' is not read
+
+    dim = UNITS[target_unit][0]
+    same = [u for u, (d, _f) in UNITS.items() if d == dim]
+    near = difflib.get_close_matches(given.lower(), same, 1, 0.5) or difflib.get_close_matches(given.lower(), UNITS, 1)
+    hint = f"; did you mean {written(near[0])!r}?" if near else ""
+    article = "an" if dim[0] in "aeiou" else "a"
+    return (f"unknown unit {given!r}; expected {article} {dim} in {written(target_unit)} "
+            f"({', '.join(written(u) for u in same)}){hint}")
 
 
 def looks_like_quantity(value: str) -> bool:

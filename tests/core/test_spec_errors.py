@@ -35,6 +35,8 @@ CASES = [
      ["8:25: stages.det.with.threshold_counts: Input should be a valid integer", "got 'lots'"]),
     ("wrong-unit", GOOD.replace("fill: {use: kg-shift}", "fill: {use: kg-shift, with: {offset_m: 3 s}}"), [],
      ["10:42: stages.fill.with.offset_m: expected a length in m, got a time ('3 s')"]),
+    ("unknown-unit", GOOD.replace("fill: {use: kg-shift}", "fill: {use: kg-shift, with: {offset_m: 3 cms}}"), [],
+     ["10:42: stages.fill.with.offset_m: unknown unit 'cms'; expected a length in m (m, cm, mm); did you mean 'cm'?"]),
     ("unit-suffix-key", GOOD.replace("fill: {use: kg-shift}", "fill: {use: kg-shift, with: {offset_mm: 3}}"), [],
      ["10:32: stages.fill.with.offset_mm: unknown config key for kg-shift; did you mean 'offset_m'?"]),
     ("unknown-top-key", GOOD.replace("stages:", "stages:", 1) + "stage: {}\n", [],
