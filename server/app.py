@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Awaitable, Callable
 from typing import Any
 
-from fastapi import Depends, FastAPI, File, Form, Header, Path, Request, UploadFile
+from fastapi import Depends, FastAPI, File, Form, Header, HTTPException, Path, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from kinegait.server import metrics
@@ -31,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import func, select
 from sqlalchemy.orm import defer, selectinload
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from kinegait import __version__
 
@@ -192,25 +192,73 @@ class AuditOut(_Out):
     detail: str
 
 
+# ------------------------------------------------------------------------------ request body limit
+class _BodyTooLarge(HTTPException):
+    """Raised from ``receive`` once a body has more bytes than the limit (answered 413 by the app's
+    HTTPException handler; FastAPI re-raises an HTTPException met while it reads the body)."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(413, f"request body exceeds the limit of {limit} bytes")
+
+
+class BodyLimit:
+    """Refuses request bodies over ``limit`` bytes: by their Content-Length before they are read,
+    and by the bytes received for a body without one (chunked transfer encoding), which was
+    otherwise read whole (to memory for JSON, to disk for files) before any handler or
+    credential check ran."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        cl = dict(scope.get("headers") or ()).get(b"content-length")
+        if cl is not None:
+            text = cl.decode("latin-1")
+            if not text.isdigit():
+                await JSONResponse({"detail": "invalid Content-Length header"}, status_code=400)(scope, receive, send)
+                return
+            if int(text) > self.limit:
+                await JSONResponse({"detail": f"request body of {text} bytes exceeds the limit of {self.limit} bytes"},
+                                   status_code=413)(scope, receive, send)
+                return
+        received = 0
+        started = False
+
+        async def counted() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.limit:
+                    raise _BodyTooLarge(self.limit)
+            return message
+
+        async def tracked(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, counted, tracked)
+        except _BodyTooLarge as exc:  # read outside a route (no HTTPException handler there)
+            if started:
+                raise
+            await JSONResponse({"detail": exc.detail}, status_code=413)(scope, receive, send)
+
+
 # ------------------------------------------------------------------------------ app factory
 def create_app(settings: Settings | None = None, service: Service | None = None) -> FastAPI:
     """Build the app (creates/migrates the database and the key file when needed)."""
     svc = service or Service(settings or Settings())
+    limit = svc.settings.max_upload_bytes
     app = FastAPI(title="kinegait tele-rehabilitation server", version=__version__,
                   description="Encrypted gait visits, permission management and research aggregates.")
     app.state.service = svc
-    limit = svc.settings.max_upload_bytes
-
-    @app.middleware("http")
-    async def _limit_body(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
-        cl = request.headers.get("content-length")
-        if cl is not None:
-            if not cl.isdigit():
-                return JSONResponse({"detail": "invalid Content-Length header"}, status_code=400)
-            if int(cl) > limit:
-                return JSONResponse({"detail": f"request body of {cl} bytes exceeds the limit of {limit} bytes"},
-                                    status_code=413)
-        return await call_next(request)
+    app.add_middleware(BodyLimit, limit=limit)
 
     @app.exception_handler(ServiceError)
     async def _svc_error(request: Request, exc: ServiceError) -> JSONResponse:

@@ -1,0 +1,47 @@
+"""The request body limit (``Settings.max_upload_bytes``) holds for bodies without a
+Content-Length (chunked transfer encoding), before credentials are checked."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+
+import pytest
+
+LIMIT = 2_000_000  # make_world's max_upload_bytes
+
+
+def _chunks(head: bytes, n_bytes: int, tail: bytes, seen: list[int]) -> Iterator[bytes]:
+    yield head
+    block = b"x" * 65536
+    for _ in range(n_bytes // len(block)):
+        seen[0] += len(block)
+        yield block
+    yield tail
+
+
+@pytest.mark.parametrize("path", ["/api/v1/auth/token", "/api/v1/visits"])
+def test_chunked_body_over_the_limit_is_refused(world, path) -> None:  # type: ignore[no-untyped-def]
+    assert world.svc.settings.max_upload_bytes == LIMIT
+    seen = [0]
+    if path.endswith("token"):
+        body = _chunks(b'{"username": "admin", "password": "', 3 * LIMIT, b'"}', seen)
+        headers = {"content-type": "application/json"}
+    else:  # an upload without credentials: refused for its size before it is parsed
+        boundary = "kgboundary"
+        head = (f'--{boundary}\r\nContent-Disposition: form-data; name="files"; filename="big.c3d"\r\n'
+                "Content-Type: application/octet-stream\r\n\r\n").encode()
+        body = _chunks(head, 3 * LIMIT, f"\r\n--{boundary}--\r\n".encode(), seen)
+        headers = {"content-type": f"multipart/form-data; boundary={boundary}"}
+    r = world.client.post(path, content=body, headers=headers)
+    assert r.status_code == 413, r.text
+    assert f"exceeds the limit of {LIMIT} bytes" in r.json()["detail"]
+    assert "content-length" not in {k.lower() for k in r.request.headers}  # it was sent chunked
+    assert seen[0] < 3 * LIMIT  # the server stopped reading
+
+
+def test_chunked_body_within_the_limit_is_served(world) -> None:  # type: ignore[no-untyped-def]
+    body = json.dumps({"username": "docA", "password": "correct horse battery"}).encode()
+    r = world.client.post("/api/v1/auth/token", content=iter([body[:10], body[10:]]),
+                          headers={"content-type": "application/json"})
+    assert r.status_code == 200, r.text
