@@ -798,6 +798,9 @@ def register(app: typer.Typer) -> None:
                             "longer produce (run nothing); with --yes remove them")] = False,
         yes: Annotated[bool, typer.Option("--yes", help="with --prune: remove them")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="print failures only: no progress, no summary")] = False,
+        verbose: Annotated[bool, typer.Option(
+            "--verbose", "-v", help="one line per (trial, node), cached ones too, with why it ran or was reused; "
+                                    "with --plan: every (trial, node) a run would compute, and why")] = False,
     ) -> None:
         """Run an ablation study: variants of a pipeline over a cohort, sharing common nodes."""
         out = Console(width=None if os.isatty(1) else 160)
@@ -848,6 +851,16 @@ def register(app: typer.Typer) -> None:
                       f"without sharing: {tot['tasks_without_sharing']} tasks", markup=False)
             if abl.dropped:
                 out.print(f"left out (dispatch): {', '.join(abl.dropped)}", markup=False)
+            if verbose:  # why each task runs (the table only counts them)
+                why = Table("trial", "node", "variants", "why it runs", title="tasks to run")
+                using: dict[str, list[str]] = {}
+                for v in abl.variants:
+                    for u in dict.fromkeys(v.nodes.values()):
+                        using.setdefault(u, []).append(v.id)
+                for r in pl["rows"]:
+                    if r["status"] != "cached":
+                        why.add_row(r["trial"], r["node"], ", ".join(using.get(r["node"], [])) or "-", r["reason"])
+                out.print(why if why.row_count else "tasks to run: none (every task is cached)")
             stale = stale_products(abl, opts)
             if stale:
                 from kinegait.prune import fmt_bytes
@@ -857,7 +870,7 @@ def register(app: typer.Typer) -> None:
             return
         from kinegait.progress import Progress
 
-        with cohort_errors(), Progress(total=len(abl.trials) * len(abl.union.order), quiet=quiet,
+        with cohort_errors(), Progress(total=len(abl.trials) * len(abl.union.order), quiet=quiet, verbose=verbose,
                                         console=err) as prog:
             res = run_ablation(abl, opts, progress=prog.update)
         if res.run.interrupted:

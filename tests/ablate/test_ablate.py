@@ -355,3 +355,20 @@ def test_gait_reports_compared_with_the_base_variant() -> None:
     assert rows["hs_timing_abs_diff_s"]["value"] == pytest.approx(0.02)
     assert rows["step_length_abs_diff_m"]["value"] == pytest.approx(0.05)
     assert rows["stride_length_abs_diff_m"]["value"] == 0.0 and "knee_rms_diff_deg" not in rows
+
+
+def test_cli_plan_verbose_says_why_each_task_runs(synth_dir: Path, tmp_path: Path, ablate_app: typer.Typer) -> None:
+    """The walk-through: --plan only counted the tasks to run per variant; nothing said why."""
+    p = write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1]\nmetrics: markers\n")
+    runner = CliRunner()
+    out = tmp_path / "o"
+    assert runner.invoke(ablate_app, ["ablate", str(p), "--out", str(out), "-q"]).exit_code == 0
+    r = runner.invoke(ablate_app, ["ablate", str(p), "--plan", "--out", str(out), "-v"])
+    assert r.exit_code == 0 and "tasks to run: none (every task is cached)" in r.output, r.output
+    p = write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1, 0.2]\nmetrics: markers\n")
+    new = load_ablation(p).variant("v2").own_nodes()
+    r = runner.invoke(ablate_app, ["ablate", str(p), "--plan", "--out", str(out), "-v"], terminal_width=200)
+    assert r.exit_code == 0, r.output
+    rows = [ln for ln in r.output.splitlines() if ln.startswith("│ t")]
+    assert rows and {ln.split("│")[2].strip() for ln in rows} == set(new), r.output
+    assert all(ln.split("│")[3].strip() == "v2" and ln.split("│")[4].strip() == "missing" for ln in rows), r.output
