@@ -324,6 +324,15 @@ class TrialStore:
         try:
             yield store
             store._finish_frames()
+            i = store.info
+            problems = fact_problems(frame_rate_hz=i.frame_rate_hz, depth_unit_mm=i.depth_unit_mm, width=i.width,
+                                     height=i.height, intrinsics=i.intrinsics,
+                                     floor_corners_camera_m=i.scene.floor_corners_camera_m)
+            if problems:
+                # the readers name the file a bad fact came from; this keeps any other writer's out of
+                # --out, where a later run found a store it could not open
+                key, why = problems[0]
+                raise StoreError(f"{final}: not written: trial fact {key}: {why}")
             old = keep_products_of
             if old is not None and old.frames_key and old.frames_key == store.frames_key:
                 # Same raw data: the products stay valid, carry them over.

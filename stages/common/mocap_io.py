@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -194,22 +195,33 @@ def _load_npz(path: Path) -> Motion:
         names = [str(n) for n in d["marker_names"]]
         if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(names):
             raise MotionFileError(f"{path}: markers has shape {pos.shape}, expected (T, {len(names)}, 3)")
-        rate = float(d["rate_hz"])
+        raw_rate = np.asarray(d["rate_hz"])
+        if raw_rate.size != 1 or raw_rate.dtype.kind not in "iuf":
+            # float() of it raised "TypeError: only 0-dimensional arrays ..." naming no file
+            raise MotionFileError(f"{path}: rate_hz is {raw_rate.tolist()!r}, expected one rate in Hz")
+        rate = _check_rate(float(raw_rate.ravel()[0]), f"{path}: rate_hz")
         meta: dict[str, Any] = {}
         if "meta_json" in d:
             try:
                 meta = json.loads(str(d["meta_json"]))
             except ValueError as exc:
                 raise MotionFileError(f"{path}: meta_json is not JSON: {exc}") from exc
-        events = _events_from_array(d["events"]) if "events" in d else []
+        try:
+            events = _events_from_array(d["events"]) if "events" in d else []
+        except (IndexError, KeyError, TypeError, ValueError) as exc:  # was a bare IndexError
+            raise MotionFileError(f"{path}: events is not a list of (side, kind, time_s) records: "
+                                  f"{type(exc).__name__}: {exc}") from exc
         knee = None
         if "ref_knee_flexion_deg" in d and "ref_knee_time_s" in d:
             knee = (np.asarray(d["ref_knee_time_s"], np.float64), np.asarray(d["ref_knee_flexion_deg"], np.float64))
             if "ref_knee_source" in d:
                 meta.setdefault("ref_knee_source", str(d["ref_knee_source"]))
     gv, gp = guess_axes(pos)
-    vert = normalize_axis(meta["vertical_axis"]) if meta.get("vertical_axis") else gv
-    prog = normalize_axis(meta["progression_axis"]) if meta.get("progression_axis") else gp
+    try:
+        vert = normalize_axis(meta["vertical_axis"]) if meta.get("vertical_axis") else gv
+        prog = normalize_axis(meta["progression_axis"]) if meta.get("progression_axis") else gp
+    except ValueError as exc:  # named no file
+        raise MotionFileError(f"{path}: meta_json: {exc}") from exc
     meta = {**meta, "format": "npz", "path": str(path)}
     return Motion(names, pos, rate, events, vert, prog, knee, meta)
 
@@ -280,9 +292,7 @@ def _load_c3d(path: Path) -> Motion:
         raise MotionFileError(f"{path}: the file holds {pts.shape[2]} of the {announced} frames its header "
                               f"announces (frames {pts.shape[2] + 1}-{announced} missing: truncated file?)")
     labels = _c3d_labels(params)[: pts.shape[1]]
-    rate = float(np.asarray(params["POINT"]["RATE"]["value"]).ravel()[0])
-    if not rate > 0:
-        raise MotionFileError(f"{path}: POINT:RATE is {rate}, expected a positive rate in Hz")
+    rate = _check_rate(float(np.asarray(params["POINT"]["RATE"]["value"]).ravel()[0]), f"{path}: POINT:RATE")
     unit = str(params["POINT"].get("UNITS", {}).get("value", ["mm"])[0]).strip().lower() or "mm"
     scale = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(unit)
     if scale is None:
@@ -365,6 +375,8 @@ def _load_trc(path: Path) -> Motion:
         n_markers = int(hdr["NumMarkers"])
     except (KeyError, ValueError) as exc:
         raise MotionFileError(f"{path}: line 2-3: need numeric DataRate and NumMarkers ({exc})") from exc
+    # 0 or negative left a store at that rate in --out; nan or inf an "SVD did not converge"
+    _check_rate(rate, f"{path}: line 3: DataRate")
     unit = hdr.get("Units", "mm").lower()
     scale = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(unit)
     if scale is None:
@@ -397,6 +409,12 @@ def _load_trc(path: Path) -> Motion:
             row = [float(x) if x.strip() else math.nan for x in cells[2:]]
         except ValueError as exc:
             raise MotionFileError(f"{path}: line {lineno}: not a number ({exc})") from exc
+        if not math.isfinite(times[-1]):  # was "SVD did not converge" placing the rows
+            raise MotionFileError(f"{path}: line {lineno}: Time is {cells[1].strip()!r}, expected a finite time in s")
+        if any(math.isinf(v) for v in row):  # NaN is a missing marker; inf was read as a position
+            j = next(i for i, v in enumerate(row) if math.isinf(v)) // 3
+            raise MotionFileError(f"{path}: line {lineno}: marker {names[j]!r} has an infinite coordinate, expected "
+                                  "finite X/Y/Z (or empty cells for a missing marker)")
         for j in range(n_markers):
             xyz = row[3 * j:3 * j + 3]
             if any(math.isnan(v) for v in xyz) and not all(math.isnan(v) for v in xyz):
@@ -448,13 +466,50 @@ def load_motion(path: str | Path) -> Motion:
     if not p.is_file():
         raise MotionFileError(f"{p}: no such motion file")
     suffix = p.suffix.lower()
-    if suffix == ".npz":
-        return _load_npz(p)
-    if suffix == ".c3d":
-        return _load_c3d(p)
-    if suffix == ".trc":
-        return _load_trc(p)
-    raise MotionFileError(f"{p}: unknown motion format {suffix!r} (expected .npz, .c3d or .trc)")
+    loaders = {".npz": _load_npz, ".c3d": _load_c3d, ".trc": _load_trc}
+    if suffix not in loaders:
+        raise MotionFileError(f"{p}: unknown motion format {suffix!r} (expected .npz, .c3d or .trc)")
+    motion = loaders[suffix](p)
+    _check_positions(motion, p)
+    return motion
+
+
+#: Plausible extent of a capture's markers within one frame (median over frames), m: the real
+#: captures span 0.35 m (lower-body markers only) to 1.8 m; millimetres read as metres span ~1000,
+#: metres read as millimetres ~0.0015.
+MARKER_EXTENT_RANGE_M = (0.005, 20.0)
+
+
+def _check_rate(rate: float, where: str) -> float:
+    """``rate`` when it is a finite positive rate in Hz, else a :class:`MotionFileError` at ``where``."""
+    if not (math.isfinite(rate) and rate > 0):
+        raise MotionFileError(f"{where} is {rate:g}, expected a positive rate in Hz")
+    return rate
+
+
+def _check_positions(motion: Motion, path: Path) -> None:
+    """Refuse infinite coordinates (NaN is a missing marker) and units that cannot be the file's:
+    markers spanning metres-as-millimetres within a frame (Units 'm' on a file in mm ran to figures
+    1000 times too large)."""
+    pos = motion.positions_m
+    if np.isinf(pos).any():
+        t, j = (int(v) for v in np.argwhere(np.isinf(pos))[0][:2])
+        raise MotionFileError(f"{path}: frame {t + 1}, marker {motion.names[j]!r}: an infinite coordinate, expected "
+                              "a finite position (or a missing marker)")
+    seen = np.isfinite(pos).all(axis=2)  # (T, M)
+    frames = seen.sum(axis=1) >= 3
+    if not frames.any():
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        sub = pos[frames]
+        extent = float(np.nanmedian(np.nanmax(np.nanmax(sub, axis=1) - np.nanmin(sub, axis=1), axis=1)))
+    lo, hi = MARKER_EXTENT_RANGE_M
+    if not lo <= extent <= hi:
+        unit = motion.meta.get("original_units", "the file's units")
+        raise MotionFileError(f"{path}: the markers span {extent:.4g} m within a frame (median) read as {unit!r}, "
+                              f"expected {lo:g}-{hi:g} m for a body: are the units ({unit!r}) those of the "
+                              "coordinates?")
 
 
 # ------------------------------------------------------------------------------------ marker maps
