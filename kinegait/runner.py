@@ -107,6 +107,21 @@ def _worker_setup() -> None:
         pass
 
 
+def worker_plugin(name: str) -> type[Stage]:
+    """The plugin ``name`` in this (worker) process. The spec was validated where the run started;
+    a plugin package missing here, on a cluster worker, gave only "unknown plugin 'hold-last'"."""
+    import sys
+
+    from kinegait.registry import PluginError
+
+    if name not in registry.names():
+        raise PluginError(f"unknown plugin {name!r} in the worker process on {socket.gethostname()} "
+                          f"({sys.executable}): the pipeline was checked where the run started, so the plugin's "
+                          "package is not installed in this worker's environment; install the same packages "
+                          "on every worker machine")
+    return registry.get(name)
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
@@ -171,7 +186,7 @@ def execute_source(task: SourceTask) -> dict[str, Any]:
     _worker_setup()
     t0 = time.perf_counter()
     try:
-        cls = registry.get(task.plugin)
+        cls = worker_plugin(task.plugin)
         stage: SourceStage = cls(cls.Config(**task.config))  # type: ignore[assignment]
         if TrialStore.is_store(task.src) and Path(task.src).resolve() == Path(task.store).resolve():
             store = TrialStore.open(task.store, mode="r+")
@@ -236,7 +251,7 @@ def _load_inputs(task: NodeTask, stage_cls: type[Stage], store: TrialStore,
         want = stage_cls.inputs[port].type
         if src == task.source_node:
             if source_outputs is None:
-                scls = registry.get(task.source_plugin)
+                scls = worker_plugin(task.source_plugin)
                 source_outputs = scls(scls.Config(**task.source_config)).load(store)  # type: ignore[attr-defined]
             art = source_outputs[sport]
             loaded[port] = slice_artifact(art, frames) if frames is not None else art
@@ -425,7 +440,7 @@ def run_chunk(task: NodeTask, prep: dict[str, Any], frames: tuple[int, int],
     t0 = time.perf_counter()
     rng = range(*frames)
     try:
-        cls = registry.get(task.plugin)
+        cls = worker_plugin(task.plugin)
         stage = cls(cls.Config(**task.config))
         store = TrialStore.open(task.store, mode="r")
         ctx = StageContext(trial=store.info, node=task.node, frames=rng, out_dir=Path(task.out_dir),
@@ -451,7 +466,7 @@ def finish_node(task: NodeTask, prep: dict[str, Any], chunks: list[dict[str, Any
         return {**prep, "status": "ran", "seconds": float(done.get("seconds", 0.0)), "republished": False}
     t0 = time.perf_counter()
     try:
-        cls = registry.get(task.plugin)
+        cls = worker_plugin(task.plugin)
         store = TrialStore.open(task.store, mode="r")
         writer = store.product_writer(task.node, f"{task.run_id}-{prep['key'][:12]}")
         if not task.framewise:
