@@ -495,9 +495,16 @@ class Service:
                 s.add(p)
                 s.flush()
                 self.audit(s, who, "patient.create", patient_id=p.id, client=client)
-            elif personal is not None and personal != self.personal(p):
-                self.set_personal(p, personal)
-                self.audit(s, who, "patient.update", patient_id=p.id, detail="personal fields", client=client)
+            elif personal is not None:
+                # The upload's fields replace those it gives; the others stay (a manifest without
+                # a notes or mrn column, or with an empty cell, must not erase what a clinician
+                # entered: the record was replaced whole before).
+                current = self.personal(p)
+                changed = sorted(k for k, v in personal.items() if current.get(k) != v)
+                if changed:
+                    self.set_personal(p, {**current, **personal})
+                    self.audit(s, who, "patient.update", patient_id=p.id,
+                               detail="personal fields: " + ",".join(changed), client=client)
             v = None
             if key is not None:
                 v = s.scalar(select(Visit).join(Patient).where(Visit.idempotency_key == key,
