@@ -831,13 +831,16 @@ def _finalize_dispatch(pipeline: Pipeline, plans: list[TrialPlan], result: RunRe
         # plugins written before the failures argument existed are called as before
         kwargs = {"failures": failures} if "failures" in inspect.signature(finalize).parameters else {}
         try:
-            finalize(opts.out_dir, receipts, **kwargs)
+            notes = finalize(opts.out_dir, receipts, **kwargs)
         except Exception as exc:  # reported like a trial failure, under the pseudo-trial "cohort"
             tb = opts.out_dir / "logs" / f"cohort-{nid}.txt"
             tb.parent.mkdir(parents=True, exist_ok=True)
             tb.write_text(traceback.format_exc())
             result.results.append({"trial": "(cohort)", "node": nid, "status": "failed",
                                    "error": f"{type(exc).__name__}: {exc}", "traceback": str(tb), "seconds": 0.0})
+        else:
+            if isinstance(notes, list):  # plugins from before return None
+                result.notes.extend(str(n) for n in notes)
 
 
 def earlier_stores(out_dir: Path) -> dict[str, Path]:

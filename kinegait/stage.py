@@ -253,11 +253,13 @@ class DispatchStage(Stage):
     outputs: ClassVar[dict[str, Port]] = {"receipt": Port(DispatchReceipt)}
 
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]],
-                        failures: list[dict[str, str]] | None = None) -> None:
+                        failures: list[dict[str, str]] | None = None) -> list[str] | None:
         """Cohort-level work (summaries); default: nothing. ``failures``: the run's trials without a
         receipt from this node, as ``{"trial", "subject", "node", "error"}`` (the node that failed, or the
         dispatch node itself with why it did not run); a plugin whose method has no ``failures``
-        parameter is called without it."""
+        parameter is called without it. May return notes for the user (a trial delivered with nothing
+        in it, say): the run prints each as ``note: ...`` and keeps them in ``run-report.json``."""
+        return None
 
     @classmethod
     def undelivered(cls, receipt: DispatchReceipt, out_dir: Path | None) -> str | None:

@@ -591,19 +591,23 @@ class ReportFolder(DispatchStage):
         return {"receipt": DispatchReceipt(destination=str(folder), items=items)}
 
     def finalize_cohort(self, out_dir: Path, receipts: list[tuple[TrialInfo, DispatchReceipt]],
-                        failures: list[dict[str, str]] | None = None) -> None:
+                        failures: list[dict[str, str]] | None = None) -> list[str]:
         """``cohort_summary.csv`` / ``.json`` and ``cohort.html``: one row per reported trial, and the
         trials the run could not report (``failures``: trial, subject, node, error), so that a cohort with a
-        failed trial does not read as complete (before, they were left out)."""
+        failed trial does not read as complete (before, they were left out). Returns a note per trial
+        reported without a complete stride (:func:`empty_report_note`)."""
         failed = [{"trial": f.get("trial", ""), "subject": f.get("subject", ""), "node": f.get("node", ""),
                    "error": f.get("error", "")} for f in failures or []]
         rows = []
+        notes: list[str] = []
         for info, rc in receipts:
             gj = next((Path(i["path"]) for i in rc.items if i.get("kind") == "gait.json"), None)
             if gj is None or not gj.is_file():
                 continue
             rep = json.loads(gj.read_text())
             rows.append(cohort_row(info, rep))
+            if (note := empty_report_note(info.trial_id, rep, gj.parent / "report.html")) is not None:
+                notes.append(note)
         root = self._root(out_dir)
         cols = ["trial", "subject", *sorted({k for r in rows for k in r.get("manifest", {})}), *COHORT_COLS]
         flat = [{**r, **r.get("manifest", {})} for r in rows]
@@ -634,6 +638,22 @@ class ReportFolder(DispatchStage):
         write_atomic(root / "cohort.html", f"<!doctype html><html><head><meta charset='utf-8'><title>Cohort summary"
                      f"</title><style>{CSS}</style></head><body><h1>Cohort summary ({title})</h1>"
                      f"<table><tr>{head}</tr>{''.join(body)}</table>{missing}</body></html>")
+        return notes
+
+
+def empty_report_note(trial_id: str, rep: dict[str, Any], report_html: Path) -> str | None:
+    """What the run tells the user about a trial whose report has no complete stride, or None. A
+    recording with no marker in view (the Azure Kinect sample: a mug) ran to exit 0 with empty
+    reports, and only gait.json's quality notes said why."""
+    if rep.get("strides"):
+        return None
+    found = (rep.get("quality") or {}).get("markers_found") or {}
+    if found and not any(found.values()):
+        return (f"{trial_id}: no marker was identified in any frame, so there are no gait measures (a walk "
+                f"past the camera with the markers on? `kinegait inspect` draws the detections of a frame)")
+    n_steps = len(rep.get("steps") or [])
+    return (f"{trial_id}: no complete stride ({n_steps} step{'' if n_steps == 1 else 's'}): stride, stance and "
+            f"swing are unavailable; {report_html} says which markers were found")
 
 
 def _trials(n: int) -> str:
