@@ -846,8 +846,10 @@ def register(app: typer.Typer) -> None:
                           str(r["tasks_shared"]), str(r["tasks_new"]), str(r["to_run"]))
             out.print(t)
             tot = pl["total"]
+            # the run's progress counts the source tasks too ([36/36] where this said 32 tasks)
             out.print(f"union pipeline: {tot['union_nodes']} nodes, {tot['union_tasks']} (trial, node) tasks "
-                      f"({tot['to_run']} to run, {tot['union_tasks'] - tot['to_run']} cached); "
+                      f"({tot['to_run']} to run, {tot['union_tasks'] - tot['to_run']} cached), besides "
+                      f"{tot['trials']} source task(s) ({tot['sources_to_import']} to import); "
                       f"without sharing: {tot['tasks_without_sharing']} tasks", markup=False)
             if abl.dropped:
                 out.print(f"left out (dispatch): {', '.join(abl.dropped)}", markup=False)

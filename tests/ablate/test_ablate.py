@@ -365,6 +365,8 @@ def test_cli_plan_verbose_says_why_each_task_runs(synth_dir: Path, tmp_path: Pat
     assert runner.invoke(ablate_app, ["ablate", str(p), "--out", str(out), "-q"]).exit_code == 0
     r = runner.invoke(ablate_app, ["ablate", str(p), "--plan", "--out", str(out), "-v"])
     assert r.exit_code == 0 and "tasks to run: none (every task is cached)" in r.output, r.output
+    # the run's progress counts the sources too: the plan names them beside its task count
+    assert "besides 3 source task(s) (0 to import)" in r.output, r.output
     p = write(synth_dir, HEAD + "factors:\n  fill.with.offset_m: [0.0, 0.1, 0.2]\nmetrics: markers\n")
     new = load_ablation(p).variant("v2").own_nodes()
     r = runner.invoke(ablate_app, ["ablate", str(p), "--plan", "--out", str(out), "-v"], terminal_width=200)
