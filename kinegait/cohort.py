@@ -76,7 +76,10 @@ def read_manifest(path: Path) -> list[TrialInput]:
         in_trials = isinstance(data, dict)
         items = data.get("trials") if in_trials else data
         if not isinstance(items, list):
-            raise CohortError(f"{path}:1: expected a list of trials (or a mapping with 'trials:')")
+            got = "an empty file" if data is None else f"{'trials: ' if in_trials else ''}{type(items).__name__}"
+            raise CohortError(f"{path}:1: expected a list of trials (or a mapping with 'trials:'), got {got}")
+        if not items:
+            raise CohortError(f"{path}:1: the manifest lists no trials")
         rows = []
         for i, item in enumerate(items):
             ipath: tuple[object, ...] = ("trials", i) if in_trials else (i,)
@@ -130,6 +133,9 @@ def _csv_rows(path: Path) -> tuple[list[dict[str, str]], list[str]]:
             reader.fieldnames = [h.strip() for h in reader.fieldnames]
         if not reader.fieldnames:
             raise CohortError(f"{path}:1: the manifest is empty (expected a header line with a 'trial' column)")
+        if dup := next((c for i, c in enumerate(reader.fieldnames) if c and c in reader.fieldnames[:i]), None):
+            # csv.DictReader keeps the last column of a name: the other's values were dropped unsaid
+            raise CohortError(f"{path}:1: column {dup!r} given twice (expected each column once)")
         if "trial" not in reader.fieldnames:
             hint = next((f"; did you mean 'trial' for {c!r}?" for c in reader.fieldnames or []
                          if _misspelt_column(c) == "trial"), "")
@@ -148,6 +154,8 @@ def _csv_rows(path: Path) -> tuple[list[dict[str, str]], list[str]]:
                 raise CohortError(f"{path}:{i}: empty 'trial' value")
             rows.append({k: (v or "").strip() for k, v in row.items() if k is not None})
             wheres.append(f"{path}:{i}")
+    if not rows:  # the CLI said only "no trials given", naming no file
+        raise CohortError(f"{path}: the manifest lists no trials (a header line and no rows)")
     return rows, wheres
 
 
@@ -160,8 +168,10 @@ def _yaml_manifest(path: Path) -> tuple[Any, dict]:
         data, locs, dups = compose_with_locations(path.read_text(encoding="utf-8-sig"), str(path))
     except SpecErrors as exc:
         raise CohortError(f"invalid YAML manifest: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CohortError(f"{path}: cannot read the manifest: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise CohortError(f"{path}: cannot read the manifest: {not_utf8_text(exc)}; expected YAML text") from None
+    except OSError as exc:
+        raise CohortError(f"{path}: cannot read the manifest: {exc.strerror}") from None
     if dups:
         raise CohortError("; ".join(str(e) for e in dups))
     return data, locs
@@ -205,10 +215,13 @@ def is_manifest(p: Path) -> bool:
         data = yaml.safe_load(p.read_text(encoding="utf-8-sig"))
     except (yaml.YAMLError, UnicodeDecodeError):
         return True
+    if data is None:  # an empty file: read as a recording it was "not a recognised recording"
+        return True
     # the reader also takes a top-level list of trial mappings
     if isinstance(data, list):
         return bool(data) and all(isinstance(i, dict) for i in data)
-    return isinstance(data, dict) and isinstance(data.get("trials"), list)
+    # 'trials:' of any value (a mapping, nothing): the reader says what it expected there
+    return isinstance(data, dict) and "trials" in data
 
 
 def resolve_trials(args: list[str]) -> list[TrialInput]:
