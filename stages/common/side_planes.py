@@ -165,3 +165,46 @@ def snap_far_shoulder(position_m: np.ndarray, roi: dict[str, Any], far_col: int,
     pos[:, far_col] = snapped[:, 0]
     moved[:, far_col] = snap[:, 0]
     return pos, moved
+
+
+def running_lateral_median(position_m: np.ndarray, roi: dict[str, Any], time_s: np.ndarray, half_window_s: float,
+                           min_samples: int = 3) -> np.ndarray:
+    """Each point's local lateral plane w (m), (T, M): the median of its marker's lateral floor
+    coordinate w over the frames within +-``half_window_s`` (as whole frames: the median frame
+    interval of ``time_s``, s), where at least ``min_samples`` of them found the marker; NaN where
+    the point itself is not found or has fewer samples around it.
+
+    A marker's w changes slowly in a sagittal walk (sway, a swing foot's excursion: centimetres
+    over a stance or swing), while the depth restored from the surface around it jitters from frame
+    to frame (the window's content changes as the foot lands, rolls and leaves): the running median
+    keeps the slow change and drops the jitter, including runs of up to ``half_window`` frames.
+    """
+    w = to_floor_coords(roi, np.asarray(position_m, np.float64))[..., 1]
+    t = np.asarray(time_s, np.float64)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    if not (dt > 0 and half_window_s > 0):
+        return np.where(np.isfinite(w), w, np.nan)
+    k = int(np.floor(half_window_s / dt + 0.5))
+    if k < 1:
+        return np.where(np.isfinite(w), w, np.nan)
+    pad = np.full((k, *w.shape[1:]), np.nan)
+    win = np.lib.stride_tricks.sliding_window_view(np.concatenate([pad, w, pad]), 2 * k + 1, axis=0)  # (T, M, 2k+1)
+    n = np.isfinite(win).sum(axis=-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # windows without a sample: NaN, masked below
+        med = np.nanmedian(win, axis=-1)
+    return np.where((n >= min_samples) & np.isfinite(w), med, np.nan)
+
+
+def onto_lateral_planes(points_m: np.ndarray, roi: dict[str, Any], w_ref: np.ndarray) -> np.ndarray:
+    """The points (T, K, 3) camera space, m, moved along their own viewing ray onto the lateral
+    planes ``w_ref`` (T, K), m (both ways, unlike :func:`snap_onto_planes`); a point without a plane
+    (NaN) or whose ray is parallel to it stays. The pixel centroid, i.e. the ray, is kept: only the
+    distance along it changes. Returns a new array."""
+    a = np.asarray(roi["lateral_axis"], np.float64)
+    c_a = float(np.asarray(roi["centroid_m"], np.float64) @ a)
+    sub = np.asarray(points_m, np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = (np.asarray(w_ref, np.float64) + c_a) / (sub @ a)  # w(lam * p) = lam * (p . a) - c . a
+    move = np.isfinite(lam) & (lam > 0)
+    return np.where(move[..., None], sub * lam[..., None], sub)

@@ -40,6 +40,16 @@ holds the plugin, its Config and the orchestration, :func:`identify`):
    acromion markers' left-right separation (a trial's ``shoulder_separation_m``, else 0.32 m, the
    median of four real captures' 0.26-0.34 m; the simulator's subjects have 0.38-0.42 m). Its error
    is then that of the separation (the s06 / s26 renders: 0.22 / 0.23 -> 0.02 / 0.07 m).
+2e. **Lateral smoothing** (ours, version 1.36, ``lateral_median_s``; after 2d): every labelled point
+   moves along its ray onto the running median of its marker's lateral floor coordinate w over
+   +- ``lateral_median_s``
+   (:func:`~kinegait.stages.common.side_planes.running_lateral_median`,
+   :func:`~kinegait.stages.common.side_planes.onto_lateral_planes`). A marker's w changes by
+   centimetres over a stance or a swing; the restored depth jitters by 5-15 mm from frame to frame
+   as the surface around the marker changes (a heel landing, a foot rolling). Off the image centre
+   a depth error moves the point along the walk too (by (u - cx) / fx of it: x 0.7 at the image
+   edge), so a landing heel near the exit looked 8-15 mm behind its place for a frame or two and
+   its heel strike came ~20 ms early. The centroid, i.e. the ray, is kept.
 3. **Subject model**: floor coordinates (s along the walk, w lateral from the camera, h up) from
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
    w_mid from the nearest group of upper-body candidates (the camera sees the RIGHT side, nearer)
@@ -255,7 +265,13 @@ from kinegait.stages.common.label_repair import (
     tracklet_vote,
 )
 from kinegait.stages.common.sagittal import MODEL_LABELS
-from kinegait.stages.common.side_planes import far_side, snap_far_shoulder, snap_to_side_plane
+from kinegait.stages.common.side_planes import (
+    far_side,
+    onto_lateral_planes,
+    running_lateral_median,
+    snap_far_shoulder,
+    snap_to_side_plane,
+)
 from kinegait.stages.common.subject_estimate import (
     body_midline,
     body_midline_drift,
@@ -344,7 +360,10 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.35"  # 1.35: a tracklet is cut between two runs of per-frame labels joined by a weak link
+    version = "1.36"  # 1.36: step 2e, every point along its ray onto its marker's running lateral median
+    # (lateral_median_s 0.15 s; labels unchanged): end to end on the 5 x 8 simulated cohorts heel-strike MAE
+    # 6.1 -> 2.3 ms (healthy) and 6.9 -> 3.5 ms (hemiparetic), swing -2.06 (1.79) -> -0.72 (1.08) %;
+    # 1.35: a tracklet is cut between two runs of per-frame labels joined by a weak link
     # (tracklet_label_run_frames, label_run_cuts): a hemiparetic trial's far femur took the near one's label for 8
     # frames; hemiparetic 172 -> 165 (S04_T08 17 -> 10), every other trial of 150 unchanged (min_run 3-5, weak
     # 0.3-0.6 give the same; 3 and 0.3 cost one development trial 12);
@@ -495,6 +514,13 @@ class SubjectModel(IdentifyStage):
                         "left-right separation of the acromion markers where it lies more than "
                         "far_plane_max_dev_mm nearer; a trial's subject_model shoulder_separation_m overrides it; "
                         "0 = off (version 1.26), m")
+        lateral_median_s: float = Field(
+            0.15, ge=0.0, le=2.0,
+            description="lateral smoothing (version 1.36, step 2e): after the far-side planes, every labelled point "
+                        "moves along its ray onto the median of its marker's lateral floor coordinate over +- this "
+                        "time (whole frames), s; 0 = off (version 1.35). The restored depth jitters by 5-15 mm from "
+                        "frame to frame, which off the image centre moves the point along the walk (x 0.7 at the "
+                        "image edge): a landing heel at the exit looked 8-15 mm behind its true place")
         far_plane_drift: bool = Field(
             True, description="far-side plane constraint (version 1.16): the plane follows the path's lateral drift "
                               "(per marker a line in time, one Theil-Sen slope for the far leg) instead of the "
@@ -1054,6 +1080,10 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             position, _moved = snap_far_shoulder(position, roi, LABELS.index(f"{side}_SHO"),
                                                  LABELS.index(f"{near_side}_SHO"),
                                                  sep, cfg.far_plane_max_dev_mm / 1000.0, drift=cfg.far_plane_drift)
+    if cfg.lateral_median_s > 0 and roi is not None:
+        # version 1.36 (step 2e): every point along its ray onto its marker's running lateral median
+        position = onto_lateral_planes(position, roi, running_lateral_median(position, roi, time_s,
+                                                                             cfg.lateral_median_s))
     found = np.isfinite(position[..., 0])
     conf = np.where(found, conf, 0.0)
     valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers

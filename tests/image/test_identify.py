@@ -212,9 +212,11 @@ def test_depth_methods_differ_as_expected(pipeline) -> None:
 
 def test_frontal_offsets_push_markers_along_the_ray(pipeline) -> None:
     _tr, frames, ctx, scene, blobs, _ = pipeline
-    base = SubjectModel({"frontal_offsets_m": {}}).run(ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
-    moved = SubjectModel({"frontal_offsets_m": {"KNE": 0.05}}).run(ctx, frames=frames, blobs=blobs,
-                                                                    scene=scene)["markers"]
+    # step 2e off: its running median of w moves each point by the neighbours' rays' share of the offset
+    base = SubjectModel({"frontal_offsets_m": {}, "lateral_median_s": 0}).run(ctx, frames=frames, blobs=blobs,
+                                                                               scene=scene)["markers"]
+    moved = SubjectModel({"frontal_offsets_m": {"KNE": 0.05}, "lateral_median_s": 0}).run(
+        ctx, frames=frames, blobs=blobs, scene=scene)["markers"]
     j = LABELS.index("R_KNE")
     has = np.isfinite(base.position_m[:, j, 0])
     d = np.linalg.norm(moved.position_m[has, j], axis=1) - np.linalg.norm(base.position_m[has, j], axis=1)
@@ -223,8 +225,8 @@ def test_frontal_offsets_push_markers_along_the_ray(pipeline) -> None:
     assert np.array_equal(moved.position_m[:, k], base.position_m[:, k], equal_nan=True)
     # a per-trial fact (subject model) overrides the Config
     info = ctx.trial.model_copy(update={"subject_model": {"kne_offset_m": 0.0}})
-    again = SubjectModel({"frontal_offsets_m": {"KNE": 0.05}}).run(StageContext(trial=info), frames=frames,
-                                                                    blobs=blobs, scene=scene)["markers"]
+    again = SubjectModel({"frontal_offsets_m": {"KNE": 0.05}, "lateral_median_s": 0}).run(
+        StageContext(trial=info), frames=frames, blobs=blobs, scene=scene)["markers"]
     assert np.array_equal(again.position_m[:, j], base.position_m[:, j], equal_nan=True)
 
 
