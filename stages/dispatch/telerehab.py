@@ -17,7 +17,8 @@ idempotency key (SHA-256 of the report and the files) makes repeated sends harml
 
 The server URL and API key come from the environment (``KINEGAIT_TELEREHAB_URL``,
 ``KINEGAIT_TELEREHAB_API_KEY``), never from the pipeline spec; ``kinegait dispatch flush``
-sends what is still queued.
+sends what is still queued. The URL must be https (plain http to this machine only,
+:func:`insecure_url`): the node fails, its upload queued, for any other.
 
 Failures that retrying cannot cure fail the node with a :class:`TelerehabError` naming the
 server, the HTTP status and the server's detail, and keep the upload in the outbox: a refused
@@ -244,6 +245,9 @@ class Sender:
             return SendResult(ok=False, error=f"no server URL (set ${URL_ENV} or server_url)")
         if not self.api_key:
             return SendResult(ok=False, error=f"no API key (set ${API_KEY_ENV})", hold=True)
+        refused = insecure_url(self.url)
+        if refused:  # every row for this URL would meet the same: it stays queued
+            return SendResult(ok=False, error=refused, hold=True)
         meta = dict(item.metadata)
         try:
             if item.personal is not None:
@@ -284,6 +288,37 @@ def settings_from_env(url: str = "", ca_file: str = "") -> tuple[str, str, str |
             ca_file or os.environ.get(CA_ENV) or None, os.environ.get(PUBKEY_ENV) or None)
 
 
+def insecure_url(url: str) -> str | None:
+    """Why ``url`` may not be sent to (None when it may): anything but https, except plain http to
+    this machine (localhost, 127.0.0.0/8, ::1).
+
+    Over plain http the API key and the gait reports travel readable, and the server's transport
+    key (:meth:`Sender.transport_key`) is not authenticated: a machine in between can answer with
+    its own key and open the sealed personal fields."""
+    import ipaddress
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(url)
+        host = parts.hostname or ""
+    except ValueError as exc:
+        return f"{url!r} is not a valid server URL ({exc}); expected https://host[:port]"
+    if parts.scheme == "https" and host:
+        return None
+    if parts.scheme == "http" and host:
+        try:
+            local = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            local = host == "localhost" or host.endswith(".localhost")
+        if local:
+            return None
+        return (f"{url}: plain http would send the API key and the gait reports readable, and a machine in between "
+                f"could replace the server's transport key and open the sealed personal data; use https:// "
+                f"(`kinegait serve --tls-cert ... --tls-key ...`; ${CA_ENV} for a self-signed certificate). "
+                "Plain http is accepted for this machine only (localhost, 127.0.0.1, ::1)")
+    return f"{url!r} is not a server URL: expected https://host[:port]"
+
+
 # ------------------------------------------------------------------------------ the stage
 class Telerehab(DispatchStage):
     """Upload each trial's report, artifacts and sealed patient record to the tele-rehabilitation server."""
@@ -292,7 +327,8 @@ class Telerehab(DispatchStage):
     version = "1.2"  # 1.1: a refused API key (401 / 403) is not retried and fails the node; so does a
     # rejected upload (4xx); both stay in the outbox (module docstring); 1.2: the personal fields
     # are taken out of the uploaded artifacts, an artifact still holding one is not uploaded;
-    # media types from kinegait.server.media (.c3d was chemical/x-chem3d)
+    # media types from kinegait.server.media (.c3d was chemical/x-chem3d). Refusing a plain-http
+    # server URL other than this machine's (insecure_url) changes no output: not a new version.
     inputs: ClassVar = {"gait": Port(GaitResult),
                         "files": Port(DispatchReceipt, "receipt of report-folder: artifacts to upload", optional=True)}
 
@@ -325,7 +361,7 @@ class Telerehab(DispatchStage):
         if not api_key:
             return (f"no API key for {url}: set ${API_KEY_ENV} to the clinic's dispatcher key "
                     "(`kinegait server create-api-key` prints one)")
-        return None
+        return insecure_url(url)
 
     @classmethod
     def undelivered(cls, receipt: DispatchReceipt, out_dir: Path | None) -> str | None:
@@ -383,6 +419,11 @@ class Telerehab(DispatchStage):
 
             stored, sealed = seal_for(pub, personal), True
         outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files)
+        refused = insecure_url(url) if url else None
+        if refused:
+            raise TelerehabError(f"{refused}; the upload of trial {ctx.trial.trial_id} stays queued in {outbox.path}: "
+                                 f"set ${URL_ENV} to the server's https address, then run "
+                                 f"`kinegait dispatch flush --url https://... {Path(ctx.out_dir)}`")
         try:
             if url:
                 sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, public_key=pub, outbox=outbox)
@@ -461,7 +502,8 @@ class Telerehab(DispatchStage):
         # run (a trial's delivery failed on it); unless an upload of this run got through with it.
         refused = [i for i in pending if i.server_url == url and refused_credentials(i.last_error, api_key)]
         worked = any(it.get("kind") == "upload" and it.get("state") == "sent" for _t, rc in receipts for it in rc.items)
-        if url and pending and (worked or not refused):
+        insecure = insecure_url(url) if url else None
+        if url and pending and (worked or not refused) and not insecure:
             sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, public_key=pub, outbox=outbox)
             try:
                 outbox.flush(sender, attempts=cfg.attempts, base_s=cfg.backoff_base_s, cap_s=cfg.backoff_max_s,
@@ -471,6 +513,8 @@ class Telerehab(DispatchStage):
             refused = [i for i in outbox.items("pending") if i.server_url == url
                        and refused_credentials(i.last_error, api_key)]
         status = write_status(outbox)
+        if insecure and pending:
+            raise TelerehabError(f"{insecure}: {len(pending)} upload(s) stay queued in {outbox.path} (see {status})")
         if url and refused:
             raise TelerehabError(f"{_refused(url, refused[0].last_error)}: "
                                  f"{outbox.counts()['pending']} upload(s) stay queued in {outbox.path} (see {status}); "

@@ -20,7 +20,7 @@ from kinegait.artifacts import GaitResult
 from kinegait.stage import StageContext
 from kinegait.trial import TrialInfo
 
-URL = "http://telerehab.test:8765"
+URL = "https://telerehab.test:8765"
 FAST = {"attempts": 6, "backoff_base_s": 0.01, "backoff_max_s": 0.02, "max_wait_s": 5.0}
 
 
