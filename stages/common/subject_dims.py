@@ -170,6 +170,10 @@ def load_subject_file(path: str | Path) -> SubjectDimensions:
     except UnicodeDecodeError as exc:  # a trial or capture file given by mistake: was a traceback
         raise SubjectFileError(f"{p}: cannot read subject file: {not_utf8_text(exc)}; expected YAML of dimensions "
                                "in metres") from None
+    if not text.strip():
+        # an interrupted copy or save: `subject apply --replace` cleared the trials' subject models with it
+        raise SubjectFileError(f"{p}: the file is empty (expected YAML of dimensions in metres; a file of only "
+                               "'{{}}' gives none on purpose)")
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.YAMLError as exc:
