@@ -48,6 +48,23 @@ def empty_artifact(cls: type[Artifact], n_frames: int = 0) -> Artifact:
     raise NotImplementedError(f"no degenerate example for {cls.__name__}; give the stage contract_inputs()")
 
 
+def gappy_markers(n_frames: int = 30) -> Markers:
+    """Two markers walking 1 m/s along +X at 30 Hz, the first missing in frames 10-12, arrays read-only
+    as a run's inputs are: ordinary data on which a marker stage's code runs (the empty examples have
+    no marker, so a fill that wrote into its input passed the contract and failed in every run)."""
+    t = np.arange(n_frames) / 30.0
+    pos = np.stack([np.stack([t, np.full_like(t, 0.8 + 0.1 * k), np.full_like(t, 2.5)], -1) for k in range(2)], 1)
+    px = np.stack([np.stack([256 + 100 * t, np.full_like(t, 300.0 + 10 * k)], -1) for k in range(2)], 1).astype(np.float32)
+    conf = np.ones((n_frames, 2), np.float32)
+    gap = slice(10, 13)
+    pos[gap, 0], px[gap, 0], conf[gap, 0] = np.nan, np.nan, 0.0
+    m = Markers(labels=["M1", "M2"], time_s=t, position_m=pos, centroid_px=px, confidence=conf,
+                filled=np.zeros((n_frames, 2), bool), valid=np.ones(n_frames, bool))
+    for a in (m.time_s, m.position_m, m.centroid_px, m.confidence, m.filled, m.valid):
+        a.setflags(write=False)
+    return m
+
+
 def artifact_digest(art: Artifact) -> str:
     h = hashlib.sha256()
     for name in type(art).model_fields:
@@ -126,7 +143,36 @@ def check_run_contract(cls: type[Stage], tmp_path: Path | None = None) -> list[s
             assert isinstance(art, cls.outputs[port].type), f"{cls.name}: output {port} has the wrong type"
             if cls.framewise and art.is_framewise():
                 assert art.n_frames() == n, f"{cls.name}: output {port} has {art.n_frames()} frames for {n}"
+    notes.extend(_check_markers_untouched(cls, stage, tmp_path))
     return notes
+
+
+def _check_markers_untouched(cls: type[Stage], stage: Stage, tmp_path: Path | None) -> list[str]:
+    """A stage with a required markers input and no ``contract_inputs`` of its own, run on
+    :func:`gappy_markers`: it must not write into them (it may refuse them with a clear error)."""
+    ports = {p: port for p, port in cls.inputs.items() if not port.optional}
+    if not any(issubclass(port.type, Markers) for port in ports.values()):
+        return []
+    provider = getattr(cls, "contract_inputs", None)
+    if provider is not None and provider(30) is not None:
+        return []  # its own realistic inputs were checked above
+    n = 30
+    try:
+        inputs = {p: gappy_markers(n) if issubclass(port.type, Markers) else empty_artifact(port.type, n)
+                  for p, port in ports.items()}
+    except NotImplementedError:
+        return []
+    before = {k: artifact_digest(v) for k, v in inputs.items()}
+    ctx = StageContext(trial=TrialInfo(trial_id="contract"), node="n", out_dir=tmp_path,
+                       frames=range(n) if cls.framewise else None,
+                       pipeline={"kinegait": 1, "name": "contract", "stages": {}} if cls.kind == "dispatch" else None)
+    try:
+        stage.run(ctx, **inputs)
+    except (ValueError, RuntimeError) as exc:
+        assert "read-only" not in str(exc), f"{cls.name}: run tried to write into its inputs ({exc})"
+        return [f"markers with a gap: {type(exc).__name__}: {exc}"]
+    assert before == {k: artifact_digest(v) for k, v in inputs.items()}, f"{cls.name}: run mutated its inputs"
+    return []
 
 
 class StageContractTests:
@@ -141,5 +187,5 @@ class StageContractTests:
         check_run_contract(self.stage_class, tmp_path)
 
 
-__all__ = ["StageContractTests", "check_config_contract", "check_run_contract", "empty_artifact"]
+__all__ = ["StageContractTests", "check_config_contract", "check_run_contract", "empty_artifact", "gappy_markers"]
 
