@@ -31,6 +31,8 @@ class PluginEntry:
     dist: str = ""
     cls: type[Stage] | None = None
     error: str | None = None
+    #: the ``name`` of the class it loads when that differs from the entry point's name (a broken plugin)
+    class_name: str | None = None
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
 
@@ -78,6 +80,9 @@ class Registry:
                     obj = importlib.import_module(module)
                     for part in attr.split("."):
                         obj = getattr(obj, part)
+                    declared = getattr(obj, "name", None)
+                    if isinstance(declared, str) and declared != name:
+                        entry.class_name = declared
                     _check_class(obj, name)
                     entry.cls = obj  # type: ignore[assignment]
                 except Exception as exc:  # any import-time failure of a plugin is reported, not raised here
@@ -93,6 +98,18 @@ class Registry:
             return self.get(name), None
         except PluginError as exc:
             return None, str(exc)
+
+    def misnamed_as(self, name: str) -> PluginEntry | None:
+        """The third-party entry point whose class is named ``name`` under another entry-point name
+        (``zoh = "pkg.mod:HoldLast"`` with ``HoldLast.name = "hold-last"``), for the spec error of an
+        unknown ``use: hold-last``. Loads the third-party entry points not loaded yet (an error path)."""
+        for entry in self._scan().values():
+            if entry.dist == "kinegait":
+                continue  # the built-in plugins' names are tested
+            self.try_get(entry.name)
+            if entry.class_name == name:
+                return entry
+        return None
 
     def dist_of(self, name: str) -> str:
         e = self._scan().get(name)

@@ -92,6 +92,16 @@ def _config_key_hint(reg: Registry, node: Any, use: Any, key: Any) -> str:
     return ""
 
 
+def _misnamed_hint(reg: Registry, use: str) -> str:
+    """For an unknown plugin that a third-party class calls itself under another entry-point name."""
+    entry = reg.misnamed_as(use)
+    if entry is None:
+        return ""
+    where = f" (from {entry.dist})" if entry.dist else ""
+    return (f"the entry point {entry.name!r}{where} loads {entry.target}, whose name is {use!r}: give the entry "
+            f"point and the class the same name")
+
+
 def _choice_hint(got: Any, choices: tuple[Any, ...]) -> str:
     """A did-you-mean for a value outside a field's fixed choices: a choice written as a number
     ("gradient_version: 2" for '2') is to be quoted; case is ignored (PNG for 'png')."""
@@ -452,7 +462,8 @@ def validate(data: dict[str, Any], locs: dict[Path_, Loc], file: str,
         except PluginError as exc:
             if use not in all_names:
                 errors.append(SpecError(uloc, _fmt_path((*npath, "use")), f"unknown plugin {use!r}",
-                                        did_you_mean(use, all_names) or "see 'kinegait stages list'"))
+                                        did_you_mean(use, all_names) or _misnamed_hint(reg, use)
+                                        or "see 'kinegait stages list'"))
             else:
                 errors.append(SpecError(uloc, _fmt_path((*npath, "use")), str(exc)))
             continue
