@@ -19,14 +19,14 @@ import numpy as np
 import typer
 
 
-def _products(store: Any, frame: int) -> tuple[list[np.ndarray], list[tuple[list[str], np.ndarray]]]:
-    """(Blobs centroids per node, (labels, Markers centroids) per node) at ``frame``."""
+def _products(store: Any, frame: int) -> tuple[list[tuple[str, np.ndarray]], list[tuple[str, list[str], np.ndarray]]]:
+    """((node, Blobs centroids) per node, (node, labels, Markers centroids) per node) at ``frame``."""
     import zarr
 
     from kinegait.artifacts import Blobs, Markers
 
-    blobs: list[np.ndarray] = []
-    markers: list[tuple[list[str], np.ndarray]] = []
+    blobs: list[tuple[str, np.ndarray]] = []
+    markers: list[tuple[str, list[str], np.ndarray]] = []
     for node in store.nodes():
         if store.provenance(node) is None:
             continue
@@ -36,12 +36,25 @@ def _products(store: Any, frame: int) -> tuple[list[np.ndarray], list[tuple[list
             fr = range(frame, frame + 1)
             if kind == Blobs.type_name:
                 b = store.read_product(node, port, Blobs, frames=fr)
-                blobs.append(np.asarray(b.centroid_px[0]))
+                blobs.append((node, np.asarray(b.centroid_px[0])))
             elif kind == Markers.type_name:
                 m = store.read_product(node, port, Markers, frames=fr)
                 if m.frame == "camera":
-                    markers.append((list(m.labels), np.asarray(m.centroid_px[0])))
+                    markers.append((node, list(m.labels), np.asarray(m.centroid_px[0])))
     return blobs, markers
+
+
+def found_in_frame(store_path: Path, frame: int) -> str:
+    """What the drawing shows of ``frame``, as a sentence: the picture of a recording with nothing
+    found (the Azure Kinect sample, a mug) looked like one whose pipeline had not run."""
+    from kinegait.store import TrialStore
+
+    blobs, markers = _products(TrialStore.open(store_path), frame)
+    if not blobs and not markers:
+        return "no detect or identify products to draw yet (run a pipeline on the store first)"
+    counts = [f"{int(np.isfinite(c[:, 0]).sum())} blob(s) from {node}" for node, c in blobs]
+    counts += [f"{int(np.isfinite(c[:, 0]).sum())} labelled marker(s) from {node}" for node, _labels, c in markers]
+    return f"frame {frame}: " + ", ".join(counts)
 
 
 def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarray:
@@ -95,12 +108,12 @@ def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarra
                         c = pt(u, v, off)
                         cv2.rectangle(img, (c[0] - 4 * scale, c[1] - 4 * scale), (c[0] + 4 * scale, c[1] + 4 * scale), (160, 160, 160), 1)
     blobs, markers = _products(store, frame)
-    for cen in blobs:
+    for _node, cen in blobs:
         for u, v in cen:
             if np.isfinite(u):
                 for off in (0, w):
                     cv2.drawMarker(img, pt(u, v, off), (255, 255, 0), cv2.MARKER_CROSS, 4 * scale, 1)
-    for labels, cen in markers:
+    for _node, labels, cen in markers:
         for lab, (u, v) in zip(labels, cen, strict=False):
             if np.isfinite(u):
                 for off in (0, w):
@@ -155,6 +168,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         try:
             img = render_inspection(trial, frame, scale)
+            found = found_in_frame(trial, frame)
         except StoreError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
@@ -170,4 +184,4 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(1) from None
         finally:
             tmp.unlink(missing_ok=True)
-        typer.echo(f"wrote {png}")
+        typer.echo(f"wrote {png}: {found}")

@@ -63,3 +63,30 @@ def test_inspect_a_store_without_frames_says_so(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["inspect", str(store), "--png", str(tmp_path / "f.png")])
     assert r.exit_code == 2 and "no IR / depth frames to draw" in r.output and "0..-1" not in r.output
     assert not (tmp_path / "f.png").exists()
+
+
+def test_inspect_says_what_it_drew(tmp_path: Path) -> None:
+    """The walk-through: a recording with nothing found drew the same picture as one whose pipeline
+    had not run, and the command said only 'wrote inspect.png'."""
+    from kinegait.artifacts import Blobs
+    from kinegait.cohort import resolve_trials
+    from kinegait.runner import RunOptions, run_pipeline
+    from kinegait.spec import pipeline_from_dict
+    from kinegait.store import TrialStore
+
+    store = tmp_path / "s.zarr"
+    simulate_trial(store, {"pattern": "static", "duration_s": 0.3, "seed": 1})
+    app = typer.Typer()
+    inspect_cmd.register(app)
+    app.command("noop")(lambda: None)
+    png = tmp_path / "f.png"
+    r = CliRunner().invoke(app, ["inspect", str(store), "--frame", "3", "--png", str(png)])
+    assert r.exit_code == 0 and "no detect or identify products to draw yet" in r.output, r.output
+    pipe = pipeline_from_dict({"kinegait": 1, "name": "d", "stages": {
+        "src": {"use": "trial-store"}, "det": {"use": "kernel-cluster"}}})
+    assert not run_pipeline(pipe, resolve_trials([str(store)]), RunOptions(out_dir=tmp_path / "o")).failures
+    blobs = TrialStore.open(store).read_product("det", "blobs", Blobs, frames=range(3, 4))
+    n = int(np.isfinite(np.asarray(blobs.centroid_px[0])[:, 0]).sum())
+    assert n > 0
+    r = CliRunner().invoke(app, ["inspect", str(store), "--frame", "3", "--png", str(png)])
+    assert r.exit_code == 0 and f"frame 3: {n} blob(s) from det" in r.output, r.output
