@@ -165,6 +165,7 @@ class Service:
         self._keyring_stamp = _file_stamp(self.keyring.path)
         self._transport_priv, self.transport_public = self._load_transport_key()
         self._failures: dict[str, list[float]] = {}
+        self._dummy: str | None = None
         self._failures_lock = threading.Lock()
 
     # -- keys
@@ -363,13 +364,22 @@ class Service:
                 self._failures.pop(username, None)
             return len(recent) >= self.settings.login_max_failures
 
+    def _dummy_hash(self) -> str:
+        """A hash of a random password with this server's argon2 parameters (made once)."""
+        if self._dummy is None:
+            self._dummy = self.hasher.hash(secrets.token_urlsafe(16))
+        return self._dummy
+
     def login(self, username: str, password: str) -> tuple[str, dt.datetime, User]:
         if self._throttled(username):
             raise ServiceError(429, f"too many failed log-ins for {username!r}; try again in "
                                     f"{self.settings.login_window_s / 60:.0f} minutes")
         with self.sessions() as s:
             u = s.scalar(select(User).where(User.username == username))
-            ok = u is not None and u.active and verify_password(self.hasher, u.password_hash, password)
+            # An unknown or disabled account costs the same argon2 work as a wrong password: a fast
+            # 'no' (0.5 ms against 0.4 s with the default cost, development machine) told which usernames exist.
+            stored = u.password_hash if u is not None and u.active else self._dummy_hash()
+            ok = verify_password(self.hasher, stored, password) and u is not None and u.active
             if not ok or u is None:
                 self._throttled(username, failed=True)
                 raise ServiceError(401, "wrong username or password")
@@ -625,7 +635,9 @@ def check_personal(fields: Any) -> dict[str, str]:
         if not isinstance(v, str) or len(v) > _PERSONAL_LIMITS[k]:
             raise bad(f"patient.{k} must be a string of at most {_PERSONAL_LIMITS[k]} characters")
         if k == "date_of_birth" and v and (not _DATE_RE.match(v) or _parse_date(v) is None):
-            raise bad(f"patient.date_of_birth must be an ISO date YYYY-MM-DD, got {v!r}")
+            # Not echoed: the answer goes to the dispatcher's outbox, status file and run report.
+            raise bad(f"patient.date_of_birth must be an ISO date YYYY-MM-DD, got {len(v)} characters "
+                      "of another form (the value is personal data and not repeated here)")
         out[k] = v
     return out
 

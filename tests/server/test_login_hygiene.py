@@ -1,0 +1,37 @@
+"""Log-in and upload refusals reveal nothing: an unknown username costs the same password-hash
+work as a wrong password; an invalid date of birth is refused without echoing it."""
+
+from __future__ import annotations
+
+from argon2 import PasswordHasher
+from kinegait.server import service as service_mod
+from kinegait.server.demo import synthetic_report
+
+
+def test_unknown_username_costs_a_password_verification(world, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    calls: list[str] = []
+    real = service_mod.verify_password
+
+    def counting(hasher: PasswordHasher, stored: str, password: str) -> bool:
+        calls.append(stored)
+        return real(hasher, stored, password)
+
+    monkeypatch.setattr(service_mod, "verify_password", counting)
+    for username in ("docA", "nobody-here"):
+        r = world.client.post("/api/v1/auth/token", json={"username": username, "password": "wrong password"})
+        assert r.status_code == 401 and r.json()["detail"] == "wrong username or password"
+    assert len(calls) == 2  # one argon2 verification each (the unknown one against a dummy hash)
+    assert calls[1].startswith("$argon2id$") and calls[1] != calls[0]
+    # The dummy hash never lets anyone in.
+    r = world.client.post("/api/v1/auth/token", json={"username": "nobody-here", "password": ""})
+    assert r.status_code == 422
+    assert world.client.post("/api/v1/auth/token", json={"username": "docA", "password": "correct horse battery"}
+                             ).status_code == 200
+
+
+def test_invalid_date_of_birth_is_not_echoed(world) -> None:  # type: ignore[no-untyped-def]
+    dob = "12/03/1950"
+    r = world.upload("dispA", "A031", synthetic_report("A031-v1", "A031", seed=31),
+                     personal={"name": "Zed Zephyr", "date_of_birth": dob})
+    assert r.status_code == 400 and "date_of_birth" in r.json()["detail"] and "YYYY-MM-DD" in r.json()["detail"]
+    assert dob not in r.text
