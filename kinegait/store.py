@@ -400,6 +400,13 @@ class TrialStore:
             raise StoreError(f"{g}: frames/ir and frames/depth hold {ir.shape[0]} frames, frames/timestamp_us "
                              f"{ts.shape[0]} timestamps, expected one per frame: the store is damaged (re-import "
                              "the trial)")
+        if ts.size > 1 and not bool(np.all(np.diff(ts) > 0)):
+            # the events stage refused it ("timestamps must increase strictly; frame 5 ...") after clean,
+            # detect and identify had run, naming no store
+            i = int(np.argmax(np.diff(ts) <= 0)) + 1
+            raise StoreError(f"{g / 'timestamp_us'}: frame {i} at {int(ts[i])} us is not after frame {i - 1} "
+                             f"({int(ts[i - 1])} us), expected increasing timestamps: the store is damaged "
+                             "(re-import the trial)")
         for name, arr, dtype in (("ir", ir, np.uint16), ("depth", depth, np.uint16)):
             if arr.dtype != dtype:
                 raise StoreError(f"{g / name / 'zarr.json'}: data type {arr.dtype}, expected {np.dtype(dtype)}: the "

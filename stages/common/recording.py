@@ -232,9 +232,11 @@ class RecordingSink:
         if self.numbers and frame.number <= self.numbers[-1]:
             raise RecordingError(f"{self.meta.path}: frame number {frame.number} follows {self.numbers[-1]} "
                                  "(expected increasing frame numbers)")
-        if self._last_ts is not None and frame.timestamp_us < self._last_ts:
+        if self._last_ts is not None and frame.timestamp_us <= self._last_ts:
+            # two frames at one time: zero time steps, refused by the events stage after three stages ran
             raise RecordingError(f"{self.meta.path}: frame {frame.number}: timestamp {frame.timestamp_us} us is "
-                                 f"earlier than the previous frame's {self._last_ts} us")
+                                 f"{'the same as' if frame.timestamp_us == self._last_ts else 'earlier than'} the "
+                                 f"previous frame's {self._last_ts} us (expected increasing timestamps)")
         self._last_ts = int(frame.timestamp_us)
         ir, depth = frame.ir, frame.depth
         if self.flip:

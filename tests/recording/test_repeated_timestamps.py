@@ -1,0 +1,55 @@
+"""Two frames at one timestamp are refused where the frames are read, naming the store and frame. A
+trial store with a repeated timestamp was imported ("45 frames, 1 dropped") and run: clean, detect
+and identify ran before the events stage refused it ("timestamps must increase strictly; frame 5 has
+t=0.133 s after 0.133 s"), naming no store."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kinegait.stages.commands.recording import import_recording
+from kinegait.stages.common.recording import RawFrame, RecordingError, write_recording
+from kinegait.stages.source.recording import TrialStoreReader
+
+from kinegait.store import StoreError, TrialStore
+from kinegait.trial import TrialInfo
+
+
+def _store(path: Path, ts: list[int]) -> Path:
+    n = len(ts)
+    with TrialStore.create(path, TrialInfo(trial_id=path.stem, width=8, height=6)) as s:
+        s.frames_writer(6, 8).append(np.ones((n, 6, 8), np.uint16), np.ones((n, 6, 8), np.uint16),
+                                     np.asarray(ts, np.int64))
+    return path
+
+
+@pytest.mark.parametrize("ts2", [33333, 20000])
+def test_store_with_repeated_or_backwards_timestamp_is_refused_when_read(tmp_path: Path, ts2: int) -> None:
+    st = _store(tmp_path / "t.zarr", [0, 33333, ts2, 99999])
+    with pytest.raises(StoreError, match=rf"t\.zarr/frames/timestamp_us: frame 2 at {ts2} us is not after frame 1 "
+                                         r"\(33333 us\), expected increasing timestamps"):
+        TrialStore.open(st).read_frames()
+    assert TrialStore.open(_store(tmp_path / "ok.zarr", [0, 33333, 66666, 99999])).read_frames().timestamp_us[2] == 66666
+
+
+def test_import_of_a_recording_with_a_repeated_timestamp_is_refused(tmp_path: Path) -> None:
+    """The sink under every reader: it refused a timestamp earlier than the previous one, not the same one."""
+    st = _store(tmp_path / "t.zarr", [0, 33333, 66666, 99999])
+
+    class Repeating(TrialStoreReader):  # frame 2 at frame 1's time, as a recording with a repeated stamp
+        def frames(self) -> Iterator[RawFrame]:
+            for fr in super().frames():
+                yield fr if fr.number != 2 else replace(fr, timestamp_us=33333)
+
+    out = tmp_path / "out.zarr"
+    with pytest.raises(RecordingError, match=r"t\.zarr: frame 2: timestamp 33333 us is the same as the previous "
+                                             r"frame's 33333 us \(expected increasing timestamps\)"):
+        with TrialStore.create(out, TrialInfo(trial_id="out")) as s:
+            write_recording(Repeating(st), s)
+    assert not out.exists()
+    import_recording(st, tmp_path / "good.zarr")  # the store as it is imports
+    assert TrialStore.open(tmp_path / "good.zarr").n_frames == 4
