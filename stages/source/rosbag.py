@@ -391,14 +391,23 @@ class RosbagReader(RecordingReader):
         topics = self.topics
         kinds = {topics["ir"][0]: "ir", topics["depth"][0]: "depth"}
         counts = {"ir": 0, "depth": 0}
+        last: dict[str, int] = {}
         for conn, _t, raw in self._messages(*kinds):
             kind = kinds[conn.topic]
             where = f"{self.bag}: {conn.topic} message {counts[kind]}"
             counts[kind] += 1
             msg = self._deserialize(raw, conn, where)
+            ns = stamp_ns(msg.header)
+            if kind in last and ns <= last[kind]:
+                # one publisher's stamps only increase; a repeated or earlier stamp paired with another
+                # frame's image, and the frames after it were dropped as "two pairs in one frame slot"
+                raise RecordingError(f"{where}: header stamp {ns} ns is {'the same as' if ns == last[kind] else 'before'}"
+                                     f" the previous message's {last[kind]} ns (expected increasing stamps on "
+                                     f"{conn.topic})")
+            last[kind] = ns
             img = decode_image(msg, where) if conn.msgtype == IMAGE else decode_compressed(msg, where)
             seq = getattr(msg.header, "seq", None)
-            yield kind, stamp_ns(msg.header), (int(seq) if seq is not None else None), img, where
+            yield kind, ns, (int(seq) if seq is not None else None), img, where
 
     def frames(self) -> Iterator[RawFrame]:
         meta = self.meta

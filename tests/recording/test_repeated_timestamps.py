@@ -53,3 +53,19 @@ def test_import_of_a_recording_with_a_repeated_timestamp_is_refused(tmp_path: Pa
     assert not out.exists()
     import_recording(st, tmp_path / "good.zarr")  # the store as it is imports
     assert TrialStore.open(tmp_path / "good.zarr").n_frames == 4
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_ros_bag_with_a_repeated_header_stamp_names_the_message(tmp_path: Path, ros: int) -> None:
+    """A repeated or earlier stamp on one topic paired with another frame's image, and the frames after it
+    were dropped as 'two pairs mapped to one frame slot': 12 frames read as 8 with '3 dropped'."""
+    from kinegait.stages.source.rosbag import write_kinect2_bag
+
+    ir = np.full((6, 424, 512), 100, np.uint16)
+    ts = np.arange(6, dtype=np.int64) * 33333 + 10**6
+    ts[4] = ts[3]
+    bag = write_kinect2_bag(tmp_path / ("r.bag" if ros == 1 else "r2"), ir, ir.copy(), ts, ros=ros)
+    with pytest.raises(RecordingError, match=r"/kinect2/sd/image_(ir|depth) message 4: header stamp 1099999000 ns is "
+                                             r"the same as the previous message's 1099999000 ns"):
+        import_recording(bag, tmp_path / "t.zarr")
+    assert not (tmp_path / "t.zarr").exists()
