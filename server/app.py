@@ -250,6 +250,30 @@ class BodyLimit:
             await JSONResponse({"detail": exc.detail}, status_code=413)(scope, receive, send)
 
 
+class NoStore:
+    """``Cache-Control: no-store`` on every ``/api/`` answer without its own: they carry patient
+    records, reports and files, which a browser (a clinic's shared phone) otherwise kept in its
+    cache (the viewer's pages already said no-store)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not str(scope.get("path", "")).startswith("/api/"):
+            await self.app(scope, receive, send)
+            return
+
+        async def with_header(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers") or [])
+                if not any(k.lower() == b"cache-control" for k, _v in headers):
+                    headers.append((b"cache-control", b"no-store"))
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, with_header)
+
+
 # ------------------------------------------------------------------------------ app factory
 def create_app(settings: Settings | None = None, service: Service | None = None) -> FastAPI:
     """Build the app (creates/migrates the database and the key file when needed)."""
@@ -259,6 +283,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
                   description="Encrypted gait visits, permission management and research aggregates.")
     app.state.service = svc
     app.add_middleware(BodyLimit, limit=limit)
+    app.add_middleware(NoStore)
 
     @app.exception_handler(ServiceError)
     async def _svc_error(request: Request, exc: ServiceError) -> JSONResponse:
@@ -477,7 +502,10 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
             # (chemical/x-chem3d for .c3d)
             return Response(a.data, media_type=artifact_media_type(a.name),
                             headers={"Content-Disposition": f'attachment; filename="{a.name}"',
-                                     "X-Content-Type-Options": "nosniff"})
+                                     "X-Content-Type-Options": "nosniff",
+                                     # an uploaded page or SVG opened in the browser all the same
+                                     # runs no script on the viewer's origin
+                                     "Content-Security-Policy": "sandbox"})
 
     # -- research (pseudonymous only)
     @app.get("/api/v1/research/cohort", tags=["research"])
