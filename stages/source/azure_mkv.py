@@ -245,6 +245,7 @@ class AzureMkvReader(RecordingReader):
         by_index = {s.index: title for title, s in st.items()}
         dtypes = {t: np.dtype(">u2" if s.codec_context.pix_fmt == "gray16be" else "<u2") for t, s in st.items()}
         counts = {"DEPTH": 0, "IR": 0}
+        last_us: dict[str, int] = {}
         import av
 
         try:
@@ -258,6 +259,13 @@ class AzureMkvReader(RecordingReader):
                     raise RecordingError(f"{where}: {pkt.size} bytes, expected {w * h * 2} ({w}x{h} x 16 bit); "
                                          "truncated or damaged file")
                 us = round(float(pkt.pts * pkt.time_base) * 1e6)
+                if title in last_us and us <= last_us[title]:
+                    # a second frame of one track at one time replaced the first before pairing: that
+                    # frame's IR went with the next frame's depth, without a word
+                    raise RecordingError(f"{where}: at {us} us, {'the same time as' if us == last_us[title] else 'before'}"
+                                         f" the track's previous frame ({last_us[title]} us); expected increasing "
+                                         "timestamps")
+                last_us[title] = us
                 img = np.frombuffer(bytes(pkt), dtype=dtypes[title]).reshape(h, w).astype(np.uint16)
                 yield title, us, img
         except av.FFmpegError as exc:

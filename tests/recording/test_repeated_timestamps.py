@@ -69,3 +69,22 @@ def test_ros_bag_with_a_repeated_header_stamp_names_the_message(tmp_path: Path, 
                                              r"the same as the previous message's 1099999000 ns"):
         import_recording(bag, tmp_path / "t.zarr")
     assert not (tmp_path / "t.zarr").exists()
+
+
+def test_azure_mkv_with_two_frames_at_one_time_names_the_frame(tmp_path: Path) -> None:
+    """The second frame of a track at one time replaced the first before pairing: frame 4's IR was
+    stored with frame 5's depth ('5 frames, 1 dropped')."""
+    from kinegait.stages.source.azure_mkv import write_azure_mkv
+
+    # cx, cy, fx, fy, k1..k6, codx, cody, p2, p1 (normalised), as tests/recording/test_azure_mkv.py
+    params = [0.5, 0.49, 0.49, 0.4925, 0.1, -0.2, 0.03, 0.0, 0.0, 0.0, 0.0, 0.0, -0.0005, 0.0002]
+    calib = {"CalibrationInformation": {"Cameras": [{"Purpose": "CALIBRATION_CameraPurposeDepth", "Intrinsics": {
+        "ModelType": "CALIBRATION_LensDistortionModelBrownConrady", "ModelParameters": params}}]}}
+    ir = np.full((6, 288, 320), 100, np.uint16)
+    ts = np.arange(6, dtype=np.int64) * 33_000
+    ts[5] = ts[4]
+    mkv = write_azure_mkv(tmp_path / "r.mkv", ir, ir.copy(), ts, calibration=calib, depth_mode="NFOV_2X2BINNED")
+    with pytest.raises(RecordingError, match=r"r\.mkv: (DEPTH|IR) frame 5 \(pts 132\): at 132000 us, the same time as "
+                                             r"the track's previous frame \(132000 us\)"):
+        import_recording(mkv, tmp_path / "t.zarr")
+    assert not (tmp_path / "t.zarr").exists()
