@@ -519,6 +519,11 @@ class Service:
             if key is not None:
                 v = s.scalar(select(Visit).join(Patient).where(Visit.idempotency_key == key,
                                                                Patient.clinic_id == who.clinic_id))
+                if v is not None and v.patient_id != p.id:
+                    # The key's visit is another patient's: this upload's files went into it (and
+                    # were shown to that patient's account) while the answer named this patient.
+                    raise ServiceError(422, f"idempotency key {key!r} was used for an upload of another patient; "
+                                            "give every upload its own key")
             if v is None:
                 v = s.scalar(select(Visit).where(Visit.patient_id == p.id, Visit.content_hash == content_hash))
             created = v is None
