@@ -620,6 +620,19 @@ def require_research(who: Principal) -> None:
         raise ServiceError(403, f"role {who.role} may not use research endpoints")
 
 
+def _iso_date_text(text: Any) -> bool:
+    """Whether ``text`` is an ISO date (YYYY-MM-DD) or date and time, of at most 32 characters."""
+    if not isinstance(text, str) or len(text) > 32 or not _DATE_RE.match(text[:10]) or _parse_date(text) is None:
+        return False
+    if len(text) == 10:
+        return True
+    try:
+        dt.datetime.fromisoformat(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _parse_date(text: str) -> dt.date | None:
     try:
         return dt.date.fromisoformat(text[:10])
@@ -675,8 +688,16 @@ def parse_upload(meta: Any) -> dict[str, Any]:
     for k, v in visit.items():
         if v is not None and (not isinstance(v, str) or len(v) > 100):
             raise bad(f"metadata.visit.{k} must be a string of at most 100 characters")
-    if visit.get("date") and _parse_date(visit["date"]) is None:
-        raise bad(f"metadata.visit.date must be an ISO date, got {visit['date']!r}")
+    # The visit's date, else the manifest's (used when the upload gives none): a date the column
+    # (32 characters) holds and every reader (progress order, research days) understands. Text
+    # after a date was taken as it was, and the manifest's was not checked at all (on
+    # PostgreSQL a longer one failed the insert: 500, which the dispatcher retries for ever).
+    manifest_date = (report.get("manifest") or {}).get("visit_date")
+    for where, value in (("metadata.visit.date", visit.get("date")),
+                         ("metadata.report.manifest.visit_date", None if visit.get("date") else manifest_date)):
+        if value and not _iso_date_text(value):
+            raise bad(f"{where} must be an ISO date YYYY-MM-DD (or date and time, at most 32 characters), "
+                      f"got {str(value)[:40]!r}")
     try:
         cycle = metrics.validate_cycle(meta.get("cycle_knee"))
     except ValueError as exc:
