@@ -24,6 +24,8 @@ the store attributes intrinsics, frame rate, scene floor corners and subject mod
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -122,10 +124,77 @@ def read_sim_spec(path: str | Path) -> dict[str, Any]:
     pat = doc.get("pattern", "healthy")
     if pat not in (*PATTERNS, "static"):
         raise SimSpecError(f"{p}: pattern: {pat!r} is not one of {', '.join((*PATTERNS, 'static'))}")
+    problems = _spec_value_problems(doc)
+    if problems:
+        raise SimSpecError("\n".join(f"{p}: {msg}" for msg in problems))
     if "motion" in doc:
         m = Path(str(doc["motion"]))
         doc["motion"] = str(m if m.is_absolute() else (p.parent / m))
     return doc
+
+
+#: Accepted ranges of a trial description's optional gait settings (inclusive).
+SPEED_RANGE_M_S = (0.05, 3.0)
+CADENCE_RANGE_STEPS_MIN = (10.0, 250.0)
+STRIDE_TIME_CV_RANGE = (0.0, 0.5)
+KNEE_SWING_RANGE_DEG = (0.0, 120.0)
+_CAMERA_KEYS = {"distance_m": (DISTANCE_RANGE_M, "m"), "height_m": (CAMERA_HEIGHT_RANGE_M, "m")}
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _spec_value_problems(doc: dict[str, Any]) -> list[str]:
+    """What is wrong with the values of a trial description (each ``key: what``). They went to the
+    generator unchecked: a negative speed or a misspelt camera key rendered a trial without a word, a
+    cadence of 0 or a seed 'abc' ended in a bare ZeroDivisionError / ValueError naming no file."""
+    out: list[str] = []
+    seed = doc.get("seed", 0)
+    if not (_number(seed) and float(seed).is_integer()):
+        out.append(f"seed: {seed!r}, expected a whole number")
+    for key in ("subject", "condition", "visit", "motion", "marker_map"):
+        v = doc.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, str | int | float)):
+            out.append(f"{key}: {v!r}, expected a single value (text)")
+    for key, (lo, hi), unit in (("speed_m_s", SPEED_RANGE_M_S, "m/s"),
+                                ("cadence_steps_min", CADENCE_RANGE_STEPS_MIN, "steps/min"),
+                                ("stride_time_cv", STRIDE_TIME_CV_RANGE, ""),
+                                ("knee_swing_deg", KNEE_SWING_RANGE_DEG, "deg")):
+        v = doc.get(key)
+        if v is not None and not (_number(v) and lo <= v <= hi):
+            out.append(f"{key}: {v!r} is outside the accepted range {lo:g}-{hi:g} {unit}".rstrip())
+    side = doc.get("affected_side", "R")
+    if side not in ("L", "R"):
+        out.append(f"affected_side: {side!r}, expected 'L' or 'R'")
+    anthro = doc.get("anthropometry")
+    if anthro is not None:
+        fields = [f.name for f in dataclasses.fields(Anthropometry)]
+        if not isinstance(anthro, dict):
+            out.append(f"anthropometry: {anthro!r}, expected a mapping of body dimensions in m ({', '.join(fields)})")
+        else:
+            for k, v in anthro.items():
+                if k not in fields:
+                    near = difflib.get_close_matches(str(k), fields, n=1)
+                    out.append(f"anthropometry.{k}: unknown dimension" + (f"; did you mean {near[0]!r}?" if near
+                                                                        else f" (expected some of {', '.join(fields)})"))
+                elif not (_number(v) and v > 0):
+                    out.append(f"anthropometry.{k}: {v!r}, expected a positive length in m")
+    cam = doc.get("camera")
+    if cam is not None:
+        if not isinstance(cam, dict):
+            out.append(f"camera: {cam!r}, expected a mapping with distance_m and/or height_m")
+        else:
+            for k, v in cam.items():
+                if k not in _CAMERA_KEYS:
+                    near = difflib.get_close_matches(str(k), list(_CAMERA_KEYS), n=1)
+                    out.append(f"camera.{k}: unknown key" + (f"; did you mean {near[0]!r}?" if near
+                                                             else " (expected distance_m, height_m)"))
+                    continue
+                (lo, hi), unit = _CAMERA_KEYS[k]
+                if not (_number(v) and lo <= v <= hi):
+                    out.append(f"camera.{k}: {v!r} is outside the accepted range {lo:g}-{hi:g} {unit}")
+    return out
 
 
 def _in_range(name: str, value: Any, lo: float, hi: float, unit: str) -> None:
