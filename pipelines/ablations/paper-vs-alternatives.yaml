@@ -19,6 +19,7 @@ design: one-at-a-time
 factors:
   detect: [kernel-cluster, fixed-threshold, simple-blob]
   identify.with.depth_method: [sphere-centre, histogram, ring-median]
+  identify.with.lateral_median_s: [0.15, 0]   # step 2e (subject-model 1.36) on / off
   identify: [subject-model, tracking]
   fill: [bezier, linear, cubic-spline, rigid-segment]
   events: [events-gradient, events-zeni, events-desailly, events-oconnor]

@@ -196,15 +196,19 @@ def running_lateral_median(position_m: np.ndarray, roi: dict[str, Any], time_s: 
     return np.where((n >= min_samples) & np.isfinite(w), med, np.nan)
 
 
-def onto_lateral_planes(points_m: np.ndarray, roi: dict[str, Any], w_ref: np.ndarray) -> np.ndarray:
+def onto_lateral_planes(points_m: np.ndarray, roi: dict[str, Any], w_ref: np.ndarray,
+                        min_dev_m: float = 0.0) -> np.ndarray:
     """The points (T, K, 3) camera space, m, moved along their own viewing ray onto the lateral
-    planes ``w_ref`` (T, K), m (both ways, unlike :func:`snap_onto_planes`); a point without a plane
-    (NaN) or whose ray is parallel to it stays. The pixel centroid, i.e. the ray, is kept: only the
-    distance along it changes. Returns a new array."""
+    planes ``w_ref`` (T, K), m (both ways, unlike :func:`snap_onto_planes`), where they lie more
+    than ``min_dev_m`` off them (0: every point); a point without a plane (NaN) or whose ray is
+    parallel to it stays. The pixel centroid, i.e. the ray, is kept: only the distance along it
+    changes. Returns a new array."""
     a = np.asarray(roi["lateral_axis"], np.float64)
     c_a = float(np.asarray(roi["centroid_m"], np.float64) @ a)
     sub = np.asarray(points_m, np.float64)
+    ref = np.asarray(w_ref, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
-        lam = (np.asarray(w_ref, np.float64) + c_a) / (sub @ a)  # w(lam * p) = lam * (p . a) - c . a
-    move = np.isfinite(lam) & (lam > 0)
+        p_a = sub @ a
+        lam = (ref + c_a) / p_a  # w(lam * p) = lam * (p . a) - c . a
+        move = np.isfinite(lam) & (lam > 0) & (np.abs(p_a - c_a - ref) > min_dev_m)
     return np.where(move[..., None], sub * lam[..., None], sub)

@@ -40,16 +40,20 @@ holds the plugin, its Config and the orchestration, :func:`identify`):
    acromion markers' left-right separation (a trial's ``shoulder_separation_m``, else 0.32 m, the
    median of four real captures' 0.26-0.34 m; the simulator's subjects have 0.38-0.42 m). Its error
    is then that of the separation (the s06 / s26 renders: 0.22 / 0.23 -> 0.02 / 0.07 m).
-2e. **Lateral smoothing** (ours, version 1.36, ``lateral_median_s``; after 2d): every labelled point
-   moves along its ray onto the running median of its marker's lateral floor coordinate w over
-   +- ``lateral_median_s``
+2e. **Lateral outliers** (ours, version 1.36, ``lateral_median_s``, ``lateral_median_min_dev_mm``;
+   after 2d): a labelled point whose lateral floor coordinate w lies more than
+   ``lateral_median_min_dev_mm`` from the running median of its marker's w over +-
+   ``lateral_median_s`` moves along its ray onto that median
    (:func:`~kinegait.stages.common.side_planes.running_lateral_median`,
-   :func:`~kinegait.stages.common.side_planes.onto_lateral_planes`). A marker's w changes by
-   centimetres over a stance or a swing; the restored depth jitters by 5-15 mm from frame to frame
-   as the surface around the marker changes (a heel landing, a foot rolling). Off the image centre
-   a depth error moves the point along the walk too (by (u - cx) / fx of it: x 0.7 at the image
-   edge), so a landing heel near the exit looked 8-15 mm behind its place for a frame or two and
-   its heel strike came ~20 ms early. The centroid, i.e. the ray, is kept.
+   :func:`~kinegait.stages.common.side_planes.onto_lateral_planes`; a Hampel-type filter with a
+   fixed threshold). A marker's w changes by centimetres over a stance or a swing; the restored
+   depth jumps by 8-15 mm for a frame or two as the surface around the marker changes (a heel
+   landing on the floor). Off the image centre a depth error moves the point along the walk too
+   (by (u - cx) / fx of it: x 0.7 at the image edge), so a landing heel near the exit looked
+   8-15 mm behind its place and its heel strike came ~20 ms early. The centroid, i.e. the ray, is
+   kept. Smaller deviations stay: in the renders of real walks a foot's or thigh's real lateral
+   motion within the window is a few millimetres off the median (every point moved: 3-D medians
+   0.3-1.5 mm larger).
 3. **Subject model**: floor coordinates (s along the walk, w lateral from the camera, h up) from
    the Scene; the walking direction from the candidates' drift; the body's sagittal midplane
    w_mid from the nearest group of upper-body candidates (the camera sees the RIGHT side, nearer)
@@ -360,9 +364,9 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.36"  # 1.36: step 2e, every point along its ray onto its marker's running lateral median
-    # (lateral_median_s 0.15 s; labels unchanged): end to end on the 5 x 8 simulated cohorts heel-strike MAE
-    # 6.1 -> 2.3 ms (healthy) and 6.9 -> 3.5 ms (hemiparetic), swing -2.06 (1.79) -> -0.72 (1.08) %;
+    version = "1.36"  # 1.36: step 2e, a point over 8 mm off its marker's running lateral median (+-0.15 s)
+    # moves along its ray onto it (labels unchanged): end to end on the 5 x 8 simulated cohorts heel-strike MAE
+    # 6.1 -> 2.8 ms (healthy) and 6.9 -> 4.4 ms (hemiparetic), swing -2.06 (1.79) -> -0.82 (1.16) %;
     # 1.35: a tracklet is cut between two runs of per-frame labels joined by a weak link
     # (tracklet_label_run_frames, label_run_cuts): a hemiparetic trial's far femur took the near one's label for 8
     # frames; hemiparetic 172 -> 165 (S04_T08 17 -> 10), every other trial of 150 unchanged (min_run 3-5, weak
@@ -516,11 +520,18 @@ class SubjectModel(IdentifyStage):
                         "0 = off (version 1.26), m")
         lateral_median_s: float = Field(
             0.15, ge=0.0, le=2.0,
-            description="lateral smoothing (version 1.36, step 2e): after the far-side planes, every labelled point "
-                        "moves along its ray onto the median of its marker's lateral floor coordinate over +- this "
-                        "time (whole frames), s; 0 = off (version 1.35). The restored depth jitters by 5-15 mm from "
-                        "frame to frame, which off the image centre moves the point along the walk (x 0.7 at the "
-                        "image edge): a landing heel at the exit looked 8-15 mm behind its true place")
+            description="lateral smoothing (version 1.36, step 2e): after the far-side planes, a labelled point "
+                        "farther than lateral_median_min_dev_mm from the median of its marker's lateral floor "
+                        "coordinate over +- this time (whole frames) moves along its ray onto it, s; 0 = off (version "
+                        "1.35). The restored depth jumps by 8-15 mm for a frame or two (a heel landing), which off the "
+                        "image centre moves the point along the walk (x 0.7 at the image edge): a landing heel at "
+                        "the exit looked 8-15 mm behind its true place")
+        lateral_median_min_dev_mm: float = Field(
+            8.0, ge=0.0, le=100.0,
+            description="lateral smoothing (step 2e): only points whose lateral coordinate lies farther than this from "
+                        "their running median move, mm; 0 = every point. A marker's real lateral motion within the "
+                        "window (a foot's or thigh's rotation in a real walk) is a few mm off the median: with 0 the "
+                        "renders of real walks had 3-D medians 0.3-1.5 mm larger; the restoration's jumps are 8-15 mm")
         far_plane_drift: bool = Field(
             True, description="far-side plane constraint (version 1.16): the plane follows the path's lateral drift "
                               "(per marker a line in time, one Theil-Sen slope for the far leg) instead of the "
@@ -1083,7 +1094,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
     if cfg.lateral_median_s > 0 and roi is not None:
         # version 1.36 (step 2e): every point along its ray onto its marker's running lateral median
         position = onto_lateral_planes(position, roi, running_lateral_median(position, roi, time_s,
-                                                                             cfg.lateral_median_s))
+                                                                             cfg.lateral_median_s),
+                                       cfg.lateral_median_min_dev_mm / 1000.0)
     found = np.isfinite(position[..., 0])
     conf = np.where(found, conf, 0.0)
     valid = found[:, :7].sum(axis=1) >= cfg.min_valid_markers

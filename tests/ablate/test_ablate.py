@@ -307,9 +307,10 @@ def test_provided_paper_vs_alternatives_spec_validates(tmp_path: Path) -> None:
         pass
     spec = Path(__file__).resolve().parents[2] / "pipelines" / "ablations" / "paper-vs-alternatives.yaml"
     abl = load_ablation(spec, trials=[str(store)])
-    assert abl.design == "one-at-a-time" and len(abl.variants) == 12 and abl.metrics.set == "gait"
+    assert abl.design == "one-at-a-time" and len(abl.variants) == 13 and abl.metrics.set == "gait"
     assert abl.base_variant.choices == {"detect": "kernel-cluster", "identify.with.depth_method": "sphere-centre",
-                                        "identify": "subject-model", "fill": "bezier", "events": "events-gradient"}
+                                        "identify.with.lateral_median_s": 0.15, "identify": "subject-model",
+                                        "fill": "bezier", "events": "events-gradient"}
     ev = next(v for v in abl.variants if v.changed == {"events": "events-zeni"})
     assert [n.split("~")[0] for n in ev.own_nodes()] == ["events", "analyze"]
     assert abl.dropped == ["report"]
