@@ -110,6 +110,8 @@ def register(app: typer.Typer) -> None:
                                                                  "calibration": calibration})
         except (RecordingError, StoreError) as exc:
             _fail(str(exc), 1)
+        except OSError as exc:  # an unwritable OUT (or an unreadable input file): was a traceback
+            _fail(f"cannot import {src} into {out}: {exc.filename or out}: {exc.strerror or exc}", 1)
         typer.echo(_summary(out, attrs))
 
 

@@ -123,9 +123,11 @@ def open_recording(src: str | Path, fmt: FormatName = "auto", **options: Any) ->
             if p.is_file() and p.stat().st_size == 0:  # an interrupted copy or recorder: say that, not "format"
                 raise RecordingError(f"{p}: the file is empty (0 bytes; expected a recording: a frame directory, "
                                      "a ROS bag, an Azure Kinect .mkv or a trial store)")
+            motion = (" (a motion-capture file: run it with a pipeline whose source is 'mocap', such as "
+                      "pipelines/mocap.yaml)") if p.suffix.lower() in (".c3d", ".trc", ".npz") else ""
             raise RecordingError(f"{p}: not a recognised recording (expected a frame directory with meta.json or "
                                  "calib_ir.yaml, a ROS .bag or ROS 2 bag folder, an Azure Kinect .mkv, or a trial "
-                                 "store)")
+                                 f"store){motion}")
         name = found
     if name not in FORMATS:
         raise RecordingError(f"unknown recording format {name!r}; expected one of {sorted(FORMATS)}")
