@@ -249,6 +249,11 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
         return RedirectResponse("/app/patients", status_code=303)
 
     @app.get("/app/login", include_in_schema=False)
+    def login_page(next: str = "/app/patients") -> HTMLResponse:
+        # No error text from the address: /app/login?error=... showed any text a link carried
+        # as the server's message (content spoofing on the log-in page).
+        return login_form(next=next)
+
     def login_form(next: str = "/app/patients", error: str = "") -> HTMLResponse:
         target = next if next.startswith("/app/") else "/app/patients"
         err = f'<p class="error" id="login-error">{esc(error)}</p>' if error else ""

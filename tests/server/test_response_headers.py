@@ -1,4 +1,5 @@
-"""API answers are not cached by browsers; artifact downloads cannot run script on the server's origin."""
+"""API answers are not cached by browsers; artifact downloads cannot run script on the server's origin;
+the log-in page shows no text taken from its address."""
 
 from __future__ import annotations
 
@@ -21,3 +22,11 @@ def test_artifact_download_is_sandboxed(mworld) -> None:  # type: ignore[no-unty
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
     assert r.headers["content-security-policy"] == "sandbox"
     assert r.headers["content-disposition"].startswith("attachment")
+
+
+def test_login_page_shows_no_text_from_the_address(mworld) -> None:  # type: ignore[no-untyped-def]
+    r = mworld.client.get("/app/login", params={"error": "Your account is locked: call +1 555 0100"})
+    assert r.status_code == 200 and "555 0100" not in r.text and 'id="login-error"' not in r.text
+    r = mworld.client.post("/app/login", data={"username": "docA", "password": "wrong password"},
+                           follow_redirects=False)
+    assert r.status_code == 401 and "Wrong username or password." in r.text  # the form's own message stays
