@@ -133,6 +133,7 @@ class Keyring:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.fchmod(fd, 0o600)  # O_CREAT's mode does not apply to a leftover .tmp file, which becomes the key file
         with os.fdopen(fd, "w") as f:
             json.dump({"active": self.active, "keys": {str(k): b64e(v) for k, v in sorted(self.keys.items())}}, f)
         os.replace(tmp, path)
