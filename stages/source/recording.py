@@ -120,6 +120,12 @@ def open_recording(src: str | Path, fmt: FormatName = "auto", **options: Any) ->
         if found is None:
             if not p.exists():
                 raise RecordingError(f"{p}: no such file or directory")
+            if p.is_dir() and (p / "zarr.json").is_file():
+                # a trial store whose zarr.json is cut or overwritten: the store's own reason, not "format"
+                try:
+                    TrialStore.open(p)
+                except StoreError as exc:
+                    raise RecordingError(f"{exc} (a damaged trial store: re-import it from its recording)") from exc
             if p.is_file() and p.stat().st_size == 0:  # an interrupted copy or recorder: say that, not "format"
                 raise RecordingError(f"{p}: the file is empty (0 bytes; expected a recording: a frame directory, "
                                      "a ROS bag, an Azure Kinect .mkv or a trial store)")

@@ -41,3 +41,19 @@ def test_motion_file_given_to_import_is_told_its_source(tmp_path: Path) -> None:
     r = CliRunner().invoke(_cli(), ["import", str(trc), str(tmp_path / "t.zarr")])
     assert r.exit_code == 1, r.output
     assert "walk.trc: not a recognised recording" in r.output and "source is 'mocap'" in r.output
+
+
+def test_trial_store_with_a_cut_zarr_json_says_so(tmp_path: Path) -> None:
+    """It was 'not a recognised recording (expected a frame directory ...)'."""
+    from kinegait.store import TrialStore
+    from kinegait.trial import TrialInfo
+
+    st = tmp_path / "s.zarr"
+    with TrialStore.create(st, TrialInfo(trial_id="s", width=10, height=8)) as s:
+        s.frames_writer(8, 10).append(np.ones((2, 8, 10), np.uint16), np.ones((2, 8, 10), np.uint16),
+                                      np.array([0, 33333], np.int64))
+    text = (st / "zarr.json").read_text()
+    (st / "zarr.json").write_text(text[: len(text) // 2])
+    r = CliRunner().invoke(_cli(), ["import", str(st), str(tmp_path / "t.zarr")])
+    assert r.exit_code == 1, r.output
+    assert "s.zarr/zarr.json: cannot open zarr group" in r.output and "a damaged trial store" in r.output
