@@ -357,8 +357,11 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         return MeOut(kind=who.kind, role=who.role, name=who.name, clinic_id=who.clinic_id, patient_id=who.patient_id)
 
     # -- uploads
+    # The metadata field holds the whole report: Starlette's 1 MiB per text field refused the
+    # report of a long recording (a 10-minute walk's is about that size) inside the body limit.
     @app.post("/api/v1/visits", response_model=UploadOut, status_code=201, tags=["visits"],
-              responses={200: {"model": UploadOut, "description": "already stored (idempotent)"}})
+              responses={200: {"model": UploadOut, "description": "already stored (idempotent)"}},
+              form_limits={"max_part_size": limit})
     async def upload(request: Request, response: Response,
                      metadata: str = Form(..., description="JSON upload document (patient, visit, report ...)"),
                      files: list[UploadFile] = File(default=[], description="artifacts (report.html, C3D ...)"),

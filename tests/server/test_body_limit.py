@@ -45,3 +45,16 @@ def test_chunked_body_within_the_limit_is_served(world) -> None:  # type: ignore
     r = world.client.post("/api/v1/auth/token", content=iter([body[:10], body[10:]]),
                           headers={"content-type": "application/json"})
     assert r.status_code == 200, r.text
+
+
+def test_report_over_one_mebibyte_within_the_limit_is_accepted(world) -> None:  # type: ignore[no-untyped-def]
+    from kinegait.server.demo import synthetic_report
+
+    rep = synthetic_report("long-v1", "A061", seed=61)
+    n = 40_000  # a long recording's knee angle: the metadata field is about 1.5 MB
+    rep["knee_angle"] = {"time_s": [i / 30 for i in range(n)], "L": [10.123456] * n, "R": [11.654321] * n}
+    meta = json.dumps({"patient": {"code": "A061"}, "report": rep})
+    assert 1024 * 1024 < len(meta) < LIMIT
+    for files in (None, [("files", ("notes.txt", b"x", "text/plain"))]):  # url-encoded and multipart
+        r = world.client.post("/api/v1/visits", data={"metadata": meta}, files=files, headers=world.h("dispA"))
+        assert r.status_code in (200, 201), r.text
