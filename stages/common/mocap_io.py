@@ -352,13 +352,25 @@ def _load_c3d(path: Path) -> Motion:
 
 def _load_trc(path: Path) -> Motion:
     try:
-        lines = path.read_text(errors="strict").splitlines()
-    except UnicodeDecodeError as exc:
-        # a C3D's second byte is 0x50 ('P'), its parameter section's key
-        kind = "a C3D file: rename it .c3d" if _starts_with(path, b"\x02\x50", 2) else "a binary file"
-        raise MotionFileError(f"{path}: not a TRC text file ({kind}; {exc})") from exc
+        data = path.read_bytes()
     except OSError as exc:
         raise MotionFileError(f"{path}: cannot read TRC: {exc}") from exc
+    encoding = "utf-8"
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        if not (data.startswith(b"PathFileType") and b"\x00" not in data):
+            # a C3D's second byte is 0x50 ('P'), its parameter section's key
+            kind = "a C3D file: rename it .c3d" if data[:2] == b"\x02\x50" else "a binary file"
+            raise MotionFileError(f"{path}: not a TRC text file ({kind}; {exc})") from exc
+        # a TRC text in a Windows code page (an accented name in its path or marker names): it was
+        # refused as "a binary file"; its numbers are ASCII in any code page
+        encoding = "cp1252"
+        try:
+            text = data.decode("cp1252")
+        except UnicodeDecodeError:
+            encoding, text = "latin-1", data.decode("latin-1")
+    lines = text.splitlines()
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise MotionFileError(f"{path}: line 1: expected a TRC header starting with 'PathFileType'")
     keys = lines[1].split("\t")
@@ -430,6 +442,8 @@ def _load_trc(path: Path) -> Motion:
     pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3) * scale
     meta: dict[str, Any] = {"format": "trc", "path": str(path), "original_units": unit,
                             "time_of_first_frame_in_file_s": times[0]}
+    if encoding != "utf-8":
+        meta["text_encoding"] = encoding
     # The Time column places each row: a row missing from the file (a dropped frame) becomes a
     # frame of NaN, so frame i stays at i / rate_hz. Rows whose times do not fit a uniform grid
     # (unsorted, or two rows in one frame) are read in file order, as before.

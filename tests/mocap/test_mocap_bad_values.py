@@ -133,3 +133,17 @@ def test_store_with_a_rate_no_stage_can_use_is_not_published(tmp_path: Path, rat
             s.update_info(sensor="mocap", frame_rate_hz=rate)
     assert not (tmp_path / "t.zarr").exists()
     assert not [p for p in tmp_path.rglob("*") if p.is_dir() and p.name.startswith("t.zarr")]
+
+
+def test_trc_in_a_windows_code_page_is_read_binary_is_refused(tmp_path: Path) -> None:
+    """A TRC whose header names a path with an accent, written by a Windows tool in cp1252, was refused as
+    'not a TRC text file (a binary file ...)'."""
+    f = tmp_path / "w.trc"
+    lines = _trc_lines(f)
+    lines[0] = "PathFileType\t4\t(X/Y/Z)\tC:\\Users\\José\\w.trc"
+    f.write_bytes(("\r\n".join(lines) + "\r\n").encode("cp1252"))
+    m = load_motion(f)
+    assert m.meta["text_encoding"] == "cp1252" and np.allclose(m.positions_m, _pos_m())
+    f.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    with pytest.raises(MotionFileError, match=r"w\.trc: not a TRC text file \(a binary file"):
+        load_motion(f)
