@@ -527,17 +527,18 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
 
     @app.post("/api/v1/admin/users", response_model=CreatedOut, status_code=201, tags=["admin"])
     def create_user(body: UserIn, who: Principal = Depends(admin)) -> CreatedOut:
-        u = svc.create_user(body.username, body.password, body.role, clinic=body.clinic, patient_id=body.patient_id)
+        u = svc.create_user(body.username, body.password, body.role, clinic=body.clinic, patient_id=body.patient_id,
+                            who=who)
         return CreatedOut(id=u.id, detail=f"{u.role} {u.username}")
 
     @app.post("/api/v1/admin/api-keys", response_model=CreatedOut, status_code=201, tags=["admin"])
     def create_api_key(body: ApiKeyIn, who: Principal = Depends(admin)) -> CreatedOut:
-        row, key = svc.create_api_key(body.clinic, body.name)
+        row, key = svc.create_api_key(body.clinic, body.name, who=who)
         return CreatedOut(id=row.id, detail=f"upload key for {body.clinic}", api_key=key)
 
     @app.post("/api/v1/admin/assignments", response_model=CreatedOut, status_code=201, tags=["admin"])
     def assign(body: AssignIn, who: Principal = Depends(admin)) -> CreatedOut:
-        svc.assign(body.username, body.patient_id)
+        svc.assign(body.username, body.patient_id, who=who)
         return CreatedOut(id=body.patient_id, detail=f"patient {body.patient_id} assigned to {body.username}")
 
     @app.get("/api/v1/admin/audit", response_model=list[AuditOut], tags=["admin"])

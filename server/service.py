@@ -297,7 +297,7 @@ class Service:
         return c
 
     def create_user(self, username: str, password: str, role: str, *, clinic: str | None = None,
-                    patient_id: int | None = None) -> User:
+                    patient_id: int | None = None, who: Principal | None = None) -> User:
         if not _NAME_RE.match(username or ""):
             raise bad("username: 1..200 characters of letters, digits, '.', '_' or '-'")
         if role not in ROLES:
@@ -316,10 +316,15 @@ class Service:
                 raise ServiceError(404, f"no patient with id {patient_id}")
             u = User(username=username, password_hash=pw, role=role, clinic_id=clinic_id, patient_id=patient_id)
             s.add(u)
+            # Accounts, keys and assignments grant access to personal data: recorded like its reads
+            # (by 'system' when made with the `kinegait server` commands).
+            self.audit(s, who, "admin.user.create", patient_id=patient_id,
+                       detail=f"{role} {username}" + (f", clinic {clinic}" if clinic else ""))
             s.commit()
             return u
 
-    def create_api_key(self, clinic: str, name: str = "dispatcher") -> tuple[ApiKey, str]:
+    def create_api_key(self, clinic: str, name: str = "dispatcher", who: Principal | None = None
+                       ) -> tuple[ApiKey, str]:
         """A new upload-scoped key for ``clinic``; returns (row, the key text shown once)."""
         key_id, secret = secrets.token_hex(8), secrets.token_urlsafe(32)
         with self.sessions() as s:
@@ -328,18 +333,20 @@ class Service:
             row = ApiKey(key_id=key_id, secret_hash=_sha256(secret), name=name[:200], clinic_id=c.id,
                          scopes=["upload"])
             s.add(row)
+            self.audit(s, who, "admin.apikey.create", detail=f"key {key_id} ({name[:100]}) for clinic {clinic}")
             s.commit()
             return row, f"{API_KEY_PREFIX}{key_id}_{secret}"
 
-    def revoke_api_key(self, key_id: str) -> None:
+    def revoke_api_key(self, key_id: str, who: Principal | None = None) -> None:
         with self.sessions() as s:
             k = s.scalar(select(ApiKey).where(ApiKey.key_id == key_id))
             if k is None:
                 raise ServiceError(404, f"no API key {key_id!r}")
             k.revoked = True
+            self.audit(s, who, "admin.apikey.revoke", detail=f"key {key_id}")
             s.commit()
 
-    def assign(self, username: str, patient_id: int) -> None:
+    def assign(self, username: str, patient_id: int, who: Principal | None = None) -> None:
         with self.sessions() as s:
             u = s.scalar(select(User).where(User.username == username))
             if u is None or u.role != "clinician":
@@ -349,6 +356,7 @@ class Service:
                 raise ServiceError(404, f"no patient with id {patient_id}")
             if s.get(Assignment, (u.id, patient_id)) is None:
                 s.add(Assignment(user_id=u.id, patient_id=patient_id))
+                self.audit(s, who, "admin.assign", patient_id=patient_id, detail=f"to clinician {username}")
                 s.commit()
 
     def _throttled(self, username: str, failed: bool = False) -> bool:
@@ -571,6 +579,8 @@ class Service:
             rows = s.execute(select(Visit.condition, Visit.label, Visit.patient_id, Visit.speed_m_per_s,
                                     Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
                                     Visit.peak_swing_knee_R_deg)).all()
+            self.audit(s, who, "research.cohort", detail=f"{len(rows)} visits")
+            s.commit()
         groups: dict[tuple[str, str], list[Any]] = {}
         for r in rows:
             groups.setdefault((r[0], r[1]), []).append(r)
@@ -598,6 +608,9 @@ class Service:
                                     Visit.speed_m_per_s, Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
                                     Visit.peak_swing_knee_R_deg).join(Patient).order_by(Patient.pseudo_id,
                                                                                          Visit.visit_date)).all()
+            # Pseudonymous rows are personal data still (GDPR recital 26): their reads are recorded.
+            self.audit(s, who, "research.export", detail=f"{len(rows)} visits")
+            s.commit()
         first: dict[str, dt.date] = {}
         out = []
         for r in rows:
