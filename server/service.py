@@ -54,6 +54,8 @@ _PERSONAL_LIMITS = {"name": 200, "date_of_birth": 10, "mrn": 64, "notes": 5000}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
 _DATE_RE = re.compile(r"^\d{4}-\d{2}-\d{2}$")
 API_KEY_PREFIX = "kgk_"
+#: usernames with recent failed log-ins kept before the expired ones are dropped
+_FAILURES_PRUNE_AT = 10_000
 TRANSPORT_SECRET = "transport-x25519"
 
 
@@ -370,6 +372,11 @@ class Service:
                 self._failures[username] = recent
             else:
                 self._failures.pop(username, None)
+            if failed and len(self._failures) > _FAILURES_PRUNE_AT:
+                # A username's failures were dropped only when it was tried again: failed log-ins
+                # under ever new names grew this table (the server's memory) without end.
+                window = self.settings.login_window_s
+                self._failures = {u: ts for u, ts in self._failures.items() if now - ts[-1] < window}
             return len(recent) >= self.settings.login_max_failures
 
     def _dummy_hash(self) -> str:

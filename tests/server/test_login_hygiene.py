@@ -35,3 +35,20 @@ def test_invalid_date_of_birth_is_not_echoed(world) -> None:  # type: ignore[no-
                      personal={"name": "Zed Zephyr", "date_of_birth": dob})
     assert r.status_code == 400 and "date_of_birth" in r.json()["detail"] and "YYYY-MM-DD" in r.json()["detail"]
     assert dob not in r.text
+
+
+def test_failed_log_ins_under_new_names_do_not_grow_without_end(world, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    svc = world.svc
+    monkeypatch.setattr(service_mod, "_FAILURES_PRUNE_AT", 50)
+    clock = [1000.0]
+    monkeypatch.setattr(service_mod.time, "monotonic", lambda: clock[0])
+    for i in range(200):  # one failure each under a new name, 10 s apart (the window is 300 s)
+        clock[0] += 10.0
+        svc._throttled(f"user{i}", failed=True)
+    assert len(svc._failures) <= 51 and "user0" not in svc._failures and "user199" in svc._failures
+    # A locked username stays locked across the pruning.
+    for _ in range(svc.settings.login_max_failures):
+        svc._throttled("docA", failed=True)
+    for i in range(100):
+        svc._throttled(f"other{i}", failed=True)
+    assert svc._throttled("docA")
