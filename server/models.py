@@ -68,7 +68,7 @@ class Token(Base):
 
 
 class ApiKey(Base):
-    """A dispatcher's key ``kgk_<key_id>_<secret>``; the secret is stored as an argon2 hash."""
+    """A dispatcher's key ``kgk_<key_id>_<secret>``; only the SHA-256 of the secret (256 random bits) is stored."""
 
     __tablename__ = "api_keys"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
