@@ -463,8 +463,10 @@ class Service:
         return v
 
     def personal(self, p: Patient) -> dict[str, Any]:
-        return crypto.open_record(self.current_keyring(), crypto.Envelope(p.personal, p.wrapped_key, p.key_version),
-                                  p.pseudo_id)
+        # A version the keyring holds opens the record without looking at the key file (a stat,
+        # 8 us, per record of a patient list); a new one (a rotation meanwhile) reloads it.
+        ring = self.keyring if p.key_version in self.keyring.keys else self.current_keyring()
+        return crypto.open_record(ring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version), p.pseudo_id)
 
     def set_personal(self, p: Patient, fields: dict[str, Any]) -> None:
         env = crypto.seal_record(self.current_keyring(), fields, p.pseudo_id)
