@@ -61,10 +61,27 @@ def _run(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         _fail(exc.message, 2 if exc.status in BAD_VALUE_STATUSES else 1)
 
 
+def is_loopback_host(host: str) -> bool:
+    """True for an interface only this machine reaches: ``localhost``, 127.0.0.0/8 or ``::1``."""
+    import ipaddress
+
+    h = host.strip().strip("[]").lower()
+    if h == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:  # a host name: it may resolve to any interface
+        return False
+
+
 def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface to listen on"),
           port: int = typer.Option(8765, min=1, max=65535, help="TCP port"),
           tls_cert: Path | None = typer.Option(None, "--tls-cert", help="PEM certificate (serve HTTPS)"),
           tls_key: Path | None = typer.Option(None, "--tls-key", help="PEM private key of the certificate"),
+          tls_proxy: bool = typer.Option(False, "--tls-proxy",
+                                         help="a reverse proxy in front terminates TLS: session cookies get the "
+                                              "Secure flag, and a --host other than this machine's is allowed "
+                                              "without --tls-cert"),
           key_file: Path = KeyOpt,
           max_upload_mb: float = typer.Option(25.0, min=0.01, help="largest accepted request body, MB"),
           token_ttl_h: float = typer.Option(8.0, min=0.01, help="lifetime of login tokens, hours"),
@@ -75,6 +92,11 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
     for p in (tls_cert, tls_key):
         if p is not None and not p.is_file():
             _fail(f"{p}: file not found", 2)
+    if tls_cert is None and not tls_proxy and not is_loopback_host(host):
+        # over plain http on a network the passwords, session cookies and patients' reports travel readable
+        _fail(f"--host {host}: serving on a network without TLS; give --tls-cert and --tls-key, or --tls-proxy "
+              "when a reverse proxy in front of the server terminates TLS (plain http is for this machine "
+              "only: 127.0.0.1, localhost, ::1)", 2)
     import uvicorn
     from kinegait.server.app import create_app
 
@@ -83,7 +105,7 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
                    "data cannot be decrypted)", err=True)
     svc = _service(db, key_file, create_key=True, max_upload_bytes=int(max_upload_mb * 1024 * 1024),
                    max_artifact_bytes=int(max_upload_mb * 1024 * 1024), token_ttl_s=token_ttl_h * 3600,
-                   secure_cookies=tls_cert is not None)
+                   secure_cookies=tls_cert is not None or tls_proxy)
     app = create_app(service=svc)
     scheme = "https" if tls_cert else "http"
     typer.echo(f"kinegait server on {scheme}://{host}:{port} (viewer {scheme}://{host}:{port}/app, "

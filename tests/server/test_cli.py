@@ -89,3 +89,27 @@ def test_serve_checks_tls_arguments(tmp_path: Path) -> None:
     assert r.exit_code == 2 and "both --tls-cert and --tls-key" in r.output
     r = CliRunner().invoke(_app(), ["serve", "--tls-cert", str(tmp_path / "c.pem"), "--tls-key", str(tmp_path / "k")])
     assert r.exit_code == 2 and "file not found" in r.output
+
+
+def test_serve_refuses_plain_http_on_a_network(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Over plain http on a network interface the passwords, session cookies and reports travel
+    readable: refused unless TLS is given or terminated by a proxy (then the cookies are Secure)."""
+    import uvicorn
+    from kinegait.stages.commands.serve import is_loopback_host
+
+    ran: list[dict] = []
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: ran.append({"app": app, **kw}))
+    common = ["--db", f"sqlite:///{tmp_path / 's.db'}", "--key-file", str(tmp_path / "k.key")]
+    r = CliRunner().invoke(_app(), ["serve", "--host", "0.0.0.0", *common])
+    assert r.exit_code == 2 and "--host 0.0.0.0: serving on a network without TLS" in r.output, r.output
+    assert not ran
+    for host in ("127.0.0.1", "localhost", "::1"):
+        r = CliRunner().invoke(_app(), ["serve", "--host", host, *common])
+        assert r.exit_code == 0, r.output
+    assert [k["host"] for k in ran] == ["127.0.0.1", "localhost", "::1"]
+    assert not ran[0]["app"].state.service.settings.secure_cookies
+    r = CliRunner().invoke(_app(), ["serve", "--host", "0.0.0.0", "--tls-proxy", *common])
+    assert r.exit_code == 0, r.output
+    assert ran[-1]["host"] == "0.0.0.0" and ran[-1]["app"].state.service.settings.secure_cookies
+    assert [is_loopback_host(h) for h in ("127.0.0.2", "[::1]", "10.0.0.5", "gait.example.org")] == [
+        True, True, False, False]
