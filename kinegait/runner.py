@@ -728,7 +728,10 @@ def run_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions,
         raise PreflightError("\n".join(problems))
     plans = plan_trials(pipeline, trials, opts.out_dir)  # before any write: a bad cohort leaves no folder
     check_out_dir(opts.out_dir)
-    opts.out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        opts.out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a read-only or missing mount, a file on the way: before any trial runs
+        raise CohortError(f"--out {opts.out_dir}: cannot create the folder: {exc.strerror or exc}") from exc
     run_id = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
     result = RunResult(run_id, pipeline.name)
     result.notes.extend(replaced_outputs(plans, opts.out_dir))

@@ -447,6 +447,10 @@ def test_cli_two_inputs_for_one_store_and_bad_schedulers_exit_2_without_tracebac
     (tmp_path / "notes.txt").write_text("x")
     res = runner.invoke(app, ["run", str(spec), store, "--out", str(tmp_path / "notes.txt")])
     assert res.exit_code == 2 and "exists and is not a folder" in _flat(res.output) and "Traceback" not in res.output
+    # an --out that cannot be created (a file on its way; a read-only or missing mount): named, no traceback
+    res = runner.invoke(app, ["run", str(spec), store, "--out", str(tmp_path / "notes.txt" / "sub")])
+    assert res.exit_code == 2 and "cannot create the folder" in _flat(res.output), res.output
+    assert "Traceback" not in res.output
     # QA: run-report.json, logs and report folders were written into the zarr group of a store
     for inside in (Path(store), Path(store) / "reports"):
         before = sorted(p.name for p in Path(store).iterdir())
