@@ -28,7 +28,12 @@ def _is_depth_pipeline(name: str) -> TypeGuard[Literal["cpu", "opengl", "opencl"
     return name in ("cpu", "opengl", "opencl", "cuda")
 
 
-def _check_out(out: Path, overwrite: bool) -> None:
+def _check_out(out: Path, overwrite: bool, src: Path | None = None) -> None:
+    if src is not None and src.exists() and out.exists():
+        a, b = src.resolve(), out.resolve()
+        if a == b or a in b.parents or b in a.parents:
+            # a trial store imported onto itself kept its frames and lost its products and truth/
+            _fail(f"{out}: is the recording being imported{' (or holds it)' if a != b else ''}; give another OUT", 2)
     if out.exists() and not overwrite:
         _fail(f"{out}: already exists (use --overwrite)", 2)
     if out.exists() and not TrialStore.is_store(out):
@@ -103,7 +108,7 @@ def register(app: typer.Typer) -> None:
             _fail(f"--depth-topic {depth_topic!r}: expected auto, image_depth or image_depth_rect", 2)
         if not src.exists():
             _fail(f"{src}: no such file or directory", 2)
-        _check_out(out, overwrite)
+        _check_out(out, overwrite, src)
         try:
             attrs = import_recording(src, out, fmt=fmt, trial_id=trial_id, subject_id=subject, overwrite=overwrite,
                                      unmirror=unmirror, options={"base_topic": base_topic, "depth_topic": depth_topic,
@@ -140,7 +145,7 @@ def register_record(app: typer.Typer) -> None:
         from kinegait.stages.common.capture import CaptureError, capture_to_store
         from kinegait.stages.common.recording import RecordingError
 
-        _check_out(out, overwrite)
+        _check_out(out, overwrite, replay)
         if not _is_depth_pipeline(pipeline):
             _fail(f"--pipeline {pipeline!r}: expected cpu, opengl, opencl or cuda", 2)
         if queue_size < 1 or duration_s < 0 or frames < 0 or speed < 0:

@@ -227,10 +227,22 @@ def test_overwrite_replaces_trial_stores_only(recordings, tmp_path: Path, cli) -
     fd.rename(same)
     r = CliRunner().invoke(cli, ["import", str(same), str(same), "--overwrite"])
     assert r.exit_code == 2, r.output
-    assert "is not a trial store" in r.output
+    assert "is the recording being imported" in r.output
     assert (same / "meta.json").is_file() and (same / "000000_ir.png").is_file()
     # a trial store is still replaced
     out = tmp_path / "t.zarr"
     assert CliRunner().invoke(cli, ["import", str(same), str(out)]).exit_code == 0
     r = CliRunner().invoke(cli, ["import", str(same), str(out), "--overwrite"])
     assert r.exit_code == 0, r.output
+    # ... but not onto itself: it kept its frames and lost its products and truth/ (the bad-input review)
+    TrialStore.open(out, mode="r+").root.create_group("truth").attrs["events"] = []
+    for args in (["import", str(out), str(out), "--overwrite"], ["record", str(out), "--replay", str(out),
+                                                                  "--overwrite"]):
+        r = CliRunner().invoke(cli, args)
+        assert r.exit_code == 2 and "is the recording being imported" in r.output, r.output
+        assert "truth" in TrialStore.open(out).root  # nothing replaced
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "rec.zarr").mkdir()
+    r = CliRunner().invoke(cli, ["import", str(same), str(folder / "rec.zarr"), "--overwrite"])
+    assert r.exit_code == 2 and "is not a trial store" in r.output, r.output  # a folder of the user's
