@@ -159,12 +159,20 @@ def register(app: typer.Typer) -> None:
 
         from kinegait.store import StoreError, TrialStore
 
+        if not trial.exists():
+            typer.echo(f"error: {trial}: no such file or directory", err=True)
+            raise typer.Exit(2)
         if not TrialStore.is_store(trial):
-            typer.echo(f"error: {trial}: not a kinegait trial store", err=True)
+            # a recording (frame folder, bag, MKV) is drawn after `kinegait import` makes it a store
+            typer.echo(f"error: {trial}: not a kinegait trial store (a recording? 'kinegait import {trial} "
+                       f"{trial.with_suffix('').name}.zarr' makes one)", err=True)
             raise typer.Exit(2)
         if png.is_dir():  # os.replace onto a folder raised IsADirectoryError and left the .tmp.png
             typer.echo(f"error: --png {png}: is a folder, expected a PNG file to write (e.g. {png / 'frame.png'})",
                        err=True)
+            raise typer.Exit(2)
+        if png.suffix.lower() != ".png":  # cv2 picks the encoder by the name; the temp file is .png
+            typer.echo(f"error: --png {png}: expected a file name ending in .png", err=True)
             raise typer.Exit(2)
         try:
             img = render_inspection(trial, frame, scale)

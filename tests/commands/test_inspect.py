@@ -90,3 +90,21 @@ def test_inspect_says_what_it_drew(tmp_path: Path) -> None:
     assert n > 0
     r = CliRunner().invoke(app, ["inspect", str(store), "--frame", "3", "--png", str(png)])
     assert r.exit_code == 0 and f"frame 3: {n} blob(s) from det" in r.output, r.output
+
+
+def test_inspect_names_what_is_wrong_with_its_arguments(tmp_path: Path) -> None:
+    """The bad-input review: a missing path was 'not a kinegait trial store', a frame folder got no
+    hint to import it, and '--png x.jpg' wrote PNG data under a .jpg name."""
+    store = tmp_path / "s.zarr"
+    simulate_trial(store, {"pattern": "static", "duration_s": 0.3, "seed": 1})
+    app = typer.Typer()
+    inspect_cmd.register(app)
+    app.command("noop")(lambda: None)
+    r = CliRunner().invoke(app, ["inspect", str(tmp_path / "gone.zarr")])
+    assert r.exit_code == 2 and "gone.zarr: no such file or directory" in r.output, r.output
+    (tmp_path / "rec").mkdir()
+    r = CliRunner().invoke(app, ["inspect", str(tmp_path / "rec")])
+    assert r.exit_code == 2 and "not a kinegait trial store" in r.output and "kinegait import" in r.output, r.output
+    r = CliRunner().invoke(app, ["inspect", str(store), "--png", str(tmp_path / "x.jpg")])
+    assert r.exit_code == 2 and "ending in .png" in r.output, r.output
+    assert not list(tmp_path.glob("x.*"))
