@@ -109,6 +109,13 @@ def register(app: typer.Typer) -> None:
         if not src.exists():
             _fail(f"{src}: no such file or directory", 2)
         _check_out(out, overwrite, src)
+        if calibration is not None:
+            from kinegait.stages.source.recording import detect_format
+
+            found = fmt if fmt != "auto" else detect_format(src)
+            if found is not None and found != "azure-mkv":  # the other readers take their calibration from the file
+                _fail(f"--calibration {calibration}: only Azure Kinect MKV recordings take a calibration file; "
+                      f"{src} is a {found} recording", 2)
         try:
             attrs = import_recording(src, out, fmt=fmt, trial_id=trial_id, subject_id=subject, overwrite=overwrite,
                                      unmirror=unmirror, options={"base_topic": base_topic, "depth_topic": depth_topic,

@@ -246,3 +246,14 @@ def test_overwrite_replaces_trial_stores_only(recordings, tmp_path: Path, cli) -
     (folder / "rec.zarr").mkdir()
     r = CliRunner().invoke(cli, ["import", str(same), str(folder / "rec.zarr"), "--overwrite"])
     assert r.exit_code == 2 and "is not a trial store" in r.output, r.output  # a folder of the user's
+
+
+def test_calibration_for_a_recording_that_takes_none_is_refused(recordings, tmp_path: Path, cli) -> None:
+    """The bad-input review: `import --calibration FILE` was ignored without a word for frame
+    folders, bags and trial stores (only Azure MKV reads it)."""
+    fd = recordings["frame-dir"][0]
+    cal = tmp_path / "calibration.json"
+    cal.write_text("{}")
+    r = CliRunner().invoke(cli, ["import", str(fd), str(tmp_path / "o.zarr"), "--calibration", str(cal)])
+    assert r.exit_code == 2 and "only Azure Kinect MKV recordings take a calibration file" in r.output, r.output
+    assert "frame-dir recording" in r.output and not (tmp_path / "o.zarr").exists()
