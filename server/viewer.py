@@ -216,6 +216,20 @@ def events_table(report: dict[str, Any]) -> str:
             + body + "</tbody></table>")
 
 
+def same_origin(origin: str | None, host: str | None) -> bool:
+    """False when a request's ``Origin`` header names another host than its ``Host`` header (a
+    form posted from another site), or is ``null`` (a sandboxed frame elsewhere: a browser's own
+    page always sends its origin with a POST). Without an Origin (a non-browser client) it is not
+    refused."""
+    if not origin or not host:
+        return True
+    if origin == "null":
+        return False
+    from urllib.parse import urlsplit
+
+    return urlsplit(origin).netloc.lower() == host.strip().lower()
+
+
 # ------------------------------------------------------------------------------ routes
 def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Request], Principal | None]) -> None:
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
@@ -264,8 +278,21 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
 <button type="submit" id="login">Log in</button></form>"""
         return page("Log in", body, status=401 if error else 200)
 
+    def cross_site(request: Request) -> HTMLResponse | None:
+        """A refusal for a form posted from another site (the Origin header, which browsers send
+        with every POST, names another host), else None: a page elsewhere could log the browser in
+        to the sender's account, or out."""
+        if not same_origin(request.headers.get("origin"), request.headers.get("host")):
+            return page("Not accepted", '<p class="error" id="cross-site">This form was sent from another site and '
+                                        'was not accepted. <a href="/app/login">Log in here</a>.</p>', None, 403)
+        return None
+
     @app.post("/app/login", include_in_schema=False)
-    def login_submit(username: str = Form(""), password: str = Form(""), next: str = Form("/app/patients")) -> Response:
+    def login_submit(request: Request, username: str = Form(""), password: str = Form(""),
+                     next: str = Form("/app/patients")) -> Response:
+        refused = cross_site(request)
+        if refused is not None:
+            return refused
         try:
             token, _exp, _u = svc.login(username, password)
         except ServiceError as exc:
@@ -278,6 +305,9 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
 
     @app.post("/app/logout", include_in_schema=False)
     def logout(request: Request) -> Response:
+        refused = cross_site(request)
+        if refused is not None:
+            return refused
         tok = request.cookies.get(COOKIE)
         if tok:
             svc.logout(tok)
