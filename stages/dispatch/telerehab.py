@@ -549,6 +549,10 @@ def write_status(outbox: Outbox) -> Path:
               "rejected": [{"key": i.key, "trial": i.trial, "error": i.last_error} for i in outbox.items("rejected")]}
     out = outbox.path.with_name("telerehab-status.json")
     tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(status, indent=2))
+    # owner-only, as the outbox: the rows name trials and carry the server's answers
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)  # O_CREAT's mode does not apply to a leftover .tmp
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(status, indent=2))
     os.replace(tmp, out)
     return out

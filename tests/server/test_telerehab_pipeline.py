@@ -64,6 +64,7 @@ def test_pipeline_queues_while_down_then_flush_delivers(tmp_path: Path, monkeypa
     assert not res.failures, res.failures
     status = json.loads((out / "telerehab-status.json").read_text())
     assert status["counts"]["pending"] == 3 and len(status["queued"]) == 3
+    assert (out / "telerehab-status.json").stat().st_mode & 0o077 == 0  # owner-only, as the outbox
     app = typer.Typer()
     register(app)
 
