@@ -43,7 +43,7 @@ from kinegait.server.models import (
     Visit,
     utcnow,
 )
-from sqlalchemy import Engine, Select, func, select
+from sqlalchemy import Engine, Select, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -218,16 +218,8 @@ class Service:
             raise crypto.CryptoError(f"the master key comes from ${crypto.MASTER_KEY_ENV}; rotate with a key file")
         old_versions = set(ring.keys)
         new = ring.add_version()
-        n = 0
         with self.sessions() as s:
-            for p in s.scalars(select(Patient)):
-                env = crypto.rewrap(ring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version), p.pseudo_id)
-                p.wrapped_key, p.key_version = env.wrapped_key, env.key_version
-                n += 1
-            for sec in s.scalars(select(ServerSecret)):
-                env = crypto.rewrap(ring, crypto.Envelope(sec.ciphertext, sec.wrapped_key, sec.key_version),
-                                    sec.name)
-                sec.wrapped_key, sec.key_version = env.wrapped_key, env.key_version
+            n = self._rewrap_rows(s, ring, None)
             if save and ring.path is not None:
                 # The key file gains the new version before the rewrapped rows are committed, so a
                 # crash in between leaves rows that the (still listed) old version opens.
@@ -235,6 +227,40 @@ class Service:
                 self._keyring_stamp = _file_stamp(ring.path)
             s.commit()
         return {"active": new, "records": n, "previous_versions": len(old_versions)}
+
+    @staticmethod
+    def _rewrap_rows(s: Session, ring: crypto.Keyring, versions: set[int] | None) -> int:
+        """Re-wrap the data key of every patient record and server secret (those wrapped with one of
+        ``versions``, when given) with the ring's active version; returns the number of patients.
+
+        Each row is written only where its wrapped key is still the one read (compare and set): a
+        running server that stores a record's personal fields meanwhile gives it a fresh data key,
+        which the re-wrap of the old one would overwrite, leaving ciphertext no key opens. Such a
+        row is read again and its new key re-wrapped."""
+        n = 0
+        tables = ((Patient, Patient.id, Patient.personal, Patient.pseudo_id),
+                  (ServerSecret, ServerSecret.name, ServerSecret.ciphertext, ServerSecret.name))
+        for model, ident, data_col, context_col in tables:
+            q = select(ident, data_col, model.wrapped_key, model.key_version, context_col)
+            if versions is not None:
+                q = q.where(model.key_version.in_(versions))
+            for key, data, wrapped, version, context in s.execute(q).all():
+                for _attempt in range(10):
+                    env = crypto.rewrap(ring, crypto.Envelope(data, wrapped, version), context)
+                    done = s.execute(update(model).where(ident == key, model.wrapped_key == wrapped)
+                                     .values(wrapped_key=env.wrapped_key, key_version=env.key_version))
+                    if done.rowcount:  # type: ignore[attr-defined]
+                        break
+                    now = s.execute(select(data_col, model.wrapped_key, model.key_version).where(ident == key)).first()
+                    if now is None or (versions is not None and now[2] not in versions):
+                        break  # deleted, or written meanwhile with a version that stays
+                    data, wrapped, version = now
+                else:
+                    raise ServiceError(409, f"{model.__tablename__} {key}: changed 10 times while its key was "
+                                            "re-wrapped; run the rotation again")
+                if model is Patient:
+                    n += 1
+        return n
 
     def retire_old_keys(self, grace_s: float | None = None) -> list[int]:
         """Drop master key versions no record uses any more; returns the dropped versions.
@@ -251,17 +277,13 @@ class Service:
                 return set(s.scalars(select(Patient.key_version).distinct())) | set(
                     s.scalars(select(ServerSecret.key_version).distinct()))
 
-        drop = [v for v in ring.keys if v not in in_use() and v != ring.active]
+        used = in_use()
+        drop = [v for v in ring.keys if v not in used and v != ring.active]
         if not drop:
             return []
         time.sleep(self.settings.key_retire_grace_s if grace_s is None else grace_s)
         with self.sessions() as s:
-            for row in [*s.scalars(select(Patient).where(Patient.key_version.in_(drop))),
-                        *s.scalars(select(ServerSecret).where(ServerSecret.key_version.in_(drop)))]:
-                context = row.pseudo_id if isinstance(row, Patient) else row.name
-                data = row.personal if isinstance(row, Patient) else row.ciphertext
-                env = crypto.rewrap(ring, crypto.Envelope(data, row.wrapped_key, row.key_version), context)
-                row.wrapped_key, row.key_version = env.wrapped_key, env.key_version
+            self._rewrap_rows(s, ring, set(drop))
             s.commit()
         for v in drop:
             del ring.keys[v]

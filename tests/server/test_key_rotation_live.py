@@ -14,6 +14,7 @@ from kinegait.server.app import create_app
 from kinegait.server.demo import synthetic_report
 from kinegait.server.models import Patient
 from kinegait.server.service import Service
+from sqlalchemy import select
 
 
 def test_running_server_follows_a_rotation_by_another_process(world) -> None:  # type: ignore[no-untyped-def]
@@ -71,3 +72,48 @@ def test_rotation_of_a_key_from_the_environment_is_refused(world, monkeypatch) -
         svc.rotate_master_key()
     with svc.sessions() as s:
         assert {p.key_version for p in s.scalars(service_mod.select(Patient))} == {1}
+
+
+@pytest.mark.parametrize("step", ["rotate", "retire"])
+def test_a_record_changed_during_the_rewrap_stays_readable(world, monkeypatch, step: str) -> None:  # type: ignore[no-untyped-def]
+    """The review: the running server stored a patient's personal fields (a fresh data key) after
+    the rotation had read the rows and before it wrote them; the rotation then wrote the re-wrap of
+    the old data key over the new one, and the record could not be opened by any key."""
+    pid = world.patients["A001"]
+    admin = Service(world.svc.settings)
+    real = crypto.rewrap
+    if step == "retire":
+        admin.rotate_master_key()
+
+        def stale_server_writes(_s: float) -> None:  # during the grace period: a record wrapped with version 1
+            with world.svc.sessions() as s:
+                p = s.get(Patient, pid)
+                env = real(crypto.Keyring(dict(admin.keyring.keys), 1),
+                                    crypto.Envelope(p.personal, p.wrapped_key, p.key_version), p.pseudo_id)
+                p.wrapped_key, p.key_version = env.wrapped_key, env.key_version
+                s.commit()
+
+        monkeypatch.setattr(service_mod.time, "sleep", stale_server_writes)
+    fired: list[int] = []
+
+    def rewrap(ring, env, context):  # type: ignore[no-untyped-def]
+        if not fired:  # the server writes A001 after the rows were read, before they are written
+            fired.append(1)
+            with world.svc.sessions() as s:
+                p = s.get(Patient, pid)
+                world.svc.set_personal(p, {**world.svc.personal(p), "notes": "changed meanwhile"})
+                s.commit()
+        return real(ring, env, context)
+
+    monkeypatch.setattr(service_mod.crypto, "rewrap", rewrap)
+    if step == "rotate":
+        admin.rotate_master_key()
+    else:
+        assert admin.retire_old_keys(grace_s=0) == [1]
+    monkeypatch.setattr(service_mod.crypto, "rewrap", real)
+    assert fired
+    fresh = Service(world.svc.settings)  # after a restart: only the key file's versions
+    with fresh.sessions() as s:
+        for p in s.scalars(select(Patient)):
+            fresh.personal(p)  # every record opens
+        assert fresh.personal(s.get(Patient, pid))["notes"] == "changed meanwhile"
