@@ -31,7 +31,7 @@ def _is_depth_pipeline(name: str) -> TypeGuard[Literal["cpu", "opengl", "opencl"
 def _check_out(out: Path, overwrite: bool, src: Path | None = None) -> None:
     if src is not None and src.exists() and out.exists():
         a, b = src.resolve(), out.resolve()
-        if a == b or a in b.parents or b in a.parents:
+        if a == b or b in a.parents:  # OUT is SRC or holds it (a store kept inside its recording is fine)
             # a trial store imported onto itself kept its frames and lost its products and truth/
             _fail(f"{out}: is the recording being imported{' (or holds it)' if a != b else ''}; give another OUT", 2)
     if out.exists() and not overwrite:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -91,7 +92,7 @@ class SimulatedConfig(StageConfig):
     edge_filter: bool = Field(False, description="zero flying pixels like libfreenect2's edge-aware filter")
     ir_noise: bool = Field(True, description="IR shot and read noise on/off")
     hollow_markers: bool = Field(False, description="dark-centre markers when their radius >= 3 px")
-    seed_offset: int = Field(0, description="added to every trial's seed (independent replicates), count")
+    seed_offset: int = Field(0, ge=0, description="added to every trial's seed (independent replicates), count")
     marker_map: str | None = Field(None, description="marker map for motion files (name or YAML path); None = auto")
     block_frames: int = Field(32, ge=1, description="frames rendered and written per block, frames")
 
@@ -142,7 +143,12 @@ _CAMERA_KEYS = {"distance_m": (DISTANCE_RANGE_M, "m"), "height_m": (CAMERA_HEIGH
 
 
 def _number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and bool(np.isfinite(v))
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int beyond a float's range
+        return False
 
 
 def _spec_value_problems(doc: dict[str, Any]) -> list[str]:
@@ -151,8 +157,9 @@ def _spec_value_problems(doc: dict[str, Any]) -> list[str]:
     cadence of 0 or a seed 'abc' ended in a bare ZeroDivisionError / ValueError naming no file."""
     out: list[str] = []
     seed = doc.get("seed", 0)
-    if not (_number(seed) and float(seed).is_integer()):
-        out.append(f"seed: {seed!r}, expected a whole number")
+    if not (_number(seed) and float(seed).is_integer() and 0 <= seed < 2**63):
+        # numpy's SeedSequence takes non-negative whole numbers; -1 ended in its bare ValueError
+        out.append(f"seed: {seed!r}, expected a whole number from 0 to 2**63 - 1")
     for key in ("subject", "condition", "visit", "motion", "marker_map"):
         v = doc.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, str | int | float)):

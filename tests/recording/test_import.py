@@ -246,6 +246,13 @@ def test_overwrite_replaces_trial_stores_only(recordings, tmp_path: Path, cli) -
     (folder / "rec.zarr").mkdir()
     r = CliRunner().invoke(cli, ["import", str(same), str(folder / "rec.zarr"), "--overwrite"])
     assert r.exit_code == 2 and "is not a trial store" in r.output, r.output  # a folder of the user's
+    # a store kept inside the folder it was imported from can be imported again (the review)
+    inner = same / "again.zarr"
+    for args in ([], ["--overwrite"]):
+        r = CliRunner().invoke(cli, ["import", str(same), str(inner), *args])
+        assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["import", str(same), str(inner)])
+    assert r.exit_code == 2 and "already exists (use --overwrite)" in r.output, r.output
 
 
 def test_calibration_for_a_recording_that_takes_none_is_refused(recordings, tmp_path: Path, cli) -> None:

@@ -16,6 +16,8 @@ from kinegait.stages.source.simulated import SimSpecError, read_sim_spec
     ("speed_m_s: .nan", r"speed_m_s: nan is outside the accepted range"),
     ("cadence_steps_min: 0", r"cadence_steps_min: 0 is outside the accepted range 10-250 steps/min"),
     ("seed: abc", r"seed: 'abc', expected a whole number"),
+    ("seed: -1", r"seed: -1, expected a whole number from 0 to 2\*\*63 - 1"),  # the review: numpy's bare ValueError
+    ("seed: 123456789012345678901234567890", r"seed: 123456789012345678901234567890, expected a whole number"),
     ("affected_side: X", r"affected_side: 'X', expected 'L' or 'R'"),
     ("camera: {distnce_m: 3}", r"camera\.distnce_m: unknown key; did you mean 'distance_m'\?"),
     ("camera: {distance_m: 30}", r"camera\.distance_m: 30 is outside the accepted range 0\.5-4\.5 m"),
