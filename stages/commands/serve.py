@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 import typer
+from kinegait.stages.common.hosts import is_loopback_host
 
 if TYPE_CHECKING:
     from kinegait.server.service import Service
@@ -59,19 +60,6 @@ def _run(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         return fn(*args, **kwargs)
     except ServiceError as exc:
         _fail(exc.message, 2 if exc.status in BAD_VALUE_STATUSES else 1)
-
-
-def is_loopback_host(host: str) -> bool:
-    """True for an interface only this machine reaches: ``localhost``, 127.0.0.0/8 or ``::1``."""
-    import ipaddress
-
-    h = host.strip().strip("[]").lower()
-    if h == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(h).is_loopback
-    except ValueError:  # a host name: it may resolve to any interface
-        return False
 
 
 def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface to listen on"),

@@ -295,8 +295,9 @@ def insecure_url(url: str) -> str | None:
     Over plain http the API key and the gait reports travel readable, and the server's transport
     key (:meth:`Sender.transport_key`) is not authenticated: a machine in between can answer with
     its own key and open the sealed personal fields."""
-    import ipaddress
     from urllib.parse import urlsplit
+
+    from kinegait.stages.common.hosts import is_loopback_host
 
     try:
         parts = urlsplit(url)
@@ -306,11 +307,7 @@ def insecure_url(url: str) -> str | None:
     if parts.scheme == "https" and host:
         return None
     if parts.scheme == "http" and host:
-        try:
-            local = ipaddress.ip_address(host).is_loopback
-        except ValueError:
-            local = host == "localhost" or host.endswith(".localhost")
-        if local:
+        if is_loopback_host(host):
             return None
         return (f"{url}: plain http would send the API key and the gait reports readable, and a machine in between "
                 f"could replace the server's transport key and open the sealed personal data; use https:// "

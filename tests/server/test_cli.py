@@ -95,7 +95,7 @@ def test_serve_refuses_plain_http_on_a_network(tmp_path: Path, monkeypatch) -> N
     """Over plain http on a network interface the passwords, session cookies and reports travel
     readable: refused unless TLS is given or terminated by a proxy (then the cookies are Secure)."""
     import uvicorn
-    from kinegait.stages.commands.serve import is_loopback_host
+    from kinegait.stages.common.hosts import is_loopback_host
 
     ran: list[dict] = []
     monkeypatch.setattr(uvicorn, "run", lambda app, **kw: ran.append({"app": app, **kw}))
@@ -111,5 +111,5 @@ def test_serve_refuses_plain_http_on_a_network(tmp_path: Path, monkeypatch) -> N
     r = CliRunner().invoke(_app(), ["serve", "--host", "0.0.0.0", "--tls-proxy", *common])
     assert r.exit_code == 0, r.output
     assert ran[-1]["host"] == "0.0.0.0" and ran[-1]["app"].state.service.settings.secure_cookies
-    assert [is_loopback_host(h) for h in ("127.0.0.2", "[::1]", "10.0.0.5", "gait.example.org")] == [
-        True, True, False, False]
+    assert [is_loopback_host(h) for h in ("127.0.0.2", "[::1]", "10.0.0.5", "gait.example.org", "x.localhost")] == [
+        True, True, False, False, False]

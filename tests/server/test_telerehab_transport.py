@@ -72,6 +72,6 @@ def test_https_and_this_machine_are_accepted(url: str) -> None:
 
 
 @pytest.mark.parametrize("url", [REMOTE, "http://10.0.0.5:8765", "ftp://gait.example.org", "gait.example.org:8443",
-                                 "https://"])
+                                 "https://", "http://gait.localhost:8765"])  # *.localhost: resolved by DNS here
 def test_other_urls_are_refused(url: str) -> None:
     assert "https://" in (insecure_url(url) or "")
