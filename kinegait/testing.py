@@ -168,7 +168,7 @@ def _check_markers_untouched(cls: type[Stage], stage: Stage, tmp_path: Path | No
                        pipeline={"kinegait": 1, "name": "contract", "stages": {}} if cls.kind == "dispatch" else None)
     try:
         stage.run(ctx, **inputs)
-    except (ValueError, RuntimeError) as exc:
+    except Exception as exc:  # a refusal of the plugin's own kind is fine; writing into the inputs is not
         assert "read-only" not in str(exc), f"{cls.name}: run tried to write into its inputs ({exc})"
         return [f"markers with a gap: {type(exc).__name__}: {exc}"]
     assert before == {k: artifact_digest(v) for k, v in inputs.items()}, f"{cls.name}: run mutated its inputs"

@@ -71,7 +71,7 @@ def unknown_unit(given: str, target_unit: str) -> str:
 
     dim = UNITS[target_unit][0]
     same = [u for u, (d, _f) in UNITS.items() if d == dim]
-    near = difflib.get_close_matches(given.lower(), same, 1, 0.5) or difflib.get_close_matches(given.lower(), UNITS, 1)
+    near = difflib.get_close_matches(given.lower(), same, 1, 0.5)  # of its own dimension: 'mmm' for s is no 'mm'
     hint = f"; did you mean {written(near[0])!r}?" if near else ""
     article = "an" if dim[0] in "aeiou" else "a"
     return (f"unknown unit {given!r}; expected {article} {dim} in {written(target_unit)} "

@@ -25,6 +25,7 @@ import hashlib
 import json
 import os
 import secrets
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -131,12 +132,16 @@ class Keyring:
         if not str(path):
             raise CryptoError("the keyring came from the environment; give a key file to save it")
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        os.fchmod(fd, 0o600)  # O_CREAT's mode does not apply to a leftover .tmp file, which becomes the key file
-        with os.fdopen(fd, "w") as f:
-            json.dump({"active": self.active, "keys": {str(k): b64e(v) for k, v in sorted(self.keys.items())}}, f)
-        os.replace(tmp, path)
+        # a new file of our own (O_EXCL, mode 0600): a leftover or planted .tmp, or a symlink there,
+        # is never written through or reused with its permissions
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump({"active": self.active, "keys": {str(k): b64e(v) for k, v in sorted(self.keys.items())}}, f)
+            os.replace(name, path)
+        except BaseException:
+            Path(name).unlink(missing_ok=True)
+            raise
         self.path = path
 
     def add_version(self) -> int:

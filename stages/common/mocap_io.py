@@ -400,6 +400,7 @@ def _load_trc(path: Path) -> Motion:
     if len(names) != n_markers:
         raise MotionFileError(f"{path}: line 4: {len(names)} marker names but NumMarkers = {n_markers}")
     rows: list[list[float]] = []
+    row_lines: list[int] = []  # each row's line in the file, for the messages
     times: list[float] = []
     ncol = 2 + 3 * n_markers
     for lineno, line in enumerate(lines[5:], start=6):
@@ -423,10 +424,6 @@ def _load_trc(path: Path) -> Motion:
             raise MotionFileError(f"{path}: line {lineno}: not a number ({exc})") from exc
         if not math.isfinite(times[-1]):  # was "SVD did not converge" placing the rows
             raise MotionFileError(f"{path}: line {lineno}: Time is {cells[1].strip()!r}, expected a finite time in s")
-        if any(math.isinf(v) for v in row):  # NaN is a missing marker; inf was read as a position
-            j = next(i for i, v in enumerate(row) if math.isinf(v)) // 3
-            raise MotionFileError(f"{path}: line {lineno}: marker {names[j]!r} has an infinite coordinate, expected "
-                                  "finite X/Y/Z (or empty cells for a missing marker)")
         for j in range(n_markers):
             xyz = row[3 * j:3 * j + 3]
             if any(math.isnan(v) for v in xyz) and not all(math.isnan(v) for v in xyz):
@@ -437,9 +434,16 @@ def _load_trc(path: Path) -> Motion:
                                       f"{n_cells} of {ncol} cells: a cell lost earlier in the row shifts the "
                                       "values after it)")
         rows.append(row)
+        row_lines.append(lineno)
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")
-    pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3) * scale
+    pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3)
+    inf = np.isinf(pos)
+    if inf.any():  # NaN is a missing marker; inf was read as a position (one vectorised test, then the line)
+        r, j = (int(v) for v in np.argwhere(inf)[0][:2])
+        raise MotionFileError(f"{path}: line {row_lines[r]}: marker {names[j]!r} has an infinite coordinate, "
+                              "expected finite X/Y/Z (or empty cells for a missing marker)")
+    pos = pos * scale
     meta: dict[str, Any] = {"format": "trc", "path": str(path), "original_units": unit,
                             "time_of_first_frame_in_file_s": times[0]}
     if encoding != "utf-8":

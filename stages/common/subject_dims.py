@@ -173,7 +173,7 @@ def load_subject_file(path: str | Path) -> SubjectDimensions:
     if not text.strip():
         # an interrupted copy or save: `subject apply --replace` cleared the trials' subject models with it
         raise SubjectFileError(f"{p}: the file is empty (expected YAML of dimensions in metres; a file of only "
-                               "'{{}}' gives none on purpose)")
+                               "'{}' gives none on purpose)")
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.YAMLError as exc:

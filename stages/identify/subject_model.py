@@ -1092,7 +1092,8 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
                                                  LABELS.index(f"{near_side}_SHO"),
                                                  sep, cfg.far_plane_max_dev_mm / 1000.0, drift=cfg.far_plane_drift)
     if cfg.lateral_median_s > 0 and roi is not None:
-        # version 1.36 (step 2e): every point along its ray onto its marker's running lateral median
+        # version 1.36 (step 2e): a point over lateral_median_min_dev_mm off its marker's running lateral
+        # median moves along its ray onto it
         position = onto_lateral_planes(position, roi, running_lateral_median(position, roi, time_s,
                                                                              cfg.lateral_median_s),
                                        cfg.lateral_median_min_dev_mm / 1000.0)

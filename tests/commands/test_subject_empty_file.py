@@ -27,7 +27,7 @@ def test_empty_subject_file_is_refused_and_the_model_kept(tmp_path: Path) -> Non
         empty.write_text(text)
         r = CliRunner().invoke(subject_app, ["apply", str(empty), str(st), "--replace"])
         assert r.exit_code == 2, r.output
-        assert "S01.yaml: the file is empty" in r.output
+        assert "S01.yaml: the file is empty" in r.output and "a file of only '{}' gives none" in r.output
         assert TrialStore.open(st).info.subject_model == {"height_m": 1.75}
     empty.write_text("{}\n")
     r = CliRunner().invoke(subject_app, ["apply", str(empty), str(st), "--replace"])

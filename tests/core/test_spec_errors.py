@@ -204,3 +204,11 @@ def test_a_swapped_plugin_names_the_inherited_config(tmp_path: Path) -> None:
         load_pipeline(child, sets=["fill.with.trial_patern=x*"])
     (err,) = info.value.errors
     assert err.hint == "did you mean 'trial_pattern'?", err.hint
+
+
+def test_unknown_unit_suggests_units_of_the_fields_dimension_only() -> None:
+    """The review: '0.2 mmm' for a time was offered 'mm' (a length) when no time unit was close."""
+    from kinegait.units import unknown_unit
+
+    assert unknown_unit("mmm", "s") == "unknown unit 'mmm'; expected a time in s (s, ms, us, min)"
+    assert unknown_unit("mss", "s").endswith("did you mean 'ms'?")

@@ -37,7 +37,35 @@ def test_chunked_body_over_the_limit_is_refused(world, path) -> None:  # type: i
     assert r.status_code == 413, r.text
     assert f"exceeds the limit of {LIMIT} bytes" in r.json()["detail"]
     assert "content-length" not in {k.lower() for k in r.request.headers}  # it was sent chunked
-    assert seen[0] < 3 * LIMIT  # the server stopped reading
+    # (TestClient reads the whole body before the app runs: that the server stops reading is
+    # tested on the middleware itself below)
+
+
+def test_body_limit_stops_reading_a_chunked_body() -> None:
+    """The middleware takes no message after the one that crosses the limit, and answers 413."""
+    import asyncio
+
+    from kinegait.server.app import BodyLimit
+
+    pulled = [0]
+
+    async def receive() -> dict:
+        pulled[0] += 1
+        return {"type": "http.request", "body": b"x" * 1000, "more_body": pulled[0] < 100}  # 100 kB
+
+    async def app(scope, receive, send) -> None:  # type: ignore[no-untyped-def]
+        while (await receive()).get("more_body"):  # a handler reading its body to the end
+            pass
+
+    sent: list[dict] = []
+
+    async def send(message: dict) -> None:
+        sent.append(message)
+
+    scope = {"type": "http", "method": "POST", "path": "/", "headers": [(b"content-type", b"application/json")]}
+    asyncio.run(BodyLimit(app, 5000)(scope, receive, send))
+    assert pulled[0] == 6  # 6000 bytes > 5000: the 6th message, then no more
+    assert sent[0]["type"] == "http.response.start" and sent[0]["status"] == 413
 
 
 def test_chunked_body_within_the_limit_is_served(world) -> None:  # type: ignore[no-untyped-def]

@@ -22,9 +22,11 @@ def test_unknown_username_costs_a_password_verification(world, monkeypatch) -> N
         assert r.status_code == 401 and r.json()["detail"] == "wrong username or password"
     assert len(calls) == 2  # one argon2 verification each (the unknown one against a dummy hash)
     assert calls[1].startswith("$argon2id$") and calls[1] != calls[0]
-    # The dummy hash never lets anyone in.
-    r = world.client.post("/api/v1/auth/token", json={"username": "nobody-here", "password": ""})
-    assert r.status_code == 422
+    # The dummy hash never lets anyone in, even a password it would verify.
+    monkeypatch.setattr(service_mod, "verify_password", lambda hasher, stored, password: True)
+    r = world.client.post("/api/v1/auth/token", json={"username": "nobody-here", "password": "anything"})
+    assert r.status_code == 401, r.text
+    monkeypatch.setattr(service_mod, "verify_password", real)
     assert world.client.post("/api/v1/auth/token", json={"username": "docA", "password": "correct horse battery"}
                              ).status_code == 200
 
