@@ -12,14 +12,19 @@ from kinegait.stages.source.simulated import simulate_trial
 from typer.testing import CliRunner
 
 
+def _app() -> typer.Typer:
+    app = typer.Typer()
+    inspect_cmd.register(app)
+    app.command("noop")(lambda: None)  # a second command keeps 'inspect' a sub-command
+    return app
+
+
 def test_inspect_png_has_a_legend_band(tmp_path: Path) -> None:
     import cv2
 
     store = tmp_path / "s.zarr"
     simulate_trial(store, {"pattern": "static", "duration_s": 0.5, "seed": 1})
-    app = typer.Typer()
-    inspect_cmd.register(app)
-    app.command("noop")(lambda: None)  # a second command keeps 'inspect' a sub-command
+    app = _app()
     png = tmp_path / "f.png"
     r = CliRunner().invoke(app, ["inspect", str(store), "--frame", "3", "--png", str(png), "--scale", "2"])
     assert r.exit_code == 0, r.output
@@ -35,9 +40,7 @@ def test_inspect_png_that_is_a_folder_is_refused(tmp_path: Path) -> None:
     left FOLDER.tmp.png beside the folder."""
     store = tmp_path / "s.zarr"
     simulate_trial(store, {"pattern": "static", "duration_s": 0.3, "seed": 1})
-    app = typer.Typer()
-    inspect_cmd.register(app)
-    app.command("noop")(lambda: None)
+    app = _app()
     folder = tmp_path / "pngs"
     folder.mkdir()
     r = CliRunner().invoke(app, ["inspect", str(store), "--png", str(folder)])
@@ -57,9 +60,7 @@ def test_inspect_a_store_without_frames_says_so(tmp_path: Path) -> None:
     store = tmp_path / "walk.zarr"
     with TrialStore.create(store, TrialInfo(trial_id="walk")):
         pass
-    app = typer.Typer()
-    inspect_cmd.register(app)
-    app.command("noop")(lambda: None)
+    app = _app()
     r = CliRunner().invoke(app, ["inspect", str(store), "--png", str(tmp_path / "f.png")])
     assert r.exit_code == 2 and "no IR / depth frames to draw" in r.output and "0..-1" not in r.output
     assert not (tmp_path / "f.png").exists()
@@ -76,9 +77,7 @@ def test_inspect_says_what_it_drew(tmp_path: Path) -> None:
 
     store = tmp_path / "s.zarr"
     simulate_trial(store, {"pattern": "static", "duration_s": 0.3, "seed": 1})
-    app = typer.Typer()
-    inspect_cmd.register(app)
-    app.command("noop")(lambda: None)
+    app = _app()
     png = tmp_path / "f.png"
     r = CliRunner().invoke(app, ["inspect", str(store), "--frame", "3", "--png", str(png)])
     assert r.exit_code == 0 and "no detect or identify products to draw yet" in r.output, r.output
@@ -97,9 +96,7 @@ def test_inspect_names_what_is_wrong_with_its_arguments(tmp_path: Path) -> None:
     hint to import it, and '--png x.jpg' wrote PNG data under a .jpg name."""
     store = tmp_path / "s.zarr"
     simulate_trial(store, {"pattern": "static", "duration_s": 0.3, "seed": 1})
-    app = typer.Typer()
-    inspect_cmd.register(app)
-    app.command("noop")(lambda: None)
+    app = _app()
     r = CliRunner().invoke(app, ["inspect", str(tmp_path / "gone.zarr")])
     assert r.exit_code == 2 and "gone.zarr: no such file or directory" in r.output, r.output
     (tmp_path / "rec").mkdir()
