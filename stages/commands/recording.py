@@ -47,8 +47,11 @@ def _check_out(out: Path, overwrite: bool, src: Path | None = None) -> None:
 def _summary(out: Path, attrs: dict[str, Any]) -> str:
     store = TrialStore.open(out)
     i = store.info
+    skipped = int(attrs.get("same_slot_pairs") or 0)
     return (f"wrote {out}: {store.n_frames} frames ({attrs.get('format')}), {i.width}x{i.height} at "
-            f"{i.frame_rate_hz:g} Hz, {attrs.get('n_dropped', 0)} dropped, mirrored={i.mirrored}")
+            f"{i.frame_rate_hz:g} Hz, {attrs.get('n_dropped', 0)} dropped, mirrored={i.mirrored}"
+            + (f"; {skipped} IR/depth pair(s) skipped: their stamps fell in an earlier pair's frame slot "
+               "(jittery stamps; recording/same_slot_pairs)" if skipped else ""))
 
 
 def _ids(meta: Any, out: Path, trial_id: str | None, subject_id: str | None) -> tuple[str, str]:
@@ -75,6 +78,9 @@ def import_recording(src: Path, out: Path, *, fmt: str = "auto", trial_id: str |
         attrs = write_recording(reader, store, unmirror=unmirror)
         if hasattr(reader, "unpaired"):
             store.group("recording").attrs["unpaired_messages"] = int(reader.unpaired)
+        if hasattr(reader, "same_slot"):
+            attrs["same_slot_pairs"] = int(reader.same_slot)
+            store.group("recording").attrs["same_slot_pairs"] = attrs["same_slot_pairs"]
     return attrs
 
 

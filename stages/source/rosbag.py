@@ -415,6 +415,7 @@ class RosbagReader(RecordingReader):
         ready: list[tuple[int, int, int | None, np.ndarray, np.ndarray]] = []
         n_pairs = 0
         self.unpaired = 0
+        self.same_slot = 0  # pairs skipped: their stamps fell in an earlier pair's frame slot
         first_ns: int | None = None
         use_seq: bool | None = None
         last_seq: int | None = None
@@ -458,12 +459,14 @@ class RosbagReader(RecordingReader):
             if len(ready) > 8:
                 f = emit(heapq.heappop(ready))
                 if last_number is not None and f.number <= last_number:
-                    continue  # two pairs mapped to one frame slot (jittery stamps): keep the first
+                    self.same_slot += 1  # two pairs mapped to one frame slot (jittery stamps): keep the first
+                    continue
                 last_number = f.number
                 yield f
         while ready:
             f = emit(heapq.heappop(ready))
             if last_number is not None and f.number <= last_number:
+                self.same_slot += 1
                 continue
             last_number = f.number
             yield f
@@ -561,7 +564,7 @@ class RosbagSource(SourceStage):
     """Read kinect2_bridge IR + depth (raw, PNG/TIFF compressed or compressedDepth) from ROS 1/2 bags."""
 
     name = "rosbag"
-    version = "1"
+    version = "1.1"  # 1.1: the recording attributes count the pairs skipped in an earlier pair's frame slot
 
     class Config(StageConfig):
         base_topic: str = Field("/kinect2/sd", description="kinect2_bridge topic prefix (512x424 'sd' images)")
@@ -591,7 +594,8 @@ class RosbagSource(SourceStage):
     def materialize(self, ctx: StageContext, src: str, store: TrialStore) -> None:
         with self.reader(src) as r:
             attrs = write_recording(r, store, unmirror=self.config.unmirror)
-            store.group("recording").attrs.update({"unpaired_messages": r.unpaired, **attrs})
+            store.group("recording").attrs.update({"unpaired_messages": r.unpaired,
+                                                   "same_slot_pairs": r.same_slot, **attrs})
 
 
 __all__ = ["RosbagReader", "RosbagSource", "decode_compressed", "decode_image", "intrinsics_from_camera_info",

@@ -88,3 +88,25 @@ def test_azure_mkv_with_two_frames_at_one_time_names_the_frame(tmp_path: Path) -
                                              r"the track's previous frame \(132000 us\)"):
         import_recording(mkv, tmp_path / "t.zarr")
     assert not (tmp_path / "t.zarr").exists()
+
+
+def test_ros_bag_pairs_in_one_frame_slot_are_counted_and_reported(tmp_path: Path) -> None:
+    """The bad-input review: a pair whose stamps fell in an earlier pair's frame slot (jitter) was
+    skipped ('keep the first') and counted nowhere."""
+    import typer
+    from kinegait.stages.commands.recording import register
+    from kinegait.stages.source.rosbag import write_kinect2_bag
+    from typer.testing import CliRunner
+
+    ir = np.full((6, 424, 512), 100, np.uint16)
+    ts = np.arange(6, dtype=np.int64) * 33333 + 10**6
+    ts[3] = ts[2] + 5000  # 5 ms after frame 2: the same 30 Hz slot (ROS 2: no header seq to number frames)
+    bag = write_kinect2_bag(tmp_path / "r2", ir, ir.copy(), ts, ros=2)
+    app = typer.Typer()
+    register(app)
+    app.command("noop")(lambda: None)
+    r = CliRunner().invoke(app, ["import", str(bag), str(tmp_path / "t.zarr")])
+    assert r.exit_code == 0, r.output
+    assert "1 IR/depth pair(s) skipped" in r.output, r.output
+    st = TrialStore.open(tmp_path / "t.zarr")
+    assert st.n_frames == 5 and st.group("recording").attrs["same_slot_pairs"] == 1
