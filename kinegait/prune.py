@@ -163,7 +163,8 @@ def print_products(products: list[Product], console: Any, title: str) -> None:
 
     t = Table("store", "node", "plugin", "size", "finished", title=title)
     for p in products:
-        t.add_row(str(p.store), p.node, p.plugin or "(incomplete)", fmt_bytes(p.bytes), p.finished or "-")
+        # a spec's relative trials read 'pipelines/ablations/../../sim/S01.zarr'; the folder is what is meant
+        t.add_row(os.path.normpath(p.store), p.node, p.plugin or "(incomplete)", fmt_bytes(p.bytes), p.finished or "-")
     if products:
         console.print(t)
     total = sum(p.bytes for p in products)

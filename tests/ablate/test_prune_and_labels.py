@@ -146,3 +146,16 @@ def test_interrupted_removal_leaves_no_product_in_the_store(synth_dir: Path, tmp
     from kinegait.store import clean_tmp
 
     assert clean_tmp(out / "t0.zarr") == 1
+
+
+def test_prune_table_shows_each_store_by_its_plain_path(tmp_path: Path) -> None:
+    """The walk-through: a spec's relative trials were listed as 'pipelines/ablations/../../sim/S01.zarr'."""
+    from io import StringIO
+
+    from rich.console import Console
+
+    buf = StringIO()
+    p = prune.Product(store=Path("pipelines/ablations/../../sim/S01.zarr"), node="fill~ab12", bytes=2048,
+                      plugin="kg-shift@1", finished=None)
+    prune.print_products([p], Console(file=buf, width=200), "stale")
+    assert "sim/S01.zarr" in buf.getvalue() and ".." not in buf.getvalue(), buf.getvalue()
