@@ -43,7 +43,7 @@ from kinegait.server.models import (
     Visit,
     utcnow,
 )
-from sqlalchemy import Engine, Select, func, select, update
+from sqlalchemy import Engine, Select, delete, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -407,8 +407,15 @@ class Service:
             self._dummy = self.hasher.hash(secrets.token_urlsafe(16))
         return self._dummy
 
+    def _failed_login(self, action: str, username: str) -> None:
+        """An audit entry for a refused log-in (guessing shows as a run of them), by 'anonymous'."""
+        with self.sessions() as s:
+            s.add(AuditLog(actor="anonymous", role="none", action=action, detail=f"username {username[:100]!r}"))
+            s.commit()
+
     def login(self, username: str, password: str) -> tuple[str, dt.datetime, User]:
         if self._throttled(username):
+            self._failed_login("auth.login_throttled", username)
             raise ServiceError(429, f"too many failed log-ins for {username!r}; try again in "
                                     f"{self.settings.login_window_s / 60:.0f} minutes")
         with self.sessions() as s:
@@ -419,9 +426,13 @@ class Service:
             ok = verify_password(self.hasher, stored, password) and u is not None and u.active
             if not ok or u is None:
                 self._throttled(username, failed=True)
+                self._failed_login("auth.login_failed", username)
                 raise ServiceError(401, "wrong username or password")
             token = secrets.token_urlsafe(32)
-            expires = utcnow() + dt.timedelta(seconds=self.settings.token_ttl_s)
+            now = utcnow()
+            expires = now + dt.timedelta(seconds=self.settings.token_ttl_s)
+            # expired tokens were never removed: their hashes piled up with every log-in
+            s.execute(delete(Token).where(Token.expires_at < now))
             s.add(Token(token_hash=_sha256(token), user_id=u.id, expires_at=expires))
             s.commit()
             return token, expires, u

@@ -35,3 +35,29 @@ def test_grants_of_access_are_recorded(world) -> None:  # type: ignore[no-untype
     # The administration commands (Service calls without an HTTP caller) are recorded as 'system'.
     world.svc.assign("docB", world.patients["A001"])
     assert any(a["action"] == "admin.assign" and a["actor"] == "system" for a in _audit(world))
+
+
+def test_refused_log_ins_are_recorded_and_expired_tokens_purged(world) -> None:  # type: ignore[no-untyped-def]
+    """The security review: failed log-ins left no trace (password guessing was invisible), and
+    expired tokens were never removed."""
+    import datetime as dt
+
+    from kg_server_helpers import PASSWORD
+    from kinegait.server.models import Token
+    from sqlalchemy import select
+
+    for name in ("docA", "nobody"):
+        r = world.client.post("/api/v1/auth/token", json={"username": name, "password": "wrong password"})
+        assert r.status_code == 401
+    failed = [a for a in _audit(world) if a["action"] == "auth.login_failed"]
+    assert {"username 'docA'", "username 'nobody'"} <= {a["detail"] for a in failed}
+    assert all(a["actor"] == "anonymous" and "wrong password" not in a["detail"] for a in failed)
+    with world.svc.sessions() as s:
+        old = s.scalars(select(Token)).first()
+        old.expires_at = dt.datetime(2000, 1, 1)
+        s.commit()
+        old_id = old.id
+    assert world.client.post("/api/v1/auth/token", json={"username": "docA", "password": PASSWORD}).status_code == 200
+    with world.svc.sessions() as s:
+        assert s.get(Token, old_id) is None
+        assert s.scalars(select(Token)).first() is not None
