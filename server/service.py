@@ -92,6 +92,8 @@ class Settings:
     db_url: str = DEFAULT_DB_URL
     key_file: Path | None = Path("kinegait-server.key")
     token_ttl_s: float = 8 * 3600.0
+    #: A login token unused for this long is refused (a clinician's phone left signed in), s; 0 = off.
+    token_idle_s: float = 30 * 60.0
     max_upload_bytes: int = 25 * 1024 * 1024
     max_artifact_bytes: int = 20 * 1024 * 1024
     research_min_group: int = 3
@@ -460,8 +462,18 @@ class Service:
             t = s.scalar(select(Token).where(Token.token_hash == _sha256(credential)))
             if t is None:
                 raise ServiceError(401, "invalid token (log in again)")
-            if t.expires_at <= utcnow():
+            now = utcnow()
+            if t.expires_at <= now:
                 raise ServiceError(401, "token expired (log in again)")
+            idle = self.settings.token_idle_s
+            last = t.last_used_at or t.created_at
+            if idle > 0 and last is not None and (now - last).total_seconds() > idle:
+                s.delete(t)
+                s.commit()
+                raise ServiceError(401, f"signed out after {idle / 60:.0f} minutes without use (log in again)")
+            if t.last_used_at is None or (now - t.last_used_at).total_seconds() >= 60:
+                t.last_used_at = now  # to the minute: not a write for every request
+                s.commit()
             u = s.get(User, t.user_id)
             if u is None or not u.active:
                 raise ServiceError(401, "account disabled")

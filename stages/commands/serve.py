@@ -73,6 +73,8 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
           key_file: Path = KeyOpt,
           max_upload_mb: float = typer.Option(25.0, min=0.01, help="largest accepted request body, MB"),
           token_ttl_h: float = typer.Option(8.0, min=0.01, help="lifetime of login tokens, hours"),
+          idle_timeout_min: float = typer.Option(30.0, min=0.0, help="a login unused this long is signed out, "
+                                                                    "minutes (0 = only the lifetime)"),
           log_level: str = typer.Option("info", help="uvicorn log level")) -> None:
     """Run the tele-rehabilitation server (API under /api/v1, OpenAPI at /docs, viewer at /app)."""
     if (tls_cert is None) != (tls_key is None):
@@ -93,6 +95,7 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
                    "data cannot be decrypted)", err=True)
     svc = _service(db, key_file, create_key=True, max_upload_bytes=int(max_upload_mb * 1024 * 1024),
                    max_artifact_bytes=int(max_upload_mb * 1024 * 1024), token_ttl_s=token_ttl_h * 3600,
+                   token_idle_s=idle_timeout_min * 60,
                    secure_cookies=tls_cert is not None or tls_proxy)
     app = create_app(service=svc)
     scheme = "https" if tls_cert else "http"
