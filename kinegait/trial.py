@@ -79,6 +79,10 @@ def _triangle_area(a: Any, b: Any, c: Any) -> float:
     return 0.5 * math.sqrt(sum(x * x for x in cross))
 
 
+#: Depth units a 16-bit depth sensor's counts can have, mm per count (Kinect v2 and Azure Kinect: 1).
+DEPTH_UNIT_RANGE_MM = (0.01, 100.0)
+
+
 def fact_problems(*, frame_rate_hz: float, depth_unit_mm: float, width: int, height: int,
                   intrinsics: Intrinsics | None, floor_corners_camera_m: Any) -> list[tuple[str, str]]:
     """``(key, what is wrong)`` for each trial fact no stage can use: a rate, depth unit or size not
@@ -91,6 +95,11 @@ def fact_problems(*, frame_rate_hz: float, depth_unit_mm: float, width: int, hei
                          ("width", width, "px"), ("height", height, "px")):
         if not (_finite(v) and v > 0):
             out.append((key, f"{v!r}, expected a positive number ({unit})"))
+    lo, hi = DEPTH_UNIT_RANGE_MM
+    if _finite(depth_unit_mm) and depth_unit_mm > 0 and not lo <= depth_unit_mm <= hi:
+        # 16-bit counts of 0.001 mm end at 65 mm: every depth would lie before the sensor's range
+        out.append(("depth_unit_mm", f"{depth_unit_mm!r} mm per count, expected {lo:g}-{hi:g} (Kinect: 1; a unit "
+                                     "in metres or micrometres?)"))
     if intrinsics is not None:
         for key in ("fx", "fy"):
             v = getattr(intrinsics, key)

@@ -48,6 +48,8 @@ def _edit_meta_text(d: Path, old: str, new: str) -> None:
     ('"cx": 254.878', '"cx": Infinity', r"meta\.json: intrinsics\.cx: inf, expected a finite number"),
     ('"frame_rate_hz": 30.0', '"frame_rate_hz": Infinity', r"meta\.json: field 'frame_rate_hz': .*finite"),
     ('"depth_unit_mm": 1.0', '"depth_unit_mm": Infinity', r"meta\.json: field 'depth_unit_mm': .*finite"),
+    ('"depth_unit_mm": 1.0', '"depth_unit_mm": 0.001', r"meta\.json: depth_unit_mm: 0\.001 mm per count, "
+                                                       r"expected 0\.01-100"),  # the review: 16-bit counts end at 65 mm
     ('-1.0,', 'NaN,', r"meta\.json: field 'floor_corners_camera_m\.0\.0': .*finite"),
 ])
 def test_meta_json_value_no_stage_can_use_is_refused_at_import(tmp_path: Path, old: str, new: str,
