@@ -216,18 +216,21 @@ def events_table(report: dict[str, Any]) -> str:
             + body + "</tbody></table>")
 
 
-def same_origin(origin: str | None, host: str | None) -> bool:
-    """False when a request's ``Origin`` header names another host than its ``Host`` header (a
-    form posted from another site), or is ``null`` (a sandboxed frame elsewhere: a browser's own
-    page always sends its origin with a POST). Without an Origin (a non-browser client) it is not
-    refused."""
-    if not origin or not host:
+def same_origin(origin: str | None, *hosts: str | None) -> bool:
+    """False when a request's ``Origin`` header names a host that is none of ``hosts`` (its ``Host``
+    header and, behind a reverse proxy, ``X-Forwarded-Host``: a form posted from another site), or
+    is ``null`` (a sandboxed frame elsewhere: a browser's own page always sends its origin with a
+    POST). Without an Origin (a non-browser client) it is not refused. A page elsewhere cannot set
+    either host header on the browser's request, so matching one of them is enough."""
+    if not origin:
         return True
     if origin == "null":
         return False
     from urllib.parse import urlsplit
 
-    return urlsplit(origin).netloc.lower() == host.strip().lower()
+    netloc = urlsplit(origin).netloc.lower()
+    names = [h.split(",")[0].strip().lower() for h in hosts if h]
+    return not names or netloc in names
 
 
 # ------------------------------------------------------------------------------ routes
@@ -282,7 +285,8 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
         """A refusal for a form posted from another site (the Origin header, which browsers send
         with every POST, names another host), else None: a page elsewhere could log the browser in
         to the sender's account, or out."""
-        if not same_origin(request.headers.get("origin"), request.headers.get("host")):
+        if not same_origin(request.headers.get("origin"), request.headers.get("host"),
+                           request.headers.get("x-forwarded-host")):
             return page("Not accepted", '<p class="error" id="cross-site">This form was sent from another site and '
                                         'was not accepted. <a href="/app/login">Log in here</a>.</p>', None, 403)
         return None

@@ -30,3 +30,8 @@ def test_the_viewers_own_forms_and_plain_clients_are_served(world) -> None:  # t
         assert r.status_code == 303 and "kg_session=" in r.headers["set-cookie"], r.status_code
     assert same_origin("https://gait.example.org:8443", "gait.example.org:8443")
     assert not same_origin("https://gait.example.org", "gait.example.org:8443")
+    # behind a reverse proxy that forwards the browser's host in X-Forwarded-Host (Host: the upstream)
+    r = c.post("/app/login", data={"username": "docA", "password": PASSWORD}, follow_redirects=False,
+               headers={"Origin": "https://gait.example.org", "X-Forwarded-Host": "gait.example.org"})
+    assert r.status_code == 303, r.status_code
+    assert not same_origin("https://evil.example", "127.0.0.1:8765", "gait.example.org")
