@@ -342,8 +342,8 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         return TransportKeyOut(alg=SEAL_ALG, public_key=svc.transport_public, kid=key_id(b64d(svc.transport_public)))
 
     @app.post("/api/v1/auth/token", response_model=TokenOut, tags=["auth"])
-    def login(body: LoginIn) -> TokenOut:
-        token, expires, user = svc.login(body.username, body.password)
+    def login(body: LoginIn, request: Request) -> TokenOut:
+        token, expires, user = svc.login(body.username, body.password, client_of(request))
         return TokenOut(access_token=token, expires_at=expires.isoformat() + "Z", role=user.role)
 
     @app.post("/api/v1/auth/logout", tags=["auth"])

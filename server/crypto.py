@@ -138,6 +138,8 @@ class Keyring:
         try:
             with os.fdopen(fd, "w") as f:
                 json.dump({"active": self.active, "keys": {str(k): b64e(v) for k, v in sorted(self.keys.items())}}, f)
+                f.flush()
+                os.fsync(f.fileno())  # on disk before it replaces the old key file (a crash keeps one whole file)
             os.replace(name, path)
         except BaseException:
             Path(name).unlink(missing_ok=True)

@@ -409,15 +409,19 @@ class Service:
             self._dummy = self.hasher.hash(secrets.token_urlsafe(16))
         return self._dummy
 
-    def _failed_login(self, action: str, username: str) -> None:
+    def _failed_login(self, action: str, username: str, client: str) -> None:
         """An audit entry for a refused log-in (guessing shows as a run of them), by 'anonymous'."""
         with self.sessions() as s:
-            s.add(AuditLog(actor="anonymous", role="none", action=action, detail=f"username {username[:100]!r}"))
+            s.add(AuditLog(actor="anonymous", role="none", action=action, detail=f"username {username[:100]!r}",
+                           client=client[:100]))
             s.commit()
 
-    def login(self, username: str, password: str) -> tuple[str, dt.datetime, User]:
+    def login(self, username: str, password: str, client: str = "") -> tuple[str, dt.datetime, User]:
+        """A new login token for a correct password; ``client`` (the caller's address) goes into the
+        audit entry of a refusal. A username locked by its failures is refused without an entry per
+        try (cheap requests, no argon2: one each would let a client fill the log at request rate);
+        the failure that locks it is recorded as ``auth.login_locked``."""
         if self._throttled(username):
-            self._failed_login("auth.login_throttled", username)
             raise ServiceError(429, f"too many failed log-ins for {username!r}; try again in "
                                     f"{self.settings.login_window_s / 60:.0f} minutes")
         with self.sessions() as s:
@@ -427,8 +431,8 @@ class Service:
             stored = u.password_hash if u is not None and u.active else self._dummy_hash()
             ok = verify_password(self.hasher, stored, password) and u is not None and u.active
             if not ok or u is None:
-                self._throttled(username, failed=True)
-                self._failed_login("auth.login_failed", username)
+                locked = self._throttled(username, failed=True)
+                self._failed_login("auth.login_locked" if locked else "auth.login_failed", username, client)
                 raise ServiceError(401, "wrong username or password")
             token = secrets.token_urlsafe(32)
             now = utcnow()
@@ -467,12 +471,17 @@ class Service:
                 raise ServiceError(401, "token expired (log in again)")
             idle = self.settings.token_idle_s
             last = t.last_used_at or t.created_at
+            # Core statements, not the loaded row: a log-out (or another request's idle delete) in
+            # between made the ORM's row-count check fail, a 500 for this request
             if idle > 0 and last is not None and (now - last).total_seconds() > idle:
-                s.delete(t)
+                s.execute(delete(Token).where(Token.id == t.id))
                 s.commit()
-                raise ServiceError(401, f"signed out after {idle / 60:.0f} minutes without use (log in again)")
-            if t.last_used_at is None or (now - t.last_used_at).total_seconds() >= 60:
-                t.last_used_at = now  # to the minute: not a write for every request
+                span = f"{idle / 60:.0f} minutes" if idle >= 60 else f"{idle:.0f} s"
+                raise ServiceError(401, f"signed out after {span} without use (log in again)")
+            # the time of use is kept to a minute (not a write for every request), finer for a short timeout
+            refresh_s = min(60.0, idle / 2) if idle > 0 else 60.0
+            if t.last_used_at is None or (now - t.last_used_at).total_seconds() >= refresh_s:
+                s.execute(update(Token).where(Token.id == t.id).values(last_used_at=now))
                 s.commit()
             u = s.get(User, t.user_id)
             if u is None or not u.active:

@@ -216,21 +216,27 @@ def events_table(report: dict[str, Any]) -> str:
             + body + "</tbody></table>")
 
 
-def same_origin(origin: str | None, *hosts: str | None) -> bool:
-    """False when a request's ``Origin`` header names a host that is none of ``hosts`` (its ``Host``
-    header and, behind a reverse proxy, ``X-Forwarded-Host``: a form posted from another site), or
-    is ``null`` (a sandboxed frame elsewhere: a browser's own page always sends its origin with a
-    POST). Without an Origin (a non-browser client) it is not refused. A page elsewhere cannot set
-    either host header on the browser's request, so matching one of them is enough."""
+def same_origin(origin: str | None, *hosts: str | None, fetch_site: str | None = None) -> bool:
+    """False for a form posted from another site. A browser says so itself in ``Sec-Fetch-Site``
+    (``fetch_site``: ``same-origin`` or ``none`` is ours; ``cross-site`` / ``same-site`` is not),
+    which holds behind any reverse proxy and under ``Referrer-Policy: no-referrer`` (where a
+    same-origin POST carries ``Origin: null``). Without it (older browsers) the ``Origin`` header's
+    host name must be one of ``hosts`` (``Host``, and behind a proxy ``X-Forwarded-Host``; ports
+    are not compared, proxies drop or rewrite them), and ``null`` is refused. Without either header
+    (a non-browser client) nothing is refused. A page elsewhere can set none of these headers."""
+    if fetch_site:
+        return fetch_site.strip().lower() in ("same-origin", "none")
     if not origin:
         return True
     if origin == "null":
         return False
     from urllib.parse import urlsplit
 
-    netloc = urlsplit(origin).netloc.lower()
-    names = [h.split(",")[0].strip().lower() for h in hosts if h]
-    return not names or netloc in names
+    def name(netloc: str) -> str:
+        return urlsplit(f"//{netloc.strip()}").hostname or ""
+
+    names = {name(h.split(",")[0]) for h in hosts if h}
+    return not names or (urlsplit(origin).hostname or "") in names
 
 
 # ------------------------------------------------------------------------------ routes
@@ -286,7 +292,7 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
         with every POST, names another host), else None: a page elsewhere could log the browser in
         to the sender's account, or out."""
         if not same_origin(request.headers.get("origin"), request.headers.get("host"),
-                           request.headers.get("x-forwarded-host")):
+                           request.headers.get("x-forwarded-host"), fetch_site=request.headers.get("sec-fetch-site")):
             return page("Not accepted", '<p class="error" id="cross-site">This form was sent from another site and '
                                         'was not accepted. <a href="/app/login">Log in here</a>.</p>', None, 403)
         return None
@@ -298,7 +304,7 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
         if refused is not None:
             return refused
         try:
-            token, _exp, _u = svc.login(username, password)
+            token, _exp, _u = svc.login(username, password, request.client.host if request.client else "")
         except ServiceError as exc:
             return login_form(next=next, error="Wrong username or password." if exc.status == 401 else exc.message)
         target = next if next.startswith("/app/") else "/app/patients"

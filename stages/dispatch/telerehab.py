@@ -42,6 +42,7 @@ import html
 import json
 import os
 import re
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -545,11 +546,14 @@ def write_status(outbox: Outbox) -> Path:
                          for i in outbox.items("pending")],
               "rejected": [{"key": i.key, "trial": i.trial, "error": i.last_error} for i in outbox.items("rejected")]}
     out = outbox.path.with_name("telerehab-status.json")
-    tmp = out.with_name(out.name + ".tmp")
-    # owner-only, as the outbox: the rows name trials and carry the server's answers
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    os.fchmod(fd, 0o600)  # O_CREAT's mode does not apply to a leftover .tmp
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(status, indent=2))
-    os.replace(tmp, out)
+    # owner-only, as the outbox (the rows name trials and carry the server's answers): a new file of
+    # our own (mkstemp: O_EXCL, 0600), never a leftover or a symlink at a fixed temporary name
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(status, indent=2))
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return out

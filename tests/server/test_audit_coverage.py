@@ -52,6 +52,18 @@ def test_refused_log_ins_are_recorded_and_expired_tokens_purged(world) -> None: 
     failed = [a for a in _audit(world) if a["action"] == "auth.login_failed"]
     assert {"username 'docA'", "username 'nobody'"} <= {a["detail"] for a in failed}
     assert all(a["actor"] == "anonymous" and "wrong password" not in a["detail"] for a in failed)
+    from kinegait.server.models import AuditLog
+
+    with world.svc.sessions() as s:  # where the guesses came from (the API's audit rows leave it out)
+        clients = {r.client for r in s.scalars(select(AuditLog).where(AuditLog.action == "auth.login_failed"))}
+    assert clients == {"testclient"}
+    # the failure that locks a username is recorded as such, the refused tries after it are not
+    n = len(_audit(world))
+    codes = [world.client.post("/api/v1/auth/token", json={"username": "docB", "password": "wrong"}).status_code
+             for _ in range(world.svc.settings.login_max_failures + 3)]
+    assert codes.count(429) == 3
+    mine = [a["action"] for a in _audit(world)[: len(_audit(world)) - n] if "docB" in a["detail"]]
+    assert sorted(mine) == ["auth.login_failed"] * (world.svc.settings.login_max_failures - 1) + ["auth.login_locked"]
     with world.svc.sessions() as s:
         old = s.scalars(select(Token)).first()
         old.expires_at = dt.datetime(2000, 1, 1)
