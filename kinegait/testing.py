@@ -168,8 +168,13 @@ def _check_markers_untouched(cls: type[Stage], stage: Stage, tmp_path: Path | No
                        pipeline={"kinegait": 1, "name": "contract", "stages": {}} if cls.kind == "dispatch" else None)
     try:
         stage.run(ctx, **inputs)
-    except Exception as exc:  # a refusal of the plugin's own kind is fine; writing into the inputs is not
+    except Exception as exc:
         assert "read-only" not in str(exc), f"{cls.name}: run tried to write into its inputs ({exc})"
+        # a refusal: ValueError / RuntimeError or an error class of the plugin's (or kinegait's) own;
+        # a bare IndexError, ZeroDivisionError or numpy error is a crash on a gap, not a clear error
+        module = type(exc).__module__.split(".")[0]
+        assert isinstance(exc, ValueError | RuntimeError) or module not in ("builtins", "numpy", "scipy"), (
+            f"{cls.name}: run crashed on markers with a gap: {type(exc).__name__}: {exc}")
         return [f"markers with a gap: {type(exc).__name__}: {exc}"]
     assert before == {k: artifact_digest(v) for k, v in inputs.items()}, f"{cls.name}: run mutated its inputs"
     return []

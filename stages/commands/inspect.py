@@ -164,8 +164,9 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         if not TrialStore.is_store(trial):
             # a recording (frame folder, bag, MKV) is drawn after `kinegait import` makes it a store
+            store = trial.with_name(f"{trial.stem}-import.zarr" if trial.suffix == ".zarr" else f"{trial.name}.zarr")
             typer.echo(f"error: {trial}: not a kinegait trial store (a recording? 'kinegait import {trial} "
-                       f"{trial.with_suffix('').name}.zarr' makes one)", err=True)
+                       f"{store}' makes one)", err=True)
             raise typer.Exit(2)
         if png.is_dir():  # os.replace onto a folder raised IsADirectoryError and left the .tmp.png
             typer.echo(f"error: --png {png}: is a folder, expected a PNG file to write (e.g. {png / 'frame.png'})",

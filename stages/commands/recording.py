@@ -29,11 +29,15 @@ def _is_depth_pipeline(name: str) -> TypeGuard[Literal["cpu", "opengl", "opencl"
 
 
 def _check_out(out: Path, overwrite: bool, src: Path | None = None) -> None:
-    if src is not None and src.exists() and out.exists():
+    if src is not None and src.exists():
         a, b = src.resolve(), out.resolve()
-        if a == b or b in a.parents:  # OUT is SRC or holds it (a store kept inside its recording is fine)
+        # OUT is SRC or holds it; or inside a trial store SRC (a store in a store's zarr group). A store
+        # kept inside the frame folder it was imported from is fine.
+        if a == b or b in a.parents:
             # a trial store imported onto itself kept its frames and lost its products and truth/
             _fail(f"{out}: is the recording being imported{' (or holds it)' if a != b else ''}; give another OUT", 2)
+        if a in b.parents and TrialStore.is_store(src):
+            _fail(f"{out}: lies inside the trial store being imported ({src}); give an OUT outside it", 2)
     if out.exists() and not overwrite:
         _fail(f"{out}: already exists (use --overwrite)", 2)
     if out.exists() and not TrialStore.is_store(out):

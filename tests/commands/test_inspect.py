@@ -102,6 +102,10 @@ def test_inspect_names_what_is_wrong_with_its_arguments(tmp_path: Path) -> None:
     (tmp_path / "rec").mkdir()
     r = CliRunner().invoke(app, ["inspect", str(tmp_path / "rec")])
     assert r.exit_code == 2 and "not a kinegait trial store" in r.output and "kinegait import" in r.output, r.output
+    assert f"{tmp_path / 'rec'} {tmp_path / 'rec.zarr'}" in " ".join(r.output.split()), r.output
+    (tmp_path / "rec2.zarr").mkdir()  # a folder named like a store: a hint import would refuse
+    r = CliRunner().invoke(app, ["inspect", str(tmp_path / "rec2.zarr")])
+    assert f"{tmp_path / 'rec2-import.zarr'}" in " ".join(r.output.split()), r.output
     r = CliRunner().invoke(app, ["inspect", str(store), "--png", str(tmp_path / "x.jpg")])
     assert r.exit_code == 2 and "ending in .png" in r.output, r.output
     assert not list(tmp_path.glob("x.*"))

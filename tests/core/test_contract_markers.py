@@ -37,6 +37,37 @@ class HoldCopy(HoldInPlace):
         return markers.replace(position_m=pos)
 
 
+class CrashOnGap(HoldCopy):
+    """Indexes past its data on a gap (a crash, not a refusal)."""
+
+    name = "crash-on-gap"
+
+    def fill(self, ctx: StageContext, markers: Markers) -> Markers:
+        pos = np.asarray(markers.position_m)
+        if np.isnan(pos).any():
+            pos = pos[[10**6]]
+        return markers.replace(position_m=pos)
+
+
+class RefuseGap(HoldCopy):
+    """Refuses a gap with a clear error."""
+
+    name = "refuse-gap"
+
+    def fill(self, ctx: StageContext, markers: Markers) -> Markers:
+        if np.isnan(np.asarray(markers.position_m)).any():
+            raise ValueError("refuse-gap: markers with a gap are not filled (expected none)")
+        return markers
+
+
+def test_a_crash_on_a_gap_fails_the_contract_and_a_refusal_does_not() -> None:
+    """The second review: any exception counted as a refusal, so an IndexError passed the contract."""
+    with pytest.raises(AssertionError, match="crash-on-gap: run crashed on markers with a gap: IndexError"):
+        check_run_contract(CrashOnGap)
+    assert check_run_contract(RefuseGap) == ["markers with a gap: ValueError: refuse-gap: markers with a gap are "
+                                             "not filled (expected none)"]
+
+
 def test_a_fill_writing_into_its_input_fails_the_contract() -> None:
     """The walk-through: the README's hold-last without its np.array copy passed the contract tests (their
     markers inputs had no marker, so its loop never ran) and failed every run ('assignment destination is

@@ -253,6 +253,10 @@ def test_overwrite_replaces_trial_stores_only(recordings, tmp_path: Path, cli) -
         assert r.exit_code == 0, r.output
     r = CliRunner().invoke(cli, ["import", str(same), str(inner)])
     assert r.exit_code == 2 and "already exists (use --overwrite)" in r.output, r.output
+    # ... but not a store inside a trial store's zarr group (the second review)
+    r = CliRunner().invoke(cli, ["import", str(out), str(out / "inner.zarr")])
+    assert r.exit_code == 2 and "lies inside the trial store being imported" in r.output, r.output
+    assert not (out / "inner.zarr").exists()
 
 
 def test_calibration_for_a_recording_that_takes_none_is_refused(recordings, tmp_path: Path, cli) -> None:
