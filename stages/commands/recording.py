@@ -71,7 +71,7 @@ def import_recording(src: Path, out: Path, *, fmt: str = "auto", trial_id: str |
 
     ``trial_id`` / ``subject_id`` default to the recording's own (an input trial store's), else
     OUT's name and ``unknown``."""
-    from kinegait.stages.common.recording import write_recording
+    from kinegait.stages.common.recording import reader_counts, write_recording
     from kinegait.stages.source.recording import open_recording
 
     reader = open_recording(src, fmt, **(options or {}))  # type: ignore[arg-type]
@@ -80,11 +80,9 @@ def import_recording(src: Path, out: Path, *, fmt: str = "auto", trial_id: str |
     info = TrialInfo(trial_id=tid, subject_id=sid, source=source)
     with reader, TrialStore.create(out, info, overwrite=overwrite) as store:
         attrs = write_recording(reader, store, unmirror=unmirror)
-        if hasattr(reader, "unpaired"):
-            store.group("recording").attrs["unpaired_messages"] = int(reader.unpaired)
-        if hasattr(reader, "same_slot"):
-            attrs["same_slot_pairs"] = int(reader.same_slot)
-            store.group("recording").attrs["same_slot_pairs"] = attrs["same_slot_pairs"]
+        counts = reader_counts(reader)
+        attrs.update(counts)
+        store.group("recording").attrs.update(counts)
     return attrs
 
 

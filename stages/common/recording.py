@@ -291,6 +291,15 @@ class RecordingSink:
         return attrs
 
 
+def reader_counts(reader: Any) -> dict[str, int]:
+    """The ``recording/`` attributes of what a reader left out, where it counts them: messages it
+    could not pair (``unpaired_messages``, ROS bags) and pairs skipped in an earlier pair's frame
+    slot (``same_slot_pairs``, ROS bags without header seq)."""
+    return {key: int(getattr(reader, attr)) for attr, key in (("unpaired", "unpaired_messages"),
+                                                                 ("same_slot", "same_slot_pairs"))
+            if hasattr(reader, attr)}
+
+
 def write_recording(reader: RecordingReader, store: TrialStore, *, unmirror: bool = False,
                     max_frames: int | None = None) -> dict[str, Any]:
     """Stream every frame of ``reader`` into ``store``; returns the ``recording/`` attributes.

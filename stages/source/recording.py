@@ -25,6 +25,7 @@ from kinegait.stages.common.recording import (
     RecordingReader,
     frame_numbers_from_timestamps,
     meta_from_store_info,
+    reader_counts,
     write_recording,
 )
 from kinegait.stages.common.zarr_nodes import group_at, read_array
@@ -153,7 +154,7 @@ class RecordingSource(SourceStage):
     """Any recorded trial (frame directory, ROS 1/2 bag, Azure Kinect MKV, trial store), format auto-detected."""
 
     name = "recording"
-    version = "1"
+    version = "1.1"  # 1.1: a bag's recording attributes count the pairs skipped in an earlier pair's frame slot
 
     class Config(StageConfig):
         format: FormatName = Field("auto", description="recording format; auto = detected from the input")
@@ -179,9 +180,9 @@ class RecordingSource(SourceStage):
     def materialize(self, ctx: StageContext, src: str, store: TrialStore) -> None:
         with self.reader(src) as r:
             write_recording(r, store, unmirror=self.config.unmirror)
-            extra = {k: getattr(r, k) for k in ("unpaired",) if hasattr(r, k)}
-            if extra:
-                store.group(RECORDING_GROUP).attrs.update({"unpaired_messages": extra["unpaired"]})
+            counts = reader_counts(r)
+            if counts:
+                store.group(RECORDING_GROUP).attrs.update(counts)
 
 
 __all__ = ["FORMATS", "RecordingSource", "TrialStoreReader", "detect_format", "open_recording"]

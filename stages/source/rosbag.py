@@ -37,6 +37,7 @@ from kinegait.stages.common.recording import (
     RecordingMeta,
     RecordingReader,
     check_frame_array,
+    reader_counts,
     unmirror_intrinsics,
     write_recording,
 )
@@ -594,8 +595,7 @@ class RosbagSource(SourceStage):
     def materialize(self, ctx: StageContext, src: str, store: TrialStore) -> None:
         with self.reader(src) as r:
             attrs = write_recording(r, store, unmirror=self.config.unmirror)
-            store.group("recording").attrs.update({"unpaired_messages": r.unpaired,
-                                                   "same_slot_pairs": r.same_slot, **attrs})
+            store.group("recording").attrs.update({**reader_counts(r), **attrs})
 
 
 __all__ = ["RosbagReader", "RosbagSource", "decode_compressed", "decode_image", "intrinsics_from_camera_info",

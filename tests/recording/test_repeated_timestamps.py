@@ -110,3 +110,12 @@ def test_ros_bag_pairs_in_one_frame_slot_are_counted_and_reported(tmp_path: Path
     assert "1 IR/depth pair(s) skipped" in r.output, r.output
     st = TrialStore.open(tmp_path / "t.zarr")
     assert st.n_frames == 5 and st.group("recording").attrs["same_slot_pairs"] == 1
+    # the pipeline's own import (the recording source, as paper.yaml uses it) records it too
+    from kinegait.stages.source.recording import RecordingSource
+
+    from kinegait.stage import StageContext
+    from kinegait.trial import TrialInfo
+
+    with TrialStore.create(tmp_path / "p.zarr", TrialInfo(trial_id="p")) as store:
+        RecordingSource({}).materialize(StageContext(trial=store.info), str(bag), store)
+    assert TrialStore.open(tmp_path / "p.zarr").group("recording").attrs["same_slot_pairs"] == 1
