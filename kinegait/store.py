@@ -28,7 +28,7 @@ from kinegait.artifacts import Artifact, Frames, artifact_types
 from kinegait.errors import StoreError
 from kinegait.framereader import FrameStack, local_chunk_dir
 from kinegait.hashing import ArrayHasher
-from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo, fact_problems
+from kinegait.trial import STORE_FORMAT, STORE_VERSION, TrialInfo, trial_fact_problems
 
 if TYPE_CHECKING:
     from zarr.core.array_spec import ArrayConfigParams
@@ -283,9 +283,7 @@ class TrialStore:
             raise StoreError(f"{meta_file}: attribute {key}: {bad['msg']}, got {bad.get('input')!r}{more}") from exc
         except Exception as exc:
             raise StoreError(f"{meta_file}: invalid trial attributes: {exc}") from exc
-        problems = fact_problems(frame_rate_hz=info.frame_rate_hz, depth_unit_mm=info.depth_unit_mm, width=info.width,
-                                 height=info.height, intrinsics=info.intrinsics,
-                                 floor_corners_camera_m=info.scene.floor_corners_camera_m)
+        problems = trial_fact_problems(info)
         if problems:
             # stages divide by and project with these: a silent run with wrong figures, or an overflow
             # or undistortion error stages later that named no file
@@ -324,10 +322,7 @@ class TrialStore:
         try:
             yield store
             store._finish_frames()
-            i = store.info
-            problems = fact_problems(frame_rate_hz=i.frame_rate_hz, depth_unit_mm=i.depth_unit_mm, width=i.width,
-                                     height=i.height, intrinsics=i.intrinsics,
-                                     floor_corners_camera_m=i.scene.floor_corners_camera_m)
+            problems = trial_fact_problems(store.info)
             if problems:
                 # the readers name the file a bad fact came from; this keeps any other writer's out of
                 # --out, where a later run found a store it could not open

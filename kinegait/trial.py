@@ -149,3 +149,10 @@ class TrialInfo(BaseModel):
     )
     manifest: dict[str, str] = Field(default_factory=dict, description="cohort manifest columns (condition, visit ...)")
     source: dict[str, Any] = Field(default_factory=dict, description="how the raw data were obtained")
+
+
+def trial_fact_problems(info: TrialInfo) -> list[tuple[str, str]]:
+    """:func:`fact_problems` of a trial store's facts (keys as there; the floor corners under ``scene.``)."""
+    return fact_problems(frame_rate_hz=info.frame_rate_hz, depth_unit_mm=info.depth_unit_mm, width=info.width,
+                         height=info.height, intrinsics=info.intrinsics,
+                         floor_corners_camera_m=info.scene.floor_corners_camera_m)

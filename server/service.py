@@ -273,13 +273,9 @@ class Service:
         ``settings.key_retire_grace_s``) such records are re-wrapped with the active version
         before the old versions are deleted."""
         ring = self.current_keyring()
-
-        def in_use() -> set[int]:
-            with self.sessions() as s:
-                return set(s.scalars(select(Patient.key_version).distinct())) | set(
-                    s.scalars(select(ServerSecret.key_version).distinct()))
-
-        used = in_use()
+        with self.sessions() as s:
+            used = set(s.scalars(select(Patient.key_version).distinct())) | set(
+                s.scalars(select(ServerSecret.key_version).distinct()))
         drop = [v for v in ring.keys if v not in used and v != ring.active]
         if not drop:
             return []
@@ -698,12 +694,10 @@ def require_research(who: Principal) -> None:
 
 def _iso_date_text(text: Any) -> bool:
     """Whether ``text`` is an ISO date (YYYY-MM-DD) or date and time, of at most 32 characters."""
-    if not isinstance(text, str) or len(text) > 32 or not _DATE_RE.match(text[:10]) or _parse_date(text) is None:
+    if not isinstance(text, str) or len(text) > 32 or not _DATE_RE.match(text[:10]):
         return False
-    if len(text) == 10:
-        return True
     try:
-        dt.datetime.fromisoformat(text)
+        dt.datetime.fromisoformat(text)  # a date alone too (midnight); refuses 2026-02-30
     except ValueError:
         return False
     return True

@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path as FsPath
 from typing import Any
-from urllib.parse import quote
+from urllib.parse import quote, urlsplit
 
 from fastapi import FastAPI, Form, Path, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
@@ -230,7 +230,6 @@ def same_origin(origin: str | None, *hosts: str | None, fetch_site: str | None =
         return True
     if origin == "null":
         return False
-    from urllib.parse import urlsplit
 
     def name(netloc: str) -> str:
         return urlsplit(f"//{netloc.strip()}").hostname or ""
@@ -288,9 +287,8 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
         return page("Log in", body, status=401 if error else 200)
 
     def cross_site(request: Request) -> HTMLResponse | None:
-        """A refusal for a form posted from another site (the Origin header, which browsers send
-        with every POST, names another host), else None: a page elsewhere could log the browser in
-        to the sender's account, or out."""
+        """A refusal for a form posted from another site (:func:`same_origin`), else None: a page
+        elsewhere could log the browser in to the sender's account, or out."""
         if not same_origin(request.headers.get("origin"), request.headers.get("host"),
                            request.headers.get("x-forwarded-host"), fetch_site=request.headers.get("sec-fetch-site")):
             return page("Not accepted", '<p class="error" id="cross-site">This form was sent from another site and '

@@ -44,12 +44,11 @@ def _products(store: Any, frame: int) -> tuple[list[tuple[str, np.ndarray]], lis
     return blobs, markers
 
 
-def found_in_frame(store_path: Path, frame: int) -> str:
-    """What the drawing shows of ``frame``, as a sentence: the picture of a recording with nothing
-    found (the Azure Kinect sample, a mug) looked like one whose pipeline had not run."""
-    from kinegait.store import TrialStore
-
-    blobs, markers = _products(TrialStore.open(store_path), frame)
+def found_in_frame(blobs: list[tuple[str, np.ndarray]], markers: list[tuple[str, list[str], np.ndarray]],
+                   frame: int) -> str:
+    """What the drawing of ``frame`` shows of its products (:func:`_products`), as a sentence: the
+    picture of a recording with nothing found (the Azure Kinect sample, a mug) looked like one whose
+    pipeline had not run."""
     if not blobs and not markers:
         return "no detect or identify products to draw yet (run a pipeline on the store first)"
     counts = [f"{int(np.isfinite(c[:, 0]).sum())} blob(s) from {node}" for node, c in blobs]
@@ -57,8 +56,9 @@ def found_in_frame(store_path: Path, frame: int) -> str:
     return f"frame {frame}: " + ", ".join(counts)
 
 
-def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarray:
-    """The inspection image (BGR uint8) of ``frame`` of a trial store."""
+def render_inspection(store_path: Path, frame: int, scale: int = 2) -> tuple[np.ndarray, str]:
+    """The inspection image (BGR uint8) of ``frame`` of a trial store, and what it shows
+    (:func:`found_in_frame`)."""
     import cv2
     from kinegait.stages.common.zarr_nodes import array_at, group_at, list_attr, read_array
 
@@ -122,7 +122,7 @@ def render_inspection(store_path: Path, frame: int, scale: int = 2) -> np.ndarra
     ts = int(fr.timestamp_us[0])
     cv2.putText(img, f"{store_path.name} frame {frame}/{n - 1}  t={ts / 1e6:.3f} s", (6, 14 * scale // 2 + 6), font,
                 0.35 * scale, (255, 255, 255), 1)
-    return _with_legend(img, scale, "truth" in store.root)
+    return _with_legend(img, scale, "truth" in store.root), found_in_frame(blobs, markers, frame)
 
 
 #: (colour BGR, symbol, meaning) of the marks drawn on the frame.
@@ -176,8 +176,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"error: --png {png}: expected a file name ending in .png", err=True)
             raise typer.Exit(2)
         try:
-            img = render_inspection(trial, frame, scale)
-            found = found_in_frame(trial, frame)
+            img, found = render_inspection(trial, frame, scale)
         except StoreError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
