@@ -28,7 +28,7 @@ import math
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import yaml
@@ -246,15 +246,25 @@ def _c3d_labels(params: dict[str, Any]) -> list[str]:
     return [str(s).strip() for s in labels]
 
 
-def _screen_axis(point: dict[str, Any], name: str) -> str | None:
-    """POINT:X_SCREEN / Y_SCREEN as a signed axis ('+Z'), None when absent or not an axis."""
+#: The values POINT:X_SCREEN / Y_SCREEN may take (the C3D manual).
+_SCREEN_AXES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+
+
+def _screen_axis(path: Path, point: dict[str, Any], name: str) -> str | None:
+    """POINT:X_SCREEN / Y_SCREEN as a signed axis ('+Z'), None when absent or blank.
+
+    Any other value is refused: it was taken as absent and the axes guessed without a word, and
+    there is no option to give the axes instead (the file must be mended or the parameter removed).
+    """
     value = point.get(name, {}).get("value")
-    if not value:
+    if not value or not str(value[0]).strip():
         return None
-    try:
-        return normalize_axis(str(value[0]))
-    except ValueError:
-        return None
+    text = str(value[0]).strip().upper()
+    if text not in _SCREEN_AXES:
+        raise MotionFileError(f"{path}: POINT:{name} is {str(value[0]).strip()!r}, expected one of "
+                              f"{', '.join(_SCREEN_AXES)} (mend the parameter, e.g. in Mokka, or remove it to have the "
+                              "axes guessed from the markers; no option sets them)")
+    return text
 
 
 def _c3d_header_frames(path: Path) -> int | None:
@@ -338,7 +348,13 @@ def _load_c3d(path: Path) -> Motion:
     gv, gp = guess_axes(pos)
     meta = {"format": "c3d", "path": str(path), "original_units": unit, "time_of_first_frame_in_file_s": t0,
             "axes_guessed": True}
-    screen_up = _screen_axis(params["POINT"], "Y_SCREEN")
+    screen_up = _screen_axis(path, params["POINT"], "Y_SCREEN")
+    screen_x = _screen_axis(path, params["POINT"], "X_SCREEN")
+    if screen_up is not None and screen_x is not None and screen_up[1] == screen_x[1]:
+        # a screen's two axes on one lab axis: no vertical can be read from them
+        raise MotionFileError(f"{path}: POINT:X_SCREEN is {screen_x!r} and POINT:Y_SCREEN {screen_up!r}, expected "
+                              "two different lab axes (e.g. +X and +Z; mend the parameters, e.g. in Mokka, or remove "
+                              "them to have the axes guessed from the markers; no option sets them)")
     if screen_up is not None and screen_up[1:] != gp[1:]:
         # POINT:Y_SCREEN is the axis a C3D viewer draws upwards (Mokka, Nexus): the lab's vertical.
         # The guess's sign assumes the origin on the floor, which a camera-origin export breaks.
@@ -348,6 +364,44 @@ def _load_c3d(path: Path) -> Motion:
     if knee is not None:
         meta["ref_knee_source"] = "C3D PiG model output LKneeAngles/RKneeAngles, X component (flexion +)"
     return Motion(names, pos, rate, events, gv, gp, knee, meta)
+
+
+def _infinite_at(pos: np.ndarray) -> tuple[int, int] | None:
+    """(row, marker) of the first infinite coordinate of (rows, markers, 3) ``pos``, None when all finite or NaN."""
+    inf = np.isinf(pos)
+    if not inf.any():
+        return None
+    r, j = (int(v) for v in np.argwhere(inf)[0][:2])
+    return r, j
+
+
+def _infinite_message(path: Path, lineno: int, name: str) -> str:
+    return (f"{path}: line {lineno}: marker {name!r} has an infinite coordinate, expected finite X/Y/Z (or empty "
+            "cells for a missing marker)")
+
+
+def _frame_number(cell: str) -> int | None:
+    """A TRC row's Frame# cell as an integer, None when empty or not a whole number."""
+    try:
+        v = float(cell)
+    except ValueError:
+        return None
+    return int(v) if math.isfinite(v) and v == int(v) else None
+
+
+def _time_back_message(t: float, t_prev: float, frame_cell: str, prev_line: str, prev_lineno: int) -> str:
+    """Why a TRC row whose Time is not after the previous row's is refused, with what its Frame# says."""
+    how = "the same as" if t == t_prev else "before"
+    f, f_prev = _frame_number(frame_cell), _frame_number(prev_line.split("\t", 1)[0])
+    if f is None or f_prev is None:
+        which = ""
+    elif f > f_prev:
+        cause = "written with too few decimals for its rate?" if t == t_prev else "edited or damaged?"
+        which = f" Frame# goes on from {f_prev} to {f}: the Time column is wrong ({cause})"
+    else:
+        which = f" Frame# goes back too, from {f_prev} to {f}: two captures in one file (concatenated)?"
+    return (f"Time {t:.10g} s is {how} line {prev_lineno}'s {t_prev:.10g} s; expected times increasing row by row "
+            f"(a corrupt or concatenated file).{which}")
 
 
 def _load_trc(path: Path) -> Motion:
@@ -403,46 +457,70 @@ def _load_trc(path: Path) -> Motion:
     row_lines: list[int] = []  # each row's line in the file, for the messages
     times: list[float] = []
     ncol = 2 + 3 * n_markers
+
+    def fail(lineno: int, why: str, n_before: int | None = None) -> NoReturn:
+        """Refuse the file at ``lineno``, or at an earlier row (of the ``n_before`` read before it, default
+        all) with an infinite coordinate: the message names the first bad line (the infinity test is
+        vectorised after the loop, and a later bad row was named before an earlier infinity)."""
+        before = rows if n_before is None else rows[:n_before]
+        if before:
+            earlier = _infinite_at(np.asarray(before, dtype=np.float64).reshape(len(before), n_markers, 3))
+            if earlier is not None:
+                r, j = earlier
+                raise MotionFileError(_infinite_message(path, row_lines[r], names[j]))
+        raise MotionFileError(f"{path}: line {lineno}: {why}")
+
+    # a Time column that is one value throughout was never filled in (rows in file order); any other
+    # time not after the previous row's is a corrupt or concatenated file (it was read in file order)
+    constant_time = True
+    repeat: tuple[int, str, int] | None = None  # (line, message, rows before it) of the first repeated time
     for lineno, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
         cells = line.split("\t")
         if len(cells) < 2:
-            raise MotionFileError(f"{path}: line {lineno}: expected tab-separated Frame#, Time, X1, Y1, Z1 ...")
+            fail(lineno, "expected tab-separated Frame#, Time, X1, Y1, Z1 ...")
         extra = [c for c in cells[ncol:] if c.strip()]
         if extra:
             # a row of another trial's layout, or two rows run together: cutting it would misplace data
-            raise MotionFileError(f"{path}: line {lineno}: {len(cells)} tab-separated cells, expected {ncol} "
-                                  f"(Frame#, Time and X/Y/Z of {n_markers} markers); extra {extra[0].strip()!r}")
+            fail(lineno, f"{len(cells)} tab-separated cells, expected {ncol} (Frame#, Time and X/Y/Z of "
+                         f"{n_markers} markers); extra {extra[0].strip()!r}")
         # A row may leave out trailing missing markers (OpenSim reads them as NaN)
         n_cells = len(cells)
         cells = cells[:ncol] + [""] * max(0, ncol - len(cells))
         try:
-            times.append(float(cells[1]))
+            t = float(cells[1])
             row = [float(x) if x.strip() else math.nan for x in cells[2:]]
         except ValueError as exc:
-            raise MotionFileError(f"{path}: line {lineno}: not a number ({exc})") from exc
-        if not math.isfinite(times[-1]):  # was "SVD did not converge" placing the rows
-            raise MotionFileError(f"{path}: line {lineno}: Time is {cells[1].strip()!r}, expected a finite time in s")
+            fail(lineno, f"not a number ({exc})")
+        if not math.isfinite(t):  # was "SVD did not converge" placing the rows
+            fail(lineno, f"Time is {cells[1].strip()!r}, expected a finite time in s")
+        if times and t <= times[-1]:
+            why = _time_back_message(t, times[-1], cells[0], lines[row_lines[-1] - 1], row_lines[-1])
+            if t < times[-1] or not constant_time:
+                fail(lineno, why)
+            repeat = repeat or (lineno, why, len(rows))
+        elif times:
+            if repeat is not None:  # a Time column that repeats and then goes on: the first repeat is bad
+                fail(repeat[0], repeat[1], repeat[2])
+            constant_time = False
         for j in range(n_markers):
             xyz = row[3 * j:3 * j + 3]
             if any(math.isnan(v) for v in xyz) and not all(math.isnan(v) for v in xyz):
                 # a row cut short inside a marker's X/Y/Z, or a lost cell that shifts the rest
                 have = sum(not math.isnan(v) for v in xyz)
-                raise MotionFileError(f"{path}: line {lineno}: marker {names[j]!r} has {have} of its X/Y/Z values "
-                                      "(expected all 3, or all 3 empty for a missing marker; the row has "
-                                      f"{n_cells} of {ncol} cells: a cell lost earlier in the row shifts the "
-                                      "values after it)")
+                fail(lineno, f"marker {names[j]!r} has {have} of its X/Y/Z values (expected all 3, or all 3 "
+                             f"empty for a missing marker; the row has {n_cells} of {ncol} cells: a cell lost "
+                             "earlier in the row shifts the values after it)")
+        times.append(t)
         rows.append(row)
         row_lines.append(lineno)
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")
     pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3)
-    inf = np.isinf(pos)
-    if inf.any():  # NaN is a missing marker; inf was read as a position (one vectorised test, then the line)
-        r, j = (int(v) for v in np.argwhere(inf)[0][:2])
-        raise MotionFileError(f"{path}: line {row_lines[r]}: marker {names[j]!r} has an infinite coordinate, "
-                              "expected finite X/Y/Z (or empty cells for a missing marker)")
+    inf = _infinite_at(pos)
+    if inf is not None:  # NaN is a missing marker; inf was read as a position (one vectorised test, then the line)
+        raise MotionFileError(_infinite_message(path, row_lines[inf[0]], names[inf[1]]))
     pos = pos * scale
     meta: dict[str, Any] = {"format": "trc", "path": str(path), "original_units": unit,
                             "time_of_first_frame_in_file_s": times[0]}
@@ -450,7 +528,8 @@ def _load_trc(path: Path) -> Motion:
         meta["text_encoding"] = encoding
     # The Time column places each row: a row missing from the file (a dropped frame) becomes a
     # frame of NaN, so frame i stays at i / rate_hz. Rows whose times do not fit a uniform grid
-    # (unsorted, or two rows in one frame) are read in file order, as before.
+    # (two rows in one frame slot, or one Time throughout) are read in file order, as before;
+    # times that go back or repeat were refused above.
     frame, grid_rate = grid_frames(np.asarray(times), rate)
     if len(rows) > 1 and np.all(np.diff(frame) >= 1):
         if frame[-1] + 1 != len(rows):

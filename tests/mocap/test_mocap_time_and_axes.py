@@ -1,0 +1,152 @@
+"""Motion files the readers took without a word: a TRC whose Time column goes back or repeats (read in
+file order with only a note) is refused with its line and both times, and what its Frame# column says;
+a TRC with two bad values names the first bad line (an infinite coordinate was named after a later
+row's bad Time); a C3D whose POINT:Y_SCREEN / X_SCREEN is not a signed axis, or whose two screen
+axes lie on one lab axis, is refused (its axes were guessed)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+import pytest
+from kinegait.stages.common.mocap_io import MotionFileError, load_motion
+
+NAMES = ("RASI", "RKNE", "RANK", "LASI", "LKNE", "LANK")
+HEIGHTS_M = (0.95, 0.5, 0.08, 0.95, 0.5, 0.08)
+T = 8
+
+
+def _pos_m() -> np.ndarray:
+    pos = np.zeros((T, len(NAMES), 3))
+    for j, h in enumerate(HEIGHTS_M):
+        pos[:, j, 0] = 0.012 * np.arange(T)
+        pos[:, j, 1] = 0.1 if NAMES[j][0] == "R" else -0.1
+        pos[:, j, 2] = h
+    return pos
+
+
+def _trc(path: Path, edit: dict[int, dict[int, str]] | None = None) -> Path:
+    """A 100 Hz mm TRC of T rows (data on lines 7..); ``edit`` = {line: {cell: text}}."""
+    pos = _pos_m() * 1000.0
+    lines = [
+        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"100\t100\t{T}\t{len(NAMES)}\tmm\t100\t1\t{T}",
+        "Frame#\tTime\t" + "\t\t\t".join(NAMES) + "\t\t",
+        "\t\t" + "\t".join(f"{a}{i + 1}" for i in range(len(NAMES)) for a in "XYZ"),
+        "",
+    ]
+    lines += [f"{f + 1}\t{f / 100:.5f}\t" + "\t".join(f"{v:.3f}" for v in pos[f].ravel()) for f in range(T)]
+    for line, cells in (edit or {}).items():
+        row = lines[line - 1].split("\t")
+        for i, text in cells.items():
+            row[i] = text
+        lines[line - 1] = "\t".join(row)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_good_trc_loads(tmp_path: Path) -> None:
+    m = load_motion(_trc(tmp_path / "w.trc"))
+    assert m.n_frames == T and "time_column" not in m.meta and np.allclose(m.positions_m, _pos_m())
+
+
+def test_time_going_back_names_line_times_and_the_wrong_column(tmp_path: Path) -> None:
+    # line 11 (frame 5) at 0.005 s after line 10's 0.03 s; Frame# goes on 4 -> 5: the Time is wrong
+    f = _trc(tmp_path / "back.trc", {11: {1: "0.00500"}})
+    with pytest.raises(MotionFileError, match=r"back\.trc: line 11: Time 0\.005 s is before line 10's 0\.03 s; "
+                                              r"expected times increasing .*Frame# goes on from 4 to 5: the Time "
+                                              r"column is wrong"):
+        load_motion(f)
+    # Frame# restarting with the Time: two captures run together
+    f = _trc(tmp_path / "cat.trc", {11: {0: "1", 1: "0.00000"}})
+    with pytest.raises(MotionFileError, match=r"cat\.trc: line 11: Time 0 s is before line 10's 0\.03 s.*Frame# goes "
+                                              r"back too, from 4 to 1: two captures in one file"):
+        load_motion(f)
+    # no Frame# to tell: the times alone
+    f = _trc(tmp_path / "nof.trc", {10: {0: ""}, 11: {0: "", 1: "0.00500"}})
+    with pytest.raises(MotionFileError, match=r"nof\.trc: line 11: Time 0\.005 s is before line 10's 0\.03 s; "
+                                              r"expected times increasing row by row \(a corrupt or concatenated "
+                                              r"file\)\.$"):
+        load_motion(f)
+
+
+def test_repeated_time_is_refused_but_a_column_never_filled_in_is_read_in_order(tmp_path: Path) -> None:
+    f = _trc(tmp_path / "rep.trc", {9: {1: "0.01000"}})  # line 9 repeats line 8's 0.01 s
+    with pytest.raises(MotionFileError, match=r"rep\.trc: line 9: Time 0\.01 s is the same as line 8's 0\.01 s.*"
+                                              r"Frame# goes on from 2 to 3: the Time column is wrong \(written with "
+                                              r"too few decimals"):
+        load_motion(f)
+    # one value at the start, then increasing: the first repeat is the bad line
+    f = _trc(tmp_path / "rep0.trc", {8: {1: "0.00000"}, 9: {1: "0.00000"}})
+    with pytest.raises(MotionFileError, match=r"rep0\.trc: line 8: Time 0 s is the same as line 7's 0 s"):
+        load_motion(f)
+    zeros = _trc(tmp_path / "zeros.trc", {line: {1: "0"} for line in range(7, 7 + T)})
+    m = load_motion(zeros)
+    assert m.n_frames == T and "time_column" in m.meta and np.allclose(m.positions_m, _pos_m())
+
+
+@pytest.mark.parametrize(("later", "cells"), [
+    ("Time nan", {1: "nan"}),
+    ("a bad number", {4: "abc"}),
+    ("a time going back", {1: "0.00100"}),
+    ("a marker cut short", {5: ""}),
+])
+def test_the_first_bad_line_is_named(tmp_path: Path, later: str, cells: dict[int, str]) -> None:
+    """An infinite coordinate on line 8 and another bad value on line 11: line 8 is named (it was line 11)."""
+    f = _trc(tmp_path / "two.trc", {8: {2: "inf"}, 11: cells})
+    with pytest.raises(MotionFileError, match=r"two\.trc: line 8: marker 'RASI' has an infinite coordinate"):
+        load_motion(f)
+    # the later bad value alone is still refused at its line
+    f = _trc(tmp_path / "one.trc", {11: cells})
+    with pytest.raises(MotionFileError, match=r"one\.trc: line 11: "):
+        load_motion(f)
+
+
+def test_repeat_refused_after_the_column_goes_on_names_the_repeat_not_a_later_infinity(tmp_path: Path) -> None:
+    f = _trc(tmp_path / "rep.trc", {8: {1: "0.00000"}, 10: {3: "-inf"}})
+    with pytest.raises(MotionFileError, match=r"rep\.trc: line 8: Time 0 s is the same as line 7's"):
+        load_motion(f)
+
+
+def _c3d(path: Path, **screen: str) -> Path:
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
+    pts = np.ones((4, len(NAMES), T))
+    pts[:3] = np.transpose(_pos_m() * 1000.0, (2, 1, 0))
+    c["data"]["points"] = pts
+    c.add_parameter("POINT", "UNITS", ["mm"])
+    for name, value in screen.items():
+        c.add_parameter("POINT", name, [value])
+    c.write(str(path))
+    return path
+
+
+@pytest.mark.parametrize("value", ["up", "+Q", "Z+", "+XZ", "+-Z"])
+def test_c3d_screen_axis_that_is_no_axis_is_refused(tmp_path: Path, value: str) -> None:
+    f = _c3d(tmp_path / "w.c3d", X_SCREEN="+X", Y_SCREEN=value)
+    with pytest.raises(MotionFileError, match=rf"w\.c3d: POINT:Y_SCREEN is '{re.escape(value)}', expected one of "
+                                              r"\+X, -X, \+Y, -Y, \+Z, -Z \(mend the parameter.*no option sets them"):
+        load_motion(f)
+    f = _c3d(tmp_path / "x.c3d", X_SCREEN=value, Y_SCREEN="+Z")
+    with pytest.raises(MotionFileError, match=r"x\.c3d: POINT:X_SCREEN is "):
+        load_motion(f)
+
+
+def test_c3d_screen_axes_on_one_lab_axis_are_refused(tmp_path: Path) -> None:
+    f = _c3d(tmp_path / "w.c3d", X_SCREEN="-Z", Y_SCREEN="+Z")
+    with pytest.raises(MotionFileError, match=r"w\.c3d: POINT:X_SCREEN is '-Z' and POINT:Y_SCREEN '\+Z', expected two "
+                                              r"different lab axes"):
+        load_motion(f)
+
+
+def test_c3d_good_blank_and_lower_case_screen_axes_still_read(tmp_path: Path) -> None:
+    assert load_motion(_c3d(tmp_path / "a.c3d", X_SCREEN="+X", Y_SCREEN="+Z")).vertical_axis == "+Z"
+    assert load_motion(_c3d(tmp_path / "b.c3d", X_SCREEN="+x", Y_SCREEN=" -y ")).meta["vertical_axis_from"] == \
+        "POINT:Y_SCREEN"
+    m = load_motion(_c3d(tmp_path / "c.c3d", Y_SCREEN=""))  # blank: not given, guessed
+    assert m.meta["axes_guessed"] is True and m.vertical_axis == "+Z"
