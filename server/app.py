@@ -279,8 +279,11 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     """Build the app (creates/migrates the database and the key file when needed)."""
     svc = service or Service(settings or Settings())
     limit = svc.settings.max_upload_bytes
+    # /docs and /redoc only when asked for (Settings.api_docs: their pages load script from a CDN)
+    docs = svc.settings.api_docs
     app = FastAPI(title="kinegait tele-rehabilitation server", version=__version__,
-                  description="Encrypted gait visits, permission management and research aggregates.")
+                  description="Encrypted gait visits, permission management and research aggregates.",
+                  docs_url="/docs" if docs else None, redoc_url="/redoc" if docs else None)
     app.state.service = svc
     app.add_middleware(BodyLimit, limit=limit)
     app.add_middleware(NoStore)

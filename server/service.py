@@ -98,6 +98,10 @@ class Settings:
     max_artifact_bytes: int = 20 * 1024 * 1024
     research_min_group: int = 3
     secure_cookies: bool = False
+    #: FastAPI's /docs (Swagger UI) and /redoc pages: they load their script and styles from a CDN
+    #: (a blank page on a clinic network without internet; a compromised CDN runs script in a page
+    #: that holds an API token), so they are off unless asked for; /openapi.json is always served.
+    api_docs: bool = False
     create_key: bool = True
     #: argon2id cost (RFC 9106); the defaults are argon2-cffi's. Tests lower them for speed.
     argon2_time_cost: int = 3

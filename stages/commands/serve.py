@@ -75,8 +75,11 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
           token_ttl_h: float = typer.Option(8.0, min=0.01, help="lifetime of login tokens, hours"),
           idle_timeout_min: float = typer.Option(30.0, min=0.0, help="a login unused this long is signed out, "
                                                                     "minutes (0 = only the lifetime)"),
+          api_docs: bool = typer.Option(False, "--api-docs",
+                                        help="serve FastAPI's /docs and /redoc pages (they load their script "
+                                             "from a CDN: off by default; /openapi.json is always served)"),
           log_level: str = typer.Option("info", help="uvicorn log level")) -> None:
-    """Run the tele-rehabilitation server (API under /api/v1, OpenAPI at /docs, viewer at /app)."""
+    """Run the tele-rehabilitation server (API under /api/v1, its OpenAPI spec at /openapi.json, viewer at /app)."""
     if (tls_cert is None) != (tls_key is None):
         _fail("give both --tls-cert and --tls-key (or neither)", 2)
     for p in (tls_cert, tls_key):
@@ -96,11 +99,13 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
     svc = _service(db, key_file, create_key=True, max_upload_bytes=int(max_upload_mb * 1024 * 1024),
                    max_artifact_bytes=int(max_upload_mb * 1024 * 1024), token_ttl_s=token_ttl_h * 3600,
                    token_idle_s=idle_timeout_min * 60,
-                   secure_cookies=tls_cert is not None or tls_proxy)
+                   secure_cookies=tls_cert is not None or tls_proxy, api_docs=api_docs)
     app = create_app(service=svc)
     scheme = "https" if tls_cert else "http"
+    docs = ", docs /docs" if api_docs else ""
     typer.echo(f"kinegait server on {scheme}://{host}:{port} (viewer {scheme}://{host}:{port}/app, "
-               f"API docs /docs), database {svc.engine.url.render_as_string(hide_password=True)}", err=True)
+               f"API spec /openapi.json{docs}), database {svc.engine.url.render_as_string(hide_password=True)}",
+               err=True)
     uvicorn.run(app, host=host, port=port, ssl_certfile=str(tls_cert) if tls_cert else None,
                 ssl_keyfile=str(tls_key) if tls_key else None, log_level=log_level)
 
