@@ -24,8 +24,11 @@ import base64
 import hashlib
 import json
 import os
+import re
 import secrets
+import stat
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -127,7 +130,8 @@ class Keyring:
         return ring
 
     def save(self, path: Path | None = None) -> None:
-        """Write the key file atomically with owner-only permissions."""
+        """Write the key file atomically with owner-only permissions (through ``<name>.XXXXXXXX.tmp``);
+        then remove such temporaries a hard crash left behind (:func:`remove_stale_temporaries`)."""
         path = Path(path or self.path or "")
         if not str(path):
             raise CryptoError("the keyring came from the environment; give a key file to save it")
@@ -145,6 +149,7 @@ class Keyring:
             Path(name).unlink(missing_ok=True)
             raise
         self.path = path
+        remove_stale_temporaries(path)
 
     def add_version(self) -> int:
         """Add a fresh master key and make it active; returns its version."""
@@ -168,6 +173,34 @@ class Keyring:
     def unwrap(self, wrapped: bytes, version: int, context: str) -> bytes:
         aad = f"kinegait-dek|{context}|v{version}".encode()
         return _gcm_decrypt(self.key(version), wrapped, aad, f"data key of {context}")
+
+
+#: A key-file temporary older than this is a crash's leftover, not another save in progress (a save
+#: takes milliseconds), s.
+STALE_TEMPORARY_S = 60.0
+
+
+def remove_stale_temporaries(path: Path, *, older_than_s: float = STALE_TEMPORARY_S) -> list[Path]:
+    """Remove the temporaries :meth:`Keyring.save` left beside key file ``path`` in a hard crash
+    (``<name>.XXXXXXXX.tmp``, mkstemp's 8 random characters; each holds a copy of the keys); returns them.
+
+    Only regular files of this user older than ``older_than_s`` seconds are removed: a concurrent save's
+    temporary, a symlink or someone else's file of that shape are left alone.
+    """
+    pattern = re.compile(re.escape(path.name) + r"\.[a-z0-9_]{8}\.tmp")
+    now = time.time()
+    removed = []
+    for entry in os.scandir(path.parent):
+        if not pattern.fullmatch(entry.name):
+            continue
+        try:
+            st = entry.stat(follow_symlinks=False)
+            if stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and now - st.st_mtime > older_than_s:
+                os.unlink(entry.path)
+                removed.append(Path(entry.path))
+        except FileNotFoundError:  # removed meanwhile by another save
+            continue
+    return removed
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import stat
+import time
 from pathlib import Path
 
 from kinegait.server import crypto
@@ -32,3 +34,32 @@ def test_a_symlink_in_the_temporary_files_place_is_not_written_through(tmp_path:
     assert stat.S_IMODE(key.stat().st_mode) == 0o600 and not key.is_symlink()
     assert crypto.Keyring.load(key).keys == ring.keys
     assert sorted(p.name for p in tmp_path.iterdir()) == ["elsewhere.txt", "master.key", "master.key.tmp"]
+
+
+def test_temporaries_a_crash_left_are_removed_by_the_next_save(tmp_path: Path) -> None:
+    """A hard crash between mkstemp and the rename left master.key.XXXXXXXX.tmp, a copy of the keys,
+    for ever. The next save removes such leftovers (of this user, older than a minute); a save in
+    progress, a symlink and other files are left alone."""
+    key = tmp_path / "master.key"
+    ring = crypto.Keyring.generate(key)
+    ring.save()
+    crashed = tmp_path / "master.key.k3j_9x0a.tmp"  # the shape of mkstemp's name for this key file
+    crashed.write_text("copy of the keys")
+    old = time.time() - 3600
+    os.utime(crashed, (old, old))
+    in_progress = tmp_path / "master.key.abcdefgh.tmp"  # another save's, a moment old
+    in_progress.write_text("x")
+    other = tmp_path / "other.key.k3j_9x0a.tmp"
+    other.write_text("x")
+    os.utime(other, (old, old))
+    link = tmp_path / "master.key.zzzzzzzz.tmp"
+    link.symlink_to(other)
+    os.utime(link, (old, old), follow_symlinks=False)
+    ring.add_version()
+    ring.save()
+    assert not crashed.exists()
+    assert in_progress.exists() and other.exists() and link.is_symlink()
+    assert stat.S_IMODE(key.stat().st_mode) == 0o600 and crypto.Keyring.load(key).keys == ring.keys
+    # a save's own temporary is never left: only the key file and the files above remain
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["master.key", in_progress.name, other.name, link.name])
