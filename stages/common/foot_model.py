@@ -421,7 +421,7 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
                          model: dict[str, Any], w_mid: float | np.ndarray, cfg, score: np.ndarray,
                          fwd_lab: np.ndarray | None = None, candidates: list[np.ndarray | None] | None = None,
                          edge_zones: tuple[np.ndarray, np.ndarray] | None = None,
-                         near_offset_m: float | None = None) -> None:
+                         near_offset_m: float | None = None, label_prior: np.ndarray | None = None) -> None:
     """Version 1.2: foot candidates the tracklet vote left without a label (in place).
 
     The vote drops a one-frame tracklet's label where a longer tracklet claims it (the first
@@ -433,7 +433,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
     (:func:`~kinegait.stages.identify.subject_model.label_frames`' ``feet_out``). ``edge_zones``: as
     :func:`label_all_feet` (version 1.33; the labelling charges the image-edge terms of
     ``cfg.border_foot_cost`` here too). ``near_offset_m``: the right foot's boundary offset from the
-    knee (:func:`near_foot_boundary_offset`, version 1.34; None = the left foot's boundary)."""
+    knee (:func:`near_foot_boundary_offset`, version 1.34; None = the left foot's boundary).
+    ``label_prior`` (T, 6): per-frame costs of the foot labels (:func:`absent_far_heel_prior`, version 1.37)."""
     t_n = lab.shape[0]
     col_of = np.array(FOOT_COLUMNS)
     feet_of: list[np.ndarray | None] = [None] * t_n
@@ -455,6 +456,8 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
         taken = (held >= 0)[:, None, :] & ~mine
         elsewhere = np.isin(feet, lab[ts][:, [j for j in range(14) if j not in col_of]].reshape(len(ts), -1))
         prior = np.where(mine, -100.0, np.where(taken, 100.0, 0.0))
+        if label_prior is not None:
+            prior = prior + label_prior[ts][:, None, :]
         labels, _ = label_feet_batch(fwd[ts[:, None], feet], model, np.array([job[2] for job in batch], np.float64),
                                      np.stack([job[3] for job in batch]), np.stack([job[4] for job in batch]),
                                      far_lateral_cost=cfg.far_lateral_cost, prior=prior,
@@ -471,6 +474,35 @@ def fill_unlabelled_feet(lab: np.ndarray, conf: np.ndarray, ok: np.ndarray, fwd:
                 if not mine[f, i].any() and not elsewhere[f, i] and lab[t, col] < 0:
                     lab[t, col] = b
                     conf[t, col] = 0.5 * score[t, b]
+
+
+def absent_far_heel_prior(lab: np.ndarray, far_lateral_cost: float, min_frames: int) -> np.ndarray | None:
+    """Per-frame foot-label costs (T, 6) that turn the far foot's visibility prior round where its heel
+    marker is missing (subject-model 1.37), or None where no frame is such.
+
+    The prior (``far_lateral_cost``: a lone far-foot marker is the heel, whose lateral ankle and toe
+    markers face away from the camera) is wrong when the heel marker itself is gone: fallen off, or
+    not in the capture (the s09 render's left heel marker is missing from 3.2 s on, and at the exit the
+    far ankle and toe, each seen alone, were called the heel). Between two frames where ``lab`` holds the
+    far foot's whole triangle (L_ANK, L_HEE and L_TOE: the heel is there), a run of frames is such when
+    it holds at least ``min_frames`` frames of the far foot seen whole without its heel (L_ANK and
+    L_TOE, no L_HEE); a heel labelled with only one other far-foot marker is no evidence either way
+    (the ankle or toe called heel is what the prior itself gives). There the lateral labels' prior is
+    taken back and the heel label pays it instead."""
+    t_n = len(lab)
+    if t_n == 0 or min_frames <= 0:
+        return None
+    ank, hee, toe = (lab[:, c] >= 0 for c in (11, 12, 13))
+    run = np.cumsum(ank & hee & toe)  # run id: the number of whole triangles so far
+    whole = ank & toe & ~hee
+    evidence = np.bincount(run, weights=whole, minlength=run[-1] + 1)
+    absent = (evidence[run] >= min_frames) & ~(ank & hee & toe)
+    if not absent.any():
+        return None
+    prior = np.zeros((t_n, 6))
+    prior[absent, 3] = prior[absent, 5] = -far_lateral_cost
+    prior[absent, 4] = far_lateral_cost
+    return prior
 
 
 def label_all_feet(fwd: np.ndarray, lab: np.ndarray, conf: np.ndarray, score: np.ndarray, model: dict[str, Any],

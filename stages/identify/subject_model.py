@@ -148,7 +148,10 @@ holds the plugin, its Config and the orchestration, :func:`identify`):
    ties too (between the sides the near side's label wins, as before 1.24). Version 1.2: after the vote, foot
    candidates left unlabelled take their frame's free foot labels
    (:func:`~kinegait.stages.common.foot_model.fill_unlabelled_feet`,
-   ``fill_feet``) and a label missing in a frame is carried across an image tracklet break
+   ``fill_feet``; since version 1.37 first, where the far heel marker is missing, the far heel labels are
+   cleared and labelled again with the far foot's visibility prior turned round:
+   :func:`~kinegait.stages.common.foot_model.absent_far_heel_prior`, ``absent_heel_min_frames``) and a
+   label missing in a frame is carried across an image tracklet break
    (:func:`kinegait.stages.common.tracklets.extend_labels`, ``extend_labels``); since version 1.30 also
    across a gap of up to ``extend_coast_frames`` frames where the label was hidden (predicted from its
    two frames before the gap: a far knee seen for one frame between hidden ones, restored on the near
@@ -260,7 +263,13 @@ from kinegait.stages.common.bezier_relabel import relabel_with_bezier
 from kinegait.stages.common.blobs import scene_roi_params
 from kinegait.stages.common.camera import pixel_rays
 from kinegait.stages.common.depth_restore import along_ray, floor_mask, restore_depths, wide_nearest_depth
-from kinegait.stages.common.foot_model import border_foot_zones, fill_unlabelled_feet, label_all_feet, lowest_feet
+from kinegait.stages.common.foot_model import (
+    absent_far_heel_prior,
+    border_foot_zones,
+    fill_unlabelled_feet,
+    label_all_feet,
+    lowest_feet,
+)
 from kinegait.stages.common.label_repair import (
     backtrack_entry,
     entry_anchor,
@@ -364,7 +373,12 @@ class SubjectModel(IdentifyStage):
     """The method's identifier: histogram-clustering depth restoration and subject-model labelling."""
 
     name = "subject-model"
-    version = "1.36"  # 1.36: step 2e, a point over 8 mm off its marker's running lateral median (+-0.15 s)
+    version = "1.37"  # 1.37: where the far heel marker is missing (a run between whole far-foot triangles with
+    # >= 5 frames of the far ankle and toe without the heel: absent_far_heel_prior), its heel labels are labelled again
+    # with the far foot's visibility prior turned round (absent_heel_min_frames): the s09 render's far ankle and toe, each
+    # seen alone after its capture lost the heel marker, were called the heel at the exit (s09 11 -> 4 errors; the
+    # other 129 trials of the sweep identical per trial; a generated walk losing its far heel marker 25 -> 0 heel labels);
+    # 1.36: step 2e, a point over 8 mm off its marker's running lateral median (+-0.15 s)
     # moves along its ray onto it (labels unchanged): end to end on the 5 x 8 simulated cohorts heel-strike MAE
     # 6.1 -> 2.8 ms (healthy) and 6.9 -> 4.4 ms (hemiparetic), swing -2.06 (1.79) -> -0.82 (1.16) %;
     # 1.35: a tracklet is cut between two runs of per-frame labels joined by a weak link
@@ -551,6 +565,11 @@ class SubjectModel(IdentifyStage):
         midline_offset_m: float = Field(0.10, ge=0, description="midline: offset beyond the right-side markers, m")
         far_lateral_cost: float = Field(0.5, ge=0, description="feet: prior cost of labelling a far-foot lateral marker "
                                                          "(they face away from the camera)")
+        absent_heel_min_frames: int = Field(
+            5, ge=0, description="feet (version 1.37): between two frames with the far foot's whole triangle, a run "
+                                 "with at least this many frames of the far foot seen whole without its heel has lost "
+                                 "its heel marker: its heel labels are labelled again with the far foot's visibility "
+                                 "prior turned round (absent_far_heel_prior), frames; 0 = version 1.36")
         border_foot_cost: float = Field(
             0.25, ge=0, description="feet (version 1.31): a heel label within one foot length of the image edge the "
                                    "subject comes from whose foot has no toe label, and a toe label within one foot "
@@ -1017,8 +1036,15 @@ def identify(frames: Frames, blobs: Blobs, scene: Scene | None, ctx: StageContex
             tracks: list[np.ndarray] = []  # forward and backward tracklets: step 4c keeps their labels
             lab, conf, tid = tracklet_vote(lab, conf, cen, ok, score, time_s, cfg, tracks)
             if cfg.fill_feet:
+                # version 1.37: a lone far heel label where the heel marker is missing is labelled again
+                heel_prior = (absent_far_heel_prior(lab, cfg.far_lateral_cost, cfg.absent_heel_min_frames)
+                              if cfg.absent_heel_min_frames else None)
+                if heel_prior is not None:
+                    gone = heel_prior[:, 4] > 0
+                    lab[gone, 12] = -1
+                    conf[gone, 12] = 0.0
                 fill_unlabelled_feet(lab, conf, ok, fwd, model, w_mid, cfg, score, fwd_lab, feet_of, edge_zones,
-                                     near_of[0] if near_of else None)
+                                     near_of[0] if near_of else None, heel_prior)
             if cfg.extend_labels:
                 new = extend_labels(lab, cen, ok, time_s, gate_px=cfg.tracklet_gate_px, coast=cfg.extend_coast_frames)
                 added = (new >= 0) & (lab < 0)

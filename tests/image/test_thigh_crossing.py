@@ -71,7 +71,7 @@ def test_femur_positions_stay_on_their_own_thigh(crossing_walk) -> None:
 
 
 def test_version_1_4_is_reachable() -> None:
-    assert SubjectModel.version == "1.36"
+    assert SubjectModel.version == "1.37"
     new = SubjectModel.Config()
     assert (new.thigh_labelling_depth, new.far_window_max_dev_mm) == ("ring-median", 50.0)
     SubjectModel.Config(thigh_labelling_depth="far-window", far_window_max_dev_mm=0.0)  # version 1.4
