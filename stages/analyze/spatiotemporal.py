@@ -167,10 +167,15 @@ def analyze_trial(trial: SagittalTrial, events: list[dict], cfg: SpatioTemporalC
             elif len(offs) > 1:
                 reason = f"ambiguous: {len(offs)} toe offs between the heel strikes"
             elif sel.any() and 1.0 - trial.valid[sel].mean() > cfg.max_invalid_fraction:
-                reason = f"leaves the valid scene region ({100 * (1 - trial.valid[sel].mean()):.0f} % of frames invalid)"
+                # markers.valid: frames in which the identifier found enough markers of the subject (the
+                # walker entering or leaving the camera's view); the old "valid scene region (% of frames
+                # invalid)" read as programmer's words in the clinician's report
+                reason = (f"too few markers identified in {100 * (1 - trial.valid[sel].mean()):.0f} % of its frames "
+                          f"(at most {100 * cfg.max_invalid_fraction:.0f} % allowed)")
             elif sel.any() and key_idx[s] and trial.filled[sel][:, key_idx[s]].mean() > cfg.max_filled_fraction:
-                reason = (f"rests on filled samples ({100 * trial.filled[sel][:, key_idx[s]].mean():.0f} % of the "
-                          f"key-marker samples, allowed {100 * cfg.max_filled_fraction:.0f} %)")
+                reason = (f"rests on gap-filled positions ({100 * trial.filled[sel][:, key_idx[s]].mean():.0f} % of "
+                          f"its hip, knee, ankle, heel and toe marker samples, at most "
+                          f"{100 * cfg.max_filled_fraction:.0f} % allowed)")
             elif sel.any() and np.isnan(heel[s][sel]).mean() > cfg.max_invalid_fraction:
                 reason = "heel marker missing in the stride"
             if reason:
@@ -277,9 +282,15 @@ def build_report(ctx_trial_id: str, subject: str, manifest: dict[str, str], mark
     edge = sorted({g["marker"] for g in markers.gaps if g.get("reason") == "at the trial's start or end"})
     for g in markers.gaps:
         if g.get("reason") not in ("never found", "at the trial's start or end"):
-            notes.append(f"unfilled gap in {g['marker']}: {g['start_s']:.2f}-{g['end_s']:.2f} s ({g.get('reason', '')})")
+            # start_s / end_s are the first and last missing samples, while the fill's limit is on the time
+            # between the samples around the gap: "4.00-4.27 s (longer than max_gap_s=0.3 s)" read as a
+            # contradiction, so the note gives that time too
+            dur = g.get("duration_s")
+            around = f"{dur:.2f} s between the samples around it, " if isinstance(dur, int | float) else ""
+            notes.append(f"{g['marker']} not seen from {g['start_s']:.2f} to {g['end_s']:.2f} s and not filled "
+                         f"({around}{g.get('reason', '')})")
     if edge:
-        notes.append("missing at the trial's start or end (not filled): " + ", ".join(edge))
+        notes.append("not seen at the start or end of the recording (not filled): " + ", ".join(edge))
     never = [g["marker"] for g in markers.gaps if g.get("reason") == "never found"]
     if never:
         notes.append("markers never found: " + ", ".join(never))
@@ -419,7 +430,10 @@ class SpatioTemporal(AnalyzeStage):
     # 2: hip_marker 'asis' measures the inter-ASIS distance only from >= 10 frames with both hips and within
     # 0.15-0.40 m (else 0.24 m, noted): one far-hip label on another marker had set it to 1.19 m (knee ~80 deg off)
     # 3: the SD of a single value (summary stats, knee_cycle of one stride) is null, was 0.0
-    version = "3"
+    # 4: quality wording for clinicians (values unchanged): excluded strides say "too few markers identified"
+    # (was "leaves the valid scene region ... frames invalid") and "gap-filled positions"; an unfilled gap's
+    # note gives the time between the samples around it, which the fill's max_gap_s limits
+    version = "4"
     inputs: ClassVar = {"markers": Port(Markers, "filled marker trajectories"),
                         "events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = SpatioTemporalConfig

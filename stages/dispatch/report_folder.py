@@ -22,6 +22,7 @@ import base64
 import html
 import io
 import json
+import re
 import threading
 import warnings
 from pathlib import Path
@@ -217,6 +218,17 @@ def _build_knee(dpi: int, n_points: int, ylim: tuple[float, float]) -> ReportFig
     return ReportFigure(fig, axes, blit=True)
 
 
+def cycle_mean_sd(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and sample SD (ddof 1, NaN for one stride) of (stride, cycle sample) curves, degrees: the
+    statistics of gait.json's ``knee_cycle``. The figure drew the population SD (ddof 0), a band
+    0.71 x as wide as the table's SD for two strides, 0.82 x for three."""
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns where a marker was missing
+        m = np.nanmean(c, axis=0)
+        sd = np.nanstd(c, axis=0, ddof=1) if c.shape[0] > 1 else np.full(c.shape[1], np.nan)
+    return m, sd
+
+
 def knee_cycle_figure(report: dict[str, Any], cycles: np.ndarray, dpi: int = 100) -> ReportFigure:
     """Knee flexion over the normalised gait cycle, one panel per side, over the normative band.
 
@@ -246,11 +258,9 @@ def knee_cycle_figure(report: dict[str, Any], cycles: np.ndarray, dpi: int = 100
             # one collection for all strides: one artist to draw instead of one line each
             segs = np.stack([np.broadcast_to(pct, c.shape), c], axis=-1)
             rf.add(ax.add_collection(LineCollection(list(segs), colors=colour, alpha=0.25, lw=0.8), autolim=False))
-            with np.errstate(all="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                m = np.nanmean(c, axis=0)
-                sd = np.nanstd(c, axis=0)
-            rf.add(ax.fill_between(pct, m - sd, m + sd, color=colour, alpha=0.2, lw=0))
+            m, sd = cycle_mean_sd(c)
+            if np.isfinite(sd).any():  # one stride has no SD: no band (gait.json's sd is null)
+                rf.add(ax.fill_between(pct, m - sd, m + sd, color=colour, alpha=0.2, lw=0))
             rf.add(ax.plot(pct, m, color=colour, lw=2)[0])
         if toe_off[side] is not None:
             rf.add(ax.axvline(toe_off[side], color=colour, ls="--", lw=1))
@@ -336,8 +346,8 @@ def heel_coordinates(markers: Markers, scene: Scene | None = None) -> tuple[np.n
     f /= np.linalg.norm(f)
     p = np.asarray(markers.position_m, np.float64)
     # f is parallel to the floor, so p.f is measured from the camera's foot point on the floor
-    note = ("Height above the floor plane of the clean stage; forward along the floor in the walking "
-            "direction, 0 below the camera.")
+    note = ("Heel marker height above the floor plane measured in this recording; forward: distance along "
+            "the floor in the walking direction, 0 below the camera.")
     return p @ f, p @ n + float(scene.floor_offset_m), FLOOR_LABELS, note
 
 
@@ -424,7 +434,12 @@ def heel_figure(report: dict[str, Any], markers: Markers | None, dpi: int = 100,
 
 
 def _fmt(x: Any, nd: int = 2) -> str:
-    return "&ndash;" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
+    """``x`` with ``nd`` decimals, an en dash for none; a value that rounds to zero has no sign (an SI of
+    -0.008 % read "-0.0")."""
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "&ndash;"
+    text = f"{x:.{nd}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0.0 else text
 
 
 TABLE_ROWS = (
@@ -451,16 +466,48 @@ def spatiotemporal_table(report: dict[str, Any]) -> str:
     overall = (f"<p>Cadence {_fmt(s.get('cadence_steps_per_min'), 1)} steps/min · speed "
                f"{_fmt(s.get('speed_m_per_s'), 2)} m/s · {s.get('n_steps', len(report['steps']))} steps, "
                f"{s.get('n_strides', len(report['strides']))} strides. SI = (R - L) / (0.5 (R + L)) x 100.</p>")
-    return overall + f"<table>{head}{''.join(rows)}</table>"
+    return overall + f"<table>{head}{''.join(rows)}</table>" + table_note(report)
+
+
+#: How the table's lengths were measured, by the analysis's ``length_method`` (spatiotemporal)
+LENGTH_NOTES = {
+    "flat-foot": ("Step length: along the walking direction from the trailing heel to the leading heel, each where "
+                  "its foot stood flat; stride length: between two successive flat-foot positions of the same heel."),
+    "heel-strike": ("Step length: along the walking direction between the two heels at the leading heel's strike; "
+                    "stride length: the heel's displacement between its two heel strikes."),
+}
+
+
+def table_note(report: dict[str, Any]) -> str:
+    """How to read the table (spatiotemporal's definitions, its module docstring), for a clinician who
+    has only the page: which side a step belongs to, what the lengths and percentages are of, and which
+    way the symmetry index points (it has no reference side: each side is compared with their mean)."""
+    method = (report.get("provenance", {}).get("config") or {}).get("length_method", "flat-foot")
+    return ('<p class="meta">A step is named by its leading foot (left step: the left heel lands ahead of the '
+            f"right). {LENGTH_NOTES.get(method, '')} Stance, swing and double support (initial + terminal) are % "
+            "of that side's gait cycle, heel strike to its next heel strike. Knee peak flexion: the largest knee "
+            "flexion of the stride (in swing). SI: 0 = symmetric, positive when the right value is the larger, "
+            "negative when the left is; neither side is the reference (both are compared with their mean). n: "
+            "steps or strides measured; ± &ndash;: a single value has no SD.</p>")
+
+
+#: The model's 14 markers (the simulator's and subject-model's set, README), for the data-quality notes
+MARKER_NAMES = {"SHO": "shoulder", "HIP": "greater trochanter", "FEM": "mid-thigh", "KNE": "lateral femoral epicondyle",
+                "ANK": "lateral malleolus", "HEE": "heel", "TOE": "5th metatarsal head"}
 
 
 def quality_html(report: dict[str, Any]) -> str:
     q = report["quality"]
-    items = [f"<li>Filled samples: {100 * q.get('filled_fraction', 0):.1f} % of present marker samples.</li>"]
+    items = [f"<li>Gap-filled positions: {100 * q.get('filled_fraction', 0):.1f} % of the marker positions were "
+             "filled in across short gaps (interpolated), not measured.</li>"]
     found = q.get("markers_found", {})
     if found:
         low = [f"{k} {100 * v:.0f} %" for k, v in found.items() if v < 0.95]
         items.append("<li>Markers seen in fewer than 95 % of frames: " + (html.escape(", ".join(low)) or "none") + "</li>")
+        parts = [p for p in MARKER_NAMES if any(k.endswith(f"_{p}") for k in found)]
+        if parts:
+            items.append("<li>Markers: L_ / R_ left / right; " + ", ".join(f"{p} {MARKER_NAMES[p]}" for p in parts)
+                         + ".</li>")
     for ex in q.get("excluded_strides", []):
         items.append(f"<li>Excluded {ex['side']} stride at {ex['start_s']:.2f} s: {html.escape(ex['reason'])}</li>")
     for n in q.get("notes", []):
@@ -500,7 +547,7 @@ def render_html(report: dict[str, Any], cycles: np.ndarray, markers: Markers | N
 <p class="meta">Subject {html.escape(str(report['subject']))}{manifest_html(report.get("manifest", {}))} ·
 events: {html.escape(str(prov.get('events_method', '?')))} · analysis {html.escape(str(prov.get('analyze', '?')))}</p>
 <h2>Knee angle over the gait cycle</h2>{figs[0]}
-<p class="meta">Strides: left {n_cycles[0]}, right {n_cycles[1]}. Grey band: approximate healthy knee flexion (±1 SD) from published landmarks; not a lab-matched norm.</p>
+<p class="meta">Strides: left {n_cycles[0]}, right {n_cycles[1]}. 0 % and 100 %: heel strike of that foot; dashed line: its mean toe off; coloured band: ±1 SD over its strides (none for a single stride). Grey band: approximate healthy knee flexion (±1 SD) from published landmarks; not a lab-matched norm.</p>
 <h2>Spatio-temporal parameters</h2>{spatiotemporal_table(report)}
 {'<h2>Heel trajectories</h2>' + figs[1] if len(figs) > 1 else ''}
 <h2>Data quality</h2>{quality_html(report)}
@@ -515,7 +562,7 @@ class ReportFolder(DispatchStage):
     """Local report folder: gait.json, report.html, C3D/TRC trajectories, CSV, cohort summary."""
 
     name = "report-folder"
-    version = "6"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
+    version = "7"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
     # over a cached background (rounded limits, fixed legend above the panels); gait.json one line per
     # item (json_text); PNG zlib level 3; 4: trajectories.c3d on the frame grid of the samples' real
     # times (dropped frames are invalid points, residual -1) at the trial's nominal rate, so the
@@ -525,6 +572,10 @@ class ReportFolder(DispatchStage):
     # are empty rows; was skipped); report.html's manifest in <span class="manifest"> (manifest_html);
     # 6: the heel figure's axes name their frame ("up (m)" was the camera's -Y, ~ -0.9 m at the floor,
     # for image pipelines); with the optional scene input, height above the floor (heel_coordinates)
+    # 7: report.html for clinicians: the knee band is the sample SD as in gait.json (was the population SD,
+    # 0.71 x as wide for two strides; no band for one stride); how to read the table (step side, lengths,
+    # % of the cycle, the SI's sign); the data-quality list names the markers; the heel caption without
+    # "clean stage"; cohort.html per subject, in visit order, headings with units, the report's decimals
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True),
                         "scene": Port(Scene, "floor plane (clean stage): heel heights above the floor",
@@ -609,6 +660,7 @@ class ReportFolder(DispatchStage):
             if (note := empty_report_note(info.trial_id, rep, gj.parent / "report.html")) is not None:
                 notes.append(note)
         root = self._root(out_dir)
+        rows.sort(key=cohort_order)
         cols = ["trial", "subject", *sorted({k for r in rows for k in r.get("manifest", {})}), *COHORT_COLS]
         flat = [{**r, **r.get("manifest", {})} for r in rows]
         # a failed trial is a row with its error and no values (spreadsheets show it where it belongs)
@@ -617,27 +669,9 @@ class ReportFolder(DispatchStage):
                                                                     "error": f"{f['node']}: {f['error']}"}
                                                                    for f in failed], csv_cols))
         write_atomic(root / "cohort_summary.json", json_text({"trials": rows, "not_reported": failed}))
-        head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
-        body = []
-        for r in flat:
-            cells = []
-            for c in cols:
-                v = r.get(c)
-                text = _fmt(v, 3) if isinstance(v, float) else html.escape("" if v is None else str(v))
-                if c == "trial":
-                    text = f'<a href="{html.escape(str(v))}/report.html">{text}</a>'
-                cells.append(f"<td>{text}</td>")
-            body.append("<tr>" + "".join(cells) + "</tr>")
-        missing = ""
-        if failed:
-            items = "".join(f"<tr><td>{html.escape(f['trial'])}</td><td>{html.escape(f['subject'])}</td>"
-                            f"<td>{html.escape(f['node'])}</td><td>{html.escape(f['error'])}</td></tr>" for f in failed)
-            missing = (f"<h2>Not reported ({_trials(len(failed))})</h2><table><tr><th>trial</th><th>subject</th>"
-                       f"<th>node</th><th>error</th></tr>{items}</table>")
-        title = _trials(len(rows)) + (f", {len(failed)} not reported" if failed else "")
-        write_atomic(root / "cohort.html", f"<!doctype html><html><head><meta charset='utf-8'><title>Cohort summary"
-                     f"</title><style>{CSS}</style></head><body><h1>Cohort summary ({title})</h1>"
-                     f"<table><tr>{head}</tr>{''.join(body)}</table>{missing}</body></html>")
+        write_atomic(root / "cohort.html", cohort_html(cols, flat, failed))
+        return notes
+
         return notes
 
 
@@ -658,6 +692,77 @@ def empty_report_note(trial_id: str, rep: dict[str, Any], report_html: Path) -> 
 
 def _trials(n: int) -> str:
     return f"{n} trial" if n == 1 else f"{n} trials"
+
+
+def _natural(text: str) -> tuple[Any, ...]:
+    """Sort key of a text with numbers in it: visit '2' before '10', 'S2_T9' before 'S2_T10'."""
+    return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", text))
+
+
+def cohort_order(row: dict[str, Any]) -> tuple[Any, ...]:
+    """The cohort's row order: per subject, then by visit date and visit, then trial. The run's order
+    (the manifest's, or the order the trials were given in) mixed patients and put visit 10 before 2."""
+    man = row.get("manifest", {})
+    return (_natural(str(row.get("subject", ""))), str(man.get("visit_date", "")), _natural(str(man.get("visit", ""))),
+            _natural(str(row.get("trial", ""))))
+
+
+#: cohort.html's column headings and decimals (the trial report's rules: lengths and times 3, % and
+#: degrees 1, speed 2), and a scale to apply (the filled fraction is shown in %); the CSV and JSON keep
+#: the plain column names and full values
+COHORT_HEADINGS: dict[str, tuple[str, int, float]] = {
+    "n_steps": ("Steps", 0, 1.0), "n_strides": ("Strides", 0, 1.0),
+    "cadence_steps_per_min": ("Cadence (steps/min)", 1, 1.0), "speed_m_per_s": ("Speed (m/s)", 2, 1.0),
+    "step_length_m": ("Step length (m)", 3, 1.0), "stride_length_m": ("Stride length (m)", 3, 1.0),
+    "stride_time_s": ("Stride time (s)", 3, 1.0), "stance_pct": ("Stance (% cycle)", 1, 1.0),
+    "swing_pct": ("Swing (% cycle)", 1, 1.0), "double_support_pct": ("Double support (% cycle)", 1, 1.0),
+    "si_step_length_pct": ("SI step length (%)", 1, 1.0), "si_stance_pct": ("SI stance (%)", 1, 1.0),
+    "knee_peak_L_deg": ("Knee peak flexion L (deg)", 1, 1.0), "knee_peak_R_deg": ("Knee peak flexion R (deg)", 1, 1.0),
+    "excluded_strides": ("Strides excluded", 0, 1.0), "filled_fraction": ("Gap-filled positions (%)", 1, 100.0),
+}
+
+
+def cohort_html(cols: list[str], flat: list[dict[str, Any]], failed: list[dict[str, str]]) -> str:
+    """cohort.html: one table, a heading row per subject (rows in :func:`cohort_order`), clinical column
+    headings with units and the trial report's decimals, and the trials the run could not report."""
+    head = "".join(f"<th>{html.escape(COHORT_HEADINGS.get(c, (c,))[0])}</th>" for c in cols)
+    body = []
+    for i, r in enumerate(flat):
+        subject = str(r.get("subject", ""))
+        if i == 0 or subject != str(flat[i - 1].get("subject", "")):
+            n = sum(1 for x in flat if str(x.get("subject", "")) == subject)
+            body.append(f'<tr class="subject"><th colspan="{len(cols)}">Subject {html.escape(subject)} '
+                        f"({_trials(n)})</th></tr>")
+        cells = []
+        for c in cols:
+            v = r.get(c)
+            if c in COHORT_HEADINGS and isinstance(v, int | float) and not isinstance(v, bool):
+                _, nd, scale = COHORT_HEADINGS[c]
+                text = _fmt(float(v) * scale, nd)
+            else:
+                text = html.escape("" if v is None else str(v))
+            if c == "trial":
+                text = f'<a href="{html.escape(str(v))}/report.html">{text}</a>'
+            cells.append(f"<td>{text}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    missing = ""
+    if failed:
+        items = "".join(f"<tr><td>{html.escape(f['trial'])}</td><td>{html.escape(f['subject'])}</td>"
+                        f"<td>{html.escape(f['node'])}</td><td>{html.escape(f['error'])}</td></tr>" for f in failed)
+        missing = (f"<h2>Not reported ({_trials(len(failed))})</h2><table><tr><th>trial</th><th>subject</th>"
+                   f"<th>failed at</th><th>error</th></tr>{items}</table>")
+    title = _trials(len(flat)) + (f", {len(failed)} not reported" if failed else "")
+    note = ('<p class="meta">Means over each trial\'s steps and strides; knee peak flexion per side. SI = (R - L) / '
+            "(0.5 (R + L)) x 100: positive when the right value is the larger. Strides excluded: see each trial's "
+            "report (the last stride of each foot, cut by the recording's end, is among them). "
+            "cohort_summary.csv has every value unrounded.</p>")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>Cohort summary</title><style>{CSS}"
+            f"{COHORT_CSS}</style></head><body><h1>Cohort summary ({title})</h1>{note}"
+            f"<table><tr>{head}</tr>{''.join(body)}</table>{missing}</body></html>")
+
+
+#: the cohort table is wider than a report page: let it use the window, headings wrap
+COHORT_CSS = "body{max-width:none}th{white-space:normal;vertical-align:bottom}tr.subject th{text-align:left;background:#eee}"
 
 
 COHORT_COLS = ["n_steps", "n_strides", "cadence_steps_per_min", "speed_m_per_s", "step_length_m", "stride_length_m",

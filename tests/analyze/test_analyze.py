@@ -379,8 +379,8 @@ def test_strides_on_filled_or_invalid_data_are_excluded() -> None:
     valid[t > 4.5] = False  # subject leaves the scene region
     res = GaitAnalysis().run(CTX, markers=m.replace(filled=filled, valid=valid))["gait"].report
     reasons = [e["reason"] for e in res["quality"]["excluded_strides"]]
-    assert any("filled samples" in r for r in reasons)
-    assert any("valid scene region" in r for r in reasons)
+    assert any("rests on gap-filled positions" in r for r in reasons)
+    assert any("too few markers identified" in r for r in reasons)
     for s in res["strides"]:
         if s["side"] == "R":  # kept right strides rest on filled samples for at most 30 % of their time
             overlap = max(0.0, min(s["end_s"], 2.5) - max(s["start_s"], 1.5))

@@ -36,7 +36,7 @@ def test_cohort_notes_name_the_trial_without_markers(tmp_path: Path) -> None:
     notes = ReportFolder().finalize_cohort(tmp_path, [_report(tmp_path, "walk"), _report(tmp_path, "mug", markers=False)])
     assert len(notes) == 1 and notes[0].startswith("mug: no marker was identified in any frame"), notes
     rows = json.loads((tmp_path / "cohort_summary.json").read_text())["trials"]
-    assert [r["n_strides"] for r in rows][1] == 0  # the cohort files are as before
+    assert {r["trial"]: r["n_strides"] for r in rows}["mug"] == 0  # the cohort files are as before
 
 
 class _Noting(DispatchStage):
