@@ -52,10 +52,14 @@ def _summary(out: Path, attrs: dict[str, Any]) -> str:
     store = TrialStore.open(out)
     i = store.info
     skipped = int(attrs.get("same_slot_pairs") or 0)
+    details = attrs.get("details") or {}
+    shift = int(details.get("timestamp_shift_us") or 0)
     return (f"wrote {out}: {store.n_frames} frames ({attrs.get('format')}), {i.width}x{i.height} at "
             f"{i.frame_rate_hz:g} Hz, {attrs.get('n_dropped', 0)} dropped, mirrored={i.mirrored}"
             + (f"; {skipped} IR/depth pair(s) skipped: their stamps fell in an earlier pair's frame slot "
-               "(jittery stamps; recording/same_slot_pairs)" if skipped else ""))
+               "(jittery stamps; recording/same_slot_pairs)" if skipped else "")
+            + (f"; timestamps shifted by +{shift} us: the recording's clock starts below zero "
+               "(recording/details)" if shift else ""))
 
 
 def _ids(meta: Any, out: Path, trial_id: str | None, subject_id: str | None) -> tuple[str, str]:

@@ -7,7 +7,9 @@ microseconds relative to ``K4A_START_OFFSET_NS``; depth in mm (0 = invalid); the
 calibration as the attachment ``calibration.json``.
 
 Timestamps: ``timestamp_us`` = pts + ``K4A_START_OFFSET_NS`` / 1000, i.e. the device
-timestamp k4a reports for the capture. Intrinsics: the depth camera's Brown-Conrady
+timestamp k4a reports for the capture. Device timestamps are unsigned: a negative start offset,
+or a frame whose pts takes it below zero (pts below zero come from remuxers, not k4arecorder;
+FFmpeg's demuxer gives a block before time 0 a pts guessed from the frame duration), is refused. Intrinsics: the depth camera's Brown-Conrady
 parameters are stored normalised to the sensor's (binned) resolution; pixel values for the
 recorded mode follow k4a's mode-specific conversion (transformation.c):
 ``cx = cx_n * R - 0.5 - crop_u``, ``cy = cy_n * R - 0.5 - crop_v``, ``fx = fx_n * R``,
@@ -234,9 +236,13 @@ class AzureMkvReader(RecordingReader):
     def start_offset_us(self) -> int:
         raw = self._open().metadata.get("K4A_START_OFFSET_NS", "0")
         try:
-            return int(raw) // 1000
+            offset_ns = int(raw)
         except ValueError as exc:
             raise RecordingError(f"{self.path}: tag K4A_START_OFFSET_NS is {raw!r}, expected integer ns") from exc
+        if offset_ns < 0:  # a device timestamp (k4a: unsigned, from the device's start): the frames were stored negative
+            raise RecordingError(f"{self.path}: tag K4A_START_OFFSET_NS is {raw}, expected a device timestamp >= 0 ns "
+                                 "(a damaged or hand-edited tag?)")
+        return offset_ns // 1000
 
     def _packets(self) -> Iterator[tuple[str, int, np.ndarray]]:
         st = self.streams
@@ -290,6 +296,11 @@ class AzureMkvReader(RecordingReader):
                     pending[t].pop(old)
                     self.unpaired += 1
             ir, depth = (img, o) if title == "IR" else (o, img)
+            if us + self.start_offset_us < 0:
+                raise RecordingError(f"{self.path}: frame {last_number + 1 if last_number is not None else 0} "
+                                     f"(pts {us} us): device time {us + self.start_offset_us} us with "
+                                     f"K4A_START_OFFSET_NS {self.start_offset_us * 1000}, expected >= 0 (device "
+                                     "timestamps are unsigned; a remuxed file?)")
             first = us if first is None else first
             number = round((us - first) / period)
             if last_number is not None and number <= last_number:

@@ -15,7 +15,9 @@ Layout (see issue 3, part 2)::
 The iai_kinect2 calibration dumps (``0000_ir.png``, ``0000_depth.png``, ``calib_ir.yaml``, no
 meta.json) are read too: size from the first image, 30 Hz, not mirrored (kinect2_bridge flips
 its images), timestamps derived from the frame numbers when ``timestamps.csv`` is absent.
-Missing frame numbers are dropped frames (recorded in ``recording/``), not errors.
+Missing frame numbers are dropped frames (recorded in ``recording/``), not errors. A
+``timestamps.csv`` whose clock starts below zero (times relative to a sync event) is shifted so
+the first frame is at 0; the shift is ``recording/details.timestamp_shift_us``.
 """
 
 from __future__ import annotations
@@ -289,6 +291,10 @@ class FrameDirReader(RecordingReader):
             details["intrinsics"] = CALIB_NAME
         else:
             raise RecordingError(f"{meta_file}: no 'intrinsics' and no {CALIB_NAME} in {self.path}")
+        if self.timestamp_shift_us:
+            details["timestamp_shift_us"] = self.timestamp_shift_us
+            details["timestamps"] = (f"{TIMESTAMPS_NAME} starts at {-self.timestamp_shift_us} us, below zero: every "
+                                     f"timestamp shifted by +{self.timestamp_shift_us} us, first frame at 0")
         given = str(meta_file) if meta_file.is_file() else str(self.path)
         sources = {"*": given, "intrinsics": given if details["intrinsics"] == META_NAME else str(calib)}
         return RecordingMeta(format=self.format, path=str(self.path), width=m.width, height=m.height,
@@ -297,15 +303,35 @@ class FrameDirReader(RecordingReader):
                              details=details, sources=sources)
 
     @cached_property
-    def timestamps_us(self) -> dict[int, int]:
+    def _csv_timestamps_us(self) -> dict[int, int] | None:
+        """``timestamps.csv`` as written (checked), None when the directory has none."""
         ts_file = self.path / TIMESTAMPS_NAME
-        if ts_file.exists():
-            ts = read_timestamps_csv(ts_file)
-            missing = [n for n in self.numbers if n not in ts]
-            if missing:
-                raise RecordingError(f"{ts_file}: no timestamp for frame {missing[0]} ({self._ir[missing[0]].name}); "
-                                     f"{len(missing)} frames without a row")
-            return ts
+        if not ts_file.exists():
+            return None
+        ts = read_timestamps_csv(ts_file)
+        missing = [n for n in self.numbers if n not in ts]
+        if missing:
+            raise RecordingError(f"{ts_file}: no timestamp for frame {missing[0]} ({self._ir[missing[0]].name}); "
+                                 f"{len(missing)} frames without a row")
+        return ts
+
+    @cached_property
+    def timestamp_shift_us(self) -> int:
+        """Added to every ``timestamps.csv`` value so the first frame is at 0 when the file's clock starts
+        below zero (a clock relative to a sync or trigger event, or a 32-bit tick counter written signed);
+        0 otherwise. Recorded as ``recording/details.timestamp_shift_us``."""
+        ts = self._csv_timestamps_us
+        first = ts[self.numbers[0]] if ts is not None else 0  # timestamps increase with the frame number
+        return -first if first < 0 else 0
+
+    @cached_property
+    def timestamps_us(self) -> dict[int, int]:
+        """``frame -> timestamp_us``: ``timestamps.csv`` (shifted by :attr:`timestamp_shift_us`), else from the
+        frame numbers at the nominal rate."""
+        ts = self._csv_timestamps_us
+        if ts is not None:
+            shift = self.timestamp_shift_us
+            return {n: t + shift for n, t in ts.items()} if shift else ts
         rate = self.meta.frame_rate_hz
         return {n: round(n * 1e6 / rate) for n in self.numbers}
 
@@ -381,7 +407,7 @@ class FrameDirSource(SourceStage):
     """Read a directory of 16-bit IR/depth PNG pairs with meta.json / timestamps.csv (or iai_kinect2 dumps)."""
 
     name = "frame-dir"
-    version = "1"
+    version = "2"  # 2: a timestamps.csv starting below zero is shifted to start at 0 (was stored negative)
 
     class Config(StageConfig):
         unmirror: bool = Field(False, description="flip mirrored recordings back (cx -> W-1-cx); bool")

@@ -154,7 +154,8 @@ class RecordingSource(SourceStage):
     """Any recorded trial (frame directory, ROS 1/2 bag, Azure Kinect MKV, trial store), format auto-detected."""
 
     name = "recording"
-    version = "1.1"  # 1.1: a bag's recording attributes count the pairs skipped in an earlier pair's frame slot
+    version = "1.2"  # 1.1: a bag's recording attributes count the pairs skipped in an earlier pair's frame slot;
+    # 1.2: a frame directory's timestamps.csv starting below zero is shifted to start at 0 (frame-dir 2)
 
     class Config(StageConfig):
         format: FormatName = Field("auto", description="recording format; auto = detected from the input")

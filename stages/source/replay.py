@@ -78,7 +78,7 @@ class ReplaySource(SourceStage):
     """Stream a recording or trial store through the live capture interface at its recorded frame rate."""
 
     name = "replay"
-    version = "1"
+    version = "2"  # 2: a frame directory's timestamps.csv starting below zero is shifted to start at 0 (frame-dir 2)
 
     class Config(StageConfig):
         speed: float = Field(1.0, ge=0, description="playback speed factor (1 = recorded rate; 0 = as fast as "

@@ -399,6 +399,12 @@ class RosbagReader(RecordingReader):
             counts[kind] += 1
             msg = self._deserialize(raw, conn, where)
             ns = stamp_ns(msg.header)
+            sec, nanosec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
+            if sec < 0 or not 0 <= nanosec < 1_000_000_000:
+                # ROS time is never negative (ROS 1's is unsigned, rclcpp refuses it) and nanosec < 1 s:
+                # such a stamp was stored as a time before 1970 (a corrupt message, or an int32 overflow)
+                raise RecordingError(f"{where}: header stamp {sec} s {nanosec} ns is not a ROS time (expected sec >= 0 "
+                                     "and nanosec 0-999999999): a corrupt message?")
             if kind in last and ns <= last[kind]:
                 # one publisher's stamps only increase; a repeated or earlier stamp paired with another
                 # frame's image, and the frames after it were dropped as "two pairs in one frame slot"
