@@ -521,7 +521,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
 
     @app.get("/api/v1/research/export", tags=["research"])
     def research_export(who: Principal = Depends(principal)) -> dict[str, Any]:
-        return {"rows": svc.research_export(who)}
+        return svc.research_export(who)
 
     # -- administration
     @app.post("/api/v1/admin/clinics", response_model=CreatedOut, status_code=201, tags=["admin"])

@@ -96,7 +96,9 @@ class Settings:
     token_idle_s: float = 30 * 60.0
     max_upload_bytes: int = 25 * 1024 * 1024
     max_artifact_bytes: int = 20 * 1024 * 1024
-    research_min_group: int = 3
+    #: k of the research outputs' small-group suppression (k-anonymity over condition and visit
+    #: label): a group of fewer than k patients is left out of the cohort aggregates and the export.
+    research_min_group: int = 5
     secure_cookies: bool = False
     #: FastAPI's /docs (Swagger UI) and /redoc pages: they load their script and styles from a CDN
     #: (a blank page on a clinic network without internet; a compromised CDN runs script in a page
@@ -663,16 +665,31 @@ class Service:
             out.append(item)
         return out
 
-    def research_export(self, who: Principal) -> list[dict[str, Any]]:
-        """One row per visit with the patient's pseudonymous id, days since their first visit and measures."""
+    def research_export(self, who: Principal) -> dict[str, Any]:
+        """One row per visit with the patient's pseudonymous id, days since their first visit and
+        measures, under ``rows``; and under ``suppression`` what was left out.
+
+        Condition and visit label are the quasi-identifiers (a rare condition, or a label given to
+        one visit, can name its patient to someone who knows who was seen there): the rows of a
+        (condition, visit) group of fewer than ``settings.research_min_group`` (k) distinct
+        patients are suppressed, as in :meth:`cohort_aggregates`, and counted in ``suppression``.
+        The days since a patient's first visit count from the first of all their visits, the
+        suppressed ones included (the same day numbers whatever k is)."""
         require_research(who)
+        k = self.settings.research_min_group
         with self.sessions() as s:
             rows = s.execute(select(Patient.pseudo_id, Visit.visit_date, Visit.condition, Visit.label,
                                     Visit.speed_m_per_s, Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
                                     Visit.peak_swing_knee_R_deg).join(Patient).order_by(Patient.pseudo_id,
                                                                                          Visit.visit_date)).all()
+            patients: dict[tuple[str, str], set[str]] = {}
+            for r in rows:
+                patients.setdefault((r[2], r[3]), set()).add(r[0])
+            small = {g for g, ps in patients.items() if len(ps) < k}
+            n_out = sum(1 for r in rows if (r[2], r[3]) in small)
             # Pseudonymous rows are personal data still (GDPR recital 26): their reads are recorded.
-            self.audit(s, who, "research.export", detail=f"{len(rows)} visits")
+            self.audit(s, who, "research.export", detail=f"{len(rows) - n_out} visits, {n_out} suppressed "
+                                                         f"in {len(small)} groups of fewer than {k} patients")
             s.commit()
         first: dict[str, dt.date] = {}
         out = []
@@ -680,10 +697,15 @@ class Service:
             d = _parse_date(r[1])
             if d is not None:
                 first.setdefault(r[0], d)
+            if (r[2], r[3]) in small:
+                continue
             out.append({"pseudo_id": r[0], "day": (d - first[r[0]]).days if d is not None else None,
                         "condition": r[2], "visit": r[3], "speed_m_per_s": r[4], "step_length_si_pct": r[5],
                         "peak_swing_knee_L_deg": r[6], "peak_swing_knee_R_deg": r[7]})
-        return out
+        return {"rows": out, "suppression": {
+            "k": k, "quasi_identifiers": ["condition", "visit"], "groups": len(patients),
+            "suppressed_groups": len(small), "suppressed_rows": n_out,
+            "rule": f"the rows of a (condition, visit) group of fewer than {k} patients are left out"}}
 
     def counts(self) -> dict[str, int]:
         with self.sessions() as s:

@@ -75,6 +75,9 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
           token_ttl_h: float = typer.Option(8.0, min=0.01, help="lifetime of login tokens, hours"),
           idle_timeout_min: float = typer.Option(30.0, min=0.0, help="a login unused this long is signed out, "
                                                                     "minutes (0 = only the lifetime)"),
+          research_min_group: int = typer.Option(5, min=1, help="k of the research outputs: a (condition, visit) "
+                                                                   "group of fewer than k patients is suppressed "
+                                                                   "(1 = none)"),
           api_docs: bool = typer.Option(False, "--api-docs",
                                         help="serve FastAPI's /docs and /redoc pages (they load their script "
                                              "from a CDN: off by default; /openapi.json is always served)"),
@@ -99,7 +102,8 @@ def serve(db: str = DbOpt, host: str = typer.Option("127.0.0.1", help="interface
     svc = _service(db, key_file, create_key=True, max_upload_bytes=int(max_upload_mb * 1024 * 1024),
                    max_artifact_bytes=int(max_upload_mb * 1024 * 1024), token_ttl_s=token_ttl_h * 3600,
                    token_idle_s=idle_timeout_min * 60,
-                   secure_cookies=tls_cert is not None or tls_proxy, api_docs=api_docs)
+                   secure_cookies=tls_cert is not None or tls_proxy, api_docs=api_docs,
+                   research_min_group=research_min_group)
     app = create_app(service=svc)
     scheme = "https" if tls_cert else "http"
     docs = ", docs /docs" if api_docs else ""

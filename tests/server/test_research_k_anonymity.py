@@ -1,0 +1,72 @@
+"""The research export suppresses small groups (k-anonymity over condition and visit label).
+
+A (condition, visit) group of fewer than k patients (``Settings.research_min_group``, default 5,
+``serve --research-min-group``) can name its patients to someone who knows who was seen for that
+condition; its rows are left out and counted under ``suppression``. The export had no such rule.
+"""
+
+from __future__ import annotations
+
+from kinegait.server.demo import synthetic_report
+from kinegait.server.service import Settings
+
+
+def _add_group(world, condition: str, n_patients: int, extra_visits: int = 0) -> None:  # type: ignore[no-untyped-def]
+    for i in range(n_patients):
+        code = f"{condition[:3].upper()}{i:02d}"
+        for v in range(1 + (extra_visits if i == 0 else 0)):
+            r = world.upload("dispA", code, synthetic_report(f"{code}-{v}", code, seed=100 + i * 10 + v),
+                             visit={"label": "week6", "date": f"2026-03-{v + 1:02d}", "condition": condition})
+            assert r.status_code == 201, r.text
+
+
+def _export(world):  # type: ignore[no-untyped-def]
+    r = world.client.get("/api/v1/research/export", headers=world.h("research"))
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_default_k_is_5() -> None:
+    assert Settings().research_min_group == 5
+
+
+def test_a_group_of_4_patients_is_suppressed_one_of_5_is_not(world) -> None:  # type: ignore[no-untyped-def]
+    # 4 patients (one of them with two visits: 5 visits, still 4 patients) and 5 patients
+    _add_group(world, "parkinson", 4, extra_visits=1)
+    _add_group(world, "stroke", 5)
+    world.svc.settings.research_min_group = 5
+    got = _export(world)
+    groups = {}
+    for row in got["rows"]:
+        groups.setdefault((row["condition"], row["visit"]), set()).add(row["pseudo_id"])
+    assert groups == {("stroke", "week6"): groups[("stroke", "week6")]}
+    assert len(groups[("stroke", "week6")]) == 5 and len(got["rows"]) == 5
+    # the world's three patients (post-stroke, week0) are a group of 3: suppressed too
+    assert got["suppression"] == {**got["suppression"], "k": 5, "groups": 3, "suppressed_groups": 2,
+                                  "suppressed_rows": 5 + 3, "quasi_identifiers": ["condition", "visit"]}
+    audit = world.client.get("/api/v1/admin/audit", headers=world.h("admin")).json()
+    assert any(a["action"] == "research.export" and "8 suppressed" in a["detail"] for a in audit)
+
+    world.svc.settings.research_min_group = 4  # configurable: the group of 4 is exported now
+    got = _export(world)
+    assert {r["condition"] for r in got["rows"]} == {"stroke", "parkinson"}
+    assert len([r for r in got["rows"] if r["condition"] == "parkinson"]) == 5
+    assert got["suppression"]["suppressed_groups"] == 1 and got["suppression"]["suppressed_rows"] == 3
+    # the cohort aggregates use the same k
+    cohort = world.client.get("/api/v1/research/cohort", headers=world.h("research")).json()
+    by = {(g["condition"], g["visit"]): g for g in cohort["groups"]}
+    assert "suppressed" not in by[("parkinson", "week6")] and "suppressed" in by[("post-stroke", "week0")]
+
+
+def test_days_count_from_the_first_visit_whatever_k(world) -> None:  # type: ignore[no-untyped-def]
+    _add_group(world, "stroke", 5)
+    # A001's first visit (2026-01-05) is in the suppressed post-stroke group: its later visit is day 55
+    r = world.upload("dispA", "A001", synthetic_report("A001-v2", "A001", seed=77),
+                     visit={"label": "week6", "date": "2026-03-01", "condition": "stroke"})
+    assert r.status_code == 201, r.text
+    world.svc.settings.research_min_group = 1
+    days = {(r["pseudo_id"], r["condition"]): r["day"] for r in _export(world)["rows"]}
+    world.svc.settings.research_min_group = 5
+    kept = _export(world)["rows"]
+    assert kept and all(days[(r["pseudo_id"], r["condition"])] == r["day"] for r in kept)
+    assert sorted(r["day"] for r in kept) == [0, 0, 0, 0, 0, 55]
