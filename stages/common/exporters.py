@@ -181,7 +181,8 @@ def to_opensim_frame(position_m: np.ndarray, vertical_axis: str, progression_axi
 
 
 def trc_text(labels: list[str], time_s: np.ndarray, position_m: np.ndarray, rate_hz: float, name: str) -> str:
-    """OpenSim TRC text (millimetres, tab separated); missing samples are empty fields.
+    """OpenSim TRC text (millimetres, tab separated, each value followed by a tab as OpenSim writes
+    it); missing samples are empty fields.
 
     Rows are written as given, numbered from 1. The report folder gives the frame grid of
     :func:`grid_samples` (the C3D's frames): a frame the camera dropped is a row of empty
@@ -197,9 +198,12 @@ def trc_text(labels: list[str], time_s: np.ndarray, position_m: np.ndarray, rate
              "Frame#\tTime\t" + "\t\t\t".join(labels) + "\t\t",
              "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(m))]
     # one %-format per row (not per value): NaN stands for every missing sample and prints as
-    # "nan", which becomes the empty field
+    # "nan", which becomes the empty field. Every value is followed by a tab, as OpenSim's own
+    # writer has it: its reader (TRCFileAdapter) counts a row's cells as the text before each tab
+    # plus a last cell only when that is not empty, so a row whose last marker was missing had one
+    # cell too few and OpenSim refused the file ("RowLengthMismatch") at the first such row
     rows = np.where(np.isfinite(pos), pos, np.nan).reshape(n, 3 * m)
-    fmt = "%d\t%.5f\t" + "\t".join(["%.3f"] * (3 * m))
+    fmt = "%d\t%.5f\t" + "".join(["%.3f\t"] * (3 * m))
     t = np.asarray(time_s, dtype=np.float64)
     body = "\n".join(fmt % (f + 1, t[f], *rows[f].tolist()) for f in range(n)).replace("nan", "")
     return "\n".join(lines) + "\n" + (body + "\n" if n else "")

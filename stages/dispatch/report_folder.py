@@ -562,7 +562,7 @@ class ReportFolder(DispatchStage):
     """Local report folder: gait.json, report.html, C3D/TRC trajectories, CSV, cohort summary."""
 
     name = "report-folder"
-    version = "7"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
+    version = "8"  # 2: one legend below the knee panels (stride counts in the caption); 3: heel figure
     # over a cached background (rounded limits, fixed legend above the panels); gait.json one line per
     # item (json_text); PNG zlib level 3; 4: trajectories.c3d on the frame grid of the samples' real
     # times (dropped frames are invalid points, residual -1) at the trial's nominal rate, so the
@@ -576,6 +576,8 @@ class ReportFolder(DispatchStage):
     # 0.71 x as wide for two strides; no band for one stride); how to read the table (step side, lengths,
     # % of the cycle, the SI's sign); the data-quality list names the markers; the heel caption without
     # "clean stage"; cohort.html per subject, in visit order, headings with units, the report's decimals
+    # 8: trajectories.trc rows end with a tab, as OpenSim writes them: OpenSim 4's reader refused every
+    # file in which the last marker (L_TOE) was missing in some frame (exporters.trc_text)
     inputs: ClassVar = {"gait": Port(GaitResult), "markers": Port(Markers, "filled trajectories to export",
                                                                    optional=True),
                         "scene": Port(Scene, "floor plane (clean stage): heel heights above the floor",
