@@ -267,11 +267,12 @@ def _screen_axis(path: Path, point: dict[str, Any], name: str) -> str | None:
     return text
 
 
-def _c3d_header_frames(path: Path) -> int | None:
-    """Frames the C3D header announces (last - first + 1), or None when it cannot tell.
+def _c3d_header(path: Path) -> tuple[int, int] | None:
+    """(frames the C3D header announces, byte where its data section starts), None when it cannot tell.
 
     Read from the raw bytes: ezc3d shortens its header copy to the frames a truncated file holds.
-    A last frame of 65535 is the long-capture convention (TRIAL:ACTUAL_END_FIELD): not checked.
+    A last frame of 65535 is the long-capture convention (TRIAL:ACTUAL_END_FIELD): frames -1 then
+    (not checked).
     """
     with path.open("rb") as f:
         head = f.read(512)
@@ -283,12 +284,21 @@ def _c3d_header_frames(path: Path) -> int | None:
         return None
     order = ">" if pblock[3] - 83 == 3 else "<"  # processor 3 (MIPS) is big-endian
     first, last = (int(x) for x in np.frombuffer(head[6:10], order + "u2"))
-    return None if last == 65535 or last < first else last - first + 1
+    data_block = int(np.frombuffer(head[16:18], order + "u2")[0])
+    frames = -1 if last == 65535 or last < first else last - first + 1
+    return frames, max(0, data_block - 1) * 512
 
 
 def _load_c3d(path: Path) -> Motion:
     import ezc3d
 
+    header = _c3d_header(path)
+    size = path.stat().st_size
+    if header is not None and header[0] != 0 and size <= header[1]:
+        # cut in its parameter section: ezc3d read garbage for every frame (or failed with "Data::frame
+        # method is trying to access the frame 0"), named as units that cannot be the coordinates'
+        raise MotionFileError(f"{path}: the file ends at byte {size}, before its data section (byte {header[1]}, "
+                              "from the header): truncated file?")
     try:
         c = ezc3d.c3d(str(path))
     except Exception as exc:
@@ -296,7 +306,7 @@ def _load_c3d(path: Path) -> Motion:
         raise MotionFileError(f"{path}: cannot read C3D with ezc3d: {exc}{hint}") from exc
     params = c["parameters"]
     pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, M, T)
-    announced = _c3d_header_frames(path)
+    announced = header[0] if header is not None and header[0] >= 0 else None
     if announced is not None and pts.shape[2] < announced:
         # ezc3d reads a cut file's frames up to the cut without a word
         raise MotionFileError(f"{path}: the file holds {pts.shape[2]} of the {announced} frames its header "
@@ -474,6 +484,9 @@ def _load_trc(path: Path) -> Motion:
     # time not after the previous row's is a corrupt or concatenated file (it was read in file order)
     constant_time = True
     repeat: tuple[int, str, int] | None = None  # (line, message, rows before it) of the first repeated time
+    # a file cut inside its last row: that row reads as one leaving out its trailing markers
+    cut_line = len(lines) if not text.endswith(("\n", "\r")) else None
+    n_cells = ncol
     for lineno, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
@@ -509,14 +522,17 @@ def _load_trc(path: Path) -> Motion:
             if any(math.isnan(v) for v in xyz) and not all(math.isnan(v) for v in xyz):
                 # a row cut short inside a marker's X/Y/Z, or a lost cell that shifts the rest
                 have = sum(not math.isnan(v) for v in xyz)
+                why = ("the file ends inside this line: truncated file?" if lineno == cut_line else
+                       "a cell lost earlier in the row shifts the values after it")
                 fail(lineno, f"marker {names[j]!r} has {have} of its X/Y/Z values (expected all 3, or all 3 "
-                             f"empty for a missing marker; the row has {n_cells} of {ncol} cells: a cell lost "
-                             "earlier in the row shifts the values after it)")
+                             f"empty for a missing marker; the row has {n_cells} of {ncol} cells: {why})")
         times.append(t)
         rows.append(row)
         row_lines.append(lineno)
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")
+    if row_lines[-1] == cut_line and n_cells < ncol:
+        fail(cut_line, f"the file ends inside this row ({n_cells} of {ncol} cells, no end of line): truncated file?")
     pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3)
     inf = _infinite_at(pos)
     if inf is not None:  # NaN is a missing marker; inf was read as a position (one vectorised test, then the line)

@@ -312,7 +312,11 @@ def write_recording(reader: RecordingReader, store: TrialStore, *, unmirror: boo
             break
         sink.add(f)
     if not sink.numbers:
-        raise RecordingError(f"{reader.path}: no frames")
+        unpaired = reader_counts(reader).get("unpaired_messages", 0)
+        # "no frames" of a recording full of images that never paired sent the user looking for an empty file
+        why = (f" ({unpaired} IR or depth image(s) without a partner at the same time: one of the two streams is "
+               "missing or its times never match)") if unpaired else ""
+        raise RecordingError(f"{reader.path}: no frames{why}")
     return sink.close()
 
 

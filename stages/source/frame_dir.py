@@ -251,6 +251,8 @@ class FrameDirReader(RecordingReader):
         meta_file = self.path / META_NAME
         calib = self.path / CALIB_NAME
         details: dict[str, Any] = {}
+        if meta_file.exists() and not meta_file.is_file():  # was read as absent: 30 Hz, 1 mm and unmirrored unsaid
+            raise RecordingError(f"{meta_file}: is a folder, expected the frame directory's JSON file")
         if meta_file.is_file():
             try:
                 raw = json.loads(meta_file.read_text())

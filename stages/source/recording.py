@@ -130,6 +130,12 @@ def open_recording(src: str | Path, fmt: FormatName = "auto", **options: Any) ->
             if p.is_file() and p.stat().st_size == 0:  # an interrupted copy or recorder: say that, not "format"
                 raise RecordingError(f"{p}: the file is empty (0 bytes; expected a recording: a frame directory, "
                                      "a ROS bag, an Azure Kinect .mkv or a trial store)")
+            if p.is_dir() and not (p / "metadata.yaml").exists():
+                data = sorted(q.name for q in p.iterdir() if q.suffix in (".db3", ".mcap"))
+                if data:  # a ROS 2 bag copied without its index: "not a recognised recording" said nothing
+                    raise RecordingError(f"{p}: a ROS 2 bag folder without metadata.yaml (it holds {data[0]}"
+                                         f"{f' and {len(data) - 1} more' if len(data) > 1 else ''}): copy the bag's "
+                                         "metadata.yaml too, or recreate it with `ros2 bag reindex`")
             motion = (" (a motion-capture file: run it with a pipeline whose source is 'mocap', such as "
                       "pipelines/mocap.yaml)") if p.suffix.lower() in (".c3d", ".trc", ".npz") else ""
             raise RecordingError(f"{p}: not a recognised recording (expected a frame directory with meta.json or "

@@ -1,0 +1,87 @@
+"""Motion files cut short that were read as whole: a C3D cut before its data section (ezc3d read
+garbage for every frame, refused as 'the markers span 0 m ... are the units those of the
+coordinates?', or failed with "Data::frame method is trying to access the frame 0"), and a TRC cut
+at a cell boundary of its last row (read as a row leaving out its trailing markers)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+import pytest
+from kinegait.stages.common.mocap_io import MotionFileError, load_motion
+
+NAMES = ("RASI", "RKNE", "RANK", "LASI", "LKNE", "LANK")
+T = 8
+
+
+def _pos_mm() -> np.ndarray:
+    pos = np.zeros((T, len(NAMES), 3))
+    for j, h in enumerate((950.0, 500.0, 80.0, 950.0, 500.0, 80.0)):
+        pos[:, j] = [12.0, 100.0 if NAMES[j][0] == "R" else -100.0, h]
+        pos[:, j, 0] *= np.arange(T)
+    return pos
+
+
+def _c3d(path: Path) -> Path:
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
+    pts = np.ones((4, len(NAMES), T))
+    pts[:3] = np.transpose(_pos_mm(), (2, 1, 0))
+    c["data"]["points"] = pts
+    c.add_parameter("POINT", "UNITS", ["mm"])
+    c.write(str(path))
+    return path
+
+
+def test_c3d_cut_before_its_data_is_refused_as_truncated(tmp_path: Path) -> None:
+    data = _c3d(tmp_path / "w.c3d").read_bytes()
+    start = (int.from_bytes(data[16:18], "little") - 1) * 512  # the header's data-start block
+    assert load_motion(tmp_path / "w.c3d").n_frames == T
+    for cut in (start - 400, start):  # inside the parameters; at the data's first byte
+        f = tmp_path / f"cut{cut}.c3d"
+        f.write_bytes(data[:cut])
+        with pytest.raises(MotionFileError, match=rf"cut{cut}\.c3d: the file ends at byte {cut}, before its data "
+                                                  rf"section \(byte {start}, from the header\): truncated file\?"):
+            load_motion(f)
+    f = tmp_path / "mid.c3d"  # inside the data: the frames check names it
+    f.write_bytes(data[:start + 200])
+    with pytest.raises(MotionFileError, match=r"mid\.c3d: the file holds 2 of the 8 frames its header announces"):
+        load_motion(f)
+
+
+def _trc_text(path: Path, num_frames: str = str(T)) -> str:
+    pos = _pos_mm()
+    lines = [f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
+             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+             f"100\t100\t{num_frames}\t{len(NAMES)}\tmm\t100\t1\t{T}",
+             "Frame#\tTime\t" + "\t\t\t".join(NAMES) + "\t\t",
+             "\t\t" + "\t".join(f"{a}{i + 1}" for i in range(len(NAMES)) for a in "XYZ"), ""]
+    lines += [f"{f + 1}\t{f / 100:.5f}\t" + "\t".join(f"{v:.3f}" for v in pos[f].ravel()) for f in range(T)]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("num_frames", [str(T), ""])
+def test_trc_cut_inside_its_last_row_is_refused_as_truncated(tmp_path: Path, num_frames: str) -> None:
+    f = tmp_path / "w.trc"
+    text = _trc_text(f, num_frames)
+    last = text.rstrip("\n").rsplit("\n", 1)[1]
+    cells = last.split("\t")
+    at_marker = "\t".join(cells[:2 + 3 * 4])  # after marker 4's Z: a row leaving out two markers
+    f.write_text(text[:len(text) - len(last) - 1] + at_marker)
+    with pytest.raises(MotionFileError, match=r"w\.trc: line 14: the file ends inside this row \(14 of 20 cells, no "
+                                              r"end of line\): truncated file\?"):
+        load_motion(f)
+    f.write_text(text[:len(text) - len(last) - 1] + at_marker + "\t1.5")  # inside marker 5
+    with pytest.raises(MotionFileError, match=r"w\.trc: line 14: marker 'LKNE' has 1 of its X/Y/Z values .*the file "
+                                              r"ends inside this line: truncated file\?"):
+        load_motion(f)
+    # the same short row ended by a newline is a row that leaves its trailing markers out
+    f.write_text(text[:len(text) - len(last) - 1] + at_marker + "\n")
+    m = load_motion(f)
+    assert m.n_frames == T and np.isnan(m.positions_m[-1, 4:]).all() and np.isfinite(m.positions_m[-1, :4]).all()
+    # and a whole last row without a final newline reads
+    f.write_text(text.rstrip("\n"))
+    assert load_motion(f).n_frames == T
