@@ -10,10 +10,20 @@ Row states: ``pending`` (to be sent), ``sent`` (server confirmed; personal data 
 ``rejected`` (the server refused the content with a 4xx: not retried, needs a person). A send that
 is refused for a reason every retry would meet too (the server refused the credentials) stays
 ``pending`` (nothing is lost) but is not retried: ``deliver`` and ``flush`` stop at it.
+
+Personal fields are never written in clear: a row holds them sealed for the server (when its
+transport key was known at the time) or sealed at rest with this machine's outbox key
+(AES-256-GCM, the row's key as associated data; :class:`AtRestKey`), which a delivery opens to
+seal them for the server. The outbox key lives outside the results folder (``$KINEGAIT_OUTBOX_KEY_FILE``,
+else ``$XDG_CONFIG_HOME/kinegait/outbox.key`` or ``~/.config/kinegait/outbox.key``, 0600), so a
+copy of the results does not carry it. Rows of an outbox written before held them in clear: they
+are sealed at rest when the outbox is opened.
 """
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import json
 import os
 import random
@@ -52,6 +62,110 @@ CREATE TABLE IF NOT EXISTS files (
 """
 
 
+KEY_FILE_ENV = "KINEGAIT_OUTBOX_KEY_FILE"
+AT_REST_ALG = "A256GCM-outbox-at-rest"
+#: ``items.personal_sealed``: 0 in clear (an outbox written before the fields were sealed at rest),
+#: 1 sealed for the server, 2 sealed at rest with the outbox key
+CLEAR, FOR_SERVER, AT_REST = 0, 1, 2
+
+
+class OutboxKeyError(RuntimeError):
+    """The outbox key that sealed a row's personal fields at rest is missing or another one."""
+
+
+def default_key_file() -> Path:
+    """Where this machine's outbox key is: ``$KINEGAIT_OUTBOX_KEY_FILE``, else the user's config folder."""
+    env = os.environ.get(KEY_FILE_ENV)
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(base) / "kinegait" / "outbox.key"
+
+
+class AtRestKey:
+    """The 256-bit key that seals queued personal fields at rest (created 0600 on first use)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._key: bytes | None = None
+
+    def _read(self) -> bytes | None:
+        try:
+            text = self.path.read_text().strip()
+        except FileNotFoundError:
+            return None
+        try:
+            key = base64.b64decode(text, validate=True)
+        except ValueError:
+            key = b""
+        if len(key) != 32:
+            raise OutboxKeyError(f"{self.path}: not an outbox key (expected one base64 line of 32 bytes)")
+        return key
+
+    def key(self, create: bool) -> bytes:
+        if self._key is None:
+            key = self._read()
+            if key is None and create:
+                key = self._create()
+            if key is None:
+                raise OutboxKeyError(f"{self.path}: outbox key not found (it sealed the queued personal fields "
+                                     f"on the machine and account that ran the dispatch: flush there, or set "
+                                     f"${KEY_FILE_ENV} to that key file)")
+            self._key = key
+        return self._key
+
+    def _create(self) -> bytes:
+        import tempfile
+
+        self.path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=self.path.name + ".", suffix=".tmp")  # 0600
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(base64.b64encode(os.urandom(32)).decode() + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+            try:
+                os.link(tmp, self.path)  # never replaces a key another process made meanwhile
+            except FileExistsError:
+                pass
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        key = self._read()
+        assert key is not None
+        return key
+
+    def kid(self, key: bytes) -> str:
+        return hashlib.sha256(key).hexdigest()[:16]
+
+    def seal(self, row_key: str, fields: dict[str, Any]) -> dict[str, str]:
+        from cryptography.hazmat.primitives.ciphers.aead import AESGCM
+
+        key = self.key(create=True)
+        nonce = os.urandom(12)
+        ct = AESGCM(key).encrypt(nonce, json.dumps(fields, sort_keys=True).encode(), _aad(row_key))
+        return {"alg": AT_REST_ALG, "kid": self.kid(key), "ct": base64.b64encode(nonce + ct).decode()}
+
+    def open(self, row_key: str, box: dict[str, Any]) -> dict[str, Any]:
+        from cryptography.exceptions import InvalidTag
+        from cryptography.hazmat.primitives.ciphers.aead import AESGCM
+
+        key = self.key(create=False)
+        if box.get("kid") != self.kid(key):
+            raise OutboxKeyError(f"outbox row {row_key}: its personal fields were sealed with outbox key "
+                                 f"{box.get('kid')}, {self.path} is key {self.kid(key)} (set ${KEY_FILE_ENV} "
+                                 "to the key file of the machine and account that ran the dispatch)")
+        blob = base64.b64decode(str(box.get("ct", "")))
+        try:
+            return dict(json.loads(AESGCM(key).decrypt(blob[:12], blob[12:], _aad(row_key))))
+        except InvalidTag:
+            raise OutboxKeyError(f"outbox row {row_key}: its sealed personal fields do not authenticate "
+                                 "(copied from another row, or altered)") from None
+
+
+def _aad(row_key: str) -> bytes:
+    return b"kinegait-outbox-personal|" + row_key.encode()
+
+
 @dataclass(frozen=True)
 class Item:
     key: str
@@ -62,9 +176,12 @@ class Item:
     next_attempt_at: float
     last_error: str
     metadata: dict[str, Any]
+    #: as stored: sealed for the server (``personal_sealed``) or at rest (``personal_at_rest``:
+    #: :meth:`Outbox.personal_fields` opens it)
     personal: dict[str, Any] | None
     personal_sealed: bool
     response: dict[str, Any] | None
+    personal_at_rest: bool = False
 
 
 @dataclass(frozen=True)
@@ -89,14 +206,19 @@ def backoff_delay_s(attempt: int, base_s: float, cap_s: float, rng: random.Rando
 class Outbox:
     """The queue file. Every method opens its own short transaction (safe across processes)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, key_file: Path | None = None) -> None:
         self.path = Path(path)
+        self.at_rest = AtRestKey(key_file or default_key_file())
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if not self.path.exists():
-            # Owner-only: until the server's transport key is known, rows may hold personal fields.
+            # Owner-only: the rows name trials and hold the reports and files to upload.
             os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o600))
         with self._db() as db:
             db.executescript(SCHEMA)
+            clear = db.execute("SELECT key, personal FROM items WHERE personal IS NOT NULL AND personal_sealed = ?",
+                               (CLEAR,)).fetchall()
+        for key, personal in clear:  # an outbox of a version that kept them in clear
+            self.set_personal(key, json.loads(personal), sealed=False)
 
     @contextmanager
     def _db(self) -> Iterator[sqlite3.Connection]:
@@ -121,10 +243,10 @@ class Outbox:
                 if db.execute("SELECT 1 FROM items WHERE key = ?", (key,)).fetchone():
                     db.execute("ROLLBACK")
                     return False
+                stored, state = self._stored(key, personal, personal_sealed)
                 db.execute("INSERT INTO items (key, trial, server_url, created_at, metadata, personal, "
                            "personal_sealed) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                           (key, trial, server_url, time.time(), json.dumps(metadata),
-                            None if personal is None else json.dumps(personal), int(personal_sealed)))
+                           (key, trial, server_url, time.time(), json.dumps(metadata), stored, state))
                 db.executemany("INSERT INTO files (key, name, media_type, data) VALUES (?, ?, ?, ?)",
                                [(key, n, m, d) for n, m, d in files])
                 db.execute("COMMIT")
@@ -133,10 +255,26 @@ class Outbox:
                 raise
         return True
 
+    def _stored(self, key: str, personal: dict[str, Any] | None, sealed: bool) -> tuple[str | None, int]:
+        """(the personal column's text, its personal_sealed state): fields not sealed for the server are sealed at rest."""
+        if personal is None:
+            return None, CLEAR
+        if sealed:
+            return json.dumps(personal), FOR_SERVER
+        return json.dumps(self.at_rest.seal(key, personal)), AT_REST
+
+    def personal_fields(self, item: Item) -> dict[str, Any] | None:
+        """The personal fields of ``item`` in clear (in memory only), None when it has none or they are sealed
+        for the server; raises :class:`OutboxKeyError` when the outbox key cannot open them."""
+        if item.personal is None or item.personal_sealed:
+            return None
+        return self.at_rest.open(item.key, item.personal) if item.personal_at_rest else item.personal
+
     def _row(self, r: tuple[Any, ...]) -> Item:
         return Item(key=r[0], trial=r[1], server_url=r[2], state=r[3], attempts=r[4], next_attempt_at=r[5],
                     last_error=r[6], metadata=json.loads(r[7]), personal=None if r[8] is None else json.loads(r[8]),
-                    personal_sealed=bool(r[9]), response=None if r[10] is None else json.loads(r[10]))
+                    personal_sealed=r[9] == FOR_SERVER, response=None if r[10] is None else json.loads(r[10]),
+                    personal_at_rest=r[9] == AT_REST)
 
     _COLS = ("key, trial, server_url, state, attempts, next_attempt_at, last_error, metadata, personal, "
              "personal_sealed, response")
@@ -186,9 +324,10 @@ class Outbox:
                        (error[:2000], next_attempt_at, "rejected" if permanent else "pending", key))
 
     def set_personal(self, key: str, personal: dict[str, Any], sealed: bool) -> None:
+        """Replace a row's personal fields: ``sealed`` for the server, else (clear fields) sealed at rest."""
+        stored, state = self._stored(key, personal, sealed)
         with self._db() as db:
-            db.execute("UPDATE items SET personal = ?, personal_sealed = ? WHERE key = ?",
-                       (json.dumps(personal), int(sealed), key))
+            db.execute("UPDATE items SET personal = ?, personal_sealed = ? WHERE key = ?", (stored, state, key))
 
     def requeue_rejected(self) -> int:
         with self._db() as db:

@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from kinegait.server.media import artifact_media_type
-from kinegait.stages.common.outbox import Item, Outbox, SendResult
+from kinegait.stages.common.outbox import Item, Outbox, OutboxKeyError, SendResult
 from pydantic import Field
 
 from kinegait.artifacts import Artifact, DispatchReceipt, GaitResult
@@ -252,10 +252,21 @@ class Sender:
         meta = dict(item.metadata)
         try:
             if item.personal is not None:
-                sealed = item.personal if item.personal_sealed else seal_for(self.transport_key(), item.personal)
-                if not item.personal_sealed and self.outbox is not None:
-                    # The plain copy is replaced by the sealed one as soon as the key is known.
-                    self.outbox.set_personal(item.key, sealed, sealed=True)
+                if item.personal_sealed:
+                    sealed = item.personal
+                else:
+                    try:
+                        fields = self.outbox.personal_fields(item) if self.outbox is not None else None
+                    except OutboxKeyError as exc:  # the same for every row it sealed: held, stays queued
+                        return SendResult(ok=False, error=str(exc), hold=True)
+                    if fields is None:
+                        return SendResult(ok=False, error=f"outbox row {item.key}: its personal fields are sealed "
+                                                          "at rest and this sender has no outbox to open them",
+                                          hold=True)
+                    sealed = seal_for(self.transport_key(), fields)
+                    if self.outbox is not None:
+                        # The copy sealed at rest is replaced by the one sealed for the server as soon as its key is known.
+                        self.outbox.set_personal(item.key, sealed, sealed=True)
                 meta["patient"] = {**meta["patient"], "sealed": sealed}
             files = [("files", (n, d, m)) for n, m, d in (self.outbox.files(item.key) if self.outbox else [])]
             r = self.client.post(self.url + "/api/v1/visits", data={"metadata": json.dumps(meta)},
@@ -326,7 +337,8 @@ class Telerehab(DispatchStage):
     # rejected upload (4xx); both stay in the outbox (module docstring); 1.2: the personal fields
     # are taken out of the uploaded artifacts, an artifact still holding one is not uploaded;
     # media types from kinegait.server.media (.c3d was chemical/x-chem3d). Refusing a plain-http
-    # server URL other than this machine's (insecure_url) changes no output: not a new version.
+    # server URL other than this machine's (insecure_url) changes no output: not a new version;
+    # neither does sealing the queued personal fields (for the server, else at rest in the outbox).
     inputs: ClassVar = {"gait": Port(GaitResult),
                         "files": Port(DispatchReceipt, "receipt of report-folder: artifacts to upload", optional=True)}
 
@@ -412,19 +424,37 @@ class Telerehab(DispatchStage):
         sender = None
         sealed = False
         stored: dict[str, Any] | None = personal or None
+        refused = insecure_url(url) if url else None
+        if personal and not pub and url and not refused and outbox.get(key) is None:
+            # Sealed for the server before they are written when it answers; else the outbox
+            # seals them at rest and the delivery seals them for the server later.
+            import httpx
+
+            sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, outbox=outbox)
+            try:
+                pub = sender.transport_key()
+            except (httpx.HTTPError, ValueError, KeyError) as exc:
+                ctx.log.info("telerehab: no transport key from %s (%s: %s); the personal fields of trial %s "
+                             "are sealed at rest in the outbox until it answers", url, type(exc).__name__, exc,
+                             ctx.trial.trial_id)
         if personal and pub:
             from kinegait.server.crypto import seal_for
 
             stored, sealed = seal_for(pub, personal), True
-        outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files)
-        refused = insecure_url(url) if url else None
+        try:
+            outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files)
+        except BaseException:
+            if sender is not None:
+                sender.close()
+            raise
         if refused:
             raise TelerehabError(f"{refused}; the upload of trial {ctx.trial.trial_id} stays queued in {outbox.path}: "
                                  f"set ${URL_ENV} to the server's https address, then run "
                                  f"`kinegait dispatch flush --url https://... {Path(ctx.out_dir)}`")
         try:
             if url:
-                sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, public_key=pub, outbox=outbox)
+                if sender is None:
+                    sender = Sender(url, api_key, ca_file=ca, timeout_s=cfg.timeout_s, public_key=pub, outbox=outbox)
                 item = outbox.deliver(key, sender, attempts=cfg.attempts, base_s=cfg.backoff_base_s,
                                       cap_s=cfg.backoff_max_s, deadline=time.time() + cfg.max_wait_s)
             else:

@@ -16,6 +16,15 @@ if str(Path(__file__).parent) not in sys.path:
 from kg_server_helpers import World, make_world  # type: ignore[import-not-found]
 
 
+@pytest.fixture(autouse=True)
+def _outbox_key_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The dispatcher's outbox key (it seals queued personal fields at rest) in the test's folder,
+    not in the user's ~/.config."""
+    path = tmp_path / "outbox-key" / "outbox.key"
+    monkeypatch.setenv("KINEGAIT_OUTBOX_KEY_FILE", str(path))
+    return path
+
+
 @pytest.fixture
 def world(tmp_path: Path) -> World:
     return make_world(tmp_path)

@@ -56,7 +56,7 @@ def test_plain_http_to_another_machine_is_refused(requests, tmp_path: Path, monk
     assert requests == []  # not even the transport key was asked for
     box = Outbox(tmp_path / "telerehab-outbox.sqlite")
     (item,) = box.items("pending")  # nothing lost
-    assert item.personal == {"name": "Alice Ardent"}
+    assert item.personal_at_rest and box.personal_fields(item) == {"name": "Alice Ardent"}  # sealed at rest
     with pytest.raises(TelerehabError, match="plain http"):
         stage.finalize_cohort(tmp_path, [])
     # `kinegait dispatch flush` (Sender) keeps the row queued and says why.
