@@ -55,8 +55,9 @@ class GaitAnalysis(AnalyzeStage):
     """Gait events, knee angle, steps/strides, stance/swing and symmetry from marker trajectories."""
 
     name = "gait-analysis"
-    version = "6"  # 4: spatiotemporal 2's inter-ASIS distance (hip_marker 'asis': >= 10 frames, 0.15-0.40 m);
-    # 5: spatiotemporal 3's null SD of a single value (was 0.0); 6: spatiotemporal 4's quality wording
+    version = "7"  # 4: spatiotemporal 2's inter-ASIS distance (hip_marker 'asis': >= 10 frames, 0.15-0.40 m);
+    # 5: spatiotemporal 3's null SD of a single value (was 0.0); 6: spatiotemporal 4's quality wording;
+    # 7: spatiotemporal 5's knee peak flexion only from a stride whose swing has the knee angle throughout
     Config = GaitAnalysisConfig
 
     @classmethod

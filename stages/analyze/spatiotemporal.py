@@ -20,6 +20,8 @@ Definitions (times in seconds from the first frame, lengths metres along the wal
   until the opposite heel strike, pre-swing until toe off, then initial, mid and terminal swing
   in thirds of the swing.
 * symmetry index SI = (X_R - X_L) / (0.5 (X_R + X_L)) x 100 (Robinson 1987).
+* knee peak flexion of a stride: the largest knee angle of its normalised cycle, given only where
+  the knee angle is known throughout its swing (else null, with a quality note).
 """
 
 from __future__ import annotations
@@ -149,6 +151,7 @@ def analyze_trial(trial: SagittalTrial, events: list[dict], cfg: SpatioTemporalC
     key_idx = {s: [trial.labels.index(f"{s}_{p}") for p in KEY_PARTS if f"{s}_{p}" in trial.labels] for s in SIDES}
     strides: list[dict[str, Any]] = []
     excluded: list[dict[str, Any]] = []
+    notes: list[str] = []
     cycles: dict[str, list[np.ndarray]] = {s: [] for s in SIDES}
     for s in SIDES:
         for i, t0 in enumerate(hs[s]):
@@ -203,7 +206,14 @@ def analyze_trial(trial: SagittalTrial, events: list[dict], cfg: SpatioTemporalC
                           "terminal_swing": pct(t_off + 2 * swing / 3)}
             curve = normalise_cycle(t, knee[s], t0, t1, cfg.cycle_points)
             cycles[s].append(curve)
-            peak = float(np.nanmax(curve)) if np.isfinite(curve).any() else None
+            # the peak flexion is a swing value: where the knee angle is missing in part of the swing
+            # (an unfilled knee or ankle gap), the largest value left is not the peak (a hemiparetic's
+            # unaffected knee read 51.7 deg against the truth's 58.4 with the swing's peak in the gap)
+            swing_part = curve[np.linspace(0.0, 100.0, cfg.cycle_points) >= 100.0 * stance / dur]
+            peak = float(np.nanmax(curve)) if swing_part.size and np.isfinite(swing_part).all() else None
+            if peak is None and np.isfinite(curve).any():
+                notes.append(f"{s} stride at {t0:.2f} s: no knee peak flexion, the knee angle is missing in "
+                             f"{100 * float(np.mean(~np.isfinite(swing_part))):.0f} % of its swing")
             strides.append({
                 "side": s, "start_s": t0, "end_s": t1, "duration_s": dur,
                 "length_m": length_ff if cfg.length_method == "flat-foot" else length_hs,
@@ -227,7 +237,7 @@ def analyze_trial(trial: SagittalTrial, events: list[dict], cfg: SpatioTemporalC
                       "length_m": len_ff if cfg.length_method == "flat-foot" else len_hs, "length_hs_m": len_hs})
 
     summary = summarise(steps, strides)
-    return {"steps": steps, "strides": strides, "excluded": excluded, "summary": summary,
+    return {"steps": steps, "strides": strides, "excluded": excluded, "summary": summary, "notes": notes,
             "cycles": {s: (np.array(cycles[s]) if cycles[s] else np.zeros((0, cfg.cycle_points))) for s in SIDES}}
 
 
@@ -412,7 +422,7 @@ def gait_result(ctx: StageContext, markers: Markers, events: list[dict], cfg: Sp
     knee_notes: list[str] = []
     knee = knee_angles(markers, trial, cfg.knee_hip_fallback, knee_notes, cfg.hip_marker, cfg.asis_distance_m)
     res = analyze_trial(trial, events, cfg, knee)
-    res["notes"] = knee_notes
+    res["notes"] = knee_notes + res.get("notes", [])
     report = build_report(ctx.trial.trial_id, ctx.trial.subject_id, dict(ctx.trial.manifest), markers, trial, events,
                           knee, res, provenance)
     n = max([res["cycles"][s].shape[0] for s in SIDES] + [0])
@@ -433,7 +443,9 @@ class SpatioTemporal(AnalyzeStage):
     # 4: quality wording for clinicians (values unchanged): excluded strides say "too few markers identified"
     # (was "leaves the valid scene region ... frames invalid") and "gap-filled positions"; an unfilled gap's
     # note gives the time between the samples around it, which the fill's max_gap_s limits
-    version = "4"
+    # 5: a stride's knee peak flexion is null where the knee angle is missing in part of its swing (the largest
+    # value left was reported, 7 deg low on a hemiparetic trial), with a quality note
+    version = "5"
     inputs: ClassVar = {"markers": Port(Markers, "filled marker trajectories"),
                         "events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = SpatioTemporalConfig

@@ -157,3 +157,28 @@ def test_a_value_that_rounds_to_zero_has_no_sign() -> None:
 
     assert _fmt(-0.008, 1) == "0.0" and _fmt(-0.05, 1) == "-0.1" and _fmt(0.04, 1) == "0.0"
     assert _fmt(None) == _fmt(float("nan")) == "&ndash;"
+
+
+def test_no_knee_peak_from_a_swing_with_a_knee_gap(tmp_path) -> None:
+    """The knee marker lost for 0.4 s in one left swing (an unfilled gap): that stride's largest knee
+    angle left is not its peak flexion (a hemiparetic trial read 51.7 deg against the truth's 58.4), so
+    the stride has none, says why, and the side's mean comes from the other strides."""
+    ctx = StageContext(trial=TrialInfo(trial_id="t", subject_id="S1"), out_dir=tmp_path)
+    m, _ = walker_markers(6.0, rate_hz=30.0)
+    full = GaitAnalysis().run(ctx, markers=m)["gait"].report
+    stride = [s for s in full["strides"] if s["side"] == "L"][1]
+    t_off = stride["start_s"] + stride["stance_s"]
+    t = np.asarray(m.time_s)
+    pos = np.array(m.position_m)
+    pos[(t > t_off + 0.02) & (t < t_off + 0.42), m.labels.index("L_KNE")] = np.nan
+    filled = BezierFill().run(ctx, markers=m.replace(position_m=pos))["markers"]
+    rep = GaitAnalysis().run(ctx, markers=filled)["gait"].report
+    hit = [s for s in rep["strides"] if s["side"] == "L" and abs(s["start_s"] - stride["start_s"]) < 0.02]
+    assert len(hit) == 1 and hit[0]["knee_peak_flexion_deg"] is None
+    assert any(n.startswith(f"L stride at {stride['start_s']:.2f} s: no knee peak flexion") for n in rep["quality"]["notes"])
+    others = [s["knee_peak_flexion_deg"] for s in rep["strides"] if s["side"] == "L" and s is not hit[0]]
+    assert others and all(p is not None for p in others)
+    stat = rep["summary"]["per_side"]["knee_peak_flexion_deg"]["L"]
+    assert stat["n"] == len(others) and stat["mean"] == pytest.approx(np.mean(others))
+    # the right side, untouched, keeps every stride's peak
+    assert all(s["knee_peak_flexion_deg"] is not None for s in rep["strides"] if s["side"] == "R")
