@@ -93,6 +93,10 @@ class Patient(Base):
     personal: Mapped[bytes] = mapped_column(LargeBinary, doc="AES-GCM ciphertext of the personal fields")
     wrapped_key: Mapped[bytes] = mapped_column(LargeBinary)
     key_version: Mapped[int] = mapped_column(Integer)
+    #: the record ``personal`` is bound to (its associated data: id, clinic, code, pseudonymous id;
+    #: :func:`kinegait.server.service.record_binding`); NULL: a record stored before, bound to the
+    #: pseudonymous id only (re-bound when the server starts and at a key rotation)
+    personal_bound: Mapped[str | None] = mapped_column(String(400), nullable=True, default=None)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
     visits: Mapped[list[Visit]] = relationship(back_populates="patient", order_by="Visit.id")
 

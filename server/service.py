@@ -161,6 +161,24 @@ def _sha256(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def record_binding(patient_id: int, clinic_id: int, code: str, pseudo_id: str) -> str:
+    """The record a patient's sealed personal fields belong to: the associated data of their
+    encryption (and of their data key's wrap). Bound to the pseudonymous id alone (before), the
+    sealed fields of two patients could be swapped, pseudonymous ids included, by anyone able to
+    write the database: each patient's visits then showed the other's name."""
+    return json.dumps({"patient": patient_id, "clinic": clinic_id, "code": code, "pseudo": pseudo_id},
+                      sort_keys=True, separators=(",", ":"))
+
+
+def _binding_text(bound: str) -> str:
+    """'patient 7 (clinic 1, code 'A002')' from a stored binding, for messages."""
+    try:
+        b = json.loads(bound)
+        return f"patient {b['patient']} (clinic {b['clinic']}, code {b['code']!r}, pseudonymous id {b['pseudo']})"
+    except (ValueError, KeyError, TypeError):
+        return f"an unreadable binding {bound[:60]!r}"
+
+
 class Service:
     """The server's state: database sessions, the master keyring and the transport key."""
 
@@ -174,6 +192,7 @@ class Service:
         self._keyring_lock = threading.Lock()
         self._keyring_stamp = _file_stamp(self.keyring.path)
         self._transport_priv, self.transport_public = self._load_transport_key()
+        self.rebind_legacy_records()
         self._failures: dict[str, list[float]] = {}
         self._dummy: str | None = None
         self._failures_lock = threading.Lock()
@@ -236,38 +255,95 @@ class Service:
             s.commit()
         return {"active": new, "records": n, "previous_versions": len(old_versions)}
 
+    def rebind_legacy_records(self) -> int:
+        """Bind the records stored before the binding (``personal_bound`` NULL) to their rows
+        (:func:`record_binding`): their fields are opened and sealed again; returns how many."""
+        with self.sessions() as s:
+            if s.scalar(select(func.count(Patient.id)).where(Patient.personal_bound.is_(None))) == 0:
+                return 0
+            n = self._rewrap_rows(s, self.current_keyring(), None, legacy_only=True)
+            s.commit()
+        return n
+
     @staticmethod
-    def _rewrap_rows(s: Session, ring: crypto.Keyring, versions: set[int] | None) -> int:
+    def _patient_context(row: Any) -> str:
+        """The context a patient row's fields are sealed under: its binding, or (a record stored
+        before the binding) its pseudonymous id; a binding naming another record is refused."""
+        if row.personal_bound is None:
+            return str(row.pseudo_id)
+        expected = record_binding(row.id, row.clinic_id, row.code, row.pseudo_id)
+        if row.personal_bound != expected:
+            raise ServiceError(500, f"patient {row.id}: its personal fields were sealed for "
+                                    f"{_binding_text(row.personal_bound)}, not for this record "
+                                    f"({_binding_text(expected)}): the database was changed outside the "
+                                    "server; they are not shown (restore the record from a backup)")
+        return expected
+
+    @classmethod
+    def _rewrap_rows(cls, s: Session, ring: crypto.Keyring, versions: set[int] | None,
+                     legacy_only: bool = False) -> int:
         """Re-wrap the data key of every patient record and server secret (those wrapped with one of
         ``versions``, when given) with the ring's active version; returns the number of patients.
+        A patient record stored before the binding is sealed again, bound to its row
+        (:func:`record_binding`); ``legacy_only``: only those.
 
         Each row is written only where its wrapped key is still the one read (compare and set): a
         running server that stores a record's personal fields meanwhile gives it a fresh data key,
         which the re-wrap of the old one would overwrite, leaving ciphertext no key opens. Such a
         row is read again and its new key re-wrapped."""
         n = 0
-        tables = ((Patient, Patient.id, Patient.personal, Patient.pseudo_id),
-                  (ServerSecret, ServerSecret.name, ServerSecret.ciphertext, ServerSecret.name))
-        for model, ident, data_col, context_col in tables:
-            q = select(ident, data_col, model.wrapped_key, model.key_version, context_col)
-            if versions is not None:
-                q = q.where(model.key_version.in_(versions))
-            for key, data, wrapped, version, context in s.execute(q).all():
-                for _attempt in range(10):
-                    env = crypto.rewrap(ring, crypto.Envelope(data, wrapped, version), context)
-                    done = s.execute(update(model).where(ident == key, model.wrapped_key == wrapped)
-                                     .values(wrapped_key=env.wrapped_key, key_version=env.key_version))
-                    if done.rowcount:  # type: ignore[attr-defined]
-                        break
-                    now = s.execute(select(data_col, model.wrapped_key, model.key_version).where(ident == key)).first()
-                    if now is None or (versions is not None and now[2] not in versions):
-                        break  # deleted, or written meanwhile with a version that stays
-                    data, wrapped, version = now
+        cols = (Patient.id, Patient.clinic_id, Patient.code, Patient.pseudo_id, Patient.personal, Patient.wrapped_key,
+                Patient.key_version, Patient.personal_bound)
+        q = select(*cols)
+        if versions is not None:
+            q = q.where(Patient.key_version.in_(versions))
+        if legacy_only:
+            q = q.where(Patient.personal_bound.is_(None))
+        for row in s.execute(q).all():
+            for _attempt in range(10):
+                env = crypto.Envelope(row.personal, row.wrapped_key, row.key_version)
+                if row.personal_bound is None:
+                    bound = record_binding(row.id, row.clinic_id, row.code, row.pseudo_id)
+                    new = crypto.seal_record(ring, crypto.open_record(ring, env, row.pseudo_id), bound)
+                    values: dict[str, Any] = {"personal": new.ciphertext, "wrapped_key": new.wrapped_key,
+                                              "key_version": new.key_version, "personal_bound": bound}
+                elif legacy_only:
+                    break  # bound meanwhile by another process
                 else:
-                    raise ServiceError(409, f"{model.__tablename__} {key}: changed 10 times while its key was "
-                                            "re-wrapped; run the rotation again")
-                if model is Patient:
-                    n += 1
+                    new = crypto.rewrap(ring, env, cls._patient_context(row))
+                    values = {"wrapped_key": new.wrapped_key, "key_version": new.key_version}
+                done = s.execute(update(Patient).where(Patient.id == row.id, Patient.wrapped_key == row.wrapped_key)
+                                 .values(**values))
+                if done.rowcount:  # type: ignore[attr-defined]
+                    break
+                now = s.execute(select(*cols).where(Patient.id == row.id)).first()
+                if now is None or (versions is not None and now.key_version not in versions):
+                    break  # deleted, or written meanwhile with a version that stays
+                row = now
+            else:
+                raise ServiceError(409, f"patients {row.id}: changed 10 times while its key was re-wrapped; "
+                                        "run the rotation again")
+            n += 1
+        if legacy_only:
+            return n
+        q2 = select(ServerSecret.name, ServerSecret.ciphertext, ServerSecret.wrapped_key, ServerSecret.key_version)
+        if versions is not None:
+            q2 = q2.where(ServerSecret.key_version.in_(versions))
+        for key, data, wrapped, version in s.execute(q2).all():
+            for _attempt in range(10):
+                env = crypto.rewrap(ring, crypto.Envelope(data, wrapped, version), key)
+                done = s.execute(update(ServerSecret).where(ServerSecret.name == key, ServerSecret.wrapped_key == wrapped)
+                                 .values(wrapped_key=env.wrapped_key, key_version=env.key_version))
+                if done.rowcount:  # type: ignore[attr-defined]
+                    break
+                got = s.execute(select(ServerSecret.ciphertext, ServerSecret.wrapped_key, ServerSecret.key_version)
+                                .where(ServerSecret.name == key)).first()
+                if got is None or (versions is not None and got[2] not in versions):
+                    break
+                data, wrapped, version = got
+            else:
+                raise ServiceError(409, f"server_secrets {key}: changed 10 times while its key was re-wrapped; "
+                                        "run the rotation again")
         return n
 
     def retire_old_keys(self, grace_s: float | None = None) -> list[int]:
@@ -519,14 +595,26 @@ class Service:
         return v
 
     def personal(self, p: Patient) -> dict[str, Any]:
+        """The record's personal fields; ServiceError(500) naming the record when they are bound to
+        another record or do not authenticate (both: the database was changed outside the server)."""
         # A version the keyring holds opens the record without looking at the key file (a stat,
         # 8 us, per record of a patient list); a new one (a rotation meanwhile) reloads it.
         ring = self.keyring if p.key_version in self.keyring.keys else self.current_keyring()
-        return crypto.open_record(ring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version), p.pseudo_id)
+        context = self._patient_context(p)
+        try:
+            return crypto.open_record(ring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version), context)
+        except crypto.CryptoError as exc:
+            raise ServiceError(500, f"patient {p.id}: its personal fields cannot be opened ({exc}); they are not "
+                                    "shown") from None
 
     def set_personal(self, p: Patient, fields: dict[str, Any]) -> None:
-        env = crypto.seal_record(self.current_keyring(), fields, p.pseudo_id)
-        p.personal, p.wrapped_key, p.key_version = env.ciphertext, env.wrapped_key, env.key_version
+        """Seal ``fields`` into ``p``, bound to its row (``p`` must have its id: flushed)."""
+        if p.id is None:
+            raise ValueError("set_personal: flush the new patient row first (its id is in the binding)")
+        bound = record_binding(p.id, p.clinic_id, p.code, p.pseudo_id)
+        env = crypto.seal_record(self.current_keyring(), fields, bound)
+        p.personal, p.wrapped_key, p.key_version, p.personal_bound = (env.ciphertext, env.wrapped_key,
+                                                                      env.key_version, bound)
 
     # -- uploads
     def open_personal(self, patient: dict[str, Any]) -> dict[str, str] | None:
@@ -573,10 +661,12 @@ class Service:
         with self.sessions() as s:
             p = s.scalar(select(Patient).where(Patient.clinic_id == who.clinic_id, Patient.code == code))
             if p is None:
-                p = Patient(clinic_id=who.clinic_id, code=code, pseudo_id=secrets.token_hex(8))
-                self.set_personal(p, personal or {})
+                # the row's id is part of what its personal fields are bound to: flushed first
+                p = Patient(clinic_id=who.clinic_id, code=code, pseudo_id=secrets.token_hex(8), personal=b"",
+                            wrapped_key=b"", key_version=0)
                 s.add(p)
                 s.flush()
+                self.set_personal(p, personal or {})
                 self.audit(s, who, "patient.create", patient_id=p.id, client=client)
             elif personal is not None:
                 # The upload's fields replace those it gives; the others stay (a manifest without

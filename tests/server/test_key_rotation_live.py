@@ -89,7 +89,8 @@ def test_a_record_changed_during_the_rewrap_stays_readable(world, monkeypatch, s
             with world.svc.sessions() as s:
                 p = s.get(Patient, pid)
                 env = real(crypto.Keyring(dict(admin.keyring.keys), 1),
-                                    crypto.Envelope(p.personal, p.wrapped_key, p.key_version), p.pseudo_id)
+                           crypto.Envelope(p.personal, p.wrapped_key, p.key_version),
+                           service_mod.record_binding(p.id, p.clinic_id, p.code, p.pseudo_id))
                 p.wrapped_key, p.key_version = env.wrapped_key, env.key_version
                 s.commit()
 
