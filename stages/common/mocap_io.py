@@ -487,6 +487,7 @@ def _load_trc(path: Path) -> Motion:
     # a file cut inside its last row: that row reads as one leaving out its trailing markers
     cut_line = len(lines) if not text.endswith(("\n", "\r")) else None
     n_cells = ncol
+    max_cells = 0  # the widest row: a header naming markers no row has cells for is another layout's
     for lineno, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
@@ -500,6 +501,8 @@ def _load_trc(path: Path) -> Motion:
                          f"{n_markers} markers); extra {extra[0].strip()!r}")
         # A row may leave out trailing missing markers (OpenSim reads them as NaN)
         n_cells = len(cells)
+        if n_cells > max_cells:
+            max_cells = n_cells
         cells = cells[:ncol] + [""] * max(0, ncol - len(cells))
         try:
             t = float(cells[1])
@@ -533,6 +536,16 @@ def _load_trc(path: Path) -> Motion:
         raise MotionFileError(f"{path}: no data rows after line 5")
     if row_lines[-1] == cut_line and n_cells < ncol:
         fail(cut_line, f"the file ends inside this row ({n_cells} of {ncol} cells, no end of line): truncated file?")
+    seen_markers = max(0, (max_cells - 2) // 3)  # markers with their three cells in some row
+    if 0 < seen_markers < n_markers:
+        # each row read as one leaving out its trailing markers: those markers were NaN throughout, unsaid
+        # (OpenSim refuses any row shorter than the header's columns); rows without any marker cell are a
+        # file without positions, said where the markers are mapped
+        gone = names[seen_markers:]
+        raise MotionFileError(f"{path}: line 4: {n_markers} marker names (NumMarkers {n_markers}), but no data row has "
+                              f"a cell for the last {len(gone)} ({', '.join(gone[:4])}{' ...' if len(gone) > 4 else ''}):"
+                              f" rows have at most {max_cells} of {ncol} cells. The header is not this data's (another "
+                              "trial's?); a marker never seen still needs its empty cells")
     pos = np.asarray(rows, dtype=np.float64).reshape(len(rows), n_markers, 3)
     inf = _infinite_at(pos)
     if inf is not None:  # NaN is a missing marker; inf was read as a position (one vectorised test, then the line)

@@ -85,3 +85,22 @@ def test_trc_cut_inside_its_last_row_is_refused_as_truncated(tmp_path: Path, num
     # and a whole last row without a final newline reads
     f.write_text(text.rstrip("\n"))
     assert load_motion(f).n_frames == T
+
+
+def test_trc_header_naming_more_markers_than_any_row_has_is_refused(tmp_path: Path) -> None:
+    """Every row read as one leaving out its trailing markers: the header's last markers were NaN throughout,
+    unsaid (a header of another trial's marker set)."""
+    f = tmp_path / "w.trc"
+    lines = _trc_text(f).splitlines()
+    lines[2] = lines[2].replace(f"\t{len(NAMES)}\tmm", f"\t{len(NAMES) + 2}\tmm")
+    lines[3] += "\tRHEE\t\t\tLHEE\t\t"
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MotionFileError, match=r"w\.trc: line 4: 8 marker names \(NumMarkers 8\), but no data row has a "
+                                              r"cell for the last 2 \(RHEE, LHEE\): rows have at most 20 of 26 cells"):
+        load_motion(f)
+    # one row with the last marker's (empty) cells: a marker never seen, as OpenSim writes it
+    cells = lines[9].split("\t")
+    lines[9] = "\t".join([*cells, "", "", "", "", "", ""])
+    f.write_text("\n".join(lines) + "\n")
+    m = load_motion(f)
+    assert m.names[-2:] == ["RHEE", "LHEE"] and np.isnan(m.positions_m[:, -2:]).all()
