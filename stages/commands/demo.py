@@ -234,6 +234,10 @@ def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 
         why = "--mocap given" if force_mocap else f"image stages not installed: {', '.join(missing)}"
         echo(f"NOTE: running pipelines/mocap.yaml on generated marker trajectories ({why}); "
              "no images are rendered, so detect/identify are not exercised.")
+        # a physiotherapist read the printed knee peaks (77-78 deg on every subject) as the analysis being off
+        echo("NOTE: the trajectories come from a geometric walker, not a patient model: its swing knee flexion "
+             "(about 75-80 deg) is above a healthy adult's (~60 deg), and its hemiparetic-like subjects (S02, S04, "
+             "...) differ only in stance time and step length.")
         pipeline_file = PIPELINES / "mocap.yaml"
         inputs = [TrialInput(str(p)) for p in write_walker_cohort(out / "generated", subjects, trials, duration_s, seed)]
     if not pipeline_file.is_file():
