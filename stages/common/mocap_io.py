@@ -211,6 +211,10 @@ def _load_npz(path: Path) -> Motion:
         except (IndexError, KeyError, TypeError, ValueError) as exc:  # was a bare IndexError
             raise MotionFileError(f"{path}: events is not a list of (side, kind, time_s) records: "
                                   f"{type(exc).__name__}: {exc}") from exc
+        for e in events:
+            if not math.isfinite(e["time_s"]):  # was a reference event at NaN s
+                raise MotionFileError(f"{path}: events: the {e['side']} {e['kind']} event is at {e['time_s']:g} s, "
+                                      "expected a finite time")
         knee = None
         if "ref_knee_flexion_deg" in d and "ref_knee_time_s" in d:
             knee = (np.asarray(d["ref_knee_time_s"], np.float64), np.asarray(d["ref_knee_flexion_deg"], np.float64))
@@ -313,7 +317,9 @@ def _load_c3d(path: Path) -> Motion:
                               f"announces (frames {pts.shape[2] + 1}-{announced} missing: truncated file?)")
     labels = _c3d_labels(params)[: pts.shape[1]]
     rate = _check_rate(float(np.asarray(params["POINT"]["RATE"]["value"]).ravel()[0]), f"{path}: POINT:RATE")
-    unit = str(params["POINT"].get("UNITS", {}).get("value", ["mm"])[0]).strip().lower() or "mm"
+    # absent or blank: the C3D default, millimetres (ezc3d reads a blank string as no value: was an IndexError);
+    # units that cannot be the coordinates' are refused by _check_positions
+    unit = str((list(params["POINT"].get("UNITS", {}).get("value") or []) or ["mm"])[0]).strip().lower() or "mm"
     scale = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(unit)
     if scale is None:
         raise MotionFileError(f"{path}: POINT:UNITS is {unit!r}, expected mm, cm or m")
@@ -340,11 +346,17 @@ def _load_c3d(path: Path) -> Motion:
     events: list[dict[str, Any]] = []
     ev = params.get("EVENT", {})
     if "TIMES" in ev and "LABELS" in ev and "CONTEXTS" in ev:
-        times = np.asarray(ev["TIMES"]["value"], dtype=np.float64).reshape(2, -1)
+        times = np.asarray(ev["TIMES"]["value"], dtype=np.float64)
+        if times.ndim != 2 or times.shape[0] != 2:  # was numpy's "cannot reshape array of size 3", naming no file
+            raise MotionFileError(f"{path}: EVENT:TIMES has shape {times.shape}, expected (2, events): minutes and "
+                                  "seconds of each event")
         for lab, ctx, mins, secs in zip(ev["LABELS"]["value"], ev["CONTEXTS"]["value"], times[0], times[1], strict=False):
             kind = {"foot strike": "heel_strike", "foot off": "toe_off"}.get(str(lab).strip().lower())
             side = {"right": "R", "left": "L"}.get(str(ctx).strip().lower())
             if kind and side:
+                if not (math.isfinite(mins) and math.isfinite(secs)):  # was a reference event at NaN s
+                    raise MotionFileError(f"{path}: EVENT:TIMES: the {str(ctx).strip()} {str(lab).strip()} event is at "
+                                          f"{mins:g} min {secs:g} s, expected a finite time")
                 events.append({"side": side, "kind": kind, "time_s": float(mins * 60.0 + secs - t0)})
     events.sort(key=lambda e: e["time_s"])
     knee = None

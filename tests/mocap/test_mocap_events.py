@@ -1,0 +1,72 @@
+"""Reference events and units a motion file gets wrong: a C3D EVENT:TIMES that is not (2, events)
+(numpy's "cannot reshape array of size 3", naming no file), an event at NaN s in a C3D or npz (kept
+as a reference event at NaN), and a blank POINT:UNITS (an IndexError; now the C3D default, mm)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+import pytest
+from kinegait.stages.common.mocap_io import MotionFileError, load_motion
+
+NAMES = ("RASI", "RKNE", "RANK", "LASI", "LKNE", "LANK")
+T = 8
+
+
+def _pos_m() -> np.ndarray:
+    pos = np.zeros((T, len(NAMES), 3))
+    for j, h in enumerate((0.95, 0.5, 0.08, 0.95, 0.5, 0.08)):
+        pos[:, j] = [0.0, 0.1 if NAMES[j][0] == "R" else -0.1, h]
+        pos[:, j, 0] = 0.012 * np.arange(T)
+    return pos
+
+
+def _c3d(path: Path, times: object = None, units: str = "mm") -> Path:
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
+    pts = np.ones((4, len(NAMES), T))
+    pts[:3] = np.transpose(_pos_m() * 1000.0, (2, 1, 0))
+    c["data"]["points"] = pts
+    c.add_parameter("POINT", "UNITS", [units])
+    if times is not None:
+        n = np.size(times) // 2 if np.ndim(times) == 2 else np.size(times)
+        c.add_parameter("EVENT", "LABELS", ["Foot Strike"] * n)
+        c.add_parameter("EVENT", "CONTEXTS", ["Right"] * n)
+        c.add_parameter("EVENT", "TIMES", times)
+    c.write(str(path))
+    return path
+
+
+def test_c3d_events_read(tmp_path: Path) -> None:
+    m = load_motion(_c3d(tmp_path / "w.c3d", np.array([[0.0, 0.0], [0.02, 0.05]])))
+    assert [e["time_s"] for e in m.events] == pytest.approx([0.02, 0.05])
+
+
+def test_c3d_event_times_not_two_rows_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(MotionFileError, match=r"w\.c3d: EVENT:TIMES has shape \(3,\), expected \(2, events\)"):
+        load_motion(_c3d(tmp_path / "w.c3d", [0.0, 0.02, 0.05]))
+
+
+def test_c3d_event_at_nan_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(MotionFileError, match=r"w\.c3d: EVENT:TIMES: the Right Foot Strike event is at 0 min nan s, "
+                                              r"expected a finite time"):
+        load_motion(_c3d(tmp_path / "w.c3d", np.array([[0.0, 0.0], [0.02, np.nan]])))
+
+
+def test_npz_event_at_nan_is_refused(tmp_path: Path) -> None:
+    f = tmp_path / "w.npz"
+    ev = np.array([("R", "heel_strike", 0.01), ("L", "toe_off", np.nan)],
+                  dtype=[("side", "U1"), ("kind", "U16"), ("time_s", "f8")])
+    np.savez(f, markers=_pos_m(), marker_names=np.array(NAMES), rate_hz=np.array(100.0), events=ev,
+             meta_json=np.array(json.dumps({"vertical_axis": "+Z"})))
+    with pytest.raises(MotionFileError, match=r"w\.npz: events: the L toe_off event is at nan s, expected a finite time"):
+        load_motion(f)
+
+
+def test_c3d_blank_units_are_millimetres(tmp_path: Path) -> None:
+    m = load_motion(_c3d(tmp_path / "w.c3d", units=""))
+    assert m.meta["original_units"] == "mm" and np.allclose(m.positions_m, _pos_m())
