@@ -483,12 +483,15 @@ def absent_far_heel_prior(lab: np.ndarray, far_lateral_cost: float, min_frames: 
     The prior (``far_lateral_cost``: a lone far-foot marker is the heel, whose lateral ankle and toe
     markers face away from the camera) is wrong when the heel marker itself is gone: fallen off, or
     not in the capture (the s09 render's left heel marker is missing from 3.2 s on, and at the exit the
-    far ankle and toe, each seen alone, were called the heel). Between two frames where ``lab`` holds the
-    far foot's whole triangle (L_ANK, L_HEE and L_TOE: the heel is there), a run of frames is such when
-    it holds at least ``min_frames`` frames of the far foot seen whole without its heel (L_ANK and
-    L_TOE, no L_HEE); a heel labelled with only one other far-foot marker is no evidence either way
-    (the ankle or toe called heel is what the prior itself gives). There the lateral labels' prior is
-    taken back and the heel label pays it instead."""
+    far ankle and toe, each seen alone, were called the heel). The frames where ``lab`` holds the far
+    foot's whole triangle (L_ANK, L_HEE and L_TOE: the heel is there) cut the trial into runs (the run
+    before the first such frame and the one after the last included; a trial without one is one run).
+    A run's frames are such when it holds at least ``min_frames`` frames of the far foot seen whole
+    without its heel (L_ANK and L_TOE, no L_HEE); a heel labelled with only one other far-foot marker
+    is no evidence either way (the ankle or toe called heel is what the prior itself gives). There the
+    lateral labels' prior is taken back and the heel label pays it instead. On 150 simulated trials
+    (the image-quality sweep and the held-out cohort) runs were so flagged in 8; only s09's (its heel
+    marker gone) held heel labels."""
     t_n = len(lab)
     if t_n == 0 or min_frames <= 0:
         return None

@@ -566,9 +566,10 @@ class SubjectModel(IdentifyStage):
         far_lateral_cost: float = Field(0.5, ge=0, description="feet: prior cost of labelling a far-foot lateral marker "
                                                          "(they face away from the camera)")
         absent_heel_min_frames: int = Field(
-            5, ge=0, description="feet (version 1.37): between two frames with the far foot's whole triangle, a run "
-                                 "with at least this many frames of the far foot seen whole without its heel has lost "
-                                 "its heel marker: its heel labels are labelled again with the far foot's visibility "
+            5, ge=0, description="feet (version 1.37): a run of frames without the far foot's whole triangle (cut "
+                                 "by the frames with it; also before the first and after the last) that holds at "
+                                 "least this many frames of the far foot seen whole without its heel has lost its "
+                                 "heel marker: its heel labels are labelled again with the far foot's visibility "
                                  "prior turned round (absent_far_heel_prior), frames; 0 = version 1.36")
         border_foot_cost: float = Field(
             0.25, ge=0, description="feet (version 1.31): a heel label within one foot length of the image edge the "

@@ -48,6 +48,11 @@ def test_a_run_between_whole_triangles_is_judged_on_its_own() -> None:
     assert not flagged[25:].any()
 
 
+def test_a_trial_without_a_whole_triangle_is_one_run() -> None:
+    prior = absent_far_heel_prior(_lab("l" * 3 + "w" * 6 + "l" * 10), 0.5, 5)
+    assert prior is not None and (prior[:, 4] > 0).all()  # the lone heels before the evidence too
+
+
 def test_no_evidence_keeps_the_prior() -> None:
     assert absent_far_heel_prior(_lab("l" * 60), 0.5, 5) is None  # the prior's own lone heels are no evidence
     assert absent_far_heel_prior(_lab("h" * 60), 0.5, 5) is None  # nor a heel beside one other marker
