@@ -57,6 +57,8 @@ API_KEY_PREFIX = "kgk_"
 #: usernames with recent failed log-ins kept before the expired ones are dropped
 _FAILURES_PRUNE_AT = 10_000
 TRANSPORT_SECRET = "transport-x25519"
+#: a transport key replaced by a rotation: ``transport-x25519:<kid>``, accepted until its grace ends
+PREVIOUS_TRANSPORT_PREFIX = TRANSPORT_SECRET + ":"
 
 
 class ServiceError(Exception):
@@ -113,6 +115,9 @@ class Settings:
     login_window_s: float = 300.0
     #: Time a retirement of master keys waits for uploads that wrapped with the old key to commit, s.
     key_retire_grace_s: float = 2.0
+    #: After a transport key rotation, uploads sealed for the previous key are accepted this long, s
+    #: (rows a dispatcher queued while the server was down, sealed with the key it had then).
+    transport_grace_s: float = 30 * 86400.0
 
 
 @dataclass(frozen=True)
@@ -191,7 +196,9 @@ class Service:
         self.keyring = crypto.Keyring.load(settings.key_file, create=settings.create_key)
         self._keyring_lock = threading.Lock()
         self._keyring_stamp = _file_stamp(self.keyring.path)
-        self._transport_priv, self.transport_public = self._load_transport_key()
+        #: transport private keys opened so far, by key id, with the time they are accepted until (None: current)
+        self._transport_privs: dict[str, tuple[bytes, float | None]] = {}
+        self._load_transport_key()
         self.rebind_legacy_records()
         self._failures: dict[str, list[float]] = {}
         self._dummy: str | None = None
@@ -216,6 +223,83 @@ class Service:
             fields = crypto.open_record(self.keyring, crypto.Envelope(row.ciphertext, row.wrapped_key,
                                                                       row.key_version), TRANSPORT_SECRET)
             return crypto.b64d(fields["key"]), row.public
+
+    @property
+    def transport_public(self) -> str:
+        """The current transport public key (base64), read from the database: a rotation by another
+        process (``kinegait server rotate-transport-key``) is published at once."""
+        with self.sessions() as s:
+            pub = s.scalar(select(ServerSecret.public).where(ServerSecret.name == TRANSPORT_SECRET))
+        if pub is None:
+            return self._load_transport_key()[1]
+        return str(pub)
+
+    def _transport_priv(self, kid: str | None) -> bytes:
+        """The private key a sealed box names (``kid``; None: the current one); a key retired by a
+        rotation is accepted until its grace period ends (``Settings.transport_grace_s``)."""
+        with self.sessions() as s:
+            rows = {r.name: r for r in s.scalars(select(ServerSecret).where(
+                (ServerSecret.name == TRANSPORT_SECRET) | ServerSecret.name.startswith(PREVIOUS_TRANSPORT_PREFIX)))}
+            current = rows.get(TRANSPORT_SECRET)
+            if current is None:
+                raise crypto.CryptoError("this server has no transport key yet (restart it)")
+            current_kid = crypto.key_id(crypto.b64d(current.public))
+            kid = kid or current_kid
+            name = TRANSPORT_SECRET if kid == current_kid else PREVIOUS_TRANSPORT_PREFIX + kid
+            row = rows.get(name)
+            if row is None:
+                raise crypto.CryptoError(f"made for transport key {kid}, which this server does not have (its key is "
+                                         f"{current_kid}: fetch /api/v1/transport-key again)")
+            if kid not in self._transport_privs or (name == TRANSPORT_SECRET) != (self._transport_privs[kid][1] is None):
+                ring = self.current_keyring()
+                fields = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version),
+                                            name)
+                until = fields.get("accept_until")
+                self._transport_privs[kid] = (crypto.b64d(fields["key"]), None if until is None else float(until))
+        priv, until = self._transport_privs[kid]
+        if until is not None and time.time() > until:
+            when = dt.datetime.fromtimestamp(until, dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+            raise crypto.CryptoError(f"made for transport key {kid}, replaced by {current_kid} and accepted until "
+                                     f"{when} only (fetch /api/v1/transport-key again and seal them anew)")
+        return priv
+
+    def rotate_transport_key(self, grace_s: float | None = None) -> dict[str, Any]:
+        """A new transport key pair; uploads sealed for the one it replaces are accepted for ``grace_s``
+        (default ``settings.transport_grace_s``). Previous keys whose grace ended are deleted."""
+        grace = self.settings.transport_grace_s if grace_s is None else grace_s
+        ring = self.current_keyring()
+        now = time.time()
+        with self.sessions() as s:
+            row = s.get(ServerSecret, TRANSPORT_SECRET)
+            if row is None:
+                raise ServiceError(409, "this server has no transport key yet (start it once)")
+            old = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version),
+                                     TRANSPORT_SECRET)
+            old_kid = crypto.key_id(crypto.b64d(row.public))
+            dropped = []
+            for prev in s.scalars(select(ServerSecret).where(ServerSecret.name.startswith(PREVIOUS_TRANSPORT_PREFIX))):
+                f = crypto.open_record(ring, crypto.Envelope(prev.ciphertext, prev.wrapped_key, prev.key_version),
+                                       prev.name)
+                if float(f.get("accept_until") or 0) < now:
+                    dropped.append(prev.name[len(PREVIOUS_TRANSPORT_PREFIX):])
+                    s.delete(prev)
+            prev_name = PREVIOUS_TRANSPORT_PREFIX + old_kid
+            env = crypto.seal_record(ring, {"key": old["key"], "accept_until": now + grace}, prev_name)
+            s.merge(ServerSecret(name=prev_name, ciphertext=env.ciphertext, wrapped_key=env.wrapped_key,
+                                 key_version=env.key_version, public=row.public))
+            priv, pub = crypto.transport_keypair()
+            env = crypto.seal_record(ring, {"key": crypto.b64e(priv)}, TRANSPORT_SECRET)
+            # compare and set: two rotations at once would otherwise both retire the same key
+            done = s.execute(update(ServerSecret).where(ServerSecret.name == TRANSPORT_SECRET,
+                                                        ServerSecret.wrapped_key == row.wrapped_key)
+                             .values(ciphertext=env.ciphertext, wrapped_key=env.wrapped_key,
+                                     key_version=env.key_version, public=crypto.b64e(pub)))
+            if not done.rowcount:  # type: ignore[attr-defined]
+                s.rollback()
+                raise ServiceError(409, "the transport key was changed meanwhile (another rotation?); run it again")
+            s.commit()
+        return {"kid": crypto.key_id(pub), "previous": old_kid, "previous_accepted_until": now + grace,
+                "dropped": dropped}
 
     def current_keyring(self) -> crypto.Keyring:
         """The keyring, reloaded when its key file changed since it was read.
@@ -623,7 +707,8 @@ class Service:
             raise bad("patient: give either 'sealed' or 'personal', not both")
         if sealed is not None:
             try:
-                fields = crypto.open_sealed(self._transport_priv, sealed)
+                kid = sealed.get("kid") if isinstance(sealed, dict) else None
+                fields = crypto.open_sealed(self._transport_priv(kid if isinstance(kid, str) else None), sealed)
             except crypto.CryptoError as exc:
                 raise bad(f"patient.sealed: {exc}") from None
         elif plain is not None:

@@ -199,6 +199,18 @@ def rotate_key(retire: bool = typer.Option(False, help="also drop master key ver
         typer.echo(f"retired versions: {svc.retire_old_keys() or 'none'}")
 
 
+@server_app.command("rotate-transport-key")
+def rotate_transport_key(grace_days: float = typer.Option(30.0, min=0.0, help="days uploads sealed for the "
+                                                                             "replaced key are still accepted"),
+                         db: str = DbOpt, key_file: Path = KeyOpt) -> None:
+    """Replace the transport key that dispatchers seal personal fields for (they fetch the new one
+    at their next upload; rows they queued sealed for the old one are accepted for --grace-days)."""
+    svc = _service(db, key_file)
+    out = _run(svc.rotate_transport_key, grace_days * 86400)
+    typer.echo(f"transport key {out['kid']} active; {out['previous']} accepted for {grace_days:g} more days"
+               + (f"; dropped {', '.join(out['dropped'])} (grace over)" if out["dropped"] else ""))
+
+
 @server_app.command("demo")
 def demo(clinic: str = typer.Option("Demo Clinic", help="clinic of the synthetic patients (created when missing)"),
          patients: int = typer.Option(3, min=1, max=100, help="synthetic patients to add"),
