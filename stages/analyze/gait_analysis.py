@@ -55,9 +55,10 @@ class GaitAnalysis(AnalyzeStage):
     """Gait events, knee angle, steps/strides, stance/swing and symmetry from marker trajectories."""
 
     name = "gait-analysis"
-    version = "7"  # 4: spatiotemporal 2's inter-ASIS distance (hip_marker 'asis': >= 10 frames, 0.15-0.40 m);
+    version = "8"  # 4: spatiotemporal 2's inter-ASIS distance (hip_marker 'asis': >= 10 frames, 0.15-0.40 m);
     # 5: spatiotemporal 3's null SD of a single value (was 0.0); 6: spatiotemporal 4's quality wording;
-    # 7: spatiotemporal 5's knee peak flexion only from a stride whose swing has the knee angle throughout
+    # 7: spatiotemporal 5's knee peak flexion only from a stride whose swing has the knee angle throughout;
+    # 8: spatiotemporal 6's: or whose largest value lies in the swing between known samples
     Config = GaitAnalysisConfig
 
     @classmethod

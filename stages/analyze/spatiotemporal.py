@@ -86,6 +86,27 @@ def symmetry_index(right: float | None, left: float | None) -> float | None:
     return float((right - left) / (0.5 * (right + left)) * 100.0)
 
 
+def knee_peak_deg(curve: np.ndarray, in_swing: np.ndarray) -> float | None:
+    """A stride's peak knee flexion, deg: the largest value of its normalised knee curve ``curve``
+    (deg, NaN = unknown), or None where the peak may lie where the knee angle is missing.
+
+    The peak is a swing value: where part of the swing is unknown (an unfilled knee or ankle gap) the
+    largest value left is not the peak (a hemiparetic's unaffected knee read 51.7 deg against the
+    truth's 58.4 with the swing's peak in the gap; spatiotemporal 5). Swing flexion has one maximum,
+    so a largest value inside the swing (``in_swing``, bool per sample) with known samples on both
+    sides is that maximum, whatever is missing elsewhere (spatiotemporal 6: a gap in terminal swing
+    after the peak dropped a peak that was seen)."""
+    known = np.isfinite(curve)
+    if not known.any() or not in_swing.any():
+        return None
+    if known[in_swing].all():
+        return float(np.nanmax(curve))
+    i = int(np.nanargmax(curve))
+    if in_swing[i] and 0 < i < len(curve) - 1 and known[i - 1] and known[i + 1]:
+        return float(curve[i])
+    return None
+
+
 def flat_foot_position(time_s: np.ndarray, heel_h: np.ndarray, start_s: float, end_s: float,
                        window_s: float) -> float | None:
     """psi: the mean forward heel position in the most stable ``window_s`` window of [start, end]."""
@@ -127,7 +148,8 @@ def analyze_trial(trial: SagittalTrial, events: list[dict], cfg: SpatioTemporalC
     """Steps, strides, summary, normalised knee curves and exclusions for one trial.
 
     ``knee`` maps side -> knee angle (deg) on ``trial.time_s``. Returns a dict with keys
-    ``steps``, ``strides``, ``excluded``, ``cycles`` (side -> (n, points) array), ``summary``.
+    ``steps``, ``strides``, ``excluded``, ``cycles`` (side -> (n, points) array), ``summary`` and
+    ``notes`` (quality notes for the report, e.g. a stride without its knee peak flexion).
     """
     t = trial.time_s
     ev = sorted(events, key=lambda e: e["time_s"])
@@ -206,11 +228,9 @@ def analyze_trial(trial: SagittalTrial, events: list[dict], cfg: SpatioTemporalC
                           "terminal_swing": pct(t_off + 2 * swing / 3)}
             curve = normalise_cycle(t, knee[s], t0, t1, cfg.cycle_points)
             cycles[s].append(curve)
-            # the peak flexion is a swing value: where the knee angle is missing in part of the swing
-            # (an unfilled knee or ankle gap), the largest value left is not the peak (a hemiparetic's
-            # unaffected knee read 51.7 deg against the truth's 58.4 with the swing's peak in the gap)
-            swing_part = curve[np.linspace(0.0, 100.0, cfg.cycle_points) >= 100.0 * stance / dur]
-            peak = float(np.nanmax(curve)) if swing_part.size and np.isfinite(swing_part).all() else None
+            in_swing = np.linspace(0.0, 100.0, cfg.cycle_points) >= 100.0 * stance / dur
+            swing_part = curve[in_swing]
+            peak = knee_peak_deg(curve, in_swing)
             if peak is None and np.isfinite(curve).any():
                 notes.append(f"{s} stride at {t0:.2f} s: no knee peak flexion, the knee angle is missing in "
                              f"{100 * float(np.mean(~np.isfinite(swing_part))):.0f} % of its swing")
@@ -444,8 +464,9 @@ class SpatioTemporal(AnalyzeStage):
     # (was "leaves the valid scene region ... frames invalid") and "gap-filled positions"; an unfilled gap's
     # note gives the time between the samples around it, which the fill's max_gap_s limits
     # 5: a stride's knee peak flexion is null where the knee angle is missing in part of its swing (the largest
-    # value left was reported, 7 deg low on a hemiparetic trial), with a quality note
-    version = "5"
+    # value left was reported, 7 deg low on a hemiparetic trial), with a quality note; 6: ... unless the largest
+    # value lies in the swing with known samples on both sides (knee_peak_deg: a gap after the peak dropped a seen peak)
+    version = "6"
     inputs: ClassVar = {"markers": Port(Markers, "filled marker trajectories"),
                         "events": Port(GaitEvents, "heel strikes and toe offs")}
     Config = SpatioTemporalConfig

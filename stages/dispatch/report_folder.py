@@ -674,8 +674,6 @@ class ReportFolder(DispatchStage):
         write_atomic(root / "cohort.html", cohort_html(cols, flat, failed))
         return notes
 
-        return notes
-
 
 def empty_report_note(trial_id: str, rep: dict[str, Any], report_html: Path) -> str | None:
     """What the run tells the user about a trial whose report has no complete stride, or None. A

@@ -182,3 +182,39 @@ def test_no_knee_peak_from_a_swing_with_a_knee_gap(tmp_path) -> None:
     assert stat["n"] == len(others) and stat["mean"] == pytest.approx(np.mean(others))
     # the right side, untouched, keeps every stride's peak
     assert all(s["knee_peak_flexion_deg"] is not None for s in rep["strides"] if s["side"] == "R")
+
+
+def test_a_knee_gap_after_the_seen_peak_keeps_the_peak(tmp_path) -> None:
+    """spatiotemporal 6: an unfilled knee gap from terminal swing (after the peak) into the next stance
+    left the peak itself seen; version 5 dropped it and the side's mean lost a valid stride."""
+    ctx = StageContext(trial=TrialInfo(trial_id="t", subject_id="S1"), out_dir=tmp_path)
+    m, _ = walker_markers(6.0, rate_hz=30.0)
+    full = GaitAnalysis().run(ctx, markers=m)["gait"].report
+    stride = [s for s in full["strides"] if s["side"] == "L"][1]
+    t = np.asarray(m.time_s)
+    pos = np.array(m.position_m)
+    pos[(t > stride["end_s"] - 0.10) & (t < stride["end_s"] + 0.32), m.labels.index("L_KNE")] = np.nan
+    filled = BezierFill().run(ctx, markers=m.replace(position_m=pos))["markers"]
+    rep = GaitAnalysis().run(ctx, markers=filled)["gait"].report
+    hit = [s for s in rep["strides"] if s["side"] == "L" and abs(s["start_s"] - stride["start_s"]) < 0.02]
+    assert len(hit) == 1
+    assert hit[0]["knee_peak_flexion_deg"] == pytest.approx(stride["knee_peak_flexion_deg"], abs=0.5)
+
+
+def test_knee_peak_deg_needs_the_peak_seen_in_the_swing() -> None:
+    from kinegait.stages.analyze.spatiotemporal import knee_peak_deg
+
+    x = np.linspace(0, 100, 101)
+    curve = 10 + 50 * np.exp(-(((x - 72) / 12) ** 2))  # one swing peak of 60 deg at 72 %
+    swing = x >= 60
+    assert knee_peak_deg(curve, swing) == pytest.approx(60.0)
+    after = curve.copy()
+    after[90:] = np.nan  # missing after the peak
+    assert knee_peak_deg(after, swing) == pytest.approx(60.0)
+    over = curve.copy()
+    over[65:80] = np.nan  # the peak in the gap: the largest value left (at the gap's edge) is not it
+    assert knee_peak_deg(over, swing) is None
+    stance_only = curve.copy()
+    stance_only[60:] = np.nan  # no swing seen: the stance's largest value is no swing peak
+    assert knee_peak_deg(stance_only, swing) is None
+    assert knee_peak_deg(np.full(101, np.nan), swing) is None
