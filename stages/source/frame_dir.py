@@ -27,6 +27,7 @@ import difflib
 import io
 import itertools
 import json
+import math
 import os
 import re
 import shutil
@@ -291,6 +292,14 @@ class FrameDirReader(RecordingReader):
         elif calib.is_file():
             k = read_calib_ir_yaml(calib)
             details["intrinsics"] = CALIB_NAME
+            focal_ok = all(math.isfinite(f) and f > 0 for f in (k.fx, k.fy))  # else check_meta names the focal length
+            for key, v, size, side in (("cx", k.cx, m.width, "wide"), ("cy", k.cy, m.height, "high")):
+                if focal_ok and math.isfinite(v) and not 0 <= v <= size:
+                    # iai_kinect2 writes calib_color.yaml (1920 x 1080) beside calib_ir.yaml: a copy of the one for
+                    # the other gave every pixel a wrong ray, and the run went on to wrong figures
+                    raise RecordingError(f"{calib}: principal point {key} = {v:g} px lies outside the {size} px {side} "
+                                         "IR image, expected a point inside it (the colour camera's calibration, "
+                                         "calib_color.yaml, copied as calib_ir.yaml?)")
         else:
             raise RecordingError(f"{meta_file}: no 'intrinsics' and no {CALIB_NAME} in {self.path}")
         if self.timestamp_shift_us:

@@ -53,3 +53,17 @@ def test_recording_whose_images_never_pair_says_why_it_has_no_frames(tmp_path: P
     with pytest.raises(RecordingError, match=r"r\.bag: no frames \(4 IR or depth image\(s\) without a partner at the "
                                              r"same time: one of the two streams is missing"):
         import_recording(bag, tmp_path / "t.zarr")
+
+
+def test_calib_ir_yaml_of_another_camera_is_refused(tmp_path: Path) -> None:
+    """iai_kinect2 writes calib_color.yaml (1920 x 1080) beside calib_ir.yaml; the colour one copied as the IR
+    one was read, every pixel's ray wrong."""
+    d = write_frame_dir(tmp_path / "rec", _frames(3), _frames(3), np.arange(3) * 33_333, write_meta=False)
+    colour = KINECT_V2_DEFAULT_INTRINSICS.model_copy(update={"fx": 1060.0, "fy": 1060.0, "cx": 959.5, "cy": 539.5})
+    write_calib_ir_yaml(d / "calib_ir.yaml", colour)
+    with pytest.raises(RecordingError, match=r"rec/calib_ir\.yaml: principal point cx = 959\.5 px lies outside the 512 "
+                                             r"px wide IR image.*calib_color\.yaml, copied as calib_ir\.yaml\?"):
+        import_recording(d, tmp_path / "t.zarr")
+    write_calib_ir_yaml(d / "calib_ir.yaml", KINECT_V2_DEFAULT_INTRINSICS)
+    import_recording(d, tmp_path / "ok.zarr")
+    assert TrialStore.open(tmp_path / "ok.zarr").info.intrinsics.cx == pytest.approx(KINECT_V2_DEFAULT_INTRINSICS.cx)
