@@ -259,32 +259,55 @@ def _transport_key(shared: bytes, epk: bytes, rpk: bytes) -> bytes:
     return HKDF(algorithm=hashes.SHA256(), length=KEY_BYTES, salt=epk + rpk, info=_SEAL_INFO).derive(shared)
 
 
-def seal_for(server_public_b64: str, fields: dict[str, Any]) -> dict[str, str]:
-    """Seal ``fields`` for the holder of the X25519 private key (ECIES-style sealed box)."""
+def _seal_aad(bind: dict[str, str] | None) -> bytes:
+    """The sealed box's associated data: the record it is for (``bind``), when it names one."""
+    if bind is None:  # a box of a dispatcher before the binding
+        return _SEAL_INFO
+    return _SEAL_INFO + b"|" + json.dumps(bind, sort_keys=True, separators=(",", ":")).encode()
+
+
+def seal_for(server_public_b64: str, fields: dict[str, Any], code: str | None = None) -> dict[str, Any]:
+    """Seal ``fields`` for the holder of the X25519 private key (ECIES-style sealed box); with
+    ``code`` (the patient's code in the upload) bound to that patient: the server refuses the box
+    in an upload of another patient (a box moved between uploads gave one patient another's name)."""
     rpk = b64d(server_public_b64, "server transport public key")
     if len(rpk) != 32:
         raise CryptoError(f"server transport public key has {len(rpk)} bytes, expected 32")
     eph = X25519PrivateKey.generate()
     epk = eph.public_key().public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
     key = _transport_key(eph.exchange(X25519PublicKey.from_public_bytes(rpk)), epk, rpk)
-    blob = _gcm_encrypt(key, json.dumps(fields, sort_keys=True).encode(), _SEAL_INFO)
-    return {"alg": SEAL_ALG, "kid": key_id(rpk), "epk": b64e(epk), "ct": b64e(blob)}
+    bind = None if code is None else {"patient.code": code}
+    blob = _gcm_encrypt(key, json.dumps(fields, sort_keys=True).encode(), _seal_aad(bind))
+    box: dict[str, Any] = {"alg": SEAL_ALG, "kid": key_id(rpk), "epk": b64e(epk), "ct": b64e(blob)}
+    if bind is not None:
+        box["bind"] = bind
+    return box
 
 
-def open_sealed(raw_priv: bytes, sealed: dict[str, Any]) -> dict[str, Any]:
-    """Open a sealed box made by :func:`seal_for`; raises :class:`CryptoError` with the reason."""
+def open_sealed(raw_priv: bytes, sealed: dict[str, Any], code: str | None = None) -> dict[str, Any]:
+    """Open a sealed box made by :func:`seal_for`; raises :class:`CryptoError` with the reason.
+
+    A box bound to a patient code opens only for that ``code``; one without a binding (made by a
+    dispatcher before the binding) opens as before."""
     if not isinstance(sealed, dict) or sealed.get("alg") != SEAL_ALG:
         raise CryptoError(f"sealed personal data: expected alg {SEAL_ALG!r}, got {sealed!r:.80}")
     rpk = public_from_private(raw_priv)
     if sealed.get("kid") not in (None, key_id(rpk)):
         raise CryptoError(f"sealed personal data: made for transport key {sealed.get('kid')}, "
                           f"this server's key is {key_id(rpk)} (fetch /api/v1/transport-key again)")
+    bind = sealed.get("bind")
+    if bind is not None:
+        if not isinstance(bind, dict) or set(bind) != {"patient.code"} or not isinstance(bind["patient.code"], str):
+            raise CryptoError("sealed personal data: 'bind' must be {'patient.code': CODE}")
+        if code is not None and bind["patient.code"] != code:
+            raise CryptoError(f"sealed personal data: sealed for patient code {bind['patient.code']!r}, not for "
+                              f"{code!r} of this upload (a box of another upload?)")
     epk = b64d(str(sealed.get("epk", "")), "sealed epk")
     if len(epk) != 32:
         raise CryptoError("sealed personal data: epk must be 32 bytes")
     key = _transport_key(X25519PrivateKey.from_private_bytes(raw_priv).exchange(X25519PublicKey.from_public_bytes(epk)),
                          epk, rpk)
-    plain = _gcm_decrypt(key, b64d(str(sealed.get("ct", "")), "sealed ct"), _SEAL_INFO, "sealed personal data")
+    plain = _gcm_decrypt(key, b64d(str(sealed.get("ct", "")), "sealed ct"), _seal_aad(bind), "sealed personal data")
     try:
         out = json.loads(plain)
     except ValueError as exc:

@@ -708,7 +708,8 @@ class Service:
         if sealed is not None:
             try:
                 kid = sealed.get("kid") if isinstance(sealed, dict) else None
-                fields = crypto.open_sealed(self._transport_priv(kid if isinstance(kid, str) else None), sealed)
+                fields = crypto.open_sealed(self._transport_priv(kid if isinstance(kid, str) else None), sealed,
+                                            code=str(patient.get("code")))
             except crypto.CryptoError as exc:
                 raise bad(f"patient.sealed: {exc}") from None
         elif plain is not None:

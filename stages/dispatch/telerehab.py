@@ -263,7 +263,7 @@ class Sender:
                         return SendResult(ok=False, error=f"outbox row {item.key}: its personal fields are sealed "
                                                           "at rest and this sender has no outbox to open them",
                                           hold=True)
-                    sealed = seal_for(self.transport_key(), fields)
+                    sealed = seal_for(self.transport_key(), fields, code=str(meta["patient"]["code"]))
                     if self.outbox is not None:
                         # The copy sealed at rest is replaced by the one sealed for the server as soon as its key is known.
                         self.outbox.set_personal(item.key, sealed, sealed=True)
@@ -440,7 +440,7 @@ class Telerehab(DispatchStage):
         if personal and pub:
             from kinegait.server.crypto import seal_for
 
-            stored, sealed = seal_for(pub, personal), True
+            stored, sealed = seal_for(pub, personal, code=str(meta["patient"]["code"])), True
         try:
             outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files)
         except BaseException:

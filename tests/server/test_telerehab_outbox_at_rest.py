@@ -104,6 +104,7 @@ def test_sealed_for_the_server_before_the_row_is_written(tmp_path: Path, monkeyp
     (item,) = Outbox(out / "telerehab-outbox.sqlite").items("pending")
     assert item.personal_sealed and not item.personal_at_rest
     assert crypto.open_sealed(priv, item.personal)["name"] == "Harriet Quimby 0"  # type: ignore[arg-type]
+    assert item.personal["bind"] == {"patient.code": item.metadata["patient"]["code"]}  # type: ignore[index]
     assert _in_clear(out, _values(0)) == []
 
 

@@ -84,9 +84,9 @@ def test_the_dispatcher_seals_for_the_new_key(world, tmp_path: Path, monkeypatch
     sender = Sender("http://127.0.0.1:8765", world.tokens["dispA"], outbox=box)
     real_seal = crypto.seal_for
 
-    def spy(pub: str, fields):  # type: ignore[no-untyped-def]
+    def spy(pub: str, fields, **kw):  # type: ignore[no-untyped-def]
         seen.append(crypto.key_id(crypto.b64d(pub)))
-        return real_seal(pub, fields)
+        return real_seal(pub, fields, **kw)
 
     monkeypatch.setattr(crypto, "seal_for", spy)
     for key in ("k-old", "k-rest"):
