@@ -278,12 +278,15 @@ def _c3d_header(path: Path) -> tuple[int, int] | None:
     A last frame of 65535 is the long-capture convention (TRIAL:ACTUAL_END_FIELD): frames -1 then
     (not checked).
     """
-    with path.open("rb") as f:
-        head = f.read(512)
-        if len(head) < 20 or head[0] < 2:
-            return None
-        f.seek((head[0] - 1) * 512)
-        pblock = f.read(4)
+    try:
+        with path.open("rb") as f:
+            head = f.read(512)
+            if len(head) < 20 or head[0] < 2:
+                return None
+            f.seek((head[0] - 1) * 512)
+            pblock = f.read(4)
+    except OSError as exc:  # read before ezc3d, whose message named the file: keep it one
+        raise MotionFileError(f"{path}: cannot read C3D: {exc}") from exc
     if len(pblock) < 4:
         return None
     order = ">" if pblock[3] - 83 == 3 else "<"  # processor 3 (MIPS) is big-endian

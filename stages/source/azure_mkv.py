@@ -148,14 +148,20 @@ class AzureMkvReader(RecordingReader):
         p = Path(path)
         if not (p.is_file() and p.suffix.lower() == ".mkv"):
             return False
-        with p.open("rb") as f:
-            return f.read(4) == EBML_MAGIC
+        try:
+            with p.open("rb") as f:
+                return f.read(4) == EBML_MAGIC
+        except OSError:  # an .mkv that cannot be read: the reader says why (detection raised a bare PermissionError)
+            return True
 
     def _open(self) -> Any:
         import av
 
         if self._container is None:
-            why = matroska_truncation(self.path)
+            try:
+                why = matroska_truncation(self.path)
+            except OSError as exc:
+                raise RecordingError(f"{self.path}: cannot read: {exc}") from exc
             if why is not None:
                 raise RecordingError(f"{self.path}: truncated or not Matroska: {why}")
             try:

@@ -122,7 +122,11 @@ def scan_frame_files(directory: Path) -> tuple[list[int], dict[int, Path], dict[
     """Frame numbers with both images, and the IR and depth file of each; mismatches are errors."""
     ir: dict[int, Path] = {}
     depth: dict[int, Path] = {}
-    for entry in os.scandir(directory):
+    try:
+        entries = list(os.scandir(directory))
+    except OSError as exc:  # a folder that cannot be listed: was a bare PermissionError
+        raise RecordingError(f"{directory}: cannot list the frame files: {exc}") from exc
+    for entry in entries:
         m = FRAME_RE.match(entry.name)
         if not m:
             continue
@@ -214,9 +218,12 @@ def read_png16(path: Path) -> np.ndarray:
     """A 16-bit single-channel PNG as a uint16 array; errors name the file."""
     if path.is_dir():  # a frame name taken by a folder was reported as "no such file"
         raise RecordingError(f"{path}: is a folder, expected a 16-bit single-channel PNG")
-    data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
-    if data is None:
+    if not path.is_file():
         raise RecordingError(f"{path}: no such file")
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:  # an unreadable frame (permissions) was a bare PermissionError traceback
+        raise RecordingError(f"{path}: cannot read: {exc}") from exc
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise RecordingError(f"{path}: unreadable (not a PNG, or truncated)")
@@ -245,7 +252,10 @@ class FrameDirReader(RecordingReader):
             return False
         if not ((p / META_NAME).is_file() or (p / CALIB_NAME).is_file()):
             return False
-        return any(FRAME_RE.match(e.name) for e in os.scandir(p))
+        try:
+            return any(FRAME_RE.match(e.name) for e in os.scandir(p))
+        except OSError:  # a frame directory that cannot be listed: the reader says why
+            return True
 
     @cached_property
     def meta(self) -> RecordingMeta:
