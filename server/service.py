@@ -829,11 +829,12 @@ class Service:
         names = ("speed_m_per_s", "step_length_si_pct", "peak_swing_knee_L_deg", "peak_swing_knee_R_deg")
         for (cond, label), rs in sorted(groups.items()):
             n_pat = len({r[2] for r in rs})
-            item: dict[str, Any] = {"condition": cond, "visit": label, "patients": n_pat, "visits": len(rs)}
             if n_pat < self.settings.research_min_group:
-                item["suppressed"] = f"fewer than {self.settings.research_min_group} patients"
-                out.append(item)
+                # without its counts: "1 patient with condition X at visit Y" is what suppression hides
+                out.append({"condition": cond, "visit": label,
+                            "suppressed": f"fewer than {self.settings.research_min_group} patients"})
                 continue
+            item: dict[str, Any] = {"condition": cond, "visit": label, "patients": n_pat, "visits": len(rs)}
             for i, name in enumerate(names, start=3):
                 vals = np.array([r[i] for r in rs if r[i] is not None], float)
                 item[name] = {"mean": float(vals.mean()) if vals.size else None,

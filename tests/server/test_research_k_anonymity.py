@@ -55,7 +55,10 @@ def test_a_group_of_4_patients_is_suppressed_one_of_5_is_not(world) -> None:  # 
     # the cohort aggregates use the same k
     cohort = world.client.get("/api/v1/research/cohort", headers=world.h("research")).json()
     by = {(g["condition"], g["visit"]): g for g in cohort["groups"]}
-    assert "suppressed" not in by[("parkinson", "week6")] and "suppressed" in by[("post-stroke", "week0")]
+    assert "suppressed" not in by[("parkinson", "week6")] and by[("parkinson", "week6")]["patients"] == 4
+    # a suppressed group's counts are not given either (3 patients with that condition and visit)
+    assert by[("post-stroke", "week0")] == {"condition": "post-stroke", "visit": "week0",
+                                            "suppressed": "fewer than 4 patients"}
 
 
 def test_days_count_from_the_first_visit_whatever_k(world) -> None:  # type: ignore[no-untyped-def]
