@@ -112,7 +112,8 @@ class Keyring:
 
     @classmethod
     def load(cls, path: Path | None = None, *, create: bool = False) -> Keyring:
-        """From ``KINEGAIT_MASTER_KEY`` when set, else from ``path`` (created 0600 when ``create``)."""
+        """From ``KINEGAIT_MASTER_KEY`` when set, else from ``path`` (created 0600 when ``create``); loading
+        from ``path`` removes the temporaries a crashed save left beside it (:func:`remove_stale_temporaries`)."""
         env = os.environ.get(MASTER_KEY_ENV)
         if env:
             return cls.parse(env, f"${MASTER_KEY_ENV}")
@@ -127,6 +128,8 @@ class Keyring:
             return ring
         ring = cls.parse(path.read_text(), str(path))
         ring.path = path
+        # every start, not only the next save: a crash during a retirement left a copy of the retired keys
+        remove_stale_temporaries(path)
         return ring
 
     def save(self, path: Path | None = None) -> None:

@@ -843,15 +843,19 @@ class Service:
         return out
 
     def research_export(self, who: Principal) -> dict[str, Any]:
-        """One row per visit with the patient's pseudonymous id, days since their first visit and
-        measures, under ``rows``; and under ``suppression`` what was left out.
+        """One row per visit with the patient's pseudonymous id, days since their first exported visit
+        and measures, under ``rows``; and under ``suppression`` what was left out.
 
         Condition and visit label are the quasi-identifiers (a rare condition, or a label given to
-        one visit, can name its patient to someone who knows who was seen there): the rows of a
-        (condition, visit) group of fewer than ``settings.research_min_group`` (k) distinct
-        patients are suppressed, as in :meth:`cohort_aggregates`, and counted in ``suppression``.
-        The days since a patient's first visit count from the first of all their visits, the
-        suppressed ones included (the same day numbers whatever k is)."""
+        one visit, can name its patient to someone who knows who was seen there). Two rules, k =
+        ``settings.research_min_group``: the rows of a (condition, visit) group of fewer than k
+        distinct patients are suppressed, as in :meth:`cohort_aggregates`; then, since a patient's
+        rows are linked by the pseudonymous id, a patient whose remaining set of (condition, visit)
+        pairs fewer than k patients share is suppressed whole (two groups of 5 with one patient in
+        both single that patient out). Every exported patient thus shares their whole profile with
+        at least k - 1 others, and every exported group has at least k patients. Days count from the
+        patient's first exported visit (a day 55 counted from a suppressed visit told of that visit).
+        Exact day offsets are not generalised: the export is pseudonymous, not anonymous."""
         require_research(who)
         k = self.settings.research_min_group
         with self.sessions() as s:
@@ -863,26 +867,35 @@ class Service:
             for r in rows:
                 patients.setdefault((r[2], r[3]), set()).add(r[0])
             small = {g for g, ps in patients.items() if len(ps) < k}
-            n_out = sum(1 for r in rows if (r[2], r[3]) in small)
+            profile: dict[str, frozenset[tuple[str, str]]] = {}
+            for r in rows:
+                if (r[2], r[3]) not in small:
+                    profile[r[0]] = profile.get(r[0], frozenset()) | {(r[2], r[3])}
+            sharing: dict[frozenset[tuple[str, str]], int] = {}
+            for prof in profile.values():
+                sharing[prof] = sharing.get(prof, 0) + 1
+            rare = {pid for pid, prof in profile.items() if sharing[prof] < k}
+            kept = [r for r in rows if (r[2], r[3]) not in small and r[0] not in rare]
+            n_out = len(rows) - len(kept)
             # Pseudonymous rows are personal data still (GDPR recital 26): their reads are recorded.
-            self.audit(s, who, "research.export", detail=f"{len(rows) - n_out} visits, {n_out} suppressed "
-                                                         f"in {len(small)} groups of fewer than {k} patients")
+            self.audit(s, who, "research.export", detail=f"{len(kept)} visits, {n_out} suppressed "
+                                                         f"({len(small)} groups and {len(rare)} patient profiles "
+                                                         f"of fewer than {k} patients)")
             s.commit()
         first: dict[str, dt.date] = {}
         out = []
-        for r in rows:
+        for r in kept:
             d = _parse_date(r[1])
             if d is not None:
                 first.setdefault(r[0], d)
-            if (r[2], r[3]) in small:
-                continue
             out.append({"pseudo_id": r[0], "day": (d - first[r[0]]).days if d is not None else None,
                         "condition": r[2], "visit": r[3], "speed_m_per_s": r[4], "step_length_si_pct": r[5],
                         "peak_swing_knee_L_deg": r[6], "peak_swing_knee_R_deg": r[7]})
         return {"rows": out, "suppression": {
             "k": k, "quasi_identifiers": ["condition", "visit"], "groups": len(patients),
-            "suppressed_groups": len(small), "suppressed_rows": n_out,
-            "rule": f"the rows of a (condition, visit) group of fewer than {k} patients are left out"}}
+            "suppressed_groups": len(small), "suppressed_patients": len(rare), "suppressed_rows": n_out,
+            "rule": f"the rows of a (condition, visit) group of fewer than {k} patients are left out, then "
+                    f"the patients whose set of (condition, visit) pairs fewer than {k} patients share"}}
 
     def counts(self) -> dict[str, int]:
         with self.sessions() as s:

@@ -63,3 +63,18 @@ def test_temporaries_a_crash_left_are_removed_by_the_next_save(tmp_path: Path) -
     # a save's own temporary is never left: only the key file and the files above remain
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         ["master.key", in_progress.name, other.name, link.name])
+
+
+def test_temporaries_a_crash_left_are_removed_when_the_key_file_is_loaded(tmp_path: Path) -> None:
+    """The reviewer: a crash during a retirement left a copy of the retired keys until the next rotation;
+    every server start loads the key file and now removes them (the same rules as the save)."""
+    key = tmp_path / "master.key"
+    crypto.Keyring.generate(key).save()
+    crashed = tmp_path / "master.key.k3j_9x0a.tmp"
+    crashed.write_text("copy of the keys being retired")
+    old = time.time() - 3600
+    os.utime(crashed, (old, old))
+    fresh = tmp_path / "master.key.abcdefgh.tmp"  # a concurrent save's, a moment old
+    fresh.write_text("x")
+    crypto.Keyring.load(key)
+    assert not crashed.exists() and fresh.exists()

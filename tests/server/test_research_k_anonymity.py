@@ -61,15 +61,40 @@ def test_a_group_of_4_patients_is_suppressed_one_of_5_is_not(world) -> None:  # 
                                             "suppressed": "fewer than 4 patients"}
 
 
-def test_days_count_from_the_first_visit_whatever_k(world) -> None:  # type: ignore[no-untyped-def]
+def test_days_count_from_the_first_exported_visit(world) -> None:  # type: ignore[no-untyped-def]
+    """A day 55 counted from a suppressed visit told of that visit (the reviewer's finding)."""
     _add_group(world, "stroke", 5)
-    # A001's first visit (2026-01-05) is in the suppressed post-stroke group: its later visit is day 55
+    # A001's first visit (2026-01-05) is in the suppressed post-stroke group (3 patients)
     r = world.upload("dispA", "A001", synthetic_report("A001-v2", "A001", seed=77),
                      visit={"label": "week6", "date": "2026-03-01", "condition": "stroke"})
     assert r.status_code == 201, r.text
     world.svc.settings.research_min_group = 1
-    days = {(r["pseudo_id"], r["condition"]): r["day"] for r in _export(world)["rows"]}
+    every = _export(world)["rows"]
+    a001 = {r["pseudo_id"] for r in every if r["condition"] == "post-stroke"} & {r["pseudo_id"] for r in every if r["day"] == 55}
+    assert len(a001) == 1  # with nothing suppressed, A001's stroke visit is day 55
     world.svc.settings.research_min_group = 5
     kept = _export(world)["rows"]
-    assert kept and all(days[(r["pseudo_id"], r["condition"])] == r["day"] for r in kept)
-    assert sorted(r["day"] for r in kept) == [0, 0, 0, 0, 0, 55]
+    assert len(kept) == 6 and {r["condition"] for r in kept} == {"stroke"}
+    assert [r["day"] for r in kept] == [0] * 6  # A001's too: its first exported visit
+
+
+def test_linked_rows_do_not_single_out_a_patient(world) -> None:  # type: ignore[no-untyped-def]
+    """Two groups of 5 with one patient in both: the rows, linked by the pseudonymous id, name the only
+    patient seen at both visits; every patient whose set of (condition, visit) pairs fewer than k share
+    is left out (here all: 1 with both visits, 4 with only week0, 4 with only week6)."""
+    for i in range(9):
+        code = f"LNK{i:02d}"
+        labels = ["week0", "week6"] if i == 0 else (["week0"] if i < 5 else ["week6"])
+        for v, label in enumerate(labels):
+            r = world.upload("dispA", code, synthetic_report(f"{code}-{label}", code, seed=300 + 10 * i + v),
+                             visit={"label": label, "date": f"2026-04-{1 + 14 * v:02d}", "condition": "ms"})
+            assert r.status_code == 201, r.text
+    world.svc.settings.research_min_group = 5
+    got = _export(world)
+    assert not [r for r in got["rows"] if r["condition"] == "ms"]
+    assert got["suppression"]["suppressed_patients"] == 9
+    world.svc.settings.research_min_group = 4  # profiles of 4: the two single-visit profiles are kept
+    got = _export(world)
+    ms = [r for r in got["rows"] if r["condition"] == "ms"]
+    assert len({r["pseudo_id"] for r in ms}) == 8 and len(ms) == 8
+    assert got["suppression"]["suppressed_patients"] == 1
