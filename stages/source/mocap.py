@@ -78,6 +78,10 @@ class MocapSource(SourceStage):
         if self.config.target_rate_hz:
             t, pos = downsample(t, pos, self.config.target_rate_hz)
             rate = self.config.target_rate_hz
+            if pos.shape[0] < 2:  # a store of one frame was written (a rate in Hz given as a period?)
+                raise ValueError(f"{src}: target_rate_hz {rate:g} Hz leaves {pos.shape[0]} frame of the "
+                                 f"{float(motion.time_s[-1]):.3g} s capture; a walking trial needs at least 2 (the "
+                                 "rate is in Hz)")
         g = store.group("mocap")
         _write(g, "position_m", pos, ("frame", "marker", "xyz"))
         _write(g, "time_s", t, ("frame",))

@@ -70,3 +70,19 @@ def test_npz_event_at_nan_is_refused(tmp_path: Path) -> None:
 def test_c3d_blank_units_are_millimetres(tmp_path: Path) -> None:
     m = load_motion(_c3d(tmp_path / "w.c3d", units=""))
     assert m.meta["original_units"] == "mm" and np.allclose(m.positions_m, _pos_m())
+
+
+def test_target_rate_that_leaves_one_frame_is_refused(tmp_path: Path) -> None:
+    """target_rate_hz 0.05 (a period in s given for a rate) resampled the 0.07 s capture to one frame and wrote it."""
+    from kinegait.stages.source.mocap import MocapSource
+
+    from kinegait.stage import StageContext
+    from kinegait.store import TrialStore
+    from kinegait.trial import TrialInfo
+
+    src = _c3d(tmp_path / "w.c3d")
+    info = TrialInfo(trial_id="x")
+    with pytest.raises(ValueError, match=r"w\.c3d: target_rate_hz 0\.05 Hz leaves 1 frame of the 0\.07 s capture"), \
+            TrialStore.create(tmp_path / "x.zarr", info) as st:
+        MocapSource({"target_rate_hz": 0.05}).materialize(StageContext(trial=info), str(src), st)
+    assert not (tmp_path / "x.zarr").exists()
