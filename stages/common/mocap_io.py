@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -250,25 +251,26 @@ def _c3d_labels(params: dict[str, Any]) -> list[str]:
     return [str(s).strip() for s in labels]
 
 
-#: The values POINT:X_SCREEN / Y_SCREEN may take (the C3D manual).
+#: The values POINT:X_SCREEN / Y_SCREEN take (the C3D manual); 'Z', 'Z+', 'x-' read as these (normalize_axis).
 _SCREEN_AXES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
 
 def _screen_axis(path: Path, point: dict[str, Any], name: str) -> str | None:
     """POINT:X_SCREEN / Y_SCREEN as a signed axis ('+Z'), None when absent or blank.
 
-    Any other value is refused: it was taken as absent and the axes guessed without a word, and
+    The sign may come before or after the letter, or be left out ('Z', 'X-': as 4193efb read them);
+    any other value is refused: it was taken as absent and the axes guessed without a word, and
     there is no option to give the axes instead (the file must be mended or the parameter removed).
     """
     value = point.get(name, {}).get("value")
     if not value or not str(value[0]).strip():
         return None
     text = str(value[0]).strip().upper()
-    if text not in _SCREEN_AXES:
-        raise MotionFileError(f"{path}: POINT:{name} is {str(value[0]).strip()!r}, expected one of "
-                              f"{', '.join(_SCREEN_AXES)} (mend the parameter, e.g. in Mokka, or remove it to have the "
-                              "axes guessed from the markers; no option sets them)")
-    return text
+    if re.fullmatch(r"[+-]?[XYZ]|[XYZ][+-]", text):
+        return normalize_axis(text)
+    raise MotionFileError(f"{path}: POINT:{name} is {str(value[0]).strip()!r}, expected a lab axis such as "
+                          f"{', '.join(_SCREEN_AXES)} or 'Z', 'X-' (mend the parameter, e.g. in Mokka, or remove it "
+                          "to have the axes guessed from the markers; no option sets them)")
 
 
 def _c3d_header(path: Path) -> tuple[int, int] | None:
@@ -499,6 +501,19 @@ def _load_trc(path: Path) -> Motion:
     # time not after the previous row's is a corrupt or concatenated file (it was read in file order)
     constant_time = True
     repeat: tuple[int, str, int] | None = None  # (line, message, rows before it) of the first repeated time
+    # a Time repeating while Frame# rises by one on every row (120 Hz written with 2 decimals): the rows
+    # are placed by Frame# at DataRate, noted (the fault is kept, and raised if Frame# breaks); a Time
+    # going back is refused whatever Frame# says (a damaged or edited file)
+    frame_numbers: list[int | None] = []
+    frames_consecutive = True
+    time_fault: tuple[int, str, int] | None = None
+
+    def bad_time(lineno: int, why: str, n_before: int) -> None:
+        nonlocal time_fault
+        if not frames_consecutive:
+            fail(lineno, why, n_before)
+        time_fault = time_fault or (lineno, why, n_before)
+
     # a file cut inside its last row: that row reads as one leaving out its trailing markers
     cut_line = len(lines) if not text.endswith(("\n", "\r")) else None
     n_cells = ncol
@@ -526,14 +541,24 @@ def _load_trc(path: Path) -> Motion:
             fail(lineno, f"not a number ({exc})")
         if not math.isfinite(t):  # was "SVD did not converge" placing the rows
             fail(lineno, f"Time is {cells[1].strip()!r}, expected a finite time in s")
+        f_no = _frame_number(cells[0])
+        frames_consecutive = frames_consecutive and f_no is not None and (
+            not frame_numbers or f_no == (frame_numbers[-1] or 0) + 1)
+        frame_numbers.append(f_no)
+        if time_fault is not None and not frames_consecutive:
+            fail(*time_fault)
         if times and t <= times[-1]:
             why = _time_back_message(t, times[-1], cells[0], lines[row_lines[-1] - 1], row_lines[-1])
-            if t < times[-1] or not constant_time:
+            if t < times[-1]:
                 fail(lineno, why)
-            repeat = repeat or (lineno, why, len(rows))
+            if not constant_time:
+                bad_time(lineno, why, len(rows))
+            else:
+                repeat = repeat or (lineno, why, len(rows))
         elif times:
             if repeat is not None:  # a Time column that repeats and then goes on: the first repeat is bad
-                fail(repeat[0], repeat[1], repeat[2])
+                bad_time(*repeat)
+                repeat = None
             constant_time = False
         for j in range(n_markers):
             xyz = row[3 * j:3 * j + 3]
@@ -549,8 +574,10 @@ def _load_trc(path: Path) -> Motion:
         row_lines.append(lineno)
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")
-    if row_lines[-1] == cut_line and n_cells < ncol:
-        fail(cut_line, f"the file ends inside this row ({n_cells} of {ncol} cells, no end of line): truncated file?")
+    # A last row without an end of line that leaves out its trailing markers is a complete file
+    # (OpenSim writes no empty cells for them) or one cut between two markers: read, and said
+    # (a cut inside a marker's X/Y/Z is refused above)
+    cut_short = row_lines[-1] == cut_line and n_cells < ncol
     seen_markers = max(0, (max_cells - 2) // 3)  # markers with their three cells in some row
     if 0 < seen_markers < n_markers:
         # each row read as one leaving out its trailing markers: those markers were NaN throughout, unsaid
@@ -568,6 +595,14 @@ def _load_trc(path: Path) -> Motion:
     pos = pos * scale
     meta: dict[str, Any] = {"format": "trc", "path": str(path), "original_units": unit,
                             "time_of_first_frame_in_file_s": times[0]}
+    if cut_short:
+        meta["last_row"] = (f"line {cut_line} ends without an end of line after {n_cells} of {ncol} cells: its "
+                            f"last {(ncol - n_cells) // 3} markers read as missing (or the file was cut there)")
+    if time_fault is not None:
+        meta["time_column"] = (f"ignored: line {time_fault[0]}: {time_fault[1]} Frame# rises by one on every row: "
+                               "rows placed by Frame# at DataRate")
+        f0 = frame_numbers[0] or 0
+        times = [times[0] + ((f or 0) - f0) / rate for f in frame_numbers]
     if encoding != "utf-8":
         meta["text_encoding"] = encoding
     # The Time column places each row: a row missing from the file (a dropped frame) becomes a
@@ -585,7 +620,8 @@ def _load_trc(path: Path) -> Motion:
             meta["data_rate_in_file_hz"] = rate
             rate = grid_rate
     elif len(rows) > 1:
-        meta["time_column"] = "ignored: the Time values do not fit a uniform grid at DataRate; rows taken in order"
+        meta.setdefault("time_column", "ignored: the Time values do not fit a uniform grid at DataRate; rows taken "
+                                       "in order")
     # frames on the Time grid, not rows: a writer may leave dropped frames' rows out
     try:
         n_frames = int(float(hdr.get("NumFrames", "")))

@@ -302,15 +302,15 @@ class AzureMkvReader(RecordingReader):
                     pending[t].pop(old)
                     self.unpaired += 1
             ir, depth = (img, o) if title == "IR" else (o, img)
-            if us + self.start_offset_us < 0:
-                raise RecordingError(f"{self.path}: frame {last_number + 1 if last_number is not None else 0} "
-                                     f"(pts {us} us): device time {us + self.start_offset_us} us with "
-                                     f"K4A_START_OFFSET_NS {self.start_offset_us * 1000}, expected >= 0 (device "
-                                     "timestamps are unsigned; a remuxed file?)")
             first = us if first is None else first
             number = round((us - first) / period)
             if last_number is not None and number <= last_number:
                 number = last_number + 1
+            if us + self.start_offset_us < 0:
+                raise RecordingError(f"{self.path}: frame {number} (pts {us} us): device time "
+                                     f"{us + self.start_offset_us} us with K4A_START_OFFSET_NS "
+                                     f"{self.start_offset_us * 1000}, expected >= 0 (device timestamps are unsigned; "
+                                     "a remuxed file?)")
             last_number = number
             yield RawFrame(number=number, ir=ir, depth=depth, timestamp_us=us + self.start_offset_us)
         self.unpaired += len(pending["DEPTH"]) + len(pending["IR"])

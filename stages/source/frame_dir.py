@@ -343,7 +343,13 @@ class FrameDirReader(RecordingReader):
         0 otherwise. Recorded as ``recording/details.timestamp_shift_us``."""
         ts = self._csv_timestamps_us
         first = ts[self.numbers[0]] if ts is not None else 0  # timestamps increase with the frame number
-        return -first if first < 0 else 0
+        shift = -first if first < 0 else 0
+        if ts is not None and ts[self.numbers[-1]] + shift > _TS_RANGE_US[1]:
+            # the store's int64 microseconds: was a bare OverflowError when the frames were written
+            raise RecordingError(f"{self.path / TIMESTAMPS_NAME}: the timestamps run from {first} to "
+                                 f"{ts[self.numbers[-1]]} us (frames {self.numbers[0]} and {self.numbers[-1]}), a span "
+                                 f"longer than a recording can be (at most {_TS_RANGE_US[1]} us from its first frame)")
+        return shift
 
     @cached_property
     def timestamps_us(self) -> dict[int, int]:

@@ -1,5 +1,6 @@
 """Motion files the readers took without a word: a TRC whose Time column goes back or repeats (read in
-file order with only a note) is refused with its line and both times, and what its Frame# column says;
+file order with only a note) is refused with its line and both times, and what its Frame# column says
+(a repeating Time while Frame# rises by one on every row is placed by Frame#, noted);
 a TRC with two bad values names the first bad line (an infinite coordinate was named after a later
 row's bad Time); a C3D whose POINT:Y_SCREEN / X_SCREEN is not a signed axis, or whose two screen
 axes lie on one lab axis, is refused (its axes were guessed)."""
@@ -74,19 +75,44 @@ def test_time_going_back_names_line_times_and_the_wrong_column(tmp_path: Path) -
         load_motion(f)
 
 
-def test_repeated_time_is_refused_but_a_column_never_filled_in_is_read_in_order(tmp_path: Path) -> None:
-    f = _trc(tmp_path / "rep.trc", {9: {1: "0.01000"}})  # line 9 repeats line 8's 0.01 s
-    with pytest.raises(MotionFileError, match=r"rep\.trc: line 9: Time 0\.01 s is the same as line 8's 0\.01 s.*"
-                                              r"Frame# goes on from 2 to 3: the Time column is wrong \(written with "
-                                              r"too few decimals"):
+def test_repeated_time_with_consecutive_frames_is_placed_by_frame_number(tmp_path: Path) -> None:
+    """The reviewer: a Time column written with too few decimals for its rate (120 Hz at 2 decimals) repeats
+    times while Frame# rises by one on every row; refusing it left no way to read the capture. The rows
+    are placed by Frame# at DataRate, and the meta says why; where Frame# breaks too it is refused."""
+    m = load_motion(_trc(tmp_path / "rep.trc", {9: {1: "0.01000"}}))  # line 9 repeats line 8's 0.01 s
+    assert m.n_frames == T and np.allclose(m.positions_m, _pos_m())
+    assert re.search(r"^ignored: line 9: Time 0\.01 s is the same as line 8's 0\.01 s.*Frame# rises by one",
+                     m.meta["time_column"])
+    f = _trc(tmp_path / "rep_f.trc", {9: {0: "2", 1: "0.01000"}})  # Frame# repeats too
+    with pytest.raises(MotionFileError, match=r"rep_f\.trc: line 9: Time 0\.01 s is the same as line 8's 0\.01 s"):
         load_motion(f)
-    # one value at the start, then increasing: the first repeat is the bad line
-    f = _trc(tmp_path / "rep0.trc", {8: {1: "0.00000"}, 9: {1: "0.00000"}})
-    with pytest.raises(MotionFileError, match=r"rep0\.trc: line 8: Time 0 s is the same as line 7's 0 s"):
+    f = _trc(tmp_path / "rep_late.trc", {9: {1: "0.01000"}, 12: {0: "9"}})  # Frame# breaks later
+    with pytest.raises(MotionFileError, match=r"rep_late\.trc: line 9: Time 0\.01 s is the same as line 8's"):
         load_motion(f)
+
+
+def test_a_column_never_filled_in_is_read_in_order(tmp_path: Path) -> None:
+    # one value at the start, then increasing: the first repeat is the bad line (Frame# consecutive: placed by it)
+    m = load_motion(_trc(tmp_path / "rep0.trc", {8: {1: "0.00000"}, 9: {1: "0.00000"}}))
+    assert m.meta["time_column"].startswith("ignored: line 8: Time 0 s is the same as line 7's 0 s")
     zeros = _trc(tmp_path / "zeros.trc", {line: {1: "0"} for line in range(7, 7 + T)})
     m = load_motion(zeros)
     assert m.n_frames == T and "time_column" in m.meta and np.allclose(m.positions_m, _pos_m())
+
+
+def test_last_row_without_end_of_line_leaving_out_trailing_markers_is_read(tmp_path: Path) -> None:
+    """The reviewer: a complete TRC whose last row leaves out its trailing missing marker (OpenSim writes no
+    empty cells for it) and has no final newline was refused as truncated; 4193efb read it."""
+    f = _trc(tmp_path / "last.trc")
+    text = f.read_text().rstrip("\n")
+    f.write_text(text.rsplit("\t", 3)[0])  # the last marker's three cells gone, no end of line
+    m = load_motion(f)
+    assert m.n_frames == T and np.isnan(m.positions_m[-1, -1]).all()
+    assert np.allclose(m.positions_m[:, :-1], _pos_m()[:, :-1]) and np.allclose(m.positions_m[:-1], _pos_m()[:-1])
+    assert "last 1 markers read as missing" in m.meta["last_row"]
+    f.write_text(text.rsplit("\t", 1)[0])  # cut inside the last marker's X/Y/Z: still refused
+    with pytest.raises(MotionFileError, match="the file ends inside this line"):
+        load_motion(f)
 
 
 @pytest.mark.parametrize(("later", "cells"), [
@@ -107,8 +133,12 @@ def test_the_first_bad_line_is_named(tmp_path: Path, later: str, cells: dict[int
 
 
 def test_repeat_refused_after_the_column_goes_on_names_the_repeat_not_a_later_infinity(tmp_path: Path) -> None:
-    f = _trc(tmp_path / "rep.trc", {8: {1: "0.00000"}, 10: {3: "-inf"}})
+    # Frame# repeats with the Time (else the rows would be placed by Frame# and line 10 be the only fault)
+    f = _trc(tmp_path / "rep.trc", {8: {0: "1", 1: "0.00000"}, 10: {3: "-inf"}})
     with pytest.raises(MotionFileError, match=r"rep\.trc: line 8: Time 0 s is the same as line 7's"):
+        load_motion(f)
+    f = _trc(tmp_path / "rep_ok.trc", {8: {1: "0.00000"}, 10: {3: "-inf"}})
+    with pytest.raises(MotionFileError, match=r"rep_ok\.trc: line 10: marker 'RASI' has an infinite coordinate"):
         load_motion(f)
 
 
@@ -126,15 +156,23 @@ def _c3d(path: Path, **screen: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize("value", ["up", "+Q", "Z+", "+XZ", "+-Z"])
+@pytest.mark.parametrize("value", ["up", "+Q", "+XZ", "+-Z", "ZZ"])
 def test_c3d_screen_axis_that_is_no_axis_is_refused(tmp_path: Path, value: str) -> None:
     f = _c3d(tmp_path / "w.c3d", X_SCREEN="+X", Y_SCREEN=value)
-    with pytest.raises(MotionFileError, match=rf"w\.c3d: POINT:Y_SCREEN is '{re.escape(value)}', expected one of "
-                                              r"\+X, -X, \+Y, -Y, \+Z, -Z \(mend the parameter.*no option sets them"):
+    with pytest.raises(MotionFileError, match=rf"w\.c3d: POINT:Y_SCREEN is '{re.escape(value)}', expected a lab axis "
+                                              r"such as \+X, -X, \+Y, -Y, \+Z, -Z or 'Z', 'X-' \(mend the parameter.*no "
+                                              r"option sets them"):
         load_motion(f)
     f = _c3d(tmp_path / "x.c3d", X_SCREEN=value, Y_SCREEN="+Z")
     with pytest.raises(MotionFileError, match=r"x\.c3d: POINT:X_SCREEN is "):
         load_motion(f)
+
+
+@pytest.mark.parametrize("value", ["Z", "Z+", "z", " +Z "])
+def test_c3d_screen_axis_without_sign_or_with_it_after_reads_as_the_axis(tmp_path: Path, value: str) -> None:
+    """The reviewer: 'Z' and 'Z+' had been read (normalize_axis) before the refusal of other values."""
+    m = load_motion(_c3d(tmp_path / "w.c3d", X_SCREEN="+X", Y_SCREEN=value))
+    assert m.vertical_axis == "+Z"
 
 
 def test_c3d_screen_axes_on_one_lab_axis_are_refused(tmp_path: Path) -> None:

@@ -55,6 +55,16 @@ def test_frame_dir_clock_below_zero_is_shifted_to_start_at_zero_and_said(tmp_pat
     assert st.group("recording").attrs["n_dropped"] == 0
 
 
+def test_frame_dir_clock_whose_shift_overflows_is_refused_naming_the_file(tmp_path: Path) -> None:
+    """The reviewer: -2**63 and 2**63 - 1 (each within range) shifted past int64: a bare OverflowError."""
+    d = write_frame_dir(tmp_path / "rec", _frames(2), _frames(2), np.array([0, 1], np.int64))
+    (d / "timestamps.csv").write_text(f"frame,timestamp_us\n0,{-(2**63)}\n1,{2**63 - 1}\n")
+    with pytest.raises(RecordingError, match=r"timestamps\.csv: the timestamps run from -9223372036854775808 to "
+                                             r"9223372036854775807 us \(frames 0 and 1\), a span longer"):
+        import_recording(d, tmp_path / "t.zarr")
+    assert not (tmp_path / "t.zarr").exists()
+
+
 def test_frame_dir_clock_at_or_above_zero_is_kept(tmp_path: Path) -> None:
     ts = np.array([0, 33_333, 66_667], np.int64) + 5_000_000
     d = write_frame_dir(tmp_path / "rec", _frames(3), _frames(3), ts)
