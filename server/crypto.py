@@ -23,6 +23,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import logging
 import os
 import re
 import secrets
@@ -128,8 +129,13 @@ class Keyring:
             return ring
         ring = cls.parse(path.read_text(), str(path))
         ring.path = path
-        # every start, not only the next save: a crash during a retirement left a copy of the retired keys
-        remove_stale_temporaries(path)
+        # every start, not only the next save: a crash during a retirement left a copy of the retired keys.
+        # A key folder that can be traversed but not listed must not stop the server: said, not raised
+        try:
+            remove_stale_temporaries(path)
+        except OSError as exc:
+            logging.getLogger(__name__).warning("%s: cannot look for temporaries a crashed save left beside the key "
+                                                "file (%s); remove any %s.XXXXXXXX.tmp by hand", path, exc, path.name)
         return ring
 
     def save(self, path: Path | None = None) -> None:

@@ -811,76 +811,88 @@ class Service:
                     "artifacts_kept": kept, "content_hash": content_hash}, created
 
     # -- research
+    def _research_rows(self, s: Any) -> tuple[list[Any], dict[str, Any]]:
+        """The visit rows research may see, and what was suppressed (for both research outputs).
+
+        Columns: pseudonymous id, visit date, condition, visit label, speed, step-length SI, peak swing
+        knee L / R. Condition and visit label are the quasi-identifiers (a rare condition, or a label given
+        to one visit, can name its patient to someone who knows who was seen there). Two rules, k =
+        ``settings.research_min_group``: the rows of a (condition, visit) group of fewer than k distinct
+        patients are suppressed; then, since a patient's rows are linked by the pseudonymous id, a patient
+        whose remaining set of (condition, visit) pairs fewer than k patients share is suppressed whole (two
+        groups of 5 with one patient in both single that patient out). Every patient kept thus shares their
+        whole profile with at least k - 1 others, and every group kept has at least k patients. Both outputs
+        are computed from these rows only: an aggregate over more rows than the export gives would tell a
+        suppressed patient's values by subtraction (the second review)."""
+        k = self.settings.research_min_group
+        rows = s.execute(select(Patient.pseudo_id, Visit.visit_date, Visit.condition, Visit.label,
+                                Visit.speed_m_per_s, Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
+                                Visit.peak_swing_knee_R_deg).join(Patient).order_by(Patient.pseudo_id,
+                                                                                     Visit.visit_date)).all()
+        patients: dict[tuple[str, str], set[str]] = {}
+        for r in rows:
+            patients.setdefault((r[2], r[3]), set()).add(r[0])
+        small = {g for g, ps in patients.items() if len(ps) < k}
+        profile: dict[str, frozenset[tuple[str, str]]] = {}
+        for r in rows:
+            if (r[2], r[3]) not in small:
+                profile[r[0]] = profile.get(r[0], frozenset()) | {(r[2], r[3])}
+        sharing: dict[frozenset[tuple[str, str]], int] = {}
+        for prof in profile.values():
+            sharing[prof] = sharing.get(prof, 0) + 1
+        rare = {pid for pid, prof in profile.items() if sharing[prof] < k}
+        kept = [r for r in rows if (r[2], r[3]) not in small and r[0] not in rare]
+        left_out = set(patients) - {(r[2], r[3]) for r in kept}
+        return kept, {"k": k, "quasi_identifiers": ["condition", "visit"], "groups": len(patients),
+                      "suppressed_groups": len(small), "suppressed_patients": len(rare),
+                      "suppressed_rows": len(rows) - len(kept), "left_out_groups": sorted(left_out),
+                      "rule": f"the rows of a (condition, visit) group of fewer than {k} patients are left out, "
+                              f"then the patients whose set of (condition, visit) pairs fewer than {k} patients "
+                              "share"}
+
     def cohort_aggregates(self, who: Principal) -> list[dict[str, Any]]:
-        """Mean/SD/n of the visit measures by condition and visit label, small groups suppressed."""
+        """Mean/SD/n of the visit measures by condition and visit label, over the rows
+        :meth:`_research_rows` keeps; a group it leaves out is named, without its counts."""
         require_research(who)
         import numpy as np
 
         with self.sessions() as s:
-            rows = s.execute(select(Visit.condition, Visit.label, Visit.patient_id, Visit.speed_m_per_s,
-                                    Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
-                                    Visit.peak_swing_knee_R_deg)).all()
-            self.audit(s, who, "research.cohort", detail=f"{len(rows)} visits")
+            kept, info = self._research_rows(s)
+            self.audit(s, who, "research.cohort", detail=f"{len(kept)} visits, {info['suppressed_rows']} suppressed")
             s.commit()
         groups: dict[tuple[str, str], list[Any]] = {}
-        for r in rows:
-            groups.setdefault((r[0], r[1]), []).append(r)
-        out = []
+        for r in kept:
+            groups.setdefault((r[2], r[3]), []).append(r)
+        k = info["k"]
+        out: list[dict[str, Any]] = [
+            # without its counts: "1 patient with condition X at visit Y" is what suppression hides
+            {"condition": cond, "visit": label, "suppressed": f"fewer than {k} patients"}
+            for cond, label in info["left_out_groups"]]
         names = ("speed_m_per_s", "step_length_si_pct", "peak_swing_knee_L_deg", "peak_swing_knee_R_deg")
-        for (cond, label), rs in sorted(groups.items()):
-            n_pat = len({r[2] for r in rs})
-            if n_pat < self.settings.research_min_group:
-                # without its counts: "1 patient with condition X at visit Y" is what suppression hides
-                out.append({"condition": cond, "visit": label,
-                            "suppressed": f"fewer than {self.settings.research_min_group} patients"})
-                continue
-            item: dict[str, Any] = {"condition": cond, "visit": label, "patients": n_pat, "visits": len(rs)}
-            for i, name in enumerate(names, start=3):
+        for (cond, label), rs in groups.items():
+            item: dict[str, Any] = {"condition": cond, "visit": label, "patients": len({r[0] for r in rs}),
+                                    "visits": len(rs)}
+            for i, name in enumerate(names, start=4):
                 vals = np.array([r[i] for r in rs if r[i] is not None], float)
                 item[name] = {"mean": float(vals.mean()) if vals.size else None,
                               "sd": float(vals.std(ddof=1)) if vals.size > 1 else None, "n": int(vals.size)}
             out.append(item)
-        return out
+        return sorted(out, key=lambda g: (g["condition"], g["visit"]))
 
     def research_export(self, who: Principal) -> dict[str, Any]:
         """One row per visit with the patient's pseudonymous id, days since their first exported visit
-        and measures, under ``rows``; and under ``suppression`` what was left out.
-
-        Condition and visit label are the quasi-identifiers (a rare condition, or a label given to
-        one visit, can name its patient to someone who knows who was seen there). Two rules, k =
-        ``settings.research_min_group``: the rows of a (condition, visit) group of fewer than k
-        distinct patients are suppressed, as in :meth:`cohort_aggregates`; then, since a patient's
-        rows are linked by the pseudonymous id, a patient whose remaining set of (condition, visit)
-        pairs fewer than k patients share is suppressed whole (two groups of 5 with one patient in
-        both single that patient out). Every exported patient thus shares their whole profile with
-        at least k - 1 others, and every exported group has at least k patients. Days count from the
-        patient's first exported visit (a day 55 counted from a suppressed visit told of that visit).
-        Exact day offsets are not generalised: the export is pseudonymous, not anonymous."""
+        and measures, under ``rows`` (the rows :meth:`_research_rows` keeps); and under ``suppression``
+        what was left out. Days count from the patient's first exported visit (a day 55 counted from a
+        suppressed visit told of that visit). Exact day offsets are not generalised: the export is
+        pseudonymous, not anonymous."""
         require_research(who)
-        k = self.settings.research_min_group
         with self.sessions() as s:
-            rows = s.execute(select(Patient.pseudo_id, Visit.visit_date, Visit.condition, Visit.label,
-                                    Visit.speed_m_per_s, Visit.step_length_si_pct, Visit.peak_swing_knee_L_deg,
-                                    Visit.peak_swing_knee_R_deg).join(Patient).order_by(Patient.pseudo_id,
-                                                                                         Visit.visit_date)).all()
-            patients: dict[tuple[str, str], set[str]] = {}
-            for r in rows:
-                patients.setdefault((r[2], r[3]), set()).add(r[0])
-            small = {g for g, ps in patients.items() if len(ps) < k}
-            profile: dict[str, frozenset[tuple[str, str]]] = {}
-            for r in rows:
-                if (r[2], r[3]) not in small:
-                    profile[r[0]] = profile.get(r[0], frozenset()) | {(r[2], r[3])}
-            sharing: dict[frozenset[tuple[str, str]], int] = {}
-            for prof in profile.values():
-                sharing[prof] = sharing.get(prof, 0) + 1
-            rare = {pid for pid, prof in profile.items() if sharing[prof] < k}
-            kept = [r for r in rows if (r[2], r[3]) not in small and r[0] not in rare]
-            n_out = len(rows) - len(kept)
+            kept, info = self._research_rows(s)
             # Pseudonymous rows are personal data still (GDPR recital 26): their reads are recorded.
-            self.audit(s, who, "research.export", detail=f"{len(kept)} visits, {n_out} suppressed "
-                                                         f"({len(small)} groups and {len(rare)} patient profiles "
-                                                         f"of fewer than {k} patients)")
+            self.audit(s, who, "research.export", detail=f"{len(kept)} visits, {info['suppressed_rows']} suppressed "
+                                                         f"({info['suppressed_groups']} groups and "
+                                                         f"{info['suppressed_patients']} patient profiles of fewer "
+                                                         f"than {info['k']} patients)")
             s.commit()
         first: dict[str, dt.date] = {}
         out = []
@@ -891,11 +903,7 @@ class Service:
             out.append({"pseudo_id": r[0], "day": (d - first[r[0]]).days if d is not None else None,
                         "condition": r[2], "visit": r[3], "speed_m_per_s": r[4], "step_length_si_pct": r[5],
                         "peak_swing_knee_L_deg": r[6], "peak_swing_knee_R_deg": r[7]})
-        return {"rows": out, "suppression": {
-            "k": k, "quasi_identifiers": ["condition", "visit"], "groups": len(patients),
-            "suppressed_groups": len(small), "suppressed_patients": len(rare), "suppressed_rows": n_out,
-            "rule": f"the rows of a (condition, visit) group of fewer than {k} patients are left out, then "
-                    f"the patients whose set of (condition, visit) pairs fewer than {k} patients share"}}
+        return {"rows": out, "suppression": {key: v for key, v in info.items() if key != "left_out_groups"}}
 
     def counts(self) -> dict[str, int]:
         with self.sessions() as s:

@@ -78,3 +78,22 @@ def test_temporaries_a_crash_left_are_removed_when_the_key_file_is_loaded(tmp_pa
     fresh.write_text("x")
     crypto.Keyring.load(key)
     assert not crashed.exists() and fresh.exists()
+
+
+def test_a_key_folder_that_cannot_be_listed_still_loads_and_says_so(tmp_path: Path, monkeypatch, caplog) -> None:
+    """The second review: the clean-up's scandir made every start fail with a bare PermissionError where the
+    key folder can be traversed but not listed (mode 0711); the key file itself is readable."""
+    key = tmp_path / "master.key"
+    ring = crypto.Keyring.generate(key)
+    ring.save()
+    real = os.scandir
+
+    def denied(path):  # type: ignore[no-untyped-def]
+        if Path(path) == tmp_path:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path)
+
+    monkeypatch.setattr(crypto.os, "scandir", denied)
+    with caplog.at_level("WARNING"):
+        assert crypto.Keyring.load(key).keys == ring.keys
+    assert "cannot look for temporaries" in caplog.text and "master.key.XXXXXXXX.tmp" in caplog.text

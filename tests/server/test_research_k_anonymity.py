@@ -98,3 +98,28 @@ def test_linked_rows_do_not_single_out_a_patient(world) -> None:  # type: ignore
     ms = [r for r in got["rows"] if r["condition"] == "ms"]
     assert len({r["pseudo_id"] for r in ms}) == 8 and len(ms) == 8
     assert got["suppression"]["suppressed_patients"] == 1
+
+
+def test_cohort_aggregates_are_over_the_exported_rows_only(world) -> None:  # type: ignore[no-untyped-def]
+    """The second review: the aggregates applied the group rule only, so a patient the export leaves out
+    whole (LNK00, seen at both visits) was read back as the cohort mean x n minus the exported rows."""
+    for i in range(9):
+        code = f"LNK{i:02d}"
+        labels = ["week0", "week6"] if i == 0 else (["week0"] if i < 5 else ["week6"])
+        for v, label in enumerate(labels):
+            r = world.upload("dispA", code, synthetic_report(f"{code}-{label}", code, seed=300 + 10 * i + v),
+                             visit={"label": label, "date": f"2026-04-{1 + 14 * v:02d}", "condition": "ms"})
+            assert r.status_code == 201, r.text
+    world.svc.settings.research_min_group = 4
+    exp = _export(world)
+    assert exp["suppression"]["suppressed_patients"] == 1
+    cohort = world.client.get("/api/v1/research/cohort", headers=world.h("research")).json()
+    by = {(g["condition"], g["visit"]): g for g in cohort["groups"]}
+    for label in ("week0", "week6"):
+        rows = [r for r in exp["rows"] if (r["condition"], r["visit"]) == ("ms", label)]
+        g = by[("ms", label)]
+        assert g["patients"] == len(rows) == 4 and g["speed_m_per_s"]["n"] == 4
+        assert abs(g["speed_m_per_s"]["mean"] * 4 - sum(r["speed_m_per_s"] for r in rows)) < 1e-9
+    # a group the rules leave out is named without counts
+    assert by[("post-stroke", "week0")] == {"condition": "post-stroke", "visit": "week0",
+                                            "suppressed": "fewer than 4 patients"}
