@@ -235,9 +235,11 @@ def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 
         echo(f"NOTE: running pipelines/mocap.yaml on generated marker trajectories ({why}); "
              "no images are rendered, so detect/identify are not exercised.")
         # a physiotherapist read the printed knee peaks (77-78 deg on every subject) as the analysis being off
+        hemi = [f"S{s + 1:02d}" for s in range(subjects) if s % 2 == 1]  # as write_walker_cohort makes them
         echo("NOTE: the trajectories come from a geometric walker, not a patient model: its swing knee flexion "
-             "(about 75-80 deg) is above a healthy adult's (~60 deg), and its hemiparetic-like subjects (S02, S04, "
-             "...) differ only in stance time and step length.")
+             "(about 75-80 deg) is above a healthy adult's (~60 deg)"
+             + (f", and its hemiparetic-like subjects ({', '.join(hemi)}) differ only in stance time and step "
+                "length." if hemi else "."))
         pipeline_file = PIPELINES / "mocap.yaml"
         inputs = [TrialInput(str(p)) for p in write_walker_cohort(out / "generated", subjects, trials, duration_s, seed)]
     if not pipeline_file.is_file():

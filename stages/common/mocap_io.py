@@ -352,6 +352,8 @@ def _load_c3d(path: Path) -> Motion:
     ev = params.get("EVENT", {})
     if "TIMES" in ev and "LABELS" in ev and "CONTEXTS" in ev:
         times = np.asarray(ev["TIMES"]["value"], dtype=np.float64)
+        if times.shape == (2,):  # one event stored with dims [2] (ezc3d writes the list [min, s] so)
+            times = times.reshape(2, 1)
         if times.ndim != 2 or times.shape[0] != 2:  # was numpy's "cannot reshape array of size 3", naming no file
             raise MotionFileError(f"{path}: EVENT:TIMES has shape {times.shape}, expected (2, events): minutes and "
                                   "seconds of each event")

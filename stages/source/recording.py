@@ -102,10 +102,16 @@ FORMATS: dict[str, type[RecordingReader]] = {
 
 
 def detect_format(src: str | Path) -> str | None:
-    """The format name of recording ``src``, or None when no reader accepts it."""
+    """The format name of recording ``src``, or None when no reader accepts it; a path whose entries
+    cannot be examined (permissions, I/O) is refused naming it (a reader's probe, such as
+    ``Path.is_file`` on a file in a folder of another user, raised a bare PermissionError)."""
     for name, reader in FORMATS.items():
-        if reader.accepts(src):
-            return name
+        try:
+            if reader.accepts(src):
+                return name
+        except OSError as exc:
+            raise RecordingError(f"{src}: cannot read it ({exc.strerror or exc}{': ' + exc.filename if exc.filename else ''}"
+                                 "): check its permissions") from exc
     return None
 
 

@@ -25,6 +25,7 @@ def test_demo_fallback_runs_and_reports(tmp_path) -> None:
     text = "\n".join(lines)
     assert "NOTE: running pipelines/mocap.yaml" in text and "S01_T02" in text
     assert "not a patient model" in text  # its knee peaks are not clinical values
+    assert "hemiparetic-like" not in text  # one subject: S01 walks symmetrically (it named "S02, S04")
     rep = json.loads((tmp_path / "out" / "S01_T01" / "gait.json").read_text())
     assert len(rep["steps"]) >= 3
     assert (tmp_path / "out" / "cohort.html").is_file()

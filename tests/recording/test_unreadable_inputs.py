@@ -74,3 +74,21 @@ def test_unreadable_c3d_names_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     _deny(monkeypatch, f)
     with pytest.raises(MotionFileError, match=r"w\.c3d: cannot read C3D: .*Permission denied"):
         load_motion(f)
+
+
+def test_folder_of_another_user_whose_entries_cannot_be_examined_names_it(tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """The second review: in a mode-0700 folder of another user, ``Path.is_file`` on an entry raises
+    PermissionError (Python ignores only ENOENT, ENOTDIR, EBADF, ELOOP); format detection raised it bare."""
+    d = _rec(tmp_path)
+    real_is_file = Path.is_file
+
+    def is_file(self: Path) -> bool:
+        if self.parent == d:
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_is_file(self)
+
+    monkeypatch.setattr(Path, "is_file", is_file)
+    with pytest.raises(RecordingError, match=r"rec: cannot read it \(Permission denied: .*rec/.*\): check its "
+                                             r"permissions"):
+        open_recording(d)
