@@ -72,6 +72,8 @@ class TransportKeyOut(_Out):
     alg: str
     public_key: str = Field(description="X25519 public key, base64")
     kid: str
+    clinic_id: int | None = Field(None, description="asked with a dispatcher's API key: its clinic's id, which "
+                                                    "the dispatcher binds its sealed boxes to")
 
 
 class UploadOut(_Out):
@@ -339,10 +341,15 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         return {"status": "ok", "version": __version__}
 
     @app.get("/api/v1/transport-key", response_model=TransportKeyOut, tags=["meta"])
-    def transport_key() -> TransportKeyOut:
+    def transport_key(request: Request, authorization: str | None = Header(None)) -> TransportKeyOut:
         from kinegait.server.crypto import SEAL_ALG, b64d, key_id
 
-        return TransportKeyOut(alg=SEAL_ALG, public_key=svc.transport_public, kid=key_id(b64d(svc.transport_public)))
+        clinic_id = None
+        if authorization:  # public without; a dispatcher's key gets its clinic, to bind its boxes to
+            who = principal(request, authorization)
+            clinic_id = who.clinic_id if who.role == "dispatcher" else None
+        pub = svc.transport_public  # once: a rotation in between gave a key and the kid of another
+        return TransportKeyOut(alg=SEAL_ALG, public_key=pub, kid=key_id(b64d(pub)), clinic_id=clinic_id)
 
     @app.post("/api/v1/auth/token", response_model=TokenOut, tags=["auth"])
     def login(body: LoginIn, request: Request) -> TokenOut:

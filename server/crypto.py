@@ -268,24 +268,32 @@ def _transport_key(shared: bytes, epk: bytes, rpk: bytes) -> bytes:
     return HKDF(algorithm=hashes.SHA256(), length=KEY_BYTES, salt=epk + rpk, info=_SEAL_INFO).derive(shared)
 
 
-def _seal_aad(bind: dict[str, str] | None) -> bytes:
+def _seal_aad(bind: dict[str, Any] | None) -> bytes:
     """The sealed box's associated data: the record it is for (``bind``), when it names one."""
     if bind is None:  # a box of a dispatcher before the binding
         return _SEAL_INFO
     return _SEAL_INFO + b"|" + json.dumps(bind, sort_keys=True, separators=(",", ":")).encode()
 
 
-def seal_for(server_public_b64: str, fields: dict[str, Any], code: str | None = None) -> dict[str, Any]:
+def seal_for(server_public_b64: str, fields: dict[str, Any], code: str | None = None,
+             clinic: int | None = None) -> dict[str, Any]:
     """Seal ``fields`` for the holder of the X25519 private key (ECIES-style sealed box); with
     ``code`` (the patient's code in the upload) bound to that patient: the server refuses the box
-    in an upload of another patient (a box moved between uploads gave one patient another's name)."""
+    in an upload of another patient (a box moved between uploads gave one patient another's name).
+    ``clinic`` (the clinic id of the dispatcher's API key, from an authenticated
+    /api/v1/transport-key) binds it to that clinic too: codes are per clinic, and a box of clinic
+    A's A001 was accepted in clinic B's upload for its own A001."""
     rpk = b64d(server_public_b64, "server transport public key")
     if len(rpk) != 32:
         raise CryptoError(f"server transport public key has {len(rpk)} bytes, expected 32")
+    if clinic is not None and code is None:
+        raise CryptoError("seal_for: a clinic binding needs the patient code too")
     eph = X25519PrivateKey.generate()
     epk = eph.public_key().public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
     key = _transport_key(eph.exchange(X25519PublicKey.from_public_bytes(rpk)), epk, rpk)
-    bind = None if code is None else {"patient.code": code}
+    bind: dict[str, Any] | None = None if code is None else {"patient.code": code}
+    if bind is not None and clinic is not None:
+        bind["clinic"] = int(clinic)
     blob = _gcm_encrypt(key, json.dumps(fields, sort_keys=True).encode(), _seal_aad(bind))
     box: dict[str, Any] = {"alg": SEAL_ALG, "kid": key_id(rpk), "epk": b64e(epk), "ct": b64e(blob)}
     if bind is not None:
@@ -293,11 +301,13 @@ def seal_for(server_public_b64: str, fields: dict[str, Any], code: str | None = 
     return box
 
 
-def open_sealed(raw_priv: bytes, sealed: dict[str, Any], code: str | None = None) -> dict[str, Any]:
+def open_sealed(raw_priv: bytes, sealed: dict[str, Any], code: str | None = None,
+                clinic: int | None = None) -> dict[str, Any]:
     """Open a sealed box made by :func:`seal_for`; raises :class:`CryptoError` with the reason.
 
-    A box bound to a patient code opens only for that ``code``; one without a binding (made by a
-    dispatcher before the binding) opens as before."""
+    A box bound to a patient code opens only for that ``code``, one bound to a clinic too only for
+    that ``clinic`` (the uploading API key's); one without a binding (made by a dispatcher before
+    the binding), or without the clinic in it, opens as before."""
     if not isinstance(sealed, dict) or sealed.get("alg") != SEAL_ALG:
         raise CryptoError(f"sealed personal data: expected alg {SEAL_ALG!r}, got {sealed!r:.80}")
     rpk = public_from_private(raw_priv)
@@ -306,11 +316,18 @@ def open_sealed(raw_priv: bytes, sealed: dict[str, Any], code: str | None = None
                           f"this server's key is {key_id(rpk)} (fetch /api/v1/transport-key again)")
     bind = sealed.get("bind")
     if bind is not None:
-        if not isinstance(bind, dict) or set(bind) != {"patient.code"} or not isinstance(bind["patient.code"], str):
-            raise CryptoError("sealed personal data: 'bind' must be {'patient.code': CODE}")
+        if (not isinstance(bind, dict) or set(bind) not in ({"patient.code"}, {"patient.code", "clinic"})
+                or not isinstance(bind["patient.code"], str)
+                or ("clinic" in bind and (not isinstance(bind["clinic"], int) or isinstance(bind["clinic"], bool)))):
+            raise CryptoError("sealed personal data: 'bind' must be {'patient.code': CODE} or "
+                              "{'patient.code': CODE, 'clinic': CLINIC_ID}")
         if code is not None and bind["patient.code"] != code:
             raise CryptoError(f"sealed personal data: sealed for patient code {bind['patient.code']!r}, not for "
                               f"{code!r} of this upload (a box of another upload?)")
+        if clinic is not None and "clinic" in bind and bind["clinic"] != clinic:
+            raise CryptoError(f"sealed personal data: sealed for patient {bind['patient.code']!r} of clinic "
+                              f"{bind['clinic']}, not of clinic {clinic} of this upload's API key (a box of "
+                              "another clinic's upload?)")
     epk = b64d(str(sealed.get("epk", "")), "sealed epk")
     if len(epk) != 32:
         raise CryptoError("sealed personal data: epk must be 32 bytes")

@@ -16,6 +16,8 @@ import difflib
 import hashlib
 import hmac
 import json
+import logging
+import math
 import re
 import secrets
 import threading
@@ -48,6 +50,8 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from kinegait.gait_report import GaitReport
+
+log = logging.getLogger("kinegait.server")
 
 PERSONAL_FIELDS = ("name", "date_of_birth", "mrn", "notes")
 _PERSONAL_LIMITS = {"name": 200, "date_of_birth": 10, "mrn": 64, "notes": 5000}
@@ -198,7 +202,10 @@ class Service:
         self._keyring_stamp = _file_stamp(self.keyring.path)
         #: transport private keys opened so far, by key id, with the time they are accepted until (None: current)
         self._transport_privs: dict[str, tuple[bytes, float | None]] = {}
+        #: the current transport secret as last opened: ((wrapped key, ciphertext), private, public)
+        self._current_transport_cache: tuple[tuple[bytes, bytes], bytes, bytes] | None = None
         self._load_transport_key()
+        self.drop_expired_transport_keys()
         self.rebind_legacy_records()
         self._failures: dict[str, list[float]] = {}
         self._dummy: str | None = None
@@ -222,17 +229,41 @@ class Service:
                     assert row is not None
             fields = crypto.open_record(self.keyring, crypto.Envelope(row.ciphertext, row.wrapped_key,
                                                                       row.key_version), TRANSPORT_SECRET)
-            return crypto.b64d(fields["key"]), row.public
+            priv = crypto.b64d(fields["key"])
+            return priv, crypto.b64e(crypto.public_from_private(priv))
 
     @property
     def transport_public(self) -> str:
         """The current transport public key (base64), read from the database: a rotation by another
-        process (``kinegait server rotate-transport-key``) is published at once."""
+        process (``kinegait server rotate-transport-key``) is published at once. It is derived from
+        the private key (opened with the master key), never served as the row's ``public`` column
+        says: anyone able to write the database could put their own key there, and the dispatchers
+        sealed the personal fields for them."""
         with self.sessions() as s:
-            pub = s.scalar(select(ServerSecret.public).where(ServerSecret.name == TRANSPORT_SECRET))
-        if pub is None:
-            return self._load_transport_key()[1]
-        return str(pub)
+            row = s.get(ServerSecret, TRANSPORT_SECRET)
+            if row is None:
+                return self._load_transport_key()[1]
+            return crypto.b64e(self._current_transport(row)[1])
+
+    def _current_transport(self, row: ServerSecret) -> tuple[bytes, bytes]:
+        """(private, public) raw keys of the current transport secret ``row``: the public key derived
+        from the private one; a ``public`` column naming another key is logged (the database was
+        changed outside the server) and not used. Opened once per stored secret."""
+        cache_key = (bytes(row.wrapped_key), bytes(row.ciphertext))
+        got = self._current_transport_cache
+        if got is None or got[0] != cache_key:
+            fields = crypto.open_record(self.current_keyring(), crypto.Envelope(row.ciphertext, row.wrapped_key,
+                                                                                row.key_version), TRANSPORT_SECRET)
+            priv = crypto.b64d(fields["key"])
+            got = (cache_key, priv, crypto.public_from_private(priv))
+            self._current_transport_cache = got
+        _, priv, pub = got
+        if row.public != crypto.b64e(pub):
+            stored = crypto.key_id(crypto.b64d(row.public)) if row.public else "(none)"
+            log.error("server_secrets %s: its public column is key %s, not the public key of its private key "
+                      "(%s): the database was changed outside the server; %s is published and used", TRANSPORT_SECRET,
+                      stored, crypto.key_id(pub), crypto.key_id(pub))
+        return priv, pub
 
     def _transport_priv(self, kid: str | None) -> bytes:
         """The private key a sealed box names (``kid``; None: the current one); a key retired by a
@@ -243,7 +274,7 @@ class Service:
             current = rows.get(TRANSPORT_SECRET)
             if current is None:
                 raise crypto.CryptoError("this server has no transport key yet (restart it)")
-            current_kid = crypto.key_id(crypto.b64d(current.public))
+            current_kid = crypto.key_id(self._current_transport(current)[1])
             kid = kid or current_kid
             name = TRANSPORT_SECRET if kid == current_kid else PREVIOUS_TRANSPORT_PREFIX + kid
             row = rows.get(name)
@@ -255,18 +286,63 @@ class Service:
                 fields = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version),
                                             name)
                 until = fields.get("accept_until")
-                self._transport_privs[kid] = (crypto.b64d(fields["key"]), None if until is None else float(until))
+                priv = crypto.b64d(fields["key"])
+                if crypto.key_id(crypto.public_from_private(priv)) != kid:  # a row renamed outside the server
+                    raise crypto.CryptoError(f"made for transport key {kid}, which this server does not have "
+                                             f"(its key is {current_kid}: fetch /api/v1/transport-key again)")
+                self._transport_privs[kid] = (priv, None if until is None else float(until))
         priv, until = self._transport_privs[kid]
-        if until is not None and time.time() > until:
-            when = dt.datetime.fromtimestamp(until, dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+        if until is not None and not time.time() <= until:  # a NaN (stored before the check) is over too
+            when = (dt.datetime.fromtimestamp(until, dt.UTC).strftime("%Y-%m-%d %H:%M UTC") if math.isfinite(until)
+                    else f"{until} (not a time)")
+            # deleted now, not at the next rotation: a replaced private key is kept no longer than needed
+            with self.sessions() as s:
+                s.execute(delete(ServerSecret).where(ServerSecret.name == name))
+                s.commit()
+            self._transport_privs.pop(kid, None)
             raise crypto.CryptoError(f"made for transport key {kid}, replaced by {current_kid} and accepted until "
                                      f"{when} only (fetch /api/v1/transport-key again and seal them anew)")
         return priv
+
+    @staticmethod
+    def _accept_until_over(fields: dict[str, Any], now: float) -> bool:
+        """Whether a replaced transport key's grace (``accept_until``, s since the epoch) is over; a
+        missing or non-finite one (a NaN grace before it was refused) counts as over."""
+        try:
+            until = float(fields.get("accept_until") or 0)
+        except (TypeError, ValueError):
+            return True
+        return not (math.isfinite(until) and now <= until)
+
+    def _drop_expired_transport_keys(self, s: Session, ring: crypto.Keyring, now: float) -> list[str]:
+        """Delete the replaced transport keys whose grace is over (in ``s``, not committed); their key ids."""
+        dropped = []
+        for prev in s.scalars(select(ServerSecret).where(ServerSecret.name.startswith(PREVIOUS_TRANSPORT_PREFIX))):
+            f = crypto.open_record(ring, crypto.Envelope(prev.ciphertext, prev.wrapped_key, prev.key_version),
+                                   prev.name)
+            if self._accept_until_over(f, now):
+                kid = prev.name[len(PREVIOUS_TRANSPORT_PREFIX):]
+                dropped.append(kid)
+                self._transport_privs.pop(kid, None)
+                s.delete(prev)
+        return dropped
+
+    def drop_expired_transport_keys(self) -> list[str]:
+        """Delete the replaced transport keys whose grace is over (at every start); their key ids."""
+        with self.sessions() as s:
+            dropped = self._drop_expired_transport_keys(s, self.current_keyring(), time.time())
+            s.commit()
+        if dropped:
+            log.info("transport keys %s deleted: their grace after a rotation is over", ", ".join(dropped))
+        return dropped
 
     def rotate_transport_key(self, grace_s: float | None = None) -> dict[str, Any]:
         """A new transport key pair; uploads sealed for the one it replaces are accepted for ``grace_s``
         (default ``settings.transport_grace_s``). Previous keys whose grace ended are deleted."""
         grace = self.settings.transport_grace_s if grace_s is None else grace_s
+        if not isinstance(grace, int | float) or not math.isfinite(grace) or grace < 0:
+            # NaN made 'now + grace' NaN: no time is after it, the replaced key was accepted for ever
+            raise bad(f"transport key grace must be a finite number of seconds >= 0, got {grace!r}")
         ring = self.current_keyring()
         now = time.time()
         with self.sessions() as s:
@@ -275,18 +351,13 @@ class Service:
                 raise ServiceError(409, "this server has no transport key yet (start it once)")
             old = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version),
                                      TRANSPORT_SECRET)
-            old_kid = crypto.key_id(crypto.b64d(row.public))
-            dropped = []
-            for prev in s.scalars(select(ServerSecret).where(ServerSecret.name.startswith(PREVIOUS_TRANSPORT_PREFIX))):
-                f = crypto.open_record(ring, crypto.Envelope(prev.ciphertext, prev.wrapped_key, prev.key_version),
-                                       prev.name)
-                if float(f.get("accept_until") or 0) < now:
-                    dropped.append(prev.name[len(PREVIOUS_TRANSPORT_PREFIX):])
-                    s.delete(prev)
+            old_kid = crypto.key_id(crypto.public_from_private(crypto.b64d(old["key"])))
+            dropped = self._drop_expired_transport_keys(s, ring, now)
             prev_name = PREVIOUS_TRANSPORT_PREFIX + old_kid
             env = crypto.seal_record(ring, {"key": old["key"], "accept_until": now + grace}, prev_name)
             s.merge(ServerSecret(name=prev_name, ciphertext=env.ciphertext, wrapped_key=env.wrapped_key,
-                                 key_version=env.key_version, public=row.public))
+                                 key_version=env.key_version,
+                                 public=crypto.b64e(crypto.public_from_private(crypto.b64d(old["key"])))))
             priv, pub = crypto.transport_keypair()
             env = crypto.seal_record(ring, {"key": crypto.b64e(priv)}, TRANSPORT_SECRET)
             # compare and set: two rotations at once would otherwise both retire the same key
@@ -701,7 +772,9 @@ class Service:
                                                                       env.key_version, bound)
 
     # -- uploads
-    def open_personal(self, patient: dict[str, Any]) -> dict[str, str] | None:
+    def open_personal(self, patient: dict[str, Any], clinic_id: int | None = None) -> dict[str, str] | None:
+        """The upload's personal fields (``patient``: its metadata.patient), a sealed box opened; one
+        bound to a clinic must be bound to ``clinic_id`` (the uploading API key's), when given."""
         sealed, plain = patient.get("sealed"), patient.get("personal")
         if sealed is not None and plain is not None:
             raise bad("patient: give either 'sealed' or 'personal', not both")
@@ -709,7 +782,7 @@ class Service:
             try:
                 kid = sealed.get("kid") if isinstance(sealed, dict) else None
                 fields = crypto.open_sealed(self._transport_priv(kid if isinstance(kid, str) else None), sealed,
-                                            code=str(patient.get("code")))
+                                            code=str(patient.get("code")), clinic=clinic_id)
             except crypto.CryptoError as exc:
                 raise bad(f"patient.sealed: {exc}") from None
         elif plain is not None:
@@ -727,7 +800,7 @@ class Service:
         key = idempotency_key or upload["idempotency_key"]
         if key is not None and (not isinstance(key, str) or not 1 <= len(key) <= 100):
             raise bad("idempotency key must be a string of 1..100 characters")
-        personal = self.open_personal(upload["patient"])
+        personal = self.open_personal(upload["patient"], who.clinic_id)
         code = upload["patient"]["code"]
         report = upload["report"]
         content_hash = hashlib.sha256(json.dumps(report, sort_keys=True, separators=(",", ":")).encode()).hexdigest()

@@ -205,6 +205,11 @@ def rotate_transport_key(grace_days: float = typer.Option(30.0, min=0.0, help="d
                          db: str = DbOpt, key_file: Path = KeyOpt) -> None:
     """Replace the transport key that dispatchers seal personal fields for (they fetch the new one
     at their next upload; rows they queued sealed for the old one are accepted for --grace-days)."""
+    import math
+
+    if not math.isfinite(grace_days * 86400):  # click's FloatRange(min=0) lets nan and inf through
+        raise typer.BadParameter(f"must be a finite number of days >= 0, got {grace_days} (an infinite grace "
+                                 "accepts the replaced key for ever)", param_hint="--grace-days")
     svc = _service(db, key_file)
     out = _run(svc.rotate_transport_key, grace_days * 86400)
     typer.echo(f"transport key {out['kid']} active; {out['previous']} accepted for {grace_days:g} more days"

@@ -223,6 +223,8 @@ class Sender:
         self.url = url.rstrip("/")
         self.api_key = api_key
         self.public_key = public_key
+        #: the clinic of the API key, from /api/v1/transport-key (None: not asked, a pinned key, or an older server)
+        self.clinic_id: int | None = None
         self.outbox = outbox
         # A short connect timeout: an unreachable server is detected quickly and the row stays queued.
         self.client = httpx.Client(timeout=httpx.Timeout(timeout_s, connect=min(5.0, timeout_s)),
@@ -232,10 +234,19 @@ class Sender:
         self.client.close()
 
     def transport_key(self) -> str:
+        """The server's transport public key (base64); asked with the API key, the answer also gives
+        its clinic's id (:attr:`clinic_id`), which the boxes are bound to with the patient code."""
         if self.public_key is None:
-            r = self.client.get(self.url + "/api/v1/transport-key")
+            auth = {"Authorization": f"Bearer {self.api_key}"} if self.api_key else {}
+            r = self.client.get(self.url + "/api/v1/transport-key", headers=auth)
+            if r.status_code in (401, 403) and auth:
+                # a refused key: the public key still (the upload says why it is refused, and holds the row)
+                r = self.client.get(self.url + "/api/v1/transport-key")
             r.raise_for_status()
-            self.public_key = str(r.json()["public_key"])
+            got = r.json()
+            self.public_key = str(got["public_key"])
+            clinic = got.get("clinic_id")  # None from a server before the clinic binding
+            self.clinic_id = clinic if isinstance(clinic, int) and not isinstance(clinic, bool) else None
         return self.public_key
 
     def __call__(self, item: Item) -> SendResult:
@@ -263,7 +274,8 @@ class Sender:
                         return SendResult(ok=False, error=f"outbox row {item.key}: its personal fields are sealed "
                                                           "at rest and this sender has no outbox to open them",
                                           hold=True)
-                    sealed = seal_for(self.transport_key(), fields, code=str(meta["patient"]["code"]))
+                    pub = self.transport_key()
+                    sealed = seal_for(pub, fields, code=str(meta["patient"]["code"]), clinic=self.clinic_id)
                     if self.outbox is not None:
                         # The copy sealed at rest is replaced by the one sealed for the server as soon as its key is known.
                         self.outbox.set_personal(item.key, sealed, sealed=True)
@@ -440,7 +452,8 @@ class Telerehab(DispatchStage):
         if personal and pub:
             from kinegait.server.crypto import seal_for
 
-            stored, sealed = seal_for(pub, personal, code=str(meta["patient"]["code"])), True
+            clinic = sender.clinic_id if sender is not None else None  # None with a pinned key: bound to the code only
+            stored, sealed = seal_for(pub, personal, code=str(meta["patient"]["code"]), clinic=clinic), True
         try:
             outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files)
         except BaseException:

@@ -52,8 +52,9 @@ def test_previous_key_accepted_during_the_grace_then_refused(world) -> None:  # 
     _priv, stranger = crypto.transport_keypair()
     r = _sealed_upload(world, "A704", crypto.b64e(stranger), "Stan Stranger")
     assert r.status_code == 400 and "which this server does not have" in r.json()["detail"]
-    # the next rotation drops the key whose grace is over; a restarted server keeps accepting the one in grace
-    assert admin.rotate_transport_key(grace_s=60)["dropped"] == [new["kid"]]
+    # the key whose grace is over was deleted by that lookup (the next rotation has nothing to drop);
+    # a restarted server keeps accepting the one in grace
+    assert admin.rotate_transport_key(grace_s=60)["dropped"] == []
     restarted = Service(world.svc.settings)
     world.client = TestClient(create_app(service=restarted))
     assert _sealed_upload(world, "A705", old["public_key"], "Olga Third").status_code == 201
@@ -114,3 +115,78 @@ def test_rotate_transport_key_command(world) -> None:  # type: ignore[no-untyped
     assert r.exit_code == 0, r.output
     new = world.client.get("/api/v1/transport-key").json()["kid"]
     assert new != old and f"transport key {new} active; {old} accepted for 2 more days" in r.output
+
+
+def test_the_published_key_is_derived_from_the_private_key(world, caplog: pytest.LogCaptureFixture) -> None:  # type: ignore[no-untyped-def]
+    """A database writer who puts their own key in server_secrets.public is not published: the key
+    is derived from the private key (the review's demo got its key served)."""
+    from kinegait.server.models import ServerSecret
+    from sqlalchemy import update
+
+    real = world.client.get("/api/v1/transport-key").json()
+    _priv, pub = crypto.transport_keypair()
+    with world.svc.sessions() as s:
+        s.execute(update(ServerSecret).where(ServerSecret.name == "transport-x25519").values(public=crypto.b64e(pub)))
+        s.commit()
+    with caplog.at_level("ERROR", logger="kinegait.server"):
+        got = world.client.get("/api/v1/transport-key").json()
+    assert got["public_key"] == real["public_key"] != crypto.b64e(pub) and got["kid"] == real["kid"]
+    assert crypto.key_id(pub) in caplog.text and real["kid"] in caplog.text  # said, naming both keys
+    assert _sealed_upload(world, "A730", got["public_key"], "Paula Published").status_code == 201
+    assert Service(world.svc.settings).transport_public == real["public_key"]  # at start too
+
+
+@pytest.mark.parametrize("grace", [float("nan"), float("inf"), -1.0])
+def test_a_grace_that_is_not_a_finite_time_is_refused(world, grace: float) -> None:  # type: ignore[no-untyped-def]
+    from kinegait.server.service import ServiceError
+
+    kid = world.client.get("/api/v1/transport-key").json()["kid"]
+    with pytest.raises(ServiceError, match="finite number of seconds >= 0"):
+        world.svc.rotate_transport_key(grace)
+    assert world.client.get("/api/v1/transport-key").json()["kid"] == kid  # not rotated
+
+
+def test_the_command_refuses_a_nan_grace(world) -> None:  # type: ignore[no-untyped-def]
+    import typer
+    from kinegait.stages.commands.serve import register
+    from typer.testing import CliRunner
+
+    app = typer.Typer()
+    register(app)
+
+    @app.callback()
+    def _cb() -> None: ...
+
+    kid = world.client.get("/api/v1/transport-key").json()["kid"]
+    common = ["--db", world.svc.settings.db_url, "--key-file", str(world.svc.settings.key_file)]
+    for value in ("nan", "inf", "1e400"):
+        r = CliRunner().invoke(app, ["server", "rotate-transport-key", "--grace-days", value, *common])
+        text = " ".join(r.output.replace("│", " ").split())
+        assert r.exit_code == 2 and "--grace-days" in text, r.output
+        if value != "nan":  # nan: refused by this typer's own check already, with its message
+            assert "must be a finite number of days >= 0" in text, r.output
+    assert world.client.get("/api/v1/transport-key").json()["kid"] == kid
+
+
+def _previous_keys(world) -> list[str]:  # type: ignore[no-untyped-def]
+    from kinegait.server.models import ServerSecret
+    from sqlalchemy import select
+
+    with world.svc.sessions() as s:
+        return sorted(s.scalars(select(ServerSecret.name).where(ServerSecret.name.startswith("transport-x25519:"))))
+
+
+def test_an_expired_replaced_key_is_deleted_on_lookup_and_at_start(world) -> None:  # type: ignore[no-untyped-def]
+    old = world.client.get("/api/v1/transport-key").json()
+    world.svc.rotate_transport_key(grace_s=0)
+    assert _previous_keys(world) == [f"transport-x25519:{old['kid']}"]
+    r = _sealed_upload(world, "A740", old["public_key"], "Ernst Expired")
+    assert r.status_code == 400 and "accepted until" in r.json()["detail"]
+    assert _previous_keys(world) == []  # deleted at once, not at the next rotation
+    r = _sealed_upload(world, "A740", old["public_key"], "Ernst Expired")
+    assert r.status_code == 400 and "does not have" in r.json()["detail"]
+    mid = world.client.get("/api/v1/transport-key").json()
+    world.svc.rotate_transport_key(grace_s=0)
+    assert _previous_keys(world) == [f"transport-x25519:{mid['kid']}"]
+    Service(world.svc.settings)  # a start deletes it too
+    assert _previous_keys(world) == []
