@@ -14,47 +14,24 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 import pytest
+from kg_mocap_files import NAMES, T, pos_m, trc_lines, write_lines  # type: ignore[import-not-found]
 from kinegait.stages.common.mocap_io import MotionFileError, load_motion
 
 from kinegait.store import StoreError, TrialStore
 from kinegait.trial import TrialInfo
 
-NAMES = ("RASI", "RKNE", "RANK", "LASI", "LKNE", "LANK")
-HEIGHTS_M = (0.95, 0.5, 0.08, 0.95, 0.5, 0.08)
-T = 8
-
-
-def _pos_m() -> np.ndarray:
-    pos = np.zeros((T, len(NAMES), 3))
-    for j, h in enumerate(HEIGHTS_M):
-        pos[:, j, 0] = 0.012 * np.arange(T)
-        pos[:, j, 1] = 0.1 if NAMES[j][0] == "R" else -0.1
-        pos[:, j, 2] = h
-    return pos
-
 
 def _trc_lines(path: Path, rate: str = "100", units: str = "mm", scale: float = 1000.0) -> list[str]:
-    pos = _pos_m() * scale
-    lines = [
-        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
-        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-        f"{rate}\t{rate}\t{T}\t{len(NAMES)}\t{units}\t{rate}\t1\t{T}",
-        "Frame#\tTime\t" + "\t\t\t".join(NAMES) + "\t\t",
-        "\t\t" + "\t".join(f"{a}{i + 1}" for i in range(len(NAMES)) for a in "XYZ"),
-        "",
-    ]
-    lines += [f"{f + 1}\t{f / 100:.5f}\t" + "\t".join(f"{v:.3f}" for v in pos[f].ravel()) for f in range(T)]
-    return lines
+    return trc_lines(path, rate=rate, units=units, scale=scale)
 
 
 def _write(path: Path, lines: list[str]) -> Path:
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_lines(path, lines)
 
 
 def test_good_trc_loads(tmp_path: Path) -> None:
     m = load_motion(_write(tmp_path / "w.trc", _trc_lines(tmp_path / "w.trc")))
-    assert m.rate_hz == 100.0 and np.allclose(m.positions_m, _pos_m())
+    assert m.rate_hz == 100.0 and np.allclose(m.positions_m, pos_m())
 
 
 @pytest.mark.parametrize("rate", ["0", "-30", "nan", "inf"])
@@ -94,7 +71,7 @@ def test_c3d_infinite_point_names_frame_and_marker(tmp_path: Path) -> None:
     c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
     c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
     pts = np.ones((4, len(NAMES), T))
-    pts[:3] = np.transpose(_pos_m() * 1000.0, (2, 1, 0))
+    pts[:3] = np.transpose(pos_m() * 1000.0, (2, 1, 0))
     pts[1, 4, 5] = np.inf  # LKNE's Y in frame 6
     c["data"]["points"] = pts
     c.add_parameter("POINT", "UNITS", ["mm"])
@@ -104,7 +81,7 @@ def test_c3d_infinite_point_names_frame_and_marker(tmp_path: Path) -> None:
 
 
 def _npz(path: Path, **changes) -> Path:
-    d = {"markers": _pos_m(), "marker_names": np.array(NAMES), "rate_hz": np.array(100.0),
+    d = {"markers": pos_m(), "marker_names": np.array(NAMES), "rate_hz": np.array(100.0),
          "events": np.array([("R", "heel_strike", 0.01)], dtype=[("side", "U1"), ("kind", "U16"), ("time_s", "f8")]),
          "meta_json": np.array(json.dumps({"vertical_axis": "+Z"}))}
     d.update(changes)
@@ -143,7 +120,7 @@ def test_trc_in_a_windows_code_page_is_read_binary_is_refused(tmp_path: Path) ->
     lines[0] = "PathFileType\t4\t(X/Y/Z)\tC:\\Users\\José\\w.trc"
     f.write_bytes(("\r\n".join(lines) + "\r\n").encode("cp1252"))
     m = load_motion(f)
-    assert m.meta["text_encoding"] == "cp1252" and np.allclose(m.positions_m, _pos_m())
+    assert m.meta["text_encoding"] == "cp1252" and np.allclose(m.positions_m, pos_m())
     f.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
     with pytest.raises(MotionFileError, match=r"w\.trc: not a TRC text file \(a binary file"):
         load_motion(f)

@@ -10,35 +10,12 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 import pytest
+from kg_mocap_files import NAMES, c3d, pos_m  # type: ignore[import-not-found]
 from kinegait.stages.common.mocap_io import MotionFileError, load_motion
-
-NAMES = ("RASI", "RKNE", "RANK", "LASI", "LKNE", "LANK")
-T = 8
-
-
-def _pos_m() -> np.ndarray:
-    pos = np.zeros((T, len(NAMES), 3))
-    for j, h in enumerate((0.95, 0.5, 0.08, 0.95, 0.5, 0.08)):
-        pos[:, j] = [0.0, 0.1 if NAMES[j][0] == "R" else -0.1, h]
-        pos[:, j, 0] = 0.012 * np.arange(T)
-    return pos
 
 
 def _c3d(path: Path, times: object = None, units: str = "mm") -> Path:
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
-    c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
-    pts = np.ones((4, len(NAMES), T))
-    pts[:3] = np.transpose(_pos_m() * 1000.0, (2, 1, 0))
-    c["data"]["points"] = pts
-    c.add_parameter("POINT", "UNITS", [units])
-    if times is not None:
-        n = np.size(times) // 2 if np.ndim(times) == 2 else np.size(times)
-        c.add_parameter("EVENT", "LABELS", ["Foot Strike"] * n)
-        c.add_parameter("EVENT", "CONTEXTS", ["Right"] * n)
-        c.add_parameter("EVENT", "TIMES", times)
-    c.write(str(path))
-    return path
+    return c3d(path, units=units, times=times)
 
 
 def test_c3d_events_read(tmp_path: Path) -> None:
@@ -75,7 +52,7 @@ def test_npz_event_at_nan_is_refused(tmp_path: Path) -> None:
     f = tmp_path / "w.npz"
     ev = np.array([("R", "heel_strike", 0.01), ("L", "toe_off", np.nan)],
                   dtype=[("side", "U1"), ("kind", "U16"), ("time_s", "f8")])
-    np.savez(f, markers=_pos_m(), marker_names=np.array(NAMES), rate_hz=np.array(100.0), events=ev,
+    np.savez(f, markers=pos_m(), marker_names=np.array(NAMES), rate_hz=np.array(100.0), events=ev,
              meta_json=np.array(json.dumps({"vertical_axis": "+Z"})))
     with pytest.raises(MotionFileError, match=r"w\.npz: events: the L toe_off event is at nan s, expected a finite time"):
         load_motion(f)
@@ -83,7 +60,7 @@ def test_npz_event_at_nan_is_refused(tmp_path: Path) -> None:
 
 def test_c3d_blank_units_are_millimetres(tmp_path: Path) -> None:
     m = load_motion(_c3d(tmp_path / "w.c3d", units=""))
-    assert m.meta["original_units"] == "mm" and np.allclose(m.positions_m, _pos_m())
+    assert m.meta["original_units"] == "mm" and np.allclose(m.positions_m, pos_m())
 
 
 def test_target_rate_that_leaves_one_frame_is_refused(tmp_path: Path) -> None:

@@ -10,49 +10,20 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import ezc3d
 import numpy as np
 import pytest
+from kg_mocap_files import T, c3d, pos_m, trc_lines, write_lines  # type: ignore[import-not-found]
 from kinegait.stages.common.mocap_io import MotionFileError, load_motion
-
-NAMES = ("RASI", "RKNE", "RANK", "LASI", "LKNE", "LANK")
-HEIGHTS_M = (0.95, 0.5, 0.08, 0.95, 0.5, 0.08)
-T = 8
-
-
-def _pos_m() -> np.ndarray:
-    pos = np.zeros((T, len(NAMES), 3))
-    for j, h in enumerate(HEIGHTS_M):
-        pos[:, j, 0] = 0.012 * np.arange(T)
-        pos[:, j, 1] = 0.1 if NAMES[j][0] == "R" else -0.1
-        pos[:, j, 2] = h
-    return pos
 
 
 def _trc(path: Path, edit: dict[int, dict[int, str]] | None = None) -> Path:
     """A 100 Hz mm TRC of T rows (data on lines 7..); ``edit`` = {line: {cell: text}}."""
-    pos = _pos_m() * 1000.0
-    lines = [
-        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
-        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-        f"100\t100\t{T}\t{len(NAMES)}\tmm\t100\t1\t{T}",
-        "Frame#\tTime\t" + "\t\t\t".join(NAMES) + "\t\t",
-        "\t\t" + "\t".join(f"{a}{i + 1}" for i in range(len(NAMES)) for a in "XYZ"),
-        "",
-    ]
-    lines += [f"{f + 1}\t{f / 100:.5f}\t" + "\t".join(f"{v:.3f}" for v in pos[f].ravel()) for f in range(T)]
-    for line, cells in (edit or {}).items():
-        row = lines[line - 1].split("\t")
-        for i, text in cells.items():
-            row[i] = text
-        lines[line - 1] = "\t".join(row)
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_lines(path, trc_lines(path, edit=edit))
 
 
 def test_good_trc_loads(tmp_path: Path) -> None:
     m = load_motion(_trc(tmp_path / "w.trc"))
-    assert m.n_frames == T and "time_column" not in m.meta and np.allclose(m.positions_m, _pos_m())
+    assert m.n_frames == T and "time_column" not in m.meta and np.allclose(m.positions_m, pos_m())
 
 
 def test_time_going_back_names_line_times_and_the_wrong_column(tmp_path: Path) -> None:
@@ -80,7 +51,7 @@ def test_repeated_time_with_consecutive_frames_is_placed_by_frame_number(tmp_pat
     times while Frame# rises by one on every row; refusing it left no way to read the capture. The rows
     are placed by Frame# at DataRate, and the meta says why; where Frame# breaks too it is refused."""
     m = load_motion(_trc(tmp_path / "rep.trc", {9: {1: "0.01000"}}))  # line 9 repeats line 8's 0.01 s
-    assert m.n_frames == T and np.allclose(m.positions_m, _pos_m())
+    assert m.n_frames == T and np.allclose(m.positions_m, pos_m())
     assert re.search(r"^ignored: line 9: Time 0\.01 s is the same as line 8's 0\.01 s.*Frame# rises by one",
                      m.meta["time_column"])
     f = _trc(tmp_path / "rep_f.trc", {9: {0: "2", 1: "0.01000"}})  # Frame# repeats too
@@ -97,7 +68,7 @@ def test_a_column_never_filled_in_is_read_in_order(tmp_path: Path) -> None:
     assert m.meta["time_column"].startswith("ignored: line 8: Time 0 s is the same as line 7's 0 s")
     zeros = _trc(tmp_path / "zeros.trc", {line: {1: "0"} for line in range(7, 7 + T)})
     m = load_motion(zeros)
-    assert m.n_frames == T and "time_column" in m.meta and np.allclose(m.positions_m, _pos_m())
+    assert m.n_frames == T and "time_column" in m.meta and np.allclose(m.positions_m, pos_m())
 
 
 def test_last_row_without_end_of_line_leaving_out_trailing_markers_is_read(tmp_path: Path) -> None:
@@ -108,7 +79,7 @@ def test_last_row_without_end_of_line_leaving_out_trailing_markers_is_read(tmp_p
     f.write_text(text.rsplit("\t", 3)[0])  # the last marker's three cells gone, no end of line
     m = load_motion(f)
     assert m.n_frames == T and np.isnan(m.positions_m[-1, -1]).all()
-    assert np.allclose(m.positions_m[:, :-1], _pos_m()[:, :-1]) and np.allclose(m.positions_m[:-1], _pos_m()[:-1])
+    assert np.allclose(m.positions_m[:, :-1], pos_m()[:, :-1]) and np.allclose(m.positions_m[:-1], pos_m()[:-1])
     assert "last 1 markers read as missing" in m.meta["last_row"]
     f.write_text(text.rsplit("\t", 1)[0])  # cut inside the last marker's X/Y/Z: still refused
     with pytest.raises(MotionFileError, match="the file ends inside this line"):
@@ -143,17 +114,7 @@ def test_repeat_refused_after_the_column_goes_on_names_the_repeat_not_a_later_in
 
 
 def _c3d(path: Path, **screen: str) -> Path:
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
-    c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
-    pts = np.ones((4, len(NAMES), T))
-    pts[:3] = np.transpose(_pos_m() * 1000.0, (2, 1, 0))
-    c["data"]["points"] = pts
-    c.add_parameter("POINT", "UNITS", ["mm"])
-    for name, value in screen.items():
-        c.add_parameter("POINT", name, [value])
-    c.write(str(path))
-    return path
+    return c3d(path, point=screen)
 
 
 @pytest.mark.parametrize("value", ["up", "+Q", "+XZ", "+-Z", "ZZ"])

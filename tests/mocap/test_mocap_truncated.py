@@ -7,37 +7,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import ezc3d
 import numpy as np
 import pytest
+from kg_mocap_files import NAMES, T, c3d, trc_lines  # type: ignore[import-not-found]
 from kinegait.stages.common.mocap_io import MotionFileError, load_motion
-
-NAMES = ("RASI", "RKNE", "RANK", "LASI", "LKNE", "LANK")
-T = 8
-
-
-def _pos_mm() -> np.ndarray:
-    pos = np.zeros((T, len(NAMES), 3))
-    for j, h in enumerate((950.0, 500.0, 80.0, 950.0, 500.0, 80.0)):
-        pos[:, j] = [12.0, 100.0 if NAMES[j][0] == "R" else -100.0, h]
-        pos[:, j, 0] *= np.arange(T)
-    return pos
-
-
-def _c3d(path: Path) -> Path:
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
-    c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
-    pts = np.ones((4, len(NAMES), T))
-    pts[:3] = np.transpose(_pos_mm(), (2, 1, 0))
-    c["data"]["points"] = pts
-    c.add_parameter("POINT", "UNITS", ["mm"])
-    c.write(str(path))
-    return path
 
 
 def test_c3d_cut_before_its_data_is_refused_as_truncated(tmp_path: Path) -> None:
-    data = _c3d(tmp_path / "w.c3d").read_bytes()
+    data = c3d(tmp_path / "w.c3d").read_bytes()
     start = (int.from_bytes(data[16:18], "little") - 1) * 512  # the header's data-start block
     assert load_motion(tmp_path / "w.c3d").n_frames == T
     for cut in (start - 400, start):  # inside the parameters; at the data's first byte
@@ -53,14 +30,7 @@ def test_c3d_cut_before_its_data_is_refused_as_truncated(tmp_path: Path) -> None
 
 
 def _trc_text(path: Path, num_frames: str = str(T)) -> str:
-    pos = _pos_mm()
-    lines = [f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
-             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-             f"100\t100\t{num_frames}\t{len(NAMES)}\tmm\t100\t1\t{T}",
-             "Frame#\tTime\t" + "\t\t\t".join(NAMES) + "\t\t",
-             "\t\t" + "\t".join(f"{a}{i + 1}" for i in range(len(NAMES)) for a in "XYZ"), ""]
-    lines += [f"{f + 1}\t{f / 100:.5f}\t" + "\t".join(f"{v:.3f}" for v in pos[f].ravel()) for f in range(T)]
-    return "\n".join(lines) + "\n"
+    return "\n".join(trc_lines(path, num_frames=num_frames)) + "\n"
 
 
 @pytest.mark.parametrize("num_frames", [str(T), ""])
