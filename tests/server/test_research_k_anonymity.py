@@ -78,10 +78,8 @@ def test_days_count_from_the_first_exported_visit(world) -> None:  # type: ignor
     assert [r["day"] for r in kept] == [0] * 6  # A001's too: its first exported visit
 
 
-def test_linked_rows_do_not_single_out_a_patient(world) -> None:  # type: ignore[no-untyped-def]
-    """Two groups of 5 with one patient in both: the rows, linked by the pseudonymous id, name the only
-    patient seen at both visits; every patient whose set of (condition, visit) pairs fewer than k share
-    is left out (here all: 1 with both visits, 4 with only week0, 4 with only week6)."""
+def _linked_cohort(world) -> None:  # type: ignore[no-untyped-def]
+    """9 patients with condition 'ms': LNK00 at week0 and week6, LNK01-04 at week0, LNK05-08 at week6."""
     for i in range(9):
         code = f"LNK{i:02d}"
         labels = ["week0", "week6"] if i == 0 else (["week0"] if i < 5 else ["week6"])
@@ -89,6 +87,13 @@ def test_linked_rows_do_not_single_out_a_patient(world) -> None:  # type: ignore
             r = world.upload("dispA", code, synthetic_report(f"{code}-{label}", code, seed=300 + 10 * i + v),
                              visit={"label": label, "date": f"2026-04-{1 + 14 * v:02d}", "condition": "ms"})
             assert r.status_code == 201, r.text
+
+
+def test_linked_rows_do_not_single_out_a_patient(world) -> None:  # type: ignore[no-untyped-def]
+    """Two groups of 5 with one patient in both: the rows, linked by the pseudonymous id, name the only
+    patient seen at both visits; every patient whose set of (condition, visit) pairs fewer than k share
+    is left out (here all: 1 with both visits, 4 with only week0, 4 with only week6)."""
+    _linked_cohort(world)
     world.svc.settings.research_min_group = 5
     got = _export(world)
     assert not [r for r in got["rows"] if r["condition"] == "ms"]
@@ -103,13 +108,7 @@ def test_linked_rows_do_not_single_out_a_patient(world) -> None:  # type: ignore
 def test_cohort_aggregates_are_over_the_exported_rows_only(world) -> None:  # type: ignore[no-untyped-def]
     """The second review: the aggregates applied the group rule only, so a patient the export leaves out
     whole (LNK00, seen at both visits) was read back as the cohort mean x n minus the exported rows."""
-    for i in range(9):
-        code = f"LNK{i:02d}"
-        labels = ["week0", "week6"] if i == 0 else (["week0"] if i < 5 else ["week6"])
-        for v, label in enumerate(labels):
-            r = world.upload("dispA", code, synthetic_report(f"{code}-{label}", code, seed=300 + 10 * i + v),
-                             visit={"label": label, "date": f"2026-04-{1 + 14 * v:02d}", "condition": "ms"})
-            assert r.status_code == 201, r.text
+    _linked_cohort(world)
     world.svc.settings.research_min_group = 4
     exp = _export(world)
     assert exp["suppression"]["suppressed_patients"] == 1
