@@ -14,7 +14,10 @@ is refused for a reason every retry would meet too (the server refused the crede
 Personal fields are never written in clear: a row holds them sealed for the server (when its
 transport key was known at the time) or sealed at rest with this machine's outbox key
 (AES-256-GCM, the row's key as associated data; :class:`AtRestKey`), which a delivery opens to
-seal them for the server. The outbox key lives outside the results folder (``$KINEGAIT_OUTBOX_KEY_FILE``,
+seal them for the server. A row sealed for the server keeps a copy sealed at rest
+(``personal_rest``) until it is sent: the server refuses a box sealed for a transport key it
+replaced once the grace is over, and the copy is sealed again for its new key (before, only the
+server's box was kept, and such a row was rejected with its personal fields lost). The outbox key lives outside the results folder (``$KINEGAIT_OUTBOX_KEY_FILE``,
 else ``$XDG_CONFIG_HOME/kinegait/outbox.key`` or ``~/.config/kinegait/outbox.key``, 0600), so a
 copy of the results does not carry it. Rows of an outbox written before held them in clear: they
 are sealed at rest when the outbox is opened.
@@ -50,7 +53,8 @@ CREATE TABLE IF NOT EXISTS items (
     personal TEXT,
     personal_sealed INTEGER NOT NULL DEFAULT 0,
     sent_at REAL,
-    response TEXT
+    response TEXT,
+    personal_rest TEXT
 );
 CREATE TABLE IF NOT EXISTS files (
     key TEXT NOT NULL REFERENCES items(key),
@@ -182,6 +186,8 @@ class Item:
     personal_sealed: bool
     response: dict[str, Any] | None
     personal_at_rest: bool = False
+    #: beside fields sealed for the server, the copy sealed at rest (:meth:`Outbox.rest_fields` opens it)
+    personal_rest: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -215,6 +221,8 @@ class Outbox:
             os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o600))
         with self._db() as db:
             db.executescript(SCHEMA)
+            if "personal_rest" not in {r[1] for r in db.execute("PRAGMA table_info(items)")}:
+                db.execute("ALTER TABLE items ADD COLUMN personal_rest TEXT")  # an outbox of before
             clear = db.execute("SELECT key, personal FROM items WHERE personal IS NOT NULL AND personal_sealed = ?",
                                (CLEAR,)).fetchall()
         for key, personal in clear:  # an outbox of a version that kept them in clear
@@ -235,8 +243,10 @@ class Outbox:
 
     def enqueue(self, key: str, trial: str, server_url: str, metadata: dict[str, Any],
                 personal: dict[str, Any] | None, personal_sealed: bool,
-                files: list[tuple[str, str, bytes]]) -> bool:
-        """Add an upload; returns False when the key is already queued or sent (nothing changes)."""
+                files: list[tuple[str, str, bytes]], clear_fields: dict[str, Any] | None = None) -> bool:
+        """Add an upload; returns False when the key is already queued or sent (nothing changes).
+        ``clear_fields``: with ``personal`` sealed for the server, the fields themselves, kept sealed
+        at rest until the row is sent (sealed again when the server replaced its transport key)."""
         with self._db() as db:
             db.execute("BEGIN IMMEDIATE")
             try:
@@ -244,9 +254,11 @@ class Outbox:
                     db.execute("ROLLBACK")
                     return False
                 stored, state = self._stored(key, personal, personal_sealed)
+                rest = (json.dumps(self.at_rest.seal(key, clear_fields))
+                        if clear_fields is not None and state == FOR_SERVER else None)
                 db.execute("INSERT INTO items (key, trial, server_url, created_at, metadata, personal, "
-                           "personal_sealed) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                           (key, trial, server_url, time.time(), json.dumps(metadata), stored, state))
+                           "personal_sealed, personal_rest) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                           (key, trial, server_url, time.time(), json.dumps(metadata), stored, state, rest))
                 db.executemany("INSERT INTO files (key, name, media_type, data) VALUES (?, ?, ?, ?)",
                                [(key, n, m, d) for n, m, d in files])
                 db.execute("COMMIT")
@@ -270,14 +282,23 @@ class Outbox:
             return None
         return self.at_rest.open(item.key, item.personal) if item.personal_at_rest else item.personal
 
+    def rest_fields(self, item: Item) -> dict[str, Any] | None:
+        """The personal fields of ``item`` in clear (in memory only) from the copy sealed at rest (the
+        row's fields sealed at rest, or the copy kept beside the server's box); None when it has none
+        (no personal fields, or a row queued sealed for the server by a dispatcher before the copy);
+        raises :class:`OutboxKeyError` when the outbox key cannot open them."""
+        if item.personal is not None and not item.personal_sealed:
+            return self.personal_fields(item)
+        return None if item.personal_rest is None else self.at_rest.open(item.key, item.personal_rest)
+
     def _row(self, r: tuple[Any, ...]) -> Item:
         return Item(key=r[0], trial=r[1], server_url=r[2], state=r[3], attempts=r[4], next_attempt_at=r[5],
                     last_error=r[6], metadata=json.loads(r[7]), personal=None if r[8] is None else json.loads(r[8]),
                     personal_sealed=r[9] == FOR_SERVER, response=None if r[10] is None else json.loads(r[10]),
-                    personal_at_rest=r[9] == AT_REST)
+                    personal_at_rest=r[9] == AT_REST, personal_rest=None if r[11] is None else json.loads(r[11]))
 
     _COLS = ("key, trial, server_url, state, attempts, next_attempt_at, last_error, metadata, personal, "
-             "personal_sealed, response")
+             "personal_sealed, response, personal_rest")
 
     def get(self, key: str) -> Item | None:
         with self._db() as db:
@@ -313,7 +334,8 @@ class Outbox:
             db.execute("BEGIN IMMEDIATE")
             # Personal data and file copies are no longer needed once the server holds them.
             db.execute("UPDATE items SET state = 'sent', sent_at = ?, response = ?, personal = NULL, "
-                       "lease_until = 0, last_error = '' WHERE key = ?", (time.time(), json.dumps(response), key))
+                       "personal_rest = NULL, lease_until = 0, last_error = '' WHERE key = ?",
+                       (time.time(), json.dumps(response), key))
             db.execute("DELETE FROM files WHERE key = ?", (key,))
             db.execute("COMMIT")
 
@@ -324,10 +346,15 @@ class Outbox:
                        (error[:2000], next_attempt_at, "rejected" if permanent else "pending", key))
 
     def set_personal(self, key: str, personal: dict[str, Any], sealed: bool) -> None:
-        """Replace a row's personal fields: ``sealed`` for the server, else (clear fields) sealed at rest."""
+        """Replace a row's personal fields: ``sealed`` for the server, else (clear fields) sealed at rest.
+        Fields sealed at rest that are replaced by a box for the server are kept as the row's copy at
+        rest (``personal_rest``) until it is sent."""
         stored, state = self._stored(key, personal, sealed)
         with self._db() as db:
-            db.execute("UPDATE items SET personal = ?, personal_sealed = ? WHERE key = ?", (stored, state, key))
+            # the right-hand sides read the row as it was: its fields at rest become the copy
+            db.execute("UPDATE items SET personal_rest = CASE WHEN personal_sealed = ? AND ? = ? THEN personal "
+                       "WHEN ? = ? THEN NULL ELSE personal_rest END, personal = ?, personal_sealed = ? WHERE key = ?",
+                       (AT_REST, state, FOR_SERVER, state, AT_REST, stored, state, key))
 
     def requeue_rejected(self) -> int:
         with self._db() as db:

@@ -24,7 +24,11 @@ Failures that retrying cannot cure fail the node with a :class:`TelerehabError` 
 server, the HTTP status and the server's detail, and keep the upload in the outbox: a refused
 API key or role (401 / 403; the row stays queued and is not retried in this run, neither by the
 trial nor by the cohort's last delivery pass, and is sent by ``kinegait dispatch flush`` once
-the key is fixed) and a refused upload (other 4xx: the row is kept as rejected). Version 1.0
+the key is fixed) and a refused upload (other 4xx: the row is kept as rejected). A box refused
+because the server replaced the transport key it was sealed for (after the rotation's grace) is
+not a refused visit: the outbox's copy at rest is sealed for the current key and sent again (a
+row without that copy, queued by a version before, stays queued and says why; it was rejected,
+its personal fields kept only in the box no key opened any more). Version 1.0
 retried a 401 like an unreachable server and exited 0 with the row "still queued"; a 4xx
 rejection only showed in the receipt. An unreachable or failing (5xx) server is transient: the
 row stays queued and the run succeeds, as before.
@@ -63,6 +67,8 @@ OUTBOX_NAME = "telerehab-outbox.sqlite"
 PERSONAL_FIELDS = ("name", "date_of_birth", "mrn", "notes")
 #: the start of a ``skipped-file`` reason for an artifact that was not there (see ``undelivered``)
 NOT_FOUND = "not found"
+#: the server's refusal of a sealed box made for a transport key it replaced or never had
+TRANSPORT_KEY_REFUSED = "patient.sealed: made for transport key"
 
 
 class TelerehabError(RuntimeError):
@@ -223,6 +229,8 @@ class Sender:
         self.url = url.rstrip("/")
         self.api_key = api_key
         self.public_key = public_key
+        #: a key given (``$KINEGAIT_TELEREHAB_PUBLIC_KEY``) is not replaced by the server's answer
+        self.pinned = public_key is not None
         #: the clinic of the API key, from /api/v1/transport-key (None: not asked, a pinned key, or an older server)
         self.clinic_id: int | None = None
         self.outbox = outbox
@@ -251,7 +259,6 @@ class Sender:
 
     def __call__(self, item: Item) -> SendResult:
         import httpx
-        from kinegait.server.crypto import seal_for
 
         if not self.url:
             return SendResult(ok=False, error=f"no server URL (set ${URL_ENV} or server_url)")
@@ -260,43 +267,99 @@ class Sender:
         refused = insecure_url(self.url)
         if refused:  # every row for this URL would meet the same: it stays queued
             return SendResult(ok=False, error=refused, hold=True)
-        meta = dict(item.metadata)
+        resealed = False
+        while True:
+            meta = dict(item.metadata)
+            try:
+                if item.personal is not None:
+                    sealed = item.personal if item.personal_sealed else self._seal(item, meta)
+                    if isinstance(sealed, SendResult):
+                        return sealed
+                    meta["patient"] = {**meta["patient"], "sealed": sealed}
+                files = [("files", (n, d, m)) for n, m, d in (self.outbox.files(item.key) if self.outbox else [])]
+                r = self.client.post(self.url + "/api/v1/visits", data={"metadata": json.dumps(meta)},
+                                     files=files or None, headers={"Authorization": f"Bearer {self.api_key}",
+                                                                   "Idempotency-Key": item.key})
+            except httpx.HTTPError as exc:
+                return SendResult(ok=False, error=f"{type(exc).__name__}: {exc}")
+            if r.status_code in (200, 201):
+                return SendResult(ok=True, response=r.json())
+            detail = _detail(r)
+            if r.status_code in (401, 403):
+                # The key (or its role) is refused: every retry, and every other row, would be refused
+                # too. The row stays queued for when the key is fixed.
+                return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail} (API key {key_id(self.api_key)})",
+                                  hold=True)
+            if r.status_code == 400 and TRANSPORT_KEY_REFUSED in detail and item.personal is not None:
+                # Sealed for a transport key the server replaced (its grace is over): not the
+                # visit's fault; sealed again for the current key from the copy kept at rest.
+                again = self._reseal(item, detail, resealed)
+                if isinstance(again, SendResult):
+                    return again
+                item, resealed = again, True
+                continue
+            # 4xx other than rate / timing problems: the content itself is refused; retrying cannot help.
+            permanent = 400 <= r.status_code < 500 and r.status_code not in (408, 409, 425, 429)
+            return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail}", permanent=permanent)
+
+    def _seal(self, item: Item, meta: dict[str, Any]) -> dict[str, Any] | SendResult:
+        """The row's fields sealed at rest, sealed for the server (the row keeps them at rest too,
+        :meth:`Outbox.set_personal`); a held :class:`SendResult` when they cannot be opened."""
+        from kinegait.server.crypto import seal_for
+
         try:
-            if item.personal is not None:
-                if item.personal_sealed:
-                    sealed = item.personal
-                else:
-                    try:
-                        fields = self.outbox.personal_fields(item) if self.outbox is not None else None
-                    except OutboxKeyError as exc:  # the same for every row it sealed: held, stays queued
-                        return SendResult(ok=False, error=str(exc), hold=True)
-                    if fields is None:
-                        return SendResult(ok=False, error=f"outbox row {item.key}: its personal fields are sealed "
-                                                          "at rest and this sender has no outbox to open them",
-                                          hold=True)
-                    pub = self.transport_key()
-                    sealed = seal_for(pub, fields, code=str(meta["patient"]["code"]), clinic=self.clinic_id)
-                    if self.outbox is not None:
-                        # The copy sealed at rest is replaced by the one sealed for the server as soon as its key is known.
-                        self.outbox.set_personal(item.key, sealed, sealed=True)
-                meta["patient"] = {**meta["patient"], "sealed": sealed}
-            files = [("files", (n, d, m)) for n, m, d in (self.outbox.files(item.key) if self.outbox else [])]
-            r = self.client.post(self.url + "/api/v1/visits", data={"metadata": json.dumps(meta)},
-                                 files=files or None, headers={"Authorization": f"Bearer {self.api_key}",
-                                                               "Idempotency-Key": item.key})
-        except httpx.HTTPError as exc:
-            return SendResult(ok=False, error=f"{type(exc).__name__}: {exc}")
-        if r.status_code in (200, 201):
-            return SendResult(ok=True, response=r.json())
-        detail = _detail(r)
-        if r.status_code in (401, 403):
-            # The key (or its role) is refused: every retry, and every other row, would be refused
-            # too. The row stays queued for when the key is fixed.
-            return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail} (API key {key_id(self.api_key)})",
-                              hold=True)
-        # 4xx other than rate / timing problems: the content itself is refused; retrying cannot help.
-        permanent = 400 <= r.status_code < 500 and r.status_code not in (408, 409, 425, 429)
-        return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail}", permanent=permanent)
+            fields = self.outbox.personal_fields(item) if self.outbox is not None else None
+        except OutboxKeyError as exc:  # the same for every row it sealed: held, stays queued
+            return SendResult(ok=False, error=str(exc), hold=True)
+        if fields is None:
+            return SendResult(ok=False, error=f"outbox row {item.key}: its personal fields are sealed "
+                                              "at rest and this sender has no outbox to open them", hold=True)
+        sealed = seal_for(self.transport_key(), fields, code=str(meta["patient"]["code"]), clinic=self.clinic_id)
+        if self.outbox is not None:
+            self.outbox.set_personal(item.key, sealed, sealed=True)
+        return sealed
+
+    def _reseal(self, item: Item, detail: str, resealed: bool) -> Item | SendResult:
+        """After the server refused the transport key ``item``'s box was sealed for: the row with its
+        copy at rest sealed for the server's current key; else a held result (the row stays queued,
+        nothing is lost) saying what to do."""
+        from kinegait.server.crypto import seal_for
+
+        where = f"outbox row {item.key} (trial {item.trial})"
+        if resealed:
+            return SendResult(ok=False, hold=True, error=f"HTTP 400: {detail}; {where} was sealed again for the key "
+                                                         "the server gave and refused again: it stays queued")
+        if self.pinned:
+            return SendResult(ok=False, hold=True, error=f"HTTP 400: {detail}; ${PUBKEY_ENV} (the pinned transport "
+                                                         f"key) is no longer the server's: set it to the key "
+                                                         "the server's admin gives, then run `kinegait dispatch "
+                                                         f"flush`; {where} stays queued")
+        try:
+            fresh = self.outbox.get(item.key) if self.outbox is not None else None
+            fields = self.outbox.rest_fields(fresh) if self.outbox is not None and fresh is not None else None
+        except OutboxKeyError as exc:
+            return SendResult(ok=False, hold=True, error=f"HTTP 400: {detail}; {exc}; {where} stays queued")
+        if fresh is None or fields is None:
+            return SendResult(ok=False, hold=True, error=(
+                f"HTTP 400: {detail}; {where} holds its personal fields sealed for that key only (queued by a "
+                "dispatcher before the copy at rest was kept), so they cannot be sealed again: it stays queued, "
+                "not rejected; the server's admin can accept the replaced key again from a database backup "
+                "that holds it (then run `kinegait dispatch flush`)"))
+        import httpx
+
+        self.public_key = None  # the server's current key, fetched again
+        try:
+            pub = self.transport_key()
+        except httpx.HTTPError as exc:  # as an unreachable server: stays queued, retried
+            return SendResult(ok=False, error=f"HTTP 400: {detail}; the server's transport key could not be "
+                                              f"fetched again ({type(exc).__name__}: {exc})")
+        sealed = seal_for(pub, fields, code=str(fresh.metadata["patient"]["code"]), clinic=self.clinic_id)
+        if self.outbox is not None:
+            self.outbox.set_personal(item.key, sealed, sealed=True)
+            again = self.outbox.get(item.key)
+            if again is not None:
+                return again
+        return fresh
 
 
 def _detail(r: Any) -> str:
@@ -455,7 +518,8 @@ class Telerehab(DispatchStage):
             clinic = sender.clinic_id if sender is not None else None  # None with a pinned key: bound to the code only
             stored, sealed = seal_for(pub, personal, code=str(meta["patient"]["code"]), clinic=clinic), True
         try:
-            outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files)
+            outbox.enqueue(key, ctx.trial.trial_id, url, meta, stored, sealed, files,
+                           clear_fields=personal if sealed else None)
         except BaseException:
             if sender is not None:
                 sender.close()

@@ -105,6 +105,8 @@ def test_sealed_for_the_server_before_the_row_is_written(tmp_path: Path, monkeyp
     assert item.personal_sealed and not item.personal_at_rest
     assert crypto.open_sealed(priv, item.personal)["name"] == "Harriet Quimby 0"  # type: ignore[arg-type]
     assert item.personal["bind"] == {"patient.code": item.metadata["patient"]["code"]}  # type: ignore[index]
+    # and a copy at rest until it is sent (sealed again if the server replaces its transport key)
+    assert Outbox(out / "telerehab-outbox.sqlite").rest_fields(item)["name"] == "Harriet Quimby 0"  # type: ignore[index]
     assert _in_clear(out, _values(0)) == []
 
 
