@@ -409,8 +409,9 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         return {r[0]: (r[1], r[2]) for r in rows}
 
     def patient_out(s: Any, p: Patient, detail: bool = False,
-                    stats: dict[int, tuple[int, str | None]] | None = None) -> dict[str, Any]:
-        personal = svc.personal(p)
+                    stats: dict[int, tuple[int, str | None]] | None = None,
+                    personal: dict[str, Any] | None = None) -> dict[str, Any]:
+        personal = svc.personal(p) if personal is None else personal
         n, last = (stats if stats is not None else visit_stats(s, [p.id])).get(p.id, (0, None))
         out = {"id": p.id, "code": p.code, "clinic_id": p.clinic_id, "name": personal.get("name"),
                "visits": n, "last_visit": last}
@@ -423,7 +424,9 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         with svc.sessions() as s:
             ps = list(s.scalars(svc.visible_patients_query(who).order_by(Patient.id)))
             stats = visit_stats(s, [p.id for p in ps])
-            out = [patient_out(s, p, stats=stats) for p in ps]
+            # a record whose fields cannot be shown is listed without them (audited), not a 500 for all
+            out = [patient_out(s, p, stats=stats, personal=svc.personal_or_none(s, who, p, client_of(request)) or {})
+                   for p in ps]
             svc.audit(s, who, "patient.list", detail=f"{len(ps)} patients", client=client_of(request))
             s.commit()
         return sorted(out, key=lambda r: ((r["name"] or "").lower(), r["id"]))

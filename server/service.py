@@ -74,6 +74,16 @@ class ServiceError(Exception):
         self.message = message
 
 
+class IntegrityFailure(ServiceError):
+    """A patient's sealed personal fields do not authenticate or are bound to another record (the
+    database was changed outside the server). The answer names the record only: the details name
+    pseudonymous ids (research linkage keys) and go to the server's log."""
+
+    def __init__(self, patient_id: int) -> None:
+        super().__init__(500, f"patient {patient_id}: personal fields cannot be shown (integrity check failed)")
+        self.patient_id = patient_id
+
+
 def bad(message: str) -> ServiceError:
     return ServiceError(400, message)
 
@@ -391,8 +401,9 @@ class Service:
                     self.keyring, self._keyring_stamp = ring, stamp
         return self.keyring
 
-    def rotate_master_key(self, *, save: bool = True) -> dict[str, int]:
-        """Add a master key version and re-wrap every data key with it (then save the key file)."""
+    def rotate_master_key(self, *, save: bool = True) -> dict[str, Any]:
+        """Add a master key version and re-wrap every data key with it (then save the key file);
+        ``skipped``: the ids of patient records left as they were (they do not authenticate)."""
         ring = self.current_keyring()
         if save and ring.path is None:
             # The new version would exist in this process only: every record re-wrapped with it
@@ -400,43 +411,50 @@ class Service:
             raise crypto.CryptoError(f"the master key comes from ${crypto.MASTER_KEY_ENV}; rotate with a key file")
         old_versions = set(ring.keys)
         new = ring.add_version()
+        skipped: list[int] = []
         with self.sessions() as s:
-            n = self._rewrap_rows(s, ring, None)
+            n = self._rewrap_rows(s, ring, None, skipped=skipped)
             if save and ring.path is not None:
                 # The key file gains the new version before the rewrapped rows are committed, so a
                 # crash in between leaves rows that the (still listed) old version opens.
                 ring.save()
                 self._keyring_stamp = _file_stamp(ring.path)
             s.commit()
-        return {"active": new, "records": n, "previous_versions": len(old_versions)}
+        return {"active": new, "records": n, "previous_versions": len(old_versions), "skipped": skipped}
 
     def rebind_legacy_records(self) -> int:
         """Bind the records stored before the binding (``personal_bound`` NULL) to their rows
-        (:func:`record_binding`): their fields are opened and sealed again; returns how many."""
+        (:func:`record_binding`): their fields are opened and sealed again; returns how many. One
+        that does not open is left as it is (logged and audited by patient id): it stopped the start."""
         with self.sessions() as s:
             if s.scalar(select(func.count(Patient.id)).where(Patient.personal_bound.is_(None))) == 0:
                 return 0
-            n = self._rewrap_rows(s, self.current_keyring(), None, legacy_only=True)
+            skipped: list[int] = []
+            n = self._rewrap_rows(s, self.current_keyring(), None, legacy_only=True, skipped=skipped)
             s.commit()
+        if skipped:
+            log.error("patients %s: stored before the binding, their personal fields do not open; left unbound "
+                      "(the server starts without them)", ", ".join(map(str, skipped)))
         return n
 
     @staticmethod
     def _patient_context(row: Any) -> str:
         """The context a patient row's fields are sealed under: its binding, or (a record stored
-        before the binding) its pseudonymous id; a binding naming another record is refused."""
+        before the binding) its pseudonymous id; a binding naming another record is refused
+        (:class:`IntegrityFailure`; the details, pseudonymous ids included, go to the server's log only)."""
         if row.personal_bound is None:
             return str(row.pseudo_id)
         expected = record_binding(row.id, row.clinic_id, row.code, row.pseudo_id)
         if row.personal_bound != expected:
-            raise ServiceError(500, f"patient {row.id}: its personal fields were sealed for "
-                                    f"{_binding_text(row.personal_bound)}, not for this record "
-                                    f"({_binding_text(expected)}): the database was changed outside the "
-                                    "server; they are not shown (restore the record from a backup)")
+            log.error("patient %s: its personal fields were sealed for %s, not for this record (%s): the database "
+                      "was changed outside the server; restore the record from a backup", row.id,
+                      _binding_text(row.personal_bound), _binding_text(expected))
+            raise IntegrityFailure(row.id)
         return expected
 
     @classmethod
     def _rewrap_rows(cls, s: Session, ring: crypto.Keyring, versions: set[int] | None,
-                     legacy_only: bool = False) -> int:
+                     legacy_only: bool = False, skipped: list[int] | None = None) -> int:
         """Re-wrap the data key of every patient record and server secret (those wrapped with one of
         ``versions``, when given) with the ring's active version; returns the number of patients.
         A patient record stored before the binding is sealed again, bound to its row
@@ -445,7 +463,8 @@ class Service:
         Each row is written only where its wrapped key is still the one read (compare and set): a
         running server that stores a record's personal fields meanwhile gives it a fresh data key,
         which the re-wrap of the old one would overwrite, leaving ciphertext no key opens. Such a
-        row is read again and its new key re-wrapped."""
+        row is read again and its new key re-wrapped. A patient record that does not authenticate
+        is left as it is, logged and audited, its id added to ``skipped``."""
         n = 0
         cols = (Patient.id, Patient.clinic_id, Patient.code, Patient.pseudo_id, Patient.personal, Patient.wrapped_key,
                 Patient.key_version, Patient.personal_bound)
@@ -455,29 +474,45 @@ class Service:
         if legacy_only:
             q = q.where(Patient.personal_bound.is_(None))
         for row in s.execute(q).all():
-            for _attempt in range(10):
-                env = crypto.Envelope(row.personal, row.wrapped_key, row.key_version)
-                if row.personal_bound is None:
-                    bound = record_binding(row.id, row.clinic_id, row.code, row.pseudo_id)
-                    new = crypto.seal_record(ring, crypto.open_record(ring, env, row.pseudo_id), bound)
-                    values: dict[str, Any] = {"personal": new.ciphertext, "wrapped_key": new.wrapped_key,
-                                              "key_version": new.key_version, "personal_bound": bound}
-                elif legacy_only:
-                    break  # bound meanwhile by another process
+            try:
+                for _attempt in range(10):
+                    env = crypto.Envelope(row.personal, row.wrapped_key, row.key_version)
+                    if row.personal_bound is None:
+                        bound = record_binding(row.id, row.clinic_id, row.code, row.pseudo_id)
+                        new = crypto.seal_record(ring, crypto.open_record(ring, env, row.pseudo_id), bound)
+                        values: dict[str, Any] = {"personal": new.ciphertext, "wrapped_key": new.wrapped_key,
+                                                  "key_version": new.key_version, "personal_bound": bound}
+                    elif legacy_only:
+                        break  # bound meanwhile by another process
+                    else:
+                        new = crypto.rewrap(ring, env, cls._patient_context(row))
+                        values = {"wrapped_key": new.wrapped_key, "key_version": new.key_version}
+                    done = s.execute(update(Patient).where(Patient.id == row.id,
+                                                           Patient.wrapped_key == row.wrapped_key).values(**values))
+                    if done.rowcount:  # type: ignore[attr-defined]
+                        break
+                    now = s.execute(select(*cols).where(Patient.id == row.id)).first()
+                    if now is None or (versions is not None and now.key_version not in versions):
+                        break  # deleted, or written meanwhile with a version that stays
+                    row = now
                 else:
-                    new = crypto.rewrap(ring, env, cls._patient_context(row))
-                    values = {"wrapped_key": new.wrapped_key, "key_version": new.key_version}
-                done = s.execute(update(Patient).where(Patient.id == row.id, Patient.wrapped_key == row.wrapped_key)
-                                 .values(**values))
-                if done.rowcount:  # type: ignore[attr-defined]
-                    break
-                now = s.execute(select(*cols).where(Patient.id == row.id)).first()
-                if now is None or (versions is not None and now.key_version not in versions):
-                    break  # deleted, or written meanwhile with a version that stays
-                row = now
-            else:
-                raise ServiceError(409, f"patients {row.id}: changed 10 times while its key was re-wrapped; "
-                                        "run the rotation again")
+                    raise ServiceError(409, f"patients {row.id}: changed 10 times while its key was re-wrapped; "
+                                            "run the rotation again")
+            except (crypto.CryptoError, IntegrityFailure) as exc:
+                # One record that does not authenticate (changed outside the server) stopped the
+                # server's start, or a whole rotation with a 500: it is left as it is, named, and the
+                # others go on. Its key version stays in use (a retirement keeps it).
+                if not isinstance(exc, IntegrityFailure):
+                    log.error("patient %s: its personal fields cannot be opened: %s", row.id, exc)
+                log.error("patient %s: left as it is by the key rotation / re-binding (its personal fields do not "
+                          "authenticate: the database was changed outside the server; restore it from a backup)",
+                          row.id)
+                cls.audit(s, None, "patient.integrity", patient_id=row.id,
+                          detail="personal fields do not authenticate: left as they are by the key rotation / "
+                                 "re-binding")
+                if skipped is not None:
+                    skipped.append(row.id)
+                continue
             n += 1
         if legacy_only:
             return n
@@ -517,9 +552,20 @@ class Service:
         if not drop:
             return []
         time.sleep(self.settings.key_retire_grace_s if grace_s is None else grace_s)
+        skipped: list[int] = []
         with self.sessions() as s:
-            self._rewrap_rows(s, ring, set(drop))
+            self._rewrap_rows(s, ring, set(drop), skipped=skipped)
             s.commit()
+        if skipped:
+            # a record left as it was still needs its version: deleting it would lose the record for good
+            with self.sessions() as s:
+                still = set(s.scalars(select(Patient.key_version).where(Patient.id.in_(skipped))))
+            if still & set(drop):
+                log.error("master key versions %s kept: patients %s that do not authenticate use them",
+                          sorted(still & set(drop)), ", ".join(map(str, skipped)))
+            drop = [v for v in drop if v not in still]
+            if not drop:
+                return []
         for v in drop:
             del ring.keys[v]
         if ring.path is not None:
@@ -759,8 +805,18 @@ class Service:
         try:
             return crypto.open_record(ring, crypto.Envelope(p.personal, p.wrapped_key, p.key_version), context)
         except crypto.CryptoError as exc:
-            raise ServiceError(500, f"patient {p.id}: its personal fields cannot be opened ({exc}); they are not "
-                                    "shown") from None
+            # the crypto message names the record's binding (pseudonymous id): logged, not answered
+            log.error("patient %s: its personal fields cannot be opened: %s", p.id, exc)
+            raise IntegrityFailure(p.id) from None
+
+    def personal_or_none(self, s: Session, who: Principal | None, p: Patient, client: str = "") -> dict[str, Any] | None:
+        """:meth:`personal`, or None (recorded in the audit log, in ``s``) when they cannot be shown: a
+        list shows such a patient without personal fields rather than failing whole."""
+        try:
+            return self.personal(p)
+        except IntegrityFailure as exc:
+            self.audit(s, who, "patient.integrity", patient_id=p.id, detail=exc.message, client=client)
+            return None
 
     def set_personal(self, p: Patient, fields: dict[str, Any]) -> None:
         """Seal ``fields`` into ``p``, bound to its row (``p`` must have its id: flushed)."""

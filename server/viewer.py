@@ -335,7 +335,9 @@ def add_viewer(app: FastAPI, svc: Service, principal_from_cookie: Callable[[Requ
             stats = {r[0]: (r[1], r[2]) for r in s.execute(
                 select(Visit.patient_id, func.count(Visit.id), func.max(Visit.visit_date))
                 .where(Visit.patient_id.in_([p.id for p in ps])).group_by(Visit.patient_id))} if ps else {}
-            rows = [(svc.personal(p).get("name") or p.code, p, *stats.get(p.id, (0, None))) for p in ps]
+            client = request.client.host if request.client else ""
+            rows = [((svc.personal_or_none(s, who, p, client) or {}).get("name") or p.code, p,
+                     *stats.get(p.id, (0, None))) for p in ps]
             svc.audit(s, who, "patient.list", detail=f"viewer, {len(ps)} patients",
                       client=request.client.host if request.client else "")
             s.commit()

@@ -195,6 +195,10 @@ def rotate_key(retire: bool = typer.Option(False, help="also drop master key ver
     svc = _service(db, key_file)
     out = svc.rotate_master_key()
     typer.echo(f"master key version {out['active']} active; {out['records']} records re-wrapped")
+    if out["skipped"]:
+        typer.echo(f"warning: patients {', '.join(map(str, out['skipped']))} left as they were: their personal "
+                   "fields do not authenticate (the database was changed outside the server; restore them from "
+                   "a backup); see the audit log (patient.integrity)", err=True)
     if retire:
         typer.echo(f"retired versions: {svc.retire_old_keys() or 'none'}")
 

@@ -35,24 +35,38 @@ def _swap(svc: Service, a: int, b: int, cols: tuple[str, ...]) -> None:
         s.commit()
 
 
-def test_swapped_personal_fields_are_refused_naming_the_record(world) -> None:  # type: ignore[no-untyped-def]
+def test_swapped_personal_fields_are_refused_naming_the_record(world, caplog) -> None:  # type: ignore[no-untyped-def]
     a, b = world.patients["A001"], world.patients["A002"]
     assert world.client.get(f"/api/v1/patients/{a}", headers=world.h("docA")).json()["name"] == "Alice Ardent"
+    with world.svc.sessions() as s:
+        pseudo = {pid: s.get(Patient, pid).pseudo_id for pid in (a, b)}  # type: ignore[union-attr]
     _swap(world.svc, a, b, COLS)
     for pid, other in ((a, "Arthur"), (b, "Alice")):
-        r = world.client.get(f"/api/v1/patients/{pid}", headers=world.h("docA"))
+        caplog.clear()
+        with caplog.at_level("ERROR", logger="kinegait.server"):
+            r = world.client.get(f"/api/v1/patients/{pid}", headers=world.h("docA"))
         assert r.status_code == 500, r.text
         assert other not in r.text  # the other patient's name is not shown as this one's
-        assert f"patient {pid}: its personal fields were sealed for patient " in r.json()["detail"]
-        assert "not for this record" in r.json()["detail"]
+        # the answer names the record only; the details (pseudonymous ids) are in the server's log
+        assert r.json()["detail"] == f"patient {pid}: personal fields cannot be shown (integrity check failed)"
+        assert not any(ps in r.text for ps in pseudo.values())
+        assert f"patient {pid}: its personal fields were sealed for patient " in caplog.text
+        assert "not for this record" in caplog.text
     _swap(world.svc, a, b, COLS)  # back as they were: readable again
     assert world.client.get(f"/api/v1/patients/{a}", headers=world.h("docA")).json()["name"] == "Alice Ardent"
     # the sealed fields alone (the binding column still names this record): they do not authenticate
     _swap(world.svc, a, b, COLS[:3])
-    r = world.client.get(f"/api/v1/patients/{a}", headers=world.h("docA"))
-    assert r.status_code == 500 and "cannot be opened" in r.json()["detail"] and "Arthur" not in r.text
+    caplog.clear()
+    with caplog.at_level("ERROR", logger="kinegait.server"):
+        r = world.client.get(f"/api/v1/patients/{a}", headers=world.h("docA"))
+    assert r.status_code == 500 and "Arthur" not in r.text
+    assert r.json()["detail"] == f"patient {a}: personal fields cannot be shown (integrity check failed)"
+    assert not any(ps in r.text for ps in pseudo.values()) and "cannot be opened" in caplog.text
+    # the lists show these patients without their personal fields (was a 500 for the whole list)
     r = world.client.get("/app/patients", headers={"Cookie": f"kg_session={world.tokens['docA']}"})
-    assert r.status_code == 500 and "Arthur" not in r.text  # the viewer's list too
+    assert r.status_code == 200 and "Arthur" not in r.text and "Alice" not in r.text and "A001" in r.text
+    listed = {p["id"]: p["name"] for p in world.client.get("/api/v1/patients", headers=world.h("docA")).json()}
+    assert listed[a] is None and listed[b] is None  # both: each holds the other's sealed fields
 
 
 def _legacy(svc: Service, pid: int, fields: dict[str, str]) -> None:
