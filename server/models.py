@@ -96,7 +96,8 @@ class Patient(Base):
     #: the record ``personal`` is bound to (its associated data: id, clinic, code, pseudonymous id;
     #: :func:`kinegait.server.service.record_binding`); NULL: a record stored before, bound to the
     #: pseudonymous id only (re-bound when the server starts and at a key rotation)
-    personal_bound: Mapped[str | None] = mapped_column(String(400), nullable=True, default=None)
+    #: (Text: a 100-character non-ASCII code is 600 characters of JSON escapes; String(400) failed on PostgreSQL)
+    personal_bound: Mapped[str | None] = mapped_column(Text, nullable=True, default=None)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
     visits: Mapped[list[Visit]] = relationship(back_populates="patient", order_by="Visit.id")
 

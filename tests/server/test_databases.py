@@ -94,3 +94,45 @@ def test_key_rotation_on_each_database(db_world) -> None:  # type: ignore[no-unt
     assert w.svc.retire_old_keys() == [1]
     pid = w.patients["B001"]
     assert w.client.get(f"/api/v1/patients/{pid}", headers=w.h("docB")).json()["name"] == "Bertha Bramble"
+
+
+def test_a_long_non_ascii_code_is_bound_and_read_back(db_world) -> None:  # type: ignore[no-untyped-def]
+    """The record binding holds the code JSON-escaped (6 characters per non-ASCII one): a 100-character
+    code made 647 characters, more than patients.personal_bound's String(400) (PostgreSQL refused the row)."""
+    from kinegait.server.models import Patient
+    from kinegait.server.service import Service
+    from sqlalchemy import select
+
+    w = db_world
+    code = "Žofie-Čížková-" + "ř" * 86
+    assert len(code) == 100
+    r = w.upload("dispA", code, synthetic_report("long-v1", code, seed=7), personal={"name": "Žofie Čížková"})
+    assert r.status_code == 201, r.text
+    pid = r.json()["patient_id"]
+    got = w.client.get(f"/api/v1/patients/{pid}", headers=w.h("docA")).json()
+    assert got["code"] == code and got["name"] == "Žofie Čížková"
+    with w.svc.sessions() as s:
+        bound = s.scalar(select(Patient.personal_bound).where(Patient.id == pid))
+    assert bound is not None and len(bound) > 400
+    cols = {c["name"]: c["type"] for c in inspect(w.svc.engine).get_columns("patients")}
+    assert getattr(cols["personal_bound"], "length", None) is None  # unbounded text
+    restarted = Service(w.svc.settings, engine=w.svc.engine)  # a start and a rotation read it again
+    restarted.rotate_master_key()
+    with restarted.sessions() as s:
+        p = s.get(Patient, pid)
+        assert p is not None and restarted.personal(p)["name"] == "Žofie Čížková"
+
+
+def test_the_0003_downgrade_is_refused(tmp_path: Path) -> None:
+    from alembic import command
+    from kinegait.server.db import alembic_config, migrate
+
+    url = f"sqlite:///{tmp_path / 'd.db'}"
+    engine = make_engine(url)
+    migrate(engine)
+    with pytest.raises(RuntimeError, match="0003 cannot be downgraded"):
+        command.downgrade(alembic_config(url), "0002")
+    with engine.connect() as conn:  # still at 0003, the column there
+        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
+        assert "personal_bound" in {c["name"] for c in inspect(conn).get_columns("patients")}
+    engine.dispose()

@@ -22,7 +22,9 @@ depends_on = None
 
 def upgrade() -> None:
     with op.batch_alter_table("patients", schema=None) as batch_op:
-        batch_op.add_column(sa.Column("personal_bound", sa.String(length=400), nullable=True))
+        # Text: the binding's JSON has the code with its non-ASCII characters escaped (up to 6 per
+        # character of a 100-character code); a String(400) refused such a patient on PostgreSQL
+        batch_op.add_column(sa.Column("personal_bound", sa.Text(), nullable=True))
 
 
 def downgrade() -> None:
