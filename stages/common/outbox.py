@@ -9,7 +9,10 @@ in effect. A lease stops two workers from sending the same row at the same time.
 Row states: ``pending`` (to be sent), ``sent`` (server confirmed; personal data and files wiped),
 ``rejected`` (the server refused the content with a 4xx: not retried, needs a person). A send that
 is refused for a reason every retry would meet too (the server refused the credentials) stays
-``pending`` (nothing is lost) but is not retried: ``deliver`` and ``flush`` stop at it.
+``pending`` (nothing is lost) but is not retried: ``deliver`` and ``flush`` stop at it. A row
+held for a reason of its own (``SendResult.row_hold``: its box is for a transport key the server
+replaced and it has no copy at rest) stays ``pending`` too, and ``flush`` goes on with the rows
+behind it (it stopped there: every later row stayed queued).
 
 Personal fields are never written in clear: a row holds them sealed for the server (when its
 transport key was known at the time) or sealed at rest with this machine's outbox key
@@ -194,13 +197,16 @@ class Item:
 class SendResult:
     """Outcome of one delivery attempt: ``ok``; or ``error`` and whether to retry: ``permanent``
     (the content is refused: the row is rejected) or ``hold`` (e.g. the API key is refused: the row
-    stays queued, but retrying with the same settings cannot help, so this delivery stops)."""
+    stays queued, but retrying with the same settings cannot help, so this delivery stops).
+    ``row_hold`` with ``hold``: only this row is held (e.g. its box is for a replaced key and it has
+    no copy at rest); the other rows are not affected, so :meth:`Outbox.flush` goes on with them."""
 
     ok: bool
     response: dict[str, Any] | None = None
     error: str = ""
     permanent: bool = False
     hold: bool = False
+    row_hold: bool = False
 
 
 def backoff_delay_s(attempt: int, base_s: float, cap_s: float, rng: random.Random | None = None) -> float:
@@ -366,6 +372,14 @@ class Outbox:
                 rng: random.Random | None = None) -> Item:
         """Try to send one row up to ``attempts`` times (backoff between tries, never past ``deadline``);
         a ``permanent`` or ``hold`` result ends the tries at once."""
+        return self._deliver(key, send, attempts=attempts, base_s=base_s, cap_s=cap_s, deadline=deadline,
+                             sleep=sleep, rng=rng)[0]
+
+    def _deliver(self, key: str, send: Callable[[Item], SendResult], *, attempts: int, base_s: float, cap_s: float,
+                 deadline: float, sleep: Callable[[float], None] = time.sleep,
+                 rng: random.Random | None = None) -> tuple[Item, SendResult | None]:
+        """:meth:`deliver`, and the last attempt's result (None when none was made)."""
+        res: SendResult | None = None
         for _ in range(max(1, attempts)):
             item = self.get(key)
             if item is None or item.state != "pending" or not self.claim(key):
@@ -377,14 +391,15 @@ class Outbox:
             if res.ok:
                 self.mark_sent(key, res.response or {})
                 break
-            delay = 0.0 if res.hold else backoff_delay_s(item.attempts + 1, base_s, cap_s, rng)
+            held = res.hold or res.row_hold
+            delay = 0.0 if held else backoff_delay_s(item.attempts + 1, base_s, cap_s, rng)
             self.mark_failed(key, res.error, time.time() + delay, permanent=res.permanent)
-            if res.permanent or res.hold or time.time() + delay > deadline:
+            if res.permanent or held or time.time() + delay > deadline:
                 break
             sleep(delay)
         out = self.get(key)
         assert out is not None
-        return out
+        return out, res
 
     def flush(self, send: Callable[[Item], SendResult], *, attempts: int, base_s: float, cap_s: float,
               deadline: float, respect_schedule: bool = False, sleep: Callable[[float], None] = time.sleep
@@ -396,8 +411,10 @@ class Outbox:
                 break
             if respect_schedule and item.next_attempt_at > now:
                 continue
-            got = self.deliver(item.key, send, attempts=attempts, base_s=base_s, cap_s=cap_s, deadline=deadline,
-                               sleep=sleep)
+            got, res = self._deliver(item.key, send, attempts=attempts, base_s=base_s, cap_s=cap_s,
+                                     deadline=deadline, sleep=sleep)
+            if got.state == "pending" and res is not None and res.row_hold:
+                continue  # held for a reason of its own (SendResult.row_hold): the rows behind it are tried
             if got.state == "pending":
                 # Still failing after its retries (the server is unreachable or unwell) or held (its
                 # credentials were refused; the next row would meet the same), so this pass stops

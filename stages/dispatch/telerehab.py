@@ -326,8 +326,8 @@ class Sender:
         from kinegait.server.crypto import seal_for
 
         where = f"outbox row {item.key} (trial {item.trial})"
-        if resealed:
-            return SendResult(ok=False, hold=True, error=f"HTTP 400: {detail}; {where} was sealed again for the key "
+        if resealed:  # this row's box only: the rows behind it are tried
+            return SendResult(ok=False, hold=True, row_hold=True, error=f"HTTP 400: {detail}; {where} was sealed again for the key "
                                                          "the server gave and refused again: it stays queued")
         if self.pinned:
             return SendResult(ok=False, hold=True, error=f"HTTP 400: {detail}; ${PUBKEY_ENV} (the pinned transport "
@@ -339,8 +339,13 @@ class Sender:
             fields = self.outbox.rest_fields(fresh) if self.outbox is not None and fresh is not None else None
         except OutboxKeyError as exc:
             return SendResult(ok=False, hold=True, error=f"HTTP 400: {detail}; {exc}; {where} stays queued")
-        if fresh is None or fields is None:
+        if self.outbox is None:  # every row this sender seals again would meet the same
             return SendResult(ok=False, hold=True, error=(
+                f"HTTP 400: {detail}; this sender has no outbox to read {where}'s copy at rest from, so its "
+                "personal fields cannot be sealed again for the server's current key: it stays queued "
+                "(run `kinegait dispatch flush` on the outbox)"))
+        if fresh is None or fields is None:  # this row's own lack (no copy at rest): the others go on
+            return SendResult(ok=False, hold=True, row_hold=True, error=(
                 f"HTTP 400: {detail}; {where} holds its personal fields sealed for that key only (queued by a "
                 "dispatcher before the copy at rest was kept), so they cannot be sealed again: it stays queued, "
                 "not rejected; the server's admin can accept the replaced key again from a database backup "
