@@ -232,16 +232,23 @@ def resolve_trials(args: list[str]) -> list[TrialInput]:
         if not matches:
             raise CohortError(f"{arg}: no files match")
         for m in matches:
-            p = Path(m)
-            if is_manifest(p):
-                out.extend(read_manifest(p))
-            elif TrialStore.is_store(p):
-                out.append(TrialInput(str(p)))
-            elif p.is_dir() and (children := sorted(c for c in p.iterdir()
-                                                    if c.name != TMP_DIRNAME and TrialStore.is_store(c))):
-                out.extend(TrialInput(str(c)) for c in children)
-            elif p.exists() or "://" in m or m.startswith("sim:"):
-                out.append(TrialInput(str(p) if p.exists() else m))
-            else:
-                raise CohortError(f"{m}: no such trial store, recording or manifest")
+            try:
+                out.extend(_trial_inputs(m))
+            except OSError as exc:  # a folder of another user: Path.is_file on its entries raises, unnamed
+                where = f" ({exc.filename})" if exc.filename and str(exc.filename) != m else ""
+                raise CohortError(f"{m}: cannot read it: {exc.strerror or exc}{where}; check its permissions") from exc
     return out
+
+
+def _trial_inputs(m: str) -> list[TrialInput]:
+    """The trials of one expanded CLI argument ``m`` (see :func:`resolve_trials`)."""
+    p = Path(m)
+    if is_manifest(p):
+        return read_manifest(p)
+    if TrialStore.is_store(p):
+        return [TrialInput(str(p))]
+    if p.is_dir() and (children := sorted(c for c in p.iterdir() if c.name != TMP_DIRNAME and TrialStore.is_store(c))):
+        return [TrialInput(str(c)) for c in children]
+    if p.exists() or "://" in m or m.startswith("sim:"):
+        return [TrialInput(str(p) if p.exists() else m)]
+    raise CohortError(f"{m}: no such trial store, recording or manifest")

@@ -1012,8 +1012,9 @@ def plan_pipeline(pipeline: Pipeline, trials: list[TrialInput], opts: RunOptions
 
 
 def _unreadable(src_cls: type[SourceStage], src: str) -> str | None:
-    """Why the source cannot read a trial input (a path that does not exist, or a source that
-    says it cannot read it), else None. Sources that do not implement ``accepts`` are trusted."""
+    """Why the source cannot read a trial input (a path that does not exist, or a source that says
+    it cannot read it: False, or an OSError / ValueError with its reason), else None. Sources that do not
+    implement ``accepts`` are trusted."""
     if "://" not in src and not src.startswith("sim:") and not Path(src).exists():
         return f"{src}: no such file or folder"
     if getattr(src_cls.accepts, "__func__", None) is not getattr(SourceStage.accepts, "__func__", None):
@@ -1022,6 +1023,8 @@ def _unreadable(src_cls: type[SourceStage], src: str) -> str | None:
                 return f"{src}: the source {src_cls.name} cannot read it"
         except OSError as exc:
             return f"{src}: {exc.strerror or exc}"
+        except ValueError as exc:  # a source's own refusal with its reason (e.g. a folder it cannot examine)
+            return str(exc) if str(exc).startswith(src) else f"{src}: {exc}"
     return None
 
 

@@ -159,7 +159,9 @@ class SourceStage(Stage):
 
     @classmethod
     def accepts(cls, src: str) -> bool:
-        """Whether this source can read the trial input ``src``."""
+        """Whether this source can read the trial input ``src``; where it cannot even tell (permissions, a
+        damaged file), an ``OSError`` or a ``ValueError`` whose message names ``src`` and says why (the runner
+        reports it for that trial and goes on with the others)."""
         return False
 
     def fingerprint(self, src: str) -> str:

@@ -126,6 +126,11 @@ def truth_trajectory_summary(tg: Any) -> dict[str, Any]:
             "knee_peak_L_deg": ps["L"]["mean"], "knee_peak_R_deg": ps["R"]["mean"]}
 
 
+def hemiparetic_like(subject: int) -> bool:
+    """Whether :func:`write_walker_cohort`'s subject ``subject`` (0-based) walks asymmetrically: every other one."""
+    return subject % 2 == 1
+
+
 def write_walker_cohort(out: Path, subjects: int, trials: int, duration_s: float, seed: int) -> list[Path]:
     """Generated trajectories (kinegait model names, lab frame Z up) as realgait-layout npz files."""
     from kinegait.stages.common.sagittal import MODEL_LABELS
@@ -137,7 +142,7 @@ def write_walker_cohort(out: Path, subjects: int, trials: int, duration_s: float
     ev_dtype = np.dtype([("side", "U1"), ("kind", "U11"), ("time_s", "f8"), ("source", "U8")])
     for s in range(subjects):
         stride_t, stride_l = rng.uniform(1.0, 1.2), rng.uniform(1.2, 1.45)
-        hemi = s % 2 == 1  # every other subject walks asymmetrically (hemiparetic-like)
+        hemi = hemiparetic_like(s)
         for k in range(trials):
             p = WalkerParams(stride_time_s=stride_t * rng.uniform(0.97, 1.03), stride_length_m=stride_l * rng.uniform(0.97, 1.03),
                              stance_frac=(0.6, 0.67) if hemi else (0.6, 0.6), step_ratio_l=0.45 if hemi else 0.5,
@@ -235,10 +240,11 @@ def run_demo(out: Path, subjects: int = 2, trials: int = 2, duration_s: float = 
         echo(f"NOTE: running pipelines/mocap.yaml on generated marker trajectories ({why}); "
              "no images are rendered, so detect/identify are not exercised.")
         # a physiotherapist read the printed knee peaks (77-78 deg on every subject) as the analysis being off
-        hemi = [f"S{s + 1:02d}" for s in range(subjects) if s % 2 == 1]  # as write_walker_cohort makes them
+        hemi = [f"S{s + 1:02d}" for s in range(subjects) if hemiparetic_like(s)]
+        named = ", ".join(hemi[:4]) + (", ..." if len(hemi) > 4 else "")
         echo("NOTE: the trajectories come from a geometric walker, not a patient model: its swing knee flexion "
              "(about 75-80 deg) is above a healthy adult's (~60 deg)"
-             + (f", and its hemiparetic-like subjects ({', '.join(hemi)}) differ only in stance time and step "
+             + (f", and its hemiparetic-like subjects ({named}) differ only in stance time and step "
                 "length." if hemi else "."))
         pipeline_file = PIPELINES / "mocap.yaml"
         inputs = [TrialInput(str(p)) for p in write_walker_cohort(out / "generated", subjects, trials, duration_s, seed)]

@@ -508,12 +508,13 @@ def _load_trc(path: Path) -> Motion:
     # going back is refused whatever Frame# says (a damaged or edited file)
     frame_numbers: list[int | None] = []
     frames_consecutive = True
+    frame_break = ""  # where Frame# stopped rising by one, for the messages
     time_fault: tuple[int, str, int] | None = None
 
     def bad_time(lineno: int, why: str, n_before: int) -> None:
         nonlocal time_fault
         if not frames_consecutive:
-            fail(lineno, why, n_before)
+            fail(lineno, why + frame_break, n_before)
         time_fault = time_fault or (lineno, why, n_before)
 
     # a file cut inside its last row: that row reads as one leaving out its trailing markers
@@ -544,11 +545,14 @@ def _load_trc(path: Path) -> Motion:
         if not math.isfinite(t):  # was "SVD did not converge" placing the rows
             fail(lineno, f"Time is {cells[1].strip()!r}, expected a finite time in s")
         f_no = _frame_number(cells[0])
-        frames_consecutive = frames_consecutive and f_no is not None and (
-            not frame_numbers or f_no == (frame_numbers[-1] or 0) + 1)
+        if frames_consecutive and (f_no is None or (frame_numbers and f_no != (frame_numbers[-1] or 0) + 1)):
+            frames_consecutive = False
+            frame_break = (f" Not placed by Frame#: it goes from {frame_numbers[-1]} to {cells[0].strip()!r} at line "
+                           f"{lineno}." if frame_numbers else f" Not placed by Frame#: it is {cells[0].strip()!r} at "
+                           f"line {lineno}.")
         frame_numbers.append(f_no)
         if time_fault is not None and not frames_consecutive:
-            fail(*time_fault)
+            fail(time_fault[0], time_fault[1] + frame_break, time_fault[2])
         if times and t <= times[-1]:
             why = _time_back_message(t, times[-1], cells[0], lines[row_lines[-1] - 1], row_lines[-1])
             if t < times[-1]:
@@ -577,9 +581,15 @@ def _load_trc(path: Path) -> Motion:
     if not rows:
         raise MotionFileError(f"{path}: no data rows after line 5")
     # A last row without an end of line that leaves out its trailing markers is a complete file
-    # (OpenSim writes no empty cells for them) or one cut between two markers: read, and said
+    # (OpenSim writes no empty cells for missing markers) when those markers are missing in the row
+    # before it too; else it was cut, maybe inside a number ('500.000' cut to '50'), and refused
     # (a cut inside a marker's X/Y/Z is refused above)
     cut_short = row_lines[-1] == cut_line and n_cells < ncol
+    if cut_short:
+        left_out = slice(3 * ((n_cells - 2) // 3), 3 * n_markers)
+        if len(rows) < 2 or not all(math.isnan(v) for v in rows[-2][left_out]):
+            fail(row_lines[-1], f"the file ends inside this row ({n_cells} of {ncol} cells, no end of line, and the markers "
+                           "it leaves out are in the row before): truncated file?")
     seen_markers = max(0, (max_cells - 2) // 3)  # markers with their three cells in some row
     if 0 < seen_markers < n_markers:
         # each row read as one leaving out its trailing markers: those markers were NaN throughout, unsaid

@@ -48,9 +48,10 @@ def write_lines(path: Path, lines: list[str]) -> Path:
     return path
 
 
-def c3d(path: Path, units: str = "mm", times: object = None, point: dict[str, str] | None = None) -> Path:
-    """A C3D of the walk (mm); ``times``: EVENT:TIMES of as many right Foot Strikes; ``point``: more
-    POINT parameters (X_SCREEN ...)."""
+def c3d(path: Path, units: str = "mm", times: object = None, point: dict[str, str] | None = None,
+        n_events: int | None = None) -> Path:
+    """A C3D of the walk (mm); ``times``: EVENT:TIMES with ``n_events`` right Foot Strikes (default: its
+    columns, or its values when it is flat); ``point``: more POINT parameters (X_SCREEN ...)."""
     c = ezc3d.c3d()
     c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
     c["parameters"]["POINT"]["LABELS"]["value"] = list(NAMES)
@@ -61,7 +62,7 @@ def c3d(path: Path, units: str = "mm", times: object = None, point: dict[str, st
     for name, value in (point or {}).items():
         c.add_parameter("POINT", name, [value])
     if times is not None:
-        n = np.size(times) // 2 if np.ndim(times) == 2 else np.size(times)
+        n = n_events if n_events is not None else np.size(times) // 2 if np.ndim(times) == 2 else np.size(times)
         c.add_parameter("EVENT", "LABELS", ["Foot Strike"] * n)
         c.add_parameter("EVENT", "CONTEXTS", ["Right"] * n)
         c.add_parameter("EVENT", "TIMES", times)

@@ -26,12 +26,7 @@ def test_c3d_events_read(tmp_path: Path) -> None:
 def test_c3d_one_event_stored_flat_is_read(tmp_path: Path) -> None:
     """The second review: one event's TIMES written as the list [min, s] has dims [2]; 4193efb read it (the
     refusal of other shapes had refused it)."""
-    f = tmp_path / "w.c3d"
-    c = ezc3d.c3d(str(_c3d(f)))
-    c.add_parameter("EVENT", "LABELS", ["Foot Strike"])
-    c.add_parameter("EVENT", "CONTEXTS", ["Right"])
-    c.add_parameter("EVENT", "TIMES", [0.0, 0.02])
-    c.write(str(f))
+    f = c3d(tmp_path / "w.c3d", times=[0.0, 0.02], n_events=1)
     assert np.asarray(ezc3d.c3d(str(f))["parameters"]["EVENT"]["TIMES"]["value"]).shape == (2,)
     assert [(e["side"], e["kind"], e["time_s"]) for e in load_motion(f).events] == [("R", "heel_strike",
                                                                                     pytest.approx(0.02))]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kg_mocap_files import T, c3d, pos_m, trc_lines, write_lines  # type: ignore[import-not-found]
+from kg_mocap_files import NAMES, T, c3d, pos_m, trc_lines, write_lines  # type: ignore[import-not-found]
 from kinegait.stages.common.mocap_io import MotionFileError, load_motion
 
 
@@ -58,8 +58,9 @@ def test_repeated_time_with_consecutive_frames_is_placed_by_frame_number(tmp_pat
     with pytest.raises(MotionFileError, match=r"rep_f\.trc: line 9: Time 0\.01 s is the same as line 8's 0\.01 s"):
         load_motion(f)
     f = _trc(tmp_path / "rep_late.trc", {9: {1: "0.01000"}, 12: {0: "9"}})  # Frame# breaks later
-    with pytest.raises(MotionFileError, match=r"rep_late\.trc: line 9: Time 0\.01 s is the same as line 8's"):
-        load_motion(f)
+    with pytest.raises(MotionFileError, match=r"rep_late\.trc: line 9: Time 0\.01 s is the same as line 8's.* Not "
+                                              r"placed by Frame#: it goes from 5 to '9' at line 12\."):
+        load_motion(f)  # the third review: the line where Frame# breaks, why the file is refused, was not named
 
 
 def test_a_column_never_filled_in_is_read_in_order(tmp_path: Path) -> None:
@@ -72,16 +73,24 @@ def test_a_column_never_filled_in_is_read_in_order(tmp_path: Path) -> None:
 
 
 def test_last_row_without_end_of_line_leaving_out_trailing_markers_is_read(tmp_path: Path) -> None:
-    """The reviewer: a complete TRC whose last row leaves out its trailing missing marker (OpenSim writes no
-    empty cells for it) and has no final newline was refused as truncated; 4193efb read it."""
-    f = _trc(tmp_path / "last.trc")
-    text = f.read_text().rstrip("\n")
-    f.write_text(text.rsplit("\t", 3)[0])  # the last marker's three cells gone, no end of line
+    """The first review: a complete TRC whose last row leaves out its trailing missing marker (OpenSim writes no
+    empty cells for it) and has no final newline was refused as truncated; 4193efb read it. The third: only where
+    that marker is missing in the row before too, else a cut inside a number ('500.000' to '50') read as data."""
+    last_marker = {line: {c: "" for c in range(2 + 3 * (len(NAMES) - 1), 2 + 3 * len(NAMES))}
+                   for line in (6 + T - 1, 6 + T)}  # the last marker missing in the last two rows
+    f = tmp_path / "last.trc"
+    text = "\n".join(trc_lines(f, edit=last_marker))
+    f.write_text(text.rsplit("\t", 3)[0])  # the last row without its (empty) last marker cells, no end of line
     m = load_motion(f)
-    assert m.n_frames == T and np.isnan(m.positions_m[-1, -1]).all()
-    assert np.allclose(m.positions_m[:, :-1], pos_m()[:, :-1]) and np.allclose(m.positions_m[:-1], pos_m()[:-1])
+    assert m.n_frames == T and np.isnan(m.positions_m[-2:, -1]).all()
+    assert np.allclose(m.positions_m[:, :-1], pos_m()[:, :-1])
     assert "last 1 markers read as missing" in m.meta["last_row"]
-    f.write_text(text.rsplit("\t", 1)[0])  # cut inside the last marker's X/Y/Z: still refused
+    text = "\n".join(trc_lines(f))  # the marker seen in the row before: the row was cut
+    f.write_text(text.rsplit("\t", 3)[0])
+    with pytest.raises(MotionFileError, match=r"last\.trc: line 14: the file ends inside this row \(17 of 20 cells, "
+                                              r"no end of line, and the markers it leaves out are in the row before\)"):
+        load_motion(f)
+    f.write_text(text.rsplit("\t", 1)[0])  # cut inside the last marker's X/Y/Z: refused
     with pytest.raises(MotionFileError, match="the file ends inside this line"):
         load_motion(f)
 
@@ -129,11 +138,14 @@ def test_c3d_screen_axis_that_is_no_axis_is_refused(tmp_path: Path, value: str) 
         load_motion(f)
 
 
-@pytest.mark.parametrize("value", ["Z", "Z+", "z", " +Z "])
-def test_c3d_screen_axis_without_sign_or_with_it_after_reads_as_the_axis(tmp_path: Path, value: str) -> None:
-    """The reviewer: 'Z' and 'Z+' had been read (normalize_axis) before the refusal of other values."""
+@pytest.mark.parametrize(("value", "axis"), [("Z", "+Z"), ("Z+", "+Z"), ("z", "+Z"), (" +Z ", "+Z"), ("z-", "-Z"),
+                                             ("Y", "+Y")])
+def test_c3d_screen_axis_without_sign_or_with_it_after_reads_as_the_axis(tmp_path: Path, value: str,
+                                                                         axis: str) -> None:
+    """The reviewer: 'Z' and 'Z+' had been read (normalize_axis) before the refusal of other values. The third:
+    '-Z' and '+Y' differ from what the markers suggest (+Z), so the parameter is seen to be read."""
     m = load_motion(_c3d(tmp_path / "w.c3d", X_SCREEN="+X", Y_SCREEN=value))
-    assert m.vertical_axis == "+Z"
+    assert m.vertical_axis == axis
 
 
 def test_c3d_screen_axes_on_one_lab_axis_are_refused(tmp_path: Path) -> None:

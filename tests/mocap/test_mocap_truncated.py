@@ -41,11 +41,12 @@ def test_trc_cut_inside_its_last_row(tmp_path: Path, num_frames: str) -> None:
     cells = last.split("\t")
     at_marker = "\t".join(cells[:2 + 3 * 4])  # after marker 4's Z: a row leaving out two markers
     f.write_text(text[:len(text) - len(last) - 1] + at_marker)
-    # at a marker boundary: a complete row leaving out its trailing missing markers (OpenSim writes them so)
-    # or a cut there; read (as 4193efb did), the last row's two markers missing, and said in the meta
-    m = load_motion(f)
-    assert m.n_frames == T and np.isnan(m.positions_m[-1, 4:]).all() and np.isfinite(m.positions_m[-1, :4]).all()
-    assert m.meta["last_row"].startswith("line 14 ends without an end of line after 14 of 20 cells: its last 2 markers")
+    # at a marker boundary, the two markers it leaves out seen in the row before: cut (a complete file leaves
+    # out only markers missing there too: tests/mocap/test_mocap_time_and_axes.py)
+    with pytest.raises(MotionFileError, match=r"w\.trc: line 14: the file ends inside this row \(14 of 20 cells, no "
+                                              r"end of line, and the markers it leaves out are in the row before\): "
+                                              r"truncated file\?"):
+        load_motion(f)
     f.write_text(text[:len(text) - len(last) - 1] + at_marker + "\t1.5")  # inside marker 5
     with pytest.raises(MotionFileError, match=r"w\.trc: line 14: marker 'LKNE' has 1 of its X/Y/Z values .*the file "
                                               r"ends inside this line: truncated file\?"):

@@ -92,3 +92,29 @@ def test_folder_of_another_user_whose_entries_cannot_be_examined_names_it(tmp_pa
     with pytest.raises(RecordingError, match=r"rec: cannot read it \(Permission denied: .*rec/.*\): check its "
                                              r"permissions"):
         open_recording(d)
+
+
+def test_trial_arguments_and_the_plan_name_a_folder_that_cannot_be_examined(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """The third review: resolving the trial arguments raised the bare PermissionError of TrialStore.is_store
+    (Path.is_file on zarr.json in another user's folder), and the recording source's refusal (a ValueError)
+    escaped the runner's check of each trial, failing the plan of the whole cohort."""
+    from kinegait.stages.source.recording import RecordingSource
+
+    from kinegait.cohort import CohortError, resolve_trials
+    from kinegait.runner import _unreadable
+
+    d = _rec(tmp_path)
+    real_is_file = Path.is_file
+
+    def is_file(self: Path) -> bool:
+        if self.parent == d:
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_is_file(self)
+
+    monkeypatch.setattr(Path, "is_file", is_file)
+    with pytest.raises(CohortError, match=r"rec: cannot read it: Permission denied \(.*rec/zarr\.json\); check its "
+                                          r"permissions"):
+        resolve_trials([str(d)])
+    why = _unreadable(RecordingSource, str(d))
+    assert why is not None and why.startswith(f"{d}: cannot read it (Permission denied") and why.count(str(d)) == 2
