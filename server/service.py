@@ -973,6 +973,7 @@ class Service:
         kept = [r for r in rows if (r[2], r[3]) not in small and r[0] not in rare]
         left_out = set(patients) - {(r[2], r[3]) for r in kept}
         return kept, {"k": k, "quasi_identifiers": ["condition", "visit"], "groups": len(patients),
+                      "small_groups": sorted(small),
                       "suppressed_groups": len(small), "suppressed_patients": len(rare),
                       "suppressed_rows": len(rows) - len(kept), "left_out_groups": sorted(left_out),
                       "rule": f"the rows of a (condition, visit) group of fewer than {k} patients are left out, "
@@ -993,9 +994,12 @@ class Service:
         for r in kept:
             groups.setdefault((r[2], r[3]), []).append(r)
         k = info["k"]
+        small = set(info["small_groups"])
         out: list[dict[str, Any]] = [
             # without its counts: "1 patient with condition X at visit Y" is what suppression hides
-            {"condition": cond, "visit": label, "suppressed": f"fewer than {k} patients"}
+            {"condition": cond, "visit": label,
+             "suppressed": f"fewer than {k} patients" if (cond, label) in small
+             else f"its patients' sets of visits are shared by fewer than {k} patients"}
             for cond, label in info["left_out_groups"]]
         names = ("speed_m_per_s", "step_length_si_pct", "peak_swing_knee_L_deg", "peak_swing_knee_R_deg")
         for (cond, label), rs in groups.items():
@@ -1032,7 +1036,8 @@ class Service:
             out.append({"pseudo_id": r[0], "day": (d - first[r[0]]).days if d is not None else None,
                         "condition": r[2], "visit": r[3], "speed_m_per_s": r[4], "step_length_si_pct": r[5],
                         "peak_swing_knee_L_deg": r[6], "peak_swing_knee_R_deg": r[7]})
-        return {"rows": out, "suppression": {key: v for key, v in info.items() if key != "left_out_groups"}}
+        return {"rows": out, "suppression": {key: v for key, v in info.items()
+                                             if key not in ("left_out_groups", "small_groups")}}
 
     def counts(self) -> dict[str, int]:
         with self.sessions() as s:

@@ -122,3 +122,13 @@ def test_cohort_aggregates_are_over_the_exported_rows_only(world) -> None:  # ty
     # a group the rules leave out is named without counts
     assert by[("post-stroke", "week0")] == {"condition": "post-stroke", "visit": "week0",
                                             "suppressed": "fewer than 4 patients"}
+
+
+def test_a_group_the_profile_rule_empties_says_why(world) -> None:  # type: ignore[no-untyped-def]
+    """The third review: a group of k or more patients left out by the profile rule read 'fewer than k patients'."""
+    _linked_cohort(world)
+    world.svc.settings.research_min_group = 5  # ms week0 and week6 have 5 patients each; no profile has 5
+    cohort = world.client.get("/api/v1/research/cohort", headers=world.h("research")).json()
+    by = {(g["condition"], g["visit"]): g for g in cohort["groups"]}
+    assert by[("ms", "week0")]["suppressed"] == "its patients' sets of visits are shared by fewer than 5 patients"
+    assert by[("post-stroke", "week0")]["suppressed"] == "fewer than 5 patients"
