@@ -413,12 +413,15 @@ class Telerehab(DispatchStage):
     """Upload each trial's report, artifacts and sealed patient record to the tele-rehabilitation server."""
 
     name = "telerehab"
-    version = "1.2"  # 1.1: a refused API key (401 / 403) is not retried and fails the node; so does a
+    version = "1.3"  # 1.1: a refused API key (401 / 403) is not retried and fails the node; so does a
     # rejected upload (4xx); both stay in the outbox (module docstring); 1.2: the personal fields
     # are taken out of the uploaded artifacts, an artifact still holding one is not uploaded;
     # media types from kinegait.server.media (.c3d was chemical/x-chem3d). Refusing a plain-http
     # server URL other than this machine's (insecure_url) changes no output: not a new version;
     # neither does sealing the queued personal fields (for the server, else at rest in the outbox).
+    # 1.3: a box refused for a transport key the server replaced is sealed again from the outbox's
+    # copy at rest and sent (receipt state 'sent'), or held 'pending' without that copy; 1.2 gave
+    # 'rejected' and failed the node with TelerehabError.
     inputs: ClassVar = {"gait": Port(GaitResult),
                         "files": Port(DispatchReceipt, "receipt of report-folder: artifacts to upload", optional=True)}
 

@@ -55,3 +55,11 @@ def test_a_hold_every_row_meets_still_stops_the_pass(world, tmp_path: Path,  # t
     box.flush(counting, attempts=1, base_s=0, cap_s=0, deadline=1e18)
     assert len(tries) == 1  # a refused API key: the next row would meet the same
     assert box.counts()["pending"] == 3
+
+
+def test_the_version_says_a_replaced_key_no_longer_rejects() -> None:
+    from kinegait.stages.dispatch.telerehab import Telerehab
+
+    # 1.2 rejected a box for a replaced transport key; 1.3 seals it again (sent) or holds it (pending)
+    major, minor = (int(x) for x in Telerehab.version.split("."))
+    assert (major, minor) >= (1, 3)
