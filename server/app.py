@@ -19,6 +19,7 @@ from kinegait.server import metrics
 from kinegait.server.media import artifact_media_type
 from kinegait.server.models import ROLES, ArtifactFile, AuditLog, Patient, Visit
 from kinegait.server.service import (
+    ERROR_CODE_HEADER,
     PERSONAL_FIELDS,
     Principal,
     Service,
@@ -292,8 +293,12 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
 
     @app.exception_handler(ServiceError)
     async def _svc_error(request: Request, exc: ServiceError) -> JSONResponse:
-        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
-        return JSONResponse({"detail": exc.message}, status_code=exc.status, headers=headers)
+        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else {}
+        body: dict[str, Any] = {"detail": exc.message}
+        if exc.code:  # machine-readable: a client acts on the code, never on the message's words
+            body["code"] = exc.code
+            headers[ERROR_CODE_HEADER] = exc.code
+        return JSONResponse(body, status_code=exc.status, headers=headers or None)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -68,10 +68,23 @@ PREVIOUS_TRANSPORT_PREFIX = TRANSPORT_SECRET + ":"
 class ServiceError(Exception):
     """A request that cannot be honoured; ``status`` is the HTTP status to answer."""
 
-    def __init__(self, status: int, message: str) -> None:
+    def __init__(self, status: int, message: str, code: str | None = None) -> None:
         super().__init__(message)
         self.status = status
         self.message = message
+        #: a machine-readable error code a client may act on (answered as ``code`` and the
+        #: ``X-Kinegait-Error`` header), None for most errors: clients must not match the message
+        self.code = code
+
+
+#: the error code of a sealed box made for a transport key this server replaced or never had: the
+#: dispatcher seals the fields again for the current key (it matched a substring of the message)
+TRANSPORT_KEY_REPLACED = "transport_key_replaced"
+ERROR_CODE_HEADER = "X-Kinegait-Error"
+
+
+class UnknownTransportKey(crypto.CryptoError):
+    """A sealed box names a transport key this server replaced (its grace over) or never had."""
 
 
 class IntegrityFailure(ServiceError):
@@ -289,8 +302,8 @@ class Service:
             name = TRANSPORT_SECRET if kid == current_kid else PREVIOUS_TRANSPORT_PREFIX + kid
             row = rows.get(name)
             if row is None:
-                raise crypto.CryptoError(f"made for transport key {kid}, which this server does not have (its key is "
-                                         f"{current_kid}: fetch /api/v1/transport-key again)")
+                raise UnknownTransportKey(f"made for transport key {kid}, which this server does not have (its key is "
+                                          f"{current_kid}: fetch /api/v1/transport-key again)")
             if kid not in self._transport_privs or (name == TRANSPORT_SECRET) != (self._transport_privs[kid][1] is None):
                 ring = self.current_keyring()
                 fields = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version),
@@ -298,8 +311,8 @@ class Service:
                 until = fields.get("accept_until")
                 priv = crypto.b64d(fields["key"])
                 if crypto.key_id(crypto.public_from_private(priv)) != kid:  # a row renamed outside the server
-                    raise crypto.CryptoError(f"made for transport key {kid}, which this server does not have "
-                                             f"(its key is {current_kid}: fetch /api/v1/transport-key again)")
+                    raise UnknownTransportKey(f"made for transport key {kid}, which this server does not have "
+                                                  f"(its key is {current_kid}: fetch /api/v1/transport-key again)")
                 self._transport_privs[kid] = (priv, None if until is None else float(until))
         priv, until = self._transport_privs[kid]
         if until is not None and not time.time() <= until:  # a NaN (stored before the check) is over too
@@ -310,8 +323,8 @@ class Service:
                 s.execute(delete(ServerSecret).where(ServerSecret.name == name))
                 s.commit()
             self._transport_privs.pop(kid, None)
-            raise crypto.CryptoError(f"made for transport key {kid}, replaced by {current_kid} and accepted until "
-                                     f"{when} only (fetch /api/v1/transport-key again and seal them anew)")
+            raise UnknownTransportKey(f"made for transport key {kid}, replaced by {current_kid} and accepted until "
+                                      f"{when} only (fetch /api/v1/transport-key again and seal them anew)")
         return priv
 
     @staticmethod
@@ -839,6 +852,8 @@ class Service:
                 kid = sealed.get("kid") if isinstance(sealed, dict) else None
                 fields = crypto.open_sealed(self._transport_priv(kid if isinstance(kid, str) else None), sealed,
                                             code=str(patient.get("code")), clinic=clinic_id)
+            except UnknownTransportKey as exc:
+                raise ServiceError(400, f"patient.sealed: {exc}", code=TRANSPORT_KEY_REPLACED) from None
             except crypto.CryptoError as exc:
                 raise bad(f"patient.sealed: {exc}") from None
         elif plain is not None:

@@ -67,8 +67,11 @@ OUTBOX_NAME = "telerehab-outbox.sqlite"
 PERSONAL_FIELDS = ("name", "date_of_birth", "mrn", "notes")
 #: the start of a ``skipped-file`` reason for an artifact that was not there (see ``undelivered``)
 NOT_FOUND = "not found"
-#: the server's refusal of a sealed box made for a transport key it replaced or never had
-TRANSPORT_KEY_REFUSED = "patient.sealed: made for transport key"
+#: the server's error code (answer ``code`` / header ``X-Kinegait-Error``) refusing a sealed box made
+#: for a transport key it replaced or never had (kinegait.server.service.TRANSPORT_KEY_REPLACED);
+#: matched instead of the message's words, which the server may reword
+TRANSPORT_KEY_REFUSED = "transport_key_replaced"
+ERROR_CODE_HEADER = "X-Kinegait-Error"
 
 
 class TelerehabError(RuntimeError):
@@ -290,7 +293,7 @@ class Sender:
                 # too. The row stays queued for when the key is fixed.
                 return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail} (API key {key_id(self.api_key)})",
                                   hold=True)
-            if r.status_code == 400 and TRANSPORT_KEY_REFUSED in detail and item.personal is not None:
+            if r.status_code == 400 and _error_code(r) == TRANSPORT_KEY_REFUSED and item.personal is not None:
                 # Sealed for a transport key the server replaced (its grace is over): not the
                 # visit's fault; sealed again for the current key from the copy kept at rest.
                 again = self._reseal(item, detail, resealed)
@@ -365,6 +368,18 @@ class Sender:
             if again is not None:
                 return again
         return fresh
+
+
+def _error_code(r: Any) -> str | None:
+    """The server's machine-readable error code of answer ``r`` (header, else the body's ``code``)."""
+    code = r.headers.get(ERROR_CODE_HEADER)
+    if code:
+        return str(code)
+    try:
+        got = r.json()
+    except ValueError:
+        return None
+    return str(got["code"]) if isinstance(got, dict) and isinstance(got.get("code"), str) else None
 
 
 def _detail(r: Any) -> str:
