@@ -63,6 +63,8 @@ _FAILURES_PRUNE_AT = 10_000
 TRANSPORT_SECRET = "transport-x25519"
 #: a transport key replaced by a rotation: ``transport-x25519:<kid>``, accepted until its grace ends
 PREVIOUS_TRANSPORT_PREFIX = TRANSPORT_SECRET + ":"
+#: the longest grace a replaced transport key is accepted for after a rotation, s (365 days)
+MAX_TRANSPORT_GRACE_S = 365 * 86400.0
 
 
 class ServiceError(Exception):
@@ -227,6 +229,8 @@ class Service:
         self._transport_privs: dict[str, tuple[bytes, float | None]] = {}
         #: the current transport secret as last opened: ((wrapped key, ciphertext), private, public)
         self._current_transport_cache: tuple[tuple[bytes, bytes], bytes, bytes] | None = None
+        #: (public column, derived public key) pairs of a mismatch already logged
+        self._public_mismatch_logged: set[tuple[str, bytes]] = set()
         self._load_transport_key()
         self.drop_expired_transport_keys()
         self.rebind_legacy_records()
@@ -281,7 +285,9 @@ class Service:
             got = (cache_key, priv, crypto.public_from_private(priv))
             self._current_transport_cache = got
         _, priv, pub = got
-        if row.public != crypto.b64e(pub):
+        if row.public != crypto.b64e(pub) and (row.public, pub) not in self._public_mismatch_logged:
+            # once per stored value: every (unauthenticated) GET of the transport key logged it
+            self._public_mismatch_logged.add((row.public, pub))
             stored = crypto.key_id(crypto.b64d(row.public)) if row.public else "(none)"
             log.error("server_secrets %s: its public column is key %s, not the public key of its private key "
                       "(%s): the database was changed outside the server; %s is published and used", TRANSPORT_SECRET,
@@ -341,8 +347,17 @@ class Service:
         """Delete the replaced transport keys whose grace is over (in ``s``, not committed); their key ids."""
         dropped = []
         for prev in s.scalars(select(ServerSecret).where(ServerSecret.name.startswith(PREVIOUS_TRANSPORT_PREFIX))):
-            f = crypto.open_record(ring, crypto.Envelope(prev.ciphertext, prev.wrapped_key, prev.key_version),
-                                   prev.name)
+            try:
+                f = crypto.open_record(ring, crypto.Envelope(prev.ciphertext, prev.wrapped_key, prev.key_version),
+                                       prev.name)
+            except crypto.CryptoError as exc:
+                # changed outside the server: no box can be opened with it anyway; one such row
+                # stopped the server's start (and every rotation): left as it is, logged, audited
+                log.error("server_secrets %s: the replaced transport key does not open (%s); left as it is, "
+                          "not used", prev.name, exc)
+                self.audit(s, None, "transport_key.integrity",
+                           detail=f"server_secrets {prev.name}: does not open, not used")
+                continue
             if self._accept_until_over(f, now):
                 kid = prev.name[len(PREVIOUS_TRANSPORT_PREFIX):]
                 dropped.append(kid)
@@ -363,9 +378,11 @@ class Service:
         """A new transport key pair; uploads sealed for the one it replaces are accepted for ``grace_s``
         (default ``settings.transport_grace_s``). Previous keys whose grace ended are deleted."""
         grace = self.settings.transport_grace_s if grace_s is None else grace_s
-        if not isinstance(grace, int | float) or not math.isfinite(grace) or grace < 0:
-            # NaN made 'now + grace' NaN: no time is after it, the replaced key was accepted for ever
-            raise bad(f"transport key grace must be a finite number of seconds >= 0, got {grace!r}")
+        if not isinstance(grace, int | float) or not math.isfinite(grace) or not 0 <= grace <= MAX_TRANSPORT_GRACE_S:
+            # NaN made 'now + grace' NaN: no time is after it, the replaced key was accepted for ever;
+            # so did 1e300 s (finite)
+            raise bad(f"transport key grace must be a finite number of seconds >= 0 and at most "
+                      f"{MAX_TRANSPORT_GRACE_S:g} (365 days), got {grace!r}")
         ring = self.current_keyring()
         now = time.time()
         with self.sessions() as s:

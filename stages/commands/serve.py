@@ -214,6 +214,10 @@ def rotate_transport_key(grace_days: float = typer.Option(30.0, min=0.0, help="d
     if not math.isfinite(grace_days * 86400):  # click's FloatRange(min=0) lets nan and inf through
         raise typer.BadParameter(f"must be a finite number of days >= 0, got {grace_days} (an infinite grace "
                                  "accepts the replaced key for ever)", param_hint="--grace-days")
+    if grace_days > 365:  # 1e300 is finite, and kept the replaced key for ever as well
+        raise typer.BadParameter(f"must be at most 365 days, got {grace_days:g} (the replaced transport key "
+                                 "is kept, able to open the boxes sealed for it, until the grace ends)",
+                                 param_hint="--grace-days")
     svc = _service(db, key_file)
     out = _run(svc.rotate_transport_key, grace_days * 86400)
     typer.echo(f"transport key {out['kid']} active; {out['previous']} accepted for {grace_days:g} more days"
