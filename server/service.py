@@ -83,6 +83,9 @@ class ServiceError(Exception):
 #: dispatcher seals the fields again for the current key (it matched a substring of the message)
 TRANSPORT_KEY_REPLACED = "transport_key_replaced"
 ERROR_CODE_HEADER = "X-Kinegait-Error"
+#: the error code of an upload with personal fields for a patient whose stored record does not
+#: authenticate: permanent (the dispatcher rejects the row), unlike other 409s
+PATIENT_INTEGRITY = "patient_integrity"
 
 
 class UnknownTransportKey(crypto.CryptoError):
@@ -919,7 +922,19 @@ class Service:
                 # The upload's fields replace those it gives; the others stay (a manifest without
                 # a notes or mrn column, or with an empty cell, must not erase what a clinician
                 # entered: the record was replaced whole before).
-                current = self.personal(p)
+                try:
+                    current = self.personal(p)
+                except IntegrityFailure:
+                    # not transient (a 500 was retried by the dispatcher on every run): refused for good,
+                    # naming the patient id (never the pseudonymous one), audited in its own session
+                    # (this one is rolled back)
+                    message = (f"patient {p.id}: the stored personal fields do not authenticate (integrity check "
+                               "failed), so this upload's cannot be merged into them; an admin must restore the "
+                               "patient's record (from a backup) before it is uploaded again")
+                    with self.sessions() as audit_s:
+                        self.audit(audit_s, who, "patient.integrity", patient_id=p.id, detail=message, client=client)
+                        audit_s.commit()
+                    raise ServiceError(409, message, code=PATIENT_INTEGRITY) from None
                 changed = sorted(k for k, v in personal.items() if current.get(k) != v)
                 if changed:
                     self.set_personal(p, {**current, **personal})

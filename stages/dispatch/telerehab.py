@@ -72,6 +72,9 @@ NOT_FOUND = "not found"
 #: matched instead of the message's words, which the server may reword
 TRANSPORT_KEY_REFUSED = "transport_key_replaced"
 ERROR_CODE_HEADER = "X-Kinegait-Error"
+#: the server's code of a 409 for a patient whose stored record does not authenticate: not transient
+#: (a person must restore the record), the row is rejected (kinegait.server.service.PATIENT_INTEGRITY)
+PATIENT_INTEGRITY = "patient_integrity"
 
 
 class TelerehabError(RuntimeError):
@@ -302,7 +305,8 @@ class Sender:
                 item, resealed = again, True
                 continue
             # 4xx other than rate / timing problems: the content itself is refused; retrying cannot help.
-            permanent = 400 <= r.status_code < 500 and r.status_code not in (408, 409, 425, 429)
+            permanent = ((400 <= r.status_code < 500 and r.status_code not in (408, 409, 425, 429))
+                         or _error_code(r) == PATIENT_INTEGRITY)
             return SendResult(ok=False, error=f"HTTP {r.status_code}: {detail}", permanent=permanent)
 
     def _seal(self, item: Item, meta: dict[str, Any]) -> dict[str, Any] | SendResult:
