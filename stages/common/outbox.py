@@ -228,7 +228,12 @@ class Outbox:
         with self._db() as db:
             db.executescript(SCHEMA)
             if "personal_rest" not in {r[1] for r in db.execute("PRAGMA table_info(items)")}:
-                db.execute("ALTER TABLE items ADD COLUMN personal_rest TEXT")  # an outbox of before
+                try:
+                    db.execute("ALTER TABLE items ADD COLUMN personal_rest TEXT")  # an outbox of before
+                except sqlite3.OperationalError as exc:
+                    # another process opening the same old outbox added it between the check and here
+                    if "duplicate column name" not in str(exc):
+                        raise
             clear = db.execute("SELECT key, personal FROM items WHERE personal IS NOT NULL AND personal_sealed = ?",
                                (CLEAR,)).fetchall()
         for key, personal in clear:  # an outbox of a version that kept them in clear
