@@ -132,7 +132,7 @@ def test_the_0003_downgrade_is_refused(tmp_path: Path) -> None:
     migrate(engine)
     with pytest.raises(RuntimeError, match="0003 cannot be downgraded"):
         command.downgrade(alembic_config(url), "0002")
-    with engine.connect() as conn:  # still at 0003, the column there
-        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
+    with engine.connect() as conn:  # still at the head (0004: one transaction, rolled back), the column there
+        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0004"
         assert "personal_bound" in {c["name"] for c in inspect(conn).get_columns("patients")}
     engine.dispose()
