@@ -63,3 +63,18 @@ def test_the_version_says_a_replaced_key_no_longer_rejects() -> None:
     # 1.2 rejected a box for a replaced transport key; 1.3 seals it again (sent) or holds it (pending)
     major, minor = (int(x) for x in Telerehab.version.split("."))
     assert (major, minor) >= (1, 3)
+
+
+def test_a_sender_without_an_outbox_says_so(world, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    from kinegait.stages.common.outbox import Item
+
+    client = TestClient(create_app(service=world.svc))
+    monkeypatch.setattr(httpx, "Client", lambda *_a, **_k: client)
+    box = crypto.seal_for(world.svc.transport_public, {"name": "Lone Lou"}, code="A830")
+    world.svc.rotate_transport_key(grace_s=0)
+    item = Item(key="k-lone", trial="t1", server_url="", state="pending", attempts=0, next_attempt_at=0, last_error="",
+                metadata=_meta("A830", 30), personal=box, personal_sealed=True, response=None)
+    res = Sender("http://127.0.0.1:8765", world.tokens["dispA"])(item)
+    # it said the row was queued by a dispatcher before the copy at rest, which it need not be
+    assert res.hold and not res.row_hold and "this sender has no outbox" in res.error
+    assert "queued by a dispatcher before" not in res.error
