@@ -41,6 +41,18 @@ def _deny(monkeypatch: pytest.MonkeyPatch, victim: Path) -> None:
     monkeypatch.setattr(os, "scandir", scandir)
 
 
+def _deny_entries(monkeypatch: pytest.MonkeyPatch, folder: Path) -> None:
+    """``Path.is_file`` on an entry of ``folder`` raises PermissionError, as in a 0700 folder of another user."""
+    real_is_file = Path.is_file
+
+    def is_file(self: Path) -> bool:
+        if self.parent == folder:
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_is_file(self)
+
+    monkeypatch.setattr(Path, "is_file", is_file)
+
+
 def _rec(tmp_path: Path) -> Path:
     ir = np.full((2, 424, 512), 100, np.uint16)
     return write_frame_dir(tmp_path / "rec", ir, ir.copy(), [0, 33_333])
@@ -81,14 +93,7 @@ def test_folder_of_another_user_whose_entries_cannot_be_examined_names_it(tmp_pa
     """The second review: in a mode-0700 folder of another user, ``Path.is_file`` on an entry raises
     PermissionError (Python ignores only ENOENT, ENOTDIR, EBADF, ELOOP); format detection raised it bare."""
     d = _rec(tmp_path)
-    real_is_file = Path.is_file
-
-    def is_file(self: Path) -> bool:
-        if self.parent == d:
-            raise PermissionError(13, "Permission denied", str(self))
-        return real_is_file(self)
-
-    monkeypatch.setattr(Path, "is_file", is_file)
+    _deny_entries(monkeypatch, d)
     with pytest.raises(RecordingError, match=r"rec: cannot read it \(Permission denied: .*rec/.*\): check its "
                                              r"permissions"):
         open_recording(d)
@@ -105,14 +110,7 @@ def test_trial_arguments_and_the_plan_name_a_folder_that_cannot_be_examined(tmp_
     from kinegait.runner import _unreadable
 
     d = _rec(tmp_path)
-    real_is_file = Path.is_file
-
-    def is_file(self: Path) -> bool:
-        if self.parent == d:
-            raise PermissionError(13, "Permission denied", str(self))
-        return real_is_file(self)
-
-    monkeypatch.setattr(Path, "is_file", is_file)
+    _deny_entries(monkeypatch, d)
     with pytest.raises(CohortError, match=r"rec: cannot read it: Permission denied \(.*rec/zarr\.json\); check its "
                                           r"permissions"):
         resolve_trials([str(d)])

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import typer
 from fastapi.testclient import TestClient
 from kinegait.server.app import create_app
 from kinegait.server.crypto import seal_for
@@ -20,6 +21,23 @@ from kinegait.server.demo import synthetic_report
 from kinegait.server.service import Service, Settings
 
 PASSWORD = "correct horse battery"
+
+
+def commands_app(register: Any) -> typer.Typer:
+    """A CLI app with one command plugin's commands (``register`` of kinegait.stages.commands.serve or
+    .dispatch), as kinegait's CLI mounts them (the no-op callback keeps the command group's name)."""
+    app = typer.Typer()
+    register(app)
+
+    @app.callback()
+    def _cb() -> None: ...
+
+    return app
+
+
+def report_meta(code: str, seed: int) -> dict[str, Any]:
+    """An outbox row's metadata: patient ``code`` and a synthetic report."""
+    return {"patient": {"code": code}, "report": synthetic_report(code, code, seed=seed)}
 
 
 @dataclass

@@ -12,6 +12,7 @@ from html.parser import HTMLParser
 from urllib.parse import urlsplit
 
 from fastapi.testclient import TestClient
+from kg_server_helpers import commands_app  # type: ignore[import-not-found]
 from kinegait.server.app import create_app
 from starlette.routing import Route
 
@@ -84,16 +85,11 @@ def test_the_check_finds_the_cdn_of_the_docs_when_asked_for(world) -> None:  # t
 
 
 def test_serve_api_docs_option(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    import typer
     import uvicorn
     from kinegait.stages.commands.serve import register
     from typer.testing import CliRunner
 
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
+    app = commands_app(register)
 
     ran: list = []
     monkeypatch.setattr(uvicorn, "run", lambda a, **kw: ran.append(a))

@@ -5,18 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from kg_server_helpers import commands_app  # type: ignore[import-not-found]
 from kinegait.stages.commands.serve import register
 from typer.testing import CliRunner
 
 
 def _app() -> typer.Typer:
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
-
-    return app
+    return commands_app(register)
 
 
 def test_admin_commands_end_to_end(tmp_path: Path) -> None:

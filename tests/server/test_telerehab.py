@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kg_server_helpers import ServerProcess  # type: ignore[import-not-found]
+from kg_server_helpers import ServerProcess, commands_app  # type: ignore[import-not-found]
 from kinegait.server.demo import synthetic_report
 from kinegait.server.models import Visit
 from kinegait.server.service import Service, Settings
@@ -41,11 +41,11 @@ def test_outbox_retries_until_delivered_and_never_duplicates(tmp_path: Path) -> 
     box = Outbox(tmp_path / "o.sqlite")
     assert (tmp_path / "o.sqlite").stat().st_mode & 0o077 == 0
     assert box.enqueue("k1", "t1", "http://x", {"a": 1}, {"name": "N"}, False, [("f.bin", "x/y", b"123")])
-    assert not box.enqueue("k1", "t1", "http://x", {"a": 2}, None, False, [])  # same key: ignored
+    assert not box.enqueue("k1", "t1", "http://x", {"a": 2}, None, False, []) # same key: ignored
     calls: list[str] = []
     slept: list[float] = []
 
-    def flaky(item):  # type: ignore[no-untyped-def]
+    def flaky(item): # type: ignore[no-untyped-def]
         calls.append(item.key)
         assert box.files(item.key) == [("f.bin", "x/y", b"123")]
         return SendResult(ok=len(calls) >= 3, response={"visit_id": 5}, error="HTTP 503: down")
@@ -53,9 +53,9 @@ def test_outbox_retries_until_delivered_and_never_duplicates(tmp_path: Path) -> 
     got = box.deliver("k1", flaky, attempts=5, base_s=0.1, cap_s=1, deadline=time.time() + 60, sleep=slept.append)
     assert got.state == "sent" and got.attempts == 2 and got.response == {"visit_id": 5}
     assert len(calls) == 3 and len(slept) == 2 and slept[1] > slept[0] * 0.9
-    assert got.personal is None and box.files("k1") == []  # wiped once delivered
+    assert got.personal is None and box.files("k1") == [] # wiped once delivered
     again = box.deliver("k1", flaky, attempts=5, base_s=0.1, cap_s=1, deadline=time.time() + 60, sleep=slept.append)
-    assert again.state == "sent" and len(calls) == 3  # a sent row is never sent again
+    assert again.state == "sent" and len(calls) == 3 # a sent row is never sent again
 
 
 def test_outbox_rejects_permanently_and_leases(tmp_path: Path) -> None:
@@ -65,7 +65,7 @@ def test_outbox_rejects_permanently_and_leases(tmp_path: Path) -> None:
                       base_s=0.01, cap_s=0.01, deadline=time.time() + 5, sleep=lambda s: None)
     assert got.state == "rejected" and got.attempts == 1 and "schema" in got.last_error
     assert box.requeue_rejected() == 1
-    assert box.claim("k") and not box.claim("k")  # a second worker cannot take a leased row
+    assert box.claim("k") and not box.claim("k") # a second worker cannot take a leased row
     assert box.counts() == {"pending": 1, "sent": 0, "rejected": 0}
 
 
@@ -138,15 +138,15 @@ def test_server_killed_mid_cohort_nothing_lost_nothing_duplicated(tmp_path: Path
     srv.start()
     receipts = []
     try:
-        for i in range(2):  # server up
+        for i in range(2): # server up
             receipts.append(stage.run(_ctx(i, out), gait=_gait(i), files=_receipt(i, out))["receipt"])
         assert [r.queued for r in receipts] == [0, 0]
-        srv.kill()  # the server dies in the middle of the cohort
+        srv.kill() # the server dies in the middle of the cohort
         for i in range(2, 4):
             receipts.append(stage.run(_ctx(i, out), gait=_gait(i), files=_receipt(i, out))["receipt"])
         assert [r.queued for r in receipts[2:]] == [1, 1]
         assert receipts[3].items[0]["outbox_pending"] == 2 and receipts[3].items[0]["error"]
-        # It comes back while trial 4 is retrying with backoff.
+       # It comes back while trial 4 is retrying with backoff.
         restarter = threading.Timer(0.5, srv.start)
         restarter.start()
         slow = Telerehab({**stage.config.model_dump(), "max_wait_s": 60.0, "attempts": 40})
@@ -154,27 +154,26 @@ def test_server_killed_mid_cohort_nothing_lost_nothing_duplicated(tmp_path: Path
         restarter.join()
         assert receipts[4].queued == 0 and receipts[4].items[0]["attempts"] >= 1
         receipts.append(stage.run(_ctx(5, out), gait=_gait(5), files=_receipt(5, out))["receipt"])
-        # The end of the cohort delivers what was queued while the server was down.
+       # The end of the cohort delivers what was queued while the server was down.
         stage.finalize_cohort(out, [])
         status = json.loads((out / "telerehab-status.json").read_text())
         assert status["counts"] == {"pending": 0, "sent": 6, "rejected": 0}, status
-        # Dispatching the whole cohort again (a re-run) stores nothing twice.
+       # Dispatching the whole cohort again (a re-run) stores nothing twice.
         again = [stage.run(_ctx(i, out), gait=_gait(i), files=_receipt(i, out))["receipt"] for i in range(6)]
         assert all(r.queued == 0 for r in again)
     finally:
         srv.stop()
     got = _visits(db, key)
-    assert got == [(f"trial{i}", 2) for i in range(6)]  # each trial once, report.html + C3D, no gait.json
+    assert got == [(f"trial{i}", 2) for i in range(6)] # each trial once, report.html + C3D, no gait.json
     raw = b"".join(p.read_bytes() for p in tmp_path.glob("srv.db*"))
     assert b"Harriet" not in raw and b"MRN-777" not in raw
     box = b"".join(p.read_bytes() for p in out.glob("telerehab-outbox.sqlite*"))
-    assert b"Harriet" not in box  # sent rows keep no personal data
+    assert b"Harriet" not in box # sent rows keep no personal data
 
 
 @pytest.mark.slow
 def test_lost_response_is_resent_without_duplicate_and_flush_command(tmp_path: Path,
                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
-    import typer
     from kinegait.stages.commands.dispatch import register
     from typer.testing import CliRunner
 
@@ -184,15 +183,11 @@ def test_lost_response_is_resent_without_duplicate_and_flush_command(tmp_path: P
     monkeypatch.delenv(URL_ENV, raising=False)
     out = tmp_path / "out"
     stage = Telerehab({"server_url": srv.url, "max_wait_s": 0.5, "attempts": 1})
-    # Server down: both trials are queued, personal fields kept only in the outbox.
+   # Server down: both trials are queued, personal fields kept only in the outbox.
     for i in range(2):
         r = stage.run(_ctx(i, out), gait=_gait(i), files=_receipt(i, out))["receipt"]
         assert r.queued == 1
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
+    app = commands_app(register)
 
     runner = CliRunner()
     res = runner.invoke(app, ["dispatch", "flush", str(out), "--max-time-s", "3", "--attempts", "1"])
@@ -202,14 +197,14 @@ def test_lost_response_is_resent_without_duplicate_and_flush_command(tmp_path: P
         res = runner.invoke(app, ["dispatch", "flush", str(out), "--max-time-s", "30"])
         assert res.exit_code == 0, res.output
         assert "sent 2, still queued 0" in res.output
-        # The server stored a visit but its answer was lost: the row is sent again, stored once.
+       # The server stored a visit but its answer was lost: the row is sent again, stored once.
         box = Outbox(out / "telerehab-outbox.sqlite")
         k = box.items("sent")[0].key
         with box._db() as c:
             c.execute("UPDATE items SET state = 'pending' WHERE key = ?", (k,))
         res = runner.invoke(app, ["dispatch", "flush", str(out)])
         assert res.exit_code == 0 and "sent 1" in res.output
-        assert box.get(k).response["created"] is False  # type: ignore[union-attr]
+        assert box.get(k).response["created"] is False # type: ignore[union-attr]
         res = runner.invoke(app, ["dispatch", "status", str(out)])
         assert "queued 0, sent 2, rejected 0" in res.output
     finally:

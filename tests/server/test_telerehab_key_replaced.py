@@ -10,19 +10,15 @@ from pathlib import Path
 import httpx
 import pytest
 from fastapi.testclient import TestClient
+from kg_server_helpers import report_meta  # type: ignore[import-not-found]
 from kinegait.server import crypto
 from kinegait.server.app import create_app
-from kinegait.server.demo import synthetic_report
 from kinegait.stages.common.outbox import Outbox
 from kinegait.stages.dispatch.telerehab import Sender
 
 
 def _name(world, pid: int) -> str:  # type: ignore[no-untyped-def]
     return world.client.get(f"/api/v1/patients/{pid}", headers=world.h("docA")).json()["name"]
-
-
-def _meta(code: str, seed: int) -> dict:
-    return {"patient": {"code": code}, "report": synthetic_report(code, code, seed=seed)}
 
 
 def test_a_row_sealed_for_a_replaced_key_is_sealed_again_and_sent(world, tmp_path: Path,  # type: ignore[no-untyped-def]
@@ -32,11 +28,11 @@ def test_a_row_sealed_for_a_replaced_key_is_sealed_again_and_sent(world, tmp_pat
     box = Outbox(tmp_path / "o.sqlite")
     old_pub = world.svc.transport_public
     # as the dispatcher queues it: sealed for the server, with the copy at rest
-    box.enqueue("k-old", "t1", "", _meta("A720", 1), crypto.seal_for(old_pub, {"name": "Queued Quentin"}, code="A720"),
+    box.enqueue("k-old", "t1", "", report_meta("A720", 1), crypto.seal_for(old_pub, {"name": "Queued Quentin"}, code="A720"),
                 True, [], clear_fields={"name": "Queued Quentin"})
     assert box.rest_fields(box.get("k-old")) == {"name": "Queued Quentin"}  # type: ignore[arg-type]
     # sealed at rest, then sealed for the key a long-lived sender (a flush) fetched before the rotation
-    box.enqueue("k-rest", "t2", "", _meta("A721", 2), {"name": "Resting Rosa"}, False, [])
+    box.enqueue("k-rest", "t2", "", report_meta("A721", 2), {"name": "Resting Rosa"}, False, [])
     sender = Sender("http://127.0.0.1:8765", world.tokens["dispA"], outbox=box)
     assert sender.transport_key() == old_pub
     new_kid = world.svc.rotate_transport_key(grace_s=0)["kid"]
@@ -56,7 +52,7 @@ def test_a_row_without_the_copy_stays_queued_and_says_why(world, tmp_path: Path,
     monkeypatch.setattr(httpx, "Client", lambda *_a, **_k: client)
     box = Outbox(tmp_path / "o.sqlite")
     sealed = crypto.seal_for(world.svc.transport_public, {"name": "Legacy Lou"}, code="A722")
-    box.enqueue("k-legacy", "t3", "", _meta("A722", 3), sealed, True, [])  # a dispatcher before the copy
+    box.enqueue("k-legacy", "t3", "", report_meta("A722", 3), sealed, True, [])  # a dispatcher before the copy
     world.svc.rotate_transport_key(grace_s=0)
     got = box.deliver("k-legacy", Sender("http://127.0.0.1:8765", world.tokens["dispA"], outbox=box),
                       attempts=3, base_s=0, cap_s=0, deadline=1e18)
@@ -71,7 +67,7 @@ def test_a_pinned_key_that_was_replaced_holds_the_row(world, tmp_path: Path,  # 
     monkeypatch.setattr(httpx, "Client", lambda *_a, **_k: client)
     box = Outbox(tmp_path / "o.sqlite")
     pinned = world.svc.transport_public
-    box.enqueue("k-pin", "t4", "", _meta("A723", 4), {"name": "Pinned Pia"}, False, [])
+    box.enqueue("k-pin", "t4", "", report_meta("A723", 4), {"name": "Pinned Pia"}, False, [])
     world.svc.rotate_transport_key(grace_s=0)
     got = box.deliver("k-pin", Sender("http://127.0.0.1:8765", world.tokens["dispA"], outbox=box, public_key=pinned),
                       attempts=3, base_s=0, cap_s=0, deadline=1e18)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from kg_server_helpers import ServerProcess  # type: ignore[import-not-found]
+from kg_server_helpers import ServerProcess, commands_app  # type: ignore[import-not-found]
 from kinegait.server import crypto
 from kinegait.server.models import Patient
 from kinegait.server.service import Service, Settings
@@ -39,7 +39,6 @@ def _in_clear(folder: Path, values: list[str]) -> list[str]:
 @pytest.mark.slow
 def test_queued_while_the_server_is_down_sealed_at_rest_then_delivered(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, _outbox_key_file: Path) -> None:
-    import typer
     from kinegait.stages.commands.dispatch import register
     from typer.testing import CliRunner
 
@@ -49,7 +48,7 @@ def test_queued_while_the_server_is_down_sealed_at_rest_then_delivered(
     monkeypatch.delenv(URL_ENV, raising=False)
     out = tmp_path / "out"
     stage = Telerehab({"server_url": srv.url, "max_wait_s": 0.5, "attempts": 1})
-    for i in range(2):  # the server is down: both queued
+    for i in range(2): # the server is down: both queued
         assert stage.run(_ctx(i, out), gait=_gait(i), files=_receipt(i, out))["receipt"].queued == 1
     values = _values(0) + _values(1)
     assert _in_clear(out, values) == []
@@ -57,15 +56,11 @@ def test_queued_while_the_server_is_down_sealed_at_rest_then_delivered(
     items = box.items("pending")
     assert len(items) == 2 and all(it.personal_at_rest and not it.personal_sealed for it in items)
     assert sorted(box.personal_fields(it)["name"] for it in items) == ["Harriet Quimby 0", "Harriet Quimby 1"]
-    # the key is outside the results folder, owner-only
+   # the key is outside the results folder, owner-only
     assert _outbox_key_file.is_file() and (_outbox_key_file.stat().st_mode & 0o777) == 0o600
     assert not list(out.rglob("*.key"))
 
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
+    app = commands_app(register)
 
     srv.start()
     try:
@@ -79,7 +74,7 @@ def test_queued_while_the_server_is_down_sealed_at_rest_then_delivered(
             names = sorted(svc.personal(p)["name"] for p in s.query(Patient))
     finally:
         svc.engine.dispose()
-    assert names == ["Harriet Quimby 0", "Harriet Quimby 1"]  # delivered whole, sealed for the server
+    assert names == ["Harriet Quimby 0", "Harriet Quimby 1"] # delivered whole, sealed for the server
     assert _in_clear(out, values) == []
 
 
@@ -103,10 +98,10 @@ def test_sealed_for_the_server_before_the_row_is_written(tmp_path: Path, monkeyp
     assert got["receipt"].queued == 1
     (item,) = Outbox(out / "telerehab-outbox.sqlite").items("pending")
     assert item.personal_sealed and not item.personal_at_rest
-    assert crypto.open_sealed(priv, item.personal)["name"] == "Harriet Quimby 0"  # type: ignore[arg-type]
-    assert item.personal["bind"] == {"patient.code": item.metadata["patient"]["code"]}  # type: ignore[index]
-    # and a copy at rest until it is sent (sealed again if the server replaces its transport key)
-    assert Outbox(out / "telerehab-outbox.sqlite").rest_fields(item)["name"] == "Harriet Quimby 0"  # type: ignore[index]
+    assert crypto.open_sealed(priv, item.personal)["name"] == "Harriet Quimby 0" # type: ignore[arg-type]
+    assert item.personal["bind"] == {"patient.code": item.metadata["patient"]["code"]} # type: ignore[index]
+   # and a copy at rest until it is sent (sealed again if the server replaces its transport key)
+    assert Outbox(out / "telerehab-outbox.sqlite").rest_fields(item)["name"] == "Harriet Quimby 0" # type: ignore[index]
     assert _in_clear(out, _values(0)) == []
 
 
@@ -129,12 +124,12 @@ def test_without_its_key_a_row_stays_queued_with_the_reason(tmp_path: Path, monk
     box = Outbox(tmp_path / "o.sqlite")
     for k in ("k1", "k2"):
         box.enqueue(k, "t1", "", {"patient": {"code": "P1"}}, {"name": f"Name of {k}"}, False, [])
-    # a row's sealed fields copied onto another row do not open
+   # a row's sealed fields copied onto another row do not open
     with box._db() as c:
         c.execute("UPDATE items SET personal = (SELECT personal FROM items WHERE key = 'k1') WHERE key = 'k2'")
     with pytest.raises(Exception, match="do not authenticate"):
-        box.personal_fields(box.get("k2"))  # type: ignore[arg-type]
-    # another machine (or account) without the key: nothing is sent, nothing lost, the reason says what to do
+        box.personal_fields(box.get("k2")) # type: ignore[arg-type]
+   # another machine (or account) without the key: nothing is sent, nothing lost, the reason says what to do
     monkeypatch.setenv(KEY_FILE_ENV, str(tmp_path / "elsewhere" / "outbox.key"))
     other = Outbox(tmp_path / "o.sqlite")
     sender = Sender("http://127.0.0.1:9", "kgk_abc_secret", outbox=other)
@@ -144,4 +139,4 @@ def test_without_its_key_a_row_stays_queued_with_the_reason(tmp_path: Path, monk
         sender.close()
     assert got.state == "pending" and got.attempts == 1
     assert "outbox key not found" in got.last_error and KEY_FILE_ENV in got.last_error
-    assert not (tmp_path / "elsewhere" / "outbox.key").exists()  # opening never makes a new key
+    assert not (tmp_path / "elsewhere" / "outbox.key").exists() # opening never makes a new key

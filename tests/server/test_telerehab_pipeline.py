@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
-from kg_server_helpers import ServerProcess  # type: ignore[import-not-found]
+from kg_server_helpers import ServerProcess, commands_app  # type: ignore[import-not-found]
 from kinegait.server.models import Patient, Visit
 from kinegait.server.service import Service, Settings
 from kinegait.stages.dispatch.telerehab import API_KEY_ENV, URL_ENV
@@ -46,7 +46,6 @@ def _cohort(d: Path) -> Path:
 
 @pytest.mark.slow
 def test_pipeline_queues_while_down_then_flush_delivers(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import typer
     from kinegait.stages.commands.dispatch import register
     from typer.testing import CliRunner
 
@@ -58,18 +57,14 @@ def test_pipeline_queues_while_down_then_flush_delivers(tmp_path: Path, monkeypa
     srv = ServerProcess(db, key)
     monkeypatch.setenv(URL_ENV, srv.url)
     out = tmp_path / "out"
-    # The server is down during the run: everything is queued and the run says so.
+   # The server is down during the run: everything is queued and the run says so.
     res = run_pipeline(pipeline_from_dict(SPEC), resolve_trials([str(_cohort(tmp_path / "in"))]),
                        RunOptions(out_dir=out))
     assert not res.failures, res.failures
     status = json.loads((out / "telerehab-status.json").read_text())
     assert status["counts"]["pending"] == 3 and len(status["queued"]) == 3
-    assert (out / "telerehab-status.json").stat().st_mode & 0o077 == 0  # owner-only, as the outbox
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
+    assert (out / "telerehab-status.json").stat().st_mode & 0o077 == 0 # owner-only, as the outbox
+    app = commands_app(register)
 
     srv.start()
     try:
@@ -83,7 +78,7 @@ def test_pipeline_queues_while_down_then_flush_delivers(tmp_path: Path, monkeypa
         visits = s.query(Visit).order_by(Visit.visit_date).all()
         assert [v.label for v in visits] == ["week0", "week1", "week2"]
         assert all("name" not in v.report["manifest"] and "mrn" not in v.report["manifest"] for v in visits)
-        # The pipeline that produced each visit travels with it (spec and per-product provenance).
+       # The pipeline that produced each visit travels with it (spec and per-product provenance).
         assert "kg-summary" in visits[0].spec and "kg-bright" in visits[0].spec
         assert visits[0].provenance["products"]["an"]["plugin"] == "kg-summary"
     assert people == {"S1": {"name": "Mary Seacole", "mrn": "MRN-S1"},

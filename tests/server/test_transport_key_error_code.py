@@ -8,17 +8,13 @@ from pathlib import Path
 import httpx
 import pytest
 from fastapi.testclient import TestClient
+from kg_server_helpers import report_meta  # type: ignore[import-not-found]
 from kinegait.server import crypto
 from kinegait.server.app import create_app
-from kinegait.server.demo import synthetic_report
 from kinegait.server.service import ERROR_CODE_HEADER, TRANSPORT_KEY_REPLACED
 from kinegait.stages.common.outbox import Outbox
 from kinegait.stages.dispatch import telerehab
 from kinegait.stages.dispatch.telerehab import Sender
-
-
-def _meta(code: str, seed: int) -> dict:
-    return {"patient": {"code": code}, "report": synthetic_report(code, code, seed=seed)}
 
 
 def test_the_refusal_carries_the_code_the_dispatcher_matches(world, tmp_path: Path,  # type: ignore[no-untyped-def]
@@ -30,7 +26,7 @@ def test_the_refusal_carries_the_code_the_dispatcher_matches(world, tmp_path: Pa
     old = world.svc.transport_public
     world.svc.rotate_transport_key(grace_s=0)
     box = crypto.seal_for(old, {"name": "Coded Cora"}, code="A850")
-    meta = {**_meta("A850", 3), "patient": {"code": "A850", "sealed": box}}
+    meta = {**report_meta("A850", 3), "patient": {"code": "A850", "sealed": box}}
     r = world.client.post("/api/v1/visits", data={"metadata": json.dumps(meta)},
                           headers={**world.h("dispA"), "Idempotency-Key": "kg-code-1"})
     assert r.status_code == 400
@@ -61,7 +57,7 @@ def test_the_refusal_carries_the_code_the_dispatcher_matches(world, tmp_path: Pa
     client = TestClient(create_app(service=world.svc))
     monkeypatch.setattr(httpx, "Client", lambda *_a, **_k: client)
     ob = Outbox(tmp_path / "o.sqlite")
-    ob.enqueue("k-coded", "t1", "", _meta("A851", 4), crypto.seal_for(old, {"name": "Coded Cora"}, code="A851"),
+    ob.enqueue("k-coded", "t1", "", report_meta("A851", 4), crypto.seal_for(old, {"name": "Coded Cora"}, code="A851"),
                True, [], clear_fields={"name": "Coded Cora"})
     got = ob.deliver("k-coded", Sender("http://127.0.0.1:8765", world.tokens["dispA"], outbox=ob), attempts=1,
                      base_s=0, cap_s=0, deadline=1e18)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 
 import pytest
+from kg_server_helpers import commands_app  # type: ignore[import-not-found]
 from kinegait.server.models import AuditLog, ServerSecret
 from kinegait.server.service import Service, ServiceError
 from sqlalchemy import select, update
@@ -39,15 +40,10 @@ def test_a_grace_beyond_a_year_is_refused(world, grace: float) -> None:  # type:
 
 
 def test_the_command_refuses_a_grace_beyond_a_year(world) -> None:  # type: ignore[no-untyped-def]
-    import typer
     from kinegait.stages.commands.serve import register
     from typer.testing import CliRunner
 
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
+    app = commands_app(register)
 
     kid = world.client.get("/api/v1/transport-key").json()["kid"]
     common = ["--db", world.svc.settings.db_url, "--key-file", str(world.svc.settings.key_file)]

@@ -8,6 +8,7 @@ from pathlib import Path
 import httpx
 import pytest
 from fastapi.testclient import TestClient
+from kg_server_helpers import commands_app  # type: ignore[import-not-found]
 from kinegait.server import crypto
 from kinegait.server.app import create_app
 from kinegait.server.demo import synthetic_report
@@ -99,15 +100,10 @@ def test_the_dispatcher_seals_for_the_new_key(world, tmp_path: Path, monkeypatch
 
 
 def test_rotate_transport_key_command(world) -> None:  # type: ignore[no-untyped-def]
-    import typer
     from kinegait.stages.commands.serve import register
     from typer.testing import CliRunner
 
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
+    app = commands_app(register)
 
     old = world.client.get("/api/v1/transport-key").json()["kid"]
     common = ["--db", world.svc.settings.db_url, "--key-file", str(world.svc.settings.key_file)]
@@ -147,15 +143,10 @@ def test_a_grace_that_is_not_a_finite_time_is_refused(world, grace: float) -> No
 
 
 def test_the_command_refuses_a_nan_grace(world) -> None:  # type: ignore[no-untyped-def]
-    import typer
     from kinegait.stages.commands.serve import register
     from typer.testing import CliRunner
 
-    app = typer.Typer()
-    register(app)
-
-    @app.callback()
-    def _cb() -> None: ...
+    app = commands_app(register)
 
     kid = world.client.get("/api/v1/transport-key").json()["kid"]
     common = ["--db", world.svc.settings.db_url, "--key-file", str(world.svc.settings.key_file)]
