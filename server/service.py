@@ -315,8 +315,19 @@ class Service:
                                           f"{current_kid}: fetch /api/v1/transport-key again)")
             if kid not in self._transport_privs or (name == TRANSPORT_SECRET) != (self._transport_privs[kid][1] is None):
                 ring = self.current_keyring()
-                fields = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version),
-                                            name)
+                try:
+                    fields = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key,
+                                                                      row.key_version), name)
+                except crypto.CryptoError as exc:
+                    if name == TRANSPORT_SECRET:
+                        raise
+                    # a replaced key's row changed outside the server: unusable, as if replaced and gone;
+                    # a plain 400 made the dispatcher reject the row where it can seal it again (review 3)
+                    log.error("server_secrets %s: the replaced transport key does not open (%s); a box sealed for "
+                              "it is refused as for a replaced key", name, exc)
+                    raise UnknownTransportKey(f"made for transport key {kid}, replaced by {current_kid}, and its "
+                                              "stored copy cannot be used (fetch /api/v1/transport-key again and "
+                                              "seal them anew)") from None
                 until = fields.get("accept_until")
                 priv = crypto.b64d(fields["key"])
                 if crypto.key_id(crypto.public_from_private(priv)) != kid:  # a row renamed outside the server

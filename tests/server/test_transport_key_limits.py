@@ -66,3 +66,33 @@ def test_the_public_column_mismatch_is_logged_once(world, caplog) -> None:  # ty
         for _ in range(20):
             assert world.client.get("/api/v1/transport-key").json()["public_key"] == real
     assert sum("its public column is key" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_a_box_for_a_replaced_key_that_does_not_open_is_refused_with_the_code(world) -> None:  # type: ignore[no-untyped-def]
+    """The fix helper's leftover: such a box got a plain 400, so the dispatcher rejected the row where it can
+    seal it again from its copy at rest; now the refusal carries transport_key_replaced as for a key gone."""
+    import json
+
+    from kg_server_helpers import report_meta  # type: ignore[import-not-found]
+    from kinegait.server import crypto
+    from kinegait.server.service import ERROR_CODE_HEADER, TRANSPORT_KEY_REPLACED
+
+    old = world.svc.transport_public
+    world.svc.rotate_transport_key(grace_s=3600)
+    with world.svc.sessions() as s:
+        prev = s.scalar(select(ServerSecret).where(ServerSecret.name.startswith("transport-x25519:")))
+        s.execute(update(ServerSecret).where(ServerSecret.name == prev.name).values(
+            ciphertext=bytes(prev.ciphertext[:-1]) + bytes([prev.ciphertext[-1] ^ 1])))
+        s.commit()
+    svc = Service(world.svc.settings)  # a fresh process: the replaced key not opened yet
+    box = crypto.seal_for(old, {"name": "Tampered Tom"}, code="A870")
+    meta = {**report_meta("A870", 5), "patient": {"code": "A870", "sealed": box}}
+    from fastapi.testclient import TestClient
+    from kinegait.server.app import create_app
+
+    client = TestClient(create_app(service=svc))
+    r = client.post("/api/v1/visits", data={"metadata": json.dumps(meta)},
+                    headers={**world.h("dispA"), "Idempotency-Key": "kg-tampered-1"})
+    assert r.status_code == 400, r.text
+    assert r.json()["code"] == TRANSPORT_KEY_REPLACED and r.headers[ERROR_CODE_HEADER] == TRANSPORT_KEY_REPLACED
+    assert "its stored copy cannot be used" in r.json()["detail"]
