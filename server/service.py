@@ -207,6 +207,11 @@ def record_binding(patient_id: int, clinic_id: int, code: str, pseudo_id: str) -
                       sort_keys=True, separators=(",", ":"))
 
 
+def _open_secret(ring: crypto.Keyring, row: ServerSecret) -> dict[str, Any]:
+    """The fields of a ``server_secrets`` row, sealed under its own name (raises crypto.CryptoError)."""
+    return crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version), row.name)
+
+
 def _binding_text(bound: str) -> str:
     """'patient 7 (clinic 1, code 'A002')' from a stored binding, for messages."""
     try:
@@ -257,8 +262,7 @@ class Service:
                     s.rollback()
                     row = s.get(ServerSecret, TRANSPORT_SECRET)
                     assert row is not None
-            fields = crypto.open_record(self.keyring, crypto.Envelope(row.ciphertext, row.wrapped_key,
-                                                                      row.key_version), TRANSPORT_SECRET)
+            fields = _open_secret(self.keyring, row)
             priv = crypto.b64d(fields["key"])
             return priv, crypto.b64e(crypto.public_from_private(priv))
 
@@ -282,8 +286,7 @@ class Service:
         cache_key = (bytes(row.wrapped_key), bytes(row.ciphertext))
         got = self._current_transport_cache
         if got is None or got[0] != cache_key:
-            fields = crypto.open_record(self.current_keyring(), crypto.Envelope(row.ciphertext, row.wrapped_key,
-                                                                                row.key_version), TRANSPORT_SECRET)
+            fields = _open_secret(self.current_keyring(), row)
             priv = crypto.b64d(fields["key"])
             got = (cache_key, priv, crypto.public_from_private(priv))
             self._current_transport_cache = got
@@ -316,8 +319,7 @@ class Service:
             if kid not in self._transport_privs or (name == TRANSPORT_SECRET) != (self._transport_privs[kid][1] is None):
                 ring = self.current_keyring()
                 try:
-                    fields = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key,
-                                                                      row.key_version), name)
+                    fields = _open_secret(ring, row)
                 except crypto.CryptoError as exc:
                     if name == TRANSPORT_SECRET:
                         raise
@@ -362,8 +364,7 @@ class Service:
         dropped = []
         for prev in s.scalars(select(ServerSecret).where(ServerSecret.name.startswith(PREVIOUS_TRANSPORT_PREFIX))):
             try:
-                f = crypto.open_record(ring, crypto.Envelope(prev.ciphertext, prev.wrapped_key, prev.key_version),
-                                       prev.name)
+                f = _open_secret(ring, prev)
             except crypto.CryptoError as exc:
                 # changed outside the server: no box can be opened with it anyway; one such row
                 # stopped the server's start (and every rotation): left as it is, logged, audited
@@ -403,15 +404,15 @@ class Service:
             row = s.get(ServerSecret, TRANSPORT_SECRET)
             if row is None:
                 raise ServiceError(409, "this server has no transport key yet (start it once)")
-            old = crypto.open_record(ring, crypto.Envelope(row.ciphertext, row.wrapped_key, row.key_version),
-                                     TRANSPORT_SECRET)
-            old_kid = crypto.key_id(crypto.public_from_private(crypto.b64d(old["key"])))
+            old = _open_secret(ring, row)
+            old_pub = crypto.public_from_private(crypto.b64d(old["key"]))
+            old_kid = crypto.key_id(old_pub)
             dropped = self._drop_expired_transport_keys(s, ring, now)
             prev_name = PREVIOUS_TRANSPORT_PREFIX + old_kid
             env = crypto.seal_record(ring, {"key": old["key"], "accept_until": now + grace}, prev_name)
             s.merge(ServerSecret(name=prev_name, ciphertext=env.ciphertext, wrapped_key=env.wrapped_key,
                                  key_version=env.key_version,
-                                 public=crypto.b64e(crypto.public_from_private(crypto.b64d(old["key"])))))
+                                 public=crypto.b64e(old_pub)))
             priv, pub = crypto.transport_keypair()
             env = crypto.seal_record(ring, {"key": crypto.b64e(priv)}, TRANSPORT_SECRET)
             # compare and set: two rotations at once would otherwise both retire the same key
